@@ -1,0 +1,1 @@
+"""The agent: the LBF controller (:mod:`agent.lbf`, pure math) and its process (:mod:`agent.node`)."""

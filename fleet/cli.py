@@ -1,0 +1,243 @@
+"""The ``fleet`` command line. Exit codes: see :data:`fleet.errors.EXIT_CODES`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from fleet.errors import EXIT_CODES, BadInputError, FleetError
+
+
+def _add_zenoh_flags(p: argparse.ArgumentParser) -> None:
+    from fleet.transport import add_zenoh_arguments
+
+    add_zenoh_arguments(p)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {v}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    epilog = "exit codes:\n" + "\n".join(f"  {k:>3}  {v}" for k, v in EXIT_CODES.items())
+    parser = argparse.ArgumentParser(
+        prog="fleet",
+        description="Emulate a networked robot fleet running the LBF controller.",
+        epilog=epilog,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("check", help="validate a scenario and print what it holds")
+    p.add_argument("config", metavar="CONFIG")
+
+    p = sub.add_parser("sim", help="run a scenario in one process and record it")
+    p.add_argument("config", metavar="CONFIG")
+    p.add_argument("--out", metavar="RUN.mcap", help="record path (default runs/<name>.mcap)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+
+    p = sub.add_parser("report", help="summarise a record")
+    p.add_argument("record", metavar="RUN.mcap")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+    p = sub.add_parser("plot", help="draw paths.png and constraints.png from a record")
+    p.add_argument("record", metavar="RUN.mcap")
+    p.add_argument("--out", metavar="DIR", default=".", help="output folder (default .)")
+
+    p = sub.add_parser("up", help="launch world, supervisor and agents as processes over Zenoh")
+    p.add_argument("config", metavar="CONFIG")
+    p.add_argument("--out", metavar="RUN.mcap", help="record path (default runs/<name>.mcap)")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], help="override [network].clock")
+    p.add_argument("--run-id", help="key prefix fleet/<run-id>/ (default: <name>-<random>)")
+    p.add_argument("--port", type=_positive_int, default=0, help="TCP port the world listens on (default: free)")
+    p.add_argument("--logs", metavar="DIR", help="keep each process's output in DIR")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+
+    p = sub.add_parser("world", help="run the world process alone (multi-host use)")
+    p.add_argument("config", metavar="CONFIG")
+    p.add_argument("--run-id", help="key prefix fleet/<run-id>/ (default: the scenario name)")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], help="override [network].clock")
+    p.add_argument("--no-supervisor", action="store_true", help="do not wait for a supervisor")
+    _add_zenoh_flags(p)
+
+    p = sub.add_parser("agent", help="run one agent process alone (multi-host use)")
+    p.add_argument("config", metavar="CONFIG")
+    p.add_argument("--id", type=_positive_int, required=True, help="the agent's id")
+    p.add_argument("--run-id", help="key prefix fleet/<run-id>/ (default: the scenario name)")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], help="override [network].clock")
+    _add_zenoh_flags(p)
+
+    p = sub.add_parser("supervisor", help="run the recording supervisor alone (multi-host use)")
+    p.add_argument("config", metavar="CONFIG")
+    p.add_argument("--out", metavar="RUN.mcap", required=True)
+    p.add_argument("--run-id", help="key prefix fleet/<run-id>/ (default: the scenario name)")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], help="override [network].clock")
+    p.add_argument("--quiet", action="store_true", help="no event lines on the console")
+    _add_zenoh_flags(p)
+    return parser
+
+
+def _default_out(name: str) -> Path:
+    return Path("runs") / f"{name}.mcap"
+
+
+def _warn(msgs: Sequence[str]) -> None:
+    for m in msgs:
+        print(f"fleet: warning: {m}", file=sys.stderr)
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from fleet.config import load_scenario, scenario_warnings
+
+    sc = load_scenario(args.config)
+    print(f"{args.config}: valid and feasible scenario {sc.run.name!r}")
+    print(
+        f"  {len(sc.agents)} agents, {len(sc.obstacles)} obstacles, disc O centre "
+        f"{sc.region.center} R0 = {sc.region.R0:g} (wireless range {2 * sc.region.R0:g})"
+    )
+    print(
+        f"  dt = {sc.run.dt:g} s, horizon = {sc.run.horizon:g} s ({sc.steps} steps), "
+        f"goal tolerance {sc.run.goal_tolerance:g}, seed {sc.run.seed}"
+    )
+    print(
+        f"  controller: delta = {sc.controller.delta:g}, barrier {sc.controller.barrier}, "
+        f"phi_dot {sc.controller.phi_dot}"
+    )
+    for a in sc.agents:
+        hears = sc.hears(a.id)
+        print(
+            f"  agent {a.id} ({a.role}): start {a.start} -> goal {a.goal}, r = {a.radius:g}, "
+            f"k = {a.k:g}, lambda = {a.lam:g}, proximity {'on' if a.proximity else 'off'}, "
+            f"hears {list(hears) if hears else 'nobody'}"
+        )
+    warns = scenario_warnings(sc)
+    _warn(warns)
+    print(f"  {len(warns)} warning(s)")
+    return 0
+
+
+class _Progress:
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet or not sys.stderr.isatty()
+
+    def __call__(self, k: int, last: int) -> None:
+        if not self.quiet:
+            print(f"\rstep {k}/{last}", end="", file=sys.stderr, flush=True)
+
+    def done(self) -> None:
+        if not self.quiet:
+            print("\r" + " " * 40 + "\r", end="", file=sys.stderr, flush=True)
+
+
+def _print_report(path: Path, as_json: bool = False) -> dict[str, Any]:
+    from fleet.record import read_record
+    from fleet.report import render, summarize
+
+    rec = read_record(path)
+    rep = summarize(rec)
+    if as_json:
+        print(json.dumps(rep))
+    else:
+        print(render(rep, rec.events))
+    return rep
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from fleet.config import load_scenario, scenario_warnings
+    from fleet.record import Recorder
+    from fleet.sim import run_sim
+
+    sc = load_scenario(args.config)
+    _warn(scenario_warnings(sc))
+    out = Path(args.out) if args.out else _default_out(sc.run.name)
+    if out.parent and not out.parent.exists():
+        out.parent.mkdir(parents=True, exist_ok=True)
+    toml_text = Path(args.config).read_text(encoding="utf-8")
+    progress = _Progress(args.quiet)
+    with Recorder(out, sc, mode="sim", toml_text=toml_text) as rec:
+        res = run_sim(sc, rec, progress)
+        rec.finish({"reason": res.reason})
+    progress.done()
+    print(f"record: {out}")
+    rep = _print_report(out)
+    return 0 if rep["ok"] else 1
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    rep = _print_report(Path(args.record), args.json)
+    return 0 if rep["ok"] else 1
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from fleet.plot import plot_record
+
+    written = plot_record(Path(args.record), Path(args.out))
+    for p in written:
+        print(p)
+    return 0
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from fleet.launcher import launch
+
+    return launch(args)
+
+
+def cmd_world(args: argparse.Namespace) -> int:
+    from world.node import main as world_main
+
+    return world_main(args)
+
+
+def cmd_agent(args: argparse.Namespace) -> int:
+    from agent.node import main as agent_main
+
+    return agent_main(args)
+
+
+def cmd_supervisor(args: argparse.Namespace) -> int:
+    from fleet.supervisor import main as sup_main
+
+    return sup_main(args)
+
+
+COMMANDS = {
+    "check": cmd_check,
+    "sim": cmd_sim,
+    "report": cmd_report,
+    "plot": cmd_plot,
+    "up": cmd_up,
+    "world": cmd_world,
+    "agent": cmd_agent,
+    "supervisor": cmd_supervisor,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except FleetError as err:
+        kind = "error" if isinstance(err, BadInputError) else "failure"
+        print(f"fleet {args.command}: {kind}: {err}", file=sys.stderr)
+        return err.exit_code
+    except KeyboardInterrupt:
+        print(f"fleet {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,146 @@
+"""Zenoh sessions: the connection flags every entry point shares, and the config they make.
+
+Flags (as in the zenoh-python examples): ``--connect ENDPOINT`` and ``--listen ENDPOINT``
+(repeatable), ``--mode peer|client|router`` and ``--config FILE`` (a Zenoh JSON5 config,
+applied first; the flags override it). Multicast scouting is always off and, unless told
+otherwise, a peer listens on ``tcp/127.0.0.1:0`` only: nothing listens on other interfaces.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import socket
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from fleet.errors import BadInputError, TransportError
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:0"
+MODES = ("peer", "client", "router")
+
+
+def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("zenoh")
+    g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
+                   help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN} for a peer)")
+    g.add_argument("--mode", "-m", choices=MODES, default="peer", help="zenoh mode (default peer)")
+    g.add_argument("--config", "-c", dest="zenoh_config", metavar="FILE",
+                   help="a Zenoh JSON5 config file, applied before the flags")
+
+
+@dataclass(frozen=True)
+class ZenohOptions:
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    mode: str = "peer"
+    config_file: str | None = None
+    lease_ms: int | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace, lease_ms: int | None = None) -> ZenohOptions:
+        return cls(
+            connect=tuple(args.connect or ()),
+            listen=tuple(args.listen or ()),
+            mode=args.mode or "peer",
+            config_file=getattr(args, "zenoh_config", None),
+            lease_ms=lease_ms,
+        )
+
+    def to_argv(self) -> list[str]:
+        out: list[str] = []
+        for e in self.connect:
+            out += ["--connect", e]
+        for e in self.listen:
+            out += ["--listen", e]
+        out += ["--mode", self.mode]
+        if self.config_file:
+            out += ["--config", self.config_file]
+        return out
+
+
+def _check_endpoint(flag: str, e: str) -> None:
+    proto, sep, rest = e.partition("/")
+    if not sep or not proto or not rest:
+        raise BadInputError(f"{flag}: {e!r} is not a Zenoh endpoint (expected e.g. tcp/127.0.0.1:7447)")
+
+
+def make_config(opts: ZenohOptions) -> Any:
+    """A ``zenoh.Config`` for these options. Raises :class:`BadInputError` for a bad flag."""
+    import zenoh
+
+    if opts.mode not in MODES:
+        raise BadInputError(f"--mode: {opts.mode!r} is not one of {', '.join(MODES)}")
+    for e in opts.connect:
+        _check_endpoint("--connect", e)
+    for e in opts.listen:
+        _check_endpoint("--listen", e)
+    if opts.config_file:
+        path = Path(opts.config_file)
+        if not path.is_file():
+            raise BadInputError(f"--config: no such file {opts.config_file!r}")
+        try:
+            conf = zenoh.Config.from_file(str(path))
+        except Exception as err:  # noqa: BLE001 - zenoh raises its own ZError
+            raise BadInputError(f"--config: {opts.config_file!r} is not a valid Zenoh config: {err}") from None
+    else:
+        conf = zenoh.Config()
+    try:
+        conf.insert_json5("mode", json.dumps(opts.mode))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        listen = list(opts.listen)
+        if not listen and opts.mode != "client" and not opts.config_file:
+            listen = [DEFAULT_LISTEN]
+        if listen:
+            conf.insert_json5("listen/endpoints", json.dumps(listen))
+        if opts.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(opts.connect)))
+        if opts.lease_ms is not None:
+            conf.insert_json5("transport/link/tx/lease", json.dumps(int(opts.lease_ms)))
+        for key, value in opts.extra.items():
+            conf.insert_json5(key, json.dumps(value))
+    except Exception as err:  # noqa: BLE001
+        raise BadInputError(f"zenoh config: {err}") from None
+    return conf
+
+
+def open_session(opts: ZenohOptions) -> Any:
+    """Open a Zenoh session; the caller must close it (use ``with``)."""
+    import zenoh
+
+    conf = make_config(opts)
+    try:
+        return zenoh.open(conf)
+    except Exception as err:  # noqa: BLE001
+        where = ", ".join(opts.connect) or "nothing"
+        raise TransportError(f"cannot open a Zenoh session ({opts.mode}, connect {where}): {err}") from None
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+class Stop(SystemExit):
+    """Raised in the main thread by SIGTERM/SIGINT so that ``with`` and ``finally`` run."""
+
+
+def install_signal_handlers(signals: Sequence[int] = (signal.SIGTERM, signal.SIGINT)) -> None:
+    def handler(signum: int, frame: FrameType | None) -> None:
+        raise Stop(128 + signum)
+
+    for s in signals:
+        signal.signal(s, handler)
+
+
+def log(role: str, msg: str) -> None:
+    print(f"[{role}] {msg}", file=sys.stderr, flush=True)

@@ -1,0 +1,59 @@
+"""The emulated radio: who hears whom, given the hearing lists and the 2*R0 range.
+
+A link i <- j is up while agent i may hear agent j (its ``hears`` list) and their distance
+is below the wireless range ``2 R0`` (Sec. II-A). Pure functions of the positions, used by
+``fleet sim``, the world process and the supervisor alike.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from fleet.config import Scenario
+
+#: above this many allowed links the filter runs with numpy
+VECTOR_THRESHOLD = 256
+
+
+class RangeFilter:
+    """Which allowed links are up at given positions."""
+
+    def __init__(self, ids: Sequence[int], pairs: Sequence[tuple[int, int]], wireless_range: float):
+        self.ids = tuple(ids)
+        self.pairs = tuple(pairs)
+        self.range = wireless_range
+        index = {a: n for n, a in enumerate(self.ids)}
+        self._idx = [(index[i], index[j]) for i, j in self.pairs]
+        self._r2 = wireless_range * wireless_range
+        self._ii = np.array([p[0] for p in self._idx], dtype=np.intp)
+        self._jj = np.array([p[1] for p in self._idx], dtype=np.intp)
+
+    @classmethod
+    def for_scenario(cls, sc: Scenario) -> RangeFilter:
+        return cls(sc.ids, sc.hearing_pairs(), 2.0 * sc.region.R0)
+
+    def up(self, positions: Sequence[tuple[float, float]]) -> list[bool]:
+        """For each allowed pair, in order: is the link up (distance < 2 R0)?"""
+        if len(self._idx) < VECTOR_THRESHOLD:
+            r2 = self._r2
+            out = []
+            for a, b in self._idx:
+                pa = positions[a]
+                pb = positions[b]
+                dx = pa[0] - pb[0]
+                dy = pa[1] - pb[1]
+                out.append(dx * dx + dy * dy < r2)
+            return out
+        arr = np.asarray([(p[0], p[1]) for p in positions], dtype=np.float64)
+        d = arr[self._ii] - arr[self._jj]
+        return ((d * d).sum(axis=1) < self._r2).tolist()
+
+    def audible(self, up: Sequence[bool]) -> dict[int, list[int]]:
+        """For each agent, the ids it hears now, in hearing-list order."""
+        out: dict[int, list[int]] = {i: [] for i in self.ids}
+        for (i, j), ok in zip(self.pairs, up, strict=True):
+            if ok:
+                out[i].append(j)
+        return out
