@@ -296,15 +296,15 @@ def check_feasible(sc: Scenario, source: str = "") -> None:
 def scenario_warnings(sc: Scenario) -> list[str]:
     """Legal but risky choices: Remark 3 and the sampling trap."""
     out: list[str] = []
+    leaders = [a for a in sc.agents if a.role == "leader"]
     for a in sc.agents:
-        for j in sc.hears(a.id):
-            b = sc.agent(j)
-            mutual = a.id in sc.hears(j)
-            if not mutual and a.k <= b.k:
-                what = "the leader" if b.role == "leader" else f"agent {j}"
+        for b in leaders:
+            if b.id == a.id or b.id not in sc.hears(a.id) or a.id in sc.hears(b.id):
+                continue
+            if a.k <= b.k:
                 out.append(
-                    f"agents.id={a.id}: avoids {what} (which does not avoid it back) with "
-                    f"k = {a.k:g} <= k = {b.k:g} of agent {j}; Remark 3 asks for a faster avoider"
+                    f"agents.id={a.id}: follower avoids the leader {b.id} (which does not avoid it) "
+                    f"with k = {a.k:g} <= the leader's k = {b.k:g}; Remark 3 asks k_follower > k_leader"
                 )
         if a.lam * sc.run.dt >= 0.5:
             out.append(

@@ -120,6 +120,7 @@ class Monitor:
         self._tol = sc.run.goal_tolerance
         self._link_state = ["up"] * len(self.layout.links)
         self.counts = dict.fromkeys(EVENT_KINDS, 0)
+        self._all_within = False
 
     def emit(self, ev: Event, out: list[Event]) -> None:
         self.counts[ev.kind] = self.counts.get(ev.kind, 0) + 1
@@ -206,19 +207,24 @@ class Monitor:
                     self.emit(Event(step, t, LINK_RESTORED, (i, j), f"agent {i} hears {j} again"),
                               events)
 
+        within = 0
         for a, (gx, gy) in enumerate(self._goals):
-            if ids[a] in self._reached:
-                continue
             p = positions[a]
             err = math.hypot(p[0] - gx, p[1] - gy)
+            if err <= self._tol:
+                within += 1
+            if ids[a] in self._reached:
+                continue
             if err <= self._tol:
                 self._reached.add(ids[a])
                 self.emit(Event(step, t, GOAL_REACHED, (ids[a],), f"within {self._tol:g} of its goal",
                                 err), events)
+        self._all_within = within == len(ids)
         return StepCheck(c_agents, c_obstacles, c_region, up, events)
 
     def all_reached(self) -> bool:
-        return len(self._reached) == len(self.layout.ids)
+        """Is every agent within the goal tolerance at the last observed step?"""
+        return self._all_within
 
     def errors(self, positions: Sequence[tuple[float, float]]) -> list[float]:
         return [math.hypot(p[0] - g[0], p[1] - g[1]) for p, g in zip(positions, self._goals, strict=True)]
