@@ -23,6 +23,7 @@ from fleet.errors import BadInputError, TransportError
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
 MODES = ("peer", "client", "router")
+CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
@@ -103,6 +104,8 @@ def make_config(opts: ZenohOptions) -> Any:
             conf.insert_json5("listen/endpoints", json.dumps(listen))
         if opts.connect:
             conf.insert_json5("connect/endpoints", json.dumps(list(opts.connect)))
+            # a peer whose endpoint is not up yet retries; start fast so launches are quick
+            conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
         if opts.lease_ms is not None:
             conf.insert_json5("transport/link/tx/lease", json.dumps(int(opts.lease_ms)))
         for key, value in opts.extra.items():

@@ -1,0 +1,375 @@
+"""``fleet up``: launch the world, the supervisor and one process per agent, and see them out.
+
+The launcher is an explicit state machine (STARTING -> RUNNING -> STOPPING -> DONE | FAILED).
+Workers are named (``world``, ``supervisor``, ``agent 3``); every wait has a deadline; a
+failure is reported with the worker's name and the tail of its log; shutdown is graceful
+(the world is told first, so it ends the run and everyone finishes), then SIGTERM, then
+SIGKILL, and only for the processes this launcher started, each in its own process group.
+
+Topology: the world listens on ``tcp/127.0.0.1:<port>``; every other process is a peer that
+listens on ``tcp/127.0.0.1:0`` and connects to it; multicast scouting is off. Readiness is
+read from liveliness tokens, never from sleeps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import enum
+import os
+import queue
+import secrets
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import IO, Any
+
+from fleet.config import Scenario, load_scenario, scenario_warnings
+from fleet.errors import LaunchError
+from fleet.transport import ZenohOptions, free_tcp_port, open_session
+from fleet.wire import Keys, check_run_id
+
+#: seconds granted to the processes to finish on their own after the world ends
+GRACE_S = 15.0
+#: seconds between SIGTERM and SIGKILL
+KILL_AFTER_S = 5.0
+
+
+class Phase(enum.Enum):
+    STARTING = "starting"
+    RUNNING = "running"
+    STOPPING = "stopping"
+    DONE = "done"
+    FAILED = "failed"
+
+
+@dataclass
+class Worker:
+    name: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen[bytes] | None = None
+    log_file: IO[bytes] | None = None
+
+    @property
+    def pid(self) -> int | None:
+        return self.proc.pid if self.proc else None
+
+    def running(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def returncode(self) -> int | None:
+        return None if self.proc is None else self.proc.poll()
+
+    def log_tail(self, lines: int = 15) -> str:
+        try:
+            text = self.log_path.read_text(encoding="utf-8", errors="replace")
+        except OSError:
+            return ""
+        return "\n".join("    " + ln for ln in text.splitlines()[-lines:])
+
+    def signal(self, sig: int) -> None:
+        """Signal this worker's own process group (it was started in a new session)."""
+        if self.running() and self.proc is not None:
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+
+
+@dataclass
+class Launch:
+    sc: Scenario
+    config_path: Path
+    out: Path
+    run_id: str
+    clock: str
+    port: int
+    log_dir: Path
+    keep_logs: bool
+    quiet: bool = False
+    python: str = sys.executable
+    phase: Phase = Phase.STARTING
+    workers: list[Worker] = field(default_factory=list)
+    interrupted: bool = False
+    failure: str | None = None
+    _lines: queue.SimpleQueue[str | None] = field(default_factory=queue.SimpleQueue)
+    _alive: queue.SimpleQueue[tuple[str, str]] = field(default_factory=queue.SimpleQueue)
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.port}"
+
+    def _cli(self, *args: str) -> list[str]:
+        return [self.python, "-m", "fleet.cli", *args]
+
+    def plan(self) -> None:
+        cfg = str(self.config_path)
+        common = ["--run-id", self.run_id, "--clock", self.clock]
+        peer = ["--connect", self.endpoint, "--listen", "tcp/127.0.0.1:0"]
+        self.workers = [
+            Worker("world", self._cli("world", cfg, *common, "--listen", self.endpoint),
+                   self.log_dir / "world.log"),
+            Worker("supervisor", self._cli("supervisor", cfg, "--out", str(self.out), *common, *peer),
+                   self.log_dir / "supervisor.log"),
+        ]
+        for i in self.sc.ids:
+            self.workers.append(
+                Worker(f"agent {i}", self._cli("agent", cfg, "--id", str(i), *common, *peer),
+                       self.log_dir / f"agent-{i}.log")
+            )
+
+    def _spawn(self, w: Worker) -> None:
+        w.log_file = open(w.log_path, "wb")  # noqa: SIM115 - closed in _close_logs
+        stdout: Any = subprocess.PIPE if w.name == "supervisor" else w.log_file
+        env = dict(os.environ)
+        env["PYTHONUNBUFFERED"] = "1"
+        w.proc = subprocess.Popen(
+            w.argv, stdin=subprocess.DEVNULL, stdout=stdout, stderr=w.log_file,
+            start_new_session=True, env=env,
+        )
+        if w.name == "supervisor":
+            threading.Thread(target=self._read_lines, args=(w,), daemon=True).start()
+
+    def _read_lines(self, w: Worker) -> None:
+        assert w.proc is not None and w.proc.stdout is not None
+        for raw in w.proc.stdout:
+            self._lines.put(raw.decode("utf-8", errors="replace").rstrip("\n"))
+        self._lines.put(None)
+
+    def _on_alive(self, sample: Any) -> None:
+        self._alive.put((str(sample.kind), str(sample.key_expr)))
+
+    def _fail(self, msg: str) -> None:
+        if self.failure is None:
+            self.failure = msg
+        self.phase = Phase.FAILED
+
+    def _check_exits(self) -> None:
+        """A worker that ended before the world did is a failure, named with its log."""
+        for w in self.workers:
+            rc = w.returncode()
+            if rc is None or w.name == "world":
+                continue
+            if self.phase == Phase.STARTING or rc != 0 or w.name == "supervisor":
+                self._fail(f"{w.name} (pid {w.pid}) exited with code {rc} before the run ended\n"
+                           f"{w.log_tail()}")
+                return
+
+    # ---- progress / console ----
+    def _status(self, text: str) -> None:
+        if self.quiet:
+            return
+        if sys.stderr.isatty():
+            print("\r\033[K" + text, end="", file=sys.stderr, flush=True)
+
+    def _say(self, text: str) -> None:
+        if sys.stderr.isatty() and not self.quiet:
+            print("\r\033[K", end="", file=sys.stderr)
+        print(text, flush=True)
+
+    def _pump_lines(self) -> bool:
+        """Relay the supervisor's lines. Returns True if any progress was seen."""
+        progressed = False
+        while True:
+            try:
+                line = self._lines.get_nowait()
+            except queue.Empty:
+                return progressed
+            if line is None:
+                continue
+            if line.startswith("PROGRESS "):
+                parts = line.split()
+                progressed = True
+                if len(parts) >= 4:
+                    self._status(f"step {parts[1]}/{parts[2]}  t = {parts[3]} s")
+            elif line.startswith("EVENT "):
+                self._say(line[6:])
+            elif line.startswith("RECORD "):
+                progressed = True
+            elif line:
+                self._say(line)
+
+    # ---- phases ----
+    def _wait_ready(self, session: Any) -> None:
+        keys = Keys(self.run_id)
+        want = {keys.alive_world, keys.alive_supervisor} | {keys.alive_agent(i) for i in self.sc.ids}
+        seen: set[str] = set()
+        deadline = time.monotonic() + self.sc.network.ready_timeout
+        while seen != want:
+            if self.interrupted:
+                return
+            self._check_exits()
+            if self.phase == Phase.FAILED:
+                return
+            left = deadline - time.monotonic()
+            if left <= 0:
+                missing = sorted(want - seen)
+                self._fail(f"not ready after {self.sc.network.ready_timeout:g} s; no liveliness from "
+                           + ", ".join(m.rsplit('/alive/', 1)[-1] for m in missing))
+                return
+            try:
+                kind, key = self._alive.get(timeout=min(left, 0.2))
+            except queue.Empty:
+                continue
+            if "PUT" in kind:
+                seen.add(key)
+            self._pump_lines()
+
+    def _run_until_world_exits(self) -> None:
+        world = self.workers[0]
+        net = self.sc.network
+        stall_limit = net.ready_timeout + 3 * net.command_timeout + 10.0
+        last = time.monotonic()
+        while world.running():
+            if self.interrupted:
+                return
+            if self._pump_lines():
+                last = time.monotonic()
+            self._check_exits()
+            if self.phase == Phase.FAILED:
+                return
+            if time.monotonic() - last > stall_limit:
+                self._fail(f"no progress for {stall_limit:g} s; the run is stuck")
+                return
+            try:
+                world.proc.wait(timeout=0.05) if world.proc else None
+            except subprocess.TimeoutExpired:
+                pass
+        rc = world.returncode()
+        if rc not in (0, None):
+            self._fail(f"world (pid {world.pid}) exited with code {rc}\n{world.log_tail()}")
+
+    def _stop_all(self) -> None:
+        """Graceful: the world first; then everyone gets GRACE_S; then SIGTERM; then SIGKILL."""
+        world = self.workers[0]
+        if world.running():
+            world.signal(signal.SIGTERM)
+        deadline = time.monotonic() + GRACE_S
+        while any(w.running() for w in self.workers) and time.monotonic() < deadline:
+            self._pump_lines()
+            time.sleep(0.02)  # polling child exit; not a readiness wait
+        for w in self.workers:
+            w.signal(signal.SIGTERM)
+        deadline = time.monotonic() + KILL_AFTER_S
+        while any(w.running() for w in self.workers) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        for w in self.workers:
+            if w.running():
+                print(f"fleet up: {w.name} (pid {w.pid}) did not stop; killing it", file=sys.stderr)
+                w.signal(signal.SIGKILL)
+        for w in self.workers:
+            if w.proc is not None:
+                try:
+                    w.proc.wait(timeout=KILL_AFTER_S)
+                except subprocess.TimeoutExpired:
+                    print(f"fleet up: {w.name} (pid {w.pid}) is unkillable", file=sys.stderr)
+        self._pump_lines()
+
+    def run(self) -> int:
+        self.plan()
+        prev = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+        def on_signal(signum: int, frame: FrameType | None) -> None:
+            self.interrupted = True
+
+        for s in prev:
+            signal.signal(s, on_signal)
+        try:
+            # spawn first: no fork after zenoh.open()
+            for w in self.workers:
+                self._spawn(w)
+            opts = ZenohOptions(connect=(self.endpoint,), listen=("tcp/127.0.0.1:0",), mode="peer")
+            with open_session(opts) as session:
+                sub = session.liveliness().declare_subscriber(
+                    Keys(self.run_id).alive_all, self._on_alive, history=True)
+                self._wait_ready(session)
+                if self.phase == Phase.STARTING and not self.interrupted:
+                    self.phase = Phase.RUNNING
+                    self._run_until_world_exits()
+                sub.undeclare()
+            if self.phase == Phase.RUNNING:
+                self.phase = Phase.STOPPING
+            self._stop_all()
+        finally:
+            for w in self.workers:
+                if w.running():
+                    w.signal(signal.SIGKILL)
+                if w.log_file:
+                    w.log_file.close()
+            for s, h in prev.items():
+                signal.signal(s, h)
+        self._status("")
+        return self._finish()
+
+    def _finish(self) -> int:
+        from fleet.record import read_record
+        from fleet.report import render, summarize
+
+        if self.failure:
+            self.phase = Phase.FAILED
+            print(f"fleet up: failure: {self.failure}", file=sys.stderr)
+            print(f"fleet up: logs kept in {self.log_dir}", file=sys.stderr)
+        rep: dict[str, Any] | None = None
+        if self.out.is_file():
+            try:
+                rec = read_record(self.out)
+                rep = summarize(rec)
+                print(f"record: {self.out}")
+                print(render(rep, rec.events))
+            except Exception as err:  # noqa: BLE001 - a torn record is reported, not raised
+                print(f"fleet up: record {self.out} unreadable: {err}", file=sys.stderr)
+        if not self.failure and not self.keep_logs:
+            shutil.rmtree(self.log_dir, ignore_errors=True)
+        if self.interrupted:
+            print("fleet up: interrupted; everything stopped", file=sys.stderr)
+            return 130
+        if self.failure:
+            return 3
+        self.phase = Phase.DONE
+        return 0 if rep is not None and rep["ok"] else 1
+
+
+def make_launch(
+    config: str,
+    out: str | None = None,
+    clock: str | None = None,
+    run_id: str | None = None,
+    port: int = 0,
+    logs: str | None = None,
+    quiet: bool = False,
+) -> Launch:
+    sc = load_scenario(config)
+    for wmsg in scenario_warnings(sc):
+        print(f"fleet: warning: {wmsg}", file=sys.stderr)
+    rid = check_run_id(run_id) if run_id else f"{sc.run.name}-{secrets.token_hex(4)}"
+    out_path = Path(out) if out else Path("runs") / f"{sc.run.name}.mcap"
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    if logs:
+        log_dir = Path(logs)
+        log_dir.mkdir(parents=True, exist_ok=True)
+    else:
+        log_dir = Path(tempfile.mkdtemp(prefix=f"fleet-{rid}-"))
+    if port and not 0 < port < 65536:
+        raise LaunchError(f"--port: {port} is not a TCP port")
+    return Launch(
+        sc=sc, config_path=Path(config), out=out_path, run_id=rid,
+        clock=clock or sc.network.clock, port=port or free_tcp_port(), log_dir=log_dir,
+        keep_logs=bool(logs), quiet=quiet,
+    )
+
+
+def launch(args: argparse.Namespace) -> int:
+    return make_launch(args.config, args.out, args.clock, args.run_id, args.port, args.logs,
+                       args.quiet).run()
+
+
+def pids(workers: Sequence[Worker]) -> list[int]:
+    return [w.pid for w in workers if w.pid is not None]
