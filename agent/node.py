@@ -22,13 +22,15 @@ from typing import Any
 from agent.lbf import AgentController
 from agent.params import controller_for
 from fleet.config import Scenario, load_scenario
-from fleet.errors import FleetError, LaunchError
+from fleet.errors import FleetError, LaunchError, WireError
 from fleet.transport import ZenohOptions, install_signal_handlers, log, open_session
-from fleet.wire import Cmd, End, Keys, Pose, Position, Stats, WireError, check_run_id, decode, encode
+from fleet.wire import Cmd, End, Keys, Pose, Position, Stats, check_run_id, decode, encode
 
 
 class AgentNode:
-    def __init__(self, sc: Scenario, agent_id: int, run_id: str, opts: ZenohOptions, clock: str) -> None:
+    def __init__(
+        self, sc: Scenario, agent_id: int, run_id: str, opts: ZenohOptions, clock: str
+    ) -> None:
         self.sc = sc
         self.id = agent_id
         sc.agent(agent_id)  # raises BadInputError for an unknown id
@@ -76,7 +78,9 @@ class AgentNode:
         with open_session(self.opts) as s:
             import zenoh
 
-            pub = s.declare_publisher(keys.cmd(self.id), congestion_control=zenoh.CongestionControl.BLOCK)
+            pub = s.declare_publisher(
+                keys.cmd(self.id), congestion_control=zenoh.CongestionControl.BLOCK
+            )
             s.declare_subscriber(keys.pose(self.id), self._on_pose)
             for j in self.hears:
                 s.declare_subscriber(keys.heard_from(self.id, j), self._on_from(j))
@@ -84,15 +88,18 @@ class AgentNode:
             token = s.liveliness().declare_token(keys.alive_agent(self.id))
             reason = "interrupted"
             try:
-                if self.clock == "lockstep":
-                    reason = self._lockstep(pub)
-                else:
-                    reason = self._realtime(pub)
+                reason = self._lockstep(pub) if self.clock == "lockstep" else self._realtime(pub)
             finally:
-                s.put(keys.stats(self.id), encode(Stats(self.id, self.steps, self.received, self.malformed)),
-                      congestion_control=zenoh.CongestionControl.BLOCK)
-                log(self.role, f"exit ({reason}): {self.steps} steps, received {self.received}, "
-                    f"{self.malformed} malformed")
+                s.put(
+                    keys.stats(self.id),
+                    encode(Stats(self.id, self.steps, self.received, self.malformed)),
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                )
+                log(
+                    self.role,
+                    f"exit ({reason}): {self.steps} steps, received {self.received}, "
+                    f"{self.malformed} malformed",
+                )
                 token.undeclare()
         return 0
 
@@ -112,7 +119,10 @@ class AgentNode:
                 if all(j in have for j in pose.sent) or time.monotonic() >= wait_until:
                     lost = [j for j in pose.sent if j not in have]
                     if lost:
-                        log(self.role, f"step {pose.k}: no position from {lost} within {timeout:g} s")
+                        log(
+                            self.role,
+                            f"step {pose.k}: no position from {lost} within {timeout:g} s",
+                        )
                     self._answer(pub, pose, {j: have[j] for j in pose.sent if j in have})
                     for old in [s for s in pending if s <= pose.k]:
                         del pending[old]
@@ -143,9 +153,8 @@ class AgentNode:
                     self._answer(pub, pose, {j: have[j] for j in pose.sent if j in have})
                 pose = msg
                 wait_until = time.monotonic() + timeout
-            elif isinstance(msg, Position):
-                if pose is None or msg.k >= pose.k:
-                    pending.setdefault(msg.k, {})[msg.id] = (msg.x, msg.y)
+            elif isinstance(msg, Position) and (pose is None or msg.k >= pose.k):
+                pending.setdefault(msg.k, {})[msg.id] = (msg.x, msg.y)
 
     def _answer(self, pub: Any, pose: Pose, nbrs: dict[int, tuple[float, float]]) -> None:
         # neighbours in the order the world listed them: the order fleet sim uses

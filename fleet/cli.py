@@ -59,7 +59,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="RUN.mcap", help="record path (default runs/<name>.mcap)")
     p.add_argument("--clock", choices=["lockstep", "realtime"], help="override [network].clock")
     p.add_argument("--run-id", help="key prefix fleet/<run-id>/ (default: <name>-<random>)")
-    p.add_argument("--port", type=_positive_int, default=0, help="TCP port the world listens on (default: free)")
+    p.add_argument(
+        "--port",
+        type=_positive_int,
+        default=0,
+        help="TCP port the world listens on (default: free)",
+    )
     p.add_argument("--logs", metavar="DIR", help="keep each process's output in DIR")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
@@ -85,6 +90,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no event lines on the console")
     _add_zenoh_flags(p)
     return parser
+
+
+def _make_parent(path: Path) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise BadInputError(f"--out: cannot create {str(path.parent)!r}: {err.strerror}") from None
 
 
 def _default_out(name: str) -> Path:
@@ -160,8 +172,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     sc = load_scenario(args.config)
     _warn(scenario_warnings(sc))
     out = Path(args.out) if args.out else _default_out(sc.run.name)
-    if out.parent and not out.parent.exists():
-        out.parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(out)
     toml_text = Path(args.config).read_text(encoding="utf-8")
     progress = _Progress(args.quiet)
     with Recorder(out, sc, mode="sim", toml_text=toml_text) as rec:

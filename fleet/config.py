@@ -9,12 +9,23 @@ choices (Remark 3, sampling).
 
 from __future__ import annotations
 
+import datetime
+import difflib
+import json
 import math
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, ValidationError
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    FiniteFloat,
+    Tag,
+    ValidationError,
+)
 
 from fleet.errors import BadInputError, ConfigError, InfeasibleScenarioError
 
@@ -23,8 +34,33 @@ PosFloat = Annotated[FiniteFloat, Field(gt=0)]
 RunName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
 
+def _hears_kind(value: Any) -> str | None:
+    """Pick the branch of ``hears`` from the raw value, so an error is reported once."""
+    if isinstance(value, list):
+        return "ids"
+    if value == "all":
+        return "all"
+    return None
+
+
+#: ``hears``: a list of agent ids or the string ``"all"``. A tagged union: pydantic
+#: validates one branch only, so a bad value gives one message, not one per branch.
+Hears = Annotated[
+    Annotated[list[Annotated[int, Field(ge=0)]], Tag("ids")]
+    | Annotated[Literal["all"], Tag("all")],
+    Discriminator(
+        _hears_kind,
+        custom_error_type="hears_type",
+        custom_error_message='expected a list of agent ids or the string "all"',
+    ),
+]
+#: Branch tags of tagged unions, by field name; they appear in pydantic's error
+#: locations and are not part of the field path.
+_UNION_TAGS: dict[str, frozenset[str]] = {"hears": frozenset({"ids", "all"})}
+
+
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, populate_by_name=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 class RunConfig(_Section):
@@ -33,7 +69,7 @@ class RunConfig(_Section):
     name: RunName = "scenario"
     seed: Annotated[int, Field(ge=0)] = 0
     dt: Annotated[FiniteFloat, Field(gt=0, le=1.0)] = 0.01
-    horizon: PosFloat = 60.0
+    horizon: Annotated[FiniteFloat, Field(gt=0, le=1e7)] = 60.0
     goal_tolerance: PosFloat = 0.05
     stop_when_done: bool = True
 
@@ -73,7 +109,7 @@ class AgentConfig(_Section):
     k: PosFloat
     lam: PosFloat = Field(alias="lambda")
     proximity: bool = True
-    hears: list[Annotated[int, Field(ge=0)]] | Literal["all"] = Field(default_factory=list)
+    hears: Hears = Field(default_factory=list)
 
     def start_heading(self) -> float:
         """The configured heading, or the bearing of the goal when none is given."""
@@ -134,7 +170,19 @@ class Scenario(_Section):
 
     @property
     def steps(self) -> int:
-        return int(math.floor(self.run.horizon / self.run.dt + 1e-9))
+        return math.floor(self.run.horizon / self.run.dt + 1e-9)
+
+
+#: The model of each top-level table (or array of tables) of a scenario file.
+_SECTION_MODELS: dict[str, type[BaseModel]] = {
+    "run": RunConfig,
+    "controller": ControllerConfig,
+    "region": RegionConfig,
+    "obstacles": ObstacleConfig,
+    "agents": AgentConfig,
+    "sensing": SensingConfig,
+    "network": NetworkConfig,
+}
 
 
 def _path(loc: tuple[int | str, ...]) -> str:
@@ -147,32 +195,90 @@ def _path(loc: tuple[int | str, ...]) -> str:
     return out
 
 
+def _toml(value: Any) -> str:
+    """``value`` written the way it appears in a TOML file (``true``, ``"x"``, ``nan``)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    if isinstance(value, dict):
+        if not value:
+            return "{}"
+        return "{ " + ", ".join(f"{k} = {_toml(v)}" for k, v in value.items()) + " }"
+    if isinstance(value, datetime.date | datetime.time):
+        return value.isoformat()
+    return repr(value)
+
+
 def _short(value: Any) -> str:
-    text = repr(value)
+    text = _toml(value)
     return text if len(text) <= 80 else text[:77] + "..."
 
 
+def _section_model(names: tuple[str, ...]) -> type[BaseModel] | None:
+    """The model of the table at ``names`` (``()`` is the whole file, ``("agents",)`` an agent)."""
+    if not names:
+        return Scenario
+    return _SECTION_MODELS.get(names[0]) if len(names) == 1 else None
+
+
+def _unknown_key(loc: tuple[int | str, ...], value: Any) -> str:
+    msg = f"unknown key (value {_short(value)})"
+    model = _section_model(tuple(p for p in loc[:-1] if isinstance(p, str)))
+    key = loc[-1] if loc else None
+    if model is None or not isinstance(key, str):
+        return msg
+    allowed = [f.alias or name for name, f in model.model_fields.items()]
+    close = difflib.get_close_matches(key, allowed, n=1)
+    if close:
+        return f"{msg}; did you mean {close[0]!r}?"
+    return f"{msg}; expected one of: {', '.join(allowed)}"
+
+
+def _message(e: Any) -> str:
+    kind, value = e["type"], e["input"]
+    got = f"(got {_short(value)})"
+    if kind == "extra_forbidden":
+        return _unknown_key(tuple(e["loc"]), value)
+    if kind == "missing":
+        return "required key is missing"
+    if kind in ("float_type", "int_type") and isinstance(value, bool):
+        what = "a number" if kind == "float_type" else "an integer"
+        return f"expected {what}, not a boolean {got}"
+    if kind in ("model_type", "model_attributes_type", "dict_type"):
+        return f"expected a table {got}"
+    if kind == "list_type":
+        return f"expected an array {got}"
+    msg = str(e["msg"]).replace(" after validation", "")
+    return f"{msg} {got}"
+
+
 def _problems_from(err: ValidationError) -> list[tuple[str, str]]:
-    problems = []
+    """``(field_path, message)`` for each pydantic error, paths as in the TOML file."""
+    problems: list[tuple[str, str]] = []
     for e in err.errors():
-        loc = tuple(p for p in e["loc"] if p not in ("list[...]", "literal['all']"))
-        # pydantic names union branches in loc; keep only real path parts
-        loc = tuple(p for p in loc if not (isinstance(p, str) and p.startswith(("list[", "literal["))))
-        if e["type"] == "extra_forbidden":
-            msg = f"unknown key (value {_short(e['input'])})"
-        elif e["type"] == "missing":
-            msg = "required key is missing"
-        else:
-            msg = f"{e['msg']} (got {_short(e['input'])})"
-        problems.append((_path(loc), msg))
-    # a union error is reported once per branch; keep each path once
-    seen: set[tuple[str, str]] = set()
-    uniq = []
-    for p in problems:
-        if p[0] not in {s[0] for s in seen}:
-            uniq.append(p)
-        seen.add(p)
-    return uniq
+        raw: tuple[int | str, ...] = tuple(e["loc"])
+        loc: list[int | str] = []
+        for part in raw:
+            prev = loc[-1] if loc else None
+            tags = _UNION_TAGS.get(prev, frozenset()) if isinstance(prev, str) else frozenset()
+            if isinstance(part, str) and part in tags:
+                continue  # a tagged-union branch, not a key of the file
+            loc.append(part)
+        item = (_path(tuple(loc)), _message({**e, "loc": tuple(loc)}))
+        if item not in problems:
+            problems.append(item)
+    return problems
 
 
 def _check_references(sc: Scenario) -> list[tuple[str, str]]:
@@ -196,11 +302,19 @@ def _check_references(sc: Scenario) -> list[tuple[str, str]]:
             elif j == a.id:
                 problems.append((f"agents[{n}].hears[{m}]", f"agent {a.id} cannot hear itself"))
         if len(set(a.hears)) != len(a.hears):
-            problems.append((f"agents[{n}].hears", f"lists an id twice (got {a.hears})"))
+            problems.append((f"agents[{n}].hears", f"lists an id twice (got {_toml(a.hears)})"))
     leaders = [n for n, a in enumerate(sc.agents) if a.role == "leader"]
-    if len(leaders) != 1:
+    if not leaders:
         problems.append(
-            ("agents", f"exactly one agent must have role = \"leader\" (found {len(leaders)})")
+            ("agents", 'no agent has role = "leader"; exactly one must (found 0 leaders)')
+        )
+    for n in leaders[1:]:
+        problems.append(
+            (
+                f"agents[{n}].role",
+                f'"leader" again (agents[{leaders[0]}] is the leader); exactly one agent '
+                f"may be the leader (found {len(leaders)})",
+            )
         )
     return problems
 
@@ -230,10 +344,14 @@ def load_scenario(path: str | Path, *, feasible: bool = True) -> Scenario:
 
 
 def loads_scenario(text: str, *, source: str = "", feasible: bool = True) -> Scenario:
+    """Decode, validate and (by default) feasibility-check TOML text."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError([("", f"not valid TOML: {err}")], source) from None
+    except RecursionError:
+        problem = ("", "not valid TOML: arrays or tables are nested too deeply")
+        raise ConfigError([problem], source) from None
     sc = parse_scenario(data, source)
     if feasible:
         check_feasible(sc, source)
@@ -245,29 +363,40 @@ def _dist(a: list[float], b: list[float]) -> float:
 
 
 def feasibility_problems(sc: Scenario) -> list[tuple[str, str]]:
-    """Reasons the scenario cannot run, each with the field it concerns."""
+    """Reasons the scenario cannot run, each with the field it concerns.
+
+    A start or goal must lie inside the disc O with the agent's whole body
+    (distance from the centre < R0 - radius), clear of every obstacle, and
+    clear of every other agent's start (resp. goal). An agent that does not
+    encode the proximity term (``proximity = false``) may have its goal outside
+    O: nothing in its controller holds it inside, which is how a scenario makes
+    links drop.
+    """
     problems: list[tuple[str, str]] = []
     c0, R0 = sc.region.center, sc.region.R0
     for n, a in enumerate(sc.agents):
         for key, p in (("start", a.start), ("goal", a.goal)):
+            if key == "goal" and not a.proximity:
+                continue
             d = _dist(p, c0)
             if d >= R0 - a.radius:
                 problems.append(
                     (
                         f"agents[{n}].{key}",
-                        f"{p} is outside the disc O: distance {d:.6g} from the centre, "
-                        f"must be < R0 - radius = {R0 - a.radius:.6g}",
+                        f"{_toml(p)} is outside the disc O: distance {d:.6g} from the centre "
+                        f"{_toml(c0)}, must be < R0 - radius = {R0 - a.radius:.6g}",
                     )
                 )
         for m, ob in enumerate(sc.obstacles):
             for key, p in (("start", a.start), ("goal", a.goal)):
                 d = _dist(p, ob.center)
                 if d <= a.radius + ob.radius:
+                    where = "inside" if d < ob.radius else "overlapping"
                     problems.append(
                         (
                             f"agents[{n}].{key}",
-                            f"{p} overlaps obstacles[{m}]: distance {d:.6g} "
-                            f"<= radius sum {a.radius + ob.radius:.6g}",
+                            f"{_toml(p)} is {where} obstacles[{m}] at {_toml(ob.center)}: "
+                            f"distance {d:.6g} <= radius sum {a.radius + ob.radius:.6g}",
                         )
                     )
     for n, a in enumerate(sc.agents):
@@ -275,12 +404,14 @@ def feasibility_problems(sc: Scenario) -> list[tuple[str, str]]:
             b = sc.agents[m]
             dmin = a.radius + b.radius
             for key in ("start", "goal"):
-                d = _dist(getattr(a, key), getattr(b, key))
+                pa, pb = getattr(a, key), getattr(b, key)
+                d = _dist(pa, pb)
                 if d <= dmin:
                     problems.append(
                         (
                             f"agents[{m}].{key}",
-                            f"agents {a.id} and {b.id} overlap at the {key}: distance {d:.6g} "
+                            f"{_toml(pb)} (agent {b.id}) overlaps the {key} {_toml(pa)} of "
+                            f"agents[{n}] (agent {a.id}): distance {d:.6g} "
                             f"<= radius sum {dmin:.6g}",
                         )
                     )
@@ -288,34 +419,52 @@ def feasibility_problems(sc: Scenario) -> list[tuple[str, str]]:
 
 
 def check_feasible(sc: Scenario, source: str = "") -> None:
+    """Raise :class:`InfeasibleScenarioError` listing every :func:`feasibility_problems`."""
     problems = feasibility_problems(sc)
     if problems:
         raise InfeasibleScenarioError(problems, source)
 
 
-def scenario_warnings(sc: Scenario) -> list[str]:
-    """Legal but risky choices: Remark 3 and the sampling trap."""
-    out: list[str] = []
-    leaders = [a for a in sc.agents if a.role == "leader"]
-    for a in sc.agents:
-        for b in leaders:
+def warning_problems(sc: Scenario) -> list[tuple[str, str]]:
+    """Legal but risky choices as ``(field_path, message)``: Remark 3 and the sampling trap."""
+    out: list[tuple[str, str]] = []
+    dt = sc.run.dt
+    leaders = [(m, b) for m, b in enumerate(sc.agents) if b.role == "leader"]
+    for n, a in enumerate(sc.agents):
+        for m, b in leaders:
             if b.id == a.id or b.id not in sc.hears(a.id) or a.id in sc.hears(b.id):
                 continue
             if a.k <= b.k:
                 out.append(
-                    f"agents.id={a.id}: follower avoids the leader {b.id} (which does not avoid it) "
-                    f"with k = {a.k:g} <= the leader's k = {b.k:g}; Remark 3 asks k_follower > k_leader"
+                    (
+                        f"agents[{n}].k",
+                        f"agent {a.id} avoids the leader {b.id} (which does not avoid it) "
+                        f"with k = {a.k:g} <= the leader's k = {b.k:g} (agents[{m}].k); "
+                        "Remark 3 asks k_follower > k_leader",
+                    )
                 )
-        if a.lam * sc.run.dt >= 0.5:
+        if a.lam * dt >= 0.5:
             out.append(
-                f"agents.id={a.id}: lambda * dt = {a.lam * sc.run.dt:g}; keep it well below 1"
+                (
+                    f"agents[{n}].lambda",
+                    f"lambda * dt = {a.lam:g} * {dt:g} = {a.lam * dt:g} (agent {a.id}); "
+                    "keep it well below 1",
+                )
             )
-        if a.k * sc.run.dt > a.radius:
+        if a.k * dt > a.radius:
             out.append(
-                f"agents.id={a.id}: k * dt = {a.k * sc.run.dt:g} exceeds the radius "
-                f"{a.radius:g}; one step can jump past a boundary"
+                (
+                    f"agents[{n}].k",
+                    f"k * dt = {a.k:g} * {dt:g} = {a.k * dt:g} exceeds the radius {a.radius:g} "
+                    f"(agent {a.id}); one step can jump past a boundary",
+                )
             )
     return out
+
+
+def scenario_warnings(sc: Scenario) -> list[str]:
+    """:func:`warning_problems` as ``"field_path: message"`` lines, the format of errors."""
+    return [f"{path}: {msg}" for path, msg in warning_problems(sc)]
 
 
 def scenario_to_jsonable(sc: Scenario) -> dict[str, Any]:

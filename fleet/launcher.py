@@ -14,6 +14,7 @@ read from liveliness tokens, never from sleeps.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import enum
 import os
 import queue
@@ -32,7 +33,7 @@ from types import FrameType
 from typing import IO, Any
 
 from fleet.config import Scenario, load_scenario, scenario_warnings
-from fleet.errors import LaunchError
+from fleet.errors import BadInputError, LaunchError
 from fleet.transport import ZenohOptions, free_tcp_port, open_session
 from fleet.wire import Keys, check_run_id
 
@@ -78,10 +79,8 @@ class Worker:
     def signal(self, sig: int) -> None:
         """Signal this worker's own process group (it was started in a new session)."""
         if self.running() and self.proc is not None:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.killpg(self.proc.pid, sig)
-            except ProcessLookupError:
-                pass
 
 
 @dataclass
@@ -96,10 +95,13 @@ class Launch:
     keep_logs: bool
     quiet: bool = False
     python: str = sys.executable
+    #: replace a worker's command line by name (e.g. ``{"agent 3": [...]}``), for fault tests
+    overrides: dict[str, list[str]] = field(default_factory=dict)
     phase: Phase = Phase.STARTING
     workers: list[Worker] = field(default_factory=list)
     interrupted: bool = False
     failure: str | None = None
+    _reported: set[str] = field(default_factory=set)
     _lines: queue.SimpleQueue[str | None] = field(default_factory=queue.SimpleQueue)
     _alive: queue.SimpleQueue[tuple[str, str]] = field(default_factory=queue.SimpleQueue)
 
@@ -115,16 +117,28 @@ class Launch:
         common = ["--run-id", self.run_id, "--clock", self.clock]
         peer = ["--connect", self.endpoint, "--listen", "tcp/127.0.0.1:0"]
         self.workers = [
-            Worker("world", self._cli("world", cfg, *common, "--listen", self.endpoint),
-                   self.log_dir / "world.log"),
-            Worker("supervisor", self._cli("supervisor", cfg, "--out", str(self.out), *common, *peer),
-                   self.log_dir / "supervisor.log"),
+            Worker(
+                "world",
+                self._cli("world", cfg, *common, "--listen", self.endpoint),
+                self.log_dir / "world.log",
+            ),
+            Worker(
+                "supervisor",
+                self._cli("supervisor", cfg, "--out", str(self.out), *common, *peer),
+                self.log_dir / "supervisor.log",
+            ),
         ]
         for i in self.sc.ids:
             self.workers.append(
-                Worker(f"agent {i}", self._cli("agent", cfg, "--id", str(i), *common, *peer),
-                       self.log_dir / f"agent-{i}.log")
+                Worker(
+                    f"agent {i}",
+                    self._cli("agent", cfg, "--id", str(i), *common, *peer),
+                    self.log_dir / f"agent-{i}.log",
+                )
             )
+        for w in self.workers:
+            if w.name in self.overrides:
+                w.argv = list(self.overrides[w.name])
 
     def _spawn(self, w: Worker) -> None:
         w.log_file = open(w.log_path, "wb")  # noqa: SIM115 - closed in _close_logs
@@ -132,8 +146,12 @@ class Launch:
         env = dict(os.environ)
         env["PYTHONUNBUFFERED"] = "1"
         w.proc = subprocess.Popen(
-            w.argv, stdin=subprocess.DEVNULL, stdout=stdout, stderr=w.log_file,
-            start_new_session=True, env=env,
+            w.argv,
+            stdin=subprocess.DEVNULL,
+            stdout=stdout,
+            stderr=w.log_file,
+            start_new_session=True,
+            env=env,
         )
         if w.name == "supervisor":
             threading.Thread(target=self._read_lines, args=(w,), daemon=True).start()
@@ -153,15 +171,27 @@ class Launch:
         self.phase = Phase.FAILED
 
     def _check_exits(self) -> None:
-        """A worker that ended before the world did is a failure, named with its log."""
+        """Before the run, any exit fails the launch. During it, the supervisor's exit fails
+        the run (nothing would record it); an agent's exit is reported and the run goes on
+        without it (the world stops it, the supervisor records ``agent_lost``)."""
         for w in self.workers:
             rc = w.returncode()
-            if rc is None or w.name == "world":
+            if rc is None or w.name == "world" or w.name in self._reported:
                 continue
-            if self.phase == Phase.STARTING or rc != 0 or w.name == "supervisor":
-                self._fail(f"{w.name} (pid {w.pid}) exited with code {rc} before the run ended\n"
-                           f"{w.log_tail()}")
+            if rc == 0 and self.phase != Phase.STARTING:
+                continue  # roles end by themselves when the run ends
+            if self.phase == Phase.STARTING or w.name == "supervisor":
+                self._fail(
+                    f"{w.name} (pid {w.pid}) exited with code {rc} before the run ended\n"
+                    f"{w.log_tail()}"
+                )
                 return
+            self._reported.add(w.name)
+            self._say(
+                f"fleet up: {w.name} (pid {w.pid}) exited with code {rc} during the run; "
+                f"its log is {w.log_path}"
+            )
+            self.keep_logs = True
 
     # ---- progress / console ----
     def _status(self, text: str) -> None:
@@ -200,7 +230,9 @@ class Launch:
     # ---- phases ----
     def _wait_ready(self, session: Any) -> None:
         keys = Keys(self.run_id)
-        want = {keys.alive_world, keys.alive_supervisor} | {keys.alive_agent(i) for i in self.sc.ids}
+        want = {keys.alive_world, keys.alive_supervisor} | {
+            keys.alive_agent(i) for i in self.sc.ids
+        }
         seen: set[str] = set()
         deadline = time.monotonic() + self.sc.network.ready_timeout
         while seen != want:
@@ -212,8 +244,10 @@ class Launch:
             left = deadline - time.monotonic()
             if left <= 0:
                 missing = sorted(want - seen)
-                self._fail(f"not ready after {self.sc.network.ready_timeout:g} s; no liveliness from "
-                           + ", ".join(m.rsplit('/alive/', 1)[-1] for m in missing))
+                self._fail(
+                    f"not ready after {self.sc.network.ready_timeout:g} s; no liveliness from "
+                    + ", ".join(m.rsplit("/alive/", 1)[-1] for m in missing)
+                )
                 return
             try:
                 kind, key = self._alive.get(timeout=min(left, 0.2))
@@ -239,10 +273,8 @@ class Launch:
             if time.monotonic() - last > stall_limit:
                 self._fail(f"no progress for {stall_limit:g} s; the run is stuck")
                 return
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 world.proc.wait(timeout=0.05) if world.proc else None
-            except subprocess.TimeoutExpired:
-                pass
         rc = world.returncode()
         if rc not in (0, None):
             self._fail(f"world (pid {world.pid}) exited with code {rc}\n{world.log_tail()}")
@@ -289,7 +321,8 @@ class Launch:
             opts = ZenohOptions(connect=(self.endpoint,), listen=("tcp/127.0.0.1:0",), mode="peer")
             with open_session(opts) as session:
                 sub = session.liveliness().declare_subscriber(
-                    Keys(self.run_id).alive_all, self._on_alive, history=True)
+                    Keys(self.run_id).alive_all, self._on_alive, history=True
+                )
                 self._wait_ready(session)
                 if self.phase == Phase.STARTING and not self.interrupted:
                     self.phase = Phase.RUNNING
@@ -324,7 +357,7 @@ class Launch:
                 rep = summarize(rec)
                 print(f"record: {self.out}")
                 print(render(rep, rec.events))
-            except Exception as err:  # noqa: BLE001 - a torn record is reported, not raised
+            except Exception as err:
                 print(f"fleet up: record {self.out} unreadable: {err}", file=sys.stderr)
         if not self.failure and not self.keep_logs:
             shutil.rmtree(self.log_dir, ignore_errors=True)
@@ -351,7 +384,10 @@ def make_launch(
         print(f"fleet: warning: {wmsg}", file=sys.stderr)
     rid = check_run_id(run_id) if run_id else f"{sc.run.name}-{secrets.token_hex(4)}"
     out_path = Path(out) if out else Path("runs") / f"{sc.run.name}.mcap"
-    out_path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise BadInputError(f"--out: cannot create {str(out_path.parent)!r}: {err.strerror}") from None
     if logs:
         log_dir = Path(logs)
         log_dir.mkdir(parents=True, exist_ok=True)
@@ -360,15 +396,22 @@ def make_launch(
     if port and not 0 < port < 65536:
         raise LaunchError(f"--port: {port} is not a TCP port")
     return Launch(
-        sc=sc, config_path=Path(config), out=out_path, run_id=rid,
-        clock=clock or sc.network.clock, port=port or free_tcp_port(), log_dir=log_dir,
-        keep_logs=bool(logs), quiet=quiet,
+        sc=sc,
+        config_path=Path(config),
+        out=out_path,
+        run_id=rid,
+        clock=clock or sc.network.clock,
+        port=port or free_tcp_port(),
+        log_dir=log_dir,
+        keep_logs=bool(logs),
+        quiet=quiet,
     )
 
 
 def launch(args: argparse.Namespace) -> int:
-    return make_launch(args.config, args.out, args.clock, args.run_id, args.port, args.logs,
-                       args.quiet).run()
+    return make_launch(
+        args.config, args.out, args.clock, args.run_id, args.port, args.logs, args.quiet
+    ).run()
 
 
 def pids(workers: Sequence[Worker]) -> list[int]:

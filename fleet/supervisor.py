@@ -20,15 +20,19 @@ from typing import Any
 
 from agent.lbf import Command
 from fleet.config import Scenario, load_scenario
-from fleet.errors import FleetError, LaunchError
+from fleet.errors import BadInputError, FleetError, LaunchError, WireError
 from fleet.monitor import AGENT_LOST, COMMAND_MISSING, Event, Monitor, StepCheck
 from fleet.record import Recorder
 from fleet.transport import ZenohOptions, install_signal_handlers, log, open_session
-from fleet.wire import Done, Keys, State, Stats, WireError, check_run_id, decode
+from fleet.wire import Done, Keys, State, Stats, check_run_id, decode
 
 ROLE = "supervisor"
 #: how long, after the world's Done, to wait for the agents' final stats
 STATS_GRACE_S = 2.0
+#: how long, after the world's token went, to wait for its last messages
+WORLD_GONE_GRACE_S = 1.0
+#: how long, after an agent's token went, to wait for its stats before calling it lost
+LOST_GRACE_S = 0.5
 
 
 class Supervisor:
@@ -62,6 +66,7 @@ class Supervisor:
         self.stats: dict[int, Stats] = {}
         self.alive: set[int] = set()
         self.gone: set[int] = set()
+        self._pending_lost: dict[int, tuple[int, float, float]] = {}
         self.world_seen = False
         self.world_gone = False
         self._stopped_prev: set[int] = set()
@@ -72,7 +77,9 @@ class Supervisor:
         self.q.put((str(sample.key_expr), bytes(sample.payload.to_bytes()), time.time_ns()))
 
     def _on_alive(self, sample: Any) -> None:
-        self.q.put(("\x00alive", str(sample.kind).encode() + b" " + str(sample.key_expr).encode(), 0))
+        self.q.put(
+            ("\x00alive", str(sample.kind).encode() + b" " + str(sample.key_expr).encode(), 0)
+        )
 
     def say(self, line: str) -> None:
         if not self.quiet:
@@ -98,12 +105,12 @@ class Supervisor:
             elif role == "agent" and i is not None and i in self.ids:
                 if "PUT" in kind:
                     self.alive.add(i)
-                elif i in self.alive and i not in self.stats:
-                    # an agent that ends in order sends its stats first, on the same link
+                elif i in self.alive:
+                    # the token and the agent's last data travel on different subscribers:
+                    # decide after a grace period whether it ended in order (stats sent, or
+                    # the run was over) or vanished
                     self.alive.discard(i)
-                    self.gone.add(i)
-                    self._event(rec, Event(self.last_k + 1, self.last_t, AGENT_LOST, (i,),
-                                           f"agent {i}'s process disappeared (liveliness token gone)"))
+                    self._pending_lost[i] = (self.last_k + 1, self.last_t, time.monotonic())
             return
         rec.write_raw(key, payload, wall_ns)
         if key == self.keys.state:
@@ -142,12 +149,23 @@ class Supervisor:
             self.malformed += 1  # a replayed or forged step: not part of this run's truth
             return
         positions = list(zip(m.x, m.y, strict=True))
-        received = {i: m.heard[n] for n, i in enumerate(self.ids) if i not in m.stopped}
-        check: StepCheck = self.monitor.observe(m.k, m.t, positions, received)
+        up = self.monitor.rf.up(positions)
+        # a stopped agent reported nothing this step: judge its links by range alone
+        audible = self.monitor.rf.audible(up)
+        stopped_now = set(m.stopped)
+        received = {
+            i: (audible[i] if i in stopped_now else m.heard[n]) for n, i in enumerate(self.ids)
+        }
+        check: StepCheck = self.monitor.observe(m.k, m.t, positions, received, up)
         stopped = set(m.stopped) - set(m.dead)
         for i in sorted(stopped - self._stopped_prev):
-            ev = Event(m.k, m.t, COMMAND_MISSING, (i,),
-                       f"no fresh command from agent {i}: stopped (u = omega = 0)")
+            ev = Event(
+                m.k,
+                m.t,
+                COMMAND_MISSING,
+                (i,),
+                f"no fresh command from agent {i}: stopped (u = omega = 0)",
+            )
             self.monitor.counts[COMMAND_MISSING] = self.monitor.counts.get(COMMAND_MISSING, 0) + 1
             check.events.append(ev)
         self._stopped_prev = stopped
@@ -167,6 +185,20 @@ class Supervisor:
         if self.progress_every and m.k % self.progress_every == 0:
             self.say(f"PROGRESS {m.k} {self.sc.steps} {m.t:.3f}")
 
+    def _resolve_lost(self, rec: Recorder, final: bool = False) -> None:
+        now = time.monotonic()
+        for i, (k, t, since) in list(self._pending_lost.items()):
+            if i in self.stats or self.done is not None:
+                del self._pending_lost[i]  # ended in order
+            elif final or now - since > LOST_GRACE_S:
+                del self._pending_lost[i]
+                self.gone.add(i)
+                self._event(
+                    rec,
+                    Event(k, t, AGENT_LOST, (i,),
+                          f"agent {i}'s process disappeared (liveliness token gone)"),
+                )
+
     def _finished(self) -> bool:
         return self.done is not None and self.last_k >= self.done.k
 
@@ -174,8 +206,14 @@ class Supervisor:
         keys = self.keys
         reason = "interrupted"
         with (
-            Recorder(self.out, self.sc, mode="up", toml_text=self.toml_text, run_id=keys.run_id,
-                     clock=self.clock) as rec,
+            Recorder(
+                self.out,
+                self.sc,
+                mode="up",
+                toml_text=self.toml_text,
+                run_id=keys.run_id,
+                clock=self.clock,
+            ) as rec,
             open_session(self.opts) as s,
         ):
             s.declare_subscriber(keys.all, self._on_sample)
@@ -187,6 +225,7 @@ class Supervisor:
             finally:
                 token.undeclare()
                 self._drain(rec)
+                self._resolve_lost(rec, final=True)
                 summary: dict[str, Any] = {
                     "reason": self.done.reason if self.done else reason,
                     "malformed": {
@@ -194,8 +233,10 @@ class Supervisor:
                         "world": self.done.malformed if self.done else None,
                         "agents": {str(i): st.malformed for i, st in sorted(self.stats.items())},
                     },
-                    "received": {str(i): {str(j): n for j, n in st.received.items()}
-                                 for i, st in sorted(self.stats.items())},
+                    "received": {
+                        str(i): {str(j): n for j, n in st.received.items()}
+                        for i, st in sorted(self.stats.items())
+                    },
                     "rtf": self.rtf,
                     "late": self.late,
                     "wall_s": self.done.wall_s if self.done else time.monotonic() - t0,
@@ -218,17 +259,22 @@ class Supervisor:
         idle_limit = net.ready_timeout + 2 * net.command_timeout
         last_activity = time.monotonic()
         stats_deadline: float | None = None
+        world_gone_at: float | None = None
         while True:
+            if self._pending_lost:
+                self._resolve_lost(rec)
             if self._finished():
                 if stats_deadline is None:
                     stats_deadline = time.monotonic() + STATS_GRACE_S
-                want = self.alive - self.gone
+                want = self.alive - self.gone - set(self._pending_lost)
                 if all(i in self.stats for i in want) or time.monotonic() >= stats_deadline:
                     return self.done.reason if self.done else "done"
             if self.world_gone and self.done is None:
-                self.q.put(("", b"", 0))  # let what is queued drain first
-                self._drain(rec)
-                if self.done is None:
+                # the token and the data travel on different subscribers: give the world's
+                # last messages a moment to arrive before declaring it lost
+                if world_gone_at is None:
+                    world_gone_at = time.monotonic()
+                elif time.monotonic() - world_gone_at > WORLD_GONE_GRACE_S:
                     log(ROLE, "the world disappeared before the end of the run")
                     return "world lost"
             try:
@@ -251,10 +297,20 @@ def main(args: argparse.Namespace) -> int:
     run_id = check_run_id(args.run_id or sc.run.name)
     clock = args.clock or sc.network.clock
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise BadInputError(f"--out: cannot create {str(out.parent)!r}: {err.strerror}") from None
     opts = ZenohOptions.from_args(args, lease_ms=sc.network.lease_ms)
-    sup = Supervisor(sc, run_id, opts, out, clock,
-                     toml_text=Path(args.config).read_text(encoding="utf-8"), quiet=args.quiet)
+    sup = Supervisor(
+        sc,
+        run_id,
+        opts,
+        out,
+        clock,
+        toml_text=Path(args.config).read_text(encoding="utf-8"),
+        quiet=args.quiet,
+    )
     try:
         return sup.run()
     except FleetError:

@@ -28,13 +28,30 @@ CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_f
 
 def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("zenoh")
-    g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
-                   help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN} for a peer)")
+    g.add_argument(
+        "--connect",
+        "-e",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    g.add_argument(
+        "--listen",
+        "-l",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN} for a peer)",
+    )
     g.add_argument("--mode", "-m", choices=MODES, default="peer", help="zenoh mode (default peer)")
-    g.add_argument("--config", "-c", dest="zenoh_config", metavar="FILE",
-                   help="a Zenoh JSON5 config file, applied before the flags")
+    g.add_argument(
+        "--config",
+        "-c",
+        dest="zenoh_config",
+        metavar="FILE",
+        help="a Zenoh JSON5 config file, applied before the flags",
+    )
 
 
 @dataclass(frozen=True)
@@ -71,7 +88,9 @@ class ZenohOptions:
 def _check_endpoint(flag: str, e: str) -> None:
     proto, sep, rest = e.partition("/")
     if not sep or not proto or not rest:
-        raise BadInputError(f"{flag}: {e!r} is not a Zenoh endpoint (expected e.g. tcp/127.0.0.1:7447)")
+        raise BadInputError(
+            f"{flag}: {e!r} is not a Zenoh endpoint (expected e.g. tcp/127.0.0.1:7447)"
+        )
 
 
 def make_config(opts: ZenohOptions) -> Any:
@@ -90,8 +109,10 @@ def make_config(opts: ZenohOptions) -> Any:
             raise BadInputError(f"--config: no such file {opts.config_file!r}")
         try:
             conf = zenoh.Config.from_file(str(path))
-        except Exception as err:  # noqa: BLE001 - zenoh raises its own ZError
-            raise BadInputError(f"--config: {opts.config_file!r} is not a valid Zenoh config: {err}") from None
+        except Exception as err:
+            raise BadInputError(
+                f"--config: {opts.config_file!r} is not a valid Zenoh config: {err}"
+            ) from None
     else:
         conf = zenoh.Config()
     try:
@@ -110,7 +131,7 @@ def make_config(opts: ZenohOptions) -> Any:
             conf.insert_json5("transport/link/tx/lease", json.dumps(int(opts.lease_ms)))
         for key, value in opts.extra.items():
             conf.insert_json5(key, json.dumps(value))
-    except Exception as err:  # noqa: BLE001
+    except Exception as err:
         raise BadInputError(f"zenoh config: {err}") from None
     return conf
 
@@ -122,9 +143,11 @@ def open_session(opts: ZenohOptions) -> Any:
     conf = make_config(opts)
     try:
         return zenoh.open(conf)
-    except Exception as err:  # noqa: BLE001
+    except Exception as err:
         where = ", ".join(opts.connect) or "nothing"
-        raise TransportError(f"cannot open a Zenoh session ({opts.mode}, connect {where}): {err}") from None
+        raise TransportError(
+            f"cannot open a Zenoh session ({opts.mode}, connect {where}): {err}"
+        ) from None
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:

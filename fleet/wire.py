@@ -97,7 +97,7 @@ class Keys:
         prefix = f"fleet/{self.run_id}/alive/"
         if not key.startswith(prefix):
             return None
-        rest = key[len(prefix):]
+        rest = key[len(prefix) :]
         if rest in ("world", "supervisor"):
             return rest, None
         if rest.startswith("agent/"):
@@ -206,26 +206,67 @@ _packb = msgpack.Packer(use_bin_type=True, autoreset=True).pack
 def encode(msg: Message) -> bytes:
     """One message as msgpack bytes."""
     if isinstance(msg, Pose):
-        d: dict[str, Any] = {"ty": "pose", "k": msg.k, "t": msg.t, "x": msg.x, "y": msg.y,
-                             "th": msg.theta, "n": list(msg.sent)}
+        d: dict[str, Any] = {
+            "ty": "pose",
+            "k": msg.k,
+            "t": msg.t,
+            "x": msg.x,
+            "y": msg.y,
+            "th": msg.theta,
+            "n": list(msg.sent),
+        }
     elif isinstance(msg, Position):
         d = {"ty": "pos", "k": msg.k, "t": msg.t, "id": msg.id, "x": msg.x, "y": msg.y}
     elif isinstance(msg, Cmd):
-        d = {"ty": "cmd", "k": msg.k, "id": msg.id, "u": msg.u, "w": msg.omega, "V": msg.V,
-             "phi": msg.phi, "st": msg.status, "h": list(msg.heard)}
+        d = {
+            "ty": "cmd",
+            "k": msg.k,
+            "id": msg.id,
+            "u": msg.u,
+            "w": msg.omega,
+            "V": msg.V,
+            "phi": msg.phi,
+            "st": msg.status,
+            "h": list(msg.heard),
+        }
     elif isinstance(msg, State):
-        d = {"ty": "state", "k": msg.k, "t": msg.t, "x": list(msg.x), "y": list(msg.y),
-             "th": list(msg.theta), "u": list(msg.u), "w": list(msg.omega), "V": list(msg.V),
-             "phi": list(msg.phi), "st": list(msg.status), "h": [list(h) for h in msg.heard],
-             "stop": list(msg.stopped), "dead": list(msg.dead), "rtf": msg.rtf, "late": msg.late}
+        d = {
+            "ty": "state",
+            "k": msg.k,
+            "t": msg.t,
+            "x": list(msg.x),
+            "y": list(msg.y),
+            "th": list(msg.theta),
+            "u": list(msg.u),
+            "w": list(msg.omega),
+            "V": list(msg.V),
+            "phi": list(msg.phi),
+            "st": list(msg.status),
+            "h": [list(h) for h in msg.heard],
+            "stop": list(msg.stopped),
+            "dead": list(msg.dead),
+            "rtf": msg.rtf,
+            "late": msg.late,
+        }
     elif isinstance(msg, End):
         d = {"ty": "end", "k": msg.k, "reason": msg.reason}
     elif isinstance(msg, Done):
-        d = {"ty": "done", "k": msg.k, "reason": msg.reason, "bad": msg.malformed,
-             "late": msg.late, "wall": msg.wall_s}
+        d = {
+            "ty": "done",
+            "k": msg.k,
+            "reason": msg.reason,
+            "bad": msg.malformed,
+            "late": msg.late,
+            "wall": msg.wall_s,
+        }
     elif isinstance(msg, Stats):
-        d = {"ty": "stats", "id": msg.id, "steps": msg.steps,
-             "recv": {int(j): int(n) for j, n in msg.received.items()}, "bad": msg.malformed}
+        d = {
+            "ty": "stats",
+            "id": msg.id,
+            "steps": msg.steps,
+            "recv": {int(j): int(n) for j, n in msg.received.items()},
+            "bad": msg.malformed,
+        }
     else:  # pragma: no cover - the type union is closed
         raise TypeError(f"not a fleet message: {type(msg).__name__}")
     d["v"] = WIRE_VERSION
@@ -289,7 +330,7 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
     """Decode and validate one message. Raises :class:`WireError`."""
     try:
         d = msgpack.unpackb(bytes(data), raw=False, strict_map_key=False, use_list=True)
-    except Exception as err:  # noqa: BLE001 - msgpack raises many types on garbage
+    except Exception as err:
         raise WireError(f"not msgpack: {type(err).__name__}: {err}") from None
     if not isinstance(d, dict):
         raise WireError(f"expected a map, got {type(d).__name__}")
@@ -298,13 +339,27 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
         raise WireError(f"wire version {v!r}, this build speaks {WIRE_VERSION}")
     ty = d.get("ty")
     if ty == "pose":
-        return Pose(_int(d, "k"), _float(d, "t"), _float(d, "x"), _float(d, "y"),
-                    _float(d, "th"), _ints(d.get("n"), "n"))
+        return Pose(
+            _int(d, "k"),
+            _float(d, "t"),
+            _float(d, "x"),
+            _float(d, "y"),
+            _float(d, "th"),
+            _ints(d.get("n"), "n"),
+        )
     if ty == "pos":
         return Position(_int(d, "k"), _float(d, "t"), _int(d, "id"), _float(d, "x"), _float(d, "y"))
     if ty == "cmd":
-        return Cmd(_int(d, "k"), _int(d, "id"), _finite(d, "u"), _finite(d, "w"), _finite(d, "V"),
-                   _finite(d, "phi"), _int(d, "st"), _ints(d.get("h"), "h"))
+        return Cmd(
+            _int(d, "k"),
+            _int(d, "id"),
+            _finite(d, "u"),
+            _finite(d, "w"),
+            _finite(d, "V"),
+            _finite(d, "phi"),
+            _int(d, "st"),
+            _ints(d.get("h"), "h"),
+        )
     if ty == "state":
         x = _floats(d, "x")
         n = len(x)
@@ -314,16 +369,29 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
         st = _ints(d.get("st"), "st")
         if len(st) != n:
             raise WireError(f"field 'st': expected {n} values")
-        return State(_int(d, "k"), _float(d, "t"), x, _floats(d, "y", n), _floats(d, "th", n),
-                     _floats(d, "u", n), _floats(d, "w", n), _floats(d, "V", n),
-                     _floats(d, "phi", n), st, tuple(_ints(e, "h") for e in h),
-                     _ints(d.get("stop"), "stop"), _ints(d.get("dead"), "dead"),
-                     _float(d, "rtf"), _int(d, "late"))
+        return State(
+            _int(d, "k"),
+            _float(d, "t"),
+            x,
+            _floats(d, "y", n),
+            _floats(d, "th", n),
+            _floats(d, "u", n),
+            _floats(d, "w", n),
+            _floats(d, "V", n),
+            _floats(d, "phi", n),
+            st,
+            tuple(_ints(e, "h") for e in h),
+            _ints(d.get("stop"), "stop"),
+            _ints(d.get("dead"), "dead"),
+            _float(d, "rtf"),
+            _int(d, "late"),
+        )
     if ty == "end":
         return End(_int(d, "k"), _str(d, "reason"))
     if ty == "done":
-        return Done(_int(d, "k"), _str(d, "reason"), _int(d, "bad"), _int(d, "late"),
-                    _float(d, "wall"))
+        return Done(
+            _int(d, "k"), _str(d, "reason"), _int(d, "bad"), _int(d, "late"), _float(d, "wall")
+        )
     if ty == "stats":
         recv = d.get("recv")
         if not isinstance(recv, dict) or any(

@@ -22,9 +22,9 @@ from typing import Any
 
 from agent.lbf import Command
 from fleet.config import Scenario, load_scenario
-from fleet.errors import FleetError, LaunchError
+from fleet.errors import FleetError, LaunchError, WireError
 from fleet.transport import ZenohOptions, install_signal_handlers, log, open_session
-from fleet.wire import Cmd, Done, End, Keys, Pose, Position, State, WireError, check_run_id, decode, encode
+from fleet.wire import Cmd, Done, End, Keys, Pose, Position, State, check_run_id, decode, encode
 from world.model import WorldModel
 
 ROLE = "world"
@@ -120,7 +120,9 @@ class WorldNode:
             import zenoh
 
             block = zenoh.CongestionControl.BLOCK
-            pub_pose = {i: s.declare_publisher(keys.pose(i), congestion_control=block) for i in self.ids}
+            pub_pose = {
+                i: s.declare_publisher(keys.pose(i), congestion_control=block) for i in self.ids
+            }
             pub_from = {
                 (i, j): s.declare_publisher(keys.heard_from(i, j), congestion_control=block)
                 for i, j in self.sc.hearing_pairs()
@@ -131,10 +133,17 @@ class WorldNode:
             s.liveliness().declare_subscriber(keys.alive_all, self._on_alive, history=True)
             token = s.liveliness().declare_token(keys.alive_world)
             try:
-                log(ROLE, f"run {keys.run_id}: waiting for {len(self.ids)} agents"
-                    + (" and the supervisor" if self.expect_supervisor else ""))
+                log(
+                    ROLE,
+                    f"run {keys.run_id}: waiting for {len(self.ids)} agents"
+                    + (" and the supervisor" if self.expect_supervisor else ""),
+                )
                 self._wait_ready()
-                log(ROLE, f"all ready; {self.clock} clock, {self.sc.steps} steps at dt = {self.sc.run.dt:g}")
+                log(
+                    ROLE,
+                    f"all ready; {self.clock} clock, {self.sc.steps} steps "
+                    f"at dt = {self.sc.run.dt:g}",
+                )
                 t_wall0 = time.monotonic()
                 reason = "interrupted"
                 k = 0
@@ -146,14 +155,18 @@ class WorldNode:
                     for i in self.ids:
                         pub_pose[i].put(end)
                     pub_done.put(encode(Done(k, reason, self.malformed, self.late, wall)))
-                    log(ROLE, f"done after step {k} ({reason}), {wall:.2f} s wall, "
-                        f"{self.malformed} malformed, {self.late} late")
+                    log(
+                        ROLE,
+                        f"done after step {k} ({reason}), {wall:.2f} s wall, "
+                        f"{self.malformed} malformed, {self.late} late",
+                    )
             finally:
                 token.undeclare()
         return 0
 
-    def _publish_inputs(self, k: int, t: float, pub_pose: dict[int, Any],
-                        pub_from: dict[tuple[int, int], Any]) -> None:
+    def _publish_inputs(
+        self, k: int, t: float, pub_pose: dict[int, Any], pub_from: dict[tuple[int, int], Any]
+    ) -> None:
         _up, _aud, obs = self.model.sense()
         poses = self.model.poses
         for i in self.ids:
@@ -172,28 +185,54 @@ class WorldNode:
             for p, a in zip(self.model.poses, self.sc.agents, strict=True)
         )
 
-    def _publish_state(self, pub_state: Any, k: int, t: float, cmds: dict[int, Command],
-                       heard: dict[int, tuple[int, ...]], stopped: list[int], rtf: float) -> None:
+    def _publish_state(
+        self,
+        pub_state: Any,
+        k: int,
+        t: float,
+        cmds: dict[int, Command],
+        heard: dict[int, tuple[int, ...]],
+        stopped: list[int],
+        rtf: float,
+    ) -> None:
         poses = self.model.poses
         zero = Command(0.0, 0.0, 0.0, 0.0, 0)
         cs = [cmds.get(i, zero) for i in self.ids]
-        pub_state.put(encode(State(
-            k, t,
-            tuple(p[0] for p in poses), tuple(p[1] for p in poses), tuple(p[2] for p in poses),
-            tuple(c.u for c in cs), tuple(c.omega for c in cs), tuple(c.V for c in cs),
-            tuple(c.phi for c in cs), tuple(c.status for c in cs),
-            tuple(heard.get(i, ()) for i in self.ids),
-            tuple(stopped), tuple(sorted(self.dead)), rtf, self.late,
-        )))
+        pub_state.put(
+            encode(
+                State(
+                    k,
+                    t,
+                    tuple(p[0] for p in poses),
+                    tuple(p[1] for p in poses),
+                    tuple(p[2] for p in poses),
+                    tuple(c.u for c in cs),
+                    tuple(c.omega for c in cs),
+                    tuple(c.V for c in cs),
+                    tuple(c.phi for c in cs),
+                    tuple(c.status for c in cs),
+                    tuple(heard.get(i, ()) for i in self.ids),
+                    tuple(stopped),
+                    tuple(sorted(self.dead)),
+                    rtf,
+                    self.late,
+                )
+            )
+        )
 
-    def _loop(self, pub_pose: dict[int, Any], pub_from: dict[tuple[int, int], Any],
-              pub_state: Any, t_wall0: float) -> tuple[int, str]:
+    def _loop(
+        self,
+        pub_pose: dict[int, Any],
+        pub_from: dict[tuple[int, int], Any],
+        pub_state: Any,
+        t_wall0: float,
+    ) -> tuple[int, str]:
         sc = self.sc
         dt = sc.run.dt
         last = sc.steps
         lockstep = self.clock == "lockstep"
         latest: dict[int, Cmd] = {}
-        stale_steps = max(1, int(math.floor(sc.network.stale_after / dt + 1e-9)))
+        stale_steps = max(1, math.floor(sc.network.stale_after / dt + 1e-9))
         k = 0
         for k in range(last + 1):
             t = k * dt
@@ -243,8 +282,11 @@ class WorldNode:
             left = deadline - time.monotonic()
             if left <= 0:
                 missing = sorted(self.alive - set(got))
-                log(ROLE, f"step {k}: no command from agent(s) {missing} within "
-                    f"{self.sc.network.command_timeout:g} s; stopped for this step")
+                log(
+                    ROLE,
+                    f"step {k}: no command from agent(s) {missing} within "
+                    f"{self.sc.network.command_timeout:g} s; stopped for this step",
+                )
                 return got
             try:
                 kind, a, b = self.q.get(timeout=left)

@@ -1,0 +1,581 @@
+"""Scenario validation: every bad input names its field path and value (fleet.config).
+
+Each case starts from configs/paper.toml, mutates the decoded document, writes it
+back as TOML text with :func:`dump_toml` and loads it with ``loads_scenario``, so
+the TOML decoder is part of every test (``nan``, ``inf``, ``true`` are TOML
+literals here, not Python objects passed around the parser).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from fleet.config import (
+    Scenario,
+    feasibility_problems,
+    load_scenario,
+    loads_scenario,
+    scenario_warnings,
+    warning_problems,
+)
+from fleet.errors import BadInputError, ConfigError, InfeasibleScenarioError
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "configs" / "paper.toml"
+PAPER_TEXT = PAPER.read_text(encoding="utf-8")
+
+Doc = dict[str, Any]
+
+
+# --- a tiny TOML writer (enough for scenario files) -------------------------------
+
+
+def _value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{json.dumps(k)} = {_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def _is_table_array(v: Any) -> bool:
+    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+
+def dump_toml(doc: Doc) -> str:
+    """``doc`` as TOML: top-level tables as ``[name]``, lists of tables as ``[[name]]``."""
+    lines = [
+        f"{json.dumps(k)} = {_value(v)}"
+        for k, v in doc.items()
+        if not isinstance(v, dict) and not _is_table_array(v)
+    ]
+    for k, v in doc.items():
+        if isinstance(v, dict):
+            lines += ["", f"[{json.dumps(k)}]"]
+            lines += [f"{json.dumps(kk)} = {_value(vv)}" for kk, vv in v.items()]
+        elif _is_table_array(v):
+            for item in v:
+                lines += ["", f"[[{json.dumps(k)}]]"]
+                lines += [f"{json.dumps(kk)} = {_value(vv)}" for kk, vv in item.items()]
+    return "\n".join(lines) + "\n"
+
+
+def paper_doc() -> Doc:
+    return tomllib.loads(PAPER_TEXT)
+
+
+def mutated(change: Callable[[Doc], object]) -> str:
+    """The paper scenario as TOML text after ``change`` edits its decoded document."""
+    doc = paper_doc()
+    change(doc)
+    return dump_toml(doc)
+
+
+def config_error(text: str, *, feasible: bool = True) -> ConfigError:
+    with pytest.raises(ConfigError) as info:
+        loads_scenario(text, source="case.toml", feasible=feasible)
+    return info.value
+
+
+def setting(section: str, key: str, value: Any, index: int | None = None) -> Callable[[Doc], None]:
+    def change(doc: Doc) -> None:
+        table = doc[section] if index is None else doc[section][index]
+        table[key] = value
+
+    return change
+
+
+def removing(section: str | None, key: str, index: int | None = None) -> Callable[[Doc], None]:
+    def change(doc: Doc) -> None:
+        table: Any = doc if section is None else doc[section]
+        if index is not None:
+            table = table[index]
+        del table[key]
+
+    return change
+
+
+def follower_k(n: int, k: Any) -> Callable[[Doc], None]:
+    return setting("agents", "k", k, n)
+
+
+# --- the paper scenario and the writer ---------------------------------------------
+
+
+def test_writer_round_trips_the_paper_config() -> None:
+    doc = paper_doc()
+    assert tomllib.loads(dump_toml(doc)) == doc
+
+
+def test_writer_writes_nan_inf_and_booleans_as_toml_literals() -> None:
+    back = tomllib.loads(dump_toml({"a": [math.nan, -math.inf], "b": True}))
+    assert math.isnan(back["a"][0]) and back["a"][1] == -math.inf and back["b"] is True
+
+
+def test_paper_config_is_valid_feasible_and_without_warnings() -> None:
+    sc = load_scenario(PAPER)
+    assert isinstance(sc, Scenario)
+    assert sc.ids == (1, 2, 3, 4)
+    assert sc.hears(4) == (1, 2, 3)
+    assert sc.agent(1).role == "leader"
+    assert sc.steps == 6000
+    assert feasibility_problems(sc) == []
+    assert scenario_warnings(sc) == []
+
+
+def test_hears_all_means_every_other_agent() -> None:
+    sc = loads_scenario(mutated(setting("agents", "hears", "all", 2)))
+    assert sc.hears(3) == (1, 2, 4)
+
+
+def test_integers_are_accepted_where_floats_are_expected() -> None:
+    sc = loads_scenario(mutated(setting("agents", "start", [-2, -4], 3)))
+    assert sc.agents[3].start == [-2.0, -4.0]
+
+
+def test_unknown_agent_id_for_agent_lookup_names_the_flag() -> None:
+    sc = load_scenario(PAPER)
+    with pytest.raises(BadInputError, match=r"--id: no agent with id 9"):
+        sc.agent(9)
+
+
+# --- bad input: one problem, at the right path, showing the value ------------------
+
+# (case id, change, field path, fragments the message must hold: the value first)
+BAD_INPUT: list[tuple[str, Callable[[Doc], object], str, tuple[str, ...]]] = [
+    # unknown keys
+    ("unknown top-level key", lambda d: d.update(colour="red"), "colour", ('"red"', "unknown key")),
+    ("unknown key in [run]", setting("run", "speed", 3.5), "run.speed", ("3.5", "unknown key")),
+    ("unknown agent key", setting("agents", "kk", 2.0, 2), "agents[2].kk", ("2.0", "'k'")),
+    ("python name of lambda", setting("agents", "lam", 4.0, 0), "agents[0].lam", ("'lambda'",)),
+    # wrong types
+    ("k is a string", follower_k(2, "fast"), "agents[2].k", ('"fast"', "number")),
+    ("dt is a string", setting("run", "dt", "0.01"), "run.dt", ('"0.01"', "number")),
+    ("seed is a float", setting("run", "seed", 1.5), "run.seed", ("1.5", "integer")),
+    ("id is a float", setting("agents", "id", 2.0, 1), "agents[1].id", ("2.0", "integer")),
+    (
+        "proximity is an int",
+        setting("agents", "proximity", 1, 0),
+        "agents[0].proximity",
+        ("(got 1)", "boolean"),
+    ),
+    ("start is a string", setting("agents", "start", "0,0", 0), "agents[0].start", ('"0,0"',)),
+    ("run is not a table", lambda d: d.update(run=3), "run", ("(got 3)", "table")),
+    ("agents is one table", lambda d: d.update(agents={"id": 1}), "agents", ("id = 1", "array")),
+    ("role unknown", setting("agents", "role", "boss", 0), "agents[0].role", ('"boss"', "leader")),
+    ("barrier unknown", setting("controller", "barrier", "exp"), "controller.barrier", ('"exp"',)),
+    # out of range
+    ("dt zero", setting("run", "dt", 0.0), "run.dt", ("(got 0.0)", "greater than 0")),
+    ("dt above 1", setting("run", "dt", 2.5), "run.dt", ("2.5", "less than or equal to 1")),
+    ("k negative", follower_k(2, -1.0), "agents[2].k", ("-1.0", "greater than 0")),
+    ("R0 zero", setting("region", "R0", 0.0), "region.R0", ("(got 0.0)",)),
+    ("delta below 1", setting("controller", "delta", 0.5), "controller.delta", ("0.5",)),
+    ("lease too short", setting("network", "lease_ms", 5), "network.lease_ms", ("(got 5)", "100")),
+    ("id too large", setting("agents", "id", 70000, 3), "agents[3].id", ("(got 70000)",)),
+    ("negative seed", setting("run", "seed", -1), "run.seed", ("(got -1)",)),
+    ("bad run name", setting("run", "name", "a b"), "run.name", ('"a b"',)),
+    (
+        "obstacle radius",
+        lambda d: d["obstacles"][0].update(radius=-0.2),
+        "obstacles[0].radius",
+        ("-0.2",),
+    ),
+    ("point of one number", setting("agents", "goal", [1.0], 1), "agents[1].goal", ("[1.0]", "2")),
+    (
+        "point of three",
+        setting("agents", "goal", [1.0, 2.0, 3.0], 1),
+        "agents[1].goal",
+        ("[1.0, 2.0, 3.0]",),
+    ),
+    ("no agents", lambda d: d.update(agents=[]), "agents", ("[]",)),
+    (
+        "negative hears id",
+        setting("agents", "hears", [1, -2], 3),
+        "agents[3].hears[1]",
+        ("(got -2)",),
+    ),
+    # NaN and infinity (TOML allows both)
+    ("k nan", follower_k(2, math.nan), "agents[2].k", ("nan", "finite")),
+    ("dt inf", setting("run", "dt", math.inf), "run.dt", ("inf", "finite")),
+    ("horizon -inf", setting("run", "horizon", -math.inf), "run.horizon", ("-inf",)),
+    ("start x nan", setting("agents", "start", [math.nan, 0.0], 0), "agents[0].start[0]", ("nan",)),
+    ("heading inf", setting("agents", "heading", math.inf, 0), "agents[0].heading", ("inf",)),
+    ("R0 nan", setting("region", "R0", math.nan), "region.R0", ("nan",)),
+    # booleans are not numbers
+    ("k true", follower_k(2, True), "agents[2].k", ("true", "boolean")),
+    ("seed true", setting("run", "seed", True), "run.seed", ("true", "boolean")),
+    ("id false", setting("agents", "id", False, 1), "agents[1].id", ("false", "boolean")),
+    (
+        "hears a boolean id",
+        setting("agents", "hears", [True], 1),
+        "agents[1].hears[0]",
+        ("true", "boolean"),
+    ),
+    ("centre of booleans", setting("region", "center", [True, 0.0]), "region.center[0]", ("true",)),
+    # missing required keys
+    ("k missing", removing("agents", "k", 2), "agents[2].k", ("required key is missing",)),
+    ("goal missing", removing("agents", "goal", 0), "agents[0].goal", ("missing",)),
+    ("region missing", removing(None, "region"), "region", ("missing",)),
+    ("R0 missing", removing("region", "R0"), "region.R0", ("missing",)),
+    ("agents missing", removing(None, "agents"), "agents", ("missing",)),
+    # hears: a list of ids or "all", one message whatever the branch
+    (
+        "hears a word",
+        setting("agents", "hears", "some", 1),
+        "agents[1].hears",
+        ('"some"', '"all"', "list of agent ids"),
+    ),
+    ("hears a number", setting("agents", "hears", 1, 1), "agents[1].hears", ("(got 1)", '"all"')),
+    ("hears ALL", setting("agents", "hears", "ALL", 1), "agents[1].hears", ('"ALL"',)),
+    (
+        "hears a word in the list",
+        setting("agents", "hears", [1, "two"], 2),
+        "agents[2].hears[1]",
+        ('"two"', "integer"),
+    ),
+    # references between agents
+    (
+        "duplicate id",
+        lambda d: d["agents"][3].update(id=2, hears=[1]),
+        "agents[3].id",
+        ("duplicate id 2", "agents[1].id"),
+    ),
+    (
+        "hears a missing agent",
+        setting("agents", "hears", [1, 9], 2),
+        "agents[2].hears[1]",
+        ("no agent with id 9", "[1, 2, 3, 4]"),
+    ),
+    (
+        "hears itself",
+        setting("agents", "hears", [1, 2], 1),
+        "agents[1].hears[1]",
+        ("cannot hear itself", "2"),
+    ),
+    (
+        "hears an id twice",
+        setting("agents", "hears", [1, 1], 1),
+        "agents[1].hears",
+        ("twice", "[1, 1]"),
+    ),
+    ("no leader", setting("agents", "role", "follower", 0), "agents", ("leader", "found 0")),
+    (
+        "two leaders",
+        setting("agents", "role", "leader", 2),
+        "agents[2].role",
+        ('"leader"', "agents[0]"),
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("change", "path", "fragments"),
+    [pytest.param(c, p, f, id=name) for name, c, p, f in BAD_INPUT],
+)
+def test_bad_input_names_the_field_path_and_value(
+    change: Callable[[Doc], object], path: str, fragments: tuple[str, ...]
+) -> None:
+    err = config_error(mutated(change))
+    assert not isinstance(err, InfeasibleScenarioError)
+    assert err.exit_code == 2
+    assert [p for p, _ in err.problems] == [path], err.problems
+    message = err.problems[0][1]
+    for fragment in fragments:
+        assert fragment in message
+    # the exception text (what the CLI prints) carries source, path and message
+    assert f"case.toml: {path}: {message}" in str(err).splitlines()
+
+
+def test_several_problems_are_reported_together_in_file_order() -> None:
+    def change(doc: Doc) -> None:
+        doc["run"]["dt"] = -0.1
+        doc["agents"][1]["k"] = "x"
+        doc["agents"][3]["lambda"] = math.nan
+
+    err = config_error(mutated(change))
+    assert [p for p, _ in err.problems] == ["run.dt", "agents[1].k", "agents[3].lambda"]
+    assert len(str(err).splitlines()) == 3
+
+
+def test_a_bad_hears_list_gives_one_problem_per_bad_element_not_per_union_branch() -> None:
+    err = config_error(mutated(setting("agents", "hears", ["x", 1, "y"], 3)))
+    assert [p for p, _ in err.problems] == ["agents[3].hears[0]", "agents[3].hears[2]"]
+    assert all("'all'" not in msg for _, msg in err.problems)
+
+
+def test_unknown_top_level_key_lists_the_sections() -> None:
+    err = config_error(mutated(lambda d: d.update(zzz=1)))
+    assert "run, controller, region, obstacles, agents" in err.problems[0][1]
+
+
+def test_long_values_are_shortened() -> None:
+    err = config_error(mutated(setting("agents", "hears", "x" * 500, 1)))
+    assert err.problems[0][1].count("x") < 100
+
+
+# --- TOML and file errors ------------------------------------------------------------
+
+
+def test_invalid_toml_reports_line_and_column() -> None:
+    lines = PAPER_TEXT.splitlines()
+    n = next(i for i, line in enumerate(lines) if line.startswith("dt ="))
+    lines[n] = "dt = = 0.01"
+    err = config_error("\n".join(lines))
+    assert len(err.problems) == 1
+    path, message = err.problems[0]
+    assert path == ""
+    assert "not valid TOML" in message
+    assert f"line {n + 1}, column 6" in message
+
+
+def test_duplicate_toml_key_is_invalid_toml() -> None:
+    err = config_error(PAPER_TEXT.replace("seed = 0\n", "seed = 0\nseed = 1\n"))
+    assert "not valid TOML" in err.problems[0][1]
+
+
+def test_deeply_nested_toml_is_a_config_error_not_a_recursion_error() -> None:
+    err = config_error("x = " + "[" * 5000 + "]" * 5000)
+    assert "not valid TOML" in err.problems[0][1]
+
+
+def test_missing_file_is_bad_input_naming_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "nope.toml"
+    with pytest.raises(BadInputError) as info:
+        load_scenario(path)
+    assert info.value.exit_code == 2
+    assert "no such file" in str(info.value)
+    assert str(path) in str(info.value)
+
+
+def test_a_directory_is_bad_input(tmp_path: Path) -> None:
+    with pytest.raises(BadInputError, match="cannot read"):
+        load_scenario(tmp_path)
+
+
+def test_non_utf8_file_is_bad_input(tmp_path: Path) -> None:
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(PAPER_TEXT.replace("paper", "pap\xe9r").encode("latin-1"))
+    with pytest.raises(BadInputError, match="cannot read"):
+        load_scenario(path)
+
+
+def test_load_scenario_reads_a_file_and_names_it_in_errors(tmp_path: Path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(mutated(follower_k(2, -3.0)), encoding="utf-8")
+    with pytest.raises(ConfigError) as info:
+        load_scenario(path)
+    assert info.value.source == str(path)
+    assert str(info.value).startswith(f"{path}: agents[2].k: ")
+
+
+# --- feasibility -----------------------------------------------------------------------
+
+# paper: O is centred at (-3, 0) with R0 = 6; every radius is 0.2; the obstacle is at
+# (-3, -1) with radius 0.2. So a centre must stay < 5.8 from (-3, 0).
+INFEASIBLE: list[tuple[str, Callable[[Doc], object], str, tuple[str, ...]]] = [
+    (
+        "start outside O",
+        setting("agents", "start", [4.0, 0.0], 1),
+        "agents[1].start",
+        ("[4.0, 0.0]", "outside the disc O", "5.8"),
+    ),
+    (
+        "goal outside O",
+        setting("agents", "goal", [-3.0, -7.0], 2),
+        "agents[2].goal",
+        ("[-3.0, -7.0]", "outside the disc O"),
+    ),
+    (
+        "body crosses the edge of O",
+        setting("agents", "start", [2.9, 0.0], 0),
+        "agents[0].start",
+        ("[2.9, 0.0]", "outside"),
+    ),
+    (
+        "starts overlap",
+        setting("agents", "start", [-2.1, -2.1], 3),
+        "agents[3].start",
+        ("[-2.1, -2.1]", "overlaps the start", "agents[2]"),
+    ),
+    (
+        "goal inside the obstacle",
+        setting("agents", "goal", [-3.0, -1.0], 3),
+        "agents[3].goal",
+        ("[-3.0, -1.0]", "inside obstacles[0]"),
+    ),
+    (
+        "goal touching the obstacle",
+        setting("agents", "goal", [-3.0, -0.65], 1),
+        "agents[1].goal",
+        ("[-3.0, -0.65]", "obstacles[0]"),
+    ),
+    (
+        "start on the obstacle",
+        setting("agents", "start", [-3.1, -1.0], 0),
+        "agents[0].start",
+        ("obstacles[0]",),
+    ),
+    (
+        "goals overlap",
+        setting("agents", "goal", [-4.0, -2.75], 3),
+        "agents[3].goal",
+        ("[-4.0, -2.75]", "overlaps the goal", "agents[1]"),
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("change", "path", "fragments"),
+    [pytest.param(c, p, f, id=name) for name, c, p, f in INFEASIBLE],
+)
+def test_infeasible_scenario_is_refused_with_the_reason(
+    change: Callable[[Doc], object], path: str, fragments: tuple[str, ...]
+) -> None:
+    text = mutated(change)
+    sc = loads_scenario(text, feasible=False)  # it validates ...
+    problems = feasibility_problems(sc)
+    assert [p for p, _ in problems] == [path], problems
+    for fragment in fragments:
+        assert fragment in problems[0][1]
+    err = config_error(text)  # ... but is refused
+    assert isinstance(err, InfeasibleScenarioError)
+    assert err.exit_code == 2
+    assert err.problems == problems
+
+
+def test_just_inside_the_disc_and_just_clear_of_the_obstacle_is_feasible() -> None:
+    def change(doc: Doc) -> None:
+        doc["agents"][0]["start"] = [2.79, 0.0]  # 5.79 < 5.8 from the centre
+        doc["agents"][1]["goal"] = [-3.0, -0.59]  # 0.41 > 0.4 from the obstacle
+
+    assert feasibility_problems(loads_scenario(mutated(change))) == []
+
+
+def test_distinct_overlaps_are_all_listed() -> None:
+    def change(doc: Doc) -> None:
+        doc["agents"][1]["start"] = [10.0, 0.0]
+        doc["agents"][3]["goal"] = doc["agents"][2]["goal"]
+
+    err = config_error(mutated(change))
+    assert [p for p, _ in err.problems] == ["agents[1].start", "agents[3].goal"]
+
+
+# --- warnings: printed, never fatal ------------------------------------------------------
+
+
+def test_remark3_warns_when_a_follower_is_not_faster_than_the_leader_it_avoids() -> None:
+    sc = loads_scenario(mutated(follower_k(2, 0.5)))  # agent 3 hears 1; 1 hears nobody
+    warns = warning_problems(sc)
+    assert [p for p, _ in warns] == ["agents[2].k"]
+    assert "Remark 3" in warns[0][1] and "0.5" in warns[0][1]
+    assert scenario_warnings(sc)[0].startswith("agents[2].k: ")
+
+
+def test_remark3_warns_for_a_slower_follower_that_hears_all() -> None:
+    def change(doc: Doc) -> None:
+        doc["agents"][1]["k"] = 0.3
+        doc["agents"][1]["hears"] = "all"
+
+    assert [p for p, _ in warning_problems(loads_scenario(mutated(change)))] == ["agents[1].k"]
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        pytest.param(follower_k(2, 0.51), id="follower faster"),
+        pytest.param(
+            lambda d: (follower_k(1, 0.5)(d), d["agents"][0].update(hears=[2])),
+            id="leader avoids it too",
+        ),
+        pytest.param(
+            lambda d: (follower_k(1, 0.5)(d), d["agents"][1].update(hears=[])),
+            id="follower does not hear the leader",
+        ),
+        pytest.param(
+            lambda d: (follower_k(1, 0.5)(d), d["agents"][0].update(hears="all")),
+            id="leader hears all",
+        ),
+    ],
+)
+def test_remark3_is_quiet_when_it_does_not_apply(change: Callable[[Doc], object]) -> None:
+    assert warning_problems(loads_scenario(mutated(change))) == []
+
+
+def test_sampling_warnings_name_the_field() -> None:
+    def change(doc: Doc) -> None:
+        doc["agents"][1]["lambda"] = 60.0  # lambda * dt = 0.6
+        doc["agents"][2]["k"] = 25.0  # k * dt = 0.25 > radius 0.2
+
+    warns = warning_problems(loads_scenario(mutated(change)))
+    assert [p for p, _ in warns] == ["agents[1].lambda", "agents[2].k"]
+    assert "0.6" in warns[0][1] and "0.25" in warns[1][1]
+
+
+def test_warning_lines_use_the_field_path_convention() -> None:
+    sc = loads_scenario(mutated(lambda d: d["run"].update(dt=0.5)))
+    lines = scenario_warnings(sc)
+    assert lines  # large dt trips both sampling warnings for every agent
+    assert all(line.split(":")[0].startswith("agents[") for line in lines)
+    assert not any("agents.id=" in line for line in lines)
+
+
+# --- the error tree ----------------------------------------------------------------------
+
+
+def test_config_errors_are_value_errors_with_exit_code_2() -> None:
+    err = ConfigError([("run.dt", "bad (got 0)")], "x.toml")
+    assert isinstance(err, ValueError)
+    assert err.exit_code == 2
+    assert str(err) == "x.toml: run.dt: bad (got 0)"
+    assert issubclass(InfeasibleScenarioError, ConfigError)
+
+
+def test_a_scenario_is_frozen() -> None:
+    sc = load_scenario(PAPER)
+    with pytest.raises(ValueError, match="frozen"):
+        sc.run.dt = 0.5
+
+
+def test_a_goal_outside_O_is_allowed_only_without_the_proximity_term() -> None:
+    def far_goal(proximity: bool) -> Callable[[Doc], None]:
+        def change(doc: Doc) -> None:
+            doc["agents"][0]["goal"] = [8.0, 0.0]  # 11 from the centre, R0 = 6
+            doc["agents"][0]["proximity"] = proximity
+
+        return change
+
+    sc = loads_scenario(mutated(far_goal(False)))
+    assert sc.agents[0].goal == [8.0, 0.0]
+    err = config_error(mutated(far_goal(True)))
+    assert [p for p, _ in err.problems] == ["agents[0].goal"]
+    # the start must still be inside O whatever the agent encodes
+    def far_start(doc: Doc) -> None:
+        far_goal(False)(doc)
+        doc["agents"][0]["start"] = [8.0, 1.0]
+
+    err = config_error(mutated(far_start))
+    assert [p for p, _ in err.problems] == ["agents[0].start"]
+
+
+def test_lambda_has_no_python_alias_in_toml() -> None:
+    err = config_error(mutated(lambda doc: doc["agents"][0].update({"lam": 5.0})))
+    assert [p for p, _ in err.problems] == ["agents[0].lam"]
