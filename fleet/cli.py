@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 from fleet.errors import EXIT_CODES, BadInputError, FleetError
@@ -92,6 +94,11 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupt(signum: int, frame: FrameType | None) -> None:
+    """SIGTERM behaves like Ctrl-C: ``with`` blocks finish the record, exit code 130."""
+    raise KeyboardInterrupt
+
+
 def _make_parent(path: Path) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -169,6 +176,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from fleet.record import Recorder
     from fleet.sim import run_sim
 
+    signal.signal(signal.SIGTERM, _interrupt)
     sc = load_scenario(args.config)
     _warn(scenario_warnings(sc))
     out = Path(args.out) if args.out else _default_out(sc.run.name)

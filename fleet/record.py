@@ -12,8 +12,12 @@ Channels (``log_time`` is sim time in ns; every schema is a JSON schema):
 The per-step channel is msgpack because JSON's float formatting costs ~30 us a step, more than
 the whole simulation step; the rare channels are JSON so that Foxglove shows them as they are.
 
-The writer uses small chunks and flushes periodically, so a killed writer loses at most the
-last chunk; :func:`read_record` falls back to a linear pass for a file never finished.
+The writer uses small chunks and flushes periodically, so a killed writer loses at most what
+it wrote since its last flush (``flush_every`` steps, 500 by default). :func:`read_record`
+reads every file in one linear pass, which needs no index, so a file never finished (SIGKILL,
+power loss) reads the same way as a finished one, up to its last whole chunk; it reports
+which it was in ``RecordData.complete``. A finished record is a plain MCAP file: the ``mcap``
+library's ``make_reader`` reads it, decoding ``/fleet/step`` with msgpack and the rest as JSON.
 """
 
 from __future__ import annotations
@@ -28,10 +32,9 @@ from types import TracebackType
 from typing import IO, Any
 
 import msgpack
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, Footer, Message
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from agent.lbf import Command, status_names
@@ -199,12 +202,13 @@ class Recorder:
                 "clock": clock,
             },
         )
-        self._writer.flush()
+        self._writer.flush()  # type: ignore[no-untyped-call]
 
     def _write(self, topic: str, t_ns: int, obj: dict[str, Any], pub_ns: int | None = None) -> None:
-        self._writer.add_message(
-            self._channels[topic], t_ns, json.dumps(obj).encode(), t_ns if pub_ns is None else pub_ns
-        )
+        # strict JSON (no NaN/Infinity), so that every JSON reader, Foxglove included, takes it
+        data = json.dumps(_jsonable(obj), allow_nan=False).encode()
+        pub = t_ns if pub_ns is None else pub_ns
+        self._writer.add_message(self._channels[topic], t_ns, data, pub)
 
     def __enter__(self) -> Recorder:
         return self
@@ -273,11 +277,13 @@ class Recorder:
         if cid is None:
             cid = self._writer.register_channel(topic, "msgpack", 0)
             self._channels[topic] = cid
-        self._writer.add_message(cid, self._last_t_ns, data, wall_ns or time.time_ns())
+        self._writer.add_message(
+            cid, self._last_t_ns, data, time.time_ns() if wall_ns is None else wall_ns
+        )
 
     def flush(self) -> None:
         if not self._finished:
-            self._writer.flush()
+            self._writer.flush()  # type: ignore[no-untyped-call]
             self._since_flush = 0
 
     def finish(self, summary: dict[str, Any] | None = None) -> None:
@@ -286,10 +292,10 @@ class Recorder:
             return
         body = {"steps": self.steps, "reason": "completed"}
         body.update(summary or {})
-        self._write(TOPIC_SUMMARY, self._last_t_ns, _jsonable(body))
+        self._write(TOPIC_SUMMARY, self._last_t_ns, body)
         self._finished = True
         try:
-            self._writer.finish()
+            self._writer.finish()  # type: ignore[no-untyped-call]
         finally:
             self._file.close()
 
@@ -307,7 +313,13 @@ def _jsonable(obj: Any) -> Any:
 
 @dataclass
 class RecordData:
-    """A record read back: every JSON channel decoded, in log order."""
+    """A record read back: every fleet channel decoded, in log order.
+
+    ``complete`` is False for a file that was never finished (a killed writer): what it holds
+    is everything up to the last chunk that reached the disk. ``skipped`` counts what could
+    not be used: undecodable or malformed messages, messages of an unknown channel, and chunks
+    that failed their CRC.
+    """
 
     config: dict[str, Any]
     steps: list[dict[str, Any]] = field(default_factory=list)
@@ -315,6 +327,8 @@ class RecordData:
     summary: dict[str, Any] | None = None
     raw_counts: dict[str, int] = field(default_factory=dict)
     complete: bool = True  # False when the file was never finished (recovered linearly)
+    skipped: int = 0
+    path: str = ""
 
     @property
     def ids(self) -> list[int]:
@@ -324,86 +338,198 @@ class RecordData:
     def layout(self) -> dict[str, Any]:
         return dict(self.config["layout"])
 
+    @property
+    def scenario(self) -> dict[str, Any]:
+        return dict(self.config["scenario"])
+
     def status_names(self, code: int) -> list[str]:
         return status_names(code)
 
 
-def _iter_indexed(path: Path) -> Iterator[tuple[Channel, Message]]:
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for _schema_rec, channel, message in reader.iter_messages(log_time_order=False):
-            yield channel, message
+#: keys every step message must hold to be used (the schema's required list)
+STEP_REQUIRED = frozenset(json.loads(SCHEMAS[TOPIC_STEP][1])["required"])
+EVENT_REQUIRED = frozenset(("step", "t", "kind", "agents"))
+_MAGIC = b"\x89MCAP0\r\n"
 
 
-def _iter_linear(path: Path) -> Iterator[tuple[Channel, Message]]:
-    channels: dict[int, Channel] = {}
-    with open(path, "rb") as f:
+@dataclass
+class _Scan:
+    """What one linear pass over a file found."""
+
+    messages: list[tuple[str, Message]] = field(default_factory=list)
+    complete: bool = False
+    bad_chunks: int = 0
+    orphans: int = 0
+
+
+def _summary_channels(f: IO[bytes]) -> dict[int, Channel]:
+    """The channels a finished file repeats in its summary section, or none for an unfinished
+    one. A channel record lives in the chunk that was open when it was registered; knowing the
+    channels up front keeps the later messages of a channel whose chunk is damaged."""
+    try:
+        summary = make_reader(f).get_summary()
+    except Exception:  # no summary: an unfinished or damaged file, read the channels inline
+        return {}
+    return dict(summary.channels) if summary is not None else {}
+
+
+def _scan(p: Path) -> _Scan:
+    """One linear pass over the whole file, finished or not.
+
+    Chunks are opened one at a time, so a chunk that fails its CRC is skipped and the pass goes
+    on; a torn or garbled record (the tail of a killed writer) ends the pass. The file is
+    complete when the pass reaches the footer and the closing magic.
+    """
+    out = _Scan()
+    try:
+        f = open(p, "rb")  # noqa: SIM115 - closed below
+    except OSError as err:
+        raise RecordError(f"RUN: cannot read {str(p)!r}: {err.strerror}") from None
+    with f:
+        channels = _summary_channels(f)
+        f.seek(0)
+        reader = StreamReader(f, skip_magic=False, emit_chunks=True)
         try:
-            for rec in StreamReader(f, skip_magic=False).records:
-                if isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message) and rec.channel_id in channels:
-                    yield channels[rec.channel_id], rec
-        except (McapError, EOFError, ValueError, OSError, KeyError):
-            return  # the torn tail of an unfinished file
+            for rec in reader.records:
+                if isinstance(rec, Chunk):
+                    try:
+                        inner = breakup_chunk(rec, validate_crc=True)
+                    except Exception:  # a damaged chunk: skip it, keep going
+                        out.bad_chunks += 1
+                        continue
+                else:
+                    inner = [rec]
+                for r in inner:
+                    if isinstance(r, Channel):
+                        channels[r.id] = r
+                    elif isinstance(r, Message):
+                        ch = channels.get(r.channel_id)
+                        if ch is not None:
+                            out.messages.append((ch.topic, r))
+                        else:
+                            out.orphans += 1  # its channel record was in a damaged chunk
+                    elif isinstance(r, Footer):
+                        out.complete = True
+        except Exception:  # the torn tail of an unfinished file, whatever it raises
+            out.complete = False
+    return out
+
+
+def _check_head(p: Path) -> None:
+    if not p.exists():
+        raise RecordError(f"RUN: no such record {str(p)!r}")
+    if not p.is_file():
+        raise RecordError(f"RUN: {str(p)!r} is not a file")
+    try:
+        with open(p, "rb") as f:
+            head = f.read(len(_MAGIC))
+    except OSError as err:
+        raise RecordError(f"RUN: cannot read {str(p)!r}: {err.strerror}") from None
+    if not head:
+        raise RecordError(f"RUN: {str(p)!r} is empty, not an MCAP file")
+    if head != _MAGIC:
+        raise RecordError(f"RUN: {str(p)!r} is not an MCAP file")
 
 
 def iter_messages(path: str | Path) -> Iterator[tuple[str, Message]]:
-    """Every message of a record as ``(topic, message)``, finished or not."""
+    """Every message of a record as ``(topic, message)``, finished or not, in file order."""
     p = Path(path)
-    for channel, message in _iter(p)[0]:
-        yield channel.topic, message
+    _check_head(p)
+    yield from _scan(p).messages
 
 
-def _iter(p: Path) -> tuple[Iterator[tuple[Channel, Message]], bool]:
-    if not p.is_file():
-        raise RecordError(f"RUN: no such record {str(p)!r}")
-    with open(p, "rb") as f:
-        head = f.read(8)
-    if head != b"\x89MCAP0\r\n":
-        raise RecordError(f"RUN: {str(p)!r} is not an MCAP file")
+def _valid_config(obj: dict[str, Any]) -> str | None:
+    """Why a config message cannot be used, or None."""
+    layout = obj.get("layout")
+    scenario = obj.get("scenario")
+    if not isinstance(layout, dict) or not isinstance(scenario, dict):
+        return "its config message lacks the layout or the scenario"
+    for key in ("ids", "agent_pairs", "obstacle_pairs"):
+        if not isinstance(layout.get(key), list):
+            return f"its config layout lacks {key!r}"
+    for key in ("agents", "region", "run"):
+        if key not in scenario:
+            return f"its config scenario lacks {key!r}"
+    if not isinstance(scenario["agents"], list) or len(scenario["agents"]) != len(layout["ids"]):
+        return "its config scenario and layout disagree on the agents"
+    return None
+
+
+def _step_fits(obj: dict[str, Any], shape: tuple[int, int, int]) -> bool:
+    """Do a step's arrays have the lengths the layout gives?"""
+    n, pairs, obstacles = shape
     try:
-        with open(p, "rb") as f:
-            make_reader(f).get_summary()
-            f.seek(-8, 2)
-            complete = f.read(8) == b"\x89MCAP0\r\n"
-    except Exception:  # noqa: BLE001 - any failure here means "read it linearly instead"
-        complete = False
-    return (_iter_indexed(p) if complete else _iter_linear(p)), complete
+        return (
+            len(obj["x"]) == n
+            and len(obj["y"]) == n
+            and len(obj["c_agents"]) == pairs
+            and len(obj["c_obstacles"]) == obstacles
+            and len(obj["c_region"]) == n
+        )
+    except TypeError:
+        return False
 
 
 def read_record(path: str | Path) -> RecordData:
-    """Read a fleet record. Raises :class:`RecordError` for a missing or foreign file."""
+    """Read a fleet record, finished or not.
+
+    Raises :class:`RecordError` for a missing, unreadable or foreign file, or one whose config
+    message is missing or malformed.
+    """
     p = Path(path)
-    it, complete = _iter(p)
+    _check_head(p)
+    scan = _scan(p)
     data: RecordData | None = None
-    pending: list[tuple[str, bytes]] = []
+    skipped = scan.bad_chunks + scan.orphans
     raw: dict[str, int] = {}
-    for channel, message in it:
-        topic = channel.topic
+    n_steps = len(STEP_REQUIRED)
+    shape = (0, 0, 0)
+    for topic, message in scan.messages:
         if topic.startswith(RAW_PREFIX):
             raw[topic] = raw.get(topic, 0) + 1
             continue
-        pending.append((topic, message.data))
-    for topic, payload in pending:
+        if topic not in SCHEMAS:
+            continue  # a channel some later version added: not ours to judge
         try:
-            obj = _unpack(payload) if topic == TOPIC_STEP else json.loads(payload)
+            obj = _unpack(message.data) if topic == TOPIC_STEP else json.loads(message.data)
         except ValueError:
+            skipped += 1
             continue
         if not isinstance(obj, dict):
+            skipped += 1
             continue
-        if topic == TOPIC_CONFIG and data is None:
-            data = RecordData(config=obj, complete=complete)
+        if topic == TOPIC_CONFIG:
+            if data is None:
+                why = _valid_config(obj)
+                if why is not None:
+                    raise RecordError(f"RUN: {str(p)!r} is not a usable fleet record: {why}")
+                data = RecordData(config=obj, complete=scan.complete, path=str(p))
+                lay = obj["layout"]
+                shape = (len(lay["ids"]), len(lay["agent_pairs"]), len(lay["obstacle_pairs"]))
         elif data is None:
-            continue
+            skipped += 1  # nothing is meaningful before the config
         elif topic == TOPIC_STEP:
-            data.steps.append(obj)
+            if len(STEP_REQUIRED & obj.keys()) == n_steps and _step_fits(obj, shape):
+                data.steps.append(obj)
+            else:
+                skipped += 1
         elif topic == TOPIC_EVENTS:
-            data.events.append(obj)
+            if obj.keys() >= EVENT_REQUIRED:
+                data.events.append(obj)
+            else:
+                skipped += 1
         elif topic == TOPIC_SUMMARY:
             data.summary = obj
     if data is None:
-        raise RecordError(f"RUN: {str(p)!r} is an MCAP file but not a fleet record (no {TOPIC_CONFIG})")
+        if not scan.complete and not scan.messages:
+            raise RecordError(
+                f"RUN: {str(p)!r} holds no readable {TOPIC_CONFIG} message "
+                "(an unfinished record cut before its first flush, or not a fleet record)"
+            )
+        raise RecordError(
+            f"RUN: {str(p)!r} is an MCAP file but not a fleet record (no {TOPIC_CONFIG})"
+        )
     data.raw_counts = raw
+    data.skipped = skipped
     data.steps.sort(key=lambda s: int(s.get("step", 0)))
     return data

@@ -8,43 +8,63 @@ from typing import Any
 
 from fleet.record import RecordData
 
+#: event kinds the readable report lists one by one
+LISTED_EVENTS = ("violation", "link_drop", "agent_lost", "command_missing")
+
 
 def _min(values: list[float]) -> float | None:
     return min(values) if values else None
 
 
+def _finite_min(values: list[Any]) -> tuple[float | None, int]:
+    """The least finite value (None if there is none) and how many values were not finite."""
+    finite = [v for v in values if isinstance(v, int | float) and math.isfinite(v)]
+    return (min(finite) if finite else None), len(values) - len(finite)
+
+
 def summarize(rec: RecordData) -> dict[str, Any]:
-    """The report as one JSON-able dict (the ``--json`` output)."""
+    """The report as one JSON-able dict (the ``--json`` output).
+
+    Keys: ``agents`` (``id``, ``final_error``, ``reached``), ``min_c_agents``,
+    ``min_c_obstacles``, ``min_c_region`` (None when there is no such constraint),
+    ``violations``, ``link_drops``, ``steps``, ``t_end``, ``events`` (count per kind), ``mode``,
+    ``clock``, ``complete``, ``reason``, ``ok``; and, when they apply, ``malformed``, ``rtf``,
+    ``late``, ``wall_s`` (from the summary message), ``raw_messages``, ``skipped``,
+    ``nonfinite_c``. Every value is finite or None, so the JSON is strict.
+    """
     sc = rec.config["scenario"]
     ids = rec.ids
     tol = float(sc["run"]["goal_tolerance"])
-    goals = [a["goal"] for a in sc["agents"]]
     last = rec.steps[-1] if rec.steps else None
-    agents = []
+    agents: list[dict[str, Any]] = []
     for n, i in enumerate(ids):
+        goal = sc["agents"][n]["goal"]
         if last is None:
-            err = math.hypot(sc["agents"][n]["start"][0] - goals[n][0], sc["agents"][n]["start"][1] - goals[n][1])
+            at = sc["agents"][n]["start"]
+            err = math.hypot(at[0] - goal[0], at[1] - goal[1])
         else:
-            err = math.hypot(last["x"][n] - goals[n][0], last["y"][n] - goals[n][1])
-        agents.append({"id": i, "final_error": err, "reached": err <= tol})
-    min_a: list[float] = []
-    min_o: list[float] = []
-    min_r: list[float] = []
+            err = math.hypot(last["x"][n] - goal[0], last["y"][n] - goal[1])
+        if math.isfinite(err):
+            agents.append({"id": i, "final_error": err, "reached": err <= tol})
+        else:  # a broken position: JSON cannot hold NaN, and it reached nothing
+            agents.append({"id": i, "final_error": None, "reached": False})
+    mins: dict[str, list[float]] = {"c_agents": [], "c_obstacles": [], "c_region": []}
+    nonfinite = 0
     for s in rec.steps:
-        if s["c_agents"]:
-            min_a.append(min(s["c_agents"]))
-        if s["c_obstacles"]:
-            min_o.append(min(s["c_obstacles"]))
-        if s["c_region"]:
-            min_r.append(min(s["c_region"]))
+        for key, acc in mins.items():
+            if s[key]:
+                m, bad = _finite_min(s[key])
+                nonfinite += bad
+                if m is not None:
+                    acc.append(m)
     kinds: dict[str, int] = {}
     for e in rec.events:
         kinds[e["kind"]] = kinds.get(e["kind"], 0) + 1
     out: dict[str, Any] = {
         "agents": agents,
-        "min_c_agents": _min(min_a),
-        "min_c_obstacles": _min(min_o),
-        "min_c_region": _min(min_r),
+        "min_c_agents": _min(mins["c_agents"]),
+        "min_c_obstacles": _min(mins["c_obstacles"]),
+        "min_c_region": _min(mins["c_region"]),
         "violations": kinds.get("violation", 0),
         "link_drops": kinds.get("link_drop", 0),
         "steps": len(rec.steps),
@@ -62,6 +82,10 @@ def summarize(rec: RecordData) -> dict[str, Any]:
                 out[key] = rec.summary[key]
     if rec.raw_counts:
         out["raw_messages"] = sum(rec.raw_counts.values())
+    if rec.skipped:
+        out["skipped"] = rec.skipped
+    if nonfinite:
+        out["nonfinite_c"] = nonfinite
     return out
 
 
@@ -73,13 +97,15 @@ def render(rep: dict[str, Any], events: list[dict[str, Any]] | None = None) -> s
     """A readable summary of :func:`summarize`'s output."""
     lines = []
     state = "complete" if rep["complete"] else "UNFINISHED (recovered)"
+    clock = "/" + rep["clock"] if rep["clock"] else ""
     lines.append(
-        f"run: {rep['mode'] or '?'}{'/' + rep['clock'] if rep['clock'] else ''}, {rep['steps']} steps, "
+        f"run: {rep['mode'] or '?'}{clock}, {rep['steps']} steps, "
         f"t_end = {rep['t_end']:.3f} s, record {state}, {rep['reason'] or 'no reason recorded'}"
     )
     lines.append("agent  final_error  reached")
     for a in rep["agents"]:
-        lines.append(f"{a['id']:>5}  {a['final_error']:>11.4g}  {'yes' if a['reached'] else 'NO'}")
+        reached = "yes" if a["reached"] else "NO"
+        lines.append(f"{a['id']:>5}  {_fmt(a['final_error']):>11}  {reached}")
     lines.append(
         f"min c: agents {_fmt(rep['min_c_agents'])}, obstacles {_fmt(rep['min_c_obstacles'])}, "
         f"region {_fmt(rep['min_c_region'])}"
@@ -88,15 +114,19 @@ def render(rep: dict[str, Any], events: list[dict[str, Any]] | None = None) -> s
     other = {k: v for k, v in rep["events"].items() if k not in ("violation", "link_drop")}
     if other:
         lines.append("other events: " + ", ".join(f"{k} {v}" for k, v in sorted(other.items())))
-    for key in ("rtf", "late", "malformed", "raw_messages"):
+    for key in ("rtf", "late", "malformed", "raw_messages", "skipped", "nonfinite_c"):
         if key in rep:
             lines.append(f"{key}: {rep[key]}")
     if events:
-        shown = [e for e in events if e["kind"] in ("violation", "link_drop", "agent_lost", "command_missing")]
+        shown = [e for e in events if e["kind"] in LISTED_EVENTS]
         for e in shown[:20]:
             who = "-".join(str(a) for a in e["agents"])
-            lines.append(f"  step {e['step']:>6} t={e['t']:.3f}s {e['kind']} {who}: {e['detail']}")
+            lines.append(
+                f"  step {e['step']:>6} t={e['t']:.3f}s {e['kind']} {who}: {e.get('detail', '')}"
+            )
         if len(shown) > 20:
             lines.append(f"  ... {len(shown) - 20} more")
     lines.append("result: " + ("OK" if rep["ok"] else "FAILED (a goal missed or a violation)"))
+    if not rep["complete"]:
+        lines.append("note: the record was never finished; it holds the steps up to its last flush")
     return "\n".join(lines)
