@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import queue
+import threading
 import time
 from typing import Any
 
@@ -29,9 +30,17 @@ from fleet.wire import Cmd, End, Keys, Pose, Position, Stats, check_run_id, deco
 
 class AgentNode:
     def __init__(
-        self, sc: Scenario, agent_id: int, run_id: str, opts: ZenohOptions, clock: str
+        self,
+        sc: Scenario,
+        agent_id: int,
+        run_id: str,
+        opts: ZenohOptions,
+        clock: str,
+        expect_supervisor: bool = True,
     ) -> None:
         self.sc = sc
+        self.expect_supervisor = expect_supervisor
+        self._supervisor_seen = threading.Event()
         self.id = agent_id
         sc.agent(agent_id)  # raises BadInputError for an unknown id
         self.role = f"agent {agent_id}"
@@ -54,6 +63,10 @@ class AgentNode:
             self.q.put((j, bytes(sample.payload.to_bytes())))
 
         return cb
+
+    def _on_supervisor(self, sample: Any) -> None:
+        if "PUT" in str(sample.kind):
+            self._supervisor_seen.set()
 
     def _on_alive(self, sample: Any) -> None:
         if "DELETE" in str(sample.kind):
@@ -85,6 +98,17 @@ class AgentNode:
             for j in self.hears:
                 s.declare_subscriber(keys.heard_from(self.id, j), self._on_from(j))
             s.liveliness().declare_subscriber(keys.alive_world, self._on_alive)
+            if self.expect_supervisor:
+                # announce only once the supervisor's subscriptions are known here, so that
+                # the first command already reaches the record
+                s.liveliness().declare_subscriber(
+                    keys.alive_supervisor, self._on_supervisor, history=True
+                )
+                if not self._supervisor_seen.wait(self.sc.network.ready_timeout):
+                    raise LaunchError(
+                        f"{self.role}: no supervisor after {self.sc.network.ready_timeout:g} s "
+                        "(start one, or pass --no-supervisor)"
+                    )
             token = s.liveliness().declare_token(keys.alive_agent(self.id))
             reason = "interrupted"
             try:
@@ -209,7 +233,7 @@ def main(args: argparse.Namespace) -> int:
     run_id = check_run_id(args.run_id or sc.run.name)
     clock = args.clock or sc.network.clock
     opts = ZenohOptions.from_args(args, lease_ms=sc.network.lease_ms)
-    node = AgentNode(sc, args.id, run_id, opts, clock)
+    node = AgentNode(sc, args.id, run_id, opts, clock, not args.no_supervisor)
     try:
         return node.run()
     except FleetError:

@@ -80,6 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("agent", help="run one agent process alone (multi-host use)")
     p.add_argument("config", metavar="CONFIG")
     p.add_argument("--id", type=_positive_int, required=True, help="the agent's id")
+    p.add_argument(
+        "--no-supervisor", action="store_true", help="do not wait for a supervisor to announce"
+    )
     p.add_argument("--run-id", help="key prefix fleet/<run-id>/ (default: the scenario name)")
     p.add_argument("--clock", choices=["lockstep", "realtime"], help="override [network].clock")
     _add_zenoh_flags(p)

@@ -29,10 +29,8 @@ from fleet.wire import Done, Keys, State, Stats, check_run_id, decode
 ROLE = "supervisor"
 #: how long, after the world's Done, to wait for the agents' final stats
 STATS_GRACE_S = 2.0
-#: how long, after the world's token went, to wait for its last messages
-WORLD_GONE_GRACE_S = 1.0
-#: how long, after an agent's token went, to wait for its stats before calling it lost
-LOST_GRACE_S = 0.5
+#: after the world's token went, how long the data path must be quiet to call it lost
+WORLD_QUIET_S = 2.0
 
 
 class Supervisor:
@@ -66,7 +64,6 @@ class Supervisor:
         self.stats: dict[int, Stats] = {}
         self.alive: set[int] = set()
         self.gone: set[int] = set()
-        self._pending_lost: dict[int, tuple[int, float, float]] = {}
         self.world_seen = False
         self.world_gone = False
         self._stopped_prev: set[int] = set()
@@ -102,15 +99,11 @@ class Supervisor:
                     self.world_seen = True
                 else:
                     self.world_gone = True
-            elif role == "agent" and i is not None and i in self.ids:
-                if "PUT" in kind:
-                    self.alive.add(i)
-                elif i in self.alive:
-                    # the token and the agent's last data travel on different subscribers:
-                    # decide after a grace period whether it ended in order (stats sent, or
-                    # the run was over) or vanished
-                    self.alive.discard(i)
-                    self._pending_lost[i] = (self.last_k + 1, self.last_t, time.monotonic())
+            elif role == "agent" and i is not None and i in self.ids and "PUT" in kind:
+                # a DELETE is not acted on here: the token and the agent's data travel on
+                # different subscribers, so the world's State.dead (in order with the
+                # steps) says when an agent was lost
+                self.alive.add(i)
             return
         rec.write_raw(key, payload, wall_ns)
         if key == self.keys.state:
@@ -169,6 +162,17 @@ class Supervisor:
             self.monitor.counts[COMMAND_MISSING] = self.monitor.counts.get(COMMAND_MISSING, 0) + 1
             check.events.append(ev)
         self._stopped_prev = stopped
+        for i in sorted(set(m.dead) - self.gone):
+            self.gone.add(i)
+            ev = Event(
+                m.k,
+                m.t,
+                AGENT_LOST,
+                (i,),
+                f"agent {i}'s process disappeared (liveliness token gone): stopped for good",
+            )
+            self.monitor.counts[AGENT_LOST] = self.monitor.counts.get(AGENT_LOST, 0) + 1
+            check.events.append(ev)
         poses = list(zip(m.x, m.y, m.theta, strict=True))
         cmds = [Command(*c) for c in zip(m.u, m.omega, m.V, m.phi, m.status, strict=True)]
         extra: dict[str, Any] | None = None
@@ -184,20 +188,6 @@ class Supervisor:
         self.late = m.late
         if self.progress_every and m.k % self.progress_every == 0:
             self.say(f"PROGRESS {m.k} {self.sc.steps} {m.t:.3f}")
-
-    def _resolve_lost(self, rec: Recorder, final: bool = False) -> None:
-        now = time.monotonic()
-        for i, (k, t, since) in list(self._pending_lost.items()):
-            if i in self.stats or self.done is not None:
-                del self._pending_lost[i]  # ended in order
-            elif final or now - since > LOST_GRACE_S:
-                del self._pending_lost[i]
-                self.gone.add(i)
-                self._event(
-                    rec,
-                    Event(k, t, AGENT_LOST, (i,),
-                          f"agent {i}'s process disappeared (liveliness token gone)"),
-                )
 
     def _finished(self) -> bool:
         return self.done is not None and self.last_k >= self.done.k
@@ -225,7 +215,6 @@ class Supervisor:
             finally:
                 token.undeclare()
                 self._drain(rec)
-                self._resolve_lost(rec, final=True)
                 summary: dict[str, Any] = {
                     "reason": self.done.reason if self.done else reason,
                     "malformed": {
@@ -259,24 +248,22 @@ class Supervisor:
         idle_limit = net.ready_timeout + 2 * net.command_timeout
         last_activity = time.monotonic()
         stats_deadline: float | None = None
-        world_gone_at: float | None = None
         while True:
-            if self._pending_lost:
-                self._resolve_lost(rec)
             if self._finished():
                 if stats_deadline is None:
                     stats_deadline = time.monotonic() + STATS_GRACE_S
-                want = self.alive - self.gone - set(self._pending_lost)
+                want = self.alive - self.gone
                 if all(i in self.stats for i in want) or time.monotonic() >= stats_deadline:
                     return self.done.reason if self.done else "done"
-            if self.world_gone and self.done is None:
-                # the token and the data travel on different subscribers: give the world's
-                # last messages a moment to arrive before declaring it lost
-                if world_gone_at is None:
-                    world_gone_at = time.monotonic()
-                elif time.monotonic() - world_gone_at > WORLD_GONE_GRACE_S:
-                    log(ROLE, "the world disappeared before the end of the run")
-                    return "world lost"
+            if (
+                self.world_gone
+                and self.done is None
+                and time.monotonic() - last_activity > WORLD_QUIET_S
+            ):
+                # its token went and its data stopped: the world is gone for good (data can
+                # lag its token under load, so quiet on the data path is what decides)
+                log(ROLE, "the world disappeared before the end of the run")
+                return "world lost"
             try:
                 key, payload, wall = self.q.get(timeout=0.1)
             except queue.Empty:

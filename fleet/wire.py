@@ -341,14 +341,16 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
     if ty == "pose":
         return Pose(
             _int(d, "k"),
-            _float(d, "t"),
-            _float(d, "x"),
-            _float(d, "y"),
-            _float(d, "th"),
+            _finite(d, "t"),
+            _finite(d, "x"),
+            _finite(d, "y"),
+            _finite(d, "th"),
             _ints(d.get("n"), "n"),
         )
     if ty == "pos":
-        return Position(_int(d, "k"), _float(d, "t"), _int(d, "id"), _float(d, "x"), _float(d, "y"))
+        return Position(
+            _int(d, "k"), _finite(d, "t"), _int(d, "id"), _finite(d, "x"), _finite(d, "y")
+        )
     if ty == "cmd":
         return Cmd(
             _int(d, "k"),

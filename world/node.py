@@ -53,10 +53,12 @@ class WorldNode:
         self.malformed = 0
         self.late = 0
         self.model = WorldModel(sc)
+        self._cmd_keys = {self.keys.cmd(i): i for i in self.ids}
+        self.k = 0  # the last step whose inputs were published
 
     # callbacks: enqueue only (zenoh threads must not block or call zenoh)
     def _on_cmd(self, sample: Any) -> None:
-        self.q.put(("cmd", bytes(sample.payload.to_bytes()), None))
+        self.q.put(("cmd", bytes(sample.payload.to_bytes()), str(sample.key_expr)))
 
     def _on_alive(self, sample: Any) -> None:
         self.q.put(("alive", str(sample.key_expr), str(sample.kind)))
@@ -78,13 +80,15 @@ class WorldNode:
         elif role == "supervisor":
             self.supervisor_up = up
 
-    def _decode_cmd(self, payload: bytes) -> Cmd | None:
+    def _decode_cmd(self, payload: bytes, key: str) -> Cmd | None:
+        """A command, or None (counted as malformed) if it does not decode or if its id is
+        not the agent whose key it came on: the key, not the payload, says who sent it."""
         try:
             msg = decode(payload)
         except WireError:
             self.malformed += 1
             return None
-        if not isinstance(msg, Cmd) or msg.id not in self.index:
+        if not isinstance(msg, Cmd) or self._cmd_keys.get(key) != msg.id:
             self.malformed += 1
             return None
         return msg
@@ -112,7 +116,8 @@ class WorldNode:
                 continue
             if kind == "alive":
                 self._handle_alive(a, b)
-            # commands before the start are stale by definition
+            else:
+                self._decode_cmd(a, b)  # counts garbage; a good command this early is stale
 
     def run(self) -> int:
         keys = self.keys
@@ -146,10 +151,10 @@ class WorldNode:
                 )
                 t_wall0 = time.monotonic()
                 reason = "interrupted"
-                k = 0
                 try:
-                    k, reason = self._loop(pub_pose, pub_from, pub_state, t_wall0)
+                    reason = self._loop(pub_pose, pub_from, pub_state, t_wall0)
                 finally:
+                    k = self.k
                     wall = time.monotonic() - t_wall0
                     end = encode(End(k, reason))
                     for i in self.ids:
@@ -226,7 +231,7 @@ class WorldNode:
         pub_from: dict[tuple[int, int], Any],
         pub_state: Any,
         t_wall0: float,
-    ) -> tuple[int, str]:
+    ) -> str:
         sc = self.sc
         dt = sc.run.dt
         last = sc.steps
@@ -237,6 +242,7 @@ class WorldNode:
         for k in range(last + 1):
             t = k * dt
             self.model.step = k
+            self.k = k
             self._publish_inputs(k, t, pub_pose, pub_from)
             stopped: list[int] = []
             cmds: dict[int, Command] = {}
@@ -263,14 +269,14 @@ class WorldNode:
             rtf = t / wall if wall > 0 else 0.0
             self._publish_state(pub_state, k, t, cmds, heard, stopped, rtf)
             if sc.run.stop_when_done and self._all_within():
-                return k, "all_reached"
+                return "all_reached"
             if k == last:
                 break
             zero = Command(0.0, 0.0, 0.0, 0.0, 0)
             self.model.advance([(cmds.get(i, zero).u, cmds.get(i, zero).omega) for i in self.ids])
             if not lockstep:
                 self._sleep_until(t_wall0 + (k + 1) * dt, latest, k)
-        return k, "horizon"
+        return "horizon"
 
     def _collect(self, k: int) -> dict[int, Cmd]:
         """Lockstep: every live agent's command for step k, or what came by the deadline."""
@@ -295,7 +301,7 @@ class WorldNode:
             if kind == "alive":
                 self._handle_alive(a, b)
                 continue
-            c = self._decode_cmd(a)
+            c = self._decode_cmd(a, b)
             if c is None:
                 continue
             if c.k == k:
@@ -308,7 +314,7 @@ class WorldNode:
         if kind == "alive":
             self._handle_alive(a, b)
             return
-        c = self._decode_cmd(a)
+        c = self._decode_cmd(a, b)
         if c is None:
             return
         if c.k < k - 1:

@@ -27,7 +27,6 @@ from fleet.wire import (
 )
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
-anyfloat = st.floats(allow_nan=False)  # inf is legal in poses (decoders check where it is not)
 ids = st.integers(min_value=0, max_value=65535)
 steps = st.integers(min_value=0, max_value=2**40)
 
@@ -104,6 +103,21 @@ def test_small_messages_round_trip() -> None:
 @pytest.mark.parametrize(
     "payload",
     [
+        msgpack.packb(
+            {
+                "v": WIRE_VERSION,
+                "ty": "pose",
+                "k": 0,
+                "t": 0.0,
+                "x": float("inf"),
+                "y": 0.0,
+                "th": 0.0,
+                "n": [],
+            }
+        ),
+        msgpack.packb(
+            {"v": WIRE_VERSION, "ty": "pos", "k": 0, "t": 0.0, "id": 1, "x": float("nan"), "y": 0.0}
+        ),
         b"",
         b"\xc1",  # never used in msgpack
         b"garbage that is not msgpack \xff\xfe",

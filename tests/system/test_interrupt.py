@@ -1,0 +1,81 @@
+"""Ctrl-C (SIGINT) and SIGTERM on a running ``fleet up``: it exits 130 within a deadline, the
+record is readable and ``fleet report`` works on it, and no process the run started is left.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+from pathlib import Path
+
+import pytest
+from syshelp import FLEET, PAPER, Procs, all_gone, config_copy, raw_topic, try_read, wait_for
+
+from fleet.config import load_scenario
+from fleet.record import RecordData, iter_messages
+from fleet.wire import Done, decode
+
+#: a run this long never ends by itself within the test
+LONG = {"horizon": 600.0, "stop_when_done": False}
+START_DEADLINE_S = 90.0
+#: the launcher's own budget is a graceful end, then 15 s, then SIGTERM, then 5 s, then SIGKILL
+EXIT_DEADLINE_S = 30.0
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_stops_the_run_and_everything_it_started(
+    tmp_path: Path, procs: Procs, run_id: str, sig: signal.Signals
+) -> None:
+    cfg = config_copy(PAPER, tmp_path / "long.toml", run=LONG)
+    n_workers = 2 + len(load_scenario(cfg).ids)  # world, supervisor, one per agent
+    out = tmp_path / "long.mcap"
+    logs = tmp_path / "logs"
+    up = procs.fleet("fleet up", "up", cfg, "--out", out, "--run-id", run_id, "--logs", logs)
+
+    def died() -> str | None:
+        rc = up.popen.poll()
+        return None if rc is None else f"fleet up exited {rc} early\n{up.output()}"
+
+    # really running: the record on disk already holds steps (written by the supervisor
+    # from the world's states); meanwhile, learn every process the run started
+    def record_with_steps() -> RecordData | None:
+        up.snapshot()
+        r = try_read(out)
+        return r if r is not None and r.steps else None
+
+    wait_for("steps in the record", record_with_steps, START_DEADLINE_S, interval=0.1,
+             alive=died)
+    wait_for(f"{n_workers} workers under fleet up", lambda: len(up.snapshot()) >= n_workers,
+             10.0, alive=died)
+    started = dict(up.seen)
+    assert len(started) >= n_workers
+
+    os.kill(up.pid, sig)  # the `fleet up` process itself, as Ctrl-C or `kill` would
+    rc = up.wait(EXIT_DEADLINE_S)
+    assert rc == 130, f"fleet up exited {rc} on {sig.name}\n{up.output()}"
+    assert "interrupted" in up.stderr
+
+    rec = try_read(out)
+    assert rec is not None, f"record unreadable after {sig.name}\n{up.output()}"
+    assert rec.steps, "the record holds no steps"
+    steps = [s["step"] for s in rec.steps]
+    assert steps == list(range(len(steps))), "the record has a gap in its steps"
+    assert rec.summary is None or rec.summary["reason"] == "interrupted", rec.summary
+
+    rep = subprocess.run([*FLEET, "report", str(out)], capture_output=True, text=True,
+                         timeout=60, check=False)
+    # 1: the agents were stopped before their goals; the report itself worked
+    assert rep.returncode in (0, 1), rep.stderr
+    assert "run: up/lockstep" in rep.stdout and "Traceback" not in rep.stderr
+
+    left = all_gone(started.items())
+    assert not left, f"processes the run started are still there after {sig.name}: {left}"
+
+    # the world's Done says after which step the run ended: the last one it published
+    done = [decode(m.data) for t, m in iter_messages(out) if t == raw_topic(run_id, "world/done")]
+    last = steps[-1]
+    assert len(done) == 1 and isinstance(done[0], Done), done
+    assert done[0].reason == "interrupted"
+    assert done[0].k in (last, last + 1), f"Done.k = {done[0].k}, last recorded step {last}"
