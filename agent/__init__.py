@@ -1,1 +1,2 @@
-"""The agent: the LBF controller (:mod:`agent.lbf`, pure math) and its process (:mod:`agent.node`)."""
+"""The agent: the LBF controller (:mod:`agent.lbf`, pure math) and its process
+(:mod:`agent.node`)."""

@@ -24,6 +24,9 @@ with phi = atan2(-dV/dy, -dV/dx). The traps of the paper's notes each get a defi
 
 The gradient code is written once for any number type (floats, or :class:`agent.dual.Dual` for
 the analytic phi-dot); on floats it is plain scalar math, which beats numpy on 2-vectors.
+:meth:`AgentController.step` takes a float-only shortcut to the same values (the same
+operations in the same order, static constraints' goal side precomputed, plain-int flags);
+:func:`lbf_eval_float` exposes it.
 """
 
 from __future__ import annotations
@@ -49,6 +52,19 @@ class Status(IntFlag):
     OVERSHOOT = 4  # a constraint is already violated (c <= 0): steer along grad c, out of it
     SATURATED = 8  # a term overflowed the float range: steer by the dominant terms alone
     BAD_INPUT = 16  # a non-finite neighbour position was ignored
+
+
+# The same flags as plain ints: IntFlag arithmetic is slow on the per-step path.
+_HOLD = 1
+_BLOCKED = 2
+_OVERSHOOT = 4
+_SATURATED = 8
+_BAD = 16
+
+
+def _as_status(status: int) -> int:
+    """The flags as a :class:`Status` when any is set (as ``|=`` on Status made them), else 0."""
+    return Status(status) if status else 0
 
 
 def status_names(status: int) -> list[str]:
@@ -120,7 +136,7 @@ def lbf_eval(
         gcy = 2.0 * s * dy
         if c <= 0.0:
             # overshoot: past the boundary, ln c is undefined; escape along grad c
-            status |= Status.OVERSHOOT
+            status |= _OVERSHOOT
             n = math.hypot(float(gcx), float(gcy))
             if n > 0.0:
                 escx += float(gcx) / n
@@ -132,7 +148,7 @@ def lbf_eval(
         if cg <= 0.0:
             # blocked goal: the recentring point is outside the set; use the bare barrier,
             # shifted to vanish where c >= 1, so the term only pushes away
-            status |= Status.BLOCKED_GOAL
+            status |= _BLOCKED
             if inverse:
                 b = 1.0 / c
                 if b <= 1.0:
@@ -163,17 +179,17 @@ def lbf_eval(
             gry = k * gcy - kg * gcgy
         terms.append((rho * rho, 2.0 * rho * grx, 2.0 * rho * gry))
 
-    if status & Status.OVERSHOOT:
-        return LbfValue(INF, 0.0, 0.0, status, escx, escy)
+    if status & _OVERSHOOT:
+        return LbfValue(INF, 0.0, 0.0, _as_status(status), escx, escy)
     if not terms:
-        return LbfValue(0.0, 0.0, 0.0, status, 0.0, 0.0)
+        return LbfValue(0.0, 0.0, 0.0, _as_status(status), 0.0, 0.0)
     m = terms[0][0]
     for t in terms:
         if t[0] > m:
             m = t[0]
     mf = float(m)
     if mf == 0.0:
-        return LbfValue(0.0, 0.0, 0.0, status, 0.0, 0.0)
+        return LbfValue(0.0, 0.0, 0.0, _as_status(status), 0.0, 0.0)
     if not math.isfinite(mf) or not all(
         math.isfinite(float(t[1])) and math.isfinite(float(t[2])) for t in terms
     ):
@@ -190,7 +206,7 @@ def lbf_eval(
         sy = sy + wd1 * vy
     scale = ssum ** (1.0 / delta - 1.0)
     v = m * ssum ** (1.0 / delta)
-    return LbfValue(v, scale * sx, scale * sy, status, 0.0, 0.0)
+    return LbfValue(v, scale * sx, scale * sy, _as_status(status), 0.0, 0.0)
 
 
 def _saturated(terms: list[tuple[Any, Any, Any]], status: int) -> LbfValue:
@@ -201,15 +217,198 @@ def _saturated(terms: list[tuple[Any, Any, Any]], status: int) -> LbfValue:
     for vk, vx, vy in terms:
         if float(vk) >= big:
             fx, fy = float(vx), float(vy)
-            n = math.hypot(fx, fy) if math.isfinite(fx) and math.isfinite(fy) else INF
-            if math.isfinite(n) and n > 0.0:
+            if math.isnan(fx) or math.isnan(fy):
+                continue
+            ix, iy = math.isinf(fx), math.isinf(fy)
+            if ix or iy:
+                # an overflowed component dominates a finite one: keep only the infinite ones
+                gx += math.copysign(1.0, fx) if ix else 0.0
+                gy += math.copysign(1.0, fy) if iy else 0.0
+                continue
+            n = math.hypot(fx, fy)
+            if math.isinf(n):  # both finite but huge: scale down first (exact, a power of 2)
+                fx, fy = math.ldexp(fx, -600), math.ldexp(fy, -600)
+                n = math.hypot(fx, fy)
+            if n > 0.0:
                 gx += fx / n
                 gy += fy / n
-            elif not math.isfinite(n):
-                # both components huge: keep their signs and ratio as well as we can
-                gx += math.copysign(1.0, fx) if fx != 0.0 else 0.0
-                gy += math.copysign(1.0, fy) if fy != 0.0 else 0.0
-    return LbfValue(INF, gx, gy, status | Status.SATURATED, 0.0, 0.0)
+    return LbfValue(INF, gx, gy, Status(status | _SATURATED), 0.0, 0.0)
+
+
+# --- the float fast path ------------------------------------------------------------------
+#
+# The same arithmetic as :func:`lbf_eval`, operation for operation (so the same floats), for
+# the common cases only: every constraint satisfied (no OVERSHOOT), no static constraint over
+# the goal, finite inputs and a finite combination (no SATURATED); a neighbour on the goal
+# (BLOCKED_GOAL) is handled. Whatever else happens it returns None, and the caller uses
+# :func:`lbf_eval`, whose answer is then the answer. The goal-side constants of a constraint
+# that does not move (the region, the obstacles) are computed once per controller:
+# ``(px, py, d*d, s, 2 s, cg, kg gcg_x, kg gcg_y, 1/cg)``. Tests hold the two to equality.
+
+_Pre = tuple[float, float, float, float, float, float, float, float, float]
+
+
+def _precompute(
+    circles: Sequence[Circle], gx: float, gy: float, inverse: bool
+) -> list[_Pre] | None:
+    """Goal-side constants of float circles, or None when one of them blocks the goal."""
+    out: list[_Pre] = []
+    for px, py, d, s in circles:
+        dd = d * d
+        qx = gx - px
+        qy = gy - py
+        cg = s * (qx * qx + qy * qy - dd)
+        if not cg > 0.0:
+            return None
+        gcgx = 2.0 * s * qx
+        gcgy = 2.0 * s * qy
+        if inverse and cg * cg == 0.0:
+            # lbf_eval divides by this only for an unviolated constraint, and then raises;
+            # computed ahead of time it must not: leave such circles to lbf_eval
+            return None
+        kg = -1.0 / (cg * cg) if inverse else -1.0 / cg
+        out.append((px, py, dd, s, 2.0 * s, cg, kg * gcgx, kg * gcgy, 1.0 / cg))
+    return out
+
+
+def _fast_eval(
+    x: float,
+    y: float,
+    gx: float,
+    gy: float,
+    pre: Sequence[_Pre],
+    nbrs: Mapping[int, tuple[float, float]],
+    ndd: Mapping[int, float],
+    dd0: float,
+    inverse: bool,
+    dm1: float,
+    e_scale: float,
+    e_v: float,
+) -> tuple[float, float, float, int] | None:
+    """``(v, dv/dx, dv/dy, status)`` as :func:`lbf_eval` makes them, or None (use lbf_eval).
+
+    ``pre``: precomputed static circles; ``nbrs``: neighbour positions, collision circles
+    (s = +1) of ``d*d = ndd.get(id, dd0)``; ``dm1 = delta - 1``, ``e_scale = 1/delta - 1``,
+    ``e_v = 1/delta``. The status is 0 or BLOCKED_GOAL (a neighbour on the goal).
+    """
+    log = math.log
+    ex = x - gx
+    ey = y - gy
+    terms: list[tuple[float, float, float]] = []
+    m = -1.0
+    status = 0
+    for px, py, dd, s, s2, cg, a, b, icg in pre:
+        dx = x - px
+        dy = y - py
+        c = s * (dx * dx + dy * dy - dd)
+        if not 0.0 < c < INF:
+            return None
+        if inverse:
+            rho = 1.0 / c - icg
+            k = -1.0 / (c * c)
+        else:
+            rho = -log(c / cg)
+            k = -1.0 / c
+        rho = rho - (a * ex + b * ey)
+        r2 = 2.0 * rho
+        vk = rho * rho
+        if vk > m:
+            m = vk
+        terms.append((vk, r2 * (k * (s2 * dx) - a), r2 * (k * (s2 * dy) - b)))
+    for j, (px, py) in nbrs.items():
+        dd = ndd.get(j, dd0)
+        dx = x - px
+        dy = y - py
+        c = dx * dx + dy * dy - dd
+        # c <= 0: OVERSHOOT; c infinite or NaN: a non-finite neighbour (BAD_INPUT), or overflow
+        if not 0.0 < c < INF:
+            return None
+        qx = gx - px
+        qy = gy - py
+        cg = qx * qx + qy * qy - dd
+        if cg > 0.0:
+            if inverse:
+                rho = 1.0 / c - 1.0 / cg
+                k = -1.0 / (c * c)
+                kg = -1.0 / (cg * cg)
+            else:
+                rho = -log(c / cg)
+                k = -1.0 / c
+                kg = -1.0 / cg
+            a = kg * (2.0 * qx)
+            b = kg * (2.0 * qy)
+            rho = rho - (a * ex + b * ey)
+            r2 = 2.0 * rho
+            vk = rho * rho
+            if vk > m:
+                m = vk
+            terms.append((vk, r2 * (k * (2.0 * dx) - a), r2 * (k * (2.0 * dy) - b)))
+        elif cg <= 0.0:
+            # blocked goal: the bare barrier, shifted to vanish where c >= 1 (as lbf_eval)
+            status = _BLOCKED
+            if inverse:
+                rho = 1.0 / c
+                if rho <= 1.0:
+                    continue
+                rho = rho - 1.0
+                k = -1.0 / (c * c)
+            else:
+                if c >= 1.0:
+                    continue
+                rho = -log(c)
+                k = -1.0 / c
+            r2 = 2.0 * rho
+            vk = rho * rho
+            if vk > m:
+                m = vk
+            terms.append((vk, r2 * (k * (2.0 * dx)), r2 * (k * (2.0 * dy))))
+        else:
+            return None  # cg is NaN
+    # m == 0 (at the goal), no terms (m < 0), m infinite: lbf_eval's special cases
+    if not 0.0 < m < INF:
+        return None
+    ssum = 0.0
+    sx = 0.0
+    sy = 0.0
+    for vk, vx, vy in terms:
+        w = vk / m
+        wd1 = w**dm1
+        ssum = ssum + wd1 * w
+        sx = sx + wd1 * vx
+        sy = sy + wd1 * vy
+    # a NaN term, or any non-finite gradient component, makes one of these non-finite
+    z = ssum + sx + sy
+    if z - z != 0.0:
+        return None
+    scale = ssum**e_scale
+    return m * ssum**e_v, scale * sx, scale * sy, status
+
+
+def lbf_eval_float(
+    x: float,
+    y: float,
+    gx: float,
+    gy: float,
+    circles: Sequence[Circle],
+    delta: float,
+    inverse: bool = False,
+) -> LbfValue:
+    """:func:`lbf_eval` on plain floats: the same values, by a shorter road when it can.
+
+    The trailing collision circles (s = +1) go the way a controller's neighbours go, the rest
+    the way its static constraints go (see :meth:`AgentController.step`)."""
+    k = len(circles)
+    while k > 0 and circles[k - 1][3] == 1.0:
+        k -= 1
+    pre = _precompute(circles[:k], gx, gy, inverse)
+    if pre is not None:
+        nbrs = {n: (c[0], c[1]) for n, c in enumerate(circles[k:])}
+        ndd = {n: c[2] * c[2] for n, c in enumerate(circles[k:])}
+        dm1, e_scale, e_v = delta - 1.0, 1.0 / delta - 1.0, 1.0 / delta
+        r = _fast_eval(x, y, gx, gy, pre, nbrs, ndd, 0.0, inverse, dm1, e_scale, e_v)
+        if r is not None:
+            return LbfValue(r[0], r[1], r[2], _as_status(r[3]), 0.0, 0.0)
+    return lbf_eval(x, y, gx, gy, circles, delta, inverse)
 
 
 def lyapunov(
@@ -255,6 +454,45 @@ class ControllerParams:
     neighbour_radius: Mapping[int, float] = field(default_factory=dict)
 
 
+#: phi-dot methods as small ints, for the per-step branch
+_PHI_DOT_MODES = {"zero": 0, "finite_difference": 1, "analytic": 2}
+
+# What the float path needs from ControllerParams, computed once per params object:
+# (params, gx, gy, k, -lambda, hold_gradient, phi-dot mode, inverse, precomputed static
+#  circles or None, {neighbour id: d*d}, default d*d, delta - 1, 1/delta - 1, 1/delta)
+_Fast = tuple[
+    "ControllerParams", float, float, float, float, float, int, bool, "list[_Pre] | None",
+    dict[int, float], float, float, float, float,
+]
+
+
+def _fast_params(p: ControllerParams) -> _Fast:
+    gx, gy = p.goal
+    pre = None
+    if all(isinstance(v, float | int) for c in p.static for v in c):
+        pre = _precompute(p.static, gx, gy, p.inverse)
+    ndd: dict[int, float] = {}
+    for j, rj in p.neighbour_radius.items():
+        d = p.radius + rj
+        ndd[j] = d * d
+    d0 = p.radius + p.radius
+    return (
+        p, gx, gy, p.k, -p.lam, p.hold_gradient, _PHI_DOT_MODES.get(p.phi_dot, -1), p.inverse,
+        pre, ndd, d0 * d0, p.delta - 1.0, 1.0 / p.delta - 1.0, 1.0 / p.delta,
+    )
+
+
+_new_command = tuple.__new__  # Command(...) without NamedTuple.__new__'s keyword handling
+# module-level names for the per-step path (one lookup instead of two)
+_PI = math.pi
+_NEG_PI = -math.pi
+_atan2 = math.atan2
+_fmod = math.fmod
+_hypot = math.hypot
+_isfinite = math.isfinite
+_tanh = math.tanh
+
+
 @dataclass
 class AgentController:
     """The per-agent LBF controller with the little state phi-dot needs.
@@ -267,6 +505,8 @@ class AgentController:
     _phi_prev: float | None = None
     _t_prev: float | None = None
     _nbr_prev: dict[int, tuple[float, float]] = field(default_factory=dict)
+    # derived from params alone (rebuilt if params is replaced): see _fast_params
+    _fast: _Fast | None = field(default=None, init=False, repr=False, compare=False)
 
     def reset(self) -> None:
         self._phi_prev = None
@@ -280,50 +520,91 @@ class AgentController:
         status = 0
         for j, (nx, ny) in neighbours.items():
             if not (math.isfinite(nx) and math.isfinite(ny)):
-                status |= Status.BAD_INPUT
+                status |= _BAD
                 continue
             out.append((nx, ny, p.radius + p.neighbour_radius.get(j, p.radius), 1.0))
-        return out, status
+        return out, _as_status(status)
 
     def step(
-        self, t: float, x: float, y: float, theta: float, neighbours: Mapping[int, tuple[float, float]]
+        self,
+        t: float,
+        x: float,
+        y: float,
+        theta: float,
+        neighbours: Mapping[int, tuple[float, float]],
     ) -> Command:
         """One update at sim time ``t`` from the own pose and the neighbours heard now."""
-        p = self.params
-        circles, bad = self.circles(neighbours)
-        r = lbf_eval(x, y, p.goal[0], p.goal[1], circles, p.delta, p.inverse)
-        status = r.status | bad
-        dist = math.hypot(x - p.goal[0], y - p.goal[1])
-        u = p.k * math.tanh(dist)
-        dt_prev = (t - self._t_prev) if self._t_prev is not None else 0.0
-        phi_dot = 0.0
-        if status & Status.OVERSHOOT:
-            if r.escx == 0.0 and r.escy == 0.0:
-                phi = theta
-                status |= Status.HOLD_HEADING
+        f = self._fast
+        if f is None or f[0] is not self.params:
+            f = self._fast = _fast_params(self.params)
+        p, gx, gy, k, neg_lam, hold, mode, inverse, pre, ndd, dd0, dm1, e_scale, e_v = f
+        fast = None
+        try:
+            if pre is not None:
+                fast = _fast_eval(
+                    x, y, gx, gy, pre, neighbours, ndd, dd0, inverse, dm1, e_scale, e_v
+                )
+            if fast is not None:
+                v, dvx, dvy, status = fast
+                escx = escy = 0.0
             else:
-                phi = math.atan2(r.escy, r.escx)
-        elif math.hypot(r.dvx, r.dvy) < p.hold_gradient:
+                circles, bad = self.circles(neighbours)
+                r = lbf_eval(x, y, gx, gy, circles, p.delta, inverse)
+                v, dvx, dvy, st, escx, escy = r
+                status = int(st) | int(bad)
+        except (ArithmeticError, ValueError):
+            # coordinates far outside any sane range (a log of 0, 1/c^2 underflowing to a
+            # division by zero): a defined, flagged command instead of an exception
+            v, dvx, dvy, escx, escy = INF, 0.0, 0.0, 0.0, 0.0
+            status = _SATURATED
+        u = k * _tanh(_hypot(x - gx, y - gy))
+        t_prev = self._t_prev
+        dt_prev = (t - t_prev) if t_prev is not None else 0.0
+        phi_dot = 0.0
+        if status & _OVERSHOOT:
+            if escx == 0.0 and escy == 0.0:
+                phi = theta
+                status |= _HOLD
+            else:
+                phi = _atan2(escy, escx)
+        elif _hypot(dvx, dvy) < hold:
             phi = theta
-            status |= Status.HOLD_HEADING
+            status |= _HOLD
         else:
-            phi = math.atan2(-r.dvy, -r.dvx)
-            if p.phi_dot == "finite_difference":
-                if self._phi_prev is not None and dt_prev > 0.0:
-                    phi_dot = wrap_angle(phi - self._phi_prev) / dt_prev
-            elif p.phi_dot == "analytic" and not status & Status.SATURATED:
-                phi_dot = self._analytic_phi_dot(t, x, y, theta, u, circles, neighbours, dt_prev)
-        omega = -p.lam * wrap_angle(theta - phi) + phi_dot
-        if status & (Status.HOLD_HEADING | Status.OVERSHOOT):
-            self._phi_prev = None
-        else:
-            self._phi_prev = phi
+            phi = _atan2(-dvy, -dvx)
+            if mode == 1:
+                phi_prev = self._phi_prev
+                if phi_prev is not None and dt_prev > 0.0:
+                    # wrap_angle(phi - phi_prev), inline
+                    w = _fmod(phi - phi_prev + _PI, TWO_PI)
+                    if w < 0.0:
+                        w += TWO_PI
+                    w -= _PI
+                    if w == _NEG_PI:
+                        w = _PI
+                    phi_dot = w / dt_prev
+            elif mode == 2 and not status & _SATURATED:
+                circles, _ = self.circles(neighbours)
+                try:
+                    phi_dot = self._analytic_phi_dot(
+                        t, x, y, theta, u, circles, neighbours, dt_prev
+                    )
+                except (ArithmeticError, ValueError):
+                    phi_dot = 0.0  # derivative out of float range: lean on lambda
+        # wrap_angle(theta - phi), inline
+        w = _fmod(theta - phi + _PI, TWO_PI)
+        if w < 0.0:
+            w += TWO_PI
+        w -= _PI
+        if w == _NEG_PI:
+            w = _PI
+        omega = neg_lam * w + phi_dot
+        self._phi_prev = None if status & (_HOLD | _OVERSHOOT) else phi
         self._t_prev = t
-        if p.phi_dot == "analytic":
+        if mode == 2:
             self._nbr_prev = {j: (nx, ny) for j, (nx, ny) in neighbours.items()}
-        v = r.v
-        big_v = 1.0 if not math.isfinite(v) else v / (1.0 + v)
-        return Command(u, omega, big_v, phi, int(status))
+        big_v = v / (1.0 + v) if _isfinite(v) else 1.0
+        return _new_command(Command, (u, omega, big_v, phi, status))
 
     def _analytic_phi_dot(
         self,

@@ -387,7 +387,9 @@ def make_launch(
     try:
         out_path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise BadInputError(f"--out: cannot create {str(out_path.parent)!r}: {err.strerror}") from None
+        raise BadInputError(
+            f"--out: cannot create {str(out_path.parent)!r}: {err.strerror}"
+        ) from None
     if logs:
         log_dir = Path(logs)
         log_dir.mkdir(parents=True, exist_ok=True)

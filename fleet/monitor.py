@@ -16,7 +16,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from agent.lbf import Circle, circle_c
+import numpy as np
+
+from agent.lbf import Circle
 from fleet.config import Scenario
 from world.links import RangeFilter
 
@@ -26,6 +28,9 @@ LINK_RESTORED = "link_restored"
 GOAL_REACHED = "goal_reached"
 COMMAND_MISSING = "command_missing"
 AGENT_LOST = "agent_lost"
+#: from this many agent pairs on, c_ij is computed with numpy (the same floats)
+VECTOR_THRESHOLD = 128
+
 EVENT_KINDS = (VIOLATION, LINK_DROP, LINK_RESTORED, GOAL_REACHED, COMMAND_MISSING, AGENT_LOST)
 
 
@@ -64,7 +69,9 @@ class Layout:
         ids = sc.ids
         return cls(
             ids=ids,
-            agent_pairs=tuple((ids[a], ids[b]) for a in range(len(ids)) for b in range(a + 1, len(ids))),
+            agent_pairs=tuple(
+                (ids[a], ids[b]) for a in range(len(ids)) for b in range(a + 1, len(ids))
+            ),
             obstacle_pairs=tuple((i, m) for i in ids for m in range(len(sc.obstacles))),
             links=sc.hearing_pairs(),
         )
@@ -107,13 +114,18 @@ class Monitor:
         self.layout = Layout.for_scenario(sc)
         self.rf = RangeFilter.for_scenario(sc)
         index = {a: n for n, a in enumerate(sc.ids)}
+        self._index = index
         rad = [a.radius for a in sc.agents]
-        self._pairs = [(index[i], index[j], rad[index[i]] + rad[index[j]]) for i, j in self.layout.agent_pairs]
+        self._pairs = [
+            (index[i], index[j], rad[index[i]] + rad[index[j]]) for i, j in self.layout.agent_pairs
+        ]
         self._obs: list[tuple[int, Circle]] = [
             (index[i], (sc.obstacles[m].center[0], sc.obstacles[m].center[1],
                         rad[index[i]] + sc.obstacles[m].radius, 1.0))
             for i, m in self.layout.obstacle_pairs
         ]
+        self._proximity = [a.proximity for a in sc.agents]
+        self._all_proximity = all(self._proximity)
         cx, cy = sc.region.center
         self._region: list[Circle] = [(cx, cy, sc.region.R0 - r, -1.0) for r in rad]
         self._goals = [(a.goal[0], a.goal[1]) for a in sc.agents]
@@ -121,6 +133,16 @@ class Monitor:
         self._link_state = ["up"] * len(self.layout.links)
         self.counts = dict.fromkeys(EVENT_KINDS, 0)
         self._all_within = False
+        # the per-step loops' constants: d*d per pair; (agent, px, py, d*d, s) per circle
+        self._pair_dd = [(a, b, d * d) for a, b, d in self._pairs]
+        self._pair_ii = np.array([a for a, _, _ in self._pairs], dtype=np.intp)
+        self._pair_jj = np.array([b for _, b, _ in self._pairs], dtype=np.intp)
+        self._pair_dd_arr = np.array([d * d for _, _, d in self._pairs], dtype=np.float64)
+        self._circ_obs = [(a, px, py, d * d, s) for a, (px, py, d, s) in self._obs]
+        self._circ_region = [(a, px, py, d * d, s) for a, (px, py, d, s) in enumerate(self._region)]
+        # the links' up flags when every state is "up" or "out_of_range" (None otherwise)
+        self._link_up: list[bool] | None = [True] * len(self.layout.links)
+        self._reached_at = [False] * len(sc.ids)
 
     def emit(self, ev: Event, out: list[Event]) -> None:
         self.counts[ev.kind] = self.counts.get(ev.kind, 0) + 1
@@ -134,55 +156,142 @@ class Monitor:
         elif key in self._violated:
             self._violated.discard(key)
 
-    def observe(
-        self,
-        step: int,
-        t: float,
-        positions: Sequence[tuple[float, float]],
-        received: Mapping[int, Sequence[int]] | None = None,
-        up: list[bool] | None = None,
-    ) -> StepCheck:
-        """Check one step. ``received``: what each agent reports it heard (None: as sent)."""
-        events: list[Event] = []
-        ids = self.layout.ids
-        c_agents = []
-        for a, b, d in self._pairs:
+    def _c_agents(self, positions: Sequence[Sequence[float]]) -> list[float]:
+        """c_ij for every agent pair, in layout order."""
+        if len(self._pair_dd) >= VECTOR_THRESHOLD:
+            # the same three roundings per element as the loop below, so the same floats
+            arr = np.array([(p[0], p[1]) for p in positions], dtype=np.float64)
+            diff = arr[self._pair_ii] - arr[self._pair_jj]
+            ddx = diff[:, 0]
+            ddy = diff[:, 1]
+            c: list[float] = (ddx * ddx + ddy * ddy - self._pair_dd_arr).tolist()
+            return c
+        out: list[float] = []
+        append = out.append
+        for a, b, dd in self._pair_dd:
             pa = positions[a]
             pb = positions[b]
             dx = pa[0] - pb[0]
             dy = pa[1] - pb[1]
-            c = dx * dx + dy * dy - d * d
-            c_agents.append(c)
-            if c < 0.0 or ("a", a, b) in self._violated:
-                self._check(("a", a, b), c,
-                            Event(step, t, VIOLATION, (ids[a], ids[b]), f"collision: c_ij = {c:.6g} < 0", c),
-                            events)
-        c_obstacles = []
-        for n, (a, circ) in enumerate(self._obs):
-            c = circle_c(positions[a][0], positions[a][1], circ)
-            c_obstacles.append(c)
-            if c < 0.0 or ("o", a, n) in self._violated:
-                m = self.layout.obstacle_pairs[n][1]
-                self._check(("o", a, n), c,
-                            Event(step, t, VIOLATION, (ids[a],), f"obstacle: c = {c:.6g} < 0", c, m),
-                            events)
-        c_region = []
-        for a, circ in enumerate(self._region):
-            c = circle_c(positions[a][0], positions[a][1], circ)
-            c_region.append(c)
-            if c < 0.0 or ("r", a, 0) in self._violated:
-                self._check(("r", a, 0), c,
-                            Event(step, t, VIOLATION, (ids[a],), f"left the disc O: c_i0 = {c:.6g} < 0", c),
-                            events)
+            append(dx * dx + dy * dy - dd)
+        return out
+
+    def observe(
+        self,
+        step: int,
+        t: float,
+        positions: Sequence[Sequence[float]],
+        received: Mapping[int, Sequence[int]] | None = None,
+        up: list[bool] | None = None,
+    ) -> StepCheck:
+        """Check one step. ``received``: what each agent reports it heard (None: as sent).
+
+        ``positions[n]`` starts with the x and y of agent ``ids[n]`` (a pose will do)."""
+        events: list[Event] = []
+        ids = self.layout.ids
+        c_agents = self._c_agents(positions)
+        # circle_c for each (agent, obstacle) and each agent's region constraint, inline
+        c_obstacles: list[float] = []
+        append = c_obstacles.append
+        for a, px, py, dd, s in self._circ_obs:
+            p = positions[a]
+            dx = p[0] - px
+            dy = p[1] - py
+            append(s * (dx * dx + dy * dy - dd))
+        c_region: list[float] = []
+        append = c_region.append
+        for a, px, py, dd, s in self._circ_region:
+            p = positions[a]
+            dx = p[0] - px
+            dy = p[1] - py
+            append(s * (dx * dx + dy * dy - dd))
+        # the running minima, and whether any constraint is negative (or NaN: look closer)
+        # (``if lo < m: m = lo`` is ``m = min(m, lo)``, NaN and all)
+        check = bool(self._violated)
         if c_agents:
-            self.min_c_agents = min(self.min_c_agents, min(c_agents))
+            lo = min(c_agents)
+            if lo < self.min_c_agents:
+                self.min_c_agents = lo
+            check = check or not lo >= 0.0
         if c_obstacles:
-            self.min_c_obstacles = min(self.min_c_obstacles, min(c_obstacles))
+            lo = min(c_obstacles)
+            if lo < self.min_c_obstacles:
+                self.min_c_obstacles = lo
+            check = check or not lo >= 0.0
         if c_region:
-            self.min_c_region = min(self.min_c_region, min(c_region))
+            lo = min(c_region) if self._all_proximity else self._min_region(c_region)
+            if lo < self.min_c_region:
+                self.min_c_region = lo
+            check = check or not lo >= 0.0
+        if check:
+            self._violations(step, t, c_agents, c_obstacles, c_region, events)
 
         if up is None:
             up = self.rf.up(positions)
+        if received is not None or up != self._link_up:
+            self._links(step, t, positions, received, up, events)
+
+        within = 0
+        tol = self._tol
+        hypot = math.hypot
+        reached = self._reached_at
+        for a, (p, (gx, gy)) in enumerate(zip(positions, self._goals, strict=False)):
+            err = hypot(p[0] - gx, p[1] - gy)
+            if err <= tol:
+                within += 1
+                if not reached[a]:
+                    reached[a] = True
+                    if ids[a] not in self._reached:
+                        self._reached.add(ids[a])
+                        self.emit(Event(step, t, GOAL_REACHED, (ids[a],),
+                                        f"within {tol:g} of its goal", err), events)
+        self._all_within = within == len(ids)
+        return StepCheck(c_agents, c_obstacles, c_region, up, events)
+
+    def _min_region(self, c_region: list[float]) -> float:
+        """min c_i0 over the agents that encode the proximity term (inf if none does)."""
+        vals = [c for c, on in zip(c_region, self._proximity, strict=True) if on]
+        return min(vals) if vals else math.inf
+
+    def _violations(
+        self,
+        step: int,
+        t: float,
+        c_agents: list[float],
+        c_obstacles: list[float],
+        c_region: list[float],
+        events: list[Event],
+    ) -> None:
+        """Violation events (new) and recoveries, in layout order."""
+        ids = self.layout.ids
+        for (a, b, _d), c in zip(self._pairs, c_agents, strict=True):
+            if c < 0.0 or ("a", a, b) in self._violated:
+                detail = f"collision: c_ij = {c:.6g} < 0"
+                ev = Event(step, t, VIOLATION, (ids[a], ids[b]), detail, c)
+                self._check(("a", a, b), c, ev, events)
+        for n, ((a, _circ), c) in enumerate(zip(self._obs, c_obstacles, strict=True)):
+            if c < 0.0 or ("o", a, n) in self._violated:
+                m = self.layout.obstacle_pairs[n][1]
+                ev = Event(step, t, VIOLATION, (ids[a],), f"obstacle: c = {c:.6g} < 0", c, m)
+                self._check(("o", a, n), c, ev, events)
+        for a, c in enumerate(c_region):
+            if not self._proximity[a]:
+                continue  # it does not try to stay in O; leaving it drops links, no more
+            if c < 0.0 or ("r", a, 0) in self._violated:
+                ev = Event(step, t, VIOLATION, (ids[a],), f"left the disc O: c_i0 = {c:.6g} < 0", c)
+                self._check(("r", a, 0), c, ev, events)
+
+    def _links(
+        self,
+        step: int,
+        t: float,
+        positions: Sequence[Sequence[float]],
+        received: Mapping[int, Sequence[int]] | None,
+        up: list[bool],
+        events: list[Event],
+    ) -> None:
+        """Link state changes: drops (out of range, or silent) and restorations."""
+        index = self._index
         for n, ((i, j), ok) in enumerate(zip(self.layout.links, up, strict=True)):
             if not ok:
                 state = "out_of_range"
@@ -194,37 +303,26 @@ class Monitor:
             if state != prev:
                 self._link_state[n] = state
                 if state == "out_of_range":
-                    pi, pj = positions[ids.index(i)], positions[ids.index(j)]
+                    pi, pj = positions[index[i]], positions[index[j]]
                     dist = math.hypot(pi[0] - pj[0], pi[1] - pj[1])
-                    self.emit(Event(step, t, LINK_DROP, (i, j),
-                                    f"agent {i} no longer hears {j}: out of range "
-                                    f"(distance {dist:.4g} >= 2 R0 = {self.rf.range:g})", dist), events)
+                    detail = (f"agent {i} no longer hears {j}: out of range "
+                              f"(distance {dist:.4g} >= 2 R0 = {self.rf.range:g})")
+                    self.emit(Event(step, t, LINK_DROP, (i, j), detail, dist), events)
                 elif state == "silent":
-                    self.emit(Event(step, t, LINK_DROP, (i, j),
-                                    f"agent {i} no longer hears {j}: its messages stopped arriving"),
-                              events)
+                    detail = f"agent {i} no longer hears {j}: its messages stopped arriving"
+                    self.emit(Event(step, t, LINK_DROP, (i, j), detail), events)
                 else:
-                    self.emit(Event(step, t, LINK_RESTORED, (i, j), f"agent {i} hears {j} again"),
-                              events)
-
-        within = 0
-        for a, (gx, gy) in enumerate(self._goals):
-            p = positions[a]
-            err = math.hypot(p[0] - gx, p[1] - gy)
-            if err <= self._tol:
-                within += 1
-            if ids[a] in self._reached:
-                continue
-            if err <= self._tol:
-                self._reached.add(ids[a])
-                self.emit(Event(step, t, GOAL_REACHED, (ids[a],), f"within {self._tol:g} of its goal",
-                                err), events)
-        self._all_within = within == len(ids)
-        return StepCheck(c_agents, c_obstacles, c_region, up, events)
+                    detail = f"agent {i} hears {j} again"
+                    self.emit(Event(step, t, LINK_RESTORED, (i, j), detail), events)
+        # with nothing "silent", the states are a function of up alone
+        self._link_up = None if "silent" in self._link_state else list(up)
 
     def all_reached(self) -> bool:
         """Is every agent within the goal tolerance at the last observed step?"""
         return self._all_within
 
-    def errors(self, positions: Sequence[tuple[float, float]]) -> list[float]:
-        return [math.hypot(p[0] - g[0], p[1] - g[1]) for p, g in zip(positions, self._goals, strict=True)]
+    def errors(self, positions: Sequence[Sequence[float]]) -> list[float]:
+        return [
+            math.hypot(p[0] - g[0], p[1] - g[1])
+            for p, g in zip(positions, self._goals, strict=True)
+        ]

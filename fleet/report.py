@@ -26,7 +26,8 @@ def summarize(rec: RecordData) -> dict[str, Any]:
     """The report as one JSON-able dict (the ``--json`` output).
 
     Keys: ``agents`` (``id``, ``final_error``, ``reached``), ``min_c_agents``,
-    ``min_c_obstacles``, ``min_c_region`` (None when there is no such constraint),
+    ``min_c_obstacles``, ``min_c_region`` (over the agents with ``proximity = true``; None
+    when there is no such constraint),
     ``violations``, ``link_drops``, ``steps``, ``t_end``, ``events`` (count per kind), ``mode``,
     ``clock``, ``complete``, ``reason``, ``ok``; and, when they apply, ``malformed``, ``rtf``,
     ``late``, ``wall_s`` (from the summary message), ``raw_messages``, ``skipped``,
@@ -50,10 +51,16 @@ def summarize(rec: RecordData) -> dict[str, Any]:
             agents.append({"id": i, "final_error": None, "reached": False})
     mins: dict[str, list[float]] = {"c_agents": [], "c_obstacles": [], "c_region": []}
     nonfinite = 0
+    # c_i0 counts only for agents that encode the proximity term: the others do not try to
+    # stay in O (leaving it is what makes their links drop, not a violation)
+    keep = [bool(a.get("proximity", True)) for a in sc["agents"]]
     for s in rec.steps:
         for key, acc in mins.items():
-            if s[key]:
-                m, bad = _finite_min(s[key])
+            vals = s[key]
+            if key == "c_region" and not all(keep):
+                vals = [c for c, on in zip(vals, keep, strict=False) if on]
+            if vals:
+                m, bad = _finite_min(vals)
                 nonfinite += bad
                 if m is not None:
                     acc.append(m)

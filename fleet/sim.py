@@ -39,6 +39,8 @@ def run_sim(
     reason = "horizon"
     dt = sc.run.dt
     ids = sc.ids
+    stop_when_done = sc.run.stop_when_done
+    steps = [(ctl.step, i) for ctl, i in zip(controllers, ids, strict=True)]
     k = 0
     for k in range(last + 1):
         t = k * dt
@@ -46,18 +48,18 @@ def run_sim(
         up, audible, obs = world.sense()
         poses = world.poses
         cmds: list[Command] = [
-            ctl.step(t, p[0], p[1], p[2], obs[i])
-            for ctl, p, i in zip(controllers, poses, ids, strict=True)
+            step(t, p[0], p[1], p[2], obs[i]) for (step, i), p in zip(steps, poses, strict=True)
         ]
-        check = monitor.observe(k, t, world.positions, None, up)
+        # the monitor reads x and y only: the poses will do for positions
+        check = monitor.observe(k, t, poses, None, up)
         if recorder is not None:
             recorder.write_step(k, t, poses, cmds, [audible[i] for i in ids], check)
         if progress is not None and k % 200 == 0:
             progress(k, last)
-        if sc.run.stop_when_done and monitor.all_reached():
+        if stop_when_done and monitor.all_reached():
             reason = "all_reached"
             break
         if k == last:
             break
-        world.advance([(c.u, c.omega) for c in cmds])
+        world.advance(cmds)  # each command starts with (u, omega)
     return SimResult(k + 1, reason, monitor, monitor.errors(world.positions))

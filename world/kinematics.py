@@ -24,6 +24,7 @@ Pose = tuple[float, float, float]
 #: above this many agents the world steps with numpy across agents
 VECTOR_THRESHOLD = 64
 _SMALL = 1e-4
+_TWO_PI = 2.0 * math.pi
 
 
 def _sc(a: float) -> tuple[float, float]:
@@ -73,17 +74,49 @@ def step_many(
 
 
 def step_all(
-    poses: Sequence[Pose], commands: Sequence[tuple[float, float]], dt: float
+    poses: Sequence[Sequence[float]], commands: Sequence[Sequence[float]], dt: float
 ) -> list[Pose]:
     """Advance every agent one step. The world and ``fleet sim`` both call this, so both make
-    the same floats; scalar math for small fleets, numpy across agents for large ones."""
+    the same floats; scalar math for small fleets, numpy across agents for large ones.
+
+    ``poses[n]`` is ``(x, y, theta)``, ``commands[n]`` starts with ``(u, omega)`` (a
+    :class:`~agent.lbf.Command` will do)."""
     n = len(poses)
+    if len(commands) != n:  # on both paths: numpy would broadcast a single command
+        raise ValueError(f"step_all: {n} poses but {len(commands)} commands")
     if n < VECTOR_THRESHOLD:
-        return [
-            step_pose(p[0], p[1], p[2], c[0], c[1], dt)
-            for p, c in zip(poses, commands, strict=True)
-        ]
-    arr = np.asarray(poses, dtype=np.float64)
-    cmd = np.asarray(commands, dtype=np.float64)
-    xs, ys, ts = step_many(arr[:, 0], arr[:, 1], arr[:, 2], cmd[:, 0], cmd[:, 1], dt)
+        # step_pose, _sc and wrap_angle inline: the same operations, without the calls
+        sin = math.sin
+        cos = math.cos
+        fmod = math.fmod
+        pi = math.pi
+        two_pi = _TWO_PI
+        out: list[Pose] = []
+        for i in range(n):
+            pose = poses[i]
+            theta = pose[2]
+            cmd = commands[i]
+            a = cmd[1] * dt
+            if abs(a) < _SMALL:
+                a2 = a * a
+                s = 1.0 - a2 / 6.0
+                c = a * (0.5 - a2 / 24.0)
+            else:
+                h = sin(0.5 * a)
+                s = sin(a) / a
+                c = 2.0 * h * h / a
+            ct = cos(theta)
+            st = sin(theta)
+            d = cmd[0] * dt
+            w = fmod(theta + a + pi, two_pi)
+            if w < 0.0:
+                w += two_pi
+            w -= pi
+            if w == -pi:
+                w = pi
+            out.append((pose[0] + d * (ct * s - st * c), pose[1] + d * (st * s + ct * c), w))
+        return out
+    arr = np.asarray([(p[0], p[1], p[2]) for p in poses], dtype=np.float64)
+    cmd_arr = np.asarray([(c[0], c[1]) for c in commands], dtype=np.float64)
+    xs, ys, ts = step_many(arr[:, 0], arr[:, 1], arr[:, 2], cmd_arr[:, 0], cmd_arr[:, 1], dt)
     return list(zip(xs.tolist(), ys.tolist(), ts.tolist(), strict=True))

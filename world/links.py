@@ -34,21 +34,25 @@ class RangeFilter:
     def for_scenario(cls, sc: Scenario) -> RangeFilter:
         return cls(sc.ids, sc.hearing_pairs(), 2.0 * sc.region.R0)
 
-    def up(self, positions: Sequence[tuple[float, float]]) -> list[bool]:
-        """For each allowed pair, in order: is the link up (distance < 2 R0)?"""
+    def up(self, positions: Sequence[Sequence[float]]) -> list[bool]:
+        """For each allowed pair, in order: is the link up (distance < 2 R0)?
+
+        ``positions[n]`` starts with the x and y of agent ``ids[n]`` (a pose will do)."""
         if len(self._idx) < VECTOR_THRESHOLD:
             r2 = self._r2
-            out = []
+            out: list[bool] = []
+            append = out.append
             for a, b in self._idx:
                 pa = positions[a]
                 pb = positions[b]
                 dx = pa[0] - pb[0]
                 dy = pa[1] - pb[1]
-                out.append(dx * dx + dy * dy < r2)
+                append(dx * dx + dy * dy < r2)
             return out
         arr = np.asarray([(p[0], p[1]) for p in positions], dtype=np.float64)
         d = arr[self._ii] - arr[self._jj]
-        return ((d * d).sum(axis=1) < self._r2).tolist()
+        flags: list[bool] = ((d * d).sum(axis=1) < self._r2).tolist()
+        return flags
 
     def audible(self, up: Sequence[bool]) -> dict[int, list[int]]:
         """For each agent, the ids it hears now, in hearing-list order."""

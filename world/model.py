@@ -28,6 +28,13 @@ class WorldModel:
         self.noise = sc.sensing.position_noise
         self.rng = np.random.default_rng(sc.run.seed)
         self.step = 0
+        index = {a: n for n, a in enumerate(self.ids)}
+        # for each agent (config order): its links as (link number, id heard, its index), in
+        # link order (the order RangeFilter.audible lists them)
+        self._hearing: list[tuple[int, list[tuple[int, int, int]]]] = [
+            (i, [(n, j, index[j]) for n, (h, j) in enumerate(self.rf.pairs) if h == i])
+            for i in self.ids
+        ]
 
     @property
     def t(self) -> float:
@@ -38,24 +45,43 @@ class WorldModel:
         return [(p[0], p[1]) for p in self.poses]
 
     def sense(self) -> tuple[list[bool], dict[int, list[int]], dict[int, Obs]]:
-        """Links up, who hears whom now, and for each agent the positions it receives."""
-        pos = self.positions
-        up = self.rf.up(pos)
-        audible = self.rf.audible(up)
-        index = {a: n for n, a in enumerate(self.ids)}
+        """Links up, who hears whom now, and for each agent the positions it receives.
+
+        The same as ``RangeFilter.audible`` plus a lookup per heard agent: each agent's heard
+        ids in hearing-list order, the noise (if any) drawn in that order too.
+        """
+        poses = self.poses
+        up = self.rf.up(poses)
+        audible: dict[int, list[int]] = {}
         obs: dict[int, Obs] = {}
-        for i in self.ids:
-            heard: Obs = {}
-            for j in audible[i]:
-                px, py = pos[index[j]]
-                if self.noise > 0.0:
-                    nx, ny = self.rng.normal(0.0, self.noise, 2)
-                    px, py = px + float(nx), py + float(ny)
-                heard[j] = (px, py)
+        if self.noise > 0.0:
+            noise = self.noise
+            normal = self.rng.normal
+            for i, links in self._hearing:
+                heard_ids: list[int] = []
+                heard: Obs = {}
+                for n, j, jj in links:
+                    if up[n]:
+                        heard_ids.append(j)
+                        p = poses[jj]
+                        nx, ny = normal(0.0, noise, 2)
+                        heard[j] = (p[0] + float(nx), p[1] + float(ny))
+                audible[i] = heard_ids
+                obs[i] = heard
+            return up, audible, obs
+        pos = [(p[0], p[1]) for p in poses]
+        for i, links in self._hearing:
+            heard_ids = []
+            heard = {}
+            for n, j, jj in links:
+                if up[n]:
+                    heard_ids.append(j)
+                    heard[j] = pos[jj]
+            audible[i] = heard_ids
             obs[i] = heard
         return up, audible, obs
 
-    def advance(self, commands: Sequence[tuple[float, float]]) -> None:
-        """Apply one command per agent (in config order) for one step."""
+    def advance(self, commands: Sequence[Sequence[float]]) -> None:
+        """Apply one command per agent (in config order) for one step: ``(u, omega, ...)``."""
         self.poses = step_all(self.poses, commands, self.dt)
         self.step += 1

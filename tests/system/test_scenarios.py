@@ -55,8 +55,9 @@ def test_out_of_range_neighbour_stops_reaching_the_agent(
     up = procs.fleet("fleet up", "up", OUT_OF_RANGE, "--out", out, "--run-id", run_id,
                      "--logs", logs, "--quiet")
     rc = up.wait(RUN_DEADLINE_S)
-    # the leader leaves the disc O on purpose, which the monitor reports as a violation
-    assert rc in (0, 1), f"fleet up exited {rc}\n{up.output()}\n{log_tails(logs)}"
+    # the leader leaves the disc O on purpose; it does not encode the proximity term, so that
+    # is a link drop, not a violation, and both agents reach their goals
+    assert rc == 0, f"fleet up exited {rc}\n{up.output()}\n{log_tails(logs)}"
     rec = read_record(out)
     assert rec.complete
     assert_same_run(rec, sim_record(OUT_OF_RANGE))
