@@ -237,17 +237,20 @@ class Recorder:
             return
         t_ns = _ns(t)
         self._last_t_ns = t_ns
+        # columns by transposition (msgpack writes a tuple as the same array a list makes)
+        xs, ys, ths = zip(*poses, strict=True) if poses else ((), (), ())
+        us, ws, vs, phis, sts = zip(*commands, strict=True) if commands else ((),) * 5
         body: dict[str, Any] = {
             "step": step,
             "t": t,
-            "x": [p[0] for p in poses],
-            "y": [p[1] for p in poses],
-            "theta": [p[2] for p in poses],
-            "u": [c.u for c in commands],
-            "omega": [c.omega for c in commands],
-            "V": [c.V for c in commands],
-            "phi": [c.phi for c in commands],
-            "status": [c.status for c in commands],
+            "x": xs,
+            "y": ys,
+            "theta": ths,
+            "u": us,
+            "omega": ws,
+            "V": vs,
+            "phi": phis,
+            "status": sts,
             "heard": heard,
             "c_agents": check.c_agents,
             "c_obstacles": check.c_obstacles,
