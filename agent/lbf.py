@@ -461,8 +461,20 @@ _PHI_DOT_MODES = {"zero": 0, "finite_difference": 1, "analytic": 2}
 # (params, gx, gy, k, -lambda, hold_gradient, phi-dot mode, inverse, precomputed static
 #  circles or None, {neighbour id: d*d}, default d*d, delta - 1, 1/delta - 1, 1/delta)
 _Fast = tuple[
-    "ControllerParams", float, float, float, float, float, int, bool, "list[_Pre] | None",
-    dict[int, float], float, float, float, float,
+    "ControllerParams",
+    float,
+    float,
+    float,
+    float,
+    float,
+    int,
+    bool,
+    "list[_Pre] | None",
+    dict[int, float],
+    float,
+    float,
+    float,
+    float,
 ]
 
 
@@ -477,8 +489,20 @@ def _fast_params(p: ControllerParams) -> _Fast:
         ndd[j] = d * d
     d0 = p.radius + p.radius
     return (
-        p, gx, gy, p.k, -p.lam, p.hold_gradient, _PHI_DOT_MODES.get(p.phi_dot, -1), p.inverse,
-        pre, ndd, d0 * d0, p.delta - 1.0, 1.0 / p.delta - 1.0, 1.0 / p.delta,
+        p,
+        gx,
+        gy,
+        p.k,
+        -p.lam,
+        p.hold_gradient,
+        _PHI_DOT_MODES.get(p.phi_dot, -1),
+        p.inverse,
+        pre,
+        ndd,
+        d0 * d0,
+        p.delta - 1.0,
+        1.0 / p.delta - 1.0,
+        1.0 / p.delta,
     )
 
 

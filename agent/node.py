@@ -22,10 +22,10 @@ from typing import Any
 
 from agent.lbf import AgentController
 from agent.params import controller_for
-from fleet.config import Scenario, load_scenario
-from fleet.errors import FleetError, LaunchError, WireError
-from fleet.transport import ZenohOptions, install_signal_handlers, log, open_session
-from fleet.wire import Cmd, End, Keys, Pose, Position, Stats, check_run_id, decode, encode
+from fleet.config import Scenario
+from fleet.errors import LaunchError, WireError
+from fleet.transport import ZenohOptions, log, open_session, role_setup, run_role
+from fleet.wire import Cmd, End, Keys, Pose, Position, Stats, decode, encode
 
 
 class AgentNode:
@@ -228,15 +228,6 @@ class AgentNode:
 
 
 def main(args: argparse.Namespace) -> int:
-    install_signal_handlers()
-    sc = load_scenario(args.config)
-    run_id = check_run_id(args.run_id or sc.run.name)
-    clock = args.clock or sc.network.clock
-    opts = ZenohOptions.from_args(args, lease_ms=sc.network.lease_ms)
-    node = AgentNode(sc, args.id, run_id, opts, clock, not args.no_supervisor)
-    try:
-        return node.run()
-    except FleetError:
-        raise
-    except SystemExit as stop:
-        return int(stop.code) if isinstance(stop.code, int) else 130
+    r = role_setup(args)
+    node = AgentNode(r.sc, args.id, r.run_id, r.opts, r.clock, not args.no_supervisor)
+    return run_role(node.role, node.run)

@@ -102,13 +102,6 @@ def _interrupt(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt
 
 
-def _make_parent(path: Path) -> None:
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise BadInputError(f"--out: cannot create {str(path.parent)!r}: {err.strerror}") from None
-
-
 def _default_out(name: str) -> Path:
     return Path("runs") / f"{name}.mcap"
 
@@ -176,14 +169,14 @@ def _print_report(path: Path, as_json: bool = False) -> dict[str, Any]:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     from fleet.config import load_scenario, scenario_warnings
-    from fleet.record import Recorder
+    from fleet.record import Recorder, make_parent
     from fleet.sim import run_sim
 
     signal.signal(signal.SIGTERM, _interrupt)
     sc = load_scenario(args.config)
     _warn(scenario_warnings(sc))
     out = Path(args.out) if args.out else _default_out(sc.run.name)
-    _make_parent(out)
+    make_parent(out)
     toml_text = Path(args.config).read_text(encoding="utf-8")
     progress = _Progress(args.quiet)
     with Recorder(out, sc, mode="sim", toml_text=toml_text) as rec:

@@ -33,7 +33,8 @@ from types import FrameType
 from typing import IO, Any
 
 from fleet.config import Scenario, load_scenario, scenario_warnings
-from fleet.errors import BadInputError, LaunchError
+from fleet.errors import LaunchError
+from fleet.record import make_parent
 from fleet.transport import ZenohOptions, free_tcp_port, open_session
 from fleet.wire import Keys, check_run_id
 
@@ -384,12 +385,7 @@ def make_launch(
         print(f"fleet: warning: {wmsg}", file=sys.stderr)
     rid = check_run_id(run_id) if run_id else f"{sc.run.name}-{secrets.token_hex(4)}"
     out_path = Path(out) if out else Path("runs") / f"{sc.run.name}.mcap"
-    try:
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise BadInputError(
-            f"--out: cannot create {str(out_path.parent)!r}: {err.strerror}"
-        ) from None
+    make_parent(out_path)
     if logs:
         log_dir = Path(logs)
         log_dir.mkdir(parents=True, exist_ok=True)

@@ -120,8 +120,15 @@ class Monitor:
             (index[i], index[j], rad[index[i]] + rad[index[j]]) for i, j in self.layout.agent_pairs
         ]
         self._obs: list[tuple[int, Circle]] = [
-            (index[i], (sc.obstacles[m].center[0], sc.obstacles[m].center[1],
-                        rad[index[i]] + sc.obstacles[m].radius, 1.0))
+            (
+                index[i],
+                (
+                    sc.obstacles[m].center[0],
+                    sc.obstacles[m].center[1],
+                    rad[index[i]] + sc.obstacles[m].radius,
+                    1.0,
+                ),
+            )
             for i, m in self.layout.obstacle_pairs
         ]
         self._proximity = [a.proximity for a in sc.agents]
@@ -243,8 +250,12 @@ class Monitor:
                     reached[a] = True
                     if ids[a] not in self._reached:
                         self._reached.add(ids[a])
-                        self.emit(Event(step, t, GOAL_REACHED, (ids[a],),
-                                        f"within {tol:g} of its goal", err), events)
+                        self.emit(
+                            Event(
+                                step, t, GOAL_REACHED, (ids[a],), f"within {tol:g} of its goal", err
+                            ),
+                            events,
+                        )
         self._all_within = within == len(ids)
         return StepCheck(c_agents, c_obstacles, c_region, up, events)
 
@@ -305,8 +316,10 @@ class Monitor:
                 if state == "out_of_range":
                     pi, pj = positions[index[i]], positions[index[j]]
                     dist = math.hypot(pi[0] - pj[0], pi[1] - pj[1])
-                    detail = (f"agent {i} no longer hears {j}: out of range "
-                              f"(distance {dist:.4g} >= 2 R0 = {self.rf.range:g})")
+                    detail = (
+                        f"agent {i} no longer hears {j}: out of range "
+                        f"(distance {dist:.4g} >= 2 R0 = {self.rf.range:g})"
+                    )
                     self.emit(Event(step, t, LINK_DROP, (i, j), detail, dist), events)
                 elif state == "silent":
                     detail = f"agent {i} no longer hears {j}: its messages stopped arriving"

@@ -80,14 +80,33 @@ def _draw_paths(rec: RecordData, a: dict[str, np.ndarray[Any, Any]], fig: Figure
     for m, ob in enumerate(sc.get("obstacles", [])):
         ox, oy = ob["center"]
         ax.add_patch(
-            Circle((ox, oy), ob["radius"], facecolor="0.45", edgecolor="black", linewidth=0.8,
-                   zorder=2)
+            Circle(
+                (ox, oy), ob["radius"], facecolor="0.45", edgecolor="black", linewidth=0.8, zorder=2
+            )
         )
-        ax.annotate(f"obs {m}", (ox, oy - ob["radius"]), xytext=(0, -3),
-                    textcoords="offset points", ha="center", va="top", fontsize=8, color="0.25")
+        ax.annotate(
+            f"obs {m}",
+            (ox, oy - ob["radius"]),
+            xytext=(0, -3),
+            textcoords="offset points",
+            ha="center",
+            va="top",
+            fontsize=8,
+            color="0.25",
+        )
     if sc.get("obstacles"):
-        handles.append(Line2D([], [], marker="o", linestyle="", markersize=9,
-                              markerfacecolor="0.45", markeredgecolor="black", label="obstacle"))
+        handles.append(
+            Line2D(
+                [],
+                [],
+                marker="o",
+                linestyle="",
+                markersize=9,
+                markerfacecolor="0.45",
+                markeredgecolor="black",
+                label="obstacle",
+            )
+        )
     colours = _colours(len(ids))
     for n, i in enumerate(ids):
         ag = sc["agents"][n]
@@ -99,24 +118,66 @@ def _draw_paths(rec: RecordData, a: dict[str, np.ndarray[Any, Any]], fig: Figure
         handles.append(line)
         sx, sy = ag["start"]
         gx, gy = ag["goal"]
-        ax.add_patch(Circle((sx, sy), rad, fill=False, edgecolor=col, linestyle="--",
-                            linewidth=1.0, zorder=3))
-        ax.add_patch(Circle((xs[-1], ys[-1]), rad, facecolor=col, edgecolor=col, alpha=0.35,
-                            zorder=3))
+        ax.add_patch(
+            Circle(
+                (sx, sy), rad, fill=False, edgecolor=col, linestyle="--", linewidth=1.0, zorder=3
+            )
+        )
+        ax.add_patch(
+            Circle((xs[-1], ys[-1]), rad, facecolor=col, edgecolor=col, alpha=0.35, zorder=3)
+        )
         ax.plot([sx], [sy], marker="o", markersize=4, color=col, zorder=5)
         ax.plot([gx], [gy], marker="x", markersize=9, markeredgewidth=2.0, color=col, zorder=5)
         # the id beside the start, pushed away from the goal so it does not sit on the path
         ux, uy = sx - gx, sy - gy
         norm = math.hypot(ux, uy) or 1.0
-        ax.annotate(str(i), (sx, sy), xytext=(13 * ux / norm, 13 * uy / norm),
-                    textcoords="offset points", ha="center", va="center", fontsize=10,
-                    fontweight="bold", color=col, zorder=6)
-    handles.append(Line2D([], [], marker="o", linestyle="", color="0.3", markersize=4,
-                          label="start (dashed: agent's disc)"))
-    handles.append(Line2D([], [], marker="x", linestyle="", color="0.3", markersize=8,
-                          markeredgewidth=2.0, label="goal"))
-    handles.append(Line2D([], [], marker="o", linestyle="", color="0.3", alpha=0.35,
-                          markersize=9, label="final position (agent's disc)"))
+        ax.annotate(
+            str(i),
+            (sx, sy),
+            xytext=(13 * ux / norm, 13 * uy / norm),
+            textcoords="offset points",
+            ha="center",
+            va="center",
+            fontsize=10,
+            fontweight="bold",
+            color=col,
+            zorder=6,
+        )
+    handles.append(
+        Line2D(
+            [],
+            [],
+            marker="o",
+            linestyle="",
+            color="0.3",
+            markersize=4,
+            label="start (dashed: agent's disc)",
+        )
+    )
+    handles.append(
+        Line2D(
+            [],
+            [],
+            marker="x",
+            linestyle="",
+            color="0.3",
+            markersize=8,
+            markeredgewidth=2.0,
+            label="goal",
+        )
+    )
+    handles.append(
+        Line2D(
+            [],
+            [],
+            marker="o",
+            linestyle="",
+            color="0.3",
+            alpha=0.35,
+            markersize=9,
+            label="final position (agent's disc)",
+        )
+    )
     index = {int(s["step"]): k for k, s in enumerate(rec.steps)}
     vx: list[float] = []
     vy: list[float] = []
@@ -130,11 +191,28 @@ def _draw_paths(rec: RecordData, a: dict[str, np.ndarray[Any, Any]], fig: Figure
                 vx.append(float(a["x"][k, n]))
                 vy.append(float(a["y"][k, n]))
     if vx:
-        ax.plot(vx, vy, linestyle="", marker="X", markersize=11, color="red",
-                markeredgecolor="black", zorder=7)
-        handles.append(Line2D([], [], linestyle="", marker="X", markersize=10, color="red",
-                              markeredgecolor="black",
-                              label=f"violation ({len(_violations(rec))})"))
+        ax.plot(
+            vx,
+            vy,
+            linestyle="",
+            marker="X",
+            markersize=11,
+            color="red",
+            markeredgecolor="black",
+            zorder=7,
+        )
+        handles.append(
+            Line2D(
+                [],
+                [],
+                linestyle="",
+                marker="X",
+                markersize=10,
+                color="red",
+                markeredgecolor="black",
+                label=f"violation ({len(_violations(rec))})",
+            )
+        )
     _limits(ax, sc, a)
     ax.set_aspect("equal", adjustable="box")
     ax.grid(True, linewidth=0.4, alpha=0.5)
@@ -168,8 +246,16 @@ def _limits(ax: Axes, sc: dict[str, Any], a: dict[str, np.ndarray[Any, Any]]) ->
     if 2.0 * r0 > 3.0 * span:
         pad = 0.15 * span
         note = f"disc O (R0 = {r0:g}, centre ({cx:g}, {cy:g})) extends beyond this view"
-        ax.text(0.01, 0.01, note,
-                transform=ax.transAxes, fontsize=8, color="0.3", ha="left", va="bottom")
+        ax.text(
+            0.01,
+            0.01,
+            note,
+            transform=ax.transAxes,
+            fontsize=8,
+            color="0.3",
+            ha="left",
+            va="bottom",
+        )
     else:
         cx_all = np.concatenate([cx_all, [cx - r0, cx + r0]])
         cy_all = np.concatenate([cy_all, [cy - r0, cy + r0]])
@@ -209,8 +295,14 @@ def _draw_constraints(rec: RecordData, a: dict[str, np.ndarray[Any, Any]], fig: 
     for k, (label, kind, v) in enumerate(series):
         style = "-" if kind == "agents" else "--"
         for ax in (top, low):
-            (ln,) = ax.plot(t, v, linestyle=style, linewidth=1.3, color=colours[k],
-                            label=label if k in named else "_nolegend_")
+            (ln,) = ax.plot(
+                t,
+                v,
+                linestyle=style,
+                linewidth=1.3,
+                color=colours[k],
+                label=label if k in named else "_nolegend_",
+            )
         if k in named:
             lines.append(ln)
     for ax in (top, low):
@@ -220,16 +312,39 @@ def _draw_constraints(rec: RecordData, a: dict[str, np.ndarray[Any, Any]], fig: 
     viol = _violations(rec)
     for n, e in enumerate(viol):
         for ax in (top, low):
-            ax.axvline(float(e["t"]), color="red", linestyle=":", linewidth=1.2, zorder=2,
-                       label="_nolegend_")
+            ax.axvline(
+                float(e["t"]),
+                color="red",
+                linestyle=":",
+                linewidth=1.2,
+                zorder=2,
+                label="_nolegend_",
+            )
         if e.get("value") is not None and n < 200:
             for ax in (top, low):
-                ax.plot([float(e["t"])], [float(e["value"])], marker="X", markersize=9,
-                        color="red", markeredgecolor="black", linestyle="", zorder=6)
+                ax.plot(
+                    [float(e["t"])],
+                    [float(e["value"])],
+                    marker="X",
+                    markersize=9,
+                    color="red",
+                    markeredgecolor="black",
+                    linestyle="",
+                    zorder=6,
+                )
     handles: list[Any] = list(lines)
     if viol:
-        handles.append(Line2D([], [], color="red", linestyle=":", marker="X",
-                              markeredgecolor="black", label=f"violation ({len(viol)})"))
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color="red",
+                linestyle=":",
+                marker="X",
+                markeredgecolor="black",
+                label=f"violation ({len(viol)})",
+            )
+        )
     handles.append(Line2D([], [], color="black", linewidth=1.0, label="c = 0"))
     if len(series) > LEGEND_MAX:
         handles.append(Line2D([], [], linestyle="", label=f"(+{len(series) - 8} more curves)"))
@@ -254,13 +369,24 @@ def _draw_constraints(rec: RecordData, a: dict[str, np.ndarray[Any, Any]], fig: 
             notes.append(f"min over {word}: {mins[kmin]:.4g} ({series[kmin][0]}, t = {tmin:.2f} s)")
     if not series:
         notes.append("no collision constraints (one agent, no obstacle)")
-    top.text(0.99, 0.97, "\n".join(notes), transform=top.transAxes, ha="right", va="top",
-             fontsize=8, bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.85})
-    top.set_title(f"Collision constraints over time (Fig. 2): {_title(rec)}\n"
-                  "solid: agent pairs $c_{ij}$ (eq. 2); dashed: agent-obstacle (Remark 2)",
-                  fontsize=10)
-    top.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
-               frameon=False)
+    top.text(
+        0.99,
+        0.97,
+        "\n".join(notes),
+        transform=top.transAxes,
+        ha="right",
+        va="top",
+        fontsize=8,
+        bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.85},
+    )
+    top.set_title(
+        f"Collision constraints over time (Fig. 2): {_title(rec)}\n"
+        "solid: agent pairs $c_{ij}$ (eq. 2); dashed: agent-obstacle (Remark 2)",
+        fontsize=10,
+    )
+    top.legend(
+        handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False
+    )
 
 
 def _out_dir(out_dir: Path) -> Path:

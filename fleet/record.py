@@ -109,8 +109,21 @@ SCHEMAS: dict[str, tuple[str, bytes]] = {
                 "late": {"type": "integer"},
             },
             [
-                "step", "t", "x", "y", "theta", "u", "omega", "V", "phi", "status", "heard",
-                "c_agents", "c_obstacles", "c_region", "links",
+                "step",
+                "t",
+                "x",
+                "y",
+                "theta",
+                "u",
+                "omega",
+                "V",
+                "phi",
+                "status",
+                "heard",
+                "c_agents",
+                "c_obstacles",
+                "c_region",
+                "links",
             ],
         ),
     ),
@@ -131,8 +144,11 @@ SCHEMAS: dict[str, tuple[str, bytes]] = {
     ),
     TOPIC_SUMMARY: (
         "fleet.Summary",
-        _schema("fleet.Summary", {"steps": {"type": "integer"}, "reason": {"type": "string"}},
-                ["steps", "reason"]),
+        _schema(
+            "fleet.Summary",
+            {"steps": {"type": "integer"}, "reason": {"type": "string"}},
+            ["steps", "reason"],
+        ),
     ),
 }
 
@@ -145,6 +161,14 @@ def _unpack(data: bytes) -> Any:
         return msgpack.unpackb(data, raw=False, strict_map_key=False)
     except (msgpack.UnpackException, ValueError, TypeError) as err:
         raise ValueError(str(err)) from None
+
+
+def make_parent(path: Path) -> None:
+    """Create the folder a record goes in; a failure is bad input naming ``--out``."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise RecordError(f"--out: cannot create {str(path.parent)!r}: {err.strerror}") from None
 
 
 def _ns(t: float) -> int:

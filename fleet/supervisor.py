@@ -13,18 +13,17 @@ from __future__ import annotations
 
 import argparse
 import queue
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from agent.lbf import Command
-from fleet.config import Scenario, load_scenario
-from fleet.errors import BadInputError, FleetError, LaunchError, WireError
+from fleet.config import Scenario
+from fleet.errors import LaunchError, WireError
 from fleet.monitor import AGENT_LOST, COMMAND_MISSING, Event, Monitor, StepCheck
-from fleet.record import Recorder
-from fleet.transport import ZenohOptions, install_signal_handlers, log, open_session
-from fleet.wire import Done, Keys, State, Stats, check_run_id, decode
+from fleet.record import Recorder, make_parent
+from fleet.transport import ZenohOptions, log, open_session, role_setup, run_role
+from fleet.wire import Done, Keys, State, Stats, decode
 
 ROLE = "supervisor"
 #: how long, after the world's Done, to wait for the agents' final stats
@@ -279,29 +278,16 @@ class Supervisor:
 
 
 def main(args: argparse.Namespace) -> int:
-    install_signal_handlers()
-    sc = load_scenario(args.config)
-    run_id = check_run_id(args.run_id or sc.run.name)
-    clock = args.clock or sc.network.clock
+    r = role_setup(args)
     out = Path(args.out)
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise BadInputError(f"--out: cannot create {str(out.parent)!r}: {err.strerror}") from None
-    opts = ZenohOptions.from_args(args, lease_ms=sc.network.lease_ms)
+    make_parent(out)
     sup = Supervisor(
-        sc,
-        run_id,
-        opts,
+        r.sc,
+        r.run_id,
+        r.opts,
         out,
-        clock,
+        r.clock,
         toml_text=Path(args.config).read_text(encoding="utf-8"),
         quiet=args.quiet,
     )
-    try:
-        return sup.run()
-    except FleetError:
-        raise
-    except SystemExit as stop:
-        print(f"RECORD {out}", file=sys.stdout, flush=True)
-        return int(stop.code) if isinstance(stop.code, int) else 130
+    return run_role(ROLE, sup.run)

@@ -13,13 +13,16 @@ import json
 import signal
 import socket
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fleet.errors import BadInputError, TransportError
+
+if TYPE_CHECKING:
+    from fleet.config import Scenario
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
 MODES = ("peer", "client", "router")
@@ -166,6 +169,40 @@ def install_signal_handlers(signals: Sequence[int] = (signal.SIGTERM, signal.SIG
 
     for s in signals:
         signal.signal(s, handler)
+
+
+@dataclass(frozen=True)
+class Role:
+    """What every single-role entry point (world, agent, supervisor) starts from."""
+
+    sc: Scenario
+    run_id: str
+    clock: str
+    opts: ZenohOptions
+
+
+def role_setup(args: argparse.Namespace) -> Role:
+    """Signal handlers, the scenario, the run id, the clock and the Zenoh options of a role."""
+    from fleet.config import load_scenario
+    from fleet.wire import check_run_id
+
+    install_signal_handlers()
+    sc = load_scenario(args.config)
+    return Role(
+        sc=sc,
+        run_id=check_run_id(args.run_id or sc.run.name),
+        clock=args.clock or sc.network.clock,
+        opts=ZenohOptions.from_args(args, lease_ms=sc.network.lease_ms),
+    )
+
+
+def run_role(role: str, body: Callable[[], int]) -> int:
+    """Run a role's main loop; a stop by signal is a clean exit with code 128 + signal."""
+    try:
+        return body()
+    except Stop as stop:
+        log(role, "stopped by signal")
+        return int(stop.code) if isinstance(stop.code, int) else 130
 
 
 def log(role: str, msg: str) -> None:

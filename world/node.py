@@ -21,10 +21,10 @@ import time
 from typing import Any
 
 from agent.lbf import Command
-from fleet.config import Scenario, load_scenario
-from fleet.errors import FleetError, LaunchError, WireError
-from fleet.transport import ZenohOptions, install_signal_handlers, log, open_session
-from fleet.wire import Cmd, Done, End, Keys, Pose, Position, State, check_run_id, decode, encode
+from fleet.config import Scenario
+from fleet.errors import LaunchError, WireError
+from fleet.transport import ZenohOptions, log, open_session, role_setup, run_role
+from fleet.wire import Cmd, Done, End, Keys, Pose, Position, State, decode, encode
 from world.model import WorldModel
 
 ROLE = "world"
@@ -344,16 +344,6 @@ class WorldNode:
 
 
 def main(args: argparse.Namespace) -> int:
-    install_signal_handlers()
-    sc = load_scenario(args.config)
-    run_id = check_run_id(args.run_id or sc.run.name)
-    clock = args.clock or sc.network.clock
-    opts = ZenohOptions.from_args(args, lease_ms=sc.network.lease_ms)
-    node = WorldNode(sc, run_id, opts, clock, expect_supervisor=not args.no_supervisor)
-    try:
-        return node.run()
-    except FleetError:
-        raise
-    except SystemExit as stop:
-        log(ROLE, "stopped by signal")
-        return int(stop.code) if isinstance(stop.code, int) else 130
+    r = role_setup(args)
+    node = WorldNode(r.sc, r.run_id, r.opts, r.clock, expect_supervisor=not args.no_supervisor)
+    return run_role(ROLE, node.run)
