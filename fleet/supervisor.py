@@ -81,11 +81,6 @@ class Supervisor:
         if not self.quiet:
             print(line, flush=True)
 
-    def _event(self, rec: Recorder, ev: Event) -> None:
-        self.monitor.emit(ev, [])
-        rec.write_event(ev)
-        self.say(f"EVENT {ev.line()}")
-
     def _handle(self, rec: Recorder, key: str, payload: bytes, wall_ns: int) -> None:
         if key == "\x00alive":
             kind, _, k = payload.decode().partition(" ")
@@ -151,27 +146,13 @@ class Supervisor:
         check: StepCheck = self.monitor.observe(m.k, m.t, positions, received, up)
         stopped = set(m.stopped) - set(m.dead)
         for i in sorted(stopped - self._stopped_prev):
-            ev = Event(
-                m.k,
-                m.t,
-                COMMAND_MISSING,
-                (i,),
-                f"no fresh command from agent {i}: stopped (u = omega = 0)",
-            )
-            self.monitor.counts[COMMAND_MISSING] = self.monitor.counts.get(COMMAND_MISSING, 0) + 1
-            check.events.append(ev)
+            detail = f"no fresh command from agent {i}: stopped (u = omega = 0)"
+            self.monitor.emit(Event(m.k, m.t, COMMAND_MISSING, (i,), detail), check.events)
         self._stopped_prev = stopped
         for i in sorted(set(m.dead) - self.gone):
             self.gone.add(i)
-            ev = Event(
-                m.k,
-                m.t,
-                AGENT_LOST,
-                (i,),
-                f"agent {i}'s process disappeared (liveliness token gone): stopped for good",
-            )
-            self.monitor.counts[AGENT_LOST] = self.monitor.counts.get(AGENT_LOST, 0) + 1
-            check.events.append(ev)
+            detail = f"agent {i}'s process disappeared (liveliness token gone): stopped for good"
+            self.monitor.emit(Event(m.k, m.t, AGENT_LOST, (i,), detail), check.events)
         poses = list(zip(m.x, m.y, m.theta, strict=True))
         cmds = [Command(*c) for c in zip(m.u, m.omega, m.V, m.phi, m.status, strict=True)]
         extra: dict[str, Any] | None = None
