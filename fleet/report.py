@@ -121,9 +121,21 @@ def render(rep: dict[str, Any], events: list[dict[str, Any]] | None = None) -> s
     other = {k: v for k, v in rep["events"].items() if k not in ("violation", "link_drop")}
     if other:
         lines.append("other events: " + ", ".join(f"{k} {v}" for k, v in sorted(other.items())))
-    for key in ("rtf", "late", "malformed", "raw_messages", "skipped", "nonfinite_c"):
+    if "rtf" in rep and isinstance(rep["rtf"], int | float):
+        lines.append(f"real-time factor: {rep['rtf']:.3g}   late commands: {rep.get('late', 0)}")
+    bad = rep.get("malformed")
+    if isinstance(bad, int):
+        lines.append(f"malformed messages dropped: {bad}")
+    elif isinstance(bad, dict):
+        agents = bad.get("agents") or {}
+        per_agent = ", ".join(f"{i}: {n}" for i, n in agents.items()) or "none reported"
+        lines.append(
+            f"malformed messages dropped: supervisor {bad.get('supervisor')}, "
+            f"world {bad.get('world')}, agents {{{per_agent}}}"
+        )
+    for key in ("raw_messages", "skipped", "nonfinite_c"):
         if key in rep:
-            lines.append(f"{key}: {rep[key]}")
+            lines.append(f"{key.replace('_', ' ')}: {rep[key]}")
     if events:
         shown = [e for e in events if e["kind"] in LISTED_EVENTS]
         for e in shown[:20]:

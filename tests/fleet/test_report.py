@@ -256,7 +256,7 @@ def test_event_counts_and_summary_fields(tmp_path: Path) -> None:
     assert rep["ok"] is False  # nobody moved, and there is a violation
     text = render(rep, rec.events)
     assert "violations: 1   link drops: 2" in text
-    assert "up/lockstep" in text and "rtf: 0.97" in text
+    assert "up/lockstep" in text and "real-time factor: 0.97   late commands: 2" in text
     listed = [line for line in text.splitlines() if line.startswith("  step")]
     assert len(listed) == 4  # link drops, the violation and the lost agent, not the restore
     assert "agent_lost 4" in text and "link_restored" not in "\n".join(listed)
