@@ -1,0 +1,70 @@
+"""The in-process run: deterministic, and each agent hears exactly what the radio allows."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from fleet.config import Scenario, load_scenario, loads_scenario
+from fleet.record import Recorder, read_record
+from fleet.sim import run_sim
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "configs" / "paper.toml"
+OUT_OF_RANGE = ROOT / "configs" / "out_of_range.toml"
+
+
+def _record(sc: Scenario, path: Path) -> list[dict[str, object]]:
+    with Recorder(path, sc) as rec:
+        run_sim(sc, rec)
+    return read_record(path).steps
+
+
+def _noisy(seed: int) -> Scenario:
+    text = PAPER.read_text(encoding="utf-8")
+    text = text.replace("seed = 0", f"seed = {seed}").replace("horizon = 60.0", "horizon = 2.0")
+    return loads_scenario(text + "\n[sensing]\nposition_noise = 0.01\n")
+
+
+def test_the_same_config_and_seed_give_the_same_record(tmp_path: Path) -> None:
+    sc = load_scenario(PAPER)
+    assert _record(sc, tmp_path / "a.mcap") == _record(sc, tmp_path / "b.mcap")
+    a = _record(_noisy(7), tmp_path / "c.mcap")
+    assert a == _record(_noisy(7), tmp_path / "d.mcap")
+    # the seed is what the noise comes from: another seed, another run
+    assert a != _record(_noisy(8), tmp_path / "e.mcap")
+
+
+def test_each_agent_hears_its_list_within_range_only(tmp_path: Path) -> None:
+    sc = load_scenario(OUT_OF_RANGE)
+    steps = _record(sc, tmp_path / "oor.mcap")
+    ids = list(sc.ids)
+    wireless = 2.0 * sc.region.R0
+    dropped = False
+    for s in steps:
+        for n, i in enumerate(ids):
+            expect = []
+            for j in sc.hears(i):
+                m = ids.index(j)
+                d = math.hypot(s["x"][n] - s["x"][m], s["y"][n] - s["y"][m])  # type: ignore[index]
+                if d < wireless:
+                    expect.append(j)
+                else:
+                    dropped = True
+            assert s["heard"][n] == expect  # type: ignore[index]
+    assert dropped, "the scenario must actually take a neighbour out of range"
+
+
+def test_a_run_stops_when_every_agent_is_within_tolerance() -> None:
+    sc = load_scenario(PAPER)
+    res = run_sim(sc)
+    assert res.reason == "all_reached" and res.ok
+    assert all(e <= sc.run.goal_tolerance for e in res.final_errors)
+    assert res.steps < sc.steps
+    full = loads_scenario(
+        PAPER.read_text(encoding="utf-8")
+        .replace("stop_when_done = true", "stop_when_done = false")
+        .replace("horizon = 60.0", "horizon = 20.0")
+    )
+    res = run_sim(full)
+    assert res.reason == "horizon" and res.steps == full.steps + 1
