@@ -53,7 +53,7 @@ class AgentNode:
         self.received = dict.fromkeys(self.hears, 0)
         self.malformed = 0
         self.steps = 0
-        self.world_gone = False
+        self._answered = -1  # the last step this agent answered
 
     def _on_pose(self, sample: Any) -> None:
         self.q.put((-1, bytes(sample.payload.to_bytes())))
@@ -163,7 +163,6 @@ class AgentNode:
             except queue.Empty:
                 continue
             if src == -2:
-                self.world_gone = True
                 return "world gone"
             msg = self._decode(src, payload)
             if msg is None:
@@ -177,7 +176,12 @@ class AgentNode:
                     self._answer(pub, pose, {j: have[j] for j in pose.sent if j in have})
                 pose = msg
                 wait_until = time.monotonic() + timeout
-            elif isinstance(msg, Position) and (pose is None or msg.k >= pose.k):
+            elif isinstance(msg, Position) and (
+                (pose is None and self._answered < msg.k <= self._answered + 2)
+                or (pose is not None and pose.k <= msg.k <= pose.k + 1)
+            ):
+                # only the step being answered or the next: a forged far-future step must
+                # not grow this without bound
                 pending.setdefault(msg.k, {})[msg.id] = (msg.x, msg.y)
 
     def _answer(self, pub: Any, pose: Pose, nbrs: dict[int, tuple[float, float]]) -> None:
@@ -185,6 +189,7 @@ class AgentNode:
         c = self.ctl.step(pose.t, pose.x, pose.y, pose.theta, nbrs)
         pub.put(encode(Cmd(pose.k, self.id, c.u, c.omega, c.V, c.phi, c.status, tuple(nbrs))))
         self.steps += 1
+        self._answered = pose.k
 
     def _realtime(self, pub: Any) -> str:
         period = 1.0 / self.sc.network.control_rate
@@ -212,7 +217,6 @@ class AgentNode:
             except queue.Empty:
                 continue
             if src == -2:
-                self.world_gone = True
                 return "world gone"
             msg = self._decode(src, payload)
             if isinstance(msg, End):

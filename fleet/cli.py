@@ -30,6 +30,13 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _tcp_port(text: str) -> int:
+    v = _positive_int(text)
+    if v > 65535:
+        raise argparse.ArgumentTypeError(f"expected a TCP port 0-65535, got {v}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     epilog = "exit codes:\n" + "\n".join(f"  {k:>3}  {v}" for k, v in EXIT_CODES.items())
     parser = argparse.ArgumentParser(
@@ -63,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run-id", help="key prefix fleet/<run-id>/ (default: <name>-<random>)")
     p.add_argument(
         "--port",
-        type=_positive_int,
+        type=_tcp_port,
         default=0,
         help="TCP port the world listens on (default: free)",
     )
@@ -100,10 +107,6 @@ def build_parser() -> argparse.ArgumentParser:
 def _interrupt(signum: int, frame: FrameType | None) -> None:
     """SIGTERM behaves like Ctrl-C: ``with`` blocks finish the record, exit code 130."""
     raise KeyboardInterrupt
-
-
-def _default_out(name: str) -> Path:
-    return Path("runs") / f"{name}.mcap"
 
 
 def _warn(msgs: Sequence[str]) -> None:
@@ -169,13 +172,13 @@ def _print_report(path: Path, as_json: bool = False) -> dict[str, Any]:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     from fleet.config import load_scenario, scenario_warnings
-    from fleet.record import Recorder, make_parent
+    from fleet.record import Recorder, default_record_path, make_parent
     from fleet.sim import run_sim
 
     signal.signal(signal.SIGTERM, _interrupt)
     sc = load_scenario(args.config)
     _warn(scenario_warnings(sc))
-    out = Path(args.out) if args.out else _default_out(sc.run.name)
+    out = Path(args.out) if args.out else default_record_path(sc.run.name)
     make_parent(out)
     toml_text = Path(args.config).read_text(encoding="utf-8")
     progress = _Progress(args.quiet)

@@ -21,20 +21,20 @@ import queue
 import secrets
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
 import threading
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 from typing import IO, Any
 
 from fleet.config import Scenario, load_scenario, scenario_warnings
-from fleet.errors import LaunchError
-from fleet.record import make_parent
+from fleet.errors import BadInputError, FleetError
+from fleet.record import check_writable, default_record_path, make_parent
 from fleet.transport import ZenohOptions, free_tcp_port, open_session
 from fleet.wire import Keys, check_run_id
 
@@ -102,6 +102,7 @@ class Launch:
     workers: list[Worker] = field(default_factory=list)
     interrupted: bool = False
     failure: str | None = None
+    bad_input: bool = False
     _reported: set[str] = field(default_factory=set)
     _lines: queue.SimpleQueue[str | None] = field(default_factory=queue.SimpleQueue)
     _alive: queue.SimpleQueue[tuple[str, str]] = field(default_factory=queue.SimpleQueue)
@@ -172,16 +173,21 @@ class Launch:
         self.phase = Phase.FAILED
 
     def _check_exits(self) -> None:
-        """Before the run, any exit fails the launch. During it, the supervisor's exit fails
-        the run (nothing would record it); an agent's exit is reported and the run goes on
-        without it (the world stops it, the supervisor records ``agent_lost``)."""
+        """A role exits 0 only when the run has ended in order, which is never a failure (a
+        short run can end before every token was seen here). Any other exit before the run
+        starts, or the supervisor's during it (nothing would record the run), fails the
+        launch; an agent's during the run is reported and the run goes on without it (the
+        world stops it and the supervisor records ``agent_lost``). The world's end during the
+        run is the run's end, which :meth:`_run_until_world_exits` handles."""
         for w in self.workers:
             rc = w.returncode()
-            if rc is None or w.name == "world" or w.name in self._reported:
+            if rc is None or rc == 0 or w.name in self._reported:
                 continue
-            if rc == 0 and self.phase != Phase.STARTING:
-                continue  # roles end by themselves when the run ends
+            if w.name == "world" and self.phase != Phase.STARTING:
+                continue
             if self.phase == Phase.STARTING or w.name == "supervisor":
+                if rc == 2:
+                    self.bad_input = True  # it refused its input: say so with code 2
                 self._fail(
                     f"{w.name} (pid {w.pid}) exited with code {rc} before the run ended\n"
                     f"{w.log_tail()}"
@@ -229,7 +235,7 @@ class Launch:
                 self._say(line)
 
     # ---- phases ----
-    def _wait_ready(self, session: Any) -> None:
+    def _wait_ready(self) -> None:
         keys = Keys(self.run_id)
         want = {keys.alive_world, keys.alive_supervisor} | {
             keys.alive_agent(i) for i in self.sc.ids
@@ -237,8 +243,8 @@ class Launch:
         seen: set[str] = set()
         deadline = time.monotonic() + self.sc.network.ready_timeout
         while seen != want:
-            if self.interrupted:
-                return
+            if self.interrupted or self.workers[0].returncode() == 0:
+                return  # (a world that already ended in order ran the whole, short, run)
             self._check_exits()
             if self.phase == Phase.FAILED:
                 return
@@ -283,7 +289,10 @@ class Launch:
     def _stop_all(self) -> None:
         """Graceful: the world first; then everyone gets GRACE_S; then SIGTERM; then SIGKILL."""
         world = self.workers[0]
-        if world.running():
+        if self.phase == Phase.FAILED:
+            for w in self.workers:  # nothing to save in order: everyone at once
+                w.signal(signal.SIGTERM)
+        elif world.running():
             world.signal(signal.SIGTERM)
         deadline = time.monotonic() + GRACE_S
         while any(w.running() for w in self.workers) and time.monotonic() < deadline:
@@ -320,15 +329,21 @@ class Launch:
             for w in self.workers:
                 self._spawn(w)
             opts = ZenohOptions(connect=(self.endpoint,), listen=("tcp/127.0.0.1:0",), mode="peer")
-            with open_session(opts) as session:
-                sub = session.liveliness().declare_subscriber(
+            session = open_session(opts)
+            try:
+                session.liveliness().declare_subscriber(
                     Keys(self.run_id).alive_all, self._on_alive, history=True
                 )
-                self._wait_ready(session)
+                self._wait_ready()
                 if self.phase == Phase.STARTING and not self.interrupted:
                     self.phase = Phase.RUNNING
                     self._run_until_world_exits()
-                sub.undeclare()
+            finally:
+                try:
+                    session.close()
+                except Exception as err:
+                    # the run's outcome does not depend on the observer's session
+                    print(f"fleet up: closing the launcher's Zenoh session: {err}", file=sys.stderr)
             if self.phase == Phase.RUNNING:
                 self.phase = Phase.STOPPING
             self._stop_all()
@@ -358,15 +373,16 @@ class Launch:
                 rep = summarize(rec)
                 print(f"record: {self.out}")
                 print(render(rep, rec.events))
-            except Exception as err:
+            except FleetError as err:
                 print(f"fleet up: record {self.out} unreadable: {err}", file=sys.stderr)
+                self.failure = self.failure or f"the record {self.out} is unreadable"
         if not self.failure and not self.keep_logs:
             shutil.rmtree(self.log_dir, ignore_errors=True)
         if self.interrupted:
             print("fleet up: interrupted; everything stopped", file=sys.stderr)
             return 130
         if self.failure:
-            return 3
+            return 2 if self.bad_input else 3
         self.phase = Phase.DONE
         return 0 if rep is not None and rep["ok"] else 1
 
@@ -384,15 +400,20 @@ def make_launch(
     for wmsg in scenario_warnings(sc):
         print(f"fleet: warning: {wmsg}", file=sys.stderr)
     rid = check_run_id(run_id) if run_id else f"{sc.run.name}-{secrets.token_hex(4)}"
-    out_path = Path(out) if out else Path("runs") / f"{sc.run.name}.mcap"
+    out_path = Path(out) if out else default_record_path(sc.run.name)
     make_parent(out_path)
+    check_writable(out_path)
+    if port:
+        check_port_free(port)
     if logs:
         log_dir = Path(logs)
-        log_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            log_dir.mkdir(parents=True, exist_ok=True)
+            (log_dir / "world.log").open("ab").close()
+        except OSError as err:
+            raise BadInputError(f"--logs: cannot write logs in {logs!r}: {err.strerror}") from None
     else:
         log_dir = Path(tempfile.mkdtemp(prefix=f"fleet-{rid}-"))
-    if port and not 0 < port < 65536:
-        raise LaunchError(f"--port: {port} is not a TCP port")
     return Launch(
         sc=sc,
         config_path=Path(config),
@@ -412,5 +433,12 @@ def launch(args: argparse.Namespace) -> int:
     ).run()
 
 
-def pids(workers: Sequence[Worker]) -> list[int]:
-    return [w.pid for w in workers if w.pid is not None]
+def check_port_free(port: int) -> None:
+    """``--port``: the world must be able to listen there."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as err:
+            raise BadInputError(
+                f"--port: cannot listen on 127.0.0.1:{port}: {err.strerror}"
+            ) from None

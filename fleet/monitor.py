@@ -313,6 +313,8 @@ class Monitor:
             prev = self._link_state[n]
             if state != prev:
                 self._link_state[n] = state
+                if prev != "up" and state != "up":
+                    continue  # down either way (silent <-> out of range): still one drop
                 if state == "out_of_range":
                     pi, pj = positions[index[i]], positions[index[j]]
                     dist = math.hypot(pi[0] - pj[0], pi[1] - pj[1])

@@ -37,9 +37,9 @@ from mcap.records import Channel, Chunk, Footer, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from agent.lbf import Command, status_names
-from fleet.config import Scenario, scenario_to_jsonable
-from fleet.errors import RecordError
+from agent.lbf import Command
+from fleet.config import Scenario, parse_scenario, scenario_to_jsonable
+from fleet.errors import ConfigError, RecordError
 from fleet.monitor import Event, Layout, StepCheck
 
 RECORD_VERSION = 1
@@ -171,8 +171,31 @@ def make_parent(path: Path) -> None:
         raise RecordError(f"--out: cannot create {str(path.parent)!r}: {err.strerror}") from None
 
 
+_MAX_NS = 2**63 - 1
+
+
+def default_record_path(name: str) -> Path:
+    """Where ``fleet sim`` and ``fleet up`` write a record when no ``--out`` is given."""
+    return Path("runs") / f"{name}.mcap"
+
+
+def check_writable(path: Path) -> None:
+    """``--out`` must be a file this process can write, checked before any work is done."""
+    existed = path.exists()
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as err:
+        raise RecordError(f"--out: cannot write {str(path)!r}: {err.strerror}") from None
+    if not existed:
+        path.unlink()
+
+
 def _ns(t: float) -> int:
-    return max(0, round(t * 1e9))
+    """Sim time in ns, clamped to what an MCAP timestamp (uint64, read as int64) can hold."""
+    if not t > 0.0:  # negative, zero or NaN
+        return 0
+    return _MAX_NS if t >= 9.2e9 else round(t * 1e9)
 
 
 class Recorder:
@@ -369,9 +392,6 @@ class RecordData:
     def scenario(self) -> dict[str, Any]:
         return dict(self.config["scenario"])
 
-    def status_names(self, code: int) -> list[str]:
-        return status_names(code)
-
 
 #: keys every step message must hold to be used (the schema's required list)
 STEP_REQUIRED = frozenset(json.loads(SCHEMAS[TOPIC_STEP][1])["required"])
@@ -479,6 +499,11 @@ def _valid_config(obj: dict[str, Any]) -> str | None:
             return f"its config scenario lacks {key!r}"
     if not isinstance(scenario["agents"], list) or len(scenario["agents"]) != len(layout["ids"]):
         return "its config scenario and layout disagree on the agents"
+    try:
+        # the same validation a scenario file gets: what report and plot read is then there
+        parse_scenario(scenario)
+    except ConfigError as err:
+        return f"its config scenario does not validate: {err}"
     return None
 
 

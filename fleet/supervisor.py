@@ -12,6 +12,7 @@ events at the step they happen and printed as a line on stdout.
 from __future__ import annotations
 
 import argparse
+import math
 import queue
 import time
 from pathlib import Path
@@ -58,7 +59,13 @@ class Supervisor:
         self.ids = sc.ids
         self.malformed = 0
         self.last_k = -1
-        self.last_t = 0.0
+        self._id_set = set(sc.ids)
+        # realtime: the first step at which a missing command is news
+        self._first_due = (
+            max(1, math.floor(sc.network.stale_after / sc.run.dt + 1e-9))
+            if clock == "realtime"
+            else 0
+        )
         self.done: Done | None = None
         self.stats: dict[int, Stats] = {}
         self.alive: set[int] = set()
@@ -132,8 +139,17 @@ class Supervisor:
                 self.malformed += 1
 
     def _step(self, rec: Recorder, m: State) -> None:
-        if m.k <= self.last_k:
-            self.malformed += 1  # a replayed or forged step: not part of this run's truth
+        ids = self._id_set
+        if (
+            m.k != self.last_k + 1
+            or m.t != m.k * self.sc.run.dt
+            or not set(m.dead) <= ids
+            or not set(m.stopped) <= ids
+            or any(not set(h) <= ids for h in m.heard)
+        ):
+            # replayed, forged or out of order: the world numbers its steps 0, 1, 2, ... and
+            # stamps each with k * dt, so anything else is not part of this run's truth
+            self.malformed += 1
             return
         positions = list(zip(m.x, m.y, strict=True))
         up = self.monitor.rf.up(positions)
@@ -145,6 +161,8 @@ class Supervisor:
         }
         check: StepCheck = self.monitor.observe(m.k, m.t, positions, received, up)
         stopped = set(m.stopped) - set(m.dead)
+        if m.k < self._first_due:
+            stopped = set()  # realtime: a first command is not due before stale_after
         for i in sorted(stopped - self._stopped_prev):
             detail = f"no fresh command from agent {i}: stopped (u = omega = 0)"
             self.monitor.emit(Event(m.k, m.t, COMMAND_MISSING, (i,), detail), check.events)
@@ -163,7 +181,6 @@ class Supervisor:
             if ev.kind != "goal_reached":
                 self.say(f"EVENT {ev.line()}")
         self.last_k = m.k
-        self.last_t = m.t
         self.rtf = m.rtf
         self.late = m.late
         if self.progress_every and m.k % self.progress_every == 0:

@@ -14,7 +14,7 @@ import signal
 import socket
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
@@ -64,7 +64,6 @@ class ZenohOptions:
     mode: str = "peer"
     config_file: str | None = None
     lease_ms: int | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, lease_ms: int | None = None) -> ZenohOptions:
@@ -76,17 +75,6 @@ class ZenohOptions:
             lease_ms=lease_ms,
         )
 
-    def to_argv(self) -> list[str]:
-        out: list[str] = []
-        for e in self.connect:
-            out += ["--connect", e]
-        for e in self.listen:
-            out += ["--listen", e]
-        out += ["--mode", self.mode]
-        if self.config_file:
-            out += ["--config", self.config_file]
-        return out
-
 
 def _check_endpoint(flag: str, e: str) -> None:
     proto, sep, rest = e.partition("/")
@@ -94,6 +82,12 @@ def _check_endpoint(flag: str, e: str) -> None:
         raise BadInputError(
             f"{flag}: {e!r} is not a Zenoh endpoint (expected e.g. tcp/127.0.0.1:7447)"
         )
+    if proto in ("tcp", "udp", "tls", "quic"):
+        port = rest.split("#", 1)[0].rpartition(":")[2]
+        if not port.isdigit() or int(port) > 65535:
+            raise BadInputError(
+                f"{flag}: {e!r} has no valid port (expected e.g. {proto}/host:7447)"
+            )
 
 
 def make_config(opts: ZenohOptions) -> Any:
@@ -132,8 +126,6 @@ def make_config(opts: ZenohOptions) -> Any:
             conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
         if opts.lease_ms is not None:
             conf.insert_json5("transport/link/tx/lease", json.dumps(int(opts.lease_ms)))
-        for key, value in opts.extra.items():
-            conf.insert_json5(key, json.dumps(value))
     except Exception as err:
         raise BadInputError(f"zenoh config: {err}") from None
     return conf
@@ -197,12 +189,12 @@ def role_setup(args: argparse.Namespace) -> Role:
 
 
 def run_role(role: str, body: Callable[[], int]) -> int:
-    """Run a role's main loop; a stop by signal is a clean exit with code 128 + signal."""
+    """Run a role's main loop; a stop by signal (SIGINT, SIGTERM) is a clean exit, code 130."""
     try:
         return body()
-    except Stop as stop:
+    except Stop:
         log(role, "stopped by signal")
-        return int(stop.code) if isinstance(stop.code, int) else 130
+        return 130  # the documented code for Ctrl-C and SIGTERM alike
 
 
 def log(role: str, msg: str) -> None:

@@ -200,6 +200,7 @@ class Stats:
 
 Message = Pose | End | Position | Cmd | State | Done | Stats
 
+# one packer per process, reused for speed; every encode() runs on a node's main thread
 _packb = msgpack.Packer(use_bin_type=True, autoreset=True).pack
 
 
@@ -373,7 +374,7 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
             raise WireError(f"field 'st': expected {n} values")
         return State(
             _int(d, "k"),
-            _float(d, "t"),
+            _finite(d, "t"),
             x,
             _floats(d, "y", n),
             _floats(d, "th", n),
@@ -385,14 +386,14 @@ def decode(data: bytes | bytearray | memoryview) -> Message:
             tuple(_ints(e, "h") for e in h),
             _ints(d.get("stop"), "stop"),
             _ints(d.get("dead"), "dead"),
-            _float(d, "rtf"),
+            _finite(d, "rtf"),
             _int(d, "late"),
         )
     if ty == "end":
         return End(_int(d, "k"), _str(d, "reason"))
     if ty == "done":
         return Done(
-            _int(d, "k"), _str(d, "reason"), _int(d, "bad"), _int(d, "late"), _float(d, "wall")
+            _int(d, "k"), _str(d, "reason"), _int(d, "bad"), _int(d, "late"), _finite(d, "wall")
         )
     if ty == "stats":
         recv = d.get("recv")

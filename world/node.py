@@ -54,7 +54,7 @@ class WorldNode:
         self.late = 0
         self.model = WorldModel(sc)
         self._cmd_keys = {self.keys.cmd(i): i for i in self.ids}
-        self.k = 0  # the last step whose inputs were published
+        self.k = -1  # the last step whose ground truth (world/state) was published
 
     # callbacks: enqueue only (zenoh threads must not block or call zenoh)
     def _on_cmd(self, sample: Any) -> None:
@@ -242,7 +242,6 @@ class WorldNode:
         for k in range(last + 1):
             t = k * dt
             self.model.step = k
-            self.k = k
             self._publish_inputs(k, t, pub_pose, pub_from)
             stopped: list[int] = []
             cmds: dict[int, Command] = {}
@@ -268,6 +267,7 @@ class WorldNode:
             wall = time.monotonic() - t_wall0
             rtf = t / wall if wall > 0 else 0.0
             self._publish_state(pub_state, k, t, cmds, heard, stopped, rtf)
+            self.k = k
             if sc.run.stop_when_done and self._all_within():
                 return "all_reached"
             if k == last:

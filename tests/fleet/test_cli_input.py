@@ -263,3 +263,36 @@ def test_report_refuses_a_file_that_is_not_mcap(
 def test_report_missing_record(tmp_path: Path) -> None:
     res = fleet("report", tmp_path / "absent.mcap", cwd=tmp_path)
     assert_bad_input(res, "absent.mcap")
+
+
+def test_up_refuses_bad_output_places_before_starting_anything(tmp_path: Path) -> None:
+    paper = ROOT / "configs" / "paper.toml"
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    res = fleet("up", paper, "--out", blocker / "run.mcap", cwd=tmp_path)
+    assert_bad_input(res, "--out", str(blocker))
+    res = fleet("up", paper, "--logs", blocker, "--out", tmp_path / "r.mcap", cwd=tmp_path)
+    assert_bad_input(res, "--logs", str(blocker))
+    assert not (tmp_path / "r.mcap").exists()
+    res = fleet("up", paper, "--port", "70000", cwd=tmp_path)
+    assert res.returncode == 2 and "--port" in res.stderr and "70000" in res.stderr
+
+
+def test_up_refuses_a_port_already_in_use(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        res = fleet("up", ROOT / "configs" / "paper.toml", "--port", str(port), cwd=tmp_path)
+    assert_bad_input(res, "--port", str(port))
+
+
+@pytest.mark.parametrize(
+    "flag",
+    ["--listen=tcp/127.0.0.1:notaport", "--connect=tcp/127.0.0.1:99999", "--connect=nowhere"],
+)
+def test_roles_refuse_bad_endpoints(tmp_path: Path, flag: str) -> None:
+    res = fleet("world", ROOT / "configs" / "paper.toml", flag, cwd=tmp_path)
+    assert_bad_input(res, flag.split("=")[0], flag.split("=")[1])

@@ -567,6 +567,7 @@ def test_a_goal_outside_O_is_allowed_only_without_the_proximity_term() -> None:
     assert sc.agents[0].goal == [8.0, 0.0]
     err = config_error(mutated(far_goal(True)))
     assert [p for p, _ in err.problems] == ["agents[0].goal"]
+
     # the start must still be inside O whatever the agent encodes
     def far_start(doc: Doc) -> None:
         far_goal(False)(doc)

@@ -104,16 +104,18 @@ def test_paths_png_draws_each_agent_obstacle_and_disc(paper_pngs: tuple[Path, li
     assert _pixels_near(img, (1.0, 0.0, 0.0), tol=0.05) == 0  # no violation marker
 
 
-def test_violations_are_marked_in_both_figures(collide: tuple[Path, list[Path]],
-                                               paper_pngs: tuple[Path, list[Path]]) -> None:
+def test_violations_are_marked_in_both_figures(
+    collide: tuple[Path, list[Path]], paper_pngs: tuple[Path, list[Path]]
+) -> None:
     _, (_, paper_constraints) = paper_pngs
     for p in collide[1]:
         assert _pixels_near(imread(p), (1.0, 0.0, 0.0), tol=0.05) > 50, p
     assert _pixels_near(imread(paper_constraints), (1.0, 0.0, 0.0), tol=0.05) == 0
 
 
-def test_plot_cli_prints_the_two_paths(tmp_path: Path, collide: tuple[Path, list[Path]],
-                                       capsys: pytest.CaptureFixture[str]) -> None:
+def test_plot_cli_prints_the_two_paths(
+    tmp_path: Path, collide: tuple[Path, list[Path]], capsys: pytest.CaptureFixture[str]
+) -> None:
     rec, _ = collide
     assert cli_main(["plot", str(rec), "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out.split()
@@ -121,8 +123,9 @@ def test_plot_cli_prints_the_two_paths(tmp_path: Path, collide: tuple[Path, list
     assert [Path(p).read_bytes()[:8] for p in out] == [PNG_MAGIC, PNG_MAGIC]
 
 
-def test_a_non_record_raises_a_clear_error(tmp_path: Path,
-                                           capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_non_record_raises_a_clear_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     bad = tmp_path / "notes.mcap"
     bad.write_text("not a record\n")
     with pytest.raises(RecordError, match="not an MCAP file"):
@@ -134,8 +137,9 @@ def test_a_non_record_raises_a_clear_error(tmp_path: Path,
     assert "error: RUN:" in capsys.readouterr().err
 
 
-def test_an_unusable_output_folder_raises_bad_input(tmp_path: Path,
-                                                    paper_pngs: tuple[Path, list[Path]]) -> None:
+def test_an_unusable_output_folder_raises_bad_input(
+    tmp_path: Path, paper_pngs: tuple[Path, list[Path]]
+) -> None:
     rec, _ = paper_pngs
     blocker = tmp_path / "file"
     blocker.write_text("x")

@@ -70,8 +70,19 @@ def _bits(v: float) -> bytes:
 
 def _synthetic_step(rng: random.Random, n: int, pairs: int, obstacles: int) -> dict[str, Any]:
     """Random floats of every kind: random bit patterns (finite or infinite), and edge cases."""
-    edge = [0.0, -0.0, 5e-324, -5e-324, 2.2250738585072014e-308, 1.7976931348623157e308,
-            math.pi, -1e-300, 1.0 + 2**-52, math.inf, -math.inf]
+    edge = [
+        0.0,
+        -0.0,
+        5e-324,
+        -5e-324,
+        2.2250738585072014e-308,
+        1.7976931348623157e308,
+        math.pi,
+        -1e-300,
+        1.0 + 2**-52,
+        math.inf,
+        -math.inf,
+    ]
 
     def f() -> float:
         if rng.random() < 0.3:
@@ -95,8 +106,9 @@ def _synthetic_step(rng: random.Random, n: int, pairs: int, obstacles: int) -> d
     }
 
 
-def _write_synthetic(path: Path, sc: Scenario, count: int, seed: int = 1,
-                     **kw: Any) -> list[dict[str, Any]]:
+def _write_synthetic(
+    path: Path, sc: Scenario, count: int, seed: int = 1, **kw: Any
+) -> list[dict[str, Any]]:
     rng = random.Random(seed)
     n = len(sc.agents)
     pairs = n * (n - 1) // 2
@@ -105,8 +117,15 @@ def _write_synthetic(path: Path, sc: Scenario, count: int, seed: int = 1,
     with Recorder(path, sc, **kw) as rec:
         for k in range(count):
             s = _synthetic_step(rng, n, pairs, obstacles)
-            rec.write_step(k, k * 0.01, s["poses"], s["commands"], s["heard"], s["check"],
-                           extra={"rtf": 1.5, "late": k % 3})
+            rec.write_step(
+                k,
+                k * 0.01,
+                s["poses"],
+                s["commands"],
+                s["heard"],
+                s["check"],
+                extra={"rtf": 1.5, "late": k % 3},
+            )
             written.append(s)
     return written
 
@@ -149,7 +168,7 @@ def test_mcap_library_alone_reads_a_record(paper_record: Path) -> None:
             else:
                 obj = json.loads(message.data, parse_constant=_no_nan)
             decoded[channel.topic].append((message.log_time, obj))
-    (t0, config), = decoded[TOPIC_CONFIG]
+    ((t0, config),) = decoded[TOPIC_CONFIG]
     assert t0 == 0 and config["mode"] == "sim" and config["layout"]["ids"] == [1, 2, 3, 4]
     assert config["toml"] == PAPER.read_text()
     steps = decoded[TOPIC_STEP]
@@ -158,7 +177,7 @@ def test_mcap_library_alone_reads_a_record(paper_record: Path) -> None:
         assert s.keys() >= STEP_REQUIRED
         assert log_time == round(s["t"] * 1e9)
     assert [e["kind"] for _, e in decoded[TOPIC_EVENTS]] == ["goal_reached"] * 4
-    (_, summary), = decoded[TOPIC_SUMMARY]
+    ((_, summary),) = decoded[TOPIC_SUMMARY]
     assert summary == {"steps": len(steps), "reason": "all_reached"}
 
 
@@ -234,8 +253,9 @@ def test_context_manager_finishes_on_exception(tmp_path: Path, sc: Scenario) -> 
     with pytest.raises(ZeroDivisionError), Recorder(path, sc, flush_every=10**9) as rec:
         check = StepCheck([1.0] * 6, [1.0] * 4, [1.0] * 4, [True] * 6, [])
         for k in range(5):
-            rec.write_step(k, k * 0.01, [(k, 0.0, 0.0)] * 4, [Command(1, 0, 0, 0, 0)] * 4,
-                           [[]] * 4, check)
+            rec.write_step(
+                k, k * 0.01, [(k, 0.0, 0.0)] * 4, [Command(1, 0, 0, 0, 0)] * 4, [[]] * 4, check
+            )
         _ = 1 / 0
     got = read_record(path)
     assert got.complete  # the unflushed steps were written by finish()
@@ -270,8 +290,9 @@ def test_raw_channels_are_counted_and_kept_byte_exact(tmp_path: Path, sc: Scenar
         for _s, channel, message in make_reader(f).iter_messages():
             if channel.topic.startswith(RAW_PREFIX):
                 assert channel.message_encoding == "msgpack"
-                seen.setdefault(channel.topic[len(RAW_PREFIX):], []).append(
-                    (message.data, message.publish_time))
+                seen.setdefault(channel.topic[len(RAW_PREFIX) :], []).append(
+                    (message.data, message.publish_time)
+                )
     assert seen == {k: [(d, n) for n, d in enumerate(v)] for k, v in payloads.items()}
 
 
@@ -372,7 +393,7 @@ def test_a_damaged_chunk_is_skipped_and_the_rest_is_read(tmp_path: Path, sc: Sce
 
 # ---------------------------------------------------------------- crash safety (subprocesses)
 
-CHILD = r'''
+CHILD = r"""
 import signal, sys
 from fleet.config import load_scenario
 from fleet.record import Recorder
@@ -407,18 +428,29 @@ with Rec(out, sc, mode="sim", flush_every=flush_every) as rec:
                            StepCheck([float(k)] * 6, [1.0] * 4, [2.0] * 4, [True] * 6, []))
             k += 1
     run_sim(sc, rec)
-'''
+"""
 
 
-def _start_child(tmp_path: Path, mode: str, flush_every: int,
-                 ready_after: int) -> tuple[subprocess.Popen[bytes], Path]:
+def _start_child(
+    tmp_path: Path, mode: str, flush_every: int, ready_after: int
+) -> tuple[subprocess.Popen[bytes], Path]:
     script = tmp_path / "child.py"
     script.write_text(CHILD)
     out = tmp_path / f"{mode}.mcap"
     proc = subprocess.Popen(
-        [sys.executable, str(script), mode, str(PAPER), str(out), str(flush_every),
-         str(ready_after)],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path,
+        [
+            sys.executable,
+            str(script),
+            mode,
+            str(PAPER),
+            str(out),
+            str(flush_every),
+            str(ready_after),
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        cwd=tmp_path,
     )
     return proc, out
 

@@ -31,8 +31,15 @@ from fleet.sim import run_sim
 
 REPO = Path(__file__).resolve().parents[2]
 PAPER = REPO / "configs" / "paper.toml"
-REQUIRED = {"agents", "min_c_agents", "min_c_obstacles", "min_c_region", "violations",
-            "link_drops", "steps"}
+REQUIRED = {
+    "agents",
+    "min_c_agents",
+    "min_c_obstacles",
+    "min_c_region",
+    "violations",
+    "link_drops",
+    "steps",
+}
 
 # Two agents on crossing straight paths that never hear each other, in a disc far too large to
 # matter: they meet in the middle at the same time.
@@ -91,8 +98,12 @@ def _recompute(path: Path) -> dict[str, Any]:
     rad = [a["radius"] for a in agents]
     cx, cy = sc["region"]["center"]
     r0 = sc["region"]["R0"]
-    hears = {a["id"]: (a["hears"] if a["hears"] != "all" else
-                       [b["id"] for b in agents if b["id"] != a["id"]]) for a in agents}
+    hears = {
+        a["id"]: (
+            a["hears"] if a["hears"] != "all" else [b["id"] for b in agents if b["id"] != a["id"]]
+        )
+        for a in agents
+    }
     index = {a["id"]: k for k, a in enumerate(agents)}
     links = [(index[a["id"]], index[j]) for a in agents for j in hears[a["id"]]]
 
@@ -190,8 +201,9 @@ def test_paper_run_reaches_every_goal_without_violation(paper_record: Path) -> N
     assert rep["events"] == {"goal_reached": 4}
 
 
-def test_readable_report_names_every_agent(paper_record: Path,
-                                           capsys: pytest.CaptureFixture[str]) -> None:
+def test_readable_report_names_every_agent(
+    paper_record: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert cli_main(["report", str(paper_record)]) == 0
     text = capsys.readouterr().out
     rep = summarize(read_record(paper_record))
@@ -233,8 +245,9 @@ def _write_events(path: Path) -> None:
     pos = [(a.start[0], a.start[1], 0.0) for a in sc.agents]
     with Recorder(path, sc, mode="up", clock="lockstep") as rec:
         for k in range(5):
-            check = StepCheck([1.0 + k] * 6, [2.0 - k] * 4, [3.0] * 4, [True] * 6,
-                              [e for e in evs if e.step == k])
+            check = StepCheck(
+                [1.0 + k] * 6, [2.0 - k] * 4, [3.0] * 4, [True] * 6, [e for e in evs if e.step == k]
+            )
             rec.write_step(k, k * 0.01, pos, [Command(0.0, 0.0, 0.5, 0.0, 0)] * 4, [[]] * 4, check)
         rec.write_raw("fleet/r/state/1", b"\x90")
         rec.finish({"reason": "stopped", "rtf": 0.97, "late": 2, "malformed": 1})

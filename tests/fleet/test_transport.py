@@ -32,7 +32,6 @@ def test_flags_become_a_zenoh_config() -> None:
     assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
     assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
     assert json.loads(conf.get_json("transport/link/tx/lease")) == 1500
-    assert opts.to_argv()[:2] == ["--connect", "tcp/127.0.0.1:7447"]
 
 
 def test_a_peer_listens_on_loopback_only_by_default() -> None:

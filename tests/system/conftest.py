@@ -58,7 +58,10 @@ def sim_record(tmp_path_factory: pytest.TempPathFactory) -> Callable[[Path], Rec
             out = base / f"{Path(config).stem}-{digest}.mcap"
             res = subprocess.run(
                 [*FLEET, "sim", str(config), "--out", str(out), "--quiet"],
-                capture_output=True, text=True, timeout=120, check=False,
+                capture_output=True,
+                text=True,
+                timeout=120,
+                check=False,
             )
             assert res.returncode in (0, 1), f"fleet sim failed:\n{res.stdout}\n{res.stderr}"
             cache[digest] = read_record(out)

@@ -52,15 +52,18 @@ def main() -> int:
     def on_pose(sample: Any) -> None:
         poses.put(1)  # enqueue only: no zenoh calls, no blocking in a callback
 
-    opts = ZenohOptions(connect=(a.connect,), listen=("tcp/127.0.0.1:0",), mode="peer",
-                        lease_ms=1000)
+    opts = ZenohOptions(
+        connect=(a.connect,), listen=("tcp/127.0.0.1:0",), mode="peer", lease_ms=1000
+    )
     s = open_session(opts)
     if a.mode == "crash-before-ready":
         say(f"agent {a.id}: crashing before it is ready (exit {a.code})")
         os._exit(a.code)
     # held for the life of the process: a dropped token is undeclared
-    _held = (s.declare_subscriber(keys.pose(a.id), on_pose),
-             s.liveliness().declare_token(keys.alive_agent(a.id)))
+    _held = (
+        s.declare_subscriber(keys.pose(a.id), on_pose),
+        s.liveliness().declare_token(keys.alive_agent(a.id)),
+    )
     say(f"agent {a.id}: ready ({a.mode})")
     if a.mode == "crash":
         deadline = time.monotonic() + POSE_WAIT_S

@@ -38,8 +38,21 @@ FLEET = [_script] if _script else [sys.executable, "-m", "fleet.cli"]
 
 #: the per-step fields a networked lockstep run must reproduce exactly
 TRAJECTORY_KEYS = (
-    "step", "t", "x", "y", "theta", "u", "omega", "V", "phi", "status", "heard",
-    "c_agents", "c_obstacles", "c_region", "links",
+    "step",
+    "t",
+    "x",
+    "y",
+    "theta",
+    "u",
+    "omega",
+    "V",
+    "phi",
+    "status",
+    "heard",
+    "c_agents",
+    "c_obstacles",
+    "c_region",
+    "links",
 )
 
 T = TypeVar("T")
@@ -48,8 +61,13 @@ T = TypeVar("T")
 # ---- waiting -------------------------------------------------------------------------------
 
 
-def wait_for(what: str, probe: Callable[[], T | None], timeout: float,
-             interval: float = 0.05, alive: Callable[[], str | None] | None = None) -> T:
+def wait_for(
+    what: str,
+    probe: Callable[[], T | None],
+    timeout: float,
+    interval: float = 0.05,
+    alive: Callable[[], str | None] | None = None,
+) -> T:
     """Poll ``probe`` until it returns something other than None/False, or fail at the deadline.
 
     ``alive`` (optional) returns a reason to stop waiting early (e.g. the process died).
@@ -77,7 +95,7 @@ def _stat(pid: int) -> tuple[str, int, int] | None:
         text = Path(f"/proc/{pid}/stat").read_text()
     except (FileNotFoundError, ProcessLookupError, PermissionError):
         return None
-    rest = text[text.rindex(")") + 2:].split()
+    rest = text[text.rindex(")") + 2 :].split()
     return rest[0], int(rest[1]), int(rest[19])
 
 
@@ -184,8 +202,10 @@ class Proc:
                 continue
 
     def output(self) -> str:
-        return f"--- {self.name} stdout ---\n{self.stdout[-4000:]}\n" \
-               f"--- {self.name} stderr ---\n{self.stderr[-4000:]}"
+        return (
+            f"--- {self.name} stdout ---\n{self.stdout[-4000:]}\n"
+            f"--- {self.name} stderr ---\n{self.stderr[-4000:]}"
+        )
 
     def left_over(self) -> list[int]:
         """Descendants seen while it ran that still exist."""
@@ -199,8 +219,12 @@ class Procs:
         self.workdir = workdir
         self.procs: list[Proc] = []
 
-    def start(self, name: str, argv: Sequence[str | os.PathLike[str]],
-              env: Mapping[str, str] | None = None) -> Proc:
+    def start(
+        self,
+        name: str,
+        argv: Sequence[str | os.PathLike[str]],
+        env: Mapping[str, str] | None = None,
+    ) -> Proc:
         self.workdir.mkdir(parents=True, exist_ok=True)
         slug = "".join(ch if ch.isalnum() else "-" for ch in name)
         out_path = self.workdir / f"{slug}.out"
@@ -212,8 +236,13 @@ class Procs:
         args = [str(a) for a in argv]
         with open(out_path, "wb") as out, open(err_path, "wb") as err:
             popen = subprocess.Popen(
-                args, stdin=subprocess.DEVNULL, stdout=out, stderr=err, cwd=ROOT,
-                start_new_session=True, env=full_env,
+                args,
+                stdin=subprocess.DEVNULL,
+                stdout=out,
+                stderr=err,
+                cwd=ROOT,
+                start_new_session=True,
+                env=full_env,
             )
         p = Proc(name, args, popen, out_path, err_path)
         self.procs.append(p)

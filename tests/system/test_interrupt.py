@@ -45,10 +45,13 @@ def test_signal_stops_the_run_and_everything_it_started(
         r = try_read(out)
         return r if r is not None and r.steps else None
 
-    wait_for("steps in the record", record_with_steps, START_DEADLINE_S, interval=0.1,
-             alive=died)
-    wait_for(f"{n_workers} workers under fleet up", lambda: len(up.snapshot()) >= n_workers,
-             10.0, alive=died)
+    wait_for("steps in the record", record_with_steps, START_DEADLINE_S, interval=0.1, alive=died)
+    wait_for(
+        f"{n_workers} workers under fleet up",
+        lambda: len(up.snapshot()) >= n_workers,
+        10.0,
+        alive=died,
+    )
     started = dict(up.seen)
     assert len(started) >= n_workers
 
@@ -64,8 +67,9 @@ def test_signal_stops_the_run_and_everything_it_started(
     assert steps == list(range(len(steps))), "the record has a gap in its steps"
     assert rec.summary is None or rec.summary["reason"] == "interrupted", rec.summary
 
-    rep = subprocess.run([*FLEET, "report", str(out)], capture_output=True, text=True,
-                         timeout=60, check=False)
+    rep = subprocess.run(
+        [*FLEET, "report", str(out)], capture_output=True, text=True, timeout=60, check=False
+    )
     # 1: the agents were stopped before their goals; the report itself worked
     assert rep.returncode in (0, 1), rep.stderr
     assert "run: up/lockstep" in rep.stdout and "Traceback" not in rep.stderr

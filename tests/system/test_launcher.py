@@ -51,13 +51,33 @@ def launches() -> Iterator[list[Launch]]:
 
 
 def fake_launch(tmp_path: Path, launches: list[Launch], horizon: float, *fake: str) -> Launch:
-    cfg = config_copy(PAPER, tmp_path / "short.toml",
-                      run={"horizon": horizon, "stop_when_done": False}, network=NETWORK)
+    cfg = config_copy(
+        PAPER,
+        tmp_path / "short.toml",
+        run={"horizon": horizon, "stop_when_done": False},
+        network=NETWORK,
+    )
     run_id = f"t-fake-{secrets.token_hex(3)}"
-    la = make_launch(str(cfg), out=str(tmp_path / "run.mcap"), run_id=run_id,
-                     logs=str(tmp_path / "logs"), quiet=True)
-    la.overrides = {"agent 2": [sys.executable, str(FAKE_AGENT), "--id", "2", "--run-id", run_id,
-                                "--connect", la.endpoint, *fake]}
+    la = make_launch(
+        str(cfg),
+        out=str(tmp_path / "run.mcap"),
+        run_id=run_id,
+        logs=str(tmp_path / "logs"),
+        quiet=True,
+    )
+    la.overrides = {
+        "agent 2": [
+            sys.executable,
+            str(FAKE_AGENT),
+            "--id",
+            "2",
+            "--run-id",
+            run_id,
+            "--connect",
+            la.endpoint,
+            *fake,
+        ]
+    }
     launches.append(la)
     return la
 
@@ -71,8 +91,7 @@ def assert_all_ended(la: Launch) -> None:
 
 @pytest.mark.timeout(120)
 def test_hanging_agent_is_stopped_by_the_world_and_the_run_ends(
-    tmp_path: Path, launches: list[Launch], short_grace: None,
-    capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, launches: list[Launch], short_grace: None, capsys: pytest.CaptureFixture[str]
 ) -> None:
     la = fake_launch(tmp_path, launches, 0.1, "--mode", "hang")  # 11 steps
     rc = la.run()
@@ -102,8 +121,11 @@ def test_hanging_agent_is_stopped_by_the_world_and_the_run_ends(
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("horizon", [10.0, 0.5], ids=["mid-run", "near-the-end"])
 def test_crashing_agent_is_lost_and_reported_and_the_run_ends(
-    tmp_path: Path, launches: list[Launch], short_grace: None,
-    capsys: pytest.CaptureFixture[str], horizon: float
+    tmp_path: Path,
+    launches: list[Launch],
+    short_grace: None,
+    capsys: pytest.CaptureFixture[str],
+    horizon: float,
 ) -> None:
     """Agent 2 dies (exit 7) after 5 poses. With a 10 s horizon the run goes on for ~1000
     steps after that; with 0.5 s it ends ~45 fast steps (a fraction of a second) later: the
@@ -140,8 +162,7 @@ def test_crashing_agent_is_lost_and_reported_and_the_run_ends(
 
 @pytest.mark.timeout(120)
 def test_agent_crashing_before_ready_fails_the_launch_naming_it(
-    tmp_path: Path, launches: list[Launch], short_grace: None,
-    capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, launches: list[Launch], short_grace: None, capsys: pytest.CaptureFixture[str]
 ) -> None:
     la = fake_launch(tmp_path, launches, 0.5, "--mode", "crash-before-ready")
     rc = la.run()
@@ -151,7 +172,8 @@ def test_agent_crashing_before_ready_fails_the_launch_naming_it(
     crashed = next(w for w in la.workers if w.name == "agent 2")
     assert crashed.returncode() == 7
     assert la.failure is not None and la.failure.startswith(
-        f"agent 2 (pid {crashed.pid}) exited with code 7"), la.failure
+        f"agent 2 (pid {crashed.pid}) exited with code 7"
+    ), la.failure
     assert "fleet up: failure: agent 2" in out.err, out.err
     # the failure message carries the tail of the worker's log
     assert "crashing before it is ready" in out.err, out.err

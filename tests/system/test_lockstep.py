@@ -60,9 +60,7 @@ def test_up_lockstep_is_the_same_run_as_sim(
     assert rec.config["mode"] == "up" and rec.config["clock"] == "lockstep"
     assert rec.summary is not None and rec.summary["reason"] == "all_reached", rec.summary
     assert_same_run(rec, sim_record(PAPER))
-    assert [e["agents"] for e in rec.events if e["kind"] == "goal_reached"] == [
-        [3], [4], [2], [1]
-    ]
+    assert [e["agents"] for e in rec.events if e["kind"] == "goal_reached"] == [[3], [4], [2], [1]]
     assert not up.left_over(), f"processes left: {up.left_over()}"
 
 
@@ -85,11 +83,11 @@ def test_up_record_holds_every_wire_message(paper_up: UpRun) -> None:
         want[raw_topic(rid, f"agent/{i}/from/{j}")] = steps
     assert rec.raw_counts == want
     assert rec.summary is not None
-    assert rec.summary["received"] == {
-        str(i): {str(j): steps for j in sc.hears(i)} for i in sc.ids
-    }
+    assert rec.summary["received"] == {str(i): {str(j): steps for j in sc.hears(i)} for i in sc.ids}
     assert rec.summary["malformed"] == {
-        "supervisor": 0, "world": 0, "agents": {str(i): 0 for i in sc.ids}
+        "supervisor": 0,
+        "world": 0,
+        "agents": {str(i): 0 for i in sc.ids},
     }
 
 

@@ -85,8 +85,15 @@ def pose_garbage(i: int) -> list[bytes]:
         *BYTES,
         *_versions(p),
         *_versions(End(3, "all_reached")),  # an End of the wrong version must not end agent i
-        _edit(p, k="3"), _edit(p, k=True), _edit(p, k=3.0), _edit(p, x=None), _edit(p, x="1"),
-        _edit(p, n=[1, "2"]), _edit(p, n="all"), _edit(p, ty="Pose"), _edit(p, ty=None),
+        _edit(p, k="3"),
+        _edit(p, k=True),
+        _edit(p, k=3.0),
+        _edit(p, x=None),
+        _edit(p, x="1"),
+        _edit(p, n=[1, "2"]),
+        _edit(p, n="all"),
+        _edit(p, ty="Pose"),
+        _edit(p, ty=None),
         encode(Position(3, 0.03, i, 1.0, 2.0)),  # the wrong message types for this key
         encode(Cmd(3, i, 0.1, 0.2, 0.3, 0.4, 0, ())),
         encode(Stats(i, 3, {}, 0)),
@@ -100,7 +107,11 @@ def from_garbage(i: int, j: int) -> list[bytes]:
     return [
         *BYTES,
         *_versions(q),
-        _edit(q, id=str(j)), _edit(q, id=99), _edit(q, id=i), _edit(q, x="far"), _edit(q, k=[3]),
+        _edit(q, id=str(j)),
+        _edit(q, id=99),
+        _edit(q, id=i),
+        _edit(q, x="far"),
+        _edit(q, k=[3]),
         _edit(q, t=None),
         encode(Pose(3, 0.03, 1.0, 2.0, 0.5, (j,))),  # the wrong message types for this key
         encode(End(3, "all_reached")),
@@ -113,9 +124,16 @@ def cmd_garbage(i: int) -> list[bytes]:
     return [
         *BYTES,
         *_versions(c),
-        _edit(c, u="fast"), _edit(c, w=None), _edit(c, h="all"), _edit(c, h=[1.5]),
-        _edit(c, st=1.5), _edit(c, id=True), _edit(c, k="3"),
-        _edit(c, u=float("nan")), _edit(c, w=float("inf")), _edit(c, V=float("-inf")),
+        _edit(c, u="fast"),
+        _edit(c, w=None),
+        _edit(c, h="all"),
+        _edit(c, h=[1.5]),
+        _edit(c, st=1.5),
+        _edit(c, id=True),
+        _edit(c, k="3"),
+        _edit(c, u=float("nan")),
+        _edit(c, w=float("inf")),
+        _edit(c, V=float("-inf")),
         _edit(c, id=99),  # no such agent
         encode(Pose(3, 0.03, 1.0, 2.0, 0.5, ())),  # the wrong message types for this key
         encode(Position(3, 0.03, i, 1.0, 2.0)),
@@ -125,16 +143,50 @@ def cmd_garbage(i: int) -> list[bytes]:
 
 def state_garbage(n: int) -> list[bytes]:
     z = tuple(0.0 for _ in range(n))
-    s = State(10**6, 1e4, z, z, z, z, z, z, z, tuple(0 for _ in range(n)),
-              tuple(() for _ in range(n)), (), (), 1.0, 0)
-    short = State(10**6, 1e4, z[:-1], z[:-1], z[:-1], z[:-1], z[:-1], z[:-1], z[:-1],
-                  tuple(0 for _ in range(n - 1)), tuple(() for _ in range(n - 1)), (), (), 1.0, 0)
+    s = State(
+        10**6,
+        1e4,
+        z,
+        z,
+        z,
+        z,
+        z,
+        z,
+        z,
+        tuple(0 for _ in range(n)),
+        tuple(() for _ in range(n)),
+        (),
+        (),
+        1.0,
+        0,
+    )
+    short = State(
+        10**6,
+        1e4,
+        z[:-1],
+        z[:-1],
+        z[:-1],
+        z[:-1],
+        z[:-1],
+        z[:-1],
+        z[:-1],
+        tuple(0 for _ in range(n - 1)),
+        tuple(() for _ in range(n - 1)),
+        (),
+        (),
+        1.0,
+        0,
+    )
     return [
         *BYTES,
         *_versions(s),  # a far-future step: accepted, it would corrupt the record
         encode(short),  # the wrong number of agents
-        _edit(s, y=[0.0]), _edit(s, h=[]), _edit(s, st=[0.5] * n), _edit(s, k=None),
-        _edit(s, x=["0"] * n), _edit(s, rtf="fast"),
+        _edit(s, y=[0.0]),
+        _edit(s, h=[]),
+        _edit(s, st=[0.5] * n),
+        _edit(s, k=None),
+        _edit(s, x=["0"] * n),
+        _edit(s, rtf="fast"),
         encode(Cmd(3, 1, 0.1, 0.2, 0.3, 0.4, 0, ())),  # the wrong message types for this key
         encode(Pose(3, 0.03, 1.0, 2.0, 0.5, ())),
         encode(Done(3, "horizon", 0, 0, 1.0)),
@@ -143,20 +195,29 @@ def state_garbage(n: int) -> list[bytes]:
 
 def done_garbage() -> list[bytes]:
     d = Done(5, "all_reached", 0, 0, 1.0)
-    return [b"\xc1", *_versions(d), _edit(d, k="5"),
-            encode(State(5, 0.05, (), (), (), (), (), (), (), (), (), (), (), 1.0, 0))]
+    return [
+        b"\xc1",
+        *_versions(d),
+        _edit(d, k="5"),
+        encode(State(5, 0.05, (), (), (), (), (), (), (), (), (), (), (), 1.0, 0)),
+    ]
 
 
 def stats_garbage(i: int) -> list[bytes]:
     st = Stats(i, 10, {1: 10}, 0)
-    return [b"\xc1", *_versions(st), _edit(st, recv={"1": 10}), _edit(st, recv=[1]),
-            encode(Pose(3, 0.03, 1.0, 2.0, 0.5, ()))]
+    return [
+        b"\xc1",
+        *_versions(st),
+        _edit(st, recv={"1": 10}),
+        _edit(st, recv=[1]),
+        encode(Pose(3, 0.03, 1.0, 2.0, 0.5, ())),
+    ]
 
 
 def test_every_piece_of_garbage_is_refused_by_the_decoder() -> None:
     """Sanity of the test itself: each payload we send is one decode() refuses, or one the
     receiver must refuse for its key (wrong type, wrong id)."""
-    for payload in [*BYTES, *pose_garbage(2)[len(BYTES):len(BYTES) + 8]]:
+    for payload in [*BYTES, *pose_garbage(2)[len(BYTES) : len(BYTES) + 8]]:
         with pytest.raises(WireError):
             decode(payload)
 
@@ -174,11 +235,24 @@ class GarbageRun:
     spoofed: int = 0  # well-formed commands for agent 1 sent on agent 3's key
 
 
-def _wait(q: queue.SimpleQueue[Any], what: str, until: Callable[[Any], bool],
-          deadline_s: float, proc: Proc) -> None:
-    wait_for(what, lambda: _drain_until(q, until), deadline_s, interval=0.02,
-             alive=lambda: None if proc.popen.poll() is None else
-             f"fleet up exited {proc.popen.returncode}\n{proc.output()}")
+def _wait(
+    q: queue.SimpleQueue[Any],
+    what: str,
+    until: Callable[[Any], bool],
+    deadline_s: float,
+    proc: Proc,
+) -> None:
+    wait_for(
+        what,
+        lambda: _drain_until(q, until),
+        deadline_s,
+        interval=0.02,
+        alive=lambda: (
+            None
+            if proc.popen.poll() is None
+            else f"fleet up exited {proc.popen.returncode}\n{proc.output()}"
+        ),
+    )
 
 
 def _drain_until(q: queue.SimpleQueue[Any], until: Callable[[Any], bool]) -> bool:
@@ -203,10 +277,23 @@ def garbage_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GarbageRun
     port = free_tcp_port()
     out = tmp / "garbage.mcap"
     try:
-        up = procs.fleet("fleet up", "up", PAPER, "--out", out, "--run-id", run_id,
-                         "--port", str(port), "--logs", tmp / "logs", "--quiet")
-        opts = ZenohOptions(connect=(f"tcp/127.0.0.1:{port}",), listen=("tcp/127.0.0.1:0",),
-                            mode="peer")
+        up = procs.fleet(
+            "fleet up",
+            "up",
+            PAPER,
+            "--out",
+            out,
+            "--run-id",
+            run_id,
+            "--port",
+            str(port),
+            "--logs",
+            tmp / "logs",
+            "--quiet",
+        )
+        opts = ZenohOptions(
+            connect=(f"tcp/127.0.0.1:{port}",), listen=("tcp/127.0.0.1:0",), mode="peer"
+        )
         sent: dict[str, int] = {}
         spoofed = 0
         with open_session(opts) as s:
@@ -214,10 +301,11 @@ def garbage_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GarbageRun
             states: queue.SimpleQueue[int] = queue.SimpleQueue()
             # callbacks only enqueue
             liv = s.liveliness().declare_subscriber(
-                keys.alive_all, lambda smp: alive.put((str(smp.kind), str(smp.key_expr))),
-                history=True)
-            want = {keys.alive_world, keys.alive_supervisor} | {keys.alive_agent(i)
-                                                                for i in sc.ids}
+                keys.alive_all,
+                lambda smp: alive.put((str(smp.kind), str(smp.key_expr))),
+                history=True,
+            )
+            want = {keys.alive_world, keys.alive_supervisor} | {keys.alive_agent(i) for i in sc.ids}
             seen: set[str] = set()
 
             def all_alive(item: tuple[str, str]) -> bool:
@@ -228,10 +316,16 @@ def garbage_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GarbageRun
             _wait(alive, "every process's liveliness token", all_alive, READY_DEADLINE_S, up)
             # a direct link to every process of the run (peers do not forward for each other):
             # world, supervisor, the agents and the launcher's own session
-            wait_for("links to every process of the run",
-                     lambda: len(s.info.peers_zid()) >= len(sc.ids) + 3, READY_DEADLINE_S,
-                     alive=lambda: None if up.popen.poll() is None else
-                     f"fleet up exited {up.popen.returncode}\n{up.output()}")
+            wait_for(
+                "links to every process of the run",
+                lambda: len(s.info.peers_zid()) >= len(sc.ids) + 3,
+                READY_DEADLINE_S,
+                alive=lambda: (
+                    None
+                    if up.popen.poll() is None
+                    else f"fleet up exited {up.popen.returncode}\n{up.output()}"
+                ),
+            )
             sub = s.declare_subscriber(keys.state, lambda smp: states.put(1))
             # the world's loop is running once a state is out: now it counts what it drops
             _wait(states, "the first world/state", lambda _: True, READY_DEADLINE_S, up)
@@ -255,8 +349,9 @@ def garbage_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GarbageRun
             send("supervisor", keys.done, done_garbage())
             send("supervisor", keys.stats(2), stats_garbage(2))
             # well-formed, but for agent 1 on agent 3's key, for a step long past
-            s.put(keys.cmd(3), encode(Cmd(0, 1, 0.1, 0.2, 0.3, 0.4, 0, ())),
-                  congestion_control=block)
+            s.put(
+                keys.cmd(3), encode(Cmd(0, 1, 0.1, 0.2, 0.3, 0.4, 0, ())), congestion_control=block
+            )
             spoofed += 1
         rc = up.wait(RUN_DEADLINE_S)
         yield GarbageRun(rc, up, try_read(out), run_id, sent, spoofed)
@@ -279,8 +374,9 @@ def test_garbage_changes_nothing(
     assert rec is not None and rec.complete
     assert _summary(garbage_run)["reason"] == "all_reached"
     assert_same_run(rec, sim_record(PAPER))
-    rep = subprocess.run([*FLEET, "report", str(rec.path)], capture_output=True, text=True,
-                         timeout=60, check=False)
+    rep = subprocess.run(
+        [*FLEET, "report", str(rec.path)], capture_output=True, text=True, timeout=60, check=False
+    )
     assert rep.returncode == 0, rep.stdout + rep.stderr
 
 
@@ -321,5 +417,6 @@ def test_command_on_another_agents_key_is_malformed(garbage_run: GarbageRun) -> 
         f"(late = {summary['late']})"
     )
     assert summary["malformed"]["world"] == garbage_run.sent["world"] + garbage_run.spoofed, (
-        summary["malformed"], garbage_run.sent
+        summary["malformed"],
+        garbage_run.sent,
     )

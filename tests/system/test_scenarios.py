@@ -52,8 +52,9 @@ def test_out_of_range_neighbour_stops_reaching_the_agent(
     sc = load_scenario(OUT_OF_RANGE)  # fails here if a goal outside O is still refused
     out = tmp_path / "oor.mcap"
     logs = tmp_path / "logs"
-    up = procs.fleet("fleet up", "up", OUT_OF_RANGE, "--out", out, "--run-id", run_id,
-                     "--logs", logs, "--quiet")
+    up = procs.fleet(
+        "fleet up", "up", OUT_OF_RANGE, "--out", out, "--run-id", run_id, "--logs", logs, "--quiet"
+    )
     rc = up.wait(RUN_DEADLINE_S)
     # the leader leaves the disc O on purpose; it does not encode the proximity term, so that
     # is a link drop, not a violation, and both agents reach their goals
@@ -99,8 +100,9 @@ def test_collision_is_flagged_with_pair_and_step(
 ) -> None:
     out = tmp_path / "collision.mcap"
     logs = tmp_path / "logs"
-    up = procs.fleet("fleet up", "up", COLLISION, "--out", out, "--run-id", run_id,
-                     "--logs", logs, "--quiet")
+    up = procs.fleet(
+        "fleet up", "up", COLLISION, "--out", out, "--run-id", run_id, "--logs", logs, "--quiet"
+    )
     rc = up.wait(RUN_DEADLINE_S)
     assert rc == 1, f"fleet up exited {rc}, expected 1\n{up.output()}\n{log_tails(logs)}"
     rec = read_record(out)
