@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import secrets
 import signal
 import socket
 import sys
@@ -145,8 +146,32 @@ def open_session(opts: ZenohOptions) -> Any:
         ) from None
 
 
+def _ephemeral_range() -> tuple[int, int]:
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range", encoding="ascii") as f:
+            lo, hi = (int(v) for v in f.read().split())
+        return lo, hi
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
 def free_tcp_port(host: str = "127.0.0.1") -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+    """A TCP port free now, for a listener that another process will open a moment later.
+
+    It is drawn below the kernel's ephemeral range, so that the many ``:0`` listeners and
+    outgoing connections of a run (which take ephemeral ports) cannot grab it in between.
+    """
+    lo = max(1024, min(_ephemeral_range()[0], 65536) - 12000)
+    hi = max(lo + 1, _ephemeral_range()[0])
+    for _ in range(64):
+        port = lo + secrets.randbelow(hi - lo)
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind((host, port))
+            except OSError:
+                continue
+            return port
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:  # a crowded range: any
         s.bind((host, 0))
         return int(s.getsockname()[1])
 

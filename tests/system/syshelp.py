@@ -22,6 +22,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
+from mcap.records import Channel, Message
+from mcap.stream_reader import StreamReader
+
 from fleet.errors import RecordError
 from fleet.record import RecordData, read_record
 
@@ -318,6 +321,21 @@ def config_copy(src: Path, dst: Path, **sections: Mapping[str, Any]) -> Path:
 
 
 # ---- records -------------------------------------------------------------------------------
+
+
+def has_a_step(path: Path) -> bool:
+    """Does the record on disk already hold a /fleet/step message? Reads only that far."""
+    step_channel = None
+    try:
+        with open(path, "rb") as f:
+            for rec in StreamReader(f).records:
+                if isinstance(rec, Channel) and rec.topic == "/fleet/step":
+                    step_channel = rec.id
+                elif isinstance(rec, Message) and rec.channel_id == step_channel:
+                    return True
+    except Exception:
+        return False
+    return False
 
 
 def try_read(path: Path) -> RecordData | None:

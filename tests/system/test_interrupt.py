@@ -10,10 +10,20 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from syshelp import FLEET, PAPER, Procs, all_gone, config_copy, raw_topic, try_read, wait_for
+from syshelp import (
+    FLEET,
+    PAPER,
+    Procs,
+    all_gone,
+    config_copy,
+    has_a_step,
+    raw_topic,
+    try_read,
+    wait_for,
+)
 
 from fleet.config import load_scenario
-from fleet.record import RecordData, iter_messages
+from fleet.record import iter_messages
 from fleet.wire import Done, decode
 
 #: a run this long never ends by itself within the test
@@ -40,10 +50,11 @@ def test_signal_stops_the_run_and_everything_it_started(
 
     # really running: the record on disk already holds steps (written by the supervisor
     # from the world's states); meanwhile, learn every process the run started
-    def record_with_steps() -> RecordData | None:
+    def record_with_steps() -> bool:
+        # cheap on a growing file: stop at the first step message (a whole read of a long
+        # record takes seconds, and the run would end before the wait does)
         up.snapshot()
-        r = try_read(out)
-        return r if r is not None and r.steps else None
+        return has_a_step(out)
 
     wait_for("steps in the record", record_with_steps, START_DEADLINE_S, interval=0.1, alive=died)
     wait_for(
