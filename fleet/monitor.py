@@ -103,7 +103,6 @@ class Monitor:
     rf: RangeFilter = field(init=False)
     _violated: set[tuple[str, int, int]] = field(default_factory=set)
     _link_state: list[str] = field(default_factory=list)  # "up" | "out_of_range" | "silent"
-    _reached: set[int] = field(default_factory=set)
     min_c_agents: float = math.inf
     min_c_obstacles: float = math.inf
     min_c_region: float = math.inf
@@ -248,14 +247,10 @@ class Monitor:
                 within += 1
                 if not reached[a]:
                     reached[a] = True
-                    if ids[a] not in self._reached:
-                        self._reached.add(ids[a])
-                        self.emit(
-                            Event(
-                                step, t, GOAL_REACHED, (ids[a],), f"within {tol:g} of its goal", err
-                            ),
-                            events,
-                        )
+                    self.emit(
+                        Event(step, t, GOAL_REACHED, (ids[a],), f"within {tol:g} of its goal", err),
+                        events,
+                    )
         self._all_within = within == len(ids)
         return StepCheck(c_agents, c_obstacles, c_region, up, events)
 

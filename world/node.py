@@ -28,6 +28,8 @@ from fleet.wire import Cmd, Done, End, Keys, Pose, Position, State, decode, enco
 from world.model import WorldModel
 
 ROLE = "world"
+#: what an agent without a fresh command is given for the step (and recorded with)
+STOP = Command(0.0, 0.0, 0.0, 0.0, 0)
 
 
 class WorldNode:
@@ -201,8 +203,7 @@ class WorldNode:
         rtf: float,
     ) -> None:
         poses = self.model.poses
-        zero = Command(0.0, 0.0, 0.0, 0.0, 0)
-        cs = [cmds.get(i, zero) for i in self.ids]
+        cs = [cmds.get(i, STOP) for i in self.ids]
         pub_state.put(
             encode(
                 State(
@@ -272,8 +273,7 @@ class WorldNode:
                 return "all_reached"
             if k == last:
                 break
-            zero = Command(0.0, 0.0, 0.0, 0.0, 0)
-            self.model.advance([(cmds.get(i, zero).u, cmds.get(i, zero).omega) for i in self.ids])
+            self.model.advance([cmds.get(i, STOP)[:2] for i in self.ids])
             if not lockstep:
                 self._sleep_until(t_wall0 + (k + 1) * dt, latest, k)
         return "horizon"
