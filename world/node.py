@@ -17,7 +17,9 @@ from __future__ import annotations
 import argparse
 import math
 import queue
+import signal
 import time
+from types import FrameType
 from typing import Any
 
 from agent.lbf import Command
@@ -30,6 +32,10 @@ from world.model import WorldModel
 ROLE = "world"
 #: what an agent without a fresh command is given for the step (and recorded with)
 STOP = Command(0.0, 0.0, 0.0, 0.0, 0)
+
+
+class _Interrupted(Exception):
+    """A stop signal arrived during a wait: end the run before the current step's state."""
 
 
 class WorldNode:
@@ -57,6 +63,7 @@ class WorldNode:
         self.model = WorldModel(sc)
         self._cmd_keys = {self.keys.cmd(i): i for i in self.ids}
         self.k = -1  # the last step whose ground truth (world/state) was published
+        self.stop_requested = False
 
     # callbacks: enqueue only (zenoh threads must not block or call zenoh)
     def _on_cmd(self, sample: Any) -> None:
@@ -95,6 +102,12 @@ class WorldNode:
             return None
         return msg
 
+    def _on_stop(self, signum: int, frame: FrameType | None) -> None:
+        """SIGINT/SIGTERM: end the run between two steps (never halfway through one), so that
+        Done names exactly the last step whose state went out. The queue item wakes any wait."""
+        self.stop_requested = True
+        self.q.put(("stop", None, None))
+
     def _wait_ready(self) -> None:
         deadline = time.monotonic() + self.sc.network.ready_timeout
         want = set(self.ids)
@@ -116,6 +129,8 @@ class WorldNode:
                 kind, a, b = self.q.get(timeout=left)
             except queue.Empty:
                 continue
+            if kind == "stop":
+                raise _Interrupted
             if kind == "alive":
                 self._handle_alive(a, b)
             else:
@@ -123,6 +138,8 @@ class WorldNode:
 
     def run(self) -> int:
         keys = self.keys
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_stop)
         with open_session(self.opts) as s:
             import zenoh
 
@@ -145,16 +162,19 @@ class WorldNode:
                     f"run {keys.run_id}: waiting for {len(self.ids)} agents"
                     + (" and the supervisor" if self.expect_supervisor else ""),
                 )
-                self._wait_ready()
-                log(
-                    ROLE,
-                    f"all ready; {self.clock} clock, {self.sc.steps} steps "
-                    f"at dt = {self.sc.run.dt:g}",
-                )
                 t_wall0 = time.monotonic()
                 reason = "interrupted"
                 try:
+                    self._wait_ready()
+                    log(
+                        ROLE,
+                        f"all ready; {self.clock} clock, {self.sc.steps} steps "
+                        f"at dt = {self.sc.run.dt:g}",
+                    )
+                    t_wall0 = time.monotonic()
                     reason = self._loop(pub_pose, pub_from, pub_state, t_wall0)
+                except _Interrupted:
+                    reason = "interrupted"
                 finally:
                     k = self.k
                     wall = time.monotonic() - t_wall0
@@ -169,7 +189,7 @@ class WorldNode:
                     )
             finally:
                 token.undeclare()
-        return 0
+        return 130 if self.stop_requested else 0  # 130: the documented code for a stop
 
     def _publish_inputs(
         self, k: int, t: float, pub_pose: dict[int, Any], pub_from: dict[tuple[int, int], Any]
@@ -241,6 +261,8 @@ class WorldNode:
         stale_steps = max(1, math.floor(sc.network.stale_after / dt + 1e-9))
         k = 0
         for k in range(last + 1):
+            if self.stop_requested:
+                return "interrupted"
             t = k * dt
             self.model.step = k
             self._publish_inputs(k, t, pub_pose, pub_from)
@@ -298,6 +320,8 @@ class WorldNode:
                 kind, a, b = self.q.get(timeout=left)
             except queue.Empty:
                 continue
+            if kind == "stop":
+                raise _Interrupted
             if kind == "alive":
                 self._handle_alive(a, b)
                 continue
@@ -311,6 +335,8 @@ class WorldNode:
 
     def _take(self, latest: dict[int, Cmd], k: int, item: tuple[str, Any, Any]) -> None:
         kind, a, b = item
+        if kind == "stop":
+            raise _Interrupted
         if kind == "alive":
             self._handle_alive(a, b)
             return
