@@ -38,6 +38,8 @@ from enum import IntFlag
 from typing import Any, NamedTuple
 
 from agent.dual import Dual, dlog
+from fleet.core.control import Command
+from fleet.core.geometry import Circle
 
 TWO_PI = 2.0 * math.pi
 INF = math.inf
@@ -70,29 +72,6 @@ def _as_status(status: int) -> int:
 def status_names(status: int) -> list[str]:
     """The flag names set in ``status`` (empty for OK)."""
     return [f.name for f in Status if f.value and status & f.value and f.name]
-
-
-def wrap_angle(a: float) -> float:
-    """Wrap an angle to (-pi, pi]."""
-    w = math.fmod(a + math.pi, TWO_PI)
-    if w < 0.0:
-        w += TWO_PI
-    w -= math.pi
-    if w == -math.pi:
-        return math.pi
-    return w
-
-
-# A circle constraint: (px, py, d, s) with s = +1 (stay out: collision) or -1 (stay in: region).
-Circle = tuple[Any, Any, float, float]
-
-
-def circle_c(x: float, y: float, circle: Circle) -> float:
-    """The constraint value c of eq. (2) (s = +1) or eq. (5) (s = -1)."""
-    px, py, d, s = circle
-    dx = x - px
-    dy = y - py
-    return float(s * (dx * dx + dy * dy - d * d))
 
 
 class LbfValue(NamedTuple):
@@ -426,16 +405,6 @@ def lyapunov(
         return 1.0, 0.0, 0.0
     den = (1.0 + r.v) ** 2
     return r.v / (1.0 + r.v), r.dvx / den, r.dvy / den
-
-
-class Command(NamedTuple):
-    """One control update: eqs. (10)/(11) plus what the caller records."""
-
-    u: float
-    omega: float
-    V: float
-    phi: float
-    status: int
 
 
 @dataclass(frozen=True)

@@ -22,10 +22,10 @@ from typing import Any
 
 from agent.lbf import AgentController
 from agent.params import controller_for
-from fleet.config import Scenario
-from fleet.errors import LaunchError, WireError
-from fleet.transport import ZenohOptions, log, open_session, role_setup, run_role
-from fleet.wire import Cmd, End, Keys, Pose, Position, Stats, decode, encode
+from fleet.core.config import Scenario
+from fleet.core.errors import LaunchError, WireError
+from fleet.core.transport import ZenohOptions, log, open_session, role_setup, run_role
+from fleet.core.wire import Cmd, End, Keys, Pose, Position, Stats, decode, encode
 
 
 class AgentNode:

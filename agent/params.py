@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from agent.lbf import AgentController, Circle, ControllerParams
-from fleet.config import Scenario
+from agent.lbf import AgentController, ControllerParams
+from fleet.core.config import Scenario
+from fleet.core.geometry import Circle
 
 
 def controller_params(sc: Scenario, agent_id: int) -> ControllerParams:

@@ -23,8 +23,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from fleet.config import Scenario, loads_scenario
-from fleet.record import Recorder
+from fleet.core.config import Scenario, loads_scenario
+from fleet.core.record import Recorder
 from fleet.sim import SimResult, run_sim
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -135,7 +135,7 @@ def _dump_put_times() -> None:
 
 
 def install(patches: set[str], role: str) -> None:
-    import fleet.transport as tr
+    import fleet.core.transport as tr
 
     if "switch" in patches:
         sys.setswitchinterval(0.0002)
@@ -422,7 +422,7 @@ def _node(role_patches: str, *fleet_args: str) -> list[str]:
 
 
 def run_variant(name: str, cfg: Path, tmp: Path) -> dict[str, Any]:
-    from fleet.config import load_scenario
+    from fleet.core.config import load_scenario
 
     patches, with_sup, env_extra = VARIANTS[name]
     ids = load_scenario(cfg).ids

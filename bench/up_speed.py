@@ -282,7 +282,7 @@ def spawn(argv: list[str], stdout: Any = subprocess.DEVNULL, stderr: Any = subpr
 
 def run_fleet_up(cfg: Path, tmp: Path) -> Result:
     """``fleet up``; the world's log (kept with --logs) marks the stepping phase."""
-    from fleet.record import read_record
+    from fleet.core.record import read_record
 
     tag = secrets.token_hex(3)
     out = tmp / f"up-{tag}.mcap"
@@ -319,7 +319,7 @@ def run_fleet_up(cfg: Path, tmp: Path) -> Result:
 
 def run_fleet_nosup(cfg: Path, tmp: Path) -> Result:
     """``fleet world --no-supervisor`` and the agents, by hand."""
-    from fleet.config import load_scenario
+    from fleet.core.config import load_scenario
 
     ids = load_scenario(cfg).ids
     rid = f"bench-{secrets.token_hex(4)}"
@@ -418,7 +418,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="up-speed-") as td:
         tmp = Path(td)
         cfg = bench_config(Path(a.config), a.steps, tmp / "bench.toml")
-        from fleet.config import load_scenario
+        from fleet.core.config import load_scenario
 
         n = len(load_scenario(cfg).ids)
         for rep in range(a.reps):

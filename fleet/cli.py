@@ -1,4 +1,4 @@
-"""The ``fleet`` command line. Exit codes: see :data:`fleet.errors.EXIT_CODES`."""
+"""The ``fleet`` command line. Exit codes: see :data:`fleet.core.errors.EXIT_CODES`."""
 
 from __future__ import annotations
 
@@ -11,11 +11,11 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from fleet.errors import EXIT_CODES, BadInputError, FleetError
+from fleet.core.errors import EXIT_CODES, BadInputError, FleetError
 
 
 def _add_zenoh_flags(p: argparse.ArgumentParser) -> None:
-    from fleet.transport import add_zenoh_arguments
+    from fleet.core.transport import add_zenoh_arguments
 
     add_zenoh_arguments(p)
 
@@ -115,7 +115,7 @@ def _warn(msgs: Sequence[str]) -> None:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from fleet.config import load_scenario, scenario_warnings
+    from fleet.core.config import load_scenario, scenario_warnings
 
     sc = load_scenario(args.config)
     print(f"{args.config}: valid and feasible scenario {sc.run.name!r}")
@@ -158,7 +158,7 @@ class _Progress:
 
 
 def _print_report(path: Path, as_json: bool = False) -> dict[str, Any]:
-    from fleet.record import read_record
+    from fleet.core.record import read_record
     from fleet.report import render, summarize
 
     rec = read_record(path)
@@ -171,8 +171,8 @@ def _print_report(path: Path, as_json: bool = False) -> dict[str, Any]:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
-    from fleet.config import load_scenario, scenario_warnings
-    from fleet.record import Recorder, default_record_path, make_parent
+    from fleet.core.config import load_scenario, scenario_warnings
+    from fleet.core.record import Recorder, default_record_path, make_parent
     from fleet.sim import run_sim
 
     signal.signal(signal.SIGTERM, _interrupt)
@@ -224,7 +224,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
 
 
 def cmd_supervisor(args: argparse.Namespace) -> int:
-    from fleet.supervisor import main as sup_main
+    from fleet.supervisor.node import main as sup_main
 
     return sup_main(args)
 

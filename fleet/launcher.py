@@ -32,11 +32,11 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any
 
-from fleet.config import Scenario, load_scenario, scenario_warnings
-from fleet.errors import BadInputError, FleetError
-from fleet.record import check_writable, default_record_path, make_parent
-from fleet.transport import ZenohOptions, free_tcp_port, open_session
-from fleet.wire import Keys, check_run_id
+from fleet.core.config import Scenario, load_scenario, scenario_warnings
+from fleet.core.errors import BadInputError, FleetError
+from fleet.core.record import check_writable, default_record_path, make_parent
+from fleet.core.transport import ZenohOptions, free_tcp_port, open_session
+from fleet.core.wire import Keys, check_run_id
 
 #: seconds granted to the processes to finish on their own after the world ends
 GRACE_S = 15.0
@@ -359,7 +359,7 @@ class Launch:
         return self._finish()
 
     def _finish(self) -> int:
-        from fleet.record import read_record
+        from fleet.core.record import read_record
         from fleet.report import render, summarize
 
         if self.failure:

@@ -25,8 +25,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
-from fleet.errors import BadInputError, RecordError
-from fleet.record import RecordData, read_record
+from fleet.core.errors import BadInputError, RecordError
+from fleet.core.record import RecordData, read_record
 
 PATHS_PNG = "paths.png"
 CONSTRAINTS_PNG = "constraints.png"

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from fleet.record import RecordData
+from fleet.core.record import RecordData
 
 #: event kinds the readable report lists one by one
 LISTED_EVENTS = ("violation", "link_drop", "agent_lost", "command_missing")

@@ -6,11 +6,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from agent.lbf import Command
 from agent.params import controller_for
-from fleet.config import Scenario
-from fleet.monitor import Monitor
-from fleet.record import Recorder
+from fleet.core.config import Scenario
+from fleet.core.control import Command
+from fleet.core.record import Recorder
+from fleet.supervisor.monitor import Monitor
 from world.model import WorldModel
 
 

@@ -1,2 +1,2 @@
 """The world: exact unicycle kinematics (:mod:`world.kinematics`), the emulated radio
-(:mod:`world.links`) and the world process (:mod:`world.node`)."""
+(:mod:`fleet.core.geometry`) and the world process (:mod:`world.node`)."""

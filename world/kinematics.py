@@ -18,7 +18,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from agent.lbf import wrap_angle
+from fleet.core.geometry import wrap_angle
 
 Pose = tuple[float, float, float]
 #: above this many agents the world steps with numpy across agents

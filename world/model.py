@@ -11,9 +11,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fleet.config import Scenario
+from fleet.core.config import Scenario
+from fleet.core.geometry import RangeFilter
 from world.kinematics import Pose, step_all
-from world.links import RangeFilter
 
 Obs = dict[int, tuple[float, float]]
 

@@ -22,11 +22,11 @@ import time
 from types import FrameType
 from typing import Any
 
-from agent.lbf import Command
-from fleet.config import Scenario
-from fleet.errors import LaunchError, WireError
-from fleet.transport import ZenohOptions, log, open_session, role_setup, run_role
-from fleet.wire import Cmd, Done, End, Keys, Pose, Position, State, decode, encode
+from fleet.core.config import Scenario
+from fleet.core.control import Command
+from fleet.core.errors import LaunchError, WireError
+from fleet.core.transport import ZenohOptions, log, open_session, role_setup, run_role
+from fleet.core.wire import Cmd, Done, End, Keys, Pose, Position, State, decode, encode
 from world.model import WorldModel
 
 ROLE = "world"

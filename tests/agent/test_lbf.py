@@ -20,17 +20,15 @@ from hypothesis import strategies as st
 from agent import lbf
 from agent.lbf import (
     AgentController,
-    Circle,
-    Command,
     ControllerParams,
     Status,
-    circle_c,
     control,
     lbf_eval,
     lyapunov,
     status_names,
-    wrap_angle,
 )
+from fleet.core.control import Command
+from fleet.core.geometry import Circle, circle_c, wrap_angle
 
 SETTINGS = settings(
     max_examples=100,
@@ -1260,7 +1258,7 @@ def test_lbf_eval_on_duals_gives_the_time_derivative_of_the_gradient() -> None:
 
 def test_controller_params_from_the_paper_scenario() -> None:
     from agent.params import controller_for, controller_params
-    from fleet.config import load_scenario
+    from fleet.core.config import load_scenario
 
     sc = load_scenario(PAPER_TOML)
     for a in sc.agents:

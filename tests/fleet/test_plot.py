@@ -12,10 +12,10 @@ from matplotlib import colormaps
 from matplotlib.image import imread
 
 from fleet.cli import main as cli_main
-from fleet.config import loads_scenario
-from fleet.errors import BadInputError, RecordError
+from fleet.core.config import loads_scenario
+from fleet.core.errors import BadInputError, RecordError
+from fleet.core.record import Recorder
 from fleet.plot import plot_record
-from fleet.record import Recorder
 from fleet.sim import run_sim
 
 REPO = Path(__file__).resolve().parents[2]

@@ -21,13 +21,13 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 
-from agent.lbf import Command
 from fleet.cli import main as cli_main
-from fleet.config import load_scenario
-from fleet.monitor import Event, StepCheck
-from fleet.record import Recorder, read_record
+from fleet.core.config import load_scenario
+from fleet.core.control import Command
+from fleet.core.record import Recorder, read_record
 from fleet.report import render, summarize
 from fleet.sim import run_sim
+from fleet.supervisor.monitor import Event, StepCheck
 
 REPO = Path(__file__).resolve().parents[2]
 PAPER = REPO / "configs" / "paper.toml"

@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from fleet.config import Scenario, load_scenario, loads_scenario
-from fleet.record import Recorder, read_record
+from fleet.core.config import Scenario, load_scenario, loads_scenario
+from fleet.core.record import Recorder, read_record
 from fleet.sim import run_sim
 
 ROOT = Path(__file__).resolve().parents[2]

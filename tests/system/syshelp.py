@@ -25,8 +25,8 @@ from typing import Any, TypeVar
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 
-from fleet.errors import RecordError
-from fleet.record import RecordData, read_record
+from fleet.core.errors import RecordError
+from fleet.core.record import RecordData, read_record
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs"

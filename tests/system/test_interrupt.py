@@ -22,9 +22,9 @@ from syshelp import (
     wait_for,
 )
 
-from fleet.config import load_scenario
-from fleet.record import iter_messages
-from fleet.wire import Done, decode
+from fleet.core.config import load_scenario
+from fleet.core.record import iter_messages
+from fleet.core.wire import Done, decode
 
 #: a run this long never ends by itself within the test
 LONG = {"horizon": 600.0, "stop_when_done": False}

@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 from syshelp import PAPER, Proc, Procs, assert_same_run, raw_topic, try_read
 
-from fleet.config import load_scenario
-from fleet.record import RecordData, read_record
-from fleet.transport import free_tcp_port
+from fleet.core.config import load_scenario
+from fleet.core.record import RecordData, read_record
+from fleet.core.transport import free_tcp_port
 
 #: seconds a whole paper run may take on a busy 2-core machine (it takes ~4-6 s idle)
 RUN_DEADLINE_S = 120.0

@@ -24,10 +24,10 @@ import msgpack
 import pytest
 from syshelp import FLEET, PAPER, Proc, Procs, assert_same_run, try_read, wait_for
 
-from fleet.config import load_scenario
-from fleet.record import RecordData
-from fleet.transport import ZenohOptions, free_tcp_port, open_session
-from fleet.wire import (
+from fleet.core.config import load_scenario
+from fleet.core.record import RecordData
+from fleet.core.transport import ZenohOptions, free_tcp_port, open_session
+from fleet.core.wire import (
     Cmd,
     Done,
     End,

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 from syshelp import PAPER, Procs, config_copy, events, log_tails
 
-from fleet.config import load_scenario
-from fleet.record import read_record
+from fleet.core.config import load_scenario
+from fleet.core.record import read_record
 
 HORIZON_S = 3.0
 

@@ -25,9 +25,9 @@ from syshelp import (
     raw_topic,
 )
 
-from fleet.config import load_scenario
-from fleet.record import RecordData, iter_messages, read_record
-from fleet.wire import Position, decode
+from fleet.core.config import load_scenario
+from fleet.core.record import RecordData, iter_messages, read_record
+from fleet.core.wire import Position, decode
 
 RUN_DEADLINE_S = 120.0
 

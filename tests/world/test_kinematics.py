@@ -289,7 +289,7 @@ def test_step_all_rejects_a_command_count_mismatch(n_poses: int, n_cmds: int) ->
 
 
 def test_world_model_advance_applies_step_all() -> None:
-    from fleet.config import load_scenario
+    from fleet.core.config import load_scenario
     from world.model import WorldModel
 
     sc = load_scenario(PAPER_TOML)

@@ -3,8 +3,8 @@
 It subscribes to everything under ``fleet/<run-id>/`` and to the run's liveliness tokens.
 Zenoh callbacks only enqueue; one thread decodes, checks and writes, so a slow disk never
 pushes back on the world. Every wire message goes to a ``/raw/<key>`` channel as received;
-each ``world/state`` goes through the same :class:`~fleet.monitor.Monitor` and
-:class:`~fleet.record.Recorder` as ``fleet sim``, so ``fleet report`` and ``fleet plot``
+each ``world/state`` goes through the same :class:`~fleet.supervisor.monitor.Monitor` and
+:class:`~fleet.core.record.Recorder` as ``fleet sim``, so ``fleet report`` and ``fleet plot``
 work unchanged. Violations, link drops, missing commands and vanished agents are written as
 events at the step they happen and printed as a line on stdout.
 """
@@ -18,13 +18,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-from agent.lbf import Command
-from fleet.config import Scenario
-from fleet.errors import LaunchError, WireError
-from fleet.monitor import AGENT_LOST, COMMAND_MISSING, Event, Monitor, StepCheck
-from fleet.record import Recorder, make_parent
-from fleet.transport import ZenohOptions, log, open_session, role_setup, run_role
-from fleet.wire import Done, Keys, State, Stats, decode
+from fleet.core.config import Scenario
+from fleet.core.control import Command
+from fleet.core.errors import LaunchError, WireError
+from fleet.core.record import Recorder, make_parent
+from fleet.core.transport import ZenohOptions, log, open_session, role_setup, run_role
+from fleet.core.wire import Done, Keys, State, Stats, decode
+from fleet.supervisor.monitor import AGENT_LOST, COMMAND_MISSING, Event, Monitor, StepCheck
 
 ROLE = "supervisor"
 #: how long, after the world's Done, to wait for the agents' final stats

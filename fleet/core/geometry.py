@@ -1,4 +1,6 @@
-"""The emulated radio: who hears whom, given the hearing lists and the 2*R0 range.
+"""Shared geometry: angles, circle constraints and the 2*R0 range filter. Pure functions.
+
+The range filter: who hears whom, given the hearing lists and the 2*R0 range.
 
 A link i <- j is up while agent i may hear agent j (its ``hears`` list) and their distance
 is below the wireless range ``2 R0`` (Sec. II-A). Pure functions of the positions, used by
@@ -7,11 +9,38 @@ is below the wireless range ``2 R0`` (Sec. II-A). Pure functions of the position
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
-from fleet.config import Scenario
+from fleet.core.config import Scenario
+
+TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(a: float) -> float:
+    """Wrap an angle to (-pi, pi]."""
+    w = math.fmod(a + math.pi, TWO_PI)
+    if w < 0.0:
+        w += TWO_PI
+    w -= math.pi
+    if w == -math.pi:
+        return math.pi
+    return w
+
+
+# A circle constraint: (px, py, d, s) with s = +1 (stay out: collision) or -1 (stay in: region).
+Circle = tuple[Any, Any, float, float]
+
+
+def circle_c(x: float, y: float, circle: Circle) -> float:
+    """The constraint value c of eq. (2) (s = +1) or eq. (5) (s = -1)."""
+    px, py, d, s = circle
+    dx = x - px
+    dy = y - py
+    return float(s * (dx * dx + dy * dy - d * d))
 
 #: above this many allowed links the filter runs with numpy
 VECTOR_THRESHOLD = 256

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fleet.errors import BadInputError, WireError
-from fleet.wire import (
+from fleet.core.errors import BadInputError, WireError
+from fleet.core.wire import (
     WIRE_VERSION,
     Cmd,
     Done,

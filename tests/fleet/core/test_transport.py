@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from fleet.errors import BadInputError, TransportError
-from fleet.transport import (
+from fleet.core.errors import BadInputError, TransportError
+from fleet.core.transport import (
     ZenohOptions,
     add_zenoh_arguments,
     free_tcp_port,

@@ -37,10 +37,10 @@ from mcap.records import Channel, Chunk, Footer, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from agent.lbf import Command
-from fleet.config import Scenario, parse_scenario, scenario_to_jsonable
-from fleet.errors import ConfigError, RecordError
-from fleet.monitor import Event, Layout, StepCheck
+from fleet.core.config import Scenario, parse_scenario, scenario_to_jsonable
+from fleet.core.control import Command
+from fleet.core.errors import ConfigError, RecordError
+from fleet.supervisor.monitor import Event, Layout, StepCheck
 
 RECORD_VERSION = 1
 PROFILE = "fleet"

@@ -18,9 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from agent.lbf import Circle
-from fleet.config import Scenario
-from world.links import RangeFilter
+from fleet.core.config import Scenario
+from fleet.core.geometry import Circle, RangeFilter
 
 VIOLATION = "violation"
 LINK_DROP = "link_drop"

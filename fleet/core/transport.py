@@ -20,10 +20,10 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
 
-from fleet.errors import BadInputError, TransportError
+from fleet.core.errors import BadInputError, TransportError
 
 if TYPE_CHECKING:
-    from fleet.config import Scenario
+    from fleet.core.config import Scenario
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
 MODES = ("peer", "client", "router")
@@ -200,8 +200,8 @@ class Role:
 
 def role_setup(args: argparse.Namespace) -> Role:
     """Signal handlers, the scenario, the run id, the clock and the Zenoh options of a role."""
-    from fleet.config import load_scenario
-    from fleet.wire import check_run_id
+    from fleet.core.config import load_scenario
+    from fleet.core.wire import check_run_id
 
     install_signal_handlers()
     sc = load_scenario(args.config)

@@ -1,6 +1,6 @@
 """The run record: write it, read it back, and survive a writer that dies.
 
-Round trips go through :class:`fleet.record.Recorder` and :func:`fleet.record.read_record`, and
+Round trips go through :class:`~fleet.core.record.Recorder` and :func:`read_record`, and
 also through the ``mcap`` library alone (``make_reader`` + msgpack/json), as a third-party reader
 would. The crash tests use real subprocesses killed with SIGKILL or stopped with SIGTERM once they
 report, on stdout, that a given number of steps has been flushed.
@@ -26,12 +26,11 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from agent.lbf import Command
 from fleet.cli import main as cli_main
-from fleet.config import Scenario, load_scenario
-from fleet.errors import BadInputError, RecordError
-from fleet.monitor import Event, StepCheck
-from fleet.record import (
+from fleet.core.config import Scenario, load_scenario
+from fleet.core.control import Command
+from fleet.core.errors import BadInputError, RecordError
+from fleet.core.record import (
     RAW_PREFIX,
     STEP_REQUIRED,
     TOPIC_CONFIG,
@@ -43,8 +42,9 @@ from fleet.record import (
     read_record,
 )
 from fleet.sim import run_sim
+from fleet.supervisor.monitor import Event, StepCheck
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 PAPER = REPO / "configs" / "paper.toml"
 MAGIC = b"\x89MCAP0\r\n"
 FLEET_TOPICS = {TOPIC_CONFIG, TOPIC_STEP, TOPIC_EVENTS, TOPIC_SUMMARY}
@@ -395,11 +395,11 @@ def test_a_damaged_chunk_is_skipped_and_the_rest_is_read(tmp_path: Path, sc: Sce
 
 CHILD = r"""
 import signal, sys
-from fleet.config import load_scenario
-from fleet.record import Recorder
+from fleet.core.config import load_scenario
+from fleet.core.record import Recorder
 from fleet.sim import run_sim
-from fleet.monitor import StepCheck
-from agent.lbf import Command
+from fleet.supervisor.monitor import StepCheck
+from fleet.core.control import Command
 
 mode, config, out = sys.argv[1], sys.argv[2], sys.argv[3]
 flush_every, ready_after = int(sys.argv[4]), int(sys.argv[5])

@@ -3,7 +3,7 @@
 This module alone encodes and decodes. Messages are msgpack maps carrying ``"v"`` (the wire
 version), ``"ty"`` (the message type) and short field names; times are sim time in seconds,
 ``"k"`` is the step number. :func:`decode` validates types and raises
-:class:`~fleet.errors.WireError` on anything malformed; receivers count and drop those.
+:class:`~fleet.core.errors.WireError` on anything malformed; receivers count and drop those.
 
 Key expressions, all under ``fleet/<run-id>/``:
 
@@ -25,7 +25,7 @@ from typing import Any
 
 import msgpack
 
-from fleet.errors import BadInputError, WireError
+from fleet.core.errors import BadInputError, WireError
 
 WIRE_VERSION = 1
 RUN_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")

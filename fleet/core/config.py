@@ -1,7 +1,7 @@
 """Scenario configuration: TOML validated by pydantic, one model per section.
 
 ``load_scenario(path)`` returns a frozen :class:`Scenario` or raises
-:class:`~fleet.errors.ConfigError` whose problems name the field path
+:class:`~fleet.core.errors.ConfigError` whose problems name the field path
 (``agents[2].k``) and the offending value. ``check_feasible`` refuses
 scenarios that cannot run; ``scenario_warnings`` lists legal but dubious
 choices (Remark 3, sampling).
@@ -27,7 +27,7 @@ from pydantic import (
     ValidationError,
 )
 
-from fleet.errors import BadInputError, ConfigError, InfeasibleScenarioError
+from fleet.core.errors import BadInputError, ConfigError, InfeasibleScenarioError
 
 Point = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]
 PosFloat = Annotated[FiniteFloat, Field(gt=0)]

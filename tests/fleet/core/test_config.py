@@ -1,4 +1,4 @@
-"""Scenario validation: every bad input names its field path and value (fleet.config).
+"""Scenario validation: every bad input names its field path and value (fleet.core.config).
 
 Each case starts from configs/paper.toml, mutates the decoded document, writes it
 back as TOML text with :func:`dump_toml` and loads it with ``loads_scenario``, so
@@ -17,7 +17,7 @@ from typing import Any
 
 import pytest
 
-from fleet.config import (
+from fleet.core.config import (
     Scenario,
     feasibility_problems,
     load_scenario,
@@ -25,9 +25,9 @@ from fleet.config import (
     scenario_warnings,
     warning_problems,
 )
-from fleet.errors import BadInputError, ConfigError, InfeasibleScenarioError
+from fleet.core.errors import BadInputError, ConfigError, InfeasibleScenarioError
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 PAPER = ROOT / "configs" / "paper.toml"
 PAPER_TEXT = PAPER.read_text(encoding="utf-8")
 

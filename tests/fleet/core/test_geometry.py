@@ -1,4 +1,4 @@
-"""The emulated radio (world.links.RangeFilter) and what the world model senses through it."""
+"""The range filter (fleet.core.geometry.RangeFilter) and what the world model senses."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fleet.config import parse_scenario
-from world import links
-from world.links import RangeFilter
+from fleet.core import geometry as links
+from fleet.core.config import parse_scenario
+from fleet.core.geometry import RangeFilter
 
 SETTINGS = settings(max_examples=100, derandomize=True, deadline=None, database=None)
 

@@ -1,0 +1,1 @@
+"""The foundation every role shares; it imports no role."""

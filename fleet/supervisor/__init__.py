@@ -1,0 +1,1 @@
+"""The supervisor role: the recorder process and its safety monitor."""
