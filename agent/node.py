@@ -1,21 +1,19 @@
 """The agent process: one robot's controller over Zenoh.
 
-It subscribes to its own pose (``agent/<i>/pose``) and to one key per neighbour it may hear
-(``agent/<i>/from/<j>``), and to nothing else, so an access-control list can enforce who
-hears whom. It computes the LBF control with :class:`agent.lbf.AgentController`, the same
-object ``fleet sim`` uses, and publishes (u, omega) on ``agent/<i>/cmd``. Its liveliness token
-``alive/agent/<i>`` is declared last, once every subscriber is in place.
+Its data plane is one key each way: it subscribes to its own ``agent/<i>/obs`` (its pose and
+what its radio lets through, one message a step) and publishes ``agent/<i>/cmd``. It computes
+the LBF control with :class:`agent.lbf.AgentController`, the same object ``fleet sim`` uses.
+Its liveliness token ``alive/agent/<i>`` is declared last, once its subscriber is in place and
+the supervisor is known to be listening.
 
-lockstep: on the pose of step k it waits (deadline ``neighbour_timeout``) for the positions
-the world says it sent for step k, then answers with the command for step k.
-realtime: it runs its own loop at ``control_rate`` on the latest pose and positions, and
-drops a neighbour position older than ``neighbour_timeout`` (sim time).
+lockstep: it answers each observation of step k with the command for step k.
+realtime: it runs its own loop at ``control_rate`` on the latest observation, and drops a
+neighbour position older than ``neighbour_timeout`` (sim time).
 """
 
 from __future__ import annotations
 
 import argparse
-import queue
 import threading
 import time
 from typing import Any
@@ -23,81 +21,79 @@ from typing import Any
 from agent.lbf import AgentController
 from agent.params import controller_for
 from fleet.core.config import Scenario
-from fleet.core.errors import LaunchError, WireError
-from fleet.core.transport import ZenohOptions, log, open_session, role_setup, run_role
-from fleet.core.wire import Cmd, End, Keys, Pose, Position, Stats, decode, encode
+from fleet.core.errors import LaunchError
+from fleet.core.role import (
+    Liveliness,
+    RoleNode,
+    Sample,
+    StopRequested,
+    add_role_arguments,
+    role_args,
+    run,
+)
+from fleet.core.transport import ZenohOptions
+from fleet.core.wire import Cmd, Codec, End, Keys, Obs, Stats, encode
+
+OBS: Codec[Obs | End] = Codec(Obs | End)
 
 
-class AgentNode:
+class AgentNode(RoleNode):
     def __init__(
         self,
         sc: Scenario,
         agent_id: int,
-        run_id: str,
+        keys: Keys,
         opts: ZenohOptions,
         clock: str,
         expect_supervisor: bool = True,
     ) -> None:
+        sc.agent(agent_id)  # raises BadInputError for an unknown id
+        super().__init__(f"agent {agent_id}", keys, opts)
         self.sc = sc
+        self.id = agent_id
+        self.clock = clock
         self.expect_supervisor = expect_supervisor
         self._supervisor_seen = threading.Event()
-        self.id = agent_id
-        sc.agent(agent_id)  # raises BadInputError for an unknown id
-        self.role = f"agent {agent_id}"
-        self.keys = Keys(run_id)
-        self.opts = opts
-        self.clock = clock
-        self.hears = sc.hears(agent_id)
+        self.hears = frozenset(sc.hears(agent_id))
         self.ctl: AgentController = controller_for(sc, agent_id)
-        self.q: queue.SimpleQueue[tuple[int, bytes]] = queue.SimpleQueue()
-        self.received = dict.fromkeys(self.hears, 0)
-        self.malformed = 0
+        self.received = dict.fromkeys(sorted(self.hears), 0)
         self.steps = 0
-        self._answered = -1  # the last step this agent answered
-
-    def _on_pose(self, sample: Any) -> None:
-        self.q.put((-1, bytes(sample.payload.to_bytes())))
-
-    def _on_from(self, j: int) -> Any:
-        def cb(sample: Any) -> None:
-            self.q.put((j, bytes(sample.payload.to_bytes())))
-
-        return cb
 
     def _on_supervisor(self, sample: Any) -> None:
         if "PUT" in str(sample.kind):
             self._supervisor_seen.set()
 
-    def _on_alive(self, sample: Any) -> None:
-        if "DELETE" in str(sample.kind):
-            self.q.put((-2, b""))
-
-    def _decode(self, src: int, payload: bytes) -> Pose | End | Position | None:
-        try:
-            msg = decode(payload)
-        except WireError:
-            self.malformed += 1
+    def _next(self, deadline: float) -> Obs | End | str | None:
+        """The next observation or end; a reason string when the run is over for this agent;
+        None when ``deadline`` passes."""
+        ev = self.get(deadline - time.monotonic())
+        if ev is None:
             return None
-        if src == -1 and isinstance(msg, Pose | End):
-            return msg
-        if src >= 0 and isinstance(msg, Position) and msg.id == src:
-            self.received[src] += 1
-            return msg
-        self.malformed += 1
-        return None
+        if isinstance(ev, StopRequested):
+            return "interrupted"
+        if isinstance(ev, Liveliness):
+            return "world gone" if ev.role == "world" and not ev.up else None
+        if not isinstance(ev, Sample):
+            return None
+        msg = self.decode(ev.payload, OBS)
+        if isinstance(msg, Obs):
+            if any(n.id not in self.hears for n in msg.nbrs):
+                self.malformed += 1  # the world never sends what this radio cannot hear
+                return None
+            for n in msg.nbrs:
+                self.received[n.id] += 1
+        return msg
 
     def run(self) -> int:
         keys = self.keys
-        with open_session(self.opts) as s:
+        with self.session() as s:
             import zenoh
 
             pub = s.declare_publisher(
                 keys.cmd(self.id), congestion_control=zenoh.CongestionControl.BLOCK
             )
-            s.declare_subscriber(keys.pose(self.id), self._on_pose)
-            for j in self.hears:
-                s.declare_subscriber(keys.heard_from(self.id, j), self._on_from(j))
-            s.liveliness().declare_subscriber(keys.alive_world, self._on_alive)
+            s.declare_subscriber(keys.obs(self.id), self.on_sample)
+            s.liveliness().declare_subscriber(keys.alive_world, self.on_alive)
             if self.expect_supervisor:
                 # announce only once the supervisor's subscriptions are known here, so that
                 # the first command already reaches the record
@@ -106,7 +102,7 @@ class AgentNode:
                 )
                 if not self._supervisor_seen.wait(self.sc.network.ready_timeout):
                     raise LaunchError(
-                        f"{self.role}: no supervisor after {self.sc.network.ready_timeout:g} s "
+                        f"{self.name}: no supervisor after {self.sc.network.ready_timeout:g} s "
                         "(start one, or pass --no-supervisor)"
                     )
             token = s.liveliness().declare_token(keys.alive_agent(self.id))
@@ -114,89 +110,61 @@ class AgentNode:
             try:
                 reason = self._lockstep(pub) if self.clock == "lockstep" else self._realtime(pub)
             finally:
+                stats = Stats(
+                    id=self.id, steps=self.steps, received=self.received, malformed=self.malformed
+                )
                 s.put(
                     keys.stats(self.id),
-                    encode(Stats(self.id, self.steps, self.received, self.malformed)),
+                    encode(stats),
                     congestion_control=zenoh.CongestionControl.BLOCK,
                 )
-                log(
-                    self.role,
-                    f"exit ({reason}): {self.steps} steps, received {self.received}, "
-                    f"{self.malformed} malformed",
+                self.log.info(
+                    "exit (%s): %d steps, received %s, %d malformed",
+                    reason,
+                    self.steps,
+                    self.received,
+                    self.malformed,
                 )
                 token.undeclare()
         return 0
 
     def _idle_deadline(self) -> float:
-        # no pose at all for this long: the world is not coming (or is gone)
-        return time.monotonic() + self.sc.network.ready_timeout + self.sc.network.command_timeout
+        # no observation at all for this long: the world is not coming (or is gone)
+        net = self.sc.network
+        return time.monotonic() + net.ready_timeout + net.command_timeout
+
+    def _answer(self, pub: Any, obs: Obs, nbrs: dict[int, tuple[float, float]]) -> None:
+        # neighbours in the order the world listed them: the order fleet sim uses
+        c = self.ctl.step(obs.t, obs.x, obs.y, obs.theta, nbrs)
+        pub.put(encode(Cmd(k=obs.k, id=self.id, cmd=c, heard=list(nbrs))))
+        self.steps += 1
 
     def _lockstep(self, pub: Any) -> str:
-        pending: dict[int, dict[int, tuple[float, float]]] = {}  # step -> neighbour -> position
-        pose: Pose | None = None
-        wait_until = 0.0
+        answered = -1
         idle = self._idle_deadline()
-        timeout = self.sc.network.neighbour_timeout
         while True:
-            if pose is not None:
-                have = pending.get(pose.k, {})
-                if all(j in have for j in pose.sent) or time.monotonic() >= wait_until:
-                    lost = [j for j in pose.sent if j not in have]
-                    if lost:
-                        log(
-                            self.role,
-                            f"step {pose.k}: no position from {lost} within {timeout:g} s",
-                        )
-                    self._answer(pub, pose, {j: have[j] for j in pose.sent if j in have})
-                    for old in [s for s in pending if s <= pose.k]:
-                        del pending[old]
-                    pose = None
-                    idle = self._idle_deadline()
-                    continue
-                left = wait_until - time.monotonic()
-            else:
-                left = idle - time.monotonic()
-                if left <= 0:
-                    raise LaunchError(f"{self.role}: no pose from the world for too long")
-            try:
-                src, payload = self.q.get(timeout=max(left, 0.0))
-            except queue.Empty:
-                continue
-            if src == -2:
-                return "world gone"
-            msg = self._decode(src, payload)
+            msg = self._next(idle)
             if msg is None:
+                if time.monotonic() >= idle:
+                    raise LaunchError(f"{self.name}: no observation from the world for too long")
                 continue
+            if isinstance(msg, str):
+                return msg
             if isinstance(msg, End):
                 return msg.reason
-            if isinstance(msg, Pose):
-                if pose is not None:
-                    # a newer pose while waiting: answer the old step with what came
-                    have = pending.get(pose.k, {})
-                    self._answer(pub, pose, {j: have[j] for j in pose.sent if j in have})
-                pose = msg
-                wait_until = time.monotonic() + timeout
-            elif isinstance(msg, Position) and (
-                (pose is None and self._answered < msg.k <= self._answered + 2)
-                or (pose is not None and pose.k <= msg.k <= pose.k + 1)
-            ):
-                # only the step being answered or the next: a forged far-future step must
-                # not grow this without bound
-                pending.setdefault(msg.k, {})[msg.id] = (msg.x, msg.y)
-
-    def _answer(self, pub: Any, pose: Pose, nbrs: dict[int, tuple[float, float]]) -> None:
-        # neighbours in the order the world listed them: the order fleet sim uses
-        c = self.ctl.step(pose.t, pose.x, pose.y, pose.theta, nbrs)
-        pub.put(encode(Cmd(pose.k, self.id, c.u, c.omega, c.V, c.phi, c.status, tuple(nbrs))))
-        self.steps += 1
-        self._answered = pose.k
+            if msg.k <= answered:
+                continue  # a replay: each step is answered once
+            self._answer(pub, msg, {n.id: (n.x, n.y) for n in msg.nbrs})
+            answered = msg.k
+            idle = self._idle_deadline()
 
     def _realtime(self, pub: Any) -> str:
         period = 1.0 / self.sc.network.control_rate
         stale = self.sc.network.neighbour_timeout
-        pose: Pose | None = None
+        obs: Obs | None = None
         answered = -1
-        latest: dict[int, Position] = {}
+        # the newest position of each neighbour, with the sim time it was measured
+        latest: dict[int, tuple[float, float, float]] = {}
         next_tick = time.monotonic()
         idle = self._idle_deadline()
         while True:
@@ -205,33 +173,35 @@ class AgentNode:
                 next_tick += period
                 if next_tick < now:
                     next_tick = now + period
-                if pose is not None and pose.k != answered:
-                    nbrs = {j: (p.x, p.y) for j, p in latest.items() if pose.t - p.t <= stale}
-                    self._answer(pub, pose, nbrs)
-                    answered = pose.k
+                if obs is not None and obs.k != answered:
+                    t = obs.t
+                    nbrs = {j: (x, y) for j, (x, y, tj) in latest.items() if t - tj <= stale}
+                    self._answer(pub, obs, nbrs)
+                    answered = obs.k
                 continue
-            if time.monotonic() > idle:
-                raise LaunchError(f"{self.role}: no pose from the world for too long")
-            try:
-                src, payload = self.q.get(timeout=max(next_tick - now, 0.0))
-            except queue.Empty:
-                continue
-            if src == -2:
-                return "world gone"
-            msg = self._decode(src, payload)
+            if now > idle:
+                raise LaunchError(f"{self.name}: no observation from the world for too long")
+            msg = self._next(next_tick)
+            if isinstance(msg, str):
+                return msg
             if isinstance(msg, End):
                 return msg.reason
-            if isinstance(msg, Pose):
-                if pose is None or msg.k > pose.k:
-                    pose = msg
-                    idle = self._idle_deadline()
-            elif isinstance(msg, Position):
-                prev = latest.get(msg.id)
-                if prev is None or msg.k >= prev.k:
-                    latest[msg.id] = msg
+            if isinstance(msg, Obs) and (obs is None or msg.k > obs.k):
+                obs = msg
+                idle = self._idle_deadline()
+                for n in msg.nbrs:
+                    latest[n.id] = (n.x, n.y, msg.t - n.age)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_role_arguments(p)
+    p.add_argument("--id", type=int, required=True, help="the agent's id")
+    p.add_argument(
+        "--no-supervisor", action="store_true", help="do not wait for a supervisor to announce"
+    )
 
 
 def main(args: argparse.Namespace) -> int:
-    r = role_setup(args)
-    node = AgentNode(r.sc, args.id, r.run_id, r.opts, r.clock, not args.no_supervisor)
-    return run_role(node.role, node.run)
+    r = role_args(args)
+    node = AgentNode(r.sc, args.id, r.keys, r.opts, r.clock, not args.no_supervisor)
+    return run(node, node.run)

@@ -14,12 +14,6 @@ from typing import Any
 from fleet.core.errors import EXIT_CODES, BadInputError, FleetError
 
 
-def _add_zenoh_flags(p: argparse.ArgumentParser) -> None:
-    from fleet.core.transport import add_zenoh_arguments
-
-    add_zenoh_arguments(p)
-
-
 def _positive_int(text: str) -> int:
     try:
         v = int(text)
@@ -77,30 +71,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--logs", metavar="DIR", help="keep each process's output in DIR")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
-    p = sub.add_parser("world", help="run the world process alone (multi-host use)")
-    p.add_argument("config", metavar="CONFIG")
-    p.add_argument("--run-id", help="key prefix fleet/<run-id>/ (default: the scenario name)")
-    p.add_argument("--clock", choices=["lockstep", "realtime"], help="override [network].clock")
-    p.add_argument("--no-supervisor", action="store_true", help="do not wait for a supervisor")
-    _add_zenoh_flags(p)
+    from agent.node import add_arguments as agent_arguments
+    from fleet.supervisor.node import add_arguments as supervisor_arguments
+    from world.node import add_arguments as world_arguments
 
-    p = sub.add_parser("agent", help="run one agent process alone (multi-host use)")
-    p.add_argument("config", metavar="CONFIG")
-    p.add_argument("--id", type=_positive_int, required=True, help="the agent's id")
-    p.add_argument(
-        "--no-supervisor", action="store_true", help="do not wait for a supervisor to announce"
+    world_arguments(sub.add_parser("world", help="run the world process alone (multi-host use)"))
+    agent_arguments(sub.add_parser("agent", help="run one agent process alone (multi-host use)"))
+    supervisor_arguments(
+        sub.add_parser("supervisor", help="run the recording supervisor alone (multi-host use)")
     )
-    p.add_argument("--run-id", help="key prefix fleet/<run-id>/ (default: the scenario name)")
-    p.add_argument("--clock", choices=["lockstep", "realtime"], help="override [network].clock")
-    _add_zenoh_flags(p)
-
-    p = sub.add_parser("supervisor", help="run the recording supervisor alone (multi-host use)")
-    p.add_argument("config", metavar="CONFIG")
-    p.add_argument("--out", metavar="RUN.mcap", required=True)
-    p.add_argument("--run-id", help="key prefix fleet/<run-id>/ (default: the scenario name)")
-    p.add_argument("--clock", choices=["lockstep", "realtime"], help="override [network].clock")
-    p.add_argument("--quiet", action="store_true", help="no event lines on the console")
-    _add_zenoh_flags(p)
     return parser
 
 
@@ -184,7 +163,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     progress = _Progress(args.quiet)
     with Recorder(out, sc, mode="sim", toml_text=toml_text) as rec:
         res = run_sim(sc, rec, progress)
-        rec.finish({"reason": res.reason})
+        rec.finish(reason=res.reason)
     progress.done()
     print(f"record: {out}")
     rep = _print_report(out)

@@ -1,14 +1,24 @@
 """``fleet up``: launch the world, the supervisor and one process per agent, and see them out.
 
-The launcher is an explicit state machine (STARTING -> RUNNING -> STOPPING -> DONE | FAILED).
+The launcher is an explicit state machine: :data:`TRANSITIONS` is its whole table of
+``(phase, trigger) -> phase``, and :meth:`Launch.fire` is the only place the phase changes.
+
+    STARTING --ready--> RUNNING --world_ended--> STOPPING --stopped--> DONE
+    any phase --failed--> FAILED; any phase --interrupt--> INTERRUPTED
+
 Workers are named (``world``, ``supervisor``, ``agent 3``); every wait has a deadline; a
 failure is reported with the worker's name and the tail of its log; shutdown is graceful
-(the world is told first, so it ends the run and everyone finishes), then SIGTERM, then
-SIGKILL, and only for the processes this launcher started, each in its own process group.
+(the world is told first, so it ends the run, waits for the supervisor's confirmation of the
+last step and everyone finishes), then SIGTERM, then SIGKILL, and only for the processes this
+launcher started, each in its own process group.
 
-Topology: the world listens on ``tcp/127.0.0.1:<port>``; every other process is a peer that
-listens on ``tcp/127.0.0.1:0`` and connects to it; multicast scouting is off. Readiness is
-read from liveliness tokens, never from sleeps.
+Topology: a star. The world is the hub, a Zenoh router listening on ``tcp/127.0.0.1:<port>``;
+the supervisor, the agents and the launcher itself are clients of it; multicast scouting is
+off. Readiness is read from liveliness tokens, never from sleeps; progress, events and the
+record's end come from the supervisor over Zenoh.
+
+The outcome: a record whose steps do not reach the world's last step is never reported as a
+plain goal miss: ``fleet up`` says the record is incomplete and exits 3.
 """
 
 from __future__ import annotations
@@ -25,7 +35,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,7 +45,15 @@ from fleet.core.config import Scenario, load_scenario, scenario_warnings
 from fleet.core.errors import BadInputError, FleetError
 from fleet.core.record import check_writable, default_record_path, make_parent
 from fleet.core.transport import ZenohOptions, free_tcp_port, open_session
-from fleet.core.wire import Keys, check_run_id
+from fleet.core.wire import (
+    Codec,
+    Done,
+    Event,
+    Finished,
+    Keys,
+    Progress,
+    check_run_id,
+)
 
 #: seconds granted to the processes to finish on their own after the world ends
 GRACE_S = 15.0
@@ -50,6 +67,40 @@ class Phase(enum.Enum):
     STOPPING = "stopping"
     DONE = "done"
     FAILED = "failed"
+    INTERRUPTED = "interrupted"
+
+
+class Trigger(enum.Enum):
+    READY = "ready"  # every liveliness token is up
+    WORLD_ENDED = "world_ended"  # the world process exited 0: the run is over
+    FAILED = "failed"  # a worker failed, or the run stalled
+    INTERRUPT = "interrupt"  # SIGINT or SIGTERM to the launcher
+    STOPPED = "stopped"  # every worker has exited
+
+
+#: the launcher's whole state machine; a pair not listed is a no-op
+TRANSITIONS: dict[tuple[Phase, Trigger], Phase] = {
+    (Phase.STARTING, Trigger.READY): Phase.RUNNING,
+    # a run short enough to end before every token was seen here
+    (Phase.STARTING, Trigger.WORLD_ENDED): Phase.STOPPING,
+    (Phase.RUNNING, Trigger.WORLD_ENDED): Phase.STOPPING,
+    (Phase.STOPPING, Trigger.STOPPED): Phase.DONE,
+    **{(p, Trigger.FAILED): Phase.FAILED for p in (Phase.STARTING, Phase.RUNNING, Phase.STOPPING)},
+    **{
+        (p, Trigger.INTERRUPT): Phase.INTERRUPTED
+        for p in (Phase.STARTING, Phase.RUNNING, Phase.STOPPING)
+    },
+}
+#: phases in which the launcher waits for the workers to end
+ACTIVE = (Phase.STARTING, Phase.RUNNING)
+
+
+@dataclass(frozen=True)
+class Failure:
+    """Why a launch failed: ``code`` 2 when a role refused its input, 3 otherwise."""
+
+    message: str
+    code: int = 3
 
 
 @dataclass
@@ -100,16 +151,27 @@ class Launch:
     overrides: dict[str, list[str]] = field(default_factory=dict)
     phase: Phase = Phase.STARTING
     workers: list[Worker] = field(default_factory=list)
-    interrupted: bool = False
-    failure: str | None = None
-    bad_input: bool = False
+    failure: Failure | None = None
+    #: the world's Done and the supervisor's Finished, as they came over Zenoh
+    done: Done | None = None
+    finished: Finished | None = None
     _reported: set[str] = field(default_factory=set)
-    _lines: queue.SimpleQueue[str | None] = field(default_factory=queue.SimpleQueue)
-    _alive: queue.SimpleQueue[tuple[str, str]] = field(default_factory=queue.SimpleQueue)
+    _inbox: queue.SimpleQueue[tuple[str, bytes]] = field(default_factory=queue.SimpleQueue)
+    _seen: set[str] = field(default_factory=set)
+    _last_activity: float = 0.0
 
     @property
     def endpoint(self) -> str:
         return f"tcp/127.0.0.1:{self.port}"
+
+    # ---- the state machine ----
+    def fire(self, trigger: Trigger, failure: Failure | None = None) -> None:
+        nxt = TRANSITIONS.get((self.phase, trigger))
+        if nxt is None:
+            return
+        if failure is not None and self.failure is None:
+            self.failure = failure
+        self.phase = nxt
 
     def _cli(self, *args: str) -> list[str]:
         return [self.python, "-m", "fleet.cli", *args]
@@ -117,16 +179,16 @@ class Launch:
     def plan(self) -> None:
         cfg = str(self.config_path)
         common = ["--run-id", self.run_id, "--clock", self.clock]
-        peer = ["--connect", self.endpoint, "--listen", "tcp/127.0.0.1:0"]
+        client = ["--mode", "client", "--connect", self.endpoint]
         self.workers = [
             Worker(
                 "world",
-                self._cli("world", cfg, *common, "--listen", self.endpoint),
+                self._cli("world", cfg, *common, "--mode", "router", "--listen", self.endpoint),
                 self.log_dir / "world.log",
             ),
             Worker(
                 "supervisor",
-                self._cli("supervisor", cfg, "--out", str(self.out), *common, *peer),
+                self._cli("supervisor", cfg, "--out", str(self.out), *common, *client),
                 self.log_dir / "supervisor.log",
             ),
         ]
@@ -134,7 +196,7 @@ class Launch:
             self.workers.append(
                 Worker(
                     f"agent {i}",
-                    self._cli("agent", cfg, "--id", str(i), *common, *peer),
+                    self._cli("agent", cfg, "--id", str(i), *common, *client),
                     self.log_dir / f"agent-{i}.log",
                 )
             )
@@ -143,54 +205,91 @@ class Launch:
                 w.argv = list(self.overrides[w.name])
 
     def _spawn(self, w: Worker) -> None:
-        w.log_file = open(w.log_path, "wb")  # noqa: SIM115 - closed in _close_logs
-        stdout: Any = subprocess.PIPE if w.name == "supervisor" else w.log_file
+        w.log_file = open(w.log_path, "wb")  # noqa: SIM115 - closed in run()
         env = dict(os.environ)
         env["PYTHONUNBUFFERED"] = "1"
         w.proc = subprocess.Popen(
             w.argv,
             stdin=subprocess.DEVNULL,
-            stdout=stdout,
+            stdout=w.log_file,
             stderr=w.log_file,
             start_new_session=True,
             env=env,
         )
-        if w.name == "supervisor":
-            threading.Thread(target=self._read_lines, args=(w,), daemon=True).start()
 
-    def _read_lines(self, w: Worker) -> None:
-        assert w.proc is not None and w.proc.stdout is not None
-        for raw in w.proc.stdout:
-            self._lines.put(raw.decode("utf-8", errors="replace").rstrip("\n"))
-        self._lines.put(None)
+    # ---- Zenoh callbacks: enqueue only ----
+    def _on_sample(self, sample: Any) -> None:
+        self._inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
 
     def _on_alive(self, sample: Any) -> None:
-        self._alive.put((str(sample.kind), str(sample.key_expr)))
+        if "PUT" in str(sample.kind):
+            self._inbox.put(("\x00alive", str(sample.key_expr).encode()))
 
-    def _fail(self, msg: str) -> None:
-        if self.failure is None:
-            self.failure = msg
-        self.phase = Phase.FAILED
+    def _pump(self, timeout: float) -> None:
+        """Act on what came over Zenoh, waiting up to ``timeout`` for the first of it."""
+        keys = Keys(self.run_id)
+        try:
+            item = self._inbox.get(timeout=max(timeout, 0.0))
+        except queue.Empty:
+            return
+        while True:
+            key, payload = item
+            self._last_activity = time.monotonic()
+            if key == "\x00alive":
+                self._seen.add(payload.decode())
+            else:
+                try:
+                    msg = _LAUNCHER.decode(payload)
+                except FleetError:
+                    msg = None  # not ours to judge: the supervisor counts the malformed
+                if isinstance(msg, Progress):
+                    self._status(f"step {msg.k}/{msg.steps}  t = {msg.t:.3f} s")
+                elif isinstance(msg, Event):
+                    self._say(msg.line())
+                elif isinstance(msg, Done) and key == keys.done:
+                    self.done = msg
+                elif isinstance(msg, Finished) and key == keys.finished:
+                    self.finished = msg
+            try:
+                item = self._inbox.get_nowait()
+            except queue.Empty:
+                return
 
     def _check_exits(self) -> None:
         """A role exits 0 only when the run has ended in order, which is never a failure (a
         short run can end before every token was seen here). Any other exit before the run
         starts, or the supervisor's during it (nothing would record the run), fails the
         launch; an agent's during the run is reported and the run goes on without it (the
-        world stops it and the supervisor records ``agent_lost``). The world's end during the
-        run is the run's end, which :meth:`_run_until_world_exits` handles."""
+        world stops it and the supervisor records ``agent_lost``). The world's exit is the
+        run's end: 0 in order, anything else a failure."""
         for w in self.workers:
             rc = w.returncode()
-            if rc is None or rc == 0 or w.name in self._reported:
+            if rc is None or w.name in self._reported:
                 continue
-            if w.name == "world" and self.phase != Phase.STARTING:
+            if w.name == "world":
+                if rc == 0:
+                    self.fire(Trigger.WORLD_ENDED)
+                else:
+                    self._reported.add(w.name)
+                    self.fire(
+                        Trigger.FAILED,
+                        Failure(
+                            f"world (pid {w.pid}) exited with code {rc}\n{w.log_tail()}",
+                            2 if rc == 2 and self.phase == Phase.STARTING else 3,
+                        ),
+                    )
+                continue
+            if rc == 0:
                 continue
             if self.phase == Phase.STARTING or w.name == "supervisor":
-                if rc == 2:
-                    self.bad_input = True  # it refused its input: say so with code 2
-                self._fail(
-                    f"{w.name} (pid {w.pid}) exited with code {rc} before the run ended\n"
-                    f"{w.log_tail()}"
+                self._reported.add(w.name)
+                self.fire(
+                    Trigger.FAILED,
+                    Failure(
+                        f"{w.name} (pid {w.pid}) exited with code {rc} before the run ended\n"
+                        f"{w.log_tail()}",
+                        2 if rc == 2 else 3,  # a role that refused its input: code 2
+                    ),
                 )
                 return
             self._reported.add(w.name)
@@ -200,11 +299,9 @@ class Launch:
             )
             self.keep_logs = True
 
-    # ---- progress / console ----
+    # ---- console ----
     def _status(self, text: str) -> None:
-        if self.quiet:
-            return
-        if sys.stderr.isatty():
+        if not self.quiet and sys.stderr.isatty():
             print("\r\033[K" + text, end="", file=sys.stderr, flush=True)
 
     def _say(self, text: str) -> None:
@@ -212,79 +309,38 @@ class Launch:
             print("\r\033[K", end="", file=sys.stderr)
         print(text, flush=True)
 
-    def _pump_lines(self) -> bool:
-        """Relay the supervisor's lines. Returns True if any progress was seen."""
-        progressed = False
-        while True:
-            try:
-                line = self._lines.get_nowait()
-            except queue.Empty:
-                return progressed
-            if line is None:
-                continue
-            if line.startswith("PROGRESS "):
-                parts = line.split()
-                progressed = True
-                if len(parts) >= 4:
-                    self._status(f"step {parts[1]}/{parts[2]}  t = {parts[3]} s")
-            elif line.startswith("EVENT "):
-                self._say(line[6:])
-            elif line.startswith("RECORD "):
-                progressed = True
-            elif line:
-                self._say(line)
-
     # ---- phases ----
-    def _wait_ready(self) -> None:
+    def _watch(self) -> None:
+        """STARTING and RUNNING: wait for the tokens, then for the world to end; every wait
+        has a deadline."""
         keys = Keys(self.run_id)
         want = {keys.alive_world, keys.alive_supervisor} | {
             keys.alive_agent(i) for i in self.sc.ids
         }
-        seen: set[str] = set()
-        deadline = time.monotonic() + self.sc.network.ready_timeout
-        while seen != want:
-            if self.interrupted or self.workers[0].returncode() == 0:
-                return  # (a world that already ended in order ran the whole, short, run)
-            self._check_exits()
-            if self.phase == Phase.FAILED:
-                return
-            left = deadline - time.monotonic()
-            if left <= 0:
-                missing = sorted(want - seen)
-                self._fail(
-                    f"not ready after {self.sc.network.ready_timeout:g} s; no liveliness from "
-                    + ", ".join(m.rsplit("/alive/", 1)[-1] for m in missing)
-                )
-                return
-            try:
-                kind, key = self._alive.get(timeout=min(left, 0.2))
-            except queue.Empty:
-                continue
-            if "PUT" in kind:
-                seen.add(key)
-            self._pump_lines()
-
-    def _run_until_world_exits(self) -> None:
-        world = self.workers[0]
         net = self.sc.network
+        ready_deadline = time.monotonic() + net.ready_timeout
         stall_limit = net.ready_timeout + 3 * net.command_timeout + 10.0
-        last = time.monotonic()
-        while world.running():
-            if self.interrupted:
-                return
-            if self._pump_lines():
-                last = time.monotonic()
+        self._last_activity = time.monotonic()
+        while self.phase in ACTIVE:
+            self._pump(0.05)
             self._check_exits()
-            if self.phase == Phase.FAILED:
-                return
-            if time.monotonic() - last > stall_limit:
-                self._fail(f"no progress for {stall_limit:g} s; the run is stuck")
-                return
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                world.proc.wait(timeout=0.05) if world.proc else None
-        rc = world.returncode()
-        if rc not in (0, None):
-            self._fail(f"world (pid {world.pid}) exited with code {rc}\n{world.log_tail()}")
+            now = time.monotonic()
+            if self.phase == Phase.STARTING:
+                if self._seen >= want:
+                    self.fire(Trigger.READY)
+                elif now > ready_deadline:
+                    missing = sorted(want - self._seen)
+                    self.fire(
+                        Trigger.FAILED,
+                        Failure(
+                            f"not ready after {net.ready_timeout:g} s; no liveliness from "
+                            + ", ".join(m.rsplit("/alive/", 1)[-1] for m in missing)
+                        ),
+                    )
+            elif now - self._last_activity > stall_limit:
+                self.fire(
+                    Trigger.FAILED, Failure(f"no progress for {stall_limit:g} s; the run is stuck")
+                )
 
     def _stop_all(self) -> None:
         """Graceful: the world first; then everyone gets GRACE_S; then SIGTERM; then SIGKILL."""
@@ -296,13 +352,13 @@ class Launch:
             world.signal(signal.SIGTERM)
         deadline = time.monotonic() + GRACE_S
         while any(w.running() for w in self.workers) and time.monotonic() < deadline:
-            self._pump_lines()
-            time.sleep(0.02)  # polling child exit; not a readiness wait
+            self._pump(0.02)
+            self._check_exits()
         for w in self.workers:
             w.signal(signal.SIGTERM)
         deadline = time.monotonic() + KILL_AFTER_S
         while any(w.running() for w in self.workers) and time.monotonic() < deadline:
-            time.sleep(0.02)
+            self._pump(0.02)
         for w in self.workers:
             if w.running():
                 print(f"fleet up: {w.name} (pid {w.pid}) did not stop; killing it", file=sys.stderr)
@@ -313,14 +369,16 @@ class Launch:
                     w.proc.wait(timeout=KILL_AFTER_S)
                 except subprocess.TimeoutExpired:
                     print(f"fleet up: {w.name} (pid {w.pid}) is unkillable", file=sys.stderr)
-        self._pump_lines()
+        self._pump(0.0)
+        self._check_exits()
+        self.fire(Trigger.STOPPED)
 
     def run(self) -> int:
         self.plan()
         prev = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
         def on_signal(signum: int, frame: FrameType | None) -> None:
-            self.interrupted = True
+            self.fire(Trigger.INTERRUPT)
 
         for s in prev:
             signal.signal(s, on_signal)
@@ -328,25 +386,22 @@ class Launch:
             # spawn first: no fork after zenoh.open()
             for w in self.workers:
                 self._spawn(w)
-            opts = ZenohOptions(connect=(self.endpoint,), listen=("tcp/127.0.0.1:0",), mode="peer")
-            session = open_session(opts)
+            keys = Keys(self.run_id)
+            session = open_session(ZenohOptions(connect=(self.endpoint,), mode="client"))
             try:
                 session.liveliness().declare_subscriber(
-                    Keys(self.run_id).alive_all, self._on_alive, history=True
+                    keys.alive_all, self._on_alive, history=True
                 )
-                self._wait_ready()
-                if self.phase == Phase.STARTING and not self.interrupted:
-                    self.phase = Phase.RUNNING
-                    self._run_until_world_exits()
+                session.declare_subscriber(keys.supervisor_all, self._on_sample)
+                session.declare_subscriber(keys.done, self._on_sample)
+                self._watch()
+                self._stop_all()
             finally:
                 try:
                     session.close()
                 except Exception as err:
                     # the run's outcome does not depend on the observer's session
                     print(f"fleet up: closing the launcher's Zenoh session: {err}", file=sys.stderr)
-            if self.phase == Phase.RUNNING:
-                self.phase = Phase.STOPPING
-            self._stop_all()
         finally:
             for w in self.workers:
                 if w.running():
@@ -358,33 +413,53 @@ class Launch:
         self._status("")
         return self._finish()
 
+    def _incomplete(self, steps: int) -> str | None:
+        """Why the record does not hold the whole run, or None when it does."""
+        world_k = self.done.k if self.done is not None else None
+        if world_k is None and self.finished is not None:
+            world_k = self.finished.world_k
+        if world_k is None:
+            return None if self.phase == Phase.INTERRUPTED else "the world's end never came"
+        if steps != world_k + 1:
+            return f"it holds {steps} steps, but the world ran {world_k + 1} (0 to {world_k})"
+        return None
+
     def _finish(self) -> int:
         from fleet.core.record import read_record
         from fleet.report import render, summarize
 
-        if self.failure:
-            self.phase = Phase.FAILED
-            print(f"fleet up: failure: {self.failure}", file=sys.stderr)
-            print(f"fleet up: logs kept in {self.log_dir}", file=sys.stderr)
         rep: dict[str, Any] | None = None
+        incomplete: str | None = None
         if self.out.is_file():
             try:
                 rec = read_record(self.out)
                 rep = summarize(rec)
                 print(f"record: {self.out}")
                 print(render(rep, rec.events))
+                if self.phase == Phase.DONE:
+                    incomplete = self._incomplete(len(rec.steps))
             except FleetError as err:
                 print(f"fleet up: record {self.out} unreadable: {err}", file=sys.stderr)
-                self.failure = self.failure or f"the record {self.out} is unreadable"
-        if not self.failure and not self.keep_logs:
+                self.fire(Trigger.FAILED, Failure(f"the record {self.out} is unreadable"))
+        elif self.phase == Phase.DONE:
+            incomplete = "there is no record"
+        if incomplete is not None:
+            self.phase = Phase.FAILED
+            self.failure = Failure(f"the record {self.out} is incomplete: {incomplete}")
+        if self.failure is not None:
+            print(f"fleet up: failure: {self.failure.message}", file=sys.stderr)
+            print(f"fleet up: logs kept in {self.log_dir}", file=sys.stderr)
+        elif not self.keep_logs:
             shutil.rmtree(self.log_dir, ignore_errors=True)
-        if self.interrupted:
+        if self.phase == Phase.INTERRUPTED:
             print("fleet up: interrupted; everything stopped", file=sys.stderr)
             return 130
-        if self.failure:
-            return 2 if self.bad_input else 3
-        self.phase = Phase.DONE
+        if self.failure is not None:
+            return self.failure.code
         return 0 if rep is not None and rep["ok"] else 1
+
+
+_LAUNCHER: Codec[Progress | Event | Done | Finished] = Codec(Progress | Event | Done | Finished)
 
 
 def make_launch(

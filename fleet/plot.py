@@ -7,6 +7,15 @@
   and agent-obstacle pairs (Remark 2), with the zero line; a second panel shows the same curves
   on a symmetric-log axis, so that the margin near zero stays visible. Violations are marked.
 
+Everything drawn comes from the typed record (:class:`~fleet.core.record.RecordData`): the
+geometry (disc O, obstacles, starts, goals, radii, roles) from its validated scenario, the
+trajectories and constraint values from its steps, the violations from its events. Nothing
+here supplies a default of its own.
+
+:func:`paths_figure` and :func:`constraints_figure` return the matplotlib ``Figure`` (so that
+its artists can be inspected); :func:`plot_record` reads a record and saves both. The main
+artists carry a ``gid`` naming what they show (see the ``GID_*`` constants).
+
 Figures are drawn on matplotlib's Agg canvas directly (``Figure`` + ``FigureCanvasAgg``), never
 through ``pyplot``: no display, no global backend switch, nothing left open. Only ``fleet plot``
 imports this module; the simulation core never does.
@@ -15,24 +24,77 @@ imports this module; the simulation core never does.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
+from fleet.core.config import Scenario
 from fleet.core.errors import BadInputError, RecordError
 from fleet.core.record import RecordData, read_record
+from fleet.core.wire import Event
 
 PATHS_PNG = "paths.png"
 CONSTRAINTS_PNG = "constraints.png"
 DPI = 120
 #: above this many curves the constraints legend names only the closest calls
 LEGEND_MAX = 16
+#: the event kind that is marked in both figures
+VIOLATION = "violation"
+
+# ``gid`` of the artists a figure is made of; ``{}`` is an agent id, an obstacle index or a pair
+GID_REGION = "region"  # the disc O
+GID_OBSTACLE = "obstacle:{}"  # obstacle m
+GID_PATH = "path:{}"  # agent i's path
+GID_START = "start:{}"  # agent i's start marker
+GID_GOAL = "goal:{}"  # agent i's goal marker
+GID_START_DISC = "start-disc:{}"  # agent i's disc at its start
+GID_END_DISC = "end-disc:{}"  # agent i's disc at its last recorded position
+GID_VIOLATIONS = "violations"  # where the agents of each violation were, at its step
+GID_PAIR = "c:{},{}"  # c_ij of agents i and j
+GID_OBSTACLE_PAIR = "c:{},obs{}"  # c of agent i and obstacle m
+GID_ZERO = "zero"  # the line c = 0
+GID_VIOLATION_TIME = "violation-time"  # a violation's time
+GID_VIOLATION_VALUE = "violation-value"  # a violation's constraint value
+
+Floats = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class _Arrays:
+    """The record's steps as arrays: one row a step, one column an agent (or pair)."""
+
+    t: Floats
+    x: Floats
+    y: Floats
+    c_agents: Floats
+    c_obstacles: Floats
+
+
+def _arrays(rec: RecordData) -> _Arrays:
+    steps = rec.steps
+    if not steps:
+        where = f"{rec.path!r}" if rec.path else "the record"
+        raise RecordError(f"RUN: {where} holds no step to plot")
+    n = len(steps)
+
+    def rows(values: list[list[float]]) -> Floats:
+        return np.array(values, dtype=np.float64).reshape(n, -1)
+
+    return _Arrays(
+        t=np.array([s.t for s in steps], dtype=np.float64),
+        x=rows([s.x for s in steps]),
+        y=rows([s.y for s in steps]),
+        c_agents=rows([s.c_agents for s in steps]),
+        c_obstacles=rows([s.c_obstacles for s in steps]),
+    )
 
 
 def _colours(n: int) -> list[Any]:
@@ -44,49 +106,54 @@ def _colours(n: int) -> list[Any]:
     return [cmap(k / max(1, n - 1)) for k in range(n)]
 
 
-def _arrays(rec: RecordData) -> dict[str, np.ndarray[Any, Any]]:
-    steps = rec.steps
-    return {
-        "t": np.array([s["t"] for s in steps], dtype=float),
-        "x": np.array([s["x"] for s in steps], dtype=float).reshape(len(steps), -1),
-        "y": np.array([s["y"] for s in steps], dtype=float).reshape(len(steps), -1),
-        "c_agents": np.array([s["c_agents"] for s in steps], dtype=float).reshape(len(steps), -1),
-        "c_obstacles": np.array([s["c_obstacles"] for s in steps], dtype=float).reshape(
-            len(steps), -1
-        ),
-    }
-
-
-def _violations(rec: RecordData) -> list[dict[str, Any]]:
-    return [e for e in rec.events if e.get("kind") == "violation"]
+def _violations(rec: RecordData) -> list[Event]:
+    return [e for e in rec.events if e.kind == VIOLATION]
 
 
 def _title(rec: RecordData) -> str:
-    name = rec.config["scenario"]["run"].get("name", "")
     state = "" if rec.complete else ", record unfinished"
-    return f"{name} ({rec.config.get('mode', '?')}{state})"
+    return f"{rec.scenario.run.name} ({rec.config.mode}{state})"
 
 
-def _draw_paths(rec: RecordData, a: dict[str, np.ndarray[Any, Any]], fig: Figure) -> None:
-    sc = rec.config["scenario"]
-    ids = rec.ids
+def _new_figure(width: float, height: float) -> Figure:
+    fig = Figure(figsize=(width, height), layout="constrained")
+    FigureCanvasAgg(fig)  # the Agg canvas, attached to this figure only
+    return fig
+
+
+def paths_figure(rec: RecordData) -> Figure:
+    """Fig. 1 of a record: paths, starts, goals, agents' discs, obstacles, disc O, violations.
+
+    Raises :class:`RecordError` when the record holds no step.
+    """
+    a = _arrays(rec)
+    sc = rec.scenario
+    fig = _new_figure(8.5, 7.0)
     ax: Axes = fig.add_subplot(1, 1, 1)
-    cx, cy = sc["region"]["center"]
-    r0 = float(sc["region"]["R0"])
-    ax.add_patch(Circle((cx, cy), r0, fill=False, edgecolor="black", linewidth=1.6, zorder=1))
+    cx, cy = sc.region.center
+    r0 = sc.region.R0
+    ax.add_patch(
+        Circle((cx, cy), r0, fill=False, edgecolor="black", linewidth=1.6, zorder=1, gid=GID_REGION)
+    )
     handles: list[Any] = [
         Line2D([], [], color="black", linewidth=1.6, label=f"disc O (R0 = {r0:g})")
     ]
-    for m, ob in enumerate(sc.get("obstacles", [])):
-        ox, oy = ob["center"]
+    for m, ob in enumerate(sc.obstacles):
+        ox, oy = ob.center
         ax.add_patch(
             Circle(
-                (ox, oy), ob["radius"], facecolor="0.45", edgecolor="black", linewidth=0.8, zorder=2
+                (ox, oy),
+                ob.radius,
+                facecolor="0.45",
+                edgecolor="black",
+                linewidth=0.8,
+                zorder=2,
+                gid=GID_OBSTACLE.format(m),
             )
         )
         ax.annotate(
             f"obs {m}",
-            (ox, oy - ob["radius"]),
+            (ox, oy - ob.radius),
             xytext=(0, -3),
             textcoords="offset points",
             ha="center",
@@ -94,7 +161,7 @@ def _draw_paths(rec: RecordData, a: dict[str, np.ndarray[Any, Any]], fig: Figure
             fontsize=8,
             color="0.25",
         )
-    if sc.get("obstacles"):
+    if sc.obstacles:
         handles.append(
             Line2D(
                 [],
@@ -107,27 +174,57 @@ def _draw_paths(rec: RecordData, a: dict[str, np.ndarray[Any, Any]], fig: Figure
                 label="obstacle",
             )
         )
-    colours = _colours(len(ids))
-    for n, i in enumerate(ids):
-        ag = sc["agents"][n]
-        col = colours[n]
-        rad = float(ag.get("radius", 0.0))
-        xs, ys = a["x"][:, n], a["y"][:, n]
-        role = " (leader)" if ag.get("role") == "leader" else ""
-        (line,) = ax.plot(xs, ys, color=col, linewidth=1.6, label=f"agent {i}{role}", zorder=4)
+    colours = _colours(len(sc.agents))
+    for n, ag in enumerate(sc.agents):
+        i, col, rad = ag.id, colours[n], ag.radius
+        xs, ys = a.x[:, n], a.y[:, n]
+        role = " (leader)" if ag.role == "leader" else ""
+        (line,) = ax.plot(
+            xs,
+            ys,
+            color=col,
+            linewidth=1.6,
+            label=f"agent {i}{role}",
+            zorder=4,
+            gid=GID_PATH.format(i),
+        )
         handles.append(line)
-        sx, sy = ag["start"]
-        gx, gy = ag["goal"]
+        sx, sy = ag.start
+        gx, gy = ag.goal
         ax.add_patch(
             Circle(
-                (sx, sy), rad, fill=False, edgecolor=col, linestyle="--", linewidth=1.0, zorder=3
+                (sx, sy),
+                rad,
+                fill=False,
+                edgecolor=col,
+                linestyle="--",
+                linewidth=1.0,
+                zorder=3,
+                gid=GID_START_DISC.format(i),
             )
         )
         ax.add_patch(
-            Circle((xs[-1], ys[-1]), rad, facecolor=col, edgecolor=col, alpha=0.35, zorder=3)
+            Circle(
+                (float(xs[-1]), float(ys[-1])),
+                rad,
+                facecolor=col,
+                edgecolor=col,
+                alpha=0.35,
+                zorder=3,
+                gid=GID_END_DISC.format(i),
+            )
         )
-        ax.plot([sx], [sy], marker="o", markersize=4, color=col, zorder=5)
-        ax.plot([gx], [gy], marker="x", markersize=9, markeredgewidth=2.0, color=col, zorder=5)
+        ax.plot([sx], [sy], marker="o", markersize=4, color=col, zorder=5, gid=GID_START.format(i))
+        ax.plot(
+            [gx],
+            [gy],
+            marker="x",
+            markersize=9,
+            markeredgewidth=2.0,
+            color=col,
+            zorder=5,
+            gid=GID_GOAL.format(i),
+        )
         # the id beside the start, pushed away from the goal so it does not sit on the path
         ux, uy = sx - gx, sy - gy
         norm = math.hypot(ux, uy) or 1.0
@@ -178,41 +275,7 @@ def _draw_paths(rec: RecordData, a: dict[str, np.ndarray[Any, Any]], fig: Figure
             label="final position (agent's disc)",
         )
     )
-    index = {int(s["step"]): k for k, s in enumerate(rec.steps)}
-    vx: list[float] = []
-    vy: list[float] = []
-    for e in _violations(rec):
-        k = index.get(int(e["step"]))
-        if k is None:
-            continue
-        for i in e.get("agents", []):
-            if i in ids:
-                n = ids.index(i)
-                vx.append(float(a["x"][k, n]))
-                vy.append(float(a["y"][k, n]))
-    if vx:
-        ax.plot(
-            vx,
-            vy,
-            linestyle="",
-            marker="X",
-            markersize=11,
-            color="red",
-            markeredgecolor="black",
-            zorder=7,
-        )
-        handles.append(
-            Line2D(
-                [],
-                [],
-                linestyle="",
-                marker="X",
-                markersize=10,
-                color="red",
-                markeredgecolor="black",
-                label=f"violation ({len(_violations(rec))})",
-            )
-        )
+    _mark_violations(ax, rec, a, handles)
     _limits(ax, sc, a)
     ax.set_aspect("equal", adjustable="box")
     ax.grid(True, linewidth=0.4, alpha=0.5)
@@ -220,29 +283,73 @@ def _draw_paths(rec: RecordData, a: dict[str, np.ndarray[Any, Any]], fig: Figure
     ax.set_ylabel("y")
     ax.set_title(f"Agent paths (Fig. 1): {_title(rec)}")
     fig.legend(handles=handles, loc="outside right upper", fontsize=8, frameon=False)
+    return fig
 
 
-def _limits(ax: Axes, sc: dict[str, Any], a: dict[str, np.ndarray[Any, Any]]) -> None:
+def _mark_violations(ax: Axes, rec: RecordData, a: _Arrays, handles: list[Any]) -> None:
+    """A cross at each agent of each violation, where it was at the violation's step."""
+    viol = _violations(rec)
+    index = {s.k: row for row, s in enumerate(rec.steps)}
+    column = {i: n for n, i in enumerate(rec.scenario.ids)}
+    vx: list[float] = []
+    vy: list[float] = []
+    for e in viol:
+        row = index.get(e.step)
+        if row is None:
+            continue  # its step is not in the record (a damaged chunk)
+        for i in e.agents:
+            n = column.get(i)
+            if n is not None:
+                vx.append(float(a.x[row, n]))
+                vy.append(float(a.y[row, n]))
+    if not vx:
+        return
+    ax.plot(
+        vx,
+        vy,
+        linestyle="",
+        marker="X",
+        markersize=11,
+        color="red",
+        markeredgecolor="black",
+        zorder=7,
+        gid=GID_VIOLATIONS,
+    )
+    handles.append(
+        Line2D(
+            [],
+            [],
+            linestyle="",
+            marker="X",
+            markersize=10,
+            color="red",
+            markeredgecolor="black",
+            label=f"violation ({len(viol)})",
+        )
+    )
+
+
+def _limits(ax: Axes, sc: Scenario, a: _Arrays) -> None:
     """The whole disc O, as in Fig. 1, unless it dwarfs everything in it: then the view frames
     the paths, starts, goals and obstacles, and says that O extends beyond it."""
-    cx, cy = sc["region"]["center"]
-    r0 = float(sc["region"]["R0"])
-    xs = [a["x"].ravel()]
-    ys = [a["y"].ravel()]
-    for ag in sc["agents"]:
-        rad = float(ag.get("radius", 0.0))
-        for px, py in (ag["start"], ag["goal"]):
+    cx, cy = sc.region.center
+    r0 = sc.region.R0
+    xs = [a.x.ravel()]
+    ys = [a.y.ravel()]
+    for ag in sc.agents:
+        rad = ag.radius
+        for px, py in (ag.start, ag.goal):
             xs.append(np.array([px - rad, px + rad]))
             ys.append(np.array([py - rad, py + rad]))
-    for ob in sc.get("obstacles", []):
-        (ox, oy), rad = ob["center"], float(ob["radius"])
+    for ob in sc.obstacles:
+        (ox, oy), rad = ob.center, ob.radius
         xs.append(np.array([ox - rad, ox + rad]))
         ys.append(np.array([oy - rad, oy + rad]))
-    cx_all = np.concatenate(xs)
-    cy_all = np.concatenate(ys)
-    cx_all = cx_all[np.isfinite(cx_all)]
-    cy_all = cy_all[np.isfinite(cy_all)]
-    span = max(float(np.ptp(cx_all)), float(np.ptp(cy_all)), 1e-9)
+    x_all = np.concatenate(xs)
+    y_all = np.concatenate(ys)
+    x_all = x_all[np.isfinite(x_all)]
+    y_all = y_all[np.isfinite(y_all)]
+    span = max(float(np.ptp(x_all)), float(np.ptp(y_all)), 1e-9)
     if 2.0 * r0 > 3.0 * span:
         pad = 0.15 * span
         note = f"disc O (R0 = {r0:g}, centre ({cx:g}, {cy:g})) extends beyond this view"
@@ -257,80 +364,104 @@ def _limits(ax: Axes, sc: dict[str, Any], a: dict[str, np.ndarray[Any, Any]]) ->
             va="bottom",
         )
     else:
-        cx_all = np.concatenate([cx_all, [cx - r0, cx + r0]])
-        cy_all = np.concatenate([cy_all, [cy - r0, cy + r0]])
-        pad = 0.04 * max(float(np.ptp(cx_all)), float(np.ptp(cy_all)))
-    ax.set_xlim(float(cx_all.min()) - pad, float(cx_all.max()) + pad)
-    ax.set_ylim(float(cy_all.min()) - pad, float(cy_all.max()) + pad)
+        x_all = np.concatenate([x_all, [cx - r0, cx + r0]])
+        y_all = np.concatenate([y_all, [cy - r0, cy + r0]])
+        pad = 0.04 * max(float(np.ptp(x_all)), float(np.ptp(y_all)))
+    ax.set_xlim(float(x_all.min()) - pad, float(x_all.max()) + pad)
+    ax.set_ylim(float(y_all.min()) - pad, float(y_all.max()) + pad)
 
 
-def _series(rec: RecordData, a: dict[str, np.ndarray[Any, Any]]) -> list[tuple[str, str, Any]]:
-    """(label, kind, values) for every collision constraint, in layout order."""
+@dataclass(frozen=True)
+class _Series:
+    label: str
+    gid: str
+    kind: str  # "agents" | "obstacle"
+    values: Floats
+
+
+def _series(rec: RecordData, a: _Arrays) -> list[_Series]:
+    """Every collision constraint, in layout order."""
     lay = rec.layout
-    out: list[tuple[str, str, Any]] = []
-    for k, (i, j) in enumerate(lay["agent_pairs"]):
-        out.append((f"$c_{{{i},{j}}}$", "agents", a["c_agents"][:, k]))
-    for k, (i, m) in enumerate(lay["obstacle_pairs"]):
-        out.append((f"$c_{{{i},\\mathrm{{obs}}\\,{m}}}$", "obstacle", a["c_obstacles"][:, k]))
+    out: list[_Series] = []
+    for k, (i, j) in enumerate(lay.agent_pairs):
+        out.append(_Series(f"$c_{{{i},{j}}}$", GID_PAIR.format(i, j), "agents", a.c_agents[:, k]))
+    for k, (i, m) in enumerate(lay.obstacle_pairs):
+        out.append(
+            _Series(
+                f"$c_{{{i},\\mathrm{{obs}}\\,{m}}}$",
+                GID_OBSTACLE_PAIR.format(i, m),
+                "obstacle",
+                a.c_obstacles[:, k],
+            )
+        )
     return out
 
 
-def _finite_min(v: Any) -> float:
+def _finite_min(v: Floats) -> float:
     f = v[np.isfinite(v)]
     return float(f.min()) if f.size else math.inf
 
 
-def _draw_constraints(rec: RecordData, a: dict[str, np.ndarray[Any, Any]], fig: Figure) -> None:
-    t = a["t"]
+def constraints_figure(rec: RecordData) -> Figure:
+    """Fig. 2 of a record: every c_ij and agent-obstacle c over time, linear and symlog.
+
+    Raises :class:`RecordError` when the record holds no step.
+    """
+    a = _arrays(rec)
+    t = a.t
     series = _series(rec, a)
+    fig = _new_figure(10.0, 8.0)
     top: Axes = fig.add_subplot(2, 1, 1)
     low: Axes = fig.add_subplot(2, 1, 2, sharex=top)
     colours = _colours(len(series))
-    mins = [_finite_min(v) for _, _, v in series]
+    mins = [_finite_min(s.values) for s in series]
     if len(series) <= LEGEND_MAX:
         named = set(range(len(series)))
     else:
         named = set(sorted(range(len(series)), key=lambda k: mins[k])[:8])
     lines: list[Any] = []
-    for k, (label, kind, v) in enumerate(series):
-        style = "-" if kind == "agents" else "--"
+    for k, s in enumerate(series):
+        style = "-" if s.kind == "agents" else "--"
         for ax in (top, low):
             (ln,) = ax.plot(
                 t,
-                v,
+                s.values,
                 linestyle=style,
                 linewidth=1.3,
                 color=colours[k],
-                label=label if k in named else "_nolegend_",
+                label=s.label if k in named else "_nolegend_",
+                gid=s.gid,
             )
         if k in named:
             lines.append(ln)
     for ax in (top, low):
-        ax.axhline(0.0, color="black", linewidth=1.0, zorder=1)
+        ax.axhline(0.0, color="black", linewidth=1.0, zorder=1, gid=GID_ZERO)
         ax.grid(True, linewidth=0.4, alpha=0.5)
         ax.set_ylabel("c")
     viol = _violations(rec)
     for n, e in enumerate(viol):
         for ax in (top, low):
             ax.axvline(
-                float(e["t"]),
+                e.t,
                 color="red",
                 linestyle=":",
                 linewidth=1.2,
                 zorder=2,
                 label="_nolegend_",
+                gid=GID_VIOLATION_TIME,
             )
-        if e.get("value") is not None and n < 200:
+        if e.value is not None and n < 200:
             for ax in (top, low):
                 ax.plot(
-                    [float(e["t"])],
-                    [float(e["value"])],
+                    [e.t],
+                    [e.value],
                     marker="X",
                     markersize=9,
                     color="red",
                     markeredgecolor="black",
                     linestyle="",
                     zorder=6,
+                    gid=GID_VIOLATION_VALUE,
                 )
     handles: list[Any] = list(lines)
     if viol:
@@ -355,18 +486,24 @@ def _draw_constraints(rec: RecordData, a: dict[str, np.ndarray[Any, Any]], fig: 
     linthresh = min(1.0, max(1e-6, 10.0 ** math.floor(math.log10(mag))))
     low.set_yscale("symlog", linthresh=linthresh)
     if finite:
-        hi = max(float(np.nanmax(v[np.isfinite(v)])) for _, _, v in series if np.isfinite(v).any())
+        hi = max(
+            float(np.max(s.values[np.isfinite(s.values)]))
+            for s in series
+            if np.isfinite(s.values).any()
+        )
         lo = -linthresh if closest >= 0.0 else 2.0 * closest
         low.set_ylim(lo, 1.5 * max(hi, linthresh))
     low.set_xlabel("t [s]")
     low.set_title(f"symmetric-log axis (linear below |c| = {linthresh:g})", fontsize=9)
     notes = []
     for kind, word in (("agents", "agent pairs"), ("obstacle", "agent-obstacle")):
-        ks = [k for k, s in enumerate(series) if s[1] == kind and math.isfinite(mins[k])]
+        ks = [k for k, s in enumerate(series) if s.kind == kind and math.isfinite(mins[k])]
         if ks:
             kmin = min(ks, key=lambda k: mins[k])
-            tmin = float(t[int(np.nanargmin(series[kmin][2]))])
-            notes.append(f"min over {word}: {mins[kmin]:.4g} ({series[kmin][0]}, t = {tmin:.2f} s)")
+            tmin = float(t[int(np.nanargmin(series[kmin].values))])
+            notes.append(
+                f"min over {word}: {mins[kmin]:.4g} ({series[kmin].label}, t = {tmin:.2f} s)"
+            )
     if not series:
         notes.append("no collision constraints (one agent, no obstacle)")
     top.text(
@@ -387,6 +524,7 @@ def _draw_constraints(rec: RecordData, a: dict[str, np.ndarray[Any, Any]], fig: 
     top.legend(
         handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False
     )
+    return fig
 
 
 def _out_dir(out_dir: Path) -> Path:
@@ -402,7 +540,6 @@ def _out_dir(out_dir: Path) -> Path:
 
 
 def _save(fig: Figure, path: Path) -> Path:
-    FigureCanvasAgg(fig)
     try:
         fig.savefig(path, dpi=DPI, format="png", bbox_inches="tight", pad_inches=0.15)
     except OSError as err:
@@ -421,11 +558,6 @@ def plot_record(record_path: str | Path, out_dir: str | Path) -> list[Path]:
     if not rec.steps:
         raise RecordError(f"RUN: {str(record_path)!r} holds no step to plot")
     out = _out_dir(Path(out_dir))
-    a = _arrays(rec)
-    fig = Figure(figsize=(8.5, 7.0), layout="constrained")
-    _draw_paths(rec, a, fig)
-    paths = _save(fig, out / PATHS_PNG)
-    fig = Figure(figsize=(10.0, 8.0), layout="constrained")
-    _draw_constraints(rec, a, fig)
-    cons = _save(fig, out / CONSTRAINTS_PNG)
+    paths = _save(paths_figure(rec), out / PATHS_PNG)
+    cons = _save(constraints_figure(rec), out / CONSTRAINTS_PNG)
     return [paths, cons]

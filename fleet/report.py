@@ -4,9 +4,11 @@ message), so that it works on a record that was never finished too."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 from fleet.core.record import RecordData
+from fleet.core.wire import Event
 
 #: event kinds the readable report lists one by one
 LISTED_EVENTS = ("violation", "link_drop", "agent_lost", "command_missing")
@@ -33,30 +35,25 @@ def summarize(rec: RecordData) -> dict[str, Any]:
     ``late``, ``wall_s`` (from the summary message), ``raw_messages``, ``skipped``,
     ``nonfinite_c``. Every value is finite or None, so the JSON is strict.
     """
-    sc = rec.config["scenario"]
-    ids = rec.ids
-    tol = float(sc["run"]["goal_tolerance"])
+    sc = rec.scenario
+    tol = sc.run.goal_tolerance
     last = rec.steps[-1] if rec.steps else None
     agents: list[dict[str, Any]] = []
-    for n, i in enumerate(ids):
-        goal = sc["agents"][n]["goal"]
-        if last is None:
-            at = sc["agents"][n]["start"]
-            err = math.hypot(at[0] - goal[0], at[1] - goal[1])
-        else:
-            err = math.hypot(last["x"][n] - goal[0], last["y"][n] - goal[1])
+    for n, a in enumerate(sc.agents):
+        x, y = (a.start[0], a.start[1]) if last is None else (last.x[n], last.y[n])
+        err = math.hypot(x - a.goal[0], y - a.goal[1])
         if math.isfinite(err):
-            agents.append({"id": i, "final_error": err, "reached": err <= tol})
+            agents.append({"id": a.id, "final_error": err, "reached": err <= tol})
         else:  # a broken position: JSON cannot hold NaN, and it reached nothing
-            agents.append({"id": i, "final_error": None, "reached": False})
+            agents.append({"id": a.id, "final_error": None, "reached": False})
     mins: dict[str, list[float]] = {"c_agents": [], "c_obstacles": [], "c_region": []}
     nonfinite = 0
     # c_i0 counts only for agents that encode the proximity term: the others do not try to
     # stay in O (leaving it is what makes their links drop, not a violation)
-    keep = [bool(a.get("proximity", True)) for a in sc["agents"]]
+    keep = [a.proximity for a in sc.agents]
     for s in rec.steps:
         for key, acc in mins.items():
-            vals = s[key]
+            vals: list[float] = getattr(s, key)
             if key == "c_region" and not all(keep):
                 vals = [c for c, on in zip(vals, keep, strict=False) if on]
             if vals:
@@ -66,7 +63,8 @@ def summarize(rec: RecordData) -> dict[str, Any]:
                     acc.append(m)
     kinds: dict[str, int] = {}
     for e in rec.events:
-        kinds[e["kind"]] = kinds.get(e["kind"], 0) + 1
+        kinds[e.kind] = kinds.get(e.kind, 0) + 1
+    summary = rec.summary
     out: dict[str, Any] = {
         "agents": agents,
         "min_c_agents": _min(mins["c_agents"]),
@@ -75,18 +73,19 @@ def summarize(rec: RecordData) -> dict[str, Any]:
         "violations": kinds.get("violation", 0),
         "link_drops": kinds.get("link_drop", 0),
         "steps": len(rec.steps),
-        "t_end": last["t"] if last else 0.0,
+        "t_end": last.t if last else 0.0,
         "events": kinds,
-        "mode": rec.config.get("mode", ""),
-        "clock": rec.config.get("clock", "") or "",
+        "mode": rec.config.mode,
+        "clock": rec.config.clock,
         "complete": rec.complete,
-        "reason": (rec.summary or {}).get("reason", "unfinished" if not rec.complete else ""),
+        "reason": summary.reason if summary else ("unfinished" if not rec.complete else ""),
         "ok": all(a["reached"] for a in agents) and kinds.get("violation", 0) == 0,
     }
-    if rec.summary:
-        for key in ("malformed", "rtf", "late", "wall_s"):
-            if key in rec.summary:
-                out[key] = rec.summary[key]
+    if summary is not None:
+        for key in ("malformed", "rtf", "late", "wall_s", "world_k"):
+            value = getattr(summary, key)
+            if value is not None:
+                out[key] = value
     if rec.raw_counts:
         out["raw_messages"] = sum(rec.raw_counts.values())
     if rec.skipped:
@@ -100,7 +99,7 @@ def _fmt(v: float | None) -> str:
     return "n/a" if v is None else f"{v:.4g}"
 
 
-def render(rep: dict[str, Any], events: list[dict[str, Any]] | None = None) -> str:
+def render(rep: dict[str, Any], events: Sequence[Event] = ()) -> str:
     """A readable summary of :func:`summarize`'s output."""
     lines = []
     state = "complete" if rep["complete"] else "UNFINISHED (recovered)"
@@ -137,12 +136,10 @@ def render(rep: dict[str, Any], events: list[dict[str, Any]] | None = None) -> s
         if key in rep:
             lines.append(f"{key.replace('_', ' ')}: {rep[key]}")
     if events:
-        shown = [e for e in events if e["kind"] in LISTED_EVENTS]
+        shown = [e for e in events if e.kind in LISTED_EVENTS]
         for e in shown[:20]:
-            who = "-".join(str(a) for a in e["agents"])
-            lines.append(
-                f"  step {e['step']:>6} t={e['t']:.3f}s {e['kind']} {who}: {e.get('detail', '')}"
-            )
+            who = "-".join(str(a) for a in e.agents)
+            lines.append(f"  step {e.step:>6} t={e.t:.3f}s {e.kind} {who}: {e.detail}")
         if len(shown) > 20:
             lines.append(f"  ... {len(shown) - 20} more")
     lines.append("result: " + ("OK" if rep["ok"] else "FAILED (a goal missed or a violation)"))

@@ -10,6 +10,7 @@ from agent.params import controller_for
 from fleet.core.config import Scenario
 from fleet.core.control import Command
 from fleet.core.record import Recorder
+from fleet.core.wire import Step
 from fleet.supervisor.monitor import Monitor
 from world.model import WorldModel
 
@@ -53,7 +54,20 @@ def run_sim(
         # the monitor reads x and y only: the poses will do for positions
         check = monitor.observe(k, t, poses, None, up)
         if recorder is not None:
-            recorder.write_step(k, t, poses, cmds, [audible[i] for i in ids], check)
+            step = Step(
+                k=k,
+                t=t,
+                x=[p[0] for p in poses],
+                y=[p[1] for p in poses],
+                theta=[p[2] for p in poses],
+                cmd=cmds,
+                heard=[audible[i] for i in ids],
+                links=up,
+                c_agents=check.c_agents,
+                c_obstacles=check.c_obstacles,
+                c_region=check.c_region,
+            )
+            recorder.write_step(step, check.events)
         if progress is not None and k % 200 == 0:
             progress(k, last)
         if stop_when_done and monitor.all_reached():

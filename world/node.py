@@ -1,112 +1,113 @@
 """The world process: ground truth, the emulated radio and the clock, over Zenoh.
 
-Every step k it publishes, for each live agent i, the positions of the neighbours i may hear
-and that are in range (``agent/<i>/from/<j>``), then i's own pose (``agent/<i>/pose``, which
-also lists the neighbours sent, so a lockstep agent knows when its step's inputs are in).
-It then collects the commands, publishes the ground truth (``world/state``) and integrates.
+Every step k it publishes, for each live agent i, one :class:`~fleet.core.wire.Obs` on
+``agent/<i>/obs``: i's own pose and the positions of the neighbours its radio lets through. It
+then collects the commands, publishes the ground truth (``world/state``, with the radio's link
+flags) and integrates.
 
 Clock modes:
   lockstep  step k+1 waits for every live agent's command of step k (deadline
             ``command_timeout``); a missing command stops that agent for the step.
   realtime  steps on the wall clock at dt; applies each agent's latest command (zero-order
             hold) and stops an agent whose command is older than ``stale_after``.
+
+The end of a run is a handshake: the world publishes :class:`~fleet.core.wire.Done` and keeps
+its session open until the supervisor confirms, with :class:`~fleet.core.wire.Ack`, that every
+step up to the last is in the record, or until ``[network] end_timeout``. A missing
+confirmation is reported and makes the world exit 3.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import queue
-import signal
 import time
-from types import FrameType
 from typing import Any
 
 from fleet.core.config import Scenario
 from fleet.core.control import Command
-from fleet.core.errors import LaunchError, WireError
-from fleet.core.transport import ZenohOptions, log, open_session, role_setup, run_role
-from fleet.core.wire import Cmd, Done, End, Keys, Pose, Position, State, decode, encode
+from fleet.core.errors import LaunchError
+from fleet.core.role import (
+    Liveliness,
+    RoleNode,
+    Sample,
+    StopRequested,
+    add_role_arguments,
+    role_args,
+    run,
+)
+from fleet.core.transport import ZenohOptions
+from fleet.core.wire import Ack, Cmd, Codec, Done, End, Keys, Nbr, Obs, State, encode
 from world.model import WorldModel
 
 ROLE = "world"
 #: what an agent without a fresh command is given for the step (and recorded with)
 STOP = Command(0.0, 0.0, 0.0, 0.0, 0)
+#: the world's exit code when the supervisor never confirmed the end of the run
+EXIT_UNCONFIRMED = 3
+
+CMD: Codec[Cmd] = Codec(Cmd)
+ACK: Codec[Ack] = Codec(Ack)
 
 
 class _Interrupted(Exception):
     """A stop signal arrived during a wait: end the run before the current step's state."""
 
 
-class WorldNode:
+class WorldNode(RoleNode):
     def __init__(
         self,
         sc: Scenario,
-        run_id: str,
+        keys: Keys,
         opts: ZenohOptions,
         clock: str,
         expect_supervisor: bool = True,
     ) -> None:
+        super().__init__(ROLE, keys, opts)
         self.sc = sc
-        self.keys = Keys(run_id)
-        self.opts = opts
         self.clock = clock
         self.expect_supervisor = expect_supervisor
         self.ids = sc.ids
         self.index = {a: n for n, a in enumerate(self.ids)}
-        self.q: queue.SimpleQueue[tuple[str, Any, Any]] = queue.SimpleQueue()
         self.alive: set[int] = set()
         self.dead: set[int] = set()
         self.supervisor_up = False
-        self.malformed = 0
+        self.acked = -2  # the last step the supervisor confirmed (-2: none)
         self.late = 0
         self.model = WorldModel(sc)
-        self._cmd_keys = {self.keys.cmd(i): i for i in self.ids}
+        self._cmd_keys = {keys.cmd(i): i for i in self.ids}
         self.k = -1  # the last step whose ground truth (world/state) was published
-        self.stop_requested = False
 
-    # callbacks: enqueue only (zenoh threads must not block or call zenoh)
-    def _on_cmd(self, sample: Any) -> None:
-        self.q.put(("cmd", bytes(sample.payload.to_bytes()), str(sample.key_expr)))
-
-    def _on_alive(self, sample: Any) -> None:
-        self.q.put(("alive", str(sample.key_expr), str(sample.kind)))
-
-    def _handle_alive(self, key: str, kind: str) -> None:
-        who = self.keys.parse_alive(key)
-        if who is None:
-            return
-        role, i = who
-        up = "PUT" in kind
-        if role == "agent" and i is not None and i in self.index:
-            if up:
-                self.alive.add(i)
-                self.dead.discard(i)
-            elif i in self.alive:
-                self.alive.discard(i)
-                self.dead.add(i)
-                log(ROLE, f"agent {i} is gone; it is stopped from now on")
-        elif role == "supervisor":
-            self.supervisor_up = up
-
-    def _decode_cmd(self, payload: bytes, key: str) -> Cmd | None:
-        """A command, or None (counted as malformed) if it does not decode or if its id is
-        not the agent whose key it came on: the key, not the payload, says who sent it."""
-        try:
-            msg = decode(payload)
-        except WireError:
+    # ---- inbox ----
+    def _handle(self, ev: Any) -> Cmd | None:
+        """Act on one inbox event; a command that is well formed and came on its own key is
+        returned for the caller to use. The key, not the payload, says who sent it."""
+        if isinstance(ev, StopRequested):
+            raise _Interrupted
+        if isinstance(ev, Liveliness):
+            if ev.role == "agent" and ev.id in self.index:
+                if ev.up:
+                    self.alive.add(ev.id)
+                    self.dead.discard(ev.id)
+                elif ev.id in self.alive:
+                    self.alive.discard(ev.id)
+                    self.dead.add(ev.id)
+                    self.log.warning("agent %d is gone; it is stopped from now on", ev.id)
+            elif ev.role == "supervisor":
+                self.supervisor_up = ev.up
+            return None
+        if not isinstance(ev, Sample):
+            return None
+        if ev.key == self.keys.ack:
+            ack = self.decode(ev.payload, ACK)
+            if ack is not None:
+                self.acked = max(self.acked, ack.k)
+            return None
+        c = self.decode(ev.payload, CMD)
+        if c is not None and self._cmd_keys.get(ev.key) != c.id:
             self.malformed += 1
             return None
-        if not isinstance(msg, Cmd) or self._cmd_keys.get(key) != msg.id:
-            self.malformed += 1
-            return None
-        return msg
-
-    def _on_stop(self, signum: int, frame: FrameType | None) -> None:
-        """SIGINT/SIGTERM: end the run between two steps (never halfway through one), so that
-        Done names exactly the last step whose state went out. The queue item wakes any wait."""
-        self.stop_requested = True
-        self.q.put(("stop", None, None))
+        return c
 
     def _wait_ready(self) -> None:
         deadline = time.monotonic() + self.sc.network.ready_timeout
@@ -125,85 +126,108 @@ class WorldNode:
                     f"world: not ready after {self.sc.network.ready_timeout:g} s: "
                     f"waiting for {', '.join(what)}"
                 )
-            try:
-                kind, a, b = self.q.get(timeout=left)
-            except queue.Empty:
-                continue
-            if kind == "stop":
-                raise _Interrupted
-            if kind == "alive":
-                self._handle_alive(a, b)
-            else:
-                self._decode_cmd(a, b)  # counts garbage; a good command this early is stale
+            ev = self.get(left)
+            if ev is not None:
+                self._handle(ev)  # a good command this early is stale: dropped
 
     def run(self) -> int:
         keys = self.keys
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._on_stop)
-        with open_session(self.opts) as s:
+        with self.session() as s:
             import zenoh
 
             block = zenoh.CongestionControl.BLOCK
-            pub_pose = {
-                i: s.declare_publisher(keys.pose(i), congestion_control=block) for i in self.ids
-            }
-            pub_from = {
-                (i, j): s.declare_publisher(keys.heard_from(i, j), congestion_control=block)
-                for i, j in self.sc.hearing_pairs()
+            pub_obs = {
+                i: s.declare_publisher(keys.obs(i), congestion_control=block) for i in self.ids
             }
             pub_state = s.declare_publisher(keys.state, congestion_control=block)
             pub_done = s.declare_publisher(keys.done, congestion_control=block)
-            s.declare_subscriber(keys.cmd_all, self._on_cmd)
-            s.liveliness().declare_subscriber(keys.alive_all, self._on_alive, history=True)
+            s.declare_subscriber(keys.cmd_all, self.on_sample)
+            s.declare_subscriber(keys.ack, self.on_sample)
+            s.liveliness().declare_subscriber(keys.alive_all, self.on_alive, history=True)
             token = s.liveliness().declare_token(keys.alive_world)
             try:
-                log(
-                    ROLE,
-                    f"run {keys.run_id}: waiting for {len(self.ids)} agents"
-                    + (" and the supervisor" if self.expect_supervisor else ""),
+                self.log.info(
+                    "run %s: waiting for %d agents%s",
+                    keys.run_id,
+                    len(self.ids),
+                    " and the supervisor" if self.expect_supervisor else "",
                 )
                 t_wall0 = time.monotonic()
                 reason = "interrupted"
                 try:
                     self._wait_ready()
-                    log(
-                        ROLE,
-                        f"all ready; {self.clock} clock, {self.sc.steps} steps "
-                        f"at dt = {self.sc.run.dt:g}",
+                    self.log.info(
+                        "all ready; %s clock, %d steps at dt = %g",
+                        self.clock,
+                        self.sc.steps,
+                        self.sc.run.dt,
                     )
                     t_wall0 = time.monotonic()
-                    reason = self._loop(pub_pose, pub_from, pub_state, t_wall0)
+                    reason = self._loop(pub_obs, pub_state, t_wall0)
                 except _Interrupted:
                     reason = "interrupted"
                 finally:
                     k = self.k
                     wall = time.monotonic() - t_wall0
-                    end = encode(End(k, reason))
+                    end = encode(End(k=k, reason=reason))
                     for i in self.ids:
-                        pub_pose[i].put(end)
-                    pub_done.put(encode(Done(k, reason, self.malformed, self.late, wall)))
-                    log(
-                        ROLE,
-                        f"done after step {k} ({reason}), {wall:.2f} s wall, "
-                        f"{self.malformed} malformed, {self.late} late",
+                        pub_obs[i].put(end)
+                    done = Done(
+                        k=k, reason=reason, malformed=self.malformed, late=self.late, wall_s=wall
                     )
+                    pub_done.put(encode(done))
+                    self.log.info(
+                        "done after step %d (%s), %.2f s wall, %d malformed, %d late",
+                        k,
+                        reason,
+                        wall,
+                        self.malformed,
+                        self.late,
+                    )
+                confirmed = self._await_ack(k)
             finally:
                 token.undeclare()
-        return 130 if self.stop_requested else 0  # 130: the documented code for a stop
+        return 0 if confirmed else EXIT_UNCONFIRMED
 
-    def _publish_inputs(
-        self, k: int, t: float, pub_pose: dict[int, Any], pub_from: dict[tuple[int, int], Any]
-    ) -> None:
-        _up, _aud, obs = self.model.sense()
+    def _await_ack(self, k: int) -> bool:
+        """The end handshake: wait until the supervisor has confirmed step ``k``."""
+        if not self.expect_supervisor:
+            return True
+        timeout = self.sc.network.end_timeout
+        deadline = time.monotonic() + timeout
+        while self.acked < k:
+            if not self.supervisor_up:
+                self.log.error(
+                    "the supervisor is gone before it confirmed step %d: "
+                    "the record may be incomplete",
+                    k,
+                )
+                return False
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self.log.error(
+                    "the supervisor did not confirm step %d within end_timeout = %g s: "
+                    "the record may be incomplete",
+                    k,
+                    timeout,
+                )
+                return False
+            ev = self.get(left)
+            if ev is not None and not isinstance(ev, StopRequested):
+                self._handle(ev)
+        self.log.info("the supervisor confirmed every step up to %d", k)
+        return True
+
+    def _publish_obs(self, k: int, t: float, pub_obs: dict[int, Any]) -> list[bool]:
+        up, _aud, obs = self.model.sense()
         poses = self.model.poses
         for i in self.ids:
             if i in self.dead:
                 continue
-            heard = obs[i]
-            for j, (px, py) in heard.items():
-                pub_from[(i, j)].put(encode(Position(k, t, j, px, py)))
             p = poses[self.index[i]]
-            pub_pose[i].put(encode(Pose(k, t, p[0], p[1], p[2], tuple(heard))))
+            nbrs = [Nbr(j, x, y, 0.0) for j, (x, y) in obs[i].items()]
+            pub_obs[i].put(encode(Obs(k=k, t=t, x=p[0], y=p[1], theta=p[2], nbrs=nbrs)))
+        return up
 
     def _all_within(self) -> bool:
         tol = self.sc.run.goal_tolerance
@@ -212,90 +236,51 @@ class WorldNode:
             for p, a in zip(self.model.poses, self.sc.agents, strict=True)
         )
 
-    def _publish_state(
-        self,
-        pub_state: Any,
-        k: int,
-        t: float,
-        cmds: dict[int, Command],
-        heard: dict[int, tuple[int, ...]],
-        stopped: list[int],
-        rtf: float,
-    ) -> None:
-        poses = self.model.poses
-        cs = [cmds.get(i, STOP) for i in self.ids]
-        pub_state.put(
-            encode(
-                State(
-                    k,
-                    t,
-                    tuple(p[0] for p in poses),
-                    tuple(p[1] for p in poses),
-                    tuple(p[2] for p in poses),
-                    tuple(c.u for c in cs),
-                    tuple(c.omega for c in cs),
-                    tuple(c.V for c in cs),
-                    tuple(c.phi for c in cs),
-                    tuple(c.status for c in cs),
-                    tuple(heard.get(i, ()) for i in self.ids),
-                    tuple(stopped),
-                    tuple(sorted(self.dead)),
-                    rtf,
-                    self.late,
-                )
-            )
-        )
-
-    def _loop(
-        self,
-        pub_pose: dict[int, Any],
-        pub_from: dict[tuple[int, int], Any],
-        pub_state: Any,
-        t_wall0: float,
-    ) -> str:
+    def _loop(self, pub_obs: dict[int, Any], pub_state: Any, t_wall0: float) -> str:
         sc = self.sc
         dt = sc.run.dt
         last = sc.steps
         lockstep = self.clock == "lockstep"
         latest: dict[int, Cmd] = {}
         stale_steps = max(1, math.floor(sc.network.stale_after / dt + 1e-9))
-        k = 0
         for k in range(last + 1):
-            if self.stop_requested:
+            if self.stopping:
                 return "interrupted"
             t = k * dt
             self.model.step = k
-            self._publish_inputs(k, t, pub_pose, pub_from)
-            stopped: list[int] = []
-            cmds: dict[int, Command] = {}
-            heard: dict[int, tuple[int, ...]] = {}
+            up = self._publish_obs(k, t, pub_obs)
             if lockstep:
                 got = self._collect(k)
-                for i in self.ids:
-                    c = got.get(i)
-                    if c is None:
-                        stopped.append(i)
-                    else:
-                        cmds[i] = Command(c.u, c.omega, c.V, c.phi, c.status)
-                        heard[i] = c.heard
             else:
                 self._drain(latest, k)
-                for i in self.ids:
-                    c = latest.get(i)
-                    if c is None or i in self.dead or k - c.k > stale_steps:
-                        stopped.append(i)
-                    else:
-                        cmds[i] = Command(c.u, c.omega, c.V, c.phi, c.status)
-                        heard[i] = c.heard
+                got = {
+                    i: c
+                    for i, c in latest.items()
+                    if i not in self.dead and k - c.k <= stale_steps
+                }
+            cmds = [got[i].cmd if i in got else STOP for i in self.ids]
             wall = time.monotonic() - t_wall0
-            rtf = t / wall if wall > 0 else 0.0
-            self._publish_state(pub_state, k, t, cmds, heard, stopped, rtf)
+            state = State(
+                k=k,
+                t=t,
+                x=[p[0] for p in self.model.poses],
+                y=[p[1] for p in self.model.poses],
+                theta=[p[2] for p in self.model.poses],
+                cmd=cmds,
+                heard=[got[i].heard if i in got else [] for i in self.ids],
+                links=up,
+                stopped=[i for i in self.ids if i not in got],
+                dead=sorted(self.dead),
+                rtf=t / wall if wall > 0 else 0.0,
+                late=self.late,
+            )
+            pub_state.put(encode(state))
             self.k = k
             if sc.run.stop_when_done and self._all_within():
                 return "all_reached"
             if k == last:
                 break
-            self.model.advance([cmds.get(i, STOP)[:2] for i in self.ids])
+            self.model.advance(cmds)
             if not lockstep:
                 self._sleep_until(t_wall0 + (k + 1) * dt, latest, k)
         return "horizon"
@@ -303,44 +288,31 @@ class WorldNode:
     def _collect(self, k: int) -> dict[int, Cmd]:
         """Lockstep: every live agent's command for step k, or what came by the deadline."""
         got: dict[int, Cmd] = {}
-        deadline = time.monotonic() + self.sc.network.command_timeout
-        while True:
-            if all(i in got for i in self.alive):
-                return got
+        timeout = self.sc.network.command_timeout
+        deadline = time.monotonic() + timeout
+        while not all(i in got for i in self.alive):
             left = deadline - time.monotonic()
             if left <= 0:
                 missing = sorted(self.alive - set(got))
-                log(
-                    ROLE,
-                    f"step {k}: no command from agent(s) {missing} within "
-                    f"{self.sc.network.command_timeout:g} s; stopped for this step",
+                self.log.warning(
+                    "step %d: no command from agent(s) %s within %g s; stopped for this step",
+                    k,
+                    missing,
+                    timeout,
                 )
-                return got
-            try:
-                kind, a, b = self.q.get(timeout=left)
-            except queue.Empty:
-                continue
-            if kind == "stop":
-                raise _Interrupted
-            if kind == "alive":
-                self._handle_alive(a, b)
-                continue
-            c = self._decode_cmd(a, b)
+                break
+            ev = self.get(left)
+            c = None if ev is None else self._handle(ev)
             if c is None:
                 continue
             if c.k == k:
                 got[c.id] = c
             elif c.k < k:
                 self.late += 1
+        return got
 
-    def _take(self, latest: dict[int, Cmd], k: int, item: tuple[str, Any, Any]) -> None:
-        kind, a, b = item
-        if kind == "stop":
-            raise _Interrupted
-        if kind == "alive":
-            self._handle_alive(a, b)
-            return
-        c = self._decode_cmd(a, b)
+    def _take(self, latest: dict[int, Cmd], k: int, ev: Any) -> None:
+        c = self._handle(ev)
         if c is None:
             return
         if c.k < k - 1:
@@ -350,26 +322,23 @@ class WorldNode:
             latest[c.id] = c
 
     def _drain(self, latest: dict[int, Cmd], k: int) -> None:
-        while True:
-            try:
-                item = self.q.get_nowait()
-            except queue.Empty:
-                return
-            self._take(latest, k, item)
+        while (ev := self.get_nowait()) is not None:
+            self._take(latest, k, ev)
 
     def _sleep_until(self, when: float, latest: dict[int, Cmd], k: int) -> None:
-        while True:
-            left = when - time.monotonic()
-            if left <= 0:
+        while (left := when - time.monotonic()) > 0:
+            ev = self.get(left)
+            if ev is None:
                 return
-            try:
-                item = self.q.get(timeout=left)
-            except queue.Empty:
-                return
-            self._take(latest, k, item)
+            self._take(latest, k, ev)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_role_arguments(p)
+    p.add_argument("--no-supervisor", action="store_true", help="do not wait for a supervisor")
 
 
 def main(args: argparse.Namespace) -> int:
-    r = role_setup(args)
-    node = WorldNode(r.sc, r.run_id, r.opts, r.clock, expect_supervisor=not args.no_supervisor)
-    return run_role(ROLE, node.run)
+    r = role_args(args)
+    node = WorldNode(r.sc, r.keys, r.opts, r.clock, expect_supervisor=not args.no_supervisor)
+    return run(node, node.run)

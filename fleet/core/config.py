@@ -134,6 +134,8 @@ class NetworkConfig(_Section):
     stale_after: PosFloat = 0.1
     ready_timeout: PosFloat = 30.0
     lease_ms: Annotated[int, Field(ge=100, le=600000)] = 1000
+    #: how long the world waits, at the end, for the supervisor to confirm the last step
+    end_timeout: PosFloat = 10.0
 
 
 class Scenario(_Section):

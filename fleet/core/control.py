@@ -3,14 +3,22 @@ and what the record holds, in this one shape from end to end."""
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import sys
+from typing import Annotated, NamedTuple
+
+import msgspec
+
+#: a float that must be finite where it arrives from the wire (NaN and infinities fail)
+Finite = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
 
 
 class Command(NamedTuple):
-    """One control update: eqs. (10)/(11) plus what the caller records."""
+    """One control update: eqs. (10)/(11) plus what the caller records.
 
-    u: float
-    omega: float
-    V: float
-    phi: float
+    On the wire and in the record it is the array ``[u, omega, V, phi, status]``."""
+
+    u: Finite
+    omega: Finite
+    V: Finite
+    phi: Finite
     status: int

@@ -1,10 +1,11 @@
 """The run record: an MCAP file written by :class:`Recorder` and read by :func:`read_record`.
 
-Channels (``log_time`` is sim time in ns; every schema is a JSON schema):
+Channels (``log_time`` is sim time in ns; every schema is a JSON schema, generated from the
+message's one declaration in :mod:`fleet.core.wire`):
 
   /fleet/config   json     fleet.Config   once: the scenario, its TOML text, the array layout
-  /fleet/step     msgpack  fleet.Step     every step: pose, command, V, phi, status, heard,
-                                          c_ij, c_im, c_i0 and the links that are up
+  /fleet/step     msgpack  fleet.Step     every step: poses, commands ([u, omega, V, phi,
+                                          status] per agent), heard, links up, c_ij, c_im, c_i0
   /fleet/events   json     fleet.Event    violations, link drops, goals reached, ...
   /fleet/summary  json     fleet.Summary  once, at the end
   /raw/<key>      msgpack  (none)         networked runs: every wire message, as received
@@ -22,27 +23,24 @@ library's ``make_reader`` reads it, decoding ``/fleet/step`` with msgpack and th
 
 from __future__ import annotations
 
-import json
-import math
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
-import msgpack
+import msgspec
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Footer, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from fleet.core.config import Scenario, parse_scenario, scenario_to_jsonable
-from fleet.core.control import Command
 from fleet.core.errors import ConfigError, RecordError
-from fleet.supervisor.monitor import Event, Layout, StepCheck
+from fleet.core.wire import Config, Event, Layout, Step, Summary, encode, json_schema, to_json
 
-RECORD_VERSION = 1
+RECORD_VERSION = 2
 PROFILE = "fleet"
 TOPIC_CONFIG = "/fleet/config"
 TOPIC_STEP = "/fleet/step"
@@ -50,117 +48,30 @@ TOPIC_EVENTS = "/fleet/events"
 TOPIC_SUMMARY = "/fleet/summary"
 RAW_PREFIX = "/raw/"
 
-_NUM = {"type": "number"}
-_NUMS = {"type": "array", "items": _NUM}
-_INTS = {"type": "array", "items": {"type": "integer"}}
-
-
-def _schema(title: str, props: dict[str, Any], required: list[str] | None = None) -> bytes:
-    return json.dumps(
-        {
-            "$schema": "https://json-schema.org/draft/2020-12/schema",
-            "title": title,
-            "type": "object",
-            "properties": props,
-            "required": required if required is not None else list(props),
-        }
-    ).encode()
-
-
-SCHEMAS: dict[str, tuple[str, bytes]] = {
-    TOPIC_CONFIG: (
-        "fleet.Config",
-        _schema(
-            "fleet.Config",
-            {
-                "version": {"type": "integer"},
-                "mode": {"type": "string", "enum": ["sim", "up"]},
-                "scenario": {"type": "object"},
-                "toml": {"type": "string"},
-                "layout": {"type": "object"},
-                "run_id": {"type": "string"},
-                "clock": {"type": "string"},
-            },
-            ["version", "mode", "scenario", "layout"],
-        ),
-    ),
-    TOPIC_STEP: (
-        "fleet.Step",
-        _schema(
-            "fleet.Step",
-            {
-                "step": {"type": "integer"},
-                "t": _NUM,
-                "x": _NUMS,
-                "y": _NUMS,
-                "theta": _NUMS,
-                "u": _NUMS,
-                "omega": _NUMS,
-                "V": _NUMS,
-                "phi": _NUMS,
-                "status": _INTS,
-                "heard": {"type": "array", "items": _INTS},
-                "c_agents": _NUMS,
-                "c_obstacles": _NUMS,
-                "c_region": _NUMS,
-                "links": {"type": "array", "items": {"type": "boolean"}},
-                "stopped": _INTS,
-                "rtf": _NUM,
-                "late": {"type": "integer"},
-            },
-            [
-                "step",
-                "t",
-                "x",
-                "y",
-                "theta",
-                "u",
-                "omega",
-                "V",
-                "phi",
-                "status",
-                "heard",
-                "c_agents",
-                "c_obstacles",
-                "c_region",
-                "links",
-            ],
-        ),
-    ),
-    TOPIC_EVENTS: (
-        "fleet.Event",
-        _schema(
-            "fleet.Event",
-            {
-                "step": {"type": "integer"},
-                "t": _NUM,
-                "kind": {"type": "string"},
-                "agents": _INTS,
-                "detail": {"type": "string"},
-                "value": {"type": ["number", "null"]},
-                "obstacle": {"type": ["integer", "null"]},
-            },
-        ),
-    ),
-    TOPIC_SUMMARY: (
-        "fleet.Summary",
-        _schema(
-            "fleet.Summary",
-            {"steps": {"type": "integer"}, "reason": {"type": "string"}},
-            ["steps", "reason"],
-        ),
-    ),
+#: each record channel: its message type, schema name and encoding
+CHANNELS: dict[str, tuple[type[msgspec.Struct], str, str]] = {
+    TOPIC_CONFIG: (Config, "fleet.Config", "json"),
+    TOPIC_STEP: (Step, "fleet.Step", "msgpack"),
+    TOPIC_EVENTS: (Event, "fleet.Event", "json"),
+    TOPIC_SUMMARY: (Summary, "fleet.Summary", "json"),
+}
+_DECODERS: dict[str, Any] = {
+    TOPIC_CONFIG: msgspec.json.Decoder(Config),
+    TOPIC_STEP: msgspec.msgpack.Decoder(Step),
+    TOPIC_EVENTS: msgspec.json.Decoder(Event),
+    TOPIC_SUMMARY: msgspec.json.Decoder(Summary),
 }
 
 
-_pack = msgpack.Packer(use_bin_type=True).pack
-
-
-def _unpack(data: bytes) -> Any:
-    try:
-        return msgpack.unpackb(data, raw=False, strict_map_key=False)
-    except (msgpack.UnpackException, ValueError, TypeError) as err:
-        raise ValueError(str(err)) from None
+def layout_for(sc: Scenario) -> Layout:
+    """The array layout of a scenario's record: the order of agents, pairs and links."""
+    ids = list(sc.ids)
+    return Layout(
+        ids=ids,
+        agent_pairs=[(ids[a], ids[b]) for a in range(len(ids)) for b in range(a + 1, len(ids))],
+        obstacle_pairs=[(i, m) for i in ids for m in range(len(sc.obstacles))],
+        links=list(sc.hearing_pairs()),
+    )
 
 
 def make_parent(path: Path) -> None:
@@ -219,7 +130,7 @@ class Recorder:
     ) -> None:
         self.path = Path(path)
         self.sc = sc
-        self.layout = Layout.for_scenario(sc)
+        self.layout = layout_for(sc)
         try:
             self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
         except OSError as err:
@@ -227,35 +138,26 @@ class Recorder:
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile=PROFILE, library=f"fleet record v{RECORD_VERSION}")
         self._channels: dict[str, int] = {}
-        for topic, (name, data) in SCHEMAS.items():
-            sid = self._writer.register_schema(name, "jsonschema", data)
-            enc = "msgpack" if topic == TOPIC_STEP else "json"
+        for topic, (kind, name, enc) in CHANNELS.items():
+            sid = self._writer.register_schema(name, "jsonschema", json_schema(kind, name))
             self._channels[topic] = self._writer.register_channel(topic, enc, sid)
         self._flush_every = flush_every
         self._since_flush = 0
         self._finished = False
         self.steps = 0
+        self.last_k = -1
         self._last_t_ns = 0
-        self._write(
-            TOPIC_CONFIG,
-            0,
-            {
-                "version": RECORD_VERSION,
-                "mode": mode,
-                "scenario": scenario_to_jsonable(sc),
-                "toml": toml_text,
-                "layout": self.layout.to_json(),
-                "run_id": run_id,
-                "clock": clock,
-            },
+        config = Config(
+            version=RECORD_VERSION,
+            mode=mode,
+            scenario=scenario_to_jsonable(sc),
+            layout=self.layout,
+            toml=toml_text,
+            run_id=run_id,
+            clock=clock,
         )
+        self._writer.add_message(self._channels[TOPIC_CONFIG], 0, to_json(config), 0)
         self._writer.flush()  # type: ignore[no-untyped-call]
-
-    def _write(self, topic: str, t_ns: int, obj: dict[str, Any], pub_ns: int | None = None) -> None:
-        # strict JSON (no NaN/Infinity), so that every JSON reader, Foxglove included, takes it
-        data = json.dumps(_jsonable(obj), allow_nan=False).encode()
-        pub = t_ns if pub_ns is None else pub_ns
-        self._writer.add_message(self._channels[topic], t_ns, data, pub)
 
     def __enter__(self) -> Recorder:
         return self
@@ -267,56 +169,27 @@ class Recorder:
         tb: TracebackType | None,
     ) -> None:
         reason = "completed" if exc_type is None else f"aborted: {exc_type.__name__}"
-        self.finish({"reason": reason})
+        self.finish(reason=reason)
 
-    def write_step(
-        self,
-        step: int,
-        t: float,
-        poses: list[tuple[float, float, float]],
-        commands: list[Command],
-        heard: list[list[int]],
-        check: StepCheck,
-        extra: dict[str, Any] | None = None,
-    ) -> None:
+    def write_step(self, step: Step, events: Sequence[Event] = ()) -> None:
         """One step: the poses at ``t`` and the commands applied from ``t`` on."""
         if self._finished:
             return
-        t_ns = _ns(t)
+        t_ns = _ns(step.t)
         self._last_t_ns = t_ns
-        # columns by transposition (msgpack writes a tuple as the same array a list makes)
-        xs, ys, ths = zip(*poses, strict=True) if poses else ((), (), ())
-        us, ws, vs, phis, sts = zip(*commands, strict=True) if commands else ((),) * 5
-        body: dict[str, Any] = {
-            "step": step,
-            "t": t,
-            "x": xs,
-            "y": ys,
-            "theta": ths,
-            "u": us,
-            "omega": ws,
-            "V": vs,
-            "phi": phis,
-            "status": sts,
-            "heard": heard,
-            "c_agents": check.c_agents,
-            "c_obstacles": check.c_obstacles,
-            "c_region": check.c_region,
-            "links": check.links,
-        }
-        if extra:
-            body.update(extra)
-        self._writer.add_message(self._channels[TOPIC_STEP], t_ns, _pack(body), t_ns)
-        for ev in check.events:
+        self._writer.add_message(self._channels[TOPIC_STEP], t_ns, encode(step), t_ns)
+        for ev in events:
             self.write_event(ev)
-        self.steps = step + 1
+        self.steps += 1
+        self.last_k = step.k
         self._since_flush += 1
         if self._since_flush >= self._flush_every:
             self.flush()
 
     def write_event(self, ev: Event) -> None:
         if not self._finished:
-            self._write(TOPIC_EVENTS, _ns(ev.t), ev.to_json())
+            t_ns = _ns(ev.t)
+            self._writer.add_message(self._channels[TOPIC_EVENTS], t_ns, to_json(ev), t_ns)
 
     def write_raw(self, key: str, data: bytes, wall_ns: int | None = None) -> None:
         """A wire message exactly as received, on the channel named by its key expression."""
@@ -336,13 +209,14 @@ class Recorder:
             self._writer.flush()  # type: ignore[no-untyped-call]
             self._since_flush = 0
 
-    def finish(self, summary: dict[str, Any] | None = None) -> None:
+    def finish(self, summary: Summary | None = None, *, reason: str = "completed") -> None:
         """Write the summary and the MCAP index, and close the file. Safe to call twice."""
         if self._finished:
             return
-        body = {"steps": self.steps, "reason": "completed"}
-        body.update(summary or {})
-        self._write(TOPIC_SUMMARY, self._last_t_ns, body)
+        body = summary or Summary(steps=self.steps, reason=reason)
+        body.steps = self.steps
+        t_ns = self._last_t_ns
+        self._writer.add_message(self._channels[TOPIC_SUMMARY], t_ns, to_json(body), t_ns)
         self._finished = True
         try:
             self._writer.finish()  # type: ignore[no-untyped-call]
@@ -350,20 +224,9 @@ class Recorder:
             self._file.close()
 
 
-def _jsonable(obj: Any) -> Any:
-    """Replace non-finite floats (which JSON cannot hold) with None."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    return obj
-
-
 @dataclass
 class RecordData:
-    """A record read back: every fleet channel decoded, in log order.
+    """A record read back: every fleet channel decoded into its typed message, in log order.
 
     ``complete`` is False for a file that was never finished (a killed writer): what it holds
     is everything up to the last chunk that reached the disk. ``skipped`` counts what could
@@ -371,10 +234,11 @@ class RecordData:
     that failed their CRC.
     """
 
-    config: dict[str, Any]
-    steps: list[dict[str, Any]] = field(default_factory=list)
-    events: list[dict[str, Any]] = field(default_factory=list)
-    summary: dict[str, Any] | None = None
+    config: Config
+    scenario: Scenario
+    steps: list[Step] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
+    summary: Summary | None = None
     raw_counts: dict[str, int] = field(default_factory=dict)
     complete: bool = True  # False when the file was never finished (recovered linearly)
     skipped: int = 0
@@ -382,20 +246,13 @@ class RecordData:
 
     @property
     def ids(self) -> list[int]:
-        return list(self.config["layout"]["ids"])
+        return list(self.config.layout.ids)
 
     @property
-    def layout(self) -> dict[str, Any]:
-        return dict(self.config["layout"])
-
-    @property
-    def scenario(self) -> dict[str, Any]:
-        return dict(self.config["scenario"])
+    def layout(self) -> Layout:
+        return self.config.layout
 
 
-#: keys every step message must hold to be used (the schema's required list)
-STEP_REQUIRED = frozenset(json.loads(SCHEMAS[TOPIC_STEP][1])["required"])
-EVENT_REQUIRED = frozenset(("step", "t", "kind", "agents"))
 _MAGIC = b"\x89MCAP0\r\n"
 
 
@@ -485,45 +342,40 @@ def iter_messages(path: str | Path) -> Iterator[tuple[str, Message]]:
     yield from _scan(p).messages
 
 
-def _valid_config(obj: dict[str, Any]) -> str | None:
-    """Why a config message cannot be used, or None."""
-    layout = obj.get("layout")
-    scenario = obj.get("scenario")
-    if not isinstance(layout, dict) or not isinstance(scenario, dict):
-        return "its config message lacks the layout or the scenario"
-    for key in ("ids", "agent_pairs", "obstacle_pairs"):
-        if not isinstance(layout.get(key), list):
-            return f"its config layout lacks {key!r}"
-    for key in ("agents", "region", "run"):
-        if key not in scenario:
-            return f"its config scenario lacks {key!r}"
-    if not isinstance(scenario["agents"], list) or len(scenario["agents"]) != len(layout["ids"]):
-        return "its config scenario and layout disagree on the agents"
+def _scenario_of(cfg: Config, p: Path) -> Scenario:
+    """The record's scenario, validated like a scenario file, and agreeing with the layout."""
     try:
-        # the same validation a scenario file gets: what report and plot read is then there
-        parse_scenario(scenario)
+        sc = parse_scenario(cfg.scenario)
     except ConfigError as err:
-        return f"its config scenario does not validate: {err}"
-    return None
+        raise RecordError(
+            f"RUN: {str(p)!r} is not a usable fleet record: "
+            f"its config scenario does not validate: {err}"
+        ) from None
+    if list(sc.ids) != list(cfg.layout.ids):
+        raise RecordError(
+            f"RUN: {str(p)!r} is not a usable fleet record: "
+            "its config scenario and layout disagree on the agents"
+        )
+    return sc
 
 
-def _step_fits(obj: dict[str, Any], shape: tuple[int, int, int]) -> bool:
+def _step_fits(s: Step, shape: tuple[int, int, int]) -> bool:
     """Do a step's arrays have the lengths the layout gives?"""
     n, pairs, obstacles = shape
-    try:
-        return (
-            len(obj["x"]) == n
-            and len(obj["y"]) == n
-            and len(obj["c_agents"]) == pairs
-            and len(obj["c_obstacles"]) == obstacles
-            and len(obj["c_region"]) == n
-        )
-    except TypeError:
-        return False
+    return (
+        len(s.x) == n
+        and len(s.y) == n
+        and len(s.theta) == n
+        and len(s.cmd) == n
+        and len(s.heard) == n
+        and len(s.c_agents) == pairs
+        and len(s.c_obstacles) == obstacles
+        and len(s.c_region) == n
+    )
 
 
 def read_record(path: str | Path) -> RecordData:
-    """Read a fleet record, finished or not.
+    """Read a fleet record, finished or not, into typed messages.
 
     Raises :class:`RecordError` for a missing, unreadable or foreign file, or one whose config
     message is missing or malformed.
@@ -534,43 +386,40 @@ def read_record(path: str | Path) -> RecordData:
     data: RecordData | None = None
     skipped = scan.bad_chunks + scan.orphans
     raw: dict[str, int] = {}
-    n_steps = len(STEP_REQUIRED)
     shape = (0, 0, 0)
     for topic, message in scan.messages:
         if topic.startswith(RAW_PREFIX):
             raw[topic] = raw.get(topic, 0) + 1
             continue
-        if topic not in SCHEMAS:
+        dec = _DECODERS.get(topic)
+        if dec is None:
             continue  # a channel some later version added: not ours to judge
         try:
-            obj = _unpack(message.data) if topic == TOPIC_STEP else json.loads(message.data)
-        except ValueError:
+            obj = dec.decode(message.data)
+        except (msgspec.DecodeError, ValueError) as err:
+            if topic == TOPIC_CONFIG and data is None:
+                raise RecordError(
+                    f"RUN: {str(p)!r} is not a usable fleet record: its config message: {err}"
+                ) from None
             skipped += 1
             continue
-        if not isinstance(obj, dict):
-            skipped += 1
-            continue
-        if topic == TOPIC_CONFIG:
+        if isinstance(obj, Config):
             if data is None:
-                why = _valid_config(obj)
-                if why is not None:
-                    raise RecordError(f"RUN: {str(p)!r} is not a usable fleet record: {why}")
-                data = RecordData(config=obj, complete=scan.complete, path=str(p))
-                lay = obj["layout"]
-                shape = (len(lay["ids"]), len(lay["agent_pairs"]), len(lay["obstacle_pairs"]))
+                data = RecordData(
+                    config=obj, scenario=_scenario_of(obj, p), complete=scan.complete, path=str(p)
+                )
+                lay = obj.layout
+                shape = (len(lay.ids), len(lay.agent_pairs), len(lay.obstacle_pairs))
         elif data is None:
             skipped += 1  # nothing is meaningful before the config
-        elif topic == TOPIC_STEP:
-            if len(STEP_REQUIRED & obj.keys()) == n_steps and _step_fits(obj, shape):
+        elif isinstance(obj, Step):
+            if _step_fits(obj, shape):
                 data.steps.append(obj)
             else:
                 skipped += 1
-        elif topic == TOPIC_EVENTS:
-            if obj.keys() >= EVENT_REQUIRED:
-                data.events.append(obj)
-            else:
-                skipped += 1
-        elif topic == TOPIC_SUMMARY:
+        elif isinstance(obj, Event):
+            data.events.append(obj)
+        elif isinstance(obj, Summary):
             data.summary = obj
     if data is None:
         if not scan.complete and not scan.messages:
@@ -583,5 +432,5 @@ def read_record(path: str | Path) -> RecordData:
         )
     data.raw_counts = raw
     data.skipped = skipped
-    data.steps.sort(key=lambda s: int(s.get("step", 0)))
+    data.steps.sort(key=lambda s: s.k)
     return data

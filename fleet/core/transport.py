@@ -11,22 +11,17 @@ from __future__ import annotations
 import argparse
 import json
 import secrets
-import signal
 import socket
-import sys
-from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import FrameType
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from fleet.core.errors import BadInputError, TransportError
 
-if TYPE_CHECKING:
-    from fleet.core.config import Scenario
-
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
 MODES = ("peer", "client", "router")
+#: how long a client keeps trying to reach its router when it opens its session
+CLIENT_CONNECT_TIMEOUT_MS = 30000
 CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}
 
 
@@ -125,6 +120,10 @@ def make_config(opts: ZenohOptions) -> Any:
             conf.insert_json5("connect/endpoints", json.dumps(list(opts.connect)))
             # a peer whose endpoint is not up yet retries; start fast so launches are quick
             conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
+            if opts.mode == "client":
+                # a client's open() fails at once if its router is not up yet, unless told to
+                # keep trying: the processes of a launch start together
+                conf.insert_json5("connect/timeout_ms", json.dumps(CLIENT_CONNECT_TIMEOUT_MS))
         if opts.lease_ms is not None:
             conf.insert_json5("transport/link/tx/lease", json.dumps(int(opts.lease_ms)))
     except Exception as err:
@@ -174,53 +173,3 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:  # a crowded range: any
         s.bind((host, 0))
         return int(s.getsockname()[1])
-
-
-class Stop(SystemExit):
-    """Raised in the main thread by SIGTERM/SIGINT so that ``with`` and ``finally`` run."""
-
-
-def install_signal_handlers(signals: Sequence[int] = (signal.SIGTERM, signal.SIGINT)) -> None:
-    def handler(signum: int, frame: FrameType | None) -> None:
-        raise Stop(128 + signum)
-
-    for s in signals:
-        signal.signal(s, handler)
-
-
-@dataclass(frozen=True)
-class Role:
-    """What every single-role entry point (world, agent, supervisor) starts from."""
-
-    sc: Scenario
-    run_id: str
-    clock: str
-    opts: ZenohOptions
-
-
-def role_setup(args: argparse.Namespace) -> Role:
-    """Signal handlers, the scenario, the run id, the clock and the Zenoh options of a role."""
-    from fleet.core.config import load_scenario
-    from fleet.core.wire import check_run_id
-
-    install_signal_handlers()
-    sc = load_scenario(args.config)
-    return Role(
-        sc=sc,
-        run_id=check_run_id(args.run_id or sc.run.name),
-        clock=args.clock or sc.network.clock,
-        opts=ZenohOptions.from_args(args, lease_ms=sc.network.lease_ms),
-    )
-
-
-def run_role(role: str, body: Callable[[], int]) -> int:
-    """Run a role's main loop; a stop by signal (SIGINT, SIGTERM) is a clean exit, code 130."""
-    try:
-        return body()
-    except Stop:
-        log(role, "stopped by signal")
-        return 130  # the documented code for Ctrl-C and SIGTERM alike
-
-
-def log(role: str, msg: str) -> None:
-    print(f"[{role}] {msg}", file=sys.stderr, flush=True)

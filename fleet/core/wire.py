@@ -1,34 +1,50 @@
-"""The wire format: every message fleet puts on Zenoh, and every key expression.
+"""Every message fleet puts on Zenoh or in a record, declared once.
 
-This module alone encodes and decodes. Messages are msgpack maps carrying ``"v"`` (the wire
-version), ``"ty"`` (the message type) and short field names; times are sim time in seconds,
-``"k"`` is the step number. :func:`decode` validates types and raises
-:class:`~fleet.core.errors.WireError` on anything malformed; receivers count and drop those.
+Each message is one typed :class:`msgspec.Struct`. From that one declaration come the msgpack
+codec (:func:`encode`, :class:`Codec`), the validation of what arrives (types, bounds, finite
+floats: a message that breaks any of them raises :class:`~fleet.core.errors.WireError`, which
+receivers count and drop), the JSON schemas stored in the MCAP record (:func:`json_schema`)
+and the typed record reader (:mod:`fleet.core.record`). No other module lists a message's
+fields.
 
-Key expressions, all under ``fleet/<run-id>/``:
+Wire messages are msgpack maps tagged by ``"ty"`` and carrying ``"v"`` (the wire version). Times
+are sim time in seconds; ``k`` is the step number.
 
-  agent/<i>/pose       world -> agent i    i's own pose (its onboard sensing), or the run's end
-  agent/<i>/from/<j>   world -> agent i    j's position, sent only while the link i <- j is up
-  agent/<i>/cmd        agent i -> world    (u, omega) for step k, with V, phi, status, heard
-  agent/<i>/stats      agent i -> all      what agent i received, at its exit
-  world/state          world -> supervisor ground truth of step k and the commands applied
-  world/done           world -> all        the run is over, with the world's counters
+Key expressions, all under ``fleet/<run-id>/`` (see :class:`Keys`):
+
+  agent/<i>/obs        world -> agent i     :class:`Obs`: i's pose and what its radio lets
+                                            through this step, one message; or :class:`End`
+  agent/<i>/cmd        agent i -> world     :class:`Cmd`: the command for step k
+  agent/<i>/stats      agent i -> supervisor  :class:`Stats`, at its exit
+  world/state          world -> supervisor  :class:`State`: ground truth of step k
+  world/done           world -> all         :class:`Done`: the run is over after step k
+  supervisor/ack       supervisor -> world  :class:`Ack`: every step up to k is recorded
+  supervisor/progress  supervisor -> launcher  :class:`Progress`
+  supervisor/event     supervisor -> launcher  :class:`Event`, as it is recorded
+  supervisor/finished  supervisor -> launcher  :class:`Finished`: the record is closed
   alive/world, alive/supervisor, alive/agent/<i>   liveliness tokens
+
+An agent subscribes to its own ``agent/<i>/obs`` key and to nothing else of the data plane, so
+one key prefix, ``agent/<i>/``, is all that access control must grant it.
 """
 
 from __future__ import annotations
 
-import math
+import json
 import re
+import sys
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any, Generic, NamedTuple, TypeVar
 
-import msgpack
+import msgspec
 
+from fleet.core.control import Command, Finite
 from fleet.core.errors import BadInputError, WireError
 
-WIRE_VERSION = 1
+WIRE_VERSION = 2
 RUN_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+NonNeg = Annotated[int, msgspec.Meta(ge=0)]
+Time = Annotated[float, msgspec.Meta(ge=0.0, le=sys.float_info.max)]
 
 
 def check_run_id(run_id: str) -> str:
@@ -53,11 +69,8 @@ class Keys:
     def all(self) -> str:
         return f"fleet/{self.run_id}/**"
 
-    def pose(self, i: int) -> str:
-        return f"fleet/{self.run_id}/agent/{i}/pose"
-
-    def heard_from(self, i: int, j: int) -> str:
-        return f"fleet/{self.run_id}/agent/{i}/from/{j}"
+    def obs(self, i: int) -> str:
+        return f"fleet/{self.run_id}/agent/{i}/obs"
 
     def cmd(self, i: int) -> str:
         return f"fleet/{self.run_id}/agent/{i}/cmd"
@@ -76,6 +89,26 @@ class Keys:
     @property
     def done(self) -> str:
         return f"fleet/{self.run_id}/world/done"
+
+    @property
+    def ack(self) -> str:
+        return f"fleet/{self.run_id}/supervisor/ack"
+
+    @property
+    def progress(self) -> str:
+        return f"fleet/{self.run_id}/supervisor/progress"
+
+    @property
+    def event(self) -> str:
+        return f"fleet/{self.run_id}/supervisor/event"
+
+    @property
+    def finished(self) -> str:
+        return f"fleet/{self.run_id}/supervisor/finished"
+
+    @property
+    def supervisor_all(self) -> str:
+        return f"fleet/{self.run_id}/supervisor/*"
 
     @property
     def alive_all(self) -> str:
@@ -108,298 +141,259 @@ class Keys:
         return None
 
 
-# ---- messages -------------------------------------------------------------------------------
+# ---- wire messages --------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, slots=True)
-class Pose:
-    """World -> agent i: its own pose at step k, and which neighbours' positions were sent."""
+class Wire(msgspec.Struct, kw_only=True, tag_field="ty", gc=False):
+    """Base of every wire message: tagged by ``ty``, versioned by ``v``."""
 
-    k: int
-    t: float
-    x: float
-    y: float
-    theta: float
-    sent: tuple[int, ...]
+    v: int = WIRE_VERSION
+
+    def __post_init__(self) -> None:
+        if self.v != WIRE_VERSION:
+            raise ValueError(f"wire version {self.v}, this build speaks {WIRE_VERSION}")
 
 
-@dataclass(frozen=True, slots=True)
-class End:
-    """World -> agent i on its pose key: the run is over."""
+class Nbr(NamedTuple):
+    """One neighbour position the radio delivered: ``age`` is how old it is (s of sim time)."""
 
-    k: int
-    reason: str
-
-
-@dataclass(frozen=True, slots=True)
-class Position:
-    """World -> agent i: agent j's position at step k (what the radio carries)."""
-
-    k: int
-    t: float
-    id: int
-    x: float
-    y: float
+    id: NonNeg
+    x: Finite
+    y: Finite
+    age: Time
 
 
-@dataclass(frozen=True, slots=True)
-class Cmd:
-    """Agent i -> world: the command for step k, with what the record needs."""
+class Obs(Wire, tag="obs", kw_only=True):
+    """World -> agent i: its own pose at step k and the neighbour positions it receives."""
 
-    k: int
-    id: int
-    u: float
-    omega: float
-    V: float
-    phi: float
-    status: int
-    heard: tuple[int, ...]
+    k: NonNeg
+    t: Time
+    x: Finite
+    y: Finite
+    theta: Finite
+    nbrs: list[Nbr]
 
 
-@dataclass(frozen=True, slots=True)
-class State:
-    """World -> supervisor: ground truth at step k and the commands applied from k on."""
-
-    k: int
-    t: float
-    x: tuple[float, ...]
-    y: tuple[float, ...]
-    theta: tuple[float, ...]
-    u: tuple[float, ...]
-    omega: tuple[float, ...]
-    V: tuple[float, ...]
-    phi: tuple[float, ...]
-    status: tuple[int, ...]
-    heard: tuple[tuple[int, ...], ...]
-    stopped: tuple[int, ...]  # agents stopped this step: command missing or stale
-    dead: tuple[int, ...]  # agents whose process is gone
-    rtf: float  # real-time factor so far (sim time / wall time)
-    late: int  # late commands so far
-
-
-@dataclass(frozen=True, slots=True)
-class Done:
-    """World -> all: the run is over after step k."""
+class End(Wire, tag="end", kw_only=True):
+    """World -> agent i, on its obs key: the run is over after step k."""
 
     k: int
     reason: str
-    malformed: int
-    late: int
-    wall_s: float
 
 
-@dataclass(frozen=True, slots=True)
-class Stats:
-    """Agent i -> all, at exit: what it received."""
+class Cmd(Wire, tag="cmd", kw_only=True):
+    """Agent i -> world: the command for step k, and the neighbours it was computed from."""
 
-    id: int
+    k: NonNeg
+    id: NonNeg
+    cmd: Command
+    heard: list[NonNeg]
+
+
+class Frame(Wire, kw_only=True):
+    """Ground truth of one step: the poses at ``t`` and the commands applied from ``t`` on.
+
+    Shared by the wire's :class:`State` and the record's :class:`Step`."""
+
+    k: NonNeg
+    t: Time
+    x: list[float]
+    y: list[float]
+    theta: list[float]
+    cmd: list[Command]
+    heard: list[list[NonNeg]]  # what each agent reports it heard (empty while stopped)
+    links: list[bool]  # the radio's links that are up, in layout order
+    stopped: list[NonNeg] = []  # agents stopped this step: command missing or stale
+    rtf: float | None = None  # real-time factor so far (sim time / wall time), networked
+    late: int | None = None  # late commands so far, networked
+
+
+class State(Frame, tag="state", kw_only=True):
+    """World -> supervisor: the ground truth of step k."""
+
+    dead: list[NonNeg] = []  # agents whose process is gone
+
+
+class Done(Wire, tag="done", kw_only=True):
+    """World -> all: the run is over after step k (-1: before any step)."""
+
+    k: int
+    reason: str
+    malformed: NonNeg
+    late: NonNeg
+    wall_s: Time
+    acked: bool = False  # a repeat sent once the supervisor has confirmed step k
+
+
+class Stats(Wire, tag="stats", kw_only=True):
+    """Agent i -> supervisor, at its exit: what it received."""
+
+    id: NonNeg
+    steps: NonNeg
+    received: dict[int, NonNeg]  # neighbour id -> positions received
+    malformed: NonNeg
+
+
+class Ack(Wire, tag="ack", kw_only=True):
+    """Supervisor -> world: every step up to ``k`` is in the record (the end handshake)."""
+
+    k: int
+
+
+class Progress(Wire, tag="progress", kw_only=True):
+    """Supervisor -> launcher: the run's progress, every few steps."""
+
+    k: int
     steps: int
-    received: dict[int, int]  # neighbour id -> positions received
-    malformed: int
+    t: float
+    rtf: float
+    events: dict[str, int]
 
 
-Message = Pose | End | Position | Cmd | State | Done | Stats
+class Event(Wire, tag="event", kw_only=True):
+    """Something the monitor or the supervisor saw: a violation, a link drop, a goal reached.
 
-# one packer per process, reused for speed; every encode() runs on a node's main thread
-_packb = msgpack.Packer(use_bin_type=True, autoreset=True).pack
+    On the record's ``/fleet/events`` channel, and on the wire to the launcher."""
+
+    step: int
+    t: float
+    kind: str
+    agents: list[int]
+    detail: str = ""
+    value: float | None = None
+    obstacle: int | None = None
+
+    def line(self) -> str:
+        who = "-".join(str(a) for a in self.agents)
+        ob = f" obstacle {self.obstacle}" if self.obstacle is not None else ""
+        return f"step {self.step} t={self.t:.3f}s {self.kind}: agents {who}{ob}: {self.detail}"
 
 
-def encode(msg: Message) -> bytes:
+class Finished(Wire, tag="finished", kw_only=True):
+    """Supervisor -> launcher: the record is closed, with what it holds."""
+
+    path: str
+    steps: int  # steps in the record
+    last_k: int  # the last step recorded
+    world_k: int | None  # the world's last step, from its Done (None: no Done came)
+    reason: str
+
+
+WireMessage = Obs | End | Cmd | State | Done | Stats | Ack | Progress | Event | Finished
+
+# ---- record messages ------------------------------------------------------------------------
+
+
+class Layout(msgspec.Struct, kw_only=True, gc=False):
+    """The order of the arrays in every step: agents, pairs, obstacles and links."""
+
+    ids: list[int]
+    agent_pairs: list[tuple[int, int]]
+    obstacle_pairs: list[tuple[int, int]]  # (agent id, obstacle index)
+    links: list[tuple[int, int]]  # (i, j): i may hear j
+
+
+class Step(Frame, tag="step", kw_only=True):
+    """The record's ``/fleet/step``: one step's ground truth and its constraint values."""
+
+    c_agents: list[float]  # c_ij for every agent pair, eq. (2)
+    c_obstacles: list[float]  # c for every (agent, obstacle), Remark 2
+    c_region: list[float]  # c_i0 for every agent, eq. (5)
+
+    @classmethod
+    def of(
+        cls,
+        frame: Frame,
+        c_agents: list[float],
+        c_obstacles: list[float],
+        c_region: list[float],
+    ) -> Step:
+        """A state (or any frame) with its constraint values: the frame's fields as they are."""
+        fields = {f: getattr(frame, f) for f in Frame.__struct_fields__ if f != "v"}
+        return cls(**fields, c_agents=c_agents, c_obstacles=c_obstacles, c_region=c_region)
+
+
+class Config(msgspec.Struct, kw_only=True):
+    """The record's ``/fleet/config``, written once, first."""
+
+    version: int
+    mode: str  # "sim" | "up"
+    scenario: dict[str, Any]  # the Scenario, validated on read; its schema is Scenario's
+    layout: Layout
+    toml: str = ""
+    run_id: str = ""
+    clock: str = ""
+
+
+class Summary(msgspec.Struct, kw_only=True, omit_defaults=True):
+    """The record's ``/fleet/summary``, written once, last."""
+
+    steps: int
+    reason: str
+    malformed: dict[str, Any] | None = None
+    received: dict[str, dict[str, int]] | None = None
+    rtf: float | None = None
+    late: int | None = None
+    wall_s: float | None = None
+    agents_lost: list[int] | None = None
+    world_k: int | None = None  # networked: the world's last step (from its Done)
+
+
+# ---- the codec -------------------------------------------------------------------------------
+
+_encoder = msgspec.msgpack.Encoder()
+T = TypeVar("T")
+
+
+def encode(msg: msgspec.Struct) -> bytes:
     """One message as msgpack bytes."""
-    if isinstance(msg, Pose):
-        d: dict[str, Any] = {
-            "ty": "pose",
-            "k": msg.k,
-            "t": msg.t,
-            "x": msg.x,
-            "y": msg.y,
-            "th": msg.theta,
-            "n": list(msg.sent),
-        }
-    elif isinstance(msg, Position):
-        d = {"ty": "pos", "k": msg.k, "t": msg.t, "id": msg.id, "x": msg.x, "y": msg.y}
-    elif isinstance(msg, Cmd):
-        d = {
-            "ty": "cmd",
-            "k": msg.k,
-            "id": msg.id,
-            "u": msg.u,
-            "w": msg.omega,
-            "V": msg.V,
-            "phi": msg.phi,
-            "st": msg.status,
-            "h": list(msg.heard),
-        }
-    elif isinstance(msg, State):
-        d = {
-            "ty": "state",
-            "k": msg.k,
-            "t": msg.t,
-            "x": list(msg.x),
-            "y": list(msg.y),
-            "th": list(msg.theta),
-            "u": list(msg.u),
-            "w": list(msg.omega),
-            "V": list(msg.V),
-            "phi": list(msg.phi),
-            "st": list(msg.status),
-            "h": [list(h) for h in msg.heard],
-            "stop": list(msg.stopped),
-            "dead": list(msg.dead),
-            "rtf": msg.rtf,
-            "late": msg.late,
-        }
-    elif isinstance(msg, End):
-        d = {"ty": "end", "k": msg.k, "reason": msg.reason}
-    elif isinstance(msg, Done):
-        d = {
-            "ty": "done",
-            "k": msg.k,
-            "reason": msg.reason,
-            "bad": msg.malformed,
-            "late": msg.late,
-            "wall": msg.wall_s,
-        }
-    elif isinstance(msg, Stats):
-        d = {
-            "ty": "stats",
-            "id": msg.id,
-            "steps": msg.steps,
-            "recv": {int(j): int(n) for j, n in msg.received.items()},
-            "bad": msg.malformed,
-        }
-    else:  # pragma: no cover - the type union is closed
-        raise TypeError(f"not a fleet message: {type(msg).__name__}")
-    d["v"] = WIRE_VERSION
-    return bytes(_packb(d))
+    return _encoder.encode(msg)
 
 
-def _int(d: dict[Any, Any], key: str) -> int:
-    v = d.get(key)
-    if type(v) is not int:
-        raise WireError(f"field {key!r}: expected an integer, got {type(v).__name__}")
-    return v
+class Codec(Generic[T]):
+    """A decoder for the message types one receiver accepts; anything else is a WireError."""
+
+    def __init__(self, kind: Any) -> None:
+        self._dec: msgspec.msgpack.Decoder[Any] = msgspec.msgpack.Decoder(kind)
+
+    def decode(self, data: bytes | bytearray | memoryview) -> T:
+        try:
+            msg: T = self._dec.decode(data)
+        except (msgspec.DecodeError, ValueError) as err:
+            raise WireError(str(err)) from None
+        return msg
 
 
-def _float(d: dict[Any, Any], key: str) -> float:
-    v = d.get(key)
-    if type(v) is float:
-        return v
-    if type(v) is int:
-        return float(v)
-    raise WireError(f"field {key!r}: expected a number, got {type(v).__name__}")
+ANY: Codec[WireMessage] = Codec(WireMessage)
 
 
-def _finite(d: dict[Any, Any], key: str) -> float:
-    v = _float(d, key)
-    if not math.isfinite(v):
-        raise WireError(f"field {key!r}: not finite ({v})")
-    return v
+def decode(data: bytes | bytearray | memoryview) -> WireMessage:
+    """Decode and validate any wire message. Raises :class:`WireError`."""
+    return ANY.decode(data)
 
 
-def _str(d: dict[Any, Any], key: str) -> str:
-    v = d.get(key)
-    if not isinstance(v, str):
-        raise WireError(f"field {key!r}: expected a string, got {type(v).__name__}")
-    return v
+# ---- schemas for the record -------------------------------------------------------------------
+
+_json_encoder = msgspec.json.Encoder()
 
 
-def _ints(v: Any, key: str) -> tuple[int, ...]:
-    if not isinstance(v, list) or any(type(e) is not int for e in v):
-        raise WireError(f"field {key!r}: expected a list of integers")
-    return tuple(v)
+def json_schema(kind: type[msgspec.Struct], name: str) -> bytes:
+    """The JSON schema of a record channel's message, for MCAP's ``jsonschema`` encoding."""
+    schema: dict[str, Any] = msgspec.json.schema(kind)
+    defs = schema.pop("$defs", {})
+    ref = schema.pop("$ref", "")
+    top = dict(defs.pop(ref.rsplit("/", 1)[-1], {})) if ref else schema
+    top["title"] = name
+    if defs:
+        top["$defs"] = defs
+    if kind is Config:
+        from fleet.core.config import Scenario
+
+        top["properties"]["scenario"] = Scenario.model_json_schema(by_alias=True)
+    return json.dumps({"$schema": "https://json-schema.org/draft/2020-12/schema", **top}).encode()
 
 
-def _floats(d: dict[Any, Any], key: str, n: int | None = None) -> tuple[float, ...]:
-    v = d.get(key)
-    if not isinstance(v, list):
-        raise WireError(f"field {key!r}: expected a list of numbers")
-    out = []
-    for e in v:
-        if type(e) is float:
-            out.append(e)
-        elif type(e) is int:
-            out.append(float(e))
-        else:
-            raise WireError(f"field {key!r}: expected a list of numbers")
-    if n is not None and len(out) != n:
-        raise WireError(f"field {key!r}: expected {n} values, got {len(out)}")
-    return tuple(out)
+def to_json(msg: msgspec.Struct) -> bytes:
+    """A record message as strict JSON (NaN and infinities become null)."""
+    return _json_encoder.encode(msg)
 
-
-def decode(data: bytes | bytearray | memoryview) -> Message:
-    """Decode and validate one message. Raises :class:`WireError`."""
-    try:
-        d = msgpack.unpackb(bytes(data), raw=False, strict_map_key=False, use_list=True)
-    except Exception as err:
-        raise WireError(f"not msgpack: {type(err).__name__}: {err}") from None
-    if not isinstance(d, dict):
-        raise WireError(f"expected a map, got {type(d).__name__}")
-    v = d.get("v")
-    if v != WIRE_VERSION:
-        raise WireError(f"wire version {v!r}, this build speaks {WIRE_VERSION}")
-    ty = d.get("ty")
-    if ty == "pose":
-        return Pose(
-            _int(d, "k"),
-            _finite(d, "t"),
-            _finite(d, "x"),
-            _finite(d, "y"),
-            _finite(d, "th"),
-            _ints(d.get("n"), "n"),
-        )
-    if ty == "pos":
-        return Position(
-            _int(d, "k"), _finite(d, "t"), _int(d, "id"), _finite(d, "x"), _finite(d, "y")
-        )
-    if ty == "cmd":
-        return Cmd(
-            _int(d, "k"),
-            _int(d, "id"),
-            _finite(d, "u"),
-            _finite(d, "w"),
-            _finite(d, "V"),
-            _finite(d, "phi"),
-            _int(d, "st"),
-            _ints(d.get("h"), "h"),
-        )
-    if ty == "state":
-        x = _floats(d, "x")
-        n = len(x)
-        h = d.get("h")
-        if not isinstance(h, list) or len(h) != n:
-            raise WireError("field 'h': expected one list of ids per agent")
-        st = _ints(d.get("st"), "st")
-        if len(st) != n:
-            raise WireError(f"field 'st': expected {n} values")
-        return State(
-            _int(d, "k"),
-            _finite(d, "t"),
-            x,
-            _floats(d, "y", n),
-            _floats(d, "th", n),
-            _floats(d, "u", n),
-            _floats(d, "w", n),
-            _floats(d, "V", n),
-            _floats(d, "phi", n),
-            st,
-            tuple(_ints(e, "h") for e in h),
-            _ints(d.get("stop"), "stop"),
-            _ints(d.get("dead"), "dead"),
-            _finite(d, "rtf"),
-            _int(d, "late"),
-        )
-    if ty == "end":
-        return End(_int(d, "k"), _str(d, "reason"))
-    if ty == "done":
-        return Done(
-            _int(d, "k"), _str(d, "reason"), _int(d, "bad"), _int(d, "late"), _finite(d, "wall")
-        )
-    if ty == "stats":
-        recv = d.get("recv")
-        if not isinstance(recv, dict) or any(
-            type(a) is not int or type(b) is not int for a, b in recv.items()
-        ):
-            raise WireError("field 'recv': expected a map of id to count")
-        return Stats(_int(d, "id"), _int(d, "steps"), dict(recv), _int(d, "bad"))
-    raise WireError(f"unknown message type {ty!r}")

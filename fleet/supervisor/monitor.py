@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
-from typing import Any
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from fleet.core.config import Scenario
 from fleet.core.geometry import Circle, RangeFilter
+from fleet.core.record import layout_for
+from fleet.core.wire import Event, Layout
 
 VIOLATION = "violation"
 LINK_DROP = "link_drop"
@@ -31,57 +32,6 @@ AGENT_LOST = "agent_lost"
 VECTOR_THRESHOLD = 128
 
 EVENT_KINDS = (VIOLATION, LINK_DROP, LINK_RESTORED, GOAL_REACHED, COMMAND_MISSING, AGENT_LOST)
-
-
-@dataclass(frozen=True)
-class Event:
-    step: int
-    t: float
-    kind: str
-    agents: tuple[int, ...]
-    detail: str
-    value: float | None = None
-    obstacle: int | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["agents"] = list(self.agents)
-        return d
-
-    def line(self) -> str:
-        who = "-".join(str(a) for a in self.agents)
-        ob = f" obstacle {self.obstacle}" if self.obstacle is not None else ""
-        return f"step {self.step} t={self.t:.3f}s {self.kind}: agents {who}{ob}: {self.detail}"
-
-
-@dataclass(frozen=True)
-class Layout:
-    """The order of the arrays in every constraints message."""
-
-    ids: tuple[int, ...]
-    agent_pairs: tuple[tuple[int, int], ...]
-    obstacle_pairs: tuple[tuple[int, int], ...]  # (agent id, obstacle index)
-    links: tuple[tuple[int, int], ...]  # (i, j): i may hear j
-
-    @classmethod
-    def for_scenario(cls, sc: Scenario) -> Layout:
-        ids = sc.ids
-        return cls(
-            ids=ids,
-            agent_pairs=tuple(
-                (ids[a], ids[b]) for a in range(len(ids)) for b in range(a + 1, len(ids))
-            ),
-            obstacle_pairs=tuple((i, m) for i in ids for m in range(len(sc.obstacles))),
-            links=sc.hearing_pairs(),
-        )
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "ids": list(self.ids),
-            "agent_pairs": [list(p) for p in self.agent_pairs],
-            "obstacle_pairs": [list(p) for p in self.obstacle_pairs],
-            "links": [list(p) for p in self.links],
-        }
 
 
 @dataclass
@@ -109,7 +59,7 @@ class Monitor:
 
     def __post_init__(self) -> None:
         sc = self.sc
-        self.layout = Layout.for_scenario(sc)
+        self.layout = layout_for(sc)
         self.rf = RangeFilter.for_scenario(sc)
         index = {a: n for n, a in enumerate(sc.ids)}
         self._index = index
@@ -154,7 +104,7 @@ class Monitor:
         out.append(ev)
 
     def _check(self, key: tuple[str, int, int], c: float, ev: Event, out: list[Event]) -> None:
-        if c < 0.0:
+        if not c >= 0.0:  # negative, or NaN: not known to be safe
             if key not in self._violated:
                 self._violated.add(key)
                 self.emit(ev, out)
@@ -210,24 +160,27 @@ class Monitor:
             dx = p[0] - px
             dy = p[1] - py
             append(s * (dx * dx + dy * dy - dd))
-        # the running minima, and whether any constraint is negative (or NaN: look closer)
-        # (``if lo < m: m = lo`` is ``m = min(m, lo)``, NaN and all)
+        # the running minima, and whether any constraint is negative or NaN: look closer then
+        # (min() skips a NaN that is not first, so a NaN is found by the sum, which it poisons)
         check = bool(self._violated)
         if c_agents:
             lo = min(c_agents)
             if lo < self.min_c_agents:
                 self.min_c_agents = lo
-            check = check or not lo >= 0.0
+            total = sum(c_agents)
+            check = check or not lo >= 0.0 or total != total
         if c_obstacles:
             lo = min(c_obstacles)
             if lo < self.min_c_obstacles:
                 self.min_c_obstacles = lo
-            check = check or not lo >= 0.0
+            total = sum(c_obstacles)
+            check = check or not lo >= 0.0 or total != total
         if c_region:
             lo = min(c_region) if self._all_proximity else self._min_region(c_region)
             if lo < self.min_c_region:
                 self.min_c_region = lo
-            check = check or not lo >= 0.0
+            total = sum(c_region)
+            check = check or not lo >= 0.0 or total != total
         if check:
             self._violations(step, t, c_agents, c_obstacles, c_region, events)
 
@@ -247,7 +200,14 @@ class Monitor:
                 if not reached[a]:
                     reached[a] = True
                     self.emit(
-                        Event(step, t, GOAL_REACHED, (ids[a],), f"within {tol:g} of its goal", err),
+                        Event(
+                            step=step,
+                            t=t,
+                            kind=GOAL_REACHED,
+                            agents=[ids[a]],
+                            detail=f"within {tol:g} of its goal",
+                            value=err,
+                        ),
                         events,
                     )
         self._all_within = within == len(ids)
@@ -270,20 +230,37 @@ class Monitor:
         """Violation events (new) and recoveries, in layout order."""
         ids = self.layout.ids
         for (a, b, _d), c in zip(self._pairs, c_agents, strict=True):
-            if c < 0.0 or ("a", a, b) in self._violated:
+            if not c >= 0.0 or ("a", a, b) in self._violated:
                 detail = f"collision: c_ij = {c:.6g} < 0"
-                ev = Event(step, t, VIOLATION, (ids[a], ids[b]), detail, c)
+                ev = Event(
+                    step=step, t=t, kind=VIOLATION, agents=[ids[a], ids[b]], detail=detail, value=c
+                )
                 self._check(("a", a, b), c, ev, events)
         for n, ((a, _circ), c) in enumerate(zip(self._obs, c_obstacles, strict=True)):
-            if c < 0.0 or ("o", a, n) in self._violated:
+            if not c >= 0.0 or ("o", a, n) in self._violated:
                 m = self.layout.obstacle_pairs[n][1]
-                ev = Event(step, t, VIOLATION, (ids[a],), f"obstacle: c = {c:.6g} < 0", c, m)
+                ev = Event(
+                    step=step,
+                    t=t,
+                    kind=VIOLATION,
+                    agents=[ids[a]],
+                    detail=f"obstacle: c = {c:.6g} < 0",
+                    value=c,
+                    obstacle=m,
+                )
                 self._check(("o", a, n), c, ev, events)
         for a, c in enumerate(c_region):
             if not self._proximity[a]:
                 continue  # it does not try to stay in O; leaving it drops links, no more
-            if c < 0.0 or ("r", a, 0) in self._violated:
-                ev = Event(step, t, VIOLATION, (ids[a],), f"left the disc O: c_i0 = {c:.6g} < 0", c)
+            if not c >= 0.0 or ("r", a, 0) in self._violated:
+                ev = Event(
+                    step=step,
+                    t=t,
+                    kind=VIOLATION,
+                    agents=[ids[a]],
+                    detail=f"left the disc O: c_i0 = {c:.6g} < 0",
+                    value=c,
+                )
                 self._check(("r", a, 0), c, ev, events)
 
     def _links(
@@ -316,13 +293,23 @@ class Monitor:
                         f"agent {i} no longer hears {j}: out of range "
                         f"(distance {dist:.4g} >= 2 R0 = {self.rf.range:g})"
                     )
-                    self.emit(Event(step, t, LINK_DROP, (i, j), detail, dist), events)
+                    self.emit(
+                        Event(
+                            step=step, t=t, kind=LINK_DROP, agents=[i, j], detail=detail, value=dist
+                        ),
+                        events,
+                    )
                 elif state == "silent":
                     detail = f"agent {i} no longer hears {j}: its messages stopped arriving"
-                    self.emit(Event(step, t, LINK_DROP, (i, j), detail), events)
+                    self.emit(
+                        Event(step=step, t=t, kind=LINK_DROP, agents=[i, j], detail=detail), events
+                    )
                 else:
                     detail = f"agent {i} hears {j} again"
-                    self.emit(Event(step, t, LINK_RESTORED, (i, j), detail), events)
+                    self.emit(
+                        Event(step=step, t=t, kind=LINK_RESTORED, agents=[i, j], detail=detail),
+                        events,
+                    )
         # with nothing "silent", the states are a function of up alone
         self._link_up = None if "silent" in self._link_state else list(up)
 

@@ -1,11 +1,11 @@
 """A fake agent process for the launcher tests (in the spirit of Gymnasium's AsyncVectorEnv
 tests, which drive the vector env with workers that hang or crash).
 
-It opens a Zenoh peer session connected to the run's endpoint, like a real agent, and then:
+It opens a Zenoh client session connected to the run's endpoint, like a real agent, and then:
 
   --mode hang                never publishes a command; declares its liveliness token and
                              sleeps until it is killed (SIGTERM's default action)
-  --mode crash --after N     declares its token, counts the poses the world sends it and
+  --mode crash --after N     declares its token, counts the observations the world sends it and
                              dies (``os._exit``, no cleanup: a crash) with ``--code`` after
                              N poses (N = 0: right after becoming ready)
   --mode crash-before-ready  opens its session and dies with ``--code`` before declaring
@@ -53,7 +53,7 @@ def main() -> int:
         poses.put(1)  # enqueue only: no zenoh calls, no blocking in a callback
 
     opts = ZenohOptions(
-        connect=(a.connect,), listen=("tcp/127.0.0.1:0",), mode="peer", lease_ms=1000
+        connect=(a.connect,), mode="client", lease_ms=1000
     )
     s = open_session(opts)
     if a.mode == "crash-before-ready":
@@ -61,7 +61,7 @@ def main() -> int:
         os._exit(a.code)
     # held for the life of the process: a dropped token is undeclared
     _held = (
-        s.declare_subscriber(keys.pose(a.id), on_pose),
+        s.declare_subscriber(keys.obs(a.id), on_pose),
         s.liveliness().declare_token(keys.alive_agent(a.id)),
     )
     say(f"agent {a.id}: ready ({a.mode})")

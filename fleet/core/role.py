@@ -1,0 +1,188 @@
+"""The frame every role process shares: world, agent and supervisor.
+
+A :class:`RoleNode` owns what each of them needs and nothing more:
+
+* the Zenoh session (:meth:`RoleNode.session`, always closed, whatever ends the process);
+* the stop: SIGINT and SIGTERM set :attr:`RoleNode.stop_signal` and put a :class:`StopRequested`
+  in the inbox, so every wait ends at once; the role finishes its current step and exits 130;
+* the inbox: Zenoh callbacks only put typed events (:class:`Sample`, :class:`Liveliness`,
+  :class:`StopRequested`) in one queue, which the role's main thread reads with a deadline;
+* :meth:`RoleNode.decode`, the one place a payload is decoded, checked and counted as malformed;
+* stdlib :mod:`logging` under ``fleet.<role>``, and Zenoh's own log when ``RUST_LOG`` is set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import queue
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from types import FrameType
+from typing import Any, TypeVar
+
+from fleet.core.config import Scenario, load_scenario
+from fleet.core.errors import WireError
+from fleet.core.transport import ZenohOptions, open_session
+from fleet.core.wire import Codec, Keys, check_run_id
+
+T = TypeVar("T")
+#: the exit code of a role stopped by SIGINT or SIGTERM
+EXIT_STOPPED = 130
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """A data message as it arrived: its key, its bytes and the wall time it came."""
+
+    key: str
+    payload: bytes
+    wall_ns: int
+
+
+@dataclass(frozen=True, slots=True)
+class Liveliness:
+    """A liveliness token appeared (``up``) or went: ``role`` is world, supervisor or agent."""
+
+    role: str
+    id: int | None
+    up: bool
+
+
+@dataclass(frozen=True, slots=True)
+class StopRequested:
+    """SIGINT or SIGTERM arrived."""
+
+    signum: int
+
+
+InboxEvent = Sample | Liveliness | StopRequested
+
+
+def setup_logging(level: str | None = None) -> None:
+    """Log lines ``[role] message`` to stderr; ``FLEET_LOG`` sets the level (default INFO).
+    With ``RUST_LOG`` set, Zenoh's own log goes to stdout at that level."""
+    logging.basicConfig(
+        stream=sys.stderr,
+        level=(level or os.environ.get("FLEET_LOG", "INFO")).upper(),
+        format="[%(name)s] %(message)s",
+        force=True,
+    )
+    if os.environ.get("RUST_LOG"):
+        import zenoh
+
+        zenoh.try_init_log_from_env()  # type: ignore[no-untyped-call]
+
+
+class RoleNode:
+    """The shared frame of a role process; see the module docstring."""
+
+    def __init__(self, name: str, keys: Keys, opts: ZenohOptions) -> None:
+        self.name = name
+        self.keys = keys
+        self.opts = opts
+        self.log = logging.getLogger(name)
+        self.inbox: queue.SimpleQueue[InboxEvent] = queue.SimpleQueue()
+        self.malformed = 0
+        self.stop_signal: int | None = None
+
+    # ---- the stop ----
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self.stop_signal = signum
+        self.inbox.put(StopRequested(signum))
+
+    def install_signals(self) -> None:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(s, self._on_signal)
+
+    @property
+    def stopping(self) -> bool:
+        return self.stop_signal is not None
+
+    # ---- the session and the inbox ----
+    @contextmanager
+    def session(self) -> Iterator[Any]:
+        s = open_session(self.opts)
+        try:
+            yield s
+        finally:
+            s.close()
+
+    def on_sample(self, sample: Any) -> None:
+        """A Zenoh callback: enqueue only (Zenoh threads must not block or call Zenoh)."""
+        self.inbox.put(Sample(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+
+    def on_alive(self, sample: Any) -> None:
+        who = self.keys.parse_alive(str(sample.key_expr))
+        if who is not None:
+            self.inbox.put(Liveliness(who[0], who[1], "PUT" in str(sample.kind)))
+
+    def get(self, timeout: float) -> InboxEvent | None:
+        """The next inbox event, or None when ``timeout`` (s) passes first."""
+        try:
+            return self.inbox.get(timeout=max(timeout, 0.0))
+        except queue.Empty:
+            return None
+
+    def get_nowait(self) -> InboxEvent | None:
+        try:
+            return self.inbox.get_nowait()
+        except queue.Empty:
+            return None
+
+    def decode(self, payload: bytes, codec: Codec[T]) -> T | None:
+        """The message, or None (counted in :attr:`malformed`) if it does not decode as one of
+        the types this receiver accepts."""
+        try:
+            return codec.decode(payload)
+        except WireError as err:
+            self.malformed += 1
+            self.log.debug("malformed message dropped: %s", err)
+            return None
+
+
+@dataclass(frozen=True)
+class RoleArgs:
+    """What every single-role entry point starts from."""
+
+    sc: Scenario
+    keys: Keys
+    clock: str
+    opts: ZenohOptions
+
+
+def role_args(args: argparse.Namespace) -> RoleArgs:
+    """Logging, the scenario, the run id, the clock and the Zenoh options of a role command."""
+    setup_logging()
+    sc = load_scenario(args.config)
+    return RoleArgs(
+        sc=sc,
+        keys=Keys(check_run_id(args.run_id or sc.run.name)),
+        clock=args.clock or sc.network.clock,
+        opts=ZenohOptions.from_args(args, lease_ms=sc.network.lease_ms),
+    )
+
+
+def add_role_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags every role command shares: the scenario, the run id, the clock, Zenoh's."""
+    from fleet.core.transport import add_zenoh_arguments
+
+    p.add_argument("config", metavar="CONFIG")
+    p.add_argument("--run-id", help="key prefix fleet/<run-id>/ (default: the scenario name)")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], help="override [network].clock")
+    add_zenoh_arguments(p)
+
+
+def run(node: RoleNode, body: Callable[[], int]) -> int:
+    """Run a role's main loop with its signal handlers; a stop by signal exits 130."""
+    node.install_signals()
+    rc = body()
+    if node.stopping:
+        node.log.info("stopped by signal %d", node.stop_signal)
+        return EXIT_STOPPED
+    return rc

@@ -1,0 +1,502 @@
+"""The safety monitor (fleet.supervisor.monitor.Monitor): constraint values and events.
+
+The hand-made scenario uses dyadic numbers (radii 0.25 and 0.5, integer or half-integer
+coordinates), so every constraint value below is exact in binary floating point and is
+compared with ``==``. Events are read by attribute only (kind, agents, step, value,
+obstacle, detail), ``agents`` compared as a tuple whatever sequence it is: the Event class
+itself is not imported.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import pytest
+
+from fleet.core.config import Scenario, parse_scenario
+from fleet.supervisor import monitor as monitor_mod
+from fleet.supervisor.monitor import (
+    AGENT_LOST,
+    COMMAND_MISSING,
+    GOAL_REACHED,
+    LINK_DROP,
+    LINK_RESTORED,
+    VIOLATION,
+    Monitor,
+)
+
+Pos = Sequence[Sequence[float]]
+
+# ids in config order 7, 3, 5 (not sorted: the layout follows the file, not the ids)
+BASE: dict[str, Any] = {
+    "run": {"name": "monitor", "goal_tolerance": 0.125},
+    "region": {"center": [0.0, 0.0], "R0": 5.0},
+    "obstacles": [
+        {"center": [3.0, 0.0], "radius": 0.5},
+        {"center": [0.0, -3.0], "radius": 0.25},
+    ],
+    "agents": [
+        {
+            "id": 7,
+            "role": "leader",
+            "start": [0.0, 0.0],
+            "goal": [-2.0, 0.0],
+            "radius": 0.5,
+            "k": 0.5,
+            "lambda": 5.0,
+            "hears": [],
+        },
+        {
+            "id": 3,
+            "start": [2.0, 0.0],
+            "goal": [0.0, -1.0],
+            "radius": 0.25,
+            "k": 1.0,
+            "lambda": 5.0,
+            "hears": [7],
+        },
+        {
+            "id": 5,
+            "start": [0.0, 2.0],
+            "goal": [2.0, 2.0],
+            "radius": 0.5,
+            "k": 1.0,
+            "lambda": 5.0,
+            "hears": [7, 3],
+        },
+    ],
+}
+
+# agents 7, 3, 5 at their starts: every constraint positive
+P0: list[tuple[float, float]] = [(0.0, 0.0), (2.0, 0.0), (0.0, 2.0)]
+
+
+def scenario(proximity: dict[int, bool] | None = None) -> Scenario:
+    doc = copy.deepcopy(BASE)
+    for a in doc["agents"]:
+        if proximity and a["id"] in proximity:
+            a["proximity"] = proximity[a["id"]]
+    return parse_scenario(doc)
+
+
+def at(**moved: tuple[float, float]) -> list[tuple[float, float]]:
+    """P0 with some agents moved: ``at(a3=(x, y))``."""
+    pos = list(P0)
+    index = {7: 0, 3: 1, 5: 2}
+    for key, p in moved.items():
+        pos[index[int(key[1:])]] = p
+    return pos
+
+
+def kinds(events: Sequence[Any], kind: str) -> list[Any]:
+    return [ev for ev in events if ev.kind == kind]
+
+
+def pairs(seq: Sequence[Sequence[int]]) -> list[tuple[int, ...]]:
+    """Layout pairs as tuples, whatever sequence type the layout uses."""
+    return [tuple(p) for p in seq]
+
+
+def link_events(events: Sequence[Any]) -> list[Any]:
+    """The link events (agents outside O, needed for 2 R0, also violate c_i0)."""
+    return [ev for ev in events if ev.kind in (LINK_DROP, LINK_RESTORED)]
+
+
+# --- constraint values and their layout ---------------------------------------------
+
+
+def test_layout_order_follows_the_config() -> None:
+    m = Monitor(scenario())
+    assert list(m.layout.ids) == [7, 3, 5]
+    assert pairs(m.layout.agent_pairs) == [(7, 3), (7, 5), (3, 5)]
+    assert pairs(m.layout.obstacle_pairs) == [(7, 0), (7, 1), (3, 0), (3, 1), (5, 0), (5, 1)]
+    assert pairs(m.layout.links) == [(3, 7), (5, 7), (5, 3)]
+
+
+def test_constraint_values_match_hand_computation() -> None:
+    m = Monitor(scenario())
+    chk = m.observe(0, 0.0, P0)
+    # c_ij = |ri - rj|^2 - (r_i + r_j)^2, pairs (7,3), (7,5), (3,5)
+    assert chk.c_agents == [4.0 - 0.75**2, 4.0 - 1.0**2, 8.0 - 0.75**2]
+    assert chk.c_agents == [3.4375, 3.0, 7.4375]
+    # c_im = |ri - p_m|^2 - (r_i + r_m)^2, order (7,0), (7,1), (3,0), (3,1), (5,0), (5,1)
+    assert chk.c_obstacles == [8.0, 8.4375, 0.4375, 12.75, 12.0, 24.4375]
+    # c_i0 = (R0 - r_i)^2 - |ri - center|^2
+    assert chk.c_region == [4.5**2 - 0.0, 4.75**2 - 4.0, 4.5**2 - 4.0]
+    assert chk.c_region == [20.25, 18.5625, 16.25]
+    assert chk.links == [True, True, True]
+    assert chk.events == []
+
+
+def test_poses_are_accepted_and_only_x_y_count() -> None:
+    m = Monitor(scenario())
+    chk = m.observe(0, 0.0, [(x, y, 1.25) for x, y in P0])
+    assert chk.c_agents == [3.4375, 3.0, 7.4375]
+    assert chk.c_region == [20.25, 18.5625, 16.25]
+
+
+def test_counts_start_at_zero_for_every_kind() -> None:
+    m = Monitor(scenario())
+    for kind in (VIOLATION, LINK_DROP, LINK_RESTORED, GOAL_REACHED, COMMAND_MISSING, AGENT_LOST):
+        assert m.counts[kind] == 0
+    assert m.min_c_agents == math.inf
+    assert m.min_c_obstacles == math.inf
+    assert m.min_c_region == math.inf
+
+
+# --- violations -----------------------------------------------------------------------
+
+
+def test_agent_violation_once_per_crossing() -> None:
+    m = Monitor(scenario())
+    assert m.observe(0, 0.0, P0).events == []
+    # agent 3 at (0.5, 0): c_73 = 0.25 - 0.5625
+    chk = m.observe(1, 0.1, at(a3=(0.5, 0.0)))
+    assert chk.c_agents[0] == -0.3125
+    (ev,) = chk.events
+    assert ev.kind == VIOLATION
+    assert tuple(ev.agents) == (7, 3)
+    assert ev.step == 1
+    assert ev.t == 0.1
+    assert ev.value == -0.3125
+    assert ev.obstacle is None
+    # deeper but still negative: no second event
+    chk = m.observe(2, 0.2, at(a3=(0.25, 0.0)))
+    assert chk.c_agents[0] == -0.5
+    assert chk.events == []
+    # touching (c == 0) is not a violation, and it is a recovery
+    chk = m.observe(3, 0.3, at(a3=(0.75, 0.0)))
+    assert chk.c_agents[0] == 0.0
+    assert chk.events == []
+    # negative again: a new event
+    (ev,) = m.observe(4, 0.4, at(a3=(0.5, 0.0))).events
+    assert (ev.kind, tuple(ev.agents), ev.step, ev.value) == (VIOLATION, (7, 3), 4, -0.3125)
+    assert m.observe(5, 0.5, at(a3=(0.5, 0.0))).events == []
+    assert m.counts[VIOLATION] == 2
+
+
+def test_agent_violations_are_tracked_per_pair() -> None:
+    m = Monitor(scenario())
+    (ev,) = m.observe(0, 0.0, at(a3=(0.5, 0.0))).events
+    assert tuple(ev.agents) == (7, 3)
+    # pair (7,3) stays violated; (7,5) becomes violated: only the new pair is reported
+    # agent 5 at (0, 0.5): c_75 = 0.25 - 1, c_35 = 0.5 - 0.5625
+    chk = m.observe(1, 0.01, at(a3=(0.5, 0.0), a5=(0.0, 0.5)))
+    assert chk.c_agents == [-0.3125, -0.75, -0.0625]
+    assert [(tuple(e.agents), e.value) for e in chk.events] == [((7, 5), -0.75), ((3, 5), -0.0625)]
+    assert m.counts[VIOLATION] == 3
+
+
+def test_obstacle_violation_names_the_obstacle() -> None:
+    m = Monitor(scenario())
+    # agent 3 at (2.5, 0): 0.5 from obstacle 0, r_3 + r_obs = 0.75
+    chk = m.observe(0, 0.0, at(a3=(2.5, 0.0)))
+    assert chk.c_obstacles[2] == -0.3125
+    (ev,) = chk.events
+    assert (ev.kind, tuple(ev.agents), ev.obstacle, ev.value) == (VIOLATION, (3,), 0, -0.3125)
+    assert "obstacle" in ev.detail
+    assert m.observe(1, 0.01, at(a3=(2.75, 0.0))).events == []  # still inside
+    assert m.observe(2, 0.02, P0).events == []  # recovered
+    (ev,) = m.observe(3, 0.03, at(a3=(2.5, 0.0))).events
+    assert (ev.step, tuple(ev.agents), ev.obstacle) == (3, (3,), 0)
+    # agent 5 at (0, -2.5): 0.5 from obstacle 1, r_5 + r_obs = 0.75
+    chk = m.observe(4, 0.04, at(a3=(2.5, 0.0), a5=(0.0, -2.5)))
+    assert chk.c_obstacles[5] == -0.3125
+    (ev,) = chk.events
+    assert (ev.kind, tuple(ev.agents), ev.obstacle, ev.value) == (VIOLATION, (5,), 1, -0.3125)
+    assert m.counts[VIOLATION] == 3
+
+
+def test_region_violation_once_per_exit() -> None:
+    m = Monitor(scenario())
+    # agent 5 at (0, 4.75): c_50 = 4.5^2 - 4.75^2
+    chk = m.observe(0, 0.0, at(a5=(0.0, 4.75)))
+    assert chk.c_region[2] == -2.3125
+    (ev,) = chk.events
+    assert (ev.kind, tuple(ev.agents), ev.value, ev.obstacle) == (VIOLATION, (5,), -2.3125, None)
+    assert m.observe(1, 0.01, at(a5=(0.0, 4.875))).events == []
+    assert m.observe(2, 0.02, at(a5=(0.0, 4.5))).events == []  # c_50 == 0: back in O
+    (ev,) = m.observe(3, 0.03, at(a5=(0.0, 4.75))).events
+    assert (ev.step, tuple(ev.agents)) == (3, (5,))
+    assert m.counts[VIOLATION] == 2
+
+
+def test_leaving_the_disc_without_proximity_is_not_a_violation() -> None:
+    m = Monitor(scenario(proximity={5: False}))
+    # agent 5 at (0, 6): outside O, c_50 = 20.25 - 36; its links stay in range (10)
+    chk = m.observe(0, 0.0, at(a5=(0.0, 6.0)))
+    assert chk.c_region == [20.25, 18.5625, -15.75]  # still reported
+    assert chk.events == []
+    assert m.counts[VIOLATION] == 0
+    # the running minimum is over the agents that encode the proximity term
+    assert m.min_c_region == 18.5625
+    # an agent that does encode it is still checked
+    (ev,) = m.observe(1, 0.01, at(a3=(4.875, 0.0), a5=(0.0, 6.0))).events
+    assert (ev.kind, tuple(ev.agents)) == (VIOLATION, (3,))
+    # and agent 5's other constraints still apply: (0, 2.5) is 0.5 from 7 at (0, 2)
+    (ev,) = m.observe(2, 0.02, at(a7=(0.0, 2.0), a5=(0.0, 2.5))).events
+    assert (ev.kind, tuple(ev.agents), ev.value) == (VIOLATION, (7, 5), -0.75)
+
+
+def test_no_proximity_at_all_leaves_the_region_minimum_infinite() -> None:
+    m = Monitor(scenario(proximity={7: False, 3: False, 5: False}))
+    m.observe(0, 0.0, at(a5=(0.0, 6.0)))
+    assert m.min_c_region == math.inf
+    assert m.counts[VIOLATION] == 0
+
+
+# --- the numpy path for c_ij ----------------------------------------------------------
+
+
+def _many_agents() -> tuple[Scenario, list[list[tuple[float, float]]]]:
+    """The fewest agents with at least VECTOR_THRESHOLD pairs; radii and positions
+    that are not dyadic, so that any change in the rounding shows."""
+    n = 2
+    while n * (n - 1) // 2 < monitor_mod.VECTOR_THRESHOLD:
+        n += 1
+    agents = [
+        {
+            "id": 1000 - 7 * k,  # not sorted, not contiguous
+            "role": "leader" if k == 0 else "follower",
+            "start": [0.0, 0.0],
+            "goal": [1.0, 1.0],
+            "radius": 0.1 + 0.0137 * k,
+            "k": 1.0,
+            "lambda": 5.0,
+            "hears": [],
+        }
+        for k in range(n)
+    ]
+    sc = parse_scenario({"region": {"center": [0.3, -0.1], "R0": 7.0}, "agents": agents})
+    frames = [
+        [(4.1 * math.sin(1.7 * k + 0.3 * s), 3.3 * math.cos(2.3 * k - 0.1 * s)) for k in range(n)]
+        for s in range(4)
+    ]
+    frames[1][3] = (frames[1][4][0] + 0.01, frames[1][4][1] - 0.02)  # a collision
+    return sc, frames
+
+
+def _reference_c_agents(sc: Scenario, pos: Pos) -> list[float]:
+    """eq. (2) by hand, pairs in config order."""
+    out = []
+    for a in range(len(sc.agents)):
+        for b in range(a + 1, len(sc.agents)):
+            dx = pos[a][0] - pos[b][0]
+            dy = pos[a][1] - pos[b][1]
+            d = sc.agents[a].radius + sc.agents[b].radius
+            out.append(dx * dx + dy * dy - d * d)
+    return out
+
+
+def test_numpy_path_gives_the_same_floats(monkeypatch: pytest.MonkeyPatch) -> None:
+    sc, frames = _many_agents()
+    n = len(sc.agents)
+    assert n * (n - 1) // 2 >= monitor_mod.VECTOR_THRESHOLD
+    vec = Monitor(sc)
+    vec_out = [vec.observe(s, 0.01 * s, f) for s, f in enumerate(frames)]
+    monkeypatch.setattr(monitor_mod, "VECTOR_THRESHOLD", 10**9)
+    loop = Monitor(sc)
+    loop_out = [loop.observe(s, 0.01 * s, f) for s, f in enumerate(frames)]
+    for f, v, lo in zip(frames, vec_out, loop_out, strict=True):
+        ref = _reference_c_agents(sc, f)
+        assert len(v.c_agents) == n * (n - 1) // 2
+        assert all(type(c) is float for c in v.c_agents)
+        assert v.c_agents == lo.c_agents  # exactly, not approximately
+        assert v.c_agents == ref
+        assert [(e.kind, tuple(e.agents), e.value) for e in v.events] == [
+            (e.kind, tuple(e.agents), e.value) for e in lo.events
+        ]
+    assert vec.min_c_agents == loop.min_c_agents
+    # the collision is seen on the numpy path, named by ids
+    ids = sc.ids
+    hits = [(e.step, tuple(e.agents)) for e in kinds(vec_out[1].events, VIOLATION)]
+    assert (1, (ids[3], ids[4])) in hits
+    assert vec.counts[VIOLATION] == loop.counts[VIOLATION] > 0
+
+
+# --- links ----------------------------------------------------------------------------
+
+
+def test_out_of_range_drop_and_restore() -> None:
+    m = Monitor(scenario())
+    # 2 R0 = 10: agents 7 and 5 exactly 10 apart are out of range; 3 stays within 5 of both
+    chk = m.observe(0, 0.0, at(a7=(0.0, -5.0), a3=(0.0, 0.0), a5=(0.0, 5.0)))
+    assert chk.links == [True, False, True]  # (3,7), (5,7), (5,3)
+    (ev,) = link_events(chk.events)
+    assert (ev.kind, tuple(ev.agents), ev.step, ev.value) == (LINK_DROP, (5, 7), 0, 10.0)
+    assert "out of range" in ev.detail
+    # still out: nothing new
+    chk = m.observe(1, 0.01, at(a7=(0.0, -5.0), a3=(0.0, 0.0), a5=(0.0, 5.5)))
+    assert link_events(chk.events) == []
+    # back in range
+    chk = m.observe(2, 0.02, at(a7=(0.0, -4.75), a3=(0.0, 0.0), a5=(0.0, 5.0)))
+    assert chk.links == [True, True, True]
+    (ev,) = link_events(chk.events)
+    assert (ev.kind, tuple(ev.agents), ev.step, ev.value) == (LINK_RESTORED, (5, 7), 2, None)
+    assert m.counts[LINK_DROP] == 1
+    assert m.counts[LINK_RESTORED] == 1
+
+
+def test_explicit_up_flags_override_the_range() -> None:
+    m = Monitor(scenario())
+    chk = m.observe(0, 0.0, P0, up=[True, True, False])
+    assert chk.links == [True, True, False]
+    (ev,) = chk.events
+    # the distance between 5 at (0, 2) and 3 at (2, 0)
+    assert (ev.kind, tuple(ev.agents), ev.value) == (LINK_DROP, (5, 3), math.hypot(2.0, 2.0))
+
+
+def test_silent_drop_and_restore() -> None:
+    m = Monitor(scenario())
+    heard_all = {7: [], 3: [7], 5: [7, 3]}
+    assert m.observe(0, 0.0, P0, received=heard_all).events == []
+    # in range, but agent 5 does not report hearing 3
+    no_53 = {7: [], 3: [7], 5: [7]}
+    chk = m.observe(1, 0.01, P0, received=no_53)
+    assert chk.links == [True, True, True]  # in range
+    (ev,) = chk.events
+    assert (ev.kind, tuple(ev.agents), ev.step, ev.value) == (LINK_DROP, (5, 3), 1, None)
+    assert "stopped arriving" in ev.detail
+    # still silent: no second drop
+    assert m.observe(2, 0.02, P0, received=no_53).events == []
+    # silent -> out of range (3 at (0, -8.5): 10.5 from 5, 8.5 from 7): still one drop
+    far3 = at(a3=(0.0, -8.5))
+    chk = m.observe(3, 0.03, far3, received=no_53)
+    assert chk.links == [True, True, False]
+    assert link_events(chk.events) == []
+    # out of range -> silent again: still nothing
+    assert m.observe(4, 0.04, P0, received=no_53).events == []
+    # heard again
+    (ev,) = m.observe(5, 0.05, P0, received=heard_all).events
+    assert (ev.kind, tuple(ev.agents), ev.step) == (LINK_RESTORED, (5, 3), 5)
+    assert m.counts[LINK_DROP] == 1
+    assert m.counts[LINK_RESTORED] == 1
+
+
+def test_out_of_range_then_silent_is_one_drop() -> None:
+    m = Monitor(scenario())
+    no_53 = {7: [], 3: [7], 5: [7]}
+    (ev,) = link_events(m.observe(0, 0.0, at(a3=(0.0, -8.5)), received=no_53).events)
+    assert (ev.kind, tuple(ev.agents), ev.value) == (LINK_DROP, (5, 3), 10.5)
+    assert m.observe(1, 0.01, P0, received=no_53).events == []  # in range, silent
+    (ev,) = m.observe(2, 0.02, P0).events  # received=None: as sent
+    assert (ev.kind, tuple(ev.agents)) == (LINK_RESTORED, (5, 3))
+    assert m.observe(3, 0.03, P0).events == []
+    assert m.counts[LINK_DROP] == 1
+
+
+def test_a_receiver_missing_from_received_hears_nothing() -> None:
+    m = Monitor(scenario())
+    chk = m.observe(0, 0.0, P0, received={3: [7]})  # agent 5 reports nothing
+    assert sorted(tuple(e.agents) for e in kinds(chk.events, LINK_DROP)) == [(5, 3), (5, 7)]
+    assert all(e.value is None for e in chk.events)
+    # received=None afterwards means "as sent": both come back
+    chk = m.observe(1, 0.01, P0)
+    assert sorted(tuple(e.agents) for e in kinds(chk.events, LINK_RESTORED)) == [(5, 3), (5, 7)]
+
+
+# --- goals ----------------------------------------------------------------------------
+
+
+def test_goal_reached_once_per_agent_and_all_reached() -> None:
+    m = Monitor(scenario())
+    g7, g3, g5 = (-2.0, 0.0), (0.0, -1.0), (2.0, 2.0)
+    near7 = (-1.875, 0.0)  # exactly at the tolerance 0.125: within
+    chk = m.observe(0, 0.0, [near7, (2.0, 0.0), (0.0, 2.0)])
+    (ev,) = chk.events
+    assert (ev.kind, tuple(ev.agents), ev.step, ev.value) == (GOAL_REACHED, (7,), 0, 0.125)
+    assert not m.all_reached()
+    # 3 within; 7 still within: only 3 is new
+    (ev,) = m.observe(1, 0.01, [near7, (0.0, -1.0625), (0.0, 2.0)]).events
+    assert (ev.kind, tuple(ev.agents), ev.value) == (GOAL_REACHED, (3,), 0.0625)
+    assert not m.all_reached()
+    # 5 just outside the tolerance
+    assert m.observe(2, 0.02, [g7, g3, (2.0, 2.25)]).events == []
+    assert not m.all_reached()
+    (ev,) = m.observe(3, 0.03, [g7, g3, g5]).events
+    assert (tuple(ev.agents), ev.value) == ((5,), 0.0)
+    assert m.all_reached()
+    # 7 leaves its goal: all_reached is about the last step, no new event
+    assert m.observe(4, 0.04, [(0.0, 0.0), g3, g5]).events == []
+    assert not m.all_reached()
+    assert m.errors([(0.0, 0.0), g3, g5]) == [2.0, 0.0, 0.0]
+    # back: still no second event
+    assert m.observe(5, 0.05, [g7, g3, g5]).events == []
+    assert m.all_reached()
+    assert m.counts[GOAL_REACHED] == 3
+
+
+# --- running minima and NaN -----------------------------------------------------------
+
+
+def test_running_minima_track_the_least_values() -> None:
+    m = Monitor(scenario())
+    m.observe(0, 0.0, P0)
+    assert (m.min_c_agents, m.min_c_obstacles, m.min_c_region) == (3.0, 0.4375, 16.25)
+    # 3 at (0.5, 0): c_73 = -0.3125; obstacles and region all larger than before
+    m.observe(1, 0.01, at(a3=(0.5, 0.0)))
+    assert (m.min_c_agents, m.min_c_obstacles, m.min_c_region) == (-0.3125, 0.4375, 16.25)
+    # back to P0: the minima do not rise again
+    m.observe(2, 0.02, P0)
+    assert (m.min_c_agents, m.min_c_obstacles, m.min_c_region) == (-0.3125, 0.4375, 16.25)
+    # 5 at (0, 4.75): region -2.3125, obstacle (5,0): 9 + 22.5625 - 1
+    m.observe(3, 0.03, at(a5=(0.0, 4.75)))
+    assert (m.min_c_agents, m.min_c_obstacles, m.min_c_region) == (-0.3125, 0.4375, -2.3125)
+    # 3 at (2.5, 0): obstacle -0.3125
+    m.observe(4, 0.04, at(a3=(2.5, 0.0)))
+    assert (m.min_c_agents, m.min_c_obstacles, m.min_c_region) == (-0.3125, -0.3125, -2.3125)
+
+
+def test_nan_positions_propagate_and_are_not_counted_as_fine() -> None:
+    m = Monitor(scenario())
+    m.observe(0, 0.0, P0)
+    nan = math.nan
+    chk = m.observe(1, 0.01, at(a5=(nan, nan)))
+    # the NaN shows in every constraint of agent 5, and nowhere else
+    assert chk.c_agents[0] == 3.4375
+    assert all(math.isnan(c) for c in chk.c_agents[1:])
+    assert chk.c_obstacles[:4] == [8.0, 8.4375, 0.4375, 12.75]
+    assert all(math.isnan(c) for c in chk.c_obstacles[4:])
+    assert chk.c_region[:2] == [20.25, 18.5625]
+    assert math.isnan(chk.c_region[2])
+    # its links are down (out of range, distance NaN), and it is not at its goal
+    assert chk.links == [True, False, False]
+    drops = kinds(chk.events, LINK_DROP)
+    assert sorted(tuple(e.agents) for e in drops) == [(5, 3), (5, 7)]
+    assert all(math.isnan(e.value) for e in drops)
+    assert m.errors(at(a5=(nan, nan)))[0] == 2.0
+    assert math.isnan(m.errors(at(a5=(nan, nan)))[2])
+    m.observe(2, 0.02, [(-2.0, 0.0), (0.0, -1.0), (nan, nan)])
+    assert not m.all_reached()
+    assert m.counts[GOAL_REACHED] == 2
+
+
+def _spy_violations(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    calls: list[int] = []
+    real = Monitor._violations
+
+    def spy(self: Monitor, step: int, *args: Any, **kwargs: Any) -> None:
+        calls.append(step)
+        real(self, step, *args, **kwargs)
+
+    monkeypatch.setattr(Monitor, "_violations", spy)
+    return calls
+
+
+@pytest.mark.parametrize("agent", [7, 3, 5])
+def test_a_nan_constraint_makes_the_check_look(monkeypatch: pytest.MonkeyPatch, agent: int) -> None:
+    calls = _spy_violations(monkeypatch)
+    m = Monitor(scenario())
+    m.observe(0, 0.0, P0)
+    assert calls == []  # all positive and nothing violated: no closer look
+    m.observe(1, 0.01, at(**{f"a{agent}": (math.nan, math.nan)}))
+    assert calls == [1]
+
+
+def test_a_nan_constraint_is_reported() -> None:
+    m = Monitor(scenario())
+    chk = m.observe(0, 0.0, at(a3=(math.nan, math.nan)))
+    assert any(e.kind == VIOLATION and 3 in e.agents for e in chk.events)
