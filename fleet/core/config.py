@@ -222,6 +222,30 @@ def _toml(value: Any) -> str:
     return repr(value)
 
 
+def dumps_toml(doc: dict[str, Any]) -> str:
+    """A scenario-shaped document as TOML text: top-level keys, ``[tables]`` of values and
+    ``[[arrays of tables]]``. Values are written by the rules of error messages, so a NaN
+    is written as ``nan`` (which a scenario then refuses, naming the field)."""
+
+    def is_tables(v: Any) -> bool:
+        return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+    def key(k: str) -> str:
+        return k if k.replace("_", "").replace("-", "").isalnum() else json.dumps(k)
+
+    lines = [
+        f"{key(k)} = {_toml(v)}"
+        for k, v in doc.items()
+        if not isinstance(v, dict) and not is_tables(v)
+    ]
+    for k, v in doc.items():
+        tables = [v] if isinstance(v, dict) else v if is_tables(v) else []
+        for table in tables:
+            lines += ["", f"[{key(k)}]" if isinstance(v, dict) else f"[[{key(k)}]]"]
+            lines += [f"{key(kk)} = {_toml(vv)}" for kk, vv in table.items()]
+    return "\n".join(lines) + "\n"
+
+
 def _short(value: Any) -> str:
     text = _toml(value)
     return text if len(text) <= 80 else text[:77] + "..."

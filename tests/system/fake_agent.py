@@ -52,9 +52,7 @@ def main() -> int:
     def on_pose(sample: Any) -> None:
         poses.put(1)  # enqueue only: no zenoh calls, no blocking in a callback
 
-    opts = ZenohOptions(
-        connect=(a.connect,), mode="client", lease_ms=1000
-    )
+    opts = ZenohOptions(connect=(a.connect,), mode="client", lease_ms=1000)
     s = open_session(opts)
     if a.mode == "crash-before-ready":
         say(f"agent {a.id}: crashing before it is ready (exit {a.code})")

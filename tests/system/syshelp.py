@@ -8,8 +8,6 @@ at teardown ends what is left of them, by process group and by pid, never by nam
 from __future__ import annotations
 
 import contextlib
-import json
-import math
 import os
 import shutil
 import signal
@@ -25,8 +23,10 @@ from typing import Any, TypeVar
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 
+from fleet.core.config import dumps_toml
 from fleet.core.errors import RecordError
 from fleet.core.record import RecordData, read_record
+from fleet.core.wire import Event
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs"
@@ -41,16 +41,12 @@ FLEET = [_script] if _script else [sys.executable, "-m", "fleet.cli"]
 
 #: the per-step fields a networked lockstep run must reproduce exactly
 TRAJECTORY_KEYS = (
-    "step",
+    "k",
     "t",
     "x",
     "y",
     "theta",
-    "u",
-    "omega",
-    "V",
-    "phi",
-    "status",
+    "cmd",
     "heard",
     "c_agents",
     "c_obstacles",
@@ -276,47 +272,13 @@ class Procs:
 # ---- configs -------------------------------------------------------------------------------
 
 
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if not math.isfinite(v):
-            raise ValueError(f"not a finite float: {v}")
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(e) for e in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
-def dump_toml(data: Mapping[str, Any]) -> str:
-    """TOML text for a scenario-shaped document: tables of scalars and arrays of tables."""
-    lines: list[str] = []
-    for key, value in data.items():
-        if isinstance(value, dict):
-            lines.append(f"[{key}]")
-            lines += [f"{k} = {_toml_value(v)}" for k, v in value.items()]
-            lines.append("")
-        elif isinstance(value, list) and value and all(isinstance(e, dict) for e in value):
-            for table in value:
-                lines.append(f"[[{key}]]")
-                lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
-                lines.append("")
-        else:
-            lines.insert(0, f"{key} = {_toml_value(value)}")
-    return "\n".join(lines)
-
-
 def config_copy(src: Path, dst: Path, **sections: Mapping[str, Any]) -> Path:
     """Write ``src`` to ``dst`` with some keys of some sections replaced, e.g.
     ``config_copy(PAPER, p, run={"horizon": 600.0}, network={"command_timeout": 0.2})``."""
     data = tomllib.loads(src.read_text(encoding="utf-8"))
     for section, values in sections.items():
         data.setdefault(section, {}).update(values)
-    dst.write_text(dump_toml(data), encoding="utf-8")
+    dst.write_text(dumps_toml(data), encoding="utf-8")
     return dst
 
 
@@ -346,8 +308,8 @@ def try_read(path: Path) -> RecordData | None:
         return None
 
 
-def events(rec: RecordData, kind: str) -> list[dict[str, Any]]:
-    return [e for e in rec.events if e["kind"] == kind]
+def events(rec: RecordData, kind: str) -> list[Event]:
+    return [e for e in rec.events if e.kind == kind]
 
 
 def assert_same_run(up: RecordData, sim: RecordData) -> None:
@@ -358,11 +320,10 @@ def assert_same_run(up: RecordData, sim: RecordData) -> None:
     )
     for a, b in zip(up.steps, sim.steps, strict=True):
         for key in TRAJECTORY_KEYS:
-            assert a[key] == b[key], (
-                f"step {b['step']}: {key} differs\n  up : {a[key]!r}\n  sim: {b[key]!r}"
-            )
-    goals_up = [(e["step"], e["t"], e["agents"], e["value"]) for e in events(up, "goal_reached")]
-    goals_sim = [(e["step"], e["t"], e["agents"], e["value"]) for e in events(sim, "goal_reached")]
+            va, vb = getattr(a, key), getattr(b, key)
+            assert va == vb, f"step {b.k}: {key} differs\n  up : {va!r}\n  sim: {vb!r}"
+    goals_up = [(e.step, e.t, e.agents, e.value) for e in events(up, "goal_reached")]
+    goals_sim = [(e.step, e.t, e.agents, e.value) for e in events(sim, "goal_reached")]
     assert goals_up == goals_sim
 
 

@@ -74,9 +74,14 @@ def test_signal_stops_the_run_and_everything_it_started(
     rec = try_read(out)
     assert rec is not None, f"record unreadable after {sig.name}\n{up.output()}"
     assert rec.steps, "the record holds no steps"
-    steps = [s["step"] for s in rec.steps]
+    steps = [s.k for s in rec.steps]
     assert steps == list(range(len(steps))), "the record has a gap in its steps"
-    assert rec.summary is None or rec.summary["reason"] == "interrupted", rec.summary
+    # the world ends the run between two steps and waits for the supervisor to confirm the
+    # last one, so the record is finished and whole, with its summary
+    assert rec.complete, "the record was not finished"
+    assert rec.summary is not None, "the record has no summary"
+    assert rec.summary.reason == "interrupted", rec.summary
+    assert rec.summary.world_k == steps[-1], rec.summary
 
     rep = subprocess.run(
         [*FLEET, "report", str(out)], capture_output=True, text=True, timeout=60, check=False
@@ -93,4 +98,4 @@ def test_signal_stops_the_run_and_everything_it_started(
     last = steps[-1]
     assert len(done) == 1 and isinstance(done[0], Done), done
     assert done[0].reason == "interrupted"
-    assert done[0].k in (last, last + 1), f"Done.k = {done[0].k}, last recorded step {last}"
+    assert done[0].k == last, f"Done.k = {done[0].k}, last recorded step {last}"

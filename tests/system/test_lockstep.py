@@ -57,18 +57,19 @@ def test_up_lockstep_is_the_same_run_as_sim(
     rec = paper_up.record
     assert rec is not None
     assert rec.complete
-    assert rec.config["mode"] == "up" and rec.config["clock"] == "lockstep"
-    assert rec.summary is not None and rec.summary["reason"] == "all_reached", rec.summary
+    assert rec.config.mode == "up" and rec.config.clock == "lockstep"
+    assert rec.summary is not None and rec.summary.reason == "all_reached", rec.summary
     assert_same_run(rec, sim_record(PAPER))
-    assert [e["agents"] for e in rec.events if e["kind"] == "goal_reached"] == [[3], [4], [2], [1]]
+    assert [e.agents for e in rec.events if e.kind == "goal_reached"] == [[3], [4], [2], [1]]
     assert not up.left_over(), f"processes left: {up.left_over()}"
 
 
 @pytest.mark.timeout(180)
 def test_up_record_holds_every_wire_message(paper_up: UpRun) -> None:
-    """The supervisor records every message of the run on its /raw/<key> channel: one pose
-    per agent and step (plus the End), one position per link and step, one command per agent
-    and step, one state per step, the world's Done and every agent's Stats."""
+    """The supervisor records every message of the run on its /raw/<key> channel: one
+    observation per agent and step (plus the End), one command per agent and step, one state
+    per step, the world's Done and every agent's Stats. O(N) messages a step, whoever hears
+    whom: there is no per-link key any more."""
     rec = paper_up.record
     assert rec is not None, paper_up.proc.output()
     sc = load_scenario(PAPER)
@@ -76,15 +77,13 @@ def test_up_record_holds_every_wire_message(paper_up: UpRun) -> None:
     steps = len(rec.steps)
     want = {raw_topic(rid, "world/state"): steps, raw_topic(rid, "world/done"): 1}
     for i in sc.ids:
-        want[raw_topic(rid, f"agent/{i}/pose")] = steps + 1
+        want[raw_topic(rid, f"agent/{i}/obs")] = steps + 1
         want[raw_topic(rid, f"agent/{i}/cmd")] = steps
         want[raw_topic(rid, f"agent/{i}/stats")] = 1
-    for i, j in sc.hearing_pairs():
-        want[raw_topic(rid, f"agent/{i}/from/{j}")] = steps
     assert rec.raw_counts == want
     assert rec.summary is not None
-    assert rec.summary["received"] == {str(i): {str(j): steps for j in sc.hears(i)} for i in sc.ids}
-    assert rec.summary["malformed"] == {
+    assert rec.summary.received == {str(i): {str(j): steps for j in sc.hears(i)} for i in sc.ids}
+    assert rec.summary.malformed == {
         "supervisor": 0,
         "world": 0,
         "agents": {str(i): 0 for i in sc.ids},
@@ -107,8 +106,9 @@ def test_clean_up_run_reports_no_failure_and_leaves_no_logs(paper_up: UpRun) -> 
 def test_single_roles_started_by_hand_make_the_same_run(
     tmp_path: Path, procs: Procs, run_id: str, sim_record: Callable[[Path], RecordData]
 ) -> None:
-    """``fleet world``, ``fleet supervisor`` and ``fleet agent --id N`` as separate processes:
-    the world listens on a free port, every other process connects to it as a peer."""
+    """``fleet world``, ``fleet supervisor`` and ``fleet agent --id N`` as separate processes,
+    in peer mode (the option ``fleet up``'s star does not use): the world listens on a free
+    port, every other process connects to it as a peer."""
     sc = load_scenario(PAPER)
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     peer = ["--connect", endpoint, "--listen", "tcp/127.0.0.1:0"]
@@ -127,10 +127,10 @@ def test_single_roles_started_by_hand_make_the_same_run(
     )
     rec = read_record(out)
     assert rec.complete
-    assert rec.config["run_id"] == run_id
+    assert rec.config.run_id == run_id
     assert_same_run(rec, sim_record(PAPER))
-    # every position the world sent reached the supervisor: one per step and link
+    # every observation the world sent reached the supervisor: one per agent and step
     steps = len(rec.steps)
-    for i, j in sc.hearing_pairs():
-        assert rec.raw_counts.get(raw_topic(run_id, f"agent/{i}/from/{j}")) == steps, (i, j)
+    for i in sc.ids:
+        assert rec.raw_counts.get(raw_topic(run_id, f"agent/{i}/obs")) == steps + 1, i
     assert rec.raw_counts.get(raw_topic(run_id, "world/state")) == steps

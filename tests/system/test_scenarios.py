@@ -27,7 +27,7 @@ from syshelp import (
 
 from fleet.core.config import load_scenario
 from fleet.core.record import RecordData, iter_messages, read_record
-from fleet.core.wire import Position, decode
+from fleet.core.wire import Obs, decode
 
 RUN_DEADLINE_S = 120.0
 
@@ -38,10 +38,10 @@ def _first_out_of_range(rec: RecordData, i: int, j: int, wireless_range: float) 
     n_i, n_j = rec.ids.index(i), rec.ids.index(j)
     r2 = wireless_range * wireless_range
     for s in rec.steps:
-        dx = s["x"][n_i] - s["x"][n_j]
-        dy = s["y"][n_i] - s["y"][n_j]
+        dx = s.x[n_i] - s.x[n_j]
+        dy = s.y[n_i] - s.y[n_j]
         if not dx * dx + dy * dy < r2:
-            return int(s["step"])
+            return s.k
     raise AssertionError(f"agents {i} and {j} never got out of range")
 
 
@@ -66,32 +66,34 @@ def test_out_of_range_neighbour_stops_reaching_the_agent(
     drop = _first_out_of_range(rec, 2, 1, 2 * sc.region.R0)
     assert 0 < drop < len(rec.steps) - 1, drop
     n2 = rec.ids.index(2)
-    link = rec.layout["links"].index([2, 1])
+    link = rec.layout.links.index((2, 1))
 
     # what agent 2 reports it used, step by step: 1 up to the drop, never from then on
-    heard = [(s["step"], s["heard"][n2]) for s in rec.steps]
+    heard = [(s.k, s.heard[n2]) for s in rec.steps]
     assert all(h == [1] for k, h in heard if k < drop), heard[:drop]
     assert all(h == [] for k, h in heard if k >= drop), [x for x in heard if x[0] >= drop][:5]
-    assert [s["links"][link] for s in rec.steps] == [s["step"] < drop for s in rec.steps]
+    assert [s.links[link] for s in rec.steps] == [s.k < drop for s in rec.steps]
 
     # the link_drop event, for (2, 1), at the step the distance first reaches 2 R0
     drops = events(rec, "link_drop")
-    assert [(e["step"], e["agents"]) for e in drops] == [(drop, [2, 1])], drops
-    assert "out of range" in drops[0]["detail"]
+    assert [(e.step, e.agents) for e in drops] == [(drop, [2, 1])], drops
+    assert "out of range" in drops[0].detail
     assert events(rec, "link_restored") == []
 
-    # the raw channel agent/2/from/1: exactly one position per step with the link up
-    topic = raw_topic(run_id, "agent/2/from/1")
-    assert rec.raw_counts.get(topic) == drop, (rec.raw_counts.get(topic), drop)
+    # the raw channel agent/2/obs: one observation per step (and the End); agent 1's
+    # position is in it exactly while the link is up
+    topic = raw_topic(run_id, "agent/2/obs")
+    assert rec.raw_counts.get(topic) == len(rec.steps) + 1
     sent = [decode(m.data) for t, m in iter_messages(out) if t == topic]
-    assert all(isinstance(p, Position) and p.id == 1 for p in sent)
-    assert [p.k for p in sent if isinstance(p, Position)] == list(range(drop))
-    # ... while agent 2's own pose kept coming every step
-    assert rec.raw_counts.get(raw_topic(run_id, "agent/2/pose")) == len(rec.steps) + 1
+    obs = [o for o in sent if isinstance(o, Obs)]
+    assert [o.k for o in obs] == list(range(len(rec.steps)))
+    assert [o.k for o in obs if [n.id for n in o.nbrs] == [1]] == list(range(drop))
+    assert all(o.nbrs == [] for o in obs if o.k >= drop)
 
     # agent 2's own count of what it received agrees
     assert rec.summary is not None
-    assert rec.summary["received"].get("2") == {"1": drop}, rec.summary
+    received = rec.summary.received or {}
+    assert received.get("2") == {"1": drop}, rec.summary
 
 
 @pytest.mark.timeout(180)
@@ -106,16 +108,16 @@ def test_collision_is_flagged_with_pair_and_step(
     rc = up.wait(RUN_DEADLINE_S)
     assert rc == 1, f"fleet up exited {rc}, expected 1\n{up.output()}\n{log_tails(logs)}"
     rec = read_record(out)
-    pair = rec.layout["agent_pairs"].index([1, 2])
-    first = next((s["step"] for s in rec.steps if s["c_agents"][pair] < 0), None)
+    pair = rec.layout.agent_pairs.index((1, 2))
+    first = next((s.k for s in rec.steps if s.c_agents[pair] < 0), None)
     assert first is not None, "the agents never collided"
 
-    collisions = [e for e in events(rec, "violation") if e["agents"] == [1, 2]]
+    collisions = [e for e in events(rec, "violation") if e.agents == [1, 2]]
     assert len(collisions) == 1, collisions
     ev = collisions[0]
-    assert ev["step"] == first
-    assert "collision" in ev["detail"]
-    assert ev["value"] == rec.steps[first]["c_agents"][pair]
+    assert ev.step == first
+    assert "collision" in ev.detail
+    assert ev.value == rec.steps[first].c_agents[pair]
 
     # the event line on the console of `fleet up`, as it happened
     line = re.compile(rf"^step {first} t=\S+s violation: agents 1-2: collision", re.M)

@@ -1,14 +1,13 @@
 """Scenario validation: every bad input names its field path and value (fleet.core.config).
 
 Each case starts from configs/paper.toml, mutates the decoded document, writes it
-back as TOML text with :func:`dump_toml` and loads it with ``loads_scenario``, so
+back as TOML text with :func:`fleet.core.config.dumps_toml` and loads it with ``loads_scenario``, so
 the TOML decoder is part of every test (``nan``, ``inf``, ``true`` are TOML
 literals here, not Python objects passed around the parser).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import tomllib
 from collections.abc import Callable
@@ -19,6 +18,7 @@ import pytest
 
 from fleet.core.config import (
     Scenario,
+    dumps_toml,
     feasibility_problems,
     load_scenario,
     loads_scenario,
@@ -37,48 +37,6 @@ Doc = dict[str, Any]
 # --- a tiny TOML writer (enough for scenario files) -------------------------------
 
 
-def _value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{json.dumps(k)} = {_value(x)}" for k, x in v.items()) + "}"
-    raise TypeError(f"cannot write {v!r} as TOML")
-
-
-def _is_table_array(v: Any) -> bool:
-    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
-
-
-def dump_toml(doc: Doc) -> str:
-    """``doc`` as TOML: top-level tables as ``[name]``, lists of tables as ``[[name]]``."""
-    lines = [
-        f"{json.dumps(k)} = {_value(v)}"
-        for k, v in doc.items()
-        if not isinstance(v, dict) and not _is_table_array(v)
-    ]
-    for k, v in doc.items():
-        if isinstance(v, dict):
-            lines += ["", f"[{json.dumps(k)}]"]
-            lines += [f"{json.dumps(kk)} = {_value(vv)}" for kk, vv in v.items()]
-        elif _is_table_array(v):
-            for item in v:
-                lines += ["", f"[[{json.dumps(k)}]]"]
-                lines += [f"{json.dumps(kk)} = {_value(vv)}" for kk, vv in item.items()]
-    return "\n".join(lines) + "\n"
-
-
 def paper_doc() -> Doc:
     return tomllib.loads(PAPER_TEXT)
 
@@ -87,7 +45,7 @@ def mutated(change: Callable[[Doc], object]) -> str:
     """The paper scenario as TOML text after ``change`` edits its decoded document."""
     doc = paper_doc()
     change(doc)
-    return dump_toml(doc)
+    return dumps_toml(doc)
 
 
 def config_error(text: str, *, feasible: bool = True) -> ConfigError:
@@ -123,11 +81,11 @@ def follower_k(n: int, k: Any) -> Callable[[Doc], None]:
 
 def test_writer_round_trips_the_paper_config() -> None:
     doc = paper_doc()
-    assert tomllib.loads(dump_toml(doc)) == doc
+    assert tomllib.loads(dumps_toml(doc)) == doc
 
 
 def test_writer_writes_nan_inf_and_booleans_as_toml_literals() -> None:
-    back = tomllib.loads(dump_toml({"a": [math.nan, -math.inf], "b": True}))
+    back = tomllib.loads(dumps_toml({"a": [math.nan, -math.inf], "b": True}))
     assert math.isnan(back["a"][0]) and back["a"][1] == -math.inf and back["b"] is True
 
 
