@@ -342,6 +342,23 @@ class Launch:
                     Trigger.FAILED, Failure(f"no progress for {stall_limit:g} s; the run is stuck")
                 )
 
+    def _connect(self) -> Any:
+        """The launcher's client session to the world, tried a second at a time while the
+        workers are watched: a world that dies before it listens is a failure naming it, not a
+        transport error. None when the launch failed or was interrupted first."""
+        deadline = time.monotonic() + self.sc.network.ready_timeout
+        opts = ZenohOptions(connect=(self.endpoint,), mode="client", connect_timeout_ms=1000)
+        while self.phase in ACTIVE:
+            try:
+                return open_session(opts)
+            except FleetError as err:
+                self._check_exits()
+                if time.monotonic() > deadline:
+                    self.fire(
+                        Trigger.FAILED, Failure(f"the launcher cannot reach the world: {err}")
+                    )
+        return None
+
     def _stop_all(self) -> None:
         """Graceful: the world first; then everyone gets GRACE_S; then SIGTERM; then SIGKILL."""
         world = self.workers[0]
@@ -387,18 +404,20 @@ class Launch:
             for w in self.workers:
                 self._spawn(w)
             keys = Keys(self.run_id)
-            session = open_session(ZenohOptions(connect=(self.endpoint,), mode="client"))
+            session = self._connect()
             try:
-                session.liveliness().declare_subscriber(
-                    keys.alive_all, self._on_alive, history=True
-                )
-                session.declare_subscriber(keys.supervisor_all, self._on_sample)
-                session.declare_subscriber(keys.done, self._on_sample)
-                self._watch()
+                if session is not None:
+                    session.liveliness().declare_subscriber(
+                        keys.alive_all, self._on_alive, history=True
+                    )
+                    session.declare_subscriber(keys.supervisor_all, self._on_sample)
+                    session.declare_subscriber(keys.done, self._on_sample)
+                    self._watch()
                 self._stop_all()
             finally:
                 try:
-                    session.close()
+                    if session is not None:
+                        session.close()
                 except Exception as err:
                     # the run's outcome does not depend on the observer's session
                     print(f"fleet up: closing the launcher's Zenoh session: {err}", file=sys.stderr)
@@ -436,7 +455,7 @@ class Launch:
                 rep = summarize(rec)
                 print(f"record: {self.out}")
                 print(render(rep, rec.events))
-                if self.phase == Phase.DONE:
+                if self.phase in (Phase.DONE, Phase.FAILED):
                     incomplete = self._incomplete(len(rec.steps))
             except FleetError as err:
                 print(f"fleet up: record {self.out} unreadable: {err}", file=sys.stderr)
@@ -445,7 +464,10 @@ class Launch:
             incomplete = "there is no record"
         if incomplete is not None:
             self.phase = Phase.FAILED
-            self.failure = Failure(f"the record {self.out} is incomplete: {incomplete}")
+            why = f"the record {self.out} is incomplete: {incomplete}"
+            self.failure = Failure(
+                why if self.failure is None else f"{why}\n{self.failure.message}"
+            )
         if self.failure is not None:
             print(f"fleet up: failure: {self.failure.message}", file=sys.stderr)
             print(f"fleet up: logs kept in {self.log_dir}", file=sys.stderr)

@@ -45,6 +45,8 @@ ROLE = "world"
 STOP = Command(0.0, 0.0, 0.0, 0.0, 0)
 #: the world's exit code when the supervisor never confirmed the end of the run
 EXIT_UNCONFIRMED = 3
+#: how long a supervisor whose token went still has for its Ack to be read
+ACK_GRACE_S = 2.0
 
 CMD: Codec[Cmd] = Codec(Cmd)
 ACK: Codec[Ack] = Codec(Ack)
@@ -77,6 +79,7 @@ class WorldNode(RoleNode):
         self.model = WorldModel(sc)
         self._cmd_keys = {keys.cmd(i): i for i in self.ids}
         self.k = -1  # the last step whose ground truth (world/state) was published
+        self.ended = False  # the run is over (agents leaving now is no news)
 
     # ---- inbox ----
     def _handle(self, ev: Any) -> Cmd | None:
@@ -92,7 +95,8 @@ class WorldNode(RoleNode):
                 elif ev.id in self.alive:
                     self.alive.discard(ev.id)
                     self.dead.add(ev.id)
-                    self.log.warning("agent %d is gone; it is stopped from now on", ev.id)
+                    if not self.ended:
+                        self.log.warning("agent %d is gone; it is stopped from now on", ev.id)
             elif ev.role == "supervisor":
                 self.supervisor_up = ev.up
             return None
@@ -167,6 +171,7 @@ class WorldNode(RoleNode):
                 except _Interrupted:
                     reason = "interrupted"
                 finally:
+                    self.ended = True
                     k = self.k
                     wall = time.monotonic() - t_wall0
                     end = encode(End(k=k, reason=reason))
@@ -190,21 +195,28 @@ class WorldNode(RoleNode):
         return 0 if confirmed else EXIT_UNCONFIRMED
 
     def _await_ack(self, k: int) -> bool:
-        """The end handshake: wait until the supervisor has confirmed step ``k``."""
+        """The end handshake: wait until the supervisor has confirmed step ``k``.
+
+        Its Ack and its liveliness token travel on different subscribers (each with a thread of
+        its own), so the token can be seen going before the Ack that was sent earlier is read:
+        a supervisor that is gone still gets ``ACK_GRACE_S`` for that."""
         if not self.expect_supervisor:
             return True
         timeout = self.sc.network.end_timeout
         deadline = time.monotonic() + timeout
+        gone_deadline: float | None = None
         while self.acked < k:
-            if not self.supervisor_up:
+            now = time.monotonic()
+            if not self.supervisor_up and gone_deadline is None:
+                gone_deadline = now + ACK_GRACE_S
+            if gone_deadline is not None and now >= gone_deadline:
                 self.log.error(
                     "the supervisor is gone before it confirmed step %d: "
                     "the record may be incomplete",
                     k,
                 )
                 return False
-            left = deadline - time.monotonic()
-            if left <= 0:
+            if now >= deadline:
                 self.log.error(
                     "the supervisor did not confirm step %d within end_timeout = %g s: "
                     "the record may be incomplete",
@@ -212,7 +224,7 @@ class WorldNode(RoleNode):
                     timeout,
                 )
                 return False
-            ev = self.get(left)
+            ev = self.get(min(deadline, gone_deadline or deadline) - now)
             if ev is not None and not isinstance(ev, StopRequested):
                 self._handle(ev)
         self.log.info("the supervisor confirmed every step up to %d", k)

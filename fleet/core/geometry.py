@@ -42,6 +42,7 @@ def circle_c(x: float, y: float, circle: Circle) -> float:
     dy = y - py
     return float(s * (dx * dx + dy * dy - d * d))
 
+
 #: above this many allowed links the filter runs with numpy
 VECTOR_THRESHOLD = 256
 

@@ -60,6 +60,8 @@ class ZenohOptions:
     mode: str = "peer"
     config_file: str | None = None
     lease_ms: int | None = None
+    #: a client's open() gives up after this long without its router (default 30 s)
+    connect_timeout_ms: int | None = None
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, lease_ms: int | None = None) -> ZenohOptions:
@@ -123,7 +125,8 @@ def make_config(opts: ZenohOptions) -> Any:
             if opts.mode == "client":
                 # a client's open() fails at once if its router is not up yet, unless told to
                 # keep trying: the processes of a launch start together
-                conf.insert_json5("connect/timeout_ms", json.dumps(CLIENT_CONNECT_TIMEOUT_MS))
+                timeout = opts.connect_timeout_ms or CLIENT_CONNECT_TIMEOUT_MS
+                conf.insert_json5("connect/timeout_ms", json.dumps(timeout))
         if opts.lease_ms is not None:
             conf.insert_json5("transport/link/tx/lease", json.dumps(int(opts.lease_ms)))
     except Exception as err:

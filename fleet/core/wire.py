@@ -396,4 +396,3 @@ def json_schema(kind: type[msgspec.Struct], name: str) -> bytes:
 def to_json(msg: msgspec.Struct) -> bytes:
     """A record message as strict JSON (NaN and infinities become null)."""
     return _json_encoder.encode(msg)
-

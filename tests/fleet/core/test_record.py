@@ -12,42 +12,61 @@ import json
 import math
 import os
 import random
+import re
 import selectors
 import signal
 import struct
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import msgpack
+import msgspec
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from fleet.cli import main as cli_main
-from fleet.core.config import Scenario, load_scenario
+from fleet.core import wire
+from fleet.core.config import AgentConfig, Scenario, load_scenario, loads_scenario
 from fleet.core.control import Command
 from fleet.core.errors import BadInputError, RecordError
 from fleet.core.record import (
+    CHANNELS,
     RAW_PREFIX,
-    STEP_REQUIRED,
+    RECORD_VERSION,
     TOPIC_CONFIG,
     TOPIC_EVENTS,
     TOPIC_STEP,
     TOPIC_SUMMARY,
     RecordData,
     Recorder,
+    layout_for,
     read_record,
 )
+from fleet.core.wire import Config, Event, Step, Summary
 from fleet.sim import run_sim
-from fleet.supervisor.monitor import Event, StepCheck
 
 REPO = Path(__file__).resolve().parents[3]
 PAPER = REPO / "configs" / "paper.toml"
 MAGIC = b"\x89MCAP0\r\n"
 FLEET_TOPICS = {TOPIC_CONFIG, TOPIC_STEP, TOPIC_EVENTS, TOPIC_SUMMARY}
+
+
+def _wire_names(kind: type[msgspec.Struct]) -> set[str]:
+    """The keys a message of ``kind`` is encoded with: its fields, and its tag if it has one."""
+    names = {f.encode_name for f in msgspec.structs.fields(kind)}
+    tag_field = kind.__struct_config__.tag_field
+    return names | {tag_field} if tag_field else names
+
+
+def _required_names(kind: type[msgspec.Struct]) -> set[str]:
+    names = {f.encode_name for f in msgspec.structs.fields(kind) if f.required}
+    tag_field = kind.__struct_config__.tag_field
+    return names | {tag_field} if tag_field else names
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +79,7 @@ def paper_record(tmp_path_factory: pytest.TempPathFactory, sc: Scenario) -> Path
     out = tmp_path_factory.mktemp("paper") / "paper.mcap"
     with Recorder(out, sc, mode="sim", toml_text=PAPER.read_text()) as rec:
         res = run_sim(sc, rec)
-        rec.finish({"reason": res.reason})
+        rec.finish(reason=res.reason)
     return out
 
 
@@ -68,69 +87,113 @@ def _bits(v: float) -> bytes:
     return struct.pack("<d", v)
 
 
-def _synthetic_step(rng: random.Random, n: int, pairs: int, obstacles: int) -> dict[str, Any]:
-    """Random floats of every kind: random bit patterns (finite or infinite), and edge cases."""
-    edge = [
-        0.0,
-        -0.0,
-        5e-324,
-        -5e-324,
-        2.2250738585072014e-308,
-        1.7976931348623157e308,
-        math.pi,
-        -1e-300,
-        1.0 + 2**-52,
-        math.inf,
-        -math.inf,
-    ]
+EDGE = [
+    0.0,
+    -0.0,
+    5e-324,
+    -5e-324,
+    2.2250738585072014e-308,
+    1.7976931348623157e308,
+    math.pi,
+    -1e-300,
+    1.0 + 2**-52,
+    math.inf,
+    -math.inf,
+]
 
-    def f() -> float:
-        if rng.random() < 0.3:
-            return rng.choice(edge)
+
+def _synthetic_step(
+    rng: random.Random, k: int, sc: Scenario, *, finite_commands: bool = True
+) -> Step:
+    """Random floats of every kind: random bit patterns (finite or infinite), and edge cases.
+
+    Commands are finite unless ``finite_commands`` is False: see
+    :func:`test_non_finite_commands_are_not_lost`."""
+    layout = layout_for(sc)
+    n = len(layout.ids)
+
+    def f(finite: bool = False) -> float:
         while True:
-            v: float = struct.unpack("<d", rng.getrandbits(64).to_bytes(8, "little"))[0]
-            if not math.isnan(v):
+            if rng.random() < 0.3:
+                v = rng.choice(EDGE)
+            else:
+                v = struct.unpack("<d", rng.getrandbits(64).to_bytes(8, "little"))[0]
+            if not math.isnan(v) and (math.isfinite(v) or not finite):
                 return v
 
-    return {
-        "poses": [(f(), f(), f()) for _ in range(n)],
-        "commands": [Command(f(), f(), f(), f(), rng.randrange(32)) for _ in range(n)],
-        "heard": [sorted(rng.sample(range(1, n + 1), rng.randrange(n))) for _ in range(n)],
-        "check": StepCheck(
-            [f() for _ in range(pairs)],
-            [f() for _ in range(obstacles)],
-            [f() for _ in range(n)],
-            [rng.random() < 0.5 for _ in range(6)],
-            [],
-        ),
-    }
+    fc = finite_commands
+    return Step(
+        k=k,
+        t=k * 0.01,
+        x=[f() for _ in range(n)],
+        y=[f() for _ in range(n)],
+        theta=[f() for _ in range(n)],
+        cmd=[Command(f(fc), f(fc), f(fc), f(fc), rng.randrange(32)) for _ in range(n)],
+        heard=[sorted(rng.sample(layout.ids, rng.randrange(n))) for _ in range(n)],
+        links=[rng.random() < 0.5 for _ in layout.links],
+        stopped=sorted(rng.sample(layout.ids, rng.randrange(n))),
+        rtf=1.5,
+        late=k % 3,
+        c_agents=[f() for _ in layout.agent_pairs],
+        c_obstacles=[f() for _ in layout.obstacle_pairs],
+        c_region=[f() for _ in range(n)],
+    )
 
 
-def _write_synthetic(
-    path: Path, sc: Scenario, count: int, seed: int = 1, **kw: Any
-) -> list[dict[str, Any]]:
+def _write_synthetic(path: Path, sc: Scenario, count: int, seed: int = 1, **kw: Any) -> list[Step]:
     rng = random.Random(seed)
-    n = len(sc.agents)
-    pairs = n * (n - 1) // 2
-    obstacles = n * len(sc.obstacles)
-    written = []
+    written = [_synthetic_step(rng, k, sc) for k in range(count)]
     with Recorder(path, sc, **kw) as rec:
-        for k in range(count):
-            s = _synthetic_step(rng, n, pairs, obstacles)
-            rec.write_step(
-                k,
-                k * 0.01,
-                s["poses"],
-                s["commands"],
-                s["heard"],
-                s["check"],
-                extra={"rtf": 1.5, "late": k % 3},
-            )
-            written.append(s)
+        for step in written:
+            rec.write_step(step)
     return written
 
 
-# ---------------------------------------------------------------- channels and round trips
+def _assert_same_bits(got: Step, want: Step) -> None:
+    """Every value of two steps equal, floats bit for bit (so -0.0 is not 0.0)."""
+    assert got.k == want.k and _bits(got.t) == _bits(want.t)
+    for name in ("x", "y", "theta", "c_agents", "c_obstacles", "c_region"):
+        assert [_bits(v) for v in getattr(got, name)] == [_bits(v) for v in getattr(want, name)]
+    assert len(got.cmd) == len(want.cmd)
+    for g, w in zip(got.cmd, want.cmd, strict=True):
+        assert isinstance(g, Command)
+        assert [_bits(v) for v in g[:4]] == [_bits(v) for v in w[:4]] and g.status == w.status
+    assert got.heard == want.heard and got.links == want.links and got.stopped == want.stopped
+    assert got.rtf == want.rtf and got.late == want.late
+
+
+def _step(k: int, x: float = 0.0, c: float = 1.0) -> Step:
+    """A plain step of the paper scenario (4 agents, 6 pairs, 1 obstacle, 6 links)."""
+    return Step(
+        k=k,
+        t=k * 0.01,
+        x=[x] * 4,
+        y=[0.0] * 4,
+        theta=[0.0] * 4,
+        cmd=[Command(1.0, 0.0, 0.0, 0.0, 0)] * 4,
+        heard=[[]] * 4,
+        links=[True] * 6,
+        c_agents=[c] * 6,
+        c_obstacles=[1.0] * 4,
+        c_region=[1.0] * 4,
+    )
+
+
+# ---------------------------------------------------------------- channels and schemas
+
+
+def _stored_schemas(path: Path) -> dict[str, tuple[str, dict[str, Any]]]:
+    """Each fleet channel's schema as the file stores it: ``topic -> (name, schema)``."""
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    out = {}
+    for ch in summary.channels.values():
+        if ch.topic in FLEET_TOPICS:
+            schema = summary.schemas[ch.schema_id]
+            assert schema.encoding == "jsonschema"
+            out[ch.topic] = (schema.name, json.loads(schema.data))
+    return out
 
 
 def test_every_channel_is_present_with_its_schema_and_encoding(paper_record: Path) -> None:
@@ -142,10 +205,12 @@ def test_every_channel_is_present_with_its_schema_and_encoding(paper_record: Pat
         topics = {ch.topic: ch for ch in summary.channels.values()}
         assert set(topics) >= FLEET_TOPICS
         assert header.profile == "fleet"
+        assert header.library == f"fleet record v{RECORD_VERSION}"
         for topic, ch in topics.items():
             assert ch.message_encoding == ("msgpack" if topic == TOPIC_STEP else "json")
             schema = summary.schemas[ch.schema_id]
             assert schema.encoding == "jsonschema"
+            assert schema.name == CHANNELS[topic][1]
             assert json.loads(schema.data)["title"] == schema.name
         assert summary.schemas[topics[TOPIC_STEP].schema_id].name == "fleet.Step"
         counts = summary.statistics.channel_message_counts
@@ -155,10 +220,78 @@ def test_every_channel_is_present_with_its_schema_and_encoding(paper_record: Pat
     assert by_topic[TOPIC_EVENTS] == 4  # each agent reaches its goal once
     rec = read_record(paper_record)
     assert rec.summary is not None
-    assert by_topic[TOPIC_STEP] == len(rec.steps) == rec.summary["steps"] > 1000
+    assert by_topic[TOPIC_STEP] == len(rec.steps) == rec.summary.steps > 1000
 
 
-def test_mcap_library_alone_reads_a_record(paper_record: Path) -> None:
+def test_every_stored_schema_names_exactly_the_fields_of_its_message(paper_record: Path) -> None:
+    """The schema in the file and the message type are one declaration: the same property
+    names, the same required ones; and so for every struct the schema defines inside."""
+    stored = _stored_schemas(paper_record)
+    assert set(stored) == set(CHANNELS) == FLEET_TOPICS
+    for topic, (name, schema) in stored.items():
+        kind = CHANNELS[topic][0]
+        assert name == CHANNELS[topic][1], topic
+        assert set(schema["properties"]) == _wire_names(kind), topic
+        assert set(schema.get("required", [])) == _required_names(kind), topic
+        for def_name, sub in schema.get("$defs", {}).items():
+            inner = getattr(wire, def_name, None)
+            if isinstance(inner, type) and issubclass(inner, msgspec.Struct):
+                assert set(sub["properties"]) == _wire_names(inner), (topic, def_name)
+            elif isinstance(inner, type) and issubclass(inner, tuple):  # a NamedTuple
+                fields = getattr(inner, "_fields")  # noqa: B009
+                assert len(sub["prefixItems"]) == len(fields), (topic, def_name)
+    # the nested types the record is made of are among those checked
+    assert "Layout" in stored[TOPIC_CONFIG][1]["$defs"]
+    assert "Command" in stored[TOPIC_STEP][1]["$defs"]
+
+
+def test_the_config_schema_holds_the_scenario_pydantic_schema(paper_record: Path) -> None:
+    _, schema = _stored_schemas(paper_record)[TOPIC_CONFIG]
+    want = Scenario.model_json_schema(by_alias=True)
+    want_defs = want.pop("$defs", {})
+    got = dict(schema["properties"]["scenario"])
+    # the scenario's definitions may sit beside it or at the top of the document
+    got_defs = {**schema.get("$defs", {}), **got.pop("$defs", {})}
+    assert got == want
+    assert want_defs and {k: got_defs.get(k) for k in want_defs} == want_defs
+
+
+def _refs(node: Any) -> Iterator[str]:
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if key == "$ref" and isinstance(value, str):
+                yield value
+            else:
+                yield from _refs(value)
+    elif isinstance(node, list):
+        for value in node:
+            yield from _refs(value)
+
+
+def _resolve(doc: dict[str, Any], ref: str) -> Any:
+    """A local JSON pointer reference, resolved from the document root (JSON Schema 2020-12:
+    a subschema without ``$id`` keeps the document's base URI)."""
+    assert ref.startswith("#/"), ref
+    node: Any = doc
+    for part in ref[2:].split("/"):
+        part = part.replace("~1", "/").replace("~0", "~")
+        node = node[part] if isinstance(node, dict) else node[int(part)]
+    return node
+
+
+def test_every_schema_reference_resolves_in_its_own_document(paper_record: Path) -> None:
+    """A third-party validator resolves ``#/$defs/X`` from the root of the stored schema."""
+    unresolved = []
+    for topic, (_, schema) in _stored_schemas(paper_record).items():
+        for ref in sorted(set(_refs(schema))):
+            try:
+                _resolve(schema, ref)
+            except (KeyError, IndexError, ValueError):
+                unresolved.append(f"{topic}: {ref}")
+    assert unresolved == []
+
+
+def test_mcap_library_alone_reads_a_record(paper_record: Path, sc: Scenario) -> None:
     """The recipe the README gives: make_reader, then msgpack for /fleet/step, JSON for the rest."""
     decoded: dict[str, list[Any]] = {t: [] for t in FLEET_TOPICS}
     with open(paper_record, "rb") as f:
@@ -170,19 +303,65 @@ def test_mcap_library_alone_reads_a_record(paper_record: Path) -> None:
             decoded[channel.topic].append((message.log_time, obj))
     ((t0, config),) = decoded[TOPIC_CONFIG]
     assert t0 == 0 and config["mode"] == "sim" and config["layout"]["ids"] == [1, 2, 3, 4]
+    assert config["version"] == RECORD_VERSION
     assert config["toml"] == PAPER.read_text()
+    assert config.keys() == _wire_names(Config)
+    assert config["scenario"] == sc.model_dump(mode="json", by_alias=True)
     steps = decoded[TOPIC_STEP]
-    assert [s["step"] for _, s in steps] == list(range(len(steps)))
+    assert [s["k"] for _, s in steps] == list(range(len(steps)))
+    n = len(config["layout"]["ids"])
     for log_time, s in steps:
-        assert s.keys() >= STEP_REQUIRED
+        assert s.keys() == _wire_names(Step) and s["ty"] == "step"
         assert log_time == round(s["t"] * 1e9)
-    assert [e["kind"] for _, e in decoded[TOPIC_EVENTS]] == ["goal_reached"] * 4
+        assert len(s["cmd"]) == n
+        assert all(len(c) == len(Command._fields) for c in s["cmd"])  # [u, omega, V, phi, status]
+        assert len(s["links"]) == len(config["layout"]["links"])
+        assert len(s["c_agents"]) == len(config["layout"]["agent_pairs"])
+        assert len(s["c_obstacles"]) == len(config["layout"]["obstacle_pairs"])
+    events = [e for _, e in decoded[TOPIC_EVENTS]]
+    assert [e["kind"] for e in events] == ["goal_reached"] * 4
+    assert all(e.keys() == _wire_names(Event) for e in events)
     ((_, summary),) = decoded[TOPIC_SUMMARY]
     assert summary == {"steps": len(steps), "reason": "all_reached"}
+    # the typed reader gives the same steps
+    rec = read_record(paper_record)
+    assert rec.steps == [msgspec.convert(s, Step) for _, s in steps]
 
 
 def _no_nan(token: str) -> Any:
     raise AssertionError(f"non-strict JSON constant {token} in a JSON channel")
+
+
+# ---------------------------------------------------------------- round trips
+
+
+def test_a_record_read_back_gives_the_scenario_of_its_file(tmp_path: Path) -> None:
+    """The scenario read back is the validated model, equal to the file's, defaults included:
+    the TOML below leaves every agent's radius out, so each is AgentConfig's default."""
+    text, count = re.subn(r"^radius = 0\.2\n", "", PAPER.read_text(), flags=re.M)
+    assert count == 4  # the agents' lines; the obstacle's, with its comment, stays
+    assert len(re.findall(r"^radius =", text, flags=re.M)) == 1
+    config = tmp_path / "no-radius.toml"
+    config.write_text(text)
+    want = load_scenario(config)
+    default = AgentConfig.model_fields["radius"].default
+    assert default == 0.2
+    assert [a.radius for a in want.agents] == [default] * 4
+
+    path = tmp_path / "no-radius.mcap"
+    with Recorder(path, want, toml_text=config.read_text()) as rec:
+        rec.write_step(_step(0))
+    got = read_record(path)
+    assert isinstance(got.scenario, Scenario)
+    assert got.scenario == want == load_scenario(config)
+    assert [a.radius for a in got.scenario.agents] == [default] * 4
+    assert got.ids == list(want.ids) and got.layout == layout_for(want)
+    # a third-party reader sees the default too: the stored scenario is the whole model
+    with open(path, "rb") as f:
+        ((_, _, msg),) = list(make_reader(f).iter_messages(topics=[TOPIC_CONFIG]))
+    stored = json.loads(msg.data)["scenario"]
+    assert [a["radius"] for a in stored["agents"]] == [default] * 4
+    assert loads_scenario(got.config.toml) == want  # the TOML kept is the file's text
 
 
 def test_step_values_round_trip_bit_for_bit(tmp_path: Path, sc: Scenario) -> None:
@@ -191,76 +370,112 @@ def test_step_values_round_trip_bit_for_bit(tmp_path: Path, sc: Scenario) -> Non
     rec = read_record(path)
     assert rec.complete and len(rec.steps) == 300 and rec.skipped == 0
     for k, (w, r) in enumerate(zip(written, rec.steps, strict=True)):
-        assert r["step"] == k and r["t"] == k * 0.01
-        assert [_bits(v) for v in r["x"]] == [_bits(p[0]) for p in w["poses"]]
-        assert [_bits(v) for v in r["y"]] == [_bits(p[1]) for p in w["poses"]]
-        assert [_bits(v) for v in r["theta"]] == [_bits(p[2]) for p in w["poses"]]
-        for name, idx in (("u", 0), ("omega", 1), ("V", 2), ("phi", 3)):
-            assert [_bits(v) for v in r[name]] == [_bits(c[idx]) for c in w["commands"]]
-        assert r["status"] == [c.status for c in w["commands"]]
-        assert r["heard"] == w["heard"]
-        for name in ("c_agents", "c_obstacles", "c_region"):
-            assert [_bits(v) for v in r[name]] == [_bits(v) for v in getattr(w["check"], name)]
-        assert r["links"] == w["check"].links
-        assert r["rtf"] == 1.5 and r["late"] == k % 3
+        assert r.k == k and r.t == k * 0.01
+        _assert_same_bits(r, w)
+
+
+def test_non_finite_commands_are_not_lost(tmp_path: Path, sc: Scenario) -> None:
+    """What the recorder accepts, the reader gives back: a step whose commands hold
+    infinities is either refused when written, loudly, or read back bit for bit; it is never
+    written and then dropped, with its poses, as unreadable."""
+    rng = random.Random(5)
+    path = tmp_path / "inf-commands.mcap"
+    steps = [_synthetic_step(rng, k, sc, finite_commands=k % 2 == 0) for k in range(200)]
+    assert any(not math.isfinite(v) for s in steps for c in s.cmd for v in c[:4])
+    accepted = []
+    with Recorder(path, sc) as rec:
+        for step in steps:
+            try:
+                rec.write_step(step)
+            except (ValueError, RecordError):
+                assert any(not math.isfinite(v) for c in step.cmd for v in c[:4])
+                continue
+            accepted.append(step)
+    got = read_record(path)
+    assert len(accepted) >= len(steps) // 2  # the finite ones at least
+    assert got.skipped == 0 and len(got.steps) == len(accepted)
+    for r, w in zip(got.steps, accepted, strict=True):
+        _assert_same_bits(r, w)
 
 
 def test_events_round_trip_as_strict_json(tmp_path: Path, sc: Scenario) -> None:
     path = tmp_path / "events.mcap"
     events = [
-        Event(3, 0.03, "violation", (1, 2), "collision", -0.25),
-        Event(4, 0.04, "violation", (3,), "obstacle", math.nan, 0),
-        Event(5, 0.05, "link_drop", (2, 1), "out of range", math.inf),
+        Event(step=3, t=0.03, kind="violation", agents=[1, 2], detail="collision", value=-0.25),
+        Event(
+            step=4,
+            t=0.04,
+            kind="violation",
+            agents=[3],
+            detail="obstacle",
+            value=math.nan,
+            obstacle=0,
+        ),
+        Event(step=5, t=0.05, kind="link_drop", agents=[2, 1], detail="range", value=math.inf),
     ]
     with Recorder(path, sc) as rec:
         for ev in events:
             rec.write_event(ev)
-        rec.finish({"reason": "done", "rtf": math.nan})
+        rec.finish(Summary(steps=0, reason="done", rtf=math.nan))
+    raw: dict[str, list[Any]] = {}
     with open(path, "rb") as f:
         for _s, channel, message in make_reader(f).iter_messages():
-            if channel.message_encoding == "json":
-                json.loads(message.data, parse_constant=_no_nan)  # raises on NaN/Infinity
+            if channel.message_encoding == "json":  # raises on NaN/Infinity
+                raw.setdefault(channel.topic, []).append(
+                    json.loads(message.data, parse_constant=_no_nan)
+                )
+    assert [e["value"] for e in raw[TOPIC_EVENTS]] == [-0.25, None, None]
+    assert raw[TOPIC_SUMMARY] == [{"steps": 0, "reason": "done", "rtf": None}]
     got = read_record(path)
-    assert [e["kind"] for e in got.events] == ["violation", "violation", "link_drop"]
-    assert got.events[0] == events[0].to_json()
-    assert got.events[1]["value"] is None and got.events[1]["obstacle"] == 0
-    assert got.events[2]["value"] is None
-    assert got.summary == {"steps": 0, "reason": "done", "rtf": None}
+    assert [e.kind for e in got.events] == ["violation", "violation", "link_drop"]
+    assert all(isinstance(e, Event) for e in got.events)
+    assert got.events[0] == events[0]
+    assert got.events[1].value is None and got.events[1].obstacle == 0
+    assert got.events[1].agents == [3] and got.events[1].detail == "obstacle"
+    assert got.events[2].value is None and got.events[2].obstacle is None
+    assert got.summary == Summary(steps=0, reason="done")
 
 
 def test_finish_is_idempotent_and_later_writes_are_ignored(tmp_path: Path, sc: Scenario) -> None:
     path = tmp_path / "twice.mcap"
     rec = Recorder(path, sc)
-    check = StepCheck([1.0] * 6, [1.0] * 4, [1.0] * 4, [True] * 6, [])
-    cmds = [Command(0.0, 0.0, 0.0, 0.0, 0)] * 4
-    rec.write_step(0, 0.0, [(0.0, 0.0, 0.0)] * 4, cmds, [[]] * 4, check)
-    rec.finish({"reason": "first"})
+    rec.write_step(_step(0))
+    rec.finish(reason="first")
     size = path.stat().st_size
-    rec.finish({"reason": "second"})
-    rec.write_step(1, 0.01, [(0.0, 0.0, 0.0)] * 4, cmds, [[]] * 4, check)
-    rec.write_event(Event(1, 0.01, "violation", (1, 2), "late"))
+    rec.finish(reason="second")
+    rec.finish(Summary(steps=7, reason="third"))
+    rec.write_step(_step(1))
+    rec.write_event(Event(step=1, t=0.01, kind="violation", agents=[1, 2], detail="late"))
     rec.write_raw("fleet/x", b"\x01")
     rec.flush()
     assert path.stat().st_size == size
     assert path.read_bytes().endswith(MAGIC)
     got = read_record(path)
     assert got.complete and len(got.steps) == 1 and got.events == [] and got.raw_counts == {}
-    assert got.summary == {"steps": 1, "reason": "first"}
+    assert got.summary == Summary(steps=1, reason="first")
+
+
+def test_finish_counts_the_steps_whatever_the_summary_says(tmp_path: Path, sc: Scenario) -> None:
+    path = tmp_path / "summary.mcap"
+    with Recorder(path, sc) as rec:
+        for k in range(3):
+            rec.write_step(_step(k))
+        rec.finish(Summary(steps=99, reason="stopped", rtf=0.5, late=2, world_k=2))
+    got = read_record(path)
+    assert got.summary == Summary(steps=3, reason="stopped", rtf=0.5, late=2, world_k=2)
 
 
 def test_context_manager_finishes_on_exception(tmp_path: Path, sc: Scenario) -> None:
     path = tmp_path / "boom.mcap"
     with pytest.raises(ZeroDivisionError), Recorder(path, sc, flush_every=10**9) as rec:
-        check = StepCheck([1.0] * 6, [1.0] * 4, [1.0] * 4, [True] * 6, [])
         for k in range(5):
-            rec.write_step(
-                k, k * 0.01, [(k, 0.0, 0.0)] * 4, [Command(1, 0, 0, 0, 0)] * 4, [[]] * 4, check
-            )
+            rec.write_step(_step(k, x=float(k)))
         _ = 1 / 0
     got = read_record(path)
     assert got.complete  # the unflushed steps were written by finish()
-    assert [s["step"] for s in got.steps] == [0, 1, 2, 3, 4]
-    assert got.summary == {"steps": 5, "reason": "aborted: ZeroDivisionError"}
+    assert [s.k for s in got.steps] == [0, 1, 2, 3, 4]
+    assert [s.x for s in got.steps] == [[float(k)] * 4 for k in range(5)]
+    assert got.summary == Summary(steps=5, reason="aborted: ZeroDivisionError")
 
 
 def test_context_manager_clean_exit_says_completed(tmp_path: Path, sc: Scenario) -> None:
@@ -268,9 +483,9 @@ def test_context_manager_clean_exit_says_completed(tmp_path: Path, sc: Scenario)
     with Recorder(path, sc, run_id="r1", clock="lockstep", mode="up"):
         pass
     got = read_record(path)
-    assert got.complete and got.summary == {"steps": 0, "reason": "completed"}
-    assert got.config["run_id"] == "r1" and got.config["clock"] == "lockstep"
-    assert got.config["mode"] == "up"
+    assert got.complete and got.summary == Summary(steps=0, reason="completed")
+    assert got.config.run_id == "r1" and got.config.clock == "lockstep"
+    assert got.config.mode == "up" and got.config.version == RECORD_VERSION
 
 
 def test_raw_channels_are_counted_and_kept_byte_exact(tmp_path: Path, sc: Scenario) -> None:
@@ -307,6 +522,20 @@ def test_recorder_refuses_an_unwritable_path(tmp_path: Path, sc: Scenario) -> No
         Recorder(tmp_path, sc)  # a directory
 
 
+def _config_only(path: Path, config: dict[str, Any], *steps: bytes) -> Path:
+    """A hand-made file: one /fleet/config message (and optional raw step payloads)."""
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        cid = w.register_channel(TOPIC_CONFIG, "json", 0)
+        w.add_message(cid, 0, json.dumps(config).encode(), 0)
+        sid = w.register_channel(TOPIC_STEP, "msgpack", 0)
+        for k, data in enumerate(steps):
+            w.add_message(sid, k, data, k)
+        w.finish()
+    return path
+
+
 def test_read_record_rejects_what_is_not_a_fleet_record(tmp_path: Path, sc: Scenario) -> None:
     with pytest.raises(RecordError, match="no such record"):
         read_record(tmp_path / "missing.mcap")
@@ -330,24 +559,47 @@ def test_read_record_rejects_what_is_not_a_fleet_record(tmp_path: Path, sc: Scen
         w.finish()
     with pytest.raises(RecordError, match="not a fleet record"):
         read_record(foreign)
-    broken = tmp_path / "broken-config.mcap"
-    with open(broken, "wb") as f:
-        w = Writer(f)
-        w.start()
-        cid = w.register_channel(TOPIC_CONFIG, "json", 0)
-        w.add_message(cid, 0, json.dumps({"version": 1, "mode": "sim"}).encode(), 0)
-        w.finish()
-    with pytest.raises(RecordError, match="layout"):
-        read_record(broken)
+    scenario = sc.model_dump(mode="json", by_alias=True)
+    no_layout = {"version": RECORD_VERSION, "mode": "sim", "scenario": scenario}
+    with pytest.raises(RecordError, match=r"config message.*layout"):
+        read_record(_config_only(tmp_path / "no-layout.mcap", no_layout))
+    layout = msgspec.to_builtins(layout_for(sc))
+    bad_sc = {**scenario, "run": {**scenario["run"], "dt": 0}}
+    with pytest.raises(RecordError, match=r"does not validate.*run\.dt"):
+        read_record(
+            _config_only(
+                tmp_path / "bad-sc.mcap", {**no_layout, "scenario": bad_sc, "layout": layout}
+            )
+        )
+    other = {**layout, "ids": [1, 2, 3, 9]}
+    with pytest.raises(RecordError, match="disagree"):
+        read_record(_config_only(tmp_path / "disagree.mcap", {**no_layout, "layout": other}))
+
+
+def test_malformed_and_misshapen_steps_are_skipped(tmp_path: Path, sc: Scenario) -> None:
+    config = {
+        "version": RECORD_VERSION,
+        "mode": "sim",
+        "scenario": sc.model_dump(mode="json", by_alias=True),
+        "layout": msgspec.to_builtins(layout_for(sc)),
+    }
+    good = wire.encode(_step(0))
+    short = wire.encode(msgspec.structs.replace(_step(1), c_agents=[1.0]))  # 1 pair, not 6
+    bad_type = msgpack.packb({**msgpack.unpackb(wire.encode(_step(2))), "k": "two"})
+    path = _config_only(tmp_path / "odd-steps.mcap", config, good, short, bad_type, b"\xc1")
+    got = read_record(path)
+    assert [s.k for s in got.steps] == [0] and got.steps[0] == _step(0)
+    assert got.skipped == 3
 
 
 def test_a_truncated_record_always_reads_as_a_prefix(tmp_path: Path, sc: Scenario) -> None:
     """Cut a finished record at many offsets: the result is a RecordError (nothing usable yet)
     or the first k steps exactly, k never decreasing with the offset."""
     full = tmp_path / "full.mcap"
-    _write_synthetic(full, sc, 120, chunk_size=2048, flush_every=10)
+    written = _write_synthetic(full, sc, 120, chunk_size=2048, flush_every=10)
     data = full.read_bytes()
     whole = read_record(full)
+    assert whole.steps == written
     cut = tmp_path / "cut.mcap"
     last_k = -1
     errors = 0
@@ -360,6 +612,7 @@ def test_a_truncated_record_always_reads_as_a_prefix(tmp_path: Path, sc: Scenari
             assert last_k == -1, f"an error after steps were already recoverable (size {size})"
             continue
         assert got.complete is False, size
+        assert got.scenario == sc, size
         k = len(got.steps)
         assert got.summary is None or k == len(whole.steps), size  # a cut in the index
         assert got.steps == whole.steps[:k], size
@@ -371,7 +624,7 @@ def test_a_truncated_record_always_reads_as_a_prefix(tmp_path: Path, sc: Scenari
 
 def test_a_damaged_chunk_is_skipped_and_the_rest_is_read(tmp_path: Path, sc: Scenario) -> None:
     path = tmp_path / "damaged.mcap"
-    _write_synthetic(path, sc, 200, chunk_size=2048, flush_every=10)
+    written = _write_synthetic(path, sc, 200, chunk_size=2048, flush_every=10)
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None
@@ -383,12 +636,12 @@ def test_a_damaged_chunk_is_skipped_and_the_rest_is_read(tmp_path: Path, sc: Sce
     data[at] ^= 0xFF
     path.write_bytes(bytes(data))
     got = read_record(path)
-    whole_steps = list(range(200))
-    got_steps = [s["step"] for s in got.steps]
+    got_steps = [s.k for s in got.steps]
     assert got.skipped == 1
     assert 0 < len(got_steps) < 200
     assert got_steps[0] == 0 and got_steps[-1] == 199  # before and after the damage
-    assert set(got_steps) < set(whole_steps)
+    assert set(got_steps) < set(range(200))
+    assert got.steps == [written[k] for k in got_steps]  # what is kept is intact
 
 
 # ---------------------------------------------------------------- crash safety (subprocesses)
@@ -396,10 +649,10 @@ def test_a_damaged_chunk_is_skipped_and_the_rest_is_read(tmp_path: Path, sc: Sce
 CHILD = r"""
 import signal, sys
 from fleet.core.config import load_scenario
-from fleet.core.record import Recorder
-from fleet.sim import run_sim
-from fleet.supervisor.monitor import StepCheck
 from fleet.core.control import Command
+from fleet.core.record import Recorder
+from fleet.core.wire import Step
+from fleet.sim import run_sim
 
 mode, config, out = sys.argv[1], sys.argv[2], sys.argv[3]
 flush_every, ready_after = int(sys.argv[4]), int(sys.argv[5])
@@ -423,9 +676,12 @@ with Rec(out, sc, mode="sim", flush_every=flush_every) as rec:
     if mode == "running":  # write forever; the parent kills it mid-write
         k = 0
         while True:
-            rec.write_step(k, k * 0.01, [(k * 1e-3, -k * 1e-3, float(k))] * 4,
-                           [Command(1.0, 0.5, 0.25, 0.125, k % 5)] * 4, [[]] * 4,
-                           StepCheck([float(k)] * 6, [1.0] * 4, [2.0] * 4, [True] * 6, []))
+            rec.write_step(Step(
+                k=k, t=k * 0.01, x=[k * 1e-3] * 4, y=[-k * 1e-3] * 4, theta=[float(k)] * 4,
+                cmd=[Command(1.0, 0.5, 0.25, 0.125, k % 5)] * 4, heard=[[]] * 4,
+                links=[True] * 6, c_agents=[float(k)] * 6, c_obstacles=[1.0] * 4,
+                c_region=[2.0] * 4,
+            ))
             k += 1
     run_sim(sc, rec)
 """
@@ -517,7 +773,8 @@ def test_sigkill_after_a_flush_keeps_every_flushed_step(
     reference = read_record(paper_record)
     assert len(got.steps) == 300
     assert got.steps == reference.steps[:300]
-    assert got.config["scenario"] == reference.config["scenario"]
+    assert got.scenario == reference.scenario
+    assert got.config.scenario == reference.config.scenario
 
     res = _fleet("report", str(out), "--json")
     assert res.returncode == 1, res.stderr  # no agent has reached its goal at step 299
@@ -551,9 +808,10 @@ def test_sigkill_mid_write_recovers_a_clean_prefix(
     n = len(got.steps)
     assert n >= seen  # everything flushed before the last report survived
     for k, s in enumerate(got.steps):
-        assert s["step"] == k
-        assert s["x"] == [k * 1e-3] * 4 and s["theta"] == [float(k)] * 4
-        assert s["c_agents"] == [float(k)] * 6
+        assert s.k == k
+        assert s.x == [k * 1e-3] * 4 and s.theta == [float(k)] * 4
+        assert s.cmd == [Command(1.0, 0.5, 0.25, 0.125, k % 5)] * 4
+        assert s.c_agents == [float(k)] * 6
     assert cli_main(["report", str(out), "--json"]) in (0, 1)
     assert json.loads(capsys.readouterr().out)["steps"] == n
 
@@ -572,7 +830,7 @@ def test_sigterm_with_a_handler_finishes_the_record(
     got: RecordData = read_record(out)
     assert got.complete is True
     assert len(got.steps) == 200
-    assert got.summary == {"steps": 200, "reason": "aborted: SystemExit"}
+    assert got.summary == Summary(steps=200, reason="aborted: SystemExit")
     with open(out, "rb") as f:  # the index is whole: a seeking reader opens it
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics.message_count >= 202
