@@ -362,11 +362,13 @@ class Launch:
     def _stop_all(self) -> None:
         """Graceful: the world first; then everyone gets GRACE_S; then SIGTERM; then SIGKILL."""
         world = self.workers[0]
-        if self.phase == Phase.FAILED:
+        if self.phase == Phase.FAILED and world.running():
             for w in self.workers:  # nothing to save in order: everyone at once
                 w.signal(signal.SIGTERM)
         elif world.running():
             world.signal(signal.SIGTERM)
+        # (a world that is gone, in order or not, ends the run: the others notice and finish
+        # by themselves, the supervisor writing why the record ended)
         deadline = time.monotonic() + GRACE_S
         while any(w.running() for w in self.workers) and time.monotonic() < deadline:
             self._pump(0.02)

@@ -289,10 +289,41 @@ def test_up_refuses_a_port_already_in_use(tmp_path: Path) -> None:
     assert_bad_input(res, "--port", str(port))
 
 
+# --- the role commands: one shared set of flags --------------------------------------
+
+#: each role command, with the flags it needs besides the shared ones
+ROLES = {
+    "world": ("world",),
+    "agent": ("agent", "--id", "1"),
+    "supervisor": ("supervisor", "--out", "sup.mcap"),
+}
+
+
+@pytest.mark.parametrize("role", list(ROLES))
 @pytest.mark.parametrize(
     "flag",
     ["--listen=tcp/127.0.0.1:notaport", "--connect=tcp/127.0.0.1:99999", "--connect=nowhere"],
 )
-def test_roles_refuse_bad_endpoints(tmp_path: Path, flag: str) -> None:
-    res = fleet("world", ROOT / "configs" / "paper.toml", flag, cwd=tmp_path)
+def test_roles_refuse_bad_endpoints(tmp_path: Path, role: str, flag: str) -> None:
+    res = fleet(*ROLES[role], PAPER, flag, cwd=tmp_path)
     assert_bad_input(res, flag.split("=")[0], flag.split("=")[1])
+    assert not (tmp_path / "sup.mcap").exists()
+
+
+@pytest.mark.parametrize("role", list(ROLES))
+def test_roles_share_the_run_id_clock_and_config_checks(tmp_path: Path, role: str) -> None:
+    res = fleet(*ROLES[role], PAPER, "--clock", "fast", cwd=tmp_path)
+    assert_bad_input(res, "usage: fleet", "--clock", "'fast'")
+    res = fleet(*ROLES[role], PAPER, "--run-id", "bad.id", cwd=tmp_path)
+    assert_bad_input(res, f"fleet {role}: error:", "--run-id", "'bad.id'")
+    config = write(tmp_path, edit_agent(PAPER_TEXT, 4, "k", 'k = "fast"'))
+    res = fleet(*ROLES[role], config, cwd=tmp_path)
+    assert_bad_input(res, f"fleet {role}: error:", "agents[3].k: ", '"fast"')
+    assert not (tmp_path / "sup.mcap").exists()
+
+
+@pytest.mark.parametrize("role", list(ROLES))
+def test_roles_have_no_quiet_flag(tmp_path: Path, role: str) -> None:
+    res = fleet(*ROLES[role], PAPER, "--quiet", cwd=tmp_path)
+    assert_bad_input(res, "usage: fleet", "unrecognized arguments: --quiet")
+    assert not (tmp_path / "sup.mcap").exists()

@@ -25,9 +25,9 @@ from fleet.cli import main as cli_main
 from fleet.core.config import load_scenario
 from fleet.core.control import Command
 from fleet.core.record import Recorder, read_record
+from fleet.core.wire import Event, Step, Summary
 from fleet.report import render, summarize
 from fleet.sim import run_sim
-from fleet.supervisor.monitor import Event, StepCheck
 
 REPO = Path(__file__).resolve().parents[2]
 PAPER = REPO / "configs" / "paper.toml"
@@ -91,7 +91,7 @@ def _recompute(path: Path) -> dict[str, Any]:
                 steps.append(msgpack.unpackb(msg.data))
             elif ch.topic == "/fleet/events":
                 events.append(json.loads(msg.data))
-    steps.sort(key=lambda s: s["step"])
+    steps.sort(key=lambda s: s["k"])
     sc = config["scenario"]
     agents = sc["agents"]
     n = len(agents)
@@ -176,7 +176,7 @@ def paper_record(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("paper") / "paper.mcap"
     with Recorder(out, sc, mode="sim", toml_text=PAPER.read_text()) as rec:
         res = run_sim(sc, rec)
-        rec.finish({"reason": res.reason})
+        rec.finish(reason=res.reason)
     return out
 
 
@@ -233,24 +233,43 @@ def test_crossing_agents_that_do_not_hear_each_other_collide(tmp_path: Path) -> 
     assert rep["ok"] is False
 
 
+MALFORMED = {"supervisor": 1, "world": 0, "agents": {"1": 0, "2": 3}}
+
+
 def _write_events(path: Path) -> None:
     sc = load_scenario(PAPER)
     evs = [
-        Event(1, 0.01, "link_drop", (2, 1), "silent"),
-        Event(2, 0.02, "link_restored", (2, 1), "back"),
-        Event(3, 0.03, "link_drop", (3, 1), "silent"),
-        Event(3, 0.03, "violation", (1, 2), "collision: c_ij = -0.1 < 0", -0.1),
-        Event(4, 0.04, "agent_lost", (4,), "token gone"),
+        Event(step=1, t=0.01, kind="link_drop", agents=[2, 1], detail="silent"),
+        Event(step=2, t=0.02, kind="link_restored", agents=[2, 1], detail="back"),
+        Event(step=3, t=0.03, kind="link_drop", agents=[3, 1], detail="silent"),
+        Event(
+            step=3,
+            t=0.03,
+            kind="violation",
+            agents=[1, 2],
+            detail="collision: c_ij = -0.1 < 0",
+            value=-0.1,
+        ),
+        Event(step=4, t=0.04, kind="agent_lost", agents=[4], detail="token gone"),
     ]
-    pos = [(a.start[0], a.start[1], 0.0) for a in sc.agents]
     with Recorder(path, sc, mode="up", clock="lockstep") as rec:
         for k in range(5):
-            check = StepCheck(
-                [1.0 + k] * 6, [2.0 - k] * 4, [3.0] * 4, [True] * 6, [e for e in evs if e.step == k]
+            step = Step(
+                k=k,
+                t=k * 0.01,
+                x=[a.start[0] for a in sc.agents],
+                y=[a.start[1] for a in sc.agents],
+                theta=[0.0] * 4,
+                cmd=[Command(0.0, 0.0, 0.5, 0.0, 0)] * 4,
+                heard=[[]] * 4,
+                links=[True] * 6,
+                c_agents=[1.0 + k] * 6,
+                c_obstacles=[2.0 - k] * 4,
+                c_region=[3.0] * 4,
             )
-            rec.write_step(k, k * 0.01, pos, [Command(0.0, 0.0, 0.5, 0.0, 0)] * 4, [[]] * 4, check)
+            rec.write_step(step, [e for e in evs if e.step == k])
         rec.write_raw("fleet/r/state/1", b"\x90")
-        rec.finish({"reason": "stopped", "rtf": 0.97, "late": 2, "malformed": 1})
+        rec.finish(Summary(steps=0, reason="stopped", rtf=0.97, late=2, malformed=MALFORMED))
 
 
 def test_event_counts_and_summary_fields(tmp_path: Path) -> None:
@@ -264,16 +283,73 @@ def test_event_counts_and_summary_fields(tmp_path: Path) -> None:
     assert rep["min_c_region"] == 3.0
     assert rep["steps"] == 5 and rep["t_end"] == 0.04
     assert rep["mode"] == "up" and rep["clock"] == "lockstep" and rep["reason"] == "stopped"
-    assert rep["rtf"] == 0.97 and rep["late"] == 2 and rep["malformed"] == 1
+    assert rep["rtf"] == 0.97 and rep["late"] == 2 and rep["malformed"] == MALFORMED
     assert rep["raw_messages"] == 1
     assert rep["ok"] is False  # nobody moved, and there is a violation
     text = render(rep, rec.events)
     assert "violations: 1   link drops: 2" in text
     assert "up/lockstep" in text and "real-time factor: 0.97   late commands: 2" in text
+    assert "malformed messages dropped: supervisor 1, world 0, agents {1: 0, 2: 3}" in text
     listed = [line for line in text.splitlines() if line.startswith("  step")]
     assert len(listed) == 4  # link drops, the violation and the lost agent, not the restore
     assert "agent_lost 4" in text and "link_restored" not in "\n".join(listed)
     json.dumps(rep, allow_nan=False)
+
+
+def test_report_of_non_finite_values_is_strict_json(tmp_path: Path) -> None:
+    """Non-finite constraint values are counted, not taken as minima; a non-finite position
+    gives no final error and reaches nothing; the JSON stays strict."""
+    sc = load_scenario(PAPER)
+    nan, inf = math.nan, math.inf
+    c_agents = [[1.0] * 6, [nan, 0.5, inf, 1.0, 1.0, 1.0], [-inf] + [2.0] * 5]
+    c_region = [[3.0] * 4, [3.0] * 4, [inf, 3.0, 3.0, 3.0]]
+    path = tmp_path / "nonfinite.mcap"
+    with Recorder(path, sc) as rec:
+        for k in range(3):
+            x = [a.goal[0] for a in sc.agents]
+            if k == 2:
+                x[1] = nan  # agent 2's position breaks at the last step
+            rec.write_step(
+                Step(
+                    k=k,
+                    t=k * 0.01,
+                    x=x,
+                    y=[a.goal[1] for a in sc.agents],
+                    theta=[0.0] * 4,
+                    cmd=[Command(0.0, 0.0, 0.0, 0.0, 0)] * 4,
+                    heard=[[]] * 4,
+                    links=[True] * 6,
+                    c_agents=c_agents[k],
+                    c_obstacles=[nan] * 4,
+                    c_region=c_region[k],
+                ),
+                [Event(step=k, t=k * 0.01, kind="violation", agents=[1, 2], value=nan)]
+                if k == 1
+                else [],
+            )
+    rec_data = read_record(path)
+    assert rec_data.skipped == 0 and len(rec_data.steps) == 3
+    assert rec_data.events[0].value is None  # NaN is stored as null
+    rep = summarize(rec_data)
+    assert rep["min_c_agents"] == 0.5
+    assert rep["min_c_obstacles"] is None  # no finite value at all
+    assert rep["min_c_region"] == 3.0
+    assert rep["nonfinite_c"] == 2 + 1 + 3 * 4 + 1
+    by_id = {a["id"]: a for a in rep["agents"]}
+    assert by_id[2] == {"id": 2, "final_error": None, "reached": False}
+    assert all(by_id[i]["reached"] and by_id[i]["final_error"] == 0.0 for i in (1, 3, 4))
+    assert rep["violations"] == 1 and rep["ok"] is False
+    json.dumps(rep, allow_nan=False)
+    text = render(rep, rec_data.events)
+    assert re.search(r"^\s*2\s+n/a\s+NO$", text, re.MULTILINE), text
+    assert "nonfinite c: 16" in text and "obstacles n/a" in text
+    res = _fleet("report", str(path), "--json")
+    assert res.returncode == 1, res.stderr
+    assert json.loads(res.stdout, parse_constant=_no_constant) == rep
+
+
+def _no_constant(token: str) -> Any:
+    raise AssertionError(f"non-strict JSON constant {token}")
 
 
 def test_report_on_an_unfinished_record(tmp_path: Path, paper_record: Path) -> None:

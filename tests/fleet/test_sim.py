@@ -6,7 +6,8 @@ import math
 from pathlib import Path
 
 from fleet.core.config import Scenario, load_scenario, loads_scenario
-from fleet.core.record import Recorder, read_record
+from fleet.core.record import Recorder, layout_for, read_record
+from fleet.core.wire import Step
 from fleet.sim import run_sim
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -14,7 +15,7 @@ PAPER = ROOT / "configs" / "paper.toml"
 OUT_OF_RANGE = ROOT / "configs" / "out_of_range.toml"
 
 
-def _record(sc: Scenario, path: Path) -> list[dict[str, object]]:
+def _record(sc: Scenario, path: Path) -> list[Step]:
     with Recorder(path, sc) as rec:
         run_sim(sc, rec)
     return read_record(path).steps
@@ -39,6 +40,7 @@ def test_each_agent_hears_its_list_within_range_only(tmp_path: Path) -> None:
     sc = load_scenario(OUT_OF_RANGE)
     steps = _record(sc, tmp_path / "oor.mcap")
     ids = list(sc.ids)
+    layout = layout_for(sc)
     wireless = 2.0 * sc.region.R0
     dropped = False
     for s in steps:
@@ -46,12 +48,17 @@ def test_each_agent_hears_its_list_within_range_only(tmp_path: Path) -> None:
             expect = []
             for j in sc.hears(i):
                 m = ids.index(j)
-                d = math.hypot(s["x"][n] - s["x"][m], s["y"][n] - s["y"][m])  # type: ignore[index]
+                d = math.hypot(s.x[n] - s.x[m], s.y[n] - s.y[m])
                 if d < wireless:
                     expect.append(j)
                 else:
                     dropped = True
-            assert s["heard"][n] == expect  # type: ignore[index]
+            assert s.heard[n] == expect
+        # the links that are up, in the layout's order: (i, j) when i may hear j in range
+        for (i, j), up in zip(layout.links, s.links, strict=True):
+            a, b = ids.index(i), ids.index(j)
+            assert up == (math.hypot(s.x[a] - s.x[b], s.y[a] - s.y[b]) < wireless)
+        assert s.stopped == [] and len(s.cmd) == len(ids)
     assert dropped, "the scenario must actually take a neighbour out of range"
 
 
