@@ -439,8 +439,8 @@ class Launch:
         world_k = self.done.k if self.done is not None else None
         if world_k is None and self.finished is not None:
             world_k = self.finished.world_k
-        if world_k is None:
-            return None if self.phase == Phase.INTERRUPTED else "the world's end never came"
+        if world_k is None:  # a failed launch says why in its own words
+            return "the world's end never came" if self.phase == Phase.DONE else None
         if steps != world_k + 1:
             return f"it holds {steps} steps, but the world ran {world_k + 1} (0 to {world_k})"
         return None

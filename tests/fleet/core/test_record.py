@@ -213,6 +213,7 @@ def test_every_channel_is_present_with_its_schema_and_encoding(paper_record: Pat
             assert schema.name == CHANNELS[topic][1]
             assert json.loads(schema.data)["title"] == schema.name
         assert summary.schemas[topics[TOPIC_STEP].schema_id].name == "fleet.Step"
+        assert summary.statistics is not None
         counts = summary.statistics.channel_message_counts
         by_topic = {ch.topic: counts.get(cid, 0) for cid, ch in summary.channels.items()}
     assert by_topic[TOPIC_CONFIG] == 1
@@ -532,7 +533,7 @@ def _config_only(path: Path, config: dict[str, Any], *steps: bytes) -> Path:
         sid = w.register_channel(TOPIC_STEP, "msgpack", 0)
         for k, data in enumerate(steps):
             w.add_message(sid, k, data, k)
-        w.finish()
+        w.finish()  # type: ignore[no-untyped-call]
     return path
 
 
@@ -556,7 +557,7 @@ def test_read_record_rejects_what_is_not_a_fleet_record(tmp_path: Path, sc: Scen
         sid = w.register_schema("x", "jsonschema", b"{}")
         cid = w.register_channel("/camera", "json", sid)
         w.add_message(cid, 0, b"{}", 0)
-        w.finish()
+        w.finish()  # type: ignore[no-untyped-call]
     with pytest.raises(RecordError, match="not a fleet record"):
         read_record(foreign)
     scenario = sc.model_dump(mode="json", by_alias=True)
@@ -833,7 +834,8 @@ def test_sigterm_with_a_handler_finishes_the_record(
     assert got.summary == Summary(steps=200, reason="aborted: SystemExit")
     with open(out, "rb") as f:  # the index is whole: a seeking reader opens it
         summary = make_reader(f).get_summary()
-    assert summary is not None and summary.statistics.message_count >= 202
+    assert summary is not None and summary.statistics is not None
+    assert summary.statistics.message_count >= 202
     cli_main(["report", str(out), "--json"])
     rep = json.loads(capsys.readouterr().out)
     assert rep["complete"] is True and rep["reason"] == "aborted: SystemExit"
