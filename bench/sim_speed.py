@@ -117,8 +117,11 @@ def measure(sc: Scenario, toml_text: str, reps: int) -> tuple[Rates, Rates, int,
                 runs[record].append((work / wall, work / cpu if cpu > 0 else math.inf))
 
     def rates(rs: list[tuple[float, float]]) -> Rates:
-        return Rates(statistics.median(r[0] for r in rs), statistics.median(r[1] for r in rs),
-                     max(r[0] for r in rs))
+        return Rates(
+            statistics.median(r[0] for r in rs),
+            statistics.median(r[1] for r in rs),
+            max(r[0] for r in rs),
+        )
 
     return rates(runs[True]), rates(runs[False]), work, res
 
@@ -128,21 +131,30 @@ def report(label: str, sc: Scenario, toml_text: str, reps: int) -> None:
     n = len(sc.agents)
     reached = sum(e <= sc.run.goal_tolerance for e in res.final_errors)
     viol = res.monitor.counts["violation"]
-    print(f"{label}: {n} agents, {work // n} steps a run ({res.reason}, {reached}/{n} at their "
-          f"goals, {viol} violation{'' if viol == 1 else 's'}), {reps} runs each, agent-steps/s:")
+    print(
+        f"{label}: {n} agents, {work // n} steps a run ({res.reason}, {reached}/{n} at their "
+        f"goals, {viol} violation{'' if viol == 1 else 's'}), {reps} runs each, agent-steps/s:"
+    )
     print(f"  {'':<14}{'median':>10}{'per CPU s':>12}{'best':>10}")
     for name, r in (("recording", rec), ("no recording", bare)):
         print(f"  {name:<14}{r.wall:>10,.0f}{r.cpu:>12,.0f}{r.best:>10,.0f}")
-    print(f"  ratio recording / no recording: {rec.wall / bare.wall:.2f} (median), "
-          f"{rec.cpu / bare.cpu:.2f} (per CPU s)")
+    print(
+        f"  ratio recording / no recording: {rec.wall / bare.wall:.2f} (median), "
+        f"{rec.cpu / bare.cpu:.2f} (per CPU s)"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("config", nargs="?", default=str(DEFAULT_CONFIG), metavar="CONFIG")
     ap.add_argument("--reps", type=int, default=7, help="repetitions of each variant (default 7)")
-    ap.add_argument("--agents", type=int, nargs="*", default=[20, 50],
-                    help="sizes of the generated hears=\"all\" fleets (default 20 50)")
+    ap.add_argument(
+        "--agents",
+        type=int,
+        nargs="*",
+        default=[20, 50],
+        help='sizes of the generated hears="all" fleets (default 20 50)',
+    )
     ap.add_argument("--big-reps", type=int, default=3, help="repetitions for those (default 3)")
     args = ap.parse_args(argv)
 
@@ -152,15 +164,21 @@ def main(argv: list[str] | None = None) -> int:
         f"Python {platform.python_version()} ({platform.python_implementation()}), "
         f"{platform.system()} {platform.release()}, load average {load:.2f} at start"
     )
-    print("(other load on the machine lowers the wall-clock rates most, the per-CPU-second "
-          "ones less; 'best' is the fastest run)")
+    print(
+        "(other load on the machine lowers the wall-clock rates most, the per-CPU-second "
+        "ones less; 'best' is the fastest run)"
+    )
     path = Path(args.config)
     text = path.read_text(encoding="utf-8")
     report(path.name, loads_scenario(text, source=str(path)), text, args.reps)
     for n in args.agents:
         text = big_fleet_toml(n)
-        report(f"generated hears=all N={n}", loads_scenario(text, source=f"<bench{n}>"), text,
-               args.big_reps)
+        report(
+            f"generated hears=all N={n}",
+            loads_scenario(text, source=f"<bench{n}>"),
+            text,
+            args.big_reps,
+        )
     return 0
 
 

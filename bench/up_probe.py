@@ -59,8 +59,10 @@ from up_speed import (
 
 HERE = Path(__file__).resolve()
 #: one worker thread for each of zenoh's tokio runtimes (the default rx runtime has 2)
-RT1 = ("(rx: (worker_threads: 1), tx: (worker_threads: 1), net: (worker_threads: 1), "
-       "acc: (worker_threads: 1), app: (worker_threads: 1))")
+RT1 = (
+    "(rx: (worker_threads: 1), tx: (worker_threads: 1), net: (worker_threads: 1), "
+    "acc: (worker_threads: 1), app: (worker_threads: 1))"
+)
 
 # ---- patches (run inside a node process, before fleet.cli.main) ---------------------------
 
@@ -90,8 +92,10 @@ class SessionProxy:
             handler = zenoh.handlers.Callback(handler, indirect=False)
         if "narrow" in self._patches and self._role == "supervisor" and str(key).endswith("/**"):
             root = str(key)[:-3]
-            subs = [self._s.declare_subscriber(f"{root}/{k}", handler, **kw)
-                    for k in ("world/state", "world/done", "agent/*/stats")]
+            subs = [
+                self._s.declare_subscriber(f"{root}/{k}", handler, **kw)
+                for k in ("world/state", "world/done", "agent/*/stats")
+            ]
             return subs[0]
         return self._s.declare_subscriber(key, handler, **kw)
 
@@ -130,8 +134,11 @@ class TimedPublisher:
 def _dump_put_times() -> None:
     d = sorted(x for x in PUT_TIMES[1:])
     if d:
-        print(f"PUTTIME {1e6 * d[len(d) // 2]:.1f} {1e6 * d[int(len(d) * 0.9)]:.1f} {len(d)}",
-              file=sys.stderr, flush=True)
+        print(
+            f"PUTTIME {1e6 * d[len(d) // 2]:.1f} {1e6 * d[int(len(d) * 0.9)]:.1f} {len(d)}",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def install(patches: set[str], role: str) -> None:
@@ -397,8 +404,11 @@ VARIANTS: dict[str, tuple[dict[str, str], bool, dict[str, str]]] = {
     "noctl": ({"agent": "noctl"}, False, {}),
     "puttime": ({"world": "puttime", "agent": "puttime"}, False, {}),
     "sup-puttime": ({"world": "puttime", "agent": "puttime"}, True, {}),
-    "sup-narrow-puttime": ({"world": "puttime", "agent": "puttime", "supervisor": "narrow"},
-                           True, {}),
+    "sup-narrow-puttime": (
+        {"world": "puttime", "agent": "puttime", "supervisor": "narrow"},
+        True,
+        {},
+    ),
     "timing": ({"world": "timing", "agent": "timing"}, False, {}),
     "rt1": ({}, False, {"ZENOH_RUNTIME": "RT1"}),
     "rt1+once": ({"world": "once", "agent": "once"}, False, {"ZENOH_RUNTIME": "RT1"}),
@@ -406,14 +416,23 @@ VARIANTS: dict[str, tuple[dict[str, str], bool, dict[str, str]]] = {
     "sup-rt1": ({}, True, {"ZENOH_RUNTIME": "RT1"}),
     "sup-once": ({"world": "once", "agent": "once"}, True, {}),
     "sup-narrow+once": ({"world": "once", "agent": "once", "supervisor": "narrow"}, True, {}),
-    "sup-narrow+once+rt1": ({"world": "once", "agent": "once", "supervisor": "narrow"}, True,
-                            {"ZENOH_RUNTIME": "RT1"}),
+    "sup-narrow+once+rt1": (
+        {"world": "once", "agent": "once", "supervisor": "narrow"},
+        True,
+        {"ZENOH_RUNTIME": "RT1"},
+    ),
     "sup-narrow": ({"supervisor": "narrow"}, True, {}),
     "sup-direct": ({"world": "direct", "agent": "direct", "supervisor": "direct"}, True, {}),
-    "sup-direct+once": ({"world": "direct,once", "agent": "direct,once",
-                         "supervisor": "direct"}, True, {}),
-    "sup-narrow+direct+once": ({"world": "direct,once", "agent": "direct,once",
-                                "supervisor": "direct,narrow"}, True, {}),
+    "sup-direct+once": (
+        {"world": "direct,once", "agent": "direct,once", "supervisor": "direct"},
+        True,
+        {},
+    ),
+    "sup-narrow+direct+once": (
+        {"world": "direct,once", "agent": "direct,once", "supervisor": "direct,narrow"},
+        True,
+        {},
+    ),
 }
 
 
@@ -436,26 +455,61 @@ def run_variant(name: str, cfg: Path, tmp: Path) -> dict[str, Any]:
     world_args = ["world", str(cfg), "--run-id", rid, "--listen", ep]
     if not with_sup:
         world_args.append("--no-supervisor")
-    procs.append(subprocess.Popen(_node(patches.get("world", ""), *world_args), env=env,
-                                  stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                  stderr=subprocess.PIPE))
+    procs.append(
+        subprocess.Popen(
+            _node(patches.get("world", ""), *world_args),
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
+    )
     names[procs[0].pid] = "world"
     if with_sup:
         out = tmp / f"{rid}.mcap"
-        procs.append(subprocess.Popen(
-            _node(patches.get("supervisor", ""), "supervisor", str(cfg), "--out", str(out),
-                  "--run-id", rid, "--quiet", *peer),
-            env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL))
+        procs.append(
+            subprocess.Popen(
+                _node(
+                    patches.get("supervisor", ""),
+                    "supervisor",
+                    str(cfg),
+                    "--out",
+                    str(out),
+                    "--run-id",
+                    rid,
+                    "--quiet",
+                    *peer,
+                ),
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
         names[procs[-1].pid] = "supervisor"
     agent_err = []
     for i in ids:
         ef = open(tmp / f"{rid}-agent{i}.err", "wb")  # noqa: SIM115 - closed below
         agent_err.append(ef)
-        procs.append(subprocess.Popen(
-            _node(patches.get("agent", ""), "agent", str(cfg), "--id", str(i), "--run-id", rid,
-                  *peer, *([] if with_sup else agent_no_sup_flags())),
-            env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=ef))
+        procs.append(
+            subprocess.Popen(
+                _node(
+                    patches.get("agent", ""),
+                    "agent",
+                    str(cfg),
+                    "--id",
+                    str(i),
+                    "--run-id",
+                    rid,
+                    *peer,
+                    *([] if with_sup else agent_no_sup_flags()),
+                ),
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=ef,
+            )
+        )
         names[procs[-1].pid] = f"agent {i}"
     lines: queue.SimpleQueue[tuple[str, dict[int, float]]] = queue.SimpleQueue()
     world_err: list[str] = []
@@ -539,10 +593,13 @@ def run_main(argv: list[str]) -> int:
                 extra[v].append(r)
                 tot = sum(r["cpu"].values()) if r["cpu"] else float("nan")
                 err = f"  ERROR {r['error']!r}" if "error" in r else ""
-                print(f"  rep {rep + 1} {v:24s} {r['rate']:7.0f} steps/s  "
-                      f"step p50 {r.get('p50', float('nan')):5.0f} µs "
-                      f"p90 {r.get('p90', float('nan')):5.0f} µs  "
-                      f"CPU {tot:6.0f} µs/step{err}", flush=True)
+                print(
+                    f"  rep {rep + 1} {v:24s} {r['rate']:7.0f} steps/s  "
+                    f"step p50 {r.get('p50', float('nan')):5.0f} µs "
+                    f"p90 {r.get('p90', float('nan')):5.0f} µs  "
+                    f"CPU {tot:6.0f} µs/step{err}",
+                    flush=True,
+                )
     print(f"(machine after: {machine().rsplit(', ', 1)[-1]})")
     print()
     base = statistics.median(rates[variants[0]])
@@ -556,19 +613,25 @@ def run_main(argv: list[str]) -> int:
         detail = "  ".join(f"{k.replace('agent ', 'a')}={per[k]:.0f}" for k in roles)
         best = max(rates[v])
         p50 = statistics.median([r.get("p50", float("nan")) for r in extra[v]])
-        print(f"  {v:24s} {med:6.0f} steps/s {med / base:5.2f}x  best {best:5.0f}  "
-              f"p50 step {p50:5.0f} µs ({1e6 / p50:5.0f}/s, {base_p50 / p50:4.2f}x)  "
-              f"CPU {tot:5.0f}  ({detail})")
+        print(
+            f"  {v:24s} {med:6.0f} steps/s {med / base:5.2f}x  best {best:5.0f}  "
+            f"p50 step {p50:5.0f} µs ({1e6 / p50:5.0f}/s, {base_p50 / p50:4.2f}x)  "
+            f"CPU {tot:5.0f}  ({detail})"
+        )
         for r in extra[v][-1:]:
             if "timing_world" in r:
                 tw = r["timing_world"]
-                print("      world µs/step: " + ", ".join(
-                    f"{k} {1e6 * s / n:.0f}" for k, (s, n) in tw.items()))
+                print(
+                    "      world µs/step: "
+                    + ", ".join(f"{k} {1e6 * s / n:.0f}" for k, (s, n) in tw.items())
+                )
             if "put_world" in r:
                 pw = r["put_world"]
                 pa = r.get("put_agents", [])
-                print(f"      put() µs p50/p90: world {pw[0]:.0f}/{pw[1]:.0f}; agents "
-                      + ", ".join(f"{a[0]:.0f}/{a[1]:.0f}" for a in pa))
+                print(
+                    f"      put() µs p50/p90: world {pw[0]:.0f}/{pw[1]:.0f}; agents "
+                    + ", ".join(f"{a[0]:.0f}/{a[1]:.0f}" for a in pa)
+                )
             if "timing_agents" in r:
                 ans = [t["_answer"] for t in r["timing_agents"] if "_answer" in t]
                 print("      agent _answer µs: " + ", ".join(f"{1e6 * s / n:.0f}" for s, n in ans))

@@ -81,8 +81,9 @@ def agent_no_sup_flags() -> list[str]:
     for a supervisor's token), else ``[]``."""
     global _AGENT_FLAGS
     if _AGENT_FLAGS is None:
-        out = subprocess.run(fleet_cli("agent", "--help"), capture_output=True, text=True,
-                             timeout=60, check=False).stdout
+        out = subprocess.run(
+            fleet_cli("agent", "--help"), capture_output=True, text=True, timeout=60, check=False
+        ).stdout
         _AGENT_FLAGS = ["--no-supervisor"] if "--no-supervisor" in out else []
     return _AGENT_FLAGS
 
@@ -275,8 +276,11 @@ def bench_config(src: Path, steps: int, dest: Path) -> Path:
     return dest
 
 
-def spawn(argv: list[str], stdout: Any = subprocess.DEVNULL, stderr: Any = subprocess.DEVNULL,
-          ) -> subprocess.Popen[bytes]:
+def spawn(
+    argv: list[str],
+    stdout: Any = subprocess.DEVNULL,
+    stderr: Any = subprocess.DEVNULL,
+) -> subprocess.Popen[bytes]:
     return subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=stdout, stderr=stderr)
 
 
@@ -289,8 +293,11 @@ def run_fleet_up(cfg: Path, tmp: Path) -> Result:
     logs = tmp / f"logs-{tag}"
     res = Result()
     with open(tmp / f"up-{tag}.log", "wb") as log:
-        proc = spawn(fleet_cli("up", str(cfg), "--out", str(out), "--quiet", "--logs", str(logs)),
-                     stdout=log, stderr=log)
+        proc = spawn(
+            fleet_cli("up", str(cfg), "--out", str(out), "--quiet", "--logs", str(logs)),
+            stdout=log,
+            stderr=log,
+        )
         with Watch(named={proc.pid: "launcher"}, parent=proc.pid, tail=logs / "world.log") as w:
             ok = wait_all([proc], RUN_TIMEOUT_S)
         if not ok:
@@ -308,9 +315,11 @@ def run_fleet_up(cfg: Path, tmp: Path) -> Result:
             m = None
         if m and int(m.group(1)) + 1 != res.steps:
             # the world's wall time covers the steps it ran, not those the record holds
-            res.note = (f"record holds {res.steps} steps, the world ran {int(m.group(1)) + 1} "
-                        f"({m.group(2)}; summary reason {summary.get('reason')!r}); "
-                        "rate from the world's count")
+            res.note = (
+                f"record holds {res.steps} steps, the world ran {int(m.group(1)) + 1} "
+                f"({m.group(2)}; summary reason {summary.get('reason')!r}); "
+                "rate from the world's count"
+            )
             res.steps = int(m.group(1)) + 1
     elif not res.error:
         res.error = f"no record (fleet up exit {proc.returncode})"
@@ -328,13 +337,31 @@ def run_fleet_nosup(cfg: Path, tmp: Path) -> Result:
     res = Result()
     names: dict[int, str] = {}
     with open(err_path, "wb") as werr:
-        procs = [spawn(fleet_cli("world", str(cfg), "--run-id", rid, "--listen", ep,
-                                 "--no-supervisor"), stderr=werr)]
+        procs = [
+            spawn(
+                fleet_cli("world", str(cfg), "--run-id", rid, "--listen", ep, "--no-supervisor"),
+                stderr=werr,
+            )
+        ]
         names[procs[0].pid] = "world"
         for i in ids:
-            procs.append(spawn(fleet_cli("agent", str(cfg), "--id", str(i), "--run-id", rid,
-                                         "--connect", ep, "--listen", "tcp/127.0.0.1:0",
-                                         *agent_no_sup_flags())))
+            procs.append(
+                spawn(
+                    fleet_cli(
+                        "agent",
+                        str(cfg),
+                        "--id",
+                        str(i),
+                        "--run-id",
+                        rid,
+                        "--connect",
+                        ep,
+                        "--listen",
+                        "tcp/127.0.0.1:0",
+                        *agent_no_sup_flags(),
+                    )
+                )
+            )
             names[procs[-1].pid] = f"agent {i}"
         with Watch(named=names, tail=err_path) as w:
             if not wait_all(procs, RUN_TIMEOUT_S):
@@ -361,12 +388,18 @@ def run_bare(n: int, steps: int, minimal: bool, tmp: Path) -> Result:
     err_path = tmp / f"{rid}.err"
     names: dict[int, str] = {}
     with open(out_path, "wb") as out, open(err_path, "wb") as err:
-        procs = [spawn([sys.executable, script, "pub", "--steps", str(steps), "--listen", ep,
-                        *common], stdout=out, stderr=err)]
+        procs = [
+            spawn(
+                [sys.executable, script, "pub", "--steps", str(steps), "--listen", ep, *common],
+                stdout=out,
+                stderr=err,
+            )
+        ]
         names[procs[0].pid] = "publisher"
         for i in range(1, n + 1):
-            procs.append(spawn([sys.executable, script, "echo", "--id", str(i), "--connect", ep,
-                                *common]))
+            procs.append(
+                spawn([sys.executable, script, "echo", "--id", str(i), "--connect", ep, *common])
+            )
             names[procs[-1].pid] = f"echo {i}"
         with Watch(named=names, tail=err_path) as w:
             if not wait_all(procs, RUN_TIMEOUT_S):
@@ -458,10 +491,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {k:13s} / bare same {bare / r:5.2f}x    / bare minimal {bmin / r:5.2f}x")
     print(f"  fleet up / fleet no-sup {nosup / up:5.2f}x   (what the supervisor costs)")
     print()
-    print(f"goal >= {GOAL_STEPS_PER_S:g} steps/s through fleet up: "
-          f"{'met' if up >= GOAL_STEPS_PER_S else 'NOT met'} ({up:.0f} steps/s)")
-    print(f"goal within {GOAL_RATIO:g}x of the bare same-pattern round trip: "
-          f"{'met' if bare / up <= GOAL_RATIO else 'NOT met'} ({bare / up:.2f}x)")
+    print(
+        f"goal >= {GOAL_STEPS_PER_S:g} steps/s through fleet up: "
+        f"{'met' if up >= GOAL_STEPS_PER_S else 'NOT met'} ({up:.0f} steps/s)"
+    )
+    print(
+        f"goal within {GOAL_RATIO:g}x of the bare same-pattern round trip: "
+        f"{'met' if bare / up <= GOAL_RATIO else 'NOT met'} ({bare / up:.2f}x)"
+    )
     print()
     print("per process, median run: peak RSS; CPU per step while stepping (between the world's")
     print("'all ready' and 'done' lines); CPU over the whole life, start-up and exit included")
@@ -476,13 +513,17 @@ def main(argv: list[str] | None = None) -> int:
             per = f"{1e6 * st / steps:6.0f} µs/step" if st is not None else "      - µs/step"
             print(f"    {name:11s} {m.peak_mb[name]:6.1f} MB  {per}  {m.cpu_s.get(name, 0):6.2f} s")
         tot_step = sum(m.step_cpu_s.values())
-        print(f"    {'all':11s} {sum(m.peak_mb.values()):6.1f} MB  "
-              f"{1e6 * tot_step / steps:6.0f} µs/step  {sum(m.cpu_s.values()):6.2f} s")
+        print(
+            f"    {'all':11s} {sum(m.peak_mb.values()):6.1f} MB  "
+            f"{1e6 * tot_step / steps:6.0f} µs/step  {sum(m.cpu_s.values()):6.2f} s"
+        )
         if tot_step > 0:
             cap = len(os.sched_getaffinity(0)) * steps / tot_step
-            print(f"    CPU-bound ceiling: {len(os.sched_getaffinity(0))} cores / "
-                  f"{1e6 * tot_step / steps:.0f} µs per step = {cap:.0f} steps/s "
-                  f"(this run: {m.rate:.0f})")
+            print(
+                f"    CPU-bound ceiling: {len(os.sched_getaffinity(0))} cores / "
+                f"{1e6 * tot_step / steps:.0f} µs per step = {cap:.0f} steps/s "
+                f"(this run: {m.rate:.0f})"
+            )
     return 0
 
 

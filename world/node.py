@@ -266,9 +266,7 @@ class WorldNode(RoleNode):
             else:
                 self._drain(latest, k)
                 got = {
-                    i: c
-                    for i, c in latest.items()
-                    if i not in self.dead and k - c.k <= stale_steps
+                    i: c for i, c in latest.items() if i not in self.dead and k - c.k <= stale_steps
                 }
             cmds = [got[i].cmd if i in got else STOP for i in self.ids]
             wall = time.monotonic() - t_wall0

@@ -15,10 +15,11 @@ Finite = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info
 class Command(NamedTuple):
     """One control update: eqs. (10)/(11) plus what the caller records.
 
-    On the wire and in the record it is the array ``[u, omega, V, phi, status]``."""
+    On the wire and in the record it is the array ``[u, omega, V, phi, status]``; the wire's
+    ``Cmd`` refuses one that is not finite, the record keeps whatever was applied."""
 
-    u: Finite
-    omega: Finite
-    V: Finite
-    phi: Finite
+    u: float
+    omega: float
+    V: float
+    phi: float
     status: int

@@ -31,6 +31,7 @@ one key prefix, ``agent/<i>/``, is all that access control must grant it.
 from __future__ import annotations
 
 import json
+import math
 import re
 import sys
 from dataclasses import dataclass
@@ -48,7 +49,7 @@ Time = Annotated[float, msgspec.Meta(ge=0.0, le=sys.float_info.max)]
 
 
 def check_run_id(run_id: str) -> str:
-    if not RUN_ID_RE.match(run_id):
+    if not RUN_ID_RE.fullmatch(run_id):
         raise BadInputError(
             f"--run-id: {run_id!r} must be 1-64 letters, digits, '_' or '-' (it becomes a key)"
         )
@@ -188,6 +189,11 @@ class Cmd(Wire, tag="cmd", kw_only=True):
     id: NonNeg
     cmd: Command
     heard: list[NonNeg]
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not all(math.isfinite(v) for v in self.cmd[:4]):
+            raise ValueError(f"cmd: not finite ({self.cmd})")
 
 
 class Frame(Wire, kw_only=True):
@@ -389,7 +395,9 @@ def json_schema(kind: type[msgspec.Struct], name: str) -> bytes:
     if kind is Config:
         from fleet.core.config import Scenario
 
-        top["properties"]["scenario"] = Scenario.model_json_schema(by_alias=True)
+        scenario = Scenario.model_json_schema(by_alias=True)
+        top.setdefault("$defs", {}).update(scenario.pop("$defs", {}))  # refs from the root
+        top["properties"]["scenario"] = scenario
     return json.dumps({"$schema": "https://json-schema.org/draft/2020-12/schema", **top}).encode()
 
 

@@ -208,7 +208,9 @@ class Supervisor(RoleNode):
     def run(self) -> int:
         keys = self.keys
         reason = "interrupted"
+        # the session first: a bad Zenoh flag must not leave an empty record in --out's place
         with (
+            self.session() as s,
             Recorder(
                 self.out,
                 self.sc,
@@ -217,7 +219,6 @@ class Supervisor(RoleNode):
                 run_id=keys.run_id,
                 clock=self.clock,
             ) as rec,
-            self.session() as s,
         ):
             import zenoh
 

@@ -428,7 +428,7 @@ def _finite_fields(t: msgspec.inspect.Type, path: Path = ()) -> Iterator[Path]:
 
 FINITE = [
     (kind, path) for kind in (Obs, Cmd) for path in _finite_fields(msgspec.inspect.type_info(kind))
-]
+] + [(Cmd, ("cmd", n)) for n in range(4)]  # Command's floats: checked by Cmd.__post_init__
 
 
 def test_the_finite_fields_are_found() -> None:
