@@ -90,7 +90,7 @@ def _run_once(
     if record:
         with Recorder(tmp / "bench.mcap", sc, mode="sim", toml_text=toml_text) as rec:
             res = run_sim(sc, rec)
-            rec.finish({"reason": res.reason})
+            rec.finish(reason=res.reason)
     else:
         res = run_sim(sc)
     return time.perf_counter() - w0, time.process_time() - c0, res.steps * len(sc.agents), res

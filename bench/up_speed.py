@@ -6,7 +6,7 @@ Four measurements, interleaved round by round (so that a busy machine hurts all 
 alike), ``--reps`` times each, median reported:
 
   fleet up        the real ``fleet up`` (world, supervisor, 4 agents); steps and wall time
-                  from the record (``len(rec.steps)`` and ``summary["wall_s"]``, the world's
+                  from the record (``len(rec.steps)`` and ``summary.wall_s``, the world's
                   stepping time; if the record holds fewer steps than the world's log says
                   it ran, that is printed and the world's count is used); peak RSS and CPU
                   of each process (children of the launcher) polled from /proc.
@@ -306,9 +306,10 @@ def run_fleet_up(cfg: Path, tmp: Path) -> Result:
     res.take(w)
     if out.is_file():
         rec = read_record(out)
-        summary = rec.summary or {}
+        summary = rec.summary
         res.steps = len(rec.steps)
-        res.wall_s = float(summary.get("wall_s", float("nan")))
+        wall = summary.wall_s if summary is not None else None
+        res.wall_s = float("nan") if wall is None else float(wall)
         try:
             m = DONE_RE.search((logs / "world.log").read_text(errors="replace"))
         except OSError:
@@ -317,7 +318,7 @@ def run_fleet_up(cfg: Path, tmp: Path) -> Result:
             # the world's wall time covers the steps it ran, not those the record holds
             res.note = (
                 f"record holds {res.steps} steps, the world ran {int(m.group(1)) + 1} "
-                f"({m.group(2)}; summary reason {summary.get('reason')!r}); "
+                f"({m.group(2)}; summary reason {summary.reason if summary else None!r}); "
                 "rate from the world's count"
             )
             res.steps = int(m.group(1)) + 1

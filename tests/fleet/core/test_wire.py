@@ -141,6 +141,7 @@ SAMPLES: list[msgspec.Struct] = [
         t=BIG,
         x=[math.nan, math.inf],
         y=[-math.inf, TINY],  # Frame arrays are plain floats: the world records what it has
+        cmd=[Command(math.nan, math.inf, -math.inf, -0.0, 1), Command(TINY, BIG, -BIG, 0.0, 0)],
         stopped=[1, 2],
         dead=[2],
         rtf=0.0,
@@ -411,21 +412,21 @@ def test_a_missing_field_is_a_wire_error(kind: type[msgspec.Struct], name: str) 
 Path = tuple[str | int, ...]
 
 
-def _finite_fields(t: msgspec.inspect.Type, path: Path = ()) -> Iterator[Path]:
-    """Every path (map keys, array indexes) to a float the type bounds to finite values."""
+def _float_fields(t: msgspec.inspect.Type, path: Path = ()) -> Iterator[Path]:
+    """Every path (map keys, array indexes) to a float in a message of type ``t``."""
     if isinstance(t, msgspec.inspect.FloatType):
-        if t.le is not None and t.le < math.inf:
-            yield path
+        yield path
     elif isinstance(t, msgspec.inspect.StructType):
         for f in t.fields:
-            yield from _finite_fields(f.type, (*path, f.encode_name))
+            yield from _float_fields(f.type, (*path, f.encode_name))
     elif isinstance(t, msgspec.inspect.NamedTupleType):
         for n, f in enumerate(t.fields):
-            yield from _finite_fields(f.type, (*path, n))
+            yield from _float_fields(f.type, (*path, n))
     elif isinstance(t, msgspec.inspect.ListType):
-        yield from _finite_fields(t.item_type, (*path, 0))
+        yield from _float_fields(t.item_type, (*path, 0))
 
 
+# every float an agent or the world receives must be finite, however the type enforces it
 FINITE = [
     (kind, path) for kind in (Obs, Cmd) for path in _finite_fields(msgspec.inspect.type_info(kind))
 ] + [(Cmd, ("cmd", n)) for n in range(4)]  # Command's floats: checked by Cmd.__post_init__
@@ -433,7 +434,8 @@ FINITE = [
 
 def test_the_finite_fields_are_found() -> None:
     found = {(k.__name__, p) for k, p in FINITE}
-    # the walker is not vacuous: it finds the pose, the neighbours and the command
+    # the walker is not vacuous: it finds the pose, the neighbours and the command, and only
+    # floats
     assert {("Obs", ("t",)), ("Obs", ("x",)), ("Obs", ("theta",))} <= found
     assert {("Obs", ("nbrs", 0, 1)), ("Obs", ("nbrs", 0, 2)), ("Obs", ("nbrs", 0, 3))} <= found
     assert {("Cmd", ("cmd", n)) for n in range(4)} <= found
