@@ -545,10 +545,9 @@ def test_command_follows_eqs_10_11_inside_the_set(
 
 
 def test_fast_float_path_agrees_with_lbf_eval() -> None:
-    """If agent.lbf offers a float-only shortcut, it makes the same values as lbf_eval."""
-    fast = getattr(lbf, "lbf_eval_float", None)
-    if fast is None:
-        pytest.skip("no lbf_eval_float in agent.lbf")
+    """The float-only shortcut makes the very values lbf_eval makes: the same floats (==),
+    since it does the same operations in the same order. A rename fails here, not skips."""
+    fast = lbf.lbf_eval_float
     rnd = random.Random(5)
     for n in range(300):
         w = random_world(rnd, max_obstacles=3, max_neighbours=3)
@@ -562,7 +561,7 @@ def test_fast_float_path_agrees_with_lbf_eval() -> None:
                 b = fast(p[0], p[1], w.goal[0], w.goal[1], circles, delta, inverse)
                 assert int(a.status) == int(b.status)
                 for u, v in zip(a, b, strict=True):
-                    assert float(u) == pytest.approx(float(v), rel=1e-12, abs=1e-300)
+                    assert float(u) == float(v) or (u != u and v != v), (n, delta, inverse, a, b)
 
 
 # --- traps: blocked goal -----------------------------------------------------------------------

@@ -428,8 +428,8 @@ def _float_fields(t: msgspec.inspect.Type, path: Path = ()) -> Iterator[Path]:
 
 # every float an agent or the world receives must be finite, however the type enforces it
 FINITE = [
-    (kind, path) for kind in (Obs, Cmd) for path in _finite_fields(msgspec.inspect.type_info(kind))
-] + [(Cmd, ("cmd", n)) for n in range(4)]  # Command's floats: checked by Cmd.__post_init__
+    (kind, path) for kind in (Obs, Cmd) for path in _float_fields(msgspec.inspect.type_info(kind))
+]
 
 
 def test_the_finite_fields_are_found() -> None:
