@@ -28,6 +28,7 @@ from fleet.core.role import (
     Sample,
     StopRequested,
     add_role_arguments,
+    non_negative_int,
     role_args,
     run,
 )
@@ -193,19 +194,9 @@ class AgentNode(RoleNode):
                     latest[n.id] = (n.x, n.y, msg.t - n.age)
 
 
-def _agent_id(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {v}")
-    return v
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_role_arguments(p)
-    p.add_argument("--id", type=_agent_id, required=True, help="the agent's id")
+    p.add_argument("--id", type=non_negative_int, required=True, help="the agent's id")
     p.add_argument(
         "--no-supervisor", action="store_true", help="do not wait for a supervisor to announce"
     )

@@ -12,20 +12,11 @@ from types import FrameType
 from typing import Any
 
 from fleet.core.errors import EXIT_CODES, BadInputError, FleetError
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {v}")
-    return v
+from fleet.core.role import non_negative_int
 
 
 def _tcp_port(text: str) -> int:
-    v = _positive_int(text)
+    v = non_negative_int(text)
     if v > 65535:
         raise argparse.ArgumentTypeError(f"expected a TCP port 0-65535, got {v}")
     return v

@@ -168,6 +168,17 @@ def role_args(args: argparse.Namespace) -> RoleArgs:
     )
 
 
+def non_negative_int(text: str) -> int:
+    """An argparse type: a whole number >= 0, refused with the value named."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {v}")
+    return v
+
+
 def add_role_arguments(p: argparse.ArgumentParser) -> None:
     """The flags every role command shares: the scenario, the run id, the clock, Zenoh's."""
     from fleet.core.transport import add_zenoh_arguments
