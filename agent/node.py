@@ -14,6 +14,7 @@ neighbour position older than ``neighbour_timeout`` (sim time).
 from __future__ import annotations
 
 import argparse
+import math
 import threading
 import time
 from typing import Any
@@ -153,15 +154,21 @@ class AgentNode(RoleNode):
                 return msg
             if isinstance(msg, End):
                 return msg.reason
-            if msg.k <= answered:
-                continue  # a replay: each step is answered once
+            if msg.k != answered + 1:
+                # lockstep steps come one by one (the world waits for this agent's answer or
+                # its deadline before the next): anything else is a replay or a forgery
+                self.malformed += 1
+                continue
             self._answer(pub, msg, {n.id: (n.x, n.y) for n in msg.nbrs})
             answered = msg.k
             idle = self._idle_deadline()
 
     def _realtime(self, pub: Any) -> str:
-        period = 1.0 / self.sc.network.control_rate
-        stale = self.sc.network.neighbour_timeout
+        net = self.sc.network
+        period = 1.0 / net.control_rate
+        stale = net.neighbour_timeout
+        # the most steps the world's clock can move between two observations this agent reads
+        max_gap = math.ceil((net.stale_after + net.command_timeout) / self.sc.run.dt) + 1
         obs: Obs | None = None
         answered = -1
         # the newest position of each neighbour, with the sim time it was measured
@@ -187,7 +194,10 @@ class AgentNode(RoleNode):
                 return msg
             if isinstance(msg, End):
                 return msg.reason
-            if isinstance(msg, Obs) and (obs is None or msg.k > obs.k):
+            if isinstance(msg, Obs) and msg.k > (-1 if obs is None else obs.k):
+                if msg.k > (0 if obs is None else obs.k) + max_gap:
+                    self.malformed += 1  # from the far future: not the world's clock
+                    continue
                 obs = msg
                 idle = self._idle_deadline()
                 for n in msg.nbrs:

@@ -319,11 +319,16 @@ class WorldNode(RoleNode):
                 got[c.id] = c
             elif c.k < k:
                 self.late += 1
+            else:  # an answer to an observation not sent yet: not from this run
+                self.malformed += 1
         return got
 
     def _take(self, latest: dict[int, Cmd], k: int, ev: Any) -> None:
         c = self._handle(ev)
         if c is None:
+            return
+        if c.k > k:  # an answer to an observation not sent yet: not from this run
+            self.malformed += 1
             return
         if c.k < k - 1:
             self.late += 1

@@ -53,8 +53,6 @@ from fleet.core.wire import (
 from fleet.supervisor.monitor import AGENT_LOST, COMMAND_MISSING, GOAL_REACHED, Monitor
 
 ROLE = "supervisor"
-#: how long, after the world's Done, to wait for the agents' final stats
-STATS_GRACE_S = 2.0
 #: after the world's token went, how long the data path must be quiet to call it lost
 WORLD_QUIET_S = 2.0
 
@@ -281,7 +279,9 @@ class Supervisor(RoleNode):
                     if not self.acked:
                         self._say(self.keys.ack, Ack(k=self.last_k))
                         self.acked = True
-                        stats_deadline = now + STATS_GRACE_S
+                        # the agents' final stats come after their End: wait for every agent
+                        # that was seen, as long as the world waits for an Ack
+                        stats_deadline = now + net.end_timeout
                     want = self.alive - self.gone
                     if all(i in self.stats for i in want) or (
                         stats_deadline is not None and now >= stats_deadline
