@@ -22,7 +22,24 @@ def _tcp_port(text: str) -> int:
     return v
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: the role commands, each a process of a networked run
+ROLE_HELP = {
+    "world": "run the world process alone (multi-host use)",
+    "agent": "run one agent process alone (multi-host use)",
+    "supervisor": "run the recording supervisor alone (multi-host use)",
+}
+
+
+def _role_module(name: str) -> Any:
+    import importlib
+
+    return importlib.import_module(
+        {"supervisor": "fleet.supervisor.node"}.get(name, f"{name}.node")
+    )
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; ``only`` (a role command) skips the other roles' modules."""
     epilog = "exit codes:\n" + "\n".join(f"  {k:>3}  {v}" for k, v in EXIT_CODES.items())
     parser = argparse.ArgumentParser(
         prog="fleet",
@@ -62,15 +79,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--logs", metavar="DIR", help="keep each process's output in DIR")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
-    from agent.node import add_arguments as agent_arguments
-    from fleet.supervisor.node import add_arguments as supervisor_arguments
-    from world.node import add_arguments as world_arguments
-
-    world_arguments(sub.add_parser("world", help="run the world process alone (multi-host use)"))
-    agent_arguments(sub.add_parser("agent", help="run one agent process alone (multi-host use)"))
-    supervisor_arguments(
-        sub.add_parser("supervisor", help="run the recording supervisor alone (multi-host use)")
-    )
+    # each role's flags live with the role; a role process imports its own module only, so
+    # that an agent does not carry the world's or the supervisor's code (and memory)
+    for name, text in ROLE_HELP.items():
+        rp = sub.add_parser(name, help=text)
+        if only in (None, name):
+            _role_module(name).add_arguments(rp)
     return parser
 
 
@@ -181,22 +195,9 @@ def cmd_up(args: argparse.Namespace) -> int:
     return launch(args)
 
 
-def cmd_world(args: argparse.Namespace) -> int:
-    from world.node import main as world_main
-
-    return world_main(args)
-
-
-def cmd_agent(args: argparse.Namespace) -> int:
-    from agent.node import main as agent_main
-
-    return agent_main(args)
-
-
-def cmd_supervisor(args: argparse.Namespace) -> int:
-    from fleet.supervisor.node import main as sup_main
-
-    return sup_main(args)
+def cmd_role(args: argparse.Namespace) -> int:
+    rc: int = _role_module(args.command).main(args)
+    return rc
 
 
 COMMANDS = {
@@ -205,14 +206,15 @@ COMMANDS = {
     "report": cmd_report,
     "plot": cmd_plot,
     "up": cmd_up,
-    "world": cmd_world,
-    "agent": cmd_agent,
-    "supervisor": cmd_supervisor,
+    "world": cmd_role,
+    "agent": cmd_role,
+    "supervisor": cmd_role,
 }
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(only=argv[0] if argv and argv[0] in ROLE_HELP else None)
     args = parser.parse_args(argv)
     try:
         return COMMANDS[args.command](args)

@@ -13,8 +13,6 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
-
 from fleet.core.config import Scenario
 
 TWO_PI = 2.0 * math.pi
@@ -57,6 +55,8 @@ class RangeFilter:
         index = {a: n for n, a in enumerate(self.ids)}
         self._idx = [(index[i], index[j]) for i, j in self.pairs]
         self._r2 = wireless_range * wireless_range
+        import numpy as np  # here, not at the top: an agent process never needs it
+
         self._ii = np.array([p[0] for p in self._idx], dtype=np.intp)
         self._jj = np.array([p[1] for p in self._idx], dtype=np.intp)
 
@@ -79,6 +79,8 @@ class RangeFilter:
                 dy = pa[1] - pb[1]
                 append(dx * dx + dy * dy < r2)
             return out
+        import numpy as np
+
         arr = np.asarray([(p[0], p[1]) for p in positions], dtype=np.float64)
         d = arr[self._ii] - arr[self._jj]
         flags: list[bool] = ((d * d).sum(axis=1) < self._r2).tolist()
