@@ -78,13 +78,15 @@ class AgentNode(RoleNode):
         if not isinstance(ev, Sample):
             return None
         msg = self.decode(ev.payload, OBS)
-        if isinstance(msg, Obs):
-            if any(n.id not in self.hears for n in msg.nbrs):
-                self.malformed += 1  # the world never sends what this radio cannot hear
-                return None
-            for n in msg.nbrs:
-                self.received[n.id] += 1
+        if isinstance(msg, Obs) and any(n.id not in self.hears for n in msg.nbrs):
+            self.malformed += 1  # the world never sends what this radio cannot hear
+            return None
         return msg
+
+    def _count(self, obs: Obs) -> None:
+        """An observation taken: count the positions it brought."""
+        for n in obs.nbrs:
+            self.received[n.id] += 1
 
     def run(self) -> int:
         keys = self.keys
@@ -159,6 +161,7 @@ class AgentNode(RoleNode):
                 # its deadline before the next): anything else is a replay or a forgery
                 self.malformed += 1
                 continue
+            self._count(msg)
             self._answer(pub, msg, {n.id: (n.x, n.y) for n in msg.nbrs})
             answered = msg.k
             idle = self._idle_deadline()
@@ -199,6 +202,7 @@ class AgentNode(RoleNode):
                     self.malformed += 1  # from the far future: not the world's clock
                     continue
                 obs = msg
+                self._count(msg)
                 idle = self._idle_deadline()
                 for n in msg.nbrs:
                     latest[n.id] = (n.x, n.y, msg.t - n.age)

@@ -242,9 +242,9 @@ class Launch:
                     msg = _LAUNCHER.decode(payload)
                 except FleetError:
                     msg = None  # not ours to judge: the supervisor counts the malformed
-                if isinstance(msg, Progress):
+                if isinstance(msg, Progress) and key == keys.progress:
                     self._status(f"step {msg.k}/{msg.steps}  t = {msg.t:.3f} s")
-                elif isinstance(msg, Event):
+                elif isinstance(msg, Event) and key == keys.event:
                     self._say(msg.line())
                 elif isinstance(msg, Done) and key == keys.done:
                     self.done = msg

@@ -34,6 +34,7 @@ import json
 import math
 import re
 import sys
+import typing
 from dataclasses import dataclass
 from typing import Annotated, Any, Generic, NamedTuple, TypeVar
 
@@ -356,17 +357,29 @@ def encode(msg: msgspec.Struct) -> bytes:
     return _encoder.encode(msg)
 
 
+class _Never(Wire, tag="never", kw_only=True):
+    """Never sent: decoding through a union with it makes the ``ty`` tag required."""
+
+
 class Codec(Generic[T]):
-    """A decoder for the message types one receiver accepts; anything else is a WireError."""
+    """A decoder for the message types one receiver accepts; anything else is a WireError.
+
+    A wire message must carry its ``ty`` tag, whether one type is accepted or several."""
 
     def __init__(self, kind: Any) -> None:
-        self._dec: msgspec.msgpack.Decoder[Any] = msgspec.msgpack.Decoder(kind)
+        kinds = typing.get_args(kind) or (kind,)
+        tagged = all(isinstance(k, type) and issubclass(k, Wire) for k in kinds)
+        self._dec: msgspec.msgpack.Decoder[Any] = msgspec.msgpack.Decoder(
+            kind | _Never if tagged else kind
+        )
 
     def decode(self, data: bytes | bytearray | memoryview) -> T:
         try:
             msg: T = self._dec.decode(data)
         except (msgspec.DecodeError, ValueError) as err:
             raise WireError(str(err)) from None
+        if isinstance(msg, _Never):
+            raise WireError("a message type this receiver does not take: 'never'")
         return msg
 
 

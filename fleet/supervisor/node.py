@@ -54,7 +54,7 @@ from fleet.supervisor.monitor import AGENT_LOST, COMMAND_MISSING, GOAL_REACHED, 
 
 ROLE = "supervisor"
 #: after the world's token went, how long the data path must be quiet to call it lost
-WORLD_QUIET_S = 2.0
+WORLD_QUIET_S = 5.0
 
 STATE: Codec[State] = Codec(State)
 DONE: Codec[Done] = Codec(Done)
@@ -132,7 +132,11 @@ class Supervisor(RoleNode):
                 self.done = done
         elif ev.key.endswith("/stats"):
             stats = self.decode(ev.payload, STATS)
-            if stats is not None and stats.id in self._id_set:
+            if (
+                stats is not None
+                and stats.id in self._id_set
+                and ev.key == self.keys.stats(stats.id)
+            ):
                 self.stats[stats.id] = stats
             elif stats is not None:
                 self.malformed += 1
@@ -276,16 +280,15 @@ class Supervisor(RoleNode):
             now = time.monotonic()
             if self.done is not None:
                 if self.last_k >= self.done.k:
-                    if not self.acked:
+                    # every step is in: wait for the agents' final stats (they come after
+                    # their End, through the world, which is the hub and stays up until the
+                    # Ack), then confirm. Half of end_timeout, so the world is still waiting.
+                    if stats_deadline is None:
+                        stats_deadline = now + net.end_timeout / 2
+                    want = self.alive - self.gone
+                    if all(i in self.stats for i in want) or now >= stats_deadline:
                         self._say(self.keys.ack, Ack(k=self.last_k))
                         self.acked = True
-                        # the agents' final stats come after their End: wait for every agent
-                        # that was seen, as long as the world waits for an Ack
-                        stats_deadline = now + net.end_timeout
-                    want = self.alive - self.gone
-                    if all(i in self.stats for i in want) or (
-                        stats_deadline is not None and now >= stats_deadline
-                    ):
                         return self.done.reason
                 else:
                     if end_deadline is None:

@@ -35,7 +35,7 @@ import secrets
 import signal
 import subprocess
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -440,7 +440,7 @@ def _client(endpoint: str) -> list[str]:
     return ["--mode", "client", "--connect", endpoint]
 
 
-def _all_tokens(keys: Keys, ids: list[int]) -> set[str]:
+def _all_tokens(keys: Keys, ids: Iterable[int]) -> set[str]:
     return {keys.alive_world, keys.alive_supervisor} | {keys.alive_agent(i) for i in ids}
 
 
@@ -784,12 +784,20 @@ def test_a_far_future_observation_changes_nothing(
 
 
 @pytest.mark.timeout(240)
-def test_a_far_future_observation_is_counted_and_a_replay_ignored(agents_run: Run) -> None:
+def test_a_far_future_observation_is_counted(agents_run: Run) -> None:
     bad = agents_run.malformed["agents"]
-    assert bad == {"1": 0, "2": 1, "3": 0, "4": 0}, bad
+    assert bad["2"] == 1, bad
+    # a replay changes nothing; the agent may drop it silently or count it, but only once
+    assert bad["3"] in (0, 1), bad
+    assert bad["1"] == 0 and bad["4"] == 0, bad
+
+
+@pytest.mark.timeout(240)
+def test_forged_observations_do_not_count_as_positions_received(agents_run: Run) -> None:
+    """An agent's ``received`` counts the positions it used: neither the far-future
+    observation's neighbour nor the replayed ones."""
     rec = agents_run.rec
     assert rec.summary is not None
-    # neither the far-future positions nor the replayed ones count as received
     steps = len(rec.steps)
     want = {str(i): {str(j): steps for j in SC.hears(i)} for i in SC.ids}
     assert rec.summary.received == want

@@ -202,10 +202,11 @@ def test_negative_zero_and_subnormals_keep_their_bits() -> None:
 
 
 def test_messages_are_keyword_only() -> None:
+    kinds: list[Any] = [Obs, Cmd]  # Any: calling them wrongly on purpose
     with pytest.raises(TypeError):
-        Obs(1, 0.0, 0.0, 0.0, 0.0, [])  # type: ignore[misc]
+        kinds[0](1, 0.0, 0.0, 0.0, 0.0, [])
     with pytest.raises(TypeError):
-        Cmd(1, 2, Command(0.0, 0.0, 0.0, 0.0, 0), [])  # type: ignore[misc]
+        kinds[1](1, 2, Command(0.0, 0.0, 0.0, 0.0, 0), [])
 
 
 def test_a_message_of_another_version_cannot_even_be_built() -> None:
