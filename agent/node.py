@@ -7,8 +7,8 @@ Its liveliness token ``alive/agent/<i>`` is declared last, once its subscriber i
 the supervisor is known to be listening.
 
 lockstep: it answers each observation of step k with the command for step k.
-realtime: it runs its own loop at ``control_rate`` on the latest observation, and drops a
-neighbour position older than ``neighbour_timeout`` (sim time).
+realtime: it answers each new observation as it arrives, at most ``control_rate`` times a
+second, and drops a neighbour position older than ``neighbour_timeout`` (sim time).
 """
 
 from __future__ import annotations
@@ -167,6 +167,8 @@ class AgentNode(RoleNode):
             idle = self._idle_deadline()
 
     def _realtime(self, pub: Any) -> str:
+        """Answer each new observation as it arrives, but at most ``control_rate`` times a
+        second; between observations the agent sleeps (no polling tick)."""
         net = self.sc.network
         period = 1.0 / net.control_rate
         stale = net.neighbour_timeout
@@ -174,25 +176,23 @@ class AgentNode(RoleNode):
         max_gap = math.ceil((net.stale_after + net.command_timeout) / self.sc.run.dt) + 1
         obs: Obs | None = None
         answered = -1
+        last_answer = -math.inf
         # the newest position of each neighbour, with the sim time it was measured
         latest: dict[int, tuple[float, float, float]] = {}
-        next_tick = time.monotonic()
         idle = self._idle_deadline()
         while True:
             now = time.monotonic()
-            if now >= next_tick:
-                next_tick += period
-                if next_tick < now:
-                    next_tick = now + period
-                if obs is not None and obs.k != answered:
-                    t = obs.t
-                    nbrs = {j: (x, y) for j, (x, y, tj) in latest.items() if t - tj <= stale}
-                    self._answer(pub, obs, nbrs)
-                    answered = obs.k
+            pending = obs is not None and obs.k != answered
+            if obs is not None and pending and now >= last_answer + period:
+                t = obs.t
+                nbrs = {j: (x, y) for j, (x, y, tj) in latest.items() if t - tj <= stale}
+                self._answer(pub, obs, nbrs)
+                answered = obs.k
+                last_answer = now
                 continue
             if now > idle:
                 raise LaunchError(f"{self.name}: no observation from the world for too long")
-            msg = self._next(next_tick)
+            msg = self._next(last_answer + period if pending else idle)
             if isinstance(msg, str):
                 return msg
             if isinstance(msg, End):

@@ -1,5 +1,9 @@
 """How fast ``fleet up`` steps in lockstep, against a bare Zenoh round trip of the same shape.
 
+(Written for the OLD wire, one message per link and a peer mesh: "bare same" is that old
+pattern. For the current wire (one Obs per agent per step, a router star) and for N up to 100,
+use bench/scale.py with bench/bare_star.py.)
+
     python bench/up_speed.py [CONFIG] [--steps 3000] [--reps 3]
 
 Four measurements, interleaved round by round (so that a busy machine hurts all of them
@@ -488,8 +492,8 @@ def main(argv: list[str] | None = None) -> int:
     bare, bmin = med["bare same"].rate, med["bare minimal"].rate
     print()
     print(f"ratios of time per step (goal: fleet up within {GOAL_RATIO:g}x of bare same):")
-    for k, r in (("fleet up", up), ("fleet no-sup", nosup)):
-        print(f"  {k:13s} / bare same {bare / r:5.2f}x    / bare minimal {bmin / r:5.2f}x")
+    for k, rate in (("fleet up", up), ("fleet no-sup", nosup)):
+        print(f"  {k:13s} / bare same {bare / rate:5.2f}x    / bare minimal {bmin / rate:5.2f}x")
     print(f"  fleet up / fleet no-sup {nosup / up:5.2f}x   (what the supervisor costs)")
     print()
     print(

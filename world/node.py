@@ -49,6 +49,7 @@ EXIT_UNCONFIRMED = 3
 ACK_GRACE_S = 2.0
 
 CMD: Codec[Cmd] = Codec(Cmd)
+_nbr = tuple.__new__  # Nbr(...) without NamedTuple.__new__'s keyword handling
 ACK: Codec[Ack] = Codec(Ack)
 
 
@@ -233,11 +234,20 @@ class WorldNode(RoleNode):
     def _publish_obs(self, k: int, t: float, pub_obs: dict[int, Any]) -> list[bool]:
         up, _aud, obs = self.model.sense()
         poses = self.model.poses
+        # one Nbr per agent heard, shared by every observation it is in (N objects a step,
+        # not N^2); with position noise each receiver's copy differs, so it gets its own
+        shared: dict[int, Nbr] = {}
         for i in self.ids:
             if i in self.dead:
                 continue
             p = poses[self.index[i]]
-            nbrs = [Nbr(j, x, y, 0.0) for j, (x, y) in obs[i].items()]
+            nbrs = []
+            for j, (x, y) in obs[i].items():
+                nb = shared.get(j)
+                if nb is None or nb.x != x or nb.y != y:
+                    nb = _nbr(Nbr, (j, x, y, 0.0))
+                    shared.setdefault(j, nb)
+                nbrs.append(nb)
             pub_obs[i].put(encode(Obs(k=k, t=t, x=p[0], y=p[1], theta=p[2], nbrs=nbrs)))
         return up
 

@@ -274,10 +274,13 @@ class Monitor:
     ) -> None:
         """Link state changes: drops (out of range, or silent) and restorations."""
         index = self._index
+        # sets, once a step: a membership test per link is then O(1), not O(N)
+        heard = None if received is None else {i: set(v) for i, v in received.items()}
+        nobody: set[int] = set()
         for n, ((i, j), ok) in enumerate(zip(self.layout.links, up, strict=True)):
             if not ok:
                 state = "out_of_range"
-            elif received is not None and j not in received.get(i, ()):
+            elif heard is not None and j not in heard.get(i, nobody):
                 state = "silent"
             else:
                 state = "up"
