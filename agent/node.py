@@ -15,14 +15,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import threading
 import time
 from typing import Any
 
 from agent.lbf import AgentController
-from agent.params import controller_for
-from fleet.core.config import Scenario
-from fleet.core.errors import LaunchError
+from agent.plan import AgentPlan, load_plan, plan_for
+from fleet.core.errors import BadInputError, FleetError, LaunchError
 from fleet.core.role import (
     Liveliness,
     RoleNode,
@@ -32,9 +32,10 @@ from fleet.core.role import (
     non_negative_int,
     role_args,
     run,
+    setup_logging,
 )
-from fleet.core.transport import ZenohOptions
-from fleet.core.wire import Cmd, Codec, End, Keys, Obs, Stats, encode
+from fleet.core.transport import ZenohOptions, add_zenoh_arguments
+from fleet.core.wire import Cmd, Codec, End, Keys, Obs, Stats, check_run_id, encode
 
 OBS: Codec[Obs | End] = Codec(Obs | End)
 
@@ -42,22 +43,20 @@ OBS: Codec[Obs | End] = Codec(Obs | End)
 class AgentNode(RoleNode):
     def __init__(
         self,
-        sc: Scenario,
-        agent_id: int,
+        plan: AgentPlan,
         keys: Keys,
         opts: ZenohOptions,
         clock: str,
         expect_supervisor: bool = True,
     ) -> None:
-        sc.agent(agent_id)  # raises BadInputError for an unknown id
-        super().__init__(f"agent {agent_id}", keys, opts)
-        self.sc = sc
-        self.id = agent_id
+        super().__init__(f"agent {plan.id}", keys, opts)
+        self.plan = plan
+        self.id = plan.id
         self.clock = clock
         self.expect_supervisor = expect_supervisor
         self._supervisor_seen = threading.Event()
-        self.hears = frozenset(sc.hears(agent_id))
-        self.ctl: AgentController = controller_for(sc, agent_id)
+        self.hears = frozenset(plan.hears)
+        self.ctl = AgentController(plan.controller)
         self.received = dict.fromkeys(sorted(self.hears), 0)
         self.steps = 0
 
@@ -104,9 +103,9 @@ class AgentNode(RoleNode):
                 s.liveliness().declare_subscriber(
                     keys.alive_supervisor, self._on_supervisor, history=True
                 )
-                if not self._supervisor_seen.wait(self.sc.network.ready_timeout):
+                if not self._supervisor_seen.wait(self.plan.ready_timeout):
                     raise LaunchError(
-                        f"{self.name}: no supervisor after {self.sc.network.ready_timeout:g} s "
+                        f"{self.name}: no supervisor after {self.plan.ready_timeout:g} s "
                         "(start one, or pass --no-supervisor)"
                     )
             token = s.liveliness().declare_token(keys.alive_agent(self.id))
@@ -134,8 +133,8 @@ class AgentNode(RoleNode):
 
     def _idle_deadline(self) -> float:
         # no observation at all for this long: the world is not coming (or is gone)
-        net = self.sc.network
-        return time.monotonic() + net.ready_timeout + net.command_timeout
+        plan = self.plan
+        return time.monotonic() + plan.ready_timeout + plan.command_timeout
 
     def _answer(self, pub: Any, obs: Obs, nbrs: dict[int, tuple[float, float]]) -> None:
         # neighbours in the order the world listed them: the order fleet sim uses
@@ -169,11 +168,11 @@ class AgentNode(RoleNode):
     def _realtime(self, pub: Any) -> str:
         """Answer each new observation as it arrives, but at most ``control_rate`` times a
         second; between observations the agent sleeps (no polling tick)."""
-        net = self.sc.network
+        net = self.plan
         period = 1.0 / net.control_rate
         stale = net.neighbour_timeout
         # the most steps the world's clock can move between two observations this agent reads
-        max_gap = math.ceil((net.stale_after + net.command_timeout) / self.sc.run.dt) + 1
+        max_gap = math.ceil((net.stale_after + net.command_timeout) / net.dt) + 1
         obs: Obs | None = None
         answered = -1
         last_answer = -math.inf
@@ -211,12 +210,40 @@ class AgentNode(RoleNode):
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_role_arguments(p)
     p.add_argument("--id", type=non_negative_int, required=True, help="the agent's id")
+    add_agent_flags(p)
+
+
+def add_agent_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--no-supervisor", action="store_true", help="do not wait for a supervisor to announce"
     )
 
 
 def main(args: argparse.Namespace) -> int:
+    """``fleet agent CONFIG --id N``: the scenario is validated here, then planned."""
     r = role_args(args)
-    node = AgentNode(r.sc, args.id, r.keys, r.opts, r.clock, not args.no_supervisor)
+    plan = plan_for(r.sc, args.id)
+    node = AgentNode(plan, r.keys, r.opts, r.clock, not args.no_supervisor)
     return run(node, node.run)
+
+
+def main_plan(argv: list[str] | None = None) -> int:
+    """``python -m agent --plan FILE``: an agent from a plan ``fleet up`` wrote (no pydantic)."""
+    p = argparse.ArgumentParser(prog="python -m agent", description=main_plan.__doc__)
+    p.add_argument("--plan", required=True, metavar="FILE", help="the agent's plan (JSON)")
+    p.add_argument("--run-id", help="key prefix fleet/<run-id>/ (default: the scenario name)")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], help="override the plan's clock")
+    add_zenoh_arguments(p)
+    add_agent_flags(p)
+    args = p.parse_args(argv)
+    try:
+        setup_logging()
+        plan = load_plan(args.plan)
+        keys = Keys(check_run_id(args.run_id or plan.run_name))
+        opts = ZenohOptions.from_args(args, lease_ms=plan.lease_ms)
+        node = AgentNode(plan, keys, opts, args.clock or plan.clock, not args.no_supervisor)
+        return run(node, node.run)
+    except FleetError as err:
+        kind = "error" if isinstance(err, BadInputError) else "failure"
+        print(f"agent: {kind}: {err}", file=sys.stderr)
+        return err.exit_code

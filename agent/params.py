@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from agent.lbf import AgentController, ControllerParams
-from fleet.core.config import Scenario
 from fleet.core.geometry import Circle
+
+if TYPE_CHECKING:
+    from fleet.core.config import Scenario
 
 
 def controller_params(sc: Scenario, agent_id: int) -> ControllerParams:

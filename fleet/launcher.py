@@ -192,11 +192,17 @@ class Launch:
                 self.log_dir / "supervisor.log",
             ),
         ]
+        # each agent gets the plan of its part of the scenario, validated here once (an agent
+        # started from a plan does not load the scenario's models: less memory, faster start)
+        from agent.plan import plan_for, write_plan
+
         for i in self.sc.ids:
+            plan = self.log_dir / f"agent-{i}.plan.json"
+            write_plan(plan_for(self.sc, i), plan)
             self.workers.append(
                 Worker(
                     f"agent {i}",
-                    self._cli("agent", cfg, "--id", str(i), *common, *client),
+                    [self.python, "-m", "agent", "--plan", str(plan), *common, *client],
                     self.log_dir / f"agent-{i}.log",
                 )
             )

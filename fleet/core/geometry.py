@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from fleet.core.config import Scenario
+if TYPE_CHECKING:  # an agent process never loads the scenario's models through here
+    from fleet.core.config import Scenario
 
 TWO_PI = 2.0 * math.pi
 

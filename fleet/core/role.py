@@ -24,12 +24,14 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from types import FrameType
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
-from fleet.core.config import Scenario, load_scenario
 from fleet.core.errors import WireError
 from fleet.core.transport import ZenohOptions, open_session
 from fleet.core.wire import Codec, Keys, check_run_id
+
+if TYPE_CHECKING:
+    from fleet.core.config import Scenario
 
 T = TypeVar("T")
 #: the exit code of a role stopped by SIGINT or SIGTERM
@@ -158,6 +160,8 @@ class RoleArgs:
 
 def role_args(args: argparse.Namespace) -> RoleArgs:
     """Logging, the scenario, the run id, the clock and the Zenoh options of a role command."""
+    from fleet.core.config import load_scenario
+
     setup_logging()
     sc = load_scenario(args.config)
     return RoleArgs(
