@@ -21,12 +21,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import threading
 import time
+from dataclasses import dataclass
 from typing import Any
 
 from fleet.core.config import Scenario
 from fleet.core.control import Command
-from fleet.core.errors import LaunchError
+from fleet.core.errors import LaunchError, WireError
 from fleet.core.role import (
     Liveliness,
     RoleNode,
@@ -51,6 +53,65 @@ ACK_GRACE_S = 2.0
 CMD: Codec[Cmd] = Codec(Cmd)
 _nbr = tuple.__new__  # Nbr(...) without NamedTuple.__new__'s keyword handling
 ACK: Codec[Ack] = Codec(Ack)
+
+
+@dataclass(frozen=True, slots=True)
+class _StepAnswered:
+    """Lockstep: every live agent has answered step ``k`` (put by the collector)."""
+
+    k: int
+
+
+class _Collector:
+    """Lockstep: gathers the current step's commands in Zenoh's callback thread, and wakes the
+    world's main thread once a step, when every live agent has answered, instead of once per
+    command. It makes no Zenoh call and never blocks, as a callback must."""
+
+    def __init__(self, cmd_keys: dict[str, int], inbox: Any) -> None:
+        self._lock = threading.Lock()
+        self._cmd_keys = cmd_keys
+        self._inbox = inbox
+        self.k = -1
+        self.got: dict[int, Cmd] = {}
+        self.want: frozenset[int] = frozenset()
+        self._woken = True
+        self.malformed = 0
+        self.late = 0
+
+    def begin(self, k: int, want: set[int]) -> None:
+        """Before step k's observations go out: collect answers to step k."""
+        with self._lock:
+            self.k, self.got, self.want, self._woken = k, {}, frozenset(want), False
+
+    def on_sample(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        try:
+            c = CMD.decode(sample.payload.to_bytes())
+        except WireError:
+            c = None
+        with self._lock:
+            if c is None or self._cmd_keys.get(key) != c.id:
+                self.malformed += 1  # the key, not the payload, says who sent it
+            elif c.k == self.k:
+                self.got[c.id] = c
+                if not self._woken and self.want <= self.got.keys():
+                    self._woken = True
+                    self._inbox.put(_StepAnswered(self.k))
+            elif c.k < self.k:
+                self.late += 1
+            else:  # an answer to an observation not sent yet: not from this run
+                self.malformed += 1
+
+    def retarget(self, want: set[int]) -> bool:
+        """The live agents changed: is the step answered by those left?"""
+        with self._lock:
+            self.want = frozenset(want)
+            return self.want <= self.got.keys()
+
+    def take(self) -> dict[int, Cmd]:
+        with self._lock:
+            self._woken = True
+            return dict(self.got)
 
 
 class _Interrupted(Exception):
@@ -79,6 +140,7 @@ class WorldNode(RoleNode):
         self.late = 0
         self.model = WorldModel(sc)
         self._cmd_keys = {keys.cmd(i): i for i in self.ids}
+        self.collector = _Collector(self._cmd_keys, self.inbox)
         self.k = -1  # the last step whose ground truth (world/state) was published
         self.ended = False  # the run is over (agents leaving now is no news)
 
@@ -146,7 +208,10 @@ class WorldNode(RoleNode):
             }
             pub_state = s.declare_publisher(keys.state, congestion_control=block)
             pub_done = s.declare_publisher(keys.done, congestion_control=block)
-            s.declare_subscriber(keys.cmd_all, self.on_sample)
+            lockstep = self.clock == "lockstep"
+            s.declare_subscriber(
+                keys.cmd_all, self.collector.on_sample if lockstep else self.on_sample
+            )
             s.declare_subscriber(keys.ack, self.on_sample)
             s.liveliness().declare_subscriber(keys.alive_all, self.on_alive, history=True)
             token = s.liveliness().declare_token(keys.alive_world)
@@ -178,6 +243,8 @@ class WorldNode(RoleNode):
                     end = encode(End(k=k, reason=reason))
                     for i in self.ids:
                         pub_obs[i].put(end)
+                    self.malformed += self.collector.malformed
+                    self.late += self.collector.late
                     done = Done(
                         k=k, reason=reason, malformed=self.malformed, late=self.late, wall_s=wall
                     )
@@ -270,6 +337,8 @@ class WorldNode(RoleNode):
                 return "interrupted"
             t = k * dt
             self.model.step = k
+            if lockstep:
+                self.collector.begin(k, self.alive)
             up = self._publish_obs(k, t, pub_obs)
             if lockstep:
                 got = self._collect(k)
@@ -292,7 +361,7 @@ class WorldNode(RoleNode):
                 stopped=[i for i in self.ids if i not in got],
                 dead=sorted(self.dead),
                 rtf=t / wall if wall > 0 else 0.0,
-                late=self.late,
+                late=self.late + self.collector.late,
             )
             pub_state.put(encode(state))
             self.k = k
@@ -307,12 +376,14 @@ class WorldNode(RoleNode):
 
     def _collect(self, k: int) -> dict[int, Cmd]:
         """Lockstep: every live agent's command for step k, or what came by the deadline."""
-        got: dict[int, Cmd] = {}
         timeout = self.sc.network.command_timeout
         deadline = time.monotonic() + timeout
-        while not all(i in got for i in self.alive):
+        if self.collector.retarget(self.alive):  # nobody left to wait for (or all in already)
+            return self.collector.take()
+        while True:
             left = deadline - time.monotonic()
             if left <= 0:
+                got = self.collector.take()
                 missing = sorted(self.alive - set(got))
                 self.log.warning(
                     "step %d: no command from agent(s) %s within %g s; stopped for this step",
@@ -320,18 +391,15 @@ class WorldNode(RoleNode):
                     missing,
                     timeout,
                 )
-                break
+                return got
             ev = self.get(left)
-            c = None if ev is None else self._handle(ev)
-            if c is None:
-                continue
-            if c.k == k:
-                got[c.id] = c
-            elif c.k < k:
-                self.late += 1
-            else:  # an answer to an observation not sent yet: not from this run
-                self.malformed += 1
-        return got
+            if isinstance(ev, _StepAnswered):
+                if ev.k == k:
+                    return self.collector.take()
+            elif ev is not None:
+                self._handle(ev)
+                if isinstance(ev, Liveliness) and self.collector.retarget(self.alive):
+                    return self.collector.take()
 
     def _take(self, latest: dict[int, Cmd], k: int, ev: Any) -> None:
         c = self._handle(ev)
