@@ -6,7 +6,8 @@ the LBF control with :class:`agent.lbf.AgentController`, the same object ``fleet
 Its liveliness token ``alive/agent/<i>`` is declared last, once its subscriber is in place and
 the supervisor is known to be listening.
 
-lockstep: it answers each observation of step k with the command for step k.
+lockstep: it answers each observation of step k with the command for step k, in the
+subscriber's callback thread (no hand-off to the main thread, which waits for the end).
 realtime: it answers each new observation as it arrives, at most ``control_rate`` times a
 second, and drops a neighbour position older than ``neighbour_timeout`` (sim time).
 """
@@ -18,6 +19,7 @@ import math
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any
 
 from agent.lbf import AgentController
@@ -25,6 +27,7 @@ from agent.plan import AgentPlan, load_plan, plan_for
 from fleet.core.errors import BadInputError, FleetError, LaunchError
 from fleet.core.role import (
     Liveliness,
+    Note,
     RoleNode,
     Sample,
     StopRequested,
@@ -38,6 +41,20 @@ from fleet.core.transport import ZenohOptions, add_zenoh_arguments
 from fleet.core.wire import Cmd, Codec, End, Keys, Obs, Stats, check_run_id, encode
 
 OBS: Codec[Obs | End] = Codec(Obs | End)
+
+
+@dataclass(frozen=True, slots=True)
+class _Ended(Note):
+    """The world's End came (lockstep: read in the callback thread)."""
+
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class _Failed(Note):
+    """The observation callback failed: the main thread raises this."""
+
+    error: Exception
 
 
 class AgentNode(RoleNode):
@@ -59,6 +76,9 @@ class AgentNode(RoleNode):
         self.ctl = AgentController(plan.controller)
         self.received = dict.fromkeys(sorted(self.hears), 0)
         self.steps = 0
+        self._pub: Any = None
+        self._answered = -1  # lockstep: the last step answered
+        self._last_obs = time.monotonic()
 
     def _on_supervisor(self, sample: Any) -> None:
         if "PUT" in str(sample.kind):
@@ -76,7 +96,10 @@ class AgentNode(RoleNode):
             return "world gone" if ev.role == "world" and not ev.up else None
         if not isinstance(ev, Sample):
             return None
-        msg = self.decode(ev.payload, OBS)
+        return self._accept(ev.payload)
+
+    def _accept(self, payload: bytes) -> Obs | End | None:
+        msg = self.decode(payload, OBS)
         if isinstance(msg, Obs) and any(n.id not in self.hears for n in msg.nbrs):
             self.malformed += 1  # the world never sends what this radio cannot hear
             return None
@@ -95,7 +118,11 @@ class AgentNode(RoleNode):
             pub = s.declare_publisher(
                 keys.cmd(self.id), congestion_control=zenoh.CongestionControl.BLOCK
             )
-            s.declare_subscriber(keys.obs(self.id), self.on_sample)
+            self._pub = pub
+            lockstep = self.clock == "lockstep"
+            sub = s.declare_subscriber(
+                keys.obs(self.id), self._on_obs_lockstep if lockstep else self.on_sample
+            )
             s.liveliness().declare_subscriber(keys.alive_world, self.on_alive)
             if self.expect_supervisor:
                 # announce only once the supervisor's subscriptions are known here, so that
@@ -111,8 +138,9 @@ class AgentNode(RoleNode):
             token = s.liveliness().declare_token(keys.alive_agent(self.id))
             reason = "interrupted"
             try:
-                reason = self._lockstep(pub) if self.clock == "lockstep" else self._realtime(pub)
+                reason = self._lockstep() if lockstep else self._realtime(pub)
             finally:
+                sub.undeclare()  # no observation is taken after this: the counts are final
                 stats = Stats(
                     id=self.id, steps=self.steps, received=self.received, malformed=self.malformed
                 )
@@ -142,28 +170,46 @@ class AgentNode(RoleNode):
         pub.put(encode(Cmd(k=obs.k, id=self.id, cmd=c, heard=list(nbrs))))
         self.steps += 1
 
-    def _lockstep(self, pub: Any) -> str:
-        answered = -1
-        idle = self._idle_deadline()
-        while True:
-            msg = self._next(idle)
-            if msg is None:
-                if time.monotonic() >= idle:
-                    raise LaunchError(f"{self.name}: no observation from the world for too long")
-                continue
-            if isinstance(msg, str):
-                return msg
+    def _on_obs_lockstep(self, sample: Any) -> None:
+        """Lockstep, in Zenoh's callback thread: decode, control and publish the answer here,
+        with no hand-off to the main thread (the fastest receive path measured). A put to the
+        world from a data callback is safe (no lock of this session is held there); anything
+        that goes wrong travels to the main thread, which only waits for the run's end."""
+        try:
+            msg = self._accept(sample.payload.to_bytes())
             if isinstance(msg, End):
-                return msg.reason
-            if msg.k != answered + 1:
-                # lockstep steps come one by one (the world waits for this agent's answer or
-                # its deadline before the next): anything else is a replay or a forgery
-                self.malformed += 1
-                continue
-            self._count(msg)
-            self._answer(pub, msg, {n.id: (n.x, n.y) for n in msg.nbrs})
-            answered = msg.k
-            idle = self._idle_deadline()
+                self.inbox.put(_Ended(msg.reason))
+            elif isinstance(msg, Obs):
+                if msg.k != self._answered + 1:
+                    # lockstep steps come one by one (the world waits for this agent's answer
+                    # or its deadline before the next): anything else is a replay or a forgery
+                    self.malformed += 1
+                    return
+                self._count(msg)
+                self._answer(self._pub, msg, {n.id: (n.x, n.y) for n in msg.nbrs})
+                self._answered = msg.k
+                self._last_obs = time.monotonic()
+        except Exception as err:  # handed to the main thread, which raises it
+            self.inbox.put(_Failed(err))
+
+    def _lockstep(self) -> str:
+        """Lockstep, main thread: wait for the end of the run (the answers are sent from the
+        observation callback), the world's going, a stop, or too long without a step."""
+        plan = self.plan
+        idle_s = plan.ready_timeout + plan.command_timeout
+        self._last_obs = time.monotonic()
+        while True:
+            ev = self.get(self._last_obs + idle_s - time.monotonic())
+            if isinstance(ev, StopRequested):
+                return "interrupted"
+            if isinstance(ev, Liveliness) and ev.role == "world" and not ev.up:
+                return "world gone"
+            if isinstance(ev, _Ended):
+                return ev.reason
+            if isinstance(ev, _Failed):
+                raise ev.error
+            if ev is None and time.monotonic() - self._last_obs >= idle_s:
+                raise LaunchError(f"{self.name}: no observation from the world for too long")
 
     def _realtime(self, pub: Any) -> str:
         """Answer each new observation as it arrives, but at most ``control_rate`` times a

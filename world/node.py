@@ -31,6 +31,7 @@ from fleet.core.control import Command
 from fleet.core.errors import LaunchError, WireError
 from fleet.core.role import (
     Liveliness,
+    Note,
     RoleNode,
     Sample,
     StopRequested,
@@ -56,7 +57,7 @@ ACK: Codec[Ack] = Codec(Ack)
 
 
 @dataclass(frozen=True, slots=True)
-class _StepAnswered:
+class _StepAnswered(Note):
     """Lockstep: every live agent has answered step ``k`` (put by the collector)."""
 
     k: int

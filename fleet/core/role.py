@@ -5,8 +5,9 @@ A :class:`RoleNode` owns what each of them needs and nothing more:
 * the Zenoh session (:meth:`RoleNode.session`, always closed, whatever ends the process);
 * the stop: SIGINT and SIGTERM set :attr:`RoleNode.stop_signal` and put a :class:`StopRequested`
   in the inbox, so every wait ends at once; the role finishes its current step and exits 130;
-* the inbox: Zenoh callbacks only put typed events (:class:`Sample`, :class:`Liveliness`,
-  :class:`StopRequested`) in one queue, which the role's main thread reads with a deadline;
+* the inbox: Zenoh callbacks put typed events (:class:`Sample`, :class:`Liveliness`,
+  :class:`StopRequested`, or a role's own :class:`Note`) in one queue, which the role's main
+  thread reads with a deadline;
 * :meth:`RoleNode.decode`, the one place a payload is decoded, checked and counted as malformed;
 * stdlib :mod:`logging` under ``fleet.<role>``, and Zenoh's own log when ``RUST_LOG`` is set.
 """
@@ -63,7 +64,13 @@ class StopRequested:
     signum: int
 
 
-InboxEvent = Sample | Liveliness | StopRequested
+class Note:
+    """Base of a role's own inbox events, put by its own callbacks (typed, never a sentinel)."""
+
+    __slots__ = ()
+
+
+InboxEvent = Sample | Liveliness | StopRequested | Note
 
 
 def setup_logging(level: str | None = None) -> None:
