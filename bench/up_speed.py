@@ -128,6 +128,8 @@ def _role_of(pid: int) -> str:
         if role in args:
             if role == "agent" and "--id" in args:
                 return f"agent {args[args.index('--id') + 1]}"
+            if role == "agent" and "--plan" in args:  # python -m agent --plan .../agent-3...
+                return f"agent {Path(args[args.index('--plan') + 1]).name.split('.')[0]}"
             return role
     return f"pid {pid}"
 

@@ -34,6 +34,20 @@ VECTOR_THRESHOLD = 128
 EVENT_KINDS = (VIOLATION, LINK_DROP, LINK_RESTORED, GOAL_REACHED, COMMAND_MISSING, AGENT_LOST)
 
 
+def _circle_cs(
+    circles: Sequence[tuple[int, float, float, float, float]], positions: Sequence[Sequence[float]]
+) -> list[float]:
+    """circle_c for each (agent index, px, py, d*d, s), inline: s (|r - p|^2 - d^2)."""
+    out: list[float] = []
+    append = out.append
+    for a, px, py, dd, s in circles:
+        p = positions[a]
+        dx = p[0] - px
+        dy = p[1] - py
+        append(s * (dx * dx + dy * dy - dd))
+    return out
+
+
 @dataclass
 class StepCheck:
     c_agents: list[float]
@@ -145,21 +159,8 @@ class Monitor:
         events: list[Event] = []
         ids = self.layout.ids
         c_agents = self._c_agents(positions)
-        # circle_c for each (agent, obstacle) and each agent's region constraint, inline
-        c_obstacles: list[float] = []
-        append = c_obstacles.append
-        for a, px, py, dd, s in self._circ_obs:
-            p = positions[a]
-            dx = p[0] - px
-            dy = p[1] - py
-            append(s * (dx * dx + dy * dy - dd))
-        c_region: list[float] = []
-        append = c_region.append
-        for a, px, py, dd, s in self._circ_region:
-            p = positions[a]
-            dx = p[0] - px
-            dy = p[1] - py
-            append(s * (dx * dx + dy * dy - dd))
+        c_obstacles = _circle_cs(self._circ_obs, positions)
+        c_region = _circle_cs(self._circ_region, positions)
         # the running minima, and whether any constraint is negative or NaN: look closer then
         # (min() skips a NaN that is not first, so a NaN is found by the sum, which it poisons)
         check = bool(self._violated)

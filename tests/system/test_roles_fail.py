@@ -23,6 +23,7 @@ import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from syshelp import (
@@ -101,45 +102,41 @@ def test_a_fast_run_under_cpu_load_records_every_step_the_world_ran(
     assert "incomplete" not in up.stderr
 
 
+def kill_mid_run(tmp_path: Path, procs: Procs, run_id: str, role: str) -> tuple[Proc, Any]:
+    """SIGKILL ``role`` in a long run: fleet up exits 3 naming it, and nothing is left."""
+    up = start_long_run(tmp_path, procs, run_id)
+    pid = role_pid(up, role)
+    assert pid is not None
+    started = dict(up.seen)
+    assert len(started) >= 6, started  # world, supervisor, four agents
+    os.kill(pid, signal.SIGKILL)
+    rc = up.wait(RUN_DEADLINE_S)
+    assert rc == 3, f"fleet up exited {rc}\n{up.output()}"
+    assert f"{role} (pid {pid}) exited with code -9" in up.stderr, up.stderr
+    assert all_gone(started.items()) == [], all_gone(started.items())
+    rec = try_read(tmp_path / "run.mcap")
+    assert rec is not None and rec.steps
+    # readable up to what was written, with no gap
+    assert [s.k for s in rec.steps] == list(range(len(rec.steps)))
+    return up, rec
+
+
 @pytest.mark.timeout(300)
 def test_the_world_killed_mid_run_ends_the_run_with_a_readable_record_and_exit_3(
     tmp_path: Path, procs: Procs, run_id: str
 ) -> None:
-    up = start_long_run(tmp_path, procs, run_id)
-    world = role_pid(up, "world")
-    assert world is not None
-    started = dict(up.seen)
-    os.kill(world, signal.SIGKILL)
-    rc = up.wait(RUN_DEADLINE_S)
-    assert rc == 3, f"fleet up exited {rc}\n{up.output()}"
-    assert f"world (pid {world}) exited with code -9" in up.stderr, up.stderr
-    rec = try_read(tmp_path / "run.mcap")
-    assert rec is not None and rec.steps
+    _up, rec = kill_mid_run(tmp_path, procs, run_id, "world")
     # the supervisor saw the world go and finished the record saying so
     assert rec.complete and rec.summary is not None, "the supervisor did not finish the record"
     assert rec.summary.reason == "world lost", rec.summary
-    assert [s.k for s in rec.steps] == list(range(len(rec.steps)))
-    assert len(started) >= 6, started  # world, supervisor, four agents
-    assert all_gone(started.items()) == [], all_gone(started.items())
 
 
 @pytest.mark.timeout(300)
 def test_the_supervisor_killed_mid_run_fails_the_launch_naming_it(
     tmp_path: Path, procs: Procs, run_id: str
 ) -> None:
-    up = start_long_run(tmp_path, procs, run_id)
-    sup = role_pid(up, "supervisor")
-    assert sup is not None
-    started = dict(up.seen)
-    os.kill(sup, signal.SIGKILL)
-    rc = up.wait(RUN_DEADLINE_S)
-    assert rc == 3, f"fleet up exited {rc}\n{up.output()}"
-    assert f"supervisor (pid {sup}) exited with code -9" in up.stderr, up.stderr
-    # the record stays readable up to its last flush (it was never finished)
-    rec = try_read(tmp_path / "run.mcap")
-    assert rec is not None and not rec.complete
-    assert [s.k for s in rec.steps] == list(range(len(rec.steps)))
-    assert all_gone(started.items()) == [], all_gone(started.items())
+    _up, rec = kill_mid_run(tmp_path, procs, run_id, "supervisor")
+    assert not rec.complete  # killed: never finished, read up to its last flush
 
 
 @pytest.mark.timeout(300)

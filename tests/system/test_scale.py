@@ -23,39 +23,17 @@ FLEET100 = CONFIGS / "fleet100.toml"
 RUN_DEADLINE_S = 400.0
 
 
-@pytest.mark.timeout(600)
-def test_fifty_agent_processes_make_the_same_run_as_sim(
-    tmp_path: Path, procs: Procs, run_id: str, sim_record: Callable[[Path], RecordData]
-) -> None:
+def run_big(
+    tmp_path: Path, procs: Procs, run_id: str, config: Path, n: int, horizon: float
+) -> tuple[Path, RecordData]:
+    """``fleet up`` on a copy of ``config`` cut to ``horizon``: a complete record, every step,
+    exit 0 or 1 (goals are not reached in so short a run), nothing left running."""
     cfg = config_copy(
-        FLEET50, tmp_path / "f50.toml", run={"horizon": 2.0, "stop_when_done": False}
+        config, tmp_path / "big.toml", run={"horizon": horizon, "stop_when_done": False}
     )
     sc = load_scenario(cfg)
-    assert len(sc.agents) == 50
-    out = tmp_path / "f50.mcap"
-    up = procs.fleet("fleet up", "up", cfg, "--out", out, "--run-id", run_id, "--quiet")
-    rc = up.wait(RUN_DEADLINE_S)
-    rec = try_read(out)
-    assert rec is not None, up.output()
-    assert rc in (0, 1), f"fleet up exited {rc}\n{up.output()}"  # 1: goals not reached in 2 s
-    assert rec.complete and len(rec.steps) == sc.steps + 1
-    assert_same_run(rec, sim_record(cfg))
-    # O(N) wire: one observation per agent and step (and the End), whoever hears whom
-    obs = [n for t, n in rec.raw_counts.items() if t.endswith("/obs")]
-    assert obs == [sc.steps + 2] * 50, obs
-    assert not up.left_over(), f"processes left: {up.left_over()}"
-
-
-@pytest.mark.timeout(900)
-def test_a_hundred_agent_processes_complete_a_run(
-    tmp_path: Path, procs: Procs, run_id: str
-) -> None:
-    cfg = config_copy(
-        FLEET100, tmp_path / "f100.toml", run={"horizon": 1.0, "stop_when_done": False}
-    )
-    sc = load_scenario(cfg)
-    assert len(sc.agents) == 100
-    out = tmp_path / "f100.mcap"
+    assert len(sc.agents) == n
+    out = tmp_path / "big.mcap"
     up = procs.fleet("fleet up", "up", cfg, "--out", out, "--run-id", run_id, "--quiet")
     rc = up.wait(RUN_DEADLINE_S)
     rec = try_read(out)
@@ -63,6 +41,25 @@ def test_a_hundred_agent_processes_complete_a_run(
     assert rc in (0, 1), f"fleet up exited {rc}\n{up.output()}"
     assert rec.complete and [s.k for s in rec.steps] == list(range(sc.steps + 1))
     assert rec.summary is not None and rec.summary.world_k == sc.steps
+    assert not up.left_over(), f"processes left: {up.left_over()}"
+    return cfg, rec
+
+
+@pytest.mark.timeout(600)
+def test_fifty_agent_processes_make_the_same_run_as_sim(
+    tmp_path: Path, procs: Procs, run_id: str, sim_record: Callable[[Path], RecordData]
+) -> None:
+    cfg, rec = run_big(tmp_path, procs, run_id, FLEET50, 50, 2.0)
+    assert_same_run(rec, sim_record(cfg))
+    # O(N) wire: one observation per agent and step (and the End), whoever hears whom
+    obs = [n for t, n in rec.raw_counts.items() if t.endswith("/obs")]
+    assert obs == [len(rec.steps) + 1] * 50, obs
+
+
+@pytest.mark.timeout(900)
+def test_a_hundred_agent_processes_complete_a_run(
+    tmp_path: Path, procs: Procs, run_id: str
+) -> None:
+    _cfg, rec = run_big(tmp_path, procs, run_id, FLEET100, 100, 1.0)
     # every agent answered every step: none was stopped for a missing command
     assert all(s.stopped == [] for s in rec.steps), [s.stopped for s in rec.steps if s.stopped]
-    assert not up.left_over(), f"processes left: {up.left_over()}"

@@ -19,7 +19,6 @@ import struct
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +27,7 @@ import msgspec
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
+from schemahelp import refs, resolve
 
 from fleet.cli import main as cli_main
 from fleet.core import wire
@@ -257,36 +257,13 @@ def test_the_config_schema_holds_the_scenario_pydantic_schema(paper_record: Path
     assert want_defs and {k: got_defs.get(k) for k in want_defs} == want_defs
 
 
-def _refs(node: Any) -> Iterator[str]:
-    if isinstance(node, dict):
-        for key, value in node.items():
-            if key == "$ref" and isinstance(value, str):
-                yield value
-            else:
-                yield from _refs(value)
-    elif isinstance(node, list):
-        for value in node:
-            yield from _refs(value)
-
-
-def _resolve(doc: dict[str, Any], ref: str) -> Any:
-    """A local JSON pointer reference, resolved from the document root (JSON Schema 2020-12:
-    a subschema without ``$id`` keeps the document's base URI)."""
-    assert ref.startswith("#/"), ref
-    node: Any = doc
-    for part in ref[2:].split("/"):
-        part = part.replace("~1", "/").replace("~0", "~")
-        node = node[part] if isinstance(node, dict) else node[int(part)]
-    return node
-
-
 def test_every_schema_reference_resolves_in_its_own_document(paper_record: Path) -> None:
     """A third-party validator resolves ``#/$defs/X`` from the root of the stored schema."""
     unresolved = []
     for topic, (_, schema) in _stored_schemas(paper_record).items():
-        for ref in sorted(set(_refs(schema))):
+        for ref in sorted(set(refs(schema))):
             try:
-                _resolve(schema, ref)
+                resolve(schema, ref)
             except (KeyError, IndexError, ValueError):
                 unresolved.append(f"{topic}: {ref}")
     assert unresolved == []

@@ -21,6 +21,7 @@ import pytest
 import zenoh
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from schemahelp import refs, resolve
 
 from fleet.core.config import Scenario
 from fleet.core.control import Command
@@ -561,33 +562,12 @@ def test_run_ids_that_make_keys_are_kept(good: str) -> None:
 # ---- JSON schemas for the record --------------------------------------------------------------
 
 
-def _refs(node: Any) -> Iterator[str]:
-    if isinstance(node, dict):
-        for key, value in node.items():
-            if key == "$ref" and isinstance(value, str):
-                yield value
-            else:
-                yield from _refs(value)
-    elif isinstance(node, list):
-        for value in node:
-            yield from _refs(value)
-
-
-def _resolve(doc: Any, ref: str) -> Any:
-    """A local ``#/...`` JSON pointer resolved against the document root."""
-    assert ref.startswith("#/"), ref
-    node = doc
-    for part in ref[2:].split("/"):
-        node = node[part.replace("~1", "/").replace("~0", "~")]
-    return node
-
-
 def _inline(node: Any, doc: Any, depth: int = 0) -> Any:
     """``node`` with every ``$ref`` replaced by what it points to in ``doc``."""
     assert depth < 50, "a $ref cycle"
     if isinstance(node, dict):
         if "$ref" in node:
-            return _inline(_resolve(doc, node["$ref"]), doc, depth + 1)
+            return _inline(resolve(doc, node["$ref"]), doc, depth + 1)
         return {k: _inline(v, doc, depth) for k, v in node.items() if k != "$defs"}
     if isinstance(node, list):
         return [_inline(v, doc, depth) for v in node]
@@ -614,9 +594,9 @@ def test_schema_properties_are_the_struct_fields(kind: type[msgspec.Struct]) -> 
 @pytest.mark.parametrize("kind", SCHEMA_TYPES, ids=lambda k: k.__name__)
 def test_every_schema_ref_resolves_in_its_document(kind: type[msgspec.Struct]) -> None:
     doc = json.loads(json_schema(kind, f"fleet.{kind.__name__}"))
-    for ref in _refs(doc):
+    for ref in refs(doc):
         try:
-            _resolve(doc, ref)
+            resolve(doc, ref)
         except (KeyError, IndexError, TypeError):
             pytest.fail(f"{kind.__name__}'s schema: {ref} points at nothing in the document")
 
