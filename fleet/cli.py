@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import signal
 import sys
 from collections.abc import Sequence
@@ -56,6 +57,17 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("config", metavar="CONFIG")
     p.add_argument("--out", metavar="RUN.mcap", help="record path (default runs/<name>.mcap)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument(
+        "--engine",
+        choices=["auto", "scalar", "fast"],
+        default="auto",
+        help="scalar: one controller object per agent (the reference); fast: across agents "
+        "(numba if installed, else numpy), the same floats; auto (default): fast from 8 "
+        "agents or 50,000 agent-steps on with numba, from 24 agents without",
+    )
+    p.add_argument(
+        "--no-record", action="store_true", help="write no record; print the outcome only"
+    )
 
     p = sub.add_parser("report", help="summarise a record")
     p.add_argument("record", metavar="RUN.mcap")
@@ -64,6 +76,21 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("plot", help="draw paths.png and constraints.png from a record")
     p.add_argument("record", metavar="RUN.mcap")
     p.add_argument("--out", metavar="DIR", default=".", help="output folder (default .)")
+
+    p = sub.add_parser("gen", help="write a random scenario, feasible by construction")
+    p.add_argument("--agents", type=int, required=True, metavar="N", help="number of agents")
+    p.add_argument("--obstacles", type=int, default=0, metavar="M", help="obstacles (default 0)")
+    p.add_argument(
+        "--hears", default="all", metavar="all|K|ring", help="whom a follower hears (default all)"
+    )
+    p.add_argument(
+        "--leader",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="agent 1 is the leader and hears nobody (default: on)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--out", metavar="FILE.toml", required=True, help="scenario path to write")
 
     p = sub.add_parser("up", help="launch world, supervisor and agents as processes over Zenoh")
     p.add_argument("config", metavar="CONFIG")
@@ -156,22 +183,41 @@ def _print_report(path: Path, as_json: bool = False) -> dict[str, Any]:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     from fleet.core.config import load_scenario, scenario_warnings
-    from fleet.core.record import Recorder, default_record_path, make_parent
-    from fleet.sim import run_sim
+    from fleet.core.record import default_record_path, make_parent
+    from fleet.report import render, summarize
+    from fleet.sim import KeepingRecorder, choose_engine, simulate
 
     signal.signal(signal.SIGTERM, _interrupt)
     sc = load_scenario(args.config)
     _warn(scenario_warnings(sc))
+    engine = choose_engine(sc, args.engine)  # --engine fast on what it cannot run: exit 2
+    progress = _Progress(args.quiet)
+    if args.no_record:
+        res = simulate(sc, None, progress, engine)
+        progress.done()
+        tol = sc.run.goal_tolerance
+        reached = sum(e <= tol for e in res.final_errors)
+        print(
+            f"{sc.run.name}: {res.steps} steps ({res.reason}), {reached}/{len(sc.agents)} "
+            f"agents at their goals, {res.monitor.counts['violation']} violation(s), "
+            f"engine {engine}; no record"
+        )
+        return 0 if res.ok else 1
     out = Path(args.out) if args.out else default_record_path(sc.run.name)
     make_parent(out)
     toml_text = Path(args.config).read_text(encoding="utf-8")
-    progress = _Progress(args.quiet)
-    with Recorder(out, sc, mode="sim", toml_text=toml_text) as rec:
-        res = run_sim(sc, rec, progress)
+    rec = KeepingRecorder(out, sc, mode="sim", toml_text=toml_text)
+    with rec:
+        res = simulate(sc, rec, progress, engine)
         rec.finish(reason=res.reason)
     progress.done()
     print(f"record: {out}")
-    rep = _print_report(out)
+    data = rec.record_data()  # what was written, kept: the report without reading it back
+    if data is None:
+        rep = _print_report(out)
+    else:
+        rep = summarize(data)
+        print(render(rep, data.events))
     return 0 if rep["ok"] else 1
 
 
@@ -186,6 +232,36 @@ def cmd_plot(args: argparse.Namespace) -> int:
     written = plot_record(Path(args.record), Path(args.out))
     for p in written:
         print(p)
+    return 0
+
+
+def cmd_gen(args: argparse.Namespace) -> int:
+    from fleet.gen import generate, parse_spec, render
+
+    hears: int | str = args.hears
+    if re.fullmatch(r"[+-]?[0-9]+", args.hears):
+        hears = int(args.hears)
+    spec = parse_spec(
+        {
+            "agents": args.agents,
+            "obstacles": args.obstacles,
+            "hears": hears,
+            "leader": args.leader,
+            "seed": args.seed,
+        }
+    )
+    doc = generate(spec)
+    text = render(spec, doc)
+    out = Path(args.out)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text, encoding="utf-8")
+    except OSError as err:
+        raise BadInputError(f"--out: cannot write {str(out)!r}: {err}") from None
+    print(
+        f"{out}: scenario {doc['run']['name']!r}, {spec.agents} agents, {spec.obstacles} "
+        f"obstacles, R0 = {doc['region']['R0']:g}, horizon = {doc['run']['horizon']:g} s"
+    )
     return 0
 
 
@@ -205,6 +281,7 @@ COMMANDS = {
     "sim": cmd_sim,
     "report": cmd_report,
     "plot": cmd_plot,
+    "gen": cmd_gen,
     "up": cmd_up,
     "world": cmd_role,
     "agent": cmd_role,

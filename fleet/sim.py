@@ -1,30 +1,30 @@
 """``fleet sim``: a whole scenario in one process, through the same controller, kinematics,
-range filter and monitor that the networked fleet uses."""
+range filter and monitor that the networked fleet uses.
+
+Two engines make the same run. :func:`run_sim` is the reference: one
+:class:`~agent.lbf.AgentController` per agent, the world model and the monitor, step by step
+in plain Python. :mod:`fleet.fast` is the same arithmetic across agents (compiled loops with
+the ``fast`` extra's numba, numpy without it) for large fleets and many runs; it makes the same
+floats, records and events. :func:`simulate` picks one (:func:`choose_engine`).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+import gc
+import importlib.util
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
 
 from agent.params import controller_for
-from fleet.core.config import Scenario
+from fleet.core.config import Scenario, scenario_to_jsonable
 from fleet.core.control import Command
-from fleet.core.record import Recorder
-from fleet.core.wire import Step
+from fleet.core.errors import BadInputError
+from fleet.core.record import RECORD_VERSION, RecordData, Recorder
+from fleet.core.wire import Config, Event, Step, Summary
+from fleet.result import SimResult
 from fleet.supervisor.monitor import Monitor
 from world.model import WorldModel
-
-
-@dataclass
-class SimResult:
-    steps: int
-    reason: str  # "all_reached" | "horizon"
-    monitor: Monitor
-    final_errors: list[float]
-
-    @property
-    def ok(self) -> bool:
-        return self.monitor.all_reached() and self.monitor.counts["violation"] == 0
 
 
 def run_sim(
@@ -77,3 +77,142 @@ def run_sim(
             break
         world.advance(cmds)  # each command starts with (u, omega)
     return SimResult(k + 1, reason, monitor, monitor.errors(world.positions))
+
+
+ENGINES = ("auto", "scalar", "fast")
+
+#: ``auto`` with numba: the fast engine from this many agents on, or from this much work
+#: (agents x steps) on. Below both, the scalar engine's whole run is shorter than the fast
+#: engine's fixed cost (importing numba and loading the cached kernels, ~0.5 s; compiling
+#: them, once, ~10 s); above, the kernels' ~1 us an agent-step (4 agents) to ~2 us (50)
+#: beats the scalar engine's 7 to 40 us (bench/sim_speed.py).
+AUTO_AGENTS = 8
+AUTO_WORK = 50_000
+#: ``auto`` without numba: the numpy engine from this many agents on. Its fixed cost of
+#: ~0.2 ms a step (numpy calls, and libm's log and pow through Python's math for the same
+#: floats) pays once the scalar step, which grows like N x neighbours, is larger: measured
+#: (everyone hearing everyone) 16 agents 250 vs 430 us a step, 24 agents 480 vs 350.
+AUTO_AGENTS_NUMPY = 24
+
+
+def fast_unsupported(sc: Scenario) -> str | None:
+    """The option of ``sc`` the fast engine does not implement, or None."""
+    from fleet.fast.plan import unsupported
+
+    return unsupported(sc, numba=importlib.util.find_spec("numba") is not None)
+
+
+def choose_engine(sc: Scenario, engine: str = "auto") -> str:
+    """``"scalar"`` or ``"fast"`` for ``sc``. ``engine="fast"`` on a scenario the fast engine
+    cannot run is bad input naming the option."""
+    if engine not in ENGINES:
+        raise BadInputError(f"--engine: expected one of {', '.join(ENGINES)}, got {engine!r}")
+    if engine == "scalar":
+        return "scalar"
+    missing = fast_unsupported(sc)
+    if engine == "fast":
+        if missing is not None:
+            raise BadInputError(
+                f"--engine fast: the fast engine does not support {missing}; "
+                "use --engine scalar (or auto)"
+            )
+        return "fast"
+    if missing is not None:
+        return "scalar"
+    n = len(sc.agents)
+    if importlib.util.find_spec("numba") is not None:
+        return "fast" if n >= AUTO_AGENTS or n * (sc.steps + 1) >= AUTO_WORK else "scalar"
+    return "fast" if n >= AUTO_AGENTS_NUMPY else "scalar"
+
+
+def simulate(
+    sc: Scenario,
+    recorder: Recorder | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    engine: str = "auto",
+) -> SimResult:
+    """Run ``sc`` with the engine :func:`choose_engine` picks: the same result either way."""
+    if choose_engine(sc, engine) == "scalar":
+        return run_sim(sc, recorder, progress)
+    from fleet.fast.engine import run_fast
+
+    return run_fast(sc, recorder, progress)
+
+
+#: KeepingRecorder keeps the run in memory while it holds at most this many values
+KEEP_VALUES = 4_000_000
+#: and moves what it keeps out of the cyclic GC's generations every this many steps
+FREEZE_EVERY = 1024
+
+
+class KeepingRecorder(Recorder):
+    """A :class:`Recorder` that also keeps what it writes, while that stays small (about
+    :data:`KEEP_VALUES` numbers), so that ``fleet sim`` can print the report of the record it
+    has just written without reading the file back: the same messages, so the same report
+    (decoding the record costs more than writing it: ~18 us a step of the paper's 4 agents).
+    """
+
+    def __init__(self, path: str | Path, sc: Scenario, **kwargs: Any) -> None:
+        super().__init__(path, sc, **kwargs)
+        self._mode = str(kwargs.get("mode", "sim"))
+        self._toml = str(kwargs.get("toml_text", ""))
+        self._run_id = str(kwargs.get("run_id", ""))
+        self._clock = str(kwargs.get("clock", ""))
+        lay = self.layout
+        self._per_step = 8 * len(lay.ids) + 2 * len(lay.links) + len(lay.agent_pairs)
+        self._per_step += len(lay.obstacle_pairs)
+        self.kept_steps: list[Step] | None = []
+        self.kept_events: list[Event] = []
+        self._summary: Summary | None = None
+        self._frozen = False
+
+    def write_step(self, step: Step, events: Sequence[Event] = ()) -> None:
+        kept = self.kept_steps
+        if kept is not None and not self._finished:
+            if (len(kept) + 1) * self._per_step > KEEP_VALUES:
+                self.kept_steps = None  # too big to keep: the report reads the file
+            else:
+                kept.append(step)
+                if len(kept) % FREEZE_EVERY == 0:
+                    # the kept lists are long-lived: out of the cyclic GC's way, which would
+                    # otherwise scan them again and again (+50% on the paper's 4 agents)
+                    gc.freeze()
+                    self._frozen = True
+        super().write_step(step, events)
+
+    def write_event(self, ev: Event) -> None:
+        if not self._finished:
+            self.kept_events.append(ev)
+        super().write_event(ev)
+
+    def finish(self, summary: Summary | None = None, *, reason: str = "completed") -> None:
+        if not self._finished:
+            self._summary = summary or Summary(steps=self.steps, reason=reason)
+        if self._frozen:
+            gc.unfreeze()
+            self._frozen = False
+        super().finish(self._summary, reason=reason)
+
+    def record_data(self) -> RecordData | None:
+        """The finished record as :func:`~fleet.core.record.read_record` would read it, or
+        None when it was too big to keep (or is not finished)."""
+        if self.kept_steps is None or not self._finished:
+            return None
+        config = Config(
+            version=RECORD_VERSION,
+            mode=self._mode,
+            scenario=scenario_to_jsonable(self.sc),
+            layout=self.layout,
+            toml=self._toml,
+            run_id=self._run_id,
+            clock=self._clock,
+        )
+        return RecordData(
+            config=config,
+            scenario=self.sc,
+            steps=self.kept_steps,
+            events=self.kept_events,
+            summary=self._summary,
+            complete=True,
+            path=str(self.path),
+        )

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import datetime
 import difflib
+import functools
 import json
 import math
 import tomllib
@@ -149,15 +150,19 @@ class Scenario(_Section):
     sensing: SensingConfig = Field(default_factory=SensingConfig)
     network: NetworkConfig = Field(default_factory=NetworkConfig)
 
-    @property
+    @functools.cached_property
     def ids(self) -> tuple[int, ...]:
         return tuple(a.id for a in self.agents)
 
+    @functools.cached_property
+    def _by_id(self) -> dict[int, AgentConfig]:
+        return {a.id: a for a in self.agents}
+
     def agent(self, agent_id: int) -> AgentConfig:
-        for a in self.agents:
-            if a.id == agent_id:
-                return a
-        raise BadInputError(f"--id: no agent with id {agent_id} (ids are {list(self.ids)})")
+        a = self._by_id.get(agent_id)
+        if a is None:
+            raise BadInputError(f"--id: no agent with id {agent_id} (ids are {list(self.ids)})")
+        return a
 
     def hears(self, agent_id: int) -> tuple[int, ...]:
         """The ids agent ``agent_id`` may hear, in config order."""

@@ -1,0 +1,303 @@
+"""The fast engine's driver: the kernels run the quiet steps, the real Monitor the rest.
+
+A step is *quiet* when :meth:`Monitor.observe` would emit no event for it and change none
+of its state but the minima: the same constraints violated as the step before (usually
+none), the same links up, no agent newly near its goal (and, with ``stop_when_done``, not
+every agent near it). The kernels run quiet steps in a loop and stop
+at the first step that is not quiet; the driver gives that step (and always the last one) to
+the same :class:`~fleet.supervisor.monitor.Monitor` ``run_sim`` uses, so the events, counts
+and the stopping decision come from one place. Recorded steps are written from the kernels'
+row buffers, a batch at a time.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from typing import Any, cast
+
+import numpy as np
+
+from fleet.core.config import Scenario
+from fleet.core.control import Command
+from fleet.core.errors import BadInputError
+from fleet.core.record import Recorder
+from fleet.core.wire import Step
+from fleet.fast import kernel
+from fleet.fast.plan import Plan, make_plan, unsupported
+from fleet.result import SimResult
+from fleet.supervisor.monitor import GOAL_REACHED, Monitor, StepCheck
+
+#: the row buffers hold about this many values (8 bytes each) between two record writes
+ROW_BUDGET = 1 << 20
+#: steps a kernel call may run before returning (progress, Ctrl-C): about this much work
+CALL_WORK = 1 << 22
+#: from this many agents on, the compiled engine computes the commands across threads; off
+#: unless FLEET_FAST_PARALLEL_AGENTS sets it. On this 2-core machine with the other core
+#: free, threads take N = 50 from ~100 to ~65 us a step and N = 1000 from ~37 to ~22 ms; with
+#: the other core busy (as here, most of the time) they lose by up to 10x: each step's
+#: barrier waits for a thread the scheduler has put aside.
+PARALLEL_AGENTS = int(os.environ.get("FLEET_FAST_PARALLEL_AGENTS", "0")) or 1 << 62
+
+
+def _row_values(plan: Plan) -> int:
+    return int(8 * plan.n + plan.ln_j.shape[0] + plan.pr_a.shape[0] + plan.ob_a.shape[0])
+
+
+class _Buffers:
+    """The kernels' state and row buffers, all numpy arrays."""
+
+    def __init__(self, plan: Plan, rows: int, parallel: bool, rec: bool) -> None:
+        n = plan.n
+        nl = plan.ln_j.shape[0]
+        f = np.float64
+        self.px = plan.x0.copy()
+        self.py = plan.y0.copy()
+        self.pth = plan.th0.copy()
+        self.up = np.ones(nl, dtype=np.bool_)
+        self.hx = np.zeros(nl, dtype=f)
+        self.hy = np.zeros(nl, dtype=f)
+        self.noise = plan.noise
+        self.nbuf = np.zeros(max(1 << 16, 8 * nl) if plan.noise > 0.0 else 0, dtype=f)
+        self.npos = np.full(1, self.nbuf.shape[0], dtype=np.int64)  # empty: refill first
+        self.prev_up = np.ones(nl, dtype=np.bool_)
+        self.reached = np.zeros(n, dtype=np.bool_)
+        self.mins = np.full(3, math.inf, dtype=f)
+        # the constraints violated at the last step computed: the monitor's violated set
+        self.viol = (
+            np.zeros(plan.pr_a.shape[0], dtype=np.bool_),
+            np.zeros(plan.ob_a.shape[0], dtype=np.bool_),
+            np.zeros(n, dtype=np.bool_),
+        )
+        self.phi_prev = np.full(n, math.nan, dtype=f)
+        self.t_prev = np.full(n, math.nan, dtype=f)
+        st_n = np.diff(plan.st_off)
+        ln_n = np.diff(plan.ln_off)
+        width = int((st_n + ln_n).max()) if n else 1
+        depth = n if parallel else 1
+        self.scr = np.zeros((depth, 6, max(width, 1)), dtype=f)
+        self.prev_hx = np.zeros(nl, dtype=f)
+        self.prev_hy = np.zeros(nl, dtype=f)
+        self.prev_has = np.zeros(nl, dtype=np.bool_)
+        self.cu = np.zeros(n, dtype=f)
+        self.com = np.zeros(n, dtype=f)
+        self.rx = np.zeros((rows, n), dtype=f)
+        self.ry = np.zeros_like(self.rx)
+        self.rth = np.zeros_like(self.rx)
+        self.ru = np.zeros_like(self.rx)
+        self.rom = np.zeros_like(self.rx)
+        self.rv = np.zeros_like(self.rx)
+        self.rphi = np.zeros_like(self.rx)
+        self.rst = np.zeros((rows, n), dtype=np.int64)
+        self.rup = np.zeros((rows, nl), dtype=np.bool_)
+        crow = rows if rec else 1
+        self.rca = np.zeros((crow, plan.pr_a.shape[0]), dtype=f)
+        self.rco = np.zeros((crow, plan.ob_a.shape[0]), dtype=f)
+        self.rcr = np.zeros((crow, n), dtype=f)
+
+
+def _args(plan: Plan, b: _Buffers, stop_when_done: bool, rec: bool) -> tuple[Any, ...]:
+    """Everything after ``(k0, last, resume, chunk)`` in kernel.run's order."""
+    p = plan
+    return (
+        stop_when_done, rec, p.dt, b.px, b.py, b.pth, b.up, b.hx, b.hy, b.noise, b.nbuf,
+        b.npos, b.prev_up, b.reached, b.mins,
+        b.viol, b.phi_prev, b.t_prev, p.gx, p.gy, p.k, p.neg_lam, p.st_off, p.st_px, p.st_py,
+        p.st_dd, p.st_s, p.st_cg, p.st_a, p.st_b, p.st_icg, p.st_err, p.ln_off, p.ln_i,
+        p.ln_j, p.ln_dd, p.r2, p.inverse, p.mode, p.hold, p.dm1, p.e_scale, p.e_v, p.pr_a,
+        p.pr_b, p.pr_dd, p.ob_a, p.ob_px, p.ob_py, p.ob_dd, p.rg_px, p.rg_py, p.rg_dd,
+        p.proximity, p.tol, b.scr, b.prev_hx, b.prev_hy, b.prev_has, b.cu, b.com, b.rx, b.ry,
+        b.rth, b.ru, b.rom, b.rv, b.rphi, b.rst, b.rup, b.rca, b.rco, b.rcr,
+    )  # fmt: skip
+
+
+class _StepWriter:
+    """Builds the record's Step messages from row buffers, cheaply: one ``tolist`` per
+    buffer and batch, and the heard lists rebuilt only when the links change."""
+
+    def __init__(self, sc: Scenario, plan: Plan, recorder: Recorder) -> None:
+        self.recorder = recorder
+        self.dt = sc.run.dt
+        ids = list(sc.ids)
+        self.ids = ids
+        off = plan.ln_off.tolist()
+        jj = plan.ln_j.tolist()
+        self._links = [[(m, ids[jj[m]]) for m in range(off[a], off[a + 1])] for a in range(plan.n)]
+        self._up_key: list[bool] | None = None
+        self._heard: list[list[int]] = []
+
+    def heard(self, up: list[bool]) -> list[list[int]]:
+        if up != self._up_key:
+            self._up_key = up
+            self._heard = [[j for m, j in links if up[m]] for links in self._links]
+        return self._heard
+
+    def write(self, b: _Buffers, k0: int, rows: int) -> None:
+        """Rows ``0:rows`` as the quiet steps ``k0, k0 + 1, ...`` (no events)."""
+        if rows <= 0:
+            return
+        xs = b.rx[:rows].tolist()
+        ys = b.ry[:rows].tolist()
+        ths = b.rth[:rows].tolist()
+        us = b.ru[:rows].tolist()
+        oms = b.rom[:rows].tolist()
+        vs = b.rv[:rows].tolist()
+        phis = b.rphi[:rows].tolist()
+        sts = b.rst[:rows].tolist()
+        ups = b.rup[:rows].tolist()
+        cas = b.rca[:rows].tolist()
+        cos = b.rco[:rows].tolist()
+        crs = b.rcr[:rows].tolist()
+        write = self.recorder.write_step
+        dt = self.dt
+        for r in range(rows):
+            k = k0 + r
+            up = ups[r]
+            cmd = list(zip(us[r], oms[r], vs[r], phis[r], sts[r], strict=True))
+            write(
+                Step(
+                    k=k,
+                    t=k * dt,
+                    x=xs[r],
+                    y=ys[r],
+                    theta=ths[r],
+                    cmd=cast(list[Command], cmd),
+                    heard=self.heard(up),
+                    links=up,
+                    c_agents=cas[r],
+                    c_obstacles=cos[r],
+                    c_region=crs[r],
+                )
+            )
+
+    def write_checked(
+        self, b: _Buffers, k: int, row: int, up: list[bool], check: StepCheck
+    ) -> None:
+        """The step the monitor observed, with its constraint values and events."""
+        cmd = cast(
+            list[Command],
+            list(
+                zip(
+                    b.ru[row].tolist(),
+                    b.rom[row].tolist(),
+                    b.rv[row].tolist(),
+                    b.rphi[row].tolist(),
+                    b.rst[row].tolist(),
+                    strict=True,
+                )
+            ),
+        )
+        step = Step(
+            k=k,
+            t=k * self.dt,
+            x=b.rx[row].tolist(),
+            y=b.ry[row].tolist(),
+            theta=b.rth[row].tolist(),
+            cmd=cmd,
+            heard=self.heard(up),
+            links=up,
+            c_agents=check.c_agents,
+            c_obstacles=check.c_obstacles,
+            c_region=check.c_region,
+        )
+        self.recorder.write_step(step, check.events)
+
+
+RunFn = Callable[..., tuple[int, int, int]]
+
+
+def run_fast(
+    sc: Scenario,
+    recorder: Recorder | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    *,
+    backend: str = "auto",
+) -> SimResult:
+    """Run ``sc`` as :func:`fleet.sim.run_sim` does, with the fast engine.
+
+    ``backend``: "numba" (the compiled kernels; needs the ``fast`` extra), "numpy" (numpy
+    across agents and links), or "auto" (numba when it is installed)."""
+    from fleet.fast import vector
+
+    if backend == "auto":
+        backend = "numba" if kernel.HAVE_NUMBA else "numpy"
+    if backend == "numba" and not kernel.HAVE_NUMBA:
+        raise RuntimeError("the numba backend needs numba: pip install -e '.[fast]'")
+    missing = unsupported(sc, numba=backend == "numba")
+    if missing is not None:
+        raise BadInputError(f"the fast engine's {backend} backend does not support {missing}")
+    plan = make_plan(sc)
+    rec = recorder is not None
+    parallel = backend == "numba" and plan.n >= PARALLEL_AGENTS
+    run: RunFn
+    if backend == "numba":
+        run = kernel.run_par if parallel else kernel.run
+    elif backend == "numpy":
+        run = vector.make_run(plan)
+    else:
+        raise ValueError(f"unknown fast backend {backend!r}")
+    row_values = _row_values(plan)
+    rows = max(1, min(256, ROW_BUDGET // max(row_values, 1))) if rec else 1
+    b = _Buffers(plan, rows, parallel, rec)
+    args = _args(plan, b, sc.run.stop_when_done, rec)
+    chunk = max(1, CALL_WORK // max(row_values + int(plan.ln_j.shape[0]), 1))
+    if not rec and backend == "numpy":
+        chunk = 1 << 30
+    monitor = Monitor(sc)
+    writer = _StepWriter(sc, plan, recorder) if recorder is not None else None
+    index = {a: n for n, a in enumerate(sc.ids)}
+    last = sc.steps
+    dt = sc.run.dt
+    stop_when_done = sc.run.stop_when_done
+    reason = "horizon"
+    k = 0
+    resume = False
+    next_progress = 0
+    rng = np.random.default_rng(sc.run.seed)  # WorldModel's: the same noise, in order
+    need = 2 * int(plan.ln_j.shape[0])
+    while True:
+        if b.noise > 0.0 and int(b.npos[0]) + need > b.nbuf.shape[0]:
+            rest = b.nbuf.shape[0] - int(b.npos[0])
+            b.nbuf[:rest] = b.nbuf[int(b.npos[0]) :]
+            b.nbuf[rest:] = rng.normal(0.0, b.noise, b.nbuf.shape[0] - rest)
+            b.npos[0] = 0
+        code, k_at, rows_used = run(k, last, resume, chunk, *args)
+        k_first = k + 1 if resume else k
+        if code == kernel.EVENT:
+            if writer is not None:
+                writer.write(b, k_first, rows_used - 1)
+            k = k_at
+            row = rows_used - 1
+            poses = list(zip(b.px.tolist(), b.py.tolist(), b.pth.tolist(), strict=True))
+            up = b.up.tolist()
+            check = monitor.observe(k, k * dt, poses, None, up)
+            for ev in check.events:
+                if ev.kind == GOAL_REACHED:
+                    b.reached[index[ev.agents[0]]] = True
+            if writer is not None:
+                writer.write_checked(b, k, row, up, check)
+            if progress is not None and k >= next_progress:
+                progress(k, last)
+                next_progress = (k // 200 + 1) * 200
+            if stop_when_done and monitor.all_reached():
+                reason = "all_reached"
+                break
+            if k >= last:
+                break
+            resume = True
+        else:
+            if writer is not None:
+                writer.write(b, k_first, rows_used)
+            k = k_at
+            resume = False
+            if progress is not None and k >= next_progress:
+                progress(k, last)
+                next_progress = (k // 200 + 1) * 200
+    # the quiet steps' minima (the monitor saw only the others)
+    mins = b.mins.tolist()
+    monitor.min_c_agents = min(monitor.min_c_agents, mins[0])
+    monitor.min_c_obstacles = min(monitor.min_c_obstacles, mins[1])
+    monitor.min_c_region = min(monitor.min_c_region, mins[2])
+    positions = list(zip(b.px.tolist(), b.py.tolist(), strict=True))
+    return SimResult(k + 1, reason, monitor, monitor.errors(positions))

@@ -1,0 +1,274 @@
+"""The fast engine (fleet.fast) against the scalar reference (fleet.sim.run_sim).
+
+Every step's commands (u, omega, V, phi) must agree to 1e-9 and the status flags, heard lists,
+links and poses must be the same, over whole runs, with the same outcome (steps, reason,
+events, goals reached). Both backends: numpy always, numba when it is installed.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mcap.reader import make_reader
+
+from fleet.cli import main
+from fleet.core.config import Scenario, load_scenario, loads_scenario, parse_scenario
+from fleet.core.errors import BadInputError
+from fleet.core.record import Recorder, read_record
+from fleet.fast.engine import run_fast
+from fleet.sim import SimResult, choose_engine, run_sim, simulate
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIGS = ROOT / "configs"
+TOL = 1e-9
+
+BACKENDS = ["numpy"]
+if importlib.util.find_spec("numba") is not None:
+    BACKENDS.append("numba")
+
+
+def crowd(
+    n: int,
+    *,
+    horizon: float = 30.0,
+    controller: dict[str, Any] | None = None,
+    stop_when_done: bool = True,
+    sensing: dict[str, Any] | None = None,
+) -> Scenario:
+    """``n`` agents on a circle, each bound for a point across it (turned a little, so that
+    they do not all meet at the centre), an obstacle in the middle; agent 1 leads and hears
+    nobody, every other agent hears everyone."""
+    ring = max(3.0, 0.9 * n / (2.0 * math.pi))
+    agents = []
+    for i in range(n):
+        a = 2.0 * math.pi * i / n
+        g = a + math.pi + 0.35
+        agents.append(
+            {
+                "id": i + 1,
+                "role": "leader" if i == 0 else "follower",
+                "start": [ring * math.cos(a), ring * math.sin(a)],
+                "goal": [0.85 * ring * math.cos(g), 0.85 * ring * math.sin(g)],
+                "radius": 0.2,
+                "k": 0.5 if i == 0 else 1.0,
+                "lambda": 5.0,
+                "hears": [] if i == 0 else "all",
+            }
+        )
+    doc: dict[str, Any] = {
+        "run": {
+            "name": f"crowd{n}",
+            "horizon": horizon,
+            "dt": 0.01,
+            "stop_when_done": stop_when_done,
+        },
+        "controller": controller or {},
+        "region": {"center": [0.0, 0.0], "R0": ring + 2.0},
+        "obstacles": [{"center": [0.1, -0.1], "radius": 0.3}],
+        "agents": agents,
+    }
+    if sensing:
+        doc["sensing"] = sensing
+    return parse_scenario(doc)
+
+
+def _run(sc: Scenario, path: Path, backend: str | None) -> tuple[SimResult, Any]:
+    with Recorder(path, sc) as rec:
+        res = run_sim(sc, rec) if backend is None else run_fast(sc, rec, backend=backend)
+        rec.finish(reason=res.reason)
+    return res, read_record(path)
+
+
+def assert_agree(sc: Scenario, tmp_path: Path, backend: str) -> SimResult:
+    """Run ``sc`` with both engines, recording, and compare step by step."""
+    ref, a = _run(sc, tmp_path / "scalar.mcap", None)
+    res, b = _run(sc, tmp_path / f"{backend}.mcap", backend)
+    assert (res.steps, res.reason) == (ref.steps, ref.reason)
+    assert res.monitor.counts == ref.monitor.counts
+    assert res.ok == ref.ok
+    assert [e <= sc.run.goal_tolerance for e in res.final_errors] == [
+        e <= sc.run.goal_tolerance for e in ref.final_errors
+    ]
+    assert res.final_errors == pytest.approx(ref.final_errors, abs=TOL)
+    assert len(a.steps) == len(b.steps) == ref.steps
+    worst = 0.0
+    for s, f in zip(a.steps, b.steps, strict=True):
+        assert s.k == f.k and s.t == f.t
+        assert [c.status for c in s.cmd] == [c.status for c in f.cmd], f"status at step {s.k}"
+        assert s.heard == f.heard and s.links == f.links, f"links at step {s.k}"
+        for cs, cf in zip(s.cmd, f.cmd, strict=True):
+            for u, v in zip(cs[:4], cf[:4], strict=True):
+                worst = max(worst, abs(u - v))
+        for u, v in zip(s.x + s.y + s.c_agents, f.x + f.y + f.c_agents, strict=True):
+            worst = max(worst, abs(u - v))
+    assert worst <= TOL, f"largest difference {worst:g}"
+    key = [(e.step, e.kind, e.agents, e.obstacle) for e in a.events]
+    assert key == [(e.step, e.kind, e.agents, e.obstacle) for e in b.events]
+    assert a.summary is not None and b.summary is not None
+    assert (a.summary.steps, a.summary.reason) == (b.summary.steps, b.summary.reason)
+    return res
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("name", ["paper", "collision", "out_of_range"])
+def test_the_configs_agree(name: str, backend: str, tmp_path: Path) -> None:
+    sc = load_scenario(CONFIGS / f"{name}.toml")
+    res = assert_agree(sc, tmp_path, backend)
+    if name == "collision":
+        assert res.monitor.counts["violation"] >= 1
+    if name == "out_of_range":
+        assert res.monitor.counts["link_drop"] >= 1
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_crowd_agrees_over_a_whole_run(backend: str, tmp_path: Path) -> None:
+    sc = crowd(24, horizon=20.0)
+    res = assert_agree(sc, tmp_path, backend)
+    assert res.steps > 500
+
+
+OPTIONS = [
+    {"delta": 1.0},
+    {"delta": 4.0, "barrier": "inverse"},
+    {"phi_dot": "zero"},
+    {"hold_gradient": 1e-3},
+]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("controller", OPTIONS, ids=lambda c: ",".join(map(str, c.values())))
+def test_controller_options_agree(controller: dict[str, Any], backend: str, tmp_path: Path) -> None:
+    assert_agree(crowd(12, horizon=4.0, controller=controller), tmp_path, backend)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_traps_agree(backend: str, tmp_path: Path) -> None:
+    """Overlapping starts (OVERSHOOT from step 0), a goal under a neighbour's start and a
+    goal blocked by the obstacle (BLOCKED_GOAL), an agent with no constraint at all."""
+    text = (CONFIGS / "paper.toml").read_text(encoding="utf-8")
+    text = text.replace("horizon = 60.0", "horizon = 6.0")
+    text = text.replace("start = [-2.0, -2.0]", "start = [-2.1, 3.9]")  # agent 3 on agent 2
+    text = text.replace("goal = [-4.0, 3.0]", "goal = [-2.0, -2.0]")  # agent 4's goal ...
+    text = text.replace("start = [-5.0, -1.0]", "start = [-2.0, -2.1]")  # ... under agent 1
+    text = text.replace("goal = [-4.0, -3.0]", "goal = [-3.0, -1.1]")  # on the obstacle
+    sc = loads_scenario(text, feasible=False)
+    res = assert_agree(sc, tmp_path, backend)
+    statuses = {c.status for s in read_record(tmp_path / "scalar.mcap").steps for c in s.cmd}
+    assert any(st & 4 for st in statuses) and any(st & 2 for st in statuses)
+    assert res.monitor.counts["violation"] >= 1
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_position_noise_agrees(backend: str, tmp_path: Path) -> None:
+    """The same draws from the same seeded stream, in the world's order."""
+    sc = crowd(10, horizon=3.0, sensing={"position_noise": 0.02})
+    assert_agree(sc, tmp_path, backend)
+    text = (CONFIGS / "paper.toml").read_text(encoding="utf-8").replace("seed = 0", "seed = 5")
+    assert_agree(loads_scenario(text + "\n[sensing]\nposition_noise = 0.01\n"), tmp_path, backend)
+
+
+@pytest.mark.skipif("numba" not in BACKENDS, reason="numba is not installed")
+def test_the_threaded_commands_agree(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from fleet.fast import engine
+
+    monkeypatch.setattr(engine, "PARALLEL_AGENTS", 2)
+    assert_agree(crowd(12, horizon=3.0), tmp_path, "numba")
+
+
+def test_fleet_sim_reports_what_it_wrote(tmp_path: Path) -> None:
+    """``fleet sim`` prints the report of the messages it kept: the same as reading them."""
+    from fleet.report import summarize
+    from fleet.sim import KeepingRecorder
+
+    for name in ("collision", "out_of_range"):
+        sc = load_scenario(CONFIGS / f"{name}.toml")
+        for engine in ("scalar", "fast"):
+            path = tmp_path / f"{name}-{engine}.mcap"
+            rec = KeepingRecorder(path, sc, mode="sim", toml_text="x")
+            with rec:
+                res = simulate(sc, rec, engine=engine)
+                rec.finish(reason=res.reason)
+            data = rec.record_data()
+            assert data is not None
+            assert summarize(data) == summarize(read_record(path))
+
+
+@pytest.mark.skipif("numba" not in BACKENDS, reason="numba is not installed")
+def test_the_analytic_phi_dot_agrees(tmp_path: Path) -> None:
+    """lbf_eval on dual numbers, neighbours' velocities from successive heard positions."""
+    text = (CONFIGS / "paper.toml").read_text(encoding="utf-8")
+    text = text.replace('"finite_difference"', '"analytic"').replace("60.0", "8.0")
+    assert_agree(loads_scenario(text), tmp_path, "numba")
+    controller = {"phi_dot": "analytic", "barrier": "inverse", "delta": 3.0}
+    sensing = {"position_noise": 0.02}
+    assert_agree(crowd(10, horizon=3.0, controller=controller, sensing=sensing), tmp_path, "numba")
+
+
+def test_auto_falls_back_and_fast_refuses_what_it_cannot_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    analytic = crowd(30, controller={"phi_dot": "analytic"})
+    assert choose_engine(crowd(30), "auto") == "fast"
+    assert choose_engine(crowd(30), "scalar") == "scalar"
+    assert choose_engine(crowd(2, horizon=1.0), "auto") == "scalar"  # too little work
+    with pytest.raises(BadInputError, match="--engine"):
+        choose_engine(crowd(4), "fastest")
+    # without numba the analytic phi-dot is the scalar engine's alone
+    real_find_spec = importlib.util.find_spec
+
+    def no_numba(name: str, *args: Any) -> Any:
+        return None if name == "numba" else real_find_spec(name, *args)
+
+    monkeypatch.setattr(importlib.util, "find_spec", no_numba)
+    assert choose_engine(crowd(30), "auto") == "fast"
+    assert choose_engine(analytic, "auto") == "scalar"
+    with pytest.raises(BadInputError, match=r'phi_dot = "analytic"'):
+        choose_engine(analytic, "fast")
+    # on the command line: exit 2, naming the option, and no record written
+    cfg = tmp_path / "analytic.toml"
+    text = (CONFIGS / "paper.toml").read_text(encoding="utf-8")
+    cfg.write_text(text.replace('"finite_difference"', '"analytic"'), encoding="utf-8")
+    out = tmp_path / "a.mcap"
+    assert main(["sim", str(cfg), "--engine", "fast", "--out", str(out), "--quiet"]) == 2
+    assert not out.exists()
+    with pytest.raises(BadInputError, match="analytic"):
+        run_fast(analytic, backend="numpy")
+
+
+def test_the_cli_engines_write_the_same_record(tmp_path: Path) -> None:
+    cfg = str(CONFIGS / "collision.toml")
+    for engine in ("scalar", "fast"):
+        code = main(["sim", cfg, "--engine", engine, "--out", str(tmp_path / f"{engine}.mcap")])
+        assert code == 1  # the collision is a violation
+    a = read_record(tmp_path / "scalar.mcap")
+    b = read_record(tmp_path / "fast.mcap")
+    assert a.steps == b.steps and a.events == b.events
+    # and the mcap library alone reads the fast engine's record
+    with open(tmp_path / "fast.mcap", "rb") as f:
+        topics = [ch.topic for _, ch, _ in make_reader(f).iter_messages()]
+    assert topics.count("/fleet/step") == len(b.steps)
+    assert main(["sim", cfg, "--engine", "fast", "--no-record", "--quiet"]) == 1
+
+
+def test_simulate_without_a_recorder_gives_the_same_outcome() -> None:
+    """Violations that persist, recover and come back: the kernels run the steps that keep
+    the same constraints violated, the monitor the ones that change them."""
+    sc = crowd(20, horizon=10.0, stop_when_done=False)
+    ref = run_sim(sc)
+    assert ref.monitor.counts["violation"] >= 3 and ref.monitor.min_c_agents < 0.0
+    for backend in BACKENDS:
+        res = run_fast(sc, backend=backend)
+        assert (res.steps, res.reason, res.monitor.counts) == (
+            ref.steps,
+            ref.reason,
+            ref.monitor.counts,
+        )
+        assert res.final_errors == pytest.approx(ref.final_errors, abs=TOL)
+        for key in ("min_c_agents", "min_c_obstacles", "min_c_region"):
+            assert getattr(res.monitor, key) == pytest.approx(getattr(ref.monitor, key), abs=TOL)
+        assert res.monitor.all_reached() == ref.monitor.all_reached()
+    assert simulate(sc, engine="fast").steps == ref.steps

@@ -1,0 +1,273 @@
+"""``fleet gen``: random scenarios, feasible by construction, deterministic in their seed."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import shlex
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fleet import gen
+from fleet.cli import main
+from fleet.core.config import (
+    Scenario,
+    check_feasible,
+    load_scenario,
+    parse_scenario,
+    scenario_warnings,
+)
+from fleet.core.errors import BadInputError
+from fleet.gen import GenSpec, generate, parse_spec, region_radius, render
+from fleet.sim import run_sim
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIGS = ROOT / "configs"
+
+
+def scenario(**options: Any) -> Scenario:
+    sc = parse_scenario(generate(GenSpec(**options)))
+    check_feasible(sc)
+    return sc
+
+
+def points(sc: Scenario) -> list[list[float]]:
+    return (
+        [a.start for a in sc.agents]
+        + [a.goal for a in sc.agents]
+        + [o.center for o in sc.obstacles]
+    )
+
+
+def assert_spaced(sc: Scenario) -> None:
+    """Every start, goal and obstacle centre apart by SPACING, and inside O with the edge."""
+    pts = points(sc)
+    for p, q in itertools.combinations(pts, 2):
+        assert math.dist(p, q) >= gen.SPACING, (p, q)
+    for p in pts:
+        assert math.hypot(*p) <= sc.region.R0 - gen.RADIUS - gen.EDGE, p
+
+
+hears_options = st.one_of(st.sampled_from(["all", "ring"]), st.integers(0, 12))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    agents=st.integers(1, 60),
+    obstacles=st.integers(0, 12),
+    hears=hears_options,
+    leader=st.booleans(),
+    seed=st.integers(0, 2**63 - 1),
+)
+def test_any_request_that_validates_gives_a_feasible_spaced_scenario(
+    agents: int, obstacles: int, hears: int | str, leader: bool, seed: int
+) -> None:
+    if isinstance(hears, int) and hears >= agents:
+        hears = agents - 1
+    sc = scenario(agents=agents, obstacles=obstacles, hears=hears, leader=leader, seed=seed)
+    assert len(sc.agents) == agents and len(sc.obstacles) == obstacles
+    assert sc.ids == tuple(range(1, agents + 1))
+    assert_spaced(sc)
+
+
+@pytest.mark.parametrize("agents", [1, 2, 6, 20, 50, 100, 300])
+def test_a_written_file_loads_feasible_over_many_seeds(tmp_path: Path, agents: int) -> None:
+    for seed in range(5 if agents <= 100 else 1):
+        spec = GenSpec(agents=agents, obstacles=agents // 10, seed=seed)
+        path = tmp_path / f"n{agents}-s{seed}.toml"
+        path.write_text(render(spec), encoding="utf-8")
+        sc = load_scenario(path)  # validates and checks feasibility
+        assert_spaced(sc)
+        assert scenario_warnings(sc) == []
+
+
+def test_the_cli_writes_what_fleet_check_accepts(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "sub" / "g.toml"
+    assert main(["gen", "--agents", "8", "--obstacles", "2", "--seed", "4", "--out", str(out)]) == 0
+    assert main(["check", str(out)]) == 0
+    assert "valid and feasible scenario 'gen-n8-m2-s4'" in capsys.readouterr().out
+
+
+def test_the_same_options_give_byte_identical_files(tmp_path: Path) -> None:
+    args = ["gen", "--agents", "12", "--obstacles", "3", "--hears", "4", "--seed", "9"]
+    a, b, c = tmp_path / "a.toml", tmp_path / "b.toml", tmp_path / "c.toml"
+    assert main([*args, "--out", str(a)]) == 0
+    assert main([*args, "--out", str(b)]) == 0
+    assert a.read_bytes() == b.read_bytes()
+    assert main([*args[:-1], "10", "--out", str(c)]) == 0
+    assert a.read_bytes() != c.read_bytes()
+    spec = GenSpec(agents=12, obstacles=3, hears=4, seed=9)
+    assert generate(spec) == generate(spec)
+    assert render(spec) == a.read_text(encoding="utf-8")
+
+
+def test_hears_all() -> None:
+    sc = scenario(agents=7, hears="all")
+    assert sc.agents[0].hears == []
+    for a in sc.agents[1:]:
+        assert a.hears == "all"
+        assert sc.hears(a.id) == tuple(j for j in sc.ids if j != a.id)
+
+
+@pytest.mark.parametrize("k", [0, 1, 3, 9])
+def test_hears_k_random_others(k: int) -> None:
+    sc = scenario(agents=10, hears=k, seed=2)
+    for a in sc.agents[1:]:
+        heard = sc.hears(a.id)
+        assert len(heard) == len(set(heard)) == k
+        assert a.id not in heard and set(heard) <= set(sc.ids)
+    if k not in (0, 9):  # random: not every follower hears the same ones
+        assert len({sc.hears(a.id) for a in sc.agents[1:]}) > 1
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 8])
+def test_hears_ring_neighbours(n: int) -> None:
+    sc = scenario(agents=n, hears="ring", leader=False)
+    for a in sc.agents:
+        want = {(a.id - 2) % n + 1, a.id % n + 1} - {a.id}
+        assert set(sc.hears(a.id)) == want
+
+
+def test_the_leader_is_agent_1_hears_nobody_and_is_slower() -> None:
+    sc = scenario(agents=6, hears="ring", seed=1)
+    lead = sc.agents[0]
+    assert (lead.id, lead.role, lead.hears, lead.k) == (1, "leader", [], gen.K_LEADER)
+    for a in sc.agents[1:]:
+        assert a.role == "follower" and a.k == gen.K_FOLLOWER > lead.k
+    assert 1 in sc.hears(2) and 1 in sc.hears(6)
+
+
+def test_no_leader_makes_agent_1_a_follower_in_all_but_the_label() -> None:
+    sc = scenario(agents=6, hears="ring", leader=False, seed=1)
+    # the schema wants exactly one role = "leader": agent 1 keeps the label only
+    assert [a.role for a in sc.agents] == ["leader"] + ["follower"] * 5
+    assert {a.k for a in sc.agents} == {gen.K_FOLLOWER}
+    assert set(sc.hears(1)) == {2, 6}
+    assert scenario(agents=6, hears="all", leader=False).agents[0].hears == "all"
+
+
+def test_every_agent_starts_facing_its_goal() -> None:
+    sc = scenario(agents=30, obstacles=4, seed=5)
+    for a in sc.agents:
+        bearing = math.atan2(a.goal[1] - a.start[1], a.goal[0] - a.start[0])
+        assert a.heading is None and a.start_heading() == bearing
+
+
+def test_the_paper_gains_and_sizes() -> None:
+    paper = load_scenario(CONFIGS / "paper.toml")
+    sc = scenario(agents=5, obstacles=1)
+    assert sc.controller == paper.controller
+    assert (sc.run.dt, sc.run.goal_tolerance) == (paper.run.dt, paper.run.goal_tolerance)
+    assert sc.obstacles[0].radius == paper.obstacles[0].radius
+    for mine, theirs in ((sc.agents[0], paper.agents[0]), (sc.agents[1], paper.agents[1])):
+        assert mine.role == theirs.role
+        assert (mine.k, mine.lam, mine.radius) == (theirs.k, theirs.lam, theirs.radius)
+
+
+def test_r0_grows_with_the_fleet() -> None:
+    radii = [region_radius(n, 0) for n in range(1, 400)]
+    assert radii == sorted(radii) and radii[0] == gen.MIN_R0 == 6.0
+    assert region_radius(25, 0) < region_radius(50, 0) < region_radius(100, 0)
+    assert region_radius(50, 0) < region_radius(50, 20)
+    # area rule: the disc holds 2N points at the lattice's density, R0 ~ sqrt(N)
+    for n in (50, 100, 400):
+        sites = math.pi * (region_radius(n, 0) - gen.RADIUS - gen.EDGE) ** 2 / gen.CELL_AREA
+        assert sites * gen.FILL >= 2 * n
+    assert scenario(agents=100).region.R0 == region_radius(100, 0) == 12.5
+
+
+def test_the_horizon_covers_the_straight_line_time_and_the_fleet_converges() -> None:
+    for seed in range(3):
+        sc = scenario(agents=6, seed=seed)
+        slowest = max(
+            gen.convergence_time(math.dist(a.start, a.goal), a.k, sc.run.goal_tolerance)
+            for a in sc.agents
+        )
+        assert sc.run.horizon >= max(60.0, 3 * slowest)
+        res = run_sim(sc)
+        assert res.reason == "all_reached" and res.ok
+        assert res.steps * sc.run.dt <= sc.run.horizon / 2
+
+
+def test_the_convergence_time_is_the_closed_form_of_u_equals_k_tanh_e() -> None:
+    # integrate de/dt = -k tanh(e) and compare
+    e, t, k, dt = 4.0, 0.0, 0.5, 1e-4
+    while e > 0.05:
+        e -= k * math.tanh(e) * dt
+        t += dt
+    assert gen.convergence_time(4.0, k) == pytest.approx(t, rel=1e-3)
+    assert math.isfinite(gen.convergence_time(200.0, 1.0))
+
+
+@pytest.mark.parametrize(
+    ("options", "name"),
+    [
+        ({"agents": 50}, "gen-n50-s0"),
+        ({"agents": 6, "obstacles": 2, "hears": "ring", "seed": 3}, "gen-n6-m2-ring-s3"),
+        ({"agents": 6, "hears": 2, "leader": False, "seed": 1}, "gen-n6-k2-noleader-s1"),
+    ],
+)
+def test_the_run_name_follows_the_options(options: dict[str, Any], name: str) -> None:
+    assert scenario(**options).run.name == name
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["--agents", "5000"], "--agents: 5000 agents do not fit"),
+        (["--agents", "-3"], "--agents: expected at least 1 agent (got -3)"),
+        (["--agents", "0"], "--agents: expected at least 1"),
+        (["--agents", "5", "--obstacles", "-1"], "--obstacles: expected a count of 0 or more"),
+        (["--agents", "1000", "--obstacles", "3000"], "--obstacles: 3000 obstacles do not fit"),
+        (["--agents", "5", "--hears", "5"], "--hears: K = 5 others, but with 5 agents"),
+        (["--agents", "5", "--hears", "-1"], "--hears: expected a count K of 0 or more"),
+        (["--agents", "5", "--hears", "some"], '--hears: expected "all", "ring" or a count K'),
+        (["--agents", "5", "--seed", "-1"], "--seed: expected a seed in 0..2**63-1"),
+    ],
+)
+def test_a_request_that_cannot_be_met_exits_2_naming_the_option(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], fragment: str
+) -> None:
+    out = tmp_path / "bad.toml"
+    assert main(["gen", *args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fleet gen: error: ") and fragment in err, err
+    assert "Traceback" not in err
+    assert not out.exists()
+
+
+def test_the_spec_forbids_unknown_options_and_names_fields_for_other_callers() -> None:
+    with pytest.raises(BadInputError, match=r"sweep\.generate\.agent: Extra inputs"):
+        parse_spec({"agent": 3}, name=lambda f: f"sweep.generate.{f}")
+    with pytest.raises(BadInputError, match=r"--agents: Input should be a valid integer"):
+        parse_spec({"agents": "5"})
+    with pytest.raises(BadInputError, match="--hears"):
+        parse_spec({"agents": 5, "hears": True})
+    assert parse_spec({"agents": 5, "hears": 2}) == GenSpec(agents=5, hears=2)
+
+
+@pytest.mark.parametrize(("name", "agents"), [("fleet50.toml", 50), ("fleet100.toml", 100)])
+def test_the_big_configs_are_a_regeneration_of_their_header(
+    tmp_path: Path, name: str, agents: int
+) -> None:
+    path = CONFIGS / name
+    text = path.read_text(encoding="utf-8")
+    command = shlex.split(text.splitlines()[0].removeprefix("#"))
+    assert command[:2] == ["fleet", "gen"] and "--out" not in command
+    assert command[command.index("--agents") + 1] == str(agents)
+    assert command[command.index("--hears") + 1] == "all"
+    out = tmp_path / name
+    assert main([*command[1:], "--out", str(out)]) == 0
+    assert out.read_bytes() == path.read_bytes()
+    sc = load_scenario(path)
+    assert len(sc.agents) == agents and sc.run.name == f"gen-n{agents}-s0"
+    net = tomllib.loads(text)["network"]
+    assert net["clock"] == "lockstep"
+    assert net["ready_timeout"] >= 60.0 and net["command_timeout"] >= 5.0
