@@ -1,7 +1,7 @@
 # The paper scenario with every role in its own container (its own host and address).
 #   docker compose -f docker/compose.yaml up --abort-on-container-exit
-# The world listens on the compose network; every other role connects to it and
-# listens on its own container address, so the Zenoh peers form a mesh.
+# A star, as `fleet up` runs it: the world is the hub (a Zenoh router) on the compose
+# network, and every other role is a client that connects to it.
 x-role: &role
   image: fleet
   build:
@@ -15,25 +15,26 @@ x-role: &role
 services:
   world:
     <<: *role
-    command: [world, configs/paper.toml, --run-id, paper, --listen, "tcp/0.0.0.0:7447"]
+    command: [world, configs/paper.toml, --run-id, paper, --mode, router,
+              --listen, "tcp/0.0.0.0:7447"]
   supervisor:
     <<: *role
     user: root
     command: [supervisor, configs/paper.toml, --run-id, paper, --out, runs/paper-docker.mcap,
-              --connect, "tcp/world:7447", --listen, "tcp/0.0.0.0:0"]
+              --mode, client, --connect, "tcp/world:7447"]
   agent1:
     <<: *role
     command: [agent, configs/paper.toml, --id, "1", --run-id, paper,
-              --connect, "tcp/world:7447", --listen, "tcp/0.0.0.0:0"]
+              --mode, client, --connect, "tcp/world:7447"]
   agent2:
     <<: *role
     command: [agent, configs/paper.toml, --id, "2", --run-id, paper,
-              --connect, "tcp/world:7447", --listen, "tcp/0.0.0.0:0"]
+              --mode, client, --connect, "tcp/world:7447"]
   agent3:
     <<: *role
     command: [agent, configs/paper.toml, --id, "3", --run-id, paper,
-              --connect, "tcp/world:7447", --listen, "tcp/0.0.0.0:0"]
+              --mode, client, --connect, "tcp/world:7447"]
   agent4:
     <<: *role
     command: [agent, configs/paper.toml, --id, "4", --run-id, paper,
-              --connect, "tcp/world:7447", --listen, "tcp/0.0.0.0:0"]
+              --mode, client, --connect, "tcp/world:7447"]
