@@ -229,7 +229,6 @@ class Done(Wire, tag="done", kw_only=True):
     malformed: NonNeg
     late: NonNeg
     wall_s: Time
-    acked: bool = False  # a repeat sent once the supervisor has confirmed step k
 
 
 class Stats(Wire, tag="stats", kw_only=True):

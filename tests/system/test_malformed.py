@@ -246,7 +246,7 @@ def done_garbage() -> list[bytes]:
         _edit(d, malformed=-1),
         _edit(d, wall_s=math.nan),
         _edit(d, reason=None),
-        _edit(d, acked=1),
+        _edit(d, late=True),
         *_others(Done),
     ]
 

@@ -150,7 +150,7 @@ SAMPLES: list[msgspec.Struct] = [
         links=[False, True, False],
     ),
     Done(k=-1, reason="interrupted", malformed=0, late=0, wall_s=0.0),
-    Done(k=U64, reason="horizon", malformed=U64, late=U64, wall_s=BIG, acked=True),
+    Done(k=U64, reason="horizon", malformed=U64, late=U64, wall_s=BIG),
     Stats(id=0, steps=0, received={}, malformed=0),
     Stats(id=4, steps=U64, received={1: U64, 2: 0, -1: 3}, malformed=U64),
     Ack(k=-1),
@@ -376,7 +376,7 @@ GARBAGE: dict[str, bytes] = {
     "Done wall_s infinite": _edit(
         Done(k=1, reason="r", malformed=0, late=0, wall_s=1.0), wall_s=math.inf
     ),
-    "Done acked an int": _edit(Done(k=1, reason="r", malformed=0, late=0, wall_s=1.0), acked=1),
+    "Done late a bool": _edit(Done(k=1, reason="r", malformed=0, late=0, wall_s=1.0), late=True),
     "old Pose": _packb(
         {"v": WIRE_VERSION, "ty": "pose", "k": 0, "t": 0.0, "x": 0.0, "y": 0.0, "th": 0.0, "n": []}
     ),
