@@ -12,7 +12,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from fleet.core.errors import EXIT_CODES, BadInputError, FleetError
+from fleet.core.errors import EXIT_CODES, BadInputError, FleetError, MissingExtraError
 from fleet.core.role import non_negative_int
 
 
@@ -227,7 +227,15 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from fleet.plot import plot_record
+    try:
+        from fleet.plot import plot_record
+    except ModuleNotFoundError as err:
+        if (err.name or "").split(".")[0] != "matplotlib":
+            raise
+        raise MissingExtraError(
+            "fleet plot needs matplotlib, the optional extra 'plot': "
+            "pip install -e '.[plot]' (or pip install 'fleet[plot]')"
+        ) from None
 
     written = plot_record(Path(args.record), Path(args.out))
     for p in written:

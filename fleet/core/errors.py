@@ -48,6 +48,12 @@ class TransportError(FleetError):
     exit_code = 3
 
 
+class MissingExtraError(FleetError):
+    """A command needs an optional extra that is not installed (e.g. ``fleet plot``)."""
+
+    exit_code = 3
+
+
 class LaunchError(FleetError):
     """A process of a networked run failed to start, to get ready or to finish."""
 
@@ -59,6 +65,7 @@ EXIT_CODES: dict[int, str] = {
     0: "success: every agent reached its goal with no violation (or the command did its job)",
     1: "the run finished but an agent missed its goal or a constraint was violated",
     2: "bad input: a config, a CLI argument or a record file is wrong",
-    3: "runtime failure: a process crashed, timed out or Zenoh could not be opened",
+    3: "runtime failure: a process crashed or timed out, Zenoh could not be opened, the record "
+    "is incomplete, or an optional extra is missing",
     130: "interrupted by Ctrl-C or SIGTERM (the record is finished and readable)",
 }

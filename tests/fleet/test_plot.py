@@ -372,3 +372,19 @@ def test_a_record_without_steps_is_refused(tmp_path: Path) -> None:
     for draw in (paths_figure, constraints_figure):
         with pytest.raises(RecordError, match="no step"):
             draw(rec)
+
+
+def test_fleet_plot_without_matplotlib_says_which_extra_to_install(tmp_path: Path) -> None:
+    """matplotlib is the optional extra 'plot': without it, a clear error and exit 3."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; sys.modules['matplotlib'] = None\n"  # as if it were not installed
+        "from fleet.cli import main\n"
+        f"sys.exit(main(['plot', {str(tmp_path / 'r.mcap')!r}, '--out', {str(tmp_path)!r}]))"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert res.returncode == 3, res.stderr
+    assert "pip install" in res.stderr and "[plot]" in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr, res.stderr
