@@ -65,6 +65,8 @@ from up_speed import (  # noqa: E402  (bench/ is not a package)
     free_port,
     machine,
     spawn,
+    start_polling,
+    stop_polling,
 )
 
 PAPER = ROOT / "configs" / "paper.toml"
@@ -187,20 +189,12 @@ class Sampler:
                     self.cpu_done, self.t_done = {}, None  # too short to measure
             self._prev = (dict(now), t_now)
 
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            self.poll()
-            self._stop.wait(self.period)
-
     def __enter__(self) -> Sampler:
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
+        start_polling(self, self.poll)
         return self
 
     def __exit__(self, *exc: Any) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=10)
+        stop_polling(self)
         self.poll()  # a last look at the log: the done line may have come after the last poll
 
     def startup_cpu(self) -> dict[str, float]:

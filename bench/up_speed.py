@@ -193,20 +193,31 @@ class Watch:
             return {}
         return {k: self.cpu_done[k] - self.cpu_ready.get(k, 0.0) for k in self.cpu_done}
 
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            self._poll()
-            self._stop.wait(self.period)
-
     def __enter__(self) -> Watch:
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
+        start_polling(self, self._poll)
         return self
 
     def __exit__(self, *exc: Any) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5)
+        stop_polling(self)
+
+
+def start_polling(w: Any, poll: Any) -> None:
+    """Call ``poll()`` every ``w.period`` s in a thread until :func:`stop_polling` (``w`` holds
+    ``period``, a ``_stop`` event and a ``_thread`` slot): the process samplers' one loop."""
+
+    def run() -> None:
+        while not w._stop.is_set():
+            poll()
+            w._stop.wait(w.period)
+
+    w._thread = threading.Thread(target=run, daemon=True)
+    w._thread.start()
+
+
+def stop_polling(w: Any) -> None:
+    w._stop.set()
+    if w._thread is not None:
+        w._thread.join(timeout=10)
 
 
 def end_by_pid(pids: list[int]) -> None:
