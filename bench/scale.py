@@ -67,6 +67,7 @@ from up_speed import (  # noqa: E402  (bench/ is not a package)
     spawn,
     start_polling,
     stop_polling,
+    wait_all,
 )
 
 PAPER = ROOT / "configs" / "paper.toml"
@@ -219,24 +220,6 @@ class Sampler:
         return dict(out)
 
 
-def wait_procs(procs: list[subprocess.Popen[bytes]], timeout: float, extra: list[int]) -> bool:
-    """Wait for all by one deadline; on timeout end every pid we know of (ours only)."""
-    deadline = time.monotonic() + timeout
-    ok = True
-    for p in procs:
-        try:
-            p.wait(timeout=max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            ok = False
-    leftovers = [p for p in extra if _alive(p)]
-    if not ok or leftovers:
-        end_by_pid([p.pid for p in procs if p.poll() is None] + leftovers)
-        for p in procs:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                p.wait(timeout=5)
-    return ok
-
-
 # ---- one run ------------------------------------------------------------------------------
 
 
@@ -307,7 +290,7 @@ def run_fleet(
         with Sampler(named={proc.pid: "launcher"}, parent=proc.pid, log=logs / "world.log") as s:
             if on_ready is not None:
                 on_ready(s, logs)
-            ok = wait_procs([proc], timeout, [])
+            ok = wait_all([proc], timeout, [])
         if not ok:
             res.error = f"fleet up did not end within {timeout:g} s"
         end_by_pid([p for p in s.named if p != proc.pid and _alive(p)])
@@ -383,7 +366,7 @@ def run_bare(n: int, steps: int, tmp: Path, timeout: float = 300.0) -> Run:
             )
             names[procs[-1].pid] = f"agent {i}"
         with Sampler(named=names, log=err_path) as s:
-            if not wait_procs(procs, timeout, []):
+            if not wait_all(procs, timeout, []):
                 res.error = f"bare run did not end within {timeout:g} s"
     res.rss, res.step_cpu, res.start_cpu = s.agent_rss(), s.step_cpu_by_role(), s.startup_cpu()
     try:
