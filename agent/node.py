@@ -9,7 +9,11 @@ the supervisor is known to be listening.
 lockstep: it answers each observation of step k with the command for step k, in the
 subscriber's callback thread (no hand-off to the main thread, which waits for the end).
 realtime: it answers each new observation as it arrives, at most ``control_rate`` times a
-second, and drops a neighbour position older than ``neighbour_timeout`` (sim time).
+second.
+
+Either way it controls from the newest position it has of each neighbour
+(:class:`agent.memory.NeighbourMemory`), dropping one older than ``neighbour_timeout`` (sim
+time), and reports the age of each position it used with its command.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from agent.lbf import AgentController
+from agent.memory import NeighbourMemory
 from agent.plan import AgentPlan, load_plan, plan_for
 from fleet.core.errors import BadInputError, FleetError, LaunchError
 from fleet.core.role import (
@@ -74,6 +79,7 @@ class AgentNode(RoleNode):
         self._supervisor_seen = threading.Event()
         self.hears = frozenset(plan.hears)
         self.ctl = AgentController(plan.controller)
+        self.memory = NeighbourMemory(plan.hears, plan.neighbour_timeout)
         self.received = dict.fromkeys(sorted(self.hears), 0)
         self.steps = 0
         self._pub: Any = None
@@ -164,10 +170,12 @@ class AgentNode(RoleNode):
         plan = self.plan
         return time.monotonic() + plan.ready_timeout + plan.command_timeout
 
-    def _answer(self, pub: Any, obs: Obs, nbrs: dict[int, tuple[float, float]]) -> None:
-        # neighbours in the order the world listed them: the order fleet sim uses
+    def _answer(self, pub: Any, obs: Obs) -> None:
+        """Control from the newest position of each neighbour that is fresh enough, in
+        hearing order (the order fleet sim uses), and send the command with their ages."""
+        nbrs, ages = self.memory.usable(obs.t)
         c = self.ctl.step(obs.t, obs.x, obs.y, obs.theta, nbrs)
-        pub.put(encode(Cmd(k=obs.k, id=self.id, cmd=c, heard=list(nbrs))))
+        pub.put(encode(Cmd(k=obs.k, id=self.id, cmd=c, heard=list(nbrs), ages=ages)))
         self.steps += 1
 
     def _on_obs_lockstep(self, sample: Any) -> None:
@@ -180,13 +188,15 @@ class AgentNode(RoleNode):
             if isinstance(msg, End):
                 self.inbox.put(_Ended(msg.reason))
             elif isinstance(msg, Obs):
-                if msg.k != self._answered + 1:
-                    # lockstep steps come one by one (the world waits for this agent's answer
-                    # or its deadline before the next): anything else is a replay or a forgery
+                if msg.k <= self._answered:
+                    # lockstep steps only move on (the world waits for this agent's answer or
+                    # its deadline before the next; after a freeze it skips the steps this
+                    # agent slept through): an old step is a replay or a forgery
                     self.malformed += 1
                     return
                 self._count(msg)
-                self._answer(self._pub, msg, {n.id: (n.x, n.y) for n in msg.nbrs})
+                self.memory.receive(msg.t, msg.nbrs)
+                self._answer(self._pub, msg)
                 self._answered = msg.k
                 self._last_obs = time.monotonic()
         except Exception as err:  # handed to the main thread, which raises it
@@ -216,22 +226,17 @@ class AgentNode(RoleNode):
         second; between observations the agent sleeps (no polling tick)."""
         net = self.plan
         period = 1.0 / net.control_rate
-        stale = net.neighbour_timeout
         # the most steps the world's clock can move between two observations this agent reads
         max_gap = math.ceil((net.stale_after + net.command_timeout) / net.dt) + 1
         obs: Obs | None = None
         answered = -1
         last_answer = -math.inf
-        # the newest position of each neighbour, with the sim time it was measured
-        latest: dict[int, tuple[float, float, float]] = {}
         idle = self._idle_deadline()
         while True:
             now = time.monotonic()
             pending = obs is not None and obs.k != answered
             if obs is not None and pending and now >= last_answer + period:
-                t = obs.t
-                nbrs = {j: (x, y) for j, (x, y, tj) in latest.items() if t - tj <= stale}
-                self._answer(pub, obs, nbrs)
+                self._answer(pub, obs)
                 answered = obs.k
                 last_answer = now
                 continue
@@ -242,15 +247,19 @@ class AgentNode(RoleNode):
                 return msg
             if isinstance(msg, End):
                 return msg.reason
-            if isinstance(msg, Obs) and msg.k > (-1 if obs is None else obs.k):
+            if isinstance(msg, Obs) and obs is not None and msg.k == obs.k:
+                # positions the radio delayed past the step's own observation: kept for the
+                # next answer
+                self._count(msg)
+                self.memory.receive(msg.t, msg.nbrs)
+            elif isinstance(msg, Obs) and msg.k > (-1 if obs is None else obs.k):
                 if msg.k > (0 if obs is None else obs.k) + max_gap:
                     self.malformed += 1  # from the far future: not the world's clock
                     continue
                 obs = msg
                 self._count(msg)
                 idle = self._idle_deadline()
-                for n in msg.nbrs:
-                    latest[n.id] = (n.x, n.y, msg.t - n.age)
+                self.memory.receive(msg.t, msg.nbrs)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -184,6 +184,7 @@ def _print_report(path: Path, as_json: bool = False) -> dict[str, Any]:
 def cmd_sim(args: argparse.Namespace) -> int:
     from fleet.core.config import load_scenario, scenario_warnings
     from fleet.core.record import default_record_path, make_parent
+    from fleet.core.wire import Summary
     from fleet.report import render, summarize
     from fleet.sim import KeepingRecorder, choose_engine, simulate
 
@@ -209,7 +210,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     rec = KeepingRecorder(out, sc, mode="sim", toml_text=toml_text)
     with rec:
         res = simulate(sc, rec, progress, engine)
-        rec.finish(reason=res.reason)
+        rec.finish(Summary(steps=rec.steps, reason=res.reason, link_stats=res.link_stats))
     progress.done()
     print(f"record: {out}")
     data = rec.record_data()  # what was written, kept: the report without reading it back

@@ -49,10 +49,13 @@ from fleet.core.wire import (
     Codec,
     Done,
     Event,
+    FaultAck,
+    FaultReq,
     Finished,
     Keys,
     Progress,
     check_run_id,
+    encode,
 )
 
 #: seconds granted to the processes to finish on their own after the world ends
@@ -159,6 +162,11 @@ class Launch:
     _inbox: queue.SimpleQueue[tuple[str, bytes]] = field(default_factory=queue.SimpleQueue)
     _seen: set[str] = field(default_factory=set)
     _last_activity: float = 0.0
+    #: workers killed or frozen on purpose ([[faults]]), and those that died otherwise
+    _killed: set[str] = field(default_factory=set)
+    _frozen: set[str] = field(default_factory=set)
+    _unexpected: list[str] = field(default_factory=list)
+    _session: Any = None
 
     @property
     def endpoint(self) -> str:
@@ -256,10 +264,46 @@ class Launch:
                     self.done = msg
                 elif isinstance(msg, Finished) and key == keys.finished:
                     self.finished = msg
+                elif isinstance(msg, FaultReq) and key == keys.fault_req:
+                    self._fault(msg)
             try:
                 item = self._inbox.get_nowait()
             except queue.Empty:
                 return
+
+    def _fault(self, req: FaultReq) -> None:
+        """Carry out a process fault the world asks for, with a real signal to the agent's
+        process group, and tell the world when it is done."""
+        name = f"agent {req.agent}"
+        w = next((w for w in self.workers if w.name == name), None)
+        ok, detail = True, ""
+        if w is None or not w.running():
+            ok, detail = False, f"{name} is not running"
+        elif req.action == "kill":
+            self._killed.add(name)
+            w.signal(signal.SIGKILL)
+            try:
+                if w.proc is not None:
+                    w.proc.wait(timeout=KILL_AFTER_S)
+            except subprocess.TimeoutExpired:
+                ok, detail = False, f"{name} (pid {w.pid}) did not die within {KILL_AFTER_S:g} s"
+        elif req.action == "stop":
+            self._frozen.add(name)
+            w.signal(signal.SIGSTOP)
+            ok = _wait_stopped(w.pid, True)
+            detail = "" if ok else f"{name} (pid {w.pid}) did not stop"
+        elif req.action == "cont":
+            self._frozen.discard(name)
+            w.signal(signal.SIGCONT)
+            ok = _wait_stopped(w.pid, False)
+            detail = "" if ok else f"{name} (pid {w.pid}) did not resume"
+        else:
+            ok, detail = False, f"unknown fault action {req.action!r}"
+        what = f"fleet up: faults[{req.fault}]: {req.action} {name} at step {req.k}"
+        self._say(what + ("" if ok else f": FAILED ({detail})"))
+        if self._session is not None:
+            ack = FaultAck(fault=req.fault, action=req.action, ok=ok, detail=detail)
+            self._session.put(Keys(self.run_id).fault_ack, encode(ack))
 
     def _check_exits(self) -> None:
         """A role exits 0 only when the run has ended in order, which is never a failure (a
@@ -287,6 +331,9 @@ class Launch:
                 continue
             if rc == 0:
                 continue
+            if w.name in self._killed:
+                self._reported.add(w.name)
+                continue  # killed on purpose ([[faults]])
             if self.phase == Phase.STARTING or w.name == "supervisor":
                 self._reported.add(w.name)
                 self.fire(
@@ -299,9 +346,10 @@ class Launch:
                 )
                 return
             self._reported.add(w.name)
+            self._unexpected.append(f"{w.name} (pid {w.pid}) exited with code {rc}")
             self._say(
-                f"fleet up: {w.name} (pid {w.pid}) exited with code {rc} during the run; "
-                f"its log is {w.log_path}"
+                f"fleet up: {w.name} (pid {w.pid}) exited with code {rc} during the run, which "
+                f"the scenario did not ask for; its log is {w.log_path}"
             )
             self.keep_logs = True
 
@@ -368,6 +416,10 @@ class Launch:
     def _stop_all(self) -> None:
         """Graceful: the world first; then everyone gets GRACE_S; then SIGTERM; then SIGKILL."""
         world = self.workers[0]
+        for w in self.workers:
+            if w.name in self._frozen:  # a stopped process would sleep through SIGTERM
+                w.signal(signal.SIGCONT)
+        self._frozen.clear()
         if self.phase == Phase.FAILED and world.running():
             for w in self.workers:  # nothing to save in order: everyone at once
                 w.signal(signal.SIGTERM)
@@ -413,6 +465,7 @@ class Launch:
                 self._spawn(w)
             keys = Keys(self.run_id)
             session = self._connect()
+            self._session = session
             try:
                 if session is not None:
                     session.liveliness().declare_subscriber(
@@ -420,10 +473,12 @@ class Launch:
                     )
                     session.declare_subscriber(keys.supervisor_all, self._on_sample)
                     session.declare_subscriber(keys.done, self._on_sample)
+                    session.declare_subscriber(keys.fault_req, self._on_sample)
                     self._watch()
                 self._stop_all()
             finally:
                 try:
+                    self._session = None
                     if session is not None:
                         session.close()
                 except Exception as err:
@@ -470,6 +525,12 @@ class Launch:
                 self.fire(Trigger.FAILED, Failure(f"the record {self.out} is unreadable"))
         elif self.phase == Phase.DONE:
             incomplete = "there is no record"
+        if self._unexpected and self.failure is None and self.phase == Phase.DONE:
+            self.phase = Phase.FAILED
+            self.failure = Failure(
+                "a role died during the run that the scenario did not kill: "
+                + "; ".join(self._unexpected)
+            )
         if incomplete is not None:
             self.phase = Phase.FAILED
             why = f"the record {self.out} is incomplete: {incomplete}"
@@ -489,7 +550,27 @@ class Launch:
         return 0 if rep is not None and rep["ok"] else 1
 
 
-_LAUNCHER: Codec[Progress | Event | Done | Finished] = Codec(Progress | Event | Done | Finished)
+_LAUNCHER: Codec[Progress | Event | Done | Finished | FaultReq] = Codec(
+    Progress | Event | Done | Finished | FaultReq
+)
+
+
+def _wait_stopped(pid: int | None, stopped: bool, timeout: float = 2.0) -> bool:
+    """Wait until process ``pid`` is (or is no longer) stopped by a signal, from /proc."""
+    if pid is None:
+        return False
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+            state = stat.rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            return False
+        if (state in ("T", "t")) == stopped:
+            return True
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.002)  # polling /proc: there is no event for a stop
 
 
 def make_launch(

@@ -33,7 +33,10 @@ def summarize(rec: RecordData) -> dict[str, Any]:
     ``violations``, ``link_drops``, ``steps``, ``t_end``, ``events`` (count per kind), ``mode``,
     ``clock``, ``complete``, ``reason``, ``ok``; and, when they apply, ``malformed``, ``rtf``,
     ``late``, ``wall_s`` (from the summary message), ``raw_messages``, ``skipped``,
-    ``nonfinite_c``. Every value is finite or None, so the JSON is strict.
+    ``nonfinite_c``; ``violations_by_data`` (violations between agents by what they were seen
+    with: ``fresh``, ``stale``, ``missing`` or ``unheard`` data; ``static`` for an obstacle or
+    the disc O) and ``link_stats`` (:func:`link_stats`). Every value is finite or None, so the
+    JSON is strict.
     """
     sc = rec.scenario
     tol = sc.run.goal_tolerance
@@ -62,8 +65,12 @@ def summarize(rec: RecordData) -> dict[str, Any]:
                 if m is not None:
                     acc.append(m)
     kinds: dict[str, int] = {}
+    by_data: dict[str, int] = {}
     for e in rec.events:
         kinds[e.kind] = kinds.get(e.kind, 0) + 1
+        if e.kind == "violation":
+            what = e.data or ("static" if e.obstacle is not None or len(e.agents) == 1 else "fresh")
+            by_data[what] = by_data.get(what, 0) + 1
     summary = rec.summary
     out: dict[str, Any] = {
         "agents": agents,
@@ -81,6 +88,8 @@ def summarize(rec: RecordData) -> dict[str, Any]:
         "reason": summary.reason if summary else ("unfinished" if not rec.complete else ""),
         "ok": all(a["reached"] for a in agents) and kinds.get("violation", 0) == 0,
     }
+    out["violations_by_data"] = by_data
+    out["link_stats"] = link_stats(rec)
     if summary is not None:
         for key in ("malformed", "rtf", "late", "wall_s", "world_k"):
             value = getattr(summary, key)
@@ -93,6 +102,59 @@ def summarize(rec: RecordData) -> dict[str, Any]:
     if nonfinite:
         out["nonfinite_c"] = nonfinite
     return out
+
+
+def link_stats(rec: RecordData) -> list[dict[str, Any]]:
+    """Per link: the radio's counts (from the summary) and the ages of the positions used.
+
+    ``[{"link": [i, j], "sent", "delivered", "lost", "blocked", "loss_rate", "mean_age",
+    "max_age"}]``; the counts are None in a record that was never finished, whose ages come
+    from its steps."""
+    summary = rec.summary
+    if summary is not None and summary.link_stats is not None:
+        out = []
+        for st in summary.link_stats:
+            tried = st.delivered + st.lost
+            out.append(
+                {
+                    "link": list(st.link),
+                    "sent": st.sent,
+                    "delivered": st.delivered,
+                    "lost": st.lost,
+                    "blocked": st.blocked,
+                    "loss_rate": st.lost / tried if tried else None,
+                    "mean_age": st.mean_age,
+                    "max_age": st.max_age,
+                }
+            )
+        return out
+    links = rec.config.layout.links
+    index = {(i, j): n for n, (i, j) in enumerate(links)}
+    ids = rec.config.layout.ids
+    total = [0.0] * len(links)
+    count = [0] * len(links)
+    top = [0.0] * len(links)
+    for s in rec.steps:
+        for i, heard, ages in zip(ids, s.heard, s.ages or [[] for _ in ids], strict=False):
+            for j, age in zip(heard, ages, strict=False):
+                n = index.get((i, j))
+                if n is not None:
+                    total[n] += age
+                    count[n] += 1
+                    top[n] = max(top[n], age)
+    return [
+        {
+            "link": [i, j],
+            "sent": None,
+            "delivered": None,
+            "lost": None,
+            "blocked": None,
+            "loss_rate": None,
+            "mean_age": total[n] / count[n] if count[n] else None,
+            "max_age": top[n] if count[n] else None,
+        }
+        for n, (i, j) in enumerate(links)
+    ]
 
 
 def _fmt(v: float | None) -> str:
@@ -117,6 +179,23 @@ def render(rep: dict[str, Any], events: Sequence[Event] = ()) -> str:
         f"region {_fmt(rep['min_c_region'])}"
     )
     lines.append(f"violations: {rep['violations']}   link drops: {rep['link_drops']}")
+    if rep.get("violations_by_data"):
+        lines.append(
+            "violations by data: "
+            + ", ".join(f"{k} {v}" for k, v in sorted(rep["violations_by_data"].items()))
+        )
+    stats = [st for st in rep.get("link_stats", []) if st["lost"] or st["blocked"] or st["max_age"]]
+    if stats:
+        lines.append("link     sent  delivered   lost  blocked  mean_age  max_age")
+        for st in stats[:12]:
+            lines.append(
+                f"{st['link'][0]:>3}<-{st['link'][1]:<3}{st['sent'] or 0:>6}"
+                f" {st['delivered'] or 0:>10} {st['lost'] or 0:>6} {st['blocked'] or 0:>8}"
+                f"  {_fmt(st['mean_age']):>8}"
+                f"  {_fmt(st['max_age']):>7}"
+            )
+        if len(stats) > 12:
+            lines.append(f"  ... {len(stats) - 12} more links")
     other = {k: v for k, v in rep["events"].items() if k not in ("violation", "link_drop")}
     if other:
         lines.append("other events: " + ", ".join(f"{k} {v}" for k, v in sorted(other.items())))

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from fleet.core.wire import LinkStat
 from fleet.supervisor.monitor import Monitor
 
 
@@ -13,6 +14,7 @@ class SimResult:
     reason: str  # "all_reached" | "horizon"
     monitor: Monitor
     final_errors: list[float]
+    link_stats: list[LinkStat] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:

@@ -16,12 +16,13 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from agent.memory import NeighbourMemory
 from agent.params import controller_for
 from fleet.core.config import Scenario, scenario_to_jsonable
-from fleet.core.control import Command
+from fleet.core.control import STOP, Command
 from fleet.core.errors import BadInputError
 from fleet.core.record import RECORD_VERSION, RecordData, Recorder
-from fleet.core.wire import Config, Event, Step, Summary
+from fleet.core.wire import Config, Event, LinkCount, Step, Summary
 from fleet.result import SimResult
 from fleet.supervisor.monitor import Monitor
 from world.model import WorldModel
@@ -34,25 +35,53 @@ def run_sim(
 ) -> SimResult:
     """Run ``sc`` to its horizon (or until every agent is within tolerance of its goal)."""
     world = WorldModel(sc)
-    controllers = [controller_for(sc, i) for i in sc.ids]
+    ids = sc.ids
+    controllers = [controller_for(sc, i) for i in ids]
+    timeout = sc.network.neighbour_timeout
+    memories = [NeighbourMemory(sc.hears(i), timeout) for i in ids]
     monitor = Monitor(sc)
+    faults = world.faults
     last = sc.steps
     reason = "horizon"
     dt = sc.run.dt
-    ids = sc.ids
     stop_when_done = sc.run.stop_when_done
-    steps = [(ctl.step, i) for ctl, i in zip(controllers, ids, strict=True)]
+    agents = list(zip(ids, controllers, memories, strict=True))
+    none: frozenset[int] = frozenset()
     k = 0
     for k in range(last + 1):
         t = k * dt
         world.step = k
-        up, audible, obs = world.sense()
+        # a killed or frozen agent's process takes nothing and sends nothing (world/node.py)
+        dead = faults.dead(k) if faults else none
+        off = (dead | faults.frozen(k)) if faults else none
+        up, got = world.sense(off)
         poses = world.poses
-        cmds: list[Command] = [
-            step(t, p[0], p[1], p[2], obs[i]) for (step, i), p in zip(steps, poses, strict=True)
-        ]
+        cmds: list[Command] = []
+        heard: list[list[int]] = []
+        ages: list[list[float]] = []
+        for (i, ctl, mem), p in zip(agents, poses, strict=True):
+            if i in off:
+                cmds.append(STOP)
+                heard.append([])
+                ages.append([])
+                continue
+            mem.receive(t, got[i])
+            nbrs, age = mem.usable(t)
+            cmds.append(ctl.step(t, p[0], p[1], p[2], nbrs))
+            heard.append(list(nbrs))
+            ages.append(age)
+        stopped = [i for i in ids if i in off] if off else []
         # the monitor reads x and y only: the poses will do for positions
-        check = monitor.observe(k, t, poses, None, up)
+        check = monitor.observe(
+            k,
+            t,
+            poses,
+            dict(zip(ids, heard, strict=True)),
+            up,
+            ages=dict(zip(ids, ages, strict=True)),
+            stopped=stopped,
+            dead=sorted(dead),
+        )
         if recorder is not None:
             step = Step(
                 k=k,
@@ -61,8 +90,10 @@ def run_sim(
                 y=[p[1] for p in poses],
                 theta=[p[2] for p in poses],
                 cmd=cmds,
-                heard=[audible[i] for i in ids],
+                heard=heard,
                 links=up,
+                ages=ages,
+                stopped=stopped,
                 c_agents=check.c_agents,
                 c_obstacles=check.c_obstacles,
                 c_region=check.c_region,
@@ -76,7 +107,10 @@ def run_sim(
         if k == last:
             break
         world.advance(cmds)  # each command starts with (u, omega)
-    return SimResult(k + 1, reason, monitor, monitor.errors(world.positions))
+    stats = monitor.link_stats(
+        [LinkCount(c.sent, c.delivered, c.lost, c.blocked) for c in world.radio.counts()]
+    )
+    return SimResult(k + 1, reason, monitor, monitor.errors(world.positions), stats)
 
 
 ENGINES = ("auto", "scalar", "fast")

@@ -1,7 +1,8 @@
 """The world's ground truth and one step of it, with no I/O.
 
 :class:`WorldModel` holds every pose, senses what each agent may hear (the range filter and
-optional position noise), and integrates eq. (1). ``fleet sim`` and the world process both
+the radio of world/radio.py, with its delays, losses and faults, and optional position noise),
+and integrates eq. (1). ``fleet sim`` and the world process both
 drive this one class, so both make the same floats.
 """
 
@@ -12,10 +13,13 @@ from collections.abc import Sequence
 import numpy as np
 
 from fleet.core.config import Scenario
+from fleet.core.faults import FaultSchedule
 from fleet.core.geometry import RangeFilter
+from fleet.core.wire import Nbr
 from world.kinematics import Pose, step_all
+from world.radio import Radio
 
-Obs = dict[int, tuple[float, float]]
+_nbr = tuple.__new__  # Nbr(...) without NamedTuple.__new__'s keyword handling
 
 
 class WorldModel:
@@ -28,6 +32,9 @@ class WorldModel:
         self.noise = sc.sensing.position_noise
         self.rng = np.random.default_rng(sc.run.seed)
         self.step = 0
+        self.faults = FaultSchedule.for_scenario(sc)
+        self.radio = Radio(sc, self.rf.pairs, self.faults)
+        self._counts = self.radio.counts()
         index = {a: n for n, a in enumerate(self.ids)}
         # for each agent (config order): its links as (link number, id heard, its index), in
         # link order (the order RangeFilter.audible lists them)
@@ -44,42 +51,49 @@ class WorldModel:
     def positions(self) -> list[tuple[float, float]]:
         return [(p[0], p[1]) for p in self.poses]
 
-    def sense(self) -> tuple[list[bool], dict[int, list[int]], dict[int, Obs]]:
-        """Links up, who hears whom now, and for each agent the positions it receives.
+    def sense(
+        self, deaf: set[int] | frozenset[int] = frozenset()
+    ) -> tuple[list[bool], dict[int, list[Nbr]]]:
+        """Step ``self.step``'s links in range, and for each agent the neighbour positions its
+        radio delivers now (``Nbr(id, x, y, age)``), in the radio's order (world/radio.py).
 
-        The same as ``RangeFilter.audible`` plus a lookup per heard agent: each agent's heard
-        ids in hearing-list order, the noise (if any) drawn in that order too.
-        """
+        ``deaf``: agents whose process takes nothing this step (beyond the scenario's faults)."""
         poses = self.poses
         up = self.rf.up(poses)
-        audible: dict[int, list[int]] = {}
-        obs: dict[int, Obs] = {}
+        if self.radio.perfect and self.noise <= 0.0:
+            return up, self._perfect(up)
+        noise = None
         if self.noise > 0.0:
-            noise = self.noise
+            sigma = self.noise
             normal = self.rng.normal
-            for i, links in self._hearing:
-                heard_ids: list[int] = []
-                heard: Obs = {}
-                for n, j, jj in links:
-                    if up[n]:
-                        heard_ids.append(j)
-                        p = poses[jj]
-                        nx, ny = normal(0.0, noise, 2)
-                        heard[j] = (p[0] + float(nx), p[1] + float(ny))
-                audible[i] = heard_ids
-                obs[i] = heard
-            return up, audible, obs
-        pos = [(p[0], p[1]) for p in poses]
+
+            def noise() -> tuple[float, float]:
+                nx, ny = normal(0.0, sigma, 2)
+                return float(nx), float(ny)
+
+        return up, self.radio.transmit(self.step, poses, up, noise, deaf)
+
+    def _perfect(self, up: list[bool]) -> dict[int, list[Nbr]]:
+        """The radio with no model and no faults: every position in range, now, with age 0.
+        One Nbr per agent heard, shared by every receiver (N objects a step, not N^2)."""
+        poses = self.poses
+        shared: dict[int, Nbr] = {}
+        out: dict[int, list[Nbr]] = {}
+        counts = self._counts
         for i, links in self._hearing:
-            heard_ids = []
-            heard = {}
+            got: list[Nbr] = []
             for n, j, jj in links:
                 if up[n]:
-                    heard_ids.append(j)
-                    heard[j] = pos[jj]
-            audible[i] = heard_ids
-            obs[i] = heard
-        return up, audible, obs
+                    c = counts[n]
+                    c.sent += 1
+                    c.delivered += 1
+                    nb = shared.get(j)
+                    if nb is None:
+                        p = poses[jj]
+                        nb = shared[j] = _nbr(Nbr, (j, p[0], p[1], 0.0))
+                    got.append(nb)
+            out[i] = got
+        return out
 
     def advance(self, commands: Sequence[Sequence[float]]) -> None:
         """Apply one command per agent (in config order) for one step: ``(u, omega, ...)``."""

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from fleet.core.config import Scenario
-from fleet.core.control import Command
+from fleet.core.control import STOP
 from fleet.core.errors import LaunchError, WireError
 from fleet.core.role import (
     Liveliness,
@@ -40,20 +40,34 @@ from fleet.core.role import (
     run,
 )
 from fleet.core.transport import ZenohOptions
-from fleet.core.wire import Ack, Cmd, Codec, Done, End, Keys, Nbr, Obs, State, encode
+from fleet.core.wire import (
+    Ack,
+    Cmd,
+    Codec,
+    Done,
+    End,
+    FaultAck,
+    FaultReq,
+    Keys,
+    LinkCount,
+    Obs,
+    State,
+    encode,
+)
 from world.model import WorldModel
 
 ROLE = "world"
-#: what an agent without a fresh command is given for the step (and recorded with)
-STOP = Command(0.0, 0.0, 0.0, 0.0, 0)
 #: the world's exit code when the supervisor never confirmed the end of the run
 EXIT_UNCONFIRMED = 3
 #: how long a supervisor whose token went still has for its Ack to be read
 ACK_GRACE_S = 2.0
 
+#: how long the world waits, in lockstep, for the launcher to carry out a process fault
+FAULT_ACK_S = 10.0
+
 CMD: Codec[Cmd] = Codec(Cmd)
-_nbr = tuple.__new__  # Nbr(...) without NamedTuple.__new__'s keyword handling
 ACK: Codec[Ack] = Codec(Ack)
+FAULT_ACK: Codec[FaultAck] = Codec(FaultAck)
 
 
 @dataclass(frozen=True, slots=True)
@@ -140,6 +154,11 @@ class WorldNode(RoleNode):
         self.acked = -2  # the last step the supervisor confirmed (-2: none)
         self.late = 0
         self.model = WorldModel(sc)
+        self.faults = self.model.faults
+        self.frozen: set[int] = set()  # frozen on purpose ([[faults]]): not waited for
+        self._fault_acks: dict[tuple[int, str], FaultAck] = {}
+        self._pub_fault: Any = None
+        self._pub_obs: dict[int, Any] = {}
         self._cmd_keys = {keys.cmd(i): i for i in self.ids}
         self.collector = _Collector(self._cmd_keys, self.inbox)
         self.k = -1  # the last step whose ground truth (world/state) was published
@@ -170,6 +189,11 @@ class WorldNode(RoleNode):
             ack = self.decode(ev.payload, ACK)
             if ack is not None:
                 self.acked = max(self.acked, ack.k)
+            return None
+        if ev.key == self.keys.fault_ack:
+            fa = self.decode(ev.payload, FAULT_ACK)
+            if fa is not None:
+                self._fault_acks[fa.fault, fa.action] = fa
             return None
         c = self.decode(ev.payload, CMD)
         if c is not None and self._cmd_keys.get(ev.key) != c.id:
@@ -214,6 +238,9 @@ class WorldNode(RoleNode):
                 keys.cmd_all, self.collector.on_sample if lockstep else self.on_sample
             )
             s.declare_subscriber(keys.ack, self.on_sample)
+            s.declare_subscriber(keys.fault_ack, self.on_sample)
+            self._pub_fault = s.declare_publisher(keys.fault_req, congestion_control=block)
+            self._pub_obs = pub_obs
             s.liveliness().declare_subscriber(keys.alive_all, self.on_alive, history=True)
             token = s.liveliness().declare_token(keys.alive_world)
             try:
@@ -247,7 +274,15 @@ class WorldNode(RoleNode):
                     self.malformed += self.collector.malformed
                     self.late += self.collector.late
                     done = Done(
-                        k=k, reason=reason, malformed=self.malformed, late=self.late, wall_s=wall
+                        k=k,
+                        reason=reason,
+                        malformed=self.malformed,
+                        late=self.late,
+                        wall_s=wall,
+                        links=[
+                            LinkCount(c.sent, c.delivered, c.lost, c.blocked)
+                            for c in self.model.radio.counts()
+                        ],
                     )
                     pub_done.put(encode(done))
                     self.log.info(
@@ -300,24 +335,58 @@ class WorldNode(RoleNode):
         return True
 
     def _publish_obs(self, k: int, t: float, pub_obs: dict[int, Any]) -> list[bool]:
-        up, _aud, obs = self.model.sense()
+        off = self.dead | self.frozen
+        up, got = self.model.sense(off)
         poses = self.model.poses
-        # one Nbr per agent heard, shared by every observation it is in (N objects a step,
-        # not N^2); with position noise each receiver's copy differs, so it gets its own
-        shared: dict[int, Nbr] = {}
         for i in self.ids:
-            if i in self.dead:
+            if i in off:
                 continue
             p = poses[self.index[i]]
-            nbrs = []
-            for j, (x, y) in obs[i].items():
-                nb = shared.get(j)
-                if nb is None or nb.x != x or nb.y != y:
-                    nb = _nbr(Nbr, (j, x, y, 0.0))
-                    shared.setdefault(j, nb)
-                nbrs.append(nb)
-            pub_obs[i].put(encode(Obs(k=k, t=t, x=p[0], y=p[1], theta=p[2], nbrs=nbrs)))
+            pub_obs[i].put(encode(Obs(k=k, t=t, x=p[0], y=p[1], theta=p[2], nbrs=got[i])))
         return up
+
+    def _process_faults(self, k: int, lockstep: bool) -> None:
+        """Step k's process faults: ask the launcher for the signal (lockstep: and wait until
+        it is sent, so the fault falls on this very step), and stop the agent here from now
+        on (killed: for good; frozen: until its thaw)."""
+        for act in self.faults.actions(k):
+            req = FaultReq(k=k, fault=act.fault, action=act.action, agent=act.agent)
+            self._pub_fault.put(encode(req))
+            self.log.warning(
+                "step %d: faults[%d]: %s agent %d", k, act.fault, act.action, act.agent
+            )
+            if lockstep:
+                self._await_fault(act.fault, act.action)
+            if act.action == "kill":
+                self.alive.discard(act.agent)
+                self.dead.add(act.agent)
+                self.frozen.discard(act.agent)
+                # a process the launcher could not kill (or run by hand) ends all the same
+                self._pub_obs[act.agent].put(encode(End(k=k, reason="killed ([[faults]])")))
+            elif act.action == "stop":
+                self.frozen.add(act.agent)
+            else:
+                self.frozen.discard(act.agent)
+
+    def _await_fault(self, fault: int, action: str) -> None:
+        deadline = time.monotonic() + FAULT_ACK_S
+        while (fault, action) not in self._fault_acks:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self.log.error(
+                    "faults[%d] (%s): no launcher confirmed the signal within %g s; the world "
+                    "applies it to the run all the same",
+                    fault,
+                    action,
+                    FAULT_ACK_S,
+                )
+                return
+            ev = self.get(left)
+            if ev is not None:
+                self._handle(ev)  # a command this early is stale: dropped
+        ack = self._fault_acks[fault, action]
+        if not ack.ok:
+            self.log.error("faults[%d] (%s): the launcher could not: %s", fault, action, ack.detail)
 
     def _all_within(self) -> bool:
         tol = self.sc.run.goal_tolerance
@@ -338,15 +407,19 @@ class WorldNode(RoleNode):
                 return "interrupted"
             t = k * dt
             self.model.step = k
+            if self.faults:
+                self._process_faults(k, lockstep)
             if lockstep:
-                self.collector.begin(k, self.alive)
+                self.collector.begin(k, self.alive - self.frozen)
             up = self._publish_obs(k, t, pub_obs)
             if lockstep:
                 got = self._collect(k)
             else:
                 self._drain(latest, k)
                 got = {
-                    i: c for i, c in latest.items() if i not in self.dead and k - c.k <= stale_steps
+                    i: c
+                    for i, c in latest.items()
+                    if i not in self.dead and i not in self.frozen and k - c.k <= stale_steps
                 }
             cmds = [got[i].cmd if i in got else STOP for i in self.ids]
             wall = time.monotonic() - t_wall0
@@ -359,6 +432,7 @@ class WorldNode(RoleNode):
                 cmd=cmds,
                 heard=[got[i].heard if i in got else [] for i in self.ids],
                 links=up,
+                ages=[got[i].ages if i in got else [] for i in self.ids],
                 stopped=[i for i in self.ids if i not in got],
                 dead=sorted(self.dead),
                 rtf=t / wall if wall > 0 else 0.0,
@@ -379,7 +453,9 @@ class WorldNode(RoleNode):
         """Lockstep: every live agent's command for step k, or what came by the deadline."""
         timeout = self.sc.network.command_timeout
         deadline = time.monotonic() + timeout
-        if self.collector.retarget(self.alive):  # nobody left to wait for (or all in already)
+        if self.collector.retarget(
+            self.alive - self.frozen
+        ):  # nobody left to wait for (or all in already)
             return self.collector.take()
         while True:
             left = deadline - time.monotonic()
@@ -399,7 +475,7 @@ class WorldNode(RoleNode):
                     return self.collector.take()
             elif ev is not None:
                 self._handle(ev)
-                if isinstance(ev, Liveliness) and self.collector.retarget(self.alive):
+                if isinstance(ev, Liveliness) and self.collector.retarget(self.alive - self.frozen):
                     return self.collector.take()
 
     def _take(self, latest: dict[int, Cmd], k: int, ev: Any) -> None:

@@ -125,6 +125,71 @@ class SensingConfig(_Section):
     position_noise: Annotated[FiniteFloat, Field(ge=0)] = 0.0
 
 
+Prob = Annotated[FiniteFloat, Field(ge=0.0, le=1.0)]
+NonNegFloat = Annotated[FiniteFloat, Field(ge=0.0, le=1e6)]
+BurstLoss = Annotated[FiniteFloat, Field(ge=0.0, lt=1.0)]
+BurstLength = Annotated[FiniteFloat, Field(ge=1.0, le=1e9)]
+EdgeStart = Annotated[FiniteFloat, Field(ge=0.0, lt=1.0)]
+
+
+class LinkOverride(_Section):
+    """``[[links.overrides]]``: one link's own values; a key left out keeps ``[links]``'s."""
+
+    link: Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=2, max_length=2)]
+    latency: NonNegFloat | None = None
+    jitter: NonNegFloat | None = None
+    loss: Prob | None = None
+    burst_loss: BurstLoss | None = None
+    burst_length: BurstLength | None = None
+    edge_loss: Prob | None = None
+    edge_start: EdgeStart | None = None
+
+
+class LinksConfig(_Section):
+    """``[links]``: the emulated radio's delay and loss, per message (one position of agent j
+    sent to agent i, each step j is in i's range). See world/radio.py for the model."""
+
+    #: one-way delay, s
+    latency: NonNegFloat = 0.0
+    #: random extra delay per message, s: exponentially distributed with this mean
+    jitter: NonNegFloat = 0.0
+    #: independent loss probability per message
+    loss: Prob = 0.0
+    #: Gilbert-Elliott bursts: the long-run fraction of messages lost in bursts
+    burst_loss: BurstLoss = 0.0
+    #: and the mean length of a burst, in messages
+    burst_length: BurstLength = 1.0
+    #: distance-dependent loss: the loss probability at the 2 R0 edge of the range ...
+    edge_loss: Prob = 0.0
+    #: ... rising from 0 at this fraction of 2 R0 (quadratically: see world/radio.py)
+    edge_start: EdgeStart = 0.5
+    overrides: list[LinkOverride] = Field(default_factory=list)
+
+    @property
+    def active(self) -> bool:
+        """Does the radio do anything beyond the range filter?"""
+        keys = ("latency", "jitter", "loss", "burst_loss", "edge_loss")
+        return any(getattr(self, k) > 0.0 for k in keys) or bool(self.overrides)
+
+
+FAULT_KINDS = ("kill", "freeze", "blackout", "partition")
+
+
+class FaultConfig(_Section):
+    """``[[faults]]``: something that goes wrong on purpose, at sim time ``at``.
+
+    ``kill`` (SIGKILL ``agent``'s process), ``freeze`` (SIGSTOP it for ``duration``, then
+    SIGCONT), ``blackout`` (``agent``'s radio off for ``duration``: it neither hears nor is
+    heard), ``partition`` (the agents of different ``groups`` cannot hear each other for
+    ``duration``)."""
+
+    kind: Literal["kill", "freeze", "blackout", "partition"]
+    at: Annotated[FiniteFloat, Field(ge=0.0)]
+    agent: Annotated[int, Field(ge=0)] | None = None
+    duration: PosFloat | None = None
+    groups: list[list[Annotated[int, Field(ge=0)]]] | None = None
+
+
 class NetworkConfig(_Section):
     """``[network]``: how ``fleet up`` runs the processes."""
 
@@ -149,6 +214,8 @@ class Scenario(_Section):
     agents: Annotated[list[AgentConfig], Field(min_length=1)]
     sensing: SensingConfig = Field(default_factory=SensingConfig)
     network: NetworkConfig = Field(default_factory=NetworkConfig)
+    links: LinksConfig = Field(default_factory=LinksConfig)
+    faults: list[FaultConfig] = Field(default_factory=list)
 
     @functools.cached_property
     def ids(self) -> tuple[int, ...]:
@@ -189,6 +256,8 @@ _SECTION_MODELS: dict[str, type[BaseModel]] = {
     "agents": AgentConfig,
     "sensing": SensingConfig,
     "network": NetworkConfig,
+    "links": LinksConfig,
+    "faults": FaultConfig,
 }
 
 
@@ -260,6 +329,8 @@ def _section_model(names: tuple[str, ...]) -> type[BaseModel] | None:
     """The model of the table at ``names`` (``()`` is the whole file, ``("agents",)`` an agent)."""
     if not names:
         return Scenario
+    if names == ("links", "overrides"):
+        return LinkOverride
     return _SECTION_MODELS.get(names[0]) if len(names) == 1 else None
 
 
@@ -334,6 +405,8 @@ def _check_references(sc: Scenario) -> list[tuple[str, str]]:
                 problems.append((f"agents[{n}].hears[{m}]", f"agent {a.id} cannot hear itself"))
         if len(set(a.hears)) != len(a.hears):
             problems.append((f"agents[{n}].hears", f"lists an id twice (got {_toml(a.hears)})"))
+    problems += _check_links(sc, seen)
+    problems += _check_faults(sc, seen)
     leaders = [n for n, a in enumerate(sc.agents) if a.role == "leader"]
     if not leaders:
         problems.append(
@@ -347,6 +420,94 @@ def _check_references(sc: Scenario) -> list[tuple[str, str]]:
                 f"may be the leader (found {len(leaders)})",
             )
         )
+    return problems
+
+
+def _check_links(sc: Scenario, seen: dict[int, int]) -> list[tuple[str, str]]:
+    problems: list[tuple[str, str]] = []
+    pairs: dict[tuple[int, int], int] = {}
+    for n, ov in enumerate(sc.links.overrides):
+        where = f"links.overrides[{n}].link"
+        i, j = ov.link
+        bad = [x for x in (i, j) if x not in seen]
+        if bad:
+            problems.append((where, f"no agent with id {bad[0]} (ids are {list(seen)})"))
+            continue
+        if j not in sc.hears(i):
+            problems.append(
+                (
+                    where,
+                    f"agent {i} does not hear agent {j} (agents[{seen[i]}].hears); "
+                    "an override names a link [i, j] where i hears j",
+                )
+            )
+        elif (i, j) in pairs:
+            problems.append((where, f"link [{i}, {j}] again (also links.overrides[{pairs[i, j]}])"))
+        else:
+            pairs[i, j] = n
+    return problems
+
+
+def _check_faults(sc: Scenario, seen: dict[int, int]) -> list[tuple[str, str]]:
+    problems: list[tuple[str, str]] = []
+    horizon = sc.run.horizon
+    for n, f in enumerate(sc.faults):
+        at = f"faults[{n}]"
+        if f.at > horizon:
+            problems.append(
+                (f"{at}.at", f"{f.at:g} is beyond the horizon run.horizon = {horizon:g}")
+            )
+        if f.kind == "partition":
+            if f.agent is not None:
+                problems.append((f"{at}.agent", "a partition names groups, not an agent"))
+            if f.groups is None:
+                problems.append(
+                    (f"{at}.groups", "required key is missing (two or more groups of agent ids)")
+                )
+            else:
+                if len([g for g in f.groups if g]) < 2:
+                    problems.append(
+                        (
+                            f"{at}.groups",
+                            "a partition needs two or more non-empty groups "
+                            f"(got {_toml(f.groups)})",
+                        )
+                    )
+                where: dict[int, int] = {}
+                for g, group in enumerate(f.groups):
+                    for m, x in enumerate(group):
+                        if x not in seen:
+                            problems.append(
+                                (
+                                    f"{at}.groups[{g}][{m}]",
+                                    f"no agent with id {x} (ids are {list(seen)})",
+                                )
+                            )
+                        elif x in where:
+                            problems.append(
+                                (
+                                    f"{at}.groups[{g}][{m}]",
+                                    f"agent {x} is in two groups (also groups[{where[x]}])",
+                                )
+                            )
+                        else:
+                            where[x] = g
+        else:
+            if f.groups is not None:
+                problems.append((f"{at}.groups", f"only a partition has groups, not a {f.kind}"))
+            if f.agent is None:
+                problems.append((f"{at}.agent", f"required key is missing (the agent to {f.kind})"))
+            elif f.agent not in seen:
+                problems.append(
+                    (f"{at}.agent", f"no agent with id {f.agent} (ids are {list(seen)})")
+                )
+        if f.kind == "kill":
+            if f.duration is not None:
+                problems.append((f"{at}.duration", "a kill is for good: it has no duration"))
+        elif f.duration is None:
+            problems.append(
+                (f"{at}.duration", f"required key is missing (how long the {f.kind} lasts, s)")
+            )
     return problems
 
 

@@ -23,3 +23,7 @@ class Command(NamedTuple):
     V: float
     phi: float
     status: int
+
+
+#: what an agent without a fresh command is given for a step (and recorded with)
+STOP = Command(0.0, 0.0, 0.0, 0.0, 0)

@@ -40,7 +40,7 @@ from fleet.core.config import Scenario, parse_scenario, scenario_to_jsonable
 from fleet.core.errors import ConfigError, RecordError
 from fleet.core.wire import Config, Event, Layout, Step, Summary, encode, json_schema, to_json
 
-RECORD_VERSION = 2
+RECORD_VERSION = 3
 PROFILE = "fleet"
 TOPIC_CONFIG = "/fleet/config"
 TOPIC_STEP = "/fleet/step"

@@ -18,6 +18,8 @@ Key expressions, all under ``fleet/<run-id>/`` (see :class:`Keys`):
   agent/<i>/stats      agent i -> supervisor  :class:`Stats`, at its exit
   world/state          world -> supervisor  :class:`State`: ground truth of step k
   world/done           world -> all         :class:`Done`: the run is over after step k
+  world/fault          world -> launcher    :class:`FaultReq`: signal an agent's process now
+  launcher/fault       launcher -> world    :class:`FaultAck`: done (or not)
   supervisor/ack       supervisor -> world  :class:`Ack`: every step up to k is recorded
   supervisor/progress  supervisor -> launcher  :class:`Progress`
   supervisor/event     supervisor -> launcher  :class:`Event`, as it is recorded
@@ -91,6 +93,14 @@ class Keys:
     @property
     def done(self) -> str:
         return f"fleet/{self.run_id}/world/done"
+
+    @property
+    def fault_req(self) -> str:
+        return f"fleet/{self.run_id}/world/fault"
+
+    @property
+    def fault_ack(self) -> str:
+        return f"fleet/{self.run_id}/launcher/fault"
 
     @property
     def ack(self) -> str:
@@ -190,6 +200,7 @@ class Cmd(Wire, tag="cmd", kw_only=True):
     id: NonNeg
     cmd: Command
     heard: list[NonNeg]
+    ages: list[Time] = []  # the age of each position heard, s (as heard)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -209,7 +220,8 @@ class Frame(Wire, kw_only=True):
     theta: list[float]
     cmd: list[Command]
     heard: list[list[NonNeg]]  # what each agent reports it heard (empty while stopped)
-    links: list[bool]  # the radio's links that are up, in layout order
+    links: list[bool]  # the radio's links in range, in layout order
+    ages: list[list[float]] = []  # the age (s) of each position heard, as heard
     stopped: list[NonNeg] = []  # agents stopped this step: command missing or stale
     rtf: float | None = None  # real-time factor so far (sim time / wall time), networked
     late: int | None = None  # late commands so far, networked
@@ -221,6 +233,15 @@ class State(Frame, tag="state", kw_only=True):
     dead: list[NonNeg] = []  # agents whose process is gone
 
 
+class LinkCount(NamedTuple):
+    """One link's messages over a run, as the world's radio counted them."""
+
+    sent: NonNeg
+    delivered: NonNeg
+    lost: NonNeg
+    blocked: NonNeg  # not sent: a fault (blackout, partition, a killed or frozen agent)
+
+
 class Done(Wire, tag="done", kw_only=True):
     """World -> all: the run is over after step k (-1: before any step)."""
 
@@ -229,6 +250,26 @@ class Done(Wire, tag="done", kw_only=True):
     malformed: NonNeg
     late: NonNeg
     wall_s: Time
+    links: list[LinkCount] = []  # per link, in layout order
+
+
+class FaultReq(Wire, tag="fault_req", kw_only=True):
+    """World -> launcher: carry out a process fault (``kill``, ``stop`` or ``cont`` an agent's
+    process) at step k; in lockstep the world waits for the :class:`FaultAck`."""
+
+    k: NonNeg
+    fault: NonNeg  # its index in [[faults]]
+    action: str
+    agent: NonNeg
+
+
+class FaultAck(Wire, tag="fault_ack", kw_only=True):
+    """Launcher -> world: the signal of a :class:`FaultReq` was sent (``ok``) or not."""
+
+    fault: NonNeg
+    action: str
+    ok: bool
+    detail: str = ""
 
 
 class Stats(Wire, tag="stats", kw_only=True):
@@ -256,6 +297,18 @@ class Progress(Wire, tag="progress", kw_only=True):
     events: dict[str, int]
 
 
+class Hearing(NamedTuple):
+    """At a violation, what ``hearer`` knew of ``heard``: may it hear it (``allowed``), was the
+    link in range, did it use a position of it, and how old that was (s)."""
+
+    hearer: int
+    heard: int
+    allowed: bool
+    in_range: bool
+    used: bool
+    age: float | None
+
+
 class Event(Wire, tag="event", kw_only=True):
     """Something the monitor or the supervisor saw: a violation, a link drop, a goal reached.
 
@@ -268,6 +321,11 @@ class Event(Wire, tag="event", kw_only=True):
     detail: str = ""
     value: float | None = None
     obstacle: int | None = None
+    #: link_drop: "range" (out of range), "loss" (messages stopped in range), or the fault
+    cause: str | None = None
+    #: violation between agents: "fresh", "stale" or "missing" data (see the monitor)
+    data: str | None = None
+    hearing: list[Hearing] | None = None
 
     def line(self) -> str:
         who = "-".join(str(a) for a in self.agents)
@@ -285,7 +343,9 @@ class Finished(Wire, tag="finished", kw_only=True):
     reason: str
 
 
-WireMessage = Obs | End | Cmd | State | Done | Stats | Ack | Progress | Event | Finished
+WireMessage = (
+    Obs | End | Cmd | State | Done | Stats | Ack | Progress | Event | Finished | FaultReq | FaultAck
+)
 
 # ---- record messages ------------------------------------------------------------------------
 
@@ -331,6 +391,18 @@ class Config(msgspec.Struct, kw_only=True):
     clock: str = ""
 
 
+class LinkStat(msgspec.Struct, kw_only=True):
+    """One link's statistics over a run: ``fleet report --json``'s ``link_stats``."""
+
+    link: tuple[int, int]
+    sent: int
+    delivered: int
+    lost: int
+    blocked: int
+    mean_age: float | None  # s of sim time, over the steps i used a position of j
+    max_age: float | None
+
+
 class Summary(msgspec.Struct, kw_only=True, omit_defaults=True):
     """The record's ``/fleet/summary``, written once, last."""
 
@@ -343,6 +415,7 @@ class Summary(msgspec.Struct, kw_only=True, omit_defaults=True):
     wall_s: float | None = None
     agents_lost: list[int] | None = None
     world_k: int | None = None  # networked: the world's last step (from its Done)
+    link_stats: list[LinkStat] | None = None
 
 
 # ---- the codec -------------------------------------------------------------------------------

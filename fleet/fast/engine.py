@@ -8,6 +8,12 @@ at the first step that is not quiet; the driver gives that step (and always the 
 the same :class:`~fleet.supervisor.monitor.Monitor` ``run_sim`` uses, so the events, counts
 and the stopping decision come from one place. Recorded steps are written from the kernels'
 row buffers, a batch at a time.
+
+The agents' neighbour memory (agent/memory.py) is the kernels' too (:func:`kernel.remember`):
+a neighbour out of range is used at its last position for ``[network] neighbour_timeout``.
+That changes no event (behind the perfect radio a link is "up" exactly when it is in range),
+so it changes no quiet step; the age statistics of the positions used, which the monitor
+counts at every step, the kernels count instead, and the driver hands them to the monitor.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ from fleet.core.config import Scenario
 from fleet.core.control import Command
 from fleet.core.errors import BadInputError
 from fleet.core.record import Recorder
-from fleet.core.wire import Step
+from fleet.core.wire import LinkCount, Step
 from fleet.fast import kernel
 from fleet.fast.plan import Plan, make_plan, unsupported
 from fleet.result import SimResult
@@ -42,7 +48,7 @@ PARALLEL_AGENTS = int(os.environ.get("FLEET_FAST_PARALLEL_AGENTS", "0")) or 1 <<
 
 
 def _row_values(plan: Plan) -> int:
-    return int(8 * plan.n + plan.ln_j.shape[0] + plan.pr_a.shape[0] + plan.ob_a.shape[0])
+    return int(8 * plan.n + 3 * plan.ln_j.shape[0] + plan.pr_a.shape[0] + plan.ob_a.shape[0])
 
 
 class _Buffers:
@@ -61,6 +67,14 @@ class _Buffers:
         self.noise = plan.noise
         self.nbuf = np.zeros(max(1 << 16, 8 * nl) if plan.noise > 0.0 else 0, dtype=f)
         self.npos = np.full(1, self.nbuf.shape[0], dtype=np.int64)  # empty: refill first
+        # the neighbour memory: links used, time of the last delivery (NaN: none yet), and
+        # the run's per-link counts (the monitor's age statistics, the radio's messages)
+        self.use = np.zeros(nl, dtype=np.bool_)
+        self.mem_t = np.full(nl, math.nan, dtype=f)
+        self.age_sum = np.zeros(nl, dtype=f)
+        self.age_n = np.zeros(nl, dtype=np.int64)
+        self.age_max = np.zeros(nl, dtype=f)
+        self.sent = np.zeros(nl, dtype=np.int64)
         self.prev_up = np.ones(nl, dtype=np.bool_)
         self.reached = np.zeros(n, dtype=np.bool_)
         self.mins = np.full(3, math.inf, dtype=f)
@@ -91,6 +105,8 @@ class _Buffers:
         self.rphi = np.zeros_like(self.rx)
         self.rst = np.zeros((rows, n), dtype=np.int64)
         self.rup = np.zeros((rows, nl), dtype=np.bool_)
+        self.ruse = np.zeros((rows, nl), dtype=np.bool_)
+        self.rage = np.zeros((rows, nl), dtype=f)
         crow = rows if rec else 1
         self.rca = np.zeros((crow, plan.pr_a.shape[0]), dtype=f)
         self.rco = np.zeros((crow, plan.ob_a.shape[0]), dtype=f)
@@ -102,36 +118,70 @@ def _args(plan: Plan, b: _Buffers, stop_when_done: bool, rec: bool) -> tuple[Any
     p = plan
     return (
         stop_when_done, rec, p.dt, b.px, b.py, b.pth, b.up, b.hx, b.hy, b.noise, b.nbuf,
-        b.npos, b.prev_up, b.reached, b.mins,
+        b.npos, b.use, b.mem_t, p.timeout, b.age_sum, b.age_n, b.age_max, b.sent, b.prev_up,
+        b.reached, b.mins,
         b.viol, b.phi_prev, b.t_prev, p.gx, p.gy, p.k, p.neg_lam, p.st_off, p.st_px, p.st_py,
         p.st_dd, p.st_s, p.st_cg, p.st_a, p.st_b, p.st_icg, p.st_err, p.ln_off, p.ln_i,
         p.ln_j, p.ln_dd, p.r2, p.inverse, p.mode, p.hold, p.dm1, p.e_scale, p.e_v, p.pr_a,
         p.pr_b, p.pr_dd, p.ob_a, p.ob_px, p.ob_py, p.ob_dd, p.rg_px, p.rg_py, p.rg_dd,
         p.proximity, p.tol, b.scr, b.prev_hx, b.prev_hy, b.prev_has, b.cu, b.com, b.rx, b.ry,
-        b.rth, b.ru, b.rom, b.rv, b.rphi, b.rst, b.rup, b.rca, b.rco, b.rcr,
+        b.rth, b.ru, b.rom, b.rv, b.rphi, b.rst, b.rup, b.ruse, b.rage, b.rca, b.rco, b.rcr,
     )  # fmt: skip
+
+
+class _Heard:
+    """Each agent's neighbours used at a step and their ages (run_sim's ``heard`` and
+    ``ages``) from the kernels' per-link flags, cheaply: the lists rebuilt only when the
+    links used change, and the ages of the positions held (used out of range) only; a
+    position of a link in range is delivered now, so its age is 0.0."""
+
+    def __init__(self, plan: Plan, ids: list[int]) -> None:
+        off = plan.ln_off.tolist()
+        jj = plan.ln_j.tolist()
+        self._off = off
+        self._links = [[(m, ids[jj[m]]) for m in range(off[a], off[a + 1])] for a in range(plan.n)]
+        self._ln_i = plan.ln_i
+        self._key: list[bool] | None = None
+        self._heard: list[list[int]] = []
+        self._fresh: list[list[float]] = []
+
+    def heard(self, use: list[bool]) -> list[list[int]]:
+        if use != self._key:
+            self._key = use
+            self._heard = [[j for m, j in links if use[m]] for links in self._links]
+            self._fresh = [[0.0] * len(h) for h in self._heard]
+        return self._heard
+
+    def ages(self, use: list[bool], held: Any, age: Any) -> list[list[float]]:
+        """After :meth:`heard` of ``use``: the ages, ``held`` the links used out of range
+        (a bool array, or None: none), ``age`` the ages per link (an array)."""
+        if held is None:
+            return self._fresh
+        out = list(self._fresh)
+        off = self._off
+        for a in np.unique(self._ln_i[held]).tolist():
+            lo, hi = off[a], off[a + 1]
+            used = use[lo:hi]
+            out[a] = [v for v, u in zip(age[lo:hi].tolist(), used, strict=True) if u]
+        return out
+
+    def row(self, b: _Buffers, row: int) -> tuple[list[list[int]], list[list[float]]]:
+        """The heard lists and ages of row ``row`` of the buffers."""
+        use = b.ruse[row].tolist()
+        held = b.ruse[row] & ~b.rup[row]
+        heard = self.heard(use)
+        return heard, self.ages(use, held if held.any() else None, b.rage[row])
 
 
 class _StepWriter:
     """Builds the record's Step messages from row buffers, cheaply: one ``tolist`` per
-    buffer and batch, and the heard lists rebuilt only when the links change."""
+    buffer and batch, and the heard lists rebuilt only when the links used change."""
 
-    def __init__(self, sc: Scenario, plan: Plan, recorder: Recorder) -> None:
+    def __init__(self, sc: Scenario, recorder: Recorder, heard: _Heard) -> None:
         self.recorder = recorder
         self.dt = sc.run.dt
-        ids = list(sc.ids)
-        self.ids = ids
-        off = plan.ln_off.tolist()
-        jj = plan.ln_j.tolist()
-        self._links = [[(m, ids[jj[m]]) for m in range(off[a], off[a + 1])] for a in range(plan.n)]
-        self._up_key: list[bool] | None = None
-        self._heard: list[list[int]] = []
-
-    def heard(self, up: list[bool]) -> list[list[int]]:
-        if up != self._up_key:
-            self._up_key = up
-            self._heard = [[j for m, j in links if up[m]] for links in self._links]
-        return self._heard
+        self.ids = list(sc.ids)
+        self._h = heard
 
     def write(self, b: _Buffers, k0: int, rows: int) -> None:
         """Rows ``0:rows`` as the quiet steps ``k0, k0 + 1, ...`` (no events)."""
@@ -146,14 +196,21 @@ class _StepWriter:
         phis = b.rphi[:rows].tolist()
         sts = b.rst[:rows].tolist()
         ups = b.rup[:rows].tolist()
+        uses = b.ruse[:rows].tolist()
+        held = b.ruse[:rows] & ~b.rup[:rows]
+        any_held = held.any(axis=1).tolist()
         cas = b.rca[:rows].tolist()
         cos = b.rco[:rows].tolist()
         crs = b.rcr[:rows].tolist()
         write = self.recorder.write_step
         dt = self.dt
+        h = self._h
         for r in range(rows):
             k = k0 + r
             up = ups[r]
+            use = uses[r]
+            heard = h.heard(use)
+            ages = h.ages(use, held[r] if any_held[r] else None, b.rage[r])
             cmd = list(zip(us[r], oms[r], vs[r], phis[r], sts[r], strict=True))
             write(
                 Step(
@@ -163,8 +220,10 @@ class _StepWriter:
                     y=ys[r],
                     theta=ths[r],
                     cmd=cast(list[Command], cmd),
-                    heard=self.heard(up),
+                    heard=heard,
                     links=up,
+                    ages=ages,
+                    stopped=[],
                     c_agents=cas[r],
                     c_obstacles=cos[r],
                     c_region=crs[r],
@@ -172,7 +231,14 @@ class _StepWriter:
             )
 
     def write_checked(
-        self, b: _Buffers, k: int, row: int, up: list[bool], check: StepCheck
+        self,
+        b: _Buffers,
+        k: int,
+        row: int,
+        up: list[bool],
+        heard: list[list[int]],
+        ages: list[list[float]],
+        check: StepCheck,
     ) -> None:
         """The step the monitor observed, with its constraint values and events."""
         cmd = cast(
@@ -195,8 +261,10 @@ class _StepWriter:
             y=b.ry[row].tolist(),
             theta=b.rth[row].tolist(),
             cmd=cmd,
-            heard=self.heard(up),
+            heard=heard,
             links=up,
+            ages=ages,
+            stopped=[],
             c_agents=check.c_agents,
             c_obstacles=check.c_obstacles,
             c_region=check.c_region,
@@ -245,8 +313,10 @@ def run_fast(
     if not rec and backend == "numpy":
         chunk = 1 << 30
     monitor = Monitor(sc)
-    writer = _StepWriter(sc, plan, recorder) if recorder is not None else None
-    index = {a: n for n, a in enumerate(sc.ids)}
+    ids = list(sc.ids)
+    heard_of = _Heard(plan, ids)
+    writer = _StepWriter(sc, recorder, heard_of) if recorder is not None else None
+    index = {a: n for n, a in enumerate(ids)}
     last = sc.steps
     dt = sc.run.dt
     stop_when_done = sc.run.stop_when_done
@@ -271,12 +341,22 @@ def run_fast(
             row = rows_used - 1
             poses = list(zip(b.px.tolist(), b.py.tolist(), b.pth.tolist(), strict=True))
             up = b.up.tolist()
-            check = monitor.observe(k, k * dt, poses, None, up)
+            heard, ages = heard_of.row(b, row)
+            check = monitor.observe(
+                k,
+                k * dt,
+                poses,
+                dict(zip(ids, heard, strict=True)),
+                up,
+                ages=dict(zip(ids, ages, strict=True)),
+                stopped=[],
+                dead=[],
+            )
             for ev in check.events:
                 if ev.kind == GOAL_REACHED:
                     b.reached[index[ev.agents[0]]] = True
             if writer is not None:
-                writer.write_checked(b, k, row, up, check)
+                writer.write_checked(b, k, row, up, heard, ages, check)
             if progress is not None and k >= next_progress:
                 progress(k, last)
                 next_progress = (k // 200 + 1) * 200
@@ -299,5 +379,12 @@ def run_fast(
     monitor.min_c_agents = min(monitor.min_c_agents, mins[0])
     monitor.min_c_obstacles = min(monitor.min_c_obstacles, mins[1])
     monitor.min_c_region = min(monitor.min_c_region, mins[2])
+    # the age statistics of every step, counted by the kernels in step order as the monitor
+    # counts them (the monitor's own, of the steps it saw, are a part of them)
+    monitor._age_sum = b.age_sum.tolist()
+    monitor._age_n = b.age_n.tolist()
+    monitor._age_max = b.age_max.tolist()
+    # the perfect radio: a message a step on each link in range, every one delivered
+    stats = monitor.link_stats([LinkCount(c, c, 0, 0) for c in b.sent.tolist()])
     positions = list(zip(b.px.tolist(), b.py.tolist(), strict=True))
-    return SimResult(k + 1, reason, monitor, monitor.errors(positions))
+    return SimResult(k + 1, reason, monitor, monitor.errors(positions), stats)

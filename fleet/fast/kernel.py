@@ -9,6 +9,8 @@ make the same floats from the same inputs:
   :func:`command`     agent.lbf.AgentController.step, every phi-dot method
   :func:`phi_dot_analytic`  its _analytic_phi_dot (lbf_eval on agent.dual numbers)
   :func:`sense`       fleet.core.geometry.RangeFilter.up, and WorldModel.sense's noise
+  :func:`remember`    agent.memory.NeighbourMemory (with the perfect radio), and the
+                      monitor's and the radio's per-link counts
   :func:`scan`        the numbers fleet.supervisor.monitor.Monitor.observe computes, and
                       whether the step is *quiet*: one where observe would emit no event
   :func:`hypot`       CPython's math.hypot (libm's differs in the last bit now and then)
@@ -161,7 +163,7 @@ def lbf(
     gy: float,
     hx: Any,
     hy: Any,
-    up: Any,
+    use: Any,
     st_off: Any,
     st_px: Any,
     st_py: Any,
@@ -181,7 +183,8 @@ def lbf(
     scr: Any,
 ) -> tuple[float, float, float, int, float, float]:
     """``(v, dv/dx, dv/dy, status, escx, escy)`` of agent ``i``, as lbf_eval makes them from
-    its static circles and the neighbours whose link is up, at the positions heard over each
+    its static circles and the neighbours it uses (``use``: per link, the memory's positions
+    no older than the timeout, see :func:`remember`), at the positions last heard over each
     link (hx, hy: per link); scr: scratch rows 0-2."""
     status = 0
     escx = 0.0
@@ -254,7 +257,7 @@ def lbf(
         scr[2, nt] = 2.0 * rho * gry
         nt += 1
     for n_ in range(ln_off[i], ln_off[i + 1]):
-        if not up[n_]:
+        if not use[n_]:
             continue
         nx = hx[n_]
         ny = hy[n_]
@@ -430,7 +433,7 @@ def phi_dot_analytic(
     gy: float,
     hx: Any,
     hy: Any,
-    up: Any,
+    use: Any,
     nprev: tuple[Any, Any, Any],
     dt_prev: float,
     static: tuple[Any, Any, Any, Any, Any, Any, Any, Any, Any, Any],
@@ -441,7 +444,7 @@ def phi_dot_analytic(
     scr: Any,
 ) -> float:
     """AgentController._analytic_phi_dot: lbf_eval on dual numbers (own velocity ux, uy;
-    each neighbour's from its successive heard positions), the operations and their order
+    each neighbour's from its successive positions used), the operations and their order
     those of agent.dual.Dual, float and dual operands told apart as Python tells them; 0
     where the scalar one returns 0 or raises."""
     st_off, st_px, st_py, st_dd, st_s, st_cg, st_a, st_b, st_icg, st_err = static
@@ -533,7 +536,7 @@ def phi_dot_analytic(
         ye[nt] = r2 * grye + r2e * gry
         nt += 1
     for n_ in range(ln_off[i], ln_off[i + 1]):
-        if not up[n_]:
+        if not use[n_]:
             continue
         nx = hx[n_]
         ny = hy[n_]
@@ -733,7 +736,7 @@ def command(
     px: Any,
     py: Any,
     pth: Any,
-    up: Any,
+    use: Any,
     hx: Any,
     hy: Any,
     agents: tuple[Any, Any, Any, Any],
@@ -759,7 +762,9 @@ def command(
     t_prev[i] (NaN for None); the command goes to cu, com, cv, cphi, cst at ``i``.
 
     ``agents`` is (gx, gy, k, -lambda), ``static`` the plan's st_* arrays, ``links`` (ln_off,
-    ln_dd); hx, hy are the positions heard over each link. Fewer than 31 arguments, so that
+    ln_dd); hx, hy are the positions last heard over each link, ``use`` the links whose
+    position the agent uses now (in range, or held: :func:`remember`). Fewer than 31
+    arguments, so that
     CPython passes them one by one and numba can inline the call (a call with more is a
     ``*args`` call, which numba cannot inline)."""
     gxs, gys, ks, neg_lams = agents
@@ -771,7 +776,7 @@ def command(
     gx = gxs[i]
     gy = gys[i]
     v, dvx, dvy, status, escx, escy = lbf(
-        i, x, y, gx, gy, hx, hy, up, st_off, st_px, st_py, st_dd, st_s, st_cg, st_a, st_b,
+        i, x, y, gx, gy, hx, hy, use, st_off, st_px, st_py, st_dd, st_s, st_cg, st_a, st_b,
         st_icg, st_err, ln_off, ln_dd, inverse, dm1, e_scale, e_v, scr,
     )  # fmt: skip
     if status & 1024:
@@ -799,17 +804,17 @@ def command(
                 phi_dot = _wrap(phi - pp) / dt_prev
         elif mode == 2 and not status & SATURATED:
             phi_dot = phi_dot_analytic(
-                i, x, y, u * math.cos(theta), u * math.sin(theta), gx, gy, hx, hy, up, nprev,
+                i, x, y, u * math.cos(theta), u * math.sin(theta), gx, gy, hx, hy, use, nprev,
                 dt_prev, static, links, inverse, dm1, e_scale, scr,
             )  # fmt: skip
     omega = neg_lams[i] * _wrap(theta - phi) + phi_dot
     phi_prev[i] = math.nan if status & (HOLD | OVERSHOOT) else phi
     t_prev[i] = t
-    if mode == 2:  # the neighbours heard now, for the next update's velocities
+    if mode == 2:  # the neighbours used now, for the next update's velocities
         prev_hx, prev_hy, prev_has = nprev
         for n_ in range(ln_off[i], ln_off[i + 1]):
-            prev_has[n_] = up[n_]
-            if up[n_]:
+            prev_has[n_] = use[n_]
+            if use[n_]:
                 prev_hx[n_] = hx[n_]
                 prev_hy[n_] = hy[n_]
     cu[i] = u
@@ -853,6 +858,44 @@ def sense(
                 hx[n] = px[b]
                 hy[n] = py[b]
     npos[0] = pos
+
+
+@_jit
+def remember(
+    t: float,
+    up: Any,
+    use: Any,
+    mem_t: Any,
+    timeout: float,
+    age_sum: Any,
+    age_n: Any,
+    age_max: Any,
+    sent: Any,
+    age: Any,
+) -> None:
+    """agent.memory.NeighbourMemory of every agent, per link, behind the perfect radio
+    (WorldModel._perfect): a link in range delivers its position now, with age 0, so sent at
+    ``t`` (``mem_t``; NaN: never delivered), and :func:`sense` has written it to hx, hy; the
+    hearer uses the newest position of each neighbour while ``t - mem_t <= timeout``: ``use``,
+    and ``age`` the age of each (garbage where not used). A held link (out of range, used)
+    keeps its last position in hx, hy, as they are written only when a link is up.
+
+    Also the run's per-link counts: ``sent`` (= delivered) as the radio counts them, and the
+    age statistics of the positions used as Monitor._count_ages makes them (a sum in step
+    order, a count, the largest from 0)."""
+    for n in range(up.shape[0]):
+        if up[n]:
+            mem_t[n] = t  # t - age, with age 0.0
+            sent[n] += 1
+        a = t - mem_t[n]
+        ok = a <= timeout  # False for NaN
+        use[n] = ok
+        age[n] = a
+        if ok:
+            age_sum[n] += a
+            age_n[n] += 1
+            if a > age_max[n]:
+                age_max[n] = a
 
 
 @_jit
@@ -1007,7 +1050,7 @@ def commands(
     px: Any,
     py: Any,
     pth: Any,
-    up: Any,
+    use: Any,
     hx: Any,
     hy: Any,
     gxs: Any,
@@ -1052,7 +1095,7 @@ def commands(
     nprev = (prev_hx, prev_hy, prev_has)
     for i in range(px.shape[0]):
         command(
-            i, t, px, py, pth, up, hx, hy, agents, static, links, inverse, mode, hold, dm1,
+            i, t, px, py, pth, use, hx, hy, agents, static, links, inverse, mode, hold, dm1,
             e_scale, e_v, phi_prev, t_prev, scr[0], nprev, cu, com, cv, cphi, cst,
         )  # fmt: skip
 
@@ -1063,7 +1106,7 @@ def commands_par(
     px: Any,
     py: Any,
     pth: Any,
-    up: Any,
+    use: Any,
     hx: Any,
     hy: Any,
     gxs: Any,
@@ -1109,7 +1152,7 @@ def commands_par(
     nprev = (prev_hx, prev_hy, prev_has)
     for i in prange(px.shape[0]):
         command(
-            i, t, px, py, pth, up, hx, hy, agents, static, links, inverse, mode, hold, dm1,
+            i, t, px, py, pth, use, hx, hy, agents, static, links, inverse, mode, hold, dm1,
             e_scale, e_v, phi_prev, t_prev, scr[i], nprev, cu, com, cv, cphi, cst,
         )  # fmt: skip
 
@@ -1131,6 +1174,13 @@ def _run(
     noise: float,
     nbuf: Any,
     npos: Any,
+    use: Any,
+    mem_t: Any,
+    timeout: float,
+    age_sum: Any,
+    age_n: Any,
+    age_max: Any,
+    sent: Any,
     prev_up: Any,
     reached: Any,
     mins: Any,
@@ -1189,6 +1239,8 @@ def _run(
     rphi: Any,
     rst: Any,
     rup: Any,
+    ruse: Any,
+    rage: Any,
     rca: Any,
     rco: Any,
     rcr: Any,
@@ -1209,8 +1261,9 @@ def _run(
             return BATCH, k, row  # the driver refills the noise buffer
         t = k * dt
         sense(px, py, ln_i, ln_j, r2, up, hx, hy, noise, nbuf, npos)
+        remember(t, up, use, mem_t, timeout, age_sum, age_n, age_max, sent, rage[row])
         commands(
-            t, px, py, pth, up, hx, hy, gxs, gys, ks, neg_lams, st_off, st_px, st_py,
+            t, px, py, pth, use, hx, hy, gxs, gys, ks, neg_lams, st_off, st_px, st_py,
             st_dd, st_s, st_cg, st_a, st_b, st_icg, st_err, ln_off, ln_j, ln_dd, inverse, mode,
             hold, dm1, e_scale, e_v, phi_prev, t_prev, scr, prev_hx, prev_hy, prev_has,
             cu, com, rv[row], rphi[row], rst[row],
@@ -1221,6 +1274,7 @@ def _run(
         ry[row, :] = py
         rth[row, :] = pth
         rup[row, :] = up
+        ruse[row, :] = use
         quiet = scan(
             px, py, up, prev_up, reached, pr_a, pr_b, pr_dd, ob_a, ob_px, ob_py, ob_dd,
             rg_px, rg_py, rg_dd, proximity, gxs, gys, tol, stop_when_done, mins, viol, rec,

@@ -24,7 +24,15 @@ PHI_DOT_MODES = {"zero": 0, "finite_difference": 1, "analytic": 2}
 
 def unsupported(sc: Scenario, numba: bool) -> str | None:
     """The first option of ``sc`` the fast engine does not implement (with numba, or with
-    numpy alone), named as in the TOML file, or None when it runs the whole scenario."""
+    numpy alone), named as in the TOML file, or None when it runs the whole scenario.
+
+    The fast engine's radio is the perfect one (world/radio.py with nothing between the range
+    filter and the receiver: every link in range delivers its position now); the agents'
+    neighbour memory (agent/memory.py) it does implement."""
+    if sc.links.active:
+        return "[links] (the link model)"
+    if sc.faults:
+        return "[[faults]]"
     if sc.controller.phi_dot == "analytic" and not numba:
         return "controller.phi_dot = \"analytic\" without numba (pip install -e '.[fast]')"
     return None
@@ -80,6 +88,8 @@ class Plan:
     rg_dd: F64
     proximity: npt.NDArray[np.bool_]
     tol: float
+    # the agents' neighbour memory: [network] neighbour_timeout
+    timeout: float
     # the world
     noise: float  # [sensing] position_noise
     dt: float
@@ -218,6 +228,7 @@ def make_plan(sc: Scenario) -> Plan:
         rg_dd=_f(rg_dd),
         proximity=np.array([a.proximity for a in agents], dtype=np.bool_),
         tol=sc.run.goal_tolerance,
+        timeout=sc.network.neighbour_timeout,
         noise=sc.sensing.position_noise,
         dt=sc.run.dt,
         x0=_f([a.start[0] for a in agents]),

@@ -98,7 +98,7 @@ class Commands:
         px: F64,
         py: F64,
         pth: F64,
-        up: BoolA,
+        use: BoolA,
         hx: F64,
         hy: F64,
         gxs: F64,
@@ -225,9 +225,9 @@ class Commands:
             rho = np.where(blk, rho_b, rho_n - (a * ex + b * ey))
             grx = np.where(blk, k * gcx, k * gcx - a)
             gry = np.where(blk, k * gcy, k * gcy - b)
-            rel = up & finite
+            rel = use & finite
             live = rel & ~over & (~blk | keep_b)
-            special_l = up & (~finite | over | (live & err))
+            special_l = use & (~finite | over | (live & err))
             blocked_l = rel & ~over & blk
             r2 = 2.0 * rho
             # -- every slot, grouped by agent
@@ -287,7 +287,7 @@ class Commands:
         links = (ln_off, ln_dd)
         for i in np.flatnonzero(special).tolist():
             one(
-                i, t, px, py, pth, up, hx, hy, agents, static, links, inverse, mode, hold, dm1,
+                i, t, px, py, pth, use, hx, hy, agents, static, links, inverse, mode, hold, dm1,
                 e_scale, e_v, phi_prev, t_prev, scr[0], (prev_hx, prev_hy, prev_has), cu, com,
                 cv, cphi, cst,
             )  # fmt: skip
@@ -306,20 +306,59 @@ def sense(
     nbuf: F64,
     npos: Any,
 ) -> None:
-    """kernel.sense across links with numpy."""
+    """kernel.sense across links with numpy: hx, hy written where a link is up alone (the
+    others keep the position last heard)."""
     dx = px[ln_i] - px[ln_j]
     dy = py[ln_i] - py[ln_j]
     up[:] = dx * dx + dy * dy < r2
+    if bool(up.all()):
+        src = ln_j
+        if noise > 0.0:
+            pos = int(npos[0])
+            draws = nbuf[pos : pos + 2 * src.shape[0]]
+            hx[:] = px[src] + draws[0::2]
+            hy[:] = py[src] + draws[1::2]
+            npos[0] = pos + 2 * src.shape[0]
+        else:
+            hx[:] = px[src]
+            hy[:] = py[src]
+        return
+    idx = np.flatnonzero(up)
+    src = ln_j[idx]
     if noise > 0.0:
-        idx = np.flatnonzero(up)
         pos = int(npos[0])
         draws = nbuf[pos : pos + 2 * idx.shape[0]]
-        hx[idx] = px[ln_j[idx]] + draws[0::2]
-        hy[idx] = py[ln_j[idx]] + draws[1::2]
+        hx[idx] = px[src] + draws[0::2]
+        hy[idx] = py[src] + draws[1::2]
         npos[0] = pos + 2 * idx.shape[0]
     else:
-        hx[:] = px[ln_j]
-        hy[:] = py[ln_j]
+        hx[idx] = px[src]
+        hy[idx] = py[src]
+
+
+def remember(
+    t: float,
+    up: BoolA,
+    use: BoolA,
+    mem_t: F64,
+    timeout: float,
+    age_sum: F64,
+    age_n: Any,
+    age_max: F64,
+    sent: Any,
+    age: F64,
+) -> None:
+    """kernel.remember across links with numpy."""
+    mem_t[up] = t
+    sent += up
+    with np.errstate(invalid="ignore"):
+        a = t - mem_t
+        ok = a <= timeout
+    use[:] = ok
+    age[:] = a
+    age_sum[ok] += a[ok]
+    age_n += ok
+    age_max[:] = np.where(ok & (a > age_max), a, age_max)
 
 
 def advance(px: F64, py: F64, pth: F64, cu: F64, com: F64, dt: float) -> None:
@@ -413,4 +452,6 @@ def scan(
 def make_run(plan: Plan) -> Any:
     """kernel.run around these numpy steps, for ``plan``."""
     cmds = Commands(Prepared(plan), plan.ln_i)
-    return kernel.rebind(kernel.run, sense=sense, commands=cmds, scan=scan, advance=advance)
+    return kernel.rebind(
+        kernel.run, sense=sense, remember=remember, commands=cmds, scan=scan, advance=advance
+    )

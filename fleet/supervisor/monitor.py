@@ -18,9 +18,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fleet.core.config import Scenario
+from fleet.core.faults import FaultSchedule
 from fleet.core.geometry import Circle, RangeFilter
 from fleet.core.record import layout_for
-from fleet.core.wire import Event, Layout
+from fleet.core.wire import Event, Hearing, Layout, LinkCount, LinkStat
 
 VIOLATION = "violation"
 LINK_DROP = "link_drop"
@@ -28,10 +29,25 @@ LINK_RESTORED = "link_restored"
 GOAL_REACHED = "goal_reached"
 COMMAND_MISSING = "command_missing"
 AGENT_LOST = "agent_lost"
+FAULT = "fault"
+FAULT_END = "fault_end"
 #: from this many agent pairs on, c_ij is computed with numpy (the same floats)
 VECTOR_THRESHOLD = 128
 
-EVENT_KINDS = (VIOLATION, LINK_DROP, LINK_RESTORED, GOAL_REACHED, COMMAND_MISSING, AGENT_LOST)
+EVENT_KINDS = (
+    VIOLATION,
+    LINK_DROP,
+    LINK_RESTORED,
+    GOAL_REACHED,
+    COMMAND_MISSING,
+    AGENT_LOST,
+    FAULT,
+    FAULT_END,
+)
+#: what a violation between agents was seen with (Event.data): each agent that may hear the
+#: other used a position of it at most one step old / one older / none at all; "unheard":
+#: neither may hear the other
+DATA_KINDS = ("fresh", "stale", "missing", "unheard")
 
 
 def _circle_cs(
@@ -46,6 +62,14 @@ def _circle_cs(
         dy = p[1] - py
         append(s * (dx * dx + dy * dy - dd))
     return out
+
+
+def _knew(h: Hearing) -> str:
+    if not h.used:
+        why = "in range, messages lost" if h.in_range else "out of range"
+        return f"{h.hearer} had no position of {h.heard} ({why})"
+    age = "" if h.age is None else f" {h.age:.3g} s old"
+    return f"{h.hearer} used a position of {h.heard}{age}"
 
 
 @dataclass
@@ -112,14 +136,31 @@ class Monitor:
         # the links' up flags when every state is "up" or "out_of_range" (None otherwise)
         self._link_up: list[bool] | None = [True] * len(self.layout.links)
         self._reached_at = [False] * len(sc.ids)
+        self.faults = FaultSchedule.for_scenario(sc)
+        self._link_index = {pair: n for n, pair in enumerate(self.layout.links)}
+        self._hears = {i: frozenset(sc.hears(i)) for i in sc.ids}
+        self._fresh_age = sc.run.dt * (1.0 + 1e-9)
+        self._grace = sc.network.neighbour_timeout
+        nl = len(self.layout.links)
+        self._age_sum = [0.0] * nl
+        self._age_n = [0] * nl
+        self._age_max = [0.0] * nl
+        self._stopped_prev: set[int] = set()
+        self._gone: set[int] = set()
+        #: this step's heard lists and ages, by agent id (None: as sent)
+        self._received: Mapping[int, Sequence[int]] | None = None
+        self._ages: Mapping[int, Sequence[float]] | None = None
+        self._up: list[bool] = []
 
     def emit(self, ev: Event, out: list[Event]) -> None:
         self.counts[ev.kind] = self.counts.get(ev.kind, 0) + 1
         out.append(ev)
 
-    def _check(self, key: tuple[str, int, int], c: float, ev: Event, out: list[Event]) -> None:
+    def _check(
+        self, key: tuple[str, int, int], c: float, ev: Event | None, out: list[Event]
+    ) -> None:
         if not c >= 0.0:  # negative, or NaN: not known to be safe
-            if key not in self._violated:
+            if key not in self._violated and ev is not None:
                 self._violated.add(key)
                 self.emit(ev, out)
         elif key in self._violated:
@@ -152,12 +193,33 @@ class Monitor:
         positions: Sequence[Sequence[float]],
         received: Mapping[int, Sequence[int]] | None = None,
         up: list[bool] | None = None,
+        *,
+        ages: Mapping[int, Sequence[float]] | None = None,
+        stopped: Sequence[int] = (),
+        dead: Sequence[int] = (),
     ) -> StepCheck:
-        """Check one step. ``received``: what each agent reports it heard (None: as sent).
+        """Check one step. ``received``: what each agent reports it heard (None: as sent), and
+        ``ages`` the age of each of those positions; ``stopped``: agents with no command this
+        step; ``dead``: agents whose process is gone.
 
         ``positions[n]`` starts with the x and y of agent ``ids[n]`` (a pose will do)."""
         events: list[Event] = []
         ids = self.layout.ids
+        if up is None:
+            up = self.rf.up(positions)
+        self._up = up
+        if self.faults and self.faults.changes_at(step):
+            self._fault_events(step, t, events)
+        if stopped or dead or self._stopped_prev:
+            self._processes(step, t, stopped, dead, events)
+        if received is not None and stopped:
+            # a stopped agent reported nothing this step: judge its links by range alone
+            audible = self.rf.audible(up)
+            received = {i: (audible[i] if i in stopped else v) for i, v in received.items()}
+        self._received = received
+        self._ages = ages
+        if ages is not None and received is not None:
+            self._count_ages(received, ages)
         c_agents = self._c_agents(positions)
         c_obstacles = _circle_cs(self._circ_obs, positions)
         c_region = _circle_cs(self._circ_region, positions)
@@ -185,8 +247,6 @@ class Monitor:
         if check:
             self._violations(step, t, c_agents, c_obstacles, c_region, events)
 
-        if up is None:
-            up = self.rf.up(positions)
         if received is not None or up != self._link_up:
             self._links(step, t, positions, received, up, events)
 
@@ -231,12 +291,23 @@ class Monitor:
         """Violation events (new) and recoveries, in layout order."""
         ids = self.layout.ids
         for (a, b, _d), c in zip(self._pairs, c_agents, strict=True):
-            if not c >= 0.0 or ("a", a, b) in self._violated:
-                detail = f"collision: c_ij = {c:.6g} < 0"
+            if not c >= 0.0 and ("a", a, b) not in self._violated:
+                data, hearing = self._hearing(ids[a], ids[b])
+                detail = f"collision: c_ij = {c:.6g} < 0 ({data} data"
+                detail += "".join(f"; {_knew(h)}" for h in hearing if h.allowed)
                 ev = Event(
-                    step=step, t=t, kind=VIOLATION, agents=[ids[a], ids[b]], detail=detail, value=c
+                    step=step,
+                    t=t,
+                    kind=VIOLATION,
+                    agents=[ids[a], ids[b]],
+                    detail=detail + ")",
+                    value=c,
+                    data=data,
+                    hearing=hearing,
                 )
                 self._check(("a", a, b), c, ev, events)
+            elif ("a", a, b) in self._violated:
+                self._check(("a", a, b), c, None, events)
         for n, ((a, _circ), c) in enumerate(zip(self._obs, c_obstacles, strict=True)):
             if not c >= 0.0 or ("o", a, n) in self._violated:
                 m = self.layout.obstacle_pairs[n][1]
@@ -282,7 +353,9 @@ class Monitor:
             if not ok:
                 state = "out_of_range"
             elif heard is not None and j not in heard.get(i, nobody):
-                state = "silent"
+                # in range but not used: its messages stopped for neighbour_timeout (or none
+                # has come yet: not a drop while the first could still be on its way)
+                state = "silent" if t >= self._grace else self._link_state[n]
             else:
                 state = "up"
             prev = self._link_state[n]
@@ -299,14 +372,36 @@ class Monitor:
                     )
                     self.emit(
                         Event(
-                            step=step, t=t, kind=LINK_DROP, agents=[i, j], detail=detail, value=dist
+                            step=step,
+                            t=t,
+                            kind=LINK_DROP,
+                            agents=[i, j],
+                            detail=detail,
+                            value=dist,
+                            cause="range",
                         ),
                         events,
                     )
                 elif state == "silent":
-                    detail = f"agent {i} no longer hears {j}: its messages stopped arriving"
+                    fault = self.faults.cut(step, i, j) if self.faults else None
+                    cause = "loss" if fault is None else fault.kind
+                    why = (
+                        "lost" if fault is None else f"cut by faults[{fault.index}] ({fault.kind})"
+                    )
+                    detail = (
+                        f"agent {i} no longer hears {j}: in range, but its messages stopped "
+                        f"arriving ({why})"
+                    )
                     self.emit(
-                        Event(step=step, t=t, kind=LINK_DROP, agents=[i, j], detail=detail), events
+                        Event(
+                            step=step,
+                            t=t,
+                            kind=LINK_DROP,
+                            agents=[i, j],
+                            detail=detail,
+                            cause=cause,
+                        ),
+                        events,
                     )
                 else:
                     detail = f"agent {i} hears {j} again"
@@ -316,6 +411,132 @@ class Monitor:
                     )
         # with nothing "silent", the states are a function of up alone
         self._link_up = None if "silent" in self._link_state else list(up)
+
+    def _hearing(self, a: int, b: int) -> tuple[str, list[Hearing]]:
+        """What agents a and b knew of each other at this step, and the data kind of it."""
+        out: list[Hearing] = []
+        received = self._received
+        ages = self._ages
+        data = "fresh"
+        any_allowed = False
+        for i, j in ((a, b), (b, a)):
+            allowed = j in self._hears[i]
+            n = self._link_index.get((i, j))
+            in_range = n is not None and self._up[n]
+            if received is None:
+                used = in_range
+                age: float | None = 0.0 if used else None
+            else:
+                heard = list(received.get(i, ()))
+                used = j in heard
+                age = None
+                if used and ages is not None:
+                    got = ages.get(i, ())
+                    pos = heard.index(j)
+                    age = got[pos] if pos < len(got) else None
+            out.append(Hearing(i, j, allowed, in_range, used, age))
+            if allowed:
+                any_allowed = True
+                if not used:
+                    data = "missing"
+                elif data == "fresh" and age is not None and age > self._fresh_age:
+                    data = "stale"
+        return (data if any_allowed else "unheard"), out
+
+    def _count_ages(
+        self, received: Mapping[int, Sequence[int]], ages: Mapping[int, Sequence[float]]
+    ) -> None:
+        index = self._link_index
+        s, c, m = self._age_sum, self._age_n, self._age_max
+        for i, heard in received.items():
+            got = ages.get(i)
+            if not got:
+                continue
+            for j, age in zip(heard, got, strict=False):
+                n = index.get((i, j))
+                if n is None:
+                    continue
+                s[n] += age
+                c[n] += 1
+                if age > m[n]:
+                    m[n] = age
+
+    def _fault_events(self, step: int, t: float, events: list[Event]) -> None:
+        for f in self.faults.starting(step):
+            who = [f.agent] if f.agent is not None else sorted(a for g in f.groups for a in g)
+            until = "" if f.kind == "kill" else f" until step {f.end}"
+            self.emit(
+                Event(
+                    step=step,
+                    t=t,
+                    kind=FAULT,
+                    agents=who,
+                    detail=f"faults[{f.index}]: {f.describe()}{until}",
+                    cause=f.kind,
+                ),
+                events,
+            )
+        for f in self.faults.ending(step):
+            who = [f.agent] if f.agent is not None else sorted(a for g in f.groups for a in g)
+            self.emit(
+                Event(
+                    step=step,
+                    t=t,
+                    kind=FAULT_END,
+                    agents=who,
+                    detail=f"faults[{f.index}] is over: {f.describe()}",
+                    cause=f.kind,
+                ),
+                events,
+            )
+
+    def _processes(
+        self, step: int, t: float, stopped: Sequence[int], dead: Sequence[int], events: list[Event]
+    ) -> None:
+        """command_missing for an agent newly stopped (not dead), agent_lost for one newly
+        dead."""
+        gone = set(dead)
+        now = set(stopped) - gone
+        for i in sorted(now - self._stopped_prev):
+            detail = f"no fresh command from agent {i}: stopped (u = omega = 0)"
+            self.emit(
+                Event(step=step, t=t, kind=COMMAND_MISSING, agents=[i], detail=detail), events
+            )
+        self._stopped_prev = now
+        killed = self.faults.dead(step) if self.faults else set()
+        for i in sorted(gone - self._gone):
+            self._gone.add(i)
+            if i in killed:
+                detail = f"agent {i} was killed on purpose ([[faults]]): stopped for good"
+            else:
+                detail = (
+                    f"agent {i}'s process disappeared (liveliness token gone): stopped for good"
+                )
+            self.emit(Event(step=step, t=t, kind=AGENT_LOST, agents=[i], detail=detail), events)
+
+    @property
+    def lost(self) -> list[int]:
+        return sorted(self._gone)
+
+    def link_stats(self, counts: Sequence[LinkCount] | None) -> list[LinkStat]:
+        """Each link's statistics: the radio's counts (None: unknown, zeros) and the ages of
+        the positions its hearer used."""
+        out: list[LinkStat] = []
+        for n, pair in enumerate(self.layout.links):
+            c = counts[n] if counts is not None and n < len(counts) else LinkCount(0, 0, 0, 0)
+            used = self._age_n[n]
+            out.append(
+                LinkStat(
+                    link=pair,
+                    sent=c.sent,
+                    delivered=c.delivered,
+                    lost=c.lost,
+                    blocked=c.blocked,
+                    mean_age=self._age_sum[n] / used if used else None,
+                    max_age=self._age_max[n] if used else None,
+                )
+            )
+        return out
 
     def all_reached(self) -> bool:
         """Is every agent within the goal tolerance at the last observed step?"""

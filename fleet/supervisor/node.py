@@ -40,7 +40,6 @@ from fleet.core.wire import (
     Ack,
     Codec,
     Done,
-    Event,
     Finished,
     Keys,
     Progress,
@@ -50,7 +49,7 @@ from fleet.core.wire import (
     Summary,
     encode,
 )
-from fleet.supervisor.monitor import AGENT_LOST, COMMAND_MISSING, GOAL_REACHED, Monitor
+from fleet.supervisor.monitor import GOAL_REACHED, Monitor
 
 ROLE = "supervisor"
 #: after the world's token went, how long the data path must be quiet to call it lost
@@ -94,10 +93,8 @@ class Supervisor(RoleNode):
         self.acked = False
         self.stats: dict[int, Stats] = {}
         self.alive: set[int] = set()
-        self.gone: set[int] = set()
         self.world_seen = False
         self.world_gone = False
-        self._stopped_prev: set[int] = set()
         self.rtf = 0.0
         self.late = 0
         self._own = keys.root + "/supervisor/"
@@ -158,6 +155,7 @@ class Supervisor(RoleNode):
             and set(m.dead) <= ids
             and set(m.stopped) <= ids
             and all(set(h) <= ids for h in m.heard)
+            and (not m.ages or len(m.ages) == n)
         )
 
     def _step(self, rec: Recorder, m: State) -> None:
@@ -165,28 +163,21 @@ class Supervisor(RoleNode):
             self.malformed += 1
             return
         positions = list(zip(m.x, m.y, strict=True))
-        # a stopped agent reported nothing this step: judge its links by range alone
-        stopped_now = set(m.stopped)
-        audible = self.rf.audible(m.links)
-        received = {
-            i: (audible[i] if i in stopped_now else m.heard[n]) for n, i in enumerate(self.ids)
-        }
-        check = self.monitor.observe(m.k, m.t, positions, received, m.links)
-        events = check.events
-        stopped = stopped_now - set(m.dead)
+        ids = self.ids
+        stopped = m.stopped
         if m.k < self._first_due:
-            stopped = set()  # realtime: a first command is not due before stale_after
-        for i in sorted(stopped - self._stopped_prev):
-            detail = f"no fresh command from agent {i}: stopped (u = omega = 0)"
-            ev = Event(step=m.k, t=m.t, kind=COMMAND_MISSING, agents=[i], detail=detail)
-            self.monitor.emit(ev, events)
-        self._stopped_prev = stopped
-        for i in sorted(set(m.dead) - self.gone):
-            self.gone.add(i)
-            detail = f"agent {i}'s process disappeared (liveliness token gone): stopped for good"
-            self.monitor.emit(
-                Event(step=m.k, t=m.t, kind=AGENT_LOST, agents=[i], detail=detail), events
-            )
+            stopped = []  # realtime: a first command is not due before stale_after
+        check = self.monitor.observe(
+            m.k,
+            m.t,
+            positions,
+            dict(zip(ids, m.heard, strict=True)),
+            m.links,
+            ages=dict(zip(ids, m.ages, strict=False)) if m.ages else None,
+            stopped=stopped,
+            dead=m.dead,
+        )
+        events = check.events
         realtime = self.clock == "realtime" or bool(m.stopped)
         step = Step.of(m, check.c_agents, check.c_obstacles, check.c_region)
         if not realtime:
@@ -253,8 +244,9 @@ class Supervisor(RoleNode):
                     rtf=self.rtf,
                     late=self.late,
                     wall_s=done.wall_s if done else time.monotonic() - t0,
-                    agents_lost=sorted(self.gone),
+                    agents_lost=self.monitor.lost,
                     world_k=done.k if done else None,
+                    link_stats=self.monitor.link_stats(done.links if done else None),
                 )
                 rec.finish(summary)
                 self._say(
@@ -285,7 +277,7 @@ class Supervisor(RoleNode):
                     # Ack), then confirm. Half of end_timeout, so the world is still waiting.
                     if stats_deadline is None:
                         stats_deadline = now + net.end_timeout / 2
-                    want = self.alive - self.gone
+                    want = self.alive - set(self.monitor.lost)
                     if all(i in self.stats for i in want) or now >= stats_deadline:
                         self._say(self.keys.ack, Ack(k=self.last_k))
                         self.acked = True

@@ -36,30 +36,43 @@ def test_the_same_config_and_seed_give_the_same_record(tmp_path: Path) -> None:
     assert a != _record(_noisy(8), tmp_path / "e.mcap")
 
 
-def test_each_agent_hears_its_list_within_range_only(tmp_path: Path) -> None:
+def test_each_agent_uses_its_list_in_range_and_holds_a_lost_one_for_the_timeout(
+    tmp_path: Path,
+) -> None:
     sc = load_scenario(OUT_OF_RANGE)
     steps = _record(sc, tmp_path / "oor.mcap")
     ids = list(sc.ids)
     layout = layout_for(sc)
     wireless = 2.0 * sc.region.R0
-    dropped = False
+    timeout = sc.network.neighbour_timeout
+    last_in_range: dict[tuple[int, int], float] = {}
+    dropped = held = False
     for s in steps:
         for n, i in enumerate(ids):
-            expect = []
+            expect: list[int] = []
+            ages: list[float] = []
             for j in sc.hears(i):
                 m = ids.index(j)
                 d = math.hypot(s.x[n] - s.x[m], s.y[n] - s.y[m])
                 if d < wireless:
-                    expect.append(j)
+                    last_in_range[i, j] = s.t
                 else:
                     dropped = True
+                seen = last_in_range.get((i, j))
+                if seen is not None and s.t - seen <= timeout:
+                    expect.append(j)
+                    ages.append(s.t - seen)
+                    held = held or s.t > seen
+            # out of range, a neighbour's last position is used until it is timeout old
             assert s.heard[n] == expect
-        # the links that are up, in the layout's order: (i, j) when i may hear j in range
+            assert s.ages[n] == ages
+        # the links in range, in the layout's order: (i, j) when i may hear j in range
         for (i, j), up in zip(layout.links, s.links, strict=True):
             a, b = ids.index(i), ids.index(j)
             assert up == (math.hypot(s.x[a] - s.x[b], s.y[a] - s.y[b]) < wireless)
         assert s.stopped == [] and len(s.cmd) == len(ids)
     assert dropped, "the scenario must actually take a neighbour out of range"
+    assert held, "and an agent must have used a position it no longer receives"
 
 
 def test_a_run_stops_when_every_agent_is_within_tolerance() -> None:

@@ -190,10 +190,11 @@ def test_world_model_senses_exact_positions_of_audible_agents() -> None:
     sc = scenario({1: [], 2: [1], 3: [1, 2], 4: [1, 2, 3]}, R0=1.0)
     wm = WorldModel(sc)
     wm.poses = [(0.0, 0.0, 0.0), (1.5, 0.0, 0.0), (0.0, 2.5, 1.0), (-1.0, 0.0, 2.0)]
-    up, audible, obs = wm.sense()
+    up, got = wm.sense()
     assert up == RangeFilter.for_scenario(sc).up(wm.positions)
-    assert audible == {1: [], 2: [1], 3: [], 4: [1]}
+    obs = {i: {n.id: (n.x, n.y) for n in v} for i, v in got.items()}
     assert obs == {1: {}, 2: {1: (0.0, 0.0)}, 3: {}, 4: {1: (0.0, 0.0)}}
+    assert all(n.age == 0.0 for v in got.values() for n in v)
 
 
 def test_world_model_noise_is_seeded_and_only_on_heard_positions() -> None:
@@ -201,7 +202,10 @@ def test_world_model_noise_is_seeded_and_only_on_heard_positions() -> None:
 
     sc = scenario({1: [], 2: [1], 3: [1, 2]}, R0=5.0, noise=0.1, seed=42)
     a, b = WorldModel(sc), WorldModel(sc)
-    oa, ob = a.sense()[2], b.sense()[2]
+    def sensed(wm: WorldModel) -> dict[int, dict[int, tuple[float, float]]]:
+        return {i: {n.id: (n.x, n.y) for n in v} for i, v in wm.sense()[1].items()}
+
+    oa, ob = sensed(a), sensed(b)
     assert oa == ob  # same seed, same noise
     assert oa[1] == {}
     assert set(oa[3]) == {1, 2}
@@ -212,7 +216,7 @@ def test_world_model_noise_is_seeded_and_only_on_heard_positions() -> None:
         for j, p in o.items()
     ]
     assert all(0.0 < e < 1.0 for e in errs)  # perturbed, but by ~0.1, not wildly
-    later = a.sense()[2]
+    later = sensed(a)
     assert later != oa  # fresh noise on each sensing
     other = WorldModel(scenario({1: [], 2: [1], 3: [1, 2]}, R0=5.0, noise=0.1, seed=43))
-    assert other.sense()[2] != oa
+    assert sensed(other) != oa

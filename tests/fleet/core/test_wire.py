@@ -35,10 +35,14 @@ from fleet.core.wire import (
     Done,
     End,
     Event,
+    FaultAck,
+    FaultReq,
     Finished,
     Frame,
+    Hearing,
     Keys,
     Layout,
+    LinkCount,
     Nbr,
     Obs,
     Progress,
@@ -68,6 +72,8 @@ WIRE_TYPES: tuple[type[msgspec.Struct], ...] = (
     Progress,
     Event,
     Finished,
+    FaultReq,
+    FaultAck,
 )
 SETTINGS = settings(derandomize=True, database=None, deadline=None, max_examples=200)
 
@@ -133,8 +139,15 @@ SAMPLES: list[msgspec.Struct] = [
     ),
     End(k=-1, reason=""),
     End(k=U64, reason="all_reached ✓ ünïcode"),
+    Cmd(k=0, id=0, cmd=Command(0.0, -0.0, TINY, -BIG, 0), heard=[1], ages=[0.0]),
     Cmd(k=0, id=0, cmd=Command(0.0, -0.0, TINY, -BIG, 0), heard=[]),
-    Cmd(k=U64, id=U64, cmd=Command(BIG, -TINY, 1e-300, 1e300, -(2**63)), heard=[0, 1, U64]),
+    Cmd(
+        k=U64,
+        id=U64,
+        cmd=Command(BIG, -TINY, 1e-300, 1e300, -(2**63)),
+        heard=[0, 1, U64],
+        ages=[0.0, BIG, TINY],
+    ),
     _state(),
     _state(k=0, t=0.0, x=[], y=[], theta=[], cmd=[], heard=[], links=[]),
     _state(
@@ -150,7 +163,18 @@ SAMPLES: list[msgspec.Struct] = [
         links=[False, True, False],
     ),
     Done(k=-1, reason="interrupted", malformed=0, late=0, wall_s=0.0),
-    Done(k=U64, reason="horizon", malformed=U64, late=U64, wall_s=BIG),
+    Done(
+        k=U64,
+        reason="horizon",
+        malformed=U64,
+        late=U64,
+        wall_s=BIG,
+        links=[LinkCount(0, 0, 0, 0), LinkCount(U64, 1, 2, 3)],
+    ),
+    FaultReq(k=0, fault=0, action="kill", agent=3),
+    FaultReq(k=U64, fault=U64, action="cont", agent=U64),
+    FaultAck(fault=0, action="stop", ok=True),
+    FaultAck(fault=U64, action="kill", ok=False, detail="agent 3 is not running ✓"),
     Stats(id=0, steps=0, received={}, malformed=0),
     Stats(id=4, steps=U64, received={1: U64, 2: 0, -1: 3}, malformed=U64),
     Ack(k=-1),
@@ -160,6 +184,15 @@ SAMPLES: list[msgspec.Struct] = [
     Event(step=0, t=0.0, kind="goal_reached", agents=[]),
     Event(step=5, t=0.05, kind="violation", agents=[1, 2], detail="d", value=-0.0, obstacle=0),
     Event(step=5, t=0.05, kind="x", agents=[3], value=math.nan),
+    Event(
+        step=7,
+        t=0.07,
+        kind="violation",
+        agents=[1, 2],
+        data="stale",
+        hearing=[Hearing(1, 2, True, True, True, 0.25), Hearing(2, 1, False, True, False, None)],
+    ),
+    Event(step=8, t=0.08, kind="link_drop", agents=[1, 2], cause="loss"),
     Finished(path="", steps=0, last_k=-1, world_k=None, reason=""),
     Finished(path="/tmp/ü.mcap", steps=U64, last_k=U64, world_k=-1, reason="incomplete"),
 ]
@@ -298,7 +331,7 @@ def test_any_truncation_of_a_message_is_a_wire_error(
 # ---- malformed input ------------------------------------------------------------------------
 
 OBS = Obs(k=3, t=0.03, x=1.0, y=2.0, theta=0.5, nbrs=[Nbr(1, 0.5, -0.5, 0.0)])
-CMD = Cmd(k=3, id=2, cmd=Command(0.1, 0.2, 0.3, 0.4, 0), heard=[1])
+CMD = Cmd(k=3, id=2, cmd=Command(0.1, 0.2, 0.3, 0.4, 0), heard=[1], ages=[0.0])
 
 
 def _edit(msg: msgspec.Struct, **changes: Any) -> bytes:

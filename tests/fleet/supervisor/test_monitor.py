@@ -352,25 +352,25 @@ def test_explicit_up_flags_override_the_range() -> None:
 def test_silent_drop_and_restore() -> None:
     m = Monitor(scenario())
     heard_all = {7: [], 3: [7], 5: [7, 3]}
-    assert m.observe(0, 0.0, P0, received=heard_all).events == []
+    assert m.observe(0, 1.0, P0, received=heard_all).events == []
     # in range, but agent 5 does not report hearing 3
     no_53 = {7: [], 3: [7], 5: [7]}
-    chk = m.observe(1, 0.01, P0, received=no_53)
+    chk = m.observe(1, 1.01, P0, received=no_53)
     assert chk.links == [True, True, True]  # in range
     (ev,) = chk.events
     assert (ev.kind, tuple(ev.agents), ev.step, ev.value) == (LINK_DROP, (5, 3), 1, None)
     assert "stopped arriving" in ev.detail
     # still silent: no second drop
-    assert m.observe(2, 0.02, P0, received=no_53).events == []
+    assert m.observe(2, 1.02, P0, received=no_53).events == []
     # silent -> out of range (3 at (0, -8.5): 10.5 from 5, 8.5 from 7): still one drop
     far3 = at(a3=(0.0, -8.5))
-    chk = m.observe(3, 0.03, far3, received=no_53)
+    chk = m.observe(3, 1.03, far3, received=no_53)
     assert chk.links == [True, True, False]
     assert link_events(chk.events) == []
     # out of range -> silent again: still nothing
-    assert m.observe(4, 0.04, P0, received=no_53).events == []
+    assert m.observe(4, 1.04, P0, received=no_53).events == []
     # heard again
-    (ev,) = m.observe(5, 0.05, P0, received=heard_all).events
+    (ev,) = m.observe(5, 1.05, P0, received=heard_all).events
     assert (ev.kind, tuple(ev.agents), ev.step) == (LINK_RESTORED, (5, 3), 5)
     assert m.counts[LINK_DROP] == 1
     assert m.counts[LINK_RESTORED] == 1
@@ -379,22 +379,22 @@ def test_silent_drop_and_restore() -> None:
 def test_out_of_range_then_silent_is_one_drop() -> None:
     m = Monitor(scenario())
     no_53 = {7: [], 3: [7], 5: [7]}
-    (ev,) = link_events(m.observe(0, 0.0, at(a3=(0.0, -8.5)), received=no_53).events)
+    (ev,) = link_events(m.observe(0, 1.0, at(a3=(0.0, -8.5)), received=no_53).events)
     assert (ev.kind, tuple(ev.agents), ev.value) == (LINK_DROP, (5, 3), 10.5)
-    assert m.observe(1, 0.01, P0, received=no_53).events == []  # in range, silent
-    (ev,) = m.observe(2, 0.02, P0).events  # received=None: as sent
+    assert m.observe(1, 1.01, P0, received=no_53).events == []  # in range, silent
+    (ev,) = m.observe(2, 1.02, P0).events  # received=None: as sent
     assert (ev.kind, tuple(ev.agents)) == (LINK_RESTORED, (5, 3))
-    assert m.observe(3, 0.03, P0).events == []
+    assert m.observe(3, 1.03, P0).events == []
     assert m.counts[LINK_DROP] == 1
 
 
 def test_a_receiver_missing_from_received_hears_nothing() -> None:
     m = Monitor(scenario())
-    chk = m.observe(0, 0.0, P0, received={3: [7]})  # agent 5 reports nothing
+    chk = m.observe(0, 1.0, P0, received={3: [7]})  # agent 5 reports nothing
     assert sorted(tuple(e.agents) for e in kinds(chk.events, LINK_DROP)) == [(5, 3), (5, 7)]
     assert all(e.value is None for e in chk.events)
     # received=None afterwards means "as sent": both come back
-    chk = m.observe(1, 0.01, P0)
+    chk = m.observe(1, 1.01, P0)
     assert sorted(tuple(e.agents) for e in kinds(chk.events, LINK_RESTORED)) == [(5, 3), (5, 7)]
 
 

@@ -1,0 +1,230 @@
+"""The emulated radio: which positions reach whom, when, and which are lost. No I/O.
+
+One :class:`Radio` serves ``fleet sim`` and the world process, so both deliver the same
+messages at the same steps. Each step, every allowed link ``(i, j)`` (i may hear j) that is in
+range (distance < 2 R0) and not cut by a fault carries one message: j's position at that step.
+
+The link model (``[links]``, and per link ``[[links.overrides]]``), per message:
+
+* **loss**: lost with probability ``loss``, independently;
+* **bursts** (Gilbert-Elliott, the Gilbert variant: every message in the bad state is lost):
+  the link's state moves before each message, good -> bad with probability
+  ``p = burst_loss / (burst_length (1 - burst_loss))`` and bad -> good with probability
+  ``r = 1 / burst_length``, so the long-run fraction lost in bursts is ``burst_loss`` and a
+  burst lasts ``burst_length`` messages on average;
+* **distance**: lost with probability ``edge_loss * s^2``, where
+  ``s = clamp((d / (2 R0) - edge_start) / (1 - edge_start), 0, 1)``: nothing below
+  ``edge_start`` of the range, rising quadratically to ``edge_loss`` at the edge;
+* **delay**: ``latency + J``, J exponential with mean ``jitter``. A delay is a whole number of
+  steps, the nearest (halves up): a message sent at step k with delay D arrives in the
+  observation of step ``k + round(D / dt)``, so delays of less than half a step are none.
+  Jitter can reorder messages; the receiver keeps the newest by send time.
+
+A message survives only if no loss strikes it (the three are independent). Every link draws
+its numbers from a stream of its own, seeded from ``[run] seed`` and the link's two ids, and
+draws the same four numbers per message sent whatever the parameters: a run is reproducible,
+and adding a link or changing another link's values does not change this link's fate.
+Position noise (``[sensing] position_noise``) is drawn from the world's own stream, per message
+sent, in link order.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from fleet.core.config import LinksConfig, Scenario
+from fleet.core.faults import FaultSchedule
+from fleet.core.wire import Nbr
+
+#: one delivery: (id heard, x, y, age at delivery in s)
+Delivery = Nbr
+_nbr = tuple.__new__
+
+
+@dataclass(frozen=True)
+class LinkParams:
+    latency: float
+    jitter: float
+    loss: float
+    burst_loss: float
+    burst_length: float
+    edge_loss: float
+    edge_start: float
+
+    @property
+    def p_bad(self) -> float:
+        """Good -> bad per message."""
+        if self.burst_loss <= 0.0:
+            return 0.0
+        return min(1.0, self.burst_loss / (self.burst_length * (1.0 - self.burst_loss)))
+
+    @property
+    def p_good(self) -> float:
+        """Bad -> good per message."""
+        return 1.0 / self.burst_length
+
+
+def link_params(links: LinksConfig) -> dict[tuple[int, int], LinkParams]:
+    """Each overridden link's parameters (the others take ``[links]``'s)."""
+    names = ("latency", "jitter", "loss", "burst_loss", "burst_length", "edge_loss", "edge_start")
+    base = {n: getattr(links, n) for n in names}
+    out: dict[tuple[int, int], LinkParams] = {}
+    for ov in links.overrides:
+        vals = dict(base)
+        for n in names:
+            v = getattr(ov, n)
+            if v is not None:
+                vals[n] = v
+        out[(ov.link[0], ov.link[1])] = LinkParams(**vals)
+    return out
+
+
+def default_params(links: LinksConfig) -> LinkParams:
+    return LinkParams(
+        links.latency,
+        links.jitter,
+        links.loss,
+        links.burst_loss,
+        links.burst_length,
+        links.edge_loss,
+        links.edge_start,
+    )
+
+
+def link_stream(seed: int, i: int, j: int) -> random.Random:
+    """Link (i, j)'s own random stream: the same in every process and on every machine
+    (a string seed is hashed with SHA-512, not Python's salted hash)."""
+    return random.Random(f"fleet/link/{seed}/{i}/{j}")
+
+
+@dataclass
+class LinkCounts:
+    """One link's messages so far."""
+
+    sent: int = 0
+    delivered: int = 0
+    lost: int = 0
+    blocked: int = 0  # not sent: a fault (blackout, partition, a killed or frozen agent)
+
+
+@dataclass
+class _Link:
+    n: int
+    i: int
+    j: int
+    hearer: int  # index of i
+    source: int  # index of j
+    params: LinkParams
+    rng: random.Random
+    bad: bool = False
+    counts: LinkCounts = field(default_factory=LinkCounts)
+
+
+class Radio:
+    """Send each step's messages and hand out those that arrive."""
+
+    def __init__(
+        self, sc: Scenario, pairs: Sequence[tuple[int, int]], faults: FaultSchedule
+    ) -> None:
+        self.dt = sc.run.dt
+        self.range = 2.0 * sc.region.R0
+        self.faults = faults
+        self.model = sc.links.active
+        #: nothing between the range filter and the receiver: every message sent arrives now
+        self.perfect = not self.model and not faults
+        index = {a: n for n, a in enumerate(sc.ids)}
+        base = default_params(sc.links)
+        special = link_params(sc.links)
+        seed = sc.run.seed
+        self.links = [
+            _Link(n, i, j, index[i], index[j], special.get((i, j), base), link_stream(seed, i, j))
+            for n, (i, j) in enumerate(pairs)
+        ]
+        self.by_hearer: dict[int, list[_Link]] = {i: [] for i in sc.ids}
+        for lk in self.links:
+            self.by_hearer[lk.i].append(lk)
+        #: in flight: arrival step -> [(link, x, y, step sent)]
+        self._pending: dict[int, list[tuple[_Link, float, float, int]]] = {}
+
+    def counts(self) -> list[LinkCounts]:
+        return [lk.counts for lk in self.links]
+
+    def in_flight(self) -> int:
+        return sum(len(v) for v in self._pending.values())
+
+    def _fate(self, lk: _Link, px: float, py: float, qx: float, qy: float) -> int:
+        """-1 if this message is lost, else its delay in steps. Four draws, always."""
+        prm = lk.params
+        rnd = lk.rng.random
+        u_loss, u_state, u_edge, u_jit = rnd(), rnd(), rnd(), rnd()
+        if lk.bad:
+            lk.bad = u_state >= prm.p_good
+        else:
+            lk.bad = u_state < prm.p_bad
+        lost = lk.bad or u_loss < prm.loss
+        if prm.edge_loss > 0.0:
+            d = math.hypot(px - qx, py - qy) / self.range
+            s = (d - prm.edge_start) / (1.0 - prm.edge_start)
+            s = 0.0 if s < 0.0 else 1.0 if s > 1.0 else s
+            lost = lost or u_edge < prm.edge_loss * s * s
+        if lost:
+            return -1
+        delay = prm.latency
+        if prm.jitter > 0.0:
+            delay += -prm.jitter * math.log(1.0 - u_jit)  # exponential, mean jitter
+        return math.floor(delay / self.dt + 0.5)
+
+    def transmit(
+        self,
+        k: int,
+        positions: Sequence[Sequence[float]],
+        up: Sequence[bool],
+        noise: Callable[[], tuple[float, float]] | None = None,
+        deaf: set[int] | frozenset[int] = frozenset(),
+    ) -> dict[int, list[Nbr]]:
+        """Send step k's messages (``up``: each link in range) and return, per hearer, the
+        positions that arrive at step k, each as ``Nbr(id, x, y, age)``. ``noise`` draws the
+        position noise of one message; ``deaf`` are agents that take nothing this step (their
+        process is frozen or dead: what arrives for them is dropped)."""
+        dt = self.dt
+        out: dict[int, list[Nbr]] = {i: [] for i in self.by_hearer}
+        faults = self.faults
+        pending = self._pending
+        for lk in self.links:
+            if not up[lk.n]:
+                continue
+            if faults and faults.cut(k, lk.i, lk.j) is not None:
+                lk.counts.blocked += 1
+                continue
+            q = positions[lk.source]
+            x, y = q[0], q[1]
+            if noise is not None:
+                nx, ny = noise()
+                x, y = x + nx, y + ny
+            lk.counts.sent += 1
+            if not self.model:
+                steps = 0
+            else:
+                p = positions[lk.hearer]
+                steps = self._fate(lk, p[0], p[1], q[0], q[1])
+                if steps < 0:
+                    lk.counts.lost += 1
+                    continue
+            if steps == 0:
+                if lk.i in deaf:
+                    lk.counts.blocked += 1
+                else:
+                    lk.counts.delivered += 1
+                    out[lk.i].append(_nbr(Nbr, (lk.j, x, y, 0.0)))
+            else:
+                pending.setdefault(k + steps, []).append((lk, x, y, k))
+        for lk, x, y, ks in pending.pop(k, ()):
+            if lk.i in deaf:
+                lk.counts.blocked += 1
+                continue
+            lk.counts.delivered += 1
+            out[lk.i].append(_nbr(Nbr, (lk.j, x, y, k * dt - ks * dt)))
+        return out
