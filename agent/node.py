@@ -80,6 +80,7 @@ class AgentNode(RoleNode):
         self.hears = frozenset(plan.hears)
         self.ctl = AgentController(plan.controller)
         self.memory = NeighbourMemory(plan.hears, plan.neighbour_timeout)
+        self._resume = {(a, b) for a, b in plan.freezes}
         self.received = dict.fromkeys(sorted(self.hears), 0)
         self.steps = 0
         self._pub: Any = None
@@ -188,10 +189,10 @@ class AgentNode(RoleNode):
             if isinstance(msg, End):
                 self.inbox.put(_Ended(msg.reason))
             elif isinstance(msg, Obs):
-                if msg.k <= self._answered:
-                    # lockstep steps only move on (the world waits for this agent's answer or
-                    # its deadline before the next; after a freeze it skips the steps this
-                    # agent slept through): an old step is a replay or a forgery
+                if msg.k != self._answered + 1 and (self._answered + 1, msg.k) not in self._resume:
+                    # lockstep steps come one by one (the world waits for this agent's answer
+                    # or its deadline before the next), or skip a freeze of this agent's own
+                    # ([[faults]]): anything else is a replay or a forgery
                     self.malformed += 1
                     return
                 self._count(msg)

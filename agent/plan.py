@@ -42,12 +42,22 @@ class AgentPlan(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     stale_after: Pos
     ready_timeout: Pos
     lease_ms: int
+    #: lockstep: the steps this agent is frozen on purpose ([[faults]]), as (first, resume):
+    #: after one, the world's next observation is for step ``resume``, not the next step
+    freezes: list[tuple[int, int]] = []
 
 
 def plan_for(sc: Scenario, agent_id: int) -> AgentPlan:
     """Agent ``agent_id``'s plan. Raises :class:`BadInputError` for an unknown id."""
     sc.agent(agent_id)
     net = sc.network
+    from fleet.core.faults import FaultSchedule
+
+    freezes = [
+        (f.start, f.end)
+        for f in FaultSchedule.for_scenario(sc).faults
+        if f.kind == "freeze" and f.agent == agent_id
+    ]
     return AgentPlan(
         id=agent_id,
         run_name=sc.run.name,
@@ -61,6 +71,7 @@ def plan_for(sc: Scenario, agent_id: int) -> AgentPlan:
         stale_after=net.stale_after,
         ready_timeout=net.ready_timeout,
         lease_ms=net.lease_ms,
+        freezes=freezes,
     )
 
 

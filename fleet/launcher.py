@@ -346,12 +346,19 @@ class Launch:
                 )
                 return
             self._reported.add(w.name)
+            self.keep_logs = True
+            if self.phase != Phase.RUNNING:
+                # stopped by this launcher at the end, as it would not stop by itself
+                self._say(
+                    f"fleet up: {w.name} (pid {w.pid}) exited with code {rc} when stopped; "
+                    f"its log is {w.log_path}"
+                )
+                continue
             self._unexpected.append(f"{w.name} (pid {w.pid}) exited with code {rc}")
             self._say(
                 f"fleet up: {w.name} (pid {w.pid}) exited with code {rc} during the run, which "
                 f"the scenario did not ask for; its log is {w.log_path}"
             )
-            self.keep_logs = True
 
     # ---- console ----
     def _status(self, text: str) -> None:

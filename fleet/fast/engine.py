@@ -168,7 +168,7 @@ class _Heard:
     def row(self, b: _Buffers, row: int) -> tuple[list[list[int]], list[list[float]]]:
         """The heard lists and ages of row ``row`` of the buffers."""
         use = b.ruse[row].tolist()
-        held = b.ruse[row] & ~b.rup[row]
+        held = np.logical_and(b.ruse[row], ~b.rup[row])
         heard = self.heard(use)
         return heard, self.ages(use, held if held.any() else None, b.rage[row])
 
@@ -197,8 +197,8 @@ class _StepWriter:
         sts = b.rst[:rows].tolist()
         ups = b.rup[:rows].tolist()
         uses = b.ruse[:rows].tolist()
-        held = b.ruse[:rows] & ~b.rup[:rows]
-        any_held = held.any(axis=1).tolist()
+        held = np.logical_and(b.ruse[:rows], ~b.rup[:rows])  # used, out of range
+        held_rows = set(np.flatnonzero(held.any(axis=1)).tolist())
         cas = b.rca[:rows].tolist()
         cos = b.rco[:rows].tolist()
         crs = b.rcr[:rows].tolist()
@@ -210,7 +210,7 @@ class _StepWriter:
             up = ups[r]
             use = uses[r]
             heard = h.heard(use)
-            ages = h.ages(use, held[r] if any_held[r] else None, b.rage[r])
+            ages = h.ages(use, held[r] if r in held_rows else None, b.rage[r])
             cmd = list(zip(us[r], oms[r], vs[r], phis[r], sts[r], strict=True))
             write(
                 Step(

@@ -151,6 +151,7 @@ class Monitor:
         self._received: Mapping[int, Sequence[int]] | None = None
         self._ages: Mapping[int, Sequence[float]] | None = None
         self._up: list[bool] = []
+        self._positions: Sequence[Sequence[float]] = []
 
     def emit(self, ev: Event, out: list[Event]) -> None:
         self.counts[ev.kind] = self.counts.get(ev.kind, 0) + 1
@@ -208,6 +209,7 @@ class Monitor:
         if up is None:
             up = self.rf.up(positions)
         self._up = up
+        self._positions = positions
         if self.faults and self.faults.changes_at(step):
             self._fault_events(step, t, events)
         if stopped or dead or self._stopped_prev:
@@ -292,7 +294,7 @@ class Monitor:
         ids = self.layout.ids
         for (a, b, _d), c in zip(self._pairs, c_agents, strict=True):
             if not c >= 0.0 and ("a", a, b) not in self._violated:
-                data, hearing = self._hearing(ids[a], ids[b])
+                data, hearing = self._hearing(ids[a], ids[b], self._positions)
                 detail = f"collision: c_ij = {c:.6g} < 0 ({data} data"
                 detail += "".join(f"; {_knew(h)}" for h in hearing if h.allowed)
                 ev = Event(
@@ -412,7 +414,9 @@ class Monitor:
         # with nothing "silent", the states are a function of up alone
         self._link_up = None if "silent" in self._link_state else list(up)
 
-    def _hearing(self, a: int, b: int) -> tuple[str, list[Hearing]]:
+    def _hearing(
+        self, a: int, b: int, positions: Sequence[Sequence[float]]
+    ) -> tuple[str, list[Hearing]]:
         """What agents a and b knew of each other at this step, and the data kind of it."""
         out: list[Hearing] = []
         received = self._received
@@ -422,7 +426,11 @@ class Monitor:
         for i, j in ((a, b), (b, a)):
             allowed = j in self._hears[i]
             n = self._link_index.get((i, j))
-            in_range = n is not None and self._up[n]
+            if n is not None:
+                in_range = self._up[n]
+            else:  # not a link of the layout: in range is a matter of distance
+                pi, pj = positions[self._index[i]], positions[self._index[j]]
+                in_range = math.hypot(pi[0] - pj[0], pi[1] - pj[1]) < self.rf.range
             if received is None:
                 used = in_range
                 age: float | None = 0.0 if used else None

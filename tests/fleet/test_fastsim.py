@@ -1,14 +1,18 @@
 """The fast engine (fleet.fast) against the scalar reference (fleet.sim.run_sim).
 
-Every step's commands (u, omega, V, phi) must agree to 1e-9 and the status flags, heard lists,
-links and poses must be the same, over whole runs, with the same outcome (steps, reason,
-events, goals reached). Both backends: numpy always, numba when it is installed.
+Every step's commands (u, omega, V, phi) must agree to 1e-9 and the status flags, heard lists
+(the neighbours each agent used) and their ages, links, stopped agents and poses must be the
+same, over whole runs, with the same outcome (steps, reason, events, goals reached, per-link
+statistics). Where the agents' neighbour memory holds a position out of range (agent/memory.py),
+the records must be the same bit for bit. Both backends: numpy always, numba when it is
+installed.
 """
 
 from __future__ import annotations
 
 import importlib.util
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -76,6 +80,54 @@ def crowd(
     return parse_scenario(doc)
 
 
+def flicker(
+    n: int,
+    *,
+    R0: float = 1.6,
+    ring: float = 3.0,
+    timeout: float = 0.5,
+    controller: dict[str, Any] | None = None,
+    sensing: dict[str, Any] | None = None,
+    horizon: float = 8.0,
+) -> Scenario:
+    """``n`` agents on a ring crossing it, none kept inside O, whose range 2 R0 is less than
+    the ring's radius: links drop and come back all run long, and the neighbour memory holds
+    the last position of each neighbour out of range for ``timeout`` s ([network]
+    neighbour_timeout). Agent 1 leads and hears nobody, every other agent hears everyone."""
+    agents = []
+    for i in range(n):
+        a = 2.0 * math.pi * i / n
+        g = a + math.pi + 0.5
+        agents.append(
+            {
+                "id": i + 1,
+                "role": "leader" if i == 0 else "follower",
+                "start": [ring * math.cos(a), ring * math.sin(a)],
+                "goal": [0.9 * ring * math.cos(g), 0.9 * ring * math.sin(g)],
+                "radius": 0.2,
+                "k": 1.0,
+                "lambda": 5.0,
+                "proximity": False,
+                "hears": [] if i == 0 else "all",
+            }
+        )
+    doc: dict[str, Any] = {
+        "run": {"name": f"flicker{n}", "horizon": horizon, "dt": 0.01},
+        "controller": controller or {},
+        "region": {"center": [0.0, 0.0], "R0": R0},
+        "agents": agents,
+        "network": {"neighbour_timeout": timeout},
+    }
+    if sensing:
+        doc["sensing"] = sensing
+    return parse_scenario(doc)
+
+
+def held_ages(rec: Any) -> int:
+    """How many positions the agents used out of range over a record (age > 0)."""
+    return sum(1 for s in rec.steps for ages in s.ages for age in ages if age > 0.0)
+
+
 def _run(sc: Scenario, path: Path, backend: str | None) -> tuple[SimResult, Any]:
     with Recorder(path, sc) as rec:
         res = run_sim(sc, rec) if backend is None else run_fast(sc, rec, backend=backend)
@@ -100,17 +152,42 @@ def assert_agree(sc: Scenario, tmp_path: Path, backend: str) -> SimResult:
         assert s.k == f.k and s.t == f.t
         assert [c.status for c in s.cmd] == [c.status for c in f.cmd], f"status at step {s.k}"
         assert s.heard == f.heard and s.links == f.links, f"links at step {s.k}"
+        assert s.ages == f.ages and s.stopped == f.stopped == [], f"ages at step {s.k}"
         for cs, cf in zip(s.cmd, f.cmd, strict=True):
             for u, v in zip(cs[:4], cf[:4], strict=True):
                 worst = max(worst, abs(u - v))
         for u, v in zip(s.x + s.y + s.c_agents, f.x + f.y + f.c_agents, strict=True):
             worst = max(worst, abs(u - v))
     assert worst <= TOL, f"largest difference {worst:g}"
-    key = [(e.step, e.kind, e.agents, e.obstacle) for e in a.events]
-    assert key == [(e.step, e.kind, e.agents, e.obstacle) for e in b.events]
+    key = [(e.step, e.kind, e.agents, e.obstacle, e.cause, e.data) for e in a.events]
+    assert key == [(e.step, e.kind, e.agents, e.obstacle, e.cause, e.data) for e in b.events]
+    assert [e.hearing for e in a.events] == [e.hearing for e in b.events]
     assert a.summary is not None and b.summary is not None
     assert (a.summary.steps, a.summary.reason) == (b.summary.steps, b.summary.reason)
+    assert res.link_stats == ref.link_stats
+    assert [st.link for st in res.link_stats] == list(sc.hearing_pairs())
     return res
+
+
+def assert_same(sc: Scenario, tmp_path: Path, backend: str) -> Any:
+    """Both engines' records and per-link statistics, the same bit for bit (and the fast
+    engine's outcome without a recorder); the scalar engine's record."""
+    ref, a = _run(sc, tmp_path / "scalar.mcap", None)
+    res, b = _run(sc, tmp_path / f"{backend}.mcap", backend)
+    assert len(a.steps) == len(b.steps)
+    for s, f in zip(a.steps, b.steps, strict=True):
+        assert s == f, f"step {s.k}"
+    assert a.events == b.events
+    assert res.link_stats == ref.link_stats
+    bare = run_fast(sc, backend=backend)
+    assert (bare.steps, bare.reason, bare.monitor.counts) == (
+        ref.steps,
+        ref.reason,
+        ref.monitor.counts,
+    )
+    assert bare.final_errors == ref.final_errors
+    assert bare.link_stats == ref.link_stats
+    return a
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -122,6 +199,50 @@ def test_the_configs_agree(name: str, backend: str, tmp_path: Path) -> None:
         assert res.monitor.counts["violation"] >= 1
     if name == "out_of_range":
         assert res.monitor.counts["link_drop"] >= 1
+        # the follower keeps using the leader's last position for neighbour_timeout = 0.5 s
+        (stat,) = res.link_stats
+        assert stat.link == (2, 1) and stat.lost == stat.blocked == 0
+        assert stat.max_age == pytest.approx(0.5) and stat.sent == stat.delivered > 0
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_neighbour_out_of_range_is_held_the_same(backend: str, tmp_path: Path) -> None:
+    """configs/out_of_range.toml: after the link drops, the follower avoids the leader's last
+    position for neighbour_timeout (and moves differently for it), then forgets it."""
+    sc = load_scenario(CONFIGS / "out_of_range.toml")
+    a = assert_same(sc, tmp_path, backend)
+    drop = next(e.step for e in a.events if e.kind == "link_drop")
+    hold = round(sc.network.neighbour_timeout / sc.run.dt)
+    heard = [s.heard[1] for s in a.steps]
+    assert heard[: drop + hold] == [[1]] * (drop + hold)
+    assert heard[drop + hold :] == [[]] * (len(heard) - drop - hold)
+    assert a.steps[drop].links == [False] and a.steps[drop].ages[1] == [pytest.approx(0.01)]
+    assert held_ages(a) == hold
+
+
+FLICKER = [
+    {},
+    {"timeout": 0.05},
+    {"timeout": 0.013},  # one step old is used, two are not
+    {"R0": 1.4, "controller": {"barrier": "inverse", "delta": 3.0}},
+    {"sensing": {"position_noise": 0.02}},
+    {"R0": 0.19, "ring": 1.5, "timeout": 2.0},  # a range shorter than a collision
+]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("kw", FLICKER, ids=lambda kw: ",".join(f"{k}={v}" for k, v in kw.items()))
+def test_links_that_come_and_go_are_held_the_same(
+    kw: dict[str, Any], backend: str, tmp_path: Path
+) -> None:
+    sc = flicker(10, **kw)
+    a = assert_same(sc, tmp_path, backend)
+    kinds = {e.kind for e in a.events}
+    assert {"link_drop", "link_restored"} <= kinds
+    assert held_ages(a) > 0
+    if sc.region.R0 < 0.2:
+        assert "violation" in kinds
+        assert any(st & 4 for s in a.steps for st in (c.status for c in s.cmd))  # OVERSHOOT
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -177,6 +298,7 @@ def test_the_threaded_commands_agree(tmp_path: Path, monkeypatch: pytest.MonkeyP
 
     monkeypatch.setattr(engine, "PARALLEL_AGENTS", 2)
     assert_agree(crowd(12, horizon=3.0), tmp_path, "numba")
+    assert held_ages(assert_same(flicker(10, horizon=4.0), tmp_path, "numba")) > 0
 
 
 def test_fleet_sim_reports_what_it_wrote(tmp_path: Path) -> None:
@@ -206,6 +328,9 @@ def test_the_analytic_phi_dot_agrees(tmp_path: Path) -> None:
     controller = {"phi_dot": "analytic", "barrier": "inverse", "delta": 3.0}
     sensing = {"position_noise": 0.02}
     assert_agree(crowd(10, horizon=3.0, controller=controller, sensing=sensing), tmp_path, "numba")
+    # a held neighbour stands still: velocity 0 from its successive (equal) positions
+    a = assert_same(flicker(10, controller={"phi_dot": "analytic"}), tmp_path, "numba")
+    assert held_ages(a) > 0
 
 
 def test_auto_falls_back_and_fast_refuses_what_it_cannot_run(
@@ -239,19 +364,53 @@ def test_auto_falls_back_and_fast_refuses_what_it_cannot_run(
         run_fast(analytic, backend="numpy")
 
 
+LOSSY = "\n[links]\nloss = 0.1\n"
+FAULTY = '\n[[faults]]\nkind = "freeze"\nat = 1.0\nagent = 2\nduration = 0.5\n'
+
+
+@pytest.mark.parametrize(("extra", "option"), [(LOSSY, "[links]"), (FAULTY, "[[faults]]")])
+def test_the_link_model_and_faults_are_the_scalar_engines(
+    extra: str, option: str, tmp_path: Path
+) -> None:
+    """``[links]`` and ``[[faults]]``: auto runs the scalar engine, ``--engine fast`` is bad
+    input naming the option (exit 2, no record)."""
+    text = (CONFIGS / "paper.toml").read_text(encoding="utf-8") + extra
+    sc = loads_scenario(text)
+    big = crowd(30)
+    big = big.model_copy(update={"links": sc.links, "faults": sc.faults})
+    assert choose_engine(big, "auto") == "scalar"
+    assert choose_engine(big, "scalar") == "scalar"
+    with pytest.raises(BadInputError, match=re.escape(option)):
+        choose_engine(sc, "fast")
+    for backend in BACKENDS:
+        with pytest.raises(BadInputError, match=re.escape(option)):
+            run_fast(sc, backend=backend)
+    cfg = tmp_path / "paper.toml"
+    cfg.write_text(text, encoding="utf-8")
+    out = tmp_path / "a.mcap"
+    assert main(["sim", str(cfg), "--engine", "fast", "--out", str(out), "--quiet"]) == 2
+    assert not out.exists()
+
+
 def test_the_cli_engines_write_the_same_record(tmp_path: Path) -> None:
-    cfg = str(CONFIGS / "collision.toml")
-    for engine in ("scalar", "fast"):
-        code = main(["sim", cfg, "--engine", engine, "--out", str(tmp_path / f"{engine}.mcap")])
-        assert code == 1  # the collision is a violation
-    a = read_record(tmp_path / "scalar.mcap")
-    b = read_record(tmp_path / "fast.mcap")
-    assert a.steps == b.steps and a.events == b.events
-    # and the mcap library alone reads the fast engine's record
-    with open(tmp_path / "fast.mcap", "rb") as f:
-        topics = [ch.topic for _, ch, _ in make_reader(f).iter_messages()]
-    assert topics.count("/fleet/step") == len(b.steps)
-    assert main(["sim", cfg, "--engine", "fast", "--no-record", "--quiet"]) == 1
+    # a collision (a violation: exit 1), and a link that drops (exit 0: the leader leaves O,
+    # but it has proximity = false, so that is no violation)
+    for name, code in (("collision", 1), ("out_of_range", 0)):
+        cfg = str(CONFIGS / f"{name}.toml")
+        for engine in ("scalar", "fast"):
+            out = str(tmp_path / f"{name}-{engine}.mcap")
+            assert main(["sim", cfg, "--engine", engine, "--out", out]) == code
+        a = read_record(tmp_path / f"{name}-scalar.mcap")
+        b = read_record(tmp_path / f"{name}-fast.mcap")
+        assert a.steps == b.steps and a.events == b.events
+        assert a.summary is not None and a.summary.link_stats is not None
+        assert a.summary == b.summary  # the link statistics too
+        assert len(a.summary.link_stats) == len(a.config.layout.links)
+        # and the mcap library alone reads the fast engine's record
+        with open(tmp_path / f"{name}-fast.mcap", "rb") as f:
+            topics = [ch.topic for _, ch, _ in make_reader(f).iter_messages()]
+        assert topics.count("/fleet/step") == len(b.steps)
+        assert main(["sim", cfg, "--engine", "fast", "--no-record", "--quiet"]) == code
 
 
 def test_simulate_without_a_recorder_gives_the_same_outcome() -> None:
@@ -271,4 +430,5 @@ def test_simulate_without_a_recorder_gives_the_same_outcome() -> None:
         for key in ("min_c_agents", "min_c_obstacles", "min_c_region"):
             assert getattr(res.monitor, key) == pytest.approx(getattr(ref.monitor, key), abs=TOL)
         assert res.monitor.all_reached() == ref.monitor.all_reached()
+        assert res.link_stats == ref.link_stats
     assert simulate(sc, engine="fast").steps == ref.steps

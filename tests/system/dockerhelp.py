@@ -80,6 +80,8 @@ def why_not_here() -> str | None:
     missing = [b for b in ("docker", "debootstrap") if shutil.which(b) is None]
     if missing:
         return f"no {' or '.join(missing)} on PATH (apt-get install docker.io debootstrap)"
+    if shutil.which("dockerd") is None and running_engine() is None:
+        return "no engine answers and there is no dockerd to start one (apt-get install docker.io)"
     if compose_command() is None:
         return "neither `docker compose` nor `docker-compose` (apt-get install docker-compose)"
     if sys.version_info[:2] != SUITE_PYTHON:

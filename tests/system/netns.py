@@ -92,10 +92,14 @@ class Network:
         h = self.hosts[host]
         ip("-n", h.ns, "link", "set", h.dev, "down")
 
-    def link_state(self, host: str) -> str:
-        h = self.hosts[host]
-        out = ip("-n", h.ns, "-o", "link", "show", h.dev).stdout
-        return "UP" if ",UP" in out.split(">", 1)[0] or "<UP" in out else "DOWN"
+    def host_of(self, pid: int) -> str | None:
+        """The host whose namespace process ``pid`` is in now (``ip netns identify``), or None
+        (another namespace, or the process is gone)."""
+        try:
+            ns = ip("netns", "identify", str(pid)).stdout.strip()
+        except (subprocess.CalledProcessError, subprocess.TimeoutExpired):
+            return None
+        return next((h.name for h in self.hosts.values() if h.ns == ns), None)
 
     def pids(self) -> dict[str, list[int]]:
         """The processes in each namespace now (``ip netns pids``); empty lists are left out."""

@@ -33,6 +33,8 @@ CONFIGS = ROOT / "configs"
 PAPER = CONFIGS / "paper.toml"
 COLLISION = CONFIGS / "collision.toml"
 OUT_OF_RANGE = CONFIGS / "out_of_range.toml"
+LOSSY = CONFIGS / "lossy.toml"
+LOSSY_COLLISION = CONFIGS / "lossy_collision.toml"
 FAKE_AGENT = Path(__file__).resolve().with_name("fake_agent.py")
 
 _script = shutil.which("fleet", path=str(Path(sys.executable).parent))
@@ -48,6 +50,8 @@ TRAJECTORY_KEYS = (
     "theta",
     "cmd",
     "heard",
+    "ages",
+    "stopped",
     "c_agents",
     "c_obstacles",
     "c_region",

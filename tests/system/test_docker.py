@@ -49,7 +49,7 @@ from dockerhelp import (
     tar_rootfs,
     why_not_here,
 )
-from syshelp import PAPER, ROOT, Proc, Procs, assert_same_run, raw_topic
+from syshelp import PAPER, ROOT, Proc, Procs, assert_same_run, raw_topic, wait_for
 
 from fleet.core.config import load_scenario
 from fleet.core.record import RecordData, read_record
@@ -83,18 +83,28 @@ class Inputs:
     timings: Timings
 
 
-def _wait_all(procs: dict[str, Proc], deadline_s: float) -> dict[str, tuple[int, float]]:
-    """Wait for every process to exit, each with the same deadline; (exit code, seconds)."""
+def _wait_all(procs: dict[str, Proc], deadline_s: float) -> dict[str, float]:
+    """Wait for processes that run side by side, all with one deadline, failing as soon as
+    one fails; the seconds each took."""
     t0 = time.monotonic()
-    done: dict[str, tuple[int, float]] = {}
-    for name, proc in procs.items():
-        left = deadline_s - (time.monotonic() - t0)
-        rc = proc.wait(max(left, 0.1))
-        done[name] = (rc, round(time.monotonic() - t0, 1))
-        for other, p in procs.items():  # the others may have finished meanwhile: their time
-            if other not in done and p.popen.poll() is not None:
-                done[other] = (p.popen.returncode, round(time.monotonic() - t0, 1))
-    return done
+    took: dict[str, float] = {}
+
+    def all_done() -> bool:
+        for name, p in procs.items():
+            if name not in took and p.poll() is not None:
+                took[name] = round(time.monotonic() - t0, 1)
+        return len(took) == len(procs)
+
+    def failed() -> str | None:
+        bad = [p for p in procs.values() if p.popen.returncode not in (None, 0)]
+        return "\n".join(f"{p.name} exited {p.popen.returncode}\n{p.output()}" for p in bad)
+
+    try:
+        wait_for(" and ".join(procs), all_done, deadline_s, interval=0.2, alive=failed)
+    except AssertionError as err:
+        pending = [p.output() for name, p in procs.items() if name not in took]
+        raise AssertionError("\n".join([str(err), *pending])) from None
+    return took
 
 
 @pytest.fixture(scope="session")
@@ -112,9 +122,7 @@ def docker_inputs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Inputs]:
             "debootstrap": start_debootstrap(procs, rootfs),
             "pip download": start_pip_download(procs, context, context / "wheels"),
         }
-        for name, (rc, seconds) in _wait_all(started, FETCH_DEADLINE_S).items():
-            timings.seconds[name] = seconds
-            assert rc == 0, f"{name} exited {rc}\n{started[name].output()}"
+        timings.seconds.update(_wait_all(started, FETCH_DEADLINE_S))
         assert any((context / "wheels").glob("eclipse_zenoh-*.whl")), "no zenoh wheel"
         with timings.phase("tar of the base"):
             base_tar = tar_rootfs(rootfs, tmp / "base.tar")
@@ -123,7 +131,7 @@ def docker_inputs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Inputs]:
         yield Inputs(context, base_tar, timings)
     finally:
         procs.cleanup()
-        remove_tree(rootfs)
+        remove_tree(tmp)  # the base, the context and the wheels: some 300 MB
         _say(f"all timings: {timings}")
 
 

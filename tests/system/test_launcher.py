@@ -133,18 +133,22 @@ def test_crashing_agent_is_lost_and_reported_and_the_run_ends(
 ) -> None:
     """Agent 2 dies (exit 7) after 5 poses. With a 10 s horizon the run goes on for ~1000
     steps after that; with 0.5 s it ends ~45 fast steps (a fraction of a second) later: the
-    loss must be recorded either way, since the agent vanished in the middle of the run."""
+    loss must be recorded either way, since the agent vanished in the middle of the run. The
+    scenario did not kill it, so the launch fails (exit 3) naming it, once the run is over."""
     after = 5
     la = fake_launch(tmp_path, launches, horizon, "--mode", "crash", "--after", str(after))
     rc = la.run()
     out = capsys.readouterr()
     logs = log_tails(la.log_dir)
-    assert rc == 1, f"rc {rc}\n{out.out}\n{out.err}\n{logs}"
-    assert la.phase == Phase.DONE and la.failure is None, (la.phase, la.failure)
-    # the launcher reports it by name, with its exit code
+    assert rc == 3, f"rc {rc}\n{out.out}\n{out.err}\n{logs}"
+    assert la.phase == Phase.FAILED, (la.phase, la.failure)
+    # the launcher reports it by name, with its exit code, as it happens and as the outcome
     crashed = next(w for w in la.workers if w.name == "agent 2")
     assert crashed.returncode() == 7
     assert re.search(rf"agent 2 \(pid {crashed.pid}\) exited with code 7", out.out), out
+    assert la.failure is not None
+    assert f"agent 2 (pid {crashed.pid}) exited with code 7" in la.failure.message
+    assert "did not kill" in la.failure.message and "did not kill" in out.err
     assert_all_ended(la)
     rec = read_record(la.out)
     sc = load_scenario(la.config_path)

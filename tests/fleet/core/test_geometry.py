@@ -202,6 +202,7 @@ def test_world_model_noise_is_seeded_and_only_on_heard_positions() -> None:
 
     sc = scenario({1: [], 2: [1], 3: [1, 2]}, R0=5.0, noise=0.1, seed=42)
     a, b = WorldModel(sc), WorldModel(sc)
+
     def sensed(wm: WorldModel) -> dict[int, dict[int, tuple[float, float]]]:
         return {i: {n.id: (n.x, n.y) for n in v} for i, v in wm.sense()[1].items()}
 

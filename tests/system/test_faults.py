@@ -1,0 +1,162 @@
+"""Faults on purpose and a lossy radio, through ``fleet up`` (real processes, real signals).
+
+Each lockstep run must be the very run ``fleet sim`` makes of the same scenario: the world
+carries out radio faults at their exact step, and asks the launcher for the signals of process
+faults and waits until they are sent, so those fall on their exact step too.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from syshelp import LOSSY, PAPER, Procs, assert_same_run, events, log_tails, try_read
+
+from fleet.core.config import dumps_toml, load_scenario
+from fleet.core.record import RecordData
+
+RUN_DEADLINE_S = 150.0
+
+
+def with_faults(dst: Path, *faults: dict[str, Any], **sections: dict[str, Any]) -> Path:
+    doc = tomllib.loads(PAPER.read_text(encoding="utf-8"))
+    doc["faults"] = list(faults)
+    for name, values in sections.items():
+        doc.setdefault(name, {}).update(values)
+    dst.write_text(dumps_toml(doc), encoding="utf-8")
+    return dst
+
+
+def up(procs: Procs, config: Path, out: Path, run_id: str, *extra: str) -> tuple[int, str]:
+    logs = out.parent / f"{out.stem}-logs"
+    p = procs.fleet(
+        "fleet up", "up", config, "--out", out, "--run-id", run_id, "--logs", logs, *extra
+    )
+    rc = p.wait(RUN_DEADLINE_S)
+    # every process of the run is gone: the launcher ended them all, the killed one included
+    assert p.left_over() == [], p.left_over()
+    return rc, f"{p.output()}\n{log_tails(logs)}"
+
+
+FAULTS: dict[str, tuple[dict[str, Any], int]] = {
+    # fault, and fleet up's exit code: 1 when the fault keeps an agent from its goal
+    "kill": ({"kind": "kill", "at": 2.0, "agent": 4}, 1),
+    "freeze": ({"kind": "freeze", "at": 1.0, "agent": 2, "duration": 0.8}, 0),
+    "blackout": ({"kind": "blackout", "at": 1.0, "agent": 3, "duration": 1.5}, 0),
+    "partition": (
+        {"kind": "partition", "at": 0.5, "duration": 1.5, "groups": [[1, 2], [3, 4]]},
+        0,
+    ),
+}
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("kind", list(FAULTS))
+def test_a_fault_falls_on_its_step_and_up_equals_sim(
+    kind: str,
+    tmp_path: Path,
+    procs: Procs,
+    run_id: str,
+    sim_record: Callable[[Path], RecordData],
+) -> None:
+    fault, want_rc = FAULTS[kind]
+    config = with_faults(tmp_path / f"{kind}.toml", fault)
+    sc = load_scenario(config)
+    out = tmp_path / "up.mcap"
+    rc, output = up(procs, config, out, run_id)
+    assert rc == want_rc, f"fleet up exited {rc}\n{output}"
+    rec = try_read(out)
+    assert rec is not None and rec.complete, output
+    sim = sim_record(config)
+    assert_same_run(rec, sim)
+    start = round(fault["at"] / sc.run.dt)
+    (f,) = events(rec, "fault")
+    assert (f.step, f.cause) == (start, kind)
+    assert [(e.step, e.kind, e.agents) for e in rec.events] == [
+        (e.step, e.kind, e.agents) for e in sim.events
+    ]
+    if kind == "kill":
+        (lost,) = events(rec, "agent_lost")
+        assert (lost.step, lost.agents) == (start, [4]) and "on purpose" in lost.detail
+        n4 = rec.ids.index(4)
+        assert all(4 in s.stopped and s.cmd[n4][:2] == (0.0, 0.0) for s in rec.steps[start:])
+        # the launcher sent a real SIGKILL, and its death was no failure
+        assert re.search(r"faults\[0\]: kill agent 4 at step \d+", output), output
+        assert "did not kill" not in output
+        assert rec.summary is not None and rec.summary.agents_lost == [4]
+    elif kind == "freeze":
+        end = start + round(fault["duration"] / sc.run.dt)
+        n2 = rec.ids.index(2)
+        frozen = [s.k for s in rec.steps if 2 in s.stopped]
+        assert frozen == list(range(start, end))
+        assert all(rec.steps[k].heard[n2] == [] for k in frozen)
+        (missing,) = events(rec, "command_missing")
+        assert (missing.step, missing.agents) == (start, [2])
+        (over,) = events(rec, "fault_end")
+        assert over.step == end
+        assert re.search(r"faults\[0\]: stop agent 2", output), output
+        assert re.search(r"faults\[0\]: cont agent 2", output), output
+        assert events(rec, "agent_lost") == []  # it went on after its thaw
+    else:
+        drops = events(rec, "link_drop")
+        assert drops and all(d.cause == kind for d in drops), drops
+        timeout = round(sc.network.neighbour_timeout / sc.run.dt)
+        assert all(d.step == start + timeout for d in drops), drops
+        cut = {(2, 1)} if kind == "blackout" else set()
+        for d in drops:
+            pair = (d.agents[0], d.agents[1])
+            if kind == "blackout":
+                assert 3 in pair
+            else:
+                assert {pair[0] in (1, 2), pair[1] in (1, 2)} == {True, False}
+            assert pair not in cut
+        stats = {tuple(s.link): s for s in rec.summary.link_stats or []} if rec.summary else {}
+        assert stats and any(s.blocked > 0 for s in stats.values())
+
+
+@pytest.mark.timeout(240)
+def test_the_lossy_scenario_through_up_equals_sim_and_its_loss_is_measured(
+    tmp_path: Path, procs: Procs, run_id: str, sim_record: Callable[[Path], RecordData]
+) -> None:
+    out = tmp_path / "lossy.mcap"
+    rc, output = up(procs, LOSSY, out, run_id)
+    assert rc == 0, output
+    rec = try_read(out)
+    assert rec is not None and rec.complete
+    sim = sim_record(LOSSY)
+    assert_same_run(rec, sim)
+    assert rec.summary is not None and sim.summary is not None
+    assert rec.summary.link_stats == sim.summary.link_stats
+    sc = load_scenario(LOSSY)
+    for st in rec.summary.link_stats or []:
+        tried = st.delivered + st.lost
+        # within 5 standard deviations of the configured loss
+        assert abs(st.lost / tried - sc.links.loss) < 5 * math.sqrt(0.2 * 0.8 / tried), st
+        # delayed by latency + jitter, so never younger than the latency
+        assert st.mean_age is not None and st.mean_age >= sc.links.latency - 1e-12
+        assert st.max_age is not None and st.max_age <= sc.network.neighbour_timeout
+
+
+@pytest.mark.timeout(240)
+def test_a_realtime_kill_is_a_real_sigkill_and_no_failure(
+    tmp_path: Path, procs: Procs, run_id: str
+) -> None:
+    config = with_faults(
+        tmp_path / "rt-kill.toml",
+        {"kind": "kill", "at": 1.0, "agent": 3},
+        run={"horizon": 3.0},
+    )
+    out = tmp_path / "rt.mcap"
+    rc, output = up(procs, config, out, run_id, "--clock", "realtime")
+    assert rc == 1, output  # agent 3 never reaches its goal; nothing else went wrong
+    rec = try_read(out)
+    assert rec is not None and rec.complete
+    (lost,) = events(rec, "agent_lost")
+    assert lost.agents == [3] and "on purpose" in lost.detail
+    assert abs(lost.step - 100) <= 1
+    assert "did not kill" not in output

@@ -1,0 +1,334 @@
+"""The roles on separate hosts: Linux network namespaces joined by a bridge.
+
+Five namespaces per test, named with the test process's pid and random hex so that parallel
+runs never clash (see ``netns.py``): ``world`` (10.77.0.1), ``supervisor`` (.2), ``agents-a``
+(.3: agents 1 and 2), ``agents-b`` (.4: agents 3 and 4), and one holding only the bridge. No
+address outside them is ever used (the hosts have no default route). Each role is started with
+``ip netns exec <ns> fleet <role> ...``, the multi-host commands of the README: the world a
+router listening on ``tcp/10.77.0.1:7447``, everyone else a client connecting to it. The
+namespaces are deleted at teardown, whatever happened; a machine that cannot make them (not
+root, no ``ip``, ``ip netns add`` refused) skips these tests, saying why.
+
+* Lockstep: the paper scenario across the four hosts records every step, every process exits
+  0, and the trajectories are ``fleet sim``'s, float for float.
+* Realtime, one agent host cut off mid-run (its only interface taken down): the world loses
+  exactly that host's agents (``agent_lost`` for 3 and 4, stopped from then on) and runs on to
+  its horizon with the others; the cut-off agents notice that the world is gone once its lease
+  runs out and exit by themselves (code 0, "world gone"); the world and the supervisor finish
+  the run with code 0 and a complete record; nothing the test started is left.
+
+Known Zenoh bug (eclipse-zenoh/zenoh#1101, still open; zenoh 1.10.2 here): Zenoh's TCP links
+set SO_LINGER = 10 s, so when the world's router closes the links of the cut-off clients (TCP
+data still unsent to an unreachable host), ``close()`` blocks the router's RX worker threads
+in the kernel (``sk_stream_wait_close``) for up to 10 s. When both RX workers are caught (in
+about 2 runs in 5 here), nothing any client sends reaches the router for those 10 s: the
+healthy host's agents get ``command_missing`` and are stopped from about 0.1 s after the loss
+to the end of the run, and their final stats never reach the record. The test asserts that
+the healthy host's agents keep being driven; when that fails with exactly this signature it is
+reported as an expected failure naming the bug (set ``XFAIL_ZENOH_LINGER_STALL = False`` to
+make it a plain failure), after every other check has passed.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator, Mapping
+from pathlib import Path
+
+import netns
+import pytest
+from netns import NetnsUnavailable, Network
+from syshelp import (
+    FLEET,
+    PAPER,
+    Proc,
+    Procs,
+    all_gone,
+    assert_same_run,
+    config_copy,
+    events,
+    raw_topic,
+    try_read,
+    wait_for,
+)
+
+from fleet.core.config import load_scenario
+from fleet.core.record import RecordData, read_record
+
+#: the emulated hosts, in address order (10.77.0.1, .2, ...)
+HOSTS = ("world", "supervisor", "agents-a", "agents-b")
+#: which agents run on which host (configs/paper.toml has agents 1-4)
+AGENT_HOSTS = {"agents-a": (1, 2), "agents-b": (3, 4)}
+#: the host the realtime test cuts off, and the one that stays
+CUT_HOST, KEPT_HOST = "agents-b", "agents-a"
+PORT = 7447
+#: a whole paper run, lockstep, on a busy 2-core machine (about 3 s idle)
+RUN_DEADLINE_S = 120.0
+#: the realtime run: horizon (s of sim = wall time) and the record's length before the cut
+RT_HORIZON_S = 8.0
+CUT_AFTER_STEPS = 50
+#: from the cut to the cut-off agents' exit: their lease (1 s) plus ample room for load (the
+#: agents' own fallback, no observation for ready_timeout + command_timeout = 32 s, is exit 3)
+CUT_EXIT_DEADLINE_S = 15.0
+#: the steps after the loss within which the known Zenoh stall stops the healthy agents
+#: (stale_after = 0.1 s is 10 steps; the rest is slack)
+STALL_WINDOW_STEPS = 40
+XFAIL_ZENOH_LINGER_STALL = True
+
+
+@pytest.fixture
+def net(procs: Procs) -> Iterator[Network]:
+    """The emulated hosts; deleted at teardown, after every process started in them ended."""
+    try:
+        n = netns.build(HOSTS)
+    except NetnsUnavailable as err:
+        pytest.skip(f"no network namespaces here: {err}")
+    made = set(n.namespaces)
+    try:
+        yield n
+    finally:
+        try:
+            procs.cleanup()  # nothing of a run may outlive its hosts (by process group)
+        finally:
+            failed = n.delete()
+        assert not failed, f"namespaces not deleted: {failed}"
+        assert not made & netns.existing(), f"namespaces left: {made & netns.existing()}"
+
+
+def start_roles(
+    net: Network, procs: Procs, cfg: Path, run_id: str, out: Path, *extra: str
+) -> dict[str, Proc]:
+    """The world, the supervisor and the four agents, each on its host, by the role commands."""
+    endpoint = f"tcp/{net['world'].addr}:{PORT}"
+    common = ["--run-id", run_id, *extra]
+    client = ["--mode", "client", "--connect", endpoint]
+
+    def role(host: str, name: str, *args: str) -> Proc:
+        return procs.start(name, net.argv(host, [*FLEET, *args]))
+
+    started = {
+        "world": role(
+            "world", "world", "world", str(cfg), *common, "--mode", "router", "--listen", endpoint
+        ),
+        "supervisor": role(
+            "supervisor", "supervisor", "supervisor", str(cfg), "--out", str(out), *common, *client
+        ),
+    }
+    for host, ids in AGENT_HOSTS.items():
+        for i in ids:
+            started[f"agent {i}"] = role(
+                host, f"agent {i}", "agent", str(cfg), "--id", str(i), *common, *client
+            )
+    return started
+
+
+def host_of(name: str) -> str:
+    if not name.startswith("agent "):
+        return name
+    i = int(name.split()[1])
+    return next(h for h, ids in AGENT_HOSTS.items() if i in ids)
+
+
+def outputs(started: Mapping[str, Proc]) -> str:
+    return "\n".join(p.output() for p in started.values())
+
+
+def early_exit(started: Mapping[str, Proc]) -> Callable[[], str | None]:
+    """For :func:`wait_for`: a reason to stop waiting once any role has exited."""
+
+    def why() -> str | None:
+        codes = {n: p.popen.poll() for n, p in started.items()}
+        gone = {n: rc for n, rc in codes.items() if rc is not None}
+        return f"exited early: {gone}\n{outputs(started)}" if gone else None
+
+    return why
+
+
+def assert_on_their_hosts(net: Network, started: Mapping[str, Proc]) -> None:
+    """Every role runs in its own host's namespace (``ip netns exec`` execs: same pid)."""
+    for name, p in started.items():
+        want = host_of(name)
+
+        def there(pid: int = p.pid, want: str = want) -> bool:
+            return net.host_of(pid) == want
+
+        wait_for(f"{name} (pid {p.pid}) in {net[want].ns}", there, 10.0, alive=early_exit(started))
+
+
+def wait_exits(started: Mapping[str, Proc], timeout: float) -> dict[str, tuple[int, float]]:
+    """Each role's exit code and the (monotonic) time its exit was seen; fails at the
+    deadline naming what still runs, with the outputs."""
+    deadline = time.monotonic() + timeout
+    done: dict[str, tuple[int, float]] = {}
+    while True:
+        for name, p in started.items():
+            if name not in done and (rc := p.poll()) is not None:
+                done[name] = (rc, time.monotonic())
+        if len(done) == len(started):
+            return done
+        if time.monotonic() >= deadline:
+            running = [p for n, p in started.items() if n not in done]
+            names = ", ".join(f"{p.name} (pid {p.pid})" for p in running)
+            raise AssertionError(
+                f"still running {timeout:g} s on: {names}; exited: {done}\n{outputs(started)}"
+            )
+        time.sleep(0.02)  # polling the exits, with a deadline
+
+
+def assert_nothing_left(net: Network, started: Mapping[str, Proc]) -> None:
+    """No process the test started, nor any descendant of one, nor anything in its hosts."""
+    seen: dict[int, int] = {}
+    for p in started.values():
+        assert p.popen.returncode is not None, f"{p.name} was not reaped"
+        seen.update(p.seen)
+    assert all_gone(seen.items()) == [], all_gone(seen.items())
+    assert net.pids() == {}, f"processes left in the hosts: {net.pids()}"
+
+
+@pytest.mark.timeout(180)
+def test_the_paper_run_across_four_hosts_is_the_run_fleet_sim_makes(
+    tmp_path: Path,
+    net: Network,
+    procs: Procs,
+    run_id: str,
+    sim_record: Callable[[Path], RecordData],
+) -> None:
+    sc = load_scenario(PAPER)
+    out = tmp_path / "multihost.mcap"
+    started = start_roles(net, procs, PAPER, run_id, out)
+    assert_on_their_hosts(net, started)
+    exits = wait_exits(started, RUN_DEADLINE_S)
+    codes = {n: rc for n, (rc, _) in exits.items()}
+    assert codes == dict.fromkeys(started, 0), f"{codes}\n{outputs(started)}"
+    rec = read_record(out)
+    assert rec.complete and rec.summary is not None
+    assert rec.config.run_id == run_id and rec.config.clock == "lockstep"
+    assert rec.summary.reason == "all_reached", rec.summary
+    assert rec.summary.world_k is not None
+    assert [s.k for s in rec.steps] == list(range(rec.summary.world_k + 1)), "a step is missing"
+    assert_same_run(rec, sim_record(PAPER))
+    # every message crossed the bridge: per agent one observation a step (and the End), one
+    # command a step and its final stats; one state a step and the world's Done
+    steps = len(rec.steps)
+    want = {raw_topic(run_id, "world/state"): steps, raw_topic(run_id, "world/done"): 1}
+    for i in sc.ids:
+        want[raw_topic(run_id, f"agent/{i}/obs")] = steps + 1
+        want[raw_topic(run_id, f"agent/{i}/cmd")] = steps
+        want[raw_topic(run_id, f"agent/{i}/stats")] = 1
+    assert rec.raw_counts == want
+    assert rec.summary.received == {str(i): {str(j): steps for j in sc.hears(i)} for i in sc.ids}
+    assert rec.summary.malformed == {
+        "supervisor": 0,
+        "world": 0,
+        "agents": {str(i): 0 for i in sc.ids},
+    }
+    assert_nothing_left(net, started)
+
+
+def zenoh_linger_stall(rec: RecordData, lost_step: int, kept: tuple[int, ...]) -> str | None:
+    """The signature of the known Zenoh stall, or None: every agent of the healthy host gets
+    its ``command_missing`` within ``STALL_WINDOW_STEPS`` of the loss, and stays stopped."""
+    firsts = []
+    for i in kept:
+        after = [e.step for e in events(rec, "command_missing") if i in e.agents]
+        after = [k for k in after if lost_step <= k <= lost_step + STALL_WINDOW_STEPS]
+        if not after:
+            return None
+        firsts.append(after[0])
+    if any(i not in s.stopped for s in rec.steps if s.k >= max(firsts) for i in kept):
+        return None
+    return (
+        f"agents {list(kept)} on the healthy host stopped at steps {firsts}, right after agents "
+        f"of the cut host were lost at step {lost_step}, and never driven again"
+    )
+
+
+@pytest.mark.timeout(180)
+def test_an_agent_host_cut_off_mid_run_loses_exactly_its_agents(
+    tmp_path: Path, net: Network, procs: Procs, run_id: str
+) -> None:
+    cfg = config_copy(
+        PAPER, tmp_path / "rt.toml", run={"horizon": RT_HORIZON_S, "stop_when_done": False}
+    )
+    sc = load_scenario(cfg)
+    cut, kept = AGENT_HOSTS[CUT_HOST], AGENT_HOSTS[KEPT_HOST]
+    out = tmp_path / "cut.mcap"
+    started = start_roles(net, procs, cfg, run_id, out, "--clock", "realtime")
+    assert_on_their_hosts(net, started)
+
+    def under_way() -> RecordData | None:
+        rec = try_read(out)
+        return rec if rec is not None and len(rec.steps) >= CUT_AFTER_STEPS else None
+
+    before = wait_for(
+        f"{CUT_AFTER_STEPS} steps in the record",
+        under_way,
+        90.0,
+        interval=0.1,
+        alive=early_exit(started),
+    )
+    k_cut = before.steps[-1].k  # the world had run at least this far when the link went down
+    t_cut = time.monotonic()
+    net.link_down(CUT_HOST)
+    exits = wait_exits(started, 90.0)
+    codes = {n: rc for n, (rc, _) in exits.items()}
+    report = f"{codes}\n{outputs(started)}"
+
+    # the cut-off agents noticed the world had gone (its lease) and exited by themselves
+    for i in cut:
+        rc, t_exit = exits[f"agent {i}"]
+        assert rc == 0, f"agent {i} exited {rc}\n{report}"
+        assert t_exit - t_cut <= CUT_EXIT_DEADLINE_S, f"agent {i}: {t_exit - t_cut:.1f} s"
+        assert "exit (world gone)" in started[f"agent {i}"].stderr, report
+    # the others ran to the end: the world to its horizon, the supervisor confirmed its record
+    for name in ("world", "supervisor", *(f"agent {i}" for i in kept)):
+        assert exits[name][0] == 0, f"{name} exited {exits[name][0]}\n{report}"
+    for i in kept:
+        assert "exit (horizon)" in started[f"agent {i}"].stderr, report
+    world_log = started["world"].stderr
+    assert "the supervisor confirmed every step up to" in world_log, report
+    for i in sc.ids:
+        assert (f"agent {i} is gone" in world_log) == (i in cut), report
+
+    rec = read_record(out)
+    assert rec.complete and rec.summary is not None
+    assert rec.config.clock == "realtime" and rec.summary.reason == "horizon", rec.summary
+    assert rec.summary.world_k == sc.steps
+    assert [s.k for s in rec.steps] == list(range(sc.steps + 1)), "a step is missing"
+    # exactly the cut host's agents were lost, after the cut, with the run well under way
+    lost = sorted((e.agents, e.step) for e in events(rec, "agent_lost"))
+    assert [a for a, _ in lost] == [[i] for i in cut], lost
+    lost_step = max(k for _, k in lost)
+    assert all(k >= k_cut for _, k in lost), (lost, k_cut)
+    assert lost_step <= sc.steps - 100, f"lost at step {lost_step}: cut too late to show much"
+    assert rec.summary.agents_lost == list(cut)
+    for i in cut:
+        # their commands went stale first (stale_after 0.1 s < the lease), then they were lost
+        missing = [e.step for e in events(rec, "command_missing") if i in e.agents]
+        assert any(k <= lost_step for k in missing), (i, missing, lost_step)
+    n_of = {i: n for n, i in enumerate(sc.ids)}
+    for s in rec.steps[lost_step:]:
+        for i in cut:
+            assert i in s.stopped, f"step {s.k}: agent {i} is not stopped"
+            assert s.cmd[n_of[i]].u == 0.0 and s.cmd[n_of[i]].omega == 0.0
+    received = rec.summary.received or {}
+    assert not {str(i) for i in cut} & set(received), f"stats from a cut-off agent: {received}"
+    # (no claim about violations: agent 2 hears only agent 1, so it may run into agent 3, which
+    # the cut left standing in its way; that is the scenario, not the network)
+    assert_nothing_left(net, started)
+
+    # the healthy host's agents kept going: driven after the loss, their stats in the record
+    problems = []
+    for i in kept:
+        if not any(i not in s.stopped for s in rec.steps[lost_step + 1 :]):
+            problems.append(f"agent {i} was never driven after step {lost_step}")
+        if str(i) not in received:
+            problems.append(f"agent {i}'s stats are not in the record")
+    if problems:
+        stall = zenoh_linger_stall(rec, lost_step, kept)
+        if stall and XFAIL_ZENOH_LINGER_STALL:
+            pytest.xfail(
+                "eclipse-zenoh/zenoh#1101: closing the cut-off clients' TCP links (SO_LINGER "
+                f"10 s) blocked the world router's RX threads: {stall}; {'; '.join(problems)}"
+            )
+        raise AssertionError("; ".join(problems) + (f" ({stall})" if stall else ""))

@@ -1,0 +1,193 @@
+"""The emulated radio (world/radio.py): loss, bursts, distance, delay, jitter and streams."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from agent.memory import NeighbourMemory
+from fleet.core.config import Scenario, parse_scenario
+from fleet.core.faults import FaultSchedule
+from fleet.core.geometry import RangeFilter
+from world.radio import Radio, link_stream
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "configs" / "paper.toml"
+
+
+def scenario(links: dict[str, Any] | None = None, **top: Any) -> Scenario:
+    doc = tomllib.loads(PAPER.read_text(encoding="utf-8"))
+    if links is not None:
+        doc["links"] = links
+    doc.update(top)
+    return parse_scenario(doc)
+
+
+def radio(sc: Scenario) -> Radio:
+    return Radio(sc, RangeFilter.for_scenario(sc).pairs, FaultSchedule.for_scenario(sc))
+
+
+def starts(sc: Scenario) -> list[tuple[float, float]]:
+    return [(a.start[0], a.start[1]) for a in sc.agents]
+
+
+def run(r: Radio, sc: Scenario, steps: int) -> list[dict[int, list[Any]]]:
+    pos = starts(sc)
+    n = len(r.links)
+    return [r.transmit(k, pos, [True] * n) for k in range(steps)]
+
+
+def fates(r: Radio, sc: Scenario, steps: int, link: tuple[int, int]) -> list[int]:
+    """For each step: the step link's message of that step arrived (-1: never)."""
+    arrived: dict[int, int] = {}
+    dt = sc.run.dt
+    for k, got in enumerate(run(r, sc, steps)):
+        for nb in got[link[0]]:
+            if nb.id == link[1]:
+                sent = round(k - nb.age / dt)
+                arrived[sent] = k
+    return [arrived.get(k, -1) for k in range(steps)]
+
+
+def test_independent_loss_matches_the_configured_probability() -> None:
+    sc = scenario({"loss": 0.2})
+    r = radio(sc)
+    run(r, sc, 5000)
+    for lk, c in zip(r.links, r.counts(), strict=True):
+        assert c.sent == 5000 and c.delivered + c.lost == 5000 and c.blocked == 0
+        # 5 standard deviations of a binomial(5000, 0.2): about 0.028
+        assert abs(c.lost / c.sent - 0.2) < 5 * math.sqrt(0.2 * 0.8 / 5000), (lk.i, lk.j)
+
+
+def test_no_model_delivers_every_message_now() -> None:
+    sc = scenario()
+    r = radio(sc)
+    assert r.perfect
+    got = run(r, sc, 3)
+    assert all(nb.age == 0.0 for g in got for v in g.values() for nb in v)
+    assert {i: sorted(nb.id for nb in v) for i, v in got[0].items()} == {
+        1: [],
+        2: [1],
+        3: [1, 2],
+        4: [1, 2, 3],
+    }
+
+
+@pytest.mark.parametrize(("latency", "steps"), [(0.05, 5), (0.044, 4), (0.046, 5), (0.004, 0)])
+def test_a_delay_is_the_nearest_whole_number_of_steps(latency: float, steps: int) -> None:
+    sc = scenario({"latency": latency})
+    r = radio(sc)
+    got = run(r, sc, 20)
+    for k, g in enumerate(got):
+        ages = [nb.age for nb in g[4]]
+        if k < steps:
+            assert ages == []  # nothing has arrived yet
+        else:
+            assert ages == pytest.approx([steps * sc.run.dt] * 3)
+
+
+def test_jitter_delays_reorder_and_the_receiver_keeps_the_newest() -> None:
+    sc = scenario({"latency": 0.02, "jitter": 0.05})
+    r = radio(sc)
+    dt = sc.run.dt
+    mem = NeighbourMemory([1, 2, 3], timeout=10.0)
+    delays: list[float] = []
+    reordered = False
+    newest_sent: float = -1.0
+    for k, got in enumerate(run(r, sc, 3000)):
+        t = k * dt
+        for nb in got[4]:
+            if nb.id == 1:
+                delays.append(nb.age)
+                sent = t - nb.age
+                reordered = reordered or sent < newest_sent
+                newest_sent = max(newest_sent, sent)
+        mem.receive(t, got[4])
+        if newest_sent >= 0:
+            _, ages = mem.usable(t)
+            # what the agent uses of 1 is the newest sent, never an older one that came later
+            assert ages[0] == pytest.approx(t - newest_sent)
+    assert reordered
+    # exponential jitter of mean 0.05 on 0.02: mean delay ~0.07 (rounded to steps)
+    assert sum(delays) / len(delays) == pytest.approx(0.07, abs=0.006)
+    assert min(delays) == pytest.approx(0.02)
+
+
+def test_bursts_have_the_configured_loss_and_mean_length() -> None:
+    sc = scenario({"burst_loss": 0.3, "burst_length": 5.0})
+    r = radio(sc)
+    f = fates(r, sc, 20000, (4, 3))
+    lost = [a < 0 for a in f]
+    bursts: list[int] = []
+    run_len = 0
+    for x in [*lost, False]:
+        if x:
+            run_len += 1
+        elif run_len:
+            bursts.append(run_len)
+            run_len = 0
+    assert sum(lost) / len(lost) == pytest.approx(0.3, abs=0.05)
+    assert sum(bursts) / len(bursts) == pytest.approx(5.0, rel=0.2)
+    # independent loss of the same rate has bursts of ~1.4: these are bursts
+    assert sum(bursts) / len(bursts) > 3.0
+
+
+def test_distance_loss_is_none_near_and_rises_to_edge_loss_at_the_edge() -> None:
+    sc = scenario({"edge_loss": 0.8, "edge_start": 0.5})
+    r = radio(sc)
+    rng = 2.0 * sc.region.R0  # 12
+    n = len(r.links)
+    for d, expect in ((0.4 * rng, 0.0), (0.75 * rng, 0.8 * 0.25), (0.999 * rng, 0.8 * 0.996)):
+        for lk in r.links:
+            lk.counts.sent = lk.counts.lost = lk.counts.delivered = 0
+        # agent 1 at d from the others, which are together
+        pos = [(0.0, 0.0), (d, 0.0), (d, 0.0), (d, 0.0)]
+        for k in range(4000):
+            r.transmit(k, pos, [True] * n)
+        lk = next(lk for lk in r.links if (lk.i, lk.j) == (2, 1))
+        c = lk.counts
+        assert c.lost / c.sent == pytest.approx(expect, abs=0.03), d
+
+
+def test_each_link_has_its_own_stream() -> None:
+    base = scenario({"loss": 0.3})
+    other = scenario({"loss": 0.3, "overrides": [{"link": [4, 1], "loss": 0.9}]})
+    a = fates(radio(base), base, 500, (3, 2))
+    b = fates(radio(other), other, 500, (3, 2))
+    assert a == b  # another link's values do not change this link's fate
+    assert a != fates(radio(base), base, 500, (4, 2))  # nor do links share a stream
+    reseeded = scenario({"loss": 0.3}, run={**tomllib.loads(PAPER.read_text())["run"], "seed": 1})
+    assert a != fates(radio(reseeded), reseeded, 500, (3, 2))
+    assert link_stream(0, 3, 2).random() == link_stream(0, 3, 2).random()
+
+
+def test_an_override_changes_only_its_link() -> None:
+    sc = scenario({"overrides": [{"link": [4, 1], "loss": 1.0}]})
+    r = radio(sc)
+    run(r, sc, 200)
+    counts = {(lk.i, lk.j): lk.counts for lk in r.links}
+    assert counts[4, 1].lost == 200 and counts[4, 1].delivered == 0
+    assert all(c.lost == 0 for pair, c in counts.items() if pair != (4, 1))
+
+
+def test_radio_faults_block_and_are_counted() -> None:
+    faults = [
+        {"kind": "blackout", "at": 0.1, "agent": 3, "duration": 0.1},
+        {"kind": "partition", "at": 0.3, "duration": 0.05, "groups": [[1, 2], [3, 4]]},
+    ]
+    sc = scenario(faults=faults)
+    r = radio(sc)
+    got = run(r, sc, 50)
+    heard = [{i: sorted(nb.id for nb in v) for i, v in g.items()} for g in got]
+    assert heard[5] == {1: [], 2: [1], 3: [1, 2], 4: [1, 2, 3]}
+    assert heard[10] == {1: [], 2: [1], 3: [], 4: [1, 2]}  # 3 is off the air for 10 steps
+    assert heard[19] == heard[10] and heard[20] == heard[5]
+    assert heard[30] == {1: [], 2: [1], 3: [], 4: [3]}  # {1, 2} | {3, 4}
+    assert heard[35] == heard[5]
+    counts = {(lk.i, lk.j): lk.counts for lk in r.links}
+    assert counts[3, 1].blocked == 10 + 5 and counts[4, 3].blocked == 10
+    assert counts[2, 1].blocked == 0
