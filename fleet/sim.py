@@ -193,7 +193,7 @@ class KeepingRecorder(Recorder):
         self._run_id = str(kwargs.get("run_id", ""))
         self._clock = str(kwargs.get("clock", ""))
         lay = self.layout
-        self._per_step = 8 * len(lay.ids) + 2 * len(lay.links) + len(lay.agent_pairs)
+        self._per_step = 8 * len(lay.ids) + 3 * len(lay.links) + len(lay.agent_pairs)
         self._per_step += len(lay.obstacle_pairs)
         self.kept_steps: list[Step] | None = []
         self.kept_events: list[Event] = []

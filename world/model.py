@@ -23,7 +23,9 @@ _nbr = tuple.__new__  # Nbr(...) without NamedTuple.__new__'s keyword handling
 
 
 class WorldModel:
-    def __init__(self, sc: Scenario) -> None:
+    def __init__(self, sc: Scenario, exact_delays: bool = False) -> None:
+        """``exact_delays``: the radio delays messages by their exact delay, not by a whole
+        number of steps (a realtime world: see world/radio.py)."""
         self.sc = sc
         self.ids = sc.ids
         self.dt = sc.run.dt
@@ -33,7 +35,7 @@ class WorldModel:
         self.rng = np.random.default_rng(sc.run.seed)
         self.step = 0
         self.faults = FaultSchedule.for_scenario(sc)
-        self.radio = Radio(sc, self.rf.pairs, self.faults)
+        self.radio = Radio(sc, self.rf.pairs, self.faults, exact=exact_delays)
         self._counts = self.radio.counts()
         index = {a: n for n, a in enumerate(self.ids)}
         # for each agent (config order): its links as (link number, id heard, its index), in

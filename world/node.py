@@ -153,7 +153,8 @@ class WorldNode(RoleNode):
         self.supervisor_up = False
         self.acked = -2  # the last step the supervisor confirmed (-2: none)
         self.late = 0
-        self.model = WorldModel(sc)
+        # realtime: each message is delayed by its exact delay, on the wall clock
+        self.model = WorldModel(sc, exact_delays=clock == "realtime")
         self.faults = self.model.faults
         self.frozen: set[int] = set()  # frozen on purpose ([[faults]]): not waited for
         self._fault_acks: dict[tuple[int, str], FaultAck] = {}
@@ -446,7 +447,7 @@ class WorldNode(RoleNode):
                 break
             self.model.advance(cmds)
             if not lockstep:
-                self._sleep_until(t_wall0 + (k + 1) * dt, latest, k)
+                self._sleep_until(t_wall0 + (k + 1) * dt, latest, k, t_wall0)
         return "horizon"
 
     def _collect(self, k: int) -> dict[int, Cmd]:
@@ -495,12 +496,31 @@ class WorldNode(RoleNode):
         while (ev := self.get_nowait()) is not None:
             self._take(latest, k, ev)
 
-    def _sleep_until(self, when: float, latest: dict[int, Cmd], k: int) -> None:
+    def _sleep_until(self, when: float, latest: dict[int, Cmd], k: int, t_wall0: float) -> None:
+        """Realtime, between steps k and k + 1: take commands, and publish each delayed position
+        when it is due (as an observation of step k that tops up its neighbours)."""
+        radio = self.model.radio
         while (left := when - time.monotonic()) > 0:
+            due = radio.next_due()
+            if due is not None and t_wall0 + due < when:
+                left = t_wall0 + due - time.monotonic()
+                if left <= 0:
+                    self._publish_due(k, time.monotonic() - t_wall0)
+                    continue
             ev = self.get(left)
-            if ev is None:
-                return
-            self._take(latest, k, ev)
+            if ev is not None:
+                self._take(latest, k, ev)
+
+    def _publish_due(self, k: int, now: float) -> None:
+        off = self.dead | self.frozen
+        got = self.model.radio.deliver_until(now, k, off)
+        poses = self.model.poses
+        t = k * self.sc.run.dt
+        for i, nbrs in got.items():
+            # the pose is the next step's (already integrated): an agent takes only the
+            # neighbours of an observation of a step it has seen
+            p = poses[self.index[i]]
+            self._pub_obs[i].put(encode(Obs(k=k, t=t, x=p[0], y=p[1], theta=p[2], nbrs=nbrs)))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

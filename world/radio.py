@@ -18,7 +18,9 @@ The link model (``[links]``, and per link ``[[links.overrides]]``), per message:
 * **delay**: ``latency + J``, J exponential with mean ``jitter``. A delay is a whole number of
   steps, the nearest (halves up): a message sent at step k with delay D arrives in the
   observation of step ``k + round(D / dt)``, so delays of less than half a step are none.
-  Jitter can reorder messages; the receiver keeps the newest by send time.
+  Jitter can reorder messages; the receiver keeps the newest by send time. In a realtime run
+  (``exact``) a delay is not rounded: the world publishes each message at its own wall-clock
+  time, between its steps if need be.
 
 A message survives only if no loss strikes it (the three are independent). Every link draws
 its numbers from a stream of its own, seeded from ``[run] seed`` and the link's two ids, and
@@ -30,6 +32,7 @@ sent, in link order.
 
 from __future__ import annotations
 
+import heapq
 import math
 import random
 from collections.abc import Callable, Sequence
@@ -127,7 +130,11 @@ class Radio:
     """Send each step's messages and hand out those that arrive."""
 
     def __init__(
-        self, sc: Scenario, pairs: Sequence[tuple[int, int]], faults: FaultSchedule
+        self,
+        sc: Scenario,
+        pairs: Sequence[tuple[int, int]],
+        faults: FaultSchedule,
+        exact: bool = False,
     ) -> None:
         self.dt = sc.run.dt
         self.range = 2.0 * sc.region.R0
@@ -148,15 +155,20 @@ class Radio:
             self.by_hearer[lk.i].append(lk)
         #: in flight: arrival step -> [(link, x, y, step sent)]
         self._pending: dict[int, list[tuple[_Link, float, float, int]]] = {}
+        #: exact (realtime) delays: a message arrives at its own sim time, not a step's; in
+        #: flight: heap of (due time, sequence, link, x, y, step sent)
+        self.exact = exact
+        self._timed: list[tuple[float, int, _Link, float, float, int]] = []
+        self._seq = 0
 
     def counts(self) -> list[LinkCounts]:
         return [lk.counts for lk in self.links]
 
     def in_flight(self) -> int:
-        return sum(len(v) for v in self._pending.values())
+        return sum(len(v) for v in self._pending.values()) + len(self._timed)
 
-    def _fate(self, lk: _Link, px: float, py: float, qx: float, qy: float) -> int:
-        """-1 if this message is lost, else its delay in steps. Four draws, always."""
+    def _fate(self, lk: _Link, px: float, py: float, qx: float, qy: float) -> float:
+        """-1 if this message is lost, else its delay in s. Four draws, always."""
         prm = lk.params
         rnd = lk.rng.random
         u_loss, u_state, u_edge, u_jit = rnd(), rnd(), rnd(), rnd()
@@ -171,11 +183,11 @@ class Radio:
             s = 0.0 if s < 0.0 else 1.0 if s > 1.0 else s
             lost = lost or u_edge < prm.edge_loss * s * s
         if lost:
-            return -1
+            return -1.0
         delay = prm.latency
         if prm.jitter > 0.0:
             delay += -prm.jitter * math.log(1.0 - u_jit)  # exponential, mean jitter
-        return math.floor(delay / self.dt + 0.5)
+        return delay
 
     def transmit(
         self,
@@ -209,10 +221,15 @@ class Radio:
                 steps = 0
             else:
                 p = positions[lk.hearer]
-                steps = self._fate(lk, p[0], p[1], q[0], q[1])
-                if steps < 0:
+                delay = self._fate(lk, p[0], p[1], q[0], q[1])
+                if delay < 0.0:
                     lk.counts.lost += 1
                     continue
+                if self.exact:
+                    self._seq += 1
+                    heapq.heappush(self._timed, (k * dt + delay, self._seq, lk, x, y, k))
+                    continue
+                steps = math.floor(delay / dt + 0.5)
             if steps == 0:
                 if lk.i in deaf:
                     lk.counts.blocked += 1
@@ -227,4 +244,32 @@ class Radio:
                 continue
             lk.counts.delivered += 1
             out[lk.i].append(_nbr(Nbr, (lk.j, x, y, k * dt - ks * dt)))
+        if self.exact:
+            self._deliver(k * dt, k, deaf, out)
         return out
+
+    def next_due(self) -> float | None:
+        """Exact delays: the sim time the next message in flight arrives (None: none)."""
+        return self._timed[0][0] if self._timed else None
+
+    def deliver_until(
+        self, now: float, k: int, deaf: set[int] | frozenset[int] = frozenset()
+    ) -> dict[int, list[Nbr]]:
+        """Exact delays: the messages due by sim time ``now``, between step k and the next;
+        ages are relative to step k's time (the time of the observation they top up)."""
+        out: dict[int, list[Nbr]] = {}
+        self._deliver(now, k, deaf, out)
+        return out
+
+    def _deliver(
+        self, now: float, k: int, deaf: set[int] | frozenset[int], out: dict[int, list[Nbr]]
+    ) -> None:
+        timed = self._timed
+        t = k * self.dt
+        while timed and timed[0][0] <= now:
+            _due, _seq, lk, x, y, ks = heapq.heappop(timed)
+            if lk.i in deaf:
+                lk.counts.blocked += 1
+                continue
+            lk.counts.delivered += 1
+            out.setdefault(lk.i, []).append(_nbr(Nbr, (lk.j, x, y, t - ks * self.dt)))

@@ -167,10 +167,12 @@ class _Heard:
 
     def row(self, b: _Buffers, row: int) -> tuple[list[list[int]], list[list[float]]]:
         """The heard lists and ages of row ``row`` of the buffers."""
-        use = b.ruse[row].tolist()
         held = np.logical_and(b.ruse[row], ~b.rup[row])
-        heard = self.heard(use)
-        return heard, self.ages(use, held if held.any() else None, b.rage[row])
+        if not held.any():
+            up = b.rup[row].tolist()
+            return self.heard(up), self.ages(up, None, b.rage[row])
+        use = b.ruse[row].tolist()
+        return self.heard(use), self.ages(use, held, b.rage[row])
 
 
 class _StepWriter:
@@ -196,8 +198,8 @@ class _StepWriter:
         phis = b.rphi[:rows].tolist()
         sts = b.rst[:rows].tolist()
         ups = b.rup[:rows].tolist()
-        uses = b.ruse[:rows].tolist()
-        held = np.logical_and(b.ruse[:rows], ~b.rup[:rows])  # used, out of range
+        # the links used are the links up but on a row with a position held (out of range)
+        held = np.logical_and(b.ruse[:rows], ~b.rup[:rows])
         held_rows = set(np.flatnonzero(held.any(axis=1)).tolist())
         cas = b.rca[:rows].tolist()
         cos = b.rco[:rows].tolist()
@@ -208,9 +210,13 @@ class _StepWriter:
         for r in range(rows):
             k = k0 + r
             up = ups[r]
-            use = uses[r]
-            heard = h.heard(use)
-            ages = h.ages(use, held[r] if r in held_rows else None, b.rage[r])
+            if r in held_rows:
+                use = b.ruse[r].tolist()
+                heard = h.heard(use)
+                ages = h.ages(use, held[r], b.rage[r])
+            else:
+                heard = h.heard(up)
+                ages = h.ages(up, None, b.rage[r])
             cmd = list(zip(us[r], oms[r], vs[r], phis[r], sts[r], strict=True))
             write(
                 Step(
@@ -381,9 +387,7 @@ def run_fast(
     monitor.min_c_region = min(monitor.min_c_region, mins[2])
     # the age statistics of every step, counted by the kernels in step order as the monitor
     # counts them (the monitor's own, of the steps it saw, are a part of them)
-    monitor._age_sum = b.age_sum.tolist()
-    monitor._age_n = b.age_n.tolist()
-    monitor._age_max = b.age_max.tolist()
+    monitor.set_link_ages(b.age_sum.tolist(), b.age_n.tolist(), b.age_max.tolist())
     # the perfect radio: a message a step on each link in range, every one delivered
     stats = monitor.link_stats([LinkCount(c, c, 0, 0) for c in b.sent.tolist()])
     positions = list(zip(b.px.tolist(), b.py.tolist(), strict=True))

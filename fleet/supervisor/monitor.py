@@ -522,6 +522,14 @@ class Monitor:
                 )
             self.emit(Event(step=step, t=t, kind=AGENT_LOST, agents=[i], detail=detail), events)
 
+    def set_link_ages(self, sums: list[float], counts: list[int], maxima: list[float]) -> None:
+        """Per link, the sum, count and maximum of the ages used, kept by someone who saw every
+        step (the fast engine, which calls :meth:`observe` on eventful steps only)."""
+        n = len(self.layout.links)
+        if not len(sums) == len(counts) == len(maxima) == n:
+            raise ValueError(f"link ages for {len(sums)} links; the layout has {n}")
+        self._age_sum, self._age_n, self._age_max = list(sums), list(counts), list(maxima)
+
     @property
     def lost(self) -> list[int]:
         return sorted(self._gone)

@@ -122,6 +122,40 @@ def check(res: subprocess.CompletedProcess[str], what: str) -> str:
     return res.stdout
 
 
+# ---- processes with many short-lived children ------------------------------------------------
+# debootstrap and dockerd start and end processes all the time: syshelp's walk over /proc can
+# then meet a process that has just ended (FileNotFoundError), so these read /proc only when
+# needed, and again when that happens.
+
+
+def snapshot(proc: Proc, tries: int = 5) -> None:
+    """``proc.snapshot()`` (remember its descendants), again when one ended meanwhile."""
+    for _ in range(tries):
+        with contextlib.suppress(FileNotFoundError):
+            proc.snapshot()
+            return
+
+
+def cleanup(procs: Procs, tries: int = 5) -> None:
+    """``procs.cleanup()`` (SIGKILL what is left, by group and pid), again when a descendant
+    ended while it read /proc."""
+    for _ in range(tries):
+        with contextlib.suppress(FileNotFoundError):
+            procs.cleanup()
+            return
+
+
+def wait_exit(proc: Proc, timeout: float) -> int:
+    """Its exit code; fails the test (with its output) at the deadline. Unlike ``Proc.wait``,
+    it does not walk /proc meanwhile."""
+    try:
+        return proc.popen.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise AssertionError(
+            f"{proc.name} (pid {proc.pid}) still running after {timeout:g} s\n{proc.output()}"
+        ) from None
+
+
 # ---- the engine ------------------------------------------------------------------------------
 
 
@@ -156,7 +190,7 @@ class Engine:
 
         wait_for("dockerd to answer", lambda: _answers(self.env, 5.0), deadline, 0.2, died)
         if proc is not None:
-            proc.snapshot()  # remember its containerd
+            snapshot(proc)  # remember its containerd
 
     def inspect(self, *ids: str) -> list[dict[str, Any]]:
         if not ids:
@@ -219,14 +253,14 @@ def stop_engine(engine: Engine, procs: Procs, deadline: float = 60.0) -> list[st
     if proc is None:
         return problems
     if proc.popen.poll() is None:
-        proc.snapshot()
+        snapshot(proc)
         with contextlib.suppress(ProcessLookupError):
             os.kill(proc.pid, signal.SIGTERM)
         try:
-            proc.wait(deadline)
+            wait_exit(proc, deadline)
         except AssertionError as err:
             problems.append(str(err).splitlines()[0])
-    procs.cleanup()  # SIGKILL whatever of its group and its descendants is still there
+    cleanup(procs)  # SIGKILL whatever of its group and its descendants is still there
     left = proc.left_over()
     if left:
         problems.append(f"processes of dockerd left: {left}")

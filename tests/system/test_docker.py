@@ -36,6 +36,7 @@ from dockerhelp import (
     Engine,
     Timings,
     check,
+    cleanup,
     compose_command,
     launch_engine,
     mirror_reachable,
@@ -47,6 +48,7 @@ from dockerhelp import (
     start_pip_download,
     stop_engine,
     tar_rootfs,
+    wait_exit,
     why_not_here,
 )
 from syshelp import PAPER, ROOT, Proc, Procs, assert_same_run, raw_topic, wait_for
@@ -91,7 +93,7 @@ def _wait_all(procs: dict[str, Proc], deadline_s: float) -> dict[str, float]:
 
     def all_done() -> bool:
         for name, p in procs.items():
-            if name not in took and p.poll() is not None:
+            if name not in took and p.popen.poll() is not None:
                 took[name] = round(time.monotonic() - t0, 1)
         return len(took) == len(procs)
 
@@ -130,7 +132,7 @@ def docker_inputs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Inputs]:
         _say(f"inputs: {timings}")
         yield Inputs(context, base_tar, timings)
     finally:
-        procs.cleanup()
+        cleanup(procs)
         remove_tree(tmp)  # the base, the context and the wheels: some 300 MB
         _say(f"all timings: {timings}")
 
@@ -284,7 +286,7 @@ def test_compose_runs_the_paper_scenario_one_container_per_role_as_fleet_sim_doe
 
     t0 = time.monotonic()
     up = procs.start("compose up", [*c.argv, "up", "--no-build", "--no-color"], env=c.env)
-    rc = up.wait(RUN_DEADLINE_S)
+    rc = wait_exit(up, RUN_DEADLINE_S)
     docker_inputs.timings.seconds["compose up"] = round(time.monotonic() - t0, 1)
     assert rc == 0, f"compose up exited {rc}\n{up.output()}"
 

@@ -191,3 +191,23 @@ def test_radio_faults_block_and_are_counted() -> None:
     counts = {(lk.i, lk.j): lk.counts for lk in r.links}
     assert counts[3, 1].blocked == 10 + 5 and counts[4, 3].blocked == 10
     assert counts[2, 1].blocked == 0
+
+
+def test_exact_delays_arrive_at_their_own_time_between_steps() -> None:
+    """Realtime: a delay is not rounded; the world asks the radio what is due at any time."""
+    sc = scenario({"latency": 0.053})
+    r = Radio(sc, RangeFilter.for_scenario(sc).pairs, FaultSchedule.for_scenario(sc), exact=True)
+    pos = starts(sc)
+    n = len(r.links)
+    dt = sc.run.dt
+    for k in range(6):
+        assert r.transmit(k, pos, [True] * n) == {i: [] for i in sc.ids}
+    # step 0's messages are due at 0.053: not at step 5 (0.05), by 0.0531
+    assert r.next_due() == pytest.approx(0.053)
+    assert r.deliver_until(0.0529, 5) == {}
+    got = r.deliver_until(0.0531, 5)
+    assert sorted(nb.id for nb in got[4]) == [1, 2, 3]
+    # ages are relative to the step they top up: sent at step 0, topping up step 5
+    assert all(nb.age == pytest.approx(5 * dt) for v in got.values() for nb in v)
+    assert r.next_due() == pytest.approx(0.063)
+    assert sum(c.delivered for c in r.counts()) == n
