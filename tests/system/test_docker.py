@@ -290,8 +290,9 @@ def test_compose_runs_the_paper_scenario_one_container_per_role_as_fleet_sim_doe
     docker_inputs.timings.seconds["compose up"] = round(time.monotonic() - t0, 1)
     assert rc == 0, f"compose up exited {rc}\n{up.output()}"
 
-    # one container per role, each exited 0, each on the project's network (its own address
-    # there), none but the supervisor's with a user other than the image's, none as root
+    # one container per role (its own network namespace), each exited 0, each on the project's
+    # network only, under its own host name; the supervisor as RECORD_UID, the others as the
+    # image's user: none as root
     found = c.engine.inspect(*c.containers())
     by_service = {x["Config"]["Labels"]["com.docker.compose.service"]: x for x in found}
     assert sorted(by_service) == sorted(SERVICES), up.output()

@@ -500,3 +500,101 @@ def test_a_nan_constraint_is_reported() -> None:
     m = Monitor(scenario())
     chk = m.observe(0, 0.0, at(a3=(math.nan, math.nan)))
     assert any(e.kind == VIOLATION and 3 in e.agents for e in chk.events)
+
+
+# --- what a violation was seen with, link causes, processes ---------------------------
+
+
+# agents 3 and 5 overlapping (distance 0.5 < 0.25 + 0.5); 7 far from both
+CLASH = [(-3.0, 0.0), (0.0, 1.5), (0.0, 2.0)]
+
+
+def clash(m: Monitor, heard5: list[int], ages5: list[float]) -> Any:
+    received = {7: [], 3: [7], 5: heard5}
+    ages = {7: [], 3: [0.0], 5: ages5}
+    (ev,) = kinds(m.observe(0, 1.0, CLASH, received, ages=ages).events, VIOLATION)
+    return ev
+
+
+def test_a_violation_says_what_each_agent_knew_of_the_other() -> None:
+    ev = clash(Monitor(scenario()), [7, 3], [0.0, 0.0])
+    assert tuple(ev.agents) == (3, 5) and ev.data == "fresh"
+    by = {(h.hearer, h.heard): h for h in ev.hearing}
+    assert tuple(by[5, 3]) == (5, 3, True, True, True, 0.0)
+    # 3 may not hear 5 (hears = [7]): it does not count for the data kind
+    assert by[3, 5].allowed is False and by[3, 5].in_range is True and by[3, 5].used is False
+
+
+def test_a_violation_with_an_old_position_is_stale_and_with_none_is_missing() -> None:
+    ev = clash(Monitor(scenario()), [7, 3], [0.0, 0.25])
+    assert ev.data == "stale" and "5 used a position of 3 0.25 s old" in ev.detail
+    ev = clash(Monitor(scenario()), [7], [0.0])
+    assert ev.data == "missing" and "5 had no position of 3 (in range, messages lost)" in ev.detail
+
+
+def test_a_violation_between_agents_that_may_not_hear_each_other_is_unheard() -> None:
+    m = Monitor(scenario())
+    # 7 and 3 overlap (distance 0.5 < 0.5 + 0.25): 3 hears 7, so make 3 deaf to it too
+    pos = [(0.0, 0.0), (0.5, 0.0), (0.0, 4.0)]
+    (ev,) = kinds(m.observe(0, 1.0, pos, {7: [], 3: [], 5: [7, 3]}).events, VIOLATION)
+    assert ev.data == "missing"  # 3 may hear 7 but did not
+    sc = copy.deepcopy(BASE)
+    sc["agents"][1]["hears"] = []
+    m = Monitor(parse_scenario(sc))
+    (ev,) = kinds(m.observe(0, 1.0, pos, {7: [], 3: [], 5: [7, 3]}).events, VIOLATION)
+    assert ev.data == "unheard"
+
+
+def test_silence_is_no_drop_before_neighbour_timeout() -> None:
+    m = Monitor(scenario())  # neighbour_timeout 0.5 by default
+    quiet = {7: [], 3: [], 5: []}
+    assert link_events(m.observe(0, 0.0, P0, quiet).events) == []
+    assert link_events(m.observe(49, 0.49, P0, quiet).events) == []
+    drops = link_events(m.observe(50, 0.5, P0, quiet).events)
+    assert {tuple(e.agents) for e in drops} == {(3, 7), (5, 7), (5, 3)}
+    assert all(e.cause == "loss" for e in drops)
+
+
+def test_a_silent_link_under_a_fault_has_the_fault_as_its_cause() -> None:
+    doc = copy.deepcopy(BASE)
+    doc["faults"] = [{"kind": "blackout", "at": 1.0, "agent": 3, "duration": 2.0}]
+    m = Monitor(parse_scenario(doc))
+    heard = {7: [], 3: [7], 5: [7, 3]}
+    chk = m.observe(100, 1.0, P0, heard)
+    (fault,) = kinds(chk.events, "fault")
+    assert fault.agents == [3] and fault.cause == "blackout" and "until step 300" in fault.detail
+    drops = kinds(m.observe(150, 1.5, P0, {7: [], 3: [], 5: [7]}).events, LINK_DROP)
+    assert {(tuple(e.agents), e.cause) for e in drops} == {
+        ((3, 7), "blackout"),
+        ((5, 3), "blackout"),
+    }
+    (end,) = kinds(m.observe(300, 3.0, P0, heard).events, "fault_end")
+    assert end.agents == [3]
+
+
+def test_stopped_and_dead_agents_give_command_missing_and_agent_lost_once() -> None:
+    m = Monitor(scenario())
+    heard = {7: [], 3: [7], 5: [7, 3]}
+    chk = m.observe(0, 1.0, P0, heard, stopped=[3])
+    assert [(e.kind, tuple(e.agents)) for e in chk.events] == [(COMMAND_MISSING, (3,))]
+    # a stopped agent reported nothing: its links are judged by range, no drop
+    assert link_events(chk.events) == []
+    assert m.observe(1, 1.01, P0, heard, stopped=[3]).events == []
+    chk = m.observe(2, 1.02, P0, heard, stopped=[3, 5], dead=[5])
+    assert [(e.kind, tuple(e.agents)) for e in chk.events] == [(AGENT_LOST, (5,))]
+    assert "liveliness" in chk.events[0].detail and m.lost == [5]
+    assert m.observe(3, 1.03, P0, heard, stopped=[3, 5], dead=[5]).events == []
+
+
+def test_link_stats_combine_the_radios_counts_and_the_ages_used() -> None:
+    from fleet.core.wire import LinkCount
+
+    m = Monitor(scenario())
+    m.observe(0, 1.0, P0, {7: [], 3: [7], 5: [7, 3]}, ages={7: [], 3: [0.5], 5: [0.0, 0.25]})
+    m.observe(1, 1.01, P0, {7: [], 3: [7], 5: [3]}, ages={7: [], 3: [0.25], 5: [0.5]})
+    stats = m.link_stats([LinkCount(2, 1, 1, 0), LinkCount(2, 2, 0, 0), LinkCount(2, 1, 0, 1)])
+    by = {tuple(s.link): s for s in stats}
+    assert (by[3, 7].mean_age, by[3, 7].max_age) == (0.375, 0.5)
+    assert (by[5, 7].mean_age, by[5, 7].max_age) == (0.0, 0.0)
+    assert (by[5, 3].mean_age, by[5, 3].max_age) == (0.375, 0.5)
+    assert (by[3, 7].sent, by[3, 7].lost, by[5, 3].blocked) == (2, 1, 1)
