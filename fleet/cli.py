@@ -106,6 +106,14 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--logs", metavar="DIR", help="keep each process's output in DIR")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
+    p = sub.add_parser(
+        "router",
+        help="a Zenoh router for roles on several hosts (when there is no zenohd at hand)",
+    )
+    from fleet.core.transport import add_zenoh_arguments
+
+    add_zenoh_arguments(p)
+
     # each role's flags live with the role; a role process imports its own module only, so
     # that an agent does not carry the world's or the supervisor's code (and memory)
     for name, text in ROLE_HELP.items():
@@ -149,6 +157,21 @@ def cmd_check(args: argparse.Namespace) -> int:
             f"k = {a.k:g}, lambda = {a.lam:g}, proximity {'on' if a.proximity else 'off'}, "
             f"hears {list(hears) if hears else 'nobody'}"
         )
+    lk = sc.links
+    if lk.active:
+        print(
+            f"  radio: latency {lk.latency:g} s, jitter {lk.jitter:g} s (exponential mean), "
+            f"loss {lk.loss:g}, bursts {lk.burst_loss:g} (mean length {lk.burst_length:g}), "
+            f"edge loss {lk.edge_loss:g} from {lk.edge_start:g} of 2 R0"
+            + (f", {len(lk.overrides)} link override(s)" if lk.overrides else "")
+        )
+    else:
+        print("  radio: perfect within range (no [links] model)")
+    from fleet.core.faults import FaultSchedule
+
+    for f in FaultSchedule.for_scenario(sc).faults:
+        until = "" if f.kind == "kill" else f" to step {f.end}"
+        print(f"  faults[{f.index}]: {f.describe()} at step {f.start}{until}")
     warns = scenario_warnings(sc)
     _warn(warns)
     print(f"  {len(warns)} warning(s)")
@@ -280,6 +303,40 @@ def cmd_up(args: argparse.Namespace) -> int:
     return launch(args)
 
 
+def cmd_router(args: argparse.Namespace) -> int:
+    """``fleet router --listen ENDPOINT``: a plain Zenoh router until SIGINT or SIGTERM (exit 0).
+    Every role connects to it as a client; it routes any run's keys and knows nothing of them."""
+    import dataclasses
+    import threading
+
+    from fleet.core.transport import ZenohOptions, open_session
+
+    if args.mode not in ("peer", "router"):
+        raise BadInputError(f"--mode: fleet router runs as a router, not a {args.mode}")
+    opts = dataclasses.replace(ZenohOptions.from_args(args), mode="router")
+    if not opts.listen and not opts.config_file:
+        raise BadInputError(
+            "--listen: a router needs an endpoint to listen on, e.g. tcp/0.0.0.0:7447"
+        )
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
+    session = open_session(opts)
+    try:
+        where = ", ".join(opts.listen) or f"the endpoints of {opts.config_file}"
+        print(f"fleet router: routing on {where}; Ctrl-C or SIGTERM stops it", flush=True)
+        while not stop.wait(1.0):
+            pass
+    finally:
+        session.close()
+    print("fleet router: stopped", flush=True)
+    return 0
+
+
 def cmd_role(args: argparse.Namespace) -> int:
     rc: int = _role_module(args.command).main(args)
     return rc
@@ -292,6 +349,7 @@ COMMANDS = {
     "plot": cmd_plot,
     "gen": cmd_gen,
     "up": cmd_up,
+    "router": cmd_router,
     "world": cmd_role,
     "agent": cmd_role,
     "supervisor": cmd_role,

@@ -69,7 +69,8 @@ def summarize(rec: RecordData) -> dict[str, Any]:
     for e in rec.events:
         kinds[e.kind] = kinds.get(e.kind, 0) + 1
         if e.kind == "violation":
-            what = e.data or ("static" if e.obstacle is not None or len(e.agents) == 1 else "fresh")
+            # records before the radio model had no data kind: their data was all fresh
+            what = e.data or ("static" if len(e.agents) == 1 else "fresh")
             by_data[what] = by_data.get(what, 0) + 1
     summary = rec.summary
     out: dict[str, Any] = {

@@ -46,8 +46,8 @@ EVENT_KINDS = (
 )
 #: what a violation between agents was seen with (Event.data): each agent that may hear the
 #: other used a position of it at most one step old / one older / none at all; "unheard":
-#: neither may hear the other
-DATA_KINDS = ("fresh", "stale", "missing", "unheard")
+#: neither may hear the other; "static": an obstacle or the disc O, which every agent knows
+DATA_KINDS = ("fresh", "stale", "missing", "unheard", "static")
 
 
 def _circle_cs(
@@ -321,6 +321,7 @@ class Monitor:
                     detail=f"obstacle: c = {c:.6g} < 0",
                     value=c,
                     obstacle=m,
+                    data="static",
                 )
                 self._check(("o", a, n), c, ev, events)
         for a, c in enumerate(c_region):
@@ -334,6 +335,7 @@ class Monitor:
                     agents=[ids[a]],
                     detail=f"left the disc O: c_i0 = {c:.6g} < 0",
                     value=c,
+                    data="static",
                 )
                 self._check(("r", a, 0), c, ev, events)
 

@@ -327,3 +327,31 @@ def test_roles_have_no_quiet_flag(tmp_path: Path, role: str) -> None:
     res = fleet(*ROLES[role], PAPER, "--quiet", cwd=tmp_path)
     assert_bad_input(res, "usage: fleet", "unrecognized arguments: --quiet")
     assert not (tmp_path / "sup.mcap").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "fragments"),
+    [
+        ((), ("--listen", "a router needs an endpoint")),
+        (("--listen", "tcp/127.0.0.1:notaport"), ("--listen", "notaport")),
+        (("--listen", "tcp/127.0.0.1:7447", "--mode", "client"), ("--mode", "client")),
+    ],
+)
+def test_router_refuses_bad_flags(
+    tmp_path: Path, args: tuple[str, ...], fragments: tuple[str, ...]
+) -> None:
+    res = fleet("router", *args, cwd=tmp_path)
+    assert_bad_input(res, *fragments)
+
+
+def test_check_prints_the_radio_and_the_faults(tmp_path: Path) -> None:
+    config = write(
+        tmp_path,
+        PAPER_TEXT
+        + "\n[links]\nloss = 0.25\n\n[[faults]]\n"
+        + 'kind = "blackout"\nat = 1.0\nagent = 3\nduration = 0.5\n',
+    )
+    res = fleet("check", config, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "radio: latency 0 s" in res.stdout and "loss 0.25" in res.stdout
+    assert "faults[0]: blackout agent 3 at step 100 to step 150" in res.stdout

@@ -109,7 +109,11 @@ def start_time(pid: int) -> int | None:
 
 def children(pid: int) -> set[int]:
     out: set[int] = set()
-    for task in Path(f"/proc/{pid}/task").glob("*"):
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").glob("*"))
+    except (FileNotFoundError, ProcessLookupError):
+        return out  # the process is gone (or going) while we look
+    for task in tasks:
         try:
             out.update(int(c) for c in (task / "children").read_text().split())
         except (FileNotFoundError, ProcessLookupError, ValueError):
