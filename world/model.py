@@ -54,15 +54,16 @@ class WorldModel:
         return [(p[0], p[1]) for p in self.poses]
 
     def sense(
-        self, deaf: set[int] | frozenset[int] = frozenset()
+        self, off: set[int] | frozenset[int] = frozenset()
     ) -> tuple[list[bool], dict[int, list[Nbr]]]:
         """Step ``self.step``'s links in range, and for each agent the neighbour positions its
         radio delivers now (``Nbr(id, x, y, age)``), in the radio's order (world/radio.py).
 
-        ``deaf``: agents whose process takes nothing this step (beyond the scenario's faults)."""
+        ``off``: agents whose radio is off this step, as their process is dead or frozen (the
+        scenario's faults, or a process that is gone): they neither send nor receive."""
         poses = self.poses
         up = self.rf.up(poses)
-        if self.radio.perfect and self.noise <= 0.0:
+        if self.radio.perfect and self.noise <= 0.0 and not off:
             return up, self._perfect(up)
         noise = None
         if self.noise > 0.0:
@@ -73,7 +74,7 @@ class WorldModel:
                 nx, ny = normal(0.0, sigma, 2)
                 return float(nx), float(ny)
 
-        return up, self.radio.transmit(self.step, poses, up, noise, deaf)
+        return up, self.radio.transmit(self.step, poses, up, noise, off)
 
     def _perfect(self, up: list[bool]) -> dict[int, list[Nbr]]:
         """The radio with no model and no faults: every position in range, now, with age 0.

@@ -195,12 +195,12 @@ class Radio:
         positions: Sequence[Sequence[float]],
         up: Sequence[bool],
         noise: Callable[[], tuple[float, float]] | None = None,
-        deaf: set[int] | frozenset[int] = frozenset(),
+        off: set[int] | frozenset[int] = frozenset(),
     ) -> dict[int, list[Nbr]]:
         """Send step k's messages (``up``: each link in range) and return, per hearer, the
         positions that arrive at step k, each as ``Nbr(id, x, y, age)``. ``noise`` draws the
-        position noise of one message; ``deaf`` are agents that take nothing this step (their
-        process is frozen or dead: what arrives for them is dropped)."""
+        position noise of one message; ``off`` are agents whose radio is off this step (their
+        process is frozen or dead): they send nothing, and what arrives for them is dropped."""
         dt = self.dt
         out: dict[int, list[Nbr]] = {i: [] for i in self.by_hearer}
         faults = self.faults
@@ -208,7 +208,7 @@ class Radio:
         for lk in self.links:
             if not up[lk.n]:
                 continue
-            if faults and faults.cut(k, lk.i, lk.j) is not None:
+            if lk.i in off or lk.j in off or (faults and faults.cut(k, lk.i, lk.j) is not None):
                 lk.counts.blocked += 1
                 continue
             q = positions[lk.source]
@@ -231,7 +231,7 @@ class Radio:
                     continue
                 steps = math.floor(delay / dt + 0.5)
             if steps == 0:
-                if lk.i in deaf:
+                if lk.i in off:
                     lk.counts.blocked += 1
                 else:
                     lk.counts.delivered += 1
@@ -239,13 +239,13 @@ class Radio:
             else:
                 pending.setdefault(k + steps, []).append((lk, x, y, k))
         for lk, x, y, ks in pending.pop(k, ()):
-            if lk.i in deaf:
+            if lk.i in off:
                 lk.counts.blocked += 1
                 continue
             lk.counts.delivered += 1
             out[lk.i].append(_nbr(Nbr, (lk.j, x, y, k * dt - ks * dt)))
         if self.exact:
-            self._deliver(k * dt, k, deaf, out)
+            self._deliver(k * dt, k, off, out)
         return out
 
     def next_due(self) -> float | None:
@@ -253,22 +253,22 @@ class Radio:
         return self._timed[0][0] if self._timed else None
 
     def deliver_until(
-        self, now: float, k: int, deaf: set[int] | frozenset[int] = frozenset()
+        self, now: float, k: int, off: set[int] | frozenset[int] = frozenset()
     ) -> dict[int, list[Nbr]]:
         """Exact delays: the messages due by sim time ``now``, between step k and the next;
         ages are relative to step k's time (the time of the observation they top up)."""
         out: dict[int, list[Nbr]] = {}
-        self._deliver(now, k, deaf, out)
+        self._deliver(now, k, off, out)
         return out
 
     def _deliver(
-        self, now: float, k: int, deaf: set[int] | frozenset[int], out: dict[int, list[Nbr]]
+        self, now: float, k: int, off: set[int] | frozenset[int], out: dict[int, list[Nbr]]
     ) -> None:
         timed = self._timed
         t = k * self.dt
         while timed and timed[0][0] <= now:
             _due, _seq, lk, x, y, ks = heapq.heappop(timed)
-            if lk.i in deaf:
+            if lk.i in off:
                 lk.counts.blocked += 1
                 continue
             lk.counts.delivered += 1
