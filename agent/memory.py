@@ -9,13 +9,15 @@ process and ``fleet sim`` both use this one class.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 
 
 class NeighbourMemory:
-    def __init__(self, hears: Sequence[int], timeout: float) -> None:
+    def __init__(self, hears: Sequence[int], timeout: float, dt: float) -> None:
         self.order = tuple(hears)
         self.timeout = timeout
+        self.dt = dt
         #: neighbour id -> (x, y, sim time it was measured)
         self.latest: dict[int, tuple[float, float, float]] = {}
 
@@ -28,18 +30,21 @@ class NeighbourMemory:
             if old is None or ts > old[2]:
                 latest[j] = (x, y, ts)
 
-    def usable(self, t: float) -> tuple[dict[int, tuple[float, float]], list[float]]:
-        """The positions the controller may use at time ``t`` and their ages, in hearing
-        order: each neighbour's newest, if it is no older than the timeout."""
+    def usable(self, t: float) -> tuple[dict[int, tuple[float, float]], list[int]]:
+        """The positions the controller may use at time ``t`` and their ages in steps of dt,
+        in hearing order: each neighbour's newest, if it is no older than the timeout. (Every
+        position is of a step, so an age is a whole number of steps.)"""
         latest = self.latest
         timeout = self.timeout
+        dt = self.dt
+        floor = math.floor
         nbrs: dict[int, tuple[float, float]] = {}
-        ages: list[float] = []
+        ages: list[int] = []
         for j in self.order:
             e = latest.get(j)
             if e is not None:
                 age = t - e[2]
                 if age <= timeout:
                     nbrs[j] = (e[0], e[1])
-                    ages.append(age)
+                    ages.append(floor(age / dt + 0.5))
         return nbrs, ages

@@ -79,7 +79,7 @@ class AgentNode(RoleNode):
         self._supervisor_seen = threading.Event()
         self.hears = frozenset(plan.hears)
         self.ctl = AgentController(plan.controller)
-        self.memory = NeighbourMemory(plan.hears, plan.neighbour_timeout)
+        self.memory = NeighbourMemory(plan.hears, plan.neighbour_timeout, plan.dt)
         self._resume = {(a, b) for a, b in plan.freezes}
         self.received = dict.fromkeys(sorted(self.hears), 0)
         self.steps = 0
@@ -176,7 +176,7 @@ class AgentNode(RoleNode):
         hearing order (the order fleet sim uses), and send the command with their ages."""
         nbrs, ages = self.memory.usable(obs.t)
         c = self.ctl.step(obs.t, obs.x, obs.y, obs.theta, nbrs)
-        pub.put(encode(Cmd(k=obs.k, id=self.id, cmd=c, heard=list(nbrs), ages=ages)))
+        pub.put(encode(Cmd(k=obs.k, id=self.id, cmd=c, heard=list(nbrs), age_steps=ages)))
         self.steps += 1
 
     def _on_obs_lockstep(self, sample: Any) -> None:

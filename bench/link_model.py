@@ -1,6 +1,6 @@
 """The cost of the emulated radio's link model, per message, next to the perfect radio's.
 
-    python bench/link_model.py [--reps 7] [--agents 20 50] [--messages 50000] [--no-zenoh]
+    python bench/link_model.py [--reps 9] [--agents 20 50] [--messages 50000] [--no-zenoh]
 
 A message is one position of agent j sent to agent i in one step (one allowed link in range:
 world/radio.py). For each fleet (configs/paper.toml, N = 4 with 6 links; and fleets made by
@@ -15,22 +15,27 @@ messages sent, for:
 The agents stand still (the model's work per message does not depend on where they are), and
 the step counter moves on, so delayed messages arrive and the bursts' states run on. And, as a
 yardstick, what the world does anyway with each step's messages: one msgpack-encoded ``Obs``
-per agent (``encode(Obs(...))``, as world/node.py), and optionally one Zenoh ``put`` of it on a
-declared publisher of a local peer session (listening on tcp/127.0.0.1, multicast scouting
-off, nobody subscribed: the floor of a put, no bytes on a wire), both divided by the messages
-of that step.
+per agent (``encode(Obs(...))``, as world/node.py does), and one Zenoh ``put`` of it on a
+declared publisher (``BLOCK`` congestion control) of a local peer session (listening on
+tcp/127.0.0.1, multicast scouting off): first with nobody subscribed (the floor of a put: no
+bytes on a wire), then with a subscriber in another process (a peer connected over TCP,
+taking the samples into a ring in Zenoh's own threads; its CPU is not counted), each divided
+by the messages of that step.
 
 Each variant runs ``--reps`` blocks of about ``--messages`` messages, interleaved with the
 others so drift hits all alike; the table gives the median block, by CPU time of the process
 (``--clock cpu``, the default: other load on the machine changes it least) or by wall clock,
-with the other clock's median beside it. "+ns" is the link model's extra cost over the perfect
-radio, per message, also as a ratio to the encode's and the put's cost per message. It only
+with the other clock's median beside it. Python's cyclic garbage collector runs as in the
+world (it costs the delayed messages, held in flight, most); ``--no-gc`` turns it off.
+"+ns" is the link model's extra cost over the perfect radio, per message, also as a ratio to
+the encode's and the put's cost per message (the put with a subscriber, when it ran). It only
 prints; it asserts nothing.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib.metadata
 import math
 import os
@@ -388,7 +393,7 @@ def machine() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--reps", type=int, default=7, help="timed blocks of each variant (default 7)")
+    ap.add_argument("--reps", type=int, default=9, help="timed blocks of each variant (default 9)")
     ap.add_argument(
         "--agents",
         type=int,
@@ -415,6 +420,12 @@ def main(argv: list[str] | None = None) -> int:
         help="the clock of the table and its ratios (default cpu: the process's CPU time)",
     )
     ap.add_argument(
+        "--gc",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="Python's cyclic garbage collector on, as in the world (default on)",
+    )
+    ap.add_argument(
         "--zenoh",
         action=argparse.BooleanOptionalAction,
         default=True,
@@ -432,7 +443,9 @@ def main(argv: list[str] | None = None) -> int:
     if any(n < 2 for n in args.agents):
         ap.error("--agents: expected sizes >= 2")
     t0 = time.perf_counter()
-    print(machine())
+    if not args.gc:
+        gc.disable()  # nothing in the timed loops makes cycles: reference counts free it all
+    print(machine() + ("" if args.gc else "; gc off (--no-gc)"))
     print(
         "(a message: one position of agent j sent to agent i in one step; the link model's "
         "extra cost is '+ns/msg', over the perfect radio's)"

@@ -132,11 +132,12 @@ def link_stats(rec: RecordData) -> list[dict[str, Any]]:
     links = rec.config.layout.links
     index = {(i, j): n for n, (i, j) in enumerate(links)}
     ids = rec.config.layout.ids
-    total = [0.0] * len(links)
+    dt = rec.scenario.run.dt
+    total = [0] * len(links)
     count = [0] * len(links)
-    top = [0.0] * len(links)
+    top = [0] * len(links)
     for s in rec.steps:
-        for i, heard, ages in zip(ids, s.heard, s.ages or [[] for _ in ids], strict=False):
+        for i, heard, ages in zip(ids, s.heard, s.age_steps or [[] for _ in ids], strict=False):
             for j, age in zip(heard, ages, strict=False):
                 n = index.get((i, j))
                 if n is not None:
@@ -151,8 +152,8 @@ def link_stats(rec: RecordData) -> list[dict[str, Any]]:
             "lost": None,
             "blocked": None,
             "loss_rate": None,
-            "mean_age": total[n] / count[n] if count[n] else None,
-            "max_age": top[n] if count[n] else None,
+            "mean_age": total[n] * dt / count[n] if count[n] else None,
+            "max_age": top[n] * dt if count[n] else None,
         }
         for n, (i, j) in enumerate(links)
     ]

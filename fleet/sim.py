@@ -38,7 +38,7 @@ def run_sim(
     ids = sc.ids
     controllers = [controller_for(sc, i) for i in ids]
     timeout = sc.network.neighbour_timeout
-    memories = [NeighbourMemory(sc.hears(i), timeout) for i in ids]
+    memories = [NeighbourMemory(sc.hears(i), timeout, sc.run.dt) for i in ids]
     monitor = Monitor(sc)
     faults = world.faults
     last = sc.steps
@@ -58,7 +58,7 @@ def run_sim(
         poses = world.poses
         cmds: list[Command] = []
         heard: list[list[int]] = []
-        ages: list[list[float]] = []
+        ages: list[list[int]] = []
         for (i, ctl, mem), p in zip(agents, poses, strict=True):
             if i in off:
                 cmds.append(STOP)
@@ -78,7 +78,7 @@ def run_sim(
             poses,
             dict(zip(ids, heard, strict=True)),
             up,
-            ages=dict(zip(ids, ages, strict=True)),
+            age_steps=dict(zip(ids, ages, strict=True)),
             stopped=stopped,
             dead=sorted(dead),
         )
@@ -92,7 +92,7 @@ def run_sim(
                 cmd=cmds,
                 heard=heard,
                 links=up,
-                ages=ages,
+                age_steps=ages,
                 stopped=stopped,
                 c_agents=check.c_agents,
                 c_obstacles=check.c_obstacles,

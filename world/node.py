@@ -433,7 +433,7 @@ class WorldNode(RoleNode):
                 cmd=cmds,
                 heard=[got[i].heard if i in got else [] for i in self.ids],
                 links=up,
-                ages=[got[i].ages if i in got else [] for i in self.ids],
+                age_steps=[got[i].age_steps if i in got else [] for i in self.ids],
                 stopped=[i for i in self.ids if i not in got],
                 dead=sorted(self.dead),
                 rtf=t / wall if wall > 0 else 0.0,

@@ -200,7 +200,9 @@ class Cmd(Wire, tag="cmd", kw_only=True):
     id: NonNeg
     cmd: Command
     heard: list[NonNeg]
-    ages: list[Time] = []  # the age of each position heard, s (as heard)
+    #: the age of each position heard, in steps of dt (as heard): a whole number, as every
+    #: position is a step's, and small on the wire (a float would be 9 bytes)
+    age_steps: list[NonNeg] = []
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -221,7 +223,7 @@ class Frame(Wire, kw_only=True):
     cmd: list[Command]
     heard: list[list[NonNeg]]  # what each agent reports it heard (empty while stopped)
     links: list[bool]  # the radio's links in range, in layout order
-    ages: list[list[float]] = []  # the age (s) of each position heard, as heard
+    age_steps: list[list[NonNeg]] = []  # the age of each position heard, in steps of dt
     stopped: list[NonNeg] = []  # agents stopped this step: command missing or stale
     rtf: float | None = None  # real-time factor so far (sim time / wall time), networked
     late: int | None = None  # late commands so far, networked

@@ -71,9 +71,9 @@ class _Buffers:
         # the run's per-link counts (the monitor's age statistics, the radio's messages)
         self.use = np.zeros(nl, dtype=np.bool_)
         self.mem_t = np.full(nl, math.nan, dtype=f)
-        self.age_sum = np.zeros(nl, dtype=f)
+        self.age_sum = np.zeros(nl, dtype=np.int64)  # in steps
         self.age_n = np.zeros(nl, dtype=np.int64)
-        self.age_max = np.zeros(nl, dtype=f)
+        self.age_max = np.zeros(nl, dtype=np.int64)
         self.sent = np.zeros(nl, dtype=np.int64)
         self.prev_up = np.ones(nl, dtype=np.bool_)
         self.reached = np.zeros(n, dtype=np.bool_)
@@ -106,7 +106,7 @@ class _Buffers:
         self.rst = np.zeros((rows, n), dtype=np.int64)
         self.rup = np.zeros((rows, nl), dtype=np.bool_)
         self.ruse = np.zeros((rows, nl), dtype=np.bool_)
-        self.rage = np.zeros((rows, nl), dtype=f)
+        self.rage = np.zeros((rows, nl), dtype=np.int64)  # ages in steps
         crow = rows if rec else 1
         self.rca = np.zeros((crow, plan.pr_a.shape[0]), dtype=f)
         self.rco = np.zeros((crow, plan.ob_a.shape[0]), dtype=f)
@@ -133,7 +133,7 @@ class _Heard:
     """Each agent's neighbours used at a step and their ages (run_sim's ``heard`` and
     ``ages``) from the kernels' per-link flags, cheaply: the lists rebuilt only when the
     links used change, and the ages of the positions held (used out of range) only; a
-    position of a link in range is delivered now, so its age is 0.0."""
+    position of a link in range is delivered now, so its age is 0 steps."""
 
     def __init__(self, plan: Plan, ids: list[int]) -> None:
         off = plan.ln_off.tolist()
@@ -143,16 +143,16 @@ class _Heard:
         self._ln_i = plan.ln_i
         self._key: list[bool] | None = None
         self._heard: list[list[int]] = []
-        self._fresh: list[list[float]] = []
+        self._fresh: list[list[int]] = []
 
     def heard(self, use: list[bool]) -> list[list[int]]:
         if use != self._key:
             self._key = use
             self._heard = [[j for m, j in links if use[m]] for links in self._links]
-            self._fresh = [[0.0] * len(h) for h in self._heard]
+            self._fresh = [[0] * len(h) for h in self._heard]
         return self._heard
 
-    def ages(self, use: list[bool], held: Any, age: Any) -> list[list[float]]:
+    def ages(self, use: list[bool], held: Any, age: Any) -> list[list[int]]:
         """After :meth:`heard` of ``use``: the ages, ``held`` the links used out of range
         (a bool array, or None: none), ``age`` the ages per link (an array)."""
         if held is None:
@@ -165,7 +165,7 @@ class _Heard:
             out[a] = [v for v, u in zip(age[lo:hi].tolist(), used, strict=True) if u]
         return out
 
-    def row(self, b: _Buffers, row: int) -> tuple[list[list[int]], list[list[float]]]:
+    def row(self, b: _Buffers, row: int) -> tuple[list[list[int]], list[list[int]]]:
         """The heard lists and ages of row ``row`` of the buffers."""
         held = np.logical_and(b.ruse[row], ~b.rup[row])
         if not held.any():
@@ -228,7 +228,7 @@ class _StepWriter:
                     cmd=cast(list[Command], cmd),
                     heard=heard,
                     links=up,
-                    ages=ages,
+                    age_steps=ages,
                     stopped=[],
                     c_agents=cas[r],
                     c_obstacles=cos[r],
@@ -243,7 +243,7 @@ class _StepWriter:
         row: int,
         up: list[bool],
         heard: list[list[int]],
-        ages: list[list[float]],
+        ages: list[list[int]],
         check: StepCheck,
     ) -> None:
         """The step the monitor observed, with its constraint values and events."""
@@ -269,7 +269,7 @@ class _StepWriter:
             cmd=cmd,
             heard=heard,
             links=up,
-            ages=ages,
+            age_steps=ages,
             stopped=[],
             c_agents=check.c_agents,
             c_obstacles=check.c_obstacles,
@@ -354,7 +354,7 @@ def run_fast(
                 poses,
                 dict(zip(ids, heard, strict=True)),
                 up,
-                ages=dict(zip(ids, ages, strict=True)),
+                age_steps=dict(zip(ids, ages, strict=True)),
                 stopped=[],
                 dead=[],
             )

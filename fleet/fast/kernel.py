@@ -863,6 +863,7 @@ def sense(
 @_jit
 def remember(
     t: float,
+    dt: float,
     up: Any,
     use: Any,
     mem_t: Any,
@@ -877,8 +878,9 @@ def remember(
     (WorldModel._perfect): a link in range delivers its position now, with age 0, so sent at
     ``t`` (``mem_t``; NaN: never delivered), and :func:`sense` has written it to hx, hy; the
     hearer uses the newest position of each neighbour while ``t - mem_t <= timeout``: ``use``,
-    and ``age`` the age of each (garbage where not used). A held link (out of range, used)
-    keeps its last position in hx, hy, as they are written only when a link is up.
+    and ``age`` the age of each in steps, floor(age / dt + 0.5) (0 where not used). A held
+    link (out of range, used) keeps its last position in hx, hy, as they are written only when
+    a link is up.
 
     Also the run's per-link counts: ``sent`` (= delivered) as the radio counts them, and the
     age statistics of the positions used as Monitor._count_ages makes them (a sum in step
@@ -890,12 +892,15 @@ def remember(
         a = t - mem_t[n]
         ok = a <= timeout  # False for NaN
         use[n] = ok
-        age[n] = a
         if ok:
-            age_sum[n] += a
+            s = math.floor(a / dt + 0.5)
+            age[n] = s
+            age_sum[n] += s
             age_n[n] += 1
-            if a > age_max[n]:
-                age_max[n] = a
+            if s > age_max[n]:
+                age_max[n] = s
+        else:
+            age[n] = 0
 
 
 @_jit
@@ -1261,7 +1266,7 @@ def _run(
             return BATCH, k, row  # the driver refills the noise buffer
         t = k * dt
         sense(px, py, ln_i, ln_j, r2, up, hx, hy, noise, nbuf, npos)
-        remember(t, up, use, mem_t, timeout, age_sum, age_n, age_max, sent, rage[row])
+        remember(t, dt, up, use, mem_t, timeout, age_sum, age_n, age_max, sent, rage[row])
         commands(
             t, px, py, pth, use, hx, hy, gxs, gys, ks, neg_lams, st_off, st_px, st_py,
             st_dd, st_s, st_cg, st_a, st_b, st_icg, st_err, ln_off, ln_j, ln_dd, inverse, mode,

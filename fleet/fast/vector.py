@@ -338,15 +338,16 @@ def sense(
 
 def remember(
     t: float,
+    dt: float,
     up: BoolA,
     use: BoolA,
     mem_t: F64,
     timeout: float,
-    age_sum: F64,
+    age_sum: Any,
     age_n: Any,
-    age_max: F64,
+    age_max: Any,
     sent: Any,
-    age: F64,
+    age: Any,
 ) -> None:
     """kernel.remember across links with numpy."""
     mem_t[up] = t
@@ -354,11 +355,12 @@ def remember(
     with np.errstate(invalid="ignore"):
         a = t - mem_t
         ok = a <= timeout
+        steps = np.where(ok, np.floor(a / dt + 0.5), 0.0).astype(np.int64)
     use[:] = ok
-    age[:] = a
-    age_sum[ok] += a[ok]
+    age[:] = steps
+    age_sum += steps
     age_n += ok
-    age_max[:] = np.where(ok & (a > age_max), a, age_max)
+    np.maximum(age_max, steps, out=age_max)
 
 
 def advance(px: F64, py: F64, pth: F64, cu: F64, com: F64, dt: float) -> None:

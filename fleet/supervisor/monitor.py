@@ -139,17 +139,17 @@ class Monitor:
         self.faults = FaultSchedule.for_scenario(sc)
         self._link_index = {pair: n for n, pair in enumerate(self.layout.links)}
         self._hears = {i: frozenset(sc.hears(i)) for i in sc.ids}
-        self._fresh_age = sc.run.dt * (1.0 + 1e-9)
+        self._dt = sc.run.dt
         self._grace = sc.network.neighbour_timeout
         nl = len(self.layout.links)
-        self._age_sum = [0.0] * nl
+        self._age_sum = [0] * nl  # in steps
         self._age_n = [0] * nl
-        self._age_max = [0.0] * nl
+        self._age_max = [0] * nl
         self._stopped_prev: set[int] = set()
         self._gone: set[int] = set()
         #: this step's heard lists and ages, by agent id (None: as sent)
         self._received: Mapping[int, Sequence[int]] | None = None
-        self._ages: Mapping[int, Sequence[float]] | None = None
+        self._ages: Mapping[int, Sequence[int]] | None = None
         self._up: list[bool] = []
         self._positions: Sequence[Sequence[float]] = []
 
@@ -195,13 +195,13 @@ class Monitor:
         received: Mapping[int, Sequence[int]] | None = None,
         up: list[bool] | None = None,
         *,
-        ages: Mapping[int, Sequence[float]] | None = None,
+        age_steps: Mapping[int, Sequence[int]] | None = None,
         stopped: Sequence[int] = (),
         dead: Sequence[int] = (),
     ) -> StepCheck:
         """Check one step. ``received``: what each agent reports it heard (None: as sent), and
-        ``ages`` the age of each of those positions; ``stopped``: agents with no command this
-        step; ``dead``: agents whose process is gone.
+        ``age_steps`` the age of each of those positions, in steps; ``stopped``: agents with
+        no command this step; ``dead``: agents whose process is gone.
 
         ``positions[n]`` starts with the x and y of agent ``ids[n]`` (a pose will do)."""
         events: list[Event] = []
@@ -219,9 +219,9 @@ class Monitor:
             audible = self.rf.audible(up)
             received = {i: (audible[i] if i in stopped else v) for i, v in received.items()}
         self._received = received
-        self._ages = ages
-        if ages is not None and received is not None:
-            self._count_ages(received, ages)
+        self._ages = age_steps
+        if age_steps is not None and received is not None:
+            self._count_ages(received, age_steps)
         c_agents = self._c_agents(positions)
         c_obstacles = _circle_cs(self._circ_obs, positions)
         c_region = _circle_cs(self._circ_region, positions)
@@ -443,18 +443,18 @@ class Monitor:
                 if used and ages is not None:
                     got = ages.get(i, ())
                     pos = heard.index(j)
-                    age = got[pos] if pos < len(got) else None
+                    age = got[pos] * self._dt if pos < len(got) else None
             out.append(Hearing(i, j, allowed, in_range, used, age))
             if allowed:
                 any_allowed = True
                 if not used:
                     data = "missing"
-                elif data == "fresh" and age is not None and age > self._fresh_age:
+                elif data == "fresh" and age is not None and age > self._dt * (1.0 + 1e-9):
                     data = "stale"
         return (data if any_allowed else "unheard"), out
 
     def _count_ages(
-        self, received: Mapping[int, Sequence[int]], ages: Mapping[int, Sequence[float]]
+        self, received: Mapping[int, Sequence[int]], ages: Mapping[int, Sequence[int]]
     ) -> None:
         index = self._link_index
         s, c, m = self._age_sum, self._age_n, self._age_max
@@ -524,9 +524,9 @@ class Monitor:
                 )
             self.emit(Event(step=step, t=t, kind=AGENT_LOST, agents=[i], detail=detail), events)
 
-    def set_link_ages(self, sums: list[float], counts: list[int], maxima: list[float]) -> None:
-        """Per link, the sum, count and maximum of the ages used, kept by someone who saw every
-        step (the fast engine, which calls :meth:`observe` on eventful steps only)."""
+    def set_link_ages(self, sums: list[int], counts: list[int], maxima: list[int]) -> None:
+        """Per link, the sum, count and maximum of the ages used (in steps), kept by someone who
+        saw every step (the fast engine, which calls :meth:`observe` on eventful steps only)."""
         n = len(self.layout.links)
         if not len(sums) == len(counts) == len(maxima) == n:
             raise ValueError(f"link ages for {len(sums)} links; the layout has {n}")
@@ -550,8 +550,8 @@ class Monitor:
                     delivered=c.delivered,
                     lost=c.lost,
                     blocked=c.blocked,
-                    mean_age=self._age_sum[n] / used if used else None,
-                    max_age=self._age_max[n] if used else None,
+                    mean_age=self._age_sum[n] * self._dt / used if used else None,
+                    max_age=self._age_max[n] * self._dt if used else None,
                 )
             )
         return out

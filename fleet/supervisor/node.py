@@ -155,7 +155,7 @@ class Supervisor(RoleNode):
             and set(m.dead) <= ids
             and set(m.stopped) <= ids
             and all(set(h) <= ids for h in m.heard)
-            and (not m.ages or len(m.ages) == n)
+            and (not m.age_steps or len(m.age_steps) == n)
         )
 
     def _step(self, rec: Recorder, m: State) -> None:
@@ -173,7 +173,7 @@ class Supervisor(RoleNode):
             positions,
             dict(zip(ids, m.heard, strict=True)),
             m.links,
-            ages=dict(zip(ids, m.ages, strict=False)) if m.ages else None,
+            age_steps=dict(zip(ids, m.age_steps, strict=False)) if m.age_steps else None,
             stopped=stopped,
             dead=m.dead,
         )

@@ -125,7 +125,7 @@ def flicker(
 
 def held_ages(rec: Any) -> int:
     """How many positions the agents used out of range over a record (age > 0)."""
-    return sum(1 for s in rec.steps for ages in s.ages for age in ages if age > 0.0)
+    return sum(1 for s in rec.steps for ages in s.age_steps for age in ages if age > 0)
 
 
 def _run(sc: Scenario, path: Path, backend: str | None) -> tuple[SimResult, Any]:
@@ -152,7 +152,7 @@ def assert_agree(sc: Scenario, tmp_path: Path, backend: str) -> SimResult:
         assert s.k == f.k and s.t == f.t
         assert [c.status for c in s.cmd] == [c.status for c in f.cmd], f"status at step {s.k}"
         assert s.heard == f.heard and s.links == f.links, f"links at step {s.k}"
-        assert s.ages == f.ages and s.stopped == f.stopped == [], f"ages at step {s.k}"
+        assert s.age_steps == f.age_steps and s.stopped == f.stopped == [], f"ages at step {s.k}"
         for cs, cf in zip(s.cmd, f.cmd, strict=True):
             for u, v in zip(cs[:4], cf[:4], strict=True):
                 worst = max(worst, abs(u - v))
@@ -216,7 +216,7 @@ def test_a_neighbour_out_of_range_is_held_the_same(backend: str, tmp_path: Path)
     heard = [s.heard[1] for s in a.steps]
     assert heard[: drop + hold] == [[1]] * (drop + hold)
     assert heard[drop + hold :] == [[]] * (len(heard) - drop - hold)
-    assert a.steps[drop].links == [False] and a.steps[drop].ages[1] == [pytest.approx(0.01)]
+    assert a.steps[drop].links == [False] and a.steps[drop].age_steps[1] == [1]
     assert held_ages(a) == hold
 
 

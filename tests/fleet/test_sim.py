@@ -50,7 +50,7 @@ def test_each_agent_uses_its_list_in_range_and_holds_a_lost_one_for_the_timeout(
     for s in steps:
         for n, i in enumerate(ids):
             expect: list[int] = []
-            ages: list[float] = []
+            ages: list[int] = []
             for j in sc.hears(i):
                 m = ids.index(j)
                 d = math.hypot(s.x[n] - s.x[m], s.y[n] - s.y[m])
@@ -61,11 +61,11 @@ def test_each_agent_uses_its_list_in_range_and_holds_a_lost_one_for_the_timeout(
                 seen = last_in_range.get((i, j))
                 if seen is not None and s.t - seen <= timeout:
                     expect.append(j)
-                    ages.append(s.t - seen)
+                    ages.append(round((s.t - seen) / sc.run.dt))
                     held = held or s.t > seen
             # out of range, a neighbour's last position is used until it is timeout old
             assert s.heard[n] == expect
-            assert s.ages[n] == ages
+            assert s.age_steps[n] == ages
         # the links in range, in the layout's order: (i, j) when i may hear j in range
         for (i, j), up in zip(layout.links, s.links, strict=True):
             a, b = ids.index(i), ids.index(j)

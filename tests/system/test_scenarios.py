@@ -71,10 +71,10 @@ def test_out_of_range_neighbour_stops_reaching_the_agent(
     # what agent 2 reports it used, step by step: 1 up to the drop; then 1's last position,
     # for neighbour_timeout; never from then on
     hold = round(sc.network.neighbour_timeout / sc.run.dt)
-    heard = [(s.k, s.heard[n2], s.ages[n2]) for s in rec.steps]
-    assert all(h == [1] and a == [0.0] for k, h, a in heard if k < drop), heard[:drop]
+    heard = [(s.k, s.heard[n2], s.age_steps[n2]) for s in rec.steps]
+    assert all(h == [1] and a == [0] for k, h, a in heard if k < drop), heard[:drop]
     held = [(k, a) for k, h, a in heard if drop <= k <= drop + hold - 1]
-    assert all(a[0] > 0.0 for _, a in held) and len(held) == hold, held
+    assert [a for _, a in held] == [[n] for n in range(1, hold + 1)], held
     gone = [x for x in heard if x[0] > drop + hold]
     assert gone and all(h == [] for _, h, _ in gone), gone[:5]
     assert [s.links[link] for s in rec.steps] == [s.k < drop for s in rec.steps]

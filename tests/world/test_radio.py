@@ -94,7 +94,7 @@ def test_jitter_delays_reorder_and_the_receiver_keeps_the_newest() -> None:
     sc = scenario({"latency": 0.02, "jitter": 0.05})
     r = radio(sc)
     dt = sc.run.dt
-    mem = NeighbourMemory([1, 2, 3], timeout=10.0)
+    mem = NeighbourMemory([1, 2, 3], timeout=10.0, dt=dt)
     delays: list[float] = []
     reordered = False
     newest_sent: float = -1.0
@@ -110,7 +110,7 @@ def test_jitter_delays_reorder_and_the_receiver_keeps_the_newest() -> None:
         if newest_sent >= 0:
             _, ages = mem.usable(t)
             # what the agent uses of 1 is the newest sent, never an older one that came later
-            assert ages[0] == pytest.approx(t - newest_sent)
+            assert ages[0] * dt == pytest.approx(t - newest_sent)
     assert reordered
     # exponential jitter of mean 0.05 on 0.02: mean delay ~0.07 (rounded to steps)
     assert sum(delays) / len(delays) == pytest.approx(0.07, abs=0.006)

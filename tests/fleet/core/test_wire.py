@@ -139,14 +139,14 @@ SAMPLES: list[msgspec.Struct] = [
     ),
     End(k=-1, reason=""),
     End(k=U64, reason="all_reached ✓ ünïcode"),
-    Cmd(k=0, id=0, cmd=Command(0.0, -0.0, TINY, -BIG, 0), heard=[1], ages=[0.0]),
+    Cmd(k=0, id=0, cmd=Command(0.0, -0.0, TINY, -BIG, 0), heard=[1], age_steps=[0]),
     Cmd(k=0, id=0, cmd=Command(0.0, -0.0, TINY, -BIG, 0), heard=[]),
     Cmd(
         k=U64,
         id=U64,
         cmd=Command(BIG, -TINY, 1e-300, 1e300, -(2**63)),
         heard=[0, 1, U64],
-        ages=[0.0, BIG, TINY],
+        age_steps=[0, U64, 7],
     ),
     _state(),
     _state(k=0, t=0.0, x=[], y=[], theta=[], cmd=[], heard=[], links=[]),
@@ -331,7 +331,7 @@ def test_any_truncation_of_a_message_is_a_wire_error(
 # ---- malformed input ------------------------------------------------------------------------
 
 OBS = Obs(k=3, t=0.03, x=1.0, y=2.0, theta=0.5, nbrs=[Nbr(1, 0.5, -0.5, 0.0)])
-CMD = Cmd(k=3, id=2, cmd=Command(0.1, 0.2, 0.3, 0.4, 0), heard=[1], ages=[0.0])
+CMD = Cmd(k=3, id=2, cmd=Command(0.1, 0.2, 0.3, 0.4, 0), heard=[1], age_steps=[0])
 
 
 def _edit(msg: msgspec.Struct, **changes: Any) -> bytes:

@@ -509,26 +509,26 @@ def test_a_nan_constraint_is_reported() -> None:
 CLASH = [(-3.0, 0.0), (0.0, 1.5), (0.0, 2.0)]
 
 
-def clash(m: Monitor, heard5: list[int], ages5: list[float]) -> Any:
+def clash(m: Monitor, heard5: list[int], ages5: list[int]) -> Any:
     received = {7: [], 3: [7], 5: heard5}
-    ages = {7: [], 3: [0.0], 5: ages5}
-    (ev,) = kinds(m.observe(0, 1.0, CLASH, received, ages=ages).events, VIOLATION)
+    ages = {7: [], 3: [0], 5: ages5}
+    (ev,) = kinds(m.observe(0, 1.0, CLASH, received, age_steps=ages).events, VIOLATION)
     return ev
 
 
 def test_a_violation_says_what_each_agent_knew_of_the_other() -> None:
-    ev = clash(Monitor(scenario()), [7, 3], [0.0, 0.0])
+    ev = clash(Monitor(scenario()), [7, 3], [0, 1])  # a step old is still fresh
     assert tuple(ev.agents) == (3, 5) and ev.data == "fresh"
     by = {(h.hearer, h.heard): h for h in ev.hearing}
-    assert tuple(by[5, 3]) == (5, 3, True, True, True, 0.0)
+    assert tuple(by[5, 3]) == (5, 3, True, True, True, 0.01)
     # 3 may not hear 5 (hears = [7]): it does not count for the data kind
     assert by[3, 5].allowed is False and by[3, 5].in_range is True and by[3, 5].used is False
 
 
 def test_a_violation_with_an_old_position_is_stale_and_with_none_is_missing() -> None:
-    ev = clash(Monitor(scenario()), [7, 3], [0.0, 0.25])
+    ev = clash(Monitor(scenario()), [7, 3], [0, 25])
     assert ev.data == "stale" and "5 used a position of 3 0.25 s old" in ev.detail
-    ev = clash(Monitor(scenario()), [7], [0.0])
+    ev = clash(Monitor(scenario()), [7], [0])
     assert ev.data == "missing" and "5 had no position of 3 (in range, messages lost)" in ev.detail
 
 
@@ -590,11 +590,11 @@ def test_link_stats_combine_the_radios_counts_and_the_ages_used() -> None:
     from fleet.core.wire import LinkCount
 
     m = Monitor(scenario())
-    m.observe(0, 1.0, P0, {7: [], 3: [7], 5: [7, 3]}, ages={7: [], 3: [0.5], 5: [0.0, 0.25]})
-    m.observe(1, 1.01, P0, {7: [], 3: [7], 5: [3]}, ages={7: [], 3: [0.25], 5: [0.5]})
+    m.observe(0, 1.0, P0, {7: [], 3: [7], 5: [7, 3]}, age_steps={7: [], 3: [50], 5: [0, 25]})
+    m.observe(1, 1.01, P0, {7: [], 3: [7], 5: [3]}, age_steps={7: [], 3: [25], 5: [50]})
     stats = m.link_stats([LinkCount(2, 1, 1, 0), LinkCount(2, 2, 0, 0), LinkCount(2, 1, 0, 1)])
     by = {tuple(s.link): s for s in stats}
-    assert (by[3, 7].mean_age, by[3, 7].max_age) == (0.375, 0.5)
+    assert (by[3, 7].mean_age, by[3, 7].max_age) == pytest.approx((0.375, 0.5))
     assert (by[5, 7].mean_age, by[5, 7].max_age) == (0.0, 0.0)
-    assert (by[5, 3].mean_age, by[5, 3].max_age) == (0.375, 0.5)
+    assert (by[5, 3].mean_age, by[5, 3].max_age) == pytest.approx((0.375, 0.5))
     assert (by[3, 7].sent, by[3, 7].lost, by[5, 3].blocked) == (2, 1, 1)
