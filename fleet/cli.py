@@ -233,7 +233,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
     rec = KeepingRecorder(out, sc, mode="sim", toml_text=toml_text)
     with rec:
         res = simulate(sc, rec, progress, engine)
-        rec.finish(Summary(steps=rec.steps, reason=res.reason, link_stats=res.link_stats))
+        summary = Summary(
+            steps=rec.steps,
+            reason=res.reason,
+            link_stats=res.link_stats,
+            agents_lost=res.monitor.lost or None,
+        )
+        rec.finish(summary)
     progress.done()
     print(f"record: {out}")
     data = rec.record_data()  # what was written, kept: the report without reading it back

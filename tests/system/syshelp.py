@@ -50,7 +50,7 @@ TRAJECTORY_KEYS = (
     "theta",
     "cmd",
     "heard",
-    "ages",
+    "age_steps",
     "stopped",
     "c_agents",
     "c_obstacles",

@@ -160,3 +160,43 @@ def test_a_realtime_kill_is_a_real_sigkill_and_no_failure(
     assert lost.agents == [3] and "on purpose" in lost.detail
     assert abs(lost.step - 100) <= 1
     assert "did not kill" not in output
+
+
+@pytest.mark.timeout(240)
+def test_realtime_delays_are_exact_wall_clock_delays(
+    tmp_path: Path, procs: Procs, run_id: str
+) -> None:
+    """A 53 ms latency is 5 steps of 10 ms in lockstep (rounded), but on the wall clock it is
+    53 ms: a position sent at step k arrives 3 ms after step k + 5's observation went out, so
+    an agent answering at once uses it first at step k + 6."""
+    doc = tomllib.loads(PAPER.read_text(encoding="utf-8"))
+    doc["run"]["horizon"] = 3.0
+    doc["links"] = {"latency": 0.053}
+    # agents answer each observation as it comes (not paced to 100 Hz, which could hold an
+    # answer past the 3 ms the position comes after)
+    doc["network"]["control_rate"] = 1000.0
+    config = tmp_path / "late.toml"
+    config.write_text(dumps_toml(doc), encoding="utf-8")
+    out = tmp_path / "rt.mcap"
+    rc, output = up(procs, config, out, run_id, "--clock", "realtime")
+    assert rc in (0, 1), output
+    rec = try_read(out)
+    assert rec is not None and rec.complete
+    n4 = rec.ids.index(4)
+    ages = [a for s in rec.steps[20:] for a in s.age_steps[n4]]
+    assert ages, "agent 4 used no position"
+    assert ages.count(6) > 0.8 * len(ages), sorted(set(ages))
+    sim = sim_run(config)
+    assert {a for s in sim.steps[20:] for a in s.age_steps[n4]} == {5}
+
+
+def sim_run(config: Path) -> RecordData:
+    from fleet.core.record import read_record
+    from fleet.sim import KeepingRecorder, run_sim
+
+    sc = load_scenario(config)
+    out = config.with_suffix(".sim.mcap")
+    with KeepingRecorder(out, sc, mode="sim") as rec:
+        res = run_sim(sc, rec)
+        rec.finish(reason=res.reason)
+    return read_record(out)
