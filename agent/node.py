@@ -130,7 +130,8 @@ class AgentNode(RoleNode):
             sub = s.declare_subscriber(
                 keys.obs(self.id), self._on_obs_lockstep if lockstep else self.on_sample
             )
-            s.liveliness().declare_subscriber(keys.alive_world, self.on_alive)
+            # with history: told of the token that is there already, so also of its going
+            s.liveliness().declare_subscriber(keys.alive_world, self.on_alive, history=True)
             if self.expect_supervisor:
                 # announce only once the supervisor's subscriptions are known here, so that
                 # the first command already reaches the record

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -528,7 +529,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-supervisor", action="store_true", help="do not wait for a supervisor")
 
 
+#: Zenoh's receive runtime for the world, the hub every client's link ends at: more threads
+#: than Zenoh's default 2, as closing a link to a client that is cut off (its socket still
+#: holding data) blocks the thread that closes it for up to Zenoh's 10 s TCP linger
+#: (eclipse-zenoh/zenoh#1101); with 2, two such closes stop all receiving for that long.
+#: A ZENOH_RUNTIME of the user's own is left as it is.
+WORLD_RUNTIME = "(rx: (worker_threads: 8))"
+
+
 def main(args: argparse.Namespace) -> int:
+    os.environ.setdefault("ZENOH_RUNTIME", WORLD_RUNTIME)  # read when Zenoh starts, below
     r = role_args(args)
     node = WorldNode(r.sc, r.keys, r.opts, r.clock, expect_supervisor=not args.no_supervisor)
     return run(node, node.run)

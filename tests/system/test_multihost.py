@@ -5,28 +5,31 @@ runs never clash (see ``netns.py``): ``world`` (10.77.0.1), ``supervisor`` (.2),
 (.3: agents 1 and 2), ``agents-b`` (.4: agents 3 and 4), and one holding only the bridge. No
 address outside them is ever used (the hosts have no default route). Each role is started with
 ``ip netns exec <ns> fleet <role> ...``, the multi-host commands of the README: the world a
-router listening on ``tcp/10.77.0.1:7447``, everyone else a client connecting to it. The
-namespaces are deleted at teardown, whatever happened; a machine that cannot make them (not
-root, no ``ip``, ``ip netns add`` refused) skips these tests, saying why.
+router listening on ``tcp/10.77.0.1:7447``, everyone else a client connecting to it, once the
+world has announced itself. The namespaces are deleted at teardown, whatever happened; a
+machine that cannot make them (not root, no ``ip``, ``ip netns add`` refused) skips these
+tests, saying why.
 
 * Lockstep: the paper scenario across the four hosts records every step, every process exits
   0, and the trajectories are ``fleet sim``'s, float for float.
 * Realtime, one agent host cut off mid-run (its only interface taken down): the world loses
   exactly that host's agents (``agent_lost`` for 3 and 4, stopped from then on) and runs on to
-  its horizon with the others; the cut-off agents notice that the world is gone once its lease
-  runs out and exit by themselves (code 0, "world gone"); the world and the supervisor finish
-  the run with code 0 and a complete record; nothing the test started is left.
+  its horizon with the others; the world and the supervisor finish with code 0 and a complete
+  record; nothing the test started is left; the cut-off agents notice that the world is gone
+  once its lease runs out and exit by themselves (code 0, "world gone"); the healthy host's
+  agents keep being driven and their stats reach the record.
 
-Known Zenoh bug (eclipse-zenoh/zenoh#1101, still open; zenoh 1.10.2 here): Zenoh's TCP links
-set SO_LINGER = 10 s, so when the world's router closes the links of the cut-off clients (TCP
-data still unsent to an unreachable host), ``close()`` blocks the router's RX worker threads
-in the kernel (``sk_stream_wait_close``) for up to 10 s. When both RX workers are caught (in
-about 2 runs in 5 here), nothing any client sends reaches the router for those 10 s: the
-healthy host's agents get ``command_missing`` and are stopped from about 0.1 s after the loss
-to the end of the run, and their final stats never reach the record. The test asserts that
-the healthy host's agents keep being driven; when that fails with exactly this signature it is
-reported as an expected failure naming the bug (set ``XFAIL_ZENOH_LINGER_STALL = False`` to
-make it a plain failure), after every other check has passed.
+A known fault of Zenoh can make the realtime test xfail, and it says so:
+
+* Zenoh (eclipse-zenoh/zenoh#1101, open; zenoh 1.10.2 here) sets SO_LINGER = 10 s on its TCP
+  links, so when the world's router closes the links of the cut-off clients, whose sockets
+  still hold unsent data, ``close()`` blocks the router's RX worker threads in the kernel
+  (``sk_stream_wait_close``) for up to 10 s. When both RX workers are caught (about 2 runs in
+  5 here), nothing any client sends reaches the router for those 10 s: the healthy host's
+  agents get ``command_missing`` and stay stopped from about 0.1 s after the loss to the end of
+  the run, and their stats never reach the record. With exactly this signature the check is
+  an expected failure naming the bug (``XFAIL_ZENOH_LINGER_STALL = False`` makes it a plain
+  failure); it runs last, after every other check has passed.
 """
 
 from __future__ import annotations
@@ -67,8 +70,9 @@ RUN_DEADLINE_S = 120.0
 #: the realtime run: horizon (s of sim = wall time) and the record's length before the cut
 RT_HORIZON_S = 8.0
 CUT_AFTER_STEPS = 50
-#: from the cut to the cut-off agents' exit: their lease (1 s) plus ample room for load (the
-#: agents' own fallback, no observation for ready_timeout + command_timeout = 32 s, is exit 3)
+#: from the cut to the cut-off agents' exit: the world's lease (1 s), Zenoh's TCP linger (up
+#: to 10 s, if the agent's socket still held data) and room for load; their own fallback, no
+#: observation for ready_timeout + command_timeout = 32 s, is exit 3
 CUT_EXIT_DEADLINE_S = 15.0
 #: the steps after the loss within which the known Zenoh stall stops the healthy agents
 #: (stale_after = 0.1 s is 10 steps; the rest is slack)
@@ -106,10 +110,19 @@ def start_roles(
     def role(host: str, name: str, *args: str) -> Proc:
         return procs.start(name, net.argv(host, [*FLEET, *args]))
 
+    world = role(
+        "world", "world", "world", str(cfg), *common, "--mode", "router", "--listen", endpoint
+    )
+    # the world's host is up first, as on a real deployment: the others join a world that has
+    # announced itself (it logs this line once its liveliness token is declared)
+    wait_for(
+        "the world to announce itself",
+        lambda: "waiting for" in world.stderr,
+        60.0,
+        alive=early_exit({"world": world}),
+    )
     started = {
-        "world": role(
-            "world", "world", "world", str(cfg), *common, "--mode", "router", "--listen", endpoint
-        ),
+        "world": world,
         "supervisor": role(
             "supervisor", "supervisor", "supervisor", str(cfg), "--out", str(out), *common, *client
         ),
@@ -274,12 +287,6 @@ def test_an_agent_host_cut_off_mid_run_loses_exactly_its_agents(
     codes = {n: rc for n, (rc, _) in exits.items()}
     report = f"{codes}\n{outputs(started)}"
 
-    # the cut-off agents noticed the world had gone (its lease) and exited by themselves
-    for i in cut:
-        rc, t_exit = exits[f"agent {i}"]
-        assert rc == 0, f"agent {i} exited {rc}\n{report}"
-        assert t_exit - t_cut <= CUT_EXIT_DEADLINE_S, f"agent {i}: {t_exit - t_cut:.1f} s"
-        assert "exit (world gone)" in started[f"agent {i}"].stderr, report
     # the others ran to the end: the world to its horizon, the supervisor confirmed its record
     for name in ("world", "supervisor", *(f"agent {i}" for i in kept)):
         assert exits[name][0] == 0, f"{name} exited {exits[name][0]}\n{report}"
@@ -316,6 +323,19 @@ def test_an_agent_host_cut_off_mid_run_loses_exactly_its_agents(
     # (no claim about violations: agent 2 hears only agent 1, so it may run into agent 3, which
     # the cut left standing in its way; that is the scenario, not the network)
     assert_nothing_left(net, started)
+
+    # the cut-off agents noticed that the world had gone (its lease ran out) and exited
+    for i in cut:
+        rc, t_exit = exits[f"agent {i}"]
+        err = started[f"agent {i}"].stderr
+        took = t_exit - t_cut
+        assert "no observation from the world for too long" not in err, (
+            f"agent {i} never noticed the world go: it exited {rc} {took:.1f} s after the cut, "
+            f"on its own idle timeout\n{report}"
+        )
+        assert rc == 0, f"agent {i} exited {rc}\n{report}"
+        assert "exit (world gone)" in err, report
+        assert took <= CUT_EXIT_DEADLINE_S, f"agent {i} exited {took:.1f} s after the cut"
 
     # the healthy host's agents kept going: driven after the loss, their stats in the record
     problems = []
