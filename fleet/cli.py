@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import signal
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
@@ -91,6 +93,28 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--out", metavar="FILE.toml", required=True, help="scenario path to write")
+
+    p = sub.add_parser("sweep", help="many runs over scenarios and parameters, with statistics")
+    p.add_argument("sweep", metavar="SWEEP.toml")
+    p.add_argument("--out", metavar="RESULTS", required=True, help="the table: .csv or .parquet")
+    p.add_argument(
+        "--jobs",
+        type=_positive_int,
+        default=os.cpu_count() or 1,
+        metavar="N",
+        help="local worker processes (default: the machine's cores)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="run on this Dask distributed cluster instead (the extra 'cluster')",
+    )
+    p.add_argument(
+        "--networked", action="store_true", help="run each through fleet up (processes, Zenoh)"
+    )
+    p.add_argument("--keep-records", metavar="DIR", help="keep each run's MCAP record in DIR")
+    p.add_argument("--plot", metavar="DIR", help="draw the rates against each axis into DIR")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     p = sub.add_parser("up", help="launch world, supervisor and agents as processes over Zenoh")
     p.add_argument("config", metavar="CONFIG")
@@ -303,6 +327,121 @@ def cmd_gen(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected 1 or more, got {n}")
+    return n
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from fleet.sweep import load_sweep, render_stats, run_sweep
+
+    sweep = load_sweep(args.sweep)
+    out = Path(args.out)
+    if args.plot:
+        _check_plot_extra()
+    keep = Path(args.keep_records) if args.keep_records else None
+    with _SweepProgress(args.quiet) as bar:
+        res = run_sweep(
+            sweep,
+            out,
+            jobs=args.jobs,
+            scheduler=args.scheduler,
+            networked=args.networked,
+            keep=keep,
+            progress=bar,
+        )
+    print(
+        f"{out}: {res.total} runs ({res.skipped} already in the table, {res.ran} run now, "
+        f"{res.failed} failed)"
+    )
+    print(render_stats(res.stats))
+    if args.plot:
+        from fleet.plot import RatePoint, plot_sweep
+
+        axes: dict[str, list[RatePoint]] = {}
+        for st in res.stats:
+            axes.setdefault(st.axis, []).append(
+                RatePoint(
+                    st.value, st.runs, st.safe_rate, st.safe_ci, st.reached_rate, st.reached_ci
+                )
+            )
+        for p in plot_sweep(axes, args.plot):
+            print(p)
+    if res.interrupted:
+        print(
+            f"fleet sweep: interrupted; the table {out} holds every run that ended", file=sys.stderr
+        )
+        return 130
+    return 1 if any(r.get("error") for r in res.rows) else 0
+
+
+def _check_plot_extra() -> None:
+    import importlib.util
+
+    if importlib.util.find_spec("matplotlib") is None:
+        raise MissingExtraError(
+            "--plot needs matplotlib, the optional extra 'plot': pip install -e '.[plot]'"
+        )
+
+
+class _SweepProgress:
+    """A rich progress bar on a terminal (done out of total, rate, ETA, failures); nothing
+    otherwise."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.on = not quiet and sys.stderr.isatty()
+        self._bar: Any = None
+        self._task: Any = None
+
+    def __enter__(self) -> _SweepProgress:
+        if self.on:
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._bar = Progress(
+                TextColumn("sweep"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("{task.fields[rate]}"),
+                TimeElapsedColumn(),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
+                TextColumn("{task.fields[failed]} failed"),
+                console=Console(stderr=True),
+            )
+            self._bar.start()
+            self._task = self._bar.add_task("sweep", total=None, rate="", failed=0)
+            self._t0 = time.monotonic()
+            self._first: int | None = None
+        return self
+
+    def __call__(self, done: int, total: int, failed: int) -> None:
+        if self._bar is None:
+            return
+        if self._first is None:
+            self._first = done
+        took = time.monotonic() - self._t0
+        ran = done - self._first
+        rate = f"{ran / took:.1f} runs/s" if took > 0 and ran else ""
+        self._bar.update(self._task, completed=done, total=total, rate=rate, failed=failed)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     from fleet.launcher import launch
 
@@ -355,6 +494,7 @@ COMMANDS = {
     "plot": cmd_plot,
     "gen": cmd_gen,
     "up": cmd_up,
+    "sweep": cmd_sweep,
     "router": cmd_router,
     "world": cmd_role,
     "agent": cmd_role,

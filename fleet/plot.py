@@ -561,3 +561,57 @@ def plot_record(record_path: str | Path, out_dir: str | Path) -> list[Path]:
     paths = _save(paths_figure(rec), out / PATHS_PNG)
     cons = _save(constraints_figure(rec), out / CONSTRAINTS_PNG)
     return [paths, cons]
+
+
+@dataclass(frozen=True)
+class RatePoint:
+    """One axis value of a sweep: its safe and reached rates with their 95% intervals."""
+
+    value: Any
+    runs: int
+    safe: float | None
+    safe_ci: tuple[float, float]
+    reached: float | None
+    reached_ci: tuple[float, float]
+
+
+GID_SAFE = "safe"
+GID_REACHED = "reached"
+
+
+def sweep_figure(axis: str, points: list[RatePoint]) -> Figure:
+    """The safe and reached rates of a sweep against one axis, with Wilson 95% error bars.
+    A numeric axis is drawn to scale; any other, one tick per value."""
+    fig = Figure(figsize=(6.4, 4.0))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    shown = [p for p in points if p.runs]
+    numeric = all(isinstance(p.value, int | float) and not isinstance(p.value, bool) for p in shown)
+    xs = [float(p.value) if numeric else float(n) for n, p in enumerate(shown)]
+    for key, gid, marker in (("safe", GID_SAFE, "o"), ("reached", GID_REACHED, "s")):
+        ys = [getattr(p, key) or 0.0 for p in shown]
+        lo = [y - getattr(p, key + "_ci")[0] for y, p in zip(ys, shown, strict=True)]
+        hi = [getattr(p, key + "_ci")[1] - y for y, p in zip(ys, shown, strict=True)]
+        bars = ax.errorbar(xs, ys, yerr=[lo, hi], marker=marker, capsize=4, label=key)
+        bars.lines[0].set_gid(gid)
+    if not numeric:
+        ax.set_xticks(xs, [str(p.value) for p in shown])
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel(axis)
+    ax.set_ylabel("rate (95% Wilson interval)")
+    runs = sorted({p.runs for p in shown})
+    per = f"{runs[0]}" if len(runs) == 1 else f"{runs[0]}-{runs[-1]}" if runs else "0"
+    ax.set_title(f"safe and reached against {axis} ({per} runs a value)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    return fig
+
+
+def plot_sweep(axes: dict[str, list[RatePoint]], out_dir: str | Path) -> list[Path]:
+    """One ``sweep-<axis>.png`` per axis into ``out_dir``."""
+    out = _out_dir(Path(out_dir))
+    written = []
+    for axis, pts in axes.items():
+        name = "sweep-" + "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in axis)
+        written.append(_save(sweep_figure(axis, pts), out / f"{name}.png"))
+    return written

@@ -125,6 +125,10 @@ class Monitor:
         self._tol = sc.run.goal_tolerance
         self._link_state = ["up"] * len(self.layout.links)
         self.counts = dict.fromkeys(EVENT_KINDS, 0)
+        #: violations by what was violated: between agents, with an obstacle, of the disc O
+        self.violation_kinds = {"agents": 0, "obstacles": 0, "region": 0}
+        #: the first step at which every agent was within tolerance of its goal (None: never)
+        self.reached_step: int | None = None
         self._all_within = False
         # the per-step loops' constants: d*d per pair; (agent, px, py, d*d, s) per circle
         self._pair_dd = [(a, b, d * d) for a, b, d in self._pairs]
@@ -155,6 +159,15 @@ class Monitor:
 
     def emit(self, ev: Event, out: list[Event]) -> None:
         self.counts[ev.kind] = self.counts.get(ev.kind, 0) + 1
+        if ev.kind == VIOLATION:
+            what = (
+                "obstacles"
+                if ev.obstacle is not None
+                else "agents"
+                if len(ev.agents) == 2
+                else "region"
+            )
+            self.violation_kinds[what] += 1
         out.append(ev)
 
     def _check(
@@ -274,6 +287,8 @@ class Monitor:
                         events,
                     )
         self._all_within = within == len(ids)
+        if self._all_within and self.reached_step is None:
+            self.reached_step = step
         return StepCheck(c_agents, c_obstacles, c_region, up, events)
 
     def _min_region(self, c_region: list[float]) -> float:
