@@ -658,9 +658,9 @@ class Table:
             import pyarrow as pa
 
             pq = _pyarrow()
-            data = {c: [r.get(c) for r in rows] for c in self.cols}
+            arrays = {c: _arrow_column(pa, [r.get(c) for r in rows]) for c in self.cols}
             tmp = self.out.with_name(self.out.name + ".tmp")
-            pq.write_table(pa.table(data), tmp)
+            pq.write_table(pa.table(arrays), tmp)
             os.replace(tmp, self.out)
         self._write_csv(self.journal, rows)
 
@@ -672,6 +672,14 @@ class Table:
             for r in rows:
                 w.writerow([_cell(r.get(c)) for c in self.cols])
         os.replace(tmp, path)
+
+
+def _arrow_column(pa: Any, values: list[Any]) -> Any:
+    """A column of one Arrow type; values of mixed types (an axis of 3 and "all") as text."""
+    try:
+        return pa.array(values)
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        return pa.array([v if v is None or isinstance(v, str) else json.dumps(v) for v in values])
 
 
 def _order(row: Mapping[str, Any]) -> tuple[int, str]:
