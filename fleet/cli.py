@@ -340,6 +340,7 @@ def _positive_int(text: str) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from fleet.sweep import load_sweep, render_stats, run_sweep
 
+    signal.signal(signal.SIGTERM, _interrupt)  # as Ctrl-C: the table is closed in order
     sweep = load_sweep(args.sweep)
     out = Path(args.out)
     if args.plot:

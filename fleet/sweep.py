@@ -691,10 +691,20 @@ def _order(row: Mapping[str, Any]) -> tuple[int, str]:
 
 
 def _quiet_worker() -> None:
-    """A local worker leaves Ctrl-C to the sweep, which ends it."""
+    """A local worker leaves Ctrl-C to the sweep, which ends it; and it ends itself if the
+    sweep is gone without ending it (killed: no cleanup ran)."""
     import signal
+    import threading
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)  # the sweep that started this worker is gone: no one wants its results
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def run_local(tasks: Sequence[Task], jobs: int) -> Iterator[dict[str, Any]]:
@@ -733,8 +743,14 @@ def run_local(tasks: Sequence[Task], jobs: int) -> Iterator[dict[str, Any]]:
 
 
 def run_dask(tasks: Sequence[Task], scheduler: str) -> Iterator[dict[str, Any]]:
-    """The rows of ``tasks`` as they end, on a Dask distributed cluster."""
+    """The rows of ``tasks`` as they end, on a Dask distributed cluster. Connects at once (so a
+    bad address fails before anything is written) and checks that every worker runs this
+    version of fleet."""
+    import concurrent.futures
     import importlib
+    import importlib.metadata
+
+    from fleet.core.errors import TransportError
 
     try:
         dist: Any = importlib.import_module("distributed")  # untyped: used as Any
@@ -745,17 +761,51 @@ def run_dask(tasks: Sequence[Task], scheduler: str) -> Iterator[dict[str, Any]]:
             "--scheduler needs Dask's distributed scheduler, the optional extra 'cluster': "
             "pip install -e '.[cluster]'"
         ) from None
-    from fleet.core.errors import TransportError
-
     try:
         client = dist.Client(scheduler, timeout="10s")
+    except ValueError as err:
+        raise BadInputError(
+            f"--scheduler: {scheduler!r} is not a scheduler address (tcp://HOST:PORT): {err}"
+        ) from None
     except (OSError, TimeoutError) as err:
         raise TransportError(f"--scheduler: cannot reach {scheduler}: {err}") from None
+    try:
+        mine = importlib.metadata.version("fleet")
+        # a stdlib function, so that it runs on a worker without fleet too
+        theirs = client.run(importlib.metadata.version, "fleet", on_error="return")
+        bad = {w: v for w, v in theirs.items() if v != mine}
+        if bad:
+            what = ", ".join(f"{w}: {v!r}" for w, v in sorted(bad.items()))
+            raise TransportError(
+                f"--scheduler: workers without fleet {mine} (each needs the same install): {what}"
+            )
+        if not theirs:
+            print(f"fleet sweep: {scheduler} has no worker yet; waiting for one", file=sys.stderr)
+    except BaseException:
+        client.close()
+        raise
+    return _dask_rows(client, tasks, scheduler, concurrent.futures.CancelledError)
+
+
+def _dask_rows(
+    client: Any, tasks: Sequence[Task], scheduler: str, cancelled: type[BaseException]
+) -> Iterator[dict[str, Any]]:
+    import importlib
+
+    from fleet.core.errors import TransportError
+
+    dist: Any = importlib.import_module("distributed")
     futures = []
     try:
         futures = client.map(run_task, list(tasks), pure=False)
-        for f in dist.as_completed(futures):
-            yield f.result()
+        try:
+            for f in dist.as_completed(futures):
+                yield f.result()
+        except (cancelled, OSError) as err:
+            raise TransportError(
+                f"--scheduler: lost the cluster at {scheduler}: {err}; the table holds the runs "
+                "that ended: run the sweep again to resume"
+            ) from None
     finally:
         client.cancel(futures)
         client.close()
