@@ -97,7 +97,8 @@ class SweepTable(_Table):
     @model_validator(mode="after")
     def _one_base(self) -> SweepTable:
         if (self.base is None) == (self.generate is None):
-            raise ValueError("give either base (scenario files) or [sweep.generate], not both")
+            which = "not both" if self.base is not None else "one is needed"
+            raise ValueError(f"give either base (scenario files) or [sweep.generate] ({which})")
         if self.sampling == "random" and self.samples is None:
             raise ValueError('sampling = "random" needs samples (how many points to draw)')
         if isinstance(self.base, list) and not self.base:
@@ -158,7 +159,7 @@ class Sweep:
 def _problems(err: ValidationError) -> list[tuple[str, str]]:
     out = []
     for e in err.errors():
-        loc = ".".join(str(x) for x in e["loc"])
+        loc = ".".join(f'"{x}"' if "." in str(x) else str(x) for x in e["loc"])
         msg = str(e["msg"]).removeprefix("Value error, ")
         if e["type"] == "extra_forbidden":
             msg = "unknown key"
@@ -201,6 +202,14 @@ def _bases(path: Path, spec: SweepFile) -> list[Base]:
         g = sw.generate.model_dump()
         count = g.pop("count")
         first = g.pop("seed")
+        from fleet.gen import GenSpec
+
+        try:
+            GenSpec.model_validate({**g, "seed": first})
+        except ValidationError as err:
+            raise ConfigError(
+                [(f"sweep.generate.{p}", m) for p, m in _problems(err)], str(path)
+            ) from None
         return [Base(str(first + n), None, {**g, "seed": first + n}) for n in range(count)]
     names = [sw.base] if isinstance(sw.base, str) else list(sw.base or [])
     out = []
@@ -215,6 +224,11 @@ def _bases(path: Path, spec: SweepFile) -> list[Base]:
             continue
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
             problems.append((where, f"cannot read the scenario {name!r}: {err}"))
+            continue
+        try:
+            parse_scenario(doc, source=name)
+        except ConfigError as err:
+            problems += [(where, f"{name!r}: {p}: {m}") for p, m in err.problems]
             continue
         out.append(Base(name, doc))
     if problems:
@@ -337,11 +351,14 @@ def plan_tasks(sweep: Sweep, *, networked: bool = False, keep: str | None = None
     run again, and the same run in another sweep file has the same key."""
     tasks: list[Task] = []
     sw = sweep.spec.sweep
+    drawn = sw.sampling == "random"
     for base in sweep.bases:
         what = base.doc if base.doc is not None else {"generate": base.generate}
-        for point in points(sweep):
+        for n, point in enumerate(points(sweep)):
             for r in range(sw.repeats):
-                key = _digest([what, list(point), r, networked])
+                # a random draw may repeat a point: its ordinal tells the runs apart
+                ident = [what, list(point), r, networked] + ([n] if drawn else [])
+                key = _digest(ident)
                 tasks.append(
                     Task(
                         index=len(tasks),
@@ -422,9 +439,10 @@ def run_task(task: Task) -> dict[str, Any]:
         "scenario_hash": None,
         "repeat": task.repeat,
         "seed": None,
-        "error": None,
     }
+    row.update(dict.fromkeys(TAIL_COLUMNS))
     row.update({path: value for path, value in task.point})
+    row["repeat"] = task.repeat
     try:
         sc = scenario_for(task)
         row["scenario_hash"] = _digest(scenario_to_jsonable(sc))
@@ -472,7 +490,8 @@ def _networked(sc: Scenario, task: Task) -> dict[str, Any]:
 
     with tempfile.TemporaryDirectory(prefix="fleet-sweep-") as tmp:
         cfg = Path(tmp) / "scenario.toml"
-        cfg.write_text(dumps_toml(scenario_to_jsonable(sc)), encoding="utf-8")
+        doc = sc.model_dump(mode="json", by_alias=True, exclude_none=True)
+        cfg.write_text(dumps_toml(doc), encoding="utf-8")
         out = (
             Path(task.keep) / f"run-{task.index:06d}-{task.key}.mcap"
             if task.keep
@@ -498,7 +517,19 @@ def _networked(sc: Scenario, task: Task) -> dict[str, Any]:
                 else "region"
             )
             kinds[what] += 1
-    reached_at = [e.step for e in rec.events if e.kind == "goal_reached"]
+    tol = sc.run.goal_tolerance
+    goals = [(a.goal[0], a.goal[1]) for a in sc.agents]
+    first = next(
+        (
+            st.k
+            for st in rec.steps
+            if all(
+                math.hypot(x - gx, y - gy) <= tol
+                for x, y, (gx, gy) in zip(st.x, st.y, goals, strict=True)
+            )
+        ),
+        None,
+    )
     all_reached = all(a["reached"] for a in rep["agents"])
     return {
         "safe": rep["violations"] == 0,
@@ -511,7 +542,7 @@ def _networked(sc: Scenario, task: Task) -> dict[str, Any]:
         "violations_obstacles": kinds["obstacles"],
         "violations_region": kinds["region"],
         "link_drops": rep["link_drops"],
-        "t_converge": max(reached_at) * sc.run.dt if all_reached and reached_at else None,
+        "t_converge": None if first is None else first * sc.run.dt,
         "steps": rep["steps"],
     }
 
@@ -716,6 +747,7 @@ def run_local(tasks: Sequence[Task], jobs: int) -> Iterator[dict[str, Any]]:
         return
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
     ctx = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_quiet_worker)
@@ -727,7 +759,14 @@ def run_local(tasks: Sequence[Task], jobs: int) -> Iterator[dict[str, Any]]:
         while pending:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for f in finished:
-                yield f.result()
+                try:
+                    row = f.result()
+                except BrokenProcessPool:
+                    raise FleetError(
+                        "a worker process died; the table holds the runs that ended: run the "
+                        "sweep again to resume"
+                    ) from None
+                yield row
                 for t in itertools.islice(todo, 1):
                     pending.add(pool.submit(run_task, t))
     finally:
@@ -822,7 +861,9 @@ def wilson(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float,
     d = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / d
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return max(0.0, centre - half), min(1.0, centre + half)
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return lo, hi
 
 
 def _median(values: list[float]) -> float | None:
@@ -967,8 +1008,10 @@ def run_sweep(
         close = getattr(rows_iter, "close", None)
         if close is not None:
             close()  # ends the workers (local) or cancels the futures (Dask)
+        keys = {t.key for t in tasks}
+        # rows of runs this sweep no longer has (a base file changed): not this sweep's table
+        table.rows = {k: r for k, r in table.rows.items() if k in keys}
         table.close()
-    keys = {t.key for t in tasks}
     rows = [r for r in sorted(table.rows.values(), key=_order) if str(r["key"]) in keys]
     return Outcome(
         total=len(tasks),

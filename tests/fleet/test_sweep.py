@@ -232,11 +232,6 @@ def test_a_base_is_relative_to_the_sweep_file(tmp_path: Path) -> None:
     assert sweep.bases[0].doc == PAPER_DOC
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: fleet/sweep.py _bases never validates [sweep.generate] (GenerateBase checks "
-    "agents >= 1 only), so options the generator cannot meet load, and every run fails",
-)
 @pytest.mark.parametrize(
     ("text", "named"),
     [
@@ -253,11 +248,6 @@ def test_load_sweep_refuses_a_generator_that_cannot_be_met(
     assert named in [p for p, _ in info.value.problems]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: fleet/sweep.py _bases reads each base as TOML but never validates it as a "
-    "scenario: a bad base loads (each run fails) or is blamed on the first axis value",
-)
 def test_load_sweep_refuses_a_base_that_is_not_a_valid_scenario(tmp_path: Path) -> None:
     paper_copy(tmp_path / "bad.toml", run={"dt": 0.0})
     with pytest.raises(ConfigError) as info:
@@ -483,12 +473,6 @@ def test_random_sampling_is_the_same_in_another_process(tmp_path: Path) -> None:
     assert there == here
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: fleet/sweep.py points() draws random points with replacement and plan_tasks "
-    "keys a run by (base, point, repeat) only: a point drawn twice gives two runs with one key, "
-    "and the table (keyed by key) keeps one of them",
-)
 def test_random_sampling_gives_every_run_its_own_row(tmp_path: Path) -> None:
     # seed 0 draws 3.0, 2.0, 2.0, 2.0 from these four values
     text = f'[sweep]\nbase = "{short_paper(tmp_path)}"\nsampling = "random"\nsamples = 4\n'
@@ -757,11 +741,6 @@ def test_a_re_run_of_a_whole_table_runs_nothing(tmp_path: Path) -> None:
     assert out.read_bytes() == before
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: fleet/sweep.py Table.close rewrites every row it loaded: after the base file "
-    "changes (new keys, so every run is run again) the old rows stay, two rows per index",
-)
 def test_after_the_base_changes_the_table_holds_the_new_runs_once(tmp_path: Path) -> None:
     path = _small_sweep(tmp_path, runs=2)
     out = tmp_path / "results.csv"
@@ -855,12 +834,6 @@ def test_wilson_is_the_closed_form(k: int, n: int) -> None:
     assert lo - 1e-12 <= k / n <= hi + 1e-12
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: fleet/sweep.py wilson() computes the ends of an all-or-nothing interval in "
-    "floats: wilson(10, 10) is (0.72, 0.9999999999999999) and wilson(0, 3) starts above 0, so "
-    "the interval leaves out the observed rate",
-)
 @pytest.mark.parametrize(("k", "n"), [(10, 10), (0, 3), (25, 25)])
 def test_wilson_holds_the_observed_rate(k: int, n: int) -> None:
     lo, hi = wilson(k, n)

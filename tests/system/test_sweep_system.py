@@ -313,6 +313,53 @@ def test_an_interrupted_sweep_resumes_to_the_whole_table(
     assert without_wall(rows) == without_wall(whole)
 
 
+def worker_pids(proc: Proc) -> list[int]:
+    """The sweep's local workers now (multiprocessing's spawned children), by pid."""
+    out = []
+    for pid in proc.snapshot():
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"spawn_main" in cmd:
+            out.append(pid)
+    return out
+
+
+@pytest.mark.timeout(180)
+def test_a_killed_worker_is_a_runtime_failure_and_the_sweep_resumes(
+    tmp_path: Path, procs: Procs, reference: tuple[Path, list[dict]]
+) -> None:
+    _, whole = reference
+    sweep = long_sweep(tmp_path / "sweep")
+    out = tmp_path / "results.csv"
+    first = start_sweep(procs, "sweep losing a worker", sweep, out, "--jobs", "2")
+
+    def running() -> list[int] | None:
+        first.poll()
+        pids = worker_pids(first)
+        return pids if len(pids) == 2 and data_rows(out) >= 2 else None
+
+    victim = wait_for("2 workers and 2 rows", running, SWEEP_S, alive=lambda: died(first))[0]
+    os.kill(victim, signal.SIGKILL)
+    rc = first.wait(EXIT_S)
+    wait_for("no process of the sweep left", lambda: not first.left_over(), GONE_S)
+    header, part = read_table(out)
+    assert header == columns(["controller.delta", "links.loss"])
+    assert 2 <= len(part) < LONG_RUNS
+    assert "Traceback" not in first.stderr, first.output()
+    assert rc in (1, 3), first.output()
+    assert "fleet sweep:" in first.stderr
+    resumed = start_sweep(procs, "resumed sweep", sweep, out, "--jobs", "2")
+    assert finish(resumed) in (0, 1)
+    _, rows = read_table(out)
+    assert [r["key"] for r in rows] == [t.key for t in plan_tasks(load_sweep(sweep))]
+    ok = [r for r in rows if r["error"] is None]
+    assert len(ok) >= LONG_RUNS - 1
+    by_key = {r["key"]: r for r in whole}
+    assert all(without_wall([r]) == without_wall([by_key[r["key"]]]) for r in ok)
+
+
 # ---- the other ways to run and the outputs ---------------------------------------------------
 
 
@@ -327,11 +374,6 @@ def small_sweep(folder: Path, axes: str, base: Path = PAPER, **run: Any) -> Path
     return path
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: fleet/sweep.py _networked writes dumps_toml(scenario_to_jsonable(sc)), which "
-    "has None for unset options (heading = None): not TOML, so fleet up exits 2 on every run",
-)
 @pytest.mark.timeout(180)
 def test_networked_gives_the_in_process_outcomes(tmp_path: Path, procs: Procs) -> None:
     sweep = small_sweep(tmp_path, '"controller.delta" = [1.5, 3.0]\n')
