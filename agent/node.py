@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from agent.lbf import AgentController
+from agent.controller import ControllerSpec, Driver
 from agent.memory import NeighbourMemory
 from agent.plan import AgentPlan, load_plan, plan_for
 from fleet.core.errors import BadInputError, FleetError, LaunchError
@@ -78,7 +78,8 @@ class AgentNode(RoleNode):
         self.expect_supervisor = expect_supervisor
         self._supervisor_seen = threading.Event()
         self.hears = frozenset(plan.hears)
-        self.ctl = AgentController(plan.controller)
+        spec = ControllerSpec(plan.id, tuple(plan.hears), plan.dt, plan.controller)
+        self.ctl = Driver(plan.law, spec)
         self.memory = NeighbourMemory(plan.hears, plan.neighbour_timeout, plan.dt)
         self._resume = {(a, b) for a, b in plan.freezes}
         self.received = dict.fromkeys(sorted(self.hears), 0)
@@ -176,8 +177,11 @@ class AgentNode(RoleNode):
         """Control from the newest position of each neighbour that is fresh enough, in
         hearing order (the order fleet sim uses), and send the command with their ages."""
         nbrs, ages = self.memory.usable(obs.t)
-        c = self.ctl.step(obs.t, obs.x, obs.y, obs.theta, nbrs)
-        pub.put(encode(Cmd(k=obs.k, id=self.id, cmd=c, heard=list(nbrs), age_steps=ages)))
+        c, err = self.ctl.step(obs.t, obs.x, obs.y, obs.theta, nbrs, ages)
+        if err is not None:
+            self.log.error("step %d: the control law raised: %s; stopped for good", obs.k, err)
+        cmd = Cmd(k=obs.k, id=self.id, cmd=c, heard=list(nbrs), age_steps=ages, error=err)
+        pub.put(encode(cmd))
         self.steps += 1
 
     def _on_obs_lockstep(self, sample: Any) -> None:

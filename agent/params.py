@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from agent.controller import ControllerSpec, Driver, LawError
 from agent.lbf import AgentController, ControllerParams
 from fleet.core.geometry import Circle
 
@@ -34,3 +35,37 @@ def controller_params(sc: Scenario, agent_id: int) -> ControllerParams:
 
 def controller_for(sc: Scenario, agent_id: int) -> AgentController:
     return AgentController(controller_params(sc, agent_id))
+
+
+def law_of(sc: Scenario, agent_id: int) -> tuple[str, str]:
+    """The law agent ``agent_id`` runs, and the field that says so."""
+    n = sc.ids.index(agent_id)
+    own = sc.agents[n].law
+    return (own, f"agents[{n}].law") if own is not None else (sc.controller.law, "controller.law")
+
+
+def controller_spec(sc: Scenario, agent_id: int) -> ControllerSpec:
+    return ControllerSpec(
+        id=agent_id,
+        hears=tuple(sc.hears(agent_id)),
+        dt=sc.run.dt,
+        params=controller_params(sc, agent_id),
+    )
+
+
+def driver_for(sc: Scenario, agent_id: int) -> Driver:
+    """Agent ``agent_id``'s law, ready to run. A law that cannot be loaded or built is a
+    :class:`~fleet.core.errors.ConfigError` naming its field (exit 2)."""
+    from fleet.core.errors import ConfigError
+
+    law, where = law_of(sc, agent_id)
+    try:
+        return Driver(law, controller_spec(sc, agent_id))
+    except LawError as err:
+        raise ConfigError([(where, f"{law!r}: {err}")]) from None
+
+
+def check_laws(sc: Scenario) -> None:
+    """Every agent's law loads and builds (ConfigError naming the field otherwise)."""
+    for i in sc.ids:
+        driver_for(sc, i)

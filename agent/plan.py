@@ -45,12 +45,17 @@ class AgentPlan(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: lockstep: the steps this agent is frozen on purpose ([[faults]]), as (first, resume):
     #: after one, the world's next observation is for step ``resume``, not the next step
     freezes: list[tuple[int, int]] = []
+    #: the control law (agent/controller.py)
+    law: str = "paper"
 
 
 def plan_for(sc: Scenario, agent_id: int) -> AgentPlan:
     """Agent ``agent_id``'s plan. Raises :class:`BadInputError` for an unknown id."""
     sc.agent(agent_id)
     net = sc.network
+    from agent.params import driver_for, law_of
+
+    driver_for(sc, agent_id)  # the law loads and builds here, or this is bad input
     from fleet.core.faults import FaultSchedule
 
     freezes = [
@@ -72,6 +77,7 @@ def plan_for(sc: Scenario, agent_id: int) -> AgentPlan:
         ready_timeout=net.ready_timeout,
         lease_ms=net.lease_ms,
         freezes=freezes,
+        law=law_of(sc, agent_id)[0],
     )
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.memory import NeighbourMemory
-from agent.params import controller_for
+from agent.params import driver_for
 from fleet.core.config import Scenario, scenario_to_jsonable
 from fleet.core.control import STOP, Command
 from fleet.core.errors import BadInputError
@@ -36,7 +36,7 @@ def run_sim(
     """Run ``sc`` to its horizon (or until every agent is within tolerance of its goal)."""
     world = WorldModel(sc)
     ids = sc.ids
-    controllers = [controller_for(sc, i) for i in ids]
+    controllers = [driver_for(sc, i) for i in ids]
     timeout = sc.network.neighbour_timeout
     memories = [NeighbourMemory(sc.hears(i), timeout, sc.run.dt) for i in ids]
     monitor = Monitor(sc)
@@ -59,6 +59,7 @@ def run_sim(
         cmds: list[Command] = []
         heard: list[list[int]] = []
         ages: list[list[int]] = []
+        errors: list[tuple[int, str]] = []
         for (i, ctl, mem), p in zip(agents, poses, strict=True):
             if i in off:
                 cmds.append(STOP)
@@ -67,7 +68,10 @@ def run_sim(
                 continue
             mem.receive(t, got[i])
             nbrs, age = mem.usable(t)
-            cmds.append(ctl.step(t, p[0], p[1], p[2], nbrs))
+            c, err = ctl.step(t, p[0], p[1], p[2], nbrs, age)
+            cmds.append(c)
+            if err is not None:
+                errors.append((i, err))
             heard.append(list(nbrs))
             ages.append(age)
         stopped = [i for i in ids if i in off] if off else []
@@ -81,6 +85,7 @@ def run_sim(
             age_steps=dict(zip(ids, ages, strict=True)),
             stopped=stopped,
             dead=sorted(dead),
+            errors=errors,
         )
         if recorder is not None:
             step = Step(
@@ -94,6 +99,7 @@ def run_sim(
                 links=up,
                 age_steps=ages,
                 stopped=stopped,
+                errors=errors,
                 c_agents=check.c_agents,
                 c_obstacles=check.c_obstacles,
                 c_region=check.c_region,

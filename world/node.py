@@ -159,6 +159,7 @@ class WorldNode(RoleNode):
         self.faults = self.model.faults
         self.frozen: set[int] = set()  # frozen on purpose ([[faults]]): not waited for
         self._fault_acks: dict[tuple[int, str], FaultAck] = {}
+        self._errors_seen: set[int] = set()
         self._pub_fault: Any = None
         self._pub_obs: dict[int, Any] = {}
         self._cmd_keys = {keys.cmd(i): i for i in self.ids}
@@ -390,6 +391,16 @@ class WorldNode(RoleNode):
         if not ack.ok:
             self.log.error("faults[%d] (%s): the launcher could not: %s", fault, action, ack.detail)
 
+    def _new_errors(self, got: dict[int, Cmd]) -> list[tuple[int, str]]:
+        """Agents whose law raised, reported once each (with the first command that says so)."""
+        out = []
+        for i in self.ids:
+            c = got.get(i)
+            if c is not None and c.error is not None and i not in self._errors_seen:
+                self._errors_seen.add(i)
+                out.append((i, c.error))
+        return out
+
     def _all_within(self) -> bool:
         tol = self.sc.run.goal_tolerance
         return all(
@@ -435,6 +446,7 @@ class WorldNode(RoleNode):
                 heard=[got[i].heard if i in got else [] for i in self.ids],
                 links=up,
                 age_steps=[got[i].age_steps if i in got else [] for i in self.ids],
+                errors=self._new_errors(got),
                 stopped=[i for i in self.ids if i not in got],
                 dead=sorted(self.dead),
                 rtf=t / wall if wall > 0 else 0.0,

@@ -82,6 +82,8 @@ class ControllerConfig(_Section):
     barrier: Literal["log", "inverse"] = "log"
     phi_dot: Literal["finite_difference", "analytic", "zero"] = "finite_difference"
     hold_gradient: Annotated[FiniteFloat, Field(gt=0)] = 1e-12
+    #: the control law: "paper", "package.module:Name" or an entry point of fleet.controllers
+    law: Annotated[str, Field(min_length=1, max_length=200)] = "paper"
 
 
 class RegionConfig(_Section):
@@ -111,6 +113,8 @@ class AgentConfig(_Section):
     lam: PosFloat = Field(alias="lambda")
     proximity: bool = True
     hears: Hears = Field(default_factory=list)
+    #: this agent's own law (default: [controller] law)
+    law: Annotated[str, Field(min_length=1, max_length=200)] | None = None
 
     def start_heading(self) -> float:
         """The configured heading, or the bearing of the goal when none is given."""
@@ -341,7 +345,9 @@ def _unknown_key(loc: tuple[int | str, ...], value: Any) -> str:
     if model is None or not isinstance(key, str):
         return msg
     allowed = [f.alias or name for name, f in model.model_fields.items()]
-    close = difflib.get_close_matches(key, allowed, n=1)
+    # a key that starts a real one (lam: lambda) first, then the closest spelling
+    close = [k for k in allowed if k.startswith(key) and k != key][:1]
+    close = close or difflib.get_close_matches(key, allowed, n=1)
     if close:
         return f"{msg}; did you mean {close[0]!r}?"
     return f"{msg}; expected one of: {', '.join(allowed)}"

@@ -203,6 +203,8 @@ class Cmd(Wire, tag="cmd", kw_only=True):
     #: the age of each position heard, in steps of dt (as heard): a whole number, as every
     #: position is a step's, and small on the wire (a float would be 9 bytes)
     age_steps: list[NonNeg] = []
+    #: the law raised, at this step: why (the agent is stopped for good from now on)
+    error: str | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -224,6 +226,7 @@ class Frame(Wire, kw_only=True):
     heard: list[list[NonNeg]]  # what each agent reports it heard (empty while stopped)
     links: list[bool]  # the radio's links in range, in layout order
     age_steps: list[list[NonNeg]] = []  # the age of each position heard, in steps of dt
+    errors: list[tuple[NonNeg, str]] = []  # (agent, why): its law raised at this step
     stopped: list[NonNeg] = []  # agents stopped this step: command missing or stale
     rtf: float | None = None  # real-time factor so far (sim time / wall time), networked
     late: int | None = None  # late commands so far, networked

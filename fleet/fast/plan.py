@@ -33,6 +33,9 @@ def unsupported(sc: Scenario, numba: bool) -> str | None:
         return "[links] (the link model)"
     if sc.faults:
         return "[[faults]]"
+    laws = {sc.controller.law} | {a.law for a in sc.agents if a.law is not None}
+    if laws != {"paper"}:
+        return 'controller.law (a law other than "paper")'
     if sc.controller.phi_dot == "analytic" and not numba:
         return "controller.phi_dot = \"analytic\" without numba (pip install -e '.[fast]')"
     return None

@@ -31,6 +31,7 @@ COMMAND_MISSING = "command_missing"
 AGENT_LOST = "agent_lost"
 FAULT = "fault"
 FAULT_END = "fault_end"
+CONTROLLER_ERROR = "controller_error"
 #: from this many agent pairs on, c_ij is computed with numpy (the same floats)
 VECTOR_THRESHOLD = 128
 
@@ -43,6 +44,7 @@ EVENT_KINDS = (
     AGENT_LOST,
     FAULT,
     FAULT_END,
+    CONTROLLER_ERROR,
 )
 #: what a violation between agents was seen with (Event.data): each agent that may hear the
 #: other used a position of it at most one step old / one older / none at all; "unheard":
@@ -211,6 +213,7 @@ class Monitor:
         age_steps: Mapping[int, Sequence[int]] | None = None,
         stopped: Sequence[int] = (),
         dead: Sequence[int] = (),
+        errors: Sequence[tuple[int, str]] = (),
     ) -> StepCheck:
         """Check one step. ``received``: what each agent reports it heard (None: as sent), and
         ``age_steps`` the age of each of those positions, in steps; ``stopped``: agents with
@@ -227,6 +230,11 @@ class Monitor:
             self._fault_events(step, t, events)
         if stopped or dead or self._stopped_prev:
             self._processes(step, t, stopped, dead, events)
+        for i, why in errors:
+            detail = f"agent {i}'s control law raised: {why}; it is stopped for good"
+            self.emit(
+                Event(step=step, t=t, kind=CONTROLLER_ERROR, agents=[i], detail=detail), events
+            )
         if received is not None and stopped:
             # a stopped agent reported nothing this step: judge its links by range alone
             audible = self.rf.audible(up)

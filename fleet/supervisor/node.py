@@ -156,6 +156,7 @@ class Supervisor(RoleNode):
             and set(m.stopped) <= ids
             and all(set(h) <= ids for h in m.heard)
             and (not m.age_steps or len(m.age_steps) == n)
+            and all(i in ids for i, _ in m.errors)
         )
 
     def _step(self, rec: Recorder, m: State) -> None:
@@ -176,6 +177,7 @@ class Supervisor(RoleNode):
             age_steps=dict(zip(ids, m.age_steps, strict=False)) if m.age_steps else None,
             stopped=stopped,
             dead=m.dead,
+            errors=m.errors,
         )
         events = check.events
         realtime = self.clock == "realtime" or bool(m.stopped)
