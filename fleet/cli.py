@@ -181,6 +181,11 @@ def cmd_check(args: argparse.Namespace) -> int:
             f"k = {a.k:g}, lambda = {a.lam:g}, proximity {'on' if a.proximity else 'off'}, "
             f"hears {list(hears) if hears else 'nobody'}"
         )
+    from agent.params import check_laws, law_of
+
+    check_laws(sc)
+    laws = sorted({law_of(sc, i)[0] for i in sc.ids})
+    print(f"  control law: {', '.join(laws)}")
     lk = sc.links
     if lk.active:
         print(
@@ -239,6 +244,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
     sc = load_scenario(args.config)
     _warn(scenario_warnings(sc))
     engine = choose_engine(sc, args.engine)  # --engine fast on what it cannot run: exit 2
+    from agent.params import check_laws
+
+    check_laws(sc)  # a law that cannot be loaded: exit 2, before a record is opened
     progress = _Progress(args.quiet)
     if args.no_record:
         res = simulate(sc, None, progress, engine)

@@ -1,0 +1,104 @@
+"""``fleet sim`` with laws other than the paper's: a user law, one per agent, one that raises."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from agent.controller import FAILED
+from fleet.core.config import dumps_toml, parse_scenario
+from fleet.core.errors import ConfigError
+from fleet.core.record import read_record
+from fleet.core.wire import Summary
+from fleet.sim import KeepingRecorder, choose_engine, run_sim
+
+ROOT = Path(__file__).resolve().parents[2]
+LAWS = ROOT / "tests" / "system"
+EXAMPLE = "examples.controllers.gotogoal:GoToGoal"
+
+
+def paper_doc() -> dict[str, Any]:
+    return tomllib.loads((ROOT / "configs" / "paper.toml").read_text(encoding="utf-8"))
+
+
+def test_the_example_law_reaches_every_goal_in_the_paper_scenario(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.chdir(ROOT)
+    doc = paper_doc()
+    doc["controller"]["law"] = EXAMPLE
+    sc = parse_scenario(doc)
+    assert choose_engine(sc) == "scalar"  # the fast engine runs the paper's law only
+    res = run_sim(sc)
+    assert res.ok, res.final_errors
+    paper = run_sim(parse_scenario(paper_doc()))
+    # another law, another run (the slowest agent, the leader, arrives at the same step: its
+    # speed is k tanh(distance) under both)
+    assert res.monitor.min_c_agents != paper.monitor.min_c_agents
+
+
+def test_one_agent_may_run_its_own_law(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.syspath_prepend(str(LAWS))
+    doc = paper_doc()
+    doc["agents"][3]["law"] = "laws:RaisesLate"
+    sc = parse_scenario(doc)
+    out = tmp_path / "mixed.mcap"
+    with KeepingRecorder(out, sc, mode="sim") as rec:
+        res = run_sim(sc, rec)
+        rec.finish(Summary(steps=rec.steps, reason=res.reason))
+    data = read_record(out)
+    n4 = data.ids.index(4)
+    # agent 4 drove straight at k until t = 1 s, then its law raised: stopped for good
+    (ev,) = [e for e in data.events if e.kind == "controller_error"]
+    assert (ev.step, ev.agents) == (100, [4]) and "ZeroDivisionError" in ev.detail
+    assert all(s.cmd[n4][:2] == (1.0, 0.0) for s in data.steps[:100])
+    assert all(tuple(s.cmd[n4]) == FAILED for s in data.steps[100:])
+    assert data.steps[100].errors == [(4, "ZeroDivisionError: a bug in the user's law")]
+    assert all(s.errors == [] for s in data.steps[101:])
+    # the others ran the paper's law on: the run went on to its horizon without agent 4
+    assert len(data.steps) == sc.steps + 1
+    n2 = data.ids.index(2)
+    assert abs(data.steps[-1].x[n2] - sc.agent(2).goal[0]) < 0.05
+
+
+@pytest.mark.parametrize(
+    ("where", "law", "path"),
+    [
+        ("controller", "nosuchmodule_xyz:Law", "controller.law"),
+        ("agent", "laws:NotALaw", "agents[1].law"),
+        ("controller", "not-a-law", "controller.law"),
+    ],
+)
+def test_a_bad_law_is_bad_input_naming_the_field(
+    where: str, law: str, path: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    doc = paper_doc()
+    if where == "controller":
+        doc["controller"]["law"] = law
+    else:
+        doc["agents"][1]["law"] = law
+    sc = parse_scenario(doc)
+    monkeypatch.syspath_prepend(str(LAWS))
+    with pytest.raises(ConfigError) as info:
+        run_sim(sc)
+    assert [p for p, _ in info.value.problems] == [path]
+    # and through the command line: exit 2, the field named, no traceback, no record
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(dumps_toml(doc), encoding="utf-8")
+    out = tmp_path / "bad.mcap"
+    res = subprocess.run(
+        [sys.executable, "-m", "fleet.cli", "sim", str(cfg), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env={"PYTHONPATH": str(LAWS), "PATH": "/usr/bin:/bin"},
+        check=False,
+    )
+    assert res.returncode == 2, res.stderr
+    assert path in res.stderr and "Traceback" not in res.stderr
+    assert not out.exists()
