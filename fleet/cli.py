@@ -161,6 +161,9 @@ def cmd_check(args: argparse.Namespace) -> int:
     from fleet.core.config import load_scenario, scenario_warnings
 
     sc = load_scenario(args.config)
+    from agent.params import check_laws
+
+    check_laws(sc)  # every law loads and builds, or this is bad input
     print(f"{args.config}: valid and feasible scenario {sc.run.name!r}")
     print(
         f"  {len(sc.agents)} agents, {len(sc.obstacles)} obstacles, disc O centre "
@@ -181,9 +184,8 @@ def cmd_check(args: argparse.Namespace) -> int:
             f"k = {a.k:g}, lambda = {a.lam:g}, proximity {'on' if a.proximity else 'off'}, "
             f"hears {list(hears) if hears else 'nobody'}"
         )
-    from agent.params import check_laws, law_of
+    from agent.params import law_of
 
-    check_laws(sc)
     laws = sorted({law_of(sc, i)[0] for i in sc.ids})
     print(f"  control law: {', '.join(laws)}")
     lk = sc.links

@@ -458,7 +458,12 @@ class Launch:
         self.fire(Trigger.STOPPED)
 
     def run(self) -> int:
-        self.plan()
+        try:
+            self.plan()  # each agent's law is loaded here: a bad one is bad input, exit 2
+        except FleetError:
+            if not self.keep_logs:
+                shutil.rmtree(self.log_dir, ignore_errors=True)
+            raise
         prev = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
         def on_signal(signum: int, frame: FrameType | None) -> None:
