@@ -381,9 +381,8 @@ def plan_tasks(sweep: Sweep, *, networked: bool = False, keep: str | None = None
 
 #: the table's columns before the axes, and after them
 LEAD_COLUMNS = ("index", "key", "scenario", "scenario_hash")
-TAIL_COLUMNS = (
-    "repeat",
-    "seed",
+#: the outcome of a run: what the engine decides (not the bookkeeping, not the wall time)
+OUTCOME_COLUMNS = (
     "safe",
     "reached",
     "min_c_agents",
@@ -396,9 +395,8 @@ TAIL_COLUMNS = (
     "link_drops",
     "t_converge",
     "steps",
-    "wall_s",
-    "error",
 )
+TAIL_COLUMNS = ("repeat", "seed", *OUTCOME_COLUMNS, "wall_s", "error")
 
 
 def columns(axis_names: Sequence[str]) -> list[str]:
@@ -506,17 +504,12 @@ def _networked(sc: Scenario, task: Task) -> dict[str, Any]:
             raise RuntimeError(f"fleet up exited {proc.returncode}: {' | '.join(tail)}")
         rec = read_record(out)
         rep = summarize(rec)
+    from fleet.supervisor.monitor import violation_kind
+
     kinds = {"agents": 0, "obstacles": 0, "region": 0}
     for e in rec.events:
         if e.kind == "violation":
-            what = (
-                "obstacles"
-                if e.obstacle is not None
-                else "agents"
-                if len(e.agents) == 2
-                else "region"
-            )
-            kinds[what] += 1
+            kinds[violation_kind(e)] += 1
     tol = sc.run.goal_tolerance
     goals = [(a.goal[0], a.goal[1]) for a in sc.agents]
     first = next(

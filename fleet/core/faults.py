@@ -46,7 +46,15 @@ class Fault:
     groups: tuple[frozenset[int], ...]
 
     def on(self, k: int) -> bool:
+        """Is it on at step k? (A kill's end is past any step of the run.)"""
         return self.start <= k < self.end
+
+    @property
+    def agents(self) -> list[int]:
+        """The agents it strikes: its agent, or every agent of a partition's groups."""
+        if self.agent is not None:
+            return [self.agent]
+        return sorted(a for g in self.groups for a in g)
 
     def describe(self) -> str:
         if self.kind == "partition":
@@ -56,7 +64,8 @@ class Fault:
         return f"{self.kind} agent {self.agent}"
 
     def cuts(self, i: int, j: int) -> bool:
-        """Does this (radio) fault, while on, stop a message between agents i and j?"""
+        """Does this fault, while on, stop a message between agents i and j? (A killed,
+        frozen or blacked-out agent neither sends nor receives.)"""
         if self.kind == "partition":
             gi = next((n for n, g in enumerate(self.groups) if i in g), None)
             gj = next((n for n, g in enumerate(self.groups) if j in g), None)
@@ -79,7 +88,6 @@ class FaultSchedule:
 
     def __init__(self, faults: list[Fault]) -> None:
         self.faults = faults
-        self.radio_faults = [f for f in faults if f.kind in ("blackout", "partition")]
         self._changes = sorted({f.start for f in faults} | {f.end for f in faults})
 
     @classmethod
@@ -116,23 +124,11 @@ class FaultSchedule:
 
     def silent(self, k: int) -> set[int]:
         """Agents whose radio is off at step k: killed, frozen or blacked out."""
-        out = self.dead(k) | self.frozen(k)
-        out |= {
-            f.agent
-            for f in self.radio_faults
-            if f.kind == "blackout" and f.on(k) and f.agent is not None
-        }
-        return out
+        return {f.agent for f in self.faults if f.agent is not None and f.on(k)}
 
     def cut(self, k: int, i: int, j: int) -> Fault | None:
         """The fault that stops a message from j to i at step k (None: it may go)."""
-        for f in self.faults:
-            if f.kind in ("kill", "freeze") or f.kind == "blackout":
-                if f.agent in (i, j) and (f.on(k) if f.kind != "kill" else f.start <= k):
-                    return f
-            elif f.on(k) and f.cuts(i, j):
-                return f
-        return None
+        return next((f for f in self.faults if f.on(k) and f.cuts(i, j)), None)
 
     def actions(self, k: int) -> list[Action]:
         """The signals ``fleet up`` sends at step k, in fault order."""

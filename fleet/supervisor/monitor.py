@@ -66,6 +66,13 @@ def _circle_cs(
     return out
 
 
+def violation_kind(ev: Event) -> str:
+    """What a violation event is of: ``agents`` (a pair), ``obstacles`` or ``region``."""
+    if ev.obstacle is not None:
+        return "obstacles"
+    return "agents" if len(ev.agents) == 2 else "region"
+
+
 def _knew(h: Hearing) -> str:
     if not h.used:
         why = "in range, messages lost" if h.in_range else "out of range"
@@ -162,14 +169,7 @@ class Monitor:
     def emit(self, ev: Event, out: list[Event]) -> None:
         self.counts[ev.kind] = self.counts.get(ev.kind, 0) + 1
         if ev.kind == VIOLATION:
-            what = (
-                "obstacles"
-                if ev.obstacle is not None
-                else "agents"
-                if len(ev.agents) == 2
-                else "region"
-            )
-            self.violation_kinds[what] += 1
+            self.violation_kinds[violation_kind(ev)] += 1
         out.append(ev)
 
     def _check(
@@ -496,32 +496,14 @@ class Monitor:
 
     def _fault_events(self, step: int, t: float, events: list[Event]) -> None:
         for f in self.faults.starting(step):
-            who = [f.agent] if f.agent is not None else sorted(a for g in f.groups for a in g)
             until = "" if f.kind == "kill" else f" until step {f.end}"
-            self.emit(
-                Event(
-                    step=step,
-                    t=t,
-                    kind=FAULT,
-                    agents=who,
-                    detail=f"faults[{f.index}]: {f.describe()}{until}",
-                    cause=f.kind,
-                ),
-                events,
-            )
+            detail = f"faults[{f.index}]: {f.describe()}{until}"
+            ev = Event(step=step, t=t, kind=FAULT, agents=f.agents, detail=detail, cause=f.kind)
+            self.emit(ev, events)
         for f in self.faults.ending(step):
-            who = [f.agent] if f.agent is not None else sorted(a for g in f.groups for a in g)
-            self.emit(
-                Event(
-                    step=step,
-                    t=t,
-                    kind=FAULT_END,
-                    agents=who,
-                    detail=f"faults[{f.index}] is over: {f.describe()}",
-                    cause=f.kind,
-                ),
-                events,
-            )
+            detail = f"faults[{f.index}] is over: {f.describe()}"
+            ev = Event(step=step, t=t, kind=FAULT_END, agents=f.agents, detail=detail, cause=f.kind)
+            self.emit(ev, events)
 
     def _processes(
         self, step: int, t: float, stopped: Sequence[int], dead: Sequence[int], events: list[Event]
