@@ -29,8 +29,8 @@ import inspect
 import math
 import os
 import sys
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
 from agent.lbf import AgentController, ControllerParams
@@ -38,6 +38,9 @@ from fleet.core.control import Command
 from fleet.core.errors import BadInputError
 
 PAPER = "paper"
+#: the laws that come with fleet, by name: the paper's, its certified variant (section 2 of
+#: the README's "Laws") and the standard CBF-QP baseline, each a module imported on first use
+BUILTIN_LAWS = {"safe": "agent.safe:Safe", "cbf_qp": "agent.cbf_qp:CbfQp"}
 ENTRY_POINT_GROUP = "fleet.controllers"
 #: the status bit of a command an agent is stopped with after its law raised
 CONTROLLER_ERROR = 64
@@ -64,6 +67,11 @@ class ControllerSpec:
     #: goal, k, lambda, radius, delta, the static circles (region, obstacles) and the radii
     #: of the agents heard: see :class:`agent.lbf.ControllerParams`
     params: ControllerParams
+    #: the agents that may hear this one (their hearing lists name it): a neighbour heard that
+    #: is not among them does not avoid this agent
+    heard_by: tuple[int, ...] = ()
+    #: the law's own options (``[controller.safe]`` for ``law = "safe"``; else empty)
+    options: Mapping[str, bool | float] = field(default_factory=dict)
 
 
 class Controller(Protocol):
@@ -92,6 +100,11 @@ def load_law(law: str) -> type[Any]:
     """The class ``law`` names. Raises :class:`LawError` saying why it cannot be used."""
     if law == PAPER:
         return Paper
+    builtin = BUILTIN_LAWS.get(law)
+    if builtin is not None:
+        module, _, name = builtin.partition(":")
+        builtin_cls: type[Any] = getattr(importlib.import_module(module), name)
+        return builtin_cls
     if ":" in law:
         module, _, name = law.partition(":")
         if os.getcwd() not in sys.path and "" not in sys.path:
@@ -110,9 +123,10 @@ def load_law(law: str) -> type[Any]:
         found = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == law]
         if not found:
             known = sorted({ep.name for ep in entry_points(group=ENTRY_POINT_GROUP)})
+            names = ", ".join(map(repr, (PAPER, *BUILTIN_LAWS)))
             raise LawError(
-                f"unknown law {law!r}: expected {PAPER!r}, 'package.module:Name', or an entry "
-                f"point of {ENTRY_POINT_GROUP!r} (installed: {', '.join(known) or 'none'})"
+                f"unknown law {law!r}: expected one of {names}, 'package.module:Name', or an "
+                f"entry point of {ENTRY_POINT_GROUP!r} (installed: {', '.join(known) or 'none'})"
             )
         try:
             cls = found[0].load()

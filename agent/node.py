@@ -78,7 +78,9 @@ class AgentNode(RoleNode):
         self.expect_supervisor = expect_supervisor
         self._supervisor_seen = threading.Event()
         self.hears = frozenset(plan.hears)
-        spec = ControllerSpec(plan.id, tuple(plan.hears), plan.dt, plan.controller)
+        spec = ControllerSpec(
+            plan.id, tuple(plan.hears), plan.dt, plan.controller, tuple(plan.heard_by), plan.options
+        )
         self.ctl = Driver(plan.law, spec)
         self.memory = NeighbourMemory(plan.hears, plan.neighbour_timeout, plan.dt)
         self._resume = {(a, b) for a, b in plan.freezes}

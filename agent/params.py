@@ -45,11 +45,18 @@ def law_of(sc: Scenario, agent_id: int) -> tuple[str, str]:
 
 
 def controller_spec(sc: Scenario, agent_id: int) -> ControllerSpec:
+    law = law_of(sc, agent_id)[0]
     return ControllerSpec(
         id=agent_id,
         hears=tuple(sc.hears(agent_id)),
         dt=sc.run.dt,
         params=controller_params(sc, agent_id),
+        heard_by=tuple(
+            a.id
+            for a in sc.agents
+            if a.id != agent_id and (a.hears == "all" or agent_id in a.hears)
+        ),
+        options=sc.controller.safe.model_dump() if law == "safe" else {},
     )
 
 

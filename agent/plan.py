@@ -34,6 +34,10 @@ class AgentPlan(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     clock: str
     dt: Pos
     hears: list[int]
+    #: the agents that may hear this one
+    heard_by: list[int] = []
+    #: the law's own options (agent/controller.py ControllerSpec.options)
+    options: dict[str, bool | float] = {}
     controller: ControllerParams
     # the scenario's [network] values that an agent reads
     control_rate: Pos
@@ -53,9 +57,10 @@ def plan_for(sc: Scenario, agent_id: int) -> AgentPlan:
     """Agent ``agent_id``'s plan. Raises :class:`BadInputError` for an unknown id."""
     sc.agent(agent_id)
     net = sc.network
-    from agent.params import driver_for, law_of
+    from agent.params import controller_spec, driver_for, law_of
 
     driver_for(sc, agent_id)  # the law loads and builds here, or this is bad input
+    spec = controller_spec(sc, agent_id)
     from fleet.core.faults import FaultSchedule
 
     freezes = [
@@ -69,6 +74,8 @@ def plan_for(sc: Scenario, agent_id: int) -> AgentPlan:
         clock=net.clock,
         dt=sc.run.dt,
         hears=list(sc.hears(agent_id)),
+        heard_by=list(spec.heard_by),
+        options=dict(spec.options),
         controller=controller_params(sc, agent_id),
         control_rate=net.control_rate,
         command_timeout=net.command_timeout,

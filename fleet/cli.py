@@ -83,7 +83,10 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--agents", type=int, required=True, metavar="N", help="number of agents")
     p.add_argument("--obstacles", type=int, default=0, metavar="M", help="obstacles (default 0)")
     p.add_argument(
-        "--hears", default="all", metavar="all|K|ring", help="whom a follower hears (default all)"
+        "--hears",
+        default="all",
+        metavar="all|half|K|ring",
+        help="whom a follower hears (default all; half: a random (N-1)//2 of the others)",
     )
     p.add_argument(
         "--leader",

@@ -96,9 +96,9 @@ def _err(message: str) -> PydanticCustomError:
 
 def _hears_value(value: Any) -> Any:
     if isinstance(value, bool) or not isinstance(value, int | str):
-        raise _err(f'expected "all", "ring" or a count K of agents (got {value!r})')
-    if isinstance(value, str) and value not in ("all", "ring"):
-        raise _err(f'expected "all", "ring" or a count K of agents (got {value!r})')
+        raise _err(f'expected "all", "half", "ring" or a count K of agents (got {value!r})')
+    if isinstance(value, str) and value not in ("all", "half", "ring"):
+        raise _err(f'expected "all", "half", "ring" or a count K of agents (got {value!r})')
     return value
 
 
@@ -111,8 +111,9 @@ class GenSpec(BaseModel):
     agents: int
     #: how many static obstacles
     obstacles: int = 0
-    #: whom a follower hears: ``"all"``, ``K`` random others, or its two ``"ring"`` neighbours
-    hears: Annotated[int | Literal["all", "ring"], BeforeValidator(_hears_value)] = "all"
+    #: whom a follower hears: ``"all"``, ``K`` random others, a random ``"half"`` of the others
+    #: (K = (N - 1) // 2), or its two ``"ring"`` neighbours
+    hears: Annotated[int | Literal["all", "half", "ring"], BeforeValidator(_hears_value)] = "all"
     #: agent 1 is the paper's leader (k = 0.5, hears nobody); off: every agent is a follower
     leader: bool = True
     #: the seed of every random draw
@@ -243,8 +244,8 @@ def run_name(spec: GenSpec) -> str:
     parts = [f"gen-n{spec.agents}"]
     if spec.obstacles:
         parts.append(f"m{spec.obstacles}")
-    if spec.hears == "ring":
-        parts.append("ring")
+    if spec.hears in ("ring", "half"):
+        parts.append(str(spec.hears))
     elif isinstance(spec.hears, int):
         parts.append(f"k{spec.hears}")
     if not spec.leader:
@@ -306,7 +307,8 @@ def _hearing(spec: GenSpec, rng: np.random.Generator) -> list[list[int] | str]:
             out.append(sorted({ids[(i - 2) % n], ids[i % n]} - {i}))
         else:
             others = np.array([j for j in ids if j != i])
-            pick = rng.choice(others, size=spec.hears, replace=False)
+            size = (n - 1) // 2 if spec.hears == "half" else spec.hears
+            pick = rng.choice(others, size=size, replace=False)
             out.append(sorted(int(j) for j in pick))
     return out
 

@@ -77,7 +77,7 @@ class GenerateBase(_Table):
 
     agents: Annotated[int, Field(ge=1)]
     obstacles: Annotated[int, Field(ge=0)] = 0
-    hears: int | Literal["all", "ring"] = "all"
+    hears: int | Literal["all", "half", "ring"] = "all"
     leader: bool = True
     seed: Annotated[int, Field(ge=0)] = 0
     count: Annotated[int, Field(ge=1, le=1_000_000)] = 1
@@ -392,6 +392,9 @@ OUTCOME_COLUMNS = (
     "violations_agents",
     "violations_obstacles",
     "violations_region",
+    "violations_mutual",
+    "violations_one_way",
+    "violations_unheard",
     "link_drops",
     "t_converge",
     "steps",
@@ -475,6 +478,7 @@ def _in_process(sc: Scenario, task: Task) -> dict[str, Any]:
         "violations_agents": m.violation_kinds["agents"],
         "violations_obstacles": m.violation_kinds["obstacles"],
         "violations_region": m.violation_kinds["region"],
+        **{f"violations_{h}": n for h, n in m.violation_pairs.items()},
         "link_drops": m.counts["link_drop"],
         "t_converge": None if m.reached_step is None else m.reached_step * sc.run.dt,
         "steps": res.steps,
@@ -504,12 +508,15 @@ def _networked(sc: Scenario, task: Task) -> dict[str, Any]:
             raise RuntimeError(f"fleet up exited {proc.returncode}: {' | '.join(tail)}")
         rec = read_record(out)
         rep = summarize(rec)
-    from fleet.supervisor.monitor import violation_kind
+    from fleet.supervisor.monitor import PAIR_HEARINGS, pair_hearing, violation_kind
 
     kinds = {"agents": 0, "obstacles": 0, "region": 0}
+    pairs = dict.fromkeys(PAIR_HEARINGS, 0)
     for e in rec.events:
         if e.kind == "violation":
             kinds[violation_kind(e)] += 1
+            if violation_kind(e) == "agents":
+                pairs[pair_hearing(sc, e.agents[0], e.agents[1])] += 1
     tol = sc.run.goal_tolerance
     goals = [(a.goal[0], a.goal[1]) for a in sc.agents]
     first = next(
@@ -534,6 +541,7 @@ def _networked(sc: Scenario, task: Task) -> dict[str, Any]:
         "violations_agents": kinds["agents"],
         "violations_obstacles": kinds["obstacles"],
         "violations_region": kinds["region"],
+        **{f"violations_{h}": n for h, n in pairs.items()},
         "link_drops": rep["link_drops"],
         "t_converge": None if first is None else first * sc.run.dt,
         "steps": rep["steps"],

@@ -75,6 +75,38 @@ class RunConfig(_Section):
     stop_when_done: bool = True
 
 
+class SafeConfig(_Section):
+    """``[controller.safe]``: the parts of ``law = "safe"`` (agent/safe.py), each switchable."""
+
+    #: the discrete-time barrier speed clamp: c_{k+1} >= (1 - gamma) c_k per step
+    clamp: bool = True
+    gamma: Annotated[FiniteFloat, Field(gt=0, le=1.0)] = 0.1
+    #: the clearance the clamp keeps beyond touching (m): c stays away from 0+
+    margin: Annotated[FiniteFloat, Field(ge=0, le=10.0)] = 0.01
+    #: leave a closing neighbour that does not hear back, at full speed
+    escape: bool = True
+    #: the gap to such a neighbour within which the agent may leave (m) ...
+    escape_zone: Annotated[FiniteFloat, Field(gt=0, le=100.0)] = 2.0
+    #: ... when it would touch within this time at its closing speed (s)
+    escape_time: Annotated[FiniteFloat, Field(gt=0, le=1e4)] = 1.5
+    #: how long an escape goes on after the threat has passed (s)
+    escape_hold: Annotated[FiniteFloat, Field(ge=0, le=1e4)] = 0.5
+    #: the extra clearance the clamp keeps from a neighbour that does not hear back (m)
+    one_way_margin: Annotated[FiniteFloat, Field(ge=0, le=10.0)] = 0.1
+    #: the speed towards the agent above which a neighbour counts as closing (m/s)
+    closing_speed: Annotated[FiniteFloat, Field(ge=0, le=100.0)] = 0.05
+    #: ... and whose straight course passes within this of touching the agent (m)
+    escape_miss: Annotated[FiniteFloat, Field(ge=0, le=100.0)] = 0.2
+    #: circulate around the nearest disc when the goal distance stops shrinking
+    stall: bool = True
+    #: the time without progress that counts as a stall (s)
+    stall_time: Annotated[FiniteFloat, Field(gt=0, le=1e4)] = 2.0
+    #: progress: the goal distance shrinking by at least this much (m)
+    stall_progress: Annotated[FiniteFloat, Field(gt=0, le=100.0)] = 0.05
+    #: how long a circulation lasts (s)
+    circulate_time: Annotated[FiniteFloat, Field(gt=0, le=1e4)] = 2.0
+
+
 class ControllerConfig(_Section):
     """``[controller]``: parameters of the Lyapunov-like barrier function, eqs. (3)-(11)."""
 
@@ -84,6 +116,8 @@ class ControllerConfig(_Section):
     hold_gradient: Annotated[FiniteFloat, Field(gt=0)] = 1e-12
     #: the control law: "paper", "package.module:Name" or an entry point of fleet.controllers
     law: Annotated[str, Field(min_length=1, max_length=200)] = "paper"
+    #: the options of law = "safe"
+    safe: SafeConfig = Field(default_factory=SafeConfig)
 
 
 class RegionConfig(_Section):

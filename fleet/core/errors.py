@@ -29,6 +29,10 @@ class ConfigError(BadInputError):
         lines = [f"{where}{path}: {msg}" if path else f"{where}{msg}" for path, msg in problems]
         super().__init__("\n".join(lines))
 
+    def __reduce__(self) -> tuple[type[ConfigError], tuple[list[tuple[str, str]], str]]:
+        # picklable as itself (a worker process raises it, the parent re-raises it)
+        return (type(self), (self.problems, self.source))
+
 
 class InfeasibleScenarioError(ConfigError):
     """The scenario validates but cannot be run (a start outside O, overlapping starts, ...)."""

@@ -73,6 +73,16 @@ def violation_kind(ev: Event) -> str:
     return "agents" if len(ev.agents) == 2 else "region"
 
 
+#: who avoids whom in a pair: both hear each other, one hears the other, or neither
+PAIR_HEARINGS = ("mutual", "one_way", "unheard")
+
+
+def pair_hearing(sc: Scenario, i: int, j: int) -> str:
+    """``mutual``, ``one_way`` or ``unheard``: which of agents i and j may hear the other."""
+    n = (i in sc.hears(j)) + (j in sc.hears(i))
+    return PAIR_HEARINGS[2 - n]
+
+
 def _knew(h: Hearing) -> str:
     if not h.used:
         why = "in range, messages lost" if h.in_range else "out of range"
@@ -136,6 +146,8 @@ class Monitor:
         self.counts = dict.fromkeys(EVENT_KINDS, 0)
         #: violations by what was violated: between agents, with an obstacle, of the disc O
         self.violation_kinds = {"agents": 0, "obstacles": 0, "region": 0}
+        #: violations between agents by the pair's hearing (:func:`pair_hearing`)
+        self.violation_pairs = dict.fromkeys(PAIR_HEARINGS, 0)
         #: the first step at which every agent was within tolerance of its goal (None: never)
         self.reached_step: int | None = None
         self._all_within = False
@@ -169,7 +181,10 @@ class Monitor:
     def emit(self, ev: Event, out: list[Event]) -> None:
         self.counts[ev.kind] = self.counts.get(ev.kind, 0) + 1
         if ev.kind == VIOLATION:
-            self.violation_kinds[violation_kind(ev)] += 1
+            kind = violation_kind(ev)
+            self.violation_kinds[kind] += 1
+            if kind == "agents":
+                self.violation_pairs[pair_hearing(self.sc, ev.agents[0], ev.agents[1])] += 1
         out.append(ev)
 
     def _check(

@@ -53,7 +53,7 @@ def assert_spaced(sc: Scenario) -> None:
         assert math.hypot(*p) <= sc.region.R0 - gen.RADIUS - gen.EDGE, p
 
 
-hears_options = st.one_of(st.sampled_from(["all", "ring"]), st.integers(0, 12))
+hears_options = st.one_of(st.sampled_from(["all", "half", "ring"]), st.integers(0, 12))
 
 
 @settings(max_examples=60, deadline=None)
@@ -228,7 +228,10 @@ def test_the_run_name_follows_the_options(options: dict[str, Any], name: str) ->
         (["--agents", "1000", "--obstacles", "3000"], "--obstacles: 3000 obstacles do not fit"),
         (["--agents", "5", "--hears", "5"], "--hears: K = 5 others, but with 5 agents"),
         (["--agents", "5", "--hears", "-1"], "--hears: expected a count K of 0 or more"),
-        (["--agents", "5", "--hears", "some"], '--hears: expected "all", "ring" or a count K'),
+        (
+            ["--agents", "5", "--hears", "some"],
+            '--hears: expected "all", "half", "ring" or a count K',
+        ),
         (["--agents", "5", "--seed", "-1"], "--seed: expected a seed in 0..2**63-1"),
     ],
 )
@@ -271,3 +274,12 @@ def test_the_big_configs_are_a_regeneration_of_their_header(
     net = tomllib.loads(text)["network"]
     assert net["clock"] == "lockstep"
     assert net["ready_timeout"] >= 60.0 and net["command_timeout"] >= 5.0
+
+
+@pytest.mark.parametrize("n", [2, 7, 30])
+def test_hears_half_picks_a_random_half_of_the_others(n: int) -> None:
+    sc = scenario(agents=n, hears="half", seed=4)
+    followers = [a for a in sc.agents if a.role == "follower"]
+    assert all(len(a.hears) == (n - 1) // 2 and a.id not in a.hears for a in followers)
+    if n > 7:  # random picks, not the same half for everyone
+        assert len({tuple(a.hears) for a in followers}) > 1

@@ -1,0 +1,73 @@
+"""bench/law_cost.py runs, with tiny sizes, and prints its table (no timing is checked)."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--reps", "1", "--calls", "3", "--sizes", "1", "4", "--clock", "wall"]
+ROW = re.compile(r"^  (\S+)\s+(\d+\.\d\d)\s+(\d+\.\d\d)\s+(\d+\.\d\d|nan)\s+(\d+)$")
+
+
+def _bench() -> ModuleType:
+    name = "bench_law_cost"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, ROOT / "bench" / "law_cost.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def tables(out: str) -> dict[str, dict[str, tuple[float, int]]]:
+    """Each table's heading, and its rows: law -> (us per call, status)."""
+    found: dict[str, dict[str, tuple[float, int]]] = {}
+    rows: dict[str, tuple[float, int]] = {}
+    for line in out.splitlines():
+        if line.startswith("N="):
+            rows = found.setdefault(line.split(":")[0], {})
+        elif m := ROW.match(line):
+            rows[m[1]] = (float(m[2]), int(m[5]))
+    return found
+
+
+def test_it_runs_tiny_and_its_tables_parse(capsys: pytest.CaptureFixture[str]) -> None:
+    assert _bench().main([*TINY, "--laws", "paper", "cbf_qp"]) == 0
+    out = capsys.readouterr().out
+    assert "machine: " in out and "load average" in out and "clarabel" in out
+    got = tables(out)
+    want = [f"N={n} ({n - 1} neighbours in view), {c}" for n in (1, 4) for c in _bench().CASES]
+    assert list(got) == want
+    for rows in got.values():
+        assert set(rows) == {"paper", "cbf_qp"}
+        assert all(us > 0.0 for us, _ in rows.values())
+    # the CBF-QP's fast path far from everyone; its QP, status CBF_ACTIVE, when crowded
+    from agent.cbf_qp import CBF_ACTIVE
+
+    assert got["N=4 (3 neighbours in view), unconstrained"]["cbf_qp"][1] == 0
+    assert got["N=4 (3 neighbours in view), crowded"]["cbf_qp"][1] == CBF_ACTIVE
+
+
+def test_a_law_that_does_not_load_is_skipped_saying_why(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    args = [*TINY, "--sizes", "2", "--laws", "paper", "nosuchmodule_xyz:Law", "cbf_qp"]
+    assert _bench().main(args) == 0
+    out = capsys.readouterr().out
+    assert "nosuchmodule_xyz:Law: skipped (cannot import module 'nosuchmodule_xyz'" in out
+    assert all(set(rows) == {"paper", "cbf_qp"} for rows in tables(out).values())
+
+
+def test_help_describes_it(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as e:
+        _bench().main(["--help"])
+    assert e.value.code == 0
+    assert "per call" in capsys.readouterr().out
