@@ -312,8 +312,8 @@ class Safe:
                     break
             if clear:
                 for n in neighbours:
-                    d = self.touch.get(n.id)
-                    if d is not None and (qx - n.x) ** 2 + (qy - n.y) ** 2 < (d + m) ** 2:
+                    dn = self.touch.get(n.id)
+                    if dn is not None and (qx - n.x) ** 2 + (qy - n.y) ** 2 < (dn + m) ** 2:
                         clear = False
                         break
             if clear:
