@@ -81,6 +81,8 @@ _LOOKAHEAD = 0.25
 _TURNS = tuple(
     sgn * k * math.pi / 8 for k in range(3) for sgn in ((1.0,) if k == 0 else (1.0, -1.0))
 )
+#: the offset (m) from a threat's course past which the side to leave to changes
+_SIDE_HYSTERESIS = 0.05
 #: an escape changes between forwards and backwards only past this heading error (rad)
 _FLIP = 0.75 * math.pi
 
@@ -97,7 +99,7 @@ class SafeOptions:
     escape_time: float = 1.5
     escape_hold: float = 0.5
     one_way_margin: float = 0.1
-    closing_speed: float = 0.05
+    closing_speed: float = 0.01
     escape_miss: float = 0.2
     stall: bool = True
     stall_time: float = 2.0
@@ -228,6 +230,8 @@ class Safe:
         self._reverse: bool | None = None
         #: while escaping: the side of each threat's course the agent leaves to
         self._sides: dict[int, float] = {}
+        #: the neighbours fled this step (the clamp leaves them to the escape)
+        self._threats: list[int] = []
         #: the last escape: until when it holds, and its direction
         self._escape: tuple[float, tuple[float, float]] = (-math.inf, (0.0, 0.0))
 
@@ -259,6 +263,8 @@ class Safe:
         """The escape direction from the closing one-way neighbours in the zone, or None."""
         ex = ey = 0.0
         found = False
+        threats = self._threats
+        threats.clear()
         for n in one_way:
             v = self._velocity(t, n)
             if v is None:
@@ -284,7 +290,13 @@ class Safe:
                 continue  # its course passes the agent by
             # away from it, and sideways out of its path: on the side the agent is on when
             # the escape starts, kept while it lasts (a head-on course would flip it)
-            side = 1.0 if cross >= 0.0 else -1.0
+            # the side of its course the agent leaves to, with hysteresis: on a head-on
+            # course the sign of the offset flickers, and so would the way out
+            side = self._sides.get(n.id, 0.0)
+            if side * cross < -_SIDE_HYSTERESIS or side == 0.0:
+                side = 1.0 if cross >= 0.0 else -1.0
+            self._sides[n.id] = side
+            threats.append(n.id)
             ex += ux - side * vy
             ey += uy + side * vx
             found = True
@@ -376,6 +388,7 @@ class Safe:
         if heading is None:
             self._reverse = None
             self._sides.clear()
+            self._threats.clear()
         if o.stall:
             if heading is not None:
                 self._progress = (t, e)  # fleeing is not a stall
@@ -447,7 +460,7 @@ class Safe:
                 continue
             if self.mutual[n.id]:
                 lim = min(lim, pair_limit(x, y, g, n.x, n.y, d, o.gamma, o.margin))
-            else:
+            elif n.id not in self._threats:  # a threat fled this step is the escape's
                 # a one-way neighbour, as a static obstacle kept a little further off
                 far = o.margin + o.one_way_margin
                 lim = min(lim, static_limit(x, y, g, (n.x, n.y, d, 1.0), o.gamma, far))

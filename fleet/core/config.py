@@ -94,7 +94,7 @@ class SafeConfig(_Section):
     #: the extra clearance the clamp keeps from a neighbour that does not hear back (m)
     one_way_margin: Annotated[FiniteFloat, Field(ge=0, le=10.0)] = 0.1
     #: the speed towards the agent above which a neighbour counts as closing (m/s)
-    closing_speed: Annotated[FiniteFloat, Field(ge=0, le=100.0)] = 0.05
+    closing_speed: Annotated[FiniteFloat, Field(ge=0, le=100.0)] = 0.01
     #: ... and whose straight course passes within this of touching the agent (m)
     escape_miss: Annotated[FiniteFloat, Field(ge=0, le=100.0)] = 0.2
     #: circulate around the nearest disc when the goal distance stops shrinking
@@ -242,6 +242,21 @@ class NetworkConfig(_Section):
     end_timeout: PosFloat = 10.0
 
 
+class RecordConfig(_Section):
+    """``[record]``: what the record holds beside every step, for viewers (fleet/core/scene.py).
+
+    The Foxglove channels are written at these rates, not every step: each is written at the
+    steps k with k % round(1 / (rate * dt)) == 0 (every step when the rate is 1/dt or more),
+    and at the last step; 0 writes none."""
+
+    #: Hz: /fleet/scene (foxglove.SceneUpdate) and /tf (foxglove.FrameTransform)
+    scene_rate: Annotated[FiniteFloat, Field(ge=0.0, le=1e6)] = 10.0
+    #: Hz: /fleet/plot (x, y, theta, u, omega, V and min c of every agent, flat JSON)
+    plot_rate: Annotated[FiniteFloat, Field(ge=0.0, le=1e6)] = 10.0
+    #: s of sim time of each agent's path that the scene's trail shows (0: no trail)
+    trail: Annotated[FiniteFloat, Field(ge=0.0, le=1e6)] = 10.0
+
+
 class Scenario(_Section):
     """A whole scenario file."""
 
@@ -254,6 +269,7 @@ class Scenario(_Section):
     network: NetworkConfig = Field(default_factory=NetworkConfig)
     links: LinksConfig = Field(default_factory=LinksConfig)
     faults: list[FaultConfig] = Field(default_factory=list)
+    record: RecordConfig = Field(default_factory=RecordConfig)
 
     @functools.cached_property
     def ids(self) -> tuple[int, ...]:
@@ -296,6 +312,7 @@ _SECTION_MODELS: dict[str, type[BaseModel]] = {
     "network": NetworkConfig,
     "links": LinksConfig,
     "faults": FaultConfig,
+    "record": RecordConfig,
 }
 
 
