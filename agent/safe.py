@@ -195,6 +195,26 @@ def pair_limit(
     return gamma * ct / (-4.0 * e)
 
 
+def _slide(
+    x: float, y: float, ex: float, ey: float, px: float, py: float, d: float, sgn: float
+) -> tuple[float, float]:
+    """(ex, ey) less its part into the circle (px, py, d, sgn) when the agent is within
+    ``_LOOKAHEAD`` of its edge (sgn = +1: a disc to stay out of; -1: the disc O)."""
+    rx = x - px
+    ry = y - py
+    dist = math.hypot(rx, ry)
+    if dist <= 0.0 or abs(dist - d) > _LOOKAHEAD:
+        return ex, ey
+    nx = sgn * rx / dist  # the way out of the constraint's boundary
+    ny = sgn * ry / dist
+    into = ex * nx + ey * ny
+    if into >= 0.0:
+        return ex, ey
+    sx = ex - into * nx
+    sy = ey - into * ny
+    return (sx, sy) if (sx != 0.0 or sy != 0.0) else (ex, ey)
+
+
 def _wrap(a: float) -> float:
     w = math.fmod(a + math.pi, 2.0 * math.pi)
     if w < 0.0:
@@ -310,8 +330,16 @@ class Safe:
         """The escape direction nearest (ex, ey), at most 90 degrees off it, whose first
         ``_LOOKAHEAD`` metres are clear of every disc the agent avoids and inside O; else
         (ex, ey) itself (the clamp then holds the agent)."""
-        base = math.atan2(ey, ex)
         m = self.opt.margin
+        # slide along what the agent is already up against: drop the part of the way out
+        # that points into a disc (or out of O) within the lookahead
+        for px, py, d, sgn in self.static:
+            ex, ey = _slide(x, y, ex, ey, px, py, d, sgn)
+        for n in neighbours:
+            dn = self.touch.get(n.id)
+            if dn is not None and n.id not in self._threats:
+                ex, ey = _slide(x, y, ex, ey, n.x, n.y, dn, 1.0)
+        base = math.atan2(ey, ex)
         for off in _TURNS:
             a = base + off
             qx = x + _LOOKAHEAD * math.cos(a)
