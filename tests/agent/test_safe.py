@@ -251,3 +251,42 @@ def test_a_stalled_agent_circulates_around_the_nearest_disc() -> None:
 def test_an_unknown_option_is_refused() -> None:
     with pytest.raises(ValueError, match="gama"):
         SafeOptions.of({"gama": 0.2})
+
+
+@settings(max_examples=300, deadline=None)
+@given(coord, coord, angle, coord, coord, st.floats(-1.0, 1.0), st.floats(-1.0, 1.0))
+def test_escaping_forwards_or_backwards_keeps_the_static_constraints(
+    x: float, y: float, th: float, lx: float, ly: float, vx: float, vy: float
+) -> None:
+    """A one-way neighbour closing in makes the agent escape, forwards or backing out; the
+    obstacle and the disc O still keep c_{k+1} >= (1 - gamma) c_k."""
+    obstacle = (0.5, 0.5, 0.4, 1.0)
+    region = (0.0, 0.0, 7.8, -1.0)
+    spec = ControllerSpec(
+        2, (1,), 0.01, params((4.0, 4.0), (region, obstacle), {1: 0.2}), heard_by=()
+    )
+    law = Safe(spec)
+    law.step(0.0, x, y, th, [Neighbour(1, lx - vx * 0.01, ly - vy * 0.01, 0.0)])
+    cmd = law.step(0.01, x, y, th, [Neighbour(1, lx, ly, 0.0)])
+    nx, ny, _ = step_pose(x, y, th, cmd.u, cmd.omega, 0.01)
+    gamma = SafeOptions().gamma
+    c0 = c_out(x, y, 0.5, 0.5, 0.4)
+    if c0 > 0.0:
+        assert c_out(nx, ny, 0.5, 0.5, 0.4) >= (1.0 - gamma) * c0
+    r0 = 7.8**2 - (x * x + y * y)
+    assert 7.8**2 - (nx * nx + ny * ny) >= (1.0 - gamma) * r0
+
+
+def test_a_reversing_escape_is_clamped_on_the_reversed_chord() -> None:
+    """Backing towards an obstacle just behind: the clamp limits |u| of a u < 0, and not a
+    u > 0; and the limited reverse step keeps the constraint."""
+    obstacle = (-0.45, 0.0, 0.4, 1.0)  # 0.05 behind the agent, which faces +x
+    law = Safe(ControllerSpec(2, (), 0.01, params((3.0, 0.0), (obstacle,)), heard_by=()))
+    assert law.limit(0.0, 0.0, 0.0, 0.0, []) == math.inf
+    back = law.limit(0.0, 0.0, 0.0, 0.0, [], reverse=True)
+    assert 0.0 < back < 1.0
+    x, y, _ = step_pose(0.0, 0.0, 0.0, -back, 0.0, 0.01)
+    c0 = c_out(0.0, 0.0, -0.45, 0.0, 0.4)
+    assert c_out(x, y, -0.45, 0.0, 0.4) >= (1.0 - SafeOptions().gamma) * c0
+    x, y, _ = step_pose(0.0, 0.0, 0.0, -2.0 * back, 0.0, 0.01)
+    assert c_out(x, y, -0.45, 0.0, 0.4) < (1.0 - SafeOptions().gamma) * c0  # it binds

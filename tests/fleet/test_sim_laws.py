@@ -102,3 +102,36 @@ def test_a_bad_law_is_bad_input_naming_the_field(
     assert res.returncode == 2, res.stderr
     assert path in res.stderr and "Traceback" not in res.stderr
     assert not out.exists()
+
+
+def crowd(law: str, **safe: bool) -> Any:
+    doc = tomllib.loads((ROOT / "configs" / "crowd.toml").read_text(encoding="utf-8"))
+    doc["controller"]["law"] = law
+    doc["controller"]["safe"] = safe
+    return run_sim(parse_scenario(doc))
+
+
+def test_in_the_crowd_the_paper_law_collides_and_the_safe_law_escapes() -> None:
+    paper = crowd("paper")
+    # the leader avoids no one and drives into two followers that hear it
+    assert paper.monitor.violation_pairs == {"mutual": 0, "one_way": 2, "unheard": 0}
+    safe = crowd("safe")
+    assert safe.ok and safe.monitor.counts["violation"] == 0
+    assert crowd("cbf_qp").monitor.counts["violation"] == 0
+    # each part can be switched off: without the escape, the leader's collisions are back
+    assert crowd("safe", escape=False).monitor.violation_pairs["one_way"] == 2
+
+
+def test_the_safe_law_with_every_part_off_is_the_paper_law() -> None:
+    off = crowd("safe", escape=False, clamp=False, stall=False)
+    paper = crowd("paper")
+    assert off.steps == paper.steps and off.final_errors == paper.final_errors
+    assert off.monitor.min_c_agents == paper.monitor.min_c_agents
+
+
+def test_an_unknown_option_of_the_safe_law_names_its_field() -> None:
+    doc = paper_doc()
+    doc["controller"]["safe"] = {"gama": 0.2}
+    with pytest.raises(ConfigError) as err:
+        parse_scenario(doc)
+    assert [p for p, _ in err.value.problems] == ["controller.safe.gama"]

@@ -8,7 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from syshelp import FLEET, PAPER, Procs, assert_same_run, events, log_tails, try_read
+from syshelp import CONFIGS, FLEET, PAPER, Procs, assert_same_run, events, log_tails, try_read
 
 from fleet.core.config import dumps_toml
 from fleet.core.record import RecordData
@@ -18,7 +18,8 @@ RUN_DEADLINE_S = 150.0
 
 
 def config(tmp_path: Path, name: str, controller_law: str | None, agent4_law: str | None) -> Path:
-    doc = tomllib.loads(PAPER.read_text(encoding="utf-8"))
+    base = CONFIGS / "crowd.toml" if name.startswith("crowd") else PAPER
+    doc = tomllib.loads(base.read_text(encoding="utf-8"))
     if controller_law:
         doc["controller"]["law"] = controller_law
     if agent4_law:
@@ -36,6 +37,10 @@ def config(tmp_path: Path, name: str, controller_law: str | None, agent4_law: st
     [
         ("example", "examples.controllers.gotogoal:GoToGoal", None, 0),
         ("raising", None, "laws:RaisesLate", 1),
+        # the crowd where the paper's law collides: safe's escape, stall recovery and clamp
+        # all act in it (status bits), and the CBF-QP's solver runs
+        ("crowd-safe", "safe", None, 0),
+        ("crowd-cbf", "cbf_qp", None, 0),
     ],
 )
 def test_a_user_law_in_up_equals_sim(
@@ -92,3 +97,11 @@ def test_a_user_law_in_up_equals_sim(
         assert "the control law raised" in (logs / "agent-4.log").read_text()
     else:
         assert events(rec, "controller_error") == []
+    if name.startswith("crowd"):
+        assert events(rec, "violation") == []  # the paper's law has two here
+        bits = 0
+        for st in rec.steps:
+            for c in st.cmd:
+                bits |= int(c[4])
+        want = (512 | 1024 | 2048) if law == "safe" else 128  # the parts that acted
+        assert bits & want == want, f"status bits {bits:#x}"
