@@ -290,3 +290,13 @@ def test_a_reversing_escape_is_clamped_on_the_reversed_chord() -> None:
     assert c_out(x, y, -0.45, 0.0, 0.4) >= (1.0 - SafeOptions().gamma) * c0
     x, y, _ = step_pose(0.0, 0.0, 0.0, -2.0 * back, 0.0, 0.01)
     assert c_out(x, y, -0.45, 0.0, 0.4) < (1.0 - SafeOptions().gamma) * c0  # it binds
+
+
+def test_the_laws_defaults_are_the_configs() -> None:
+    """SafeOptions mirrors [controller.safe] (an agent process never loads the config's
+    models): the same fields, the same defaults."""
+    from dataclasses import asdict
+
+    from fleet.core.config import SafeConfig
+
+    assert asdict(SafeOptions()) == SafeConfig().model_dump()

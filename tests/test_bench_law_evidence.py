@@ -1,0 +1,44 @@
+"""bench/law_evidence.py on a real, tiny sweep: the table it prints follows the sweep's rows."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SWEEP = """
+[sweep]
+base = "{base}"
+
+[axes]
+"controller.law" = ["paper", "safe"]
+"""
+
+
+def test_the_evidence_table_of_a_real_sweep(tmp_path: Path) -> None:
+    sweep = tmp_path / "laws.toml"
+    sweep.write_text(SWEEP.format(base=(ROOT / "configs" / "crowd.toml").as_posix()))
+    table = tmp_path / "laws.csv"
+    run = [sys.executable, "-m", "fleet.cli", "sweep", str(sweep), "--out", str(table)]
+    subprocess.run([*run, "--jobs", "1", "--quiet"], check=True, capture_output=True, cwd=ROOT)
+    rows = {r["controller.law"]: r for r in csv.DictReader(table.open())}
+    png = tmp_path / "laws.png"
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "bench" / "law_evidence.py"), str(table), "--plot", str(png)],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    # one row per law for the hearing set "-" (a base scenario, not generated), then "all sets"
+    lines = {ln.split()[0]: ln.split() for ln in out.splitlines() if ln.split()[1:2] == ["-"]}
+    # the crowd: the paper's law has one-way violations, the safe law none; same time
+    assert int(rows["paper"]["violations_one_way"]) > 0 == int(rows["safe"]["violations_one_way"])
+    paper, safe = lines["paper"], lines["safe"]
+    assert paper[2:4] == ["1", "0"] and safe[2:4] == ["1", "0"]  # runs, failed
+    assert paper[4] == "0.0%" and safe[4] == "100.0%"  # safe (heard)
+    ratio = float(rows["safe"]["t_converge"]) / float(rows["paper"]["t_converge"])
+    assert safe[-1] == f"{ratio:.3f}x"
+    assert "[met] no covered violation" in out and "[NOT met] reached" not in out
+    assert png.stat().st_size > 10_000
