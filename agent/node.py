@@ -42,6 +42,7 @@ from fleet.core.role import (
     run,
     setup_logging,
 )
+from fleet.core.security import agent_role
 from fleet.core.transport import ZenohOptions, add_zenoh_arguments
 from fleet.core.wire import Cmd, Codec, End, Keys, Obs, Stats, check_run_id, encode
 
@@ -87,6 +88,9 @@ class AgentNode(RoleNode):
         self.received = dict.fromkeys(sorted(self.hears), 0)
         self.steps = 0
         self._pub: Any = None
+        self._role = agent_role(plan.id)
+        self._obs_key = keys.obs(plan.id)
+        self._cmd_key = keys.cmd(plan.id)
         self._answered = -1  # lockstep: the last step answered
         self._last_obs = time.monotonic()
 
@@ -106,9 +110,12 @@ class AgentNode(RoleNode):
             return "world gone" if ev.role == "world" and not ev.up else None
         if not isinstance(ev, Sample):
             return None
-        return self._accept(ev.payload)
+        return self._accept(ev.payload, ev.attachment)
 
-    def _accept(self, payload: bytes) -> Obs | End | None:
+    def _accept(self, payload: bytes, attachment: bytes | None = None) -> Obs | End | None:
+        if not self.genuine(self._role, self._obs_key, payload, attachment):
+            self.malformed += 1  # --secure: not from the world (its tag is not right)
+            return None
         msg = self.decode(payload, OBS)
         if isinstance(msg, Obs) and any(n.id not in self.hears for n in msg.nbrs):
             self.malformed += 1  # the world never sends what this radio cannot hear
@@ -183,7 +190,12 @@ class AgentNode(RoleNode):
         if err is not None:
             self.log.error("step %d: the control law raised: %s; stopped for good", obs.k, err)
         cmd = Cmd(k=obs.k, id=self.id, cmd=c, heard=list(nbrs), age_steps=ages, error=err)
-        pub.put(encode(cmd))
+        data = encode(cmd)
+        tag = self.tag(self._role, self._cmd_key, data)
+        if tag is None:
+            pub.put(data)
+        else:
+            pub.put(data, attachment=tag)
         self.steps += 1
 
     def _on_obs_lockstep(self, sample: Any) -> None:
@@ -192,7 +204,8 @@ class AgentNode(RoleNode):
         world from a data callback is safe (no lock of this session is held there); anything
         that goes wrong travels to the main thread, which only waits for the run's end."""
         try:
-            msg = self._accept(sample.payload.to_bytes())
+            att = sample.attachment
+            msg = self._accept(sample.payload.to_bytes(), None if att is None else att.to_bytes())
             if isinstance(msg, End):
                 self.inbox.put(_Ended(msg.reason))
             elif isinstance(msg, Obs):
@@ -284,7 +297,7 @@ def add_agent_flags(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """``fleet agent CONFIG --id N``: the scenario is validated here, then planned."""
-    r = role_args(args)
+    r = role_args(args, agent_role(args.id))
     plan = plan_for(r.sc, args.id)
     node = AgentNode(plan, r.keys, r.opts, r.clock, not args.no_supervisor)
     return run(node, node.run)
@@ -303,7 +316,12 @@ def main_plan(argv: list[str] | None = None) -> int:
         setup_logging()
         plan = load_plan(args.plan)
         keys = Keys(check_run_id(args.run_id or plan.run_name))
-        opts = ZenohOptions.from_args(args, lease_ms=plan.lease_ms)
+        opts = ZenohOptions.from_args(
+            args,
+            lease_ms=plan.lease_ms,
+            role=agent_role(plan.id),
+            connect_timeout_ms=int(plan.ready_timeout * 1000),
+        )
         node = AgentNode(plan, keys, opts, args.clock or plan.clock, not args.no_supervisor)
         return run(node, node.run)
     except FleetError as err:

@@ -2,11 +2,15 @@
 
     python bench/sim_speed.py [CONFIG] [--reps N] [--agents N ...] [--big-reps N]
                               [--goals | --no-goals] [--orca | --no-orca] [--quick]
+                              [--scene | --no-scene] [--scene-reps N]
 
 1. In-process: CONFIG (default configs/paper.toml) and generated fleets (``hears = "all"``
    inside a big disc; ``--agents`` with no sizes skips them), each with both engines, once
    recording to a temporary MCAP file (Recorder opened, run, finished, as ``fleet sim`` does)
    and once without, ``--reps`` times each: the median agent-steps/s, per CPU second, best.
+   Recording includes the record's Foxglove channels (fleet/core/scene.py), as fleet sim's.
+1b. What those channels add: CPU per step not recording, recording without them and with
+   them, at N = 4 (the paper) and N = 50, with both engines.
 2. The goals, as a user sees them: the ``fleet sim`` command run as a subprocess, its wall
    time (and its CPU time) taken as the difference between a long and a short horizon, so
    that start-up (imports, loading the compiled kernels, building the scenario) cancels:
@@ -106,13 +110,20 @@ SCALAR = _engine("scalar")
 
 
 def _run_once(
-    sc: Scenario, toml_text: str, record: bool, tmp: Path, runner: Runner = SCALAR
+    sc: Scenario,
+    toml_text: str,
+    record: bool,
+    tmp: Path,
+    runner: Runner = SCALAR,
+    scene: bool = True,
 ) -> tuple[float, float, int, SimResult]:
-    """Wall and CPU seconds of one run, the agent-steps it made, and its result."""
+    """Wall and CPU seconds of one run, the agent-steps it made, and its result. ``scene``:
+    the record's Foxglove channels (fleet/core/scene.py), on as in ``fleet sim``."""
     w0 = time.perf_counter()
     c0 = time.process_time()
     if record:
-        with Recorder(tmp / "bench.mcap", sc, mode="sim", toml_text=toml_text) as rec:
+        rec_path = tmp / "bench.mcap"
+        with Recorder(rec_path, sc, mode="sim", toml_text=toml_text, scene=scene) as rec:
             res = runner(sc, rec)
             rec.finish(reason=res.reason)
     else:
@@ -175,6 +186,51 @@ def report(label: str, sc: Scenario, toml_text: str, reps: int) -> None:
     fast_bare = results["fast"][1]
     print(
         f"  fast / scalar, no recording: {fast_bare.cpu / results['scalar'][1].cpu:.1f}x per CPU s"
+    )
+
+
+# --- 1b. what the Foxglove scene adds to recording ----------------------------------------------
+
+
+def report_scene(reps: int) -> None:
+    """CPU per step of a run not recording, recording without the Foxglove channels and with
+    them (the default: scene and /tf at [record] scene_rate, plot at plot_rate, 10 Hz), at
+    N = 4 (the paper) and N = 50 (everyone hearing everyone), with both engines."""
+    print()
+    print(
+        "the Foxglove channels (/fleet/scene and /tf at 10 Hz, /fleet/plot at 10 Hz, /fleet/log"
+        f" per event; dt = 0.01 s), CPU us a step, median of {reps} runs each:"
+    )
+    print(
+        f"  {'':<22}{'no record':>11}{'record':>9}{'+ scene':>9}{'scene adds':>12}"
+        f"{'a scene':>10}{'record x':>10}"
+    )
+    paper = _paper_forever(20.0)
+    cases = [("N=4 paper", paper), ("N=50 all hear all", big_fleet_toml(50, 4.0))]
+    with tempfile.TemporaryDirectory(prefix="fleet-bench-") as d:
+        tmp = Path(d)
+        for label, text in cases:
+            sc = loads_scenario(text, feasible=False)
+            every = max(1, round(1.0 / (sc.record.scene_rate * sc.run.dt)))
+            for engine in ("scalar", "fast"):
+                runner = _engine(engine)
+                _run_once(sc, text, True, tmp, runner)  # warm-up: imports, kernels
+                cpu: dict[str, list[float]] = {"none": [], "plain": [], "scene": []}
+                for _ in range(reps):
+                    for variant in cpu:  # interleaved, so drift hits all alike
+                        _, c, _, res = _run_once(
+                            sc, text, variant != "none", tmp, runner, scene=variant == "scene"
+                        )
+                        cpu[variant].append(1e6 * c / res.steps)
+                none, plain, scene = (statistics.median(cpu[v]) for v in cpu)
+                print(
+                    f"  {label + ' ' + engine:<22}{none:>11.1f}{plain:>9.1f}{scene:>9.1f}"
+                    f"{scene - plain:>+12.1f}{(scene - plain) * every:>10.0f}"
+                    f"{scene / plain:>10.2f}"
+                )
+    print(
+        "  (scene adds: CPU a step; a scene: that times the steps between two scenes, i.e. "
+        "the cost of one scene with its /tf and plot; record x: with / without)"
     )
 
 
@@ -348,6 +404,13 @@ def main(argv: list[str] | None = None) -> int:
         "--orca", action=argparse.BooleanOptionalAction, default=True, help="ORCA (default on)"
     )
     ap.add_argument("--quick", action="store_true", help="shorter horizons for the goals")
+    ap.add_argument(
+        "--scene",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="what the Foxglove channels add to recording, N = 4 and 50 (default on)",
+    )
+    ap.add_argument("--scene-reps", type=int, default=5, help="runs of each (default 5)")
     args = ap.parse_args(argv)
 
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
@@ -371,6 +434,8 @@ def main(argv: list[str] | None = None) -> int:
             text,
             args.big_reps,
         )
+    if args.scene:
+        report_scene(args.scene_reps)
     costs = report_goals(args.goal_reps, args.quick) if args.goals else {}
     if args.orca:
         report_orca(costs, args.quick)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
@@ -23,6 +24,53 @@ def _tcp_port(text: str) -> int:
     if v > 65535:
         raise argparse.ArgumentTypeError(f"expected a TCP port 0-65535, got {v}")
     return v
+
+
+#: ``--live`` with no port: Foxglove's default, the app's default connection URL
+LIVE_PORT = 8765
+
+
+def _speed(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0.0 < v <= 1e6:
+        raise argparse.ArgumentTypeError(f"expected a factor > 0 and <= 1e6, got {text}")
+    return v
+
+
+def _add_live_arguments(p: argparse.ArgumentParser, paced: bool) -> None:
+    """``--live [PORT]`` and ``--live-host``; with ``paced``, ``--speed`` and ``--no-wait``."""
+    p.add_argument(
+        "--live",
+        nargs="?",
+        const=LIVE_PORT,
+        type=_tcp_port,
+        metavar="PORT",
+        help="serve the scene, log and plot channels on a Foxglove WebSocket server "
+        f"(default port {LIVE_PORT}; 0: a free one); prints the URL to open",
+    )
+    p.add_argument(
+        "--live-host",
+        default="127.0.0.1",
+        metavar="HOST",
+        help="address the live server listens on (default 127.0.0.1; 0.0.0.0 opens it to "
+        "the network)",
+    )
+    if paced:
+        p.add_argument(
+            "--speed",
+            type=_speed,
+            default=1.0,
+            metavar="F",
+            help="live: F times real time (default 1)",
+        )
+        p.add_argument(
+            "--no-wait",
+            action="store_true",
+            help="live: start at once (by default, when the first viewer subscribes)",
+        )
 
 
 #: the role commands, each a process of a networked run
@@ -58,7 +106,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="run a scenario in one process and record it")
     p.add_argument("config", metavar="CONFIG")
     p.add_argument("--out", metavar="RUN.mcap", help="record path (default runs/<name>.mcap)")
-    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--quiet", action="store_true", help="no live status")
     p.add_argument(
         "--engine",
         choices=["auto", "scalar", "fast"],
@@ -70,14 +118,44 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     p.add_argument(
         "--no-record", action="store_true", help="write no record; print the outcome only"
     )
+    _add_live_arguments(p, paced=True)
+
+    p = sub.add_parser("play", help="serve a record live to Foxglove, at its pace")
+    p.add_argument("record", metavar="RUN.mcap")
+    _add_live_arguments(p, paced=True)
+
+    p = sub.add_parser("layout", help="write a Foxglove layout for a scenario's or record's fleet")
+    p.add_argument("source", metavar="CONFIG|RUN.mcap")
+    p.add_argument("--out", metavar="LAYOUT.json", help="file to write (default: stdout)")
 
     p = sub.add_parser("report", help="summarise a record")
     p.add_argument("record", metavar="RUN.mcap")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
-    p = sub.add_parser("plot", help="draw paths.png and constraints.png from a record")
+    p = sub.add_parser(
+        "plot", help="draw paths, constraints, V_i, commands and links PNGs from a record"
+    )
     p.add_argument("record", metavar="RUN.mcap")
     p.add_argument("--out", metavar="DIR", default=".", help="output folder (default .)")
+
+    p = sub.add_parser("html", help="write one self-contained HTML page that replays a record")
+    p.add_argument("record", metavar="RUN.mcap")
+    p.add_argument("--out", metavar="PAGE.html", help="page path (default: RUN with .html)")
+
+    p = sub.add_parser("animate", help="write a record as a GIF (or an MP4, with ffmpeg)")
+    p.add_argument("record", metavar="RUN.mcap")
+    p.add_argument("--out", metavar="RUN.gif|RUN.mp4", help="file (default: RUN with .gif)")
+    p.add_argument(
+        "--fps", type=_int_in(1, 60), default=15, metavar="N", help="frames a second (15)"
+    )
+    p.add_argument(
+        "--frames",
+        type=_int_in(2, 5000),
+        default=150,
+        metavar="N",
+        help="at most N frames, evenly over the run (150)",
+    )
+    p.add_argument("--dpi", type=_int_in(20, 300), default=60, metavar="N", help="resolution (60)")
 
     p = sub.add_parser("gen", help="write a random scenario, feasible by construction")
     p.add_argument("--agents", type=int, required=True, metavar="N", help="number of agents")
@@ -131,7 +209,41 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         help="TCP port the world listens on (default: free)",
     )
     p.add_argument("--logs", metavar="DIR", help="keep each process's output in DIR")
-    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--quiet", action="store_true", help="no live status")
+    _add_live_arguments(p, paced=False)
+    p.add_argument(
+        "--secure",
+        nargs="?",
+        const="",
+        metavar="DIR",
+        help="TLS, authentication and the access control (the world enforces it), with the "
+        "credentials in DIR (fleet keys), or fresh ones for this run with no DIR",
+    )
+
+    p = sub.add_parser(
+        "keys", help="make a CA and one credential per role (world, supervisor, agents ...)"
+    )
+    p.add_argument("config", metavar="CONFIG")
+    p.add_argument("--out", metavar="DIR", required=True, help="a new (or empty) directory")
+    p.add_argument(
+        "--days", type=_positive_int, default=365, metavar="N", help="validity (default 365)"
+    )
+    p.add_argument(
+        "--host",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="an address or name the hub (world or router) is reached at, beside localhost "
+        "(repeatable); clients verify it",
+    )
+    p.add_argument(
+        "--run-id",
+        help="the run the router's access control is for (default: the scenario name; '*': any)",
+    )
+
+    p = sub.add_parser("acl", help="print the Zenoh access control generated from a scenario")
+    p.add_argument("config", metavar="CONFIG")
+    p.add_argument("--run-id", help="the run (default: the scenario name; '*': any run)")
 
     p = sub.add_parser(
         "router",
@@ -213,16 +325,33 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 class _Progress:
-    def __init__(self, quiet: bool) -> None:
-        self.quiet = quiet or not sys.stderr.isatty()
+    """``fleet sim``'s live status (:class:`fleet.status.RunStatus`): the engine calls it every
+    few steps and hands it its monitor, whose event counts it shows."""
+
+    def __init__(self, quiet: bool, sc: Any) -> None:
+        from fleet.status import RunStatus
+
+        self.dt = sc.run.dt
+        self.status = RunStatus(
+            "fleet sim",
+            steps=sc.steps,
+            agents=len(sc.agents),
+            links=len(sc.hearing_pairs()),
+            quiet=quiet,
+        )
+        self.monitor: Any = None
+
+    def watch(self, monitor: Any) -> None:
+        self.monitor = monitor
 
     def __call__(self, k: int, last: int) -> None:
-        if not self.quiet:
-            print(f"\rstep {k}/{last}", end="", file=sys.stderr, flush=True)
+        counts = self.monitor.counts if self.monitor is not None else {}
+        self.status.update(k, k * self.dt, counts)
 
-    def done(self) -> None:
-        if not self.quiet:
-            print("\r" + " " * 40 + "\r", end="", file=sys.stderr, flush=True)
+    def done(self, res: Any) -> None:
+        """The run ended: its last step and counts, from its result."""
+        k = res.steps - 1
+        self.status.finish(k, k * self.dt, res.monitor.counts)
 
 
 def _print_report(path: Path, as_json: bool = False) -> dict[str, Any]:
@@ -252,10 +381,15 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from agent.params import check_laws
 
     check_laws(sc)  # a law that cannot be loaded: exit 2, before a record is opened
-    progress = _Progress(args.quiet)
+    progress = _Progress(args.quiet, sc)
+    if args.live is None and (args.speed != 1.0 or args.no_wait):
+        raise BadInputError("--speed and --no-wait pace a live run: add --live [PORT]")
+    if args.live is not None and args.no_record:
+        raise BadInputError("--live serves what the record holds: drop --no-record")
     if args.no_record:
-        res = simulate(sc, None, progress, engine)
-        progress.done()
+        with progress.status:  # the live display taken down, however the run ends
+            res = simulate(sc, None, progress, engine)
+        progress.done(res)
         tol = sc.run.goal_tolerance
         reached = sum(e <= tol for e in res.final_errors)
         print(
@@ -267,17 +401,22 @@ def cmd_sim(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default_record_path(sc.run.name)
     make_parent(out)
     toml_text = Path(args.config).read_text(encoding="utf-8")
-    rec = KeepingRecorder(out, sc, mode="sim", toml_text=toml_text)
-    with rec:
-        res = simulate(sc, rec, progress, engine)
-        summary = Summary(
-            steps=rec.steps,
-            reason=res.reason,
-            link_stats=res.link_stats,
-            agents_lost=res.monitor.lost or None,
-        )
-        rec.finish(summary)
-    progress.done()
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(progress.status)  # the live display taken down, however it ends
+        live = None
+        if args.live is not None:
+            live = stack.enter_context(_live_server(sc, args))
+        rec = KeepingRecorder(out, sc, mode="sim", toml_text=toml_text, live=live)
+        with rec:
+            res = simulate(sc, rec, progress, engine)
+            summary = Summary(
+                steps=rec.steps,
+                reason=res.reason,
+                link_stats=res.link_stats,
+                agents_lost=res.monitor.lost or None,
+            )
+            rec.finish(summary)
+    progress.done(res)
     print(f"record: {out}")
     data = rec.record_data()  # what was written, kept: the report without reading it back
     if data is None:
@@ -286,6 +425,80 @@ def cmd_sim(args: argparse.Namespace) -> int:
         rep = summarize(data)
         print(render(rep, data.events))
     return 0 if rep["ok"] else 1
+
+
+def _live_server(sc: Any, args: argparse.Namespace) -> Any:
+    """The live server of ``--live`` for a scenario's channels, its URL printed; with
+    ``--speed``, paced; unless ``--no-wait``, once a viewer has subscribed."""
+    from fleet.core.scene import LiveServer, channels_for
+
+    live = LiveServer(channels_for(sc), args.live_host, args.live, speed=args.speed)
+    print(
+        f"live: {live.url}  (Foxglove: Open connection, Foxglove WebSocket, this URL; "
+        "layout: docs/foxglove-layout.json)",
+        flush=True,
+    )
+    if not args.no_wait:
+        print("live: waiting for a viewer to subscribe (--no-wait starts at once)", flush=True)
+        try:
+            live.wait_for_viewer()
+        except BaseException:
+            live.close()
+            raise
+    return live
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    """``fleet play RUN.mcap``: the record's Foxglove channels served live, at the pace of
+    their log times (``--speed``); a record without them (older than version 4) has them
+    rebuilt from its steps and events, as the Recorder would have written them."""
+    from fleet.core.record import iter_messages, read_record
+    from fleet.core.scene import TOPICS, rebuild
+
+    signal.signal(signal.SIGTERM, _interrupt)
+    path = Path(args.record)
+    rec = read_record(path)
+    msgs = [(topic, m.log_time, m.data) for topic, m in iter_messages(path) if topic in TOPICS]
+    if not msgs:
+        msgs = rebuild(rec.scenario, rec.layout, rec.steps, rec.events)
+    msgs.sort(key=lambda m: m[1])  # stable: the file's order within a log time
+    if args.live is None:
+        args.live = LIVE_PORT
+    with _live_server(rec.scenario, args) as live:
+        for topic, t_ns, data in msgs:
+            live.at(t_ns * 1e-9)
+            live.publish(topic, t_ns, data)
+    t_end = msgs[-1][1] * 1e-9 if msgs else 0.0
+    print(f"played {len(msgs)} messages, {t_end:.2f} s of sim time, from {path}")
+    return 0
+
+
+def cmd_layout(args: argparse.Namespace) -> int:
+    """``fleet layout CONFIG|RUN.mcap``: the Foxglove layout of docs/foxglove-layout.json for
+    another fleet (its Plot panel names every agent's V and min c)."""
+    from fleet.core.scene import layout_json
+
+    src = Path(args.source)
+    if src.suffix == ".mcap":
+        from fleet.core.record import read_record
+
+        sc = read_record(src).scenario
+    else:
+        from fleet.core.config import load_scenario
+
+        sc = load_scenario(src)
+    text = layout_json(sc)
+    if not args.out:
+        print(text, end="")
+        return 0
+    out = Path(args.out)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text, encoding="utf-8")
+    except OSError as err:
+        raise BadInputError(f"--out: cannot write {str(out)!r}: {err.strerror}") from None
+    print(out)
+    return 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -307,6 +520,50 @@ def cmd_plot(args: argparse.Namespace) -> int:
     written = plot_record(Path(args.record), Path(args.out))
     for p in written:
         print(p)
+    return 0
+
+
+def _int_in(lo: int, hi: int) -> Any:
+    """An argparse type: a whole number from ``lo`` to ``hi``."""
+
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if not lo <= n <= hi:
+            raise argparse.ArgumentTypeError(f"expected {lo} to {hi}, got {n}")
+        return n
+
+    return parse
+
+
+def cmd_animate(args: argparse.Namespace) -> int:
+    try:
+        from fleet.animate import animate_record
+    except ModuleNotFoundError as err:
+        if (err.name or "").split(".")[0] != "matplotlib":
+            raise
+        raise MissingExtraError(
+            "fleet animate needs matplotlib, the optional extra 'plot': "
+            "pip install -e '.[plot]' (or pip install 'fleet[plot]')"
+        ) from None
+
+    out, frames = animate_record(
+        Path(args.record),
+        Path(args.out) if args.out else None,
+        fps=args.fps,
+        frames=args.frames,
+        dpi=args.dpi,
+    )
+    print(f"{out} ({frames} frames)")
+    return 0
+
+
+def cmd_html(args: argparse.Namespace) -> int:
+    from fleet.html import write_html
+
+    print(write_html(Path(args.record), Path(args.out) if args.out else None))
     return 0
 
 
@@ -456,6 +713,36 @@ class _SweepProgress:
             self._bar.stop()
 
 
+def cmd_keys(args: argparse.Namespace) -> int:
+    """``fleet keys CONFIG --out DIR``: a CA and every role's credentials (see
+    :mod:`fleet.core.security`); directories 0700, files 0600."""
+    from fleet.core.config import load_scenario
+    from fleet.core.security import make_keys
+
+    sc = load_scenario(args.config)
+    out = Path(args.out)
+    roles = make_keys(sc, out, days=args.days, hosts=args.host, run_id=args.run_id)
+    print(
+        f"{out}: a CA and the credentials of {len(roles)} roles for {sc.run.name!r}, valid "
+        f"{args.days} days: {', '.join(roles)}"
+    )
+    print(
+        f"  copy {out}/<role> to the role's host and give it --secure {out}/<role> (or the "
+        f"whole {out}); the CA's private key was not kept"
+    )
+    return 0
+
+
+def cmd_acl(args: argparse.Namespace) -> int:
+    """``fleet acl CONFIG``: the access control a secure hub enforces for the scenario."""
+    from fleet.core.config import load_scenario
+    from fleet.core.security import acl_text
+
+    sc = load_scenario(args.config)
+    print(acl_text(sc, args.run_id or sc.run.name, args.config), end="")
+    return 0
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     from fleet.launcher import launch
 
@@ -472,7 +759,12 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     if args.mode not in ("peer", "router"):
         raise BadInputError(f"--mode: fleet router runs as a router, not a {args.mode}")
-    opts = dataclasses.replace(ZenohOptions.from_args(args), mode="router")
+    from fleet.core.security import ROUTER, load_acl_file
+
+    opts = dataclasses.replace(ZenohOptions.from_args(args, role=ROUTER), mode="router")
+    if opts.secure is not None and opts.secure.acl is not None:
+        # the access control fleet keys wrote for the scenario (fleet acl prints another run's)
+        opts = dataclasses.replace(opts, access_control=load_acl_file(opts.secure.acl))
     if not opts.listen and not opts.config_file:
         raise BadInputError(
             "--listen: a router needs an endpoint to listen on, e.g. tcp/0.0.0.0:7447"
@@ -506,10 +798,16 @@ COMMANDS = {
     "sim": cmd_sim,
     "report": cmd_report,
     "plot": cmd_plot,
+    "html": cmd_html,
+    "animate": cmd_animate,
+    "play": cmd_play,
+    "layout": cmd_layout,
     "gen": cmd_gen,
     "up": cmd_up,
     "sweep": cmd_sweep,
     "router": cmd_router,
+    "keys": cmd_keys,
+    "acl": cmd_acl,
     "world": cmd_role,
     "agent": cmd_role,
     "supervisor": cmd_role,

@@ -57,6 +57,7 @@ from fleet.core.wire import (
     check_run_id,
     encode,
 )
+from fleet.status import RunStatus
 
 #: seconds granted to the processes to finish on their own after the world ends
 GRACE_S = 15.0
@@ -152,6 +153,9 @@ class Launch:
     python: str = sys.executable
     #: replace a worker's command line by name (e.g. ``{"agent 3": [...]}``), for fault tests
     overrides: dict[str, list[str]] = field(default_factory=dict)
+    #: ``--live``: the supervisor serves the Foxglove channels on this host and port
+    live_host: str = "127.0.0.1"
+    live_port: int | None = None
     phase: Phase = Phase.STARTING
     workers: list[Worker] = field(default_factory=list)
     failure: Failure | None = None
@@ -167,10 +171,16 @@ class Launch:
     _frozen: set[str] = field(default_factory=set)
     _unexpected: list[str] = field(default_factory=list)
     _session: Any = None
+    _run_status: RunStatus | None = None
+    _done_at: float | None = None
+    #: ``--secure``: the credentials (fleet keys), TLS, and the world enforcing the ACL
+    secure: Path | None = None
+    #: the fresh credentials of ``fleet up --secure`` (no DIR), removed at the end
+    _keys_tmp: Path | None = None
 
     @property
     def endpoint(self) -> str:
-        return f"tcp/127.0.0.1:{self.port}"
+        return f"{'tls' if self.secure else 'tcp'}/127.0.0.1:{self.port}"
 
     # ---- the state machine ----
     def fire(self, trigger: Trigger, failure: Failure | None = None) -> None:
@@ -187,7 +197,12 @@ class Launch:
     def plan(self) -> None:
         cfg = str(self.config_path)
         common = ["--run-id", self.run_id, "--clock", self.clock]
+        if self.secure is not None:  # each role takes its own credentials from the directory
+            common += ["--secure", str(self.secure)]
         client = ["--mode", "client", "--connect", self.endpoint]
+        live = []
+        if self.live_port is not None:
+            live = ["--live", str(self.live_port), "--live-host", self.live_host]
         self.workers = [
             Worker(
                 "world",
@@ -196,7 +211,7 @@ class Launch:
             ),
             Worker(
                 "supervisor",
-                self._cli("supervisor", cfg, "--out", str(self.out), *common, *client),
+                self._cli("supervisor", cfg, "--out", str(self.out), *common, *client, *live),
                 self.log_dir / "supervisor.log",
             ),
         ]
@@ -257,11 +272,12 @@ class Launch:
                 except FleetError:
                     msg = None  # not ours to judge: the supervisor counts the malformed
                 if isinstance(msg, Progress) and key == keys.progress:
-                    self._status(f"step {msg.k}/{msg.steps}  t = {msg.t:.3f} s")
+                    self._live_status().update(msg.k, msg.t, msg.events)
                 elif isinstance(msg, Event) and key == keys.event:
                     self._say(msg.line())
                 elif isinstance(msg, Done) and key == keys.done:
                     self.done = msg
+                    self._done_at = time.monotonic()  # the run's end, for its steps/s
                 elif isinstance(msg, Finished) and key == keys.finished:
                     self.finished = msg
                 elif isinstance(msg, FaultReq) and key == keys.fault_req:
@@ -361,14 +377,21 @@ class Launch:
             )
 
     # ---- console ----
-    def _status(self, text: str) -> None:
-        if not self.quiet and sys.stderr.isatty():
-            print("\r\033[K" + text, end="", file=sys.stderr, flush=True)
+    def _live_status(self) -> RunStatus:
+        """The run's live status (:mod:`fleet.status`), from the supervisor's progress."""
+        if self._run_status is None:
+            self._run_status = RunStatus(
+                "fleet up",
+                steps=self.sc.steps,
+                agents=len(self.sc.agents),
+                links=len(self.sc.hearing_pairs()),
+                quiet=self.quiet,
+            )
+        return self._run_status
 
     def _say(self, text: str) -> None:
-        if sys.stderr.isatty() and not self.quiet:
-            print("\r\033[K", end="", file=sys.stderr)
-        print(text, flush=True)
+        """A line on stdout (above the live status, on a terminal), even with --quiet."""
+        self._live_status().say(text)
 
     # ---- phases ----
     def _watch(self) -> None:
@@ -389,6 +412,12 @@ class Launch:
             if self.phase == Phase.STARTING:
                 if self._seen >= want:
                     self.fire(Trigger.READY)
+                    if self.live_port is not None:  # the supervisor serves before its token
+                        self._say(
+                            f"live: ws://{self.live_host}:{self.live_port}  (Foxglove: Open "
+                            "connection, Foxglove WebSocket, this URL; layout: "
+                            "docs/foxglove-layout.json)"
+                        )
                 elif now > ready_deadline:
                     missing = sorted(want - self._seen)
                     self.fire(
@@ -408,7 +437,14 @@ class Launch:
         workers are watched: a world that dies before it listens is a failure naming it, not a
         transport error. None when the launch failed or was interrupted first."""
         deadline = time.monotonic() + self.sc.network.ready_timeout
-        opts = ZenohOptions(connect=(self.endpoint,), mode="client", connect_timeout_ms=1000)
+        creds = None
+        if self.secure is not None:
+            from fleet.core.security import LAUNCHER, load_credentials
+
+            creds = load_credentials(self.secure, LAUNCHER)
+        opts = ZenohOptions(
+            connect=(self.endpoint,), mode="client", connect_timeout_ms=1000, secure=creds
+        )
         while self.phase in ACTIVE:
             try:
                 return open_session(opts)
@@ -504,7 +540,9 @@ class Launch:
                     w.log_file.close()
             for s, h in prev.items():
                 signal.signal(s, h)
-        self._status("")
+            if self._keys_tmp is not None:  # the run's own credentials die with it
+                shutil.rmtree(self._keys_tmp, ignore_errors=True)
+        self._live_status().stop()
         return self._finish()
 
     def _incomplete(self, steps: int) -> str | None:
@@ -528,6 +566,9 @@ class Launch:
             try:
                 rec = read_record(self.out)
                 rep = summarize(rec)
+                if rec.steps:  # the status's last line: the record's last step and counts
+                    last = rec.steps[-1]
+                    self._live_status().finish(last.k, last.t, rep["events"], at=self._done_at)
                 print(f"record: {self.out}")
                 print(render(rep, rec.events))
                 if self.phase in (Phase.DONE, Phase.FAILED):
@@ -593,6 +634,9 @@ def make_launch(
     port: int = 0,
     logs: str | None = None,
     quiet: bool = False,
+    live: int | None = None,
+    live_host: str = "127.0.0.1",
+    secure: str | None = None,
 ) -> Launch:
     sc = load_scenario(config)
     for wmsg in scenario_warnings(sc):
@@ -603,6 +647,9 @@ def make_launch(
     check_writable(out_path)
     if port:
         check_port_free(port)
+    if live is not None:
+        check_port_free(live, live_host, "--live")  # port 0: the host at least
+        live = live or free_tcp_port(live_host)
     if logs:
         log_dir = Path(logs)
         try:
@@ -612,7 +659,7 @@ def make_launch(
             raise BadInputError(f"--logs: cannot write logs in {logs!r}: {err.strerror}") from None
     else:
         log_dir = Path(tempfile.mkdtemp(prefix=f"fleet-{rid}-"))
-    return Launch(
+    run = Launch(
         sc=sc,
         config_path=Path(config),
         out=out_path,
@@ -622,21 +669,69 @@ def make_launch(
         log_dir=log_dir,
         keep_logs=bool(logs),
         quiet=quiet,
+        live_host=live_host,
+        live_port=live,
     )
+    if secure is not None:
+        try:
+            _secure_launch(run, sc, secure)
+        except FleetError:
+            if not logs:
+                shutil.rmtree(log_dir, ignore_errors=True)
+            raise
+    return run
+
+
+def _secure_launch(launch: Launch, sc: Scenario, secure: str) -> None:
+    """``--secure [DIR]``: every role's credentials, checked here (exit 2 naming the file);
+    with no DIR, fresh ones for this run, in a private directory removed at its end."""
+    from fleet.core.security import (
+        LAUNCHER,
+        SUPERVISOR,
+        WORLD,
+        agent_role,
+        load_credentials,
+        make_keys,
+    )
+
+    if secure:
+        keys = Path(secure)
+    else:
+        launch._keys_tmp = Path(tempfile.mkdtemp(prefix=f"fleet-keys-{launch.run_id}-"))
+        keys = launch._keys_tmp / "keys"
+        make_keys(sc, keys, days=7)
+    try:
+        for role in (WORLD, SUPERVISOR, LAUNCHER, *(agent_role(i) for i in sc.ids)):
+            load_credentials(keys, role)
+    except FleetError:
+        if launch._keys_tmp is not None:
+            shutil.rmtree(launch._keys_tmp, ignore_errors=True)
+        raise
+    launch.secure = keys
 
 
 def launch(args: argparse.Namespace) -> int:
     return make_launch(
-        args.config, args.out, args.clock, args.run_id, args.port, args.logs, args.quiet
+        args.config,
+        args.out,
+        args.clock,
+        args.run_id,
+        args.port,
+        args.logs,
+        args.quiet,
+        getattr(args, "live", None),
+        getattr(args, "live_host", "127.0.0.1"),
+        getattr(args, "secure", None),
     ).run()
 
 
-def check_port_free(port: int) -> None:
-    """``--port``: the world must be able to listen there."""
+def check_port_free(port: int, host: str = "127.0.0.1", flag: str = "--port") -> None:
+    """``--port`` (or ``--live``): the world (or the live server) must be able to listen
+    there."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         try:
-            s.bind(("127.0.0.1", port))
+            s.bind((host, port))
         except OSError as err:
             raise BadInputError(
-                f"--port: cannot listen on 127.0.0.1:{port}: {err.strerror}"
+                f"{flag}: cannot listen on {host}:{port}: {err.strerror or err}"
             ) from None

@@ -34,15 +34,19 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Circle
+from matplotlib.patches import Circle, Patch
 
 from fleet.core.config import Scenario
 from fleet.core.errors import BadInputError, RecordError
 from fleet.core.record import RecordData, read_record
 from fleet.core.wire import Event
+from fleet.report import link_stats
 
 PATHS_PNG = "paths.png"
 CONSTRAINTS_PNG = "constraints.png"
+LYAPUNOV_PNG = "lyapunov.png"
+COMMANDS_PNG = "commands.png"
+LINKS_PNG = "links.png"
 DPI = 120
 #: above this many curves the constraints legend names only the closest calls
 LEGEND_MAX = 16
@@ -527,6 +531,258 @@ def constraints_figure(rec: RecordData) -> Figure:
     return fig
 
 
+# ---- more plots: V_i, u and omega, the links ---------------------------------------------------
+
+#: the column of each command field in a step's ``cmd`` entries ([u, omega, V, phi, status])
+_U, _OMEGA, _V = 0, 1, 2
+#: the links figure shows at most this many links (those down or unheard longest first)
+LINKS_MAX = 40
+#: the links figure reads at most this many (step, link) cells; a longer record is read at
+#: every s-th step
+LINK_CELLS_MAX = 2_000_000
+#: a link's state at a step in the links figure
+LINK_OUT, LINK_UNHEARD, LINK_HEARD = 0, 1, 2
+#: the colour of each state drawn (out of range is not drawn)
+LINK_COLOURS = {LINK_HEARD: "#2a9d2a", LINK_UNHEARD: "#e08000"}
+
+GID_V = "V:{}"  # agent i's V over time
+GID_U = "u:{}"  # agent i's u over time
+GID_OMEGA = "omega:{}"  # agent i's omega over time
+GID_LINK_HEARD = "link-heard:{},{}"  # the spans in which i heard j (in range, position used)
+GID_LINK_UNHEARD = "link-unheard:{},{}"  # in range, but i used no position of j
+GID_AGE = "age:{},{}"  # the age (s) of the position of j that i used, over time
+
+
+def _commands(rec: RecordData, column: int) -> Floats:
+    """One command field of every agent at every step (rows: steps, columns: agents)."""
+    n = len(rec.steps)
+    return np.array([[c[column] for c in s.cmd] for s in rec.steps], dtype=np.float64).reshape(
+        n, -1
+    )
+
+
+def _per_agent_axes(
+    ax: Axes, rec: RecordData, t: Floats, values: Floats, gid: str, label: bool
+) -> None:
+    colours = _colours(len(rec.scenario.agents))
+    many = len(rec.scenario.agents) > LEGEND_MAX
+    for n, ag in enumerate(rec.scenario.agents):
+        role = " (leader)" if ag.role == "leader" else ""
+        ax.plot(
+            t,
+            values[:, n],
+            color=colours[n],
+            linewidth=1.3,
+            label=f"agent {ag.id}{role}" if label and not many else "_nolegend_",
+            gid=gid.format(ag.id),
+        )
+    for e in _violations(rec):
+        ax.axvline(e.t, color="red", linestyle=":", linewidth=1.0, gid=GID_VIOLATION_TIME)
+    ax.grid(True, linewidth=0.4, alpha=0.5)
+
+
+def _stopped_note(rec: RecordData) -> str:
+    stopped = sum(1 for s in rec.steps if s.stopped)
+    return f"; stopped agents read 0 ({stopped} steps with one)" if stopped else ""
+
+
+def lyapunov_figure(rec: RecordData) -> Figure:
+    """Each agent's V_i (eq. 8, the LBF combination its law reported) over time.
+
+    Raises :class:`RecordError` when the record holds no step.
+    """
+    a = _arrays(rec)
+    fig = _new_figure(10.0, 5.0)
+    ax: Axes = fig.add_subplot(1, 1, 1)
+    _per_agent_axes(ax, rec, a.t, _commands(rec, _V), GID_V, True)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("$V_i$")
+    ax.set_title(
+        f"Each agent's Lyapunov-like barrier function $V_i$ (eq. 8): {_title(rec)}"
+        f"{_stopped_note(rec)}",
+        fontsize=10,
+    )
+    if len(rec.scenario.agents) <= LEGEND_MAX:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+    return fig
+
+
+def commands_figure(rec: RecordData) -> Figure:
+    """Each agent's commands over time: the speed u (top) and the turn rate omega (bottom).
+
+    Raises :class:`RecordError` when the record holds no step.
+    """
+    a = _arrays(rec)
+    fig = _new_figure(10.0, 7.0)
+    top: Axes = fig.add_subplot(2, 1, 1)
+    low: Axes = fig.add_subplot(2, 1, 2, sharex=top)
+    _per_agent_axes(top, rec, a.t, _commands(rec, _U), GID_U, True)
+    _per_agent_axes(low, rec, a.t, _commands(rec, _OMEGA), GID_OMEGA, False)
+    top.set_ylabel("u [m/s]")
+    low.set_ylabel("$\\omega$ [rad/s]")
+    low.set_xlabel("t [s]")
+    top.set_title(
+        f"Commands over time: speed u (eq. 10a/11a), turn rate $\\omega$ (10b/11b): "
+        f"{_title(rec)}{_stopped_note(rec)}",
+        fontsize=10,
+    )
+    if len(rec.scenario.agents) <= LEGEND_MAX:
+        top.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+    return fig
+
+
+@dataclass(frozen=True)
+class LinkStates:
+    """Every link's state at the steps read: ``state[row, link]`` is :data:`LINK_OUT`,
+    :data:`LINK_UNHEARD` or :data:`LINK_HEARD`; ``age[row, link]`` is the age in s of the
+    position the hearer used (NaN when it used none)."""
+
+    t: Floats
+    stride: int
+    state: npt.NDArray[np.int8]
+    age: Floats
+
+
+def link_states(rec: RecordData) -> LinkStates:
+    """The state of every link (i hears j) at each step, from the record's link flags (in
+    range), heard lists and ages; read at every s-th step when steps x links exceeds
+    :data:`LINK_CELLS_MAX`."""
+    links = rec.layout.links
+    nl = len(links)
+    stride = max(1, math.ceil(len(rec.steps) * nl / LINK_CELLS_MAX))
+    steps = rec.steps[::stride]
+    column = {i: n for n, i in enumerate(rec.layout.ids)}
+    index = {pair: n for n, pair in enumerate(links)}
+    dt = rec.scenario.run.dt
+    state = np.zeros((len(steps), nl), dtype=np.int8)
+    age = np.full((len(steps), nl), np.nan)
+    for row, s in enumerate(steps):
+        if len(s.links) == nl:
+            state[row] = np.asarray(s.links, dtype=np.int8)  # in range: unheard until heard
+        for i, a in column.items():
+            heard = s.heard[a]
+            ages = s.age_steps[a] if a < len(s.age_steps) else []
+            for m, j in enumerate(heard):
+                n = index.get((i, j))
+                if n is None:
+                    continue
+                if state[row, n] == LINK_UNHEARD:
+                    state[row, n] = LINK_HEARD
+                if m < len(ages):
+                    age[row, n] = ages[m] * dt
+    t = np.array([s.t for s in steps], dtype=np.float64)
+    return LinkStates(t, stride, state, age)
+
+
+def _spans(t: Floats, flags: npt.NDArray[np.bool_], width: float) -> list[tuple[float, float]]:
+    """The (start, length) of each run of True in ``flags``, each step ``width`` long."""
+    out: list[tuple[float, float]] = []
+    start: int | None = None
+    for row, on in enumerate(flags.tolist()):
+        if on and start is None:
+            start = row
+        elif not on and start is not None:
+            out.append((float(t[start]), float(t[row - 1] - t[start]) + width))
+            start = None
+    if start is not None:
+        out.append((float(t[start]), float(t[-1] - t[start]) + width))
+    return out
+
+
+def links_figure(rec: RecordData) -> Figure:
+    """Which links were up over time, and how old the positions that travelled on them were.
+
+    Top: one row a link (i hears j), green while in range and i used a position of j,
+    orange while in range but i used none (its messages lost, or not yet arrived), nothing
+    while out of range; each row's label gives the radio's loss rate on it. Bottom: the age of
+    the position of j that i used, in s. At most :data:`LINKS_MAX` links are shown: those
+    that were least often heard.
+
+    Raises :class:`RecordError` when the record holds no step.
+    """
+    _arrays(rec)  # no step: the same error as the other figures
+    ls = link_states(rec)
+    links = rec.layout.links
+    width = rec.scenario.run.dt * ls.stride
+    heard_time = (ls.state == LINK_HEARD).sum(axis=0)
+    order = sorted(range(len(links)), key=lambda n: (int(heard_time[n]), n))
+    shown = sorted(order[:LINKS_MAX])
+    rows_h = max(3.0, 0.2 * len(shown))  # inches for the timeline: a row stays readable
+    fig = _new_figure(10.0, rows_h + 4.0)
+    grid = fig.add_gridspec(2, 1, height_ratios=[rows_h, 3.5])
+    top: Axes = fig.add_subplot(grid[0])
+    low: Axes = fig.add_subplot(grid[1], sharex=top)
+    title = f"Links over time (i hears j): {_title(rec)}"
+    if ls.stride > 1:
+        title += f"; read every {ls.stride} steps"
+    if not links:
+        for ax in (top, low):
+            ax.text(
+                0.5,
+                0.5,
+                "no links: no agent hears another",
+                ha="center",
+                va="center",
+                transform=ax.transAxes,
+            )
+        top.set_title(title, fontsize=10)
+        return fig
+    loss = {tuple(st["link"]): st["loss_rate"] for st in link_stats(rec)}
+    labels = []
+    for row, n in enumerate(shown):
+        i, j = links[n]
+        y = len(shown) - 1 - row
+        for st, gid in ((LINK_HEARD, GID_LINK_HEARD), (LINK_UNHEARD, GID_LINK_UNHEARD)):
+            spans = _spans(ls.t, ls.state[:, n] == st, width)
+            if spans:
+                top.broken_barh(
+                    spans, (y - 0.35, 0.7), facecolors=LINK_COLOURS[st], gid=gid.format(i, j)
+                )
+        rate = loss.get((i, j))
+        labels.append(f"{i} ← {j}" + (f" (loss {100 * rate:.0f}%)" if rate else ""))
+        low.plot(
+            ls.t,
+            ls.age[:, n],
+            linewidth=1.1,
+            gid=GID_AGE.format(i, j),
+            label=labels[-1] if len(shown) <= LEGEND_MAX else "_nolegend_",
+        )
+    top.set_yticks(range(len(shown)), list(reversed(labels)), fontsize=8)
+    top.set_ylim(-0.6, len(shown) - 0.4)
+    for e in _violations(rec):
+        for ax in (top, low):
+            ax.axvline(e.t, color="red", linestyle=":", linewidth=1.0, gid=GID_VIOLATION_TIME)
+    handles: list[Any] = [
+        Patch(facecolor=LINK_COLOURS[LINK_HEARD], label="in range, a position used"),
+        Patch(facecolor=LINK_COLOURS[LINK_UNHEARD], label="in range, none used (lost)"),
+        Patch(facecolor="white", edgecolor="0.6", label="out of range"),
+    ]
+    if len(shown) < len(links):
+        handles.append(Line2D([], [], linestyle="", label=f"(+{len(links) - len(shown)} more)"))
+    top.legend(
+        handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False
+    )
+    top.grid(True, axis="x", linewidth=0.4, alpha=0.5)
+    top.set_title(title, fontsize=10)
+    low.set_ylabel("age of the position used [s]")
+    low.set_xlabel("t [s]")
+    low.grid(True, linewidth=0.4, alpha=0.5)
+    finite = ls.age[np.isfinite(ls.age)]
+    if finite.size and float(finite.max()) == 0.0:
+        low.text(
+            0.99,
+            0.95,
+            "every position used was of the step it was used in",
+            transform=low.transAxes,
+            ha="right",
+            va="top",
+            fontsize=8,
+        )
+    if len(shown) <= LEGEND_MAX:
+        low.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+    return fig
+
+
 def _out_dir(out_dir: Path) -> Path:
     if out_dir.exists() and not out_dir.is_dir():
         raise BadInputError(f"--out: {str(out_dir)!r} exists and is not a directory")
@@ -548,8 +804,9 @@ def _save(fig: Figure, path: Path) -> Path:
 
 
 def plot_record(record_path: str | Path, out_dir: str | Path) -> list[Path]:
-    """Draw ``paths.png`` and ``constraints.png`` for a record into ``out_dir`` (created if
-    needed). Returns the two paths.
+    """Draw ``paths.png``, ``constraints.png``, ``lyapunov.png``, ``commands.png`` and
+    ``links.png`` for a record into ``out_dir`` (created if needed). Returns their paths, in
+    that order.
 
     Raises :class:`RecordError` when the record is missing, not a fleet record or holds no step,
     and :class:`BadInputError` when ``out_dir`` cannot be created or written.
@@ -558,9 +815,14 @@ def plot_record(record_path: str | Path, out_dir: str | Path) -> list[Path]:
     if not rec.steps:
         raise RecordError(f"RUN: {str(record_path)!r} holds no step to plot")
     out = _out_dir(Path(out_dir))
-    paths = _save(paths_figure(rec), out / PATHS_PNG)
-    cons = _save(constraints_figure(rec), out / CONSTRAINTS_PNG)
-    return [paths, cons]
+    figures = (
+        (paths_figure, PATHS_PNG),
+        (constraints_figure, CONSTRAINTS_PNG),
+        (lyapunov_figure, LYAPUNOV_PNG),
+        (commands_figure, COMMANDS_PNG),
+        (links_figure, LINKS_PNG),
+    )
+    return [_save(draw(rec), out / name) for draw, name in figures]
 
 
 @dataclass(frozen=True)

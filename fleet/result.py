@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 from fleet.core.wire import LinkStat
 from fleet.supervisor.monitor import Monitor
@@ -19,3 +20,12 @@ class SimResult:
     @property
     def ok(self) -> bool:
         return self.monitor.all_reached() and self.monitor.counts["violation"] == 0
+
+
+@runtime_checkable
+class WatchesMonitor(Protocol):
+    """A progress callback that also reads the run's monitor as it goes (its event counts):
+    an engine hands it its :class:`Monitor` once, before the first step (the live status of
+    ``fleet sim``)."""
+
+    def watch(self, monitor: Monitor) -> None: ...

@@ -23,7 +23,7 @@ from fleet.core.control import STOP, Command
 from fleet.core.errors import BadInputError
 from fleet.core.record import RECORD_VERSION, RecordData, Recorder
 from fleet.core.wire import Config, Event, LinkCount, Step, Summary
-from fleet.result import SimResult
+from fleet.result import SimResult, WatchesMonitor
 from fleet.supervisor.monitor import Monitor
 from world.model import WorldModel
 
@@ -40,6 +40,8 @@ def run_sim(
     timeout = sc.network.neighbour_timeout
     memories = [NeighbourMemory(sc.hears(i), timeout, sc.run.dt) for i in ids]
     monitor = Monitor(sc)
+    if isinstance(progress, WatchesMonitor):
+        progress.watch(monitor)
     faults = world.faults
     last = sc.steps
     reason = "horizon"

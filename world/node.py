@@ -20,10 +20,12 @@ confirmation is reported and makes the world exit 3.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,6 +42,7 @@ from fleet.core.role import (
     role_args,
     run,
 )
+from fleet.core.security import SUPERVISOR, access_control, agent_role
 from fleet.core.transport import ZenohOptions
 from fleet.core.wire import (
     Ack,
@@ -83,9 +86,16 @@ class _Collector:
     world's main thread once a step, when every live agent has answered, instead of once per
     command. It makes no Zenoh call and never blocks, as a callback must."""
 
-    def __init__(self, cmd_keys: dict[str, int], inbox: Any) -> None:
+    def __init__(
+        self,
+        cmd_keys: dict[str, int],
+        inbox: Any,
+        genuine: Callable[[str, str, bytes, bytes | None], bool] | None = None,
+    ) -> None:
         self._lock = threading.Lock()
         self._cmd_keys = cmd_keys
+        #: --secure: the origin check of a command (agent i's tag on agent i's key)
+        self._genuine = genuine
         self._inbox = inbox
         self.k = -1
         self.got: dict[int, Cmd] = {}
@@ -101,10 +111,17 @@ class _Collector:
 
     def on_sample(self, sample: Any) -> None:
         key = str(sample.key_expr)
+        payload = sample.payload.to_bytes()
         try:
-            c = CMD.decode(sample.payload.to_bytes())
+            c = CMD.decode(payload)
         except WireError:
             c = None
+        if c is not None and self._genuine is not None:
+            att = sample.attachment
+            if not self._genuine(
+                agent_role(c.id), key, payload, None if att is None else att.to_bytes()
+            ):
+                c = None  # not from the agent it names: counted below
         with self._lock:
             if c is None or self._cmd_keys.get(key) != c.id:
                 self.malformed += 1  # the key, not the payload, says who sent it
@@ -143,7 +160,7 @@ class WorldNode(RoleNode):
         clock: str,
         expect_supervisor: bool = True,
     ) -> None:
-        super().__init__(ROLE, keys, opts)
+        super().__init__(ROLE, keys, opts, sc.ids)
         self.sc = sc
         self.clock = clock
         self.expect_supervisor = expect_supervisor
@@ -162,8 +179,11 @@ class WorldNode(RoleNode):
         self._errors_seen: set[int] = set()
         self._pub_fault: Any = None
         self._pub_obs: dict[int, Any] = {}
+        self._obs_keys = {i: keys.obs(i) for i in self.ids}
         self._cmd_keys = {keys.cmd(i): i for i in self.ids}
-        self.collector = _Collector(self._cmd_keys, self.inbox)
+        self.collector = _Collector(
+            self._cmd_keys, self.inbox, None if self.origin is None else self.genuine
+        )
         self.k = -1  # the last step whose ground truth (world/state) was published
         self.ended = False  # the run is over (agents leaving now is no news)
 
@@ -189,6 +209,9 @@ class WorldNode(RoleNode):
         if not isinstance(ev, Sample):
             return None
         if ev.key == self.keys.ack:
+            if not self.genuine(SUPERVISOR, ev.key, ev.payload, ev.attachment):
+                self.malformed += 1
+                return None
             ack = self.decode(ev.payload, ACK)
             if ack is not None:
                 self.acked = max(self.acked, ack.k)
@@ -199,10 +222,23 @@ class WorldNode(RoleNode):
                 self._fault_acks[fa.fault, fa.action] = fa
             return None
         c = self.decode(ev.payload, CMD)
-        if c is not None and self._cmd_keys.get(ev.key) != c.id:
+        if c is not None and (
+            self._cmd_keys.get(ev.key) != c.id
+            or not self.genuine(agent_role(c.id), ev.key, ev.payload, ev.attachment)
+        ):
             self.malformed += 1
             return None
         return c
+
+    def _send(self, pub: Any, role: str, key: str, data: bytes) -> None:
+        """Publish ``data`` for ``role`` on ``key``; with --secure, with its origin tag."""
+        if self.origin is None:
+            pub.put(data)
+        else:
+            pub.put(data, attachment=self.origin.tag(role, key, data))
+
+    def _send_obs(self, i: int, data: bytes) -> None:
+        self._send(self._pub_obs[i], agent_role(i), self._obs_keys[i], data)
 
     def _wait_ready(self) -> None:
         deadline = time.monotonic() + self.sc.network.ready_timeout
@@ -273,7 +309,7 @@ class WorldNode(RoleNode):
                     wall = time.monotonic() - t_wall0
                     end = encode(End(k=k, reason=reason))
                     for i in self.ids:
-                        pub_obs[i].put(end)
+                        self._send_obs(i, end)
                     self.malformed += self.collector.malformed
                     self.late += self.collector.late
                     done = Done(
@@ -287,7 +323,7 @@ class WorldNode(RoleNode):
                             for c in self.model.radio.counts()
                         ],
                     )
-                    pub_done.put(encode(done))
+                    self._send(pub_done, SUPERVISOR, keys.done, encode(done))
                     self.log.info(
                         "done after step %d (%s), %.2f s wall, %d malformed, %d late",
                         k,
@@ -345,7 +381,7 @@ class WorldNode(RoleNode):
             if i in off:
                 continue
             p = poses[self.index[i]]
-            pub_obs[i].put(encode(Obs(k=k, t=t, x=p[0], y=p[1], theta=p[2], nbrs=got[i])))
+            self._send_obs(i, encode(Obs(k=k, t=t, x=p[0], y=p[1], theta=p[2], nbrs=got[i])))
         return up
 
     def _process_faults(self, k: int, lockstep: bool) -> None:
@@ -365,7 +401,7 @@ class WorldNode(RoleNode):
                 self.dead.add(act.agent)
                 self.frozen.discard(act.agent)
                 # a process the launcher could not kill (or run by hand) ends all the same
-                self._pub_obs[act.agent].put(encode(End(k=k, reason="killed ([[faults]])")))
+                self._send_obs(act.agent, encode(End(k=k, reason="killed ([[faults]])")))
             elif act.action == "stop":
                 self.frozen.add(act.agent)
             else:
@@ -452,7 +488,7 @@ class WorldNode(RoleNode):
                 rtf=t / wall if wall > 0 else 0.0,
                 late=self.late + self.collector.late,
             )
-            pub_state.put(encode(state))
+            self._send(pub_state, SUPERVISOR, self.keys.state, encode(state))
             self.k = k
             if sc.run.stop_when_done and self._all_within():
                 return "all_reached"
@@ -533,7 +569,7 @@ class WorldNode(RoleNode):
             # the pose is the next step's (already integrated): an agent takes only the
             # neighbours of an observation of a step it has seen
             p = poses[self.index[i]]
-            self._pub_obs[i].put(encode(Obs(k=k, t=t, x=p[0], y=p[1], theta=p[2], nbrs=nbrs)))
+            self._send_obs(i, encode(Obs(k=k, t=t, x=p[0], y=p[1], theta=p[2], nbrs=nbrs)))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -551,6 +587,16 @@ WORLD_RUNTIME = "(rx: (worker_threads: 8))"
 
 def main(args: argparse.Namespace) -> int:
     os.environ.setdefault("ZENOH_RUNTIME", WORLD_RUNTIME)  # read when Zenoh starts, below
-    r = role_args(args)
-    node = WorldNode(r.sc, r.keys, r.opts, r.clock, expect_supervisor=not args.no_supervisor)
+    r = role_args(args, ROLE)
+    opts = r.opts
+    if opts.secure is not None and opts.mode == "router":
+        # the hub: it enforces the run's access control, generated from the scenario
+        opts = dataclasses.replace(opts, access_control=access_control(r.sc.ids, r.keys.run_id))
+    node = WorldNode(r.sc, r.keys, opts, r.clock, expect_supervisor=not args.no_supervisor)
+    if opts.access_control is not None:
+        node.log.info(
+            "access control: %d rules for the run's %d roles, everything else denied",
+            len(opts.access_control["rules"]),
+            len(opts.access_control["policies"]),
+        )
     return run(node, node.run)

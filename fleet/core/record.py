@@ -10,6 +10,10 @@ message's one declaration in :mod:`fleet.core.wire`):
   /fleet/summary  json     fleet.Summary  once, at the end
   /raw/<key>      msgpack  (none)         networked runs: every wire message, as received
 
+and, for viewers, Foxglove's standard messages built by :mod:`fleet.core.scene` at the rates
+of ``[record]``: ``/fleet/scene`` (foxglove.SceneUpdate), ``/tf`` (foxglove.FrameTransform),
+``/fleet/log`` (foxglove.Log, every event) and ``/fleet/plot`` (fleet.Plot, flat JSON).
+
 The per-step channel is msgpack because JSON's float formatting costs ~30 us a step, more than
 the whole simulation step; the rare channels are JSON so that Foxglove shows them as they are.
 
@@ -28,7 +32,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import msgspec
 from mcap.reader import make_reader
@@ -40,7 +44,11 @@ from fleet.core.config import Scenario, parse_scenario, scenario_to_jsonable
 from fleet.core.errors import ConfigError, RecordError
 from fleet.core.wire import Config, Event, Layout, Step, Summary, encode, json_schema, to_json
 
-RECORD_VERSION = 3
+if TYPE_CHECKING:
+    from fleet.core.scene import LiveServer, SceneBuilder
+
+#: 4: the Foxglove channels (fleet.core.scene) and the scenario's [record]
+RECORD_VERSION = 4
 PROFILE = "fleet"
 TOPIC_CONFIG = "/fleet/config"
 TOPIC_STEP = "/fleet/step"
@@ -109,11 +117,16 @@ def _ns(t: float) -> int:
     return _MAX_NS if t >= 9.2e9 else round(t * 1e9)
 
 
+#: the log time of sim time ``t`` in every record channel
+sim_ns = _ns
+
+
 class Recorder:
     """Writes a fleet record. Use as a context manager; :meth:`finish` is idempotent.
 
     ``flush_every`` steps the writer closes its chunk and flushes the file, which bounds what a
-    SIGKILL can lose.
+    SIGKILL can lose. ``scene`` (default on) adds the Foxglove channels of
+    :mod:`fleet.core.scene`; ``live`` serves them as they are written, paced by its speed.
     """
 
     def __init__(
@@ -127,6 +140,8 @@ class Recorder:
         clock: str = "",
         chunk_size: int = 64 * 1024,
         flush_every: int = 500,
+        scene: bool = True,
+        live: LiveServer | None = None,
     ) -> None:
         self.path = Path(path)
         self.sc = sc
@@ -141,6 +156,19 @@ class Recorder:
         for topic, (kind, name, enc) in CHANNELS.items():
             sid = self._writer.register_schema(name, "jsonschema", json_schema(kind, name))
             self._channels[topic] = self._writer.register_channel(topic, enc, sid)
+        self._scene: SceneBuilder | None = None
+        self._live = live
+        if scene or live is not None:
+            from fleet.core.scene import SceneBuilder
+
+            self._scene = SceneBuilder(sc, self.layout)
+            for spec in self._scene.channels:
+                sid = self._writer.register_schema(
+                    spec.schema_name, spec.schema_encoding, spec.schema
+                )
+                self._channels[spec.topic] = self._writer.register_channel(
+                    spec.topic, spec.message_encoding, sid
+                )
         self._flush_every = flush_every
         self._since_flush = 0
         self._finished = False
@@ -175,11 +203,15 @@ class Recorder:
         """One step: the poses at ``t`` and the commands applied from ``t`` on."""
         if self._finished:
             return
+        if self._live is not None:
+            self._live.at(step.t)
         t_ns = _ns(step.t)
         self._last_t_ns = t_ns
         self._writer.add_message(self._channels[TOPIC_STEP], t_ns, encode(step), t_ns)
         for ev in events:
             self.write_event(ev)
+        if self._scene is not None:
+            self._write_viewer(self._scene.step(step, t_ns))
         self.steps += 1
         self.last_k = step.k
         self._since_flush += 1
@@ -190,6 +222,18 @@ class Recorder:
         if not self._finished:
             t_ns = _ns(ev.t)
             self._writer.add_message(self._channels[TOPIC_EVENTS], t_ns, to_json(ev), t_ns)
+            if self._scene is not None:
+                self._write_viewer([self._scene.event(ev, t_ns)])
+
+    def _write_viewer(self, msgs: Sequence[tuple[str, int, bytes]]) -> None:
+        """Foxglove messages: into the record, and to the live server if there is one."""
+        add = self._writer.add_message
+        channels = self._channels
+        live = self._live
+        for topic, t_ns, data in msgs:
+            add(channels[topic], t_ns, data, t_ns)
+            if live is not None:
+                live.publish(topic, t_ns, data)
 
     def write_raw(self, key: str, data: bytes, wall_ns: int | None = None) -> None:
         """A wire message exactly as received, on the channel named by its key expression."""
@@ -215,6 +259,8 @@ class Recorder:
             return
         body = summary or Summary(steps=self.steps, reason=reason)
         body.steps = self.steps
+        if self._scene is not None:
+            self._write_viewer(self._scene.last())  # the last step, drawn
         t_ns = self._last_t_ns
         self._writer.add_message(self._channels[TOPIC_SUMMARY], t_ns, to_json(body), t_ns)
         self._finished = True

@@ -9,6 +9,8 @@ A :class:`RoleNode` owns what each of them needs and nothing more:
   :class:`StopRequested`, or a role's own :class:`Note`) in one queue, which the role's main
   thread reads with a deadline;
 * :meth:`RoleNode.decode`, the one place a payload is decoded, checked and counted as malformed;
+* with ``--secure``, the origin tags (:class:`fleet.core.security.Origin`): :meth:`RoleNode.tag`
+  for what this role sends, :meth:`RoleNode.genuine` for what it receives;
 * stdlib :mod:`logging` under ``fleet.<role>``, and Zenoh's own log when ``RUST_LOG`` is set.
 """
 
@@ -33,6 +35,7 @@ from fleet.core.wire import Codec, Keys, check_run_id
 
 if TYPE_CHECKING:
     from fleet.core.config import Scenario
+    from fleet.core.security import Origin
 
 T = TypeVar("T")
 #: the exit code of a role stopped by SIGINT or SIGTERM
@@ -46,6 +49,8 @@ class Sample:
     key: str
     payload: bytes
     wall_ns: int
+    #: the Zenoh attachment (with ``--secure``: the sender's origin tag)
+    attachment: bytes | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,7 +96,9 @@ def setup_logging(level: str | None = None) -> None:
 class RoleNode:
     """The shared frame of a role process; see the module docstring."""
 
-    def __init__(self, name: str, keys: Keys, opts: ZenohOptions) -> None:
+    def __init__(
+        self, name: str, keys: Keys, opts: ZenohOptions, ids: tuple[int, ...] = ()
+    ) -> None:
         self.name = name
         self.keys = keys
         self.opts = opts
@@ -99,6 +106,30 @@ class RoleNode:
         self.inbox: queue.SimpleQueue[InboxEvent] = queue.SimpleQueue()
         self.malformed = 0
         self.stop_signal: int | None = None
+        #: ``--secure``: the origin keys this role tags with and checks by (None: no tags)
+        self.origin: Origin | None = None
+        if opts.secure is not None:
+            from fleet.core.security import Origin
+
+            self.origin = Origin.of(opts.secure, ids)
+            self.log.info(
+                "secure: %s's credentials from %s (valid until %s UTC), TLS only",
+                opts.secure.role,
+                opts.secure.dir,
+                f"{opts.secure.not_after:%Y-%m-%d %H:%M}",
+            )
+
+    # ---- origin tags (--secure) ----
+    def tag(self, role: str, key: str, payload: bytes) -> bytes | None:
+        """The attachment of a message this process sends ``role`` (or as ``role``) on
+        ``key``: its origin tag, or None on a run without ``--secure``."""
+        return None if self.origin is None else self.origin.tag(role, key, payload)
+
+    def genuine(self, role: str, key: str, payload: bytes, attachment: bytes | None) -> bool:
+        """Did ``role`` send this (or, for the world, was it sent to ``role``)? Always true
+        without ``--secure``; else the tag must be right. A receiver counts a false as
+        malformed and drops the message."""
+        return self.origin is None or self.origin.valid(role, key, payload, attachment)
 
     # ---- the stop ----
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
@@ -124,7 +155,15 @@ class RoleNode:
 
     def on_sample(self, sample: Any) -> None:
         """A Zenoh callback: enqueue only (Zenoh threads must not block or call Zenoh)."""
-        self.inbox.put(Sample(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+        att = sample.attachment
+        self.inbox.put(
+            Sample(
+                str(sample.key_expr),
+                sample.payload.to_bytes(),
+                time.time_ns(),
+                None if att is None else att.to_bytes(),
+            )
+        )
 
     def on_alive(self, sample: Any) -> None:
         who = self.keys.parse_alive(str(sample.key_expr))
@@ -165,8 +204,10 @@ class RoleArgs:
     opts: ZenohOptions
 
 
-def role_args(args: argparse.Namespace) -> RoleArgs:
-    """Logging, the scenario, the run id, the clock and the Zenoh options of a role command."""
+def role_args(args: argparse.Namespace, role: str) -> RoleArgs:
+    """Logging, the scenario, the run id, the clock and the Zenoh options of a role command;
+    ``role`` names the credentials ``--secure`` takes (``world``, ``agent-3``, ...). A client
+    keeps trying to reach its router for ``[network] ready_timeout``."""
     from fleet.core.config import load_scenario
 
     setup_logging()
@@ -175,7 +216,12 @@ def role_args(args: argparse.Namespace) -> RoleArgs:
         sc=sc,
         keys=Keys(check_run_id(args.run_id or sc.run.name)),
         clock=args.clock or sc.network.clock,
-        opts=ZenohOptions.from_args(args, lease_ms=sc.network.lease_ms),
+        opts=ZenohOptions.from_args(
+            args,
+            lease_ms=sc.network.lease_ms,
+            role=role,
+            connect_timeout_ms=int(sc.network.ready_timeout * 1000),
+        ),
     )
 
 

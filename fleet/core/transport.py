@@ -1,9 +1,11 @@
 """Zenoh sessions: the connection flags every entry point shares, and the config they make.
 
 Flags (as in the zenoh-python examples): ``--connect ENDPOINT`` and ``--listen ENDPOINT``
-(repeatable), ``--mode peer|client|router`` and ``--config FILE`` (a Zenoh JSON5 config,
-applied first; the flags override it). Multicast scouting is always off and, unless told
-otherwise, a peer listens on ``tcp/127.0.0.1:0`` only: nothing listens on other interfaces.
+(repeatable), ``--mode peer|client|router``, ``--config FILE`` (a Zenoh JSON5 config,
+applied first; the flags override it) and ``--secure DIR`` (the role's credentials from
+``fleet keys``: TLS only, mutual TLS, user and password, and on a hub the access control; see
+:mod:`fleet.core.security`). Multicast scouting is always off and, unless told otherwise, a
+peer listens on ``tcp/127.0.0.1:0`` only: nothing listens on other interfaces.
 """
 
 from __future__ import annotations
@@ -12,13 +14,19 @@ import argparse
 import json
 import secrets
 import socket
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fleet.core.errors import BadInputError, TransportError
 
+if TYPE_CHECKING:
+    from fleet.core.security import Credentials
+
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
+#: where a secure router listens unless told otherwise
+DEFAULT_SECURE_LISTEN = "tls/127.0.0.1:0"
 MODES = ("peer", "client", "router")
 #: how long a client keeps trying to reach its router when it opens its session
 CLIENT_CONNECT_TIMEOUT_MS = 30000
@@ -51,6 +59,12 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="a Zenoh JSON5 config file, applied before the flags",
     )
+    g.add_argument(
+        "--secure",
+        metavar="DIR",
+        help="the role's credentials (fleet keys CONFIG --out DIR): TLS endpoints only, mutual "
+        "TLS, user and password; a router (the hub) also enforces the access control",
+    )
 
 
 @dataclass(frozen=True)
@@ -62,15 +76,37 @@ class ZenohOptions:
     lease_ms: int | None = None
     #: a client's open() gives up after this long without its router (default 30 s)
     connect_timeout_ms: int | None = None
+    #: ``--secure``: the role's credentials, checked (None: a plain session)
+    secure: Credentials | None = None
+    #: the access control a secure hub (``--mode router``) enforces
+    access_control: Mapping[str, Any] | None = None
 
     @classmethod
-    def from_args(cls, args: argparse.Namespace, lease_ms: int | None = None) -> ZenohOptions:
+    def from_args(
+        cls,
+        args: argparse.Namespace,
+        lease_ms: int | None = None,
+        *,
+        role: str | None = None,
+        connect_timeout_ms: int | None = None,
+    ) -> ZenohOptions:
+        """The options of the flags; with ``--secure DIR``, ``role``'s credentials are loaded
+        and checked here (a :class:`BadInputError` naming the file when they are not right)."""
+        secure = None
+        if getattr(args, "secure", None):
+            from fleet.core.security import load_credentials
+
+            if role is None:
+                raise BadInputError("--secure: this command has no role to take credentials for")
+            secure = load_credentials(args.secure, role)
         return cls(
             connect=tuple(args.connect or ()),
             listen=tuple(args.listen or ()),
             mode=args.mode or "peer",
             config_file=getattr(args, "zenoh_config", None),
             lease_ms=lease_ms,
+            connect_timeout_ms=connect_timeout_ms,
+            secure=secure,
         )
 
 
@@ -98,6 +134,16 @@ def make_config(opts: ZenohOptions) -> Any:
         _check_endpoint("--connect", e)
     for e in opts.listen:
         _check_endpoint("--listen", e)
+    if opts.secure is not None:
+        from fleet.core.security import check_endpoints
+
+        if opts.mode == "peer":
+            raise BadInputError(
+                "--secure: a peer has no router to enforce the access control; run the hub "
+                "(the world, or fleet router) with --mode router and the others --mode client"
+            )
+        check_endpoints("--connect", opts.connect)
+        check_endpoints("--listen", opts.listen)
     if opts.config_file:
         path = Path(opts.config_file)
         if not path.is_file():
@@ -115,7 +161,7 @@ def make_config(opts: ZenohOptions) -> Any:
         conf.insert_json5("scouting/multicast/enabled", "false")
         listen = list(opts.listen)
         if not listen and opts.mode != "client" and not opts.config_file:
-            listen = [DEFAULT_LISTEN]
+            listen = [DEFAULT_SECURE_LISTEN if opts.secure is not None else DEFAULT_LISTEN]
         if listen:
             conf.insert_json5("listen/endpoints", json.dumps(listen))
         if opts.connect:
@@ -131,6 +177,24 @@ def make_config(opts: ZenohOptions) -> Any:
             conf.insert_json5("transport/link/tx/lease", json.dumps(int(opts.lease_ms)))
     except Exception as err:
         raise BadInputError(f"zenoh config: {err}") from None
+    if opts.secure is not None:
+        from fleet.core.security import session_settings
+
+        if opts.mode == "router" and opts.access_control is None:
+            raise BadInputError(
+                "--secure: a secure router enforces the run's access control, and none was given"
+            )
+        settings = session_settings(
+            opts.secure,
+            hub=opts.mode == "router",
+            connect=opts.connect,
+            acl=opts.access_control,
+        )
+        try:
+            for key, value in settings:
+                conf.insert_json5(key, json.dumps(value))
+        except Exception as err:
+            raise BadInputError(f"--secure: zenoh config: {err}") from None
     return conf
 
 

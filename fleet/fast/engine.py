@@ -32,7 +32,7 @@ from fleet.core.record import Recorder
 from fleet.core.wire import LinkCount, Step
 from fleet.fast import kernel
 from fleet.fast.plan import Plan, make_plan, unsupported
-from fleet.result import SimResult
+from fleet.result import SimResult, WatchesMonitor
 from fleet.supervisor.monitor import GOAL_REACHED, Monitor, StepCheck
 
 #: the row buffers hold about this many values (8 bytes each) between two record writes
@@ -319,6 +319,8 @@ def run_fast(
     if not rec and backend == "numpy":
         chunk = 1 << 30
     monitor = Monitor(sc)
+    if isinstance(progress, WatchesMonitor):
+        progress.watch(monitor)
     ids = list(sc.ids)
     heard_of = _Heard(plan, ids)
     writer = _StepWriter(sc, recorder, heard_of) if recorder is not None else None

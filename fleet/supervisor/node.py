@@ -12,11 +12,15 @@ What it tells others, over Zenoh (never as text on a pipe):
   supervisor/progress  every ``progress_every`` steps
   supervisor/ack       once every step up to the world's last is recorded: the end handshake
   supervisor/finished  once the record is closed, with what it holds
+
+With ``--live PORT`` it also serves the record's Foxglove channels (fleet/core/scene.py) on a
+WebSocket server, started before its liveliness token, so the server is up once the run is.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import time
 from pathlib import Path
@@ -71,8 +75,10 @@ class Supervisor(RoleNode):
         *,
         toml_text: str = "",
         progress_every: int = 100,
+        live: tuple[str, int] | None = None,
     ) -> None:
         super().__init__(ROLE, keys, opts)
+        self.live = live  # (host, port) of the live server, or None
         self.sc = sc
         self.out = out
         self.clock = clock
@@ -98,12 +104,19 @@ class Supervisor(RoleNode):
         self.rtf = 0.0
         self.late = 0
         self._own = keys.root + "/supervisor/"
+        self._from_world = (keys.state, keys.done)
         self._pub: dict[str, Any] = {}
 
     def _say(self, key: str, msg: Any) -> None:
         pub = self._pub.get(key)
         if pub is not None:
-            pub.put(encode(msg))
+            data = encode(msg)
+            # --secure: the world takes only an Ack with the supervisor's origin tag
+            tag = self.tag(ROLE, key, data) if key == self.keys.ack else None
+            if tag is None:
+                pub.put(data)
+            else:
+                pub.put(data, attachment=tag)
 
     def _handle(self, rec: Recorder, ev: Any) -> None:
         if isinstance(ev, Liveliness):
@@ -117,6 +130,9 @@ class Supervisor(RoleNode):
                 self.alive.add(ev.id)
             return
         if not isinstance(ev, Sample) or ev.key.startswith(self._own):
+            return
+        if ev.key in self._from_world and not self.genuine(ROLE, ev.key, ev.payload, ev.attachment):
+            self.malformed += 1  # --secure: a state or an end not from the world: not recorded
             return
         rec.write_raw(ev.key, ev.payload, ev.wall_ns)
         if ev.key == self.keys.state:
@@ -203,18 +219,29 @@ class Supervisor(RoleNode):
     def run(self) -> int:
         keys = self.keys
         reason = "interrupted"
+        live = None
         # the session first: a bad Zenoh flag must not leave an empty record in --out's place
         with (
             self.session() as s,
-            Recorder(
-                self.out,
-                self.sc,
-                mode="up",
-                toml_text=self.toml_text,
-                run_id=keys.run_id,
-                clock=self.clock,
-            ) as rec,
+            contextlib.ExitStack() as stack,
         ):
+            if self.live is not None:
+                from fleet.core.scene import LiveServer, channels_for
+
+                host, port = self.live
+                live = stack.enter_context(LiveServer(channels_for(self.sc), host, port))
+                self.log.info("live: %s", live.url)
+            rec = stack.enter_context(
+                Recorder(
+                    self.out,
+                    self.sc,
+                    mode="up",
+                    toml_text=self.toml_text,
+                    run_id=keys.run_id,
+                    clock=self.clock,
+                    live=live,
+                )
+            )
             import zenoh
 
             block = zenoh.CongestionControl.BLOCK
@@ -317,10 +344,17 @@ class Supervisor(RoleNode):
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_role_arguments(p)
     p.add_argument("--out", metavar="RUN.mcap", required=True)
+    p.add_argument(
+        "--live",
+        type=int,
+        metavar="PORT",
+        help="serve the scene, log and plot live on this port (0: a free one)",
+    )
+    p.add_argument("--live-host", default="127.0.0.1", metavar="HOST")
 
 
 def main(args: argparse.Namespace) -> int:
-    r = role_args(args)
+    r = role_args(args, ROLE)
     out = Path(args.out)
     make_parent(out)
     sup = Supervisor(
@@ -330,5 +364,6 @@ def main(args: argparse.Namespace) -> int:
         out,
         r.clock,
         toml_text=Path(args.config).read_text(encoding="utf-8"),
+        live=None if args.live is None else (args.live_host, args.live),
     )
     return run(sup, sup.run)

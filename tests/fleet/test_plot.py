@@ -26,6 +26,7 @@ from fleet.core.errors import BadInputError, RecordError
 from fleet.core.record import RecordData, Recorder, read_record
 from fleet.core.wire import Event
 from fleet.plot import (
+    COMMANDS_PNG,
     CONSTRAINTS_PNG,
     GID_END_DISC,
     GID_GOAL,
@@ -40,6 +41,8 @@ from fleet.plot import (
     GID_VIOLATION_VALUE,
     GID_VIOLATIONS,
     GID_ZERO,
+    LINKS_PNG,
+    LYAPUNOV_PNG,
     PATHS_PNG,
     constraints_figure,
     paths_figure,
@@ -51,6 +54,7 @@ REPO = Path(__file__).resolve().parents[2]
 PAPER = REPO / "configs" / "paper.toml"
 COLLISION = REPO / "configs" / "collision.toml"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+ALL_PNGS = [PATHS_PNG, CONSTRAINTS_PNG, LYAPUNOV_PNG, COMMANDS_PNG, LINKS_PNG]
 #: agent 3 of the varied scenario has this radius; agent 4 has none, so the config's default
 WIDE = 0.35
 #: the varied scenario's second obstacle
@@ -307,12 +311,12 @@ def test_violations_are_marked_over_time_with_their_value(records: dict[str, Pat
 # ---- the files and the command ----------------------------------------------------------------
 
 
-def test_both_pngs_are_written_into_a_created_folder(
+def test_every_png_is_written_into_a_created_folder(
     tmp_path: Path, records: dict[str, Path]
 ) -> None:
     out = tmp_path / "out" / "nested"
     paths = plot_record(records["paper"], out)
-    assert paths == [out / PATHS_PNG, out / CONSTRAINTS_PNG]
+    assert paths == [out / name for name in ALL_PNGS]
     for p in paths:
         assert p.is_file()
         w, h = _png_size(p)
@@ -322,13 +326,13 @@ def test_both_pngs_are_written_into_a_created_folder(
         assert float(img[..., :3].min()) < 0.5  # not a blank canvas
 
 
-def test_plot_cli_prints_the_two_paths(
+def test_plot_cli_prints_the_paths(
     tmp_path: Path, records: dict[str, Path], capsys: pytest.CaptureFixture[str]
 ) -> None:
     assert cli_main(["plot", str(records["collision"]), "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out.split()
-    assert out == [str(tmp_path / PATHS_PNG), str(tmp_path / CONSTRAINTS_PNG)]
-    assert [Path(p).read_bytes()[:8] for p in out] == [PNG_MAGIC, PNG_MAGIC]
+    assert out == [str(tmp_path / name) for name in ALL_PNGS]
+    assert [Path(p).read_bytes()[:8] for p in out] == [PNG_MAGIC] * len(ALL_PNGS)
 
 
 # ---- errors -----------------------------------------------------------------------------------

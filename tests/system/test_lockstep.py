@@ -17,7 +17,8 @@ import pytest
 from syshelp import PAPER, Proc, Procs, assert_same_run, raw_topic, try_read
 
 from fleet.core.config import load_scenario
-from fleet.core.record import RecordData, read_record
+from fleet.core.record import RecordData, iter_messages, read_record
+from fleet.core.scene import TOPICS as SCENE_TOPICS
 from fleet.core.transport import free_tcp_port
 
 #: seconds a whole paper run may take on a busy 2-core machine (it takes ~4-6 s idle)
@@ -62,6 +63,26 @@ def test_up_lockstep_is_the_same_run_as_sim(
     assert_same_run(rec, sim_record(PAPER))
     assert [e.agents for e in rec.events if e.kind == "goal_reached"] == [[3], [4], [2], [1]]
     assert not up.left_over(), f"processes left: {up.left_over()}"
+
+
+def _viewer_messages(path: str) -> list[tuple[str, int, bytes]]:
+    """The record's Foxglove channels (fleet/core/scene.py), as stored: topic, time, bytes."""
+    return [(t, m.log_time, m.data) for t, m in iter_messages(path) if t in SCENE_TOPICS]
+
+
+@pytest.mark.timeout(180)
+def test_up_lockstep_records_the_same_scene_as_sim(
+    paper_up: UpRun, sim_record: Callable[[Path], RecordData]
+) -> None:
+    """The scene, /tf, the log and the plot are built from the steps and events alone, so the
+    lockstep networked record holds them byte for byte as fleet sim's does."""
+    rec = paper_up.record
+    assert rec is not None, paper_up.proc.output()
+    up, sim = _viewer_messages(rec.path), _viewer_messages(sim_record(PAPER).path)
+    assert {t for t, _, _ in sim} == set(SCENE_TOPICS)
+    assert len(up) == len(sim)
+    for n, (a, b) in enumerate(zip(up, sim, strict=True)):
+        assert a == b, f"message {n}: {a[:2]} (up) differs from {b[:2]} (sim)"
 
 
 @pytest.mark.timeout(180)

@@ -207,6 +207,8 @@ def test_every_channel_is_present_with_its_schema_and_encoding(paper_record: Pat
         assert header.profile == "fleet"
         assert header.library == f"fleet record v{RECORD_VERSION}"
         for topic, ch in topics.items():
+            if topic not in FLEET_TOPICS:
+                continue  # the Foxglove channels: tests/fleet/core/test_scene.py
             assert ch.message_encoding == ("msgpack" if topic == TOPIC_STEP else "json")
             schema = summary.schemas[ch.schema_id]
             assert schema.encoding == "jsonschema"
@@ -273,7 +275,7 @@ def test_mcap_library_alone_reads_a_record(paper_record: Path, sc: Scenario) -> 
     """The recipe the README gives: make_reader, then msgpack for /fleet/step, JSON for the rest."""
     decoded: dict[str, list[Any]] = {t: [] for t in FLEET_TOPICS}
     with open(paper_record, "rb") as f:
-        for _schema, channel, message in make_reader(f).iter_messages():
+        for _schema, channel, message in make_reader(f).iter_messages(topics=FLEET_TOPICS):
             if channel.message_encoding == "msgpack":
                 obj = msgpack.unpackb(message.data)
             else:

@@ -1,0 +1,716 @@
+"""What a viewer shows of a run: Foxglove's standard messages, built from the record's steps.
+
+One :class:`SceneBuilder` turns each :class:`~fleet.core.wire.Step` and
+:class:`~fleet.core.wire.Event` into the messages of these channels, under Foxglove's own
+schema names, so that Foxglove draws them with no plug-in:
+
+  /fleet/scene  protobuf  foxglove.SceneUpdate    at ``[record] scene_rate`` (10 Hz): in the
+                                                  fixed frame ``world``, z = 0, every entity
+                                                  every time, under stable ids (below)
+  /tf           protobuf  foxglove.FrameTransform  with each scene: ``robot_<i>`` under ``world``
+  /fleet/log    protobuf  foxglove.Log            every event: ERROR for a violation, WARNING for
+                                                  a link drop, a lost agent, a missing command or
+                                                  a law that raised, INFO for the rest
+  /fleet/plot   json      fleet.Plot              at ``[record] plot_rate`` (10 Hz): flat numbers,
+                                                  ``t`` and per agent i ``x_i``, ``y_i``,
+                                                  ``theta_i``, ``u_i``, ``omega_i``, ``V_i`` and
+                                                  ``min_c_i`` (the smallest c it is part of:
+                                                  c_ij, c_im, c_i0); a NaN is null
+
+Entity ids: ``region`` (the disc O), ``obstacle/<m>``, ``goal/<i>``, ``robot/<i>`` (a disc of
+its radius, a heading arrow and a label; grey while stopped, red while one of its c < 0),
+``trail/<i>`` (its last ``[record] trail`` seconds, in at most 50 segments) and ``links`` (a line
+for each pair of agents with a link in range: green when each agent of the pair that may hear
+the other used a position of it at most one step old, orange when one used an older one or
+none).
+
+The messages are built with ``foxglove-sdk``'s message types and encoders, and written by the
+record's own ``mcap`` writer (:class:`~fleet.core.record.Recorder`). Building the Python
+message objects and the writer's per-message work (a /tf message per robot) share the cost
+(``bench/sim_speed.py``), so the primitives of the static entities are built once, and only
+their timestamp is new in each scene. :class:`LiveServer` serves the same messages with
+``foxglove-sdk``'s WebSocket server.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import msgspec
+from foxglove import messages as fm
+
+from fleet.core.config import Scenario
+from fleet.core.errors import BadInputError
+from fleet.core.wire import Event, Layout, Step
+
+TOPIC_SCENE = "/fleet/scene"
+TOPIC_TF = "/tf"
+TOPIC_LOG = "/fleet/log"
+TOPIC_PLOT = "/fleet/plot"
+#: every Foxglove topic a record may hold, in the order they are registered
+TOPICS = (TOPIC_SCENE, TOPIC_TF, TOPIC_LOG, TOPIC_PLOT)
+#: the fixed frame of the scene
+FRAME = "world"
+PLOT_SCHEMA = "fleet.Plot"
+#: the per-agent fields of /fleet/plot, each as <field>_<id>
+PLOT_FIELDS = ("x", "y", "theta", "u", "omega", "V", "min_c")
+
+#: events at WARNING in /fleet/log (a violation is an ERROR, anything else INFO)
+WARNING_KINDS = frozenset({"link_drop", "agent_lost", "command_missing", "controller_error"})
+
+_PALETTE = (
+    (0.12, 0.47, 0.71),
+    (1.00, 0.50, 0.05),
+    (0.17, 0.63, 0.17),
+    (0.58, 0.40, 0.74),
+    (0.55, 0.34, 0.29),
+    (0.89, 0.47, 0.76),
+    (0.09, 0.75, 0.81),
+    (0.74, 0.74, 0.13),
+)
+_GREY = (0.55, 0.55, 0.55)
+_RED = (0.90, 0.10, 0.10)
+_FRESH = (0.20, 0.80, 0.30)
+_STALE = (1.00, 0.55, 0.00)
+#: the disc O is drawn as a polygon of this many sides
+_CIRCLE_SIDES = 64
+_LINE_LIST = fm.LinePrimitiveLineType.LineList
+#: a trail keeps at most this many points (besides the current position)
+_TRAIL_POINTS = 50
+_DISC_HEIGHT = 0.02
+
+
+def robot_frame(agent_id: int) -> str:
+    """The frame of agent ``agent_id`` in /tf."""
+    return f"robot_{agent_id}"
+
+
+def _hue(a: int) -> tuple[float, float, float]:
+    """The colour of the agent at index ``a``."""
+    return _PALETTE[a % len(_PALETTE)]
+
+
+def _color(rgb: tuple[float, float, float], a: float) -> fm.Color:
+    return fm.Color(r=rgb[0], g=rgb[1], b=rgb[2], a=a)
+
+
+def _rotation(theta: float) -> fm.Quaternion:
+    """The quaternion of a heading ``theta`` about z (none for a non-finite one)."""
+    half = 0.5 * theta if math.isfinite(theta) else 0.0
+    return fm.Quaternion(x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
+
+
+def _pose(x: float, y: float, theta: float = 0.0) -> fm.Pose:
+    return fm.Pose(position=fm.Vector3(x=x, y=y, z=0.0), orientation=_rotation(theta))
+
+
+@dataclass(frozen=True)
+class ChannelSpec:
+    """One Foxglove channel: its topic, schema and message encoding."""
+
+    topic: str
+    schema_name: str
+    schema_encoding: str  # "protobuf" | "jsonschema"
+    schema: bytes
+    message_encoding: str  # "protobuf" | "json"
+
+
+def every_steps(rate: float, dt: float) -> int:
+    """A channel at ``rate`` Hz is written every this many steps (0: never)."""
+    if rate <= 0.0:
+        return 0
+    return max(1, round(1.0 / (rate * dt)))
+
+
+def plot_schema(ids: Sequence[int]) -> bytes:
+    """The JSON schema of /fleet/plot for these agents: every property a number (or null)."""
+    props: dict[str, Any] = {"t": {"type": "number"}}
+    for i in ids:
+        for f in PLOT_FIELDS:
+            props[f"{f}_{i}"] = {"type": ["number", "null"]}
+    doc = {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": PLOT_SCHEMA,
+        "type": "object",
+        "properties": props,
+        "required": list(props),
+    }
+    return json.dumps(doc).encode()
+
+
+Msg = tuple[str, int, bytes]
+
+
+def channels_for(sc: Scenario) -> list[ChannelSpec]:
+    """The Foxglove channels of a scenario's record, as its ``[record]`` rates make them:
+    /fleet/scene and /tf unless ``scene_rate = 0``, /fleet/log always, /fleet/plot unless
+    ``plot_rate = 0``."""
+    kinds: list[tuple[str, Any]] = []
+    if every_steps(sc.record.scene_rate, sc.run.dt):
+        kinds += [(TOPIC_SCENE, fm.SceneUpdate), (TOPIC_TF, fm.FrameTransform)]
+    kinds.append((TOPIC_LOG, fm.Log))
+    out: list[ChannelSpec] = []
+    for topic, kind in kinds:
+        s = kind.get_schema()
+        out.append(ChannelSpec(topic, s.name, s.encoding, bytes(s.data), "protobuf"))
+    if every_steps(sc.record.plot_rate, sc.run.dt):
+        out.append(ChannelSpec(TOPIC_PLOT, PLOT_SCHEMA, "jsonschema", plot_schema(sc.ids), "json"))
+    return out
+
+
+class SceneBuilder:
+    """Builds the Foxglove messages of one run, step by step (see the module's docstring).
+
+    :meth:`step` returns the messages due at a step (none, most steps), :meth:`event` the log
+    message of an event and :meth:`last` the scene of the last step seen when it was not
+    already drawn. The same steps make the same bytes, which is why ``fleet sim`` and a
+    lockstep ``fleet up`` record the same scene."""
+
+    def __init__(self, sc: Scenario, layout: Layout) -> None:
+        self.ids = list(layout.ids)
+        dt = sc.run.dt
+        self.scene_every = every_steps(sc.record.scene_rate, dt)
+        self.plot_every = every_steps(sc.record.plot_rate, dt)
+        # a trail point every ``_trail_every`` scenes, ``_trail_len`` of them: the last
+        # ``trail`` seconds in at most _TRAIL_POINTS points, and the current position
+        scenes = math.ceil(sc.record.trail / (self.scene_every * dt)) if self.scene_every else 0
+        self._trail_every = max(1, math.ceil(scenes / _TRAIL_POINTS))
+        self._trail_len = math.ceil(scenes / self._trail_every) if sc.record.trail > 0 else 0
+        self._scenes = 0
+        index = {i: a for a, i in enumerate(self.ids)}
+        self._radius = [sc.agent(i).radius for i in self.ids]
+        self._pairs = [(index[i], index[j]) for i, j in layout.agent_pairs]
+        self._obstacle_of = [index[i] for i, _ in layout.obstacle_pairs]
+        # the links as pairs of agents: for each pair, its links (layout index, hearer, heard)
+        by_pair: dict[tuple[int, int], list[tuple[int, int, int]]] = {}
+        for n, (i, j) in enumerate(layout.links):
+            a, b = index[i], index[j]
+            by_pair.setdefault((min(a, b), max(a, b)), []).append((n, a, j))
+        self._link_pairs = sorted(by_pair.items())
+        self._trails: list[deque[Any]] = [deque(maxlen=self._trail_len) for _ in self.ids]
+        self._last: tuple[Step, int] | None = None
+        self._scene_k = -1  # the last step drawn in a scene, and in the plot
+        self._plot_k = -1
+        self._plot_keys = [[f"{f}_{i}" for f in PLOT_FIELDS] for i in self.ids]
+        self._plot_enc = msgspec.json.Encoder()
+        self._colors = [_color(_hue(a), 0.9) for a in range(len(self.ids))]
+        self._grey = _color(_GREY, 0.9)
+        self._red = _color(_RED, 0.95)
+        self._white = _color((1.0, 1.0, 1.0), 1.0)
+        self._fresh = _color(_FRESH, 0.8)
+        self._stale = _color(_STALE, 0.9)
+        self._trail_colors = [_color(_hue(a), 0.6) for a in range(len(self.ids))]
+        self._sizes = [fm.Vector3(x=2 * r, y=2 * r, z=_DISC_HEIGHT) for r in self._radius]
+        self._static = self._static_parts(sc)
+        self.channels = channels_for(sc)
+
+    def _static_parts(self, sc: Scenario) -> list[tuple[str, dict[str, Any]]]:
+        """The entities that never move, as (id, primitives) built once: the disc O, the
+        obstacles and the goals."""
+        cx, cy = sc.region.center
+        R0 = sc.region.R0
+        ring = [
+            fm.Point3(
+                x=cx + R0 * math.cos(2 * math.pi * n / _CIRCLE_SIDES),
+                y=cy + R0 * math.sin(2 * math.pi * n / _CIRCLE_SIDES),
+                z=0.0,
+            )
+            for n in range(_CIRCLE_SIDES)
+        ]
+        parts: list[tuple[str, dict[str, Any]]] = [
+            (
+                "region",
+                {
+                    "lines": [
+                        fm.LinePrimitive(
+                            type=fm.LinePrimitiveLineType.LineLoop,
+                            thickness=0.03,
+                            points=ring,
+                            color=_color((0.6, 0.6, 0.7), 0.8),
+                        )
+                    ]
+                },
+            )
+        ]
+        for m, ob in enumerate(sc.obstacles):
+            d = 2 * ob.radius
+            parts.append(
+                (
+                    f"obstacle/{m}",
+                    {
+                        "cylinders": [
+                            fm.CylinderPrimitive(
+                                pose=_pose(ob.center[0], ob.center[1]),
+                                size=fm.Vector3(x=d, y=d, z=0.1),
+                                bottom_scale=1.0,
+                                top_scale=1.0,
+                                color=_color((0.35, 0.35, 0.35), 1.0),
+                            )
+                        ]
+                    },
+                )
+            )
+        for a, i in enumerate(self.ids):
+            g = sc.agent(i).goal
+            parts.append(
+                (
+                    f"goal/{i}",
+                    {
+                        "cylinders": [
+                            fm.CylinderPrimitive(
+                                pose=_pose(g[0], g[1]),
+                                size=self._sizes[a],
+                                bottom_scale=1.0,
+                                top_scale=1.0,
+                                color=_color(_hue(a), 0.3),
+                            )
+                        ],
+                        "texts": [
+                            fm.TextPrimitive(
+                                pose=_pose(g[0], g[1] - self._radius[a] - 0.15),
+                                billboard=True,
+                                font_size=12.0,
+                                scale_invariant=True,
+                                color=_color(_hue(a), 0.8),
+                                text=f"goal {i}",
+                            )
+                        ],
+                    },
+                )
+            )
+        return parts
+
+    def min_c(self, step: Step) -> list[float]:
+        """For each agent, the smallest c it is part of (c_ij, c_im, c_i0), NaN if one is."""
+        m = list(step.c_region)
+        for (a, b), c in zip(self._pairs, step.c_agents, strict=True):
+            if c < m[a] or c != c:
+                m[a] = c
+            if c < m[b] or c != c:
+                m[b] = c
+        for a, c in zip(self._obstacle_of, step.c_obstacles, strict=True):
+            if c < m[a] or c != c:
+                m[a] = c
+        # a NaN met before a smaller c is kept: c < NaN is false
+        return m
+
+    # ---- messages ----
+    def step(self, step: Step, t_ns: int) -> list[Msg]:
+        """The messages due at this step (``t_ns``: its log time): the scene and /tf, and the
+        plot, each at its rate."""
+        self._last = (step, t_ns)
+        k = step.k
+        scene = bool(self.scene_every) and k % self.scene_every == 0
+        plot = bool(self.plot_every) and k % self.plot_every == 0
+        return self._due(step, t_ns, scene, plot) if scene or plot else []
+
+    def last(self) -> list[Msg]:
+        """The scene and the plot of the last step seen, each unless it was drawn already."""
+        if self._last is None:
+            return []
+        step, t_ns = self._last
+        scene = bool(self.scene_every) and step.k != self._scene_k
+        plot = bool(self.plot_every) and step.k != self._plot_k
+        return self._due(step, t_ns, scene, plot) if scene or plot else []
+
+    def _due(self, step: Step, t_ns: int, scene: bool, plot: bool) -> list[Msg]:
+        min_c = self.min_c(step)
+        out: list[Msg] = []
+        if scene:
+            self._scene_k = step.k
+            out += self._scene(step, t_ns, min_c)
+        if plot:
+            self._plot_k = step.k
+            out.append(self._plot(step, t_ns, min_c))
+        return out
+
+    def event(self, ev: Event, t_ns: int) -> Msg:
+        """The /fleet/log message of an event."""
+        if ev.kind == "violation":
+            level = fm.LogLevel.Error
+        elif ev.kind in WARNING_KINDS:
+            level = fm.LogLevel.Warning
+        else:
+            level = fm.LogLevel.Info
+        sec, nsec = divmod(t_ns, 1_000_000_000)
+        log = fm.Log(
+            timestamp=fm.Timestamp(sec, nsec),
+            level=level,
+            message=ev.line(),
+            name=ev.kind,
+        )
+        return (TOPIC_LOG, t_ns, log.encode())
+
+    def _plot(self, step: Step, t_ns: int, min_c: list[float]) -> Msg:
+        doc: dict[str, float] = {"t": step.t}
+        for keys, x, y, th, cmd, c in zip(
+            self._plot_keys, step.x, step.y, step.theta, step.cmd, min_c, strict=True
+        ):
+            doc[keys[0]] = x
+            doc[keys[1]] = y
+            doc[keys[2]] = th
+            doc[keys[3]] = cmd[0]
+            doc[keys[4]] = cmd[1]
+            doc[keys[5]] = cmd[2]
+            doc[keys[6]] = c
+        return (TOPIC_PLOT, t_ns, self._plot_enc.encode(doc))
+
+    def _scene(self, step: Step, t_ns: int, min_c: list[float]) -> list[Msg]:
+        sec, nsec = divmod(t_ns, 1_000_000_000)
+        ts = fm.Timestamp(sec, nsec)
+        stopped = set(step.stopped)
+        keep = self._scenes % self._trail_every == 0  # this position stays in the trail
+        self._scenes += 1
+        entities = [
+            fm.SceneEntity(timestamp=ts, frame_id=FRAME, id=eid, **prims)
+            for eid, prims in self._static
+        ]
+        points = [fm.Point3(x=x, y=y, z=0.0) for x, y in zip(step.x, step.y, strict=True)]
+        tfs: list[Msg] = []
+        for a, i in enumerate(self.ids):
+            x, y, th = step.x[a], step.y[a], step.theta[a]
+            r = self._radius[a]
+            pose = _pose(x, y, th)
+            c = min_c[a]
+            color = (
+                self._grey
+                if i in stopped
+                else self._red
+                if not c >= 0.0  # below 0, or NaN
+                else self._colors[a]
+            )
+            entities.append(
+                fm.SceneEntity(
+                    timestamp=ts,
+                    frame_id=FRAME,
+                    id=f"robot/{i}",
+                    cylinders=[
+                        fm.CylinderPrimitive(
+                            pose=pose,
+                            size=self._sizes[a],
+                            bottom_scale=1.0,
+                            top_scale=1.0,
+                            color=color,
+                        )
+                    ],
+                    arrows=[
+                        fm.ArrowPrimitive(
+                            pose=pose,
+                            shaft_length=1.2 * r,
+                            shaft_diameter=0.25 * r,
+                            head_length=0.6 * r,
+                            head_diameter=0.6 * r,
+                            color=self._white,
+                        )
+                    ],
+                    texts=[
+                        fm.TextPrimitive(
+                            pose=pose,
+                            billboard=True,
+                            font_size=14.0,
+                            scale_invariant=True,
+                            color=self._white,
+                            text=str(i),
+                        )
+                    ],
+                )
+            )
+            if self._trail_len:
+                trail = self._trails[a]
+                if keep:
+                    trail.append(points[a])
+                entities.append(
+                    fm.SceneEntity(
+                        timestamp=ts,
+                        frame_id=FRAME,
+                        id=f"trail/{i}",
+                        lines=[
+                            fm.LinePrimitive(
+                                type=fm.LinePrimitiveLineType.LineStrip,
+                                thickness=0.02,
+                                points=[*trail, points[a]] if not keep else list(trail),
+                                color=self._trail_colors[a],
+                            )
+                        ],
+                    )
+                )
+            tfs.append(
+                (
+                    TOPIC_TF,
+                    t_ns,
+                    fm.FrameTransform(
+                        timestamp=ts,
+                        parent_frame_id=FRAME,
+                        child_frame_id=robot_frame(i),
+                        translation=fm.Vector3(x=x, y=y, z=0.0),
+                        rotation=_rotation(th),
+                    ).encode(),
+                )
+            )
+        entities.append(self._links(step, points, ts))
+        scene = fm.SceneUpdate(entities=entities).encode()
+        return [(TOPIC_SCENE, t_ns, scene), *tfs]
+
+    def _links(self, step: Step, points: list[Any], ts: Any) -> Any:
+        """The ``links`` entity: a line per pair with a link in range, fresh or stale, each
+        a LineList over the robots' positions by index (a pair is two small integers)."""
+        fresh: list[int] = []
+        stale: list[int] = []
+        links = step.links
+        heard = step.heard
+        ages = step.age_steps
+        # for each hearer, the ids it used a position of at most one step old
+        used: list[set[int] | None] = [None] * len(self.ids)
+        for (a, b), members in self._link_pairs:
+            up = False
+            ok = True
+            for n, hearer, j in members:
+                if links[n]:
+                    up = True
+                    if ok:
+                        got = used[hearer]
+                        if got is None:
+                            got = used[hearer] = (
+                                {
+                                    x
+                                    for x, g in zip(heard[hearer], ages[hearer], strict=False)
+                                    if g <= 1
+                                }
+                                if ages
+                                else set(heard[hearer])
+                            )
+                        ok = j in got
+            if up:
+                (fresh if ok else stale).extend((a, b))
+        # (no indices would mean "the points in order": a line without pairs has no points)
+        lines = [
+            fm.LinePrimitive(
+                type=_LINE_LIST,
+                thickness=0.02,
+                points=points if idx else [],
+                color=color,
+                indices=idx,
+            )
+            for idx, color in ((fresh, self._fresh), (stale, self._stale))
+        ]
+        return fm.SceneEntity(timestamp=ts, frame_id=FRAME, id="links", lines=lines)
+
+
+def rebuild(
+    sc: Scenario, layout: Layout, steps: Sequence[Step], events: Sequence[Event]
+) -> list[Msg]:
+    """The Foxglove messages of a run from its steps and events, in the order the Recorder
+    writes them (a step's events, then its scene), and the last step's scene."""
+    from fleet.core.record import sim_ns
+
+    builder = SceneBuilder(sc, layout)
+    by_step: dict[int, list[Event]] = {}
+    for ev in events:
+        by_step.setdefault(ev.step, []).append(ev)
+    out: list[Msg] = []
+    for step in steps:
+        out += [builder.event(ev, sim_ns(ev.t)) for ev in by_step.get(step.k, [])]
+        out += builder.step(step, sim_ns(step.t))
+    out += builder.last()
+    return out
+
+
+# ---- live ------------------------------------------------------------------------------------
+
+
+class LiveServer:
+    """``foxglove-sdk``'s WebSocket server with the record's Foxglove channels.
+
+    ``speed`` paces :meth:`at` to ``speed`` times real time (None: no pacing). A bad host or a
+    port already in use is bad input naming ``--live``/``--live-host``."""
+
+    def __init__(
+        self,
+        channels: Sequence[ChannelSpec],
+        host: str,
+        port: int,
+        *,
+        name: str = "fleet",
+        speed: float | None = None,
+    ) -> None:
+        import foxglove
+        from foxglove.websocket import ServerListener
+
+        self.host = host
+        self._ctx = foxglove.Context()
+        self._channels = {
+            c.topic: foxglove.Channel(
+                c.topic,
+                schema=foxglove.Schema(
+                    name=c.schema_name, encoding=c.schema_encoding, data=c.schema
+                ),
+                message_encoding=c.message_encoding,
+                context=self._ctx,
+            )
+            for c in channels
+        }
+        self.subscribed = threading.Event()
+        subscribed = self.subscribed
+
+        class _Listener(ServerListener):
+            def on_subscribe(self, client: Any, channel: Any) -> None:
+                subscribed.set()
+
+        try:
+            self._server = foxglove.start_server(
+                name=name,
+                host=host,
+                port=port,
+                context=self._ctx,
+                server_listener=_Listener(),
+            )
+        except RuntimeError as err:
+            why = str(err).removeprefix("FoxgloveError: ")
+            raise BadInputError(
+                f"--live {port} --live-host {host}: cannot serve on {host}:{port}: {why}"
+            ) from None
+        self.port = self._server.port
+        self._speed = speed
+        self._t0: float | None = None
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    def publish(self, topic: str, t_ns: int, data: bytes) -> None:
+        ch = self._channels.get(topic)
+        if ch is not None:
+            ch.log(data, log_time=t_ns)
+
+    def at(self, t: float) -> None:
+        """Wait until sim time ``t`` is due on the wall clock (pacing; no-op without speed)."""
+        speed = self._speed
+        if speed is None:
+            return
+        now = time.monotonic()
+        if self._t0 is None:
+            self._t0 = now - t / speed
+            return
+        wait = self._t0 + t / speed - now
+        if wait > 0:
+            time.sleep(wait)  # pacing to the wall clock, not waiting for readiness
+
+    def wait_for_viewer(self, poll: float = 0.2) -> None:
+        """Block until a client subscribes to a channel (Ctrl-C still works)."""
+        while not self.subscribed.wait(poll):
+            pass
+
+    def close(self) -> None:
+        self._server.stop()
+
+    def __enter__(self) -> LiveServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# ---- layout ----------------------------------------------------------------------------------
+
+
+def layout_json(sc: Scenario) -> str:
+    """A Foxglove layout (the app's "Import from file" format) for a scenario's fleet: a 3D
+    panel on /fleet/scene seen from above, centred on the disc O, a Plot panel with every
+    agent's V and min c (min c dashed, on the right axis), and a Log panel on /fleet/log."""
+    ids = list(sc.ids)
+    cx, cy = sc.region.center
+    palette = ["#" + "".join(f"{round(255 * v):02x}" for v in c) for c in _PALETTE]
+    series: list[dict[str, Any]] = []
+    for n, i in enumerate(ids):
+        color = palette[n % len(palette)]
+        series.append(
+            {
+                "value": f"{TOPIC_PLOT}.V_{i}",
+                "enabled": True,
+                "timestampMethod": "receiveTime",
+                "label": f"V {i}",
+                "color": color,
+            }
+        )
+    for n, i in enumerate(ids):
+        color = palette[n % len(palette)]
+        series.append(
+            {
+                "value": f"{TOPIC_PLOT}.min_c_{i}",
+                "enabled": True,
+                "timestampMethod": "receiveTime",
+                "label": f"min c {i}",
+                "color": color,
+                "lineStyle": "dashed",
+                "yAxisId": "c",
+                "useRightYAxis": True,
+            }
+        )
+    three_d = {
+        "followTf": FRAME,
+        "fixedFrame": FRAME,
+        "followMode": "follow-none",
+        "topics": {TOPIC_SCENE: {"visible": True}},
+        "cameraState": {
+            "perspective": False,
+            "distance": round(4.0 * sc.region.R0, 3),
+            "phi": 0.0,
+            "thetaOffset": 90.0,
+            "targetOffset": [cx, cy, 0.0],
+            "target": [0.0, 0.0, 0.0],
+            "targetOrientation": [0.0, 0.0, 0.0, 1.0],
+            "fovy": 45.0,
+            "near": 0.01,
+            "far": 5000.0,
+        },
+        "scene": {"transforms": {"showLabel": False}},
+        "layers": {
+            "grid": {
+                "visible": True,
+                "layerId": "foxglove.Grid",
+                "frameId": FRAME,
+                "size": 2 * math.ceil(sc.region.R0 + max(abs(cx), abs(cy))),
+                "divisions": 2 * math.ceil(sc.region.R0 + max(abs(cx), abs(cy))),
+                "lineWidth": 1,
+                "color": "#248eff40",
+                "position": [0, 0, 0],
+                "rotation": [0, 0, 0],
+            }
+        },
+    }
+    plot = {
+        "paths": series,
+        "showLegend": True,
+        "legendDisplay": "floating",
+        "showPlotValuesInLegend": True,
+        "isSynced": True,
+        "xAxisVal": "timestamp",
+        "secondaryAxes": [{"id": "c", "label": "min c"}],
+        "rightAxis": {"label": "min c"},
+    }
+    log = {"topicToRender": TOPIC_LOG, "minLogLevel": 1, "searchTerms": []}
+    doc = {
+        "configById": {"3D!fleet": three_d, "Plot!fleet": plot, "RosOut!fleet": log},
+        "globalVariables": {},
+        "userNodes": {},
+        "playbackConfig": {"speed": 1},
+        "layout": {
+            "direction": "row",
+            "first": "3D!fleet",
+            "second": {
+                "direction": "column",
+                "first": "Plot!fleet",
+                "second": "RosOut!fleet",
+                "splitPercentage": 60,
+            },
+            "splitPercentage": 55,
+        },
+    }
+    return json.dumps(doc, indent=2) + "\n"
