@@ -14,6 +14,7 @@ import argparse
 import json
 import secrets
 import socket
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -198,11 +199,43 @@ def make_config(opts: ZenohOptions) -> Any:
     return conf
 
 
+#: hosts of an endpoint that only this machine reaches
+_LOOPBACK = ("localhost", "::1", "[::1]")
+
+
+def _host(endpoint: str) -> str:
+    rest = endpoint.partition("/")[2].split("#", 1)[0]
+    return rest.rpartition(":")[0] or rest
+
+
+def insecure_warning(opts: ZenohOptions) -> str | None:
+    """The warning for a plain session on an endpoint other hosts can reach (None: secure, or
+    loopback only): on a network, anyone who reaches it can read and steer the run."""
+    if opts.secure is not None:
+        return None
+    open_to = [
+        e
+        for e in (*opts.connect, *opts.listen)
+        if not (_host(e).startswith("127.") or _host(e) in _LOOPBACK)
+    ]
+    if not open_to:
+        return None
+    return (
+        f"warning: {', '.join(open_to)} is reachable from other hosts and this session is not "
+        "secure: anyone on that network can read every position and steer any robot (give "
+        "every role --secure DIR from fleet keys; README, Security)"
+    )
+
+
 def open_session(opts: ZenohOptions) -> Any:
-    """Open a Zenoh session; the caller must close it (use ``with``)."""
+    """Open a Zenoh session; the caller must close it (use ``with``). A plain session on an
+    endpoint other hosts can reach says so on stderr (:func:`insecure_warning`)."""
     import zenoh
 
     conf = make_config(opts)
+    warning = insecure_warning(opts)
+    if warning is not None:
+        print(f"fleet: {warning}", file=sys.stderr, flush=True)
     try:
         return zenoh.open(conf)
     except Exception as err:

@@ -62,3 +62,26 @@ def test_a_client_whose_router_is_down_fails_to_open() -> None:
 def test_a_real_session_opens_and_closes_on_loopback() -> None:
     with open_session(ZenohOptions()) as s:
         assert str(s.zid())
+
+
+@pytest.mark.parametrize(
+    ("connect", "listen", "warned"),
+    [
+        ((), ("tcp/127.0.0.1:7447",), None),
+        (("tcp/localhost:7447",), (), None),
+        (("tcp/[::1]:7447",), (), None),
+        (("tcp/10.0.0.1:7447",), (), "tcp/10.0.0.1:7447"),
+        ((), ("tcp/0.0.0.0:7447",), "tcp/0.0.0.0:7447"),
+        (("tcp/127.0.0.1:1",), ("tcp/robot-3.lab:7447",), "tcp/robot-3.lab:7447"),
+    ],
+)
+def test_a_plain_session_open_to_a_network_is_warned_about(
+    connect: tuple[str, ...], listen: tuple[str, ...], warned: str | None
+) -> None:
+    from fleet.core.transport import insecure_warning
+
+    got = insecure_warning(ZenohOptions(connect=connect, listen=listen, mode="client"))
+    if warned is None:
+        assert got is None
+    else:
+        assert got is not None and warned in got and "--secure" in got
