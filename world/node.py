@@ -69,6 +69,10 @@ ACK_GRACE_S = 2.0
 #: how long the world waits, in lockstep, for the launcher to carry out a process fault
 FAULT_ACK_S = 10.0
 
+#: a put that Zenoh holds longer than this (s) is reported: the whole run waits on the world's
+#: puts (``BLOCK``), so a link that is stuck or full shows here first, named
+SLOW_PUT_S = 1.0
+
 CMD: Codec[Cmd] = Codec(Cmd)
 ACK: Codec[Ack] = Codec(Ack)
 FAULT_ACK: Codec[FaultAck] = Codec(FaultAck)
@@ -185,6 +189,7 @@ class WorldNode(RoleNode):
             self._cmd_keys, self.inbox, None if self.origin is None else self.genuine
         )
         self.k = -1  # the last step whose ground truth (world/state) was published
+        self.slow_puts = 0  # puts held longer than SLOW_PUT_S
         self.ended = False  # the run is over (agents leaving now is no news)
 
     # ---- inbox ----
@@ -231,11 +236,24 @@ class WorldNode(RoleNode):
         return c
 
     def _send(self, pub: Any, role: str, key: str, data: bytes) -> None:
-        """Publish ``data`` for ``role`` on ``key``; with --secure, with its origin tag."""
+        """Publish ``data`` for ``role`` on ``key``; with --secure, with its origin tag. A put
+        that Zenoh held for more than :data:`SLOW_PUT_S` is logged, with the key and the time."""
+        t0 = time.monotonic()
         if self.origin is None:
             pub.put(data)
         else:
             pub.put(data, attachment=self.origin.tag(role, key, data))
+        took = time.monotonic() - t0
+        if took > SLOW_PUT_S:
+            self.slow_puts += 1
+            self.log.warning(
+                "after step %d: a put on %s (for %s) was held %.2f s by Zenoh: its link is "
+                "stuck or full, and the run waited",
+                self.k,
+                key,
+                role,
+                took,
+            )
 
     def _send_obs(self, i: int, data: bytes) -> None:
         self._send(self._pub_obs[i], agent_role(i), self._obs_keys[i], data)
@@ -325,12 +343,13 @@ class WorldNode(RoleNode):
                     )
                     self._send(pub_done, SUPERVISOR, keys.done, encode(done))
                     self.log.info(
-                        "done after step %d (%s), %.2f s wall, %d malformed, %d late",
+                        "done after step %d (%s), %.2f s wall, %d malformed, %d late%s",
                         k,
                         reason,
                         wall,
                         self.malformed,
                         self.late,
+                        f", {self.slow_puts} slow puts" if self.slow_puts else "",
                     )
                 confirmed = self._await_ack(k)
             finally:

@@ -79,12 +79,14 @@ InboxEvent = Sample | Liveliness | StopRequested | Note
 
 
 def setup_logging(level: str | None = None) -> None:
-    """Log lines ``[role] message`` to stderr; ``FLEET_LOG`` sets the level (default INFO).
-    With ``RUST_LOG`` set, Zenoh's own log goes to stdout at that level."""
+    """Log lines ``HH:MM:SS.mmm [role] message`` to stderr (the host's clock, so that the logs
+    of a run's processes line up); ``FLEET_LOG`` sets the level (default INFO). With
+    ``RUST_LOG`` set, Zenoh's own log goes to stdout at that level."""
     logging.basicConfig(
         stream=sys.stderr,
         level=(level or os.environ.get("FLEET_LOG", "INFO")).upper(),
-        format="[%(name)s] %(message)s",
+        format="%(asctime)s.%(msecs)03d [%(name)s] %(message)s",
+        datefmt="%H:%M:%S",
         force=True,
     )
     if os.environ.get("RUST_LOG"):
