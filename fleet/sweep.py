@@ -775,11 +775,14 @@ def run_local(tasks: Sequence[Task], jobs: int) -> Iterator[dict[str, Any]]:
             f.cancel()
         # the runs in flight are lost: end the workers by pid (they are this process's own)
         workers = list(multiprocessing.active_children())
-        pool.shutdown(wait=False, cancel_futures=True)
         for w in workers:
             w.terminate()
         for w in workers:
             w.join(timeout=5)
+        # then the pool, waiting for its manager thread (it sees its workers gone): one still
+        # running at exit races the interpreter's exit hook for its wake-up pipe, which then
+        # prints a traceback ("Bad file descriptor") after an interrupted sweep
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def run_dask(tasks: Sequence[Task], scheduler: str) -> Iterator[dict[str, Any]]:
