@@ -33,6 +33,7 @@ from fleet.core.config import Scenario
 from fleet.core.control import STOP
 from fleet.core.errors import LaunchError, WireError
 from fleet.core.role import (
+    HangReport,
     Liveliness,
     Note,
     RoleNode,
@@ -72,6 +73,10 @@ FAULT_ACK_S = 10.0
 #: a put that Zenoh holds longer than this (s) is reported: the whole run waits on the world's
 #: puts (``BLOCK``), so a link that is stuck or full shows here first, named
 SLOW_PUT_S = 1.0
+
+#: a step that takes longer than this (s; more in lockstep, see WorldNode._hang_limit) gets
+#: every thread's stack on stderr: a hang shows where it is, in the world's log
+HANG_S = 15.0
 
 CMD: Codec[Cmd] = Codec(Cmd)
 ACK: Codec[Ack] = Codec(Ack)
@@ -464,6 +469,18 @@ class WorldNode(RoleNode):
         )
 
     def _loop(self, pub_obs: dict[int, Any], pub_state: Any, t_wall0: float) -> str:
+        with HangReport(self._hang_limit()) as hang:
+            return self._steps(pub_obs, pub_state, t_wall0, hang)
+
+    def _hang_limit(self) -> float:
+        """How long one step may take before the world dumps its threads' stacks: longer than
+        any wait of its own (a lockstep step waits up to command_timeout, a fault's signal up
+        to FAULT_ACK_S)."""
+        return max(HANG_S, 2 * self.sc.network.command_timeout + FAULT_ACK_S)
+
+    def _steps(
+        self, pub_obs: dict[int, Any], pub_state: Any, t_wall0: float, hang: HangReport
+    ) -> str:
         sc = self.sc
         dt = sc.run.dt
         last = sc.steps
@@ -471,6 +488,7 @@ class WorldNode(RoleNode):
         latest: dict[int, Cmd] = {}
         stale_steps = max(1, math.floor(sc.network.stale_after / dt + 1e-9))
         for k in range(last + 1):
+            hang.kick()
             if self.stopping:
                 return "interrupted"
             t = k * dt

@@ -17,7 +17,9 @@ A :class:`RoleNode` owns what each of them needs and nothing more:
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import logging
+import math
 import os
 import queue
 import signal
@@ -93,6 +95,41 @@ def setup_logging(level: str | None = None) -> None:
         import zenoh
 
         zenoh.try_init_log_from_env()  # type: ignore[no-untyped-call]
+
+
+class HangReport:
+    """A watchdog on a loop that must move: when :meth:`kick` has not been called for
+    ``limit`` seconds, every thread's stack goes to stderr (``faulthandler``, which needs no
+    GIL, so it also shows a thread that holds it), once; the process goes on. ``kick`` re-arms
+    at most every ``limit / 4`` s, so it costs next to nothing per step."""
+
+    def __init__(self, limit: float) -> None:
+        if not limit > 0:
+            raise ValueError(f"HangReport: limit must be > 0, got {limit!r}")
+        self.limit = limit
+        self._armed_at = -math.inf
+        try:
+            self._fd: int | None = sys.stderr.fileno()
+        except (AttributeError, OSError, ValueError):
+            self._fd = None  # no real stderr (embedded): nothing to write the stacks to
+
+    def kick(self) -> None:
+        now = time.monotonic()
+        if self._fd is not None and now - self._armed_at >= self.limit / 4:
+            faulthandler.dump_traceback_later(self.limit, repeat=False, file=self._fd)
+            self._armed_at = now
+
+    def cancel(self) -> None:
+        if self._fd is not None:
+            faulthandler.cancel_dump_traceback_later()
+        self._armed_at = -math.inf
+
+    def __enter__(self) -> HangReport:
+        self.kick()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.cancel()
 
 
 class RoleNode:
