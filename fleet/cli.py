@@ -267,6 +267,14 @@ def _interrupt(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt
 
 
+def _stop_on_signals() -> None:
+    """SIGINT and SIGTERM both stop the command as Ctrl-C does, set here rather than inherited:
+    a process started in the background by a non-interactive shell inherits SIGINT ignored,
+    and Python then installs no Ctrl-C handler of its own."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _interrupt)
+
+
 def _warn(msgs: Sequence[str]) -> None:
     for m in msgs:
         print(f"fleet: warning: {m}", file=sys.stderr)
@@ -374,7 +382,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from fleet.report import render, summarize
     from fleet.sim import KeepingRecorder, choose_engine, simulate
 
-    signal.signal(signal.SIGTERM, _interrupt)
+    _stop_on_signals()
     sc = load_scenario(args.config)
     _warn(scenario_warnings(sc))
     engine = choose_engine(sc, args.engine)  # --engine fast on what it cannot run: exit 2
@@ -455,7 +463,7 @@ def cmd_play(args: argparse.Namespace) -> int:
     from fleet.core.record import iter_messages, read_record
     from fleet.core.scene import TOPICS, rebuild
 
-    signal.signal(signal.SIGTERM, _interrupt)
+    _stop_on_signals()
     path = Path(args.record)
     rec = read_record(path)
     msgs = [(topic, m.log_time, m.data) for topic, m in iter_messages(path) if topic in TOPICS]
@@ -610,7 +618,7 @@ def _positive_int(text: str) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from fleet.sweep import load_sweep, render_stats, run_sweep
 
-    signal.signal(signal.SIGTERM, _interrupt)  # as Ctrl-C: the table is closed in order
+    _stop_on_signals()  # the table is closed in order
     sweep = load_sweep(args.sweep)
     out = Path(args.out)
     if args.plot:

@@ -5,8 +5,10 @@ record is readable and ``fleet report`` works on it, and no process the run star
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -99,3 +101,37 @@ def test_signal_stops_the_run_and_everything_it_started(
     assert len(done) == 1 and isinstance(done[0], Done), done
     assert done[0].reason == "interrupted"
     assert done[0].k == last, f"Done.k = {done[0].k}, last recorded step {last}"
+
+
+#: run a command with SIGINT ignored, as a shell without job control starts a background job
+IGNORING_SIGINT = [
+    sys.executable,
+    "-c",
+    "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+    "os.execv(sys.argv[1], sys.argv[1:])",
+]
+
+
+@pytest.mark.timeout(180)
+def test_sigint_stops_a_command_that_was_started_with_sigint_ignored(
+    procs: Procs, tmp_path: Path
+) -> None:
+    """A process started in the background by a script inherits SIGINT ignored, and Python
+    then installs no Ctrl-C handler: fleet sets its own, so SIGINT still ends it in order."""
+    out = tmp_path / "live.mcap"
+    exe = shutil.which(FLEET[0]) or FLEET[0]
+    argv = [*IGNORING_SIGINT, exe, *FLEET[1:], "sim", str(PAPER), "--out", str(out)]
+    sim = procs.start("fleet sim, SIGINT ignored", [*argv, "--live", "0", "--no-wait", "--quiet"])
+
+    def died() -> str | None:
+        rc = sim.popen.poll()
+        return None if rc is None else f"fleet sim exited {rc} early\n{sim.output()}"
+
+    # paced to real time (--live), it is still running once its record holds steps
+    wait_for("steps in the record", lambda: has_a_step(out), START_DEADLINE_S, alive=died)
+    sim.popen.send_signal(signal.SIGINT)
+    rc = sim.wait(EXIT_DEADLINE_S)
+    assert rc == 130, f"fleet sim exited {rc} on SIGINT\n{sim.output()}"
+    assert "Traceback" not in sim.stderr
+    rec = try_read(out)
+    assert rec is not None and rec.complete and rec.steps, sim.output()
