@@ -12,24 +12,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+from simhelp import record_run
 
 from fleet.animate import GID_CLOCK, _Scene, animate, animate_record
 from fleet.cli import main as cli_main
-from fleet.core.config import loads_scenario
-from fleet.core.record import Recorder, read_record
+from fleet.core.record import read_record
 from fleet.html import frame_rows
-from fleet.sim import run_sim
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 def _record(path: Path, config: Path) -> Path:
-    text = config.read_text(encoding="utf-8")
-    sc = loads_scenario(text)
-    with Recorder(path, sc, toml_text=text) as rec:
-        res = run_sim(sc, rec)
-        rec.finish(reason=res.reason)
-    return path
+    return record_run(path, config.read_text(encoding="utf-8"))
 
 
 @pytest.fixture(scope="module")

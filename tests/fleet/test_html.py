@@ -18,6 +18,7 @@ from pathlib import Path
 import msgspec
 import pytest
 from PIL import Image, ImageChops
+from simhelp import record_run
 
 from fleet.cli import main as cli_main
 from fleet.core.config import loads_scenario
@@ -34,7 +35,6 @@ from fleet.html import (
     render_page,
     write_html,
 )
-from fleet.sim import run_sim
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIGS = REPO / "configs"
@@ -43,12 +43,7 @@ BROWSER_DEADLINE_S = 120.0
 
 
 def _record(path: Path, config: Path) -> Path:
-    text = config.read_text(encoding="utf-8")
-    sc = loads_scenario(text)
-    with Recorder(path, sc, toml_text=text) as rec:
-        res = run_sim(sc, rec)
-        rec.finish(reason=res.reason)
-    return path
+    return record_run(path, config.read_text(encoding="utf-8"))
 
 
 @pytest.fixture(scope="module")

@@ -19,6 +19,7 @@ from matplotlib.figure import Figure
 from matplotlib.image import imread
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch
+from simhelp import record_run
 
 from fleet.cli import main as cli_main
 from fleet.core.config import AgentConfig, loads_scenario
@@ -48,7 +49,6 @@ from fleet.plot import (
     paths_figure,
     plot_record,
 )
-from fleet.sim import run_sim
 
 REPO = Path(__file__).resolve().parents[2]
 PAPER = REPO / "configs" / "paper.toml"
@@ -73,11 +73,7 @@ def _varied_toml() -> str:
 
 
 def _record(path: Path, toml_text: str) -> Path:
-    sc = loads_scenario(toml_text)
-    with Recorder(path, sc, toml_text=toml_text) as rec:
-        res = run_sim(sc, rec)
-        rec.finish(reason=res.reason)
-    return path
+    return record_run(path, toml_text)
 
 
 @pytest.fixture(scope="module")

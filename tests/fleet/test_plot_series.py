@@ -13,11 +13,11 @@ from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 from matplotlib.image import imread
 from matplotlib.lines import Line2D
+from simhelp import record_run
 
 from fleet.core.config import loads_scenario
 from fleet.core.errors import RecordError
 from fleet.core.record import RecordData, Recorder, read_record
-from fleet.core.wire import Summary
 from fleet.plot import (
     COMMANDS_PNG,
     GID_AGE,
@@ -37,18 +37,12 @@ from fleet.plot import (
     lyapunov_figure,
     plot_record,
 )
-from fleet.sim import run_sim
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 def _record(path: Path, config: Path) -> Path:
-    text = config.read_text(encoding="utf-8")
-    sc = loads_scenario(text)
-    with Recorder(path, sc, toml_text=text) as rec:
-        res = run_sim(sc, rec)
-        rec.finish(Summary(steps=rec.steps, reason=res.reason, link_stats=res.link_stats))
-    return path
+    return record_run(path, config.read_text(encoding="utf-8"))
 
 
 @pytest.fixture(scope="module")

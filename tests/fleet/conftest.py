@@ -1,0 +1,6 @@
+"""Lets the tests of fleet import their shared helper module (simhelp)."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
