@@ -7,6 +7,9 @@
 #   WHEELS  a directory of wheels inside the build context: when given, pip installs from it
 #           alone (--no-index), for a build with no package index. Fill it with
 #             pip download -d WHEELS . "setuptools>=68" wheel
+#           (on a host whose Python is not the base's, add --only-binary=:all: --python-version
+#           and --platform for the base, and list the dependencies instead of "."; the Docker
+#           test does so: tests/system/dockerhelp.py, target_tags)
 # fleet goes into a venv, /opt/venv: a Debian python3's own pip is "externally managed".
 # `pip install .` without extras: no matplotlib, no numba (no role process needs them).
 # Two stages, so that neither the sources nor the wheels stay in a layer of the image.

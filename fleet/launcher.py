@@ -448,6 +448,8 @@ class Launch:
         while self.phase in ACTIVE:
             try:
                 return open_session(opts)
+            except BadInputError:
+                raise  # a flag or credential that is wrong: no retry makes it right
             except FleetError as err:
                 self._check_exits()
                 if time.monotonic() > deadline:

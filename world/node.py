@@ -326,6 +326,11 @@ class WorldNode(RoleNode):
                     reason = self._loop(pub_obs, pub_state, t_wall0)
                 except _Interrupted:
                     reason = "interrupted"
+                except BaseException:
+                    # not ready in time, or a fault of the world's own: the others are told
+                    # so (an interrupt is a stop asked for), and the error goes on up
+                    reason = "failed"
+                    raise
                 finally:
                     self.ended = True
                     k = self.k

@@ -253,6 +253,12 @@ class Supervisor(RoleNode):
             t0 = time.monotonic()
             try:
                 reason = self._loop(rec)
+            except BaseException as err:
+                # a stop asked for is "interrupted"; anything else (the world never came, a
+                # fault of the supervisor's own) is a failure, and the record says so
+                if not isinstance(err, KeyboardInterrupt | SystemExit):
+                    reason = "failed"
+                raise
             finally:
                 token.undeclare()
                 while (ev := self.get_nowait()) is not None:

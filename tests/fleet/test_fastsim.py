@@ -30,9 +30,15 @@ ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs"
 TOL = 1e-9
 
-BACKENDS = ["numpy"]
-if importlib.util.find_spec("numba") is not None:
-    BACKENDS.append("numba")
+HAVE_NUMBA = importlib.util.find_spec("numba") is not None
+#: numba's reason to skip (on CI, tests/conftest.py makes a skip a failure): its test ids are
+#: there whether it is installed or not, so the compiled kernel never goes untested unseen
+NO_NUMBA = "numba is not installed (pip install -e '.[test]' brings it)"
+needs_numba = pytest.mark.skipif(not HAVE_NUMBA, reason=NO_NUMBA)
+#: both backends, always: the numba one skipped (with its reason) where it cannot import
+BACKENDS = ["numpy", pytest.param("numba", marks=needs_numba, id="numba")]
+#: the backends that can run here, for loops inside a test
+RUNNABLE = ["numpy", "numba"] if HAVE_NUMBA else ["numpy"]
 
 
 def crowd(
@@ -292,7 +298,7 @@ def test_position_noise_agrees(backend: str, tmp_path: Path) -> None:
     assert_agree(loads_scenario(text + "\n[sensing]\nposition_noise = 0.01\n"), tmp_path, backend)
 
 
-@pytest.mark.skipif("numba" not in BACKENDS, reason="numba is not installed")
+@needs_numba
 def test_the_threaded_commands_agree(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from fleet.fast import engine
 
@@ -319,7 +325,7 @@ def test_fleet_sim_reports_what_it_wrote(tmp_path: Path) -> None:
             assert summarize(data) == summarize(read_record(path))
 
 
-@pytest.mark.skipif("numba" not in BACKENDS, reason="numba is not installed")
+@needs_numba
 def test_the_analytic_phi_dot_agrees(tmp_path: Path) -> None:
     """lbf_eval on dual numbers, neighbours' velocities from successive heard positions."""
     text = (CONFIGS / "paper.toml").read_text(encoding="utf-8")
@@ -382,7 +388,7 @@ def test_the_link_model_and_faults_are_the_scalar_engines(
     assert choose_engine(big, "scalar") == "scalar"
     with pytest.raises(BadInputError, match=re.escape(option)):
         choose_engine(sc, "fast")
-    for backend in BACKENDS:
+    for backend in RUNNABLE:
         with pytest.raises(BadInputError, match=re.escape(option)):
             run_fast(sc, backend=backend)
     cfg = tmp_path / "paper.toml"
@@ -419,7 +425,7 @@ def test_simulate_without_a_recorder_gives_the_same_outcome() -> None:
     sc = crowd(20, horizon=10.0, stop_when_done=False)
     ref = run_sim(sc)
     assert ref.monitor.counts["violation"] >= 3 and ref.monitor.min_c_agents < 0.0
-    for backend in BACKENDS:
+    for backend in RUNNABLE:
         res = run_fast(sc, backend=backend)
         assert (res.steps, res.reason, res.monitor.counts) == (
             ref.steps,

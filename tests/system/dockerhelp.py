@@ -13,11 +13,13 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import platform
 import shutil
 import signal
 import subprocess
 import sys
 import time
+import tomllib
 import urllib.request
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -31,10 +33,11 @@ DEBIAN_MIRROR = os.environ.get("FLEET_DEBIAN_MIRROR", "http://deb.debian.org/deb
 SUITE = "bookworm"
 #: python3-venv brings pip into the image's venv (ensurepip): Debian's own pip is not needed
 BASE_PACKAGES = "python3,python3-venv"
-#: the Python of that suite: the wheels pip downloads here must be for it
+#: the Python of that suite: the wheels pip downloads here are for it, whatever runs the test
 SUITE_PYTHON = (3, 11)
-#: the build backend (pyproject.toml's build-system.requires): pip builds fleet from the wheels
-BUILD_REQUIRES = ("setuptools>=68", "wheel")
+#: the oldest and newest glibc of the manylinux wheels that suite's Python can take (bookworm:
+#: glibc 2.36)
+SUITE_GLIBC = (5, 36)
 #: what the Dockerfile copies; the build context when the repository's file list is not known
 CONTEXT_PATHS = ("pyproject.toml", "README.md", "fleet", "agent", "world", "configs", "docker")
 
@@ -84,10 +87,6 @@ def why_not_here() -> str | None:
         return "no engine answers and there is no dockerd to start one (apt-get install docker.io)"
     if compose_command() is None:
         return "neither `docker compose` nor `docker-compose` (apt-get install docker-compose)"
-    if sys.version_info[:2] != SUITE_PYTHON:
-        have = ".".join(map(str, sys.version_info[:2]))
-        want = ".".join(map(str, SUITE_PYTHON))
-        return f"pip here downloads wheels for Python {have}; the {SUITE} base has {want}"
     return None
 
 
@@ -326,12 +325,38 @@ def stage_context(dst: Path) -> Path:
     return dst
 
 
+def target_tags() -> list[str]:
+    """pip's flags that pick wheels for the base image's Python and platform (CPython
+    ``SUITE_PYTHON`` on this machine's architecture, manylinux up to the suite's glibc), not
+    for the Python that runs the test: the image's Python is what matters."""
+    arch = platform.machine()
+    lo, hi = SUITE_GLIBC
+    plats = [f"manylinux_2_{v}_{arch}" for v in range(hi, lo - 1, -1)]
+    plats += [f"manylinux2014_{arch}", f"manylinux2010_{arch}", f"manylinux1_{arch}"]
+    flags = ["--only-binary=:all:", "--implementation", "cp"]
+    flags += ["--python-version", ".".join(map(str, SUITE_PYTHON))]
+    for p in plats:
+        flags += ["--platform", p]
+    return flags
+
+
+def project_requirements(project: Path) -> list[str]:
+    """What the image installs: fleet's dependencies (no extras) and its build backend."""
+    with (project / "pyproject.toml").open("rb") as f:
+        doc = tomllib.load(f)
+    return [*doc["project"]["dependencies"], *doc["build-system"]["requires"]]
+
+
 def start_pip_download(procs: Procs, project: Path, wheels: Path) -> Proc:
-    """Every wheel the image needs (and the build backend), by this venv's pip."""
+    """Every wheel the image needs to build and install fleet from its sources (its
+    dependencies and the build backend), for the base image's Python, by this venv's pip."""
     return procs.start(
         "pip download",
-        [sys.executable, "-m", "pip", "download", "-q", "-d", wheels, project, *BUILD_REQUIRES],
-    )
+        [
+            sys.executable, "-m", "pip", "download", "-q", "-d", wheels, *target_tags(),
+            *project_requirements(project),
+        ],
+    )  # fmt: skip
 
 
 def start_debootstrap(procs: Procs, rootfs: Path) -> Proc:

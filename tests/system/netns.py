@@ -7,6 +7,9 @@ address outside the namespaces it made. Every interface is created directly insi
 namespace, and every name carries a tag unique to the test run (the pid and random hex), so
 parallel runs never clash. :meth:`Network.delete` removes every namespace it made (the veth
 pairs and the bridge go with them); :func:`build` itself deletes what it made if it fails.
+Only a machine where no namespace can be made at all is a reason to skip
+(:class:`NetnsUnavailable`); any later step that fails is an error naming its command
+(:class:`NetnsError`), so a bug here fails the multi-host tests instead of skipping them.
 
 Processes run in a host with :meth:`Network.argv`: ``ip netns exec <ns> <command>``, which
 execs the command, so the pid a test starts is the pid of the command itself.
@@ -14,7 +17,6 @@ execs the command, so the pid a test starts is the pid of the command itself.
 
 from __future__ import annotations
 
-import contextlib
 import os
 import secrets
 import shutil
@@ -32,7 +34,13 @@ IP_TIMEOUT_S = 15.0
 
 
 class NetnsUnavailable(Exception):
-    """Namespaces (or the veth pairs and bridge between them) cannot be made here."""
+    """Namespaces cannot be made here at all (not root, no ``ip``, ``ip netns add`` refused):
+    the one reason a multi-host test may skip."""
+
+
+class NetnsError(RuntimeError):
+    """A step after the first namespace was made failed (a veth pair, the bridge, an address):
+    a bug here or in the machine's set-up, which fails the test, naming the command."""
 
 
 def unavailable_reason() -> str | None:
@@ -134,24 +142,27 @@ def existing() -> set[str]:
 
 def build(names: Sequence[str], tag: str | None = None) -> Network:
     """Namespaces for ``names`` (hosts get ``SUBNET.1``, ``.2``, ... in that order) and the
-    bridge between them. Raises :class:`NetnsUnavailable` (after deleting whatever it had
-    made) if any of it cannot be made."""
+    bridge between them. Raises :class:`NetnsUnavailable` when no namespace can be made
+    here, and :class:`NetnsError` naming the command when a later step fails (after deleting
+    whatever it had made, in both cases)."""
     why = unavailable_reason()
     if why:
         raise NetnsUnavailable(why)
     tag = tag or f"t{os.getpid()}-{secrets.token_hex(2)}"
     net = Network(tag=tag, bridge_ns=f"fleet-{tag}-bridge")
 
-    def add_ns(ns: str) -> None:
+    def add_ns(ns: str, *, first: bool = False) -> None:
         try:
             ip("netns", "add", ns)
         except (subprocess.CalledProcessError, subprocess.TimeoutExpired, OSError) as err:
-            raise NetnsUnavailable(f"cannot create a network namespace: {_why(err)}") from None
+            if first:  # namespaces cannot be made here at all: the one reason to skip
+                raise NetnsUnavailable(f"cannot create a network namespace: {_why(err)}") from None
+            raise
         net.made.append(ns)
         ip("-n", ns, "link", "set", "lo", "up")
 
     try:
-        add_ns(net.bridge_ns)
+        add_ns(net.bridge_ns, first=True)
         ip("-n", net.bridge_ns, "link", "add", BRIDGE, "type", "bridge")
         ip("-n", net.bridge_ns, "link", "set", BRIDGE, "up")
         for n, name in enumerate(names, start=1):
@@ -168,11 +179,11 @@ def build(names: Sequence[str], tag: str | None = None) -> Network:
             ip("-n", host.ns, "link", "set", host.dev, "up")
             net.hosts[name] = host
     except BaseException as err:
-        with contextlib.suppress(Exception):
-            net.delete()
+        left = net.delete()
         if isinstance(err, NetnsUnavailable):
             raise
         if isinstance(err, subprocess.CalledProcessError | subprocess.TimeoutExpired | OSError):
-            raise NetnsUnavailable(f"cannot build the emulated network: {_why(err)}") from None
+            gone = f"; and these would not go: {left}" if left else ""
+            raise NetnsError(f"building the emulated network: {_why(err)}{gone}") from None
         raise
     return net

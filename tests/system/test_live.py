@@ -42,6 +42,11 @@ WANT = {
 #: seconds for a process to print its URL, and for the frames to come
 START_S = 60.0
 FRAMES_S = 60.0
+#: scenes a paced run is watched for (10 Hz: 2 s of sim time)
+PACED_SCENES = 21
+#: how far the frames' arrival may trail their sending: the first frame seen may have waited
+#: in the server or the client (it can only make the wall span look shorter)
+PACE_SLACK_S = 1.0
 
 
 def _decoder(channel: dict[str, Any]) -> Callable[[bytes], Any]:
@@ -63,6 +68,8 @@ def _decoder(channel: dict[str, Any]) -> Callable[[bytes], Any]:
 class Seen:
     channels: dict[str, dict[str, Any]] = field(default_factory=dict)  # topic -> advertised
     frames: dict[str, list[tuple[int, Any]]] = field(default_factory=dict)  # topic -> decoded
+    #: topic -> the client's clock (s) when each frame came
+    arrived: dict[str, list[float]] = field(default_factory=dict)
 
 
 async def _watch(url: str, enough: Callable[[Seen], bool], timeout: float) -> Seen:
@@ -94,6 +101,7 @@ async def _watch(url: str, enough: Callable[[Seen], bool], timeout: float) -> Se
             assert op == 1
             topic = sub_topic[sub]
             seen.frames.setdefault(topic, []).append((log_time, decoders[topic](data[13:])))
+            seen.arrived.setdefault(topic, []).append(loop.time())
     return seen
 
 
@@ -151,8 +159,14 @@ def test_sim_live_serves_the_scene_paced_and_the_robots_move(procs: Procs, tmp_p
     sim = procs.fleet("fleet sim --live", "sim", PAPER, "--out", out, "--live", "0", "--quiet")
     url = _url(sim)
     assert int(url.rsplit(":", 1)[1]) > 0  # the real port, not 0
-    seen = asyncio.run(_watch(url, _scenes(8), FRAMES_S))
-    assert sim.poll() is None, "paced to real time, the paper run is still going"
+    seen = asyncio.run(_watch(url, _scenes(PACED_SCENES), FRAMES_S))
+    # paced to real time: sim time never runs ahead of the wall clock (a load can only slow
+    # the run down); unpaced, these 2 s of sim time would come in a few milliseconds
+    times, arrived = seen.frames["/fleet/scene"], seen.arrived["/fleet/scene"]
+    sim_span = (times[-1][0] - times[0][0]) / 1e9
+    wall_span = arrived[-1] - arrived[0]
+    assert sim_span >= (PACED_SCENES - 1) / 10 - 1e-9, sim_span  # 10 Hz scenes
+    assert sim_span <= wall_span + PACE_SLACK_S, (sim_span, wall_span)
     _check(seen, [1, 2, 3, 4])
     rc = _stop(sim)
     assert rc == 130, sim.output()

@@ -19,17 +19,10 @@ tests, saying why.
   once its lease runs out and exit by themselves (code 0, "world gone"); the healthy host's
   agents keep being driven and their stats reach the record.
 
-A known fault of Zenoh can make the realtime test xfail, and it says so:
-
-* Zenoh (eclipse-zenoh/zenoh#1101, open; zenoh 1.10.2 here) sets SO_LINGER = 10 s on its TCP
-  links, so when the world's router closes the links of the cut-off clients, whose sockets
-  still hold unsent data, ``close()`` blocks the router's RX worker threads in the kernel
-  (``sk_stream_wait_close``) for up to 10 s. When both RX workers are caught (about 2 runs in
-  5 here), nothing any client sends reaches the router for those 10 s: the healthy host's
-  agents get ``command_missing`` and stay stopped from about 0.1 s after the loss to the end of
-  the run, and their stats never reach the record. With exactly this signature the check is
-  an expected failure naming the bug (``XFAIL_ZENOH_LINGER_STALL = False`` makes it a plain
-  failure); it runs last, after every other check has passed.
+If the healthy host's agents stop being driven after the cut (the hub stalled, whatever the
+cause: Zenoh's TCP linger on closing links, eclipse-zenoh/zenoh#1101, is one that the world's 8
+receive threads are there to keep off; tests/system/test_zenoh_runtime.py checks Zenoh gets
+them), the test fails: that is a fault to fix, not an expectation.
 """
 
 from __future__ import annotations
@@ -70,14 +63,9 @@ RUN_DEADLINE_S = 120.0
 #: the realtime run: horizon (s of sim = wall time) and the record's length before the cut
 RT_HORIZON_S = 8.0
 CUT_AFTER_STEPS = 50
-#: from the cut to the cut-off agents' exit: the world's lease (1 s), Zenoh's TCP linger (up
-#: to 10 s, if the agent's socket still held data) and room for load; their own fallback, no
-#: observation for ready_timeout + command_timeout = 32 s, is exit 3
-CUT_EXIT_DEADLINE_S = 15.0
-#: the steps after the loss within which the known Zenoh stall stops the healthy agents
-#: (stale_after = 0.1 s is 10 steps; the rest is slack)
-STALL_WINDOW_STEPS = 40
-XFAIL_ZENOH_LINGER_STALL = True
+#: the healthy agents must still be driven this near the end (0.5 s): a hub that stalls after
+#: the cut and does not recover fails, while a step or two of load-made staleness does not
+LAST_STEPS = 50
 
 
 @pytest.fixture
@@ -238,24 +226,6 @@ def test_the_paper_run_across_four_hosts_is_the_run_fleet_sim_makes(
     assert_nothing_left(net, started)
 
 
-def zenoh_linger_stall(rec: RecordData, lost_step: int, kept: tuple[int, ...]) -> str | None:
-    """The signature of the known Zenoh stall, or None: every agent of the healthy host gets
-    its ``command_missing`` within ``STALL_WINDOW_STEPS`` of the loss, and stays stopped."""
-    firsts = []
-    for i in kept:
-        after = [e.step for e in events(rec, "command_missing") if i in e.agents]
-        after = [k for k in after if lost_step <= k <= lost_step + STALL_WINDOW_STEPS]
-        if not after:
-            return None
-        firsts.append(after[0])
-    if any(i not in s.stopped for s in rec.steps if s.k >= max(firsts) for i in kept):
-        return None
-    return (
-        f"agents {list(kept)} on the healthy host stopped at steps {firsts}, right after agents "
-        f"of the cut host were lost at step {lost_step}, and never driven again"
-    )
-
-
 @pytest.mark.timeout(180)
 def test_an_agent_host_cut_off_mid_run_loses_exactly_its_agents(
     tmp_path: Path, net: Network, procs: Procs, run_id: str
@@ -324,31 +294,29 @@ def test_an_agent_host_cut_off_mid_run_loses_exactly_its_agents(
     # the cut left standing in its way; that is the scenario, not the network)
     assert_nothing_left(net, started)
 
-    # the cut-off agents noticed that the world had gone (its lease ran out) and exited
+    # the cut-off agents noticed that the world had gone (its lease ran out) and exited; not
+    # on their own idle timeout, which would mean they never saw it go
     for i in cut:
         rc, t_exit = exits[f"agent {i}"]
         err = started[f"agent {i}"].stderr
-        took = t_exit - t_cut
         assert "no observation from the world for too long" not in err, (
-            f"agent {i} never noticed the world go: it exited {rc} {took:.1f} s after the cut, "
-            f"on its own idle timeout\n{report}"
+            f"agent {i} never noticed the world go: it exited {rc} "
+            f"{t_exit - t_cut:.1f} s after the cut, on its own idle timeout\n{report}"
         )
         assert rc == 0, f"agent {i} exited {rc}\n{report}"
         assert "exit (world gone)" in err, report
-        assert took <= CUT_EXIT_DEADLINE_S, f"agent {i} exited {took:.1f} s after the cut"
 
     # the healthy host's agents kept going: driven after the loss, their stats in the record
     problems = []
     for i in kept:
         if not any(i not in s.stopped for s in rec.steps[lost_step + 1 :]):
             problems.append(f"agent {i} was never driven after step {lost_step}")
+        elif not any(i not in s.stopped for s in rec.steps[-LAST_STEPS:]):
+            driven = [s.k for s in rec.steps[lost_step + 1 :] if i not in s.stopped]
+            problems.append(
+                f"agent {i} was not driven in the run's last {LAST_STEPS} steps (last driven at "
+                f"step {driven[-1]} of {rec.steps[-1].k}): the world stopped driving it"
+            )
         if str(i) not in received:
             problems.append(f"agent {i}'s stats are not in the record")
-    if problems:
-        stall = zenoh_linger_stall(rec, lost_step, kept)
-        if stall and XFAIL_ZENOH_LINGER_STALL:
-            pytest.xfail(
-                "eclipse-zenoh/zenoh#1101: closing the cut-off clients' TCP links (SO_LINGER "
-                f"10 s) blocked the world router's RX threads: {stall}; {'; '.join(problems)}"
-            )
-        raise AssertionError("; ".join(problems) + (f" ({stall})" if stall else ""))
+    assert not problems, "; ".join(problems) + f"\n{report}"

@@ -1,10 +1,16 @@
-"""The role frame's hang report: a real process, its real stderr."""
+"""The role frame's hang report: a real process, its real stderr.
+
+No test here waits for time to pass: the hung child waits for the test (on its stdin) until the
+report is on its stderr, and a cancelled report is shown gone by its watchdog thread, which
+``faulthandler`` ends on cancel (the child counts its own threads in /proc)."""
 
 from __future__ import annotations
 
+import queue
 import subprocess
 import sys
 import textwrap
+import threading
 
 import pytest
 
@@ -13,42 +19,101 @@ from fleet.core.role import HangReport
 DEADLINE_S = 60.0
 
 
-def child(body: str) -> subprocess.CompletedProcess[str]:
-    code = "import time\nfrom fleet.core.role import HangReport\n" + textwrap.dedent(body)
-    return subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=DEADLINE_S
+def child(body: str) -> subprocess.Popen[str]:
+    code = "import sys, os\nfrom fleet.core.role import HangReport\n" + textwrap.dedent(body)
+    return subprocess.Popen(
+        [sys.executable, "-c", code],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
 
 
+def lines(stream: object) -> queue.Queue[str]:
+    """The stream's lines, as they come, read by a thread of their own."""
+    q: queue.Queue[str] = queue.Queue()
+
+    def pump() -> None:
+        for line in stream:  # type: ignore[attr-defined]
+            q.put(line)
+
+    threading.Thread(target=pump, daemon=True).start()
+    return q
+
+
+def wait_line(q: queue.Queue[str], want: str, seen: list[str]) -> None:
+    """Read lines until one holds ``want``; fails at the deadline with what came."""
+    while True:
+        try:
+            line = q.get(timeout=DEADLINE_S)
+        except queue.Empty:
+            raise AssertionError(f"no line with {want!r} in {DEADLINE_S} s: {seen}") from None
+        seen.append(line)
+        if want in line:
+            return
+
+
 def test_a_loop_that_stops_moving_gets_every_threads_stack_on_stderr() -> None:
-    # the child's loop kicks once, then hangs in a function of its own for longer than the
-    # limit: the report names that function, and the process goes on to exit 0
+    # the child's loop kicks once, then hangs in a function of its own (reading its stdin)
+    # until the test has seen the report, which names that function; it then goes on
     p = child(
         """
         def stuck_in_here():
-            time.sleep(1.5)
+            sys.stdin.readline()
 
         with HangReport(0.3) as hang:
             hang.kick()
             stuck_in_here()
-        print("went on")
+        print("went on", flush=True)
         """
     )
-    assert p.returncode == 0, p.stderr
-    assert "went on" in p.stdout
-    assert "Timeout" in p.stderr and "stuck_in_here" in p.stderr, p.stderr
+    assert p.stdin is not None
+    err = lines(p.stderr)
+    seen: list[str] = []
+    try:
+        wait_line(err, "Timeout", seen)
+        wait_line(err, "stuck_in_here", seen)
+        p.stdin.write("go on\n")
+        p.stdin.flush()
+        out, _ = p.communicate(timeout=DEADLINE_S)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(DEADLINE_S)
+    assert p.returncode == 0, seen
+    assert "went on" in out
 
 
 def test_a_cancelled_report_stays_silent() -> None:
+    # armed, the report has a watchdog thread; cancelled, that thread is told to end, and
+    # cancel() waits until it has let go (so it can never write): the child sees its thread
+    # count back to what it was (the OS thread's exit follows at once; the child waits for it,
+    # with a deadline), and stderr is empty
     p = child(
         """
+        import time
+
+        def threads():
+            return len(os.listdir("/proc/self/task"))
+
+        before = threads()
         hang = HangReport(0.3)
         hang.kick()
+        armed = threads()
         hang.cancel()
-        time.sleep(1.0)
+        deadline = time.monotonic() + 30
+        while threads() != before and time.monotonic() < deadline:
+            time.sleep(0.001)
+        print(before, armed, threads(), flush=True)
         """
     )
-    assert p.returncode == 0 and "Timeout" not in p.stderr, p.stderr
+    out, err = p.communicate(timeout=DEADLINE_S)
+    before, armed, after = (int(v) for v in out.split())
+    assert p.returncode == 0, err
+    assert armed == before + 1, "kick() started no watchdog thread"
+    assert after == before, "cancel() left the watchdog thread running"
+    assert "Timeout" not in err, err
 
 
 def test_a_limit_that_is_not_positive_is_refused() -> None:
