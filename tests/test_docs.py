@@ -76,7 +76,7 @@ PENDING_IMPORTS = frozenset(
         ("agent.law", "LawSpec"),
         ("agent.law", "Neighbour"),
         ("agent.lbf", "PaperLaw"),
-        ("agent.params", "law_for"),
+        ("agent.params", "paper_law_for"),
         ("fleet.record", "Recorder"),
         ("fleet.record", "read_record"),
     }
