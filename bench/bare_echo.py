@@ -1,9 +1,9 @@
 """A bare Zenoh lockstep round trip, the floor that ``fleet up`` is compared against.
 
-    python bench/bare_echo.py pub  --n 4 --steps 3000 --listen tcp/127.0.0.1:PORT [--minimal]
-    python bench/bare_echo.py echo --id I --n 4 --connect tcp/127.0.0.1:PORT [--minimal]
+    python -m bench.bare_echo pub  --n 4 --steps 3000 --listen tcp/127.0.0.1:PORT [--minimal]
+    python -m bench.bare_echo echo --id I --n 4 --connect tcp/127.0.0.1:PORT [--minimal]
 
-Started by ``bench/up_speed.py``: one ``pub`` process and N ``echo`` processes, each its own OS
+Started by ``bench.up_speed``: one ``pub`` process and N ``echo`` processes, each its own OS
 process (never forked after ``zenoh.open``). The topology is fleet's: a peer mesh on 127.0.0.1,
 the publisher listening on a known port, every echoer listening on ``tcp/127.0.0.1:0`` and
 connecting to it; multicast scouting off; ``BLOCK`` congestion control; callback subscribers
@@ -28,20 +28,21 @@ from __future__ import annotations
 import argparse
 import json
 import queue
-import signal
 import sys
 import time
-from types import FrameType
+from collections.abc import Callable
 from typing import Any
 
 import msgpack
 import zenoh
 
+from bench.common import await_answers, await_tokens, bare_config, exit_on_sigterm
+
 READY_TIMEOUT_S = 30.0
 STEP_TIMEOUT_S = 5.0
-RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}
+FOUR = [0.1, 0.2, 0.3, 0.4]
 
-packb = msgpack.Packer(use_bin_type=True, autoreset=True).pack
+packb: Callable[[Any], bytes] = msgpack.Packer(use_bin_type=True, autoreset=True).pack
 
 
 def hears(i: int) -> list[int]:
@@ -49,153 +50,121 @@ def hears(i: int) -> list[int]:
     return list(range(1, i))
 
 
-def config(listen: list[str], connect: list[str]) -> zenoh.Config:
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps("peer"))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("listen/endpoints", json.dumps(listen))
-    if connect:
-        c.insert_json5("connect/endpoints", json.dumps(connect))
-        c.insert_json5("connect/retry", json.dumps(RETRY))
-    return c
+def step_of(data: bytes) -> int:
+    return int(msgpack.unpackb(data)["k"])
 
 
-class Stop(SystemExit):
-    pass
+def pos_msg(k: int, t: float, j: int) -> bytes:
+    return packb({"ty": "pos", "k": k, "t": t, "id": j, "x": -3.1234567, "y": 1.2345678, "v": 1})
 
 
-def _on_term(signum: int, frame: FrameType | None) -> None:
-    raise Stop(128 + signum)
+def pose_msg(k: int, t: float, nbrs: list[int]) -> bytes:
+    return packb({"ty": "pose", "k": k, "t": t, "x": -3.1, "y": 1.2, "th": 0.5, "n": nbrs, "v": 1})
 
 
-def run_pub(a: argparse.Namespace) -> int:
-    root = f"bare/{a.rid}"
-    ids = list(range(1, a.n + 1))
-    block = zenoh.CongestionControl.BLOCK
-    q: queue.SimpleQueue[bytes] = queue.SimpleQueue()
-    alive: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()
-    with zenoh.open(config([a.listen], [])) as s:
-        pub_pose = {
-            i: s.declare_publisher(f"{root}/agent/{i}/pose", congestion_control=block) for i in ids
+def state_msg(k: int, t: float, heard: list[list[int]]) -> bytes:
+    return packb(
+        {
+            "ty": "state",
+            "k": k,
+            "t": t,
+            "x": FOUR,
+            "y": FOUR,
+            "th": FOUR,
+            "u": FOUR,
+            "w": FOUR,
+            "V": FOUR,
+            "phi": FOUR,
+            "st": [0] * 4,
+            "h": heard,
+            "stop": [],
+            "dead": [],
+            "rtf": 6.0,
+            "late": 0,
+            "v": 1,
         }
-        pub_from = {
+    )
+
+
+class Pub:
+    """The publisher's session: a pose publisher per agent, a position publisher per link
+    (none with ``--minimal``), the state's, and the answers and tokens it takes."""
+
+    def __init__(self, s: Any, a: argparse.Namespace) -> None:
+        root = f"bare/{a.rid}"
+        block = zenoh.CongestionControl.BLOCK
+        self.a = a
+        self.root = root
+        self.ids = list(range(1, a.n + 1))
+        self.answers: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        self.alive: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()
+        self.pose = {
+            i: s.declare_publisher(f"{root}/agent/{i}/pose", congestion_control=block)
+            for i in self.ids
+        }
+        self.pos = {
             (i, j): s.declare_publisher(f"{root}/agent/{i}/from/{j}", congestion_control=block)
-            for i in ids
+            for i in self.ids
             for j in ([] if a.minimal else hears(i))
         }
-        pub_state = s.declare_publisher(f"{root}/world/state", congestion_control=block)
+        self.state = s.declare_publisher(f"{root}/world/state", congestion_control=block)
         s.declare_subscriber(
-            f"{root}/agent/*/cmd", lambda smp: q.put(bytes(smp.payload.to_bytes()))
+            f"{root}/agent/*/cmd", lambda smp: self.answers.put(bytes(smp.payload.to_bytes()))
         )
         s.liveliness().declare_subscriber(
             f"{root}/alive/**",
-            lambda smp: alive.put((str(smp.kind), str(smp.key_expr))),
+            lambda smp: self.alive.put((str(smp.kind), str(smp.key_expr))),
             history=True,
         )
+
+    def step(self, k: int, heard: list[list[int]]) -> int | None:
+        """One step: every position and pose out, every answer in, the state out; the
+        messages it counted, or None if the answers did not all come in time."""
+        a, t, msgs = self.a, k * 0.01, 0
+        for i in self.ids:
+            if not a.minimal:
+                for j in hears(i):
+                    self.pos[(i, j)].put(pos_msg(k, t, j))
+                    msgs += 1
+            self.pose[i].put(pose_msg(k, t, [] if a.minimal else hears(i)))
+            msgs += 1
+        got = await_answers(self.answers, len(self.ids), k, step_of, STEP_TIMEOUT_S)
+        msgs += got
+        if got < len(self.ids):
+            print(
+                f"pub: step {k}: {got}/{len(self.ids)} answers in {STEP_TIMEOUT_S} s",
+                file=sys.stderr,
+            )
+            return None
+        if not a.minimal:
+            self.state.put(state_msg(k, t, heard))
+            msgs += 1
+        return msgs
+
+
+def run_pub(a: argparse.Namespace) -> int:
+    with zenoh.open(bare_config("peer", [a.listen], [])) as s:
+        pub = Pub(s, a)
         # readiness: every echoer's token (declared after its subscribers)
-        seen: set[str] = set()
-        want = {f"{root}/alive/{i}" for i in ids}
-        deadline = time.monotonic() + READY_TIMEOUT_S
-        while seen != want:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                print(
-                    f"pub: not ready after {READY_TIMEOUT_S} s: {sorted(want - seen)}",
-                    file=sys.stderr,
-                )
-                return 2
-            try:
-                kind, key = alive.get(timeout=left)
-            except queue.Empty:
-                continue
-            if "PUT" in kind:
-                seen.add(key)
-        four = [0.1, 0.2, 0.3, 0.4]
-        state_h = [hears(i) for i in ids]
+        want = {f"{pub.root}/alive/{i}" for i in pub.ids}
+        missing = await_tokens(pub.alive, want, READY_TIMEOUT_S)
+        if missing:
+            print(f"pub: not ready after {READY_TIMEOUT_S} s: {sorted(missing)}", file=sys.stderr)
+            return 2
+        heard = [hears(i) for i in pub.ids]
         msgs = 0
         print("pub: all ready", file=sys.stderr, flush=True)
         t0 = time.monotonic()
         for k in range(a.steps):
-            t = k * 0.01
-            for i in ids:
-                if not a.minimal:
-                    for j in hears(i):
-                        pub_from[(i, j)].put(
-                            packb(
-                                {
-                                    "ty": "pos",
-                                    "k": k,
-                                    "t": t,
-                                    "id": j,
-                                    "x": -3.1234567,
-                                    "y": 1.2345678,
-                                    "v": 1,
-                                }
-                            )
-                        )
-                        msgs += 1
-                pub_pose[i].put(
-                    packb(
-                        {
-                            "ty": "pose",
-                            "k": k,
-                            "t": t,
-                            "x": -3.1,
-                            "y": 1.2,
-                            "th": 0.5,
-                            "n": [] if a.minimal else hears(i),
-                            "v": 1,
-                        }
-                    )
-                )
-                msgs += 1
-            got = 0
-            deadline = time.monotonic() + STEP_TIMEOUT_S
-            while got < len(ids):
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    print(
-                        f"pub: step {k}: {got}/{len(ids)} answers in {STEP_TIMEOUT_S} s",
-                        file=sys.stderr,
-                    )
-                    return 3
-                try:
-                    data = q.get(timeout=left)
-                except queue.Empty:
-                    continue
-                if msgpack.unpackb(data)["k"] == k:
-                    got += 1
-                    msgs += 1
-            if not a.minimal:
-                pub_state.put(
-                    packb(
-                        {
-                            "ty": "state",
-                            "k": k,
-                            "t": t,
-                            "x": four,
-                            "y": four,
-                            "th": four,
-                            "u": four,
-                            "w": four,
-                            "V": four,
-                            "phi": four,
-                            "st": [0] * 4,
-                            "h": state_h,
-                            "stop": [],
-                            "dead": [],
-                            "rtf": 6.0,
-                            "late": 0,
-                            "v": 1,
-                        }
-                    )
-                )
-                msgs += 1
+            n = pub.step(k, heard)
+            if n is None:
+                return 3
+            msgs += n
         wall = time.monotonic() - t0
         print(f"pub: done after step {a.steps - 1}, {wall:.2f} s wall", file=sys.stderr, flush=True)
         end = packb({"ty": "end", "k": -1, "v": 1})
-        for i in ids:
-            pub_pose[i].put(end)
+        for i in pub.ids:
+            pub.pose[i].put(end)
         print(json.dumps({"steps": a.steps, "wall_s": wall, "messages": msgs}), flush=True)
     return 0
 
@@ -209,7 +178,7 @@ def run_echo(a: argparse.Namespace) -> int:
     def on_from(j: int) -> Any:
         return lambda smp: q.put((j, bytes(smp.payload.to_bytes())))
 
-    with zenoh.open(config(["tcp/127.0.0.1:0"], [a.connect])) as s:
+    with zenoh.open(bare_config("peer", ["tcp/127.0.0.1:0"], [a.connect])) as s:
         pub = s.declare_publisher(
             f"{root}/agent/{i}/cmd", congestion_control=zenoh.CongestionControl.BLOCK
         )
@@ -257,7 +226,7 @@ def run_echo(a: argparse.Namespace) -> int:
                         del pending[old]
                     pose_k = None
         finally:
-            token.undeclare()
+            token.undeclare()  # type: ignore[no-untyped-call]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -271,11 +240,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rid", default="bench")
     p.add_argument("--minimal", action="store_true")
     a = p.parse_args(argv)
-    signal.signal(signal.SIGTERM, _on_term)
-    try:
-        return run_pub(a) if a.role == "pub" else run_echo(a)
-    except Stop as stop:
-        return int(stop.code) if isinstance(stop.code, int) else 130
+    exit_on_sigterm()
+    return run_pub(a) if a.role == "pub" else run_echo(a)
 
 
 if __name__ == "__main__":

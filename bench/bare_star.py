@@ -1,10 +1,10 @@
 """A bare Zenoh lockstep star: the floor that ``fleet up`` (wire v2) is compared against.
 
-    python bench/bare_star.py hub   --n N --steps S --listen tcp/127.0.0.1:PORT [--hears all|paper]
-    python bench/bare_star.py agent --id I --n N --connect tcp/127.0.0.1:PORT
-    python bench/bare_star.py sup   --n N --steps S --connect tcp/127.0.0.1:PORT [--out FILE]
+    python -m bench.bare_star hub   --n N --steps S --listen tcp/127.0.0.1:PORT [--hears all|paper]
+    python -m bench.bare_star agent --id I --n N --connect tcp/127.0.0.1:PORT
+    python -m bench.bare_star sup   --n N --steps S --connect tcp/127.0.0.1:PORT [--out FILE]
 
-Started by ``bench/scale.py`` (each role its own OS process, never forked after
+Started by ``bench.scale`` (each role its own OS process, never forked after
 ``zenoh.open``). The same process layout and message pattern as ``fleet up`` now, with none of
 its work (no model, no controller, no monitor, no MCAP):
 
@@ -33,21 +33,27 @@ from __future__ import annotations
 import argparse
 import json
 import queue
-import signal
 import struct
 import sys
 import time
-from types import FrameType
+from collections.abc import Callable
+from typing import Any
 
 import msgpack
 import zenoh
 
+from bench.common import await_answers, await_tokens, bare_config, exit_on_sigterm
+
 READY_TIMEOUT_S = 60.0
 STEP_TIMEOUT_S = 10.0
 END_TIMEOUT_S = 10.0
+#: a client's connection attempt (ms)
+CONNECT_TIMEOUT_MS = 30000
+ONE_CMD = [0.1234567, -0.5678912, 1.2345678, 0.0123456, 1]
 
-packb = msgpack.Packer(use_bin_type=True, autoreset=True).pack
+packb: Callable[[Any], bytes] = msgpack.Packer(use_bin_type=True, autoreset=True).pack
 unpackb = msgpack.unpackb
+BLOCK = zenoh.CongestionControl.BLOCK
 
 
 def hears(i: int, n: int, kind: str) -> list[int]:
@@ -56,143 +62,129 @@ def hears(i: int, n: int, kind: str) -> list[int]:
     return [j for j in range(1, n + 1) if j != i]
 
 
-def config(mode: str, listen: list[str], connect: list[str]) -> zenoh.Config:
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    if listen:
-        c.insert_json5("listen/endpoints", json.dumps(listen))
-    if connect:
-        c.insert_json5("connect/endpoints", json.dumps(connect))
-        c.insert_json5("connect/timeout_ms", json.dumps(30000))
-        c.insert_json5(
-            "connect/retry",
-            json.dumps({"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}),
+def client(connect: str) -> Any:
+    return bare_config("client", [], [connect], CONNECT_TIMEOUT_MS)
+
+
+def step_of(data: bytes) -> int:
+    return int(unpackb(data)["k"])
+
+
+class Hub:
+    """The hub's session (a router): an obs publisher per agent, the state's, the commands
+    and the tokens and the supervisor's ack it takes; the obs and state payloads' fixed parts."""
+
+    def __init__(self, s: Any, a: argparse.Namespace) -> None:
+        root = f"bare/{a.rid}"
+        self.root = root
+        self.ids = ids = list(range(1, a.n + 1))
+        self.cmds: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        self.events: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()
+        self.obs = {
+            i: s.declare_publisher(f"{root}/agent/{i}/obs", congestion_control=BLOCK) for i in ids
+        }
+        self.state = s.declare_publisher(f"{root}/world/state", congestion_control=BLOCK)
+        s.declare_subscriber(
+            f"{root}/agent/*/cmd", lambda smp: self.cmds.put(smp.payload.to_bytes())
         )
-    return c
+        s.declare_subscriber(f"{root}/sup/ack", lambda smp: self.events.put(("ack", "")))
+        s.liveliness().declare_subscriber(
+            f"{root}/alive/**",
+            lambda smp: self.events.put((str(smp.kind), str(smp.key_expr))),
+            history=True,
+        )
+        self.nb = {i: hears(i, a.n, a.hears) for i in ids}
+        self.links = [True] * sum(len(v) for v in self.nb.values())
+        self.heard = [self.nb[i] for i in ids]
+        self.xs = [-3.1234567 + 0.01 * i for i in ids]
 
+    def step(self, k: int) -> bool:
+        """One step: an obs to every agent, every command in, the state out; False if the
+        commands did not all come in time."""
+        t = k * 0.01
+        xs = self.xs
+        for i in self.ids:
+            self.obs[i].put(
+                packb(
+                    {
+                        "ty": "obs",
+                        "v": 2,
+                        "k": k,
+                        "t": t,
+                        "x": xs[i - 1],
+                        "y": 1.2345678,
+                        "theta": 0.5123456,
+                        "nbrs": [[j, xs[j - 1], 1.2345678, 0.0] for j in self.nb[i]],
+                    }
+                )
+            )
+        n = len(self.ids)
+        got = await_answers(self.cmds, n, k, step_of, STEP_TIMEOUT_S)
+        if got < n:
+            print(f"hub: step {k}: {got}/{n} commands", file=sys.stderr)
+            return False
+        self.state.put(
+            packb(
+                {
+                    "ty": "state",
+                    "v": 2,
+                    "k": k,
+                    "t": t,
+                    "x": xs,
+                    "y": xs,
+                    "theta": xs,
+                    "cmd": [ONE_CMD] * n,
+                    "heard": self.heard,
+                    "links": self.links,
+                    "stopped": [],
+                    "rtf": None,
+                    "late": None,
+                    "dead": [],
+                }
+            )
+        )
+        return True
 
-def _on_term(signum: int, frame: FrameType | None) -> None:
-    raise SystemExit(128 + signum)
-
-
-BLOCK = zenoh.CongestionControl.BLOCK
+    def await_ack(self) -> bool:
+        """The supervisor's ack of the last state, within END_TIMEOUT_S."""
+        deadline = time.monotonic() + END_TIMEOUT_S
+        while True:
+            try:
+                kind, _ = self.events.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                return False
+            if kind == "ack":
+                return True
 
 
 def run_hub(a: argparse.Namespace) -> int:
     t_start = time.monotonic()
-    root = f"bare/{a.rid}"
-    ids = list(range(1, a.n + 1))
-    cmds: queue.SimpleQueue[bytes] = queue.SimpleQueue()
-    events: queue.SimpleQueue[tuple[str, str]] = queue.SimpleQueue()
-    with zenoh.open(config("router", [a.listen], [])) as s:
-        pub_obs = {
-            i: s.declare_publisher(f"{root}/agent/{i}/obs", congestion_control=BLOCK) for i in ids
-        }
-        pub_state = s.declare_publisher(f"{root}/world/state", congestion_control=BLOCK)
-        s.declare_subscriber(f"{root}/agent/*/cmd", lambda smp: cmds.put(smp.payload.to_bytes()))
-        s.declare_subscriber(f"{root}/sup/ack", lambda smp: events.put(("ack", "")))
-        s.liveliness().declare_subscriber(
-            f"{root}/alive/**",
-            lambda smp: events.put((str(smp.kind), str(smp.key_expr))),
-            history=True,
-        )
-        want = {f"{root}/alive/agent/{i}" for i in ids} | {f"{root}/alive/sup"}
-        seen: set[str] = set()
-        deadline = time.monotonic() + READY_TIMEOUT_S
-        while not want <= seen:
-            try:
-                kind, key = events.get(timeout=max(0.0, deadline - time.monotonic()))
-            except queue.Empty:
-                print(
-                    f"hub: not ready after {READY_TIMEOUT_S:g} s: {len(want - seen)} missing",
-                    file=sys.stderr,
-                )
-                return 2
-            if "PUT" in kind:
-                seen.add(key)
-        nb = {i: hears(i, a.n, a.hears) for i in ids}
-        links = [True] * sum(len(v) for v in nb.values())
-        heard = [nb[i] for i in ids]
-        xs = [-3.1234567 + 0.01 * i for i in ids]
-        one_cmd = [0.1234567, -0.5678912, 1.2345678, 0.0123456, 1]
+    with zenoh.open(bare_config("router", [a.listen], [])) as s:
+        hub = Hub(s, a)
+        want = {f"{hub.root}/alive/agent/{i}" for i in hub.ids} | {f"{hub.root}/alive/sup"}
+        missing = await_tokens(hub.events, want, READY_TIMEOUT_S)
+        if missing:
+            print(
+                f"hub: not ready after {READY_TIMEOUT_S:g} s: {len(missing)} missing",
+                file=sys.stderr,
+            )
+            return 2
         print("hub: all ready", file=sys.stderr, flush=True)
         first_ns = time.time_ns()
         ready_s = time.monotonic() - t_start
         t0 = time.monotonic()
         k = -1
         for k in range(a.steps):
-            t = k * 0.01
-            for i in ids:
-                pub_obs[i].put(
-                    packb(
-                        {
-                            "ty": "obs",
-                            "v": 2,
-                            "k": k,
-                            "t": t,
-                            "x": xs[i - 1],
-                            "y": 1.2345678,
-                            "theta": 0.5123456,
-                            "nbrs": [[j, xs[j - 1], 1.2345678, 0.0] for j in nb[i]],
-                        }
-                    )
-                )
-            got = 0
-            step_deadline = time.monotonic() + STEP_TIMEOUT_S
-            while got < a.n:
-                try:
-                    data = cmds.get(timeout=max(0.0, step_deadline - time.monotonic()))
-                except queue.Empty:
-                    print(f"hub: step {k}: {got}/{a.n} commands", file=sys.stderr)
-                    return 3
-                if unpackb(data)["k"] == k:
-                    got += 1
-            pub_state.put(
-                packb(
-                    {
-                        "ty": "state",
-                        "v": 2,
-                        "k": k,
-                        "t": t,
-                        "x": xs,
-                        "y": xs,
-                        "theta": xs,
-                        "cmd": [one_cmd] * a.n,
-                        "heard": heard,
-                        "links": links,
-                        "stopped": [],
-                        "rtf": None,
-                        "late": None,
-                        "dead": [],
-                    }
-                )
-            )
+            if not hub.step(k):
+                return 3
         wall = time.monotonic() - t0
         end = packb({"ty": "end", "v": 2, "k": k, "reason": "horizon"})
-        for i in ids:
-            pub_obs[i].put(end)
+        for i in hub.ids:
+            hub.obs[i].put(end)
         print(f"hub: done after step {k}, {wall:.3f} s wall", file=sys.stderr, flush=True)
-        acked = False
-        deadline = time.monotonic() + END_TIMEOUT_S
-        while not acked:
-            try:
-                kind, _ = events.get(timeout=max(0.0, deadline - time.monotonic()))
-            except queue.Empty:
-                break
-            acked = kind == "ack"
-        print(
-            json.dumps(
-                {
-                    "steps": a.steps,
-                    "wall_s": wall,
-                    "first_step_ns": first_ns,
-                    "ready_s": ready_s,
-                    "acked": acked,
-                }
-            ),
-            flush=True,
-        )
+        acked = hub.await_ack()
+        result = {"steps": a.steps, "wall_s": wall, "first_step_ns": first_ns, "ready_s": ready_s}
+        print(json.dumps({**result, "acked": acked}), flush=True)
     return 0 if acked else 3
 
 
@@ -200,7 +192,7 @@ def run_agent(a: argparse.Namespace) -> int:
     root = f"bare/{a.rid}"
     i = a.id
     q: queue.SimpleQueue[bytes] = queue.SimpleQueue()
-    with zenoh.open(config("client", [], [a.connect])) as s:
+    with zenoh.open(client(a.connect)) as s:
         pub = s.declare_publisher(f"{root}/agent/{i}/cmd", congestion_control=BLOCK)
         s.declare_subscriber(f"{root}/agent/{i}/obs", lambda smp: q.put(smp.payload.to_bytes()))
         token = s.liveliness().declare_token(f"{root}/alive/agent/{i}")
@@ -221,7 +213,7 @@ def run_agent(a: argparse.Namespace) -> int:
                             "v": 2,
                             "k": m["k"],
                             "id": i,
-                            "cmd": [0.1234567, -0.5678912, 1.2345678, 0.0123456, 1],
+                            "cmd": ONE_CMD,
                             "heard": nbrs,
                         }
                     )
@@ -239,7 +231,7 @@ def run_sup(a: argparse.Namespace) -> int:
     out = open(a.out, "wb", buffering=1 << 20) if a.out else None  # noqa: SIM115
     n_msgs = 0
     try:
-        with zenoh.open(config("client", [], [a.connect])) as s:
+        with zenoh.open(client(a.connect)) as s:
             pub_ack = s.declare_publisher(f"{root}/sup/ack", congestion_control=BLOCK)
             s.declare_subscriber(
                 f"{root}/**", lambda smp: q.put((str(smp.key_expr), smp.payload.to_bytes()))
@@ -280,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rid", default="bench")
     p.add_argument("--out", default="", help="sup: append every payload to this file")
     a = p.parse_args(argv)
-    signal.signal(signal.SIGTERM, _on_term)
+    exit_on_sigterm()
     role = {"hub": run_hub, "agent": run_agent, "sup": run_sup}[a.role]
     try:
         return role(a)

@@ -1,6 +1,6 @@
 """msgspec against pydantic's TypeAdapter, for the hot wire messages, from one declaration.
 
-    python bench/codec_speed.py
+    python -m bench.codec_speed
 
 The pydantic side is derived from the msgspec declarations in ``fleet/core/wire.py`` (a
 dataclass per struct, made from ``msgspec.structs.fields``), so both validate the same fields;
@@ -19,6 +19,7 @@ import msgpack
 import msgspec
 from pydantic import TypeAdapter
 
+from bench.common import machine
 from fleet.core.control import Command
 from fleet.core.wire import Cmd, Nbr, Obs, State, encode
 
@@ -65,6 +66,7 @@ def per_call_us(fn: Any, n: int) -> float:
 
 
 def main() -> None:
+    print(machine("msgspec", "pydantic"))
     print(
         f"{'message':<20} {'msgspec dec':>12} {'pydantic dec':>13} {'ratio':>6}   "
         f"{'msgspec enc':>12} {'pydantic enc':>13} {'ratio':>6}"

@@ -1,6 +1,6 @@
 """The cost of one agent's control step under each built-in law, side by side.
 
-    python bench/law_cost.py [--laws paper safe cbf_qp] [--sizes 4 50 200] [--reps 9]
+    python -m bench.law_cost [--laws paper safe cbf_qp] [--sizes 4 50 200] [--reps 9]
                              [--calls 2000] [--clock cpu]
 
 One agent (radius 0.2, k = 1, lambda = 5, at the origin facing +x, its goal 5 m ahead) with
@@ -27,19 +27,15 @@ nothing.
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import math
-import os
-import platform
-import statistics
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 from agent.controller import ControllerSpec, LawError, Neighbour, as_command, make_controller
 from agent.lbf import ControllerParams
+from bench.common import add_clock_option, machine, run_interleaved
 
 LAWS = ("paper", "safe", "cbf_qp")
 SIZES = (4, 50, 200)
@@ -91,42 +87,20 @@ class Case:
         self.status = 0
         self.block(max(10, calls // 10))  # warm-up: caches, the first solve
 
-    def block(self, calls: int | None = None) -> None:
+    def block(self, calls: int | None = None) -> int:
+        """A block of calls (``calls``, else the case's); how many."""
         step = self.ctl.step
         nbrs = self.nbrs
         k = self.k
         out: Any = None
-        for _ in range(self.calls if calls is None else calls):
+        n = self.calls if calls is None else calls
+        for _ in range(n):
             out = step(k * DT, 0.0, 0.0, 0.0, nbrs)
             k += 1
         self.k = k
         if out is not None:
             self.status = as_command(out).status
-
-
-@dataclass
-class Result:
-    """Medians over the blocks, us per call, by each clock."""
-
-    wall: float
-    cpu: float
-
-    def by(self, clock: str) -> float:
-        return self.cpu if clock == "cpu" else self.wall
-
-
-def run_interleaved(cases: dict[str, Case], reps: int) -> dict[str, Result]:
-    wall: dict[str, list[float]] = {name: [] for name in cases}
-    cpu: dict[str, list[float]] = {name: [] for name in cases}
-    for _ in range(reps):
-        for name, case in cases.items():
-            w0, c0 = time.perf_counter(), time.process_time()
-            case.block()
-            wall[name].append(1e6 * (time.perf_counter() - w0) / case.calls)
-            cpu[name].append(1e6 * (time.process_time() - c0) / case.calls)
-    return {
-        name: Result(statistics.median(wall[name]), statistics.median(cpu[name])) for name in cases
-    }
+        return n
 
 
 def build(laws: Sequence[str], n: int, case: str, calls: int) -> tuple[dict[str, Case], list[str]]:
@@ -152,29 +126,14 @@ def report(n: int, case: str, args: argparse.Namespace) -> None:
         f"per call, median, by {clock} time (and by {other}):"
     )
     print(f"  {'law':<10}{'us/call':>10}{other + ' us':>10}{'x paper':>9}{'status':>8}")
-    res = run_interleaved(cases, args.reps) if cases else {}
+    # the median block of each law, us a call
+    res = run_interleaved({n: c.block for n, c in cases.items()}, args.reps) if cases else {}
     base = res["paper"].by(clock) if "paper" in res else math.nan
     for name, r in res.items():
         v = r.by(clock)
         print(f"  {name:<10}{v:>10.2f}{r.by(other):>10.2f}{v / base:>9.2f}{cases[name].status:>8d}")
     for note in notes:
         print(f"  {note}")
-
-
-def machine() -> str:
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (math.nan,) * 3
-    versions = []
-    for pkg in ("numpy", "clarabel"):
-        try:
-            versions.append(f"{pkg} {importlib.metadata.version(pkg)}")
-        except importlib.metadata.PackageNotFoundError:
-            versions.append(f"{pkg} not installed")
-    return (
-        f"machine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}, "
-        f"Python {platform.python_version()} ({platform.python_implementation()}), "
-        f"{platform.system()} {platform.release()}, load average "
-        f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f} at start; {', '.join(versions)}"
-    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -191,19 +150,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--reps", type=int, default=9, help="timed blocks of each law (default 9)")
     ap.add_argument("--calls", type=int, default=2000, help="calls in a block (default 2000)")
-    ap.add_argument(
-        "--clock",
-        choices=("cpu", "wall"),
-        default="cpu",
-        help="the clock of the table and its ratios (default cpu: the process's CPU time)",
-    )
+    add_clock_option(ap)
     args = ap.parse_args(argv)
     if args.reps < 1 or args.calls < 1:
         ap.error("--reps and --calls: expected numbers >= 1")
     if any(n < 1 for n in args.sizes):
         ap.error("--sizes: expected sizes >= 1")
     t0 = time.perf_counter()
-    print(machine())
+    print(machine("clarabel"))
     print(
         "(a call: one agent's step(t, x, y, theta, neighbours) through the controller "
         "interface; 'x paper': its cost over the paper law's)"

@@ -19,7 +19,7 @@ Then it checks the goals of law = "safe" (none covered, one-way in at most 1% of
 reached in at least 95%, median time within 1.1x the paper's) and, with ``--plot``, draws the
 safe (heard) and reached rates against N, per hearing set, one line per law.
 
-    python bench/law_evidence.py runs/laws.csv --plot docs/laws.png
+    python -m bench.law_evidence runs/laws.csv --plot docs/laws.png
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The cost of the emulated radio's link model, per message, next to the perfect radio's.
 
-    python bench/link_model.py [--reps 9] [--agents 20 50] [--messages 50000] [--no-zenoh]
+    python -m bench.link_model [--reps 9] [--agents 20 50] [--messages 50000] [--no-zenoh]
 
 A message is one position of agent j sent to agent i in one step (one allowed link in range:
 world/radio.py). For each fleet (configs/paper.toml, N = 4 with 6 links; and fleets made by
@@ -36,29 +36,32 @@ from __future__ import annotations
 
 import argparse
 import gc
-import importlib.metadata
 import math
-import os
-import platform
-import signal
-import statistics
 import subprocess
 import sys
 import time
 import tomllib
-from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
+from bench.common import (
+    PAPER,
+    ROOT,
+    Timing,
+    add_clock_option,
+    machine,
+    run_interleaved,
+    tcp_endpoint,
+    wait_all,
+)
 from fleet.core.config import Scenario, parse_scenario
 from fleet.core.wire import Keys, Obs, encode
 from fleet.gen import generate, parse_spec
 from world.model import WorldModel
 
-ROOT = Path(__file__).resolve().parent.parent
-PAPER = ROOT / "configs" / "paper.toml"
 LOSSY = ROOT / "configs" / "lossy.toml"
+#: ns per message
+NS = 1e9
 
 #: the bursts and the distance loss (no config file has them): one message in ten lost in
 #: bursts of 5 on average; up to 30 % lost at the edge of the range, from a quarter of it
@@ -98,21 +101,6 @@ def scenario(doc: dict[str, Any], links: dict[str, float]) -> Scenario:
 
 def describe(links: dict[str, float]) -> str:
     return ", ".join(f"{k} {v:g}" for k, v in links.items()) or "no [links]"
-
-
-@dataclass
-class Block:
-    """One timed block: wall and CPU seconds, and the messages it carried."""
-
-    wall: float
-    cpu: float
-    messages: int
-
-
-def timed(fn: Callable[[], int]) -> Block:
-    w0, c0 = time.perf_counter(), time.process_time()
-    m = fn()
-    return Block(time.perf_counter() - w0, time.process_time() - c0, m)
 
 
 class SenseCase:
@@ -199,37 +187,11 @@ class PutCase:
             pub.undeclare()
 
 
-@dataclass
-class Result:
-    """Medians over the blocks, ns per message, by each clock."""
-
-    wall: float
-    cpu: float
-
-    def by(self, clock: str) -> float:
-        return self.cpu if clock == "cpu" else self.wall
-
-
-def result(blocks: list[Block]) -> Result:
-    return Result(
-        statistics.median(1e9 * b.wall / b.messages for b in blocks),
-        statistics.median(1e9 * b.cpu / b.messages for b in blocks),
-    )
-
-
-def run_interleaved(cases: dict[str, Any], reps: int) -> dict[str, Result]:
-    blocks: dict[str, list[Block]] = {name: [] for name in cases}
-    for _ in range(reps):
-        for name, case in cases.items():
-            blocks[name].append(timed(case.block))
-    return {name: result(bs) for name, bs in blocks.items()}
-
-
 def open_local_session() -> tuple[Any, str]:
     """A peer session as fleet opens one (multicast scouting off), and its endpoint."""
-    from fleet.core.transport import ZenohOptions, free_tcp_port, open_session
+    from fleet.core.transport import ZenohOptions, open_session
 
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    endpoint = tcp_endpoint()
     return open_session(ZenohOptions(listen=(endpoint,), mode="peer")), endpoint
 
 
@@ -258,14 +220,10 @@ def start_subscriber(endpoint: str, key: str) -> subprocess.Popen[str]:
 
 
 def stop_subscriber(proc: subprocess.Popen[str]) -> None:
-    """Close its stdin (it closes its session and exits); kill it, by pid, if it does not."""
+    """Close its stdin (it closes its session and exits); end it, by pid, if it does not."""
     if proc.stdin is not None:
         proc.stdin.close()
-    try:
-        proc.wait(timeout=10.0)
-    except subprocess.TimeoutExpired:
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait()
+    wait_all([proc], 10.0)
     if proc.stdout is not None:
         proc.stdout.close()
 
@@ -284,9 +242,9 @@ def wait_matched(case: PutCase, proc: subprocess.Popen[str], timeout: float) -> 
 
 @dataclass
 class Yardsticks:
-    encode: Result
-    put: Result | None  # nobody subscribed
-    put_sub: Result | None  # a subscriber in another process
+    encode: Timing
+    put: Timing | None  # nobody subscribed
+    put_sub: Timing | None  # a subscriber in another process
     observations: int
     messages: int  # a step
     note: str = ""
@@ -296,7 +254,7 @@ def yardsticks(sc: Scenario, args: argparse.Namespace) -> Yardsticks:
     """Encode, and put, per message; and the step's observations and messages."""
     obs, per_step = observations(sc)
     reps, messages = args.reps, args.messages
-    enc = run_interleaved({"encode": EncodeCase(obs, per_step, messages)}, reps)["encode"]
+    enc = run_interleaved({"encode": EncodeCase(obs, per_step, messages).block}, reps, NS)["encode"]
     out = Yardsticks(enc, None, None, len(obs), per_step)
     if not args.zenoh:
         return out
@@ -304,13 +262,13 @@ def yardsticks(sc: Scenario, args: argparse.Namespace) -> Yardsticks:
     try:
         case = PutCase(session, [encode(o) for o in obs], per_step, messages)
         try:
-            out.put = run_interleaved({"put": case}, reps)["put"]
+            out.put = run_interleaved({"put": case.block}, reps, NS)["put"]
             if args.subscriber:
                 proc = start_subscriber(endpoint, f"{case.keys.root}/**")
                 try:
                     if wait_matched(case, proc, SUBSCRIBER_TIMEOUT_S):
                         case.block(10)
-                        out.put_sub = run_interleaved({"put": case}, reps)["put"]
+                        out.put_sub = run_interleaved({"put": case.block}, reps, NS)["put"]
                     else:
                         out.note = f"no subscriber matched within {SUBSCRIBER_TIMEOUT_S:g} s"
                 finally:
@@ -326,7 +284,7 @@ def report(label: str, n: int | None, args: argparse.Namespace) -> None:
     doc = fleet_doc(n)
     vs = variants()
     cases = {name: SenseCase(scenario(doc, links), args.messages) for name, links in vs.items()}
-    sense = run_interleaved(cases, args.reps)
+    sense = run_interleaved({name: c.block for name, c in cases.items()}, args.reps, NS)
     base = scenario(doc, {})
     ys = yardsticks(base, args)
     clock, other = args.clock, "wall" if args.clock == "cpu" else "cpu"
@@ -376,21 +334,6 @@ def report(label: str, n: int | None, args: argparse.Namespace) -> None:
         print(f"  ('+ / put': the put {which})")
 
 
-def machine() -> str:
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (math.nan,) * 3
-    try:
-        zv = importlib.metadata.version("eclipse-zenoh")
-    except importlib.metadata.PackageNotFoundError:
-        zv = "not installed"
-    return (
-        f"machine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}, "
-        f"Python {platform.python_version()} ({platform.python_implementation()}), "
-        f"{platform.system()} {platform.release()}, load average "
-        f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f} at start; "
-        f"msgspec {importlib.metadata.version('msgspec')}, eclipse-zenoh {zv}"
-    )
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--reps", type=int, default=9, help="timed blocks of each variant (default 9)")
@@ -413,12 +356,7 @@ def main(argv: list[str] | None = None) -> int:
         default=50_000,
         help="messages in a timed block, about (default 50000)",
     )
-    ap.add_argument(
-        "--clock",
-        choices=("cpu", "wall"),
-        default="cpu",
-        help="the clock of the table and its ratios (default cpu: the process's CPU time)",
-    )
+    add_clock_option(ap)
     ap.add_argument(
         "--gc",
         action=argparse.BooleanOptionalAction,
@@ -445,7 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     if not args.gc:
         gc.disable()  # nothing in the timed loops makes cycles: reference counts free it all
-    print(machine() + ("" if args.gc else "; gc off (--no-gc)"))
+    print(machine("msgspec") + ("" if args.gc else "; gc off (--no-gc)"))
     print(
         "(a message: one position of agent j sent to agent i in one step; the link model's "
         "extra cost is '+ns/msg', over the perfect radio's)"

@@ -1,6 +1,6 @@
 """How ``fleet up`` scales with the number of agents, against a bare Zenoh star of the same shape.
 
-    python bench/scale.py [--ns 4,12,24,50,100] [--reps R] [--no-realtime] [--profile]
+    python -m bench.scale [--ns 4,12,24,50,100] [--reps R] [--no-realtime] [--profile]
                           [--plot docs/scaling.png]
 
 For each N, interleaved rep by rep (so that a busy machine hurts both alike):
@@ -11,7 +11,7 @@ For each N, interleaved rep by rep (so that a busy machine hurts both alike):
              and a short horizon (STEPS below). steps/s = record steps / ``summary.wall_s``
              (the world's stepping time); ready = from the spawn of ``fleet up`` to the
              supervisor's receipt of step 0's ``world/state`` (its ``/raw/`` publish time).
-  bare       bench/bare_star.py: a router hub (the world), N client agents and a client
+  bare       bench.bare_star: a router hub (the world), N client agents and a client
              supervisor that keeps a minimal record; one obs per agent per step with the same
              bytes, one cmd back, one state; same hearing lists (paper for N = 4, all else).
              ready = spawn of the hub to its step 0.
@@ -45,32 +45,31 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
-BENCH = Path(__file__).resolve().parent
-ROOT = BENCH.parent
-sys.path.insert(0, str(BENCH))
-
-from up_speed import (  # noqa: E402  (bench/ is not a package)
-    _alive,
-    _children,
-    _read_proc,
-    _role_of,
+from bench.common import (
+    PAPER,
+    ROOT,
+    ProcSampler,
+    alive,
+    bench_module,
+    cpu_between,
     end_by_pid,
     fleet_cli,
-    free_port,
+    lockstep_copy,
     machine,
+    middle,
+    rounds,
+    scenario_copy,
     spawn,
-    start_polling,
-    stop_polling,
+    tcp_endpoint,
+    usable_cores,
     wait_all,
 )
 
-PAPER = ROOT / "configs" / "paper.toml"
 NS = (4, 12, 24, 50, 100)
 #: steps per lockstep run, by N (a few seconds each at the goal rates)
 STEPS = {4: 3000, 12: 1500, 24: 800, 50: 400, 100: 200}
@@ -89,21 +88,8 @@ PROFILED_AGENTS = ("agent 7", "agent 23", "agent 41")
 # ---- configs ------------------------------------------------------------------------------
 
 
-def rewrite(text: str, horizon: float, dt: float | None = None) -> str:
-    text, n1 = re.subn(r"(?m)^stop_when_done\s*=.*$", "stop_when_done = false", text)
-    text, n2 = re.subn(r"(?m)^horizon\s*=.*$", f"horizon = {horizon!r}", text)
-    if dt is not None:
-        text, n3 = re.subn(r"(?m)^dt\s*=.*$", f"dt = {dt!r}", text)
-        n2 = min(n2, n3)
-    if not (n1 and n2):
-        raise SystemExit("config: no stop_when_done / horizon / dt line to rewrite")
-    return text
-
-
 def make_config(n: int, steps: int, tmp: Path, dt: float | None = None, tag: str = "") -> Path:
-    """The scenario for N agents, with ``steps`` steps (plus step 0)."""
-    import tomllib
-
+    """The scenario for N agents, with ``steps`` steps (plus step 0), at its dt or ``dt``."""
     if n == 4:
         src = PAPER
     else:
@@ -129,95 +115,38 @@ def make_config(n: int, steps: int, tmp: Path, dt: float | None = None, tag: str
             )
             if r.returncode != 0:
                 raise SystemExit(f"fleet gen failed: {r.stderr or r.stdout}")
-    text = src.read_text(encoding="utf-8")
-    step_dt = dt if dt is not None else float(tomllib.loads(text)["run"]["dt"])
-    dest = tmp / f"bench-{n}{tag}.toml"
-    dest.write_text(rewrite(text, steps * step_dt, dt), encoding="utf-8")
-    return dest
+    return lockstep_copy(src, tmp / f"bench-{n}{tag}.toml", steps, dt)
 
 
 # ---- watching processes -------------------------------------------------------------------
 
 
-@dataclass
-class Sampler:
-    """Peak VmRSS and CPU of a set of processes (and a parent's direct children), polled; CPU
-    snapshots when ``log`` shows the ready and the done marks (the stepping phase)."""
+def by_role(cpu: dict[str, float]) -> dict[str, float]:
+    """Per process to per role: the agents' figures summed under "agent"."""
+    out: dict[str, float] = collections.defaultdict(float)
+    for k, v in cpu.items():
+        out[k.split()[0] if k.startswith("agent") else k] += v
+    return dict(out)
 
-    named: dict[int, str] = field(default_factory=dict)
-    parent: int | None = None
-    log: Path | None = None
-    period: float = 0.25
-    rss_mb: dict[str, float] = field(default_factory=dict)
-    cpu: dict[str, float] = field(default_factory=dict)
-    cpu_ready: dict[str, float] | None = None
-    cpu_done: dict[str, float] | None = None
-    t_ready: float | None = None
-    t_done: float | None = None
-    _prev: tuple[dict[str, float], float] | None = None
-    _stop: threading.Event = field(default_factory=threading.Event)
-    _thread: threading.Thread | None = None
 
-    def poll(self) -> None:
-        if self.parent is not None:
-            for c in _children(self.parent):
-                if self.named.get(c, "pid").startswith("pid"):
-                    # "pid N" until the child has exec'd its role's command line
-                    self.named[c] = _role_of(c)
-        now: dict[str, float] = {}
-        for pid, name in list(self.named.items()):
-            r = _read_proc(pid)
-            if r is None:
-                continue
-            _hwm, rss, cpu = r
-            now[name] = cpu
-            self.rss_mb[name] = max(self.rss_mb.get(name, 0.0), rss)
-            self.cpu[name] = max(self.cpu.get(name, 0.0), cpu)
-        if self.log is not None and self.cpu_done is None:
-            try:
-                text = self.log.read_text(errors="replace")
-            except OSError:
-                return
-            t_now = time.monotonic()
-            # both snapshots fall inside the stepping phase: the first poll after the ready
-            # line, and the last poll before the done line (so no exit work is counted)
-            if self.cpu_ready is None and "all ready" in text and "done after" not in text:
-                self.cpu_ready, self.t_ready = dict(now), t_now
-            elif self.cpu_ready is not None and "done after" in text:
-                if self._prev is not None and self._prev[1] > (self.t_ready or t_now):
-                    self.cpu_done, self.t_done = self._prev
-                else:
-                    self.cpu_done, self.t_done = {}, None  # too short to measure
-            self._prev = (dict(now), t_now)
+def startup_cpu(s: ProcSampler) -> dict[str, float]:
+    """CPU s of each role, summed, up to the world's "all ready" line."""
+    return by_role(s.ready.cpu if s.ready is not None else {})
 
-    def __enter__(self) -> Sampler:
-        start_polling(self, self.poll)
-        return self
 
-    def __exit__(self, *exc: Any) -> None:
-        stop_polling(self)
-        self.poll()  # a last look at the log: the done line may have come after the last poll
+def agent_rss(s: ProcSampler) -> list[float]:
+    """The peak sampled VmRSS of each agent process, MB."""
+    return [v for k, v in s.rss_mb.items() if k.startswith("agent")]
 
-    def startup_cpu(self) -> dict[str, float]:
-        """CPU s of each role, summed, up to the world's "all ready" line."""
-        out: dict[str, float] = collections.defaultdict(float)
-        for k, v in (self.cpu_ready or {}).items():
-            out[k.split()[0] if k.startswith("agent") else k] += v
-        return dict(out)
 
-    def agent_rss(self) -> list[float]:
-        return [v for k, v in self.rss_mb.items() if k.startswith("agent")]
-
-    def step_cpu_by_role(self) -> dict[str, float]:
-        """CPU s per wall s while stepping (between two snapshots inside it), by role."""
-        if not self.cpu_ready or not self.cpu_done or self.t_done is None:
-            return {}
-        span = self.t_done - (self.t_ready or 0.0)
-        out: dict[str, float] = collections.defaultdict(float)
-        for k, v in self.cpu_done.items():
-            role = k.split()[0] if k.startswith("agent") else k
-            out[role] += (v - self.cpu_ready.get(k, 0.0)) / span
-        return dict(out)
+def step_cpu_by_role(s: ProcSampler) -> dict[str, float]:
+    """CPU s per wall s while stepping (between two polls inside it), by role; {} when the
+    stepping phase was not seen, or was too short for two polls."""
+    ready, last = s.ready, s.last
+    if s.done is None or ready is None or last is None or last.t <= ready.t:
+        return {}
+    span = last.t - ready.t
+    return by_role({k: v / span for k, v in cpu_between(ready, last).items()})
 
 
 # ---- one run ------------------------------------------------------------------------------
@@ -271,7 +200,7 @@ def run_fleet(
     tmp: Path,
     clock: str | None = None,
     timeout: float = 300.0,
-    on_ready: Any = None,
+    on_ready: Callable[[ProcSampler, Path], None] | None = None,
 ) -> Run:
     from fleet.core.record import read_record
 
@@ -287,14 +216,15 @@ def run_fleet(
     with open(tmp / f"up-{tag}.log", "wb") as log:
         t_spawn = time.time_ns()
         proc = spawn(argv, stdout=log, stderr=log)
-        with Sampler(named={proc.pid: "launcher"}, parent=proc.pid, log=logs / "world.log") as s:
+        sampler = ProcSampler(named={proc.pid: "launcher"}, parent=proc.pid, log=logs / "world.log")
+        with sampler as s:
             if on_ready is not None:
                 on_ready(s, logs)
             ok = wait_all([proc], timeout, [])
         if not ok:
             res.error = f"fleet up did not end within {timeout:g} s"
-        end_by_pid([p for p in s.named if p != proc.pid and _alive(p)])
-    res.rss, res.step_cpu, res.start_cpu = s.agent_rss(), s.step_cpu_by_role(), s.startup_cpu()
+        end_by_pid([p for p in s.named if p != proc.pid and alive(p)])
+    res.rss, res.step_cpu, res.start_cpu = agent_rss(s), step_cpu_by_role(s), startup_cpu(s)
     if not out.is_file():
         res.error = res.error or f"no record (fleet up exit {proc.returncode}); see {logs}"
         return res
@@ -317,8 +247,7 @@ def run_fleet(
 
 def run_bare(n: int, steps: int, tmp: Path, timeout: float = 300.0) -> Run:
     rid = f"b{secrets.token_hex(4)}"
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    script = str(BENCH / "bare_star.py")
+    ep = tcp_endpoint()
     hears = "paper" if n == 4 else "all"
     common = ["--n", str(n), "--rid", rid, "--hears", hears]
     res = Run("bare", n, load=os.getloadavg()[0])
@@ -333,7 +262,7 @@ def run_bare(n: int, steps: int, tmp: Path, timeout: float = 300.0) -> Run:
         t_spawn = time.time_ns()
         procs = [
             spawn(
-                [sys.executable, script, "hub", "--steps", str(steps), "--listen", ep, *common],
+                bench_module("bare_star", "hub", "--steps", str(steps), "--listen", ep, *common),
                 stdout=out,
                 stderr=err,
             )
@@ -341,9 +270,8 @@ def run_bare(n: int, steps: int, tmp: Path, timeout: float = 300.0) -> Run:
         names[procs[0].pid] = "world"
         procs.append(
             spawn(
-                [
-                    sys.executable,
-                    script,
+                bench_module(
+                    "bare_star",
                     "sup",
                     "--steps",
                     str(steps),
@@ -352,7 +280,7 @@ def run_bare(n: int, steps: int, tmp: Path, timeout: float = 300.0) -> Run:
                     "--out",
                     str(tmp / f"{rid}.rec"),
                     *common,
-                ],
+                ),
                 stderr=others,
             )
         )
@@ -360,15 +288,15 @@ def run_bare(n: int, steps: int, tmp: Path, timeout: float = 300.0) -> Run:
         for i in range(1, n + 1):
             procs.append(
                 spawn(
-                    [sys.executable, script, "agent", "--id", str(i), "--connect", ep, *common],
+                    bench_module("bare_star", "agent", "--id", str(i), "--connect", ep, *common),
                     stderr=others,
                 )
             )
             names[procs[-1].pid] = f"agent {i}"
-        with Sampler(named=names, log=err_path) as s:
+        with ProcSampler(named=names, log=err_path) as s:
             if not wait_all(procs, timeout, []):
                 res.error = f"bare run did not end within {timeout:g} s"
-    res.rss, res.step_cpu, res.start_cpu = s.agent_rss(), s.step_cpu_by_role(), s.startup_cpu()
+    res.rss, res.step_cpu, res.start_cpu = agent_rss(s), step_cpu_by_role(s), startup_cpu(s)
     try:
         d = json.loads(out_path.read_text().strip().splitlines()[-1])
         res.steps, res.wall_s = int(d["steps"]), float(d["wall_s"])
@@ -440,9 +368,9 @@ def profile(tmp: Path, n: int = 50, seconds: float = 6.0) -> None:
     outs: dict[str, Path] = {}
     spies: list[subprocess.Popen[bytes]] = []
 
-    def on_ready(s: Sampler, logs: Path) -> None:
+    def on_ready(s: ProcSampler, logs: Path) -> None:
         deadline = time.monotonic() + 120
-        while s.cpu_ready is None and time.monotonic() < deadline:
+        while s.ready is None and time.monotonic() < deadline:
             time.sleep(0.1)  # polling the sampler's view of the world log, with a deadline
         time.sleep(0.5)
         want = ("world", "supervisor", *PROFILED_AGENTS)
@@ -493,8 +421,9 @@ def profile(tmp: Path, n: int = 50, seconds: float = 6.0) -> None:
 
 
 def median_run(rs: list[Run]) -> Run:
-    good = sorted((r for r in rs if not r.error and r.rate == r.rate), key=lambda r: r.rate)
-    return good[len(good) // 2] if good else (rs[0] if rs else Run("?", 0, error="no runs"))
+    """The run of median rate among those without an error (else the first, or an error)."""
+    good = middle([r for r in rs if not r.error], lambda r: r.rate)
+    return good or (rs[0] if rs else Run("?", 0, error="no runs"))
 
 
 def plot(path: Path, ns: list[int], med: dict[tuple[str, int], Run]) -> None:
@@ -529,6 +458,132 @@ def plot(path: Path, ns: list[int], med: dict[tuple[str, int], Run]) -> None:
     fig.savefig(str(path))
 
 
+def lockstep_runs(ns: list[int], reps: int, tmp: Path) -> dict[tuple[str, int], list[Run]]:
+    """fleet up and the bare star for each N, interleaved rep by rep; each run printed."""
+    runs: dict[tuple[str, int], list[Run]] = collections.defaultdict(list)
+    for n in ns:
+        steps = STEPS.get(n, 200)
+        cfg = make_config(n, steps, tmp)
+        for rep, kinds in rounds(("fleet up", "bare"), reps or REPS.get(n, 1)):
+            for kind in kinds:
+                r = run_fleet(cfg, n, tmp) if kind == "fleet up" else run_bare(n, steps + 1, tmp)
+                runs[(kind, n)].append(r)
+                print(
+                    f"  N={n:3d} rep {rep + 1} {kind:8s} {r.rate:7.1f} steps/s  "
+                    f"ready {r.ready_s:5.1f} s  agent RSS max {r.rss_max:5.1f} MB  "
+                    f"load {r.load:4.1f}"
+                    + (f"  ERROR {r.error}" if r.error else "")
+                    + (f"  NOTE {r.note}" if r.note else ""),
+                    flush=True,
+                )
+    return runs
+
+
+def realtime_run(rt_rate: float, tmp: Path) -> Run:
+    """N = RT_N at dt = RT_DT for RT_HORIZON s on the wall clock (``rt_rate``: the agents'
+    control_rate, 0 for the config's); printed."""
+    cfg = make_config(RT_N, round(RT_HORIZON / RT_DT), tmp, dt=RT_DT, tag="-rt")
+    if rt_rate:
+        scenario_copy(cfg, cfg, network={"control_rate": rt_rate})
+    rt = run_fleet(cfg, RT_N, tmp, clock="realtime", timeout=RT_HORIZON + 300)
+    rate = f" control_rate={rt_rate:g}" if rt_rate else ""
+    print(
+        f"  realtime N={RT_N} dt={RT_DT}{rate}: {rt.steps} steps, late {rt.late}, "
+        f"stopped agent-steps {rt.stopped}, rtf {rt.rtf}, ready {rt.ready_s:.1f} s"
+        + (f"  ERROR {rt.error}" if rt.error else ""),
+        flush=True,
+    )
+    return rt
+
+
+def print_rates(ns: list[int], med: dict[tuple[str, int], Run]) -> None:
+    print("lockstep, supervisor recording; median run; ratio = bare / fleet (time per step)")
+    print(
+        f"{'N':>4} {'steps':>5} | {'fleet/s':>8} {'bare/s':>8} {'ratio':>6} | "
+        f"{'ready fleet':>11} {'bare':>5} | {'RSS/agent MB: fleet max (med)':>29} {'bare':>5}"
+    )
+    for n in ns:
+        f, b = med.get(("fleet up", n)), med.get(("bare", n))
+        if f is None or b is None:
+            continue
+        print(
+            f"{n:4d} {f.steps:5d} | {f.rate:8.1f} {b.rate:8.1f} {b.rate / f.rate:6.2f} | "
+            f"{f.ready_s:10.1f}s {b.ready_s:4.1f}s | "
+            f"{f.rss_max:21.1f} ({f.rss_med:4.1f}) {b.rss_max:5.1f}"
+        )
+
+
+def print_cpu(ns: list[int], med: dict[tuple[str, int], Run], rt: Run | None) -> None:
+    print("\nCPU while stepping, ms per step (agents: all of them; µs/ag: per agent-step);")
+    print("ceil = cores / (world + sup + agents): the steps/s a CPU-bound run cannot beat;")
+    print("start-up: CPU s per agent process up to the world's 'all ready'. fleet | bare")
+    print(
+        f"{'N':>4} | {'world':>6} {'sup':>6} {'agents':>7} {'µs/ag':>6} {'ceil':>6} | "
+        f"{'world':>6} {'sup':>6} {'agents':>7} {'µs/ag':>6} {'ceil':>6} | start-up s/agent"
+    )
+    for n in ns:
+        f, b = med.get(("fleet up", n)), med.get(("bare", n))
+        if f is None or b is None:
+            continue
+
+        def cols(r: Run, n: int = n) -> str:
+            w, s, ag = (r.cpu_ms_per_step(k) for k in ("world", "supervisor", "agent"))
+            ceil = 1e3 * usable_cores() / (w + s + ag)
+            return f"{w:6.2f} {s:6.2f} {ag:7.2f} {1e3 * ag / n:6.0f} {ceil:6.0f}"
+
+        su = [r.start_cpu.get("agent", float("nan")) / n for r in (f, b)]
+        print(f"{n:4d} | {cols(f)} | {cols(b)} | {su[0]:.2f} | {su[1]:.2f}")
+    if rt is not None and rt.steps:
+        cmds = RT_N * rt.steps
+        late = rt.late or 0
+        print(
+            f"realtime N={RT_N} dt={RT_DT} {RT_HORIZON:g} s: {rt.steps} steps, late "
+            f"{late}/{cmds} = {100 * late / cmds:.2f}%, stopped agent-steps {rt.stopped} "
+            f"({100 * rt.stopped / cmds:.2f}%), rtf {rt.rtf}, ready {rt.ready_s:.1f} s, "
+            f"agent RSS max {rt.rss_max:.1f} MB"
+        )
+        print(
+            "  realtime CPU, cores busy (CPU s per wall s): "
+            + ", ".join(f"{k} {v:.2f}" for k, v in sorted(rt.step_cpu.items()))
+        )
+
+
+def print_goals(med: dict[tuple[str, int], Run], rt: Run | None) -> None:
+    print("\ngoals:")
+
+    def verdict(ok: bool) -> str:
+        return "met    " if ok else "NOT met"
+
+    for n, goal in GOAL_RATE.items():
+        f = med.get(("fleet up", n))
+        if f is not None:
+            print(f"  {verdict(f.rate >= goal)} N={n} >= {goal:g} steps/s: {f.rate:.1f}")
+    f, b = med.get(("fleet up", 4)), med.get(("bare", 4))
+    if f is not None and b is not None:
+        print(
+            f"  {verdict(b.rate / f.rate <= GOAL_RATIO)} N=4 within {GOAL_RATIO}x of bare: "
+            f"{b.rate / f.rate:.2f}x"
+        )
+    f = med.get(("fleet up", 100))
+    if f is not None:
+        print(
+            f"  {verdict(f.ready_s <= GOAL_READY_S)} N=100 ready <= {GOAL_READY_S:g} s: "
+            f"{f.ready_s:.1f} s"
+        )
+    if rt is not None and rt.steps:
+        share = (rt.late or 0) / (RT_N * rt.steps)
+        print(
+            f"  {verdict(share < GOAL_LATE)} realtime late < {100 * GOAL_LATE:g}%: "
+            f"{100 * share:.2f}%"
+        )
+    rss = [r.rss_max for (k, _), r in med.items() if k == "fleet up" and r.rss]
+    if rss:
+        print(
+            f"  {verdict(max(rss) <= GOAL_RSS_MB)} RSS per agent <= {GOAL_RSS_MB:g} MB: "
+            f"max {max(rss):.1f} MB"
+        )
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--ns", default=",".join(map(str, NS)))
@@ -546,132 +601,20 @@ def main(argv: list[str] | None = None) -> int:
     ns = [int(x) for x in a.ns.split(",") if x.strip()]
     up = subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip()
     print(f"uptime before: {up}")
-    print(f"machine: {machine()}")
+    print(machine())
     t_start = time.monotonic()
-    runs: dict[tuple[str, int], list[Run]] = collections.defaultdict(list)
-    rt: Run | None = None
     with tempfile.TemporaryDirectory(prefix="scale-") as td:
         tmp = Path(td)
-        for n in ns:
-            steps = STEPS.get(n, 200)
-            cfg = make_config(n, steps, tmp)
-            for rep in range(a.reps or REPS.get(n, 1)):
-                for kind in ("fleet up", "bare"):
-                    r = (
-                        run_fleet(cfg, n, tmp)
-                        if kind == "fleet up"
-                        else run_bare(n, steps + 1, tmp)
-                    )
-                    runs[(kind, n)].append(r)
-                    print(
-                        f"  N={n:3d} rep {rep + 1} {kind:8s} {r.rate:7.1f} steps/s  "
-                        f"ready {r.ready_s:5.1f} s  agent RSS max {r.rss_max:5.1f} MB  "
-                        f"load {r.load:4.1f}"
-                        + (f"  ERROR {r.error}" if r.error else "")
-                        + (f"  NOTE {r.note}" if r.note else ""),
-                        flush=True,
-                    )
-        if not a.no_realtime:
-            steps = round(RT_HORIZON / RT_DT)
-            cfg = make_config(RT_N, steps, tmp, dt=RT_DT, tag="-rt")
-            if a.rt_rate:
-                text = cfg.read_text(encoding="utf-8")
-                text = re.sub(r"(?m)^control_rate\s*=.*\n", "", text)
-                text = text.replace("[network]\n", f"[network]\ncontrol_rate = {a.rt_rate!r}\n", 1)
-                cfg.write_text(text, encoding="utf-8")
-            rt = run_fleet(cfg, RT_N, tmp, clock="realtime", timeout=RT_HORIZON + 300)
-            rate = f" control_rate={a.rt_rate:g}" if a.rt_rate else ""
-            print(
-                f"  realtime N={RT_N} dt={RT_DT}{rate}: {rt.steps} steps, late {rt.late}, "
-                f"stopped agent-steps {rt.stopped}, rtf {rt.rtf}, ready {rt.ready_s:.1f} s"
-                + (f"  ERROR {rt.error}" if rt.error else ""),
-                flush=True,
-            )
+        runs = lockstep_runs(ns, a.reps, tmp)
+        rt = None if a.no_realtime else realtime_run(a.rt_rate, tmp)
         med = {key: median_run(v) for key, v in runs.items()}
         print(
             f"({time.monotonic() - t_start:.0f} s of runs; load after "
             f"{'/'.join(f'{x:.1f}' for x in os.getloadavg())})\n"
         )
-
-        print("lockstep, supervisor recording; median run; ratio = bare / fleet (time per step)")
-        print(
-            f"{'N':>4} {'steps':>5} | {'fleet/s':>8} {'bare/s':>8} {'ratio':>6} | "
-            f"{'ready fleet':>11} {'bare':>5} | {'RSS/agent MB: fleet max (med)':>29} {'bare':>5}"
-        )
-        for n in ns:
-            f, b = med.get(("fleet up", n)), med.get(("bare", n))
-            if f is None or b is None:
-                continue
-            print(
-                f"{n:4d} {f.steps:5d} | {f.rate:8.1f} {b.rate:8.1f} {b.rate / f.rate:6.2f} | "
-                f"{f.ready_s:10.1f}s {b.ready_s:4.1f}s | "
-                f"{f.rss_max:21.1f} ({f.rss_med:4.1f}) {b.rss_max:5.1f}"
-            )
-        print("\nCPU while stepping, ms per step (agents: all of them; µs/ag: per agent-step);")
-        print("ceil = cores / (world + sup + agents): the steps/s a CPU-bound run cannot beat;")
-        print("start-up: CPU s per agent process up to the world's 'all ready'. fleet | bare")
-        print(
-            f"{'N':>4} | {'world':>6} {'sup':>6} {'agents':>7} {'µs/ag':>6} {'ceil':>6} | "
-            f"{'world':>6} {'sup':>6} {'agents':>7} {'µs/ag':>6} {'ceil':>6} | start-up s/agent"
-        )
-        for n in ns:
-            f, b = med.get(("fleet up", n)), med.get(("bare", n))
-            if f is None or b is None:
-                continue
-
-            def cols(r: Run, n: int = n) -> str:
-                w, s, ag = (r.cpu_ms_per_step(k) for k in ("world", "supervisor", "agent"))
-                ceil = 1e3 * len(os.sched_getaffinity(0)) / (w + s + ag)
-                return f"{w:6.2f} {s:6.2f} {ag:7.2f} {1e3 * ag / n:6.0f} {ceil:6.0f}"
-
-            su = [r.start_cpu.get("agent", float("nan")) / n for r in (f, b)]
-            print(f"{n:4d} | {cols(f)} | {cols(b)} | {su[0]:.2f} | {su[1]:.2f}")
-        if rt is not None and rt.steps:
-            cmds = RT_N * rt.steps
-            late = rt.late or 0
-            print(
-                f"realtime N={RT_N} dt={RT_DT} {RT_HORIZON:g} s: {rt.steps} steps, late "
-                f"{late}/{cmds} = {100 * late / cmds:.2f}%, stopped agent-steps {rt.stopped} "
-                f"({100 * rt.stopped / cmds:.2f}%), rtf {rt.rtf}, ready {rt.ready_s:.1f} s, "
-                f"agent RSS max {rt.rss_max:.1f} MB"
-            )
-            print(
-                "  realtime CPU, cores busy (CPU s per wall s): "
-                + ", ".join(f"{k} {v:.2f}" for k, v in sorted(rt.step_cpu.items()))
-            )
-        print("\ngoals:")
-
-        def verdict(ok: bool) -> str:
-            return "met    " if ok else "NOT met"
-
-        for n, goal in GOAL_RATE.items():
-            f = med.get(("fleet up", n))
-            if f is not None:
-                print(f"  {verdict(f.rate >= goal)} N={n} >= {goal:g} steps/s: {f.rate:.1f}")
-        f, b = med.get(("fleet up", 4)), med.get(("bare", 4))
-        if f is not None and b is not None:
-            print(
-                f"  {verdict(b.rate / f.rate <= GOAL_RATIO)} N=4 within {GOAL_RATIO}x of bare: "
-                f"{b.rate / f.rate:.2f}x"
-            )
-        f = med.get(("fleet up", 100))
-        if f is not None:
-            print(
-                f"  {verdict(f.ready_s <= GOAL_READY_S)} N=100 ready <= {GOAL_READY_S:g} s: "
-                f"{f.ready_s:.1f} s"
-            )
-        if rt is not None and rt.steps:
-            share = (rt.late or 0) / (RT_N * rt.steps)
-            print(
-                f"  {verdict(share < GOAL_LATE)} realtime late < {100 * GOAL_LATE:g}%: "
-                f"{100 * share:.2f}%"
-            )
-        rss = [r.rss_max for (k, _), r in med.items() if k == "fleet up" and r.rss]
-        if rss:
-            print(
-                f"  {verdict(max(rss) <= GOAL_RSS_MB)} RSS per agent <= {GOAL_RSS_MB:g} MB: "
-                f"max {max(rss):.1f} MB"
-            )
+        print_rates(ns, med)
+        print_cpu(ns, med, rt)
+        print_goals(med, rt)
         plot(Path(a.plot), ns, med)
         print(f"plot: {a.plot}")
         if a.profile:

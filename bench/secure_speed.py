@@ -1,6 +1,6 @@
 """What security costs: lockstep steps per second of ``fleet up --secure`` against ``fleet up``.
 
-    python bench/secure_speed.py [CONFIG] [--steps 3000] [--reps 3]
+    python -m bench.secure_speed [CONFIG] [--steps 3000] [--reps 3]
 
 The same scenario (default configs/paper.toml, copied with ``stop_when_done = false`` and a
 horizon of ``--steps`` steps) runs through the real ``fleet up``, insecure (TCP, no access
@@ -20,24 +20,17 @@ the median of the per-round ratios secure / insecure; it asserts nothing about s
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import math
-import os
-import platform
-import resource
 import secrets
 import statistics
-import subprocess
 import sys
 import tempfile
-import time
-import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_CONFIG = ROOT / "configs" / "paper.toml"
+from bench.common import PAPER, fleet_cli, lockstep_copy, machine, rounds, run_timed
+
 RUN_TIMEOUT_S = 300.0
 
 
@@ -54,49 +47,22 @@ class Run:
         return self.steps / self.wall_s if self.wall_s > 0 else math.nan
 
 
-def machine() -> str:
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (math.nan,) * 3
-    try:
-        zv = importlib.metadata.version("eclipse-zenoh")
-    except importlib.metadata.PackageNotFoundError:
-        zv = "not installed"
-    return (
-        f"machine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}, "
-        f"Python {platform.python_version()}, {platform.system()} {platform.release()}, "
-        f"eclipse-zenoh {zv}, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} at start"
-    )
-
-
-def scenario(src: Path, steps: int, dst: Path) -> Path:
-    from fleet.core.config import dumps_toml
-
-    data = tomllib.loads(src.read_text(encoding="utf-8"))
-    dt = float(data.get("run", {}).get("dt", 0.01))
-    data.setdefault("run", {}).update({"horizon": steps * dt, "stop_when_done": False})
-    dst.write_text(dumps_toml(data), encoding="utf-8")
-    return dst
-
-
 def fleet_up(cfg: Path, out: Path, keys: Path | None) -> Run:
     from fleet.core.record import read_record
 
-    argv = [sys.executable, "-m", "fleet.cli", "up", str(cfg), "--out", str(out), "--quiet"]
+    argv = fleet_cli("up", str(cfg), "--out", str(out), "--quiet")
     argv += ["--run-id", f"bench-{secrets.token_hex(4)}"]
     if keys is not None:
         argv += ["--secure", str(keys)]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.monotonic()
-    res = subprocess.run(argv, capture_output=True, text=True, timeout=RUN_TIMEOUT_S, check=False)
-    took = time.monotonic() - t0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)  # the launcher waited for its workers
-    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    # the CPU of every process of it: the launcher waited for its workers
+    res = run_timed(argv, RUN_TIMEOUT_S, capture=True)
     if res.returncode not in (0, 1):
         raise SystemExit(f"fleet up failed ({res.returncode}):\n{res.stdout}\n{res.stderr}")
     rec = read_record(out)
     if rec.summary is None or not rec.complete:
         raise SystemExit(f"{out}: the record is incomplete\n{res.stderr}")
     mode = "secure" if keys else "insecure"
-    return Run(mode, len(rec.steps), rec.summary.wall_s or 0.0, took, cpu)
+    return Run(mode, len(rec.steps), rec.summary.wall_s or 0.0, res.wall_s, res.cpu_s)
 
 
 def same_trajectories(a: Path, b: Path) -> bool:
@@ -113,11 +79,11 @@ def same_trajectories(a: Path, b: Path) -> bool:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="bench/secure_speed.py",
+        prog="python -m bench.secure_speed",
         description="Lockstep steps per second of fleet up --secure against fleet up, "
         "measured side by side in one run.",
     )
-    p.add_argument("config", nargs="?", default=str(DEFAULT_CONFIG), metavar="CONFIG")
+    p.add_argument("config", nargs="?", default=str(PAPER), metavar="CONFIG")
     p.add_argument("--steps", type=int, default=3000, help="steps per run (default 3000)")
     p.add_argument("--reps", type=int, default=3, help="rounds of both (default 3)")
     args = p.parse_args(argv)
@@ -129,7 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(machine())
     with tempfile.TemporaryDirectory(prefix="fleet-bench-secure-") as tmp_s:
         tmp = Path(tmp_s)
-        cfg = scenario(Path(args.config), args.steps, tmp / "bench.toml")
+        cfg = lockstep_copy(Path(args.config), tmp / "bench.toml", args.steps)
         sc = load_scenario(cfg)
         keys = tmp / "keys"
         make_keys(sc, keys, days=1)
@@ -139,8 +105,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         runs: dict[str, list[Run]] = {"insecure": [], "secure": []}
         ratios: list[float] = []
-        for r in range(args.reps):
-            order = ["insecure", "secure"] if r % 2 == 0 else ["secure", "insecure"]
+        for r, order in rounds(list(runs), args.reps, "rotate"):  # the order alternates
             got: dict[str, Run] = {}
             for mode in order:
                 got[mode] = fleet_up(

@@ -1,6 +1,6 @@
 """How fast ``fleet sim`` runs: agent-steps per second, scalar and fast engine side by side.
 
-    python bench/sim_speed.py [CONFIG] [--reps N] [--agents N ...] [--big-reps N]
+    python -m bench.sim_speed [CONFIG] [--reps N] [--agents N ...] [--big-reps N]
                               [--goals | --no-goals] [--orca | --no-orca] [--quick]
                               [--scene | --no-scene] [--scene-reps N]
 
@@ -27,11 +27,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import math
-import os
-import platform
-import resource
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -39,12 +35,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from bench.common import PAPER, fleet_cli, machine, rounds, run_timed
 from fleet.core.config import Scenario, loads_scenario
 from fleet.core.record import Recorder
 from fleet.sim import SimResult, choose_engine, run_sim, simulate
 
-ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_CONFIG = ROOT / "configs" / "paper.toml"
+#: the longest a `fleet sim` command may take (N = 1000 on the scalar engine: ~20 s of set-up)
+COMMAND_TIMEOUT_S = 900.0
 
 
 def big_fleet_toml(n: int, horizon: float = 10.0) -> str:
@@ -148,8 +145,8 @@ def measure(
     with tempfile.TemporaryDirectory(prefix="fleet-bench-") as d:
         tmp = Path(d)
         _, _, work, res = _run_once(sc, toml_text, False, tmp, runner)  # warm-up: imports
-        for _ in range(reps):
-            for record in (True, False):  # interleaved, so drift hits both alike
+        for _, order in rounds((True, False), reps):  # interleaved, so drift hits both alike
+            for record in order:
                 wall, cpu, work, res = _run_once(sc, toml_text, record, tmp, runner)
                 runs[record].append((work / wall, work / cpu if cpu > 0 else math.inf))
 
@@ -216,8 +213,8 @@ def report_scene(reps: int) -> None:
                 runner = _engine(engine)
                 _run_once(sc, text, True, tmp, runner)  # warm-up: imports, kernels
                 cpu: dict[str, list[float]] = {"none": [], "plain": [], "scene": []}
-                for _ in range(reps):
-                    for variant in cpu:  # interleaved, so drift hits all alike
+                for _, order in rounds(list(cpu), reps):  # interleaved, so drift hits all alike
+                    for variant in order:
                         _, c, _, res = _run_once(
                             sc, text, variant != "none", tmp, runner, scene=variant == "scene"
                         )
@@ -249,7 +246,7 @@ class Goal:
 
 
 def _paper_forever(horizon: float) -> str:
-    text = DEFAULT_CONFIG.read_text(encoding="utf-8")
+    text = PAPER.read_text(encoding="utf-8")
     text = text.replace("stop_when_done = true", "stop_when_done = false")
     return text.replace("horizon = 60.0", f"horizon = {horizon!r}")
 
@@ -276,17 +273,6 @@ def goals(quick: bool) -> list[Goal]:
     return out
 
 
-def _time_command(args: list[str]) -> tuple[float, float]:
-    """Wall and CPU (user + system) seconds of one command."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    w0 = time.perf_counter()
-    subprocess.run(args, check=False, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    wall = time.perf_counter() - w0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return wall, cpu
-
-
 def command_rate(goal: Goal, engine: str, reps: int, tmp: Path) -> tuple[float, float]:
     """(wall, CPU) rate of ``fleet sim``: the extra work of the long horizon over the short
     one, divided by the extra time; the fastest of ``reps`` runs of each horizon."""
@@ -297,11 +283,11 @@ def command_rate(goal: Goal, engine: str, reps: int, tmp: Path) -> tuple[float, 
         text = goal.toml(h)
         cfg.write_text(text, encoding="utf-8")
         steps.append(loads_scenario(text).steps + 1)
-        args = [sys.executable, "-m", "fleet.cli", "sim", str(cfg), "--engine", engine, "--quiet"]
+        args = fleet_cli("sim", str(cfg), "--engine", engine, "--quiet")
         args += ["--out", str(tmp / "goal.mcap")] if goal.record else ["--no-record"]
         slow = engine == "scalar" and goal.n >= 1000  # ~20 s of set-up a run
-        runs = [_time_command(args) for _ in range(1 if slow else reps)]
-        times.append((min(r[0] for r in runs), min(r[1] for r in runs)))
+        runs = [run_timed(args, COMMAND_TIMEOUT_S) for _ in range(1 if slow else reps)]
+        times.append((min(r.wall_s for r in runs), min(r.cpu_s for r in runs)))
     work = (steps[1] - steps[0]) * (1 if goal.per_step else goal.n)
     dw = times[1][0] - times[0][0]
     dc = times[1][1] - times[0][1]
@@ -383,7 +369,7 @@ def report_orca(costs: dict[str, float], quick: bool) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("config", nargs="?", default=str(DEFAULT_CONFIG), metavar="CONFIG")
+    ap.add_argument("config", nargs="?", default=str(PAPER), metavar="CONFIG")
     ap.add_argument("--reps", type=int, default=7, help="repetitions of each variant (default 7)")
     ap.add_argument(
         "--agents",
@@ -413,12 +399,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scene-reps", type=int, default=5, help="runs of each (default 5)")
     args = ap.parse_args(argv)
 
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
-    print(
-        f"machine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}, "
-        f"Python {platform.python_version()} ({platform.python_implementation()}), "
-        f"{platform.system()} {platform.release()}, load average {load:.2f} at start"
-    )
+    print(machine())
     print(
         "(other load on the machine lowers the wall-clock rates most, the per-CPU-second "
         "ones less; 'best' is the fastest run)"

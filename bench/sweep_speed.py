@@ -1,6 +1,6 @@
 """Runs per second of ``fleet sweep``, next to bare ``simulate()`` calls on the same scenarios.
 
-    python bench/sweep_speed.py [--runs 80] [--agents 4] [--horizon 5] [--reps 5] [--jobs 2]
+    python -m bench.sweep_speed [--runs 80] [--agents 4] [--horizon 5] [--reps 5] [--jobs 2]
                                 [--engine auto] [--dask | --no-dask]
 
 The sweep: ``--runs`` small scenarios from fleet gen's generator (``[sweep.generate]``,
@@ -33,16 +33,11 @@ table that differs makes it exit 1).
 from __future__ import annotations
 
 import argparse
-import contextlib
-import importlib.metadata
+import importlib
 import importlib.util
 import json
-import math
 import os
-import platform
-import resource
 import shutil
-import signal
 import statistics
 import subprocess
 import sys
@@ -53,6 +48,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bench.common import (
+    children_cpu,
+    end_groups,
+    machine,
+    median_ratio,
+    proc_cpu,
+    rounds,
+    spawn,
+    tree,
+)
 from fleet.sim import choose_engine, simulate
 from fleet.sweep import Sweep, Task, load_sweep, plan_tasks, run_sweep, scenario_for
 
@@ -60,7 +65,6 @@ LOOPBACK = "127.0.0.1"
 LOSSES = (0.0, 0.2)
 CLUSTER_TIMEOUT_S = 60.0
 END_TIMEOUT_S = 10.0
-TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 
 
 def sweep_toml(runs: int, agents: int, horizon: float, engine: str) -> str:
@@ -82,31 +86,6 @@ def sweep_toml(runs: int, agents: int, horizon: float, engine: str) -> str:
 # ---- CPU time --------------------------------------------------------------------------------
 
 
-def _proc_cpu(pid: int) -> float:
-    """utime + stime of a live process, in seconds (0 if it is gone)."""
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return 0.0
-    rest = text[text.rindex(")") + 2 :].split()
-    return (int(rest[11]) + int(rest[12])) / TICK
-
-
-def _tree(pids: list[int]) -> set[int]:
-    out: set[int] = set()
-    todo = list(pids)
-    while todo:
-        pid = todo.pop()
-        if pid in out:
-            continue
-        out.add(pid)
-        with contextlib.suppress(OSError):
-            for task in Path(f"/proc/{pid}/task").iterdir():
-                with contextlib.suppress(OSError, ValueError):
-                    todo.extend(int(c) for c in (task / "children").read_text().split())
-    return out
-
-
 @dataclass
 class Clock:
     """Wall seconds, and the CPU seconds of this process, of its reaped children and of
@@ -118,9 +97,8 @@ class Clock:
     _t: tuple[float, float, dict[int, float]] = field(default=(0.0, 0.0, {}))
 
     def _cpu_now(self) -> tuple[float, dict[int, float]]:
-        ch = resource.getrusage(resource.RUSAGE_CHILDREN)
-        own = time.process_time() + ch.ru_utime + ch.ru_stime
-        return own, {p: _proc_cpu(p) for p in _tree(self.others())}
+        own = time.process_time() + children_cpu()
+        return own, {p: proc_cpu(p) for p in tree(self.others())}
 
     def __enter__(self) -> Clock:
         own, others = self._cpu_now()
@@ -161,13 +139,12 @@ class DaskCluster:
     def _start(self, name: str, args: list[str]) -> subprocess.Popen[bytes]:
         env = dict(os.environ, DASK_TEMPORARY_DIRECTORY=str(self.workdir / "scratch"))
         with open(self.workdir / f"{name}.log", "wb") as log:
-            p = subprocess.Popen(
+            p = spawn(
                 [*dask_command(), *args],
-                stdin=subprocess.DEVNULL,
                 stdout=log,
                 stderr=subprocess.STDOUT,
-                start_new_session=True,
                 env=env,
+                new_session=True,
             )
         self.procs.append(p)
         return p
@@ -234,20 +211,8 @@ class DaskCluster:
         return [p.pid for p in self.procs if p.poll() is None]
 
     def close(self) -> None:
-        for p in reversed(self.procs):
-            if p.poll() is None:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(p.pid, signal.SIGTERM)
-        for p in reversed(self.procs):
-            try:
-                p.wait(timeout=END_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-            # the nanny's worker process, if it outlived its nanny: same group
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(p.pid, signal.SIGKILL)
+        # by process group: the nanny's worker process, if it outlived its nanny, is in it
+        end_groups(self.procs, END_TIMEOUT_S)
 
 
 # ---- the variants ----------------------------------------------------------------------------
@@ -265,24 +230,6 @@ class Variant:
 
 def without_wall(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
-
-
-def machine() -> str:
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (math.nan,) * 3
-    try:
-        dv = importlib.metadata.version("distributed")
-    except importlib.metadata.PackageNotFoundError:
-        dv = "not installed"
-    return (
-        f"machine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}, "
-        f"Python {platform.python_version()} ({platform.python_implementation()}), "
-        f"{platform.system()} {platform.release()}, load average "
-        f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f} at start; distributed {dv}"
-    )
-
-
-def median_ratio(num: list[float], den: list[float]) -> float:
-    return statistics.median(n / d for n, d in zip(num, den, strict=True) if d > 0)
 
 
 def bench(args: argparse.Namespace, tmp: Path) -> int:
@@ -346,9 +293,8 @@ def bench(args: argparse.Namespace, tmp: Path) -> int:
                 f"(d) Dask: scheduler and {args.jobs} workers on {LOOPBACK} up and warm in "
                 f"{up_s:.1f} s (not timed); each sweep connects its own client"
             )
-        for rep in range(args.reps):
-            k = rep % len(variants)
-            for v in variants[k:] + variants[:k]:
+        for rep, order in rounds(variants, args.reps, "rotate"):
+            for v in order:
                 with Clock(v.others) as c:
                     rows = v.run(rep)
                 v.walls.append(c.wall)
@@ -427,7 +373,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.horizon > 0:
         ap.error("--horizon: expected a time > 0")
     t0 = time.perf_counter()
-    print(machine())
+    print(machine("distributed"))
     with tempfile.TemporaryDirectory(prefix="fleet-bench-sweep-") as tmp:
         rc = bench(args, Path(tmp))
     print(f"({time.perf_counter() - t0:.1f} s in all)")

@@ -1,6 +1,6 @@
 """Run tests (by default the system tests) with CPU hogs beside them, as a loaded CI machine.
 
-    python bench/under_load.py [--hogs 2] [PYTEST ARGS ...]
+    python -m bench.under_load [--hogs 2] [PYTEST ARGS ...]
 
 It starts ``--hogs`` busy-loop processes (one per core of the 2-core CI machine by default),
 runs pytest with the remaining arguments (default ``tests/system -q``), and always stops the
@@ -11,10 +11,10 @@ second pass over the system tests, after the README's test command.
 from __future__ import annotations
 
 import argparse
-import os
-import signal
 import subprocess
 import sys
+
+from bench.common import end_by_pid, spawn
 
 HOG = "while True: pass"
 
@@ -25,18 +25,14 @@ def main() -> int:
     args, rest = p.parse_known_args()
     if args.hogs < 0:
         p.error(f"--hogs: expected a number >= 0, got {args.hogs}")
-    hogs = [
-        subprocess.Popen([sys.executable, "-c", HOG], stdin=subprocess.DEVNULL)
-        for _ in range(args.hogs)
-    ]
+    hogs = [spawn([sys.executable, "-c", HOG]) for _ in range(args.hogs)]
     print(f"under_load: {len(hogs)} CPU hogs, pids {[h.pid for h in hogs]}", flush=True)
     try:
         cmd = [sys.executable, "-m", "pytest", *(rest or ["tests/system", "-q"])]
         return subprocess.call(cmd)
     finally:
+        end_by_pid([h.pid for h in hogs])
         for h in hogs:
-            if h.poll() is None:
-                os.kill(h.pid, signal.SIGKILL)
             h.wait()
         print("under_load: hogs stopped", flush=True)
 

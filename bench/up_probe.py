@@ -1,17 +1,17 @@
 """Where the fleet lockstep step time goes: fleet's own nodes, monkeypatched, no source edited.
 
-    python bench/up_probe.py run [CONFIG] [--steps 3000] [--reps 3] [--variants base,direct,...]
-    python bench/up_probe.py list
+    python -m bench.up_probe run [CONFIG] [--steps 3000] [--reps 3] [--variants base,direct,...]
+    python -m bench.up_probe list
 
 ``run`` starts the world, the agents and (if the variant says so) the supervisor by hand, each
-through ``python bench/up_probe.py node --patch P,Q -- <fleet cli args>``, which installs the
+through ``python -m bench.up_probe node --patch P,Q -- <fleet cli args>``, which installs the
 named patches and then calls :func:`fleet.cli.main`. Timing is the world's own
 "done after step K (...), W s wall"; CPU per step of each process is read from /proc at the
 world's "all ready" line and again at its "done" line (the steady state, without start-up).
 Variants run in a shuffled order each round; the median, the best run, the median step time
 (from the world's step starts) and the CPU per step are printed. It only prints.
 
-Patches (``up_probe.py list`` shows which variant uses which, for which role):
+Patches (``python -m bench.up_probe list`` shows which variant uses which, for which role):
   direct    callback subscribers as zenoh.handlers.Callback(cb, indirect=False)
   express   publishers declared with express=True
   once      the main thread wakes once per step (HoldingQueue replaces the node's queue)
@@ -33,7 +33,6 @@ import itertools
 import json
 import os
 import queue
-import random
 import secrets
 import statistics
 import subprocess
@@ -41,23 +40,25 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from up_speed import (
-    DEFAULT_CONFIG,
+from bench.common import (
     DONE_RE,
-    RUN_TIMEOUT_S,
-    _read_proc,
-    agent_no_sup_flags,
-    bench_config,
-    free_port,
+    PAPER,
+    bench_module,
+    load_average,
+    lockstep_copy,
     machine,
+    proc_cpu,
+    rounds,
+    spawn,
+    tcp_endpoint,
     wait_all,
 )
 
-HERE = Path(__file__).resolve()
+RUN_TIMEOUT_S = 90.0
 #: one worker thread for each of zenoh's tokio runtimes (the default rx runtime has 2)
 RT1 = (
     "(rx: (worker_threads: 1), tx: (worker_threads: 1), net: (worker_threads: 1), "
@@ -437,106 +438,86 @@ VARIANTS: dict[str, tuple[dict[str, str], bool, dict[str, str]]] = {
 
 
 def _node(role_patches: str, *fleet_args: str) -> list[str]:
-    return [sys.executable, str(HERE), "node", "--patch", role_patches, "--", *fleet_args]
+    return bench_module("up_probe", "node", "--patch", role_patches, "--", *fleet_args)
 
 
-def run_variant(name: str, cfg: Path, tmp: Path) -> dict[str, Any]:
+@dataclass
+class Launched:
+    """A variant's processes (the world first), their names, and the agents' stderr files."""
+
+    procs: list[subprocess.Popen[bytes]] = field(default_factory=list)
+    names: dict[int, str] = field(default_factory=dict)
+    agent_err: list[Path] = field(default_factory=list)
+
+    def add(self, name: str, proc: subprocess.Popen[bytes]) -> None:
+        self.procs.append(proc)
+        self.names[proc.pid] = name
+
+
+def launch(name: str, cfg: Path, tmp: Path, rid: str) -> Launched:
+    """The world, the supervisor (if the variant has one) and the agents, each a node with the
+    variant's patches for its role; each agent's stderr goes to a file of its own."""
     from fleet.core.config import load_scenario
 
     patches, with_sup, env_extra = VARIANTS[name]
-    ids = load_scenario(cfg).ids
-    rid = f"probe-{secrets.token_hex(4)}"
-    ep = f"tcp/127.0.0.1:{free_port()}"
+    ep = tcp_endpoint()
     peer = ["--connect", ep, "--listen", "tcp/127.0.0.1:0"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     env.update({k: RT1 if v == "RT1" else v for k, v in env_extra.items()})
-    procs: list[subprocess.Popen[bytes]] = []
-    names: dict[int, str] = {}
+    run = Launched()
     world_args = ["world", str(cfg), "--run-id", rid, "--listen", ep]
     if not with_sup:
         world_args.append("--no-supervisor")
-    procs.append(
-        subprocess.Popen(
-            _node(patches.get("world", ""), *world_args),
-            env=env,
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-        )
-    )
-    names[procs[0].pid] = "world"
+    world = _node(patches.get("world", ""), *world_args)
+    run.add("world", spawn(world, stderr=subprocess.PIPE, env=env))
     if with_sup:
         out = tmp / f"{rid}.mcap"
-        procs.append(
-            subprocess.Popen(
-                _node(
-                    patches.get("supervisor", ""),
-                    "supervisor",
-                    str(cfg),
-                    "--out",
-                    str(out),
-                    "--run-id",
-                    rid,
-                    "--quiet",
-                    *peer,
-                ),
-                env=env,
-                stdin=subprocess.DEVNULL,
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
+        sup = ["supervisor", str(cfg), "--out", str(out), "--run-id", rid, "--quiet", *peer]
+        run.add("supervisor", spawn(_node(patches.get("supervisor", ""), *sup), env=env))
+    for i in load_scenario(cfg).ids:
+        err = tmp / f"{rid}-agent{i}.err"
+        run.agent_err.append(err)
+        agent = ["agent", str(cfg), "--id", str(i), "--run-id", rid, *peer]
+        if not with_sup:
+            agent.append("--no-supervisor")
+        with open(err, "wb") as ef:  # the child has its own descriptor of it
+            run.add(
+                f"agent {i}", spawn(_node(patches.get("agent", ""), *agent), stderr=ef, env=env)
             )
-        )
-        names[procs[-1].pid] = "supervisor"
-    agent_err = []
-    for i in ids:
-        ef = open(tmp / f"{rid}-agent{i}.err", "wb")  # noqa: SIM115 - closed below
-        agent_err.append(ef)
-        procs.append(
-            subprocess.Popen(
-                _node(
-                    patches.get("agent", ""),
-                    "agent",
-                    str(cfg),
-                    "--id",
-                    str(i),
-                    "--run-id",
-                    rid,
-                    *peer,
-                    *([] if with_sup else agent_no_sup_flags()),
-                ),
-                env=env,
-                stdin=subprocess.DEVNULL,
-                stdout=subprocess.DEVNULL,
-                stderr=ef,
-            )
-        )
-        names[procs[-1].pid] = f"agent {i}"
-    lines: queue.SimpleQueue[tuple[str, dict[int, float]]] = queue.SimpleQueue()
-    world_err: list[str] = []
+    return run
+
+
+def follow_world(
+    run: Launched,
+) -> tuple[queue.SimpleQueue[tuple[str, dict[int, float]]], list[str], threading.Thread]:
+    """A thread that keeps the world's stderr lines and, at its "all ready" and "done after"
+    lines, every process's CPU seconds."""
+    world = run.procs[0]
+    if world.stderr is None:
+        raise RuntimeError("the world's stderr is not a pipe")
+    stderr = world.stderr
+    marks: queue.SimpleQueue[tuple[str, dict[int, float]]] = queue.SimpleQueue()
+    lines: list[str] = []
 
     def reader() -> None:
-        assert procs[0].stderr is not None
-        for raw in procs[0].stderr:
+        for raw in stderr:
             line = raw.decode(errors="replace")
-            world_err.append(line)
+            lines.append(line)
             if "all ready" in line or "done after" in line:
-                cpu = {pid: (r[2] if (r := _read_proc(pid)) else 0.0) for pid in names}
-                lines.put((line, cpu))
+                marks.put((line, {pid: proc_cpu(pid) for pid in run.names}))
 
     th = threading.Thread(target=reader, daemon=True)
     th.start()
-    ok = wait_all(procs, RUN_TIMEOUT_S)
-    th.join(timeout=5)
-    for f in agent_err:
-        f.close()
+    return marks, lines, th
+
+
+def results(
+    run: Launched, ok: bool, text: str, snaps: list[tuple[str, dict[int, float]]]
+) -> dict[str, Any]:
+    """The rate from the world's done line, the CPU per step of each process between its two
+    marks, and what the patches printed at exit (PUTTIME, STEPTIME, TIMING)."""
+    names = run.names
     res: dict[str, Any] = {"ok": ok, "rate": float("nan"), "cpu": {}}
-    snaps = []
-    while True:
-        try:
-            snaps.append(lines.get_nowait())
-        except queue.Empty:
-            break
-    text = "".join(world_err)
     m = DONE_RE.search(text)
     if m:
         steps = int(m.group(1)) + 1
@@ -552,8 +533,8 @@ def run_variant(name: str, cfg: Path, tmp: Path) -> dict[str, Any]:
         if line.startswith("TIMING "):
             res["timing_world"] = json.loads(line[7:])
     timings = []
-    for i in ids:
-        for line in (tmp / f"{rid}-agent{i}.err").read_text(errors="replace").splitlines():
+    for err in run.agent_err:
+        for line in err.read_text(errors="replace").splitlines():
             if line.startswith("TIMING "):
                 timings.append(json.loads(line[7:]))
             if line.startswith("PUTTIME "):
@@ -565,9 +546,24 @@ def run_variant(name: str, cfg: Path, tmp: Path) -> dict[str, Any]:
     return res
 
 
+def run_variant(name: str, cfg: Path, tmp: Path) -> dict[str, Any]:
+    rid = f"probe-{secrets.token_hex(4)}"
+    run = launch(name, cfg, tmp, rid)
+    marks, lines, th = follow_world(run)
+    ok = wait_all(run.procs, RUN_TIMEOUT_S)
+    th.join(timeout=5)
+    snaps = []
+    while True:
+        try:
+            snaps.append(marks.get_nowait())
+        except queue.Empty:
+            break
+    return results(run, ok, "".join(lines), snaps)
+
+
 def run_main(argv: list[str]) -> int:
     p = argparse.ArgumentParser()
-    p.add_argument("config", nargs="?", default=str(DEFAULT_CONFIG))
+    p.add_argument("config", nargs="?", default=str(PAPER))
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--variants", default="base,direct,once,direct+once,sup,sup-narrow")
@@ -575,17 +571,16 @@ def run_main(argv: list[str]) -> int:
     variants = [v for v in a.variants.split(",") if v]
     for v in variants:
         if v not in VARIANTS:
-            raise SystemExit(f"unknown variant {v!r}; see `up_probe.py list`")
-    print(f"machine: {machine()}", flush=True)
+            raise SystemExit(f"unknown variant {v!r}; see `python -m bench.up_probe list`")
+    print(machine(), flush=True)
     rates: dict[str, list[float]] = {v: [] for v in variants}
     cpus: dict[str, list[dict[str, float]]] = {v: [] for v in variants}
     extra: dict[str, list[dict[str, Any]]] = {v: [] for v in variants}
     with tempfile.TemporaryDirectory(prefix="up-probe-") as td:
         tmp = Path(td)
-        cfg = bench_config(Path(a.config), a.steps, tmp / "bench.toml")
-        for rep in range(a.reps):
-            order = variants[:]
-            random.Random(rep).shuffle(order)  # no variant always runs first or last
+        cfg = lockstep_copy(Path(a.config), tmp / "bench.toml", a.steps)
+        # no variant always runs first or last
+        for rep, order in rounds(variants, a.reps, "shuffle"):
             for v in order:
                 r = run_variant(v, cfg, tmp)
                 rates[v].append(r["rate"])
@@ -600,7 +595,7 @@ def run_main(argv: list[str]) -> int:
                     f"CPU {tot:6.0f} µs/step{err}",
                     flush=True,
                 )
-    print(f"(machine after: {machine().rsplit(', ', 1)[-1]})")
+    print(f"(machine after: {load_average()})")
     print()
     base = statistics.median(rates[variants[0]])
     base_p50 = statistics.median([r.get("p50", float("nan")) for r in extra[variants[0]]])

@@ -2,29 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
 import re
-import sys
-from pathlib import Path
-from types import ModuleType
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from bench import law_cost
+
 TINY = ["--reps", "1", "--calls", "3", "--sizes", "1", "4", "--clock", "wall"]
 ROW = re.compile(r"^  (\S+)\s+(\d+\.\d\d)\s+(\d+\.\d\d)\s+(\d+\.\d\d|nan)\s+(\d+)$")
-
-
-def _bench() -> ModuleType:
-    name = "bench_law_cost"
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, ROOT / "bench" / "law_cost.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def tables(out: str) -> dict[str, dict[str, tuple[float, int]]]:
@@ -40,11 +25,11 @@ def tables(out: str) -> dict[str, dict[str, tuple[float, int]]]:
 
 
 def test_it_runs_tiny_and_its_tables_parse(capsys: pytest.CaptureFixture[str]) -> None:
-    assert _bench().main([*TINY, "--laws", "paper", "cbf_qp"]) == 0
+    assert law_cost.main([*TINY, "--laws", "paper", "cbf_qp"]) == 0
     out = capsys.readouterr().out
     assert "machine: " in out and "load average" in out and "clarabel" in out
     got = tables(out)
-    want = [f"N={n} ({n - 1} neighbours in view), {c}" for n in (1, 4) for c in _bench().CASES]
+    want = [f"N={n} ({n - 1} neighbours in view), {c}" for n in (1, 4) for c in law_cost.CASES]
     assert list(got) == want
     for rows in got.values():
         assert set(rows) == {"paper", "cbf_qp"}
@@ -60,7 +45,7 @@ def test_a_law_that_does_not_load_is_skipped_saying_why(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     args = [*TINY, "--sizes", "2", "--laws", "paper", "nosuchmodule_xyz:Law", "cbf_qp"]
-    assert _bench().main(args) == 0
+    assert law_cost.main(args) == 0
     out = capsys.readouterr().out
     assert "nosuchmodule_xyz:Law: skipped (cannot import module 'nosuchmodule_xyz'" in out
     assert all(set(rows) == {"paper", "cbf_qp"} for rows in tables(out).values())
@@ -68,6 +53,6 @@ def test_a_law_that_does_not_load_is_skipped_saying_why(
 
 def test_help_describes_it(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as e:
-        _bench().main(["--help"])
+        law_cost.main(["--help"])
     assert e.value.code == 0
     assert "per call" in capsys.readouterr().out

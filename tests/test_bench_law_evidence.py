@@ -26,10 +26,11 @@ def test_the_evidence_table_of_a_real_sweep(tmp_path: Path) -> None:
     rows = {r["controller.law"]: r for r in csv.DictReader(table.open())}
     png = tmp_path / "laws.png"
     out = subprocess.run(
-        [sys.executable, str(ROOT / "bench" / "law_evidence.py"), str(table), "--plot", str(png)],
+        [sys.executable, "-m", "bench.law_evidence", str(table), "--plot", str(png)],
         check=True,
         capture_output=True,
         text=True,
+        cwd=ROOT,
     ).stdout
     # one row per law for the hearing set "-" (a base scenario, not generated), then "all sets"
     lines = {ln.split()[0]: ln.split() for ln in out.splitlines() if ln.split()[1:2] == ["-"]}

@@ -2,34 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-from types import ModuleType
-
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _bench() -> ModuleType:
-    name = "bench_link_model"
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, ROOT / "bench" / "link_model.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
-
+from bench import link_model
 
 ROWS = ("perfect radio", "loss", "latency+jitter", "bursts", "distance", "all together")
 
 
 def test_it_runs_tiny_without_zenoh(capsys: pytest.CaptureFixture[str]) -> None:
     args = ["--reps", "1", "--messages", "20", "--agents", "3", "--no-zenoh", "--clock", "wall"]
-    assert _bench().main(args) == 0
+    assert link_model.main(args) == 0
     out = capsys.readouterr().out
     assert "machine: " in out and "load average" in out
     assert "paper.toml: 4 agents, 6 messages a step" in out
@@ -39,7 +21,7 @@ def test_it_runs_tiny_without_zenoh(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_it_runs_tiny_with_a_zenoh_put(capsys: pytest.CaptureFixture[str]) -> None:
-    assert _bench().main(["--reps", "1", "--messages", "10", "--agents"]) == 0
+    assert link_model.main(["--reps", "1", "--messages", "10", "--agents"]) == 0
     out = capsys.readouterr().out
     assert "generated" not in out  # --agents with no sizes: the paper only
     assert "put, nobody subscribed" in out
@@ -49,6 +31,6 @@ def test_it_runs_tiny_with_a_zenoh_put(capsys: pytest.CaptureFixture[str]) -> No
 
 def test_help_describes_it(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as e:
-        _bench().main(["--help"])
+        link_model.main(["--help"])
     assert e.value.code == 0
     assert "per message" in capsys.readouterr().out

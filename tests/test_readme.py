@@ -21,7 +21,7 @@ def test_ci_runs_the_readme_test_command() -> None:
     assert test_cmd in ci_lines, "the README's test command must be .ci/run's, verbatim"
     assert "pytest" in test_cmd and "ruff check" in test_cmd and "mypy" in test_cmd
     assert "lint-imports" in test_cmd, "the import contract (the layers) runs in CI"
-    assert "bench/under_load.py" in ci, "the system tests run a second time under load"
+    assert "-m bench.under_load" in ci, "the system tests run a second time under load"
 
 
 def test_main_command_runs_the_paper_through_fleet_up() -> None:
