@@ -211,16 +211,17 @@ def install(patches: set[str], role: str) -> None:
 
 
 def _patch_steptime(wn: Any) -> None:
-    """Record when each step starts; print the median and p90 step time at exit. The median
-    step is far less disturbed than the mean by other work on the machine."""
+    """Record when each step starts (its observations go out); print the median and p90 step
+    time at exit. The median step is far less disturbed than the mean by other work on the
+    machine."""
     starts: list[float] = []
-    f = wn.WorldNode._publish_inputs
+    f = wn.WorldNode._publish_obs
 
     def g(*a: Any, **k: Any) -> Any:
         starts.append(time.perf_counter())
         return f(*a, **k)
 
-    wn.WorldNode._publish_inputs = g
+    wn.WorldNode._publish_obs = g
     import atexit
 
     def dump() -> None:
