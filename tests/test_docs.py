@@ -16,7 +16,7 @@ show it):
   the README's main command leaves it; made here by ``fleet sim``). A block's lines run in order
   in one directory. A command exits 0 unless its comment says ``(exit N)``. ``<!-- slow -->``
   marks a block whose commands take long or wait for someone: each of them only parses
-  (``fleet.cli.build_parser().parse_args``). A ``python bench/X.py`` line names a file that
+  (``fleet.cli.build_parser().parse_args``). A ``python -m bench.X`` line names a module that
   exists.
 * ``<!-- output: COMMAND [(exit N)] -->`` before a ``text`` block: the block is the command's
   output, verbatim (run as above; a ``python`` command runs as a subprocess).
@@ -321,10 +321,10 @@ def test_bench_scripts_named_in_shell_blocks_exist() -> None:
     named = {
         m.group(1)
         for b in SHELL_BLOCKS
-        for m in re.finditer(r"^\s*(?:\$ )?python3? (bench/\S+\.py)", b.body, re.M)
+        for m in re.finditer(r"^\s*(?:\$ )?python3? -m bench\.(\w+)", b.body, re.M)
     }
     assert named, "no bench script named"
-    assert not {p for p in named if not (ROOT / p).is_file()}
+    assert not {n for n in named if not (ROOT / "bench" / f"{n}.py").is_file()}
 
 
 # ---- outputs --------------------------------------------------------------------------------
