@@ -30,7 +30,9 @@ from agent.controller import ControllerSpec, Driver
 from agent.memory import NeighbourMemory
 from agent.plan import AgentPlan, load_plan, plan_for
 from fleet.core.errors import BadInputError, FleetError, LaunchError
-from fleet.core.role import (
+from fleet.core.wire import Cmd, Codec, End, Keys, Obs, Stats, check_run_id, encode
+from fleet.net.identity import agent_role
+from fleet.net.role import (
     Liveliness,
     Note,
     RoleNode,
@@ -42,9 +44,7 @@ from fleet.core.role import (
     run,
     setup_logging,
 )
-from fleet.core.security import agent_role
-from fleet.core.transport import ZenohOptions, add_zenoh_arguments
-from fleet.core.wire import Cmd, Codec, End, Keys, Obs, Stats, check_run_id, encode
+from fleet.net.session import ZenohOptions, add_zenoh_arguments
 
 OBS: Codec[Obs | End] = Codec(Obs | End)
 

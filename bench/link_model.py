@@ -227,7 +227,7 @@ def run_interleaved(cases: dict[str, Any], reps: int) -> dict[str, Result]:
 
 def open_local_session() -> tuple[Any, str]:
     """A peer session as fleet opens one (multicast scouting off), and its endpoint."""
-    from fleet.core.transport import ZenohOptions, free_tcp_port, open_session
+    from fleet.net.session import ZenohOptions, free_tcp_port, open_session
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     return open_session(ZenohOptions(listen=(endpoint,), mode="peer")), endpoint
@@ -238,7 +238,7 @@ def open_local_session() -> tuple[Any, str]:
 #: stdin closes
 SUBSCRIBER = """
 import sys, zenoh
-from fleet.core.transport import ZenohOptions, open_session
+from fleet.net.session import ZenohOptions, open_session
 opts = ZenohOptions(connect=(sys.argv[1],), listen=("tcp/127.0.0.1:0",), mode="peer")
 with open_session(opts) as s:
     sub = s.declare_subscriber(sys.argv[2], zenoh.handlers.RingChannel(1))

@@ -258,7 +258,7 @@ class Run:
 
 
 def first_state_ns(path: Path, run_id: str) -> int | None:
-    from fleet.core.record import iter_messages
+    from fleet.record.reader import iter_messages
 
     topic = f"/raw/fleet/{run_id}/world/state"
     times = [m.publish_time for t, m in iter_messages(path) if t == topic]
@@ -273,7 +273,7 @@ def run_fleet(
     timeout: float = 300.0,
     on_ready: Any = None,
 ) -> Run:
-    from fleet.core.record import read_record
+    from fleet.record.reader import read_record
 
     tag = secrets.token_hex(3)
     rid = f"scale-{n}-{tag}"

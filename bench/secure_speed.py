@@ -78,7 +78,7 @@ def scenario(src: Path, steps: int, dst: Path) -> Path:
 
 
 def fleet_up(cfg: Path, out: Path, keys: Path | None) -> Run:
-    from fleet.core.record import read_record
+    from fleet.record.reader import read_record
 
     argv = [sys.executable, "-m", "fleet.cli", "up", str(cfg), "--out", str(out), "--quiet"]
     argv += ["--run-id", f"bench-{secrets.token_hex(4)}"]
@@ -100,7 +100,7 @@ def fleet_up(cfg: Path, out: Path, keys: Path | None) -> Run:
 
 
 def same_trajectories(a: Path, b: Path) -> bool:
-    from fleet.core.record import read_record
+    from fleet.record.reader import read_record
 
     ra, rb = read_record(a), read_record(b)
     keys = ("k", "t", "x", "y", "theta", "cmd", "heard", "age_steps", "stopped")
@@ -124,7 +124,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.steps < 1 or args.reps < 1:
         p.error("--steps and --reps must be at least 1")
     from fleet.core.config import load_scenario
-    from fleet.core.security import make_keys
+    from fleet.net.pki import make_keys
 
     print(machine())
     with tempfile.TemporaryDirectory(prefix="fleet-bench-secure-") as tmp_s:

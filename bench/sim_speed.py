@@ -8,7 +8,7 @@
    inside a big disc; ``--agents`` with no sizes skips them), each with both engines, once
    recording to a temporary MCAP file (Recorder opened, run, finished, as ``fleet sim`` does)
    and once without, ``--reps`` times each: the median agent-steps/s, per CPU second, best.
-   Recording includes the record's Foxglove channels (fleet/core/scene.py), as fleet sim's.
+   Recording includes the record's Foxglove channels (fleet/record/foxglove.py), as fleet sim's.
 1b. What those channels add: CPU per step not recording, recording without them and with
    them, at N = 4 (the paper) and N = 50, with both engines.
 2. The goals, as a user sees them: the ``fleet sim`` command run as a subprocess, its wall
@@ -40,7 +40,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fleet.core.config import Scenario, loads_scenario
-from fleet.core.record import Recorder
+from fleet.record import open_recorder
+from fleet.record.writer import Recorder
 from fleet.sim import SimResult, choose_engine, run_sim, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -118,12 +119,12 @@ def _run_once(
     scene: bool = True,
 ) -> tuple[float, float, int, SimResult]:
     """Wall and CPU seconds of one run, the agent-steps it made, and its result. ``scene``:
-    the record's Foxglove channels (fleet/core/scene.py), on as in ``fleet sim``."""
+    the record's Foxglove channels (fleet/record/foxglove.py), on as in ``fleet sim``."""
     w0 = time.perf_counter()
     c0 = time.process_time()
     if record:
         rec_path = tmp / "bench.mcap"
-        with Recorder(rec_path, sc, mode="sim", toml_text=toml_text, scene=scene) as rec:
+        with open_recorder(rec_path, sc, mode="sim", toml_text=toml_text, scene=scene) as rec:
             res = runner(sc, rec)
             rec.finish(reason=res.reason)
     else:

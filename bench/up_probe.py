@@ -142,7 +142,7 @@ def _dump_put_times() -> None:
 
 
 def install(patches: set[str], role: str) -> None:
-    import fleet.core.transport as tr
+    import fleet.net.session as tr
 
     if "switch" in patches:
         sys.setswitchinterval(0.0002)

@@ -303,7 +303,7 @@ def spawn(
 
 def run_fleet_up(cfg: Path, tmp: Path) -> Result:
     """``fleet up``; the world's log (kept with --logs) marks the stepping phase."""
-    from fleet.core.record import read_record
+    from fleet.record.reader import read_record
 
     tag = secrets.token_hex(3)
     out = tmp / f"up-{tag}.mcap"

@@ -25,7 +25,6 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
 from fleet.core.errors import BadInputError, MissingExtraError, RecordError
-from fleet.core.record import RecordData, read_record
 from fleet.html import frame_rows
 from fleet.plot import (
     GID_END_DISC,
@@ -36,6 +35,7 @@ from fleet.plot import (
     _title,
     paths_figure,
 )
+from fleet.record.reader import RecordData, read_record
 
 #: the formats ``--out`` may name, by suffix
 FORMATS = (".gif", ".mp4")

@@ -16,7 +16,7 @@ from types import FrameType
 from typing import Any
 
 from fleet.core.errors import EXIT_CODES, BadInputError, FleetError, MissingExtraError
-from fleet.core.role import non_negative_int
+from fleet.net.role import non_negative_int
 
 
 def _tcp_port(text: str) -> int:
@@ -249,7 +249,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         "router",
         help="a Zenoh router for roles on several hosts (when there is no zenohd at hand)",
     )
-    from fleet.core.transport import add_zenoh_arguments
+    from fleet.net.session import add_zenoh_arguments
 
     add_zenoh_arguments(p)
 
@@ -363,7 +363,7 @@ class _Progress:
 
 
 def _print_report(path: Path, as_json: bool = False) -> dict[str, Any]:
-    from fleet.core.record import read_record
+    from fleet.record.reader import read_record
     from fleet.report import render, summarize
 
     rec = read_record(path)
@@ -377,10 +377,12 @@ def _print_report(path: Path, as_json: bool = False) -> dict[str, Any]:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     from fleet.core.config import load_scenario, scenario_warnings
-    from fleet.core.record import default_record_path, make_parent
     from fleet.core.wire import Summary
+    from fleet.record import viewer_sinks
+    from fleet.record.keeping import KeepingRecorder
+    from fleet.record.writer import default_record_path, make_parent
     from fleet.report import render, summarize
-    from fleet.sim import KeepingRecorder, choose_engine, simulate
+    from fleet.sim import choose_engine, simulate
 
     _stop_on_signals()
     sc = load_scenario(args.config)
@@ -414,7 +416,14 @@ def cmd_sim(args: argparse.Namespace) -> int:
         live = None
         if args.live is not None:
             live = stack.enter_context(_live_server(sc, args))
-        rec = KeepingRecorder(out, sc, mode="sim", toml_text=toml_text, live=live)
+        rec = KeepingRecorder(
+            out,
+            sc,
+            mode="sim",
+            toml_text=toml_text,
+            sinks=viewer_sinks(sc, live=live is not None),
+            tap=live,
+        )
         with rec:
             res = simulate(sc, rec, progress, engine)
             summary = Summary(
@@ -438,7 +447,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
 def _live_server(sc: Any, args: argparse.Namespace) -> Any:
     """The live server of ``--live`` for a scenario's channels, its URL printed; with
     ``--speed``, paced; unless ``--no-wait``, once a viewer has subscribed."""
-    from fleet.core.scene import LiveServer, channels_for
+    from fleet.record.foxglove import channels_for
+    from fleet.record.live import LiveServer
 
     live = LiveServer(channels_for(sc), args.live_host, args.live, speed=args.speed)
     print(
@@ -460,8 +470,8 @@ def cmd_play(args: argparse.Namespace) -> int:
     """``fleet play RUN.mcap``: the record's Foxglove channels served live, at the pace of
     their log times (``--speed``); a record without them (older than version 4) has them
     rebuilt from its steps and events, as the Recorder would have written them."""
-    from fleet.core.record import iter_messages, read_record
-    from fleet.core.scene import TOPICS, rebuild
+    from fleet.record.foxglove import TOPICS, rebuild
+    from fleet.record.reader import iter_messages, read_record
 
     _stop_on_signals()
     path = Path(args.record)
@@ -484,11 +494,11 @@ def cmd_play(args: argparse.Namespace) -> int:
 def cmd_layout(args: argparse.Namespace) -> int:
     """``fleet layout CONFIG|RUN.mcap``: the Foxglove layout of docs/foxglove-layout.json for
     another fleet (its Plot panel names every agent's V and min c)."""
-    from fleet.core.scene import layout_json
+    from fleet.record.layout import layout_json
 
     src = Path(args.source)
     if src.suffix == ".mcap":
-        from fleet.core.record import read_record
+        from fleet.record.reader import read_record
 
         sc = read_record(src).scenario
     else:
@@ -723,9 +733,9 @@ class _SweepProgress:
 
 def cmd_keys(args: argparse.Namespace) -> int:
     """``fleet keys CONFIG --out DIR``: a CA and every role's credentials (see
-    :mod:`fleet.core.security`); directories 0700, files 0600."""
+    :mod:`fleet.net.pki`); directories 0700, files 0600."""
     from fleet.core.config import load_scenario
-    from fleet.core.security import make_keys
+    from fleet.net.pki import make_keys
 
     sc = load_scenario(args.config)
     out = Path(args.out)
@@ -744,7 +754,7 @@ def cmd_keys(args: argparse.Namespace) -> int:
 def cmd_acl(args: argparse.Namespace) -> int:
     """``fleet acl CONFIG``: the access control a secure hub enforces for the scenario."""
     from fleet.core.config import load_scenario
-    from fleet.core.security import acl_text
+    from fleet.net.acl import acl_text
 
     sc = load_scenario(args.config)
     print(acl_text(sc, args.run_id or sc.run.name, args.config), end="")
@@ -763,11 +773,12 @@ def cmd_router(args: argparse.Namespace) -> int:
     import dataclasses
     import threading
 
-    from fleet.core.transport import ZenohOptions, open_session
+    from fleet.net.session import ZenohOptions, open_session
 
     if args.mode not in ("peer", "router"):
         raise BadInputError(f"--mode: fleet router runs as a router, not a {args.mode}")
-    from fleet.core.security import ROUTER, load_acl_file
+    from fleet.net.acl import load_acl_file
+    from fleet.net.identity import ROUTER
 
     opts = dataclasses.replace(ZenohOptions.from_args(args, role=ROUTER), mode="router")
     if opts.secure is not None and opts.secure.acl is not None:

@@ -31,8 +31,8 @@ from pathlib import Path
 from typing import Any
 
 from fleet.core.errors import BadInputError, RecordError
-from fleet.core.record import RecordData, read_record
 from fleet.core.wire import Event, Step
+from fleet.record.reader import RecordData, read_record
 
 #: the most frames a page holds (a longer record is decimated)
 MAX_FRAMES = 2000

@@ -43,8 +43,6 @@ from typing import IO, Any
 
 from fleet.core.config import Scenario, load_scenario, scenario_warnings
 from fleet.core.errors import BadInputError, FleetError
-from fleet.core.record import check_writable, default_record_path, make_parent
-from fleet.core.transport import ZenohOptions, free_tcp_port, open_session
 from fleet.core.wire import (
     Codec,
     Done,
@@ -57,6 +55,8 @@ from fleet.core.wire import (
     check_run_id,
     encode,
 )
+from fleet.net.session import ZenohOptions, free_tcp_port, open_session
+from fleet.record.writer import check_writable, default_record_path, make_parent
 from fleet.status import RunStatus
 
 #: seconds granted to the processes to finish on their own after the world ends
@@ -439,7 +439,7 @@ class Launch:
         deadline = time.monotonic() + self.sc.network.ready_timeout
         creds = None
         if self.secure is not None:
-            from fleet.core.security import LAUNCHER, load_credentials
+            from fleet.net.identity import LAUNCHER, load_credentials
 
             creds = load_credentials(self.secure, LAUNCHER)
         opts = ZenohOptions(
@@ -559,7 +559,7 @@ class Launch:
         return None
 
     def _finish(self) -> int:
-        from fleet.core.record import read_record
+        from fleet.record.reader import read_record
         from fleet.report import render, summarize
 
         rep: dict[str, Any] | None = None
@@ -687,14 +687,8 @@ def make_launch(
 def _secure_launch(launch: Launch, sc: Scenario, secure: str) -> None:
     """``--secure [DIR]``: every role's credentials, checked here (exit 2 naming the file);
     with no DIR, fresh ones for this run, in a private directory removed at its end."""
-    from fleet.core.security import (
-        LAUNCHER,
-        SUPERVISOR,
-        WORLD,
-        agent_role,
-        load_credentials,
-        make_keys,
-    )
+    from fleet.net.identity import LAUNCHER, SUPERVISOR, WORLD, agent_role, load_credentials
+    from fleet.net.pki import make_keys
 
     if secure:
         keys = Path(secure)

@@ -7,7 +7,7 @@
   and agent-obstacle pairs (Remark 2), with the zero line; a second panel shows the same curves
   on a symmetric-log axis, so that the margin near zero stays visible. Violations are marked.
 
-Everything drawn comes from the typed record (:class:`~fleet.core.record.RecordData`): the
+Everything drawn comes from the typed record (:class:`~fleet.record.reader.RecordData`): the
 geometry (disc O, obstacles, starts, goals, radii, roles) from its validated scenario, the
 trajectories and constraint values from its steps, the violations from its events. Nothing
 here supplies a default of its own.
@@ -36,10 +36,10 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch
 
-from fleet.core.config import Scenario
+from fleet.core.config import AgentConfig, Scenario
 from fleet.core.errors import BadInputError, RecordError
-from fleet.core.record import RecordData, read_record
 from fleet.core.wire import Event
+from fleet.record.reader import RecordData, read_record
 from fleet.report import link_stats
 
 PATHS_PNG = "paths.png"
@@ -125,23 +125,14 @@ def _new_figure(width: float, height: float) -> Figure:
     return fig
 
 
-def paths_figure(rec: RecordData) -> Figure:
-    """Fig. 1 of a record: paths, starts, goals, agents' discs, obstacles, disc O, violations.
-
-    Raises :class:`RecordError` when the record holds no step.
-    """
-    a = _arrays(rec)
-    sc = rec.scenario
-    fig = _new_figure(8.5, 7.0)
-    ax: Axes = fig.add_subplot(1, 1, 1)
+def _draw_region_and_obstacles(ax: Axes, sc: Scenario, handles: list[Any]) -> None:
+    """The disc O and the obstacles, labelled, with their legend entries."""
     cx, cy = sc.region.center
     r0 = sc.region.R0
     ax.add_patch(
         Circle((cx, cy), r0, fill=False, edgecolor="black", linewidth=1.6, zorder=1, gid=GID_REGION)
     )
-    handles: list[Any] = [
-        Line2D([], [], color="black", linewidth=1.6, label=f"disc O (R0 = {r0:g})")
-    ]
+    handles.append(Line2D([], [], color="black", linewidth=1.6, label=f"disc O (R0 = {r0:g})"))
     for m, ob in enumerate(sc.obstacles):
         ox, oy = ob.center
         ax.add_patch(
@@ -178,73 +169,73 @@ def paths_figure(rec: RecordData) -> Figure:
                 label="obstacle",
             )
         )
-    colours = _colours(len(sc.agents))
-    for n, ag in enumerate(sc.agents):
-        i, col, rad = ag.id, colours[n], ag.radius
-        xs, ys = a.x[:, n], a.y[:, n]
-        role = " (leader)" if ag.role == "leader" else ""
-        (line,) = ax.plot(
-            xs,
-            ys,
-            color=col,
-            linewidth=1.6,
-            label=f"agent {i}{role}",
-            zorder=4,
-            gid=GID_PATH.format(i),
-        )
-        handles.append(line)
-        sx, sy = ag.start
-        gx, gy = ag.goal
-        ax.add_patch(
-            Circle(
-                (sx, sy),
-                rad,
-                fill=False,
-                edgecolor=col,
-                linestyle="--",
-                linewidth=1.0,
-                zorder=3,
-                gid=GID_START_DISC.format(i),
-            )
-        )
-        ax.add_patch(
-            Circle(
-                (float(xs[-1]), float(ys[-1])),
-                rad,
-                facecolor=col,
-                edgecolor=col,
-                alpha=0.35,
-                zorder=3,
-                gid=GID_END_DISC.format(i),
-            )
-        )
-        ax.plot([sx], [sy], marker="o", markersize=4, color=col, zorder=5, gid=GID_START.format(i))
-        ax.plot(
-            [gx],
-            [gy],
-            marker="x",
-            markersize=9,
-            markeredgewidth=2.0,
-            color=col,
-            zorder=5,
-            gid=GID_GOAL.format(i),
-        )
-        # the id beside the start, pushed away from the goal so it does not sit on the path
-        ux, uy = sx - gx, sy - gy
-        norm = math.hypot(ux, uy) or 1.0
-        ax.annotate(
-            str(i),
+
+
+def _draw_agent(ax: Axes, ag: AgentConfig, xs: Any, ys: Any, col: Any) -> Any:
+    """One agent: its path, its disc at the start (dashed) and at the end, its start, its goal
+    and its id; returns the path's line (for the legend)."""
+    i, rad = ag.id, ag.radius
+    role = " (leader)" if ag.role == "leader" else ""
+    (line,) = ax.plot(
+        xs, ys, color=col, linewidth=1.6, label=f"agent {i}{role}", zorder=4, gid=GID_PATH.format(i)
+    )
+    sx, sy = ag.start
+    gx, gy = ag.goal
+    ax.add_patch(
+        Circle(
             (sx, sy),
-            xytext=(13 * ux / norm, 13 * uy / norm),
-            textcoords="offset points",
-            ha="center",
-            va="center",
-            fontsize=10,
-            fontweight="bold",
-            color=col,
-            zorder=6,
+            rad,
+            fill=False,
+            edgecolor=col,
+            linestyle="--",
+            linewidth=1.0,
+            zorder=3,
+            gid=GID_START_DISC.format(i),
         )
-    handles.append(
+    )
+    ax.add_patch(
+        Circle(
+            (float(xs[-1]), float(ys[-1])),
+            rad,
+            facecolor=col,
+            edgecolor=col,
+            alpha=0.35,
+            zorder=3,
+            gid=GID_END_DISC.format(i),
+        )
+    )
+    ax.plot([sx], [sy], marker="o", markersize=4, color=col, zorder=5, gid=GID_START.format(i))
+    ax.plot(
+        [gx],
+        [gy],
+        marker="x",
+        markersize=9,
+        markeredgewidth=2.0,
+        color=col,
+        zorder=5,
+        gid=GID_GOAL.format(i),
+    )
+    # the id beside the start, pushed away from the goal so it does not sit on the path
+    ux, uy = sx - gx, sy - gy
+    norm = math.hypot(ux, uy) or 1.0
+    ax.annotate(
+        str(i),
+        (sx, sy),
+        xytext=(13 * ux / norm, 13 * uy / norm),
+        textcoords="offset points",
+        ha="center",
+        va="center",
+        fontsize=10,
+        fontweight="bold",
+        color=col,
+        zorder=6,
+    )
+    return line
+
+
+def _marker_handles() -> list[Any]:
+    """The legend's entries for the start, the goal and the final position."""
+    return [
         Line2D(
             [],
             [],
@@ -253,9 +244,7 @@ def paths_figure(rec: RecordData) -> Figure:
             color="0.3",
             markersize=4,
             label="start (dashed: agent's disc)",
-        )
-    )
-    handles.append(
+        ),
         Line2D(
             [],
             [],
@@ -265,9 +254,7 @@ def paths_figure(rec: RecordData) -> Figure:
             markersize=8,
             markeredgewidth=2.0,
             label="goal",
-        )
-    )
-    handles.append(
+        ),
         Line2D(
             [],
             [],
@@ -277,8 +264,25 @@ def paths_figure(rec: RecordData) -> Figure:
             alpha=0.35,
             markersize=9,
             label="final position (agent's disc)",
-        )
-    )
+        ),
+    ]
+
+
+def paths_figure(rec: RecordData) -> Figure:
+    """Fig. 1 of a record: paths, starts, goals, agents' discs, obstacles, disc O, violations.
+
+    Raises :class:`RecordError` when the record holds no step.
+    """
+    a = _arrays(rec)
+    sc = rec.scenario
+    fig = _new_figure(8.5, 7.0)
+    ax: Axes = fig.add_subplot(1, 1, 1)
+    handles: list[Any] = []
+    _draw_region_and_obstacles(ax, sc, handles)
+    colours = _colours(len(sc.agents))
+    for n, ag in enumerate(sc.agents):
+        handles.append(_draw_agent(ax, ag, a.x[:, n], a.y[:, n], colours[n]))
+    handles += _marker_handles()
     _mark_violations(ax, rec, a, handles)
     _limits(ax, sc, a)
     ax.set_aspect("equal", adjustable="box")
@@ -406,43 +410,8 @@ def _finite_min(v: Floats) -> float:
     return float(f.min()) if f.size else math.inf
 
 
-def constraints_figure(rec: RecordData) -> Figure:
-    """Fig. 2 of a record: every c_ij and agent-obstacle c over time, linear and symlog.
-
-    Raises :class:`RecordError` when the record holds no step.
-    """
-    a = _arrays(rec)
-    t = a.t
-    series = _series(rec, a)
-    fig = _new_figure(10.0, 8.0)
-    top: Axes = fig.add_subplot(2, 1, 1)
-    low: Axes = fig.add_subplot(2, 1, 2, sharex=top)
-    colours = _colours(len(series))
-    mins = [_finite_min(s.values) for s in series]
-    if len(series) <= LEGEND_MAX:
-        named = set(range(len(series)))
-    else:
-        named = set(sorted(range(len(series)), key=lambda k: mins[k])[:8])
-    lines: list[Any] = []
-    for k, s in enumerate(series):
-        style = "-" if s.kind == "agents" else "--"
-        for ax in (top, low):
-            (ln,) = ax.plot(
-                t,
-                s.values,
-                linestyle=style,
-                linewidth=1.3,
-                color=colours[k],
-                label=s.label if k in named else "_nolegend_",
-                gid=s.gid,
-            )
-        if k in named:
-            lines.append(ln)
-    for ax in (top, low):
-        ax.axhline(0.0, color="black", linewidth=1.0, zorder=1, gid=GID_ZERO)
-        ax.grid(True, linewidth=0.4, alpha=0.5)
-        ax.set_ylabel("c")
-    viol = _violations(rec)
+def _mark_violation_times(top: Axes, low: Axes, viol: list[Event]) -> None:
+    """Each violation's time (a dotted line) and value (a cross, at most 200), on both axes."""
     for n, e in enumerate(viol):
         for ax in (top, low):
             ax.axvline(
@@ -467,23 +436,10 @@ def constraints_figure(rec: RecordData) -> Figure:
                     zorder=6,
                     gid=GID_VIOLATION_VALUE,
                 )
-    handles: list[Any] = list(lines)
-    if viol:
-        handles.append(
-            Line2D(
-                [],
-                [],
-                color="red",
-                linestyle=":",
-                marker="X",
-                markeredgecolor="black",
-                label=f"violation ({len(viol)})",
-            )
-        )
-    handles.append(Line2D([], [], color="black", linewidth=1.0, label="c = 0"))
-    if len(series) > LEGEND_MAX:
-        handles.append(Line2D([], [], linestyle="", label=f"(+{len(series) - 8} more curves)"))
-    # near zero: linear within about a decade of the closest call, logarithmic above
+
+
+def _symlog_axis(low: Axes, series: list[_Series], mins: list[float]) -> None:
+    """Near zero: linear within about a decade of the closest call, logarithmic above."""
     finite = [m for m in mins if math.isfinite(m)]
     closest = min(finite) if finite else 1.0
     mag = abs(closest) if closest != 0.0 else 1e-3
@@ -499,6 +455,10 @@ def constraints_figure(rec: RecordData) -> Figure:
         low.set_ylim(lo, 1.5 * max(hi, linthresh))
     low.set_xlabel("t [s]")
     low.set_title(f"symmetric-log axis (linear below |c| = {linthresh:g})", fontsize=9)
+
+
+def _closest_calls(top: Axes, t: Any, series: list[_Series], mins: list[float]) -> None:
+    """The smallest c of the agent pairs and of the obstacles, when and whose, in a corner."""
     notes = []
     for kind, word in (("agents", "agent pairs"), ("obstacle", "agent-obstacle")):
         ks = [k for k, s in enumerate(series) if s.kind == kind and math.isfinite(mins[k])]
@@ -520,6 +480,63 @@ def constraints_figure(rec: RecordData) -> Figure:
         fontsize=8,
         bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.85},
     )
+
+
+def constraints_figure(rec: RecordData) -> Figure:
+    """Fig. 2 of a record: every c_ij and agent-obstacle c over time, linear and symlog.
+
+    Raises :class:`RecordError` when the record holds no step.
+    """
+    a = _arrays(rec)
+    t = a.t
+    series = _series(rec, a)
+    fig = _new_figure(10.0, 8.0)
+    top: Axes = fig.add_subplot(2, 1, 1)
+    low: Axes = fig.add_subplot(2, 1, 2, sharex=top)
+    colours = _colours(len(series))
+    mins = [_finite_min(s.values) for s in series]
+    if len(series) <= LEGEND_MAX:
+        named = set(range(len(series)))
+    else:
+        named = set(sorted(range(len(series)), key=lambda k: mins[k])[:8])
+    handles: list[Any] = []
+    for k, s in enumerate(series):
+        style = "-" if s.kind == "agents" else "--"
+        for ax in (top, low):
+            (ln,) = ax.plot(
+                t,
+                s.values,
+                linestyle=style,
+                linewidth=1.3,
+                color=colours[k],
+                label=s.label if k in named else "_nolegend_",
+                gid=s.gid,
+            )
+        if k in named:
+            handles.append(ln)
+    for ax in (top, low):
+        ax.axhline(0.0, color="black", linewidth=1.0, zorder=1, gid=GID_ZERO)
+        ax.grid(True, linewidth=0.4, alpha=0.5)
+        ax.set_ylabel("c")
+    viol = _violations(rec)
+    _mark_violation_times(top, low, viol)
+    if viol:
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color="red",
+                linestyle=":",
+                marker="X",
+                markeredgecolor="black",
+                label=f"violation ({len(viol)})",
+            )
+        )
+    handles.append(Line2D([], [], color="black", linewidth=1.0, label="c = 0"))
+    if len(series) > LEGEND_MAX:
+        handles.append(Line2D([], [], linestyle="", label=f"(+{len(series) - 8} more curves)"))
+    _symlog_axis(low, series, mins)
+    _closest_calls(top, t, series, mins)
     top.set_title(
         f"Collision constraints over time (Fig. 2): {_title(rec)}\n"
         "solid: agent pairs $c_{ij}$ (eq. 2); dashed: agent-obstacle (Remark 2)",

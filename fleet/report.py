@@ -7,8 +7,8 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from fleet.core.record import RecordData
 from fleet.core.wire import Event
+from fleet.record.reader import RecordData
 
 #: event kinds the readable report lists one by one
 LISTED_EVENTS = ("violation", "link_drop", "agent_lost", "command_missing")

@@ -456,14 +456,16 @@ def run_task(task: Task) -> dict[str, Any]:
 
 
 def _in_process(sc: Scenario, task: Task) -> dict[str, Any]:
-    from fleet.sim import KeepingRecorder, simulate
+    from fleet.record import viewer_sinks
+    from fleet.record.keeping import KeepingRecorder
+    from fleet.sim import simulate
 
     if task.keep is None:
         res = simulate(sc, None, None, task.engine)
     else:
         out = Path(task.keep) / f"run-{task.index:06d}-{task.key}.mcap"
         out.parent.mkdir(parents=True, exist_ok=True)
-        with KeepingRecorder(out, sc, mode="sim") as rec:
+        with KeepingRecorder(out, sc, mode="sim", sinks=viewer_sinks(sc)) as rec:
             res = simulate(sc, rec, None, task.engine)
             rec.finish(reason=res.reason)
     m = res.monitor
@@ -487,7 +489,7 @@ def _in_process(sc: Scenario, task: Task) -> dict[str, Any]:
 
 def _networked(sc: Scenario, task: Task) -> dict[str, Any]:
     """The run through ``fleet up`` (its own processes over Zenoh), read back from its record."""
-    from fleet.core.record import read_record
+    from fleet.record.reader import read_record
     from fleet.report import summarize
 
     with tempfile.TemporaryDirectory(prefix="fleet-sweep-") as tmp:

@@ -32,19 +32,6 @@ from typing import Any
 from fleet.core.config import Scenario
 from fleet.core.control import STOP
 from fleet.core.errors import LaunchError, WireError
-from fleet.core.role import (
-    HangReport,
-    Liveliness,
-    Note,
-    RoleNode,
-    Sample,
-    StopRequested,
-    add_role_arguments,
-    role_args,
-    run,
-)
-from fleet.core.security import SUPERVISOR, access_control, agent_role
-from fleet.core.transport import ZenohOptions
 from fleet.core.wire import (
     Ack,
     Cmd,
@@ -59,6 +46,20 @@ from fleet.core.wire import (
     State,
     encode,
 )
+from fleet.net.acl import access_control
+from fleet.net.identity import SUPERVISOR, agent_role
+from fleet.net.role import (
+    HangReport,
+    Liveliness,
+    Note,
+    RoleNode,
+    Sample,
+    StopRequested,
+    add_role_arguments,
+    role_args,
+    run,
+)
+from fleet.net.session import ZenohOptions
 from world.model import WorldModel
 
 ROLE = "world"

@@ -243,7 +243,7 @@ class NetworkConfig(_Section):
 
 
 class RecordConfig(_Section):
-    """``[record]``: what the record holds beside every step, for viewers (fleet/core/scene.py).
+    """``[record]``: what the record holds beside every step, for viewers (fleet/record/foxglove.py).
 
     The Foxglove channels are written at these rates, not every step: each is written at the
     steps k with k % round(1 / (rate * dt)) == 0 (every step when the rate is 1/dt or more),

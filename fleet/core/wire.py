@@ -4,7 +4,7 @@ Each message is one typed :class:`msgspec.Struct`. From that one declaration com
 codec (:func:`encode`, :class:`Codec`), the validation of what arrives (types, bounds, finite
 floats: a message that breaks any of them raises :class:`~fleet.core.errors.WireError`, which
 receivers count and drop), the JSON schemas stored in the MCAP record (:func:`json_schema`)
-and the typed record reader (:mod:`fleet.core.record`). No other module lists a message's
+and the typed record reader (:mod:`fleet.record.reader`). No other module lists a message's
 fields.
 
 Wire messages are msgpack maps tagged by ``"ty"`` and carrying ``"v"`` (the wire version). Times
@@ -38,12 +38,15 @@ import re
 import sys
 import typing
 from dataclasses import dataclass
-from typing import Annotated, Any, Generic, NamedTuple, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, Generic, NamedTuple, TypeVar
 
 import msgspec
 
 from fleet.core.control import Command, Finite
 from fleet.core.errors import BadInputError, WireError
+
+if TYPE_CHECKING:
+    from fleet.core.config import Scenario
 
 WIRE_VERSION = 2
 RUN_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
@@ -362,6 +365,29 @@ class Layout(msgspec.Struct, kw_only=True, gc=False):
     agent_pairs: list[tuple[int, int]]
     obstacle_pairs: list[tuple[int, int]]  # (agent id, obstacle index)
     links: list[tuple[int, int]]  # (i, j): i may hear j
+
+
+def layout_for(sc: Scenario) -> Layout:
+    """The array layout of a scenario's record: the order of agents, pairs and links."""
+    ids = list(sc.ids)
+    return Layout(
+        ids=ids,
+        agent_pairs=[(ids[a], ids[b]) for a in range(len(ids)) for b in range(a + 1, len(ids))],
+        obstacle_pairs=[(i, m) for i in ids for m in range(len(sc.obstacles))],
+        links=list(sc.hearing_pairs()),
+    )
+
+
+#: the largest time stamp an MCAP record holds (uint64, read as int64)
+_MAX_NS = 2**63 - 1
+
+
+def sim_ns(t: float) -> int:
+    """The log time (ns) of sim time ``t`` in every record channel, clamped to what an MCAP
+    timestamp can hold."""
+    if not t > 0.0:  # negative, zero or NaN
+        return 0
+    return _MAX_NS if t >= 9.2e9 else round(t * 1e9)
 
 
 class Step(Frame, tag="step", kw_only=True):

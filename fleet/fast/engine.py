@@ -28,10 +28,10 @@ import numpy as np
 from fleet.core.config import Scenario
 from fleet.core.control import Command
 from fleet.core.errors import BadInputError
-from fleet.core.record import Recorder
 from fleet.core.wire import LinkCount, Step
 from fleet.fast import kernel
 from fleet.fast.plan import Plan, make_plan, unsupported
+from fleet.record.writer import Recorder
 from fleet.result import SimResult, WatchesMonitor
 from fleet.supervisor.monitor import GOAL_REACHED, Monitor, StepCheck
 

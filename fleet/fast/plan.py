@@ -13,7 +13,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleet.core.config import Scenario
-from fleet.core.record import layout_for
+from fleet.core.wire import layout_for
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]

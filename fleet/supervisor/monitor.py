@@ -20,8 +20,7 @@ import numpy as np
 from fleet.core.config import Scenario
 from fleet.core.faults import FaultSchedule
 from fleet.core.geometry import Circle, RangeFilter
-from fleet.core.record import layout_for
-from fleet.core.wire import Event, Hearing, Layout, LinkCount, LinkStat
+from fleet.core.wire import Event, Hearing, Layout, LinkCount, LinkStat, layout_for
 
 VIOLATION = "violation"
 LINK_DROP = "link_drop"

@@ -4,7 +4,7 @@ It subscribes to everything under ``fleet/<run-id>/`` and to the run's livelines
 Zenoh callbacks only enqueue; one thread decodes, checks and writes, so a slow disk never
 pushes back on the world. Every wire message goes to a ``/raw/<key>`` channel as received;
 each ``world/state`` goes through the same :class:`~fleet.supervisor.monitor.Monitor` and
-:class:`~fleet.core.record.Recorder` as ``fleet sim``, with the link flags the world's radio
+:class:`~fleet.record.writer.Recorder` as ``fleet sim``, with the link flags the world's radio
 computed, so ``fleet report`` and ``fleet plot`` work unchanged.
 
 What it tells others, over Zenoh (never as text on a pipe):
@@ -13,7 +13,7 @@ What it tells others, over Zenoh (never as text on a pipe):
   supervisor/ack       once every step up to the world's last is recorded: the end handshake
   supervisor/finished  once the record is closed, with what it holds
 
-With ``--live PORT`` it also serves the record's Foxglove channels (fleet/core/scene.py) on a
+With ``--live PORT`` it also serves the record's Foxglove channels (fleet/record/foxglove.py) on a
 WebSocket server, started before its liveliness token, so the server is up once the run is.
 """
 
@@ -29,17 +29,6 @@ from typing import Any
 from fleet.core.config import Scenario
 from fleet.core.errors import LaunchError
 from fleet.core.geometry import RangeFilter
-from fleet.core.record import Recorder, make_parent
-from fleet.core.role import (
-    Liveliness,
-    RoleNode,
-    Sample,
-    StopRequested,
-    add_role_arguments,
-    role_args,
-    run,
-)
-from fleet.core.transport import ZenohOptions
 from fleet.core.wire import (
     Ack,
     Codec,
@@ -53,6 +42,18 @@ from fleet.core.wire import (
     Summary,
     encode,
 )
+from fleet.net.role import (
+    Liveliness,
+    RoleNode,
+    Sample,
+    StopRequested,
+    add_role_arguments,
+    role_args,
+    run,
+)
+from fleet.net.session import ZenohOptions
+from fleet.record import open_recorder
+from fleet.record.writer import Recorder, make_parent
 from fleet.supervisor.monitor import GOAL_REACHED, Monitor
 
 ROLE = "supervisor"
@@ -226,13 +227,14 @@ class Supervisor(RoleNode):
             contextlib.ExitStack() as stack,
         ):
             if self.live is not None:
-                from fleet.core.scene import LiveServer, channels_for
+                from fleet.record.foxglove import channels_for
+                from fleet.record.live import LiveServer
 
                 host, port = self.live
                 live = stack.enter_context(LiveServer(channels_for(self.sc), host, port))
                 self.log.info("live: %s", live.url)
             rec = stack.enter_context(
-                Recorder(
+                open_recorder(
                     self.out,
                     self.sc,
                     mode="up",

@@ -25,9 +25,11 @@ from agent.lbf import ControllerParams
 from fleet.core.config import parse_scenario
 from fleet.core.control import Command
 from fleet.core.geometry import Circle
-from fleet.core.record import read_record
 from fleet.core.wire import Summary
-from fleet.sim import KeepingRecorder, choose_engine, run_sim
+from fleet.record import viewer_sinks
+from fleet.record.keeping import KeepingRecorder
+from fleet.record.reader import read_record
+from fleet.sim import choose_engine, run_sim
 
 ROOT = Path(__file__).resolve().parents[2]
 L = PROJECTION
@@ -194,7 +196,7 @@ def test_the_paper_scenario_reaches_every_goal_without_a_violation(tmp_path: Pat
     sc = parse_scenario(doc)
     assert choose_engine(sc) == "scalar"
     out = tmp_path / "cbf_qp.mcap"
-    with KeepingRecorder(out, sc, mode="sim") as rec:
+    with KeepingRecorder(out, sc, mode="sim", sinks=viewer_sinks(sc)) as rec:
         res = run_sim(sc, rec)
         rec.finish(Summary(steps=rec.steps, reason=res.reason))
     assert res.reason == "all_reached" and res.ok, res.final_errors

@@ -22,12 +22,12 @@ from agent.controller import CONTROLLER_ERROR, FAILED
 from agent.node import AgentNode
 from agent.params import controller_for
 from agent.plan import AgentPlan, plan_for
-from fleet.core import role
 from fleet.core.config import Scenario, loads_scenario
 from fleet.core.control import Command
 from fleet.core.errors import LaunchError
-from fleet.core.transport import ZenohOptions, free_tcp_port, open_session
 from fleet.core.wire import Cmd, Codec, End, Keys, Nbr, Obs, Stats, encode
+from fleet.net import role
+from fleet.net.session import ZenohOptions, free_tcp_port, open_session
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = (ROOT / "configs" / "paper.toml").read_text()
@@ -329,7 +329,7 @@ def test_a_stop_ends_the_agent_with_its_stats(clock: str, caplog: pytest.LogCapt
 
 
 def test_a_stopped_agent_exits_130() -> None:
-    """The role's entry (fleet.core.role.run) on this, the main thread: the stop arrives as
+    """The role's entry (fleet.net.role.run) on this, the main thread: the stop arrives as
     the SIGTERM handler delivers it; the handlers it installs are put back afterwards."""
     port = free_tcp_port()
     saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}

@@ -1,4 +1,4 @@
-"""Lets the tests of fleet import their shared helper module (simhelp)."""
+"""Lets the tests of fleet import their shared helper modules (simhelp, schemahelp)."""
 
 import sys
 from pathlib import Path

@@ -16,8 +16,8 @@ from simhelp import record_run
 
 from fleet.animate import GID_CLOCK, _Scene, animate, animate_record
 from fleet.cli import main as cli_main
-from fleet.core.record import read_record
 from fleet.html import frame_rows
+from fleet.record.reader import read_record
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

@@ -22,8 +22,9 @@ from mcap.reader import make_reader
 from fleet.cli import main
 from fleet.core.config import Scenario, load_scenario, loads_scenario, parse_scenario
 from fleet.core.errors import BadInputError
-from fleet.core.record import Recorder, read_record
 from fleet.fast.engine import run_fast
+from fleet.record import open_recorder, viewer_sinks
+from fleet.record.reader import read_record
 from fleet.sim import SimResult, choose_engine, run_sim, simulate
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -135,7 +136,7 @@ def held_ages(rec: Any) -> int:
 
 
 def _run(sc: Scenario, path: Path, backend: str | None) -> tuple[SimResult, Any]:
-    with Recorder(path, sc) as rec:
+    with open_recorder(path, sc) as rec:
         res = run_sim(sc, rec) if backend is None else run_fast(sc, rec, backend=backend)
         rec.finish(reason=res.reason)
     return res, read_record(path)
@@ -309,14 +310,14 @@ def test_the_threaded_commands_agree(tmp_path: Path, monkeypatch: pytest.MonkeyP
 
 def test_fleet_sim_reports_what_it_wrote(tmp_path: Path) -> None:
     """``fleet sim`` prints the report of the messages it kept: the same as reading them."""
+    from fleet.record.keeping import KeepingRecorder
     from fleet.report import summarize
-    from fleet.sim import KeepingRecorder
 
     for name in ("collision", "out_of_range"):
         sc = load_scenario(CONFIGS / f"{name}.toml")
         for engine in ("scalar", "fast"):
             path = tmp_path / f"{name}-{engine}.mcap"
-            rec = KeepingRecorder(path, sc, mode="sim", toml_text="x")
+            rec = KeepingRecorder(path, sc, mode="sim", toml_text="x", sinks=viewer_sinks(sc))
             with rec:
                 res = simulate(sc, rec, engine=engine)
                 rec.finish(reason=res.reason)

@@ -23,7 +23,6 @@ from simhelp import record_run
 from fleet.cli import main as cli_main
 from fleet.core.config import loads_scenario
 from fleet.core.errors import RecordError
-from fleet.core.record import RecordData, Recorder, read_record
 from fleet.core.wire import Event
 from fleet.html import (
     MAX_EVENTS,
@@ -35,6 +34,8 @@ from fleet.html import (
     render_page,
     write_html,
 )
+from fleet.record import open_recorder
+from fleet.record.reader import RecordData, read_record
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIGS = REPO / "configs"
@@ -278,7 +279,7 @@ def test_an_unwritable_out_exits_2_naming_it(
 def test_a_record_without_steps_is_refused(tmp_path: Path) -> None:
     sc = loads_scenario((CONFIGS / "paper.toml").read_text(encoding="utf-8"))
     path = tmp_path / "nosteps.mcap"
-    with Recorder(path, sc):
+    with open_recorder(path, sc):
         pass
     with pytest.raises(RecordError, match="no step"):
         write_html(path, tmp_path / "p.html")

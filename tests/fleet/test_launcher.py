@@ -34,7 +34,6 @@ import fleet.launcher
 from agent.plan import load_plan
 from fleet.core.config import dumps_toml
 from fleet.core.errors import BadInputError, ConfigError
-from fleet.core.transport import ZenohOptions, open_session
 from fleet.core.wire import Done, Event, FaultAck, FaultReq, Finished, Keys, Progress, encode
 from fleet.launcher import (
     ACTIVE,
@@ -47,6 +46,7 @@ from fleet.launcher import (
     _wait_stopped,
     make_launch,
 )
+from fleet.net.session import ZenohOptions, open_session
 
 #: the longest any one wait of these tests may take (a loaded 2-core machine: generous)
 WAIT_S = 10.0

@@ -24,7 +24,6 @@ from simhelp import record_run
 from fleet.cli import main as cli_main
 from fleet.core.config import AgentConfig, loads_scenario
 from fleet.core.errors import BadInputError, RecordError
-from fleet.core.record import RecordData, Recorder, read_record
 from fleet.core.wire import Event
 from fleet.plot import (
     COMMANDS_PNG,
@@ -49,6 +48,8 @@ from fleet.plot import (
     paths_figure,
     plot_record,
 )
+from fleet.record import open_recorder
+from fleet.record.reader import RecordData, read_record
 
 REPO = Path(__file__).resolve().parents[2]
 PAPER = REPO / "configs" / "paper.toml"
@@ -363,7 +364,7 @@ def test_an_unusable_output_folder_raises_bad_input(
 def test_a_record_without_steps_is_refused(tmp_path: Path) -> None:
     sc = loads_scenario(COLLISION.read_text(encoding="utf-8"))
     path = tmp_path / "nosteps.mcap"
-    with Recorder(path, sc):
+    with open_recorder(path, sc):
         pass
     with pytest.raises(RecordError, match="no step"):
         plot_record(path, tmp_path / "out")

@@ -17,7 +17,6 @@ from simhelp import record_run
 
 from fleet.core.config import loads_scenario
 from fleet.core.errors import RecordError
-from fleet.core.record import RecordData, Recorder, read_record
 from fleet.plot import (
     COMMANDS_PNG,
     GID_AGE,
@@ -37,6 +36,8 @@ from fleet.plot import (
     lyapunov_figure,
     plot_record,
 )
+from fleet.record import open_recorder
+from fleet.record.reader import RecordData, read_record
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
@@ -194,7 +195,7 @@ def test_the_new_pngs_are_written_and_not_blank(tmp_path: Path, records: dict[st
 def test_a_record_without_steps_is_refused(tmp_path: Path) -> None:
     sc = loads_scenario((CONFIGS / "paper.toml").read_text(encoding="utf-8"))
     path = tmp_path / "nosteps.mcap"
-    with Recorder(path, sc):
+    with open_recorder(path, sc):
         pass
     rec = read_record(path)
     for draw in (lyapunov_figure, commands_figure, links_figure):

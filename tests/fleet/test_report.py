@@ -24,8 +24,9 @@ from mcap.stream_reader import StreamReader
 from fleet.cli import main as cli_main
 from fleet.core.config import load_scenario
 from fleet.core.control import Command
-from fleet.core.record import Recorder, read_record
 from fleet.core.wire import Event, Step, Summary
+from fleet.record import open_recorder
+from fleet.record.reader import read_record
 from fleet.report import render, summarize
 from fleet.sim import run_sim
 
@@ -174,7 +175,7 @@ def _matches(rep: dict[str, Any], ref: dict[str, Any]) -> None:
 def paper_record(tmp_path_factory: pytest.TempPathFactory) -> Path:
     sc = load_scenario(PAPER)
     out = tmp_path_factory.mktemp("paper") / "paper.mcap"
-    with Recorder(out, sc, mode="sim", toml_text=PAPER.read_text()) as rec:
+    with open_recorder(out, sc, mode="sim", toml_text=PAPER.read_text()) as rec:
         res = run_sim(sc, rec)
         rec.finish(reason=res.reason)
     return out
@@ -252,7 +253,7 @@ def _write_events(path: Path) -> None:
         ),
         Event(step=4, t=0.04, kind="agent_lost", agents=[4], detail="token gone"),
     ]
-    with Recorder(path, sc, mode="up", clock="lockstep") as rec:
+    with open_recorder(path, sc, mode="up", clock="lockstep") as rec:
         for k in range(5):
             step = Step(
                 k=k,
@@ -304,7 +305,7 @@ def test_report_of_non_finite_values_is_strict_json(tmp_path: Path) -> None:
     c_agents = [[1.0] * 6, [nan, 0.5, inf, 1.0, 1.0, 1.0], [-inf] + [2.0] * 5]
     c_region = [[3.0] * 4, [3.0] * 4, [inf, 3.0, 3.0, 3.0]]
     path = tmp_path / "nonfinite.mcap"
-    with Recorder(path, sc) as rec:
+    with open_recorder(path, sc) as rec:
         for k in range(3):
             x = [a.goal[0] for a in sc.agents]
             if k == 2:
@@ -385,7 +386,7 @@ def _recompute_linear(path: Path) -> int:
 def test_report_on_a_record_with_no_steps(tmp_path: Path) -> None:
     sc = load_scenario(PAPER)
     path = tmp_path / "empty.mcap"
-    with Recorder(path, sc):
+    with open_recorder(path, sc):
         pass
     rep = summarize(read_record(path))
     assert rep["steps"] == 0 and rep["t_end"] == 0.0

@@ -6,8 +6,9 @@ import math
 from pathlib import Path
 
 from fleet.core.config import Scenario, load_scenario, loads_scenario
-from fleet.core.record import Recorder, layout_for, read_record
-from fleet.core.wire import Step
+from fleet.core.wire import Step, layout_for
+from fleet.record import open_recorder
+from fleet.record.reader import read_record
 from fleet.sim import run_sim
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -16,7 +17,7 @@ OUT_OF_RANGE = ROOT / "configs" / "out_of_range.toml"
 
 
 def _record(sc: Scenario, path: Path) -> list[Step]:
-    with Recorder(path, sc) as rec:
+    with open_recorder(path, sc) as rec:
         run_sim(sc, rec)
     return read_record(path).steps
 

@@ -13,9 +13,11 @@ import pytest
 from agent.controller import FAILED
 from fleet.core.config import dumps_toml, parse_scenario
 from fleet.core.errors import ConfigError
-from fleet.core.record import read_record
 from fleet.core.wire import Summary
-from fleet.sim import KeepingRecorder, choose_engine, run_sim
+from fleet.record import viewer_sinks
+from fleet.record.keeping import KeepingRecorder
+from fleet.record.reader import read_record
+from fleet.sim import choose_engine, run_sim
 
 ROOT = Path(__file__).resolve().parents[2]
 LAWS = ROOT / "tests" / "system"
@@ -48,7 +50,7 @@ def test_one_agent_may_run_its_own_law(monkeypatch: pytest.MonkeyPatch, tmp_path
     doc["agents"][3]["law"] = "laws:RaisesLate"
     sc = parse_scenario(doc)
     out = tmp_path / "mixed.mcap"
-    with KeepingRecorder(out, sc, mode="sim") as rec:
+    with KeepingRecorder(out, sc, mode="sim", sinks=viewer_sinks(sc)) as rec:
         res = run_sim(sc, rec)
         rec.finish(Summary(steps=rec.steps, reason=res.reason))
     data = read_record(out)

@@ -9,17 +9,19 @@ from typing import Any
 
 from fleet.core.config import Scenario, load_scenario, parse_scenario
 from fleet.core.control import STOP
-from fleet.core.record import RecordData, read_record
 from fleet.core.wire import Hearing, Summary
+from fleet.record import viewer_sinks
+from fleet.record.keeping import KeepingRecorder
+from fleet.record.reader import RecordData, read_record
 from fleet.report import summarize
-from fleet.sim import KeepingRecorder, run_sim
+from fleet.sim import run_sim
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs"
 
 
 def record(sc: Scenario, path: Path) -> RecordData:
-    with KeepingRecorder(path, sc, mode="sim") as rec:
+    with KeepingRecorder(path, sc, mode="sim", sinks=viewer_sinks(sc)) as rec:
         res = run_sim(sc, rec)
         rec.finish(Summary(steps=rec.steps, reason=res.reason, link_stats=res.link_stats))
     return read_record(path)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from fleet.core.record import read_record
+from fleet.record.reader import read_record
 from fleet.status import PLAIN_EVERY_S, RunStatus
 
 REPO = Path(__file__).resolve().parents[2]

@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from syshelp import FLEET, Procs
 
-from fleet.core.record import RecordData, read_record
+from fleet.record.reader import RecordData, read_record
 
 
 @pytest.fixture

@@ -26,8 +26,8 @@ import sys
 import time
 from typing import Any
 
-from fleet.core.transport import ZenohOptions, open_session
 from fleet.core.wire import Keys
+from fleet.net.session import ZenohOptions, open_session
 
 #: the longest a crashing fake agent waits for its poses before it gives up (and exits 9)
 POSE_WAIT_S = 120.0

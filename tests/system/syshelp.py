@@ -25,8 +25,8 @@ from mcap.stream_reader import StreamReader
 
 from fleet.core.config import dumps_toml
 from fleet.core.errors import RecordError
-from fleet.core.record import RecordData, read_record
 from fleet.core.wire import Event
+from fleet.record.reader import RecordData, read_record
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs"

@@ -54,7 +54,7 @@ from dockerhelp import (
 from syshelp import PAPER, ROOT, Proc, Procs, assert_same_run, raw_topic, wait_for
 
 from fleet.core.config import load_scenario
-from fleet.core.record import RecordData, read_record
+from fleet.record.reader import RecordData, read_record
 
 COMPOSE_FILE = ROOT / "docker" / "compose.yaml"
 SERVICES = ("world", "supervisor", "agent1", "agent2", "agent3", "agent4")

@@ -27,7 +27,7 @@ from syshelp import (
 )
 
 from fleet.core.config import dumps_toml, load_scenario
-from fleet.core.record import RecordData
+from fleet.record.reader import RecordData
 
 RUN_DEADLINE_S = 150.0
 
@@ -208,12 +208,14 @@ def test_realtime_delays_are_exact_wall_clock_delays(
 
 
 def sim_run(config: Path) -> RecordData:
-    from fleet.core.record import read_record
-    from fleet.sim import KeepingRecorder, run_sim
+    from fleet.record import viewer_sinks
+    from fleet.record.keeping import KeepingRecorder
+    from fleet.record.reader import read_record
+    from fleet.sim import run_sim
 
     sc = load_scenario(config)
     out = config.with_suffix(".sim.mcap")
-    with KeepingRecorder(out, sc, mode="sim") as rec:
+    with KeepingRecorder(out, sc, mode="sim", sinks=viewer_sinks(sc)) as rec:
         res = run_sim(sc, rec)
         rec.finish(reason=res.reason)
     return read_record(out)

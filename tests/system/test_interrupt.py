@@ -25,8 +25,8 @@ from syshelp import (
 )
 
 from fleet.core.config import load_scenario
-from fleet.core.record import iter_messages
 from fleet.core.wire import Done, decode
+from fleet.record.reader import iter_messages
 
 #: a run this long never ends by itself within the test
 LONG = {"horizon": 600.0, "stop_when_done": False}

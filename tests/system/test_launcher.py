@@ -23,8 +23,8 @@ from syshelp import FAKE_AGENT, PAPER, config_copy, describe, events, log_tails
 
 import fleet.launcher
 from fleet.core.config import load_scenario
-from fleet.core.record import read_record
 from fleet.launcher import Launch, Phase, make_launch
+from fleet.record.reader import read_record
 
 #: the launcher waits this long for processes to end by themselves before SIGTERM (15 s in
 #: the product); a hung fake agent would make every test pay it in full

@@ -11,7 +11,7 @@ import pytest
 from syshelp import CONFIGS, FLEET, PAPER, Procs, assert_same_run, events, log_tails, try_read
 
 from fleet.core.config import dumps_toml
-from fleet.core.record import RecordData
+from fleet.record.reader import RecordData
 
 LAWS = Path(__file__).resolve().parent
 RUN_DEADLINE_S = 150.0

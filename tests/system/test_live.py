@@ -28,7 +28,8 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from syshelp import PAPER, Proc, Procs, config_copy, wait_for
 
 from fleet.core.config import load_scenario
-from fleet.core.record import Recorder, iter_messages, read_record
+from fleet.record import open_recorder
+from fleet.record.reader import iter_messages, read_record
 from fleet.sim import run_sim
 
 SUBPROTOCOL = "foxglove.sdk.v1"
@@ -202,7 +203,7 @@ def test_play_rebuilds_the_scene_of_a_record_without_one(procs: Procs, tmp_path:
     its scene is built from its steps, as the Recorder would have written it."""
     sc = load_scenario(PAPER)
     old = tmp_path / "old.mcap"
-    with Recorder(old, sc, scene=False) as rec:
+    with open_recorder(old, sc, scene=False) as rec:
         rec.finish(reason=run_sim(sc, rec).reason)
     topics = {t for t, _ in iter_messages(old)}
     assert not topics & set(WANT)

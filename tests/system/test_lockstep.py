@@ -17,9 +17,9 @@ import pytest
 from syshelp import PAPER, Proc, Procs, assert_same_run, raw_topic, try_read
 
 from fleet.core.config import load_scenario
-from fleet.core.record import RecordData, iter_messages, read_record
-from fleet.core.scene import TOPICS as SCENE_TOPICS
-from fleet.core.transport import free_tcp_port
+from fleet.net.session import free_tcp_port
+from fleet.record.foxglove import TOPICS as SCENE_TOPICS
+from fleet.record.reader import RecordData, iter_messages, read_record
 
 #: seconds a whole paper run may take on a busy 2-core machine (it takes ~4-6 s idle)
 RUN_DEADLINE_S = 120.0
@@ -66,7 +66,7 @@ def test_up_lockstep_is_the_same_run_as_sim(
 
 
 def _viewer_messages(path: str) -> list[tuple[str, int, bytes]]:
-    """The record's Foxglove channels (fleet/core/scene.py), as stored: topic, time, bytes."""
+    """The record's Foxglove channels (fleet/record/foxglove.py), as stored: topic, time, bytes."""
     return [(t, m.log_time, m.data) for t, m in iter_messages(path) if t in SCENE_TOPICS]
 
 

@@ -49,8 +49,6 @@ from fleet.core.config import load_scenario
 from fleet.core.control import Command
 from fleet.core.errors import WireError
 from fleet.core.geometry import RangeFilter
-from fleet.core.record import RecordData
-from fleet.core.transport import ZenohOptions, free_tcp_port, open_session
 from fleet.core.wire import (
     WIRE_VERSION,
     Ack,
@@ -69,6 +67,8 @@ from fleet.core.wire import (
     decode,
     encode,
 )
+from fleet.net.session import ZenohOptions, free_tcp_port, open_session
+from fleet.record.reader import RecordData
 
 RUN_DEADLINE_S = 120.0
 READY_DEADLINE_S = 60.0

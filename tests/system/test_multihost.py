@@ -49,7 +49,7 @@ from syshelp import (
 )
 
 from fleet.core.config import load_scenario
-from fleet.core.record import RecordData, read_record
+from fleet.record.reader import RecordData, read_record
 
 #: the emulated hosts, in address order (10.77.0.1, .2, ...)
 HOSTS = ("world", "supervisor", "agents-a", "agents-b")

@@ -11,7 +11,7 @@ import pytest
 from syshelp import PAPER, Procs, config_copy, events, log_tails
 
 from fleet.core.config import load_scenario
-from fleet.core.record import read_record
+from fleet.record.reader import read_record
 
 HORIZON_S = 3.0
 

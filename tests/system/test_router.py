@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 from syshelp import PAPER, Procs, assert_same_run, try_read, wait_for
 
-from fleet.core.record import RecordData
-from fleet.core.transport import free_tcp_port
+from fleet.net.session import free_tcp_port
+from fleet.record.reader import RecordData
 
 DEADLINE_S = 120.0
 

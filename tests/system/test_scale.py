@@ -15,7 +15,7 @@ import pytest
 from syshelp import CONFIGS, Procs, assert_same_run, config_copy, try_read
 
 from fleet.core.config import load_scenario
-from fleet.core.record import RecordData
+from fleet.record.reader import RecordData
 
 FLEET50 = CONFIGS / "fleet50.toml"
 FLEET100 = CONFIGS / "fleet100.toml"

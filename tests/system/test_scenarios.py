@@ -26,8 +26,8 @@ from syshelp import (
 )
 
 from fleet.core.config import load_scenario
-from fleet.core.record import RecordData, iter_messages, read_record
 from fleet.core.wire import Obs, decode
+from fleet.record.reader import RecordData, iter_messages, read_record
 
 RUN_DEADLINE_S = 120.0
 

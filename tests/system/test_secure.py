@@ -48,8 +48,8 @@ from fleet.core.config import load_scenario
 from fleet.core.control import Command
 from fleet.core.errors import FleetError
 from fleet.core.geometry import RangeFilter
-from fleet.core.record import RecordData, iter_messages, read_record
-from fleet.core.security import (
+from fleet.core.wire import Cmd, Codec, Done, Keys, Obs, State, encode
+from fleet.net.identity import (
     ACL_FILE,
     KEY_FILE,
     LAUNCHER,
@@ -58,10 +58,10 @@ from fleet.core.security import (
     Credentials,
     agent_role,
     load_credentials,
-    make_keys,
 )
-from fleet.core.transport import ZenohOptions, free_tcp_port, make_config
-from fleet.core.wire import Cmd, Codec, Done, Keys, Obs, State, encode
+from fleet.net.pki import make_keys
+from fleet.net.session import ZenohOptions, free_tcp_port, make_config
+from fleet.record.reader import RecordData, iter_messages, read_record
 
 SC = load_scenario(PAPER)
 DT = SC.run.dt
@@ -112,7 +112,7 @@ class Peer:
         opts = ZenohOptions(
             connect=(endpoint,), mode="client", connect_timeout_ms=30000, secure=creds
         )
-        from fleet.core.transport import open_session
+        from fleet.net.session import open_session
 
         self.s = open_session(opts)
         self.q: queue.SimpleQueue[tuple[str, str, bytes]] = queue.SimpleQueue()

@@ -26,8 +26,8 @@ import pytest
 from netns import NetnsUnavailable, Network
 from syshelp import FLEET, PAPER, Proc, Procs, assert_same_run, config_copy, try_read, wait_for
 
-from fleet.core.record import RecordData, read_record
-from fleet.core.security import SUPERVISOR, WORLD, agent_role
+from fleet.net.identity import SUPERVISOR, WORLD, agent_role
+from fleet.record.reader import RecordData, read_record
 
 HOSTS = ("world", "supervisor", "agents-a", "agents-b")
 AGENT_HOSTS = {"agents-a": (1, 2), "agents-b": (3, 4)}

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from syshelp import PAPER, Procs, assert_same_run, try_read
 
-from fleet.core.record import RecordData
+from fleet.record.reader import RecordData
 
 #: seconds a whole paper run may take on a busy 2-core machine (it takes ~4-6 s idle)
 RUN_DEADLINE_S = 120.0

@@ -30,7 +30,7 @@ from pathlib import Path
 import pytest
 from syshelp import PAPER, Proc, Procs, all_gone, config_copy, wait_for
 
-from fleet.core.transport import free_tcp_port
+from fleet.net.session import free_tcp_port
 from fleet.sweep import read_table
 
 distributed = pytest.importorskip(

@@ -29,8 +29,8 @@ from typing import Any
 import pytest
 from syshelp import PAPER, Proc, Procs, config_copy, wait_for
 
-from fleet.core.record import read_record
 from fleet.gen import generate, parse_spec, render
+from fleet.record.reader import read_record
 from fleet.report import summarize
 from fleet.sweep import columns, load_sweep, plan_tasks, read_table
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 from syshelp import FLEET, PAPER, Procs, wait_for
 
-from fleet.core.transport import ZenohOptions, free_tcp_port, open_session
+from fleet.net.session import ZenohOptions, free_tcp_port, open_session
 from world.node import WORLD_RUNTIME
 
 START_S = 30.0

@@ -22,8 +22,6 @@ import world.node as world_node
 from fleet.core.config import Scenario, load_scenario, loads_scenario
 from fleet.core.control import STOP, Command
 from fleet.core.errors import LaunchError
-from fleet.core.role import Liveliness, Sample, StopRequested
-from fleet.core.transport import ZenohOptions, free_tcp_port, open_session
 from fleet.core.wire import (
     Ack,
     Cmd,
@@ -39,6 +37,8 @@ from fleet.core.wire import (
     decode,
     encode,
 )
+from fleet.net.role import Liveliness, Sample, StopRequested
+from fleet.net.session import ZenohOptions, free_tcp_port, open_session
 from world.kinematics import step_all
 from world.node import EXIT_UNCONFIRMED, WorldNode, _Collector, _Interrupted, _StepAnswered
 

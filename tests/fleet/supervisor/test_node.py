@@ -30,8 +30,6 @@ import fleet.supervisor.node as sup_node
 from fleet.core.config import Scenario, dumps_toml, loads_scenario
 from fleet.core.control import Command
 from fleet.core.errors import LaunchError
-from fleet.core.record import RAW_PREFIX, RecordData, read_record
-from fleet.core.transport import ZenohOptions, free_tcp_port, open_session
 from fleet.core.wire import (
     Ack,
     Done,
@@ -46,6 +44,9 @@ from fleet.core.wire import (
     decode,
     encode,
 )
+from fleet.net.session import ZenohOptions, free_tcp_port, open_session
+from fleet.record.format import RAW_PREFIX
+from fleet.record.reader import RecordData, read_record
 from fleet.supervisor.node import Supervisor
 
 M = TypeVar("M")

@@ -8,7 +8,7 @@ import json
 import pytest
 
 from fleet.core.errors import BadInputError, TransportError
-from fleet.core.transport import (
+from fleet.net.session import (
     ZenohOptions,
     add_zenoh_arguments,
     free_tcp_port,
@@ -78,7 +78,7 @@ def test_a_real_session_opens_and_closes_on_loopback() -> None:
 def test_a_plain_session_open_to_a_network_is_warned_about(
     connect: tuple[str, ...], listen: tuple[str, ...], warned: str | None
 ) -> None:
-    from fleet.core.transport import insecure_warning
+    from fleet.net.session import insecure_warning
 
     got = insecure_warning(ZenohOptions(connect=connect, listen=listen, mode="client"))
     if warned is None:

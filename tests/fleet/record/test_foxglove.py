@@ -31,8 +31,8 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from fleet.core.config import loads_scenario
 from fleet.core.errors import ConfigError
-from fleet.core.record import RecordData, iter_messages, layout_for, read_record
-from fleet.core.scene import (
+from fleet.core.wire import Step, layout_for
+from fleet.record.foxglove import (
     FRAME,
     PLOT_FIELDS,
     TOPIC_LOG,
@@ -41,11 +41,11 @@ from fleet.core.scene import (
     TOPIC_TF,
     SceneBuilder,
     channels_for,
-    layout_json,
     rebuild,
     robot_frame,
 )
-from fleet.core.wire import Step
+from fleet.record.layout import layout_json
+from fleet.record.reader import RecordData, iter_messages, read_record
 
 REPO = Path(__file__).resolve().parents[3]
 PAPER = REPO / "configs" / "paper.toml"

@@ -24,20 +24,19 @@ for each pair of agents with a link in range: green when each agent of the pair 
 the other used a position of it at most one step old, orange when one used an older one or
 none).
 
-The messages are built with ``foxglove-sdk``'s message types and encoders, and written by the
-record's own ``mcap`` writer (:class:`~fleet.core.record.Recorder`). Building the Python
-message objects and the writer's per-message work (a /tf message per robot) share the cost
-(``bench/sim_speed.py``), so the primitives of the static entities are built once, and only
-their timestamp is new in each scene. :class:`LiveServer` serves the same messages with
-``foxglove-sdk``'s WebSocket server.
+The messages are built with ``foxglove-sdk``'s message types and encoders; a
+:class:`SceneBuilder` is one of the record's channel sinks (:class:`fleet.record.writer.Sink`),
+whose messages the record's own ``mcap`` writer writes. Building the Python message objects and
+the writer's per-message work (a /tf message per robot) share the cost (``bench/sim_speed.py``),
+so the primitives of the static entities are built once, and only their timestamp is new in
+each scene. :mod:`fleet.record.live` serves the same messages with ``foxglove-sdk``'s WebSocket
+server, and :mod:`fleet.record.layout` writes a Foxglove layout for them.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import threading
-import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -47,8 +46,7 @@ import msgspec
 from foxglove import messages as fm
 
 from fleet.core.config import Scenario
-from fleet.core.errors import BadInputError
-from fleet.core.wire import Event, Layout, Step
+from fleet.core.wire import Event, Layout, Step, sim_ns
 
 TOPIC_SCENE = "/fleet/scene"
 TOPIC_TF = "/tf"
@@ -65,7 +63,7 @@ PLOT_FIELDS = ("x", "y", "theta", "u", "omega", "V", "min_c")
 #: events at WARNING in /fleet/log (a violation is an ERROR, anything else INFO)
 WARNING_KINDS = frozenset({"link_drop", "agent_lost", "command_missing", "controller_error"})
 
-_PALETTE = (
+PALETTE = (
     (0.12, 0.47, 0.71),
     (1.00, 0.50, 0.05),
     (0.17, 0.63, 0.17),
@@ -94,7 +92,7 @@ def robot_frame(agent_id: int) -> str:
 
 def _hue(a: int) -> tuple[float, float, float]:
     """The colour of the agent at index ``a``."""
-    return _PALETTE[a % len(_PALETTE)]
+    return PALETTE[a % len(PALETTE)]
 
 
 def _color(rgb: tuple[float, float, float], a: float) -> fm.Color:
@@ -145,7 +143,7 @@ def plot_schema(ids: Sequence[int]) -> bytes:
     return json.dumps(doc).encode()
 
 
-Msg = tuple[str, int, bytes]
+from fleet.record.writer import Msg  # noqa: E402 - beside the sink it types
 
 
 def channels_for(sc: Scenario) -> list[ChannelSpec]:
@@ -331,8 +329,8 @@ class SceneBuilder:
             out.append(self._plot(step, t_ns, min_c))
         return out
 
-    def event(self, ev: Event, t_ns: int) -> Msg:
-        """The /fleet/log message of an event."""
+    def event(self, ev: Event, t_ns: int) -> list[Msg]:
+        """The /fleet/log message of an event (one)."""
         if ev.kind == "violation":
             level = fm.LogLevel.Error
         elif ev.kind in WARNING_KINDS:
@@ -346,7 +344,7 @@ class SceneBuilder:
             message=ev.line(),
             name=ev.kind,
         )
-        return (TOPIC_LOG, t_ns, log.encode())
+        return [(TOPIC_LOG, t_ns, log.encode())]
 
     def _plot(self, step: Step, t_ns: int, min_c: list[float]) -> Msg:
         doc: dict[str, float] = {"t": step.t}
@@ -508,209 +506,14 @@ def rebuild(
 ) -> list[Msg]:
     """The Foxglove messages of a run from its steps and events, in the order the Recorder
     writes them (a step's events, then its scene), and the last step's scene."""
-    from fleet.core.record import sim_ns
-
     builder = SceneBuilder(sc, layout)
     by_step: dict[int, list[Event]] = {}
     for ev in events:
         by_step.setdefault(ev.step, []).append(ev)
     out: list[Msg] = []
     for step in steps:
-        out += [builder.event(ev, sim_ns(ev.t)) for ev in by_step.get(step.k, [])]
+        for ev in by_step.get(step.k, []):
+            out += builder.event(ev, sim_ns(ev.t))
         out += builder.step(step, sim_ns(step.t))
     out += builder.last()
     return out
-
-
-# ---- live ------------------------------------------------------------------------------------
-
-
-class LiveServer:
-    """``foxglove-sdk``'s WebSocket server with the record's Foxglove channels.
-
-    ``speed`` paces :meth:`at` to ``speed`` times real time (None: no pacing). A bad host or a
-    port already in use is bad input naming ``--live``/``--live-host``."""
-
-    def __init__(
-        self,
-        channels: Sequence[ChannelSpec],
-        host: str,
-        port: int,
-        *,
-        name: str = "fleet",
-        speed: float | None = None,
-    ) -> None:
-        import foxglove
-        from foxglove.websocket import ServerListener
-
-        self.host = host
-        self._ctx = foxglove.Context()
-        self._channels = {
-            c.topic: foxglove.Channel(
-                c.topic,
-                schema=foxglove.Schema(
-                    name=c.schema_name, encoding=c.schema_encoding, data=c.schema
-                ),
-                message_encoding=c.message_encoding,
-                context=self._ctx,
-            )
-            for c in channels
-        }
-        self.subscribed = threading.Event()
-        subscribed = self.subscribed
-
-        class _Listener(ServerListener):
-            def on_subscribe(self, client: Any, channel: Any) -> None:
-                subscribed.set()
-
-        try:
-            self._server = foxglove.start_server(
-                name=name,
-                host=host,
-                port=port,
-                context=self._ctx,
-                server_listener=_Listener(),
-            )
-        except RuntimeError as err:
-            why = str(err).removeprefix("FoxgloveError: ")
-            raise BadInputError(
-                f"--live {port} --live-host {host}: cannot serve on {host}:{port}: {why}"
-            ) from None
-        self.port = self._server.port
-        self._speed = speed
-        self._t0: float | None = None
-
-    @property
-    def url(self) -> str:
-        return f"ws://{self.host}:{self.port}"
-
-    def publish(self, topic: str, t_ns: int, data: bytes) -> None:
-        ch = self._channels.get(topic)
-        if ch is not None:
-            ch.log(data, log_time=t_ns)
-
-    def at(self, t: float) -> None:
-        """Wait until sim time ``t`` is due on the wall clock (pacing; no-op without speed)."""
-        speed = self._speed
-        if speed is None:
-            return
-        now = time.monotonic()
-        if self._t0 is None:
-            self._t0 = now - t / speed
-            return
-        wait = self._t0 + t / speed - now
-        if wait > 0:
-            time.sleep(wait)  # pacing to the wall clock, not waiting for readiness
-
-    def wait_for_viewer(self, poll: float = 0.2) -> None:
-        """Block until a client subscribes to a channel (Ctrl-C still works)."""
-        while not self.subscribed.wait(poll):
-            pass
-
-    def close(self) -> None:
-        self._server.stop()
-
-    def __enter__(self) -> LiveServer:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-# ---- layout ----------------------------------------------------------------------------------
-
-
-def layout_json(sc: Scenario) -> str:
-    """A Foxglove layout (the app's "Import from file" format) for a scenario's fleet: a 3D
-    panel on /fleet/scene seen from above, centred on the disc O, a Plot panel with every
-    agent's V and min c (min c dashed, on the right axis), and a Log panel on /fleet/log."""
-    ids = list(sc.ids)
-    cx, cy = sc.region.center
-    palette = ["#" + "".join(f"{round(255 * v):02x}" for v in c) for c in _PALETTE]
-    series: list[dict[str, Any]] = []
-    for n, i in enumerate(ids):
-        color = palette[n % len(palette)]
-        series.append(
-            {
-                "value": f"{TOPIC_PLOT}.V_{i}",
-                "enabled": True,
-                "timestampMethod": "receiveTime",
-                "label": f"V {i}",
-                "color": color,
-            }
-        )
-    for n, i in enumerate(ids):
-        color = palette[n % len(palette)]
-        series.append(
-            {
-                "value": f"{TOPIC_PLOT}.min_c_{i}",
-                "enabled": True,
-                "timestampMethod": "receiveTime",
-                "label": f"min c {i}",
-                "color": color,
-                "lineStyle": "dashed",
-                "yAxisId": "c",
-                "useRightYAxis": True,
-            }
-        )
-    three_d = {
-        "followTf": FRAME,
-        "fixedFrame": FRAME,
-        "followMode": "follow-none",
-        "topics": {TOPIC_SCENE: {"visible": True}},
-        "cameraState": {
-            "perspective": False,
-            "distance": round(4.0 * sc.region.R0, 3),
-            "phi": 0.0,
-            "thetaOffset": 90.0,
-            "targetOffset": [cx, cy, 0.0],
-            "target": [0.0, 0.0, 0.0],
-            "targetOrientation": [0.0, 0.0, 0.0, 1.0],
-            "fovy": 45.0,
-            "near": 0.01,
-            "far": 5000.0,
-        },
-        "scene": {"transforms": {"showLabel": False}},
-        "layers": {
-            "grid": {
-                "visible": True,
-                "layerId": "foxglove.Grid",
-                "frameId": FRAME,
-                "size": 2 * math.ceil(sc.region.R0 + max(abs(cx), abs(cy))),
-                "divisions": 2 * math.ceil(sc.region.R0 + max(abs(cx), abs(cy))),
-                "lineWidth": 1,
-                "color": "#248eff40",
-                "position": [0, 0, 0],
-                "rotation": [0, 0, 0],
-            }
-        },
-    }
-    plot = {
-        "paths": series,
-        "showLegend": True,
-        "legendDisplay": "floating",
-        "showPlotValuesInLegend": True,
-        "isSynced": True,
-        "xAxisVal": "timestamp",
-        "secondaryAxes": [{"id": "c", "label": "min c"}],
-        "rightAxis": {"label": "min c"},
-    }
-    log = {"topicToRender": TOPIC_LOG, "minLogLevel": 1, "searchTerms": []}
-    doc = {
-        "configById": {"3D!fleet": three_d, "Plot!fleet": plot, "RosOut!fleet": log},
-        "globalVariables": {},
-        "userNodes": {},
-        "playbackConfig": {"speed": 1},
-        "layout": {
-            "direction": "row",
-            "first": "3D!fleet",
-            "second": {
-                "direction": "column",
-                "first": "Plot!fleet",
-                "second": "RosOut!fleet",
-                "splitPercentage": 60,
-            },
-            "splitPercentage": 55,
-        },
-    }
-    return json.dumps(doc, indent=2) + "\n"

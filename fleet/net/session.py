@@ -4,7 +4,7 @@ Flags (as in the zenoh-python examples): ``--connect ENDPOINT`` and ``--listen E
 (repeatable), ``--mode peer|client|router``, ``--config FILE`` (a Zenoh JSON5 config,
 applied first; the flags override it) and ``--secure DIR`` (the role's credentials from
 ``fleet keys``: TLS only, mutual TLS, user and password, and on a hub the access control; see
-:mod:`fleet.core.security`). Multicast scouting is always off and, unless told otherwise, a
+:mod:`fleet.net.identity`). Multicast scouting is always off and, unless told otherwise, a
 peer listens on ``tcp/127.0.0.1:0`` only: nothing listens on other interfaces.
 """
 
@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 from fleet.core.errors import BadInputError, TransportError
 
 if TYPE_CHECKING:
-    from fleet.core.security import Credentials
+    from fleet.net.identity import Credentials
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
 #: where a secure router listens unless told otherwise
@@ -95,7 +95,7 @@ class ZenohOptions:
         and checked here (a :class:`BadInputError` naming the file when they are not right)."""
         secure = None
         if getattr(args, "secure", None):
-            from fleet.core.security import load_credentials
+            from fleet.net.identity import load_credentials
 
             if role is None:
                 raise BadInputError("--secure: this command has no role to take credentials for")
@@ -136,7 +136,7 @@ def make_config(opts: ZenohOptions) -> Any:
     for e in opts.listen:
         _check_endpoint("--listen", e)
     if opts.secure is not None:
-        from fleet.core.security import check_endpoints
+        from fleet.net.identity import check_endpoints
 
         if opts.mode == "peer":
             raise BadInputError(
@@ -179,7 +179,7 @@ def make_config(opts: ZenohOptions) -> Any:
     except Exception as err:
         raise BadInputError(f"zenoh config: {err}") from None
     if opts.secure is not None:
-        from fleet.core.security import session_settings
+        from fleet.net.identity import session_settings
 
         if opts.mode == "router" and opts.access_control is None:
             raise BadInputError(

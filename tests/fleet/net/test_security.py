@@ -1,16 +1,18 @@
-"""fleet.core.security: the ACL generated from a scenario, the credentials and their checks, the
-Zenoh settings of a secure session and the origin tags. Pure: no session is opened here (the
-real sessions are in tests/system/test_secure.py)."""
+"""fleet.net's security (identity, pki, acl, origin): the ACL generated from a scenario, the
+credentials and their checks, the Zenoh settings of a secure session and the origin tags. Pure:
+no session is opened here (the real sessions are in tests/system/test_secure.py)."""
 
 from __future__ import annotations
 
 import argparse
 import datetime as dt
+import inspect
 import json
 import os
+import re
 import shutil
 import stat
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import pytest
@@ -18,7 +20,9 @@ import zenoh
 
 from fleet.core.config import Scenario, load_scenario
 from fleet.core.errors import BadInputError
-from fleet.core.security import (
+from fleet.core.wire import Keys
+from fleet.net.acl import access_control, acl_text, load_acl_file, role_permissions
+from fleet.net.identity import (
     ACL_FILE,
     CERT_FILE,
     HUBS,
@@ -32,21 +36,16 @@ from fleet.core.security import (
     SUPERVISOR,
     USERS_FILE,
     WORLD,
-    Origin,
-    access_control,
-    acl_text,
     agent_role,
     check_endpoints,
-    derive_origin,
-    load_acl_file,
     load_credentials,
-    make_keys,
     role_dir,
-    role_permissions,
     roles_of,
     session_settings,
 )
-from fleet.core.transport import ZenohOptions, add_zenoh_arguments, make_config
+from fleet.net.origin import Origin, derive_origin
+from fleet.net.pki import make_keys
+from fleet.net.session import ZenohOptions, add_zenoh_arguments, make_config
 
 ROOT = Path(__file__).resolve().parents[3]
 PAPER = ROOT / "configs" / "paper.toml"
@@ -216,6 +215,46 @@ def test_any_run_and_a_bad_run_id() -> None:
     ]
     with pytest.raises(BadInputError, match="--run-id"):
         access_control((1,), "bad/run")
+
+
+def spelt_by_keys(keys: Keys, ids: Sequence[int]) -> set[str]:
+    """Every key expression :class:`Keys` spells for a run with these agents: each of its
+    string properties, and each per-agent method for every agent."""
+    out = set()
+    for name, attr in vars(Keys).items():
+        if isinstance(attr, property):
+            value = getattr(keys, name)
+            if isinstance(value, str):
+                out.add(value)
+        elif callable(attr) and not name.startswith("_"):
+            params = list(inspect.signature(attr).parameters.values())[1:]
+            if [p.annotation for p in params] == ["int"]:
+                out.update(getattr(keys, name)(i) for i in ids)
+    return out
+
+
+def matches(expr: str, key: str) -> bool:
+    """Does Zenoh key expression ``expr`` (``*``: one chunk, ``**``: any) take ``key``?"""
+    chunks = [".*" if c == "**" else "[^/]+" if c == "*" else re.escape(c) for c in expr.split("/")]
+    return re.fullmatch("/".join(chunks).replace("/.*", "(/.*)?"), key) is not None
+
+
+@pytest.mark.parametrize("run_id", ["paper", "*"])
+def test_every_allowed_key_is_one_that_the_wire_keys_spell(sc: Scenario, run_id: str) -> None:
+    # the ACL is built from wire.Keys, so renaming a key there renames it here; an ACL that
+    # spelt a key by hand would show here as a key Keys does not spell
+    spelt = spelt_by_keys(Keys(run_id), sc.ids)
+    assert Keys(run_id).obs(3) in spelt and Keys(run_id).alive_world in spelt
+    allowed = set()
+    for role, flows in role_permissions(sc.ids, run_id).items():
+        for flow, messages in flows.items():
+            for message, exprs in messages.items():
+                assert set(exprs) <= spelt, (role, flow, message, set(exprs) - spelt)
+                allowed.update(exprs)
+    # and every key of the run is allowed to someone (itself or under a wildcard): none is
+    # left out of the ACL
+    covered = {key for key in spelt if any(matches(e, key) for e in allowed)}
+    assert spelt - covered == set()
 
 
 def test_acl_text_is_a_zenoh_config(sc: Scenario) -> None:

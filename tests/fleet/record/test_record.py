@@ -1,6 +1,6 @@
 """The run record: write it, read it back, and survive a writer that dies.
 
-Round trips go through :class:`~fleet.core.record.Recorder` and :func:`read_record`, and
+Round trips go through :class:`~fleet.record.writer.Recorder` and :func:`read_record`, and
 also through the ``mcap`` library alone (``make_reader`` + msgpack/json), as a third-party reader
 would. The crash tests use real subprocesses killed with SIGKILL or stopped with SIGTERM once they
 report, on stdout, that a given number of steps has been flushed.
@@ -34,7 +34,9 @@ from fleet.core import wire
 from fleet.core.config import AgentConfig, Scenario, load_scenario, loads_scenario
 from fleet.core.control import Command
 from fleet.core.errors import BadInputError, RecordError
-from fleet.core.record import (
+from fleet.core.wire import Config, Event, Step, Summary, layout_for
+from fleet.record import open_recorder, viewer_sinks
+from fleet.record.format import (
     CHANNELS,
     RAW_PREFIX,
     RECORD_VERSION,
@@ -42,12 +44,9 @@ from fleet.core.record import (
     TOPIC_EVENTS,
     TOPIC_STEP,
     TOPIC_SUMMARY,
-    RecordData,
-    Recorder,
-    layout_for,
-    read_record,
 )
-from fleet.core.wire import Config, Event, Step, Summary
+from fleet.record.reader import RecordData, read_record
+from fleet.record.writer import Recorder
 from fleet.sim import run_sim
 
 REPO = Path(__file__).resolve().parents[3]
@@ -77,7 +76,7 @@ def sc() -> Scenario:
 @pytest.fixture(scope="module")
 def paper_record(tmp_path_factory: pytest.TempPathFactory, sc: Scenario) -> Path:
     out = tmp_path_factory.mktemp("paper") / "paper.mcap"
-    with Recorder(out, sc, mode="sim", toml_text=PAPER.read_text()) as rec:
+    with open_recorder(out, sc, mode="sim", toml_text=PAPER.read_text()) as rec:
         res = run_sim(sc, rec)
         rec.finish(reason=res.reason)
     return out
@@ -143,7 +142,7 @@ def _synthetic_step(
 def _write_synthetic(path: Path, sc: Scenario, count: int, seed: int = 1, **kw: Any) -> list[Step]:
     rng = random.Random(seed)
     written = [_synthetic_step(rng, k, sc) for k in range(count)]
-    with Recorder(path, sc, **kw) as rec:
+    with Recorder(path, sc, sinks=viewer_sinks(sc), **kw) as rec:
         for step in written:
             rec.write_step(step)
     return written
@@ -329,7 +328,7 @@ def test_a_record_read_back_gives_the_scenario_of_its_file(tmp_path: Path) -> No
     assert [a.radius for a in want.agents] == [default] * 4
 
     path = tmp_path / "no-radius.mcap"
-    with Recorder(path, want, toml_text=config.read_text()) as rec:
+    with open_recorder(path, want, toml_text=config.read_text()) as rec:
         rec.write_step(_step(0))
     got = read_record(path)
     assert isinstance(got.scenario, Scenario)
@@ -363,7 +362,7 @@ def test_non_finite_commands_are_not_lost(tmp_path: Path, sc: Scenario) -> None:
     steps = [_synthetic_step(rng, k, sc, finite_commands=k % 2 == 0) for k in range(200)]
     assert any(not math.isfinite(v) for s in steps for c in s.cmd for v in c[:4])
     accepted = []
-    with Recorder(path, sc) as rec:
+    with open_recorder(path, sc) as rec:
         for step in steps:
             try:
                 rec.write_step(step)
@@ -393,7 +392,7 @@ def test_events_round_trip_as_strict_json(tmp_path: Path, sc: Scenario) -> None:
         ),
         Event(step=5, t=0.05, kind="link_drop", agents=[2, 1], detail="range", value=math.inf),
     ]
-    with Recorder(path, sc) as rec:
+    with open_recorder(path, sc) as rec:
         for ev in events:
             rec.write_event(ev)
         rec.finish(Summary(steps=0, reason="done", rtf=math.nan))
@@ -418,7 +417,7 @@ def test_events_round_trip_as_strict_json(tmp_path: Path, sc: Scenario) -> None:
 
 def test_finish_is_idempotent_and_later_writes_are_ignored(tmp_path: Path, sc: Scenario) -> None:
     path = tmp_path / "twice.mcap"
-    rec = Recorder(path, sc)
+    rec = open_recorder(path, sc)
     rec.write_step(_step(0))
     rec.finish(reason="first")
     size = path.stat().st_size
@@ -437,7 +436,7 @@ def test_finish_is_idempotent_and_later_writes_are_ignored(tmp_path: Path, sc: S
 
 def test_finish_counts_the_steps_whatever_the_summary_says(tmp_path: Path, sc: Scenario) -> None:
     path = tmp_path / "summary.mcap"
-    with Recorder(path, sc) as rec:
+    with open_recorder(path, sc) as rec:
         for k in range(3):
             rec.write_step(_step(k))
         rec.finish(Summary(steps=99, reason="stopped", rtf=0.5, late=2, world_k=2))
@@ -447,7 +446,7 @@ def test_finish_counts_the_steps_whatever_the_summary_says(tmp_path: Path, sc: S
 
 def test_context_manager_finishes_on_exception(tmp_path: Path, sc: Scenario) -> None:
     path = tmp_path / "boom.mcap"
-    with pytest.raises(ZeroDivisionError), Recorder(path, sc, flush_every=10**9) as rec:
+    with pytest.raises(ZeroDivisionError), open_recorder(path, sc, flush_every=10**9) as rec:
         for k in range(5):
             rec.write_step(_step(k, x=float(k)))
         _ = 1 / 0
@@ -460,7 +459,7 @@ def test_context_manager_finishes_on_exception(tmp_path: Path, sc: Scenario) -> 
 
 def test_context_manager_clean_exit_says_completed(tmp_path: Path, sc: Scenario) -> None:
     path = tmp_path / "clean.mcap"
-    with Recorder(path, sc, run_id="r1", clock="lockstep", mode="up"):
+    with open_recorder(path, sc, run_id="r1", clock="lockstep", mode="up"):
         pass
     got = read_record(path)
     assert got.complete and got.summary == Summary(steps=0, reason="completed")
@@ -474,7 +473,7 @@ def test_raw_channels_are_counted_and_kept_byte_exact(tmp_path: Path, sc: Scenar
         "fleet/run/state/1": [msgpack.packb({"seq": k, "x": k / 3}) for k in range(5)],
         "fleet/run/cmd/2": [bytes([k]) * k for k in range(3)],
     }
-    with Recorder(path, sc) as rec:
+    with open_recorder(path, sc) as rec:
         for key, items in payloads.items():
             for k, data in enumerate(items):
                 rec.write_raw(key, data, wall_ns=k)  # wall_ns = 0 must be kept as 0
@@ -496,10 +495,10 @@ def test_raw_channels_are_counted_and_kept_byte_exact(tmp_path: Path, sc: Scenar
 
 def test_recorder_refuses_an_unwritable_path(tmp_path: Path, sc: Scenario) -> None:
     with pytest.raises(RecordError, match="cannot write") as err:
-        Recorder(tmp_path / "no" / "such" / "dir" / "r.mcap", sc)
+        open_recorder(tmp_path / "no" / "such" / "dir" / "r.mcap", sc)
     assert isinstance(err.value, BadInputError)
     with pytest.raises(RecordError, match="cannot write"):
-        Recorder(tmp_path, sc)  # a directory
+        open_recorder(tmp_path, sc)  # a directory
 
 
 def _config_only(path: Path, config: dict[str, Any], *steps: bytes) -> Path:
@@ -630,7 +629,8 @@ CHILD = r"""
 import signal, sys
 from fleet.core.config import load_scenario
 from fleet.core.control import Command
-from fleet.core.record import Recorder
+from fleet.record import viewer_sinks
+from fleet.record.writer import Recorder
 from fleet.core.wire import Step
 from fleet.sim import run_sim
 
@@ -652,7 +652,7 @@ class Rec(Recorder):
 
 
 sc = load_scenario(config)
-with Rec(out, sc, mode="sim", flush_every=flush_every) as rec:
+with Rec(out, sc, mode="sim", flush_every=flush_every, sinks=viewer_sinks(sc)) as rec:
     if mode == "running":  # write forever; the parent kills it mid-write
         k = 0
         while True:

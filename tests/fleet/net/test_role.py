@@ -14,13 +14,13 @@ import threading
 
 import pytest
 
-from fleet.core.role import HangReport
+from fleet.net.role import HangReport
 
 DEADLINE_S = 60.0
 
 
 def child(body: str) -> subprocess.Popen[str]:
-    code = "import sys, os\nfrom fleet.core.role import HangReport\n" + textwrap.dedent(body)
+    code = "import sys, os\nfrom fleet.net.role import HangReport\n" + textwrap.dedent(body)
     return subprocess.Popen(
         [sys.executable, "-c", code],
         stdin=subprocess.PIPE,

@@ -9,7 +9,7 @@ A :class:`RoleNode` owns what each of them needs and nothing more:
   :class:`StopRequested`, or a role's own :class:`Note`) in one queue, which the role's main
   thread reads with a deadline;
 * :meth:`RoleNode.decode`, the one place a payload is decoded, checked and counted as malformed;
-* with ``--secure``, the origin tags (:class:`fleet.core.security.Origin`): :meth:`RoleNode.tag`
+* with ``--secure``, the origin tags (:class:`fleet.net.origin.Origin`): :meth:`RoleNode.tag`
   for what this role sends, :meth:`RoleNode.genuine` for what it receives;
 * stdlib :mod:`logging` under ``fleet.<role>``, and Zenoh's own log when ``RUST_LOG`` is set.
 """
@@ -32,12 +32,12 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any, TypeVar
 
 from fleet.core.errors import WireError
-from fleet.core.transport import ZenohOptions, open_session
 from fleet.core.wire import Codec, Keys, check_run_id
+from fleet.net.session import ZenohOptions, open_session
 
 if TYPE_CHECKING:
     from fleet.core.config import Scenario
-    from fleet.core.security import Origin
+    from fleet.net.origin import Origin
 
 T = TypeVar("T")
 #: the exit code of a role stopped by SIGINT or SIGTERM
@@ -148,7 +148,7 @@ class RoleNode:
         #: ``--secure``: the origin keys this role tags with and checks by (None: no tags)
         self.origin: Origin | None = None
         if opts.secure is not None:
-            from fleet.core.security import Origin
+            from fleet.net.origin import Origin
 
             self.origin = Origin.of(opts.secure, ids)
             self.log.info(
@@ -277,7 +277,7 @@ def non_negative_int(text: str) -> int:
 
 def add_role_arguments(p: argparse.ArgumentParser) -> None:
     """The flags every role command shares: the scenario, the run id, the clock, Zenoh's."""
-    from fleet.core.transport import add_zenoh_arguments
+    from fleet.net.session import add_zenoh_arguments
 
     p.add_argument("config", metavar="CONFIG")
     p.add_argument("--run-id", help="key prefix fleet/<run-id>/ (default: the scenario name)")

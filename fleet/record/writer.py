@@ -1,0 +1,268 @@
+"""Writing a record: :class:`Recorder`, an MCAP file of the channels of
+:mod:`fleet.record.format`, plus the channels of its sinks.
+
+A *sink* (:class:`Sink`) adds channels of its own, built from the steps and events as they are
+written: the Foxglove channels (:class:`fleet.record.foxglove.SceneBuilder`) are one. A *tap*
+(:class:`Tap`) is told every step's sim time and gets every message of the sinks as it is
+written: the live server (:class:`fleet.record.live.LiveServer`) is one. The recorder builds
+neither; :func:`fleet.record.open_recorder` makes the record a run writes, with the sinks its
+scenario asks for.
+
+The writer uses small chunks and flushes periodically, so a killed writer loses at most what
+it wrote since its last flush (``flush_every`` steps, 500 by default); see
+:mod:`fleet.record.reader` for how such a file is read.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Protocol
+
+from mcap.writer import CompressionType, Writer
+
+from fleet.core.config import Scenario, scenario_to_jsonable
+from fleet.core.errors import RecordError
+from fleet.core.wire import (
+    Config,
+    Event,
+    Step,
+    Summary,
+    encode,
+    json_schema,
+    layout_for,
+    sim_ns,
+    to_json,
+)
+from fleet.record.format import (
+    CHANNELS,
+    PROFILE,
+    RAW_PREFIX,
+    RECORD_VERSION,
+    TOPIC_CONFIG,
+    TOPIC_EVENTS,
+    TOPIC_STEP,
+    TOPIC_SUMMARY,
+)
+
+#: a message of a sink: its topic, its log time (ns) and its bytes
+Msg = tuple[str, int, bytes]
+
+
+class SinkChannel(Protocol):
+    """A channel a sink writes: its topic, schema and message encoding."""
+
+    @property
+    def topic(self) -> str: ...
+    @property
+    def schema_name(self) -> str: ...
+    @property
+    def schema_encoding(self) -> str: ...
+    @property
+    def schema(self) -> bytes: ...
+    @property
+    def message_encoding(self) -> str: ...
+
+
+class Sink(Protocol):
+    """Channels built from what the record holds, written beside it."""
+
+    @property
+    def channels(self) -> Sequence[SinkChannel]: ...
+
+    def step(self, step: Step, t_ns: int) -> Sequence[Msg]:
+        """The messages due at this step (often none)."""
+        ...
+
+    def event(self, ev: Event, t_ns: int) -> Sequence[Msg]:
+        """The messages of an event."""
+        ...
+
+    def last(self) -> Sequence[Msg]:
+        """What is still due at the end of the run."""
+        ...
+
+
+class Tap(Protocol):
+    """What watches a record as it is written."""
+
+    def at(self, t: float) -> None:
+        """A step of sim time ``t`` is about to be written (a tap may pace the run here)."""
+        ...
+
+    def publish(self, topic: str, t_ns: int, data: bytes) -> None:
+        """A sink's message, as it is written."""
+        ...
+
+
+def make_parent(path: Path) -> None:
+    """Create the folder a record goes in; a failure is bad input naming ``--out``."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise RecordError(f"--out: cannot create {str(path.parent)!r}: {err.strerror}") from None
+
+
+def default_record_path(name: str) -> Path:
+    """Where ``fleet sim`` and ``fleet up`` write a record when no ``--out`` is given."""
+    return Path("runs") / f"{name}.mcap"
+
+
+def check_writable(path: Path) -> None:
+    """``--out`` must be a file this process can write, checked before any work is done."""
+    existed = path.exists()
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as err:
+        raise RecordError(f"--out: cannot write {str(path)!r}: {err.strerror}") from None
+    if not existed:
+        path.unlink()
+
+
+class Recorder:
+    """Writes a fleet record. Use as a context manager; :meth:`finish` is idempotent.
+
+    ``flush_every`` steps the writer closes its chunk and flushes the file, which bounds what a
+    SIGKILL can lose. ``sinks`` add their channels (see the module's docstring); ``tap`` is
+    told of every step and gets the sinks' messages as they are written.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        sc: Scenario,
+        *,
+        mode: str = "sim",
+        toml_text: str = "",
+        run_id: str = "",
+        clock: str = "",
+        chunk_size: int = 64 * 1024,
+        flush_every: int = 500,
+        sinks: Sequence[Sink] = (),
+        tap: Tap | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.sc = sc
+        self.layout = layout_for(sc)
+        try:
+            self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
+        except OSError as err:
+            raise RecordError(f"--out: cannot write {str(self.path)!r}: {err.strerror}") from None
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile=PROFILE, library=f"fleet record v{RECORD_VERSION}")
+        self._channels: dict[str, int] = {}
+        for topic, (kind, name, enc) in CHANNELS.items():
+            sid = self._writer.register_schema(name, "jsonschema", json_schema(kind, name))
+            self._channels[topic] = self._writer.register_channel(topic, enc, sid)
+        self._sinks = tuple(sinks)
+        self._tap = tap
+        for sink in self._sinks:
+            for spec in sink.channels:
+                sid = self._writer.register_schema(
+                    spec.schema_name, spec.schema_encoding, spec.schema
+                )
+                self._channels[spec.topic] = self._writer.register_channel(
+                    spec.topic, spec.message_encoding, sid
+                )
+        self._flush_every = flush_every
+        self._since_flush = 0
+        self._finished = False
+        self.steps = 0
+        self.last_k = -1
+        self._last_t_ns = 0
+        config = Config(
+            version=RECORD_VERSION,
+            mode=mode,
+            scenario=scenario_to_jsonable(sc),
+            layout=self.layout,
+            toml=toml_text,
+            run_id=run_id,
+            clock=clock,
+        )
+        self._writer.add_message(self._channels[TOPIC_CONFIG], 0, to_json(config), 0)
+        self._writer.flush()  # type: ignore[no-untyped-call]
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        reason = "completed" if exc_type is None else f"aborted: {exc_type.__name__}"
+        self.finish(reason=reason)
+
+    def write_step(self, step: Step, events: Sequence[Event] = ()) -> None:
+        """One step: the poses at ``t`` and the commands applied from ``t`` on."""
+        if self._finished:
+            return
+        if self._tap is not None:
+            self._tap.at(step.t)
+        t_ns = sim_ns(step.t)
+        self._last_t_ns = t_ns
+        self._writer.add_message(self._channels[TOPIC_STEP], t_ns, encode(step), t_ns)
+        for ev in events:
+            self.write_event(ev)
+        for sink in self._sinks:
+            self._write_sunk(sink.step(step, t_ns))
+        self.steps += 1
+        self.last_k = step.k
+        self._since_flush += 1
+        if self._since_flush >= self._flush_every:
+            self.flush()
+
+    def write_event(self, ev: Event) -> None:
+        if not self._finished:
+            t_ns = sim_ns(ev.t)
+            self._writer.add_message(self._channels[TOPIC_EVENTS], t_ns, to_json(ev), t_ns)
+            for sink in self._sinks:
+                self._write_sunk(sink.event(ev, t_ns))
+
+    def _write_sunk(self, msgs: Sequence[Msg]) -> None:
+        """A sink's messages: into the record, and to the tap if there is one."""
+        add = self._writer.add_message
+        channels = self._channels
+        tap = self._tap
+        for topic, t_ns, data in msgs:
+            add(channels[topic], t_ns, data, t_ns)
+            if tap is not None:
+                tap.publish(topic, t_ns, data)
+
+    def write_raw(self, key: str, data: bytes, wall_ns: int | None = None) -> None:
+        """A wire message exactly as received, on the channel named by its key expression."""
+        if self._finished:
+            return
+        topic = RAW_PREFIX + key
+        cid = self._channels.get(topic)
+        if cid is None:
+            cid = self._writer.register_channel(topic, "msgpack", 0)
+            self._channels[topic] = cid
+        self._writer.add_message(
+            cid, self._last_t_ns, data, time.time_ns() if wall_ns is None else wall_ns
+        )
+
+    def flush(self) -> None:
+        if not self._finished:
+            self._writer.flush()  # type: ignore[no-untyped-call]
+            self._since_flush = 0
+
+    def finish(self, summary: Summary | None = None, *, reason: str = "completed") -> None:
+        """Write the summary and the MCAP index, and close the file. Safe to call twice."""
+        if self._finished:
+            return
+        body = summary or Summary(steps=self.steps, reason=reason)
+        body.steps = self.steps
+        for sink in self._sinks:
+            self._write_sunk(sink.last())  # e.g. the last step, drawn
+        t_ns = self._last_t_ns
+        self._writer.add_message(self._channels[TOPIC_SUMMARY], t_ns, to_json(body), t_ns)
+        self._finished = True
+        try:
+            self._writer.finish()  # type: ignore[no-untyped-call]
+        finally:
+            self._file.close()
