@@ -39,7 +39,7 @@ from fleet.core.errors import BadInputError
 
 PAPER = "paper"
 #: the laws that come with fleet, by name: the paper's, its certified variant (section 2 of
-#: the README's "Laws") and the standard CBF-QP baseline, each a module imported on first use
+#: docs/laws.md) and the standard CBF-QP baseline, each a module imported on first use
 BUILTIN_LAWS = {"safe": "agent.safe:Safe", "cbf_qp": "agent.cbf_qp:CbfQp"}
 ENTRY_POINT_GROUP = "fleet.controllers"
 #: the status bit of a command an agent is stopped with after its law raised

@@ -50,7 +50,7 @@ induction, and c_{k+1} - (1 - gamma) c_k = (c~_{k+1} - (1 - gamma) c~_k) + gamma
 gamma (c - c~) > 0, a slack that covers rounding. From inside the margin (c~ <= 0) the clamp
 keeps c from decreasing.
 
-What this covers (the README's "The safe law"): **proved**, in lockstep with fresh positions
+What this covers (docs/laws.md, "The safe law"): **proved**, in lockstep with fresh positions
 (the agent's own pose exact, a neighbour's as of this step): obstacles, the disc O, and pairs
 that hear each other. **Empirical**: a neighbour that does not hear back (escape, plus the
 static treatment). **Impossible**: a pair where neither hears the other. Stale positions (a

@@ -48,7 +48,7 @@ from typing import Any, TypeVar
 
 from fleet.core.config import dumps_toml
 from fleet.core.errors import BadInputError
-from fleet.core.transport import free_tcp_port
+from fleet.net.session import free_tcp_port
 
 T = TypeVar("T")
 

@@ -189,7 +189,7 @@ class PutCase:
 
 def open_local_session() -> tuple[Any, str]:
     """A peer session as fleet opens one (multicast scouting off), and its endpoint."""
-    from fleet.core.transport import ZenohOptions, open_session
+    from fleet.net.session import ZenohOptions, open_session
 
     endpoint = tcp_endpoint()
     return open_session(ZenohOptions(listen=(endpoint,), mode="peer")), endpoint
@@ -200,7 +200,7 @@ def open_local_session() -> tuple[Any, str]:
 #: stdin closes
 SUBSCRIBER = """
 import sys, zenoh
-from fleet.core.transport import ZenohOptions, open_session
+from fleet.net.session import ZenohOptions, open_session
 opts = ZenohOptions(connect=(sys.argv[1],), listen=("tcp/127.0.0.1:0",), mode="peer")
 with open_session(opts) as s:
     sub = s.declare_subscriber(sys.argv[2], zenoh.handlers.RingChannel(1))

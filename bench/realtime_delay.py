@@ -45,7 +45,7 @@ Ages = collections.Counter[int]
 
 def ages(record: Path) -> Ages:
     """The ages (in steps) of the positions agent 4 used after step 20, counted."""
-    from fleet.core.record import read_record
+    from fleet.record.reader import read_record
 
     rec = read_record(record)
     if not rec.complete:

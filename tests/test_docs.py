@@ -64,9 +64,6 @@ PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 #: entries to delete, and from then on the docs are held to the code itself.
 PENDING_PATHS = frozenset(
     {
-        "fleet/net/",
-        "fleet/net/role.py",
-        "fleet/record/",
         "fleet/cli/",
         "agent/law.py",
     }
@@ -77,8 +74,6 @@ PENDING_IMPORTS = frozenset(
         ("agent.law", "Neighbour"),
         ("agent.lbf", "PaperLaw"),
         ("agent.params", "paper_law_for"),
-        ("fleet.record", "Recorder"),
-        ("fleet.record", "read_record"),
     }
 )
 
