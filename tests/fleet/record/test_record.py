@@ -271,7 +271,8 @@ def test_every_schema_reference_resolves_in_its_own_document(paper_record: Path)
 
 
 def test_mcap_library_alone_reads_a_record(paper_record: Path, sc: Scenario) -> None:
-    """The recipe docs/record.md gives: make_reader, then msgpack for /fleet/step, JSON for the rest."""
+    """The recipe docs/record.md gives: make_reader, then msgpack for /fleet/step, JSON for the
+    rest."""
     decoded: dict[str, list[Any]] = {t: [] for t in FLEET_TOPICS}
     with open(paper_record, "rb") as f:
         for _schema, channel, message in make_reader(f).iter_messages(topics=FLEET_TOPICS):
