@@ -5,10 +5,10 @@ runs never clash (see ``netns.py``): ``world`` (10.77.0.1), ``supervisor`` (.2),
 (.3: agents 1 and 2), ``agents-b`` (.4: agents 3 and 4), and one holding only the bridge. No
 address outside them is ever used (the hosts have no default route). Each role is started with
 ``ip netns exec <ns> fleet <role> ...``, the multi-host commands of docs/command-line.md: the
-world a router listening on ``tcp/10.77.0.1:7447``, everyone else a client connecting to it, once the
-world has announced itself. The namespaces are deleted at teardown, whatever happened; a
-machine that cannot make them (not root, no ``ip``, ``ip netns add`` refused) skips these
-tests, saying why.
+world a router listening on ``tcp/10.77.0.1:7447``, everyone else a client connecting to it,
+once the world has announced itself. The namespaces are deleted at teardown, whatever
+happened; a machine that cannot make them (not root, no ``ip``, ``ip netns add`` refused)
+skips these tests, saying why.
 
 * Lockstep: the paper scenario across the four hosts records every step, every process exits
   0, and the trajectories are ``fleet sim``'s, float for float.
