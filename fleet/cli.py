@@ -9,7 +9,6 @@ import os
 import re
 import signal
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
@@ -332,36 +331,6 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0
 
 
-class _Progress:
-    """``fleet sim``'s live status (:class:`fleet.status.RunStatus`): the engine calls it every
-    few steps and hands it its monitor, whose event counts it shows."""
-
-    def __init__(self, quiet: bool, sc: Any) -> None:
-        from fleet.status import RunStatus
-
-        self.dt = sc.run.dt
-        self.status = RunStatus(
-            "fleet sim",
-            steps=sc.steps,
-            agents=len(sc.agents),
-            links=len(sc.hearing_pairs()),
-            quiet=quiet,
-        )
-        self.monitor: Any = None
-
-    def watch(self, monitor: Any) -> None:
-        self.monitor = monitor
-
-    def __call__(self, k: int, last: int) -> None:
-        counts = self.monitor.counts if self.monitor is not None else {}
-        self.status.update(k, k * self.dt, counts)
-
-    def done(self, res: Any) -> None:
-        """The run ended: its last step and counts, from its result."""
-        k = res.steps - 1
-        self.status.finish(k, k * self.dt, res.monitor.counts)
-
-
 def _print_report(path: Path, as_json: bool = False) -> dict[str, Any]:
     from fleet.core.record import read_record
     from fleet.report import render, summarize
@@ -379,6 +348,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from fleet.core.config import load_scenario, scenario_warnings
     from fleet.core.record import default_record_path, make_parent
     from fleet.core.wire import Summary
+    from fleet.progress import SimProgress
     from fleet.report import render, summarize
     from fleet.sim import KeepingRecorder, choose_engine, simulate
 
@@ -389,7 +359,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from agent.params import check_laws
 
     check_laws(sc)  # a law that cannot be loaded: exit 2, before a record is opened
-    progress = _Progress(args.quiet, sc)
+    progress = SimProgress(args.quiet, sc)
     if args.live is None and (args.speed != 1.0 or args.no_wait):
         raise BadInputError("--speed and --no-wait pace a live run: add --live [PORT]")
     if args.live is not None and args.no_record:
@@ -616,6 +586,7 @@ def _positive_int(text: str) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
+    from fleet.progress import SweepProgress
     from fleet.sweep import load_sweep, render_stats, run_sweep
 
     _stop_on_signals()  # the table is closed in order
@@ -624,7 +595,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.plot:
         _check_plot_extra()
     keep = Path(args.keep_records) if args.keep_records else None
-    with _SweepProgress(args.quiet) as bar:
+    with SweepProgress(args.quiet) as bar:
         res = run_sweep(
             sweep,
             out,
@@ -666,59 +637,6 @@ def _check_plot_extra() -> None:
         raise MissingExtraError(
             "--plot needs matplotlib, the optional extra 'plot': pip install -e '.[plot]'"
         )
-
-
-class _SweepProgress:
-    """A rich progress bar on a terminal (done out of total, rate, ETA, failures); nothing
-    otherwise."""
-
-    def __init__(self, quiet: bool) -> None:
-        self.on = not quiet and sys.stderr.isatty()
-        self._bar: Any = None
-        self._task: Any = None
-
-    def __enter__(self) -> _SweepProgress:
-        if self.on:
-            from rich.console import Console
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-
-            self._bar = Progress(
-                TextColumn("sweep"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TextColumn("{task.fields[rate]}"),
-                TimeElapsedColumn(),
-                TextColumn("ETA"),
-                TimeRemainingColumn(),
-                TextColumn("{task.fields[failed]} failed"),
-                console=Console(stderr=True),
-            )
-            self._bar.start()
-            self._task = self._bar.add_task("sweep", total=None, rate="", failed=0)
-            self._t0 = time.monotonic()
-            self._first: int | None = None
-        return self
-
-    def __call__(self, done: int, total: int, failed: int) -> None:
-        if self._bar is None:
-            return
-        if self._first is None:
-            self._first = done
-        took = time.monotonic() - self._t0
-        ran = done - self._first
-        rate = f"{ran / took:.1f} runs/s" if took > 0 and ran else ""
-        self._bar.update(self._task, completed=done, total=total, rate=rate, failed=failed)
-
-    def __exit__(self, *exc: object) -> None:
-        if self._bar is not None:
-            self._bar.stop()
 
 
 def cmd_keys(args: argparse.Namespace) -> int:

@@ -1,7 +1,9 @@
-"""One helper the tests of fleet share: a scenario run by ``fleet sim``'s engine into a record."""
+"""The helpers the tests of fleet share: a scenario run by ``fleet sim``'s engine into a record,
+and a fake wall clock and a terminal for the progress displays."""
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 from fleet.core.config import loads_scenario
@@ -18,3 +20,20 @@ def record_run(path: Path, toml_text: str) -> Path:
         res = run_sim(sc, rec)
         rec.finish(Summary(steps=rec.steps, reason=res.reason, link_stats=res.link_stats))
     return path
+
+
+class FakeClock:
+    """A wall clock that moves only when a test sets ``now``."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+class Tty(io.StringIO):
+    """A string stream that says it is a terminal."""
+
+    def isatty(self) -> bool:
+        return True

@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
+from simhelp import FakeClock, Tty
 
 from fleet.core.record import read_record
 from fleet.status import PLAIN_EVERY_S, RunStatus
@@ -27,21 +27,8 @@ LOSSY = REPO / "configs" / "lossy_collision.toml"
 RUN_DEADLINE_S = 120.0
 
 
-class _Clock:
-    def __init__(self) -> None:
-        self.now = 100.0
-
-    def __call__(self) -> float:
-        return self.now
-
-
-class _Tty(io.StringIO):
-    def isatty(self) -> bool:
-        return True
-
-
-def _status(quiet: bool = False) -> tuple[RunStatus, io.StringIO, io.StringIO, _Clock]:
-    err, out, clock = io.StringIO(), io.StringIO(), _Clock()
+def _status(quiet: bool = False) -> tuple[RunStatus, io.StringIO, io.StringIO, FakeClock]:
+    err, out, clock = io.StringIO(), io.StringIO(), FakeClock()
     st = RunStatus(
         "fleet sim", steps=1000, agents=4, links=6, quiet=quiet, stream=err, out=out, clock=clock
     )
@@ -95,7 +82,7 @@ def test_quiet_shows_nothing_but_lines_said() -> None:
 
 
 def test_on_a_terminal_it_is_a_live_display_and_no_plain_line() -> None:
-    err, out, clock = _Tty(), _Tty(), _Clock()
+    err, out, clock = Tty(), Tty(), FakeClock()
     st = RunStatus("fleet up", steps=100, agents=2, links=1, stream=err, out=out, clock=clock)
     assert st.mode == "live"
     with st:
@@ -198,20 +185,3 @@ def test_fleet_sim_on_a_terminal_draws_a_live_status(tmp_path: Path) -> None:
     assert "fleet sim: t = " not in text  # not the plain lines
     assert "record: " in text and "result: FAILED" in text
     assert "Traceback" not in text
-
-
-@pytest.mark.parametrize("quiet", [False, True])
-def test_the_live_status_never_changes_the_engines_run(quiet: bool) -> None:
-    """The status reads the monitor's counts; the engine's result is the same with it."""
-    from fleet.cli import _Progress
-    from fleet.core.config import load_scenario
-    from fleet.sim import simulate
-
-    sc = load_scenario(LOSSY)
-    progress = _Progress(quiet, sc)
-    progress.status.stream = io.StringIO()
-    with_status = simulate(sc, None, progress, "scalar")
-    bare = simulate(sc, None, None, "scalar")
-    assert with_status.monitor.counts == bare.monitor.counts
-    assert with_status.final_errors == bare.final_errors
-    assert progress.monitor is with_status.monitor  # handed over by the engine
