@@ -1,0 +1,148 @@
+"""``fleet check`` and ``fleet sim``: a scenario validated, and run in this one process."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+from pathlib import Path
+
+from fleet.cli.args import Subparsers, add_live_arguments
+from fleet.cli.common import live_server, print_report, stop_on_signals, warn
+from fleet.core.errors import BadInputError
+
+
+def add_parsers(sub: Subparsers) -> None:
+    p = sub.add_parser("check", help="validate a scenario and print what it holds")
+    p.add_argument("config", metavar="CONFIG")
+    p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("sim", help="run a scenario in one process and record it")
+    p.add_argument("config", metavar="CONFIG")
+    p.add_argument("--out", metavar="RUN.mcap", help="record path (default runs/<name>.mcap)")
+    p.add_argument("--quiet", action="store_true", help="no live status")
+    p.add_argument(
+        "--engine",
+        choices=["auto", "scalar", "fast"],
+        default="auto",
+        help="scalar: one controller object per agent (the reference); fast: across agents "
+        "(numba if installed, else numpy), the same floats; auto (default): fast from 8 "
+        "agents or 50,000 agent-steps on with numba, from 24 agents without",
+    )
+    p.add_argument(
+        "--no-record", action="store_true", help="write no record; print the outcome only"
+    )
+    add_live_arguments(p, paced=True)
+    p.set_defaults(func=cmd_sim)
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from fleet.core.config import load_scenario, scenario_warnings
+
+    sc = load_scenario(args.config)
+    from agent.params import check_laws
+
+    check_laws(sc)  # every law loads and builds, or this is bad input
+    print(f"{args.config}: valid and feasible scenario {sc.run.name!r}")
+    print(
+        f"  {len(sc.agents)} agents, {len(sc.obstacles)} obstacles, disc O centre "
+        f"{sc.region.center} R0 = {sc.region.R0:g} (wireless range {2 * sc.region.R0:g})"
+    )
+    print(
+        f"  dt = {sc.run.dt:g} s, horizon = {sc.run.horizon:g} s ({sc.steps} steps), "
+        f"goal tolerance {sc.run.goal_tolerance:g}, seed {sc.run.seed}"
+    )
+    print(
+        f"  controller: delta = {sc.controller.delta:g}, barrier {sc.controller.barrier}, "
+        f"phi_dot {sc.controller.phi_dot}"
+    )
+    for a in sc.agents:
+        hears = sc.hears(a.id)
+        print(
+            f"  agent {a.id} ({a.role}): start {a.start} -> goal {a.goal}, r = {a.radius:g}, "
+            f"k = {a.k:g}, lambda = {a.lam:g}, proximity {'on' if a.proximity else 'off'}, "
+            f"hears {list(hears) if hears else 'nobody'}"
+        )
+    from agent.params import law_of
+
+    laws = sorted({law_of(sc, i)[0] for i in sc.ids})
+    print(f"  control law: {', '.join(laws)}")
+    lk = sc.links
+    if lk.active:
+        print(
+            f"  radio: latency {lk.latency:g} s, jitter {lk.jitter:g} s (exponential mean), "
+            f"loss {lk.loss:g}, bursts {lk.burst_loss:g} (mean length {lk.burst_length:g}), "
+            f"edge loss {lk.edge_loss:g} from {lk.edge_start:g} of 2 R0"
+            + (f", {len(lk.overrides)} link override(s)" if lk.overrides else "")
+        )
+    else:
+        print("  radio: perfect within range (no [links] model)")
+    from fleet.core.faults import FaultSchedule
+
+    for f in FaultSchedule.for_scenario(sc).faults:
+        until = "" if f.kind == "kill" else f" to step {f.end}"
+        print(f"  faults[{f.index}]: {f.describe()} at step {f.start}{until}")
+    warns = scenario_warnings(sc)
+    warn(warns)
+    print(f"  {len(warns)} warning(s)")
+    return 0
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from fleet.core.config import load_scenario, scenario_warnings
+    from fleet.core.record import default_record_path, make_parent
+    from fleet.core.wire import Summary
+    from fleet.progress import SimProgress
+    from fleet.report import render, summarize
+    from fleet.sim import KeepingRecorder, choose_engine, simulate
+
+    stop_on_signals()
+    sc = load_scenario(args.config)
+    warn(scenario_warnings(sc))
+    engine = choose_engine(sc, args.engine)  # --engine fast on what it cannot run: exit 2
+    from agent.params import check_laws
+
+    check_laws(sc)  # a law that cannot be loaded: exit 2, before a record is opened
+    progress = SimProgress(args.quiet, sc)
+    if args.live is None and (args.speed != 1.0 or args.no_wait):
+        raise BadInputError("--speed and --no-wait pace a live run: add --live [PORT]")
+    if args.live is not None and args.no_record:
+        raise BadInputError("--live serves what the record holds: drop --no-record")
+    if args.no_record:
+        with progress.status:  # the live display taken down, however the run ends
+            res = simulate(sc, None, progress, engine)
+        progress.done(res)
+        tol = sc.run.goal_tolerance
+        reached = sum(e <= tol for e in res.final_errors)
+        print(
+            f"{sc.run.name}: {res.steps} steps ({res.reason}), {reached}/{len(sc.agents)} "
+            f"agents at their goals, {res.monitor.counts['violation']} violation(s), "
+            f"engine {engine}; no record"
+        )
+        return 0 if res.ok else 1
+    out = Path(args.out) if args.out else default_record_path(sc.run.name)
+    make_parent(out)
+    toml_text = Path(args.config).read_text(encoding="utf-8")
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(progress.status)  # the live display taken down, however it ends
+        live = None
+        if args.live is not None:
+            live = stack.enter_context(live_server(sc, args))
+        rec = KeepingRecorder(out, sc, mode="sim", toml_text=toml_text, live=live)
+        with rec:
+            res = simulate(sc, rec, progress, engine)
+            summary = Summary(
+                steps=rec.steps,
+                reason=res.reason,
+                link_stats=res.link_stats,
+                agents_lost=res.monitor.lost or None,
+            )
+            rec.finish(summary)
+    progress.done(res)
+    print(f"record: {out}")
+    data = rec.record_data()  # what was written, kept: the report without reading it back
+    if data is None:
+        rep = print_report(out)
+    else:
+        rep = summarize(data)
+        print(render(rep, data.events))
+    return 0 if rep["ok"] else 1
