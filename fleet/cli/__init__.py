@@ -21,7 +21,10 @@ __all__ = ["build_parser", "main"]
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    """The whole command line; ``only`` (a role command) skips the other roles' modules."""
+    """The whole command line. ``only``, the command about to run (what :func:`main` passes):
+    the commands whose flags come from other modules (the roles, the router) get them only
+    when they are that command, so that a role process imports no other role's module, and
+    other commands none at all. ``None``: every command with its flags."""
     epilog = "exit codes:\n" + "\n".join(f"  {k:>3}  {v}" for k, v in EXIT_CODES.items())
     parser = argparse.ArgumentParser(
         prog="fleet",
@@ -33,14 +36,16 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     run.add_parsers(sub)
     view.add_parsers(sub)
     make.add_parsers(sub)
-    net.add_parsers(sub)
+    net.add_parsers(sub, only)
     roles.add_parsers(sub, only)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser(only=argv[0] if argv and argv[0] in roles.ROLES else None)
+    # the command argparse will pick: the first argument that is not an option (the top level
+    # has no option that takes a value); none, or one it refuses, needs no command's flags
+    parser = build_parser(only=next((a for a in argv if not a.startswith("-")), ""))
     args = parser.parse_args(argv)
     try:
         rc: int = args.func(args)

@@ -1,13 +1,12 @@
 """The argparse types and flags several commands share: whole numbers in a range, a TCP port,
-a speed factor, and the live server's flags."""
+a speed factor, and the live server's flags. Standard library only, so that building the
+parser costs no import of the project's heavier modules."""
 
 from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
 from typing import TypeAlias
-
-from fleet.core.role import non_negative_int
 
 #: what ``ArgumentParser.add_subparsers`` returns: each command group adds its commands to it
 Subparsers: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
@@ -45,6 +44,9 @@ def int_in(lo: int, hi: int) -> Callable[[str], int]:
 
 def tcp_port(text: str) -> int:
     """An argparse type: a TCP port, 0 (a free one) to 65535."""
+    # the roles' own check of a number >= 0, imported when a port is given (not to build)
+    from fleet.core.role import non_negative_int
+
     v = non_negative_int(text)
     if v > 65535:
         raise argparse.ArgumentTypeError(f"expected a TCP port 0-65535, got {v}")

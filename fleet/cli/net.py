@@ -13,7 +13,9 @@ from fleet.cli.args import Subparsers, add_live_arguments, positive_int, tcp_por
 from fleet.core.errors import BadInputError
 
 
-def add_parsers(sub: Subparsers) -> None:
+def add_parsers(sub: Subparsers, only: str | None) -> None:
+    """``only``: see :func:`fleet.cli.build_parser` (the router's flags are Zenoh's, from the
+    transport module, imported only for it)."""
     _add_up(sub)
     _add_keys(sub)
 
@@ -26,9 +28,10 @@ def add_parsers(sub: Subparsers) -> None:
         "router",
         help="a Zenoh router for roles on several hosts (when there is no zenohd at hand)",
     )
-    from fleet.core.transport import add_zenoh_arguments
+    if only in (None, "router"):
+        from fleet.core.transport import add_zenoh_arguments
 
-    add_zenoh_arguments(p)
+        add_zenoh_arguments(p)
     p.set_defaults(func=cmd_router)
 
 

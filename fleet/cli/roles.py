@@ -3,7 +3,7 @@ process of a networked run (what ``fleet up`` starts, or one host of a multi-hos
 
 Each role's flags and body live with the role, in its node module, reached by a plain import
 when it is needed: a role process imports its own module only, so that an agent does not carry
-the world's or the supervisor's code (and memory)."""
+the world's or the supervisor's code (and memory), and no other command imports any of them."""
 
 from __future__ import annotations
 
@@ -57,7 +57,7 @@ ROLES = {
 
 def add_parsers(sub: Subparsers, only: str | None) -> None:
     """``only``: see :func:`fleet.cli.build_parser` (a role's flags are added, and its module
-    imported, only when it is the command, or for the whole parser, ``only`` None)."""
+    imported, only when it is the command, or for the whole parser)."""
     for name, role in ROLES.items():
         p = sub.add_parser(name, help=role.help)
         if only in (None, name):
