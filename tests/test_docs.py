@@ -64,7 +64,6 @@ PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 #: entries to delete, and from then on the docs are held to the code itself.
 PENDING_PATHS = frozenset(
     {
-        "fleet/cli/",
         "agent/law.py",
     }
 )
