@@ -11,6 +11,12 @@ subscriber's callback thread (no hand-off to the main thread, which waits for th
 realtime: it answers each new observation as it arrives, at most ``control_rate`` times a
 second.
 
+A world whose liveliness token goes (this agent's session dropped: a freeze past its lease, its
+host cut off, or the world's) is waited for, up to ``[network] rejoin_timeout``: Zenoh's client
+reconnects by itself and declares this agent's subscriber and token again, and the world's
+first observation after that (``rejoined``) is taken whatever its step. A world not back by
+then is lost: the agent exits (``world lost``).
+
 Either way it controls from the newest position it has of each neighbour
 (:class:`agent.memory.NeighbourMemory`), dropping one older than ``neighbour_timeout`` (sim
 time), and reports the age of each position it used with its command.
@@ -93,6 +99,55 @@ class AgentNode(RoleNode):
         self._cmd_key = keys.cmd(plan.id)
         self._answered = -1  # lockstep: the last step answered
         self._last_obs = time.monotonic()
+        #: when the world's token went (time.monotonic), None while it is there
+        self._world_gone_at: float | None = None
+        #: the world's token went since the last observation taken: the next may jump ahead
+        self._lost_touch = False
+        self._world_was_away = False  # main thread: the world's token went (for the log)
+
+    def _on_world(self, sample: Any) -> None:
+        """The world's token (a Zenoh callback): noted here at once, so that the observation
+        callback knows a jump ahead is a rejoin, then enqueued."""
+        if "PUT" in str(sample.kind):
+            self._world_gone_at = None
+        else:
+            self._world_gone_at = time.monotonic()
+            self._lost_touch = True
+        self.on_alive(sample)
+
+    def _world_event(self, ev: Liveliness) -> str | None:
+        """A token event in the main thread: logged; never a reason to stop by itself."""
+        if ev.role != "world":
+            return None
+        if ev.up:
+            if self._world_was_away:
+                self.log.info("the world is back: going on")
+            self._world_was_away = False
+        else:
+            self._world_was_away = True
+            self.log.warning(
+                "the world is out of touch (its liveliness token went): waiting up to %g s "
+                "for it to come back",
+                self.plan.rejoin_timeout,
+            )
+        return None
+
+    def _world_lost(self) -> bool:
+        """Has the world been out of touch for longer than rejoin_timeout?"""
+        gone = self._world_gone_at
+        return gone is not None and time.monotonic() - gone >= self.plan.rejoin_timeout
+
+    def _until_world_lost(self, deadline: float) -> float:
+        """``deadline``, or sooner when the world is out of touch and its time runs out."""
+        gone = self._world_gone_at
+        if gone is None:
+            return deadline
+        return min(deadline, gone + self.plan.rejoin_timeout)
+
+    def _jump_ok(self, msg: Obs) -> bool:
+        """May this observation skip steps? After a rejoin (the world says so, or its token
+        went since the last one taken) the world's clock has moved on."""
+        return msg.rejoined or self._lost_touch
 
     def _on_supervisor(self, sample: Any) -> None:
         if "PUT" in str(sample.kind):
@@ -100,14 +155,14 @@ class AgentNode(RoleNode):
 
     def _next(self, deadline: float) -> Obs | End | str | None:
         """The next observation or end; a reason string when the run is over for this agent;
-        None when ``deadline`` passes."""
-        ev = self.get(deadline - time.monotonic())
+        None when ``deadline`` passes (or when the world's rejoin time runs out first)."""
+        ev = self.get(self._until_world_lost(deadline) - time.monotonic())
         if ev is None:
-            return None
+            return "world lost" if self._world_lost() else None
         if isinstance(ev, StopRequested):
             return "interrupted"
         if isinstance(ev, Liveliness):
-            return "world gone" if ev.role == "world" and not ev.up else None
+            return self._world_event(ev)
         if not isinstance(ev, Sample):
             return None
         return self._accept(ev.payload, ev.attachment)
@@ -141,7 +196,7 @@ class AgentNode(RoleNode):
                 keys.obs(self.id), self._on_obs_lockstep if lockstep else self.on_sample
             )
             # with history: told of the token that is there already, so also of its going
-            s.liveliness().declare_subscriber(keys.alive_world, self.on_alive, history=True)
+            s.liveliness().declare_subscriber(keys.alive_world, self._on_world, history=True)
             if self.expect_supervisor:
                 # announce only once the supervisor's subscriptions are known here, so that
                 # the first command already reaches the record
@@ -177,10 +232,14 @@ class AgentNode(RoleNode):
                 token.undeclare()
         return 0
 
-    def _idle_deadline(self) -> float:
-        # no observation at all for this long: the world is not coming (or is gone)
+    def _idle_s(self) -> float:
+        """No observation at all for this long: the world is not coming (or is stuck). A
+        lockstep world may wait up to rejoin_timeout for an agent out of touch."""
         plan = self.plan
-        return time.monotonic() + plan.ready_timeout + plan.command_timeout
+        return plan.ready_timeout + plan.command_timeout + plan.rejoin_timeout
+
+    def _idle_deadline(self) -> float:
+        return time.monotonic() + self._idle_s()
 
     def _answer(self, pub: Any, obs: Obs) -> None:
         """Control from the newest position of each neighbour that is fresh enough, in
@@ -209,12 +268,19 @@ class AgentNode(RoleNode):
             if isinstance(msg, End):
                 self.inbox.put(_Ended(msg.reason))
             elif isinstance(msg, Obs):
-                if msg.k != self._answered + 1 and (self._answered + 1, msg.k) not in self._resume:
+                nxt = self._answered + 1
+                if not (
+                    msg.k == nxt
+                    or (nxt, msg.k) in self._resume
+                    or (msg.k > nxt and msg.k <= self.plan.last_step and self._jump_ok(msg))
+                ):
                     # lockstep steps come one by one (the world waits for this agent's answer
                     # or its deadline before the next), or skip a freeze of this agent's own
-                    # ([[faults]]): anything else is a replay or a forgery
+                    # ([[faults]]) or the time it was out of touch: anything else is a replay
+                    # or a forgery
                     self.malformed += 1
                     return
+                self._lost_touch = False
                 self._count(msg)
                 self.memory.receive(msg.t, msg.nbrs)
                 self._answer(self._pub, msg)
@@ -226,15 +292,16 @@ class AgentNode(RoleNode):
     def _lockstep(self) -> str:
         """Lockstep, main thread: wait for the end of the run (the answers are sent from the
         observation callback), the world's going, a stop, or too long without a step."""
-        plan = self.plan
-        idle_s = plan.ready_timeout + plan.command_timeout
+        idle_s = self._idle_s()
         self._last_obs = time.monotonic()
         while True:
-            ev = self.get(self._last_obs + idle_s - time.monotonic())
+            ev = self.get(self._until_world_lost(self._last_obs + idle_s) - time.monotonic())
             if isinstance(ev, StopRequested):
                 return "interrupted"
-            if isinstance(ev, Liveliness) and ev.role == "world" and not ev.up:
-                return "world gone"
+            if isinstance(ev, Liveliness):
+                self._world_event(ev)
+            if self._world_lost():
+                return "world lost"
             if isinstance(ev, _Ended):
                 return ev.reason
             if isinstance(ev, _Failed):
@@ -248,7 +315,10 @@ class AgentNode(RoleNode):
         net = self.plan
         period = 1.0 / net.control_rate
         # the most steps the world's clock can move between two observations this agent reads
-        max_gap = math.ceil((net.stale_after + net.command_timeout) / net.dt) + 1
+        # while in touch: a freeze shorter than its lease (longer, the world's token goes, and
+        # the next observation is a rejoin)
+        lease_s = net.lease_ms / 1000
+        max_gap = math.ceil((net.stale_after + net.command_timeout + lease_s) / net.dt) + 1
         obs: Obs | None = None
         answered = -1
         last_answer = -math.inf
@@ -274,9 +344,12 @@ class AgentNode(RoleNode):
                 self._count(msg)
                 self.memory.receive(msg.t, msg.nbrs)
             elif isinstance(msg, Obs) and msg.k > (-1 if obs is None else obs.k):
-                if msg.k > (0 if obs is None else obs.k) + max_gap:
+                if msg.k > self.plan.last_step or (
+                    msg.k > (0 if obs is None else obs.k) + max_gap and not self._jump_ok(msg)
+                ):
                     self.malformed += 1  # from the far future: not the world's clock
                     continue
+                self._lost_touch = False
                 obs = msg
                 self._count(msg)
                 idle = self._idle_deadline()

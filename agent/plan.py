@@ -33,6 +33,8 @@ class AgentPlan(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     run_name: str
     clock: str
     dt: Pos
+    #: the run's last step (its horizon): no observation is for a later one
+    last_step: int
     hears: list[int]
     #: the agents that may hear this one
     heard_by: list[int] = []
@@ -46,6 +48,8 @@ class AgentPlan(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     stale_after: Pos
     ready_timeout: Pos
     lease_ms: int
+    #: how long the agent waits for a world whose token went to come back
+    rejoin_timeout: Pos
     #: lockstep: the steps this agent is frozen on purpose ([[faults]]), as (first, resume):
     #: after one, the world's next observation is for step ``resume``, not the next step
     freezes: list[tuple[int, int]] = []
@@ -73,6 +77,7 @@ def plan_for(sc: Scenario, agent_id: int) -> AgentPlan:
         run_name=sc.run.name,
         clock=net.clock,
         dt=sc.run.dt,
+        last_step=sc.steps,
         hears=list(sc.hears(agent_id)),
         heard_by=list(spec.heard_by),
         options=dict(spec.options),
@@ -83,6 +88,7 @@ def plan_for(sc: Scenario, agent_id: int) -> AgentPlan:
         stale_after=net.stale_after,
         ready_timeout=net.ready_timeout,
         lease_ms=net.lease_ms,
+        rejoin_timeout=net.rejoin_timeout,
         freezes=freezes,
         law=law_of(sc, agent_id)[0],
     )

@@ -31,7 +31,8 @@ The rules (constants below):
   early once every agent is in.
 * **Network** timeouts grow with N for big lockstep runs on one host: ready_timeout =
   max(30, 1.2 N), command_timeout = max(2, 0.1 N), end_timeout = max(10, 0.3 N),
-  lease_ms = max(1000, 50 N); the rest is NetworkConfig's defaults.
+  lease_ms = max(1000, 50 N), rejoin_timeout = max(10, 0.2 N) (four leases); the rest is
+  NetworkConfig's defaults.
 
 The schema (config.py) wants exactly one agent with ``role = "leader"``. With ``leader``
 off, agent 1 keeps that label but is a follower in all that matters: it has the followers'
@@ -235,6 +236,8 @@ def network_for(agents: int) -> dict[str, Any]:
         "command_timeout": max(2.0, 0.1 * agents),
         "end_timeout": max(10.0, 0.3 * agents),
         "lease_ms": max(1000, 50 * agents),
+        # longer than the lease, which a rejoin takes at least: four of them
+        "rejoin_timeout": max(10.0, 0.2 * agents),
     }
 
 

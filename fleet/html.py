@@ -367,7 +367,8 @@ var D = JSON.parse(document.getElementById("fleet-data").textContent);
 var A = D.agents, N = A.length, FR = D.frames, F = FR.t.length;
 var KIND_COLOUR = {violation: "#d00000", link_drop: "#e08000", link_restored: "#3a7bd5",
   goal_reached: "#2a9d2a", agent_lost: "#7b2cbf", command_missing: "#7b2cbf",
-  fault: "#444", fault_end: "#888", controller_error: "#7b2cbf"};
+  fault: "#444", fault_end: "#888", controller_error: "#7b2cbf", agent_rejoined: "#3a7bd5",
+  steps_missed: "#e08000"};
 var TAB10 = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
   "#7f7f7f", "#bcbd22", "#17becf"];
 function colour(n) {

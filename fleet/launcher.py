@@ -12,10 +12,14 @@ failure is reported with the worker's name and the tail of its log; shutdown is 
 last step and everyone finishes), then SIGTERM, then SIGKILL, and only for the processes this
 launcher started, each in its own process group.
 
-Topology: a star. The world is the hub, a Zenoh router listening on ``tcp/127.0.0.1:<port>``;
-the supervisor, the agents and the launcher itself are clients of it; multicast scouting is
-off. Readiness is read from liveliness tokens, never from sleeps; progress, events and the
-record's end come from the supervisor over Zenoh.
+Topology: a star. The world is the hub, a Zenoh router; the supervisor, the agents and the
+launcher itself are its clients, over a Unix socket (``unixsock-stream/<dir>/hub.sock``, in
+a private directory): a Unix socket has no TCP linger, so closing the link of a process that
+froze never holds the hub's receive threads (eclipse-zenoh/zenoh#1101). The world also
+listens on ``tcp/127.0.0.1:<port>`` (``--port``) for others on this host; with ``--secure``
+every link is TLS on that port. Multicast scouting is off. Readiness is read from liveliness
+tokens, never from sleeps; progress, events and the record's end come from the supervisor over
+Zenoh.
 
 The outcome: a record whose steps do not reach the world's last step is never reported as a
 plain goal miss: ``fleet up`` says the record is incomplete and exits 3.
@@ -47,6 +51,7 @@ from fleet.core.wire import (
     Codec,
     Done,
     Event,
+    Exited,
     FaultAck,
     FaultReq,
     Finished,
@@ -170,6 +175,8 @@ class Launch:
     _killed: set[str] = field(default_factory=set)
     _frozen: set[str] = field(default_factory=set)
     _unexpected: list[str] = field(default_factory=list)
+    #: agents whose end the world was told of (launcher/exit)
+    _exit_told: set[str] = field(default_factory=set)
     _session: Any = None
     _run_status: RunStatus | None = None
     _done_at: float | None = None
@@ -177,10 +184,23 @@ class Launch:
     secure: Path | None = None
     #: the fresh credentials of ``fleet up --secure`` (no DIR), removed at the end
     _keys_tmp: Path | None = None
+    #: the private directory of the hub's Unix socket, removed at the end
+    _hub_dir: Path | None = None
 
     @property
     def endpoint(self) -> str:
+        """Where the world listens for anyone on this host (``--port``)."""
         return f"{'tls' if self.secure else 'tcp'}/127.0.0.1:{self.port}"
+
+    @property
+    def hub(self) -> str:
+        """Where the run's own processes connect: the world's Unix socket (TLS on the port with
+        ``--secure``, which a Unix socket cannot carry)."""
+        if self.secure is not None:
+            return self.endpoint
+        if self._hub_dir is None:
+            self._hub_dir = Path(tempfile.mkdtemp(prefix="fleet-hub-"))
+        return f"unixsock-stream/{self._hub_dir / 'hub.sock'}"
 
     # ---- the state machine ----
     def fire(self, trigger: Trigger, failure: Failure | None = None) -> None:
@@ -199,14 +219,17 @@ class Launch:
         common = ["--run-id", self.run_id, "--clock", self.clock]
         if self.secure is not None:  # each role takes its own credentials from the directory
             common += ["--secure", str(self.secure)]
-        client = ["--mode", "client", "--connect", self.endpoint]
+        client = ["--mode", "client", "--connect", self.hub]
+        listen = ["--listen", self.endpoint]
+        if self.hub != self.endpoint:
+            listen += ["--listen", self.hub]
         live = []
         if self.live_port is not None:
             live = ["--live", str(self.live_port), "--live-host", self.live_host]
         self.workers = [
             Worker(
                 "world",
-                self._cli("world", cfg, *common, "--mode", "router", "--listen", self.endpoint),
+                self._cli("world", cfg, *common, "--mode", "router", *listen),
                 self.log_dir / "world.log",
             ),
             Worker(
@@ -321,6 +344,24 @@ class Launch:
             ack = FaultAck(fault=req.fault, action=req.action, ok=ok, detail=detail)
             self._session.put(Keys(self.run_id).fault_ack, encode(ack))
 
+    def _tell_exit(self, w: Worker, rc: int) -> None:
+        """Tell the world that an agent's process has ended (once): it will not come back, so
+        the world loses it now instead of waiting rejoin_timeout for it. An agent that is only
+        out of touch (frozen, cut off) is never ended by the launcher while the run goes on."""
+        if (
+            not w.name.startswith("agent ")
+            or w.name in self._exit_told
+            or w.name in self._killed
+            or self._session is None
+        ):
+            return
+        self._exit_told.add(w.name)
+        msg = Exited(agent=int(w.name.split()[1]), code=rc)
+        try:
+            self._session.put(Keys(self.run_id).exited, encode(msg))
+        except Exception as err:  # the world then waits rejoin_timeout, as it would by hand
+            print(f"fleet up: telling the world {w.name} ended: {err}", file=sys.stderr)
+
     def _check_exits(self) -> None:
         """A role exits 0 only when the run has ended in order, which is never a failure (a
         short run can end before every token was seen here). Any other exit before the run
@@ -345,6 +386,8 @@ class Launch:
                         ),
                     )
                 continue
+            if self.phase == Phase.RUNNING:
+                self._tell_exit(w, rc)
             if rc == 0:
                 continue
             if w.name in self._killed:
@@ -403,7 +446,8 @@ class Launch:
         }
         net = self.sc.network
         ready_deadline = time.monotonic() + net.ready_timeout
-        stall_limit = net.ready_timeout + 3 * net.command_timeout + 10.0
+        # a lockstep world may wait rejoin_timeout for an agent out of touch
+        stall_limit = net.ready_timeout + 3 * net.command_timeout + net.rejoin_timeout + 10.0
         self._last_activity = time.monotonic()
         while self.phase in ACTIVE:
             self._pump(0.05)
@@ -443,7 +487,7 @@ class Launch:
 
             creds = load_credentials(self.secure, LAUNCHER)
         opts = ZenohOptions(
-            connect=(self.endpoint,), mode="client", connect_timeout_ms=1000, secure=creds
+            connect=(self.hub,), mode="client", connect_timeout_ms=1000, secure=creds
         )
         while self.phase in ACTIVE:
             try:
@@ -471,8 +515,9 @@ class Launch:
         elif world.running():
             world.signal(signal.SIGTERM)
         # (a world that is gone, in order or not, ends the run: the others notice and finish
-        # by themselves, the supervisor writing why the record ended)
-        deadline = time.monotonic() + GRACE_S
+        # by themselves, the supervisor writing why the record ended, once rejoin_timeout has
+        # passed without the world coming back)
+        deadline = time.monotonic() + max(GRACE_S, self.sc.network.rejoin_timeout + 5.0)
         while any(w.running() for w in self.workers) and time.monotonic() < deadline:
             self._pump(0.02)
             self._check_exits()
@@ -544,6 +589,8 @@ class Launch:
                 signal.signal(s, h)
             if self._keys_tmp is not None:  # the run's own credentials die with it
                 shutil.rmtree(self._keys_tmp, ignore_errors=True)
+            if self._hub_dir is not None:
+                shutil.rmtree(self._hub_dir, ignore_errors=True)
         self._live_status().stop()
         return self._finish()
 

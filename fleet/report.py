@@ -11,7 +11,14 @@ from fleet.core.wire import Event
 from fleet.record.reader import RecordData
 
 #: event kinds the readable report lists one by one
-LISTED_EVENTS = ("violation", "link_drop", "agent_lost", "command_missing")
+LISTED_EVENTS = (
+    "violation",
+    "link_drop",
+    "agent_lost",
+    "command_missing",
+    "agent_rejoined",
+    "steps_missed",
+)
 
 
 def _min(values: list[float]) -> float | None:
@@ -32,7 +39,8 @@ def summarize(rec: RecordData) -> dict[str, Any]:
     when there is no such constraint),
     ``violations``, ``link_drops``, ``steps``, ``t_end``, ``events`` (count per kind), ``mode``,
     ``clock``, ``complete``, ``reason``, ``ok``; and, when they apply, ``malformed``, ``rtf``,
-    ``late``, ``wall_s`` (from the summary message), ``raw_messages``, ``skipped``,
+    ``late``, ``wall_s``, ``world_k``, ``missing_steps`` (inclusive ranges of the steps a
+    networked record never received; from the summary message), ``raw_messages``, ``skipped``,
     ``nonfinite_c``; ``violations_by_data`` (violations between agents by what they were seen
     with: ``fresh``, ``stale``, ``missing`` or ``unheard`` data; ``static`` for an obstacle or
     the disc O) and ``link_stats`` (:func:`link_stats`). Every value is finite or None, so the
@@ -92,7 +100,7 @@ def summarize(rec: RecordData) -> dict[str, Any]:
     out["violations_by_data"] = by_data
     out["link_stats"] = link_stats(rec)
     if summary is not None:
-        for key in ("malformed", "rtf", "late", "wall_s", "world_k"):
+        for key in ("malformed", "rtf", "late", "wall_s", "world_k", "missing_steps"):
             value = getattr(summary, key)
             if value is not None:
                 out[key] = value
@@ -213,6 +221,9 @@ def render(rep: dict[str, Any], events: Sequence[Event] = ()) -> str:
             f"malformed messages dropped: supervisor {bad.get('supervisor')}, "
             f"world {bad.get('world')}, agents {{{per_agent}}}"
         )
+    if rep.get("missing_steps"):
+        gaps = ", ".join(f"{a}-{b}" if a != b else f"{a}" for a, b in rep["missing_steps"])
+        lines.append(f"missing steps: {gaps} (the supervisor was out of touch with the world)")
     for key in ("raw_messages", "skipped", "nonfinite_c"):
         if key in rep:
             lines.append(f"{key.replace('_', ' ')}: {rep[key]}")

@@ -11,6 +11,14 @@ Clock modes:
   realtime  steps on the wall clock at dt; applies each agent's latest command (zero-order
             hold) and stops an agent whose command is older than ``stale_after``.
 
+An agent whose liveliness token goes (its process froze past its lease, its host was cut off)
+is *away*: stopped, its radio off, and taken back when its token returns, at the start of the
+next step (its first observation then says ``rejoined``); in lockstep the world waits for it
+there, so that the run goes on as if nothing had happened. One that is not back within
+``[network] rejoin_timeout`` (counted from its thaw for a freeze on purpose), or whose process
+``fleet up`` saw end (:class:`~fleet.core.wire.Exited`), or that is killed on purpose, is lost
+for good.
+
 The end of a run is a handshake: the world publishes :class:`~fleet.core.wire.Done` and keeps
 its session open until the supervisor confirms, with :class:`~fleet.core.wire.Ack`, that every
 step up to the last is in the record, or until ``[network] end_timeout``. A missing
@@ -38,6 +46,7 @@ from fleet.core.wire import (
     Codec,
     Done,
     End,
+    Exited,
     FaultAck,
     FaultReq,
     Keys,
@@ -82,6 +91,7 @@ HANG_S = 15.0
 CMD: Codec[Cmd] = Codec(Cmd)
 ACK: Codec[Ack] = Codec(Ack)
 FAULT_ACK: Codec[FaultAck] = Codec(FaultAck)
+EXITED: Codec[Exited] = Codec(Exited)
 
 
 @dataclass(frozen=True, slots=True)
@@ -178,8 +188,27 @@ class WorldNode(RoleNode):
         self.index = {a: n for n, a in enumerate(self.ids)}
         self.alive: set[int] = set()
         self.dead: set[int] = set()
+        #: agents out of touch (their token went), with when their rejoin clock started
+        #: (time.monotonic); stopped and off the air until they come back or time out
+        self.away: dict[int, float] = {}
+        #: away agents whose token is back: taken back at the start of the next step
+        self.returning: set[int] = set()
+        #: agents whose next observation says ``rejoined``
+        self._rejoined: set[int] = set()
+        #: agents lost for good since the last state, and why (the state carries it)
+        self._lost_why: dict[int, str] = {}
         self.supervisor_up = False
+        #: when the supervisor's token went (time.monotonic; None: it is up, or never was)
+        self._supervisor_gone_at: float | None = None
+        self.running = False  # the steps have started (before: a token back is just up)
         self.acked = -2  # the last step the supervisor confirmed (-2: none)
+        #: the steps the supervisor's Ack says its record never received
+        self.ack_missing: list[tuple[int, int]] = []
+        #: the end of the run as sent (End to the agents, Done), sent again to a process that
+        #: comes back during the end handshake (it was out of touch when they went)
+        self._end: bytes | None = None
+        self._done: bytes | None = None
+        self._pub_done: Any = None
         self.late = 0
         # realtime: each message is delayed by its exact delay, on the wall clock
         self.model = WorldModel(sc, exact_delays=clock == "realtime")
@@ -206,26 +235,29 @@ class WorldNode(RoleNode):
             raise _Interrupted
         if isinstance(ev, Liveliness):
             if ev.role == "agent" and ev.id in self.index:
-                if ev.up:
-                    self.alive.add(ev.id)
-                    self.dead.discard(ev.id)
-                elif ev.id in self.alive:
-                    self.alive.discard(ev.id)
-                    self.dead.add(ev.id)
-                    if not self.ended:
-                        self.log.warning("agent %d is gone; it is stopped from now on", ev.id)
+                self._agent_token(ev.id, ev.up)
             elif ev.role == "supervisor":
                 self.supervisor_up = ev.up
+                if ev.up:
+                    self._supervisor_gone_at = None
+                elif self._supervisor_gone_at is None:
+                    self._supervisor_gone_at = time.monotonic()
             return None
         if not isinstance(ev, Sample):
+            return None
+        if ev.key == self.keys.exited:
+            ex = self.decode(ev.payload, EXITED)
+            if ex is not None:
+                self._exited(ex)
             return None
         if ev.key == self.keys.ack:
             if not self.genuine(SUPERVISOR, ev.key, ev.payload, ev.attachment):
                 self.malformed += 1
                 return None
             ack = self.decode(ev.payload, ACK)
-            if ack is not None:
-                self.acked = max(self.acked, ack.k)
+            if ack is not None and ack.k >= self.acked:
+                self.acked = ack.k
+                self.ack_missing = list(ack.missing)
             return None
         if ev.key == self.keys.fault_ack:
             fa = self.decode(ev.payload, FAULT_ACK)
@@ -240,6 +272,94 @@ class WorldNode(RoleNode):
             self.malformed += 1
             return None
         return c
+
+    def _agent_token(self, i: int, up: bool) -> None:
+        """Agent i's liveliness token came (``up``) or went."""
+        if i in self.dead:
+            if up and not self.ended:
+                self.log.warning("agent %d is back, but it was lost for good: it stays stopped", i)
+            return
+        if up:
+            if i in self.away and self.running:
+                self.returning.add(i)  # taken back at the start of the next step
+            else:
+                self.away.pop(i, None)
+                self.alive.add(i)
+            return
+        self.returning.discard(i)
+        if i in self.alive:
+            self.alive.discard(i)
+            self.away.setdefault(i, time.monotonic())
+            if not self.ended:
+                self.log.warning(
+                    "agent %d is out of touch (its liveliness token went): stopped; it has "
+                    "network.rejoin_timeout = %g s to come back",
+                    i,
+                    self.sc.network.rejoin_timeout,
+                )
+
+    def _exited(self, ex: Exited) -> None:
+        """``fleet up`` saw agent ``ex.agent``'s process end: it will not come back."""
+        i = ex.agent
+        if i not in self.index or i in self.dead:
+            return
+        self._lose(i, f"ended (its process exited with code {ex.code}, seen by fleet up)")
+
+    def _lose(self, i: int, why: str) -> None:
+        """Agent i is lost for good: stopped from now on; the next state says why."""
+        self.alive.discard(i)
+        self.away.pop(i, None)
+        self.returning.discard(i)
+        self.frozen.discard(i)
+        self.dead.add(i)
+        self._lost_why[i] = why
+        if not self.ended:
+            self.log.warning("agent %d %s: lost for good, stopped from now on", i, why)
+
+    def _roll_call(self, k: int) -> None:
+        """At the start of step k: take back the agents whose token returned, and lose those
+        out of touch for longer than rejoin_timeout (a frozen one's clock starts at its thaw)."""
+        now = time.monotonic()
+        for i in sorted(self.returning):
+            since = self.away.pop(i, now)
+            self.alive.add(i)
+            self._rejoined.add(i)
+            self.log.warning(
+                "step %d: agent %d is back after %.2f s out of touch: driven again",
+                k,
+                i,
+                now - since,
+            )
+        self.returning.clear()
+        limit = self.sc.network.rejoin_timeout
+        for i, since in sorted(self.away.items()):
+            if i not in self.frozen and now - since >= limit:
+                self._lose(
+                    i,
+                    f"did not come back within network.rejoin_timeout = {limit:g} s of its "
+                    "liveliness token going",
+                )
+
+    def _await_away(self, k: int) -> None:
+        """Lockstep, at the start of step k: wait for the agents out of touch (not frozen on
+        purpose) to come back, each until its rejoin_timeout, so that the run goes on as it
+        would have; then take them back (or lose them)."""
+        self._roll_call(k)
+        limit = self.sc.network.rejoin_timeout
+        waiting = sorted(set(self.away) - self.frozen)
+        if waiting:
+            self.log.warning(
+                "step %d: waiting up to %g s for agent(s) %s to come back", k, limit, waiting
+            )
+        while waiting := sorted(set(self.away) - self.frozen - self.returning):
+            left = min(self.away[i] for i in waiting) + limit - time.monotonic()
+            if left <= 0:
+                self._roll_call(k)  # loses those whose time is up
+                continue
+            ev = self.get(left)
+            if ev is not None:
+                self._handle(ev)  # a command this early is stale: dropped
+        self._roll_call(k)
 
     def _send(self, pub: Any, role: str, key: str, data: bytes) -> None:
         """Publish ``data`` for ``role`` on ``key``; with --secure, with its origin tag. A put
@@ -296,12 +416,14 @@ class WorldNode(RoleNode):
             }
             pub_state = s.declare_publisher(keys.state, congestion_control=block)
             pub_done = s.declare_publisher(keys.done, congestion_control=block)
+            self._pub_done = pub_done
             lockstep = self.clock == "lockstep"
             s.declare_subscriber(
                 keys.cmd_all, self.collector.on_sample if lockstep else self.on_sample
             )
             s.declare_subscriber(keys.ack, self.on_sample)
             s.declare_subscriber(keys.fault_ack, self.on_sample)
+            s.declare_subscriber(keys.exited, self.on_sample)
             self._pub_fault = s.declare_publisher(keys.fault_req, congestion_control=block)
             self._pub_obs = pub_obs
             s.liveliness().declare_subscriber(keys.alive_all, self.on_alive, history=True)
@@ -324,6 +446,7 @@ class WorldNode(RoleNode):
                         self.sc.run.dt,
                     )
                     t_wall0 = time.monotonic()
+                    self.running = True
                     reason = self._loop(pub_obs, pub_state, t_wall0)
                 except _Interrupted:
                     reason = "interrupted"
@@ -337,6 +460,7 @@ class WorldNode(RoleNode):
                     k = self.k
                     wall = time.monotonic() - t_wall0
                     end = encode(End(k=k, reason=reason))
+                    self._end = end
                     for i in self.ids:
                         self._send_obs(i, end)
                     self.malformed += self.collector.malformed
@@ -352,7 +476,8 @@ class WorldNode(RoleNode):
                             for c in self.model.radio.counts()
                         ],
                     )
-                    self._send(pub_done, SUPERVISOR, keys.done, encode(done))
+                    self._done = encode(done)
+                    self._send(pub_done, SUPERVISOR, keys.done, self._done)
                     self.log.info(
                         "done after step %d (%s), %.2f s wall, %d malformed, %d late%s",
                         k,
@@ -377,11 +502,16 @@ class WorldNode(RoleNode):
             return True
         timeout = self.sc.network.end_timeout
         deadline = time.monotonic() + timeout
-        gone_deadline: float | None = None
+        # a supervisor whose token went may be out of touch, not gone: it has rejoin_timeout
+        # to come back (and at least ACK_GRACE_S for an Ack it sent before it went)
+        grace = max(ACK_GRACE_S, self.sc.network.rejoin_timeout)
         while self.acked < k:
             now = time.monotonic()
-            if not self.supervisor_up and gone_deadline is None:
-                gone_deadline = now + ACK_GRACE_S
+            gone_deadline: float | None = None
+            if not self.supervisor_up:
+                if self._supervisor_gone_at is None:
+                    self._supervisor_gone_at = now
+                gone_deadline = self._supervisor_gone_at + grace
             if gone_deadline is not None and now >= gone_deadline:
                 self.log.error(
                     "the supervisor is gone before it confirmed step %d: "
@@ -400,18 +530,45 @@ class WorldNode(RoleNode):
             ev = self.get(min(deadline, gone_deadline or deadline) - now)
             if ev is not None and not isinstance(ev, StopRequested):
                 self._handle(ev)
+                if isinstance(ev, Liveliness) and ev.up:
+                    self._resend_end(ev)
+        if self.ack_missing:
+            gaps = ", ".join(f"{a}-{b}" for a, b in self.ack_missing)
+            self.log.error(
+                "the supervisor confirmed the end at step %d, but its record misses steps %s "
+                "(it was out of touch): the record is incomplete",
+                k,
+                gaps,
+            )
+            return False
         self.log.info("the supervisor confirmed every step up to %d", k)
         return True
 
+    def _resend_end(self, ev: Liveliness) -> None:
+        """A process back during the end handshake missed the end: it gets it again (the
+        supervisor the Done, an agent its End)."""
+        if ev.role == "supervisor" and self._done is not None and self._pub_done is not None:
+            self._send(self._pub_done, SUPERVISOR, self.keys.done, self._done)
+        elif ev.role == "agent" and ev.id in self._pub_obs and self._end is not None:
+            self._send_obs(ev.id, self._end)
+
+    def _off(self) -> set[int]:
+        """The agents whose radio is off: dead, frozen or out of touch."""
+        return self.dead | self.frozen | self.away.keys()
+
     def _publish_obs(self, k: int, t: float, pub_obs: dict[int, Any]) -> list[bool]:
-        off = self.dead | self.frozen
+        off = self._off()
         up, got = self.model.sense(off)
         poses = self.model.poses
         for i in self.ids:
             if i in off:
                 continue
             p = poses[self.index[i]]
-            self._send_obs(i, encode(Obs(k=k, t=t, x=p[0], y=p[1], theta=p[2], nbrs=got[i])))
+            back = i in self._rejoined
+            obs = Obs(k=k, t=t, x=p[0], y=p[1], theta=p[2], nbrs=got[i], rejoined=back)
+            self._send_obs(i, encode(obs))
+            if back:
+                self._rejoined.discard(i)
         return up
 
     def _process_faults(self, k: int, lockstep: bool) -> None:
@@ -430,12 +587,16 @@ class WorldNode(RoleNode):
                 self.alive.discard(act.agent)
                 self.dead.add(act.agent)
                 self.frozen.discard(act.agent)
+                self.away.pop(act.agent, None)
+                self.returning.discard(act.agent)
                 # a process the launcher could not kill (or run by hand) ends all the same
                 self._send_obs(act.agent, encode(End(k=k, reason="killed ([[faults]])")))
             elif act.action == "stop":
                 self.frozen.add(act.agent)
             else:
                 self.frozen.discard(act.agent)
+                if act.agent in self.away:  # its token went while it was frozen: its rejoin
+                    self.away[act.agent] = time.monotonic()  # clock starts now
 
     def _await_fault(self, fault: int, action: str) -> None:
         deadline = time.monotonic() + FAULT_ACK_S
@@ -481,8 +642,11 @@ class WorldNode(RoleNode):
     def _hang_limit(self) -> float:
         """How long one step may take before the world dumps its threads' stacks: longer than
         any wait of its own (a lockstep step waits up to command_timeout, a fault's signal up
-        to FAULT_ACK_S)."""
-        return max(HANG_S, 2 * self.sc.network.command_timeout + FAULT_ACK_S)
+        to FAULT_ACK_S, agents out of touch up to rejoin_timeout; a realtime step, none)."""
+        net = self.sc.network
+        if self.clock != "lockstep":
+            return HANG_S
+        return max(HANG_S, 2 * net.command_timeout + FAULT_ACK_S + net.rejoin_timeout)
 
     def _steps(
         self, pub_obs: dict[int, Any], pub_state: Any, t_wall0: float, hang: HangReport
@@ -502,7 +666,10 @@ class WorldNode(RoleNode):
             if self.faults:
                 self._process_faults(k, lockstep)
             if lockstep:
+                self._await_away(k)
                 self.collector.begin(k, self.alive - self.frozen)
+            else:
+                self._roll_call(k)
             up = self._publish_obs(k, t, pub_obs)
             if lockstep:
                 got = self._collect(k)
@@ -511,7 +678,7 @@ class WorldNode(RoleNode):
                 got = {
                     i: c
                     for i, c in latest.items()
-                    if i not in self.dead and i not in self.frozen and k - c.k <= stale_steps
+                    if i in self.alive and i not in self.frozen and k - c.k <= stale_steps
                 }
             cmds = [got[i].cmd if i in got else STOP for i in self.ids]
             wall = time.monotonic() - t_wall0
@@ -527,11 +694,14 @@ class WorldNode(RoleNode):
                 age_steps=[got[i].age_steps if i in got else [] for i in self.ids],
                 errors=self._new_errors(got),
                 stopped=[i for i in self.ids if i not in got],
+                away=sorted(self.away),
                 dead=sorted(self.dead),
+                lost=sorted(self._lost_why.items()),
                 rtf=t / wall if wall > 0 else 0.0,
                 late=self.late + self.collector.late,
             )
             self._send(pub_state, SUPERVISOR, self.keys.state, encode(state))
+            self._lost_why.clear()
             self.k = k
             if sc.run.stop_when_done and self._all_within():
                 return "all_reached"
@@ -604,7 +774,7 @@ class WorldNode(RoleNode):
                 self._take(latest, k, ev)
 
     def _publish_due(self, k: int, now: float) -> None:
-        off = self.dead | self.frozen
+        off = self._off()
         got = self.model.radio.deliver_until(now, k, off)
         poses = self.model.poses
         t = k * self.sc.run.dt
@@ -620,17 +790,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-supervisor", action="store_true", help="do not wait for a supervisor")
 
 
-#: Zenoh's receive runtime for the world, the hub every client's link ends at: more threads
-#: than Zenoh's default 2, as closing a link to a client that is cut off (its socket still
-#: holding data) blocks the thread that closes it for up to Zenoh's 10 s TCP linger
-#: (eclipse-zenoh/zenoh#1101); with 2, two such closes stop all receiving for that long.
-#: A ZENOH_RUNTIME of the user's own is left as it is.
-WORLD_RUNTIME = "(rx: (worker_threads: 8))"
+def rx_threads(clients: int) -> int:
+    """The receive threads of a hub with this many clients: closing the TCP link of a client
+    that was cut off (its socket still holding data) blocks the thread that closes it for up
+    to Zenoh's 10 s linger (eclipse-zenoh/zenoh#1101), so there are two for each client (its
+    old link closing, and its new one) and two more, never fewer than 8."""
+    return max(8, 2 * clients + 2)
+
+
+def world_runtime(agents: int) -> str:
+    """The world's ``ZENOH_RUNTIME``: :func:`rx_threads` for its clients (the agents, the
+    supervisor, the launcher). Over a Unix socket (``fleet up``) no close lingers at all."""
+    return f"(rx: (worker_threads: {rx_threads(agents + 2)}))"
 
 
 def main(args: argparse.Namespace) -> int:
-    os.environ.setdefault("ZENOH_RUNTIME", WORLD_RUNTIME)  # read when Zenoh starts, below
     r = role_args(args, ROLE)
+    # read when Zenoh starts its runtime, at the session's opening below; a ZENOH_RUNTIME of
+    # the user's own is left as it is
+    os.environ.setdefault("ZENOH_RUNTIME", world_runtime(len(r.sc.ids)))
     opts = r.opts
     if opts.secure is not None and opts.mode == "router":
         # the hub: it enforces the run's access control, generated from the scenario

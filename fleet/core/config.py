@@ -240,6 +240,10 @@ class NetworkConfig(_Section):
     lease_ms: Annotated[int, Field(ge=100, le=600000)] = 1000
     #: how long the world waits, at the end, for the supervisor to confirm the last step
     end_timeout: PosFloat = 10.0
+    #: s (wall): how long a process whose session dropped (its liveliness token went: a
+    #: freeze past its lease, its host cut off) has to come back before it is lost for good;
+    #: also how long an agent or the supervisor waits for a world that went
+    rejoin_timeout: Annotated[FiniteFloat, Field(gt=0, le=86400)] = 10.0
 
 
 class RecordConfig(_Section):
@@ -465,6 +469,7 @@ def _check_references(sc: Scenario) -> list[tuple[str, str]]:
             problems.append((f"agents[{n}].hears", f"lists an id twice (got {_toml(a.hears)})"))
     problems += _check_links(sc, seen)
     problems += _check_faults(sc, seen)
+    problems += _check_network(sc)
     leaders = [n for n, a in enumerate(sc.agents) if a.role == "leader"]
     if not leaders:
         problems.append(
@@ -504,6 +509,23 @@ def _check_links(sc: Scenario, seen: dict[int, int]) -> list[tuple[str, str]]:
         else:
             pairs[i, j] = n
     return problems
+
+
+def _check_network(sc: Scenario) -> list[tuple[str, str]]:
+    """A rejoin takes at least a lease (the session is seen to drop only once it runs out):
+    a ``rejoin_timeout`` not longer than that could never let a process back."""
+    net = sc.network
+    lease_s = net.lease_ms / 1000
+    if net.rejoin_timeout <= lease_s:
+        return [
+            (
+                "network.rejoin_timeout",
+                f"must be longer than the lease (network.lease_ms = {net.lease_ms}, "
+                f"{lease_s:g} s): a dropped session is noticed only once its lease runs out "
+                f"(got {net.rejoin_timeout:g})",
+            )
+        ]
+    return []
 
 
 def _check_faults(sc: Scenario, seen: dict[int, int]) -> list[tuple[str, str]]:

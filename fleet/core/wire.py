@@ -20,6 +20,7 @@ Key expressions, all under ``fleet/<run-id>/`` (see :class:`Keys`):
   world/done           world -> all         :class:`Done`: the run is over after step k
   world/fault          world -> launcher    :class:`FaultReq`: signal an agent's process now
   launcher/fault       launcher -> world    :class:`FaultAck`: done (or not)
+  launcher/exit        launcher -> world    :class:`Exited`: an agent's process has ended
   supervisor/ack       supervisor -> world  :class:`Ack`: every step up to k is recorded
   supervisor/progress  supervisor -> launcher  :class:`Progress`
   supervisor/event     supervisor -> launcher  :class:`Event`, as it is recorded
@@ -106,6 +107,10 @@ class Keys:
         return f"fleet/{self.run_id}/launcher/fault"
 
     @property
+    def exited(self) -> str:
+        return f"fleet/{self.run_id}/launcher/exit"
+
+    @property
     def ack(self) -> str:
         return f"fleet/{self.run_id}/supervisor/ack"
 
@@ -187,6 +192,9 @@ class Obs(Wire, tag="obs", kw_only=True):
     y: Finite
     theta: Finite
     nbrs: list[Nbr]
+    #: the first observation after this agent was out of touch (its liveliness token went and
+    #: came back): it takes this step, however far the world's clock moved meanwhile
+    rejoined: bool = False
 
 
 class End(Wire, tag="end", kw_only=True):
@@ -231,6 +239,9 @@ class Frame(Wire, kw_only=True):
     age_steps: list[list[NonNeg]] = []  # the age of each position heard, in steps of dt
     errors: list[tuple[NonNeg, str]] = []  # (agent, why): its law raised at this step
     stopped: list[NonNeg] = []  # agents stopped this step: command missing or stale
+    #: agents out of touch (their liveliness token went, [network] rejoin_timeout not over):
+    #: stopped, their radio off, taken back if they come back in time
+    away: list[NonNeg] = []
     rtf: float | None = None  # real-time factor so far (sim time / wall time), networked
     late: int | None = None  # late commands so far, networked
 
@@ -238,7 +249,8 @@ class Frame(Wire, kw_only=True):
 class State(Frame, tag="state", kw_only=True):
     """World -> supervisor: the ground truth of step k."""
 
-    dead: list[NonNeg] = []  # agents whose process is gone
+    dead: list[NonNeg] = []  # agents lost for good (killed, ended, or not back in time)
+    lost: list[tuple[NonNeg, str]] = []  # (agent, why): lost for good at this step
 
 
 class LinkCount(NamedTuple):
@@ -280,6 +292,14 @@ class FaultAck(Wire, tag="fault_ack", kw_only=True):
     detail: str = ""
 
 
+class Exited(Wire, tag="exited", kw_only=True):
+    """Launcher -> world: agent ``agent``'s process has ended (exit status ``code``; a signal
+    is minus its number), so it will not come back: lost for good at once."""
+
+    agent: NonNeg
+    code: int
+
+
 class Stats(Wire, tag="stats", kw_only=True):
     """Agent i -> supervisor, at its exit: what it received."""
 
@@ -290,9 +310,12 @@ class Stats(Wire, tag="stats", kw_only=True):
 
 
 class Ack(Wire, tag="ack", kw_only=True):
-    """Supervisor -> world: every step up to ``k`` is in the record (the end handshake)."""
+    """Supervisor -> world: the record holds every step up to ``k`` but those of ``missing``
+    (inclusive ranges it never received: it was out of touch with the world); the end
+    handshake."""
 
     k: int
+    missing: list[tuple[NonNeg, NonNeg]] = []
 
 
 class Progress(Wire, tag="progress", kw_only=True):
@@ -338,6 +361,8 @@ class Event(Wire, tag="event", kw_only=True):
     def line(self) -> str:
         who = "-".join(str(a) for a in self.agents)
         ob = f" obstacle {self.obstacle}" if self.obstacle is not None else ""
+        if not who and not ob:  # of the run, not of an agent (steps_missed)
+            return f"step {self.step} t={self.t:.3f}s {self.kind}: {self.detail}"
         return f"step {self.step} t={self.t:.3f}s {self.kind}: agents {who}{ob}: {self.detail}"
 
 
@@ -352,7 +377,19 @@ class Finished(Wire, tag="finished", kw_only=True):
 
 
 WireMessage = (
-    Obs | End | Cmd | State | Done | Stats | Ack | Progress | Event | Finished | FaultReq | FaultAck
+    Obs
+    | End
+    | Cmd
+    | State
+    | Done
+    | Stats
+    | Ack
+    | Progress
+    | Event
+    | Finished
+    | FaultReq
+    | FaultAck
+    | Exited
 )
 
 # ---- record messages ------------------------------------------------------------------------
@@ -447,6 +484,9 @@ class Summary(msgspec.Struct, kw_only=True, omit_defaults=True):
     agents_lost: list[int] | None = None
     world_k: int | None = None  # networked: the world's last step (from its Done)
     link_stats: list[LinkStat] | None = None
+    #: networked: the steps the supervisor never received (it was out of touch with the
+    #: world), as inclusive ranges [first, last]; none: the record holds every step
+    missing_steps: list[tuple[int, int]] | None = None
 
 
 # ---- the codec -------------------------------------------------------------------------------

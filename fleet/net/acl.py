@@ -9,8 +9,9 @@ deny by default.
   ``world/done`` and ``world/fault``, and declare ``alive/world``;
 * only the supervisor may subscribe to everything (``fleet/<run>/**``); it publishes
   ``supervisor/*``;
-* the launcher hears the supervisor's reports and the world's end and fault requests, and
-  answers those (``launcher/fault``);
+* the launcher hears the supervisor's reports and the world's end and fault requests, answers
+  those (``launcher/fault``) and tells the world of an agent process that ended
+  (``launcher/exit``);
 * everything else is denied (queries, replies, queryables, other keys, other runs).
 
 Every role may be told which subscriptions exist (egress ``declare_subscriber`` on the run's
@@ -52,12 +53,12 @@ def role_permissions(ids: Sequence[int], run_id: str) -> Permissions:
         WORLD: {
             "ingress": {
                 "put": [*(k.obs(i) for i in ids), k.state, k.done, k.fault_req],
-                "declare_subscriber": [k.cmd_all, k.ack, k.fault_ack],
+                "declare_subscriber": [k.cmd_all, k.ack, k.fault_ack, k.exited],
                 "liveliness_token": [k.alive_world],
                 "declare_liveliness_subscriber": [k.alive_all],
             },
             "egress": {
-                "put": [*(k.cmd(i) for i in ids), k.ack, k.fault_ack],
+                "put": [*(k.cmd(i) for i in ids), k.ack, k.fault_ack, k.exited],
                 "declare_subscriber": everything,
                 "liveliness_token": [k.alive_all],
             },
@@ -77,7 +78,7 @@ def role_permissions(ids: Sequence[int], run_id: str) -> Permissions:
         },
         LAUNCHER: {
             "ingress": {
-                "put": [k.fault_ack],
+                "put": [k.fault_ack, k.exited],
                 "declare_subscriber": [k.supervisor_all, k.done, k.fault_req],
                 "declare_liveliness_subscriber": [k.alive_all],
             },

@@ -201,6 +201,8 @@ def make_config(opts: ZenohOptions) -> Any:
 
 #: hosts of an endpoint that only this machine reaches
 _LOOPBACK = ("localhost", "::1", "[::1]")
+#: endpoints that never leave this machine (a Unix socket is a file)
+LOCAL_PROTOCOLS = ("unixsock-stream/",)
 
 
 def _host(endpoint: str) -> str:
@@ -216,7 +218,9 @@ def insecure_warning(opts: ZenohOptions) -> str | None:
     open_to = [
         e
         for e in (*opts.connect, *opts.listen)
-        if not (_host(e).startswith("127.") or _host(e) in _LOOPBACK)
+        if not (
+            e.startswith(LOCAL_PROTOCOLS) or _host(e).startswith("127.") or _host(e) in _LOOPBACK
+        )
     ]
     if not open_to:
         return None

@@ -9,8 +9,9 @@ schema names, so that Foxglove draws them with no plug-in:
                                                   every time, under stable ids (below)
   /tf           protobuf  foxglove.FrameTransform  with each scene: ``robot_<i>`` under ``world``
   /fleet/log    protobuf  foxglove.Log            every event: ERROR for a violation, WARNING for
-                                                  a link drop, a lost agent, a missing command or
-                                                  a law that raised, INFO for the rest
+                                                  a link drop, a lost agent, a missing command,
+                                                  a law that raised or steps missing from the
+                                                  record, INFO for the rest (a rejoin, ...)
   /fleet/plot   json      fleet.Plot              at ``[record] plot_rate`` (10 Hz): flat numbers,
                                                   ``t`` and per agent i ``x_i``, ``y_i``,
                                                   ``theta_i``, ``u_i``, ``omega_i``, ``V_i`` and
@@ -18,7 +19,8 @@ schema names, so that Foxglove draws them with no plug-in:
                                                   c_ij, c_im, c_i0); a NaN is null
 
 Entity ids: ``region`` (the disc O), ``obstacle/<m>``, ``goal/<i>``, ``robot/<i>`` (a disc of
-its radius, a heading arrow and a label; grey while stopped, red while one of its c < 0),
+its radius, a heading arrow and a label; grey while stopped, faint grey and labelled
+``<i> (away)`` while out of touch, red while one of its c < 0),
 ``trail/<i>`` (its last ``[record] trail`` seconds, in at most 50 segments) and ``links`` (a line
 for each pair of agents with a link in range: green when each agent of the pair that may hear
 the other used a position of it at most one step old, orange when one used an older one or
@@ -61,7 +63,9 @@ PLOT_SCHEMA = "fleet.Plot"
 PLOT_FIELDS = ("x", "y", "theta", "u", "omega", "V", "min_c")
 
 #: events at WARNING in /fleet/log (a violation is an ERROR, anything else INFO)
-WARNING_KINDS = frozenset({"link_drop", "agent_lost", "command_missing", "controller_error"})
+WARNING_KINDS = frozenset(
+    {"link_drop", "agent_lost", "command_missing", "controller_error", "steps_missed"}
+)
 
 PALETTE = (
     (0.12, 0.47, 0.71),
@@ -200,6 +204,7 @@ class SceneBuilder:
         self._plot_enc = msgspec.json.Encoder()
         self._colors = [_color(_hue(a), 0.9) for a in range(len(self.ids))]
         self._grey = _color(_GREY, 0.9)
+        self._faint = _color(_GREY, 0.35)
         self._red = _color(_RED, 0.95)
         self._white = _color((1.0, 1.0, 1.0), 1.0)
         self._fresh = _color(_FRESH, 0.8)
@@ -364,6 +369,7 @@ class SceneBuilder:
         sec, nsec = divmod(t_ns, 1_000_000_000)
         ts = fm.Timestamp(sec, nsec)
         stopped = set(step.stopped)
+        away = set(step.away)
         keep = self._scenes % self._trail_every == 0  # this position stays in the trail
         self._scenes += 1
         entities = [
@@ -378,7 +384,9 @@ class SceneBuilder:
             pose = _pose(x, y, th)
             c = min_c[a]
             color = (
-                self._grey
+                self._faint
+                if i in away
+                else self._grey
                 if i in stopped
                 else self._red
                 if not c >= 0.0  # below 0, or NaN
@@ -415,7 +423,7 @@ class SceneBuilder:
                             font_size=14.0,
                             scale_invariant=True,
                             color=self._white,
-                            text=str(i),
+                            text=f"{i} (away)" if i in away else str(i),
                         )
                     ],
                 )

@@ -28,6 +28,8 @@ LINK_RESTORED = "link_restored"
 GOAL_REACHED = "goal_reached"
 COMMAND_MISSING = "command_missing"
 AGENT_LOST = "agent_lost"
+AGENT_REJOINED = "agent_rejoined"
+STEPS_MISSED = "steps_missed"
 FAULT = "fault"
 FAULT_END = "fault_end"
 CONTROLLER_ERROR = "controller_error"
@@ -41,9 +43,11 @@ EVENT_KINDS = (
     GOAL_REACHED,
     COMMAND_MISSING,
     AGENT_LOST,
+    AGENT_REJOINED,
     FAULT,
     FAULT_END,
     CONTROLLER_ERROR,
+    STEPS_MISSED,
 )
 #: what a violation between agents was seen with (Event.data): each agent that may hear the
 #: other used a position of it at most one step old / one older / none at all; "unheard":
@@ -171,6 +175,9 @@ class Monitor:
         self._age_max = [0] * nl
         self._stopped_prev: set[int] = set()
         self._gone: set[int] = set()
+        #: agents out of touch now, with the step and time their token went
+        self._away: dict[int, tuple[int, float]] = {}
+        self._rejoin_timeout = sc.network.rejoin_timeout
         #: this step's heard lists and ages, by agent id (None: as sent)
         self._received: Mapping[int, Sequence[int]] | None = None
         self._ages: Mapping[int, Sequence[int]] | None = None
@@ -228,10 +235,14 @@ class Monitor:
         stopped: Sequence[int] = (),
         dead: Sequence[int] = (),
         errors: Sequence[tuple[int, str]] = (),
+        away: Sequence[int] = (),
+        lost: Mapping[int, str] | None = None,
     ) -> StepCheck:
         """Check one step. ``received``: what each agent reports it heard (None: as sent), and
         ``age_steps`` the age of each of those positions, in steps; ``stopped``: agents with
-        no command this step; ``dead``: agents whose process is gone.
+        no command this step; ``dead``: agents whose process is gone for good (``lost``: why,
+        in the world's words, for those lost at this step); ``away``: agents out of touch
+        (their liveliness token went), which may come back.
 
         ``positions[n]`` starts with the x and y of agent ``ids[n]`` (a pose will do)."""
         events: list[Event] = []
@@ -242,8 +253,8 @@ class Monitor:
         self._positions = positions
         if self.faults and self.faults.changes_at(step):
             self._fault_events(step, t, events)
-        if stopped or dead or self._stopped_prev:
-            self._processes(step, t, stopped, dead, events)
+        if stopped or dead or away or self._stopped_prev or self._away:
+            self._processes(step, t, stopped, dead, events, away, lost or {})
         for i, why in errors:
             detail = f"agent {i}'s control law raised: {why}; it is stopped for good"
             self.emit(
@@ -425,10 +436,13 @@ class Monitor:
                     )
                 elif state == "silent":
                     fault = self.faults.cut(step, i, j) if self.faults else None
-                    cause = "loss" if fault is None else fault.kind
-                    why = (
-                        "lost" if fault is None else f"cut by faults[{fault.index}] ({fault.kind})"
-                    )
+                    out = [a for a in (i, j) if a in self._away]
+                    if fault is not None:
+                        cause, why = fault.kind, f"cut by faults[{fault.index}] ({fault.kind})"
+                    elif out:
+                        cause, why = "away", f"agent {out[0]} is out of touch"
+                    else:
+                        cause, why = "loss", "lost"
                     detail = (
                         f"agent {i} no longer hears {j}: in range, but its messages stopped "
                         f"arriving ({why})"
@@ -520,10 +534,17 @@ class Monitor:
             self.emit(ev, events)
 
     def _processes(
-        self, step: int, t: float, stopped: Sequence[int], dead: Sequence[int], events: list[Event]
+        self,
+        step: int,
+        t: float,
+        stopped: Sequence[int],
+        dead: Sequence[int],
+        events: list[Event],
+        away: Sequence[int] = (),
+        lost: Mapping[int, str] | None = None,
     ) -> None:
         """command_missing for an agent newly stopped (not dead), agent_lost for one newly
-        dead."""
+        dead, agent_rejoined for one no longer away (and not dead)."""
         gone = set(dead)
         now = set(stopped) - gone
         for i in sorted(now - self._stopped_prev):
@@ -532,16 +553,52 @@ class Monitor:
                 Event(step=step, t=t, kind=COMMAND_MISSING, agents=[i], detail=detail), events
             )
         self._stopped_prev = now
+        out = set(away) - gone
+        for i in sorted(out - self._away.keys()):
+            self._away[i] = (step, t)
+        for i in sorted(self._away.keys() - out - gone):
+            k0, t0 = self._away.pop(i)
+            detail = (
+                f"agent {i} is back: out of touch from step {k0} (t = {t0:.3f} s), "
+                f"{step - k0} step{'s' if step - k0 != 1 else ''}; driven again"
+            )
+            self.emit(
+                Event(step=step, t=t, kind=AGENT_REJOINED, agents=[i], detail=detail, value=t - t0),
+                events,
+            )
         killed = self.faults.dead(step) if self.faults else set()
         for i in sorted(gone - self._gone):
             self._gone.add(i)
+            since = self._away.pop(i, None)
+            why = (lost or {}).get(i)
             if i in killed:
                 detail = f"agent {i} was killed on purpose ([[faults]]): stopped for good"
+            elif why is not None:
+                detail = f"agent {i} {why}: stopped for good"
+            elif since is not None:
+                detail = (
+                    f"agent {i} did not come back within network.rejoin_timeout = "
+                    f"{self._rejoin_timeout:g} s of its liveliness token going (step {since[0]}): "
+                    "stopped for good"
+                )
             else:
                 detail = (
                     f"agent {i}'s process disappeared (liveliness token gone): stopped for good"
                 )
             self.emit(Event(step=step, t=t, kind=AGENT_LOST, agents=[i], detail=detail), events)
+
+    def steps_missed(self, first: int, last: int, at: int) -> Event:
+        """The event of a gap in a networked record: steps ``first`` to ``last`` never came
+        (the supervisor was out of touch with the world); dated at step ``at``, the first one
+        received after the gap (or the run's last, when the gap ends the run)."""
+        n = last - first + 1
+        detail = (
+            f"steps {first} to {last} ({n} step{'s' if n != 1 else ''}) are not in the record: "
+            "the supervisor was out of touch with the world"
+        )
+        ev = Event(step=at, t=at * self._dt, kind=STEPS_MISSED, agents=[], detail=detail, value=n)
+        self.emit(ev, [])
+        return ev
 
     def set_link_ages(self, sums: list[int], counts: list[int], maxima: list[int]) -> None:
         """Per link, the sum, count and maximum of the ages used (in steps), kept by someone who
@@ -554,6 +611,11 @@ class Monitor:
     @property
     def lost(self) -> list[int]:
         return sorted(self._gone)
+
+    @property
+    def away(self) -> list[int]:
+        """The agents out of touch at the last step observed."""
+        return sorted(self._away)
 
     def link_stats(self, counts: Sequence[LinkCount] | None) -> list[LinkStat]:
         """Each link's statistics: the radio's counts (None: unknown, zeros) and the ages of

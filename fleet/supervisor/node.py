@@ -13,6 +13,12 @@ What it tells others, over Zenoh (never as text on a pipe):
   supervisor/ack       once every step up to the world's last is recorded: the end handshake
   supervisor/finished  once the record is closed, with what it holds
 
+Out of touch: when the world's token goes (this supervisor's session dropped, or the world's),
+it waits up to ``[network] rejoin_timeout`` for it to come back (Zenoh's client reconnects by
+itself and declares the subscriptions again), then takes the world's next step, whatever its
+number: the steps it never received are a ``steps_missed`` event and the summary's
+``missing_steps``, and its Ack says so. A world not back by then is lost (``world lost``).
+
 With ``--live PORT`` it also serves the record's Foxglove channels (fleet/record/foxglove.py) on a
 WebSocket server, started before its liveliness token, so the server is up once the run is.
 """
@@ -33,6 +39,7 @@ from fleet.core.wire import (
     Ack,
     Codec,
     Done,
+    Event,
     Finished,
     Keys,
     Progress,
@@ -59,6 +66,10 @@ from fleet.supervisor.monitor import GOAL_REACHED, Monitor
 ROLE = "supervisor"
 #: after the world's token went, how long the data path must be quiet to call it lost
 WORLD_QUIET_S = 5.0
+#: how long a state that skips steps waits for the world's token going to explain it (the
+#: token and the data come on different subscribers, each with a thread of its own); one
+#: not explained by then is not the run's next step
+HOLD_S = 1.0
 
 STATE: Codec[State] = Codec(State)
 DONE: Codec[Done] = Codec(Done)
@@ -102,6 +113,14 @@ class Supervisor(RoleNode):
         self.alive: set[int] = set()
         self.world_seen = False
         self.world_gone = False
+        #: when the world's token went (time.monotonic; None while it is up)
+        self._world_gone_at: float | None = None
+        #: the world's token went since the last step recorded: the next may skip steps
+        self._lost_touch = False
+        #: states that skip steps, not explained yet, with when they came
+        self._held: list[tuple[float, State]] = []
+        #: the steps never received, as inclusive ranges
+        self.missing: list[tuple[int, int]] = []
         self.rtf = 0.0
         self.late = 0
         self._own = keys.root + "/supervisor/"
@@ -122,8 +141,7 @@ class Supervisor(RoleNode):
     def _handle(self, rec: Recorder, ev: Any) -> None:
         if isinstance(ev, Liveliness):
             if ev.role == "world":
-                self.world_seen = self.world_seen or ev.up
-                self.world_gone = self.world_gone or not ev.up
+                self._world_token(rec, ev.up)
             elif ev.role == "agent" and ev.id in self._id_set and ev.up:
                 # a DELETE is not acted on here: the token and the agent's data travel on
                 # different subscribers, so the world's State.dead (in order with the
@@ -155,13 +173,40 @@ class Supervisor(RoleNode):
             elif stats is not None:
                 self.malformed += 1
 
+    def _world_token(self, rec: Recorder, up: bool) -> None:
+        if up:
+            if self.world_gone and self._world_gone_at is not None:
+                self.log.warning(
+                    "the world is back after %.2f s out of touch",
+                    time.monotonic() - self._world_gone_at,
+                )
+            self.world_seen = True
+            self.world_gone = False
+            self._world_gone_at = None
+            return
+        if not self.world_seen or self.world_gone:
+            return
+        self.world_gone = True
+        self._world_gone_at = time.monotonic()
+        self._lost_touch = True
+        if self.done is None:
+            self.log.warning(
+                "the world is out of touch (its liveliness token went): waiting up to %g s "
+                "for it to come back",
+                self.sc.network.rejoin_timeout,
+            )
+        held, self._held = self._held, []
+        for _, m in sorted(held, key=lambda h: h[1].k):
+            self._step(rec, m)
+
     def _valid(self, m: State) -> bool:
-        """Is this the run's next step? The world numbers its steps 0, 1, 2, ... and stamps each
-        with k * dt; anything else (replayed, forged, out of order) is not this run's truth."""
+        """Is this a state of the run, after the last one recorded? The world numbers its steps
+        0, 1, 2, ... up to its horizon and stamps each with k * dt; anything else (replayed,
+        forged) is not this run's truth. (Whether it skips steps is :meth:`_step`'s to judge.)"""
         ids = self._id_set
         n = len(self.ids)
         return (
-            m.k == self.last_k + 1
+            self.last_k < m.k <= self.sc.steps
             and m.t == m.k * self.sc.run.dt
             and len(m.x) == n
             and len(m.y) == n
@@ -180,6 +225,33 @@ class Supervisor(RoleNode):
         if not self._valid(m):
             self.malformed += 1
             return
+        gap: Event | None = None
+        if m.k > self.last_k + 1:
+            if not self._lost_touch:
+                # skips steps with no loss of touch seen (yet): held until the world's token
+                # going explains it, else dropped (it is not the run's next step)
+                self._held.append((time.monotonic(), m))
+                return
+            gap = self.monitor.steps_missed(self.last_k + 1, m.k - 1, m.k)
+            self.missing.append((self.last_k + 1, m.k - 1))
+            self.log.warning("%s", gap.line())
+        self._lost_touch = False
+        self._drop_held()
+        self._record(rec, m, gap)
+
+    def _drop_held(self, older_than: float | None = None) -> None:
+        """Held states now behind the record (or held for longer than ``older_than`` s): not
+        the run's, counted as malformed."""
+        now = time.monotonic()
+        keep = []
+        for at, m in self._held:
+            if m.k <= self.last_k + 1 or (older_than is not None and now - at > older_than):
+                self.malformed += 1
+            else:
+                keep.append((at, m))
+        self._held = keep
+
+    def _record(self, rec: Recorder, m: State, gap: Event | None) -> None:
         positions = list(zip(m.x, m.y, strict=True))
         ids = self.ids
         stopped = m.stopped
@@ -195,8 +267,10 @@ class Supervisor(RoleNode):
             stopped=stopped,
             dead=m.dead,
             errors=m.errors,
+            away=m.away,
+            lost=dict(m.lost),
         )
-        events = check.events
+        events = check.events if gap is None else [gap, *check.events]
         realtime = self.clock == "realtime" or bool(m.stopped)
         step = Step.of(m, check.c_agents, check.c_obstacles, check.c_region)
         if not realtime:
@@ -265,6 +339,8 @@ class Supervisor(RoleNode):
                 token.undeclare()
                 while (ev := self.get_nowait()) is not None:
                     self._handle(rec, ev)
+                self.malformed += len(self._held)  # never explained: not the run's steps
+                self._held = []
                 done = self.done
                 summary = Summary(
                     steps=rec.steps,
@@ -284,6 +360,7 @@ class Supervisor(RoleNode):
                     agents_lost=self.monitor.lost,
                     world_k=done.k if done else None,
                     link_stats=self.monitor.link_stats(done.links if done else None),
+                    missing_steps=list(self.missing) or None,
                 )
                 rec.finish(summary)
                 self._say(
@@ -301,12 +378,24 @@ class Supervisor(RoleNode):
 
     def _loop(self, rec: Recorder) -> str:
         net = self.sc.network
-        idle_limit = net.ready_timeout + 2 * net.command_timeout
+        idle_limit = net.ready_timeout + 2 * net.command_timeout + net.rejoin_timeout
         last_activity = time.monotonic()
         stats_deadline: float | None = None
         end_deadline: float | None = None
         while True:
             now = time.monotonic()
+            if self._held:
+                self._drop_held(older_than=HOLD_S)
+            if self.done is not None and self.last_k < self.done.k and self._lost_touch:
+                # out of touch when the run ended: its last steps never came, nor will they
+                # (they came before the Done, on the same subscriber)
+                gap = self.monitor.steps_missed(self.last_k + 1, self.done.k, self.done.k)
+                self.missing.append((self.last_k + 1, self.done.k))
+                self.log.warning("%s", gap.line())
+                rec.write_event(gap)
+                self._say(self.keys.event, gap)
+                self.last_k = self.done.k
+                self._lost_touch = False
             if self.done is not None:
                 if self.last_k >= self.done.k:
                     # every step is in: wait for the agents' final stats (they come after
@@ -316,7 +405,7 @@ class Supervisor(RoleNode):
                         stats_deadline = now + net.end_timeout / 2
                     want = self.alive - set(self.monitor.lost)
                     if all(i in self.stats for i in want) or now >= stats_deadline:
-                        self._say(self.keys.ack, Ack(k=self.last_k))
+                        self._say(self.keys.ack, Ack(k=self.last_k, missing=list(self.missing)))
                         self.acked = True
                         return self.done.reason
                 else:
@@ -330,10 +419,22 @@ class Supervisor(RoleNode):
                             self.last_k + 1,
                         )
                         return "incomplete"
-            if self.world_gone and self.done is None and now - last_activity > WORLD_QUIET_S:
-                # its token went and its data stopped: the world is gone for good (data can
-                # lag its token under load, so quiet on the data path is what decides)
-                self.log.error("the world disappeared before the end of the run")
+            gone_at = self._world_gone_at
+            if (
+                self.world_gone
+                and gone_at is not None
+                and self.done is None
+                and now - gone_at >= net.rejoin_timeout
+                and now - last_activity > min(WORLD_QUIET_S, net.rejoin_timeout)
+            ):
+                # its token went, did not come back within rejoin_timeout, and its data
+                # stopped: the world is gone for good (data can lag its token under load, so
+                # quiet on the data path decides too)
+                self.log.error(
+                    "the world did not come back within network.rejoin_timeout = %g s: it is "
+                    "lost, before the end of the run",
+                    net.rejoin_timeout,
+                )
                 return "world lost"
             ev = self.get(0.1)
             if ev is None:

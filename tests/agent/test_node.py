@@ -10,7 +10,7 @@ import queue
 import signal
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -66,6 +66,7 @@ class FakeWorld:
     def __init__(self, s: Any, supervisor: bool = True, world_token: bool = True) -> None:
         import zenoh
 
+        self.s = s
         self.q: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self._held: list[tuple[str, Any]] = []
         s.declare_subscriber(KEYS.cmd(ID), lambda x: self.q.put(("cmd", x.payload.to_bytes())))
@@ -264,7 +265,9 @@ def test_realtime_answers_the_newest_step_and_keeps_late_positions_for_the_next(
     law = controller_for(sc, ID)
     # no rate limit to speak of (0.1 ms): whatever comes after an answer could be answered
     p = plan(sc, control_rate=10000.0)
-    max_gap = math.ceil((p.stale_after + p.command_timeout) / p.dt) + 1
+    # the most the world's clock moves between two observations while in touch: staleness, a
+    # lockstep-like wait and a freeze shorter than the lease (a longer one is a rejoin)
+    max_gap = math.ceil((p.stale_after + p.command_timeout + p.lease_ms / 1000) / p.dt) + 1
     o0 = obs(0, 0.0, [Nbr(1, *P1, 0.0), Nbr(2, *P2, 0.0)])
     p1_1, p2_1 = (-4.99, -1.0), (-2.0, 3.99)
     o1 = obs(1, 0.01, [Nbr(1, *p1_1, 0.0)], x=-1.99)
@@ -303,16 +306,74 @@ def test_realtime_answers_the_newest_step_and_keeps_late_positions_for_the_next(
 CLOCKS = pytest.mark.parametrize("clock", ["lockstep", "realtime"])
 
 
+def wait_until(what: str, cond: Callable[[], bool]) -> None:
+    """Poll the agent's own state from the test's thread until ``cond`` holds (a deadline)."""
+    deadline = time.monotonic() + WAIT_S
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {WAIT_S:g} s waiting for {what}")
+        time.sleep(0.01)  # polling a condition with a deadline, not a fixed sleep
+
+
 @CLOCKS
-def test_the_world_going_ends_the_agent(clock: str, caplog: pytest.LogCaptureFixture) -> None:
-    with caplog.at_level(logging.INFO, logger=f"agent {ID}"), running(plan(), clock) as (w, _):
+def test_a_world_not_back_within_rejoin_timeout_ends_the_agent(
+    clock: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    p = plan(rejoin_timeout=0.3)
+    with caplog.at_level(logging.INFO, logger=f"agent {ID}"), running(p, clock) as (w, _):
         w.ready()
         w.send(obs(0, 0.0, [Nbr(1, *P1, 0.0)]))
         assert w.cmd().k == 0
         w.tokens.pop("world").undeclare()
         assert w.take("rc") == 0
         assert w.stats() == Stats(id=ID, steps=1, received={1: 1, 2: 0}, malformed=0)
-    assert exit_reason(caplog) == "world gone"
+    assert exit_reason(caplog) == "world lost"
+    assert "the world is out of touch" in caplog.text
+
+
+@CLOCKS
+def test_a_world_back_in_time_is_followed_whatever_its_step(
+    clock: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Out of touch (the world's token went and came back, as when this agent's session
+    dropped and Zenoh reconnected it), the world's clock moved on: its next observation is
+    taken however far ahead, and the agent goes on."""
+    p = plan(rejoin_timeout=30.0)
+    with caplog.at_level(logging.INFO, logger=f"agent {ID}"), running(p, clock) as (w, node):
+        w.ready()
+        w.send(obs(0, 0.0, []))
+        assert w.cmd().k == 0
+        w.tokens.pop("world").undeclare()
+        wait_until("the agent to see the world go", lambda: node._world_gone_at is not None)
+        w.tokens["world"] = w.s.liveliness().declare_token(KEYS.alive_world)
+        wait_until("the agent to see the world back", lambda: node._world_gone_at is None)
+        w.send(obs(400, 4.0, []))  # 400 steps on: more than any gap in touch allows
+        assert w.cmd().k == 400
+        w.send(obs(401, 4.01, []))
+        assert w.cmd().k == 401
+        w.send(obs(900, 9.0, []))  # a jump once back in touch: not the world's clock
+        w.send(End(k=401, reason="horizon"))
+        assert w.take("rc") == 0
+        assert w.stats() == Stats(id=ID, steps=3, received={1: 0, 2: 0}, malformed=1)
+    assert exit_reason(caplog) == "horizon"
+    assert "the world is back: going on" in caplog.text
+
+
+@CLOCKS
+def test_an_observation_that_says_rejoined_is_taken_whatever_its_step(clock: str) -> None:
+    with running(plan(), clock) as (w, _):
+        w.ready()
+        w.send(obs(0, 0.0, []))
+        assert w.cmd().k == 0
+        w.send(Obs(k=700, t=7.0, x=X0, y=Y0, theta=TH0, nbrs=[], rejoined=True))
+        assert w.cmd().k == 700
+        # beyond the run's horizon (its last step is 6000): never the world's, rejoined or not
+        w.send(Obs(k=10**6, t=1e4, x=X0, y=Y0, theta=TH0, nbrs=[], rejoined=True))
+        w.send(obs(701, 7.01, []))
+        assert w.cmd().k == 701
+        w.send(End(k=701, reason="horizon"))
+        assert w.take("rc") == 0
+        assert w.stats().malformed == 1
 
 
 @CLOCKS
@@ -348,7 +409,7 @@ def test_a_stopped_agent_exits_130() -> None:
 
 @CLOCKS
 def test_no_observation_for_too_long_is_a_launch_error(clock: str) -> None:
-    p = plan(ready_timeout=0.3, command_timeout=0.2)
+    p = plan(ready_timeout=0.3, command_timeout=0.2, rejoin_timeout=0.2)
     with running(p, clock) as (w, _):
         w.ready()
         err = w.take("error")

@@ -17,6 +17,7 @@ import contextlib
 import dataclasses
 import queue
 import secrets
+import shutil
 import signal
 import socket
 import sys
@@ -131,6 +132,8 @@ def launches() -> Iterator[list[Launch]]:
                 w.proc.wait(timeout=WAIT_S)
             if w.log_file is not None:
                 w.log_file.close()
+        if la._hub_dir is not None:  # planned, never run: its socket's directory is ours
+            shutil.rmtree(la._hub_dir, ignore_errors=True)
 
 
 @pytest.fixture
@@ -256,11 +259,15 @@ def test_plan_names_every_worker_and_wires_them_as_a_star(launch: Callable[..., 
     assert [w.name for w in la.workers] == ["world", "supervisor", "agent 1", "agent 2"]
     world, sup, a1, a2 = la.workers
     assert la.endpoint == f"tcp/127.0.0.1:{la.port}"
+    # the run's own processes meet at the world's Unix socket (no TCP linger), in a private
+    # directory; the port is for others on this host
+    assert la.hub.startswith("unixsock-stream/") and la.hub.endswith("/hub.sock")
     common = ["--run-id", la.run_id, "--clock", "lockstep"]
-    assert world.argv[-8:] == [*common, "--mode", "router", "--listen", la.endpoint]
+    listen = ["--listen", la.endpoint, "--listen", la.hub]
+    assert world.argv[-10:] == [*common, "--mode", "router", *listen]
     assert world.argv[1:4] == ["-m", "fleet.cli", "world"]
     assert sup.argv[3:7] == ["supervisor", str(la.config_path), "--out", str(la.out)]
-    assert sup.argv[-4:] == ["--mode", "client", "--connect", la.endpoint]
+    assert sup.argv[-4:] == ["--mode", "client", "--connect", la.hub]
     assert a1.argv[1:3] == ["-m", "agent"] and a1.argv[-4:] == sup.argv[-4:]
     plan = Path(a1.argv[a1.argv.index("--plan") + 1])
     assert load_plan(plan).id == 1 and plan.parent == la.log_dir

@@ -1,8 +1,9 @@
-"""The world's Zenoh runtime settings reach Zenoh (world/node.py, ``WORLD_RUNTIME``).
+"""The world's Zenoh runtime settings reach Zenoh (world/node.py, ``world_runtime``).
 
-The world is the hub every client's link ends at, and closing the link of a client that was cut
-off can hold one of Zenoh's receive threads for up to its TCP linger (eclipse-zenoh/zenoh#1101);
-so the world asks Zenoh for more receive threads than its default 2. These tests start a real
+The world is the hub every client's link ends at, and closing the TCP link of a client that was
+cut off can hold one of Zenoh's receive threads for up to its TCP linger
+(eclipse-zenoh/zenoh#1101); so the world asks Zenoh for two receive threads a client, and two
+more (``rx_threads``), in place of its default 2. These tests start a real
 ``fleet world`` as a router, connect a client to it (that is when Zenoh makes its receive
 runtime, all its threads at once) and count the world process's receive threads as the kernel
 names them (``/proc/<pid>/task/*/comm``: ``rx-0``, ``rx-1``, ...): the world's own setting, or
@@ -18,8 +19,10 @@ from pathlib import Path
 import pytest
 from syshelp import FLEET, PAPER, Procs, wait_for
 
+from fleet.core.config import load_scenario
 from fleet.net.session import ZenohOptions, free_tcp_port, open_session
-from world.node import WORLD_RUNTIME
+from world.node import rx_threads as threads_for
+from world.node import world_runtime
 
 START_S = 30.0
 RX = re.compile(r"rx-\d+")
@@ -68,8 +71,10 @@ def world_rx_threads(procs: Procs, run_id: str, want: int) -> int:
 def test_the_world_gets_the_receive_threads_it_asks_for(
     procs: Procs, run_id: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    m = re.search(r"worker_threads:\s*(\d+)", WORLD_RUNTIME)
-    assert m is not None and int(m.group(1)) > 2  # more than Zenoh's default, or pointless
+    agents = len(load_scenario(PAPER).ids)
+    m = re.search(r"worker_threads:\s*(\d+)", world_runtime(agents))
+    # two for each client (the agents, the supervisor and the launcher), and two more
+    assert m is not None and int(m.group(1)) == threads_for(agents + 2) == 2 * (agents + 2) + 2
     monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
     want = int(m.group(1))
     assert world_rx_threads(procs, run_id, want) == want

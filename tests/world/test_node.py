@@ -27,6 +27,7 @@ from fleet.core.wire import (
     Cmd,
     Done,
     End,
+    Exited,
     FaultAck,
     FaultReq,
     Keys,
@@ -150,16 +151,51 @@ def test_liveliness_tracks_the_agents_and_the_supervisor() -> None:
         assert w._handle(ev) is None
     assert w.alive == {1, 2} and w.dead == set()  # 99 is no agent of this run
     w._handle(up(2, False))
-    assert w.alive == {1} and w.dead == {2}
-    w._handle(up(3, False))  # never seen: not dead either
-    assert w.dead == {2}
-    w._handle(up(2))  # back
-    assert w.alive == {1, 2} and w.dead == set()
+    assert w.alive == {1} and set(w.away) == {2} and w.dead == set()  # out of touch
+    w._handle(up(3, False))  # never seen: neither away nor dead
+    assert set(w.away) == {2} and w.dead == set()
+    w._handle(up(2))  # back before the run began: simply up
+    assert w.alive == {1, 2} and w.away == {} and w.dead == set()
     assert not w.supervisor_up
     w._handle(up(None, role="supervisor"))
     assert w.supervisor_up
     w._handle(up(None, False, role="supervisor"))
     assert not w.supervisor_up
+
+
+def test_an_agent_out_of_touch_mid_run_is_taken_back_at_the_next_step_or_lost(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    w = world(scenario(lease_ms=100, rejoin_timeout=0.3))
+    w.alive, w.running = {1, 2, 3}, True
+    w._handle(up(2, False))
+    w._handle(up(3, False))
+    assert w.alive == {1} and set(w.away) == {2, 3} and w._off() == {2, 3}
+    w._handle(up(2))  # back: taken back at the start of the next step, not mid-step
+    assert w.returning == {2} and 2 not in w.alive
+    with caplog.at_level(logging.WARNING, logger="world"):
+        w._roll_call(4)
+    assert w.alive == {1, 2} and set(w.away) == {3} and w._rejoined == {2}
+    assert "step 4: agent 2 is back after" in caplog.text
+    w.away[3] -= 0.3  # its rejoin_timeout has run out
+    w._roll_call(5)
+    assert w.dead == {3} and w.away == {} and 3 not in w.alive
+    assert w._lost_why == {
+        3: "did not come back within network.rejoin_timeout = 0.3 s of its liveliness token going"
+    }
+    w._handle(up(3))  # too late: lost for good
+    assert w.dead == {3} and 3 not in w.alive and w.returning == set()
+
+
+def test_an_agent_whose_process_ended_is_lost_at_once() -> None:
+    w = world()
+    w.alive, w.running = {1, 2, 3}, True
+    w._handle(up(2, False))
+    w._handle(sample(KEYS.exited, encode(Exited(agent=2, code=-9))))
+    w._handle(sample(KEYS.exited, encode(Exited(agent=9, code=1))))  # no such agent
+    w._handle(sample(KEYS.exited, b"junk"))
+    assert w.dead == {2} and w.away == {} and w.malformed == 1
+    assert w._lost_why == {2: "ended (its process exited with code -9, seen by fleet up)"}
 
 
 def test_a_command_counts_only_on_its_own_key_and_anything_else_is_malformed() -> None:
@@ -304,7 +340,8 @@ def test_a_supervisor_gone_without_its_ack_is_unconfirmed(
     monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     monkeypatch.setattr(world_node, "ACK_GRACE_S", 0.2)
-    w = world(scenario(end_timeout=5.0))
+    # gone, and not back within rejoin_timeout (the longer of the two graces)
+    w = world(scenario(end_timeout=5.0, lease_ms=100, rejoin_timeout=0.3))
     w.supervisor_up = True
     fill(w, up(None, False, role="supervisor"))
     with caplog.at_level(logging.ERROR, logger="world"):
@@ -329,7 +366,7 @@ def test_collect_waits_no_longer_for_an_agent_that_leaves(caplog: pytest.LogCapt
     with caplog.at_level(logging.WARNING, logger="world"):
         got = w._collect(0)
     assert list(got) == [1] and got[1].cmd.u == 0.7
-    assert w.dead == {2}
+    assert set(w.away) == {2} and w.dead == set()  # out of touch, and not waited for
     assert "no command" not in caplog.text  # it did not wait for its deadline
 
 
@@ -513,10 +550,14 @@ def play(
     ack: bool = True,
     supervisor: bool = True,
     leave: Callable[[int, Obs], int | None] | None = None,
+    back: Callable[[State], int | None] | None = None,
+    exited: dict[int, int] | None = None,
 ) -> Seen:
     """Run ``node`` against the test's fake agents (and supervisor), until the world has
     returned and everything it sent has come: each observation is answered with ``answer``;
-    ``leave`` may name an agent whose liveliness token goes instead of its answer."""
+    ``leave`` may name an agent whose liveliness token goes instead of its answer (and then,
+    with ``exited``, the launcher says its process ended with that code), and ``back``, at a
+    state, one whose token comes back."""
     q: queue.SimpleQueue[Any] = queue.SimpleQueue()
     seen = Seen()
     with world_thread(node, q), open_session(client(port)) as s:
@@ -555,6 +596,8 @@ def play(
                 gone = leave(i, msg) if leave is not None else None
                 if gone is not None:
                     tokens.pop(gone).undeclare()
+                    if exited is not None and gone in exited:
+                        s.put(KEYS.exited, encode(Exited(agent=gone, code=exited[gone])))
                     continue
                 for k, data in answer(i, msg):
                     if k not in pubs:
@@ -564,6 +607,9 @@ def play(
                 seen.ends[int(key.split("/")[-2])] = msg
             elif isinstance(msg, State):
                 seen.states.append(msg)
+                returns = back(msg) if back is not None else None
+                if returns is not None and returns not in tokens:
+                    tokens[returns] = s.liveliness().declare_token(KEYS.alive_agent(returns))
             elif isinstance(msg, Done):
                 seen.done = msg
                 if ack:
@@ -617,30 +663,79 @@ def test_a_lockstep_run_against_fake_agents() -> None:
     assert done.links == [LinkCount(6, 6, 0, 0), LinkCount(0, 0, 0, 0), LinkCount(0, 0, 0, 0)]
 
 
-def test_a_lockstep_run_goes_on_without_an_agent_that_leaves(
+def leaves_at_step_2(i: int, o: Obs) -> int | None:
+    """Agent 3's token goes when it gets step 2's observation, instead of its answer."""
+    return 3 if (i, o.k) == (3, 2) else None
+
+
+def answer_all(i: int, obs: Obs) -> list[tuple[str, bytes]]:
+    return [(KEYS.cmd(i), cmd_bytes(obs.k, i, COMMANDS[i]))]
+
+
+def test_a_lockstep_world_waits_for_an_agent_out_of_touch_and_takes_it_back(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
     port = free_tcp_port()
-    # command_timeout 30 s: a world that waited for the agent gone would not end in time
-    node = world(scenario(end_timeout=0.3, command_timeout=30.0), opts=hub(port))
-
-    def answer(i: int, obs: Obs) -> list[tuple[str, bytes]]:
-        return [(KEYS.cmd(i), cmd_bytes(obs.k, i, COMMANDS[i]))]
-
+    # command_timeout 30 s: a world that waited for a command of the agent away would not end
+    node = world(scenario(command_timeout=30.0), opts=hub(port))
     with caplog.at_level(logging.WARNING, logger="world"):
         seen = play(
-            node, port, answer, ack=False, leave=lambda i, o: 3 if (i, o.k) == (3, 2) else None
+            node,
+            port,
+            answer_all,
+            leave=leaves_at_step_2,
+            back=lambda st: 3 if st.k == 2 else None,  # back once step 2 is over
         )
+    assert seen.rc == 0
+    assert "agent 3 is out of touch" in caplog.text
+    assert "step 3: waiting up to 10 s for agent(s) [3] to come back" in caplog.text
+    assert "step 3: agent 3 is back after" in caplog.text
+    # it missed only the step it left at: the world waited for it at step 3
+    assert [(o.k, o.rejoined) for o in seen.obs[3]] == [
+        (0, False), (1, False), (2, False), (3, True), (4, False), (5, False),
+    ]  # fmt: skip
+    for st in seen.states:
+        if st.k == 2:
+            assert st.stopped == [3] and st.away == [3] and st.cmd[2] == STOP
+        else:
+            assert st.stopped == [] and st.away == [] and st.cmd[2] == COMMANDS[3]
+        assert st.dead == [] and st.lost == []
+    assert seen.done is not None and (seen.done.k, seen.done.reason) == (5, "horizon")
+
+
+def test_an_agent_not_back_within_rejoin_timeout_is_lost_and_the_run_goes_on(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    port = free_tcp_port()
+    sc = scenario(end_timeout=0.3, command_timeout=30.0, lease_ms=100, rejoin_timeout=0.3)
+    node = world(sc, opts=hub(port))
+    with caplog.at_level(logging.WARNING, logger="world"):
+        seen = play(node, port, answer_all, ack=False, leave=leaves_at_step_2)
     assert seen.rc == EXIT_UNCONFIRMED  # no Ack came
     assert "did not confirm step 5" in caplog.text
-    assert "agent 3 is gone" in caplog.text
     assert [o.k for o in seen.obs[3]] == [0, 1, 2]  # nothing for it after it went
+    why = "did not come back within network.rejoin_timeout = 0.3 s of its liveliness token going"
     for st in seen.states:
         if st.k < 2:
-            assert st.stopped == [] and st.dead == []
-        else:  # from the step it left at (the world stopped waiting for it there)
-            assert st.stopped == [3] and st.dead == [3] and st.cmd[2] == STOP
+            assert st.stopped == [] and st.away == [] and st.dead == []
+        elif st.k == 2:  # away from the step it left at
+            assert st.stopped == [3] and st.away == [3] and st.dead == []
+        else:  # the world waited rejoin_timeout at step 3, then lost it for good
+            assert st.stopped == [3] and st.away == [] and st.dead == [3]
+            assert st.cmd[2] == STOP and st.lost == ([(3, why)] if st.k == 3 else [])
     assert seen.done is not None and (seen.done.k, seen.done.reason) == (5, "horizon")
+
+
+def test_an_agent_whose_process_ended_is_not_waited_for() -> None:
+    port = free_tcp_port()
+    # rejoin_timeout 60 s, command_timeout 30 s: a world that waited would not end in time
+    node = world(scenario(command_timeout=30.0, rejoin_timeout=60.0), opts=hub(port))
+    seen = play(node, port, answer_all, leave=leaves_at_step_2, exited={3: -9})
+    assert seen.rc == 0
+    why = "ended (its process exited with code -9, seen by fleet up)"
+    lost = [(st.k, st.lost) for st in seen.states if st.lost]
+    assert lost == [(lost[0][0], [(3, why)])] and lost[0][0] in (2, 3)
+    assert all(3 in st.dead for st in seen.states[lost[0][0] :])
 
 
 def test_realtime_stops_an_agent_whose_command_is_stale() -> None:

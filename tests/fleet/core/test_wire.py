@@ -35,6 +35,7 @@ from fleet.core.wire import (
     Done,
     End,
     Event,
+    Exited,
     FaultAck,
     FaultReq,
     Finished,
@@ -74,6 +75,7 @@ WIRE_TYPES: tuple[type[msgspec.Struct], ...] = (
     Finished,
     FaultReq,
     FaultAck,
+    Exited,
 )
 SETTINGS = settings(derandomize=True, database=None, deadline=None, max_examples=200)
 
@@ -129,6 +131,7 @@ def _state(**over: Any) -> State:
 
 SAMPLES: list[msgspec.Struct] = [
     Obs(k=0, t=0.0, x=0.0, y=-0.0, theta=0.0, nbrs=[]),
+    Obs(k=7, t=0.07, x=0.0, y=0.0, theta=0.0, nbrs=[], rejoined=True),
     Obs(
         k=U64,
         t=BIG,
@@ -157,7 +160,9 @@ SAMPLES: list[msgspec.Struct] = [
         y=[-math.inf, TINY],  # Frame arrays are plain floats: the world records what it has
         cmd=[Command(math.nan, math.inf, -math.inf, -0.0, 1), Command(TINY, BIG, -BIG, 0.0, 0)],
         stopped=[1, 2],
+        away=[1],
         dead=[2],
+        lost=[(2, "did not come back ✓"), (U64, "")],
         rtf=0.0,
         late=0,
         links=[False, True, False],
@@ -179,6 +184,9 @@ SAMPLES: list[msgspec.Struct] = [
     Stats(id=4, steps=U64, received={1: U64, 2: 0, -1: 3}, malformed=U64),
     Ack(k=-1),
     Ack(k=U64),
+    Ack(k=9, missing=[(0, 0), (3, U64)]),
+    Exited(agent=0, code=-9),
+    Exited(agent=U64, code=2**63 - 1),
     Progress(k=0, steps=0, t=0.0, rtf=0.0, events={}),
     Progress(k=100, steps=1619, t=-0.0, rtf=math.inf, events={"goal_reached": 4, "": 0}),
     Event(step=0, t=0.0, kind="goal_reached", agents=[]),
@@ -193,6 +201,7 @@ SAMPLES: list[msgspec.Struct] = [
         hearing=[Hearing(1, 2, True, True, True, 0.25), Hearing(2, 1, False, True, False, None)],
     ),
     Event(step=8, t=0.08, kind="link_drop", agents=[1, 2], cause="loss"),
+    Event(step=9, t=0.09, kind="steps_missed", agents=[], detail="steps 3 to 8", value=6.0),
     Finished(path="", steps=0, last_k=-1, world_k=None, reason=""),
     Finished(path="/tmp/ü.mcap", steps=U64, last_k=U64, world_k=-1, reason="incomplete"),
 ]

@@ -20,6 +20,7 @@ from fleet.core.config import Scenario, parse_scenario
 from fleet.supervisor import monitor as monitor_mod
 from fleet.supervisor.monitor import (
     AGENT_LOST,
+    AGENT_REJOINED,
     COMMAND_MISSING,
     GOAL_REACHED,
     LINK_DROP,
@@ -584,6 +585,59 @@ def test_stopped_and_dead_agents_give_command_missing_and_agent_lost_once() -> N
     assert [(e.kind, tuple(e.agents)) for e in chk.events] == [(AGENT_LOST, (5,))]
     assert "liveliness" in chk.events[0].detail and m.lost == [5]
     assert m.observe(3, 1.03, P0, heard, stopped=[3, 5], dead=[5]).events == []
+
+
+def test_an_agent_away_and_back_is_rejoined_once_and_its_silence_is_caused_by_it() -> None:
+    m = Monitor(scenario())
+    heard = {7: [], 3: [7], 5: [7, 3]}
+    m.observe(0, 0.0, P0, heard)
+    # agent 3 out of touch from step 10: stopped, and 5 stops hearing it (not a loss: it is away)
+    chk = m.observe(10, 0.1, P0, {7: [], 3: [], 5: [7]}, stopped=[3], away=[3])
+    assert [(e.kind, tuple(e.agents)) for e in chk.events] == [(COMMAND_MISSING, (3,))]
+    assert m.away == [3]
+    drops = kinds(m.observe(60, 0.6, P0, {7: [], 3: [], 5: [7]}, stopped=[3], away=[3]).events,
+                  LINK_DROP)  # fmt: skip
+    assert [(tuple(e.agents), e.cause) for e in drops] == [((5, 3), "away")]
+    assert "agent 3 is out of touch" in drops[0].detail
+    chk = m.observe(70, 0.7, P0, heard)  # back, driven again
+    (back,) = kinds(chk.events, AGENT_REJOINED)
+    assert back.agents == [3] and back.step == 70 and back.value == pytest.approx(0.6)
+    assert "out of touch from step 10 (t = 0.100 s), 60 steps" in back.detail
+    assert m.away == [] and m.lost == [] and m.counts[AGENT_REJOINED] == 1
+    assert kinds(m.observe(71, 0.71, P0, heard).events, AGENT_REJOINED) == []
+
+
+def test_an_agent_lost_for_good_says_why() -> None:
+    m = Monitor(scenario())
+    heard = {7: [], 3: [7], 5: [7, 3]}
+    m.observe(10, 0.1, P0, heard, stopped=[3], away=[3])
+    # the world's own words win; else a rejoin_timeout run out after its token went
+    why = "ended (its process exited with code -9, seen by fleet up)"
+    chk = m.observe(11, 0.11, P0, heard, stopped=[3, 5], dead=[3, 5], lost={3: why})
+    lost = kinds(chk.events, AGENT_LOST)
+    assert [(tuple(e.agents), e.detail) for e in lost] == [
+        ((3,), f"agent 3 {why}: stopped for good"),
+        ((5,), "agent 5's process disappeared (liveliness token gone): stopped for good"),
+    ]
+    assert kinds(chk.events, AGENT_REJOINED) == [] and m.away == []
+    m2 = Monitor(scenario())
+    m2.observe(10, 0.1, P0, heard, stopped=[3], away=[3])
+    (ev,) = kinds(m2.observe(12, 0.12, P0, heard, stopped=[3], dead=[3]).events, AGENT_LOST)
+    assert ev.detail == (
+        "agent 3 did not come back within network.rejoin_timeout = 10 s of its liveliness "
+        "token going (step 10): stopped for good"
+    )
+
+
+def test_steps_missed_is_an_event_of_the_run_counted_with_the_others() -> None:
+    m = Monitor(scenario())
+    ev = m.steps_missed(3, 5, 6)
+    assert (ev.kind, ev.step, ev.agents, ev.value) == ("steps_missed", 6, [], 3)
+    assert ev.t == pytest.approx(0.06) and m.counts["steps_missed"] == 1
+    assert ev.line() == (
+        "step 6 t=0.060s steps_missed: steps 3 to 5 (3 steps) are not in the record: "
+        "the supervisor was out of touch with the world"
+    )
 
 
 def test_link_stats_combine_the_radios_counts_and_the_ages_used() -> None:

@@ -537,7 +537,7 @@ def test_the_world_vanishing_mid_run_ends_the_record_as_world_lost(
     start: Callable[..., FakeWorld], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(sup_node, "WORLD_QUIET_S", 0.3)
-    w = start()
+    w = start(lease_ms=100, rejoin_timeout=0.5)  # not back within 0.5 s: lost
     keys = w.keys
     w.steps(range(3))
     assert w.said.wait(Progress, lambda p: p.k == 2)
@@ -568,6 +568,85 @@ def test_the_world_token_going_while_its_data_still_flows_is_not_a_loss(
     assert (fin.steps, fin.reason) == (5, "horizon")
 
 
+def lose_touch(w: FakeWorld) -> None:
+    """The supervisor's view of its session dropping and coming back: the world's token goes
+    (as Zenoh says when a link closes) and comes back (as when the client reconnects), each
+    seen by the supervisor before the next."""
+    sup = w.sup
+    assert sup is not None
+    w.drop_token(w.keys.alive_world)
+    wait_until("the supervisor to see the world go", lambda: sup.world_gone)
+    w.token(w.keys.alive_world)
+    wait_until("the supervisor to see the world back", lambda: not sup.world_gone)
+
+
+def test_steps_missed_out_of_touch_are_an_event_the_summary_and_the_ack_say(
+    start: Callable[..., FakeWorld],
+) -> None:
+    w = start()
+    keys = w.keys
+    w.steps(range(3))
+    assert w.said.wait(Progress, lambda p: p.k == 2)
+    lose_touch(w)
+    w.steps(range(6, 9))  # steps 3 to 5 went while it was out of touch
+    w.put(keys.done, done(8))
+    ack = w.said.wait(Ack)
+    assert (ack.k, ack.missing) == (8, [(3, 5)])
+    gap = w.said.wait(Event, lambda e: e.kind == "steps_missed")
+    assert (gap.step, gap.value, gap.agents) == (6, 3, [])
+    assert gap.detail.startswith("steps 3 to 5 (3 steps) are not in the record")
+    fin = finished(w)
+    assert (fin.steps, fin.last_k, fin.world_k, fin.reason) == (6, 8, 8, "horizon")
+    rec = w.record()
+    assert rec.complete and [s.k for s in rec.steps] == [0, 1, 2, 6, 7, 8]
+    assert [e for e in rec.events if e.kind == "steps_missed"] == [gap]
+    sm = rec.summary
+    assert sm is not None and sm.missing_steps == [(3, 5)] and sm.reason == "horizon"
+    assert sm.malformed is not None and sm.malformed["supervisor"] == 0
+
+
+def test_out_of_touch_when_the_run_ends_the_last_steps_are_missing(
+    start: Callable[..., FakeWorld],
+) -> None:
+    w = start()
+    keys = w.keys
+    w.steps(range(3))
+    assert w.said.wait(Progress, lambda p: p.k == 2)
+    lose_touch(w)
+    w.put(keys.done, done(5))  # the world ended while it was out of touch
+    ack = w.said.wait(Ack)
+    assert (ack.k, ack.missing) == (5, [(3, 5)])
+    fin = finished(w)
+    assert (fin.steps, fin.last_k, fin.world_k, fin.reason) == (3, 5, 5, "horizon")
+    rec = w.record()
+    (gap,) = [e for e in rec.events if e.kind == "steps_missed"]
+    assert gap.step == 5 and gap.value == 3
+    assert rec.summary is not None and rec.summary.missing_steps == [(3, 5)]
+
+
+def test_a_step_skipped_with_no_loss_of_touch_is_not_the_runs(
+    start: Callable[..., FakeWorld], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A state that skips steps while the world's token never went is held a moment (the
+    token's going may be on its way), then dropped: it cannot open a gap in the record."""
+    monkeypatch.setattr(sup_node, "HOLD_S", 0.2)
+    w = start()
+    keys = w.keys
+    sup = w.sup
+    assert sup is not None
+    w.steps(range(2))
+    w.put(keys.state, state(7))  # the future, with the world in touch all along
+    wait_until("the skipping state to be dropped", lambda: sup.malformed == 1)
+    w.steps(range(2, 4))
+    w.put(keys.done, done(3))
+    assert w.said.wait(Ack) == Ack(k=3, missing=[])
+    finished(w)
+    rec = w.record()
+    assert [s.k for s in rec.steps] == [0, 1, 2, 3]
+    assert rec.summary is not None and rec.summary.missing_steps is None
+    assert [e for e in rec.events if e.kind == "steps_missed"] == []
+
+
 def test_a_stop_request_ends_the_record_as_interrupted(start: Callable[..., FakeWorld]) -> None:
     w = start()
     w.steps(range(3))
@@ -587,7 +666,7 @@ def test_a_run_that_never_shows_up_is_a_launch_error_and_still_a_readable_record
     tmp_path: Path, run_id: str
 ) -> None:
     # no world token, nothing on the run's keys: after ready_timeout + 2 command_timeout
-    doc = scenario_doc(ready_timeout=0.4, command_timeout=0.1)
+    doc = scenario_doc(ready_timeout=0.4, command_timeout=0.1, lease_ms=100, rejoin_timeout=0.2)
     w = FakeWorld(tmp_path, doc, run_id)
     with open_session(ZenohOptions(mode="router", listen=(w.endpoint,))) as s:
         w.open(s)
@@ -599,7 +678,7 @@ def test_a_run_that_never_shows_up_is_a_launch_error_and_still_a_readable_record
         finally:
             w.stop()
     assert isinstance(w.error, LaunchError), repr(w.error)
-    assert f"nothing from run {run_id} for 0.6 s (the world never appeared)" in str(w.error)
+    assert f"nothing from run {run_id} for 0.8 s (the world never appeared)" in str(w.error)
     # a failure, said as one (not "interrupted", which is a stop someone asked for)
     assert (fin.steps, fin.last_k, fin.world_k, fin.reason) == (0, -1, None, "failed")
     rec = read_record(w.out)
