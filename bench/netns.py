@@ -1,4 +1,5 @@
-"""Emulated hosts for the multi-host system tests: Linux network namespaces and a bridge.
+"""Emulated hosts for the multi-host system tests and ``bench.soak``: Linux network namespaces
+and a bridge.
 
 :func:`build` makes one namespace per host, plus one that holds only a bridge, and joins each
 host to the bridge with a veth pair: ``eth0`` in the host, ``p-<n>`` on the bridge. Hosts get
@@ -99,6 +100,11 @@ class Network:
         """Take ``host``'s only interface down, inside its namespace: it is cut off."""
         h = self.hosts[host]
         ip("-n", h.ns, "link", "set", h.dev, "down")
+
+    def link_up(self, host: str) -> None:
+        """Bring ``host``'s interface back up (its address and route come back with it)."""
+        h = self.hosts[host]
+        ip("-n", h.ns, "link", "set", h.dev, "up")
 
     def host_of(self, pid: int) -> str | None:
         """The host whose namespace process ``pid`` is in now (``ip netns identify``), or None

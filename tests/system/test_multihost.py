@@ -12,17 +12,24 @@ skips these tests, saying why.
 
 * Lockstep: the paper scenario across the four hosts records every step, every process exits
   0, and the trajectories are ``fleet sim``'s, float for float.
-* Realtime, one agent host cut off mid-run (its only interface taken down): the world loses
-  exactly that host's agents (``agent_lost`` for 3 and 4, stopped from then on) and runs on to
-  its horizon with the others; the world and the supervisor finish with code 0 and a complete
-  record; nothing the test started is left; the cut-off agents notice that the world is gone
-  once its lease runs out and exit by themselves (code 0, "world gone"); the healthy host's
-  agents keep being driven and their stats reach the record.
+* Realtime, one agent host cut off for good (its only interface taken down): once their
+  lease runs out the world holds that host's agents out of touch, and once
+  ``[network] rejoin_timeout`` (2 s here) has passed without them it loses exactly them
+  (``agent_lost`` for 3 and 4, stopped from then on) and runs on to its horizon with the
+  others; the world and the supervisor finish with code 0 and a complete record; nothing the
+  test started is left; the cut-off agents wait as long for the world, then exit by themselves
+  (code 0, "world lost"); the healthy host's agents keep being driven and their stats reach
+  the record.
+* Realtime, the same host cut off for 3 s, then back (its interface up again): Zenoh's
+  clients reconnect by themselves, the world takes both agents back (``agent_rejoined``, no
+  ``agent_lost``), drives them again to the end, and every process ends in order with a
+  complete record.
 
 If the healthy host's agents stop being driven after the cut (the hub stalled, whatever the
-cause: Zenoh's TCP linger on closing links, eclipse-zenoh/zenoh#1101, is one that the world's 8
-receive threads are there to keep off; tests/system/test_zenoh_runtime.py checks Zenoh gets
-them), the test fails: that is a fault to fix, not an expectation.
+cause: Zenoh's TCP linger on closing links, eclipse-zenoh/zenoh#1101, is one that the world's
+receive threads, one per possible client and more, are there to keep off;
+tests/system/test_zenoh_runtime.py checks Zenoh gets them), the test fails: that is a fault
+to fix, not an expectation.
 """
 
 from __future__ import annotations
@@ -31,9 +38,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 
-import netns
 import pytest
-from netns import NetnsUnavailable, Network
 from syshelp import (
     FLEET,
     PAPER,
@@ -48,6 +53,8 @@ from syshelp import (
     wait_for,
 )
 
+from bench import netns
+from bench.netns import NetnsUnavailable, Network
 from fleet.core.config import load_scenario
 from fleet.record.reader import RecordData, read_record
 
@@ -63,6 +70,12 @@ RUN_DEADLINE_S = 120.0
 #: the realtime run: horizon (s of sim = wall time) and the record's length before the cut
 RT_HORIZON_S = 8.0
 CUT_AFTER_STEPS = 50
+#: the cut-for-good run's rejoin_timeout (s): short, so that the loss comes well before the end
+RT_REJOIN_S = 2.0
+#: the cut-and-restore run: the link is down this long (at least until the world has seen both
+#: agents go), and the horizon leaves time to be driven again after their return
+DOWN_S = 3.0
+RESTORE_HORIZON_S = 20.0
 #: the healthy agents must still be driven this near the end (0.5 s): a hub that stalls after
 #: the cut and does not recover fails, while a step or two of load-made staleness does not
 LAST_STEPS = 50
@@ -231,7 +244,10 @@ def test_an_agent_host_cut_off_mid_run_loses_exactly_its_agents(
     tmp_path: Path, net: Network, procs: Procs, run_id: str
 ) -> None:
     cfg = config_copy(
-        PAPER, tmp_path / "rt.toml", run={"horizon": RT_HORIZON_S, "stop_when_done": False}
+        PAPER,
+        tmp_path / "rt.toml",
+        run={"horizon": RT_HORIZON_S, "stop_when_done": False},
+        network={"rejoin_timeout": RT_REJOIN_S},
     )
     sc = load_scenario(cfg)
     cut, kept = AGENT_HOSTS[CUT_HOST], AGENT_HOSTS[KEPT_HOST]
@@ -265,7 +281,8 @@ def test_an_agent_host_cut_off_mid_run_loses_exactly_its_agents(
     world_log = started["world"].stderr
     assert "the supervisor confirmed every step up to" in world_log, report
     for i in sc.ids:
-        assert (f"agent {i} is gone" in world_log) == (i in cut), report
+        assert (f"agent {i} is out of touch" in world_log) == (i in cut), report
+        assert (f"agent {i} did not come back within" in world_log) == (i in cut), report
 
     rec = read_record(out)
     assert rec.complete and rec.summary is not None
@@ -283,6 +300,11 @@ def test_an_agent_host_cut_off_mid_run_loses_exactly_its_agents(
         # their commands went stale first (stale_after 0.1 s < the lease), then they were lost
         missing = [e.step for e in events(rec, "command_missing") if i in e.agents]
         assert any(k <= lost_step for k in missing), (i, missing, lost_step)
+        (ev,) = [e for e in events(rec, "agent_lost") if e.agents == [i]]
+        assert "did not come back within network.rejoin_timeout = 2 s" in ev.detail, ev
+        # out of touch (its token gone) before it was lost, and never taken back
+        assert any(i in s.away for s in rec.steps[:lost_step]), f"agent {i} was never away"
+    assert events(rec, "agent_rejoined") == []
     n_of = {i: n for n, i in enumerate(sc.ids)}
     for s in rec.steps[lost_step:]:
         for i in cut:
@@ -294,8 +316,9 @@ def test_an_agent_host_cut_off_mid_run_loses_exactly_its_agents(
     # the cut left standing in its way; that is the scenario, not the network)
     assert_nothing_left(net, started)
 
-    # the cut-off agents noticed that the world had gone (its lease ran out) and exited; not
-    # on their own idle timeout, which would mean they never saw it go
+    # the cut-off agents noticed that the world had gone (its lease ran out), waited
+    # rejoin_timeout for it and exited; not on their own idle timeout, which would mean they
+    # never saw it go
     for i in cut:
         rc, t_exit = exits[f"agent {i}"]
         err = started[f"agent {i}"].stderr
@@ -304,7 +327,7 @@ def test_an_agent_host_cut_off_mid_run_loses_exactly_its_agents(
             f"{t_exit - t_cut:.1f} s after the cut, on its own idle timeout\n{report}"
         )
         assert rc == 0, f"agent {i} exited {rc}\n{report}"
-        assert "exit (world gone)" in err, report
+        assert "the world is out of touch" in err and "exit (world lost)" in err, report
 
     # the healthy host's agents kept going: driven after the loss, their stats in the record
     problems = []
@@ -320,3 +343,80 @@ def test_an_agent_host_cut_off_mid_run_loses_exactly_its_agents(
         if str(i) not in received:
             problems.append(f"agent {i}'s stats are not in the record")
     assert not problems, "; ".join(problems) + f"\n{report}"
+
+
+@pytest.mark.timeout(240)
+def test_an_agent_host_cut_off_and_restored_has_its_agents_rejoin(
+    tmp_path: Path, net: Network, procs: Procs, run_id: str
+) -> None:
+    cfg = config_copy(
+        PAPER,
+        tmp_path / "restore.toml",
+        run={"horizon": RESTORE_HORIZON_S, "stop_when_done": False},
+    )
+    sc = load_scenario(cfg)
+    cut = AGENT_HOSTS[CUT_HOST]
+    out = tmp_path / "restore.mcap"
+    started = start_roles(net, procs, cfg, run_id, out, "--clock", "realtime")
+    assert_on_their_hosts(net, started)
+
+    def under_way() -> RecordData | None:
+        rec = try_read(out)
+        return rec if rec is not None and len(rec.steps) >= CUT_AFTER_STEPS else None
+
+    before = wait_for(
+        f"{CUT_AFTER_STEPS} steps in the record",
+        under_way,
+        90.0,
+        interval=0.1,
+        alive=early_exit(started),
+    )
+    k_cut = before.steps[-1].k
+    t_cut = time.monotonic()
+    net.link_down(CUT_HOST)
+    world = started["world"]
+    # down until the world has seen both agents go (their lease ran out) and DOWN_S is over:
+    # the world's own words say when, not a sleep
+    wait_for(
+        "the world to see the cut-off agents go",
+        lambda: all(f"agent {i} is out of touch" in world.stderr for i in cut),
+        60.0,
+        alive=early_exit(started),
+    )
+    wait_for(f"{DOWN_S:g} s of the link down", lambda: time.monotonic() - t_cut >= DOWN_S, 60.0)
+    net.link_up(CUT_HOST)
+    exits = wait_exits(started, 120.0)
+    codes = {n: rc for n, (rc, _) in exits.items()}
+    report = f"{codes}\n{outputs(started)}"
+    assert codes == dict.fromkeys(started, 0), report
+    for i in sc.ids:
+        assert "exit (horizon)" in started[f"agent {i}"].stderr, report
+    world_log = world.stderr
+    assert "the supervisor confirmed every step up to" in world_log, report
+    for i in cut:
+        assert f"agent {i} is back after" in world_log, report
+
+    rec = read_record(out)
+    assert rec.complete and rec.summary is not None
+    assert rec.summary.reason == "horizon" and rec.summary.world_k == sc.steps
+    assert [s.k for s in rec.steps] == list(range(sc.steps + 1)), "a step is missing"
+    assert rec.summary.missing_steps is None and rec.summary.agents_lost == []
+    assert events(rec, "agent_lost") == []
+    back = {e.agents[0]: e for e in events(rec, "agent_rejoined")}
+    assert sorted(back) == list(cut), rec.events
+    for i in cut:
+        ev = back[i]
+        away = [s.k for s in rec.steps if i in s.away]
+        assert away and away[0] > k_cut and ev.step == away[-1] + 1, (i, away[:3], ev)
+        # driven again after its return, to the end (its commands come again)
+        driven = [s.k for s in rec.steps[ev.step :] if i not in s.stopped]
+        assert driven, f"agent {i} was never driven after it rejoined at step {ev.step}"
+        assert any(s.k >= sc.steps - LAST_STEPS for s in rec.steps if s.k in set(driven)), (
+            f"agent {i} was not driven near the end after it rejoined\n{report}"
+        )
+    # the gap shows in the links' counts: positions from and to the cut agents were blocked
+    stats = {tuple(st.link): st for st in rec.summary.link_stats or []}
+    assert stats[(4, 1)].blocked > 0 and stats[(3, 1)].blocked > 0, stats
+    received = rec.summary.received or {}
+    assert {str(i) for i in sc.ids} == set(received), f"stats missing: {received}"
+    assert_nothing_left(net, started)

@@ -11,9 +11,10 @@ from __future__ import annotations
 import subprocess
 import sys
 
-import netns
 import pytest
-from netns import NetnsError, NetnsUnavailable
+
+from bench import netns
+from bench.netns import NetnsError, NetnsUnavailable
 
 
 def build(names: tuple[str, ...]) -> netns.Network:

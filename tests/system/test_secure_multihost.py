@@ -21,11 +21,11 @@ import subprocess
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-import netns
 import pytest
-from netns import NetnsUnavailable, Network
 from syshelp import FLEET, PAPER, Proc, Procs, assert_same_run, config_copy, try_read, wait_for
 
+from bench import netns
+from bench.netns import NetnsUnavailable, Network
 from fleet.net.identity import SUPERVISOR, WORLD, agent_role
 from fleet.record.reader import RecordData, read_record
 
