@@ -2,7 +2,8 @@
 
 * **Machine facts**: :func:`machine`, the one line every benchmark prints first.
 * **/proc**: a process's RSS and CPU time (:func:`proc_stat`, :func:`proc_cpu`), its children and
-  its tree, its role in a fleet run (:func:`role_of`), and :class:`ProcSampler`, which polls
+  its tree, its start time, :class:`Tracker` (every process started and its descendants, and
+  which are left), its role in a fleet run (:func:`role_of`), and :class:`ProcSampler`, which polls
   a set of processes (and a parent's children) in a thread and snapshots their CPU time when a
   log shows the stepping phase's first and last lines.
 * **Processes**: :func:`spawn` (from the repository's root, so that ``-m bench.<name>`` and
@@ -197,6 +198,77 @@ def role_of(pid: int) -> str:
                 return f"agent {plan.split('.')[0].removeprefix('agent-')}"
             return role
     return f"pid {pid}"
+
+
+def start_time(pid: int) -> int | None:
+    """A process's start time (clock ticks since boot), to tell a reused pid apart; None if
+    it is gone."""
+    fields = _stat(pid)
+    return int(fields[19]) if fields else None
+
+
+class Tracker:
+    """Every process started from here (by :func:`spawn`, each in a session of its own) and
+    every descendant of one seen since, polled in a thread while entered: :meth:`left` names
+    those still there once they should all be gone, and :meth:`end` ends them, by process
+    group and by pid, never by name."""
+
+    def __init__(self, period: float = 0.2) -> None:
+        self.period = period
+        self.started: list[subprocess.Popen[Any]] = []
+        self.seen: dict[int, int] = {}  # pid -> start time
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def add(self, p: subprocess.Popen[Any]) -> subprocess.Popen[Any]:
+        with self._lock:
+            self.started.append(p)
+        self.poll()
+        return p
+
+    def poll(self) -> None:
+        with self._lock:
+            roots = [p.pid for p in self.started if p.poll() is None]
+        for pid in tree(roots):
+            st = start_time(pid)
+            if st is not None:
+                with self._lock:
+                    self.seen.setdefault(pid, st)
+
+    def left(self) -> list[int]:
+        """The processes seen that still exist (a zombie of ours not reaped counts)."""
+        self.poll()
+        with self._lock:
+            seen = dict(self.seen)
+        return sorted(p for p, st in seen.items() if start_time(p) == st and alive(p))
+
+    def end(self) -> None:
+        """SIGKILL what is left: each started process's group, then each pid seen."""
+        for p in self.started:
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(p.pid, signal.SIGKILL)
+        for pid in self.left():
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.kill(pid, signal.SIGKILL)
+        for p in self.started:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(timeout=10)
+
+    def __enter__(self) -> Tracker:
+        def run() -> None:
+            while not self._stop.wait(self.period):
+                self.poll()
+
+        self._thread = threading.Thread(target=run, name="tracker", daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
 
 
 @dataclass(frozen=True)
