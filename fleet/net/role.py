@@ -17,6 +17,7 @@ A :class:`RoleNode` owns what each of them needs and nothing more:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import faulthandler
 import logging
 import math
@@ -24,6 +25,7 @@ import os
 import queue
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -97,17 +99,30 @@ def setup_logging(level: str | None = None) -> None:
         zenoh.try_init_log_from_env()  # type: ignore[no-untyped-call]
 
 
+#: how long after the Python stacks of a hang report its threads as the kernel sees them come
+NATIVE_AFTER_S = 0.5
+
+
 class HangReport:
     """A watchdog on a loop that must move: when :meth:`kick` has not been called for
     ``limit`` seconds, every thread's stack goes to stderr (``faulthandler``, which needs no
     GIL, so it also shows a thread that holds it), once; the process goes on. ``kick`` re-arms
-    at most every ``limit / 4`` s, so it costs next to nothing per step."""
+    at most every ``limit / 4`` s, so it costs next to nothing per step.
+
+    Entered (``with``), it also writes, at the same moment, every thread of the process as the
+    kernel sees it: its name (Zenoh names its own: ``rx-0``, ``tx-0``, ``net-0`` ...), its
+    state, where it sleeps in the kernel (``wchan``) and the top of its kernel stack, so that a
+    thread held in a system call (a TCP close lingering, a futex) shows too, not only the
+    Python ones."""
 
     def __init__(self, limit: float) -> None:
         if not limit > 0:
             raise ValueError(f"HangReport: limit must be > 0, got {limit!r}")
         self.limit = limit
         self._armed_at = -math.inf
+        self._kicked_at = time.monotonic()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
         try:
             self._fd: int | None = sys.stderr.fileno()
         except (AttributeError, OSError, ValueError):
@@ -115,6 +130,7 @@ class HangReport:
 
     def kick(self) -> None:
         now = time.monotonic()
+        self._kicked_at = now
         if self._fd is not None and now - self._armed_at >= self.limit / 4:
             faulthandler.dump_traceback_later(self.limit, repeat=False, file=self._fd)
             self._armed_at = now
@@ -123,13 +139,62 @@ class HangReport:
         if self._fd is not None:
             faulthandler.cancel_dump_traceback_later()
         self._armed_at = -math.inf
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5)
+        self._thread = None
+
+    def _watch(self) -> None:
+        reported = False
+        # half a second after faulthandler's dump, so that the two never interleave
+        after = self.limit + NATIVE_AFTER_S
+        while not self._stop.wait(min(1.0, self.limit / 4)):
+            idle = time.monotonic() - self._kicked_at
+            if idle < after:
+                reported = False
+            elif not reported and self._fd is not None:
+                reported = True
+                with contextlib.suppress(OSError):
+                    os.write(self._fd, native_threads(idle).encode())
 
     def __enter__(self) -> HangReport:
+        self._stop.clear()
+        if self._fd is not None:
+            self._thread = threading.Thread(target=self._watch, name="hang-report", daemon=True)
+            self._thread.start()
         self.kick()
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.cancel()
+
+
+def native_threads(idle: float, pid: int | str = "self", frames: int = 6) -> str:
+    """Every thread of a process as the kernel sees it (/proc): tid, name, state, where it
+    sleeps, and the top of its kernel stack (when the kernel shows it)."""
+    base = f"/proc/{pid}/task"
+    out = [f"hang report: the loop has not moved for {idle:.1f} s; its threads in the kernel:"]
+    try:
+        tids = sorted(os.listdir(base), key=int)
+    except OSError as err:
+        return f"{out[0]} (cannot list them: {err})\n"
+    for tid in tids:
+        t = f"{base}/{tid}"
+
+        def read(name: str, t: str = t) -> str:
+            try:
+                with open(f"{t}/{name}", encoding="ascii", errors="replace") as f:
+                    return f.read()
+            except OSError:
+                return ""
+
+        state = read("stat").rpartition(")")[2].split()[:1]
+        stack = [ln.split("] ", 1)[-1].split("+", 1)[0] for ln in read("stack").splitlines()]
+        out.append(
+            f"  {tid:>7} {read('comm').strip():<16} {''.join(state) or '?'} "
+            f"{read('wchan').strip() or '-':<24} {' < '.join(stack[:frames])}"
+        )
+    return "\n".join(out) + "\n"
 
 
 class RoleNode:

@@ -14,7 +14,7 @@ import threading
 
 import pytest
 
-from fleet.net.role import HangReport
+from fleet.net.role import HangReport, native_threads
 
 DEADLINE_S = 60.0
 
@@ -72,8 +72,16 @@ def test_a_loop_that_stops_moving_gets_every_threads_stack_on_stderr() -> None:
     err = lines(p.stderr)
     seen: list[str] = []
     try:
-        wait_line(err, "Timeout", seen)
-        wait_line(err, "stuck_in_here", seen)
+        # the Python stacks (faulthandler), and every thread as the kernel sees it (the
+        # watchdog thread), in either order
+        for want in ("Timeout", "stuck_in_here", "hang report: the loop has not moved for"):
+            if not any(want in line for line in seen):
+                wait_line(err, want, seen)
+        # its main thread among them, by tid (= its pid), asleep on its read
+        if not any(ln.split()[:1] == [str(p.pid)] for ln in seen):
+            wait_line(err, f" {p.pid} ", seen)
+        (main,) = [ln.split() for ln in seen if ln.split()[:1] == [str(p.pid)]]
+        assert main[2] == "S", seen
         p.stdin.write("go on\n")
         p.stdin.flush()
         out, _ = p.communicate(timeout=DEADLINE_S)
@@ -114,6 +122,33 @@ def test_a_cancelled_report_stays_silent() -> None:
     assert armed == before + 1, "kick() started no watchdog thread"
     assert after == before, "cancel() left the watchdog thread running"
     assert "Timeout" not in err, err
+
+
+def test_native_threads_names_each_thread_its_state_and_where_it_sleeps() -> None:
+    # a child asleep on its stdin: one thread, in state S, named by its command
+    p = subprocess.Popen(
+        [sys.executable, "-c", "import sys; sys.stdin.readline()"],
+        stdin=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        for _ in range(2000):  # until it sleeps in its read (polled, bounded)
+            report = native_threads(15.0, p.pid)
+            if f" {p.pid} " in report and " S " in report:
+                break
+        lines_ = report.splitlines()
+        assert (
+            lines_[0]
+            == "hang report: the loop has not moved for 15.0 s; its threads in the kernel:"
+        )
+        (main,) = [ln for ln in lines_[1:] if ln.split()[0] == str(p.pid)]
+        assert main.split()[1].startswith("python") and main.split()[2] == "S", report
+    finally:
+        assert p.stdin is not None
+        p.stdin.write("\n")
+        p.stdin.close()
+        p.wait(DEADLINE_S)
+    assert "cannot list them" in native_threads(1.0, 2**22 + 7)  # no such process
 
 
 def test_a_limit_that_is_not_positive_is_refused() -> None:
