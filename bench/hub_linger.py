@@ -86,6 +86,7 @@ def run_hub(a: argparse.Namespace) -> int:
 
     times: dict[int, list[float]] = {i: [] for i in range(a.clients)}
     loop: list[float] = []
+    longest: list[float] = [-1, 0.0]  # the client of the longest put, and how long (s)
     stop = threading.Event()
 
     def on_cmd(sample: Any) -> None:
@@ -110,14 +111,18 @@ def run_hub(a: argparse.Namespace) -> int:
         while not stop.is_set():
             loop.append(time.monotonic())
             for i, p in enumerate(pubs):
+                t0 = time.monotonic()
                 p.put(big if i in flood else small)
+                took = time.monotonic() - t0
+                if took > longest[1]:
+                    longest[:] = [i, took]
             t_next += period
             left = t_next - time.monotonic()
             if left > 0:
                 stop.wait(left)
             else:
                 t_next = time.monotonic()
-        Path(a.out).write_text(json.dumps({"times": times, "loop": loop}))
+        Path(a.out).write_text(json.dumps({"times": times, "loop": loop, "put": longest}))
     return 0
 
 
@@ -142,6 +147,8 @@ class Result:
     stall: float  # s: the longest silence of a client that stayed
     loop: float  # s: the longest gap of the hub's publishing loop
     back: float  # s: from the return to the first answer of the slowest away client
+    put: float  # s: the longest single put of the hub's loop
+    put_to_away: bool  # was it a put to a client that went away?
     threads: int
     rss_mb: float
 
@@ -246,7 +253,8 @@ def one_run(variant: str, way: str, n_away: int, a: argparse.Namespace) -> Resul
         after = [t for t in times[i] if t > t_back]
         back = max(back, (after[0] - t_back) if after else t_end - t_back)
     rss = max(x.rss_mb for x in (st, st2) if x is not None) if (st or st2) else 0.0
-    return Result(stall, loop, back, threads, rss)
+    who, took = data["put"]
+    return Result(stall, loop, back, took, 0 <= who < n_away, threads, rss)
 
 
 def _fmt(values: list[float]) -> str:
@@ -302,7 +310,9 @@ def main(argv: list[str] | None = None) -> int:
                 print(
                     f"  {way:6} {n_away} of {a.clients} away  {variant:10}  stall "
                     f"{_fmt([r.stall for r in rs])}  loop {_fmt([r.loop for r in rs])}  back "
-                    f"{_fmt([r.back for r in rs])}  threads {max(r.threads for r in rs):3}  "
+                    f"{_fmt([r.back for r in rs])}  put {_fmt([r.put for r in rs])} "
+                    f"({sum(r.put_to_away for r in rs)} to one away)  "
+                    f"threads {max(r.threads for r in rs):3}  "
                     f"rss {max(r.rss_mb for r in rs):5.1f} MB",
                     flush=True,
                 )

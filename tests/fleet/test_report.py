@@ -297,6 +297,42 @@ def test_event_counts_and_summary_fields(tmp_path: Path) -> None:
     json.dumps(rep, allow_nan=False)
 
 
+def test_a_rejoin_and_missing_steps_are_listed_and_reported(tmp_path: Path) -> None:
+    sc = load_scenario(PAPER)
+    path = tmp_path / "gap.mcap"
+    back = Event(step=6, t=0.06, kind="agent_rejoined", agents=[2], detail="back", value=0.03)
+    gap = Event(step=6, t=0.06, kind="steps_missed", agents=[], detail="steps 3 to 5", value=3)
+    with open_recorder(path, sc, mode="up", clock="realtime") as rec:
+        for k in (0, 1, 2, 6):
+            step = Step(
+                k=k,
+                t=k * 0.01,
+                x=[a.start[0] for a in sc.agents],
+                y=[a.start[1] for a in sc.agents],
+                theta=[0.0] * 4,
+                cmd=[Command(0.0, 0.0, 0.5, 0.0, 0)] * 4,
+                heard=[[]] * 4,
+                links=[True] * 6,
+                stopped=[2] if k == 2 else [],
+                away=[2] if k == 2 else [],
+                c_agents=[1.0] * 6,
+                c_obstacles=[1.0] * 4,
+                c_region=[1.0] * 4,
+            )
+            rec.write_step(step, [gap, back] if k == 6 else [])
+        rec.finish(Summary(steps=4, reason="horizon", world_k=6, missing_steps=[(3, 5)]))
+    got = read_record(path)
+    assert [s.away for s in got.steps] == [[], [], [2], []]
+    rep = summarize(got)
+    assert [list(r) for r in rep["missing_steps"]] == [[3, 5]] and rep["world_k"] == 6
+    assert rep["events"] == {"steps_missed": 1, "agent_rejoined": 1}
+    text = render(rep, got.events)
+    assert "missing steps: 3-5 (the supervisor was out of touch with the world)" in text
+    listed = [line for line in text.splitlines() if line.startswith("  step")]
+    assert [ln.split()[3] for ln in listed] == ["steps_missed", "agent_rejoined"]
+    json.dumps(rep, allow_nan=False)
+
+
 def test_report_of_non_finite_values_is_strict_json(tmp_path: Path) -> None:
     """Non-finite constraint values are counted, not taken as minima; a non-finite position
     gives no final error and reaches nothing; the JSON stays strict."""

@@ -228,6 +228,47 @@ def test_the_robots_are_where_the_steps_say(viewed: Viewed) -> None:
         assert (tf.translation.x, tf.translation.y) == (steps[t].x[a], steps[t].y[a])
 
 
+def test_an_agent_out_of_touch_is_drawn_faint_and_labelled_away(tmp_path: Path) -> None:
+    from fleet.core.control import Command
+    from fleet.core.wire import Event, Summary
+    from fleet.record import open_recorder
+
+    sc = loads_scenario(PAPER.read_text())
+    n = len(sc.ids)
+    path = tmp_path / "away.mcap"
+    back = Event(step=10, t=0.1, kind="agent_rejoined", agents=[2], detail="back", value=0.1)
+    with open_recorder(path, sc, mode="up", clock="realtime") as rec:
+        for k in (0, 10):  # both drawn: the scene is at every 10th step
+            away = [2] if k == 0 else []
+            rec.write_step(
+                Step(
+                    k=k,
+                    t=k * sc.run.dt,
+                    x=[float(a) for a in range(n)],
+                    y=[0.0] * n,
+                    theta=[0.0] * n,
+                    cmd=[Command(0.0, 0.0, 0.0, 0.0, 0)] * n,
+                    heard=[[] for _ in range(n)],
+                    links=[True] * len(sc.hearing_pairs()),
+                    stopped=away,
+                    away=away,
+                    c_agents=[1.0] * (n * (n - 1) // 2),
+                    c_obstacles=[1.0] * n,
+                    c_region=[1.0] * n,
+                ),
+                [back] if k == 10 else [],
+            )
+        rec.finish(Summary(steps=2, reason="horizon"))
+    viewed = _view(path)
+    (first, _), (second, _) = [(scene, t) for t, scene in viewed.decoded[TOPIC_SCENE]]
+    robot = {e.id: e for e in first.entities}["robot/2"]
+    assert robot.texts[0].text == "2 (away)" and robot.cylinders[0].color.a < 0.5
+    robot = {e.id: e for e in second.entities}["robot/2"]
+    assert robot.texts[0].text == "2" and robot.cylinders[0].color.a > 0.5
+    (log,) = [m for _, m in viewed.decoded[TOPIC_LOG] if m.name == "agent_rejoined"]
+    assert log.level == INFO and "agent_rejoined" in log.message
+
+
 def _pairs_drawn(line: Any) -> set[tuple[float, float, float, float]]:
     """The segments of a LineList, as (x0, y0, x1, y1), through its indices if it has any."""
     pts = [(p.x, p.y) for p in line.points]
