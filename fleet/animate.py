@@ -2,7 +2,8 @@
 the PATH), made with matplotlib's animation from the very drawing of ``paths.png``
 (:func:`fleet.plot.paths_figure`): the disc O, the obstacles, starts and goals, each agent's
 whole path faintly; over it, frame by frame, each agent's trail so far, its disc (to scale) and
-heading, the links in range, the violations so far and a clock.
+heading, the links up (from the link events, as ``fleet html`` draws them), the violations so
+far and a clock.
 
 The frames are the record's steps decimated as ``fleet html`` does
 (:func:`fleet.html.frame_rows`): at most ``frames`` of them, evenly spaced, with the last
@@ -12,6 +13,7 @@ extra ``fleet[plot]``, and draws on matplotlib's Agg canvas, never through pyplo
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -25,7 +27,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
 from fleet.core.errors import BadInputError, MissingExtraError, RecordError
-from fleet.html import frame_rows
+from fleet.html import few_links, frame_rows, link_states, read_sampled
 from fleet.plot import (
     GID_END_DISC,
     GID_PATH,
@@ -35,7 +37,7 @@ from fleet.plot import (
     _title,
     paths_figure,
 )
-from fleet.record.reader import RecordData, read_record
+from fleet.record.reader import RecordData
 
 #: the formats ``--out`` may name, by suffix
 FORMATS = (".gif", ".mp4")
@@ -144,10 +146,13 @@ class _Scene:
             gid=GID_CLOCK,
         )
         self.column = {i: n for n, i in enumerate(ids)}
-        self.index = {s.k: row for row, s in enumerate(rec.steps)}
+        self.ks = rec.steps.k.tolist()
         self.violations = [e for e in rec.events if e.kind == VIOLATION]
-        self.xs = [[s.x[n] for s in rec.steps] for n in range(len(ids))]
-        self.ys = [[s.y[n] for s in rec.steps] for n in range(len(ids))]
+        self.xs = rec.steps.x.T.tolist()
+        self.ys = rec.steps.y.T.tolist()
+        self.link_pairs = list(rec.scenario.hearing_pairs()) if few_links(rec.scenario) else []
+        self.link_up = link_states(self.link_pairs, rec.events, [self.ks[r] for r in rows])
+        self.frame_of = {r: f for f, r in enumerate(rows)}
 
     def _relabel(self) -> None:
         """The paths figure's legend, its final discs (hidden here) named as the moving disc."""
@@ -159,7 +164,7 @@ class _Scene:
         labels = [FINAL_DISC_MOVING if lb.startswith(FINAL_DISC) else lb for lb in labels]
         old.remove()
         handles.append(Line2D([], [], color="0.45", linewidth=0.9))
-        labels.append("link in range")
+        labels.append("link up")
         self.fig.legend(
             handles=handles, labels=labels, loc="outside right upper", fontsize=8, frameon=False
         )
@@ -186,7 +191,8 @@ class _Scene:
             r = self.stroke[n]
             self.headings[n].set_data([x, x + r * math.cos(th)], [y, y + r * math.sin(th)])
         segments = []
-        for (i, j), up in zip(self.rec.layout.links, s.links, strict=False):
+        ups = self.link_up[self.frame_of[row]] if self.link_pairs else []
+        for (i, j), up in zip(self.link_pairs, ups, strict=True):
             if up:
                 a, b = self.column[i], self.column[j]
                 segments.append([(s.x[a], s.y[a]), (s.x[b], s.y[b])])
@@ -194,9 +200,9 @@ class _Scene:
         vx: list[float] = []
         vy: list[float] = []
         for e in self.violations:
-            at = self.index.get(e.step)
-            if at is None or e.step > s.k:
+            if e.step > s.k:
                 continue
+            at = max(0, bisect.bisect_right(self.ks, e.step) - 1)  # the row at or before it
             for i in e.agents:
                 col = self.column.get(i)
                 if col is not None:
@@ -271,5 +277,5 @@ def animate_record(
     _check_out(target)  # before the record is read: a wrong --out fails at once
     if target.exists() and target.resolve() == Path(record_path).resolve():
         raise BadInputError(f"--out: {str(target)!r} is the record itself")
-    rec = read_record(record_path)
+    rec = read_sampled(record_path)
     return target, animate(rec, target, fps=fps, frames=frames, dpi=dpi)

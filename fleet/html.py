@@ -3,16 +3,18 @@
 The page needs no network and no file beside it: the run's data is one JSON object in a
 ``<script type="application/json" id="fleet-data">`` element (:func:`page_data`), drawn by the
 page's own script on canvases: the arena to scale (the disc O, the obstacles, each agent's disc
-and heading, its trail and its whole path faintly, starts, goals, the links in range), a
+and heading, its trail and its whole path faintly, starts, goals, the links up), a
 play/pause button, a time slider and a speed choice, the events marked on a timeline (a click
 seeks), the events so far in a list, and a chart of the least collision constraint over time.
 The script sets ``data-ready="1"`` on ``<body>`` once it has drawn its first frame (and
 ``data-error`` with the message should it fail), so that a headless browser can tell.
 
 Size. A record of more than :data:`MAX_FRAMES` steps, or whose poses would take more than
-:data:`MAX_VALUES` numbers, is shown at every s-th step (always with its last); each frame's
-min c is the least over the steps since the previous frame, so no dip is lost. Positions are
-rounded to 1e-4, headings to 1e-3, constraint values to 6 significant digits. At most
+:data:`MAX_VALUES` numbers, is shown at every s-th step (always with its last), read so from
+the file (the other steps are never held); each frame's min c is the least over the steps since
+the previous frame, so no dip is lost. The links are those allowed (up to
+:data:`MAX_LINKS`; none above), up or down as the link_drop and link_restored events say.
+Positions are rounded to 1e-4, headings to 1e-3, constraint values to 6 significant digits. At most
 :data:`MAX_EVENTS` events are embedded (violations first). The paper run (1,619 steps) is about
 0.2 MB.
 
@@ -30,9 +32,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from fleet.core.errors import BadInputError, RecordError
-from fleet.core.wire import Event, Step
-from fleet.record.reader import RecordData, read_record
+from fleet.core.wire import Event
+from fleet.record.reader import RecordData, count_steps, read_record, stride
 
 #: the most frames a page holds (a longer record is decimated)
 MAX_FRAMES = 2000
@@ -42,8 +46,10 @@ MAX_VALUES = 1_500_000
 MAX_EVENTS = 5000
 #: an event's detail is cut to this many characters
 MAX_DETAIL = 300
+#: the most links a page draws (a fleet with more draws none: they would hide the robots)
+MAX_LINKS = 2000
 #: the version of the embedded data's layout
-PAGE_FORMAT = 1
+PAGE_FORMAT = 2
 #: the id of the script element that holds the data
 DATA_ID = "fleet-data"
 
@@ -79,20 +85,17 @@ def _sig(v: float | None) -> float | None:
     return float(f"{v:.6g}")
 
 
-def _least(values: Sequence[float]) -> float | None:
-    finite = [v for v in values if math.isfinite(v)]
-    return min(finite) if finite else None
-
-
-def _window_min(per_step: Sequence[float | None], rows: Sequence[int]) -> list[float | None]:
-    """For each shown row, the least value of the steps since the previous shown row (the
-    first row: itself)."""
+def _window_min(lows_k: Any, per_step: Any, frame_k: Sequence[int]) -> list[float | None]:
+    """For each frame, the least finite value of the steps since the previous frame (the
+    first frame: itself), from every step's value (``lows_k`` their steps)."""
     out: list[float | None] = []
-    prev = -1
-    for r in rows:
-        vals = [v for v in per_step[prev + 1 : r + 1] if v is not None]
-        out.append(min(vals) if vals else None)
-        prev = r
+    ends = np.searchsorted(lows_k, np.asarray(frame_k), side="right").tolist()
+    prev = 0
+    for end in ends:
+        part = per_step[prev:end]
+        part = part[np.isfinite(part)]
+        out.append(float(part.min()) if part.shape[0] else None)
+        prev = end
     return out
 
 
@@ -103,9 +106,10 @@ def _view(rec: RecordData) -> tuple[list[float], bool]:
     sc = rec.scenario
     xs: list[float] = []
     ys: list[float] = []
-    for s in rec.steps:
-        xs.extend(v for v in s.x if math.isfinite(v))
-        ys.extend(v for v in s.y if math.isfinite(v))
+    for arr, out in ((rec.steps.x, xs), (rec.steps.y, ys)):
+        fin = arr[np.isfinite(arr)]
+        if fin.shape[0]:
+            out += [float(fin.min()), float(fin.max())]
     for ag in sc.agents:
         for px, py in (ag.start, ag.goal):
             xs += [px - ag.radius, px + ag.radius]
@@ -152,20 +156,56 @@ def _events(events: Sequence[Event], frame_k: Sequence[int]) -> list[dict[str, A
     return out
 
 
-def _link_changes(steps: Sequence[Step], n_links: int) -> list[list[Any]]:
-    """Per link, ``[up at the first frame (0/1), [frames at which it flips]]``."""
-    out: list[list[Any]] = []
-    for n in range(n_links):
-        first = bool(steps[0].links[n]) if n < len(steps[0].links) else False
-        flips: list[int] = []
-        state = first
-        for f, s in enumerate(steps):
-            up = bool(s.links[n]) if n < len(s.links) else False
-            if up != state:
-                flips.append(f)
-                state = up
-        out.append([int(first), flips])
+def link_states(
+    links: Sequence[tuple[int, int]], events: Sequence[Event], ks: Sequence[int]
+) -> list[list[bool]]:
+    """For each step of ``ks`` (ascending), each link's state: up, or down as the link_drop
+    and link_restored events say (every link is up before the first step)."""
+    index = {pair: n for n, pair in enumerate(links)}
+    state = [True] * len(links)
+    flips = sorted(
+        (e.step, n, e.kind == "link_restored")
+        for e in events
+        if e.kind in ("link_drop", "link_restored")
+        and len(e.agents) == 2
+        and (n := index.get((e.agents[0], e.agents[1]))) is not None
+    )
+    out: list[list[bool]] = []
+    at = 0
+    for k in ks:
+        while at < len(flips) and flips[at][0] <= k:
+            state[flips[at][1]] = flips[at][2]
+            at += 1
+        out.append(list(state))
     return out
+
+
+def _link_changes(
+    links: Sequence[tuple[int, int]], events: Sequence[Event], frame_k: Sequence[int]
+) -> list[list[Any]]:
+    """Per link, ``[up at the first frame (0/1), [frames at which it flips]]``."""
+    states = link_states(links, events, frame_k)
+    out: list[list[Any]] = []
+    for n in range(len(links)):
+        col = [row[n] for row in states]
+        flips = [f for f in range(1, len(col)) if col[f] != col[f - 1]]
+        out.append([int(col[0]) if col else 1, flips])
+    return out
+
+
+def few_links(sc: Any) -> bool:
+    """Does a view draw the links: at most :data:`MAX_LINKS` of them allowed?"""
+    n = len(sc.agents)
+    return sum(n - 1 if a.hears == "all" else len(a.hears) for a in sc.agents) <= MAX_LINKS
+
+
+def read_sampled(record_path: str | Path, n_agents: int | None = None) -> RecordData:
+    """A record read for a view: every s-th step (and the last) for at most
+    :func:`frame_budget` rows, the other steps never held."""
+    steps = count_steps(record_path)
+    if n_agents is None:
+        n_agents = len(read_record(record_path, steps=False).scenario.agents)
+    return read_record(record_path, every=stride(steps, frame_budget(n_agents)))
 
 
 def page_data(rec: RecordData, max_frames: int | None = None) -> dict[str, Any]:
@@ -175,20 +215,19 @@ def page_data(rec: RecordData, max_frames: int | None = None) -> dict[str, Any]:
 
     Raises :class:`RecordError` when the record holds no step.
     """
-    if not rec.steps:
+    table = rec.steps
+    if not len(table):
         where = repr(rec.path) if rec.path else "the record"
         raise RecordError(f"RUN: {where} holds no step to show")
     sc = rec.scenario
-    lay = rec.layout
     n = len(sc.agents)
-    rows = frame_rows(len(rec.steps), max_frames or frame_budget(n))
-    shown = [rec.steps[r] for r in rows]
-    frame_k = [s.k for s in shown]
-    min_c = [_least([*s.c_agents, *s.c_obstacles]) for s in rec.steps]
-    proximity = [a.proximity for a in sc.agents]
-    min_region = [
-        _least([c for c, on in zip(s.c_region, proximity, strict=False) if on]) for s in rec.steps
-    ]
+    rows = frame_rows(len(table), max_frames or frame_budget(n))
+    pick = np.asarray(rows)
+    frame_k = table.k[pick].tolist()
+    lows = table.lows
+    min_c = np.fmin(lows.agents, lows.obstacles)
+    links = list(sc.hearing_pairs()) if few_links(sc) else []
+    xs, ys, ths = table.x[pick], table.y[pick], table.theta[pick]
     summary = rec.summary
     view, in_view = _view(rec)
     return {
@@ -199,8 +238,8 @@ def page_data(rec: RecordData, max_frames: int | None = None) -> dict[str, Any]:
         "complete": rec.complete,
         "reason": summary.reason if summary is not None else "",
         "dt": sc.run.dt,
-        "steps": len(rec.steps),
-        "stride": rows[1] - rows[0] if len(rows) > 1 else 1,
+        "steps": int(lows.k.shape[0]),
+        "stride": frame_k[1] - frame_k[0] if len(frame_k) > 1 else 1,
         "view": [_num(v, 4) for v in view],
         "region_in_view": in_view,
         "region": {"center": list(sc.region.center), "R0": sc.region.R0},
@@ -215,17 +254,18 @@ def page_data(rec: RecordData, max_frames: int | None = None) -> dict[str, Any]:
             }
             for a in sc.agents
         ],
-        "links": [list(p) for p in lay.links],
+        "links": [list(p) for p in links],
+        "links_drawn": few_links(sc),
         "frames": {
             "k": frame_k,
-            "t": [_num(s.t, 6) for s in shown],
-            "x": [[_num(s.x[a], 4) for s in shown] for a in range(n)],
-            "y": [[_num(s.y[a], 4) for s in shown] for a in range(n)],
-            "theta": [[_num(s.theta[a], 3) for s in shown] for a in range(n)],
+            "t": [_num(v, 6) for v in table.t[pick].tolist()],
+            "x": [[_num(v, 4) for v in col] for col in xs.T.tolist()],
+            "y": [[_num(v, 4) for v in col] for col in ys.T.tolist()],
+            "theta": [[_num(v, 3) for v in col] for col in ths.T.tolist()],
         },
-        "link_changes": _link_changes(shown, len(lay.links)),
-        "min_c": [_sig(v) for v in _window_min(min_c, rows)],
-        "min_c_region": [_sig(v) for v in _window_min(min_region, rows)],
+        "link_changes": _link_changes(links, rec.events, frame_k),
+        "min_c": [_sig(v) for v in _window_min(lows.k, min_c, frame_k)],
+        "min_c_region": [_sig(v) for v in _window_min(lows.k, lows.region, frame_k)],
         "events": _events(rec.events, frame_k),
         "events_total": len(rec.events),
     }
@@ -273,7 +313,7 @@ def write_html(record_path: str | Path, out: str | Path | None = None) -> Path:
         raise BadInputError(f"--out: {str(target)!r} is a directory, not a file")
     if target.exists() and target.resolve() == Path(record_path).resolve():
         raise BadInputError(f"--out: {str(target)!r} is the record itself")
-    rec = read_record(record_path)
+    rec = read_sampled(record_path)
     text = render_page(page_data(rec))
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -398,7 +438,9 @@ A.forEach(function (a, n) {
   legend.appendChild(d);
 });
 var notes = ["disc O: R0 = " + D.region.R0 + ", centre (" + D.region.center.join(", ") + ")",
-  "grey lines: links in range (wireless range 2 R0 = " + 2 * D.region.R0 + ")",
+  D.links_drawn
+    ? "grey lines: links up (in range, wireless range 2 R0 = " + 2 * D.region.R0 + ", and heard)"
+    : "links not drawn (more than 2,000 allowed)",
   "dot: start, x: goal, disc: the agent to scale with its heading, red ringed x: a violation"];
 if (D.stride > 1) { notes.push("one frame every " + D.stride + " steps (" + F + " frames)"); }
 if (D.events.length < D.events_total) {

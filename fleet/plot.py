@@ -39,7 +39,8 @@ from matplotlib.patches import Circle, Patch
 from fleet.core.config import AgentConfig, Scenario
 from fleet.core.errors import BadInputError, RecordError
 from fleet.core.wire import Event
-from fleet.record.reader import RecordData, read_record
+from fleet.html import read_sampled
+from fleet.record.reader import RecordData
 from fleet.report import link_stats
 
 PATHS_PNG = "paths.png"
@@ -62,8 +63,8 @@ GID_GOAL = "goal:{}"  # agent i's goal marker
 GID_START_DISC = "start-disc:{}"  # agent i's disc at its start
 GID_END_DISC = "end-disc:{}"  # agent i's disc at its last recorded position
 GID_VIOLATIONS = "violations"  # where the agents of each violation were, at its step
-GID_PAIR = "c:{},{}"  # c_ij of agents i and j
-GID_OBSTACLE_PAIR = "c:{},obs{}"  # c of agent i and obstacle m
+GID_LEAST = "c-least:{}"  # agent i's least c_ij over the other agents
+GID_LEAST_OBSTACLE = "c-least-obs:{}"  # agent i's least c over the obstacles
 GID_ZERO = "zero"  # the line c = 0
 GID_VIOLATION_TIME = "violation-time"  # a violation's time
 GID_VIOLATION_VALUE = "violation-value"  # a violation's constraint value
@@ -71,34 +72,40 @@ GID_VIOLATION_VALUE = "violation-value"  # a violation's constraint value
 Floats = npt.NDArray[np.float64]
 
 
+#: constraints.png draws at most this many agents' curves (those whose least c is lowest)
+SERIES_MAX = 40
+
+
 @dataclass(frozen=True)
 class _Arrays:
-    """The record's steps as arrays: one row a step, one column an agent (or pair)."""
+    """The record's steps as arrays: one row a step, one column an agent."""
 
     t: Floats
     x: Floats
     y: Floats
-    c_agents: Floats
-    c_obstacles: Floats
+    c_agents: Floats  # each agent's least c_ij over the other agents
+    c_obstacles: Floats  # each agent's least c over the obstacles
 
 
 def _arrays(rec: RecordData) -> _Arrays:
     steps = rec.steps
-    if not steps:
+    if not len(steps):
         where = f"{rec.path!r}" if rec.path else "the record"
         raise RecordError(f"RUN: {where} holds no step to plot")
-    n = len(steps)
-
-    def rows(values: list[list[float]]) -> Floats:
-        return np.array(values, dtype=np.float64).reshape(n, -1)
-
     return _Arrays(
-        t=np.array([s.t for s in steps], dtype=np.float64),
-        x=rows([s.x for s in steps]),
-        y=rows([s.y for s in steps]),
-        c_agents=rows([s.c_agents for s in steps]),
-        c_obstacles=rows([s.c_obstacles for s in steps]),
+        t=steps.t,
+        x=steps.x,
+        y=steps.y,
+        c_agents=steps.min_c_agents,
+        c_obstacles=steps.min_c_obstacles,
     )
+
+
+def _row_at(rec: RecordData, k: int) -> int | None:
+    """The row of step k, or of the last step read before it (a record read at every s-th
+    step), None before the first."""
+    row = int(np.searchsorted(rec.steps.k, k, side="right")) - 1
+    return row if row >= 0 else None
 
 
 def _colours(n: int) -> list[Any]:
@@ -297,12 +304,11 @@ def paths_figure(rec: RecordData) -> Figure:
 def _mark_violations(ax: Axes, rec: RecordData, a: _Arrays, handles: list[Any]) -> None:
     """A cross at each agent of each violation, where it was at the violation's step."""
     viol = _violations(rec)
-    index = {s.k: row for row, s in enumerate(rec.steps)}
     column = {i: n for n, i in enumerate(rec.scenario.ids)}
     vx: list[float] = []
     vy: list[float] = []
     for e in viol:
-        row = index.get(e.step)
+        row = _row_at(rec, e.step)
         if row is None:
             continue  # its step is not in the record (a damaged chunk)
         for i in e.agents:
@@ -388,20 +394,22 @@ class _Series:
 
 
 def _series(rec: RecordData, a: _Arrays) -> list[_Series]:
-    """Every collision constraint, in layout order."""
-    lay = rec.layout
+    """Each agent's least c over the other agents, and over the obstacles when there are
+    any: the :data:`SERIES_MAX` agents whose least is lowest, in config order."""
+    ids = rec.scenario.ids
+    lows = [_finite_min(a.c_agents[:, n]) for n in range(len(ids))]
+    if rec.scenario.obstacles:
+        lows = [min(lo, _finite_min(a.c_obstacles[:, n])) for n, lo in enumerate(lows)]
+    shown = sorted(sorted(range(len(ids)), key=lambda n: (lows[n], n))[:SERIES_MAX])
     out: list[_Series] = []
-    for k, (i, j) in enumerate(lay.agent_pairs):
-        out.append(_Series(f"$c_{{{i},{j}}}$", GID_PAIR.format(i, j), "agents", a.c_agents[:, k]))
-    for k, (i, m) in enumerate(lay.obstacle_pairs):
-        out.append(
-            _Series(
-                f"$c_{{{i},\\mathrm{{obs}}\\,{m}}}$",
-                GID_OBSTACLE_PAIR.format(i, m),
-                "obstacle",
-                a.c_obstacles[:, k],
-            )
-        )
+    for n in shown:
+        if len(ids) > 1:
+            label = f"$\\min_j c_{{{ids[n]},j}}$"
+            out.append(_Series(label, GID_LEAST.format(ids[n]), "agents", a.c_agents[:, n]))
+    for n in shown if rec.scenario.obstacles else []:
+        label = f"$\\min_m c_{{{ids[n]},\\mathrm{{obs}}\\,m}}$"
+        gid = GID_LEAST_OBSTACLE.format(ids[n])
+        out.append(_Series(label, gid, "obstacle", a.c_obstacles[:, n]))
     return out
 
 
@@ -483,7 +491,8 @@ def _closest_calls(top: Axes, t: Any, series: list[_Series], mins: list[float]) 
 
 
 def constraints_figure(rec: RecordData) -> Figure:
-    """Fig. 2 of a record: every c_ij and agent-obstacle c over time, linear and symlog.
+    """Fig. 2 of a record: each agent's least c_ij and least agent-obstacle c over time,
+    linear and symlog (the record holds those, O(N) a step, and not every pair's).
 
     Raises :class:`RecordError` when the record holds no step.
     """
@@ -539,7 +548,8 @@ def constraints_figure(rec: RecordData) -> Figure:
     _closest_calls(top, t, series, mins)
     top.set_title(
         f"Collision constraints over time (Fig. 2): {_title(rec)}\n"
-        "solid: agent pairs $c_{ij}$ (eq. 2); dashed: agent-obstacle (Remark 2)",
+        "solid: each agent's least $c_{ij}$ over the others (eq. 2); "
+        "dashed: its least agent-obstacle c (Remark 2)",
         fontsize=10,
     )
     top.legend(
@@ -567,15 +577,14 @@ GID_U = "u:{}"  # agent i's u over time
 GID_OMEGA = "omega:{}"  # agent i's omega over time
 GID_LINK_HEARD = "link-heard:{},{}"  # the spans in which i heard j (in range, position used)
 GID_LINK_UNHEARD = "link-unheard:{},{}"  # in range, but i used no position of j
-GID_AGE = "age:{},{}"  # the age (s) of the position of j that i used, over time
+GID_AGE = "age:{}"  # the age (s) of the oldest position agent i used, over time
 
 
 def _commands(rec: RecordData, column: int) -> Floats:
     """One command field of every agent at every step (rows: steps, columns: agents)."""
-    n = len(rec.steps)
-    return np.array([[c[column] for c in s.cmd] for s in rec.steps], dtype=np.float64).reshape(
-        n, -1
-    )
+    tb = rec.steps
+    out: Floats = (tb.u, tb.omega, tb.V)[column]
+    return out
 
 
 def _per_agent_axes(
@@ -599,7 +608,7 @@ def _per_agent_axes(
 
 
 def _stopped_note(rec: RecordData) -> str:
-    stopped = sum(1 for s in rec.steps if s.stopped)
+    stopped = int(rec.steps.stopped.any(axis=1).sum())
     return f"; stopped agents read 0 ({stopped} steps with one)" if stopped else ""
 
 
@@ -650,45 +659,44 @@ def commands_figure(rec: RecordData) -> Figure:
 
 @dataclass(frozen=True)
 class LinkStates:
-    """Every link's state at the steps read: ``state[row, link]`` is :data:`LINK_OUT`,
-    :data:`LINK_UNHEARD` or :data:`LINK_HEARD`; ``age[row, link]`` is the age in s of the
-    position the hearer used (NaN when it used none)."""
+    """The state of links at the steps read: ``state[row, n]`` of ``links[n]`` is
+    :data:`LINK_OUT`, :data:`LINK_UNHEARD` or :data:`LINK_HEARD`."""
 
     t: Floats
     stride: int
+    links: list[tuple[int, int]]
     state: npt.NDArray[np.int8]
-    age: Floats
 
 
 def link_states(rec: RecordData) -> LinkStates:
-    """The state of every link (i hears j) at each step, from the record's link flags (in
-    range), heard lists and ages; read at every s-th step when steps x links exceeds
-    :data:`LINK_CELLS_MAX`."""
-    links = rec.layout.links
-    nl = len(links)
-    stride = max(1, math.ceil(len(rec.steps) * nl / LINK_CELLS_MAX))
-    steps = rec.steps[::stride]
-    column = {i: n for n, i in enumerate(rec.layout.ids)}
+    """The state of each link at each step read, from the link events (a link is heard until
+    it drops: out of range, cause "range"; in range but unheard, any other cause; heard again
+    when restored). The links: every allowed one when they are few
+    (:func:`fleet.html.few_links`), else those with an event."""
+    from fleet.html import few_links
+
+    sc = rec.scenario
+    events = [
+        e for e in rec.events if e.kind in ("link_drop", "link_restored") and len(e.agents) == 2
+    ]
+    if few_links(sc):
+        links = list(sc.hearing_pairs())
+    else:
+        links = sorted({(e.agents[0], e.agents[1]) for e in events})
     index = {pair: n for n, pair in enumerate(links)}
-    dt = rec.scenario.run.dt
-    state = np.zeros((len(steps), nl), dtype=np.int8)
-    age = np.full((len(steps), nl), np.nan)
-    for row, s in enumerate(steps):
-        if len(s.links) == nl:
-            state[row] = np.asarray(s.links, dtype=np.int8)  # in range: unheard until heard
-        for i, a in column.items():
-            heard = s.heard[a]
-            ages = s.age_steps[a] if a < len(s.age_steps) else []
-            for m, j in enumerate(heard):
-                n = index.get((i, j))
-                if n is None:
-                    continue
-                if state[row, n] == LINK_UNHEARD:
-                    state[row, n] = LINK_HEARD
-                if m < len(ages):
-                    age[row, n] = ages[m] * dt
-    t = np.array([s.t for s in steps], dtype=np.float64)
-    return LinkStates(t, stride, state, age)
+    ks = rec.steps.k
+    state = np.full((ks.shape[0], len(links)), LINK_HEARD, dtype=np.int8)
+    for e in sorted(events, key=lambda e: e.step):
+        n = index.get((e.agents[0], e.agents[1]))
+        if n is None:
+            continue
+        if e.kind == "link_restored":
+            value = LINK_HEARD
+        else:
+            value = LINK_OUT if e.cause == "range" else LINK_UNHEARD
+        state[int(np.searchsorted(ks, e.step)) :, n] = value
+    stride = int(ks[1] - ks[0]) if ks.shape[0] > 1 else 1
+    return LinkStates(rec.steps.t, stride, links, state)
 
 
 def _spans(t: Floats, flags: npt.NDArray[np.bool_], width: float) -> list[tuple[float, float]]:
@@ -709,17 +717,17 @@ def _spans(t: Floats, flags: npt.NDArray[np.bool_], width: float) -> list[tuple[
 def links_figure(rec: RecordData) -> Figure:
     """Which links were up over time, and how old the positions that travelled on them were.
 
-    Top: one row a link (i hears j), green while in range and i used a position of j,
-    orange while in range but i used none (its messages lost, or not yet arrived), nothing
-    while out of range; each row's label gives the radio's loss rate on it. Bottom: the age of
-    the position of j that i used, in s. At most :data:`LINKS_MAX` links are shown: those
-    that were least often heard.
+    Top: one row a link (i hears j), green while up (in range, and i used positions of j),
+    orange while in range but i used none for ``neighbour_timeout`` (its messages lost),
+    nothing while out of range, as the link events tell; each row's label gives the radio's
+    loss rate on it. Bottom: the age of the oldest position each agent of those links used,
+    in s. At most :data:`LINKS_MAX` links are shown: those that were least often heard.
 
     Raises :class:`RecordError` when the record holds no step.
     """
     _arrays(rec)  # no step: the same error as the other figures
     ls = link_states(rec)
-    links = rec.layout.links
+    links = ls.links
     width = rec.scenario.run.dt * ls.stride
     heard_time = (ls.state == LINK_HEARD).sum(axis=0)
     order = sorted(range(len(links)), key=lambda n: (int(heard_time[n]), n))
@@ -757,12 +765,17 @@ def links_figure(rec: RecordData) -> Figure:
                 )
         rate = loss.get((i, j))
         labels.append(f"{i} ← {j}" + (f" (loss {100 * rate:.0f}%)" if rate else ""))
+    hearers = sorted({links[n][0] for n in shown})
+    column = {i: n for n, i in enumerate(rec.scenario.ids)}
+    dt = rec.scenario.run.dt
+    age = np.where(rec.steps.oldest >= 0, rec.steps.oldest * dt, np.nan)
+    for i in hearers:
         low.plot(
             ls.t,
-            ls.age[:, n],
+            age[:, column[i]],
             linewidth=1.1,
-            gid=GID_AGE.format(i, j),
-            label=labels[-1] if len(shown) <= LEGEND_MAX else "_nolegend_",
+            gid=GID_AGE.format(i),
+            label=f"agent {i}" if len(hearers) <= LEGEND_MAX else "_nolegend_",
         )
     top.set_yticks(range(len(shown)), list(reversed(labels)), fontsize=8)
     top.set_ylim(-0.6, len(shown) - 0.4)
@@ -770,7 +783,7 @@ def links_figure(rec: RecordData) -> Figure:
         for ax in (top, low):
             ax.axvline(e.t, color="red", linestyle=":", linewidth=1.0, gid=GID_VIOLATION_TIME)
     handles: list[Any] = [
-        Patch(facecolor=LINK_COLOURS[LINK_HEARD], label="in range, a position used"),
+        Patch(facecolor=LINK_COLOURS[LINK_HEARD], label="in range, positions used"),
         Patch(facecolor=LINK_COLOURS[LINK_UNHEARD], label="in range, none used (lost)"),
         Patch(facecolor="white", edgecolor="0.6", label="out of range"),
     ]
@@ -781,10 +794,11 @@ def links_figure(rec: RecordData) -> Figure:
     )
     top.grid(True, axis="x", linewidth=0.4, alpha=0.5)
     top.set_title(title, fontsize=10)
-    low.set_ylabel("age of the position used [s]")
+    low.set_ylabel("age of the oldest position used [s]")
     low.set_xlabel("t [s]")
     low.grid(True, linewidth=0.4, alpha=0.5)
-    finite = ls.age[np.isfinite(ls.age)]
+    finite = age[:, [column[i] for i in hearers]]
+    finite = finite[np.isfinite(finite)]
     if finite.size and float(finite.max()) == 0.0:
         low.text(
             0.99,
@@ -795,7 +809,7 @@ def links_figure(rec: RecordData) -> Figure:
             va="top",
             fontsize=8,
         )
-    if len(shown) <= LEGEND_MAX:
+    if len(hearers) <= LEGEND_MAX:
         low.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     return fig
 
@@ -828,8 +842,8 @@ def plot_record(record_path: str | Path, out_dir: str | Path) -> list[Path]:
     Raises :class:`RecordError` when the record is missing, not a fleet record or holds no step,
     and :class:`BadInputError` when ``out_dir`` cannot be created or written.
     """
-    rec = read_record(record_path)
-    if not rec.steps:
+    rec = read_sampled(record_path)
+    if not len(rec.steps):
         raise RecordError(f"RUN: {str(record_path)!r} holds no step to plot")
     out = _out_dir(Path(out_dir))
     figures = (

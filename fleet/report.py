@@ -1,5 +1,6 @@
-"""``fleet report``: a summary computed from the record's own data (not from its summary
-message), so that it works on a record that was never finished too."""
+"""``fleet report``: a summary of a record, from its summary message and its events (which is
+what a record of 10,000 agents can be reported from in little memory), or, for a record that
+was never finished (no summary), from its steps: the same numbers either way."""
 
 from __future__ import annotations
 
@@ -14,14 +15,36 @@ from fleet.record.reader import RecordData
 LISTED_EVENTS = ("violation", "link_drop", "agent_lost", "command_missing")
 
 
-def _min(values: list[float]) -> float | None:
-    return min(values) if values else None
+def _opt(v: float) -> float | None:
+    return v if math.isfinite(v) else None
 
 
-def _finite_min(values: list[Any]) -> tuple[float | None, int]:
-    """The least finite value (None if there is none) and how many values were not finite."""
-    finite = [v for v in values if isinstance(v, int | float) and math.isfinite(v)]
-    return (min(finite) if finite else None), len(values) - len(finite)
+def _numbers(rec: RecordData) -> tuple[int, float, list[tuple[float, float]], list[Any], int]:
+    """steps, t_end, the last positions, the least c (agents, obstacles, region; None: none)
+    and the NaN count: from the summary when it has them, else from the steps."""
+    sc = rec.scenario
+    starts = [(a.start[0], a.start[1]) for a in sc.agents]
+    summary = rec.summary
+    if summary is not None and (summary.t_end is not None or summary.steps == 0):
+        pos = starts
+        if summary.final_x is not None and summary.final_y is not None:
+            pos = [
+                (math.nan if x is None else x, math.nan if y is None else y)
+                for x, y in zip(summary.final_x, summary.final_y, strict=True)
+            ]
+        mins = [summary.min_c_agents, summary.min_c_obstacles, summary.min_c_region]
+        return summary.steps, summary.t_end or 0.0, pos, mins, summary.nonfinite_c or 0
+    steps = rec.steps
+    if not len(steps):
+        return 0, 0.0, starts, [None, None, None], 0
+    last = steps[-1]
+    pos = list(zip(last.x, last.y, strict=True))
+    lows = steps.lows
+    mins = [
+        _opt(float(arr.min())) if arr.shape[0] else None
+        for arr in (lows.agents, lows.obstacles, lows.region)
+    ]
+    return int(lows.k.shape[0]), last.t, pos, mins, int(lows.nonfinite.sum())
 
 
 def summarize(rec: RecordData) -> dict[str, Any]:
@@ -33,55 +56,38 @@ def summarize(rec: RecordData) -> dict[str, Any]:
     ``violations``, ``link_drops``, ``steps``, ``t_end``, ``events`` (count per kind), ``mode``,
     ``clock``, ``complete``, ``reason``, ``ok``; and, when they apply, ``malformed``, ``rtf``,
     ``late``, ``wall_s`` (from the summary message), ``raw_messages``, ``skipped``,
-    ``nonfinite_c``; ``violations_by_data`` (violations between agents by what they were seen
-    with: ``fresh``, ``stale``, ``missing`` or ``unheard`` data; ``static`` for an obstacle or
-    the disc O) and ``link_stats`` (:func:`link_stats`). Every value is finite or None, so the
-    JSON is strict.
+    ``nonfinite_c`` (per-agent least values that were NaN); ``violations_by_data``
+    (violations between agents by what they were seen with: ``fresh``, ``stale``,
+    ``missing`` or ``unheard`` data; ``static`` for an obstacle or the disc O) and
+    ``link_stats`` (:func:`link_stats`). Every value is finite or None, so the JSON is strict.
     """
     sc = rec.scenario
     tol = sc.run.goal_tolerance
-    last = rec.steps[-1] if rec.steps else None
+    steps, t_end, pos, mins, nonfinite = _numbers(rec)
     agents: list[dict[str, Any]] = []
-    for n, a in enumerate(sc.agents):
-        x, y = (a.start[0], a.start[1]) if last is None else (last.x[n], last.y[n])
+    for a, (x, y) in zip(sc.agents, pos, strict=True):
         err = math.hypot(x - a.goal[0], y - a.goal[1])
         if math.isfinite(err):
             agents.append({"id": a.id, "final_error": err, "reached": err <= tol})
         else:  # a broken position: JSON cannot hold NaN, and it reached nothing
             agents.append({"id": a.id, "final_error": None, "reached": False})
-    mins: dict[str, list[float]] = {"c_agents": [], "c_obstacles": [], "c_region": []}
-    nonfinite = 0
-    # c_i0 counts only for agents that encode the proximity term: the others do not try to
-    # stay in O (leaving it is what makes their links drop, not a violation)
-    keep = [a.proximity for a in sc.agents]
-    for s in rec.steps:
-        for key, acc in mins.items():
-            vals: list[float] = getattr(s, key)
-            if key == "c_region" and not all(keep):
-                vals = [c for c, on in zip(vals, keep, strict=False) if on]
-            if vals:
-                m, bad = _finite_min(vals)
-                nonfinite += bad
-                if m is not None:
-                    acc.append(m)
     kinds: dict[str, int] = {}
     by_data: dict[str, int] = {}
     for e in rec.events:
         kinds[e.kind] = kinds.get(e.kind, 0) + 1
         if e.kind == "violation":
-            # records before the radio model had no data kind: their data was all fresh
             what = e.data or ("static" if len(e.agents) == 1 else "fresh")
             by_data[what] = by_data.get(what, 0) + 1
     summary = rec.summary
     out: dict[str, Any] = {
         "agents": agents,
-        "min_c_agents": _min(mins["c_agents"]),
-        "min_c_obstacles": _min(mins["c_obstacles"]),
-        "min_c_region": _min(mins["c_region"]),
+        "min_c_agents": mins[0],
+        "min_c_obstacles": mins[1],
+        "min_c_region": mins[2],
         "violations": kinds.get("violation", 0),
         "link_drops": kinds.get("link_drop", 0),
-        "steps": len(rec.steps),
-        "t_end": last.t if last else 0.0,
+        "steps": steps,
+        "t_end": t_end,
         "events": kinds,
         "mode": rec.config.mode,
         "clock": rec.config.clock,
@@ -109,8 +115,8 @@ def link_stats(rec: RecordData) -> list[dict[str, Any]]:
     """Per link: the radio's counts (from the summary) and the ages of the positions used.
 
     ``[{"link": [i, j], "sent", "delivered", "lost", "blocked", "loss_rate", "mean_age",
-    "max_age"}]``; the counts are None in a record that was never finished, whose ages come
-    from its steps."""
+    "max_age"}]``, for the links that were allowed and in range at some step; none in a record
+    that was never finished (the summary holds them, the steps hold no per-link data)."""
     summary = rec.summary
     if summary is not None and summary.link_stats is not None:
         out = []
@@ -129,34 +135,7 @@ def link_stats(rec: RecordData) -> list[dict[str, Any]]:
                 }
             )
         return out
-    links = rec.config.layout.links
-    index = {(i, j): n for n, (i, j) in enumerate(links)}
-    ids = rec.config.layout.ids
-    dt = rec.scenario.run.dt
-    total = [0] * len(links)
-    count = [0] * len(links)
-    top = [0] * len(links)
-    for s in rec.steps:
-        for i, heard, ages in zip(ids, s.heard, s.age_steps or [[] for _ in ids], strict=False):
-            for j, age in zip(heard, ages, strict=False):
-                n = index.get((i, j))
-                if n is not None:
-                    total[n] += age
-                    count[n] += 1
-                    top[n] = max(top[n], age)
-    return [
-        {
-            "link": [i, j],
-            "sent": None,
-            "delivered": None,
-            "lost": None,
-            "blocked": None,
-            "loss_rate": None,
-            "mean_age": total[n] * dt / count[n] if count[n] else None,
-            "max_age": top[n] * dt if count[n] else None,
-        }
-        for n, (i, j) in enumerate(links)
-    ]
+    return []  # a record never finished: the steps hold no per-link data
 
 
 def _fmt(v: float | None) -> str:

@@ -99,9 +99,11 @@ def run_sim(
                 age_steps=ages,
                 stopped=stopped,
                 errors=errors,
-                c_agents=check.c_agents,
-                c_obstacles=check.c_obstacles,
+                min_c_agents=check.min_c_agents,
+                min_c_obstacles=check.min_c_obstacles,
                 c_region=check.c_region,
+                near=check.near,
+                near_obstacles=check.near_obstacles,
             )
             recorder.write_step(step, check.events)
         if progress is not None and k % 200 == 0:

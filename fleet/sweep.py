@@ -487,6 +487,19 @@ def _in_process(sc: Scenario, task: Task) -> dict[str, Any]:
     }
 
 
+def _first_all_within(rec: Any, goals: list[tuple[float, float]], tol: float) -> int | None:
+    """The first step of a record at which every agent is within ``tol`` of its goal."""
+    import numpy as np
+
+    tb = rec.steps
+    if not len(tb):
+        return None
+    g = np.array(goals, dtype=np.float64).reshape(-1, 2)
+    within = (np.hypot(tb.x - g[:, 0], tb.y - g[:, 1]) <= tol).all(axis=1)
+    hit = np.flatnonzero(within)
+    return int(tb.k[hit[0]]) if hit.shape[0] else None
+
+
 def _networked(sc: Scenario, task: Task) -> dict[str, Any]:
     """The run through ``fleet up`` (its own processes over Zenoh), read back from its record."""
     from fleet.record.reader import read_record
@@ -521,17 +534,7 @@ def _networked(sc: Scenario, task: Task) -> dict[str, Any]:
                 pairs[pair_hearing(sc, e.agents[0], e.agents[1])] += 1
     tol = sc.run.goal_tolerance
     goals = [(a.goal[0], a.goal[1]) for a in sc.agents]
-    first = next(
-        (
-            st.k
-            for st in rec.steps
-            if all(
-                math.hypot(x - gx, y - gy) <= tol
-                for x, y, (gx, gy) in zip(st.x, st.y, goals, strict=True)
-            )
-        ),
-        None,
-    )
+    first = _first_all_within(rec, goals, tol)
     all_reached = all(a["reached"] for a in rep["agents"])
     return {
         "safe": rep["violations"] == 0,

@@ -40,7 +40,9 @@ def print_report(path: Path, as_json: bool = False) -> dict[str, Any]:
     from fleet.record.reader import read_record
     from fleet.report import render, summarize
 
-    rec = read_record(path)
+    rec = read_record(path, steps=False)  # the summary and events will do, unless unfinished
+    if rec.summary is None or (rec.summary.t_end is None and rec.summary.steps):
+        rec = read_record(path)
     rep = summarize(rec)
     if as_json:
         print(json.dumps(rep))

@@ -58,26 +58,36 @@ def add_parsers(sub: Subparsers) -> None:
 
 def cmd_play(args: argparse.Namespace) -> int:
     """``fleet play RUN.mcap``: the record's Foxglove channels served live, at the pace of
-    their log times (``--speed``); a record without them (older than version 4) has them
-    rebuilt from its steps and events, as the Recorder would have written them."""
+    their log times (``--speed``), streamed from the file as the recorder wrote them (in
+    step order); a record without them (recorded with the scene off) has them rebuilt from
+    its steps and events, as the Recorder would have written them but for the links, which
+    the record does not keep."""
+    from collections.abc import Iterable
+
     from fleet.record.foxglove import TOPICS, rebuild
     from fleet.record.reader import iter_messages, read_record
 
     stop_on_signals()
     path = Path(args.record)
-    rec = read_record(path)
-    msgs = [(topic, m.log_time, m.data) for topic, m in iter_messages(path) if topic in TOPICS]
-    if not msgs:
-        msgs = rebuild(rec.scenario, rec.layout, rec.steps, rec.events)
-    msgs.sort(key=lambda m: m[1])  # stable: the file's order within a log time
+    rec = read_record(path, steps=False)
+    has_scene = any(topic in TOPICS for topic, _ in iter_messages(path))
+    msgs: Iterable[tuple[str, int, bytes]]
+    if has_scene:
+        msgs = ((t, m.log_time, m.data) for t, m in iter_messages(path) if t in TOPICS)
+    else:
+        full = read_record(path)
+        msgs = rebuild(full.scenario, full.layout, full.steps, full.events)
     if args.live is None:
         args.live = LIVE_PORT
+    count = 0
+    t_end = 0.0
     with live_server(rec.scenario, args) as live:
         for topic, t_ns, data in msgs:
             live.at(t_ns * 1e-9)
             live.publish(topic, t_ns, data)
-    t_end = msgs[-1][1] * 1e-9 if msgs else 0.0
-    print(f"played {len(msgs)} messages, {t_end:.2f} s of sim time, from {path}")
+            count += 1
+            t_end = max(t_end, t_ns * 1e-9)
+    print(f"played {count} messages, {t_end:.2f} s of sim time, from {path}")
     return 0
 
 

@@ -256,6 +256,9 @@ class RecordConfig(_Section):
     plot_rate: Annotated[FiniteFloat, Field(ge=0.0, le=1e6)] = 10.0
     #: s of sim time of each agent's path that the scene's trail shows (0: no trail)
     trail: Annotated[FiniteFloat, Field(ge=0.0, le=1e6)] = 10.0
+    #: m^2: every step holds the pairs (of agents, and of an agent and an obstacle) whose
+    #: c is below this, and every violation (docs/record.md#near-pairs)
+    near_c: Annotated[FiniteFloat, Field(ge=0.0, le=1e6)] = 1.0
 
 
 class Scenario(_Section):

@@ -359,23 +359,16 @@ WireMessage = (
 
 
 class Layout(msgspec.Struct, kw_only=True, gc=False):
-    """The order of the arrays in every step: agents, pairs, obstacles and links."""
+    """The order of the agents in every step's arrays (config order), and the obstacles'
+    count. Nothing O(N^2): the pairs a step holds name their agents by index in ``ids``."""
 
     ids: list[int]
-    agent_pairs: list[tuple[int, int]]
-    obstacle_pairs: list[tuple[int, int]]  # (agent id, obstacle index)
-    links: list[tuple[int, int]]  # (i, j): i may hear j
+    obstacles: int = 0
 
 
 def layout_for(sc: Scenario) -> Layout:
-    """The array layout of a scenario's record: the order of agents, pairs and links."""
-    ids = list(sc.ids)
-    return Layout(
-        ids=ids,
-        agent_pairs=[(ids[a], ids[b]) for a in range(len(ids)) for b in range(a + 1, len(ids))],
-        obstacle_pairs=[(i, m) for i in ids for m in range(len(sc.obstacles))],
-        links=list(sc.hearing_pairs()),
-    )
+    """The array layout of a scenario's record: the order of the agents."""
+    return Layout(ids=list(sc.ids), obstacles=len(sc.obstacles))
 
 
 #: the largest time stamp an MCAP record holds (uint64, read as int64)
@@ -391,23 +384,70 @@ def sim_ns(t: float) -> int:
 
 
 class Step(Frame, tag="step", kw_only=True):
-    """The record's ``/fleet/step``: one step's ground truth and its constraint values."""
+    """One step as an engine or the supervisor hands it to the record: the frame (with what
+    each agent heard and the links, which the record's sinks may draw) and the monitor's
+    constraint values, O(N): per agent its least c over the other agents, over the obstacles,
+    and of the disc O, and the *near* pairs only (c below ``[record] near_c``, every violation
+    among them). The record stores it in columns (:class:`StepBatch`)."""
 
-    c_agents: list[float]  # c_ij for every agent pair, eq. (2)
-    c_obstacles: list[float]  # c for every (agent, obstacle), Remark 2
-    c_region: list[float]  # c_i0 for every agent, eq. (5)
+    min_c_agents: list[float]  # per agent: its least c_ij, eq. (2), over every other agent
+    min_c_obstacles: list[float]  # per agent: its least c_im over the obstacles (Remark 2)
+    c_region: list[float]  # per agent: c_i0, eq. (5)
+    #: (a, b, c_ab), a < b agent indices in layout order, c_ab < near_c (or NaN), sorted
+    near: list[tuple[int, int, float]] = []
+    #: (a, m, c_am), agent index and obstacle index, c_am < near_c (or NaN), sorted
+    near_obstacles: list[tuple[int, int, float]] = []
 
     @classmethod
-    def of(
-        cls,
-        frame: Frame,
-        c_agents: list[float],
-        c_obstacles: list[float],
-        c_region: list[float],
-    ) -> Step:
-        """A state (or any frame) with its constraint values: the frame's fields as they are."""
+    def of(cls, frame: Frame, check: Any) -> Step:
+        """A state (or any frame) with the monitor's values of it (a ``StepCheck``): the
+        frame's fields as they are."""
         fields = {f: getattr(frame, f) for f in Frame.__struct_fields__ if f != "v"}
-        return cls(**fields, c_agents=c_agents, c_obstacles=c_obstacles, c_region=c_region)
+        return cls(
+            **fields,
+            min_c_agents=check.min_c_agents,
+            min_c_obstacles=check.min_c_obstacles,
+            c_region=check.c_region,
+            near=check.near,
+            near_obstacles=check.near_obstacles,
+        )
+
+
+class StepBatch(msgspec.Struct, kw_only=True, gc=False):
+    """The record's ``/fleet/steps``: ``n`` consecutive steps of ``agents`` agents, column by
+    column. Every column is packed little-endian bytes (numpy ``dtype`` in the comment),
+    per step (``[n]``) or per step and agent (``[n, agents]``, step-major, agents in layout
+    order); the near pairs are ``near_n[s]`` rows per step, in step order."""
+
+    n: NonNeg
+    agents: NonNeg
+    k: bytes  # <i8 [n]
+    t: bytes  # <f8 [n]
+    x: bytes  # <f8 [n, agents]
+    y: bytes  # <f8 [n, agents]
+    theta: bytes  # <f8 [n, agents]
+    u: bytes  # <f8 [n, agents]  the command: u, omega, V, phi, status
+    omega: bytes  # <f8 [n, agents]
+    V: bytes  # <f8 [n, agents]
+    phi: bytes  # <f8 [n, agents]
+    status: bytes  # <i4 [n, agents]
+    stopped: bytes  # u1 [n, agents]: 1 while run with u = omega = 0 (no command)
+    heard: bytes  # <u2 [n, agents]: how many positions of neighbours the agent used
+    oldest: bytes  # <i4 [n, agents]: the oldest of those, in steps of dt (-1: none used)
+    min_c_agents: bytes  # <f8 [n, agents]
+    min_c_obstacles: bytes  # <f8 [n, agents]
+    c_region: bytes  # <f8 [n, agents]
+    near_n: bytes  # <i4 [n]
+    near_a: bytes  # <i4 [sum near_n]: agent index
+    near_b: bytes  # <i4: agent index, > near_a
+    near_c: bytes  # <f8
+    near_obstacles_n: bytes  # <i4 [n]
+    near_obstacles_a: bytes  # <i4: agent index
+    near_obstacles_m: bytes  # <i4: obstacle index
+    near_obstacles_c: bytes  # <f8
+    rtf: bytes  # <f8 [n], NaN: none
+    late: bytes  # <i8 [n], -1: none
+    errors: list[tuple[int, int, str]] = []  # (k, agent id, why): its law raised
 
 
 class Config(msgspec.Struct, kw_only=True):
@@ -435,7 +475,8 @@ class LinkStat(msgspec.Struct, kw_only=True):
 
 
 class Summary(msgspec.Struct, kw_only=True, omit_defaults=True):
-    """The record's ``/fleet/summary``, written once, last."""
+    """The record's ``/fleet/summary``, written once, last: with what ``fleet report`` needs,
+    so that it need not read the steps."""
 
     steps: int
     reason: str
@@ -446,7 +487,18 @@ class Summary(msgspec.Struct, kw_only=True, omit_defaults=True):
     wall_s: float | None = None
     agents_lost: list[int] | None = None
     world_k: int | None = None  # networked: the world's last step (from its Done)
+    #: the links that were allowed and in range at some step (no others)
     link_stats: list[LinkStat] | None = None
+    t_end: float | None = None  # the last step's time
+    #: the last step's positions, in layout order (null: not finite)
+    final_x: list[float | None] | None = None
+    final_y: list[float | None] | None = None
+    #: the least c over every step and agent (null: no such constraint, or none finite);
+    #: the region's over the agents with proximity = true
+    min_c_agents: float | None = None
+    min_c_obstacles: float | None = None
+    min_c_region: float | None = None
+    nonfinite_c: int | None = None  # per-agent least values that were NaN
 
 
 # ---- the codec -------------------------------------------------------------------------------

@@ -175,15 +175,39 @@ class _Heard:
         return self.heard(use), self.ages(use, held, b.rage[row])
 
 
+def _least_and_near(
+    plan: Plan, near_c: float, ca: Any, co: Any
+) -> tuple[list[float], list[float], list[tuple[int, int, float]], list[tuple[int, int, float]]]:
+    """From a row of every pair's c (agents, then (agent, obstacle)): per agent its least c
+    over the agents and over the obstacles, and the near pairs, as the monitor gives them."""
+    n = plan.n
+    m_a = np.full(n, math.inf)
+    with np.errstate(invalid="ignore"):
+        np.minimum.at(m_a, plan.pr_a, ca)
+        np.minimum.at(m_a, plan.pr_b, ca)
+    hit = np.flatnonzero(~(ca >= near_c))
+    near = list(
+        zip(plan.pr_a[hit].tolist(), plan.pr_b[hit].tolist(), ca[hit].tolist(), strict=True)
+    )
+    m = co.shape[0] // n if n else 0
+    grid = co.reshape(n, m)
+    m_o = grid.min(axis=1) if m else np.full(n, math.inf)
+    ha, hm = np.nonzero(~(grid >= near_c))
+    near_o = list(zip(ha.tolist(), hm.tolist(), grid[ha, hm].tolist(), strict=True))
+    return m_a.tolist(), m_o.tolist(), near, near_o
+
+
 class _StepWriter:
     """Builds the record's Step messages from row buffers, cheaply: one ``tolist`` per
     buffer and batch, and the heard lists rebuilt only when the links used change."""
 
-    def __init__(self, sc: Scenario, recorder: Recorder, heard: _Heard) -> None:
+    def __init__(self, sc: Scenario, recorder: Recorder, heard: _Heard, plan: Plan) -> None:
         self.recorder = recorder
         self.dt = sc.run.dt
         self.ids = list(sc.ids)
         self._h = heard
+        self._plan = plan
+        self._near_c = sc.record.near_c
 
     def write(self, b: _Buffers, k0: int, rows: int) -> None:
         """Rows ``0:rows`` as the quiet steps ``k0, k0 + 1, ...`` (no events)."""
@@ -201,8 +225,6 @@ class _StepWriter:
         # the links used are the links up but on a row with a position held (out of range)
         held = np.logical_and(b.ruse[:rows], ~b.rup[:rows])
         held_rows = set(np.flatnonzero(held.any(axis=1)).tolist())
-        cas = b.rca[:rows].tolist()
-        cos = b.rco[:rows].tolist()
         crs = b.rcr[:rows].tolist()
         write = self.recorder.write_step
         dt = self.dt
@@ -218,6 +240,7 @@ class _StepWriter:
                 heard = h.heard(up)
                 ages = h.ages(up, None, b.rage[r])
             cmd = list(zip(us[r], oms[r], vs[r], phis[r], sts[r], strict=True))
+            m_a, m_o, near, near_o = _least_and_near(self._plan, self._near_c, b.rca[r], b.rco[r])
             write(
                 Step(
                     k=k,
@@ -230,9 +253,11 @@ class _StepWriter:
                     links=up,
                     age_steps=ages,
                     stopped=[],
-                    c_agents=cas[r],
-                    c_obstacles=cos[r],
+                    min_c_agents=m_a,
+                    min_c_obstacles=m_o,
                     c_region=crs[r],
+                    near=near,
+                    near_obstacles=near_o,
                 )
             )
 
@@ -271,9 +296,11 @@ class _StepWriter:
             links=up,
             age_steps=ages,
             stopped=[],
-            c_agents=check.c_agents,
-            c_obstacles=check.c_obstacles,
+            min_c_agents=check.min_c_agents,
+            min_c_obstacles=check.min_c_obstacles,
             c_region=check.c_region,
+            near=check.near,
+            near_obstacles=check.near_obstacles,
         )
         self.recorder.write_step(step, check.events)
 
@@ -323,7 +350,7 @@ def run_fast(
         progress.watch(monitor)
     ids = list(sc.ids)
     heard_of = _Heard(plan, ids)
-    writer = _StepWriter(sc, recorder, heard_of) if recorder is not None else None
+    writer = _StepWriter(sc, recorder, heard_of, plan) if recorder is not None else None
     index = {a: n for n, a in enumerate(ids)}
     last = sc.steps
     dt = sc.run.dt

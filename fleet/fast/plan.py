@@ -13,7 +13,6 @@ import numpy as np
 import numpy.typing as npt
 
 from fleet.core.config import Scenario
-from fleet.core.wire import layout_for
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -168,9 +167,10 @@ def make_plan(sc: Scenario) -> Plan:
         ln_dd.append(d * d)
     while len(ln_off) <= len(agents):
         ln_off.append(len(ln_i))
-    layout = layout_for(sc)
-    pr_a = [index[i] for i, _ in layout.agent_pairs]
-    pr_b = [index[j] for _, j in layout.agent_pairs]
+    # every agent pair (a < b, index order) and (agent, obstacle) pair, for the kernels' scans
+    na = len(ids)
+    pr_a = [a_ for a_ in range(na) for _ in range(a_ + 1, na)]
+    pr_b = [b_ for a_ in range(na) for b_ in range(a_ + 1, na)]
     pr_dd = []
     for a_, b_ in zip(pr_a, pr_b, strict=True):
         d = rad[a_] + rad[b_]
@@ -179,7 +179,7 @@ def make_plan(sc: Scenario) -> Plan:
     ob_px: list[float] = []
     ob_py: list[float] = []
     ob_dd: list[float] = []
-    for i, m in layout.obstacle_pairs:
+    for i, m in ((i, m) for i in ids for m in range(len(sc.obstacles))):
         a_ = index[i]
         ob = sc.obstacles[m]
         d = rad[a_] + ob.radius

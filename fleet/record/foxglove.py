@@ -7,22 +7,28 @@ schema names, so that Foxglove draws them with no plug-in:
   /fleet/scene  protobuf  foxglove.SceneUpdate    at ``[record] scene_rate`` (10 Hz): in the
                                                   fixed frame ``world``, z = 0, every entity
                                                   every time, under stable ids (below)
-  /tf           protobuf  foxglove.FrameTransform  with each scene: ``robot_<i>`` under ``world``
+  /tf           protobuf  foxglove.FrameTransforms with each scene, one message: ``robot_<i>``
+                                                  under ``world`` for every robot
   /fleet/log    protobuf  foxglove.Log            every event: ERROR for a violation, WARNING for
                                                   a link drop, a lost agent, a missing command or
                                                   a law that raised, INFO for the rest
   /fleet/plot   json      fleet.Plot              at ``[record] plot_rate`` (10 Hz): flat numbers,
-                                                  ``t`` and per agent i ``x_i``, ``y_i``,
-                                                  ``theta_i``, ``u_i``, ``omega_i``, ``V_i`` and
-                                                  ``min_c_i`` (the smallest c it is part of:
-                                                  c_ij, c_im, c_i0); a NaN is null
+                                                  ``t``, ``min_c`` (the fleet's least c) and,
+                                                  for the first :data:`PLOT_AGENTS` agents i,
+                                                  ``x_i``, ``y_i``, ``theta_i``, ``u_i``,
+                                                  ``omega_i``, ``V_i`` and ``min_c_i`` (the
+                                                  smallest c it is part of: c_ij, c_im, c_i0);
+                                                  a NaN is null
 
 Entity ids: ``region`` (the disc O), ``obstacle/<m>``, ``goal/<i>``, ``robot/<i>`` (a disc of
 its radius, a heading arrow and a label; grey while stopped, red while one of its c < 0),
 ``trail/<i>`` (its last ``[record] trail`` seconds, in at most 50 segments) and ``links`` (a line
 for each pair of agents with a link in range: green when each agent of the pair that may hear
 the other used a position of it at most one step old, orange when one used an older one or
-none).
+none). A fleet of more than :data:`BIG_FLEET` agents is drawn as one entity ``goals`` and one
+``robots`` (a disc and an arrow per robot, no labels, no trails: thousands of entities would
+cost more than the run), and ``links`` holds the links of its near pairs only (c below
+``[record] near_c``, the ones that matter for safety): what a viewer can show of it.
 
 The messages are built with ``foxglove-sdk``'s message types and encoders; a
 :class:`SceneBuilder` is one of the record's channel sinks (:class:`fleet.record.writer.Sink`),
@@ -38,7 +44,7 @@ from __future__ import annotations
 import json
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -59,6 +65,13 @@ FRAME = "world"
 PLOT_SCHEMA = "fleet.Plot"
 #: the per-agent fields of /fleet/plot, each as <field>_<id>
 PLOT_FIELDS = ("x", "y", "theta", "u", "omega", "V", "min_c")
+#: /fleet/plot has the fields of this many agents (the first in config order): a Plot panel
+#: shows no more lines than that legibly
+PLOT_AGENTS = 16
+#: above this many agents the robots and goals are one entity each, without labels or trails
+BIG_FLEET = 64
+#: up to this many allowed links every link in range is drawn; above, those of near pairs
+ALL_LINKS = 2000
 
 #: events at WARNING in /fleet/log (a violation is an ERROR, anything else INFO)
 WARNING_KINDS = frozenset({"link_drop", "agent_lost", "command_missing", "controller_error"})
@@ -127,10 +140,16 @@ def every_steps(rate: float, dt: float) -> int:
     return max(1, round(1.0 / (rate * dt)))
 
 
+def plot_ids(ids: Sequence[int]) -> list[int]:
+    """The agents whose fields /fleet/plot holds: the first :data:`PLOT_AGENTS`."""
+    return list(ids[:PLOT_AGENTS])
+
+
 def plot_schema(ids: Sequence[int]) -> bytes:
-    """The JSON schema of /fleet/plot for these agents: every property a number (or null)."""
-    props: dict[str, Any] = {"t": {"type": "number"}}
-    for i in ids:
+    """The JSON schema of /fleet/plot for these agents (:func:`plot_ids` of them): every
+    property a number (or null)."""
+    props: dict[str, Any] = {"t": {"type": "number"}, "min_c": {"type": ["number", "null"]}}
+    for i in plot_ids(ids):
         for f in PLOT_FIELDS:
             props[f"{f}_{i}"] = {"type": ["number", "null"]}
     doc = {
@@ -143,6 +162,7 @@ def plot_schema(ids: Sequence[int]) -> bytes:
     return json.dumps(doc).encode()
 
 
+from fleet.record.columns import StepRow  # noqa: E402
 from fleet.record.writer import Msg  # noqa: E402 - beside the sink it types
 
 
@@ -152,7 +172,7 @@ def channels_for(sc: Scenario) -> list[ChannelSpec]:
     ``plot_rate = 0``."""
     kinds: list[tuple[str, Any]] = []
     if every_steps(sc.record.scene_rate, sc.run.dt):
-        kinds += [(TOPIC_SCENE, fm.SceneUpdate), (TOPIC_TF, fm.FrameTransform)]
+        kinds += [(TOPIC_SCENE, fm.SceneUpdate), (TOPIC_TF, fm.FrameTransforms)]
     kinds.append((TOPIC_LOG, fm.Log))
     out: list[ChannelSpec] = []
     for topic, kind in kinds:
@@ -173,45 +193,41 @@ class SceneBuilder:
 
     def __init__(self, sc: Scenario, layout: Layout) -> None:
         self.ids = list(layout.ids)
+        n = len(self.ids)
         dt = sc.run.dt
+        self.big = n > BIG_FLEET
         self.scene_every = every_steps(sc.record.scene_rate, dt)
         self.plot_every = every_steps(sc.record.plot_rate, dt)
         # a trail point every ``_trail_every`` scenes, ``_trail_len`` of them: the last
         # ``trail`` seconds in at most _TRAIL_POINTS points, and the current position
         scenes = math.ceil(sc.record.trail / (self.scene_every * dt)) if self.scene_every else 0
         self._trail_every = max(1, math.ceil(scenes / _TRAIL_POINTS))
-        self._trail_len = math.ceil(scenes / self._trail_every) if sc.record.trail > 0 else 0
+        trail = sc.record.trail > 0 and not self.big
+        self._trail_len = math.ceil(scenes / self._trail_every) if trail else 0
         self._scenes = 0
-        index = {i: a for a, i in enumerate(self.ids)}
-        self._radius = [sc.agent(i).radius for i in self.ids]
-        self._pairs = [(index[i], index[j]) for i, j in layout.agent_pairs]
-        self._obstacle_of = [index[i] for i, _ in layout.obstacle_pairs]
-        # the links as pairs of agents: for each pair, its links (layout index, hearer, heard)
-        by_pair: dict[tuple[int, int], list[tuple[int, int, int]]] = {}
-        for n, (i, j) in enumerate(layout.links):
-            a, b = index[i], index[j]
-            by_pair.setdefault((min(a, b), max(a, b)), []).append((n, a, j))
-        self._link_pairs = sorted(by_pair.items())
+        self._radius = [a.radius for a in sc.agents]
+        self._links = _Links(sc)
         self._trails: list[deque[Any]] = [deque(maxlen=self._trail_len) for _ in self.ids]
         self._last: tuple[Step, int] | None = None
         self._scene_k = -1  # the last step drawn in a scene, and in the plot
         self._plot_k = -1
-        self._plot_keys = [[f"{f}_{i}" for f in PLOT_FIELDS] for i in self.ids]
+        self._plot_keys = [[f"{f}_{i}" for f in PLOT_FIELDS] for i in plot_ids(self.ids)]
         self._plot_enc = msgspec.json.Encoder()
-        self._colors = [_color(_hue(a), 0.9) for a in range(len(self.ids))]
+        self._colors = [_color(_hue(a), 0.9) for a in range(n)]
         self._grey = _color(_GREY, 0.9)
         self._red = _color(_RED, 0.95)
         self._white = _color((1.0, 1.0, 1.0), 1.0)
         self._fresh = _color(_FRESH, 0.8)
         self._stale = _color(_STALE, 0.9)
-        self._trail_colors = [_color(_hue(a), 0.6) for a in range(len(self.ids))]
+        self._trail_colors = [_color(_hue(a), 0.6) for a in range(n)]
         self._sizes = [fm.Vector3(x=2 * r, y=2 * r, z=_DISC_HEIGHT) for r in self._radius]
         self._static = self._static_parts(sc)
+        self._frames = [robot_frame(i) for i in self.ids]
         self.channels = channels_for(sc)
 
     def _static_parts(self, sc: Scenario) -> list[tuple[str, dict[str, Any]]]:
         """The entities that never move, as (id, primitives) built once: the disc O, the
-        obstacles and the goals."""
+        obstacles and the goals (one entity of them all in a big fleet)."""
         cx, cy = sc.region.center
         R0 = sc.region.R0
         ring = [
@@ -255,49 +271,41 @@ class SceneBuilder:
                     },
                 )
             )
-        for a, i in enumerate(self.ids):
-            g = sc.agent(i).goal
-            parts.append(
-                (
-                    f"goal/{i}",
-                    {
-                        "cylinders": [
-                            fm.CylinderPrimitive(
-                                pose=_pose(g[0], g[1]),
-                                size=self._sizes[a],
-                                bottom_scale=1.0,
-                                top_scale=1.0,
-                                color=_color(_hue(a), 0.3),
-                            )
-                        ],
-                        "texts": [
-                            fm.TextPrimitive(
-                                pose=_pose(g[0], g[1] - self._radius[a] - 0.15),
-                                billboard=True,
-                                font_size=12.0,
-                                scale_invariant=True,
-                                color=_color(_hue(a), 0.8),
-                                text=f"goal {i}",
-                            )
-                        ],
-                    },
-                )
+        goals: list[tuple[str, dict[str, Any]]] = []
+        for a, ag in enumerate(sc.agents):
+            g = ag.goal
+            disc = fm.CylinderPrimitive(
+                pose=_pose(g[0], g[1]),
+                size=self._sizes[a],
+                bottom_scale=1.0,
+                top_scale=1.0,
+                color=_color(_hue(a), 0.3),
             )
-        return parts
+            label = fm.TextPrimitive(
+                pose=_pose(g[0], g[1] - self._radius[a] - 0.15),
+                billboard=True,
+                font_size=12.0,
+                scale_invariant=True,
+                color=_color(_hue(a), 0.8),
+                text=f"goal {ag.id}",
+            )
+            goals.append((f"goal/{ag.id}", {"cylinders": [disc], "texts": [label]}))
+        if self.big:
+            discs = [c for _, prims in goals for c in prims["cylinders"]]
+            return [*parts, ("goals", {"cylinders": discs})]
+        return parts + goals
 
     def min_c(self, step: Step) -> list[float]:
         """For each agent, the smallest c it is part of (c_ij, c_im, c_i0), NaN if one is."""
-        m = list(step.c_region)
-        for (a, b), c in zip(self._pairs, step.c_agents, strict=True):
-            if c < m[a] or c != c:
-                m[a] = c
-            if c < m[b] or c != c:
-                m[b] = c
-        for a, c in zip(self._obstacle_of, step.c_obstacles, strict=True):
-            if c < m[a] or c != c:
-                m[a] = c
-        # a NaN met before a smaller c is kept: c < NaN is false
-        return m
+        out = []
+        for a, o, r in zip(step.min_c_agents, step.min_c_obstacles, step.c_region, strict=True):
+            m = r
+            if a < m or a != a:
+                m = a
+            if (o < m or o != o) and m == m:
+                m = o
+            out.append(m)
+        return out
 
     # ---- messages ----
     def step(self, step: Step, t_ns: int) -> list[Msg]:
@@ -347,9 +355,15 @@ class SceneBuilder:
         return [(TOPIC_LOG, t_ns, log.encode())]
 
     def _plot(self, step: Step, t_ns: int, min_c: list[float]) -> Msg:
-        doc: dict[str, float] = {"t": step.t}
+        lo = math.inf
+        for c in min_c:
+            if c < lo or c != c:
+                lo = c
+                if c != c:
+                    break
+        doc: dict[str, float] = {"t": step.t, "min_c": lo}
         for keys, x, y, th, cmd, c in zip(
-            self._plot_keys, step.x, step.y, step.theta, step.cmd, min_c, strict=True
+            self._plot_keys, step.x, step.y, step.theta, step.cmd, min_c, strict=False
         ):
             doc[keys[0]] = x
             doc[keys[1]] = y
@@ -360,133 +374,119 @@ class SceneBuilder:
             doc[keys[6]] = c
         return (TOPIC_PLOT, t_ns, self._plot_enc.encode(doc))
 
+    def _robot_color(self, a: int, stopped: bool, c: float) -> fm.Color:
+        if stopped:
+            return self._grey
+        return self._red if not c >= 0.0 else self._colors[a]  # below 0, or NaN
+
     def _scene(self, step: Step, t_ns: int, min_c: list[float]) -> list[Msg]:
         sec, nsec = divmod(t_ns, 1_000_000_000)
         ts = fm.Timestamp(sec, nsec)
         stopped = set(step.stopped)
-        keep = self._scenes % self._trail_every == 0  # this position stays in the trail
-        self._scenes += 1
         entities = [
             fm.SceneEntity(timestamp=ts, frame_id=FRAME, id=eid, **prims)
             for eid, prims in self._static
         ]
         points = [fm.Point3(x=x, y=y, z=0.0) for x, y in zip(step.x, step.y, strict=True)]
-        tfs: list[Msg] = []
-        for a, i in enumerate(self.ids):
-            x, y, th = step.x[a], step.y[a], step.theta[a]
-            r = self._radius[a]
+        if self.big:
+            entities.append(self._robots_one(step, ts, min_c, stopped))
+        else:
+            entities += self._robots(step, ts, min_c, stopped, points)
+        entities.append(self._link_entity(step, points, ts))
+        scene = fm.SceneUpdate(entities=entities).encode()
+        tf = fm.FrameTransforms(
+            transforms=[
+                fm.FrameTransform(
+                    timestamp=ts,
+                    parent_frame_id=FRAME,
+                    child_frame_id=frame,
+                    translation=fm.Vector3(x=x, y=y, z=0.0),
+                    rotation=_rotation(th),
+                )
+                for frame, x, y, th in zip(self._frames, step.x, step.y, step.theta, strict=True)
+            ]
+        ).encode()
+        return [(TOPIC_SCENE, t_ns, scene), (TOPIC_TF, t_ns, tf)]
+
+    def _arrow(self, pose: fm.Pose, r: float) -> fm.ArrowPrimitive:
+        return fm.ArrowPrimitive(
+            pose=pose,
+            shaft_length=1.2 * r,
+            shaft_diameter=0.25 * r,
+            head_length=0.6 * r,
+            head_diameter=0.6 * r,
+            color=self._white,
+        )
+
+    def _robots_one(
+        self, step: Step, ts: Any, min_c: list[float], stopped: set[int]
+    ) -> fm.SceneEntity:
+        """A big fleet's robots, one entity: a disc and an arrow each."""
+        discs = []
+        arrows = []
+        for a, (i, x, y, th) in enumerate(zip(self.ids, step.x, step.y, step.theta, strict=True)):
             pose = _pose(x, y, th)
-            c = min_c[a]
-            color = (
-                self._grey
-                if i in stopped
-                else self._red
-                if not c >= 0.0  # below 0, or NaN
-                else self._colors[a]
+            color = self._robot_color(a, i in stopped, min_c[a])
+            discs.append(
+                fm.CylinderPrimitive(
+                    pose=pose, size=self._sizes[a], bottom_scale=1.0, top_scale=1.0, color=color
+                )
             )
-            entities.append(
+            arrows.append(self._arrow(pose, self._radius[a]))
+        return fm.SceneEntity(
+            timestamp=ts, frame_id=FRAME, id="robots", cylinders=discs, arrows=arrows
+        )
+
+    def _robots(
+        self, step: Step, ts: Any, min_c: list[float], stopped: set[int], points: list[Any]
+    ) -> list[fm.SceneEntity]:
+        """An entity per robot (a disc, an arrow and its id) and per trail."""
+        keep = self._scenes % self._trail_every == 0  # this position stays in the trail
+        self._scenes += 1
+        out = []
+        for a, i in enumerate(self.ids):
+            pose = _pose(step.x[a], step.y[a], step.theta[a])
+            color = self._robot_color(a, i in stopped, min_c[a])
+            label = fm.TextPrimitive(
+                pose=pose,
+                billboard=True,
+                font_size=14.0,
+                scale_invariant=True,
+                color=self._white,
+                text=str(i),
+            )
+            disc = fm.CylinderPrimitive(
+                pose=pose, size=self._sizes[a], bottom_scale=1.0, top_scale=1.0, color=color
+            )
+            out.append(
                 fm.SceneEntity(
                     timestamp=ts,
                     frame_id=FRAME,
                     id=f"robot/{i}",
-                    cylinders=[
-                        fm.CylinderPrimitive(
-                            pose=pose,
-                            size=self._sizes[a],
-                            bottom_scale=1.0,
-                            top_scale=1.0,
-                            color=color,
-                        )
-                    ],
-                    arrows=[
-                        fm.ArrowPrimitive(
-                            pose=pose,
-                            shaft_length=1.2 * r,
-                            shaft_diameter=0.25 * r,
-                            head_length=0.6 * r,
-                            head_diameter=0.6 * r,
-                            color=self._white,
-                        )
-                    ],
-                    texts=[
-                        fm.TextPrimitive(
-                            pose=pose,
-                            billboard=True,
-                            font_size=14.0,
-                            scale_invariant=True,
-                            color=self._white,
-                            text=str(i),
-                        )
-                    ],
+                    cylinders=[disc],
+                    arrows=[self._arrow(pose, self._radius[a])],
+                    texts=[label],
                 )
             )
             if self._trail_len:
                 trail = self._trails[a]
                 if keep:
                     trail.append(points[a])
-                entities.append(
-                    fm.SceneEntity(
-                        timestamp=ts,
-                        frame_id=FRAME,
-                        id=f"trail/{i}",
-                        lines=[
-                            fm.LinePrimitive(
-                                type=fm.LinePrimitiveLineType.LineStrip,
-                                thickness=0.02,
-                                points=[*trail, points[a]] if not keep else list(trail),
-                                color=self._trail_colors[a],
-                            )
-                        ],
-                    )
+                line = fm.LinePrimitive(
+                    type=fm.LinePrimitiveLineType.LineStrip,
+                    thickness=0.02,
+                    points=[*trail, points[a]] if not keep else list(trail),
+                    color=self._trail_colors[a],
                 )
-            tfs.append(
-                (
-                    TOPIC_TF,
-                    t_ns,
-                    fm.FrameTransform(
-                        timestamp=ts,
-                        parent_frame_id=FRAME,
-                        child_frame_id=robot_frame(i),
-                        translation=fm.Vector3(x=x, y=y, z=0.0),
-                        rotation=_rotation(th),
-                    ).encode(),
+                out.append(
+                    fm.SceneEntity(timestamp=ts, frame_id=FRAME, id=f"trail/{i}", lines=[line])
                 )
-            )
-        entities.append(self._links(step, points, ts))
-        scene = fm.SceneUpdate(entities=entities).encode()
-        return [(TOPIC_SCENE, t_ns, scene), *tfs]
+        return out
 
-    def _links(self, step: Step, points: list[Any], ts: Any) -> Any:
-        """The ``links`` entity: a line per pair with a link in range, fresh or stale, each
-        a LineList over the robots' positions by index (a pair is two small integers)."""
-        fresh: list[int] = []
-        stale: list[int] = []
-        links = step.links
-        heard = step.heard
-        ages = step.age_steps
-        # for each hearer, the ids it used a position of at most one step old
-        used: list[set[int] | None] = [None] * len(self.ids)
-        for (a, b), members in self._link_pairs:
-            up = False
-            ok = True
-            for n, hearer, j in members:
-                if links[n]:
-                    up = True
-                    if ok:
-                        got = used[hearer]
-                        if got is None:
-                            got = used[hearer] = (
-                                {
-                                    x
-                                    for x, g in zip(heard[hearer], ages[hearer], strict=False)
-                                    if g <= 1
-                                }
-                                if ages
-                                else set(heard[hearer])
-                            )
-                        ok = j in got
-            if up:
-                (fresh if ok else stale).extend((a, b))
+    def _link_entity(self, step: Step, points: list[Any], ts: Any) -> Any:
+        """The ``links`` entity: a LineList of the fresh pairs and one of the stale, over the
+        robots' positions by index (a pair is two small integers)."""
+        fresh, stale = self._links.pairs(step)
         # (no indices would mean "the points in order": a line without pairs has no points)
         lines = [
             fm.LinePrimitive(
@@ -501,17 +501,98 @@ class SceneBuilder:
         return fm.SceneEntity(timestamp=ts, frame_id=FRAME, id="links", lines=lines)
 
 
+class _Links:
+    """Which pairs of agents the scene links, fresh or stale, from a step's in-memory link
+    flags and heard lists (none of which the record stores).
+
+    Up to :data:`ALL_LINKS` allowed links: every pair with a link in range. Above: the near
+    pairs of the step (c < near_c) with a link allowed and in range (distance < 2 R0), so
+    that a scene costs O(near pairs x neighbours), never O(links)."""
+
+    def __init__(self, sc: Scenario) -> None:
+        ids = list(sc.ids)
+        self._ids = ids
+        index = {i: a for a, i in enumerate(ids)}
+        links = sc.hearing_pairs()
+        self.all = len(links) <= ALL_LINKS
+        self._r2 = (2.0 * sc.region.R0) ** 2
+        self._hears_all = {a.id for a in sc.agents if a.hears == "all"}
+        self._hears = {a.id: frozenset(a.hears) for a in sc.agents if a.hears != "all"}
+        # the links as pairs of agents: for each pair, its links (layout index, hearer, heard)
+        by_pair: dict[tuple[int, int], list[tuple[int, int, int]]] = {}
+        if self.all:
+            for n, (i, j) in enumerate(links):
+                a, b = index[i], index[j]
+                by_pair.setdefault((min(a, b), max(a, b)), []).append((n, a, j))
+        self._link_pairs = sorted(by_pair.items())
+
+    def _may_hear(self, i: int, j: int) -> bool:
+        if i in self._hears_all:
+            return i != j
+        return j in self._hears.get(i, ())
+
+    def pairs(self, step: Step) -> tuple[list[int], list[int]]:
+        """The fresh pairs and the stale, each as a flat list of agent indices."""
+        fresh: list[int] = []
+        stale: list[int] = []
+        heard = step.heard
+        ages = step.age_steps
+        # for each hearer, the ids it used a position of at most one step old
+        used: list[set[int] | None] = [None] * len(self._ids)
+
+        def fresh_of(hearer: int) -> set[int]:
+            got = used[hearer]
+            if got is None:
+                mine = heard[hearer] if hearer < len(heard) else []
+                got = used[hearer] = (
+                    {x for x, g in zip(mine, ages[hearer], strict=False) if g <= 1}
+                    if ages
+                    else set(mine)
+                )
+            return got
+
+        if self.all:
+            links = step.links
+            for (a, b), members in self._link_pairs:
+                up = False
+                ok = True
+                for n, hearer, j in members:
+                    if n < len(links) and links[n]:
+                        up = True
+                        if ok:
+                            ok = j in fresh_of(hearer)
+                if up:
+                    (fresh if ok else stale).extend((a, b))
+            return fresh, stale
+        ids = self._ids
+        xs, ys = step.x, step.y
+        for a, b, _c in step.near:
+            dx = xs[a] - xs[b]
+            dy = ys[a] - ys[b]
+            if not dx * dx + dy * dy < self._r2:
+                continue
+            i, j = ids[a], ids[b]
+            ab, ba = self._may_hear(i, j), self._may_hear(j, i)
+            if not (ab or ba):
+                continue
+            ok = (not ab or j in fresh_of(a)) and (not ba or i in fresh_of(b))
+            (fresh if ok else stale).extend((a, b))
+        return fresh, stale
+
+
 def rebuild(
-    sc: Scenario, layout: Layout, steps: Sequence[Step], events: Sequence[Event]
+    sc: Scenario, layout: Layout, steps: Iterable[Step | StepRow], events: Sequence[Event]
 ) -> list[Msg]:
-    """The Foxglove messages of a run from its steps and events, in the order the Recorder
-    writes them (a step's events, then its scene), and the last step's scene."""
+    """The Foxglove messages of a run from its steps (or a record's rows, whose links are not
+    kept) and events, in the order the Recorder writes them (a step's events, then its
+    scene), and the last step's scene."""
     builder = SceneBuilder(sc, layout)
     by_step: dict[int, list[Event]] = {}
     for ev in events:
         by_step.setdefault(ev.step, []).append(ev)
     out: list[Msg] = []
-    for step in steps:
+    for item in steps:
+        step = item.to_step() if isinstance(item, StepRow) else item
         for ev in by_step.get(step.k, []):
             out += builder.event(ev, sim_ns(ev.t))
         out += builder.step(step, sim_ns(step.t))

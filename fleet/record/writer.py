@@ -8,9 +8,10 @@ written: the live server (:class:`fleet.record.live.LiveServer`) is one. The rec
 neither; :func:`fleet.record.open_recorder` makes the record a run writes, with the sinks its
 scenario asks for.
 
-The writer uses small chunks and flushes periodically, so a killed writer loses at most what
-it wrote since its last flush (``flush_every`` steps, 500 by default); see
-:mod:`fleet.record.reader` for how such a file is read.
+Steps are written in columnar batches (:mod:`fleet.record.columns`), a batch at the latest
+when the file is flushed; the writer uses small chunks and flushes periodically, so a killed
+writer loses at most what it wrote since its last flush (``flush_every`` steps, 500 by
+default); see :mod:`fleet.record.reader` for how such a file is read.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from fleet.core.wire import (
     Config,
     Event,
     Step,
+    StepBatch,
     Summary,
     encode,
     json_schema,
@@ -36,6 +38,7 @@ from fleet.core.wire import (
     sim_ns,
     to_json,
 )
+from fleet.record.columns import BatchBuilder, batch_steps
 from fleet.record.format import (
     CHANNELS,
     PROFILE,
@@ -43,7 +46,7 @@ from fleet.record.format import (
     RECORD_VERSION,
     TOPIC_CONFIG,
     TOPIC_EVENTS,
-    TOPIC_STEP,
+    TOPIC_STEPS,
     TOPIC_SUMMARY,
 )
 
@@ -167,8 +170,11 @@ class Recorder:
                 self._channels[spec.topic] = self._writer.register_channel(
                     spec.topic, spec.message_encoding, sid
                 )
-        self._flush_every = flush_every
+        self._flush_every = max(1, flush_every)
         self._since_flush = 0
+        self._batch_steps = batch_steps(len(self.layout.ids), self._flush_every)
+        self._batch = BatchBuilder(self.layout.ids, [a.proximity for a in sc.agents])
+        self._batch_t_ns = 0
         self._finished = False
         self.steps = 0
         self.last_k = -1
@@ -198,14 +204,17 @@ class Recorder:
         self.finish(reason=reason)
 
     def write_step(self, step: Step, events: Sequence[Event] = ()) -> None:
-        """One step: the poses at ``t`` and the commands applied from ``t`` on."""
+        """One step: the poses at ``t`` and the commands applied from ``t`` on, into the
+        current batch; its events at once."""
         if self._finished:
             return
         if self._tap is not None:
             self._tap.at(step.t)
         t_ns = sim_ns(step.t)
         self._last_t_ns = t_ns
-        self._writer.add_message(self._channels[TOPIC_STEP], t_ns, encode(step), t_ns)
+        if self._batch.rows == 0:
+            self._batch_t_ns = t_ns
+        self._batch.add(step)
         for ev in events:
             self.write_event(ev)
         for sink in self._sinks:
@@ -213,8 +222,22 @@ class Recorder:
         self.steps += 1
         self.last_k = step.k
         self._since_flush += 1
+        if self._batch.rows >= self._batch_steps or self._since_flush >= self._flush_every:
+            self._write_batch()
         if self._since_flush >= self._flush_every:
             self.flush()
+
+    def _write_batch(self) -> None:
+        """The steps batched so far, as one message (log time: its first step's)."""
+        if self._batch.rows == 0:
+            return
+        batch, cols = self._batch.pack()
+        t_ns = self._batch_t_ns
+        self._writer.add_message(self._channels[TOPIC_STEPS], t_ns, encode(batch), t_ns)
+        self._batch_written(batch, cols)
+
+    def _batch_written(self, batch: StepBatch, cols: dict[str, object]) -> None:
+        """A batch is in the file (a subclass may keep it)."""
 
     def write_event(self, ev: Event) -> None:
         if not self._finished:
@@ -247,16 +270,36 @@ class Recorder:
         )
 
     def flush(self) -> None:
+        """Write the batch so far and flush the file: what a kill can lose ends here."""
         if not self._finished:
+            self._write_batch()
             self._writer.flush()  # type: ignore[no-untyped-call]
             self._since_flush = 0
+
+    def _complete(self, body: Summary) -> None:
+        """The summary's numbers of every step written (those its writer did not set)."""
+        b = self._batch
+        if body.min_c_agents is None:
+            body.min_c_agents = b.lows[0] if b.lows[0] < float("inf") else None
+        if body.min_c_obstacles is None:
+            body.min_c_obstacles = b.lows[1] if b.lows[1] < float("inf") else None
+        if body.min_c_region is None:
+            body.min_c_region = b.lows[2] if b.lows[2] < float("inf") else None
+        if body.nonfinite_c is None and b.nonfinite:
+            body.nonfinite_c = b.nonfinite
+        if b.last is not None and body.t_end is None:
+            body.t_end, fx, fy = b.last
+            body.final_x = [v if v == v and abs(v) != float("inf") else None for v in fx]
+            body.final_y = [v if v == v and abs(v) != float("inf") else None for v in fy]
 
     def finish(self, summary: Summary | None = None, *, reason: str = "completed") -> None:
         """Write the summary and the MCAP index, and close the file. Safe to call twice."""
         if self._finished:
             return
+        self._write_batch()
         body = summary or Summary(steps=self.steps, reason=reason)
         body.steps = self.steps
+        self._complete(body)
         for sink in self._sinks:
             self._write_sunk(sink.last())  # e.g. the last step, drawn
         t_ns = self._last_t_ns

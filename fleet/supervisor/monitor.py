@@ -7,6 +7,11 @@ Constraints (all evaluated on ground truth, whoever hears whom):
   * ``c_ij`` for every unordered agent pair, eq. (2), with d = r_i + r_j;
   * ``c_im`` for every agent and obstacle, with d = r_i + r_obstacle (Remark 2);
   * ``c_i0`` for every agent, eq. (5), with the disc O.
+
+What a step yields is O(N): per agent its least c_ij (over every other agent), its least c_im
+and its c_i0, and the *near* pairs, whose c is below ``[record] near_c`` (every violation is
+one). From :data:`GRID_AGENTS` agents on, the pairs are found with the spatial grid of
+:mod:`fleet.core.grid` (O(N x neighbours)); below, every pair is looked at: the same floats.
 """
 
 from __future__ import annotations
@@ -19,7 +24,8 @@ import numpy as np
 
 from fleet.core.config import Scenario
 from fleet.core.faults import FaultSchedule
-from fleet.core.geometry import Circle, RangeFilter
+from fleet.core.geometry import RangeFilter
+from fleet.core.grid import close_pairs, least_c
 from fleet.core.wire import Event, Hearing, Layout, LinkCount, LinkStat, layout_for
 
 VIOLATION = "violation"
@@ -31,8 +37,8 @@ AGENT_LOST = "agent_lost"
 FAULT = "fault"
 FAULT_END = "fault_end"
 CONTROLLER_ERROR = "controller_error"
-#: from this many agent pairs on, c_ij is computed with numpy (the same floats)
-VECTOR_THRESHOLD = 128
+#: from this many agents on, the pair checks use the spatial grid and numpy (the same floats)
+GRID_AGENTS = 32
 
 EVENT_KINDS = (
     VIOLATION,
@@ -49,20 +55,6 @@ EVENT_KINDS = (
 #: other used a position of it at most one step old / one older / none at all; "unheard":
 #: neither may hear the other; "static": an obstacle or the disc O, which every agent knows
 DATA_KINDS = ("fresh", "stale", "missing", "unheard", "static")
-
-
-def _circle_cs(
-    circles: Sequence[tuple[int, float, float, float, float]], positions: Sequence[Sequence[float]]
-) -> list[float]:
-    """circle_c for each (agent index, px, py, d*d, s), inline: s (|r - p|^2 - d^2)."""
-    out: list[float] = []
-    append = out.append
-    for a, px, py, dd, s in circles:
-        p = positions[a]
-        dx = p[0] - px
-        dy = p[1] - py
-        append(s * (dx * dx + dy * dy - dd))
-    return out
 
 
 def violation_kind(ev: Event) -> str:
@@ -90,13 +82,36 @@ def _knew(h: Hearing) -> str:
     return f"{h.hearer} used a position of {h.heard}{age}"
 
 
+Near = list[tuple[int, int, float]]
+
+
 @dataclass
 class StepCheck:
-    c_agents: list[float]
-    c_obstacles: list[float]
+    """What :meth:`Monitor.observe` found at a step: per agent (layout order) the least c
+    over the other agents, over the obstacles, and c_i0; the near pairs (agent indices, c);
+    the links' up flags and the new events."""
+
+    min_c_agents: list[float]
+    min_c_obstacles: list[float]
     c_region: list[float]
+    near: Near
+    near_obstacles: Near
     links: list[bool]
     events: list[Event]
+
+
+def _least(values: Sequence[float], keep: Sequence[bool] | None = None) -> float:
+    """The least of ``values`` that is not NaN (inf if none), over ``keep`` only if given."""
+    lo = math.inf
+    for n, v in enumerate(values):
+        if v < lo and (keep is None or keep[n]):
+            lo = v
+    return lo
+
+
+def _unsafe(values: Sequence[float]) -> bool:
+    """Is any value negative or NaN (not known to be safe)?"""
+    return not all(v >= 0.0 for v in values)
 
 
 @dataclass
@@ -117,31 +132,47 @@ class Monitor:
         sc = self.sc
         self.layout = layout_for(sc)
         self.rf = RangeFilter.for_scenario(sc)
-        index = {a: n for n, a in enumerate(sc.ids)}
+        #: the allowed links (i, j), i may hear j: the order of every ``up`` list
+        self.links = list(self.rf.pairs)
+        ids = list(sc.ids)
+        n = len(ids)
+        index = {a: k for k, a in enumerate(ids)}
         self._index = index
         rad = [a.radius for a in sc.agents]
-        self._pairs = [
-            (index[i], index[j], rad[index[i]] + rad[index[j]]) for i, j in self.layout.agent_pairs
-        ]
-        self._obs: list[tuple[int, Circle]] = [
-            (
-                index[i],
-                (
-                    sc.obstacles[m].center[0],
-                    sc.obstacles[m].center[1],
-                    rad[index[i]] + sc.obstacles[m].radius,
-                    1.0,
-                ),
-            )
-            for i, m in self.layout.obstacle_pairs
+        self._near = sc.record.near_c
+        self._grid = n >= GRID_AGENTS
+        self._rad = np.array(rad, dtype=np.float64)
+        # every pair (a < b) with d*d, for the plain loop (small fleets only)
+        self._pair_dd = (
+            []
+            if self._grid
+            else [
+                (a, b, (rad[a] + rad[b]) * (rad[a] + rad[b]))
+                for a in range(n)
+                for b in range(a + 1, n)
+            ]
+        )
+        obs = sc.obstacles
+        self._ob_x = np.array([o.center[0] for o in obs], dtype=np.float64)
+        self._ob_y = np.array([o.center[1] for o in obs], dtype=np.float64)
+        ob_d = np.array([[r + o.radius for o in obs] for r in rad], dtype=np.float64)
+        self._ob_dd = (ob_d * ob_d).reshape(n, len(obs))
+        # (agent, m, px, py, d*d) for the plain loop
+        self._circ_obs = [
+            (a, m, o.center[0], o.center[1], (rad[a] + o.radius) * (rad[a] + o.radius))
+            for a in range(n)
+            for m, o in enumerate(obs)
         ]
         self._proximity = [a.proximity for a in sc.agents]
         self._all_proximity = all(self._proximity)
         cx, cy = sc.region.center
-        self._region: list[Circle] = [(cx, cy, sc.region.R0 - r, -1.0) for r in rad]
+        self._cx, self._cy = cx, cy
+        self._rg_dd = [(sc.region.R0 - r) * (sc.region.R0 - r) for r in rad]
+        self._rg_dd_arr = np.array(self._rg_dd, dtype=np.float64)
         self._goals = [(a.goal[0], a.goal[1]) for a in sc.agents]
         self._tol = sc.run.goal_tolerance
-        self._link_state = ["up"] * len(self.layout.links)
+        nl = len(self.links)
+        self._link_state = ["up"] * nl
         self.counts = dict.fromkeys(EVENT_KINDS, 0)
         #: violations by what was violated: between agents, with an obstacle, of the disc O
         self.violation_kinds = {"agents": 0, "obstacles": 0, "region": 0}
@@ -150,22 +181,18 @@ class Monitor:
         #: the first step at which every agent was within tolerance of its goal (None: never)
         self.reached_step: int | None = None
         self._all_within = False
-        # the per-step loops' constants: d*d per pair; (agent, px, py, d*d, s) per circle
-        self._pair_dd = [(a, b, d * d) for a, b, d in self._pairs]
-        self._pair_ii = np.array([a for a, _, _ in self._pairs], dtype=np.intp)
-        self._pair_jj = np.array([b for _, b, _ in self._pairs], dtype=np.intp)
-        self._pair_dd_arr = np.array([d * d for _, _, d in self._pairs], dtype=np.float64)
-        self._circ_obs = [(a, px, py, d * d, s) for a, (px, py, d, s) in self._obs]
-        self._circ_region = [(a, px, py, d * d, s) for a, (px, py, d, s) in enumerate(self._region)]
-        # the links' up flags when every state is "up" or "out_of_range" (None otherwise)
-        self._link_up: list[bool] | None = [True] * len(self.layout.links)
-        self._reached_at = [False] * len(sc.ids)
+        # the links' up flags when every state is "up" or "out_of_range" (None otherwise,
+        # and before the first step, whose links are always looked at)
+        self._link_up: list[bool] | None = None
+        self._ever_up = [False] * nl  # was the link in range at some step observed?
+        self._reached_at = [False] * n
         self.faults = FaultSchedule.for_scenario(sc)
-        self._link_index = {pair: n for n, pair in enumerate(self.layout.links)}
-        self._hears = {i: frozenset(sc.hears(i)) for i in sc.ids}
+        self._link_index = {pair: k for k, pair in enumerate(self.links)}
+        # who may hear whom, without expanding hears = "all" into sets
+        self._hears_all = {a.id for a in sc.agents if a.hears == "all"}
+        self._hears = {a.id: frozenset(a.hears) for a in sc.agents if a.hears != "all"}
         self._dt = sc.run.dt
         self._grace = sc.network.neighbour_timeout
-        nl = len(self.layout.links)
         self._age_sum = [0] * nl  # in steps
         self._age_n = [0] * nl
         self._age_max = [0] * nl
@@ -177,44 +204,104 @@ class Monitor:
         self._up: list[bool] = []
         self._positions: Sequence[Sequence[float]] = []
 
+    def may_hear(self, i: int, j: int) -> bool:
+        """May agent i hear agent j (its ``hears``)?"""
+        if i in self._hears_all:
+            return i != j and j in self._index
+        return j in self._hears.get(i, ())
+
+    def pair_hearing(self, i: int, j: int) -> str:
+        """``mutual``, ``one_way`` or ``unheard``: which of agents i and j may hear the other."""
+        return PAIR_HEARINGS[2 - self.may_hear(i, j) - self.may_hear(j, i)]
+
     def emit(self, ev: Event, out: list[Event]) -> None:
         self.counts[ev.kind] = self.counts.get(ev.kind, 0) + 1
         if ev.kind == VIOLATION:
             kind = violation_kind(ev)
             self.violation_kinds[kind] += 1
             if kind == "agents":
-                self.violation_pairs[pair_hearing(self.sc, ev.agents[0], ev.agents[1])] += 1
+                self.violation_pairs[self.pair_hearing(ev.agents[0], ev.agents[1])] += 1
         out.append(ev)
 
-    def _check(
-        self, key: tuple[str, int, int], c: float, ev: Event | None, out: list[Event]
-    ) -> None:
-        if not c >= 0.0:  # negative, or NaN: not known to be safe
-            if key not in self._violated and ev is not None:
-                self._violated.add(key)
-                self.emit(ev, out)
-        elif key in self._violated:
-            self._violated.discard(key)
-
-    def _c_agents(self, positions: Sequence[Sequence[float]]) -> list[float]:
-        """c_ij for every agent pair, in layout order."""
-        if len(self._pair_dd) >= VECTOR_THRESHOLD:
-            # the same three roundings per element as the loop below, so the same floats
-            arr = np.array([(p[0], p[1]) for p in positions], dtype=np.float64)
-            diff = arr[self._pair_ii] - arr[self._pair_jj]
-            ddx = diff[:, 0]
-            ddy = diff[:, 1]
-            c: list[float] = (ddx * ddx + ddy * ddy - self._pair_dd_arr).tolist()
-            return c
-        out: list[float] = []
-        append = out.append
+    def _pairs_plain(self, positions: Sequence[Sequence[float]]) -> tuple[list[float], Near]:
+        """Every agent pair, in plain Python: the least c_ij per agent and the near pairs."""
+        m = [math.inf] * len(self._index)
+        near: Near = []
+        lim = self._near
         for a, b, dd in self._pair_dd:
             pa = positions[a]
             pb = positions[b]
             dx = pa[0] - pb[0]
             dy = pa[1] - pb[1]
-            append(dx * dx + dy * dy - dd)
-        return out
+            c = dx * dx + dy * dy - dd
+            if c < m[a] or c != c:  # a NaN stays
+                m[a] = c
+            if c < m[b] or c != c:
+                m[b] = c
+            if not c >= lim:
+                near.append((a, b, c))
+        return m, near
+
+    def _obstacles_plain(self, positions: Sequence[Sequence[float]]) -> tuple[list[float], Near]:
+        m = [math.inf] * len(self._index)
+        near: Near = []
+        lim = self._near
+        for a, k, px, py, dd in self._circ_obs:
+            p = positions[a]
+            dx = p[0] - px
+            dy = p[1] - py
+            c = dx * dx + dy * dy - dd
+            if c < m[a] or c != c:
+                m[a] = c
+            if not c >= lim:
+                near.append((a, k, c))
+        return m, near
+
+    def constraints(
+        self, positions: Sequence[Sequence[float]]
+    ) -> tuple[list[float], list[float], list[float], Near, Near]:
+        """Per agent its least c_ij, least c_im and c_i0, and the near agent and obstacle
+        pairs (sorted, agent indices), at these positions."""
+        cx, cy = self._cx, self._cy
+        if not self._grid:
+            m_a, near = self._pairs_plain(positions)
+            m_o, near_o = self._obstacles_plain(positions)
+            region: list[float] = []
+            for p, dd in zip(positions, self._rg_dd, strict=True):
+                dx = p[0] - cx
+                dy = p[1] - cy
+                region.append(-(dx * dx + dy * dy - dd))
+            return m_a, m_o, region, near, near_o
+        return self._constraints_grid(positions)
+
+    def _constraints_grid(
+        self, positions: Sequence[Sequence[float]]
+    ) -> tuple[list[float], list[float], list[float], Near, Near]:
+        """:meth:`constraints` with the spatial grid and numpy: the same floats."""
+        cx, cy = self._cx, self._cy
+        arr = np.array([(p[0], p[1]) for p in positions], dtype=np.float64).reshape(-1, 2)
+        x = np.ascontiguousarray(arr[:, 0])
+        y = np.ascontiguousarray(arr[:, 1])
+        close = close_pairs(x, y, self._rad, self._near)
+        mins = least_c(x, y, self._rad, self._near, close)
+        near = list(zip(close[0].tolist(), close[1].tolist(), close[2].tolist(), strict=True))
+        with np.errstate(invalid="ignore", over="ignore"):
+            dx = x[:, None] - self._ob_x[None, :]
+            dy = y[:, None] - self._ob_y[None, :]
+            co = dx * dx + dy * dy - self._ob_dd
+            rx = x - cx
+            ry = y - cy
+            rg = -(rx * rx + ry * ry - self._rg_dd_arr)
+        near_o: Near = []
+        if co.shape[1]:
+            least_o = co.min(axis=1)  # a NaN stays
+            hit_a, hit_m = np.nonzero(~(co >= self._near))
+            near_o = list(
+                zip(hit_a.tolist(), hit_m.tolist(), co[hit_a, hit_m].tolist(), strict=True)
+            )
+        else:
+            least_o = np.full(x.shape[0], math.inf)
+        return mins.tolist(), least_o.tolist(), rg.tolist(), near, near_o
 
     def observe(
         self,
@@ -257,32 +344,20 @@ class Monitor:
         self._ages = age_steps
         if age_steps is not None and received is not None:
             self._count_ages(received, age_steps)
-        c_agents = self._c_agents(positions)
-        c_obstacles = _circle_cs(self._circ_obs, positions)
-        c_region = _circle_cs(self._circ_region, positions)
-        # the running minima, and whether any constraint is negative or NaN: look closer then
-        # (min() skips a NaN that is not first, so a NaN is found by the sum, which it poisons)
-        check = bool(self._violated)
-        if c_agents:
-            lo = min(c_agents)
-            if lo < self.min_c_agents:
-                self.min_c_agents = lo
-            total = sum(c_agents)
-            check = check or not lo >= 0.0 or total != total
-        if c_obstacles:
-            lo = min(c_obstacles)
-            if lo < self.min_c_obstacles:
-                self.min_c_obstacles = lo
-            total = sum(c_obstacles)
-            check = check or not lo >= 0.0 or total != total
-        if c_region:
-            lo = min(c_region) if self._all_proximity else self._min_region(c_region)
-            if lo < self.min_c_region:
-                self.min_c_region = lo
-            total = sum(c_region)
-            check = check or not lo >= 0.0 or total != total
-        if check:
-            self._violations(step, t, c_agents, c_obstacles, c_region, events)
+        m_a, m_o, region, near, near_o = self.constraints(positions)
+        # the running minima (NaN skipped), and whether any constraint is negative or NaN:
+        # look closer then
+        lo = _least(m_a)
+        if lo < self.min_c_agents:
+            self.min_c_agents = lo
+        lo = _least(m_o)
+        if lo < self.min_c_obstacles:
+            self.min_c_obstacles = lo
+        lo = _least(region, None if self._all_proximity else self._proximity)
+        if lo < self.min_c_region:
+            self.min_c_region = lo
+        if self._violated or _unsafe(m_a) or _unsafe(m_o) or _unsafe(region):
+            self._violations(step, t, near, near_o, region, events)
 
         if received is not None or up != self._link_up:
             self._links(step, t, positions, received, up, events)
@@ -311,70 +386,79 @@ class Monitor:
         self._all_within = within == len(ids)
         if self._all_within and self.reached_step is None:
             self.reached_step = step
-        return StepCheck(c_agents, c_obstacles, c_region, up, events)
-
-    def _min_region(self, c_region: list[float]) -> float:
-        """min c_i0 over the agents that encode the proximity term (inf if none does)."""
-        vals = [c for c, on in zip(c_region, self._proximity, strict=True) if on]
-        return min(vals) if vals else math.inf
+        return StepCheck(m_a, m_o, region, near, near_o, up, events)
 
     def _violations(
         self,
         step: int,
         t: float,
-        c_agents: list[float],
-        c_obstacles: list[float],
+        near: Near,
+        near_o: Near,
         c_region: list[float],
         events: list[Event],
     ) -> None:
-        """Violation events (new) and recoveries, in layout order."""
+        """Violation events (new) and recoveries: agent pairs, then (agent, obstacle) pairs,
+        then the disc O, each in layout order. Every violated pair is a near one."""
         ids = self.layout.ids
-        for (a, b, _d), c in zip(self._pairs, c_agents, strict=True):
-            if not c >= 0.0 and ("a", a, b) not in self._violated:
-                data, hearing = self._hearing(ids[a], ids[b], self._positions)
-                detail = f"collision: c_ij = {c:.6g} < 0 ({data} data"
-                detail += "".join(f"; {_knew(h)}" for h in hearing if h.allowed)
-                ev = Event(
-                    step=step,
-                    t=t,
-                    kind=VIOLATION,
-                    agents=[ids[a], ids[b]],
-                    detail=detail + ")",
-                    value=c,
-                    data=data,
-                    hearing=hearing,
-                )
-                self._check(("a", a, b), c, ev, events)
-            elif ("a", a, b) in self._violated:
-                self._check(("a", a, b), c, None, events)
-        for n, ((a, _circ), c) in enumerate(zip(self._obs, c_obstacles, strict=True)):
-            if not c >= 0.0 or ("o", a, n) in self._violated:
-                m = self.layout.obstacle_pairs[n][1]
-                ev = Event(
-                    step=step,
-                    t=t,
-                    kind=VIOLATION,
-                    agents=[ids[a]],
-                    detail=f"obstacle: c = {c:.6g} < 0",
-                    value=c,
-                    obstacle=m,
-                    data="static",
-                )
-                self._check(("o", a, n), c, ev, events)
+        now: set[tuple[str, int, int]] = set()
+        was = self._violated
+        for a, b, c in near:
+            if c >= 0.0:
+                continue
+            key = ("a", a, b)
+            now.add(key)
+            if key in was:
+                continue
+            data, hearing = self._hearing(ids[a], ids[b], self._positions)
+            detail = f"collision: c_ij = {c:.6g} < 0 ({data} data"
+            detail += "".join(f"; {_knew(h)}" for h in hearing if h.allowed)
+            ev = Event(
+                step=step,
+                t=t,
+                kind=VIOLATION,
+                agents=[ids[a], ids[b]],
+                detail=detail + ")",
+                value=c,
+                data=data,
+                hearing=hearing,
+            )
+            self.emit(ev, events)
+        for a, m, c in near_o:
+            if c >= 0.0:
+                continue
+            key = ("o", a, m)
+            now.add(key)
+            if key in was:
+                continue
+            ev = Event(
+                step=step,
+                t=t,
+                kind=VIOLATION,
+                agents=[ids[a]],
+                detail=f"obstacle: c = {c:.6g} < 0",
+                value=c,
+                obstacle=m,
+                data="static",
+            )
+            self.emit(ev, events)
         for a, c in enumerate(c_region):
-            if not self._proximity[a]:
-                continue  # it does not try to stay in O; leaving it drops links, no more
-            if not c >= 0.0 or ("r", a, 0) in self._violated:
-                ev = Event(
-                    step=step,
-                    t=t,
-                    kind=VIOLATION,
-                    agents=[ids[a]],
-                    detail=f"left the disc O: c_i0 = {c:.6g} < 0",
-                    value=c,
-                    data="static",
-                )
-                self._check(("r", a, 0), c, ev, events)
+            if c >= 0.0 or not self._proximity[a]:
+                continue  # one without proximity does not try to stay in O: links drop, no more
+            key = ("r", a, 0)
+            now.add(key)
+            if key in was:
+                continue
+            ev = Event(
+                step=step,
+                t=t,
+                kind=VIOLATION,
+                agents=[ids[a]],
+                detail=f"left the disc O: c_i0 = {c:.6g} < 0",
+                value=c,
+                data="static",
+            )
+            self.emit(ev, events)
+        self._violated = now  # the rest recovered
 
     def _links(
         self,
@@ -390,7 +474,9 @@ class Monitor:
         # sets, once a step: a membership test per link is then O(1), not O(N)
         heard = None if received is None else {i: set(v) for i, v in received.items()}
         nobody: set[int] = set()
-        for n, ((i, j), ok) in enumerate(zip(self.layout.links, up, strict=True)):
+        for n, ((i, j), ok) in enumerate(zip(self.links, up, strict=True)):
+            if ok:
+                self._ever_up[n] = True
             if not ok:
                 state = "out_of_range"
             elif heard is not None and j not in heard.get(i, nobody):
@@ -463,7 +549,7 @@ class Monitor:
         data = "fresh"
         any_allowed = False
         for i, j in ((a, b), (b, a)):
-            allowed = j in self._hears[i]
+            allowed = self.may_hear(i, j)
             n = self._link_index.get((i, j))
             if n is not None:
                 in_range = self._up[n]
@@ -546,7 +632,7 @@ class Monitor:
     def set_link_ages(self, sums: list[int], counts: list[int], maxima: list[int]) -> None:
         """Per link, the sum, count and maximum of the ages used (in steps), kept by someone who
         saw every step (the fast engine, which calls :meth:`observe` on eventful steps only)."""
-        n = len(self.layout.links)
+        n = len(self.links)
         if not len(sums) == len(counts) == len(maxima) == n:
             raise ValueError(f"link ages for {len(sums)} links; the layout has {n}")
         self._age_sum, self._age_n, self._age_max = list(sums), list(counts), list(maxima)
@@ -556,11 +642,15 @@ class Monitor:
         return sorted(self._gone)
 
     def link_stats(self, counts: Sequence[LinkCount] | None) -> list[LinkStat]:
-        """Each link's statistics: the radio's counts (None: unknown, zeros) and the ages of
-        the positions its hearer used."""
+        """The statistics of each link that was in range at some step (seen by this monitor,
+        or sent on by the radio): the radio's counts (None: unknown, zeros) and the ages of
+        the positions its hearer used. A link never in range has none: at N = 1,000 all
+        hearing all, most of the 999,000 links of a spread-out fleet."""
         out: list[LinkStat] = []
-        for n, pair in enumerate(self.layout.links):
+        for n, pair in enumerate(self.links):
             c = counts[n] if counts is not None and n < len(counts) else LinkCount(0, 0, 0, 0)
+            if not (self._ever_up[n] or c.sent or self._age_n[n]):
+                continue
             used = self._age_n[n]
             out.append(
                 LinkStat(

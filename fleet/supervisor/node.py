@@ -198,7 +198,7 @@ class Supervisor(RoleNode):
         )
         events = check.events
         realtime = self.clock == "realtime" or bool(m.stopped)
-        step = Step.of(m, check.c_agents, check.c_obstacles, check.c_region)
+        step = Step.of(m, check)
         if not realtime:
             step.rtf = step.late = None
         rec.write_step(step, events)
