@@ -399,17 +399,26 @@ class Step(Frame, tag="step", kw_only=True):
     near_obstacles: list[tuple[int, int, float]] = []
 
     @classmethod
-    def of(cls, frame: Frame, check: Any) -> Step:
-        """A state (or any frame) with the monitor's values of it (a ``StepCheck``): the
-        frame's fields as they are."""
+    def of(
+        cls,
+        frame: Frame,
+        *,
+        min_c_agents: list[float],
+        min_c_obstacles: list[float],
+        c_region: list[float],
+        near: list[tuple[int, int, float]],
+        near_obstacles: list[tuple[int, int, float]],
+    ) -> Step:
+        """A state (or any frame) with its constraint values: the frame's fields as they
+        are."""
         fields = {f: getattr(frame, f) for f in Frame.__struct_fields__ if f != "v"}
         return cls(
             **fields,
-            min_c_agents=check.min_c_agents,
-            min_c_obstacles=check.min_c_obstacles,
-            c_region=check.c_region,
-            near=check.near,
-            near_obstacles=check.near_obstacles,
+            min_c_agents=min_c_agents,
+            min_c_obstacles=min_c_obstacles,
+            c_region=c_region,
+            near=near,
+            near_obstacles=near_obstacles,
         )
 
 

@@ -347,6 +347,34 @@ class StepTable:
         for r in range(len(self)):
             yield StepRow(self, r)
 
+    def differences(
+        self, other: StepTable, tol: float = 0.0, skip: Sequence[str] = ()
+    ) -> list[str]:
+        """The columns in which two tables differ (NaN equals NaN), but those of ``skip``:
+        exactly, or for the floats of the commands, poses and constraint values by more than
+        ``tol``."""
+        out: list[str] = []
+        if len(self) != len(other) or self.agents != other.agents:
+            return ["shape"]
+        names = [*STEP_COLUMNS, *AGENT_COLUMNS]
+        for name, (first, second) in NEAR_COLUMNS.items():
+            names += [f"{name}_s", f"{name}_{first}", f"{name}_{second}", f"{name}_c"]
+        for name in (n for n in names if n not in skip):
+            a, b = getattr(self, name), getattr(other, name)
+            if a.shape != b.shape:
+                out.append(name)
+            elif tol > 0.0 and a.dtype.kind == "f" and name not in ("t", "rtf"):
+                both = np.isnan(a) & np.isnan(b)
+                with np.errstate(invalid="ignore"):
+                    same = (a == b) | both | (np.abs(a - b) <= tol)
+                if not bool(same.all()):
+                    out.append(name)
+            elif not np.array_equal(a, b, equal_nan=a.dtype.kind == "f"):
+                out.append(name)
+        if "errors" not in skip and self.errors != other.errors:
+            out.append("errors")
+        return out
+
     def near_rows(self, r: int) -> list[tuple[int, int, float]]:
         """Row r's near agent pairs (a, b, c), agent indices."""
         lo, hi = np.searchsorted(self.near_s, [r, r + 1])

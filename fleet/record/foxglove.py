@@ -49,10 +49,23 @@ from dataclasses import dataclass
 from typing import Any
 
 import msgspec
+import numpy as np
+import numpy.typing as npt
 from foxglove import messages as fm
 
 from fleet.core.config import Scenario
 from fleet.core.wire import Event, Layout, Step, sim_ns
+from fleet.record.proto import (
+    Template,
+    entity_head,
+    field,
+    indices,
+    points,
+    sentinel,
+    timestamp,
+)
+
+F64 = npt.NDArray[np.float64]
 
 TOPIC_SCENE = "/fleet/scene"
 TOPIC_TF = "/tf"
@@ -207,7 +220,8 @@ class SceneBuilder:
         self._scenes = 0
         self._radius = [a.radius for a in sc.agents]
         self._links = _Links(sc)
-        self._trails: list[deque[Any]] = [deque(maxlen=self._trail_len) for _ in self.ids]
+        self._trails: list[deque[bytes]] = [deque(maxlen=self._trail_len) for _ in self.ids]
+        self._trail_kept = [b""] * len(self.ids)
         self._last: tuple[Step, int] | None = None
         self._scene_k = -1  # the last step drawn in a scene, and in the plot
         self._plot_k = -1
@@ -223,6 +237,8 @@ class SceneBuilder:
         self._sizes = [fm.Vector3(x=2 * r, y=2 * r, z=_DISC_HEIGHT) for r in self._radius]
         self._static = self._static_parts(sc)
         self._frames = [robot_frame(i) for i in self.ids]
+        self._index = {i: a for a, i in enumerate(self.ids)}
+        self._build_templates(sc)
         self.channels = channels_for(sc)
 
     def _static_parts(self, sc: Scenario) -> list[tuple[str, dict[str, Any]]]:
@@ -374,131 +390,221 @@ class SceneBuilder:
             doc[keys[6]] = c
         return (TOPIC_PLOT, t_ns, self._plot_enc.encode(doc))
 
-    def _robot_color(self, a: int, stopped: bool, c: float) -> fm.Color:
-        if stopped:
-            return self._grey
-        return self._red if not c >= 0.0 else self._colors[a]  # below 0, or NaN
+    # ---- the scene, as bytes ----
+    def _build_templates(self, sc: Scenario) -> None:
+        """The scene's and /tf's bytes, built once: static entities whole, the robots and
+        their transforms as :class:`~fleet.record.proto.Template` s (slots: x, y, the
+        heading's quaternion z and w, and for a robot's disc its colour r, g, b, a)."""
+        n = len(self.ids)
+        self._static_bytes = [
+            fm.SceneEntity(frame_id=FRAME, id=eid, **prims).encode() for eid, prims in self._static
+        ]
+
+        def pose(i: int) -> fm.Pose:
+            return fm.Pose(
+                position=fm.Vector3(x=sentinel(0, i), y=sentinel(1, i), z=0.0),
+                orientation=fm.Quaternion(x=0.0, y=0.0, z=sentinel(2, i), w=sentinel(3, i)),
+            )
+
+        def disc(i: int) -> fm.CylinderPrimitive:
+            col = fm.Color(r=sentinel(4, i), g=sentinel(5, i), b=sentinel(6, i), a=sentinel(7, i))
+            return fm.CylinderPrimitive(
+                pose=pose(i), size=self._sizes[i], bottom_scale=1.0, top_scale=1.0, color=col
+            )
+
+        def arrow(i: int) -> fm.ArrowPrimitive:
+            r = self._radius[i]
+            return fm.ArrowPrimitive(
+                pose=pose(i),
+                shaft_length=1.2 * r,
+                shaft_diameter=0.25 * r,
+                head_length=0.6 * r,
+                head_diameter=0.6 * r,
+                color=self._white,
+            )
+
+        if self.big:
+            robots = fm.SceneEntity(
+                frame_id=FRAME,
+                id="robots",
+                cylinders=[disc(i) for i in range(n)],
+                arrows=[arrow(i) for i in range(n)],
+            ).encode()
+            self._robots_t = Template(robots, 8, n)
+        else:
+            # each robot in its own frame (its /tf transform), frame-locked: its entity's
+            # bytes never change but for the colour, one of three
+            self._robot_bytes = [self._robot_variants(sc, a) for a in range(n)]
+        tfs = [
+            fm.FrameTransform(
+                parent_frame_id=FRAME,
+                child_frame_id=frame,
+                translation=fm.Vector3(x=sentinel(0, i), y=sentinel(1, i), z=0.0),
+                rotation=fm.Quaternion(x=0.0, y=0.0, z=sentinel(2, i), w=sentinel(3, i)),
+            ).encode()
+            for i, frame in enumerate(self._frames)
+        ]
+        self._tf_t = Template(b"".join(tfs), 4, n)
+        self._tf_ends = np.cumsum([len(t) for t in tfs]).tolist()
+        self._trail_heads = [
+            fm.SceneEntity(frame_id=FRAME, id=f"trail/{i}").encode() for i in self.ids
+        ]
+        self._trail_lines = [
+            fm.LinePrimitive(
+                type=fm.LinePrimitiveLineType.LineStrip,
+                thickness=0.02,
+                color=self._trail_colors[a],
+            ).encode()
+            for a in range(n)
+        ]
+        self._links_head = fm.SceneEntity(frame_id=FRAME, id="links").encode()
+        self._link_lines = [
+            fm.LinePrimitive(type=_LINE_LIST, thickness=0.02, color=c).encode()
+            for c in (self._fresh, self._stale)
+        ]
+        rgba = np.array([(*_hue(a), 0.9) for a in range(n)], dtype=np.float64).reshape(n, 4)
+        self._rgba = rgba
+        self._rgba4 = [tuple(row) for row in rgba.tolist()]
+        self._rgba_grey = np.array((*_GREY, 0.9))
+        self._rgba_red = np.array((*_RED, 0.95))
+
+    def _robot_variants(self, sc: Scenario, a: int) -> tuple[bytes, bytes, bytes]:
+        """Robot ``a``'s entity in its own frame: own colour, grey (stopped), red (c < 0)."""
+        r = self._radius[a]
+        origin = _pose(0.0, 0.0)
+        out = []
+        for color in (self._colors[a], self._grey, self._red):
+            out.append(
+                fm.SceneEntity(
+                    frame_id=self._frames[a],
+                    id=f"robot/{self.ids[a]}",
+                    frame_locked=True,
+                    cylinders=[
+                        fm.CylinderPrimitive(
+                            pose=origin,
+                            size=self._sizes[a],
+                            bottom_scale=1.0,
+                            top_scale=1.0,
+                            color=color,
+                        )
+                    ],
+                    arrows=[
+                        fm.ArrowPrimitive(
+                            pose=origin,
+                            shaft_length=1.2 * r,
+                            shaft_diameter=0.25 * r,
+                            head_length=0.6 * r,
+                            head_diameter=0.6 * r,
+                            color=self._white,
+                        )
+                    ],
+                    texts=[
+                        fm.TextPrimitive(
+                            pose=origin,
+                            billboard=True,
+                            font_size=14.0,
+                            scale_invariant=True,
+                            color=self._white,
+                            text=str(self.ids[a]),
+                        )
+                    ],
+                ).encode()
+            )
+        return out[0], out[1], out[2]
+
+    def _colours(self, step: Step, min_c: list[float]) -> F64:
+        """Each robot's disc colour: grey while stopped, red while one of its c < 0 (or
+        NaN), else its own."""
+        rgba = self._rgba.copy()
+        bad = ~(np.asarray(min_c, dtype=np.float64) >= 0.0)
+        rgba[bad] = self._rgba_red
+        if step.stopped:
+            index = self._index
+            rgba[[index[i] for i in step.stopped if i in index]] = self._rgba_grey
+        return rgba
+
+    def _fill(self, step: Step, min_c: list[float]) -> None:
+        """The transforms' template (and a big fleet's robots') filled with this step's
+        poses (and colours): numpy across a big fleet, plain Python for a few robots."""
+        tf = self._tf_t
+        if self.big:
+            rob = self._robots_t
+            x = np.asarray(step.x, dtype=np.float64)
+            y = np.asarray(step.y, dtype=np.float64)
+            th = np.asarray(step.theta, dtype=np.float64)
+            half = np.where(np.isfinite(th), 0.5 * np.nan_to_num(th), 0.0)
+            pose = (x, y, np.sin(half), np.cos(half))
+            for slot, values in enumerate(pose):
+                rob.fill(slot, values)
+                tf.fill(slot, values)
+            rgba = self._colours(step, min_c)
+            for c in range(4):
+                rob.fill(4 + c, rgba[:, c])
+            return
+        qz: list[float] = []
+        qw: list[float] = []
+        for t in step.theta:
+            half = 0.5 * t if math.isfinite(t) else 0.0
+            qz.append(math.sin(half))
+            qw.append(math.cos(half))
+        for slot, vals in enumerate((step.x, step.y, qz, qw)):
+            tf.put(slot, vals)
 
     def _scene(self, step: Step, t_ns: int, min_c: list[float]) -> list[Msg]:
         sec, nsec = divmod(t_ns, 1_000_000_000)
-        ts = fm.Timestamp(sec, nsec)
-        stopped = set(step.stopped)
-        entities = [
-            fm.SceneEntity(timestamp=ts, frame_id=FRAME, id=eid, **prims)
-            for eid, prims in self._static
-        ]
-        points = [fm.Point3(x=x, y=y, z=0.0) for x, y in zip(step.x, step.y, strict=True)]
+        ts = timestamp(1, sec, nsec)
+        self._fill(step, min_c)
+        lt = len(ts)
+        out = [entity_head(lt + len(body)) + ts + body for body in self._static_bytes]
         if self.big:
-            entities.append(self._robots_one(step, ts, min_c, stopped))
+            out.append(field(2, ts + self._robots_t.bytes))
         else:
-            entities += self._robots(step, ts, min_c, stopped, points)
-        entities.append(self._link_entity(step, points, ts))
-        scene = fm.SceneUpdate(entities=entities).encode()
-        tf = fm.FrameTransforms(
-            transforms=[
-                fm.FrameTransform(
-                    timestamp=ts,
-                    parent_frame_id=FRAME,
-                    child_frame_id=frame,
-                    translation=fm.Vector3(x=x, y=y, z=0.0),
-                    rotation=_rotation(th),
-                )
-                for frame, x, y, th in zip(self._frames, step.x, step.y, step.theta, strict=True)
-            ]
-        ).encode()
-        return [(TOPIC_SCENE, t_ns, scene), (TOPIC_TF, t_ns, tf)]
+            stopped = step.stopped
+            trails = self._trail_bytes(step) if self._trail_len else None
+            for a, (i, c) in enumerate(zip(self.ids, min_c, strict=True)):
+                body = self._robot_bytes[a][1 if stopped and i in stopped else 0 if c >= 0.0 else 2]
+                out.append(entity_head(lt + len(body)) + ts + body)
+                if trails is not None:
+                    out.append(entity_head(lt + len(trails[a])) + ts + trails[a])
+        out.append(field(2, ts + self._links_bytes(step)))
+        scene = b"".join(out)
+        view = self._tf_t.bytes
+        start = 0
+        tfs = []
+        for end in self._tf_ends:
+            tfs.append(field(1, ts + view[start:end]))
+            start = end
+        return [(TOPIC_SCENE, t_ns, scene), (TOPIC_TF, t_ns, b"".join(tfs))]
 
-    def _arrow(self, pose: fm.Pose, r: float) -> fm.ArrowPrimitive:
-        return fm.ArrowPrimitive(
-            pose=pose,
-            shaft_length=1.2 * r,
-            shaft_diameter=0.25 * r,
-            head_length=0.6 * r,
-            head_diameter=0.6 * r,
-            color=self._white,
-        )
-
-    def _robots_one(
-        self, step: Step, ts: Any, min_c: list[float], stopped: set[int]
-    ) -> fm.SceneEntity:
-        """A big fleet's robots, one entity: a disc and an arrow each."""
-        discs = []
-        arrows = []
-        for a, (i, x, y, th) in enumerate(zip(self.ids, step.x, step.y, step.theta, strict=True)):
-            pose = _pose(x, y, th)
-            color = self._robot_color(a, i in stopped, min_c[a])
-            discs.append(
-                fm.CylinderPrimitive(
-                    pose=pose, size=self._sizes[a], bottom_scale=1.0, top_scale=1.0, color=color
-                )
-            )
-            arrows.append(self._arrow(pose, self._radius[a]))
-        return fm.SceneEntity(
-            timestamp=ts, frame_id=FRAME, id="robots", cylinders=discs, arrows=arrows
-        )
-
-    def _robots(
-        self, step: Step, ts: Any, min_c: list[float], stopped: set[int], points: list[Any]
-    ) -> list[fm.SceneEntity]:
-        """An entity per robot (a disc, an arrow and its id) and per trail."""
+    def _trail_bytes(self, step: Step) -> list[bytes]:
+        """Each robot's trail entity (without its timestamp): its last positions, kept every
+        ``_trail_every`` scenes, and its current one."""
         keep = self._scenes % self._trail_every == 0  # this position stays in the trail
         self._scenes += 1
         out = []
-        for a, i in enumerate(self.ids):
-            pose = _pose(step.x[a], step.y[a], step.theta[a])
-            color = self._robot_color(a, i in stopped, min_c[a])
-            label = fm.TextPrimitive(
-                pose=pose,
-                billboard=True,
-                font_size=14.0,
-                scale_invariant=True,
-                color=self._white,
-                text=str(i),
-            )
-            disc = fm.CylinderPrimitive(
-                pose=pose, size=self._sizes[a], bottom_scale=1.0, top_scale=1.0, color=color
-            )
-            out.append(
-                fm.SceneEntity(
-                    timestamp=ts,
-                    frame_id=FRAME,
-                    id=f"robot/{i}",
-                    cylinders=[disc],
-                    arrows=[self._arrow(pose, self._radius[a])],
-                    texts=[label],
-                )
-            )
-            if self._trail_len:
-                trail = self._trails[a]
-                if keep:
-                    trail.append(points[a])
-                line = fm.LinePrimitive(
-                    type=fm.LinePrimitiveLineType.LineStrip,
-                    thickness=0.02,
-                    points=[*trail, points[a]] if not keep else list(trail),
-                    color=self._trail_colors[a],
-                )
-                out.append(
-                    fm.SceneEntity(timestamp=ts, frame_id=FRAME, id=f"trail/{i}", lines=[line])
-                )
+        kept = self._trail_kept
+        for a, (x, y) in enumerate(zip(step.x, step.y, strict=True)):
+            if keep:
+                self._trails[a].append(points([x], [y]))
+                kept[a] = b"".join(self._trails[a])
+                pts = kept[a]
+            else:
+                pts = kept[a] + points([x], [y])
+            out.append(self._trail_heads[a] + field(11, self._trail_lines[a] + pts))
         return out
 
-    def _link_entity(self, step: Step, points: list[Any], ts: Any) -> Any:
-        """The ``links`` entity: a LineList of the fresh pairs and one of the stale, over the
-        robots' positions by index (a pair is two small integers)."""
+    def _links_bytes(self, step: Step) -> bytes:
+        """The ``links`` entity (without its timestamp): a LineList of the fresh pairs and one
+        of the stale, over the points of the robots they join."""
         fresh, stale = self._links.pairs(step)
-        # (no indices would mean "the points in order": a line without pairs has no points)
-        lines = [
-            fm.LinePrimitive(
-                type=_LINE_LIST,
-                thickness=0.02,
-                points=points if idx else [],
-                color=color,
-                indices=idx,
-            )
-            for idx, color in ((fresh, self._fresh), (stale, self._stale))
-        ]
-        return fm.SceneEntity(timestamp=ts, frame_id=FRAME, id="links", lines=lines)
+        used = sorted(set(fresh) | set(stale))
+        where = {a: n for n, a in enumerate(used)}
+        pts = points([step.x[a] for a in used], [step.y[a] for a in used]) if used else b""
+        body = self._links_head
+        for idx, line in zip((fresh, stale), self._link_lines, strict=True):
+            extra = pts + indices([where[a] for a in idx]) if idx else b""
+            body += field(11, line + extra)
+        return body
 
 
 class _Links:

@@ -198,7 +198,14 @@ class Supervisor(RoleNode):
         )
         events = check.events
         realtime = self.clock == "realtime" or bool(m.stopped)
-        step = Step.of(m, check)
+        step = Step.of(
+            m,
+            min_c_agents=check.min_c_agents,
+            min_c_obstacles=check.min_c_obstacles,
+            c_region=check.c_region,
+            near=check.near,
+            near_obstacles=check.near_obstacles,
+        )
         if not realtime:
             step.rtf = step.late = None
         rec.write_step(step, events)

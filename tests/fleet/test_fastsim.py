@@ -1,9 +1,11 @@
 """The fast engine (fleet.fast) against the scalar reference (fleet.sim.run_sim).
 
-Every step's commands (u, omega, V, phi) must agree to 1e-9 and the status flags, heard lists
-(the neighbours each agent used) and their ages, links, stopped agents and poses must be the
-same, over whole runs, with the same outcome (steps, reason, events, goals reached, per-link
-statistics). Where the agents' neighbour memory holds a position out of range (agent/memory.py),
+Every step's commands (u, omega, V, phi), poses and constraint values (each agent's least c,
+the near pairs' c) must agree to 1e-9 and the status flags, the near pairs, the heard lists (the
+neighbours each agent used: what the engines hand the record, captured by a sink, and what it
+keeps of them, their count and the oldest one's age) and their ages, links and stopped agents
+must be the same, over whole runs, with the same outcome (steps, reason, events, goals reached,
+per-link statistics). Where the agents' neighbour memory holds a position out of range (agent/memory.py),
 the records must be the same bit for bit. Both backends: numpy always, numba when it is
 installed.
 """
@@ -13,9 +15,11 @@ from __future__ import annotations
 import importlib.util
 import math
 import re
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -23,7 +27,9 @@ from fleet.cli import main
 from fleet.core.config import Scenario, load_scenario, loads_scenario, parse_scenario
 from fleet.core.errors import BadInputError
 from fleet.fast.engine import run_fast
-from fleet.record import open_recorder, viewer_sinks
+from fleet.core.wire import Event, Step
+from fleet.record import viewer_sinks
+from fleet.record.writer import Recorder
 from fleet.record.reader import read_record
 from fleet.sim import SimResult, choose_engine, run_sim, simulate
 
@@ -130,22 +136,50 @@ def flicker(
     return parse_scenario(doc)
 
 
-def held_ages(rec: Any) -> int:
-    """How many positions the agents used out of range over a record (age > 0)."""
-    return sum(1 for s in rec.steps for ages in s.age_steps for age in ages if age > 0)
+@dataclass
+class Frames:
+    """What an engine handed its record at every step that the record does not keep whole:
+    each agent's heard list and ages, the links up, the agents stopped (a sink's view)."""
+
+    channels: tuple[()] = ()
+    k: list[int] = field(default_factory=list)
+    heard: list[list[list[int]]] = field(default_factory=list)
+    age_steps: list[list[list[int]]] = field(default_factory=list)
+    links: list[list[bool]] = field(default_factory=list)
+    stopped: list[list[int]] = field(default_factory=list)
+
+    def step(self, step: Step, t_ns: int) -> list[Any]:
+        self.k.append(step.k)
+        self.heard.append(step.heard)
+        self.age_steps.append(step.age_steps)
+        self.links.append(step.links)
+        self.stopped.append(step.stopped)
+        return []
+
+    def event(self, ev: Event, t_ns: int) -> list[Any]:
+        return []
+
+    def last(self) -> list[Any]:
+        return []
 
 
-def _run(sc: Scenario, path: Path, backend: str | None) -> tuple[SimResult, Any]:
-    with open_recorder(path, sc) as rec:
+def held_ages(frames: Frames) -> int:
+    """How many positions the agents used out of range over a run (age > 0)."""
+    return sum(1 for step in frames.age_steps for ages in step for age in ages if age > 0)
+
+
+def _run(sc: Scenario, path: Path, backend: str | None) -> tuple[SimResult, Any, Frames]:
+    frames = Frames()
+    with Recorder(path, sc, sinks=[*viewer_sinks(sc), frames]) as rec:
         res = run_sim(sc, rec) if backend is None else run_fast(sc, rec, backend=backend)
         rec.finish(reason=res.reason)
-    return res, read_record(path)
+    return res, read_record(path), frames
 
 
 def assert_agree(sc: Scenario, tmp_path: Path, backend: str) -> SimResult:
     """Run ``sc`` with both engines, recording, and compare step by step."""
-    ref, a = _run(sc, tmp_path / "scalar.mcap", None)
-    res, b = _run(sc, tmp_path / f"{backend}.mcap", backend)
+    ref, a, fa = _run(sc, tmp_path / "scalar.mcap", None)
+    res, b, fb = _run(sc, tmp_path / f"{backend}.mcap", backend)
     assert (res.steps, res.reason) == (ref.steps, ref.reason)
     assert res.monitor.counts == ref.monitor.counts
     assert res.ok == ref.ok
@@ -154,17 +188,20 @@ def assert_agree(sc: Scenario, tmp_path: Path, backend: str) -> SimResult:
     ]
     assert res.final_errors == pytest.approx(ref.final_errors, abs=TOL)
     assert len(a.steps) == len(b.steps) == ref.steps
+    assert fa.k == fb.k == a.steps.k.tolist()
+    for n, k in enumerate(fa.k):
+        assert fa.heard[n] == fb.heard[n] and fa.links[n] == fb.links[n], f"links at step {k}"
+        assert fa.age_steps[n] == fb.age_steps[n], f"ages at step {k}"
+        assert fa.stopped[n] == fb.stopped[n] == [], f"stopped at step {k}"
+    # every column but the floats exactly (status, heard, oldest, stopped, the near pairs);
+    # the floats (poses, commands, least c and the near pairs' c) within TOL
+    assert a.steps.differences(b.steps, tol=TOL) == []
     worst = 0.0
-    for s, f in zip(a.steps, b.steps, strict=True):
-        assert s.k == f.k and s.t == f.t
-        assert [c.status for c in s.cmd] == [c.status for c in f.cmd], f"status at step {s.k}"
-        assert s.heard == f.heard and s.links == f.links, f"links at step {s.k}"
-        assert s.age_steps == f.age_steps and s.stopped == f.stopped == [], f"ages at step {s.k}"
-        for cs, cf in zip(s.cmd, f.cmd, strict=True):
-            for u, v in zip(cs[:4], cf[:4], strict=True):
-                worst = max(worst, abs(u - v))
-        for u, v in zip(s.x + s.y + s.c_agents, f.x + f.y + f.c_agents, strict=True):
-            worst = max(worst, abs(u - v))
+    for name in ("x", "y", "u", "omega", "V", "phi", "min_c_agents", "near_c"):
+        u, v = getattr(a.steps, name), getattr(b.steps, name)
+        fin = np.isfinite(u) & np.isfinite(v)
+        assert (np.isfinite(u) == np.isfinite(v)).all(), name
+        worst = max(worst, float(np.abs(u[fin] - v[fin]).max(initial=0.0)))
     assert worst <= TOL, f"largest difference {worst:g}"
     key = [(e.step, e.kind, e.agents, e.obstacle, e.cause, e.data) for e in a.events]
     assert key == [(e.step, e.kind, e.agents, e.obstacle, e.cause, e.data) for e in b.events]
@@ -172,18 +209,20 @@ def assert_agree(sc: Scenario, tmp_path: Path, backend: str) -> SimResult:
     assert a.summary is not None and b.summary is not None
     assert (a.summary.steps, a.summary.reason) == (b.summary.steps, b.summary.reason)
     assert res.link_stats == ref.link_stats
+    # the links that were in range at some step: every allowed one, in these scenarios
     assert [st.link for st in res.link_stats] == list(sc.hearing_pairs())
     return res
 
 
-def assert_same(sc: Scenario, tmp_path: Path, backend: str) -> Any:
-    """Both engines' records and per-link statistics, the same bit for bit (and the fast
-    engine's outcome without a recorder); the scalar engine's record."""
-    ref, a = _run(sc, tmp_path / "scalar.mcap", None)
-    res, b = _run(sc, tmp_path / f"{backend}.mcap", backend)
+def assert_same(sc: Scenario, tmp_path: Path, backend: str) -> tuple[Any, Frames]:
+    """Both engines' records, what they handed them and per-link statistics, the same bit
+    for bit (and the fast engine's outcome without a recorder); the scalar engine's record
+    and frames."""
+    ref, a, fa = _run(sc, tmp_path / "scalar.mcap", None)
+    res, b, fb = _run(sc, tmp_path / f"{backend}.mcap", backend)
     assert len(a.steps) == len(b.steps)
-    for s, f in zip(a.steps, b.steps, strict=True):
-        assert s == f, f"step {s.k}"
+    assert a.steps.differences(b.steps) == []
+    assert fa == fb
     assert a.events == b.events
     assert res.link_stats == ref.link_stats
     bare = run_fast(sc, backend=backend)
@@ -194,7 +233,7 @@ def assert_same(sc: Scenario, tmp_path: Path, backend: str) -> Any:
     )
     assert bare.final_errors == ref.final_errors
     assert bare.link_stats == ref.link_stats
-    return a
+    return a, fa
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -217,14 +256,18 @@ def test_a_neighbour_out_of_range_is_held_the_same(backend: str, tmp_path: Path)
     """configs/out_of_range.toml: after the link drops, the follower avoids the leader's last
     position for neighbour_timeout (and moves differently for it), then forgets it."""
     sc = load_scenario(CONFIGS / "out_of_range.toml")
-    a = assert_same(sc, tmp_path, backend)
+    a, frames = assert_same(sc, tmp_path, backend)
     drop = next(e.step for e in a.events if e.kind == "link_drop")
     hold = round(sc.network.neighbour_timeout / sc.run.dt)
-    heard = [s.heard[1] for s in a.steps]
+    heard = [h[1] for h in frames.heard]
     assert heard[: drop + hold] == [[1]] * (drop + hold)
     assert heard[drop + hold :] == [[]] * (len(heard) - drop - hold)
-    assert a.steps[drop].links == [False] and a.steps[drop].age_steps[1] == [1]
-    assert held_ages(a) == hold
+    assert frames.links[drop] == [False] and frames.age_steps[drop][1] == [1]
+    assert held_ages(frames) == hold
+    # what the record keeps of it: the follower used one position, then none; its age
+    counts = a.steps.heard[:, 1].tolist()
+    assert counts == [1] * (drop + hold) + [0] * (len(heard) - drop - hold)
+    assert a.steps.oldest[drop, 1] == 1 and a.steps.oldest[drop + hold, 1] == -1
 
 
 FLICKER = [
@@ -243,13 +286,14 @@ def test_links_that_come_and_go_are_held_the_same(
     kw: dict[str, Any], backend: str, tmp_path: Path
 ) -> None:
     sc = flicker(10, **kw)
-    a = assert_same(sc, tmp_path, backend)
+    a, frames = assert_same(sc, tmp_path, backend)
     kinds = {e.kind for e in a.events}
     assert {"link_drop", "link_restored"} <= kinds
-    assert held_ages(a) > 0
+    assert held_ages(frames) > 0
+    assert int(a.steps.oldest.max()) > 0  # and the record says so
     if sc.region.R0 < 0.2:
         assert "violation" in kinds
-        assert any(st & 4 for s in a.steps for st in (c.status for c in s.cmd))  # OVERSHOOT
+        assert bool((a.steps.status & 4).any())  # OVERSHOOT
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -285,8 +329,8 @@ def test_traps_agree(backend: str, tmp_path: Path) -> None:
     text = text.replace("goal = [-4.0, -3.0]", "goal = [-3.0, -1.1]")  # on the obstacle
     sc = loads_scenario(text, feasible=False)
     res = assert_agree(sc, tmp_path, backend)
-    statuses = {c.status for s in read_record(tmp_path / "scalar.mcap").steps for c in s.cmd}
-    assert any(st & 4 for st in statuses) and any(st & 2 for st in statuses)
+    statuses = read_record(tmp_path / "scalar.mcap").steps.status
+    assert bool((statuses & 4).any()) and bool((statuses & 2).any())
     assert res.monitor.counts["violation"] >= 1
 
 
@@ -305,7 +349,7 @@ def test_the_threaded_commands_agree(tmp_path: Path, monkeypatch: pytest.MonkeyP
 
     monkeypatch.setattr(engine, "PARALLEL_AGENTS", 2)
     assert_agree(crowd(12, horizon=3.0), tmp_path, "numba")
-    assert held_ages(assert_same(flicker(10, horizon=4.0), tmp_path, "numba")) > 0
+    assert held_ages(assert_same(flicker(10, horizon=4.0), tmp_path, "numba")[1]) > 0
 
 
 def test_fleet_sim_reports_what_it_wrote(tmp_path: Path) -> None:
@@ -336,8 +380,8 @@ def test_the_analytic_phi_dot_agrees(tmp_path: Path) -> None:
     sensing = {"position_noise": 0.02}
     assert_agree(crowd(10, horizon=3.0, controller=controller, sensing=sensing), tmp_path, "numba")
     # a held neighbour stands still: velocity 0 from its successive (equal) positions
-    a = assert_same(flicker(10, controller={"phi_dot": "analytic"}), tmp_path, "numba")
-    assert held_ages(a) > 0
+    _, frames = assert_same(flicker(10, controller={"phi_dot": "analytic"}), tmp_path, "numba")
+    assert held_ages(frames) > 0
 
 
 def test_auto_falls_back_and_fast_refuses_what_it_cannot_run(
@@ -409,14 +453,14 @@ def test_the_cli_engines_write_the_same_record(tmp_path: Path) -> None:
             assert main(["sim", cfg, "--engine", engine, "--out", out]) == code
         a = read_record(tmp_path / f"{name}-scalar.mcap")
         b = read_record(tmp_path / f"{name}-fast.mcap")
-        assert a.steps == b.steps and a.events == b.events
+        assert a.steps.differences(b.steps) == [] and a.events == b.events
         assert a.summary is not None and a.summary.link_stats is not None
         assert a.summary == b.summary  # the link statistics too
-        assert len(a.summary.link_stats) == len(a.config.layout.links)
+        assert len(a.summary.link_stats) == len(a.scenario.hearing_pairs())
         # and the mcap library alone reads the fast engine's record
         with open(tmp_path / f"{name}-fast.mcap", "rb") as f:
             topics = [ch.topic for _, ch, _ in make_reader(f).iter_messages()]
-        assert topics.count("/fleet/step") == len(b.steps)
+        assert topics.count("/fleet/steps") >= 1 and "/fleet/step" not in topics
         assert main(["sim", cfg, "--engine", "fast", "--no-record", "--quiet"]) == code
 
 

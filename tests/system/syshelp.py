@@ -41,22 +41,12 @@ _script = shutil.which("fleet", path=str(Path(sys.executable).parent))
 #: the installed console script (or the module when the script is missing)
 FLEET = [_script] if _script else [sys.executable, "-m", "fleet.cli"]
 
-#: the per-step fields a networked lockstep run must reproduce exactly
-TRAJECTORY_KEYS = (
-    "k",
-    "t",
-    "x",
-    "y",
-    "theta",
-    "cmd",
-    "heard",
-    "age_steps",
-    "stopped",
-    "c_agents",
-    "c_obstacles",
-    "c_region",
-    "links",
-)
+#: the per-step columns a networked lockstep run need not reproduce: its real-time factor
+#: and late commands (and the laws' errors, whose words may differ); every other column of
+#: the record's steps (fleet.record.columns) it must, exactly
+NOT_REPRODUCED = ("rtf", "late", "errors")
+#: the events a lockstep run must reproduce exactly (step, kind, agents, detail, value, ...)
+SAME_EVENTS = ("goal_reached", "violation", "link_drop", "link_restored")
 
 T = TypeVar("T")
 
@@ -321,18 +311,23 @@ def events(rec: RecordData, kind: str) -> list[Event]:
 
 
 def assert_same_run(up: RecordData, sim: RecordData) -> None:
-    """Per-step trajectories identical (==, the same floats), same step count, same
-    goal_reached events."""
+    """Every step column identical (the same floats: poses, commands, how many positions
+    each agent used and the oldest one's age, stopped, each agent's least c over agents,
+    obstacles and c_i0, the near pairs and their c), the same step count, and the same goal,
+    violation and link events (which carry every link's drops and restorations, and what
+    each agent of a violating pair heard)."""
     assert len(up.steps) == len(sim.steps), (
         f"fleet up recorded {len(up.steps)} steps, fleet sim {len(sim.steps)}"
     )
-    for a, b in zip(up.steps, sim.steps, strict=True):
-        for key in TRAJECTORY_KEYS:
-            va, vb = getattr(a, key), getattr(b, key)
-            assert va == vb, f"step {b.k}: {key} differs\n  up : {va!r}\n  sim: {vb!r}"
-    goals_up = [(e.step, e.t, e.agents, e.value) for e in events(up, "goal_reached")]
-    goals_sim = [(e.step, e.t, e.agents, e.value) for e in events(sim, "goal_reached")]
-    assert goals_up == goals_sim
+    diff = up.steps.differences(sim.steps, skip=NOT_REPRODUCED)
+    if diff:
+        name = diff[0]
+        a, b = getattr(up.steps, name, None), getattr(sim.steps, name, None)
+        raise AssertionError(f"{diff} differ; {name}:\n  up : {a!r}\n  sim: {b!r}")
+    for kind in SAME_EVENTS:
+        key_up = [(e.step, e.t, e.agents, e.value, e.detail, e.cause) for e in events(up, kind)]
+        key_sim = [(e.step, e.t, e.agents, e.value, e.detail, e.cause) for e in events(sim, kind)]
+        assert key_up == key_sim, f"{kind} events differ"
 
 
 def raw_topic(run_id: str, key: str) -> str:

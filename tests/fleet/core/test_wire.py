@@ -249,9 +249,16 @@ def test_a_message_of_another_version_cannot_even_be_built() -> None:
 
 
 def test_record_messages_round_trip() -> None:
-    st_ = Step.of(_state(), c_agents=[0.5, -0.0], c_obstacles=[math.inf], c_region=[1.0, 2.0])
+    st_ = Step.of(
+        _state(),
+        min_c_agents=[0.5, -0.0],
+        min_c_obstacles=[math.inf, 1.0],
+        c_region=[1.0, 2.0],
+        near=[(0, 1, 0.5)],
+        near_obstacles=[(1, 0, -0.25)],
+    )
     _same_bits(Codec(Step).decode(encode(st_)), st_)
-    lay = Layout(ids=[1, 2], agent_pairs=[(1, 2)], obstacle_pairs=[(1, 0)], links=[(2, 1)])
+    lay = Layout(ids=[1, 2], obstacles=1)
     cfg = Config(version=2, mode="up", scenario={"a": [1, 2.5, "x"]}, layout=lay, toml="# t")
     assert Codec(Config).decode(encode(cfg)) == cfg
     assert msgspec.json.decode(msgspec.json.encode(cfg), type=Config) == cfg
@@ -261,7 +268,14 @@ def test_record_messages_round_trip() -> None:
 
 def test_step_of_a_state_keeps_every_frame_field() -> None:
     s = _state(stopped=[2], rtf=1.5, late=4)
-    step = Step.of(s, c_agents=[1.0], c_obstacles=[], c_region=[2.0, 3.0])
+    step = Step.of(
+        s,
+        min_c_agents=[1.0, 1.0],
+        min_c_obstacles=[math.inf, math.inf],
+        c_region=[2.0, 3.0],
+        near=[],
+        near_obstacles=[],
+    )
     for f in msgspec.structs.fields(Frame):
         assert getattr(step, f.name) == getattr(s, f.name), f.name
 

@@ -2,9 +2,10 @@
 
 The hand-made scenario uses dyadic numbers (radii 0.25 and 0.5, integer or half-integer
 coordinates), so every constraint value below is exact in binary floating point and is
-compared with ``==``. Events are read by attribute only (kind, agents, step, value,
-obstacle, detail), ``agents`` compared as a tuple whatever sequence it is: the Event class
-itself is not imported.
+compared with ``==``. Its ``[record] near_c`` is so large that every pair is a near one, so
+that a step's near lists hold every pair's c, in layout order; the default's subset is tested
+on its own. Events are read by attribute only (kind, agents, step, value, obstacle, detail),
+``agents`` compared as a tuple whatever sequence it is: the Event class itself is not imported.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ Pos = Sequence[Sequence[float]]
 # ids in config order 7, 3, 5 (not sorted: the layout follows the file, not the ids)
 BASE: dict[str, Any] = {
     "run": {"name": "monitor", "goal_tolerance": 0.125},
+    "record": {"near_c": 1e6},
     "region": {"center": [0.0, 0.0], "R0": 5.0},
     "obstacles": [
         {"center": [3.0, 0.0], "radius": 0.5},
@@ -91,6 +93,16 @@ def at(**moved: tuple[float, float]) -> list[tuple[float, float]]:
     return pos
 
 
+def c_agents(chk: Any) -> list[float]:
+    """Every agent pair's c_ij, in layout order: the near pairs, when all are near."""
+    return [c for _, _, c in chk.near]
+
+
+def c_obstacles(chk: Any) -> list[float]:
+    """Every (agent, obstacle) pair's c, agent by agent: the near ones, when all are near."""
+    return [c for _, _, c in chk.near_obstacles]
+
+
 def kinds(events: Sequence[Any], kind: str) -> list[Any]:
     return [ev for ev in events if ev.kind == kind]
 
@@ -111,19 +123,48 @@ def link_events(events: Sequence[Any]) -> list[Any]:
 def test_layout_order_follows_the_config() -> None:
     m = Monitor(scenario())
     assert list(m.layout.ids) == [7, 3, 5]
-    assert pairs(m.layout.agent_pairs) == [(7, 3), (7, 5), (3, 5)]
-    assert pairs(m.layout.obstacle_pairs) == [(7, 0), (7, 1), (3, 0), (3, 1), (5, 0), (5, 1)]
-    assert pairs(m.layout.links) == [(3, 7), (5, 7), (5, 3)]
+    assert m.layout.obstacles == 2
+    chk = m.observe(0, 0.0, P0)
+    # the near pairs by agent index in config order: (7,3), (7,5), (3,5)
+    assert [(a, b) for a, b, _ in chk.near] == [(0, 1), (0, 2), (1, 2)]
+    assert [(a, k) for a, k, _ in chk.near_obstacles] == [
+        (0, 0),
+        (0, 1),
+        (1, 0),
+        (1, 1),
+        (2, 0),
+        (2, 1),
+    ]
+    assert pairs(m.links) == [(3, 7), (5, 7), (5, 3)]
+
+
+def test_the_default_near_pairs_are_those_below_near_c() -> None:
+    """At the default near_c (1.0) only the close pairs are listed; the least values per
+    agent are those of every pair all the same."""
+    sc = scenario()
+    sc = sc.model_copy(update={"record": sc.record.model_copy(update={"near_c": 1.0})})
+    chk = Monitor(sc).observe(0, 0.0, P0)
+    assert chk.near == []
+    assert chk.near_obstacles == [(1, 0, 0.4375)]  # agent 3 and obstacle 0
+    assert chk.min_c_agents == [3.0, 3.4375, 3.0]
+    assert chk.min_c_obstacles == [8.0, 0.4375, 12.0]
+    # agent 3 at (0.5, 0): c_73 = -0.3125 (a violation, so a near pair), c_35 = 3.9375 - 0.5625
+    chk = Monitor(sc).observe(0, 0.0, at(a3=(0.5, 0.0)))
+    assert chk.near == [(0, 1, -0.3125)]
+    assert chk.min_c_agents == [-0.3125, -0.3125, 3.0]
+    assert [tuple(e.agents) for e in chk.events] == [(7, 3)]
 
 
 def test_constraint_values_match_hand_computation() -> None:
     m = Monitor(scenario())
     chk = m.observe(0, 0.0, P0)
     # c_ij = |ri - rj|^2 - (r_i + r_j)^2, pairs (7,3), (7,5), (3,5)
-    assert chk.c_agents == [4.0 - 0.75**2, 4.0 - 1.0**2, 8.0 - 0.75**2]
-    assert chk.c_agents == [3.4375, 3.0, 7.4375]
+    assert c_agents(chk) == [4.0 - 0.75**2, 4.0 - 1.0**2, 8.0 - 0.75**2]
+    assert c_agents(chk) == [3.4375, 3.0, 7.4375]
+    assert chk.min_c_agents == [3.0, 3.4375, 3.0]  # each agent's least
     # c_im = |ri - p_m|^2 - (r_i + r_m)^2, order (7,0), (7,1), (3,0), (3,1), (5,0), (5,1)
-    assert chk.c_obstacles == [8.0, 8.4375, 0.4375, 12.75, 12.0, 24.4375]
+    assert c_obstacles(chk) == [8.0, 8.4375, 0.4375, 12.75, 12.0, 24.4375]
+    assert chk.min_c_obstacles == [8.0, 0.4375, 12.0]
     # c_i0 = (R0 - r_i)^2 - |ri - center|^2
     assert chk.c_region == [4.5**2 - 0.0, 4.75**2 - 4.0, 4.5**2 - 4.0]
     assert chk.c_region == [20.25, 18.5625, 16.25]
@@ -134,7 +175,7 @@ def test_constraint_values_match_hand_computation() -> None:
 def test_poses_are_accepted_and_only_x_y_count() -> None:
     m = Monitor(scenario())
     chk = m.observe(0, 0.0, [(x, y, 1.25) for x, y in P0])
-    assert chk.c_agents == [3.4375, 3.0, 7.4375]
+    assert c_agents(chk) == [3.4375, 3.0, 7.4375]
     assert chk.c_region == [20.25, 18.5625, 16.25]
 
 
@@ -155,7 +196,7 @@ def test_agent_violation_once_per_crossing() -> None:
     assert m.observe(0, 0.0, P0).events == []
     # agent 3 at (0.5, 0): c_73 = 0.25 - 0.5625
     chk = m.observe(1, 0.1, at(a3=(0.5, 0.0)))
-    assert chk.c_agents[0] == -0.3125
+    assert c_agents(chk)[0] == -0.3125
     (ev,) = chk.events
     assert ev.kind == VIOLATION
     assert tuple(ev.agents) == (7, 3)
@@ -165,11 +206,11 @@ def test_agent_violation_once_per_crossing() -> None:
     assert ev.obstacle is None
     # deeper but still negative: no second event
     chk = m.observe(2, 0.2, at(a3=(0.25, 0.0)))
-    assert chk.c_agents[0] == -0.5
+    assert c_agents(chk)[0] == -0.5
     assert chk.events == []
     # touching (c == 0) is not a violation, and it is a recovery
     chk = m.observe(3, 0.3, at(a3=(0.75, 0.0)))
-    assert chk.c_agents[0] == 0.0
+    assert c_agents(chk)[0] == 0.0
     assert chk.events == []
     # negative again: a new event
     (ev,) = m.observe(4, 0.4, at(a3=(0.5, 0.0))).events
@@ -185,7 +226,7 @@ def test_agent_violations_are_tracked_per_pair() -> None:
     # pair (7,3) stays violated; (7,5) becomes violated: only the new pair is reported
     # agent 5 at (0, 0.5): c_75 = 0.25 - 1, c_35 = 0.5 - 0.5625
     chk = m.observe(1, 0.01, at(a3=(0.5, 0.0), a5=(0.0, 0.5)))
-    assert chk.c_agents == [-0.3125, -0.75, -0.0625]
+    assert c_agents(chk) == [-0.3125, -0.75, -0.0625]
     assert [(tuple(e.agents), e.value) for e in chk.events] == [((7, 5), -0.75), ((3, 5), -0.0625)]
     assert m.counts[VIOLATION] == 3
 
@@ -194,7 +235,7 @@ def test_obstacle_violation_names_the_obstacle() -> None:
     m = Monitor(scenario())
     # agent 3 at (2.5, 0): 0.5 from obstacle 0, r_3 + r_obs = 0.75
     chk = m.observe(0, 0.0, at(a3=(2.5, 0.0)))
-    assert chk.c_obstacles[2] == -0.3125
+    assert c_obstacles(chk)[2] == -0.3125
     (ev,) = chk.events
     assert (ev.kind, tuple(ev.agents), ev.obstacle, ev.value) == (VIOLATION, (3,), 0, -0.3125)
     assert "obstacle" in ev.detail
@@ -204,7 +245,7 @@ def test_obstacle_violation_names_the_obstacle() -> None:
     assert (ev.step, tuple(ev.agents), ev.obstacle) == (3, (3,), 0)
     # agent 5 at (0, -2.5): 0.5 from obstacle 1, r_5 + r_obs = 0.75
     chk = m.observe(4, 0.04, at(a3=(2.5, 0.0), a5=(0.0, -2.5)))
-    assert chk.c_obstacles[5] == -0.3125
+    assert c_obstacles(chk)[5] == -0.3125
     (ev,) = chk.events
     assert (ev.kind, tuple(ev.agents), ev.obstacle, ev.value) == (VIOLATION, (5,), 1, -0.3125)
     assert m.counts[VIOLATION] == 3
@@ -248,15 +289,13 @@ def test_no_proximity_at_all_leaves_the_region_minimum_infinite() -> None:
     assert m.counts[VIOLATION] == 0
 
 
-# --- the numpy path for c_ij ----------------------------------------------------------
+# --- the grid path for c_ij ----------------------------------------------------------
 
 
-def _many_agents() -> tuple[Scenario, list[list[tuple[float, float]]]]:
-    """The fewest agents with at least VECTOR_THRESHOLD pairs; radii and positions
-    that are not dyadic, so that any change in the rounding shows."""
-    n = 2
-    while n * (n - 1) // 2 < monitor_mod.VECTOR_THRESHOLD:
-        n += 1
+def _many_agents(near_c: float = 1.0) -> tuple[Scenario, list[list[tuple[float, float]]]]:
+    """GRID_AGENTS agents (the grid's path); radii and positions that are not dyadic, so
+    that any change in the rounding shows."""
+    n = monitor_mod.GRID_AGENTS
     agents = [
         {
             "id": 1000 - 7 * k,  # not sorted, not contiguous
@@ -270,51 +309,69 @@ def _many_agents() -> tuple[Scenario, list[list[tuple[float, float]]]]:
         }
         for k in range(n)
     ]
-    sc = parse_scenario({"region": {"center": [0.3, -0.1], "R0": 7.0}, "agents": agents})
+    doc = {
+        "region": {"center": [0.3, -0.1], "R0": 7.0},
+        "obstacles": [{"center": [0.5, 0.5], "radius": 0.3}],
+        "agents": agents,
+        "record": {"near_c": near_c},
+    }
+    sc = parse_scenario(doc)
     frames = [
         [(4.1 * math.sin(1.7 * k + 0.3 * s), 3.3 * math.cos(2.3 * k - 0.1 * s)) for k in range(n)]
         for s in range(4)
     ]
     frames[1][3] = (frames[1][4][0] + 0.01, frames[1][4][1] - 0.02)  # a collision
+    frames[2][5] = (math.nan, 1.0)  # a broken position
     return sc, frames
 
 
-def _reference_c_agents(sc: Scenario, pos: Pos) -> list[float]:
-    """eq. (2) by hand, pairs in config order."""
+def _reference(sc: Scenario, pos: Pos) -> list[tuple[int, int, float]]:
+    """eq. (2) by hand, every pair in config order."""
     out = []
     for a in range(len(sc.agents)):
         for b in range(a + 1, len(sc.agents)):
             dx = pos[a][0] - pos[b][0]
             dy = pos[a][1] - pos[b][1]
             d = sc.agents[a].radius + sc.agents[b].radius
-            out.append(dx * dx + dy * dy - d * d)
+            out.append((a, b, dx * dx + dy * dy - d * d))
     return out
 
 
-def test_numpy_path_gives_the_same_floats(monkeypatch: pytest.MonkeyPatch) -> None:
-    sc, frames = _many_agents()
-    n = len(sc.agents)
-    assert n * (n - 1) // 2 >= monitor_mod.VECTOR_THRESHOLD
-    vec = Monitor(sc)
-    vec_out = [vec.observe(s, 0.01 * s, f) for s, f in enumerate(frames)]
-    monkeypatch.setattr(monitor_mod, "VECTOR_THRESHOLD", 10**9)
+def _same(a: Sequence[Any], b: Sequence[Any]) -> bool:
+    """Equal, NaN equal to NaN."""
+    return len(a) == len(b) and all(x == y or (x != x and y != y) for x, y in zip(a, b))
+
+
+@pytest.mark.parametrize("near_c", [1.0, 1e6])
+def test_the_grid_gives_the_same_floats(near_c: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The grid's path and every pair's loop: the same least values, near pairs and events,
+    exactly; and the near pairs are every pair below near_c (or NaN), by hand."""
+    sc, frames = _many_agents(near_c)
+    grid = Monitor(sc)
+    grid_out = [grid.observe(s, 0.01 * s, f) for s, f in enumerate(frames)]
+    monkeypatch.setattr(monitor_mod, "GRID_AGENTS", 10**9)
     loop = Monitor(sc)
     loop_out = [loop.observe(s, 0.01 * s, f) for s, f in enumerate(frames)]
-    for f, v, lo in zip(frames, vec_out, loop_out, strict=True):
-        ref = _reference_c_agents(sc, f)
-        assert len(v.c_agents) == n * (n - 1) // 2
-        assert all(type(c) is float for c in v.c_agents)
-        assert v.c_agents == lo.c_agents  # exactly, not approximately
-        assert v.c_agents == ref
-        assert [(e.kind, tuple(e.agents), e.value) for e in v.events] == [
-            (e.kind, tuple(e.agents), e.value) for e in lo.events
+    for f, g, lo in zip(frames, grid_out, loop_out, strict=True):
+        ref = [p for p in _reference(sc, f) if not p[2] >= near_c]
+        assert [p[:2] for p in g.near] == [p[:2] for p in ref] == [p[:2] for p in lo.near]
+        assert _same([p[2] for p in g.near], [p[2] for p in ref])
+        assert _same([p[2] for p in g.near], [p[2] for p in lo.near])
+        assert all(type(c) is float for c in g.min_c_agents)
+        assert _same(g.min_c_agents, lo.min_c_agents)  # exactly, not approximately
+        assert _same(g.min_c_obstacles, lo.min_c_obstacles)
+        assert _same(g.c_region, lo.c_region)
+        assert [p[:2] for p in g.near_obstacles] == [p[:2] for p in lo.near_obstacles]
+        assert [(e.kind, tuple(e.agents), e.detail) for e in g.events] == [
+            (e.kind, tuple(e.agents), e.detail) for e in lo.events
         ]
-    assert vec.min_c_agents == loop.min_c_agents
-    # the collision is seen on the numpy path, named by ids
+        assert _same([e.value for e in g.events], [e.value for e in lo.events])
+    assert grid.min_c_agents == loop.min_c_agents
+    # the collision is seen on the grid's path, named by ids
     ids = sc.ids
-    hits = [(e.step, tuple(e.agents)) for e in kinds(vec_out[1].events, VIOLATION)]
+    hits = [(e.step, tuple(e.agents)) for e in kinds(grid_out[1].events, VIOLATION)]
     assert (1, (ids[3], ids[4])) in hits
-    assert vec.counts[VIOLATION] == loop.counts[VIOLATION] > 0
+    assert grid.counts[VIOLATION] == loop.counts[VIOLATION] > 0
 
 
 # --- links ----------------------------------------------------------------------------
@@ -456,10 +513,10 @@ def test_nan_positions_propagate_and_are_not_counted_as_fine() -> None:
     nan = math.nan
     chk = m.observe(1, 0.01, at(a5=(nan, nan)))
     # the NaN shows in every constraint of agent 5, and nowhere else
-    assert chk.c_agents[0] == 3.4375
-    assert all(math.isnan(c) for c in chk.c_agents[1:])
-    assert chk.c_obstacles[:4] == [8.0, 8.4375, 0.4375, 12.75]
-    assert all(math.isnan(c) for c in chk.c_obstacles[4:])
+    assert c_agents(chk)[0] == 3.4375
+    assert all(math.isnan(c) for c in c_agents(chk)[1:])
+    assert c_obstacles(chk)[:4] == [8.0, 8.4375, 0.4375, 12.75]
+    assert all(math.isnan(c) for c in c_obstacles(chk)[4:])
     assert chk.c_region[:2] == [20.25, 18.5625]
     assert math.isnan(chk.c_region[2])
     # its links are down (out of range, distance NaN), and it is not at its goal
