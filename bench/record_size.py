@@ -100,8 +100,18 @@ def _config(n: int, steps: int, folder: Path) -> Path:
     elif n <= 1975:
         out = folder / f"all{n}.toml"
         subprocess.run(
-            [sys.executable, "-m", "fleet.cli", "gen", "--agents", str(n), "--hears", "all"]
-            + ["--out", str(out)],
+            [
+                sys.executable,
+                "-m",
+                "fleet.cli",
+                "gen",
+                "--agents",
+                str(n),
+                "--hears",
+                "all",
+                "--out",
+                str(out),
+            ],
             check=True,
             capture_output=True,
         )

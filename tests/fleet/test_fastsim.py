@@ -5,9 +5,9 @@ the near pairs' c) must agree to 1e-9 and the status flags, the near pairs, the 
 neighbours each agent used: what the engines hand the record, captured by a sink, and what it
 keeps of them, their count and the oldest one's age) and their ages, links and stopped agents
 must be the same, over whole runs, with the same outcome (steps, reason, events, goals reached,
-per-link statistics). Where the agents' neighbour memory holds a position out of range (agent/memory.py),
-the records must be the same bit for bit. Both backends: numpy always, numba when it is
-installed.
+per-link statistics). Where the agents' neighbour memory holds a position out of range
+(agent/memory.py), the records must be the same bit for bit. Both backends: numpy always,
+numba when it is installed.
 """
 
 from __future__ import annotations
@@ -26,11 +26,11 @@ from mcap.reader import make_reader
 from fleet.cli import main
 from fleet.core.config import Scenario, load_scenario, loads_scenario, parse_scenario
 from fleet.core.errors import BadInputError
-from fleet.fast.engine import run_fast
 from fleet.core.wire import Event, Step
+from fleet.fast.engine import run_fast
 from fleet.record import viewer_sinks
-from fleet.record.writer import Recorder
 from fleet.record.reader import read_record
+from fleet.record.writer import Recorder
 from fleet.sim import SimResult, choose_engine, run_sim, simulate
 
 ROOT = Path(__file__).resolve().parents[2]

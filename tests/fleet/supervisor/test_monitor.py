@@ -339,7 +339,9 @@ def _reference(sc: Scenario, pos: Pos) -> list[tuple[int, int, float]]:
 
 def _same(a: Sequence[Any], b: Sequence[Any]) -> bool:
     """Equal, NaN equal to NaN."""
-    return len(a) == len(b) and all(x == y or (x != x and y != y) for x, y in zip(a, b))
+    return len(a) == len(b) and all(
+        x == y or (x != x and y != y) for x, y in zip(a, b, strict=True)
+    )
 
 
 @pytest.mark.parametrize("near_c", [1.0, 1e6])
