@@ -24,6 +24,7 @@ from typing import Any
 
 import msgpack
 import msgspec
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
@@ -31,10 +32,10 @@ from schemahelp import refs, resolve
 
 from fleet.cli import main as cli_main
 from fleet.core import wire
-from fleet.core.config import AgentConfig, Scenario, load_scenario, loads_scenario
+from fleet.core.config import AgentConfig, Scenario, dumps_toml, load_scenario, loads_scenario
 from fleet.core.control import Command
 from fleet.core.errors import BadInputError, RecordError
-from fleet.core.wire import Config, Event, Step, Summary, layout_for
+from fleet.core.wire import Config, Event, Step, StepBatch, Summary, layout_for
 from fleet.record import open_recorder, viewer_sinks
 from fleet.record.format import (
     CHANNELS,
@@ -42,17 +43,18 @@ from fleet.record.format import (
     RECORD_VERSION,
     TOPIC_CONFIG,
     TOPIC_EVENTS,
-    TOPIC_STEP,
+    TOPIC_STEPS,
     TOPIC_SUMMARY,
 )
-from fleet.record.reader import RecordData, read_record
+from fleet.record.columns import StepRow, StepTable
+from fleet.record.reader import RecordData, count_steps, read_record, stride
 from fleet.record.writer import Recorder
 from fleet.sim import run_sim
 
 REPO = Path(__file__).resolve().parents[3]
 PAPER = REPO / "configs" / "paper.toml"
 MAGIC = b"\x89MCAP0\r\n"
-FLEET_TOPICS = {TOPIC_CONFIG, TOPIC_STEP, TOPIC_EVENTS, TOPIC_SUMMARY}
+FLEET_TOPICS = {TOPIC_CONFIG, TOPIC_STEPS, TOPIC_EVENTS, TOPIC_SUMMARY}
 
 
 def _wire_names(kind: type[msgspec.Struct]) -> set[str]:
@@ -121,6 +123,8 @@ def _synthetic_step(
                 return v
 
     fc = finite_commands
+    heard = [sorted(rng.sample(layout.ids, rng.randrange(n))) for _ in range(n)]
+    pairs = [(a, b) for a in range(n) for b in range(a + 1, n)]
     return Step(
         k=k,
         t=k * 0.01,
@@ -128,14 +132,18 @@ def _synthetic_step(
         y=[f() for _ in range(n)],
         theta=[f() for _ in range(n)],
         cmd=[Command(f(fc), f(fc), f(fc), f(fc), rng.randrange(32)) for _ in range(n)],
-        heard=[sorted(rng.sample(layout.ids, rng.randrange(n))) for _ in range(n)],
-        links=[rng.random() < 0.5 for _ in layout.links],
+        heard=heard,
+        age_steps=[[rng.randrange(50) for _ in h] for h in heard],
+        links=[rng.random() < 0.5 for _ in range(6)],
         stopped=sorted(rng.sample(layout.ids, rng.randrange(n))),
+        errors=[(layout.ids[0], f"raised at {k}")] if k % 7 == 3 else [],
         rtf=1.5,
         late=k % 3,
-        c_agents=[f() for _ in layout.agent_pairs],
-        c_obstacles=[f() for _ in layout.obstacle_pairs],
+        min_c_agents=[f() for _ in range(n)],
+        min_c_obstacles=[f() for _ in range(n)],
         c_region=[f() for _ in range(n)],
+        near=[(a, b, f()) for a, b in sorted(rng.sample(pairs, rng.randrange(len(pairs))))],
+        near_obstacles=[(a, 0, f()) for a in sorted(rng.sample(range(n), rng.randrange(n)))],
     )
 
 
@@ -148,21 +156,49 @@ def _write_synthetic(path: Path, sc: Scenario, count: int, seed: int = 1, **kw: 
     return written
 
 
-def _assert_same_bits(got: Step, want: Step) -> None:
-    """Every value of two steps equal, floats bit for bit (so -0.0 is not 0.0)."""
-    assert got.k == want.k and _bits(got.t) == _bits(want.t)
-    for name in ("x", "y", "theta", "c_agents", "c_obstacles", "c_region"):
-        assert [_bits(v) for v in getattr(got, name)] == [_bits(v) for v in getattr(want, name)]
-    assert len(got.cmd) == len(want.cmd)
+def _same_bits(got: StepRow, want: Step) -> bool:
+    """Every value a step's row keeps equal to what was written, floats bit for bit (so -0.0
+    is not 0.0); what each agent heard as its count and oldest age."""
+    if got.k != want.k or _bits(got.t) != _bits(want.t):
+        return False
+    for name in ("x", "y", "theta", "min_c_agents", "min_c_obstacles", "c_region"):
+        if [_bits(v) for v in getattr(got, name)] != [_bits(v) for v in getattr(want, name)]:
+            return False
+    if len(got.cmd) != len(want.cmd):
+        return False
     for g, w in zip(got.cmd, want.cmd, strict=True):
         assert isinstance(g, Command)
-        assert [_bits(v) for v in g[:4]] == [_bits(v) for v in w[:4]] and g.status == w.status
-    assert got.heard == want.heard and got.links == want.links and got.stopped == want.stopped
-    assert got.rtf == want.rtf and got.late == want.late
+        if [_bits(v) for v in g[:4]] != [_bits(v) for v in w[:4]] or g.status != w.status:
+            return False
+    oldest = [max(a) if a else -1 for a in want.age_steps] if want.age_steps else [-1] * 4
+    near = [(a, b, _bits(c)) for a, b, c in got.near]
+    near_o = [(a, m, _bits(c)) for a, m, c in got.near_obstacles]
+    errors = [(i, why) for k, i, why in got.table.errors if k == got.k]
+    return (
+        got.heard == [len(h) for h in want.heard]
+        and got.oldest == oldest
+        and got.stopped_ids == want.stopped
+        and near == [(a, b, _bits(c)) for a, b, c in want.near]
+        and near_o == [(a, m, _bits(c)) for a, m, c in want.near_obstacles]
+        and errors == want.errors
+        and got.rtf == want.rtf
+        and got.late == want.late
+    )
+
+
+def _assert_same_bits(got: StepRow, want: Step) -> None:
+    assert _same_bits(got, want), f"step {want.k}"
+
+
+def _same_rows(table: StepTable, written: list[Step]) -> bool:
+    """The table holds exactly these steps, bit for bit."""
+    return len(table) == len(written) and all(
+        _same_bits(r, w) for r, w in zip(table, written, strict=True)
+    )
 
 
 def _step(k: int, x: float = 0.0, c: float = 1.0) -> Step:
-    """A plain step of the paper scenario (4 agents, 6 pairs, 1 obstacle, 6 links)."""
+    """A plain step of the paper scenario (4 agents, 1 obstacle, 6 links)."""
     return Step(
         k=k,
         t=k * 0.01,
@@ -172,9 +208,10 @@ def _step(k: int, x: float = 0.0, c: float = 1.0) -> Step:
         cmd=[Command(1.0, 0.0, 0.0, 0.0, 0)] * 4,
         heard=[[]] * 4,
         links=[True] * 6,
-        c_agents=[c] * 6,
-        c_obstacles=[1.0] * 4,
+        min_c_agents=[c] * 4,
+        min_c_obstacles=[1.0] * 4,
         c_region=[1.0] * 4,
+        near=[(0, 1, c)] if c < 1.0 else [],
     )
 
 
@@ -208,12 +245,12 @@ def test_every_channel_is_present_with_its_schema_and_encoding(paper_record: Pat
         for topic, ch in topics.items():
             if topic not in FLEET_TOPICS:
                 continue  # the Foxglove channels: tests/fleet/core/test_scene.py
-            assert ch.message_encoding == ("msgpack" if topic == TOPIC_STEP else "json")
+            assert ch.message_encoding == ("msgpack" if topic == TOPIC_STEPS else "json")
             schema = summary.schemas[ch.schema_id]
             assert schema.encoding == "jsonschema"
             assert schema.name == CHANNELS[topic][1]
             assert json.loads(schema.data)["title"] == schema.name
-        assert summary.schemas[topics[TOPIC_STEP].schema_id].name == "fleet.Step"
+        assert summary.schemas[topics[TOPIC_STEPS].schema_id].name == "fleet.StepBatch"
         assert summary.statistics is not None
         counts = summary.statistics.channel_message_counts
         by_topic = {ch.topic: counts.get(cid, 0) for cid, ch in summary.channels.items()}
@@ -222,7 +259,9 @@ def test_every_channel_is_present_with_its_schema_and_encoding(paper_record: Pat
     assert by_topic[TOPIC_EVENTS] == 4  # each agent reaches its goal once
     rec = read_record(paper_record)
     assert rec.summary is not None
-    assert by_topic[TOPIC_STEP] == len(rec.steps) == rec.summary.steps > 1000
+    assert len(rec.steps) == rec.summary.steps > 1000
+    # many steps a message: a batch at least every flush_every (500) steps
+    assert by_topic[TOPIC_STEPS] == math.ceil(len(rec.steps) / 500)
 
 
 def test_every_stored_schema_names_exactly_the_fields_of_its_message(paper_record: Path) -> None:
@@ -244,7 +283,7 @@ def test_every_stored_schema_names_exactly_the_fields_of_its_message(paper_recor
                 assert len(sub["prefixItems"]) == len(fields), (topic, def_name)
     # the nested types the record is made of are among those checked
     assert "Layout" in stored[TOPIC_CONFIG][1]["$defs"]
-    assert "Command" in stored[TOPIC_STEP][1]["$defs"]
+    assert stored[TOPIC_STEPS][1]["properties"]["x"]["type"] == "string"  # packed bytes
 
 
 def test_the_config_schema_holds_the_scenario_pydantic_schema(paper_record: Path) -> None:
@@ -287,25 +326,31 @@ def test_mcap_library_alone_reads_a_record(paper_record: Path, sc: Scenario) -> 
     assert config["toml"] == PAPER.read_text()
     assert config.keys() == _wire_names(Config)
     assert config["scenario"] == sc.model_dump(mode="json", by_alias=True)
-    steps = decoded[TOPIC_STEP]
-    assert [s["k"] for _, s in steps] == list(range(len(steps)))
+    assert config["layout"] == {"ids": [1, 2, 3, 4], "obstacles": 1}  # nothing O(N^2)
+    batches = decoded[TOPIC_STEPS]
     n = len(config["layout"]["ids"])
-    for log_time, s in steps:
-        assert s.keys() == _wire_names(Step) and s["ty"] == "step"
-        assert log_time == round(s["t"] * 1e9)
-        assert len(s["cmd"]) == n
-        assert all(len(c) == len(Command._fields) for c in s["cmd"])  # [u, omega, V, phi, status]
-        assert len(s["links"]) == len(config["layout"]["links"])
-        assert len(s["c_agents"]) == len(config["layout"]["agent_pairs"])
-        assert len(s["c_obstacles"]) == len(config["layout"]["obstacle_pairs"])
+    ks: list[int] = []
+    xs: list[Any] = []
+    for log_time, b in batches:
+        assert b.keys() == _wire_names(StepBatch) and b["agents"] == n
+        k = np.frombuffer(b["k"], "<i8")
+        t = np.frombuffer(b["t"], "<f8")
+        assert log_time == round(t[0] * 1e9) and len(k) == b["n"]
+        xs.append(np.frombuffer(b["x"], "<f8").reshape(b["n"], n))
+        assert np.frombuffer(b["status"], "<i4").shape == (b["n"] * n,)
+        assert np.frombuffer(b["near_n"], "<i4").sum() == len(np.frombuffer(b["near_c"], "<f8"))
+        ks += k.tolist()
+    assert ks == list(range(len(ks)))
     events = [e for _, e in decoded[TOPIC_EVENTS]]
     assert [e["kind"] for e in events] == ["goal_reached"] * 4
     assert all(e.keys() == _wire_names(Event) for e in events)
     ((_, summary),) = decoded[TOPIC_SUMMARY]
-    assert summary == {"steps": len(steps), "reason": "all_reached"}
+    assert summary["steps"] == len(ks) and summary["reason"] == "all_reached"
+    assert len(summary["final_x"]) == n and summary["min_c_agents"] > 0
     # the typed reader gives the same steps
     rec = read_record(paper_record)
-    assert rec.steps == [msgspec.convert(s, Step) for _, s in steps]
+    assert np.array_equal(rec.steps.x, np.concatenate(xs))
+    assert rec.steps.k.tolist() == ks
 
 
 def _no_nan(token: str) -> Any:
@@ -336,6 +381,7 @@ def test_a_record_read_back_gives_the_scenario_of_its_file(tmp_path: Path) -> No
     assert got.scenario == want == load_scenario(config)
     assert [a.radius for a in got.scenario.agents] == [default] * 4
     assert got.ids == list(want.ids) and got.layout == layout_for(want)
+    assert got.layout.ids == [1, 2, 3, 4] and got.layout.obstacles == 1
     # a third-party reader sees the default too: the stored scenario is the whole model
     with open(path, "rb") as f:
         ((_, _, msg),) = list(make_reader(f).iter_messages(topics=[TOPIC_CONFIG]))
@@ -432,7 +478,7 @@ def test_finish_is_idempotent_and_later_writes_are_ignored(tmp_path: Path, sc: S
     assert path.read_bytes().endswith(MAGIC)
     got = read_record(path)
     assert got.complete and len(got.steps) == 1 and got.events == [] and got.raw_counts == {}
-    assert got.summary == Summary(steps=1, reason="first")
+    assert got.summary is not None and (got.summary.steps, got.summary.reason) == (1, "first")
 
 
 def test_finish_counts_the_steps_whatever_the_summary_says(tmp_path: Path, sc: Scenario) -> None:
@@ -442,7 +488,12 @@ def test_finish_counts_the_steps_whatever_the_summary_says(tmp_path: Path, sc: S
             rec.write_step(_step(k))
         rec.finish(Summary(steps=99, reason="stopped", rtf=0.5, late=2, world_k=2))
     got = read_record(path)
-    assert got.summary == Summary(steps=3, reason="stopped", rtf=0.5, late=2, world_k=2)
+    assert got.summary is not None
+    assert (got.summary.steps, got.summary.reason, got.summary.rtf) == (3, "stopped", 0.5)
+    assert (got.summary.late, got.summary.world_k) == (2, 2)
+    # and what the report needs of every step
+    assert got.summary.t_end == 0.02 and got.summary.final_y == [0.0] * 4
+    assert got.summary.min_c_agents == 1.0 and got.summary.min_c_region == 1.0
 
 
 def test_context_manager_finishes_on_exception(tmp_path: Path, sc: Scenario) -> None:
@@ -455,7 +506,9 @@ def test_context_manager_finishes_on_exception(tmp_path: Path, sc: Scenario) -> 
     assert got.complete  # the unflushed steps were written by finish()
     assert [s.k for s in got.steps] == [0, 1, 2, 3, 4]
     assert [s.x for s in got.steps] == [[float(k)] * 4 for k in range(5)]
-    assert got.summary == Summary(steps=5, reason="aborted: ZeroDivisionError")
+    assert got.summary is not None
+    assert (got.summary.steps, got.summary.reason) == (5, "aborted: ZeroDivisionError")
+    assert got.summary.t_end == 0.04 and got.summary.final_x == [4.0] * 4
 
 
 def test_context_manager_clean_exit_says_completed(tmp_path: Path, sc: Scenario) -> None:
@@ -509,7 +562,7 @@ def _config_only(path: Path, config: dict[str, Any], *steps: bytes) -> Path:
         w.start()
         cid = w.register_channel(TOPIC_CONFIG, "json", 0)
         w.add_message(cid, 0, json.dumps(config).encode(), 0)
-        sid = w.register_channel(TOPIC_STEP, "msgpack", 0)
+        sid = w.register_channel(TOPIC_STEPS, "msgpack", 0)
         for k, data in enumerate(steps):
             w.add_message(sid, k, data, k)
         w.finish()  # type: ignore[no-untyped-call]
@@ -556,6 +609,16 @@ def test_read_record_rejects_what_is_not_a_fleet_record(tmp_path: Path, sc: Scen
         read_record(_config_only(tmp_path / "disagree.mcap", {**no_layout, "layout": other}))
 
 
+def _batch(sc: Scenario, steps: list[Step]) -> StepBatch:
+    """The batch a recorder writes of these steps."""
+    from fleet.record.columns import BatchBuilder
+
+    b = BatchBuilder(sc.ids, [a.proximity for a in sc.agents])
+    for st in steps:
+        b.add(st)
+    return b.pack()[0]
+
+
 def test_malformed_and_misshapen_steps_are_skipped(tmp_path: Path, sc: Scenario) -> None:
     config = {
         "version": RECORD_VERSION,
@@ -563,13 +626,17 @@ def test_malformed_and_misshapen_steps_are_skipped(tmp_path: Path, sc: Scenario)
         "scenario": sc.model_dump(mode="json", by_alias=True),
         "layout": msgspec.to_builtins(layout_for(sc)),
     }
-    good = wire.encode(_step(0))
-    short = wire.encode(msgspec.structs.replace(_step(1), c_agents=[1.0]))  # 1 pair, not 6
-    bad_type = msgpack.packb({**msgpack.unpackb(wire.encode(_step(2))), "k": "two"})
-    path = _config_only(tmp_path / "odd-steps.mcap", config, good, short, bad_type, b"\xc1")
+    good = wire.encode(_batch(sc, [_step(0)]))
+    whole = msgpack.unpackb(wire.encode(_batch(sc, [_step(1)])))
+    short = msgpack.packb({**whole, "x": whole["x"][:8]})  # 1 agent's x, not 4
+    bad_type = msgpack.packb({**whole, "n": "one"})
+    wrong_n = msgpack.packb({**whole, "n": 2})
+    path = _config_only(
+        tmp_path / "odd-steps.mcap", config, good, short, bad_type, wrong_n, b"\xc1"
+    )
     got = read_record(path)
-    assert [s.k for s in got.steps] == [0] and got.steps[0] == _step(0)
-    assert got.skipped == 3
+    assert [s.k for s in got.steps] == [0] and _same_rows(got.steps, [_step(0)])
+    assert got.skipped == 4
 
 
 def test_a_truncated_record_always_reads_as_a_prefix(tmp_path: Path, sc: Scenario) -> None:
@@ -579,7 +646,7 @@ def test_a_truncated_record_always_reads_as_a_prefix(tmp_path: Path, sc: Scenari
     written = _write_synthetic(full, sc, 120, chunk_size=2048, flush_every=10)
     data = full.read_bytes()
     whole = read_record(full)
-    assert whole.steps == written
+    assert _same_rows(whole.steps, written)
     cut = tmp_path / "cut.mcap"
     last_k = -1
     errors = 0
@@ -595,11 +662,11 @@ def test_a_truncated_record_always_reads_as_a_prefix(tmp_path: Path, sc: Scenari
         assert got.scenario == sc, size
         k = len(got.steps)
         assert got.summary is None or k == len(whole.steps), size  # a cut in the index
-        assert got.steps == whole.steps[:k], size
+        assert _same_rows(got.steps, written[:k]), size
         assert k >= last_k, size
         last_k = k
     assert errors >= 1  # the file's first bytes hold no config yet
-    assert last_k >= 110  # almost everything survives a cut just before the end
+    assert last_k >= 110 - 10  # all but the last batch survives a cut just before the end
 
 
 def test_a_damaged_chunk_is_skipped_and_the_rest_is_read(tmp_path: Path, sc: Scenario) -> None:
@@ -608,9 +675,11 @@ def test_a_damaged_chunk_is_skipped_and_the_rest_is_read(tmp_path: Path, sc: Sce
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None
+    steps_id = next(cid for cid, ch in summary.channels.items() if ch.topic == TOPIC_STEPS)
     chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
-    assert len(chunks) >= 6
-    victim = chunks[3]
+    with_steps = [c for c in chunks if steps_id in c.message_index_offsets]
+    assert len(with_steps) >= 6
+    victim = with_steps[3]  # a chunk with a batch of steps in it
     data = bytearray(path.read_bytes())
     at = victim.chunk_start_offset + victim.chunk_length // 2
     data[at] ^= 0xFF
@@ -621,7 +690,7 @@ def test_a_damaged_chunk_is_skipped_and_the_rest_is_read(tmp_path: Path, sc: Sce
     assert 0 < len(got_steps) < 200
     assert got_steps[0] == 0 and got_steps[-1] == 199  # before and after the damage
     assert set(got_steps) < set(range(200))
-    assert got.steps == [written[k] for k in got_steps]  # what is kept is intact
+    assert _same_rows(got.steps, [written[k] for k in got_steps])  # what is kept is intact
 
 
 # ---------------------------------------------------------------- crash safety (subprocesses)
@@ -660,7 +729,7 @@ with Rec(out, sc, mode="sim", flush_every=flush_every, sinks=viewer_sinks(sc)) a
             rec.write_step(Step(
                 k=k, t=k * 0.01, x=[k * 1e-3] * 4, y=[-k * 1e-3] * 4, theta=[float(k)] * 4,
                 cmd=[Command(1.0, 0.5, 0.25, 0.125, k % 5)] * 4, heard=[[]] * 4,
-                links=[True] * 6, c_agents=[float(k)] * 6, c_obstacles=[1.0] * 4,
+                links=[True] * 6, min_c_agents=[float(k)] * 4, min_c_obstacles=[1.0] * 4,
                 c_region=[2.0] * 4,
             ))
             k += 1
@@ -731,6 +800,25 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
             stream.close()
 
 
+def _first(table: StepTable, n: int) -> StepTable:
+    """The first n rows of a table, as a table."""
+    from fleet.record.columns import AGENT_COLUMNS, STEP_COLUMNS
+
+    out = StepTable(table.agents, table.ids)
+    cols: dict[str, Any] = {name: getattr(table, name)[:n] for name in STEP_COLUMNS}
+    cols |= {name: getattr(table, name)[:n] for name in AGENT_COLUMNS}
+    cols["stopped"] = cols["stopped"].astype(np.uint8)
+    for name, (a, b) in (("near", ("a", "b")), ("near_obstacles", ("a", "m"))):
+        s = getattr(table, f"{name}_s")
+        keep = s < n
+        cols[f"{name}_n"] = np.bincount(s[keep], minlength=n).astype("<i4")
+        for col in (a, b, "c"):
+            cols[f"{name}_{col}"] = getattr(table, f"{name}_{col}")[keep]
+    cols["errors"] = [e for e in table.errors if e[0] < n]
+    out.add(cols, np.ones(table.agents, dtype=np.bool_))
+    return out.build()
+
+
 def _fleet(*args: str) -> subprocess.CompletedProcess[str]:
     exe = Path(sys.executable).with_name("fleet")
     cmd = [str(exe), *args] if exe.exists() else [sys.executable, "-m", "fleet.cli", *args]
@@ -753,7 +841,7 @@ def test_sigkill_after_a_flush_keeps_every_flushed_step(
     # exactly the flushed steps, identical to the same steps of a complete run
     reference = read_record(paper_record)
     assert len(got.steps) == 300
-    assert got.steps == reference.steps[:300]
+    assert got.steps.differences(_first(reference.steps, 300)) == []
     assert got.scenario == reference.scenario
     assert got.config.scenario == reference.config.scenario
 
@@ -792,7 +880,7 @@ def test_sigkill_mid_write_recovers_a_clean_prefix(
         assert s.k == k
         assert s.x == [k * 1e-3] * 4 and s.theta == [float(k)] * 4
         assert s.cmd == [Command(1.0, 0.5, 0.25, 0.125, k % 5)] * 4
-        assert s.c_agents == [float(k)] * 6
+        assert s.min_c_agents == [float(k)] * 4
     assert cli_main(["report", str(out), "--json"]) in (0, 1)
     assert json.loads(capsys.readouterr().out)["steps"] == n
 
@@ -811,11 +899,110 @@ def test_sigterm_with_a_handler_finishes_the_record(
     got: RecordData = read_record(out)
     assert got.complete is True
     assert len(got.steps) == 200
-    assert got.summary == Summary(steps=200, reason="aborted: SystemExit")
+    assert got.summary is not None
+    assert (got.summary.steps, got.summary.reason) == (200, "aborted: SystemExit")
     with open(out, "rb") as f:  # the index is whole: a seeking reader opens it
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics is not None
-    assert summary.statistics.message_count >= 202
+    assert summary.statistics.message_count >= 3  # config, a batch, the summary
     cli_main(["report", str(out), "--json"])
     rep = json.loads(capsys.readouterr().out)
     assert rep["complete"] is True and rep["reason"] == "aborted: SystemExit"
+
+
+# ---------------------------------------------------------------- version 5
+
+
+def test_a_version_4_record_is_refused_naming_its_version(
+    tmp_path: Path, sc: Scenario, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """An older record (one message a step, every pair's c) is refused, with what to do."""
+    scenario = sc.model_dump(mode="json", by_alias=True)
+    old_layout = {"ids": [1, 2, 3, 4], "agent_pairs": [[1, 2]], "obstacle_pairs": [], "links": []}
+    config = {"version": 4, "mode": "sim", "scenario": scenario, "layout": old_layout}
+    path = _config_only(tmp_path / "v4.mcap", config)
+    with pytest.raises(RecordError, match=r"version 4 record.*version 5.*again") as err:
+        read_record(path)
+    assert "/fleet/config" in str(err.value)
+    assert cli_main(["report", str(path)]) == RecordError.exit_code
+    assert "is a version 4 record" in capsys.readouterr().err
+    newer = {**config, "version": RECORD_VERSION + 1, "layout": {"ids": [1, 2, 3, 4]}}
+    with pytest.raises(RecordError, match="upgrade"):
+        read_record(_config_only(tmp_path / "v6.mcap", newer))
+
+
+def test_the_config_is_stored_as_written(tmp_path: Path) -> None:
+    """hears = "all" stays "all"; the layout holds the agents' order and no pair or link."""
+    n = 40
+    doc = {
+        "region": {"center": [0.0, 0.0], "R0": 20.0},
+        "agents": [
+            {
+                "id": i + 1,
+                "role": "leader" if i == 0 else "follower",
+                "start": [0.8 * (i % 8) - 3.0, 0.8 * (i // 8) - 3.0],
+                "goal": [0.8 * (i % 8) - 3.0, 0.8 * (i // 8) - 2.5],
+                "k": 0.5 if i == 0 else 1.0,
+                "lambda": 5.0,
+                "hears": [] if i == 0 else "all",
+            }
+            for i in range(n)
+        ],
+    }
+    sc = loads_scenario(dumps_toml(doc))
+    path = tmp_path / "all.mcap"
+    with open_recorder(path, sc) as rec:
+        rec.write_step(_plain(0, n))
+    with open(path, "rb") as f:
+        ((_, _, msg),) = list(make_reader(f).iter_messages(topics=[TOPIC_CONFIG]))
+    config = json.loads(msg.data)
+    assert config["layout"] == {"ids": list(range(1, n + 1)), "obstacles": 0}
+    assert [a["hears"] for a in config["scenario"]["agents"]] == [[]] + ["all"] * (n - 1)
+    assert len(msg.data) < 20_000  # O(N): 40 agents, 1,560 links allowed
+
+
+def _plain(k: int, n: int) -> Step:
+    return Step(
+        k=k,
+        t=k * 0.01,
+        x=[float(k)] * n,
+        y=[0.0] * n,
+        theta=[0.0] * n,
+        cmd=[Command(1.0, 0.0, 0.0, 0.0, 0)] * n,
+        heard=[[]] * n,
+        links=[],
+        min_c_agents=[1.0 + k] * n,
+        min_c_obstacles=[math.inf] * n,
+        c_region=[1.0] * n,
+    )
+
+
+def test_a_batch_never_holds_more_than_flush_every_steps(tmp_path: Path, sc: Scenario) -> None:
+    path = tmp_path / "batches.mcap"
+    written = _write_synthetic(path, sc, 95, flush_every=20)
+    with open(path, "rb") as f:
+        sizes = [
+            msgpack.unpackb(m.data)["n"]
+            for _, ch, m in make_reader(f).iter_messages(topics=[TOPIC_STEPS])
+        ]
+    assert sizes == [20, 20, 20, 20, 15]
+    assert _same_rows(read_record(path).steps, written)
+
+
+def test_a_view_reads_every_s_th_step_and_the_last(tmp_path: Path, sc: Scenario) -> None:
+    """``every``: the rows with k % s == 0 and the last, their near pairs with them; every
+    step's fleet minima all the same; count_steps from the batches' heads alone."""
+    path = tmp_path / "sampled.mcap"
+    written = _write_synthetic(path, sc, 103, flush_every=10)
+    assert count_steps(path) == 103
+    s = stride(103, 12)
+    assert s == 10
+    full = read_record(path)
+    got = read_record(path, every=s)
+    keep = [w for w in written if w.k % s == 0] + [written[-1]]
+    assert got.steps.k.tolist() == [w.k for w in keep]
+    assert _same_rows(got.steps, keep)
+    assert got.steps.lows.k.tolist() == list(range(103))
+    assert np.array_equal(got.steps.lows.agents, full.steps.lows.agents, equal_nan=True)
+    none = read_record(path, steps=False)
+    assert len(none.steps) == 0 and none.summary is not None and none.summary.steps == 103
