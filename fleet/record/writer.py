@@ -174,7 +174,6 @@ class Recorder:
         self._since_flush = 0
         self._batch_steps = batch_steps(len(self.layout.ids), self._flush_every)
         self._batch = BatchBuilder(self.layout.ids, [a.proximity for a in sc.agents])
-        self._batch_t_ns = 0
         self._finished = False
         self.steps = 0
         self.last_k = -1
@@ -212,8 +211,6 @@ class Recorder:
             self._tap.at(step.t)
         t_ns = sim_ns(step.t)
         self._last_t_ns = t_ns
-        if self._batch.rows == 0:
-            self._batch_t_ns = t_ns
         self._batch.add(step)
         for ev in events:
             self.write_event(ev)
@@ -228,11 +225,12 @@ class Recorder:
             self.flush()
 
     def _write_batch(self) -> None:
-        """The steps batched so far, as one message (log time: its first step's)."""
+        """The steps batched so far, as one message. Its log time is its last step's: it is
+        written after that step's events and scene, so the file's log times never go back."""
         if self._batch.rows == 0:
             return
+        t_ns = self._last_t_ns
         batch, cols = self._batch.pack()
-        t_ns = self._batch_t_ns
         self._writer.add_message(self._channels[TOPIC_STEPS], t_ns, encode(batch), t_ns)
         self._batch_written(batch, cols)
 

@@ -27,6 +27,7 @@ from mcap.decoder import DecoderFactory as McapDecoderFactory
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
+from foxglove import messages as fm
 from mcap_protobuf.decoder import DecoderFactory
 
 from fleet.core.config import loads_scenario
@@ -56,7 +57,7 @@ FLEET = [_script] if _script else [sys.executable, "-m", "fleet.cli"]
 #: topic -> (schema name, schema encoding, message encoding), as Foxglove wants them
 FOXGLOVE = {
     TOPIC_SCENE: ("foxglove.SceneUpdate", "protobuf", "protobuf"),
-    TOPIC_TF: ("foxglove.FrameTransform", "protobuf", "protobuf"),
+    TOPIC_TF: ("foxglove.FrameTransforms", "protobuf", "protobuf"),
     TOPIC_LOG: ("foxglove.Log", "protobuf", "protobuf"),
     TOPIC_PLOT: ("fleet.Plot", "jsonschema", "json"),
 }
@@ -139,7 +140,7 @@ def test_topics_schema_names_and_encodings_are_foxglove_s(viewed: Viewed) -> Non
         schema = viewed.schemas[ch.schema_id]
         assert (schema.name, schema.encoding, ch.message_encoding) == (name, schema_enc, msg_enc)
     # the channels the record had stay as they were
-    for topic, enc in (("/fleet/step", "msgpack"), ("/fleet/events", "json")):
+    for topic, enc in (("/fleet/steps", "msgpack"), ("/fleet/events", "json")):
         assert viewed.channels[topic].message_encoding == enc
     for topic in FOXGLOVE:
         assert viewed.decoded[topic], f"no message on {topic}"
@@ -147,22 +148,25 @@ def test_topics_schema_names_and_encodings_are_foxglove_s(viewed: Viewed) -> Non
 
 def test_log_time_never_decreases_in_the_file(viewed: Viewed) -> None:
     times = viewed.log_times
-    assert len(times) > len(viewed.rec.steps)
+    assert len(times) > len(viewed.rec.steps) // 10  # a scene and /tf every 10 steps, at least
     back = [(n, a, b) for n, (a, b) in enumerate(itertools.pairwise(times)) if b < a]
     assert back == []
 
 
 def test_every_frame_id_is_known(viewed: Viewed) -> None:
+    """The robots are drawn in their own frames, which /tf places in the fixed one, every
+    robot's in each message; everything else is in the fixed frame."""
     ids = viewed.rec.ids
-    known = {FRAME} | {robot_frame(i) for i in ids}
     for _, scene in viewed.decoded[TOPIC_SCENE]:
-        assert {e.frame_id for e in scene.entities} == {FRAME}
-    children = set()
-    for _, tf in viewed.decoded[TOPIC_TF]:
-        assert tf.parent_frame_id == FRAME
-        assert tf.child_frame_id in known
-        children.add(tf.child_frame_id)
-    assert children == {robot_frame(i) for i in ids}
+        for e in scene.entities:
+            if e.id.startswith("robot/"):
+                assert e.frame_id == robot_frame(int(e.id.removeprefix("robot/")))
+                assert e.frame_locked
+            else:
+                assert e.frame_id == FRAME
+    for _, tfs in viewed.decoded[TOPIC_TF]:
+        assert all(tf.parent_frame_id == FRAME for tf in tfs.transforms)
+        assert [tf.child_frame_id for tf in tfs.transforms] == [robot_frame(i) for i in ids]
 
 
 def test_every_scene_draws_the_same_entities_under_the_same_ids(viewed: Viewed) -> None:
@@ -197,7 +201,7 @@ def test_the_scene_is_at_its_rate_and_the_last_step_is_drawn(viewed: Viewed) -> 
     if rec.steps[-1].k % every:
         want.append(round(rec.steps[-1].t * 1e9))
     assert drawn == want
-    assert len(viewed.decoded[TOPIC_TF]) == len(drawn) * len(rec.ids)
+    assert [t for t, _ in viewed.decoded[TOPIC_TF]] == drawn  # one message a scene
     assert all(t in steps for t in drawn)
 
 
@@ -211,21 +215,24 @@ def test_the_robots_are_where_the_steps_say(viewed: Viewed) -> None:
         for a, i in enumerate(rec.ids):
             robot = by_id[f"robot/{i}"]
             (disc,) = robot.cylinders
-            assert (disc.pose.position.x, disc.pose.position.y, disc.pose.position.z) == (
+            p = disc.pose.position  # at its frame's origin: /tf places it
+            assert (p.x, p.y, p.z, disc.pose.orientation.w) == (0.0, 0.0, 0.0, 1.0)
+            assert disc.size.x == pytest.approx(2 * radius[i])
+            assert robot.arrows and robot.texts and robot.texts[0].text == str(i)
+            trail = by_id[f"trail/{i}"].lines[0].points
+            assert (trail[-1].x, trail[-1].y) == (step.x[a], step.y[a])
+    for t, tfs in viewed.decoded[TOPIC_TF]:
+        step = steps[t]
+        for a, tf in enumerate(tfs.transforms):
+            assert (tf.translation.x, tf.translation.y, tf.translation.z) == (
                 step.x[a],
                 step.y[a],
                 0.0,
             )
-            assert disc.size.x == pytest.approx(2 * radius[i])
-            q = disc.pose.orientation  # the heading, about z
+            q = tf.rotation  # the heading, about z
             th = step.theta[a]
             assert (q.x, q.y, q.z, q.w) == (0.0, 0.0, math.sin(th / 2), math.cos(th / 2))
-            assert robot.arrows and robot.texts and robot.texts[0].text == str(i)
-            trail = by_id[f"trail/{i}"].lines[0].points
-            assert (trail[-1].x, trail[-1].y) == (step.x[a], step.y[a])
-    for t, tf in viewed.decoded[TOPIC_TF]:
-        a = rec.ids.index(int(tf.child_frame_id.removeprefix("robot_")))
-        assert (tf.translation.x, tf.translation.y) == (steps[t].x[a], steps[t].y[a])
+            assert tf.timestamp.seconds * 10**9 + tf.timestamp.nanos == t
 
 
 def _pairs_drawn(line: Any) -> set[tuple[float, float, float, float]]:
@@ -242,6 +249,7 @@ def test_links_are_drawn_up_fresh_or_stale(paper: Viewed, lossy: Viewed) -> None
     for viewed, stale_seen in ((paper, False), (lossy, True)):
         rec = viewed.rec
         steps = {round(s.t * 1e9): s for s in rec.steps}
+        r2 = (2.0 * rec.scenario.region.R0) ** 2
         n_stale = 0
         for t, scene in viewed.decoded[TOPIC_SCENE]:
             step = steps[t]
@@ -249,10 +257,13 @@ def test_links_are_drawn_up_fresh_or_stale(paper: Viewed, lossy: Viewed) -> None
             fresh, stale = links.lines
             assert fresh.color != stale.color
             n_stale += len(_pairs_drawn(stale))
+            # a pair with a link allowed and in range (distance < 2 R0)
             up_pairs = {
                 tuple(sorted((rec.ids.index(i), rec.ids.index(j))))
-                for (i, j), up in zip(rec.layout.links, step.links, strict=True)
-                if up
+                for i, j in rec.scenario.hearing_pairs()
+                if (step.x[rec.ids.index(i)] - step.x[rec.ids.index(j)]) ** 2
+                + (step.y[rec.ids.index(i)] - step.y[rec.ids.index(j)]) ** 2
+                < r2
             }
             drawn = _pairs_drawn(fresh) | _pairs_drawn(stale)
             want = {(step.x[a], step.y[a], step.x[b], step.y[b]) for a, b in up_pairs}
@@ -287,7 +298,7 @@ def test_the_plot_channel_is_flat_numbers_per_agent(viewed: Viewed) -> None:
     rec = viewed.rec
     ch = viewed.channels[TOPIC_PLOT]
     schema = json.loads(viewed.schemas[ch.schema_id].data)
-    keys = ["t"] + [f"{f}_{i}" for i in rec.ids for f in PLOT_FIELDS]
+    keys = ["t", "min_c"] + [f"{f}_{i}" for i in rec.ids for f in PLOT_FIELDS]
     assert list(schema["properties"]) == keys
     steps = {round(s.t * 1e9): s for s in rec.steps}
     builder = SceneBuilder(rec.scenario, rec.layout)
@@ -298,6 +309,7 @@ def test_the_plot_channel_is_flat_numbers_per_agent(viewed: Viewed) -> None:
         assert all(isinstance(v, float | int) and not isinstance(v, bool) for v in doc.values())
         step = steps[t]
         min_c = builder.min_c(step)
+        assert doc["min_c"] == min(min_c)
         for a, i in enumerate(rec.ids):
             u, omega, V = step.cmd[a][:3]
             assert [doc[f"{f}_{i}"] for f in PLOT_FIELDS] == [
@@ -314,29 +326,23 @@ def test_the_plot_channel_is_flat_numbers_per_agent(viewed: Viewed) -> None:
 def test_min_c_is_the_smallest_c_an_agent_is_part_of(lossy: Viewed) -> None:
     rec = lossy.rec
     builder = SceneBuilder(rec.scenario, rec.layout)
-    lay = rec.layout
-    for step in rec.steps[::50]:
+    for r in range(0, len(rec.steps), 50):
+        step = rec.steps[r].to_step()
         got = builder.min_c(step)
-        for a, i in enumerate(rec.ids):
-            cs = [step.c_region[a]]
-            cs += [
-                c for (p, q), c in zip(lay.agent_pairs, step.c_agents, strict=True) if i in (p, q)
-            ]
-            cs += [
-                c for (p, _), c in zip(lay.obstacle_pairs, step.c_obstacles, strict=True) if p == i
-            ]
+        for a in range(len(rec.ids)):
+            cs = [step.c_region[a], step.min_c_agents[a], step.min_c_obstacles[a]]
             assert got[a] == min(cs)
     # the collision: the violating step's min c is below 0 for both, and the robots are red
     (ev,) = [e for e in rec.events if e.kind == "violation"]
-    step = next(s for s in rec.steps if s.k == ev.step)
+    step = next(s for s in rec.steps if s.k == ev.step).to_step()
     assert all(c < 0 for c in builder.min_c(step))
+    assert step.near and step.near[0][2] == ev.value  # the violating pair is a near one
 
 
 def test_a_nan_c_is_the_agents_min_c_and_null_in_the_plot() -> None:
     sc = loads_scenario(PAPER.read_text())
     builder = SceneBuilder(sc, layout_for(sc))
     n = len(sc.ids)
-    pairs = n * (n - 1) // 2
     step = Step(
         k=0,
         t=0.0,
@@ -346,9 +352,10 @@ def test_a_nan_c_is_the_agents_min_c_and_null_in_the_plot() -> None:
         cmd=[(0.0, 0.0, 0.0, 0.0, 0)] * n,
         heard=[[] for _ in range(n)],
         links=[False] * len(sc.hearing_pairs()),
-        c_agents=[math.nan] + [1.0] * (pairs - 1),
-        c_obstacles=[2.0] * n,
+        min_c_agents=[math.nan, math.nan] + [1.0] * (n - 2),
+        min_c_obstacles=[2.0] * n,
         c_region=[3.0] * n,
+        near=[(0, 1, math.nan)],
     )
     got = builder.min_c(step)
     assert math.isnan(got[0]) and math.isnan(got[1]) and got[2:] == [1.0] * (n - 2)
@@ -359,11 +366,36 @@ def test_a_nan_c_is_the_agents_min_c_and_null_in_the_plot() -> None:
 
 
 def test_the_messages_rebuilt_from_steps_and_events_are_the_stored_ones(viewed: Viewed) -> None:
-    """The scene, /tf, log and plot depend on the steps and events alone: rebuilt, they are
-    the record's byte for byte (which is what fleet play serves for an older record)."""
+    """The scene, /tf, log and plot depend on the steps and events alone: rebuilt from the
+    record's rows, they are the record's byte for byte, but for the links, which need what
+    each agent heard, link by link (the run hands it to the scene; the record keeps its
+    count): what fleet play serves for a record made with the Foxglove channels off."""
     rec = viewed.rec
     stored = [(t, m.log_time, m.data) for t, m in iter_messages(rec.path) if t in FOXGLOVE]
-    assert rebuild(rec.scenario, rec.layout, rec.steps, rec.events) == stored
+    rebuilt = rebuild(rec.scenario, rec.layout, rec.steps, rec.events)
+    assert [m[:2] for m in rebuilt] == [m[:2] for m in stored]
+    schema = fm.SceneUpdate.get_schema()
+    scene_type = _message_type(schema)
+    for got, want in zip(rebuilt, stored, strict=True):
+        if got[0] != TOPIC_SCENE:
+            assert got == want
+            continue
+        a, b = scene_type.FromString(got[2]), scene_type.FromString(want[2])
+        assert [e.id for e in a.entities] == [e.id for e in b.entities]
+        for ea, eb in zip(a.entities, b.entities, strict=True):
+            if ea.id != "links":
+                assert ea == eb, ea.id
+
+
+def _message_type(schema: Any) -> Any:
+    """The protobuf class of a Foxglove schema, from its FileDescriptorSet alone."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    fds = descriptor_pb2.FileDescriptorSet.FromString(bytes(schema.data))
+    pool = descriptor_pool.DescriptorPool()
+    for f in fds.file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
 
 
 # ---- [record] ------------------------------------------------------------------------------

@@ -335,7 +335,7 @@ def test_mcap_library_alone_reads_a_record(paper_record: Path, sc: Scenario) -> 
         assert b.keys() == _wire_names(StepBatch) and b["agents"] == n
         k = np.frombuffer(b["k"], "<i8")
         t = np.frombuffer(b["t"], "<f8")
-        assert log_time == round(t[0] * 1e9) and len(k) == b["n"]
+        assert log_time == round(t[-1] * 1e9) and len(k) == b["n"]
         xs.append(np.frombuffer(b["x"], "<f8").reshape(b["n"], n))
         assert np.frombuffer(b["status"], "<i4").shape == (b["n"] * n,)
         assert np.frombuffer(b["near_n"], "<i4").sum() == len(np.frombuffer(b["near_c"], "<f8"))
