@@ -36,9 +36,9 @@ FOXGLOVE = ("/fleet/scene", "/tf", "/fleet/log", "/fleet/plot")
 
 
 def spread(n: int, hears: int, obstacles: int, seed: int = 0) -> dict[str, Any]:
-    """``n`` agents on a jittered square lattice 1.2 m apart inside a disc, each bound a
-    little way off, each follower hearing its ``hears`` nearest (agent 1 leads, hears none),
-    ``obstacles`` obstacles between them."""
+    """``n`` agents on a jittered square lattice 1.2 m apart inside a disc, each bound 0.6 m
+    along x (so goals are as far apart as starts), each follower hearing its ``hears``
+    nearest (agent 1 leads, hears none), ``obstacles`` obstacles between them."""
     rng = random.Random(seed)
     side = math.ceil(math.sqrt(n * 4 / math.pi)) + 2
     pitch = 1.2
@@ -65,13 +65,12 @@ def spread(n: int, hears: int, obstacles: int, seed: int = 0) -> dict[str, Any]:
             if b != a
         ]
         near.sort(key=lambda b: math.hypot(starts[b][0] - x, starts[b][1] - y))
-        g = rng.uniform(0, 2 * math.pi)
         agents.append(
             {
                 "id": a + 1,
                 "role": "leader" if a == 0 else "follower",
                 "start": [round(x, 4), round(y, 4)],
-                "goal": [round(x + 0.5 * math.cos(g), 4), round(y + 0.5 * math.sin(g), 4)],
+                "goal": [round(x + 0.6, 4), round(y, 4)],
                 "radius": 0.2,
                 "k": 0.5 if a == 0 else 1.0,
                 "lambda": 5.0,
@@ -79,7 +78,7 @@ def spread(n: int, hears: int, obstacles: int, seed: int = 0) -> dict[str, Any]:
             }
         )
     obs = [
-        {"center": [round(starts[a][0] + 0.6, 4), round(starts[a][1], 4)], "radius": 0.1}
+        {"center": [round(starts[a][0] + 0.6, 4), round(starts[a][1] + 0.6, 4)], "radius": 0.1}
         for a in range(1, 1 + obstacles)
     ]
     return {

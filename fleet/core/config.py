@@ -615,6 +615,25 @@ def _dist(a: list[float], b: list[float]) -> float:
     return math.hypot(a[0] - b[0], a[1] - b[1])
 
 
+def _close_pairs(sc: Scenario) -> list[tuple[int, int]]:
+    """The pairs (n, m), n < m, of agents whose starts or goals may overlap, in order: those
+    closer than the largest radius sum, found with the spatial grid (O(N), not every pair)."""
+    import numpy as np
+
+    from fleet.core.grid import Grid
+
+    agents = sc.agents
+    if len(agents) < 2:
+        return []
+    h = 2.0 * max(a.radius for a in agents) * (1.0 + 1e-9) + 1e-12
+    found: set[tuple[int, int]] = set()
+    for key in ("start", "goal"):
+        xy = np.array([getattr(a, key) for a in agents], dtype=np.float64).reshape(-1, 2)
+        i, j = Grid(np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1]), h).pairs()
+        found.update(zip(i.tolist(), j.tolist(), strict=True))
+    return sorted(found)
+
+
 def feasibility_problems(sc: Scenario) -> list[tuple[str, str]]:
     """Reasons the scenario cannot run, each with the field it concerns.
 
@@ -652,22 +671,21 @@ def feasibility_problems(sc: Scenario) -> list[tuple[str, str]]:
                             f"distance {d:.6g} <= radius sum {a.radius + ob.radius:.6g}",
                         )
                     )
-    for n, a in enumerate(sc.agents):
-        for m in range(n + 1, len(sc.agents)):
-            b = sc.agents[m]
-            dmin = a.radius + b.radius
-            for key in ("start", "goal"):
-                pa, pb = getattr(a, key), getattr(b, key)
-                d = _dist(pa, pb)
-                if d <= dmin:
-                    problems.append(
-                        (
-                            f"agents[{m}].{key}",
-                            f"{_toml(pb)} (agent {b.id}) overlaps the {key} {_toml(pa)} of "
-                            f"agents[{n}] (agent {a.id}): distance {d:.6g} "
-                            f"<= radius sum {dmin:.6g}",
-                        )
+    for n, m in _close_pairs(sc):
+        a, b = sc.agents[n], sc.agents[m]
+        dmin = a.radius + b.radius
+        for key in ("start", "goal"):
+            pa, pb = getattr(a, key), getattr(b, key)
+            d = _dist(pa, pb)
+            if d <= dmin:
+                problems.append(
+                    (
+                        f"agents[{m}].{key}",
+                        f"{_toml(pb)} (agent {b.id}) overlaps the {key} {_toml(pa)} of "
+                        f"agents[{n}] (agent {a.id}): distance {d:.6g} "
+                        f"<= radius sum {dmin:.6g}",
                     )
+                )
     return problems
 
 
