@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -335,8 +335,22 @@ class StepTable:
     def __len__(self) -> int:
         return int(self.k.shape[0])
 
-    def __getitem__(self, r: int) -> StepRow:
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, StepTable):
+            return NotImplemented
+        return self.differences(other) == []
+
+    __hash__ = None  # type: ignore[assignment]
+
+    @overload
+    def __getitem__(self, r: int) -> StepRow: ...
+    @overload
+    def __getitem__(self, r: slice) -> list[StepRow]: ...
+
+    def __getitem__(self, r: int | slice) -> StepRow | list[StepRow]:
         n = len(self)
+        if isinstance(r, slice):
+            return [StepRow(self, i) for i in range(n)[r]]
         if r < 0:
             r += n
         if not 0 <= r < n:
@@ -493,9 +507,17 @@ class StepRow:
         ]
 
     @property
-    def stopped_ids(self) -> list[int]:
-        """The ids of the agents stopped at this row."""
+    def stopped(self) -> list[int]:
+        """The ids of the agents stopped at this row (as a step's ``stopped``)."""
         return [self.table.ids[a] for a in np.flatnonzero(self.table.stopped[self.r]).tolist()]
+
+    stopped_ids = stopped
+
+    @property
+    def errors(self) -> list[tuple[int, str]]:
+        """The laws that raised at this row's step: (agent id, why)."""
+        k = self.k
+        return [(i, why) for kk, i, why in self.table.errors if kk == k]
 
     @property
     def near(self) -> list[tuple[int, int, float]]:
@@ -519,8 +541,8 @@ class StepRow:
             cmd=self.cmd,
             heard=[],
             links=[],
-            stopped=self.stopped_ids,
-            errors=[(i, why) for kk, i, why in tb.errors if kk == k],
+            stopped=self.stopped,
+            errors=self.errors,
             rtf=self.rtf,
             late=self.late,
             min_c_agents=tb.min_c_agents[r].tolist(),

@@ -15,7 +15,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import msgspec
 import pytest
 from PIL import Image, ImageChops
 from simhelp import record_run
@@ -58,7 +57,7 @@ def _collision_min(rec: RecordData, rows: range | list[int]) -> float | None:
     vals = [
         v
         for r in rows
-        for v in (*rec.steps[r].c_agents, *rec.steps[r].c_obstacles)
+        for v in (*rec.steps[r].min_c_agents, *rec.steps[r].min_c_obstacles)
         if math.isfinite(v)
     ]
     return min(vals) if vals else None
@@ -119,21 +118,21 @@ def test_min_c_keeps_the_least_value_of_the_steps_each_frame_stands_for(
         assert f == 0 or data["frames"]["k"][f - 1] < e["step"]
 
 
-def test_a_long_record_is_cut_to_the_frame_budget(records: dict[str, Path]) -> None:
-    """5,000 steps (the paper run's, renumbered) give at most MAX_FRAMES frames, evenly."""
-    rec = read_record(records["paper"])
-    base = rec.steps
-    steps = [
-        msgspec.structs.replace(base[n % len(base)], k=n, t=n * rec.scenario.run.dt)
-        for n in range(5000)
-    ]
-    long = dataclasses.replace(rec, steps=steps)
-    data = page_data(long)
+def test_a_long_record_is_cut_to_the_frame_budget(tmp_path: Path) -> None:
+    """5,000 steps give at most MAX_FRAMES frames, evenly, whether the page decimates the
+    steps read or the file is read decimated (as fleet html does): the same page."""
+    text = (CONFIGS / "paper.toml").read_text(encoding="utf-8")
+    text = text.replace("horizon = 60.0", "horizon = 49.99")
+    text = text.replace("stop_when_done = true", "stop_when_done = false")
+    path = record_run(tmp_path / "long.mcap", text)
+    data = page_data(read_record(path))
     k = data["frames"]["k"]
     assert len(k) <= MAX_FRAMES
     assert data["stride"] == math.ceil(4999 / (MAX_FRAMES - 1)) == 3
     assert k[0] == 0 and k[-1] == 4999 and k[1] - k[0] == 3
     assert data["steps"] == 5000
+    page = extract_data(write_html(path, tmp_path / "long.html").read_text(encoding="utf-8"))
+    assert page == data
 
 
 # ---- the embedded data ------------------------------------------------------------------------
@@ -163,15 +162,23 @@ def test_the_page_embeds_the_records_data(
         assert fr["x"][n] == pytest.approx([s.x[n] for s in rec.steps], abs=5e-5)
         assert fr["y"][n] == pytest.approx([s.y[n] for s in rec.steps], abs=5e-5)
         assert fr["theta"][n] == pytest.approx([s.theta[n] for s in rec.steps], abs=5e-4)
-    # the links' states, rebuilt from their first state and flips, are the record's flags
-    assert data["links"] == [list(p) for p in rec.layout.links]
+    # the links' states, rebuilt from their first state and flips: up in range, over the
+    # perfect radio exactly while in range (distance < 2 R0); over the lossy one, up only
+    # in range (and down while its messages are lost)
+    assert data["links"] == [list(p) for p in sc.hearing_pairs()]
+    r2 = (2.0 * sc.region.R0) ** 2
     for n, (first, flips) in enumerate(data["link_changes"]):
         state, flags = bool(first), []
         for f in range(len(rec.steps)):
             if f in flips:
                 state = not state
             flags.append(state)
-        assert flags == [bool(s.links[n]) for s in rec.steps], data["links"][n]
+        i, j = (rec.ids.index(v) for v in data["links"][n])
+        in_range = [(s.x[i] - s.x[j]) ** 2 + (s.y[i] - s.y[j]) ** 2 < r2 for s in rec.steps]
+        if name == "lossy_collision":
+            assert all(r for f, r in zip(flags, in_range, strict=True) if f)
+        else:
+            assert flags == in_range, data["links"][n]
     assert data["min_c"] == pytest.approx(
         [_collision_min(rec, [r]) for r in range(len(rec.steps))], rel=1e-5
     )

@@ -1,12 +1,13 @@
 """``fleet report``: its numbers against an independent recomputation from the raw record.
 
-The reference values are computed here from the step messages as the ``mcap`` library gives
-them (make_reader + msgpack), from positions and radii alone: not from the recorded constraint
-values, and not through :func:`fleet.report.summarize`.
+The reference values are computed here from the step batches as the ``mcap`` library gives
+them (make_reader + msgpack + numpy), from positions and radii alone: not from the recorded
+constraint values, not from the summary, and not through :func:`fleet.report.summarize`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -16,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.records import Channel, Message
@@ -88,8 +90,13 @@ def _recompute(path: Path) -> dict[str, Any]:
         for _s, ch, msg in make_reader(f).iter_messages():
             if ch.topic == "/fleet/config":
                 config = json.loads(msg.data)
-            elif ch.topic == "/fleet/step":
-                steps.append(msgpack.unpackb(msg.data))
+            elif ch.topic == "/fleet/steps":
+                b = msgpack.unpackb(msg.data)
+                shape = (b["n"], b["agents"])
+                xs = np.frombuffer(b["x"], "<f8").reshape(shape).tolist()
+                ys = np.frombuffer(b["y"], "<f8").reshape(shape).tolist()
+                for k, x, y in zip(np.frombuffer(b["k"], "<i8").tolist(), xs, ys, strict=True):
+                    steps.append({"k": k, "x": x, "y": y})
             elif ch.topic == "/fleet/events":
                 events.append(json.loads(msg.data))
     steps.sort(key=lambda s: s["k"])
@@ -264,8 +271,8 @@ def _write_events(path: Path) -> None:
                 cmd=[Command(0.0, 0.0, 0.5, 0.0, 0)] * 4,
                 heard=[[]] * 4,
                 links=[True] * 6,
-                c_agents=[1.0 + k] * 6,
-                c_obstacles=[2.0 - k] * 4,
+                min_c_agents=[1.0 + k] * 4,
+                min_c_obstacles=[2.0 - k] * 4,
                 c_region=[3.0] * 4,
             )
             rec.write_step(step, [e for e in evs if e.step == k])
@@ -302,7 +309,7 @@ def test_report_of_non_finite_values_is_strict_json(tmp_path: Path) -> None:
     gives no final error and reaches nothing; the JSON stays strict."""
     sc = load_scenario(PAPER)
     nan, inf = math.nan, math.inf
-    c_agents = [[1.0] * 6, [nan, 0.5, inf, 1.0, 1.0, 1.0], [-inf] + [2.0] * 5]
+    c_agents = [[1.0] * 4, [nan, 0.5, inf, 1.0], [2.0] * 4]
     c_region = [[3.0] * 4, [3.0] * 4, [inf, 3.0, 3.0, 3.0]]
     path = tmp_path / "nonfinite.mcap"
     with open_recorder(path, sc) as rec:
@@ -320,8 +327,8 @@ def test_report_of_non_finite_values_is_strict_json(tmp_path: Path) -> None:
                     cmd=[Command(0.0, 0.0, 0.0, 0.0, 0)] * 4,
                     heard=[[]] * 4,
                     links=[True] * 6,
-                    c_agents=c_agents[k],
-                    c_obstacles=[nan] * 4,
+                    min_c_agents=c_agents[k],
+                    min_c_obstacles=[nan] * 4,
                     c_region=c_region[k],
                 ),
                 [Event(step=k, t=k * 0.01, kind="violation", agents=[1, 2], value=nan)]
@@ -335,7 +342,7 @@ def test_report_of_non_finite_values_is_strict_json(tmp_path: Path) -> None:
     assert rep["min_c_agents"] == 0.5
     assert rep["min_c_obstacles"] is None  # no finite value at all
     assert rep["min_c_region"] == 3.0
-    assert rep["nonfinite_c"] == 2 + 1 + 3 * 4 + 1
+    assert rep["nonfinite_c"] == 1 + 3 * 4  # the NaNs: one agent's least c_ij, every c_im
     by_id = {a["id"]: a for a in rep["agents"]}
     assert by_id[2] == {"id": 2, "final_error": None, "reached": False}
     assert all(by_id[i]["reached"] and by_id[i]["final_error"] == 0.0 for i in (1, 3, 4))
@@ -343,7 +350,12 @@ def test_report_of_non_finite_values_is_strict_json(tmp_path: Path) -> None:
     json.dumps(rep, allow_nan=False)
     text = render(rep, rec_data.events)
     assert re.search(r"^\s*2\s+n/a\s+NO$", text, re.MULTILINE), text
-    assert "nonfinite c: 16" in text and "obstacles n/a" in text
+    assert "nonfinite c: 13" in text and "obstacles n/a" in text
+    # the same from the steps (a record never finished has no summary)
+    assert summarize(dataclasses.replace(rec_data, summary=None)) | {"reason": rep["reason"]} == {
+        **rep,
+        "link_stats": [],
+    }
     res = _fleet("report", str(path), "--json")
     assert res.returncode == 1, res.stderr
     assert json.loads(res.stdout, parse_constant=_no_constant) == rep
@@ -363,12 +375,13 @@ def test_report_on_an_unfinished_record(tmp_path: Path, paper_record: Path) -> N
     assert 0 < rep["steps"] < len(read_record(paper_record).steps)
     ref = _recompute_linear(cut)
     assert rep["steps"] == ref
+    assert rep["link_stats"] == []  # in the summary only
     text = render(rep, rec.events)
     assert "UNFINISHED" in text and "never finished" in text
 
 
 def _recompute_linear(path: Path) -> int:
-    """Step messages in an unfinished file, counted with the mcap StreamReader alone."""
+    """The steps in an unfinished file, counted with the mcap StreamReader alone."""
     channels: dict[int, str] = {}
     count = 0
     with open(path, "rb") as f:
@@ -376,8 +389,8 @@ def _recompute_linear(path: Path) -> int:
             for r in StreamReader(f).records:
                 if isinstance(r, Channel):
                     channels[r.id] = r.topic
-                elif isinstance(r, Message) and channels.get(r.channel_id) == "/fleet/step":
-                    count += 1
+                elif isinstance(r, Message) and channels.get(r.channel_id) == "/fleet/steps":
+                    count += msgpack.unpackb(r.data)["n"]
         except Exception:  # the torn tail
             pass
     return count

@@ -6,7 +6,7 @@ import math
 from pathlib import Path
 
 from fleet.core.config import Scenario, load_scenario, loads_scenario
-from fleet.core.wire import Step, layout_for
+from fleet.core.wire import Step
 from fleet.record import open_recorder
 from fleet.record.reader import read_record
 from fleet.sim import run_sim
@@ -43,7 +43,6 @@ def test_each_agent_uses_its_list_in_range_and_holds_a_lost_one_for_the_timeout(
     sc = load_scenario(OUT_OF_RANGE)
     steps = _record(sc, tmp_path / "oor.mcap")
     ids = list(sc.ids)
-    layout = layout_for(sc)
     wireless = 2.0 * sc.region.R0
     timeout = sc.network.neighbour_timeout
     last_in_range: dict[tuple[int, int], float] = {}
@@ -64,13 +63,10 @@ def test_each_agent_uses_its_list_in_range_and_holds_a_lost_one_for_the_timeout(
                     expect.append(j)
                     ages.append(round((s.t - seen) / sc.run.dt))
                     held = held or s.t > seen
-            # out of range, a neighbour's last position is used until it is timeout old
-            assert s.heard[n] == expect
-            assert s.age_steps[n] == ages
-        # the links in range, in the layout's order: (i, j) when i may hear j in range
-        for (i, j), up in zip(layout.links, s.links, strict=True):
-            a, b = ids.index(i), ids.index(j)
-            assert up == (math.hypot(s.x[a] - s.x[b], s.y[a] - s.y[b]) < wireless)
+            # out of range, a neighbour's last position is used until it is timeout old: the
+            # record keeps how many were used and the oldest one's age
+            assert s.heard[n] == len(expect)
+            assert s.oldest[n] == (max(ages) if ages else -1)
         assert s.stopped == [] and len(s.cmd) == len(ids)
     assert dropped, "the scenario must actually take a neighbour out of range"
     assert held, "and an agent must have used a position it no longer receives"

@@ -76,13 +76,15 @@ def test_a_killed_agent_stops_for_good_and_is_lost(tmp_path: Path) -> None:
     n3 = rec.ids.index(3)
     before, after = rec.steps[99], rec.steps[100:]
     assert 3 not in before.stopped
-    assert all(3 in s.stopped and s.cmd[n3] == STOP and s.heard[n3] == [] for s in after)
+    assert all(3 in s.stopped and s.cmd[n3] == STOP and s.heard[n3] == 0 for s in after)
     assert all((s.x[n3], s.y[n3]) == (after[0].x[n3], after[0].y[n3]) for s in after)
     lost = [e for e in rec.events if e.kind == "agent_lost"]
     assert [(e.step, e.agents) for e in lost] == [(100, [3])]
     # nobody hears it once its last position is neighbour_timeout old
     n4 = rec.ids.index(4)
-    assert 3 in rec.steps[149].heard[n4] and 3 not in rec.steps[151].heard[n4]
+    # (it hears 1, 2 and 3: the record keeps how many it used, and the oldest one's age)
+    assert rec.steps[149].heard[n4] == 3 and rec.steps[151].heard[n4] == 2
+    assert rec.steps[149].oldest[n4] == 50 and rec.steps[151].oldest[n4] == 0
     assert rec.summary is not None and rec.summary.link_stats is not None
     blocked = {tuple(s.link): s.blocked for s in rec.summary.link_stats}
     assert blocked[4, 3] == len(rec.steps) - 100 and blocked[2, 1] == 0

@@ -23,11 +23,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from foxglove import messages as fm
 from mcap.decoder import DecoderFactory as McapDecoderFactory
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
-from foxglove import messages as fm
 from mcap_protobuf.decoder import DecoderFactory
 
 from fleet.core.config import loads_scenario

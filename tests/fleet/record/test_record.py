@@ -37,6 +37,7 @@ from fleet.core.control import Command
 from fleet.core.errors import BadInputError, RecordError
 from fleet.core.wire import Config, Event, Step, StepBatch, Summary, layout_for
 from fleet.record import open_recorder, viewer_sinks
+from fleet.record.columns import StepRow, StepTable
 from fleet.record.format import (
     CHANNELS,
     RAW_PREFIX,
@@ -46,7 +47,6 @@ from fleet.record.format import (
     TOPIC_STEPS,
     TOPIC_SUMMARY,
 )
-from fleet.record.columns import StepRow, StepTable
 from fleet.record.reader import RecordData, count_steps, read_record, stride
 from fleet.record.writer import Recorder
 from fleet.sim import run_sim
