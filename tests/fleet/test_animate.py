@@ -74,7 +74,16 @@ def test_each_frame_shows_its_steps_poses_links_and_clock(records: dict[str, Pat
             hx, hy = scene.headings[n].get_data()
             angle = np.arctan2(hy[1] - hy[0], hx[1] - hx[0])
             assert np.cos(angle - s.theta[n]) == pytest.approx(1.0)
-        assert len(scene.links.get_segments()) == sum(s.links)
+        # every link up (over the paper's perfect radio: in range, distance < 2 R0)
+        r2 = (2.0 * rec.scenario.region.R0) ** 2
+        up = [
+            (i, j)
+            for i, j in rec.scenario.hearing_pairs()
+            if (s.x[rec.ids.index(i)] - s.x[rec.ids.index(j)]) ** 2
+            + (s.y[rec.ids.index(i)] - s.y[rec.ids.index(j)]) ** 2
+            < r2
+        ]
+        assert len(scene.links.get_segments()) == len(up) == 6
         assert scene.clock.get_gid() == GID_CLOCK
         assert f"t = {s.t:6.2f} s" in scene.clock.get_text()
 

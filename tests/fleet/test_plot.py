@@ -31,8 +31,8 @@ from fleet.plot import (
     GID_END_DISC,
     GID_GOAL,
     GID_OBSTACLE,
-    GID_OBSTACLE_PAIR,
-    GID_PAIR,
+    GID_LEAST,
+    GID_LEAST_OBSTACLE,
     GID_PATH,
     GID_REGION,
     GID_START,
@@ -264,24 +264,26 @@ def test_the_view_shows_all_of_o_unless_it_dwarfs_the_paths(records: dict[str, P
 # ---- Fig. 2: constraints.png ------------------------------------------------------------------
 
 
-def test_one_curve_per_pair_and_the_zero_line_on_both_panels(rec: RecordData) -> None:
+def test_one_curve_per_agent_and_the_zero_line_on_both_panels(rec: RecordData) -> None:
+    """Each agent's least c_ij (solid) and least agent-obstacle c (dashed): the record's
+    columns, over every step."""
     fig = constraints_figure(rec)
     assert len(fig.axes) == 2
     top, low = fig.axes
-    lay = rec.layout
-    gids = [GID_PAIR.format(i, j) for i, j in lay.agent_pairs]
-    gids += [GID_OBSTACLE_PAIR.format(i, m) for i, m in lay.obstacle_pairs]
-    assert len(gids) == len(rec.steps[0].c_agents) + len(rec.steps[0].c_obstacles) > 0
-    t = [s.t for s in rec.steps]
+    ids = rec.ids
+    gids = [GID_LEAST.format(i) for i in ids]
+    gids += [GID_LEAST_OBSTACLE.format(i) for i in ids] if rec.scenario.obstacles else []
+    assert len(gids) > 0
+    t = rec.steps.t.tolist()
     for ax in (top, low):
-        curves = [ln for ln in ax.lines if str(ln.get_gid()).startswith("c:")]
+        curves = [ln for ln in ax.lines if str(ln.get_gid()).startswith("c-least")]
         assert [ln.get_gid() for ln in curves] == gids
-        for k, line in enumerate(curves[: len(lay.agent_pairs)]):
+        for a, line in enumerate(curves[: len(ids)]):
             np.testing.assert_array_equal(line.get_xdata(), t)
-            np.testing.assert_array_equal(line.get_ydata(), [s.c_agents[k] for s in rec.steps])
+            np.testing.assert_array_equal(line.get_ydata(), rec.steps.min_c_agents[:, a])
             assert line.get_linestyle() == "-"
-        for k, line in enumerate(curves[len(lay.agent_pairs) :]):
-            np.testing.assert_array_equal(line.get_ydata(), [s.c_obstacles[k] for s in rec.steps])
+        for a, line in enumerate(curves[len(ids) :]):
+            np.testing.assert_array_equal(line.get_ydata(), rec.steps.min_c_obstacles[:, a])
             assert line.get_linestyle() == "--"
         zero = _line(ax, GID_ZERO)
         assert _xy(zero)[1] == [0.0, 0.0]

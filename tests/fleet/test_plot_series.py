@@ -94,41 +94,59 @@ def test_v_u_and_omega_are_the_records_commands(records: dict[str, Path], name: 
             assert _ydata(_line(cmds, GID_U.format(i)))[0] > 0.4
 
 
-def _expected_states(rec: RecordData) -> list[list[int]]:
-    """Per link, per step: out of range, in range but unheard, or heard (computed plainly)."""
-    out = []
+def _in_range(rec: RecordData) -> list[list[bool]]:
+    """Per allowed link, per step: is it in range (distance < 2 R0), from the positions."""
+    r2 = (2.0 * rec.scenario.region.R0) ** 2
     column = {i: n for n, i in enumerate(rec.ids)}
-    for n, (i, j) in enumerate(rec.layout.links):
-        row = []
+    out = []
+    for i, j in rec.scenario.hearing_pairs():
+        a, b = column[i], column[j]
+        dx = rec.steps.x[:, a] - rec.steps.x[:, b]
+        dy = rec.steps.y[:, a] - rec.steps.y[:, b]
+        out.append((dx * dx + dy * dy < r2).tolist())
+    return out
+
+
+def _expected_states(rec: RecordData) -> list[list[int]]:
+    """Per link, per step, from its events alone (computed plainly): heard until it drops,
+    out of range (cause "range") or unheard (any other cause) until it is restored."""
+    out = []
+    for i, j in rec.scenario.hearing_pairs():
+        flips = {
+            e.step: (
+                LINK_HEARD
+                if e.kind == "link_restored"
+                else LINK_OUT
+                if e.cause == "range"
+                else LINK_UNHEARD
+            )
+            for e in rec.events
+            if e.kind in ("link_drop", "link_restored") and e.agents == [i, j]
+        }
+        state, row = LINK_HEARD, []
         for s in rec.steps:
-            if not s.links[n]:
-                row.append(LINK_OUT)
-            elif j in s.heard[column[i]]:
-                row.append(LINK_HEARD)
-            else:
-                row.append(LINK_UNHEARD)
+            state = flips.get(s.k, state)
+            row.append(state)
         out.append(row)
     return out
 
 
 @pytest.mark.parametrize("name", ["paper", "lossy_collision", "out_of_range"])
-def test_link_states_and_ages_are_the_records(records: dict[str, Path], name: str) -> None:
+def test_link_states_are_the_link_events(records: dict[str, Path], name: str) -> None:
     rec = read_record(records[name])
     ls = link_states(rec)
-    assert ls.stride == 1
+    assert ls.stride == 1 and ls.links == list(rec.scenario.hearing_pairs())
     want = _expected_states(rec)
     assert ls.state.T.tolist() == want
-    column = {i: n for n, i in enumerate(rec.ids)}
-    dt = rec.scenario.run.dt
-    for n, (i, j) in enumerate(rec.layout.links):
-        for row, s in enumerate(rec.steps):
-            heard = s.heard[column[i]]
-            if j in heard:
-                assert ls.age[row, n] == s.age_steps[column[i]][heard.index(j)] * dt
-            else:
-                assert np.isnan(ls.age[row, n])
+    # and they are what the positions say: out of range exactly while the distance is 2 R0 or
+    # more; over the perfect radio heard exactly while in range
+    for states, in_range in zip(want, _in_range(rec), strict=True):
+        assert all((st == LINK_OUT) == (not r) for st, r in zip(states, in_range, strict=True))
     if name == "lossy_collision":  # lost messages: the link is in range but unheard a while
-        assert (ls.state == LINK_UNHEARD).any() and np.nanmax(ls.age) > 0.1
+        assert (ls.state == LINK_UNHEARD).any()
+        assert int(rec.steps.oldest.max()) * rec.scenario.run.dt > 0.1  # an old position used
+    else:
+        assert not (ls.state == LINK_UNHEARD).any()
     if name == "out_of_range":  # a link leaves the range
         assert (ls.state == LINK_OUT).any()
 
@@ -142,7 +160,8 @@ def test_the_links_timeline_draws_each_state_where_it_was(
     top = fig.axes[0]
     dt = rec.scenario.run.dt
     t = [s.t for s in rec.steps]
-    for (i, j), states in zip(rec.layout.links, _expected_states(rec), strict=True):
+    column = {i: n for n, i in enumerate(rec.ids)}
+    for (i, j), states in zip(rec.scenario.hearing_pairs(), _expected_states(rec), strict=True):
         for state, gid in ((LINK_HEARD, GID_LINK_HEARD), (LINK_UNHEARD, GID_LINK_UNHEARD)):
             drawn = _bars(top, gid.format(i, j))
             covered = sum(length for _, length in drawn)
@@ -151,8 +170,10 @@ def test_the_links_timeline_draws_each_state_where_it_was(
                 first = t.index(pytest.approx(start, abs=1e-12))
                 steps = round(length / dt)
                 assert states[first : first + steps] == [state] * steps
-        age = _line(fig, GID_AGE.format(i, j))
-        assert len(age.get_xdata()) == len(rec.steps)
+        age = _line(fig, GID_AGE.format(i))  # the oldest position the hearer used, in s
+        oldest = rec.steps.oldest[:, column[i]]
+        want = np.where(oldest >= 0, oldest * dt, np.nan)
+        np.testing.assert_array_equal(np.asarray(age.get_ydata(), dtype=float), want)
     labels = [tick.get_text() for tick in top.get_yticklabels()]
     if name == "lossy_collision":  # the radio's loss rate on that link, from the summary
         assert rec.summary is not None and rec.summary.link_stats is not None
