@@ -128,16 +128,19 @@ def _config(n: int, steps: int, folder: Path) -> Path:
     return path
 
 
-def _sizes(path: Path) -> dict[str, int]:
-    """Bytes by topic: each channel's compressed share (by its messages' share of the chunk
-    it is in) and uncompressed."""
+def _sizes(path: Path) -> tuple[dict[str, int], dict[str, int]]:
+    """Bytes by topic, uncompressed and zstd-compressed (each topic's messages compressed
+    together, as the record's chunks compress them)."""
+    import zstandard
     from mcap.reader import make_reader
 
-    raw: dict[str, int] = {}
+    raw: dict[str, list[bytes]] = {}
     with open(path, "rb") as f:
         for _, channel, message in make_reader(f).iter_messages():
-            raw[channel.topic] = raw.get(channel.topic, 0) + len(message.data)
-    return raw
+            raw.setdefault(channel.topic, []).append(message.data)
+    comp = zstandard.ZstdCompressor()
+    packed = {t: len(comp.compress(b"".join(v))) for t, v in raw.items()}
+    return {t: sum(len(m) for m in v) for t, v in raw.items()}, packed
 
 
 def measure(n: int, steps: int, engine: str, scene: bool, folder: Path) -> dict[str, Any]:
@@ -152,20 +155,18 @@ def measure(n: int, steps: int, engine: str, scene: bool, folder: Path) -> dict[
     proc = subprocess.run(wrapped, capture_output=True, text=True, check=False)
     wall = time.perf_counter() - t0
     rss_kb = int(proc.stderr.strip().splitlines()[-1]) if proc.stderr.strip() else 0
-    raw = _sizes(out)
+    raw, packed = _sizes(out)
     file_bytes = out.stat().st_size
-    own = {k: v for k, v in raw.items() if k not in FOXGLOVE}
-    fox = sum(v for k, v in raw.items() if k in FOXGLOVE)
-    total_raw = sum(raw.values()) or 1
-    own_share = sum(own.values()) / total_raw
+    per = steps + 1
+    step_topics = ("/fleet/steps", "/fleet/events")
     return {
         "n": n,
-        "steps": steps + 1,
+        "steps": per,
         "rc": proc.returncode,
-        "file_per_step": file_bytes / (steps + 1),
-        "own_per_step_compressed": file_bytes * own_share / (steps + 1),
-        "steps_per_step_raw": raw.get("/fleet/steps", 0) / (steps + 1),
-        "foxglove_per_step_raw": fox / (steps + 1),
+        "file_per_step": file_bytes / per,
+        "steps_per_step": sum(packed.get(t, 0) for t in step_topics) / per,
+        "steps_per_step_raw": sum(raw.get(t, 0) for t in step_topics) / per,
+        "foxglove_per_step": sum(v for k, v in packed.items() if k in FOXGLOVE) / per,
         "config": raw.get("/fleet/config", 0),
         "summary": raw.get("/fleet/summary", 0),
         "wall": wall,
@@ -186,16 +187,19 @@ def main(argv: list[str] | None = None) -> int:
         folder = args.keep or Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
         print(
-            f"{'N':>6} {'steps':>6} {'file B/step':>12} {'own B/step':>11} "
-            f"{'steps raw':>10} {'foxglove raw':>13} {'config B':>9} {'summary B':>10} "
-            f"{'wall s':>7} {'RSS MB':>7}"
+            "B/step: the steps and events, zstd-compressed (and raw); the Foxglove channels,"
+            " compressed; the whole file"
+        )
+        print(
+            f"{'N':>6} {'steps':>6} {'steps B/step':>13} {'(raw)':>11} {'foxglove':>10} "
+            f"{'file B/step':>12} {'config B':>9} {'summary B':>10} {'wall s':>7} {'RSS MB':>7}"
         )
         for n in (int(v) for v in args.sizes.split(",")):
             r = measure(n, args.steps, args.engine, not args.no_scene, folder)
             print(
-                f"{r['n']:>6} {r['steps']:>6} {r['file_per_step']:>12,.0f} "
-                f"{r['own_per_step_compressed']:>11,.0f} {r['steps_per_step_raw']:>10,.0f} "
-                f"{r['foxglove_per_step_raw']:>13,.0f} {r['config']:>9,} {r['summary']:>10,} "
+                f"{r['n']:>6} {r['steps']:>6} {r['steps_per_step']:>13,.0f} "
+                f"{r['steps_per_step_raw']:>11,.0f} {r['foxglove_per_step']:>10,.0f} "
+                f"{r['file_per_step']:>12,.0f} {r['config']:>9,} {r['summary']:>10,} "
                 f"{r['wall']:>7.1f} {r['rss_mb']:>7.0f}" + ("" if r["rc"] in (0, 1) else " FAILED")
             )
     return 0

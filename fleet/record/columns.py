@@ -77,6 +77,8 @@ class BatchBuilder:
 
     def _new(self) -> None:
         self.rows = 0
+        self._segments: list[dict[str, Any]] = []  # blocks of rows added as arrays
+        self._open = 0  # rows in the lists below, after the segments
         self._step: dict[str, list[Any]] = {name: [] for name in STEP_COLUMNS}
         self._agent: dict[str, list[Any]] = {
             name: [] for name in AGENT_COLUMNS if name != "stopped"
@@ -131,22 +133,70 @@ class BatchBuilder:
         for i, why in step.errors:
             self._errors.append((step.k, i, why))
         self.rows += 1
+        self._open += 1
 
-    def pack(self) -> tuple[StepBatch, dict[str, Any]]:
-        """The batch of the steps added since the last pack, and its columns as arrays."""
-        rows = self.rows
-        cols: dict[str, Any] = {}
+    def add_rows(self, cols: dict[str, Any]) -> None:
+        """Consecutive steps as arrays (what :func:`unpack` gives of a batch: per-step
+        columns ``[n]``, per-agent ``[n, agents]``, the near pairs' rows with their counts
+        per step, ``errors`` as (k, agent id, why)): no Python object per step or agent."""
+        rows = int(cols["k"].shape[0])
+        if rows == 0:
+            return
+        self._seal()
+        seg: dict[str, Any] = {}
         for name, dt in STEP_COLUMNS.items():
-            cols[name] = np.array(self._step[name], dtype=dt)
+            seg[name] = np.asarray(cols[name], dtype=dt).reshape(rows)
+        for name, dt in AGENT_COLUMNS.items():
+            seg[name] = np.asarray(cols[name], dtype=dt).reshape(rows, self.agents)
+        for name, (first, second) in NEAR_COLUMNS.items():
+            seg[f"{name}_n"] = np.asarray(cols[f"{name}_n"], dtype="<i4").reshape(rows)
+            for col in (first, second, "c"):
+                dt = "<f8" if col == "c" else "<i4"
+                seg[f"{name}_{col}"] = np.asarray(cols[f"{name}_{col}"], dtype=dt)
+        self._segments.append(seg)
+        self._errors += list(cols.get("errors", ()))
+        self.rows += rows
+
+    def _seal(self) -> None:
+        """The rows added one by one so far, as a segment of arrays."""
+        rows = self._open
+        if rows == 0:
+            return
+        seg: dict[str, Any] = {}
+        for name, dt in STEP_COLUMNS.items():
+            seg[name] = np.array(self._step[name], dtype=dt)
         for name, dt in AGENT_COLUMNS.items():
             if name == "stopped":
                 arr = np.frombuffer(bytes(self._stopped), dtype=dt)
             else:
                 arr = np.array(self._agent[name], dtype=dt)
-            cols[name] = arr.reshape(rows, self.agents)
+            seg[name] = arr.reshape(rows, self.agents)
         for name, values in self._near.items():
             dt = "<f8" if name.endswith("_c") else "<i4"
-            cols[name] = np.array(values, dtype=dt)
+            seg[name] = np.array(values, dtype=dt)
+        self._segments.append(seg)
+        self._open = 0
+        self._step = {name: [] for name in STEP_COLUMNS}
+        self._agent = {name: [] for name in AGENT_COLUMNS if name != "stopped"}
+        self._stopped = bytearray()
+        self._near = {name: [] for name in self._near}
+
+    def pack(self) -> tuple[StepBatch, dict[str, Any]]:
+        """The batch of the steps added since the last pack, and its columns as arrays."""
+        self._seal()
+        rows = self.rows
+        segs = self._segments
+        cols: dict[str, Any] = {}
+        for name in (*STEP_COLUMNS, *AGENT_COLUMNS, *self._near):
+            parts = [seg[name] for seg in segs]
+            cols[name] = parts[0] if len(parts) == 1 else np.concatenate(parts)
+        if not segs:  # an empty batch
+            for name, dt in STEP_COLUMNS.items():
+                cols[name] = np.zeros(0, dtype=dt)
+            for name, dt in AGENT_COLUMNS.items():
+                cols[name] = np.zeros((0, self.agents), dtype=dt)
+            for name in self._near:
+                cols[name] = np.zeros(0, dtype="<f8" if name.endswith("_c") else "<i4")
         self._summarize(cols)
         batch = StepBatch(
             n=rows,

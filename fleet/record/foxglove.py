@@ -333,6 +333,12 @@ class SceneBuilder:
         plot = bool(self.plot_every) and k % self.plot_every == 0
         return self._due(step, t_ns, scene, plot) if scene or plot else []
 
+    def wants(self, k: int) -> bool:
+        """Is a scene or a plot due at step k?"""
+        return bool(self.scene_every and k % self.scene_every == 0) or bool(
+            self.plot_every and k % self.plot_every == 0
+        )
+
     def last(self) -> list[Msg]:
         """The scene and the plot of the last step seen, each unless it was drawn already."""
         if self._last is None:
@@ -544,9 +550,9 @@ class SceneBuilder:
         qz: list[float] = []
         qw: list[float] = []
         for t in step.theta:
-            half = 0.5 * t if math.isfinite(t) else 0.0
-            qz.append(math.sin(half))
-            qw.append(math.cos(half))
+            h = 0.5 * t if math.isfinite(t) else 0.0
+            qz.append(math.sin(h))
+            qw.append(math.cos(h))
         for slot, vals in enumerate((step.x, step.y, qz, qw)):
             tf.put(slot, vals)
 

@@ -17,11 +17,12 @@ default); see :mod:`fleet.record.reader` for how such a file is read.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Protocol
+from typing import IO, Any, Protocol
 
+import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from fleet.core.config import Scenario, scenario_to_jsonable
@@ -38,7 +39,7 @@ from fleet.core.wire import (
     sim_ns,
     to_json,
 )
-from fleet.record.columns import BatchBuilder, batch_steps
+from fleet.record.columns import NEAR_COLUMNS, BatchBuilder, batch_steps
 from fleet.record.format import (
     CHANNELS,
     PROFILE,
@@ -52,6 +53,27 @@ from fleet.record.format import (
 
 #: a message of a sink: its topic, its log time (ns) and its bytes
 Msg = tuple[str, int, bytes]
+
+
+def _split(cols: dict[str, Any], at: int) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A block of rows' columns cut into rows ``[:at]`` and ``[at:]``."""
+    head: dict[str, Any] = {}
+    tail: dict[str, Any] = {}
+    for name, arr in cols.items():
+        if name in NEAR_COLUMNS or name.endswith(("_a", "_b", "_m", "_c")) or name == "errors":
+            continue
+        head[name], tail[name] = arr[:at], arr[at:]
+    for name, (first, second) in NEAR_COLUMNS.items():
+        counts = np.asarray(cols[f"{name}_n"])
+        cut = int(counts[:at].sum())
+        for col in (first, second, "c"):
+            arr = np.asarray(cols[f"{name}_{col}"])
+            head[f"{name}_{col}"], tail[f"{name}_{col}"] = arr[:cut], arr[cut:]
+    k_cut = int(np.asarray(cols["k"])[at]) if at < len(cols["k"]) else None
+    errors = list(cols.get("errors", ()))
+    head["errors"] = [e for e in errors if k_cut is None or e[0] < k_cut]
+    tail["errors"] = [e for e in errors if k_cut is not None and e[0] >= k_cut]
+    return head, tail
 
 
 class SinkChannel(Protocol):
@@ -77,6 +99,10 @@ class Sink(Protocol):
 
     def step(self, step: Step, t_ns: int) -> Sequence[Msg]:
         """The messages due at this step (often none)."""
+        ...
+
+    def wants(self, k: int) -> bool:
+        """Does step k make a message (is :meth:`step` worth a whole step for it)?"""
         ...
 
     def event(self, ev: Event, t_ns: int) -> Sequence[Msg]:
@@ -219,6 +245,52 @@ class Recorder:
         self.steps += 1
         self.last_k = step.k
         self._since_flush += 1
+        if self._batch.rows >= self._batch_steps or self._since_flush >= self._flush_every:
+            self._write_batch()
+        if self._since_flush >= self._flush_every:
+            self.flush()
+
+    def write_rows(
+        self,
+        cols: dict[str, Any],
+        step_at: Callable[[int], Step],
+        events: Sequence[Event] = (),
+    ) -> None:
+        """Consecutive steps as arrays (:meth:`BatchBuilder.add_rows` says which), for an
+        engine that computes many steps at once. ``step_at(r)`` is row r as a
+        :class:`~fleet.core.wire.Step` (with what each agent heard and the links): it is asked
+        for only the rows a sink draws (:meth:`Sink.wants`) and the last; ``events`` are
+        written before the rows' sinks' messages (the events of the rows' steps)."""
+        if self._finished:
+            return
+        ks = np.asarray(cols["k"]).tolist()
+        ts = np.asarray(cols["t"]).tolist()
+        n = len(ks)
+        if n == 0:
+            return
+        room = self._flush_every - self._since_flush
+        if n > room:  # a flush falls inside the block: write it in two
+            head, tail = _split(cols, room)
+            self.write_rows(head, step_at, events)
+            self.write_rows(tail, lambda r: step_at(r + room))
+            return
+        self._batch.add_rows(cols)
+        for ev in events:
+            self.write_event(ev)
+        tap = self._tap
+        for r, (k, t) in enumerate(zip(ks, ts, strict=True)):
+            if tap is not None:
+                tap.at(t)
+            t_ns = sim_ns(t)
+            wanted = r == n - 1 or any(sink.wants(k) for sink in self._sinks)
+            if wanted and self._sinks:
+                step = step_at(r)
+                for sink in self._sinks:
+                    self._write_sunk(sink.step(step, t_ns))
+        self._last_t_ns = sim_ns(ts[-1])
+        self.steps += n
+        self.last_k = ks[-1]
+        self._since_flush += n
         if self._batch.rows >= self._batch_steps or self._since_flush >= self._flush_every:
             self._write_batch()
         if self._since_flush >= self._flush_every:

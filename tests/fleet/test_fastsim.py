@@ -159,6 +159,9 @@ class Frames:
     def event(self, ev: Event, t_ns: int) -> list[Any]:
         return []
 
+    def wants(self, k: int) -> bool:
+        return True
+
     def last(self) -> list[Any]:
         return []
 

@@ -47,7 +47,7 @@ from fleet.record.format import (
     TOPIC_STEPS,
     TOPIC_SUMMARY,
 )
-from fleet.record.reader import RecordData, count_steps, read_record, stride
+from fleet.record.reader import RecordData, count_steps, iter_messages, read_record, stride
 from fleet.record.writer import Recorder
 from fleet.sim import run_sim
 
@@ -1006,3 +1006,50 @@ def test_a_view_reads_every_s_th_step_and_the_last(tmp_path: Path, sc: Scenario)
     assert np.array_equal(got.steps.lows.agents, full.steps.lows.agents, equal_nan=True)
     none = read_record(path, steps=False)
     assert len(none.steps) == 0 and none.summary is not None and none.summary.steps == 103
+
+
+def test_rows_written_as_arrays_are_the_steps_written_one_by_one(
+    tmp_path: Path, sc: Scenario
+) -> None:
+    """Recorder.write_rows (an engine's block of steps as arrays) makes the same record as
+    write_step, step by step: the same columns, the same Foxglove messages (each sink given
+    the whole step only where it draws one), a flush inside a block kept."""
+    rng = random.Random(3)
+    written = [_synthetic_step(rng, k, sc) for k in range(157)]
+    one = tmp_path / "one.mcap"
+    with Recorder(one, sc, sinks=viewer_sinks(sc), flush_every=50) as rec:
+        for st in written:
+            rec.write_step(st)
+    rows = tmp_path / "rows.mcap"
+    asked: list[int] = []
+    with Recorder(rows, sc, sinks=viewer_sinks(sc), flush_every=50) as rec:
+        for lo, hi in ((0, 1), (1, 40), (40, 120), (120, 157)):
+            cols = _batch_cols(sc, written[lo:hi])
+
+            def step_at(r: int, lo: int = lo) -> Step:
+                asked.append(lo + r)
+                return written[lo + r]
+
+            rec.write_rows(cols, step_at)
+    a, b = read_record(one), read_record(rows)
+    assert a.steps.differences(b.steps) == [] and _same_rows(b.steps, written)
+    assert a.summary == b.summary
+    fox = {"/fleet/scene", "/tf", "/fleet/plot"}
+    msgs_a = [(t, m.log_time, m.data) for t, m in iter_messages(one) if t in fox]
+    msgs_b = [(t, m.log_time, m.data) for t, m in iter_messages(rows) if t in fox]
+    assert msgs_a == msgs_b
+    assert len(asked) < len(written) // 5  # the scene's steps and each block's last only
+    with open(rows, "rb") as f:
+        sizes = [
+            msgpack.unpackb(m.data)["n"]
+            for _, ch, m in make_reader(f).iter_messages(topics=[TOPIC_STEPS])
+        ]
+    assert sizes == [50, 50, 50, 7]  # a flush every 50 steps, inside a block too
+
+
+def _batch_cols(sc: Scenario, steps: list[Step]) -> dict[str, Any]:
+    from fleet.record.columns import unpack
+
+    cols = unpack(_batch(sc, steps))
+    assert cols is not None
+    return cols
