@@ -6,7 +6,7 @@ import json
 import math
 from typing import TYPE_CHECKING, Any
 
-from fleet.record.foxglove import FRAME, PALETTE, TOPIC_LOG, TOPIC_PLOT, TOPIC_SCENE
+from fleet.record.foxglove import FRAME, PALETTE, TOPIC_LOG, TOPIC_PLOT, TOPIC_SCENE, plot_ids
 
 if TYPE_CHECKING:
     from fleet.core.config import Scenario
@@ -14,9 +14,10 @@ if TYPE_CHECKING:
 
 def layout_json(sc: Scenario) -> str:
     """A Foxglove layout (the app's "Import from file" format) for a scenario's fleet: a 3D
-    panel on /fleet/scene seen from above, centred on the disc O, a Plot panel with every
-    agent's V and min c (min c dashed, on the right axis), and a Log panel on /fleet/log."""
-    ids = list(sc.ids)
+    panel on /fleet/scene seen from above, centred on the disc O, a Plot panel with the V and
+    min c of every agent /fleet/plot holds (the first 16; min c dashed, on the right axis), and
+    a Log panel on /fleet/log."""
+    ids = plot_ids(list(sc.ids))
     cx, cy = sc.region.center
     palette = ["#" + "".join(f"{round(255 * v):02x}" for v in c) for c in PALETTE]
     series: list[dict[str, Any]] = []
