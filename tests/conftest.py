@@ -19,6 +19,7 @@ import ast
 import functools
 import inspect
 import os
+import sys
 import textwrap
 from collections.abc import Callable, Iterator
 from types import FunctionType, ModuleType
@@ -28,6 +29,8 @@ import pytest
 
 #: tests/test_rules.py runs small suites under these rules
 pytest_plugins = ["pytester"]
+#: the suite's shared helper modules (nodehelp) import from here
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 #: pytest's own calls that are checks
 _PYTEST_CHECKS = {"raises", "warns", "fail", "deprecated_call"}

@@ -8,7 +8,6 @@ import logging
 import math
 import queue
 import signal
-import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -17,6 +16,7 @@ from typing import Any
 
 import msgspec
 import pytest
+from nodehelp import WAIT_S, client, hub, node_thread
 
 from agent.controller import CONTROLLER_ERROR, FAILED
 from agent.node import AgentNode
@@ -27,7 +27,7 @@ from fleet.core.control import Command
 from fleet.core.errors import LaunchError
 from fleet.core.wire import Cmd, Codec, End, Keys, Nbr, Obs, Stats, encode
 from fleet.net import role
-from fleet.net.session import ZenohOptions, free_tcp_port, open_session
+from fleet.net.session import free_tcp_port, open_session
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = (ROOT / "configs" / "paper.toml").read_text()
@@ -35,8 +35,6 @@ RUN = "t-agent"
 KEYS = Keys(RUN)
 #: agent 3 of configs/paper.toml hears agents 1 and 2
 ID = 3
-#: the longest any one wait of these tests may take (a deadline, never a sleep)
-WAIT_S = 10.0
 CMD: Codec[Cmd] = Codec(Cmd)
 STATS: Codec[Stats] = Codec(Stats)
 
@@ -120,36 +118,6 @@ class FakeWorld:
 
 
 @contextmanager
-def agent_thread(node: AgentNode, out: queue.SimpleQueue[tuple[str, Any]]) -> Iterator[None]:
-    """``node.run()`` in a thread; its return (or exception) goes to ``out``. On the way out
-    an unfinished agent is stopped (as by SIGTERM) and joined."""
-
-    def body() -> None:
-        try:
-            out.put(("rc", node.run()))
-        except BaseException as err:
-            out.put(("error", err))
-
-    t = threading.Thread(target=body, name="agent", daemon=True)
-    t.start()
-    try:
-        yield
-    finally:
-        if t.is_alive():
-            node._on_signal(signal.SIGTERM, None)
-        t.join(timeout=3 * WAIT_S)
-        assert not t.is_alive(), "the agent thread did not end"
-
-
-def hub(port: int) -> ZenohOptions:
-    return ZenohOptions(mode="router", listen=(f"tcp/127.0.0.1:{port}",))
-
-
-def client(port: int) -> ZenohOptions:
-    return ZenohOptions(mode="client", connect=(f"tcp/127.0.0.1:{port}",))
-
-
-@contextmanager
 def running(
     p: AgentPlan, clock: str = "lockstep", expect_supervisor: bool = True, **fake: bool
 ) -> Iterator[tuple[FakeWorld, AgentNode]]:
@@ -158,7 +126,7 @@ def running(
     with open_session(hub(port)) as s:
         w = FakeWorld(s, **fake)
         node = AgentNode(p, KEYS, client(port), clock, expect_supervisor)
-        with agent_thread(node, w.q):
+        with node_thread(node, w.q, "agent"):
             yield w, node
 
 

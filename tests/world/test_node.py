@@ -8,7 +8,6 @@ import json
 import logging
 import queue
 import signal
-import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -17,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from nodehelp import WAIT_S, client, hub, node_thread
 
 import world.node as world_node
 from fleet.core.config import Scenario, load_scenario, loads_scenario
@@ -45,8 +45,6 @@ from world.node import EXIT_UNCONFIRMED, WorldNode, _Collector, _Interrupted, _S
 PAPER = Path(__file__).resolve().parents[2] / "configs" / "paper.toml"
 RUN = "t-world"
 KEYS = Keys(RUN)
-#: the longest any one wait of these tests may take (a deadline, never a sleep)
-WAIT_S = 10.0
 
 # Three agents. The wireless range is 2 R0 = 10. Agent 1 hears 2 (in range) and 3 (out of
 # range); agent 2 is in range of 1 but hears no one; agent 3 hears 1, out of range. Agent 3
@@ -476,36 +474,6 @@ class Seen:
 Answer = Callable[[int, Obs], list[tuple[str, bytes]]]
 
 
-@contextmanager
-def world_thread(node: WorldNode, out: queue.SimpleQueue[Any]) -> Iterator[None]:
-    """``node.run()`` in a thread; its return (or exception) goes to ``out``. On the way out
-    an unfinished world is stopped (as by SIGTERM) and joined."""
-
-    def body() -> None:
-        try:
-            out.put(("rc", node.run()))
-        except BaseException as err:
-            out.put(("error", err))
-
-    t = threading.Thread(target=body, name="world", daemon=True)
-    t.start()
-    try:
-        yield
-    finally:
-        if t.is_alive():
-            node._on_signal(signal.SIGTERM, None)
-        t.join(timeout=3 * WAIT_S)
-        assert not t.is_alive(), "the world thread did not end"
-
-
-def hub(port: int) -> ZenohOptions:
-    return ZenohOptions(mode="router", listen=(f"tcp/127.0.0.1:{port}",))
-
-
-def client(port: int) -> ZenohOptions:
-    return ZenohOptions(mode="client", connect=(f"tcp/127.0.0.1:{port}",))
-
-
 def play(
     node: WorldNode,
     port: int,
@@ -519,7 +487,7 @@ def play(
     ``leave`` may name an agent whose liveliness token goes instead of its answer."""
     q: queue.SimpleQueue[Any] = queue.SimpleQueue()
     seen = Seen()
-    with world_thread(node, q), open_session(client(port)) as s:
+    with node_thread(node, q, "world"), open_session(client(port)) as s:
 
         def on_msg(x: Any) -> None:
             q.put(("msg", str(x.key_expr), x.payload.to_bytes()))
@@ -687,7 +655,7 @@ def test_run_raises_a_launch_error_when_an_agent_never_comes() -> None:
     node = world(scenario(ready_timeout=0.5), expect_supervisor=False, opts=hub(port))
     q: queue.SimpleQueue[Any] = queue.SimpleQueue()
     done: queue.SimpleQueue[bytes] = queue.SimpleQueue()
-    with world_thread(node, q), open_session(client(port)) as s:
+    with node_thread(node, q, "world"), open_session(client(port)) as s:
         s.declare_subscriber(KEYS.done, lambda x: done.put(x.payload.to_bytes()))
         _tokens = [s.liveliness().declare_token(KEYS.alive_agent(i)) for i in (1, 2)]
         kind, what = q.get(timeout=WAIT_S)
