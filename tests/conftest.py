@@ -27,10 +27,11 @@ from typing import Any
 
 import pytest
 
-#: tests/test_rules.py runs small suites under these rules
-pytest_plugins = ["pytester"]
 #: the suite's shared helper modules (nodehelp) import from here
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+#: tests/test_rules.py runs small suites under these rules (pytester); nodehelp's fixtures
+#: (``launches``) are everyone's
+pytest_plugins = ["pytester", "nodehelp"]
 
 #: pytest's own calls that are checks
 _PYTEST_CHECKS = {"raises", "warns", "fail", "deprecated_call"}

@@ -1,5 +1,6 @@
-"""What the unit tests of the role nodes share: a node's ``run()`` in a thread of its own, and
-the Zenoh options of a hub on loopback and of a client of it."""
+"""What the tests of the role nodes and the launcher share: a node's ``run()`` in a thread of
+its own, the Zenoh options of a hub on loopback and of a client of it, and the ``launches``
+fixture that ends whatever a test's launches left running."""
 
 from __future__ import annotations
 
@@ -10,6 +11,9 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
+import pytest
+
+from fleet.launcher import Launch
 from fleet.net.role import RoleNode
 from fleet.net.session import ZenohOptions
 
@@ -49,3 +53,20 @@ def hub(port: int) -> ZenohOptions:
 def client(port: int) -> ZenohOptions:
     """A client of the hub at ``port``."""
     return ZenohOptions(mode="client", connect=(f"tcp/127.0.0.1:{port}",))
+
+
+@pytest.fixture
+def launches() -> Iterator[list[Launch]]:
+    """Whatever a test's launches leave running is SIGKILLed by process group at the end (a
+    frozen one is continued first), and reaped."""
+    made: list[Launch] = []
+    yield made
+    for la in made:
+        for w in la.workers:
+            if w.running():
+                w.signal(signal.SIGCONT)
+                w.signal(signal.SIGKILL)
+            if w.proc is not None:
+                w.proc.wait(timeout=WAIT_S)
+            if w.log_file is not None:
+                w.log_file.close()

@@ -118,22 +118,6 @@ def scenario(tmp_path: Path, agent2: dict[str, Any] | None = None, **network: fl
 
 
 @pytest.fixture
-def launches() -> Iterator[list[Launch]]:
-    """Whatever a test's launches leave running is SIGKILLed by process group at the end."""
-    made: list[Launch] = []
-    yield made
-    for la in made:
-        for w in la.workers:
-            if w.running():
-                w.signal(signal.SIGCONT)  # a frozen one, too
-                w.signal(signal.SIGKILL)
-            if w.proc is not None:
-                w.proc.wait(timeout=WAIT_S)
-            if w.log_file is not None:
-                w.log_file.close()
-
-
-@pytest.fixture
 def launch(tmp_path: Path, launches: list[Launch]) -> Callable[..., Launch]:
     """``launch(**network)``: a Launch of a two-agent scenario, as ``fleet up`` makes it."""
 

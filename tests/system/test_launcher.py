@@ -13,9 +13,7 @@ from __future__ import annotations
 
 import re
 import secrets
-import signal
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -37,19 +35,6 @@ NETWORK = {"command_timeout": 1.0, "ready_timeout": 30.0}
 @pytest.fixture
 def short_grace(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(fleet.launcher, "GRACE_S", GRACE_S)
-
-
-@pytest.fixture
-def launches() -> Iterator[list[Launch]]:
-    """Whatever a test's launches leave running is SIGKILLed by process group at the end."""
-    made: list[Launch] = []
-    yield made
-    for la in made:
-        for w in la.workers:
-            if w.running():
-                w.signal(signal.SIGKILL)
-                if w.proc is not None:
-                    w.proc.wait(timeout=10)
 
 
 def fake_launch(tmp_path: Path, launches: list[Launch], horizon: float, *fake: str) -> Launch:
