@@ -60,7 +60,7 @@ import clarabel
 import numpy as np
 import scipy.sparse as sparse
 
-from agent.controller import ControllerSpec, Neighbour
+from agent.law import LawSpec, Neighbour
 from fleet.core.control import Command
 
 #: l, the distance (m) of the steered point ahead of the agent's centre (Robotarium's
@@ -86,14 +86,14 @@ CBF_INFEASIBLE = 256
 _SOLVED = (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved)
 
 
-class CbfQp:
+class CbfQpLaw:
     """The CBF-QP baseline (see the module's docstring); ``projection`` and ``gain`` may be
     overridden by a subclass."""
 
     projection: float = PROJECTION
     gain: float = GAIN
 
-    def __init__(self, spec: ControllerSpec) -> None:
+    def __init__(self, spec: LawSpec) -> None:
         p = spec.params
         self.gx, self.gy = float(p.goal[0]), float(p.goal[1])
         self.k = float(p.k)

@@ -1,4 +1,5 @@
-"""The Lyapunov-like barrier function (LBF) controller, eqs. (2)-(11). Pure math, no I/O.
+"""The paper's law (:class:`PaperLaw`): the Lyapunov-like barrier function (LBF) control of
+eqs. (2)-(11). Pure math, no I/O.
 
 Every constraint an agent knows is a circle constraint written once:
 
@@ -24,7 +25,7 @@ with phi = atan2(-dV/dy, -dV/dx). The traps of the paper's notes each get a defi
 
 The gradient code is written once for any number type (floats, or :class:`agent.dual.Dual` for
 the analytic phi-dot); on floats it is plain scalar math, which beats numpy on 2-vectors.
-:meth:`AgentController.step` takes a float-only shortcut to the same values (the same
+:meth:`PaperLaw.step` takes a float-only shortcut to the same values (the same
 operations in the same order, static constraints' goal side precomputed, plain-int flags);
 :func:`lbf_eval_float` exposes it.
 """
@@ -35,18 +36,21 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import IntFlag
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from agent.dual import Dual, dlog
 from fleet.core.control import Command
 from fleet.core.geometry import Circle
+
+if TYPE_CHECKING:
+    from agent.law import Neighbour
 
 TWO_PI = 2.0 * math.pi
 INF = math.inf
 
 
 class Status(IntFlag):
-    """What the controller did this step, beyond the plain law. Recorded every step."""
+    """What the law did this step, beyond its plain equations. Recorded every step."""
 
     OK = 0
     HOLD_HEADING = 1  # |grad v| below the threshold (the goal, or a saddle): heading held
@@ -221,7 +225,7 @@ def _saturated(terms: list[tuple[Any, Any, Any]], status: int) -> LbfValue:
 # the goal, finite inputs and a finite combination (no SATURATED); a neighbour on the goal
 # (BLOCKED_GOAL) is handled. Whatever else happens it returns None, and the caller uses
 # :func:`lbf_eval`, whose answer is then the answer. The goal-side constants of a constraint
-# that does not move (the region, the obstacles) are computed once per controller:
+# that does not move (the region, the obstacles) are computed once per law object:
 # ``(px, py, d*d, s, 2 s, cg, kg gcg_x, kg gcg_y, 1/cg)``. Tests hold the two to equality.
 
 _Pre = tuple[float, float, float, float, float, float, float, float, float]
@@ -374,8 +378,8 @@ def lbf_eval_float(
 ) -> LbfValue:
     """:func:`lbf_eval` on plain floats: the same values, by a shorter road when it can.
 
-    The trailing collision circles (s = +1) go the way a controller's neighbours go, the rest
-    the way its static constraints go (see :meth:`AgentController.step`)."""
+    The trailing collision circles (s = +1) go the way a law's neighbours go, the rest
+    the way its static constraints go (see :meth:`PaperLaw.step`)."""
     k = len(circles)
     while k > 0 and circles[k - 1][3] == 1.0:
         k -= 1
@@ -408,8 +412,9 @@ def lyapunov(
 
 
 @dataclass(frozen=True)
-class ControllerParams:
-    """Everything an agent's controller knows that does not change during a run."""
+class PaperParams:
+    """The paper's law's parameters: everything it knows of its agent that does not change
+    during a run. Every law gets them (:attr:`agent.law.LawSpec.params`)."""
 
     goal: tuple[float, float]
     k: float
@@ -426,11 +431,11 @@ class ControllerParams:
 #: phi-dot methods as small ints, for the per-step branch
 _PHI_DOT_MODES = {"zero": 0, "finite_difference": 1, "analytic": 2}
 
-# What the float path needs from ControllerParams, computed once per params object:
+# What the float path needs from PaperParams, computed once per params object:
 # (params, gx, gy, k, -lambda, hold_gradient, phi-dot mode, inverse, precomputed static
 #  circles or None, {neighbour id: d*d}, default d*d, delta - 1, 1/delta - 1, 1/delta)
 _Fast = tuple[
-    "ControllerParams",
+    "PaperParams",
     float,
     float,
     float,
@@ -447,7 +452,7 @@ _Fast = tuple[
 ]
 
 
-def _fast_params(p: ControllerParams) -> _Fast:
+def _fast_params(p: PaperParams) -> _Fast:
     gx, gy = p.goal
     pre = None
     if all(isinstance(v, float | int) for c in p.static for v in c):
@@ -487,14 +492,15 @@ _tanh = math.tanh
 
 
 @dataclass
-class AgentController:
-    """The per-agent LBF controller with the little state phi-dot needs.
+class PaperLaw:
+    """The paper's law for one agent, with the little state phi-dot needs.
 
     The same object runs inside ``fleet sim`` and inside an agent process, so that both make
-    the same floats from the same inputs.
+    the same floats from the same inputs. A law (:class:`agent.law.Law`), built from the
+    spec's ``params`` (:func:`agent.law.load_law`).
     """
 
-    params: ControllerParams
+    params: PaperParams
     _phi_prev: float | None = None
     _t_prev: float | None = None
     _nbr_prev: dict[int, tuple[float, float]] = field(default_factory=dict)
@@ -524,9 +530,12 @@ class AgentController:
         x: float,
         y: float,
         theta: float,
-        neighbours: Mapping[int, tuple[float, float]],
+        neighbours: Mapping[int, tuple[float, float]] | Sequence[Neighbour],
     ) -> Command:
-        """One update at sim time ``t`` from the own pose and the neighbours heard now."""
+        """One update at sim time ``t`` from the own pose and the neighbours heard now: their
+        positions by id (the fast path's input), or the law interface's Neighbour list."""
+        if type(neighbours) is not dict and not isinstance(neighbours, Mapping):
+            neighbours = {n.id: (n.x, n.y) for n in neighbours}
         f = self._fast
         if f is None or f[0] is not self.params:
             f = self._fast = _fast_params(self.params)
@@ -642,11 +651,11 @@ class AgentController:
 
 
 def control(
-    params: ControllerParams,
+    params: PaperParams,
     x: float,
     y: float,
     theta: float,
     neighbours: Mapping[int, tuple[float, float]],
 ) -> Command:
     """A single, memoryless update (phi-dot taken as zero on a first update)."""
-    return AgentController(params).step(0.0, x, y, theta, neighbours)
+    return PaperLaw(params).step(0.0, x, y, theta, neighbours)

@@ -2,7 +2,7 @@
 
 Its data plane is one key each way: it subscribes to its own ``agent/<i>/obs`` (its pose and
 what its radio lets through, one message a step) and publishes ``agent/<i>/cmd``. It computes
-the LBF control with :class:`agent.lbf.AgentController`, the same object ``fleet sim`` uses.
+the LBF control with :class:`agent.lbf.PaperLaw`, the same object ``fleet sim`` uses.
 Its liveliness token ``alive/agent/<i>`` is declared last, once its subscriber is in place and
 the supervisor is known to be listening.
 
@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from agent.controller import ControllerSpec, Driver
+from agent.law import LawRunner, LawSpec
 from agent.memory import NeighbourMemory
 from agent.plan import AgentPlan, load_plan, plan_for
 from fleet.core.errors import BadInputError, FleetError, LaunchError
@@ -79,10 +79,10 @@ class AgentNode(RoleNode):
         self.expect_supervisor = expect_supervisor
         self._supervisor_seen = threading.Event()
         self.hears = frozenset(plan.hears)
-        spec = ControllerSpec(
+        spec = LawSpec(
             plan.id, tuple(plan.hears), plan.dt, plan.controller, tuple(plan.heard_by), plan.options
         )
-        self.ctl = Driver(plan.law, spec)
+        self.law = LawRunner(plan.law, spec)
         self.memory = NeighbourMemory(plan.hears, plan.neighbour_timeout, plan.dt)
         self._resume = {(a, b) for a, b in plan.freezes}
         self.received = dict.fromkeys(sorted(self.hears), 0)
@@ -186,7 +186,7 @@ class AgentNode(RoleNode):
         """Control from the newest position of each neighbour that is fresh enough, in
         hearing order (the order fleet sim uses), and send the command with their ages."""
         nbrs, ages = self.memory.usable(obs.t)
-        c, err = self.ctl.step(obs.t, obs.x, obs.y, obs.theta, nbrs, ages)
+        c, err = self.law.step(obs.t, obs.x, obs.y, obs.theta, nbrs, ages)
         if err is not None:
             self.log.error("step %d: the control law raised: %s; stopped for good", obs.k, err)
         cmd = Cmd(k=obs.k, id=self.id, cmd=c, heard=list(nbrs), age_steps=ages, error=err)

@@ -1,25 +1,26 @@
-"""Build an agent's controller from a scenario: what it knows before the run starts."""
+"""An agent's law from a scenario: its parameters, its spec and the law it runs, as the agent
+knows them before the run starts."""
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from agent.controller import ControllerSpec, Driver, LawError
-from agent.lbf import AgentController, ControllerParams
+from agent.law import LawError, LawRunner, LawSpec
+from agent.lbf import PaperParams
 from fleet.core.geometry import Circle
 
 if TYPE_CHECKING:
     from fleet.core.config import Scenario
 
 
-def controller_params(sc: Scenario, agent_id: int) -> ControllerParams:
+def paper_params(sc: Scenario, agent_id: int) -> PaperParams:
     a = sc.agent(agent_id)
     static: list[Circle] = []
     if a.proximity:
         static.append((sc.region.center[0], sc.region.center[1], sc.region.R0 - a.radius, -1.0))
     for ob in sc.obstacles:
         static.append((ob.center[0], ob.center[1], a.radius + ob.radius, 1.0))
-    return ControllerParams(
+    return PaperParams(
         goal=(a.goal[0], a.goal[1]),
         k=a.k,
         lam=a.lam,
@@ -33,24 +34,20 @@ def controller_params(sc: Scenario, agent_id: int) -> ControllerParams:
     )
 
 
-def controller_for(sc: Scenario, agent_id: int) -> AgentController:
-    return AgentController(controller_params(sc, agent_id))
-
-
-def law_of(sc: Scenario, agent_id: int) -> tuple[str, str]:
-    """The law agent ``agent_id`` runs, and the field that says so."""
+def law_name(sc: Scenario, agent_id: int) -> tuple[str, str]:
+    """The name of the law agent ``agent_id`` runs, and the field that says so."""
     n = sc.ids.index(agent_id)
     own = sc.agents[n].law
     return (own, f"agents[{n}].law") if own is not None else (sc.controller.law, "controller.law")
 
 
-def controller_spec(sc: Scenario, agent_id: int) -> ControllerSpec:
-    law = law_of(sc, agent_id)[0]
-    return ControllerSpec(
+def law_spec(sc: Scenario, agent_id: int) -> LawSpec:
+    law = law_name(sc, agent_id)[0]
+    return LawSpec(
         id=agent_id,
         hears=tuple(sc.hears(agent_id)),
         dt=sc.run.dt,
-        params=controller_params(sc, agent_id),
+        params=paper_params(sc, agent_id),
         heard_by=tuple(
             a.id
             for a in sc.agents
@@ -60,14 +57,14 @@ def controller_spec(sc: Scenario, agent_id: int) -> ControllerSpec:
     )
 
 
-def driver_for(sc: Scenario, agent_id: int) -> Driver:
+def law_runner(sc: Scenario, agent_id: int) -> LawRunner:
     """Agent ``agent_id``'s law, ready to run. A law that cannot be loaded or built is a
     :class:`~fleet.core.errors.ConfigError` naming its field (exit 2)."""
     from fleet.core.errors import ConfigError
 
-    law, where = law_of(sc, agent_id)
+    law, where = law_name(sc, agent_id)
     try:
-        return Driver(law, controller_spec(sc, agent_id))
+        return LawRunner(law, law_spec(sc, agent_id))
     except LawError as err:
         raise ConfigError([(where, f"{law!r}: {err}")]) from None
 
@@ -75,4 +72,4 @@ def driver_for(sc: Scenario, agent_id: int) -> Driver:
 def check_laws(sc: Scenario) -> None:
     """Every agent's law loads and builds (ConfigError naming the field otherwise)."""
     for i in sc.ids:
-        driver_for(sc, i)
+        law_runner(sc, i)

@@ -14,8 +14,8 @@ from typing import TYPE_CHECKING, Annotated
 
 import msgspec
 
-from agent.lbf import ControllerParams
-from agent.params import controller_params
+from agent.lbf import PaperParams
+from agent.params import paper_params
 from fleet.core.errors import BadInputError
 
 if TYPE_CHECKING:
@@ -36,9 +36,10 @@ class AgentPlan(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     hears: list[int]
     #: the agents that may hear this one
     heard_by: list[int] = []
-    #: the law's own options (agent/controller.py ControllerSpec.options)
+    #: the law's own options (agent/law.py LawSpec.options)
     options: dict[str, bool | float] = {}
-    controller: ControllerParams
+    #: the law's parameters (LawSpec.params; the key is the plan file's)
+    controller: PaperParams
     # the scenario's [network] values that an agent reads
     control_rate: Pos
     command_timeout: Pos
@@ -49,7 +50,7 @@ class AgentPlan(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     #: lockstep: the steps this agent is frozen on purpose ([[faults]]), as (first, resume):
     #: after one, the world's next observation is for step ``resume``, not the next step
     freezes: list[tuple[int, int]] = []
-    #: the control law (agent/controller.py)
+    #: the name of the agent's law (agent/law.py)
     law: str = "paper"
 
 
@@ -57,10 +58,10 @@ def plan_for(sc: Scenario, agent_id: int) -> AgentPlan:
     """Agent ``agent_id``'s plan. Raises :class:`BadInputError` for an unknown id."""
     sc.agent(agent_id)
     net = sc.network
-    from agent.params import controller_spec, driver_for, law_of
+    from agent.params import law_name, law_runner, law_spec
 
-    driver_for(sc, agent_id)  # the law loads and builds here, or this is bad input
-    spec = controller_spec(sc, agent_id)
+    law_runner(sc, agent_id)  # the law loads and builds here, or this is bad input
+    spec = law_spec(sc, agent_id)
     from fleet.core.faults import FaultSchedule
 
     freezes = [
@@ -76,7 +77,7 @@ def plan_for(sc: Scenario, agent_id: int) -> AgentPlan:
         hears=list(sc.hears(agent_id)),
         heard_by=list(spec.heard_by),
         options=dict(spec.options),
-        controller=controller_params(sc, agent_id),
+        controller=paper_params(sc, agent_id),
         control_rate=net.control_rate,
         command_timeout=net.command_timeout,
         neighbour_timeout=net.neighbour_timeout,
@@ -84,7 +85,7 @@ def plan_for(sc: Scenario, agent_id: int) -> AgentPlan:
         ready_timeout=net.ready_timeout,
         lease_ms=net.lease_ms,
         freezes=freezes,
-        law=law_of(sc, agent_id)[0],
+        law=law_name(sc, agent_id)[0],
     )
 
 

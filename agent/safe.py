@@ -1,6 +1,6 @@
 """``law = "safe"``: the paper's law with a certified last step. Pure math, no I/O.
 
-The paper's law (:class:`agent.lbf.AgentController`) gives (u, omega). Three parts follow,
+The paper's law (:class:`agent.lbf.PaperLaw`) gives (u, omega). Three parts follow,
 each switchable in ``[controller.safe]`` (:class:`fleet.core.config.SafeConfig`):
 
 **Escape** (``escape``). A neighbour that the agent hears but that does not hear it back (the
@@ -63,8 +63,8 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 
-from agent.controller import ControllerSpec, Neighbour
-from agent.lbf import AgentController
+from agent.law import LawSpec, Neighbour
+from agent.lbf import PaperLaw
 from fleet.core.control import Command
 
 #: status bits of the safe law (beside the paper law's 1-16 and CONTROLLER_ERROR's 64)
@@ -222,13 +222,13 @@ def _wrap(a: float) -> float:
     return w - math.pi
 
 
-class Safe:
+class SafeLaw:
     """The paper's law, then escape, stall recovery and the clamp (module docstring)."""
 
-    def __init__(self, spec: ControllerSpec) -> None:
+    def __init__(self, spec: LawSpec) -> None:
         self.opt = SafeOptions.of(spec.options)
         p = spec.params
-        self.paper = AgentController(p)
+        self.paper = PaperLaw(p)
         self.dt = spec.dt
         self.gx, self.gy = p.goal
         self.k = p.k

@@ -6,7 +6,7 @@
 One agent (radius 0.2, k = 1, lambda = 5, at the origin facing +x, its goal 5 m ahead) with
 N - 1 neighbours in view (the fleet of N: it hears them all and they all hear it, as
 ``hears = "all"`` makes them), inside a disc O of radius 100 with one obstacle 3 m to its
-left; every law is built by ``make_controller(law, spec)`` from that ``ControllerSpec`` and its
+left; every law is built by ``load_law(law, spec)`` from that ``LawSpec`` and its
 ``step(t, x, y, theta, neighbours)`` is called over and over, the clock moving on by dt = 0.01
 s each call and nothing else changing. Two placements of the neighbours:
 
@@ -38,8 +38,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from agent.controller import ControllerSpec, LawError, Neighbour, as_command, make_controller
-from agent.lbf import ControllerParams
+from agent.law import LawError, LawSpec, Neighbour, as_command, load_law
+from agent.lbf import PaperParams
 
 LAWS = ("paper", "safe", "cbf_qp")
 SIZES = (4, 50, 200)
@@ -63,9 +63,9 @@ def neighbours(n: int, case: str) -> list[Neighbour]:
     return out
 
 
-def spec(n: int) -> ControllerSpec:
+def spec(n: int) -> LawSpec:
     others = tuple(range(2, n + 1))
-    params = ControllerParams(
+    params = PaperParams(
         goal=(5.0, 0.0),
         k=1.0,
         lam=5.0,
@@ -77,14 +77,14 @@ def spec(n: int) -> ControllerSpec:
         static=((0.0, 0.0, 100.0 - RADIUS, -1.0), (0.0, 3.0, RADIUS + 0.2, 1.0)),
         neighbour_radius=dict.fromkeys(others, RADIUS),
     )
-    return ControllerSpec(id=1, hears=others, dt=DT, params=params, heard_by=others)
+    return LawSpec(id=1, hears=others, dt=DT, params=params, heard_by=others)
 
 
 class Case:
     """One law for one N and placement: a block of calls, timed by the caller."""
 
     def __init__(self, law: str, n: int, case: str, calls: int) -> None:
-        self.ctl: Any = make_controller(law, spec(n))
+        self.law: Any = load_law(law, spec(n))
         self.nbrs = neighbours(n, case)
         self.calls = calls
         self.k = 0
@@ -92,7 +92,7 @@ class Case:
         self.block(max(10, calls // 10))  # warm-up: caches, the first solve
 
     def block(self, calls: int | None = None) -> None:
-        step = self.ctl.step
+        step = self.law.step
         nbrs = self.nbrs
         k = self.k
         out: Any = None

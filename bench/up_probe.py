@@ -196,7 +196,7 @@ def install(patches: set[str], role: str) -> None:
     if "noctl" in patches and role == "agent":
         import agent.lbf as lbf
 
-        f = lbf.AgentController.step
+        f = lbf.PaperLaw.step
         memo: list[Any] = []
 
         def step(self: Any, *a: Any, **k: Any) -> Any:
@@ -204,7 +204,7 @@ def install(patches: set[str], role: str) -> None:
                 memo.append(f(self, *a, **k))
             return memo[0]
 
-        lbf.AgentController.step = step
+        lbf.PaperLaw.step = step
     if role == "world":
         _patch_steptime(wn)
 

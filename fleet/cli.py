@@ -307,9 +307,9 @@ def cmd_check(args: argparse.Namespace) -> int:
             f"k = {a.k:g}, lambda = {a.lam:g}, proximity {'on' if a.proximity else 'off'}, "
             f"hears {list(hears) if hears else 'nobody'}"
         )
-    from agent.params import law_of
+    from agent.params import law_name
 
-    laws = sorted({law_of(sc, i)[0] for i in sc.ids})
+    laws = sorted({law_name(sc, i)[0] for i in sc.ids})
     print(f"  control law: {', '.join(laws)}")
     lk = sc.links
     if lk.active:

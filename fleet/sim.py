@@ -2,7 +2,7 @@
 range filter and monitor that the networked fleet uses.
 
 Two engines make the same run. :func:`run_sim` is the reference: one
-:class:`~agent.lbf.AgentController` per agent, the world model and the monitor, step by step
+:class:`~agent.lbf.PaperLaw` per agent, the world model and the monitor, step by step
 in plain Python. :mod:`fleet.fast` is the same arithmetic across agents (compiled loops with
 the ``fast`` extra's numba, numpy without it) for large fleets and many runs; it makes the same
 floats, records and events. :func:`simulate` picks one (:func:`choose_engine`).
@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.memory import NeighbourMemory
-from agent.params import driver_for
+from agent.params import law_runner
 from fleet.core.config import Scenario, scenario_to_jsonable
 from fleet.core.control import STOP, Command
 from fleet.core.errors import BadInputError
@@ -36,7 +36,7 @@ def run_sim(
     """Run ``sc`` to its horizon (or until every agent is within tolerance of its goal)."""
     world = WorldModel(sc)
     ids = sc.ids
-    controllers = [driver_for(sc, i) for i in ids]
+    laws = [law_runner(sc, i) for i in ids]
     timeout = sc.network.neighbour_timeout
     memories = [NeighbourMemory(sc.hears(i), timeout, sc.run.dt) for i in ids]
     monitor = Monitor(sc)
@@ -47,7 +47,7 @@ def run_sim(
     reason = "horizon"
     dt = sc.run.dt
     stop_when_done = sc.run.stop_when_done
-    agents = list(zip(ids, controllers, memories, strict=True))
+    agents = list(zip(ids, laws, memories, strict=True))
     none: frozenset[int] = frozenset()
     k = 0
     for k in range(last + 1):
@@ -62,7 +62,7 @@ def run_sim(
         heard: list[list[int]] = []
         ages: list[list[int]] = []
         errors: list[tuple[int, str]] = []
-        for (i, ctl, mem), p in zip(agents, poses, strict=True):
+        for (i, law, mem), p in zip(agents, poses, strict=True):
             if i in off:
                 cmds.append(STOP)
                 heard.append([])
@@ -70,7 +70,7 @@ def run_sim(
                 continue
             mem.receive(t, got[i])
             nbrs, age = mem.usable(t)
-            c, err = ctl.step(t, p[0], p[1], p[2], nbrs, age)
+            c, err = law.step(t, p[0], p[1], p[2], nbrs, age)
             cmds.append(c)
             if err is not None:
                 errors.append((i, err))

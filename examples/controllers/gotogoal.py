@@ -1,7 +1,7 @@
 """A small control law of one's own: go to the goal, and steer and slow around neighbours.
 
-Not the paper's law, and not safe in general: an example of the controller interface
-(agent/controller.py), run with ``[controller] law = "examples.controllers.gotogoal:GoToGoal"``
+Not the paper's law, and not safe in general: an example of the law interface
+(agent/law.py), run with ``[controller] law = "examples.controllers.gotogoal:GoToGoal"``
 from the repository root (any importable module will do), in ``fleet sim`` and ``fleet up``.
 
 Each step it heads for the goal, bent away from every neighbour and obstacle closer than
@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from agent.controller import ControllerSpec, Neighbour
+from agent.law import LawSpec, Neighbour
 from fleet.core.control import Command
 
 #: neighbours closer than this bend the heading away (m)
@@ -25,7 +25,7 @@ MARGIN = 0.3
 
 
 class GoToGoal:
-    def __init__(self, spec: ControllerSpec) -> None:
+    def __init__(self, spec: LawSpec) -> None:
         p = spec.params
         self.gx, self.gy = p.goal
         self.k = p.k

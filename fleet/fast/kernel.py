@@ -5,8 +5,8 @@ Each function repeats, operation for operation, the scalar code it stands for, s
 make the same floats from the same inputs:
 
   :func:`lbf`         agent.lbf.lbf_eval (every case: blocked goal, overshoot, saturation,
-                      a float error turned into SATURATED as AgentController.step does)
-  :func:`command`     agent.lbf.AgentController.step, every phi-dot method
+                      a float error turned into SATURATED as PaperLaw.step does)
+  :func:`command`     agent.lbf.PaperLaw.step, every phi-dot method
   :func:`phi_dot_analytic`  its _analytic_phi_dot (lbf_eval on agent.dual numbers)
   :func:`sense`       fleet.core.geometry.RangeFilter.up, and WorldModel.sense's noise
   :func:`remember`    agent.memory.NeighbourMemory (with the perfect radio), and the
@@ -332,7 +332,7 @@ def lbf(
         scr[2, nt] = 2.0 * rho * gry
         nt += 1
 
-    if err:  # lbf_eval raised: AgentController.step's defined answer
+    if err:  # lbf_eval raised: PaperLaw.step's defined answer
         return INF, 0.0, 0.0, SATURATED | 1024, 0.0, 0.0
     if status & OVERSHOOT:
         return INF, 0.0, 0.0, status, escx, escy
@@ -443,7 +443,7 @@ def phi_dot_analytic(
     e_scale: float,
     scr: Any,
 ) -> float:
-    """AgentController._analytic_phi_dot: lbf_eval on dual numbers (own velocity ux, uy;
+    """PaperLaw._analytic_phi_dot: lbf_eval on dual numbers (own velocity ux, uy;
     each neighbour's from its successive positions used), the operations and their order
     those of agent.dual.Dual, float and dual operands told apart as Python tells them; 0
     where the scalar one returns 0 or raises."""
@@ -719,7 +719,7 @@ def phi_dot_analytic(
 
 @_jit
 def _wrap(a: float) -> float:
-    """fleet.core.geometry.wrap_angle, as AgentController.step inlines it."""
+    """fleet.core.geometry.wrap_angle, as PaperLaw.step inlines it."""
     w: float = np.fmod(a + PI, TWO_PI)
     if w < 0.0:
         w += TWO_PI
@@ -758,7 +758,7 @@ def command(
     cphi: Any,
     cst: Any,
 ) -> None:
-    """AgentController.step for agent ``i`` at time ``t``; its state is phi_prev[i] and
+    """PaperLaw.step for agent ``i`` at time ``t``; its state is phi_prev[i] and
     t_prev[i] (NaN for None); the command goes to cu, com, cv, cphi, cst at ``i``.
 
     ``agents`` is (gx, gy, k, -lambda), ``static`` the plan's st_* arrays, ``links`` (ln_off,

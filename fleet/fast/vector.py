@@ -259,7 +259,7 @@ class Commands:
             v = m * _pow(ss, e_v)
             dvx = scale * sx
             dvy = scale * sy
-            # -- the control law (AgentController.step) for the ordinary agents
+            # -- the control law (PaperLaw.step) for the ordinary agents
             theta = pth
             u = ks * _map(math.tanh, _map(math.hypot, px - gxs, py - gys))
             dt_prev = np.where(np.isnan(t_prev), 0.0, t - t_prev)

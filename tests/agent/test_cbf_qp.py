@@ -18,10 +18,10 @@ from agent.cbf_qp import (
     PROJECTION,
     SCALAR_ROWS,
     VELOCITY_WINDOW,
-    CbfQp,
+    CbfQpLaw,
 )
-from agent.controller import ControllerSpec, Neighbour, load_law
-from agent.lbf import ControllerParams
+from agent.law import LawSpec, Neighbour, law_class
+from agent.lbf import PaperParams
 from fleet.core.config import parse_scenario
 from fleet.core.control import Command
 from fleet.core.geometry import Circle
@@ -41,9 +41,9 @@ def spec(
     static: tuple[Circle, ...] = (),
     hears: tuple[int, ...] = (),
     heard_by: tuple[int, ...] | None = None,
-) -> ControllerSpec:
+) -> LawSpec:
     """Agent 1, radius R; it hears ``hears`` (radius R each), who hear it back by default."""
-    params = ControllerParams(
+    params = PaperParams(
         goal=goal,
         k=k,
         lam=5.0,
@@ -56,7 +56,7 @@ def spec(
         neighbour_radius=dict.fromkeys(hears, R),
     )
     back = hears if heard_by is None else heard_by
-    return ControllerSpec(id=1, hears=hears, dt=0.01, params=params, heard_by=back)
+    return LawSpec(id=1, hears=hears, dt=0.01, params=params, heard_by=back)
 
 
 def velocity(c: Command, theta: float) -> tuple[float, float]:
@@ -66,7 +66,7 @@ def velocity(c: Command, theta: float) -> tuple[float, float]:
 
 
 def rows(
-    s: ControllerSpec, x: float, y: float, theta: float, nbrs: list[Neighbour]
+    s: LawSpec, x: float, y: float, theta: float, nbrs: list[Neighbour]
 ) -> list[tuple[float, float, float]]:
     """Every barrier row (ax, ay, b) of ax vx + ay vy <= b, recomputed from the docstring's
     definitions (a neighbour's velocity taken as 0: its first sight)."""
@@ -87,14 +87,14 @@ def rows(
 
 
 def test_cbf_qp_is_a_builtin_law() -> None:
-    assert load_law("cbf_qp") is CbfQp
+    assert law_class("cbf_qp") is CbfQpLaw
 
 
 def test_unconstrained_the_nominal_passes_unchanged_without_the_solver() -> None:
     far = (Neighbour(2, -20.0, 10.0, 0.0), Neighbour(3, 30.0, -30.0, 0.05))
     region: Circle = (0.0, 0.0, 100.0, -1.0)
     obstacle: Circle = (2.0, 5.0, 0.4, 1.0)
-    law = CbfQp(spec(static=(region, obstacle), hears=(2, 3)))
+    law = CbfQpLaw(spec(static=(region, obstacle), hears=(2, 3)))
     # facing the goal, 5 m away: u = k tanh(5), omega = 0, phi = 0, V = the distance
     c = law.step(0.0, 0.0, 0.0, 0.0, far)
     assert c.status == 0  # no CBF_ACTIVE: the fast path, no solve
@@ -110,7 +110,7 @@ def test_unconstrained_the_nominal_passes_unchanged_without_the_solver() -> None
 def test_nearly_head_on_the_command_is_filtered_and_meets_the_constraint() -> None:
     s = spec(hears=(2,))
     nbrs = [Neighbour(2, 0.7, 0.1, 0.0)]
-    c = CbfQp(s).step(0.0, 0.0, 0.0, 0.0, nbrs)
+    c = CbfQpLaw(s).step(0.0, 0.0, 0.0, 0.0, nbrs)
     assert c.status == CBF_ACTIVE
     vx, vy = velocity(c, 0.0)
     ((ax, ay, b),) = rows(s, 0.0, 0.0, 0.0, nbrs)
@@ -128,8 +128,8 @@ def test_nearly_head_on_the_command_is_filtered_and_meets_the_constraint() -> No
 
 def test_a_neighbour_that_hears_back_takes_half_the_budget() -> None:
     nbrs = [Neighbour(2, 0.7, 0.1, 0.0)]
-    half = CbfQp(spec(hears=(2,))).step(0.0, 0.0, 0.0, 0.0, nbrs)
-    whole = CbfQp(spec(hears=(2,), heard_by=())).step(0.0, 0.0, 0.0, 0.0, nbrs)
+    half = CbfQpLaw(spec(hears=(2,))).step(0.0, 0.0, 0.0, 0.0, nbrs)
+    whole = CbfQpLaw(spec(hears=(2,), heard_by=())).step(0.0, 0.0, 0.0, 0.0, nbrs)
     assert half.status == whole.status == CBF_ACTIVE
     # dh/dt >= -gain h^3 is shared by two who avoid each other: each may close half as fast;
     # a neighbour that does not hear back (and stands still, first seen) leaves it all to one
@@ -138,7 +138,7 @@ def test_a_neighbour_that_hears_back_takes_half_the_budget() -> None:
 
 def test_a_deaf_neighbour_coming_closer_is_avoided_by_its_estimated_velocity() -> None:
     s = spec(goal=(0.0, 0.0), hears=(2,), heard_by=())
-    law, still = CbfQp(s), CbfQp(s)
+    law, still = CbfQpLaw(s), CbfQpLaw(s)
     # the agent stands on its goal; the neighbour is 0.65 m ahead, still or coming at 0.5 m/s
     here = Neighbour(2, 0.65, 0.0, 0.0)
     assert still.step(0.0, 0.0, 0.0, 0.0, [here]) == Command(0.0, 0.0, 0.0, 0.0, 0)
@@ -157,14 +157,14 @@ def test_conflicting_constraints_fall_back_to_a_stop() -> None:
     # overlapped by two neighbours from opposite sides: each row asks to move away from one
     s = spec(hears=(2, 3))
     nbrs = [Neighbour(2, L + 0.3, 0.0, 0.0), Neighbour(3, L - 0.3, 0.0, 0.0)]
-    c = CbfQp(s).step(0.0, 0.0, 0.0, 0.0, nbrs)
+    c = CbfQpLaw(s).step(0.0, 0.0, 0.0, 0.0, nbrs)
     assert c.status & CBF_INFEASIBLE and not c.status & CBF_ACTIVE
     assert (c.u, c.omega) == (0.0, 0.0)
     assert all(math.isfinite(v) for v in c[:4]) and c.V == 5.0 and c.phi == 0.0
 
 
 def test_non_finite_input_is_ignored_or_a_stop_never_a_nan() -> None:
-    law = CbfQp(spec(hears=(2, 3)))
+    law = CbfQpLaw(spec(hears=(2, 3)))
     c = law.step(0.0, 0.0, 0.0, 0.0, [Neighbour(2, math.nan, 0.0, 0.0), Neighbour(3, 9, 9, 0)])
     assert c.status == BAD_INPUT and math.isclose(c.u, math.tanh(5.0))
     c = law.step(0.0, math.inf, 0.0, 0.0, [])
@@ -175,7 +175,7 @@ def test_the_same_inputs_make_the_same_floats() -> None:
     s = spec(static=((0.0, 0.0, 6.0, -1.0), (1.0, 0.3, 0.4, 1.0)), hears=(2, 3), heard_by=(3,))
 
     def run() -> list[Command]:
-        law = CbfQp(s)
+        law = CbfQpLaw(s)
         out = []
         for n in range(30):
             t = 0.01 * n
@@ -242,7 +242,7 @@ def test_any_state_gives_a_finite_command_that_meets_the_constraints(
     back = tuple(j for j, d in zip(ids, deaf, strict=False) if not d)
     s = spec(goal=goal, k=k, static=tuple(static), hears=ids, heard_by=back)
     nbrs = [Neighbour(j, ox, oy, age) for j, (ox, oy, age) in zip(ids, others, strict=True)]
-    c = CbfQp(s).step(0.0, x, y, theta, nbrs)
+    c = CbfQpLaw(s).step(0.0, x, y, theta, nbrs)
     assert all(math.isfinite(v) for v in c[:4]), c
     assert abs(c.u) <= k
     if c.status & CBF_INFEASIBLE:
@@ -279,7 +279,7 @@ def test_the_scalar_and_the_numpy_check_make_the_same_commands(
     for rows_scalar in (0, 1000):  # every check by numpy, then every one scalar
         cbf_qp.SCALAR_ROWS = rows_scalar
         try:
-            law = CbfQp(s)
+            law = CbfQpLaw(s)
             out.append([law.step(0.0, x, y, theta, nbrs), law.step(0.2, x, y, theta, moved)])
         finally:
             cbf_qp.SCALAR_ROWS = SCALAR_ROWS

@@ -19,8 +19,8 @@ from hypothesis import strategies as st
 
 from agent import lbf
 from agent.lbf import (
-    AgentController,
-    ControllerParams,
+    PaperLaw,
+    PaperParams,
     Status,
     control,
     lbf_eval,
@@ -62,8 +62,8 @@ class World:
             out.append((nx, ny, self.r0 + self.nradius[j], 1.0))
         return out
 
-    def params(self, **kw: object) -> ControllerParams:
-        base = ControllerParams(
+    def params(self, **kw: object) -> PaperParams:
+        base = PaperParams(
             goal=self.goal,
             k=1.0,
             lam=5.0,
@@ -356,7 +356,7 @@ def test_large_delta_with_large_terms_does_not_overflow() -> None:
     r = lbf_eval(x, y, 0.0, 1.0, circles, 1000.0)
     assert math.isfinite(r.v) and math.isfinite(r.dvx) and math.isfinite(r.dvy)
     assert big <= r.v <= big * len(circles) ** (1.0 / 1000.0) * (1.0 + 1e-12)
-    p = ControllerParams(
+    p = PaperParams(
         goal=(0.0, 1.0),
         k=1.0,
         lam=5.0,
@@ -368,7 +368,7 @@ def test_large_delta_with_large_terms_does_not_overflow() -> None:
         static=(region, obstacle),
     )
     nbrs = {j + 1: (c[0], c[1]) for j, c in enumerate(far)}
-    cmd = AgentController(p).step(0.0, x, y, 0.3, nbrs)
+    cmd = PaperLaw(p).step(0.0, x, y, 0.3, nbrs)
     assert finite_command(cmd)
     assert not cmd.status & (Status.OVERSHOOT | Status.BAD_INPUT)
     # the agent sits just right of the obstacle: it is pushed right, away from it
@@ -478,7 +478,7 @@ def test_neighbour_boundary_through_the_controller(
     k = len(w.static) + list(w.neighbours).index(j)
     others = [c for i, c in enumerate(w.circles()) if i != k]
     assume(all(boundary_gap(bx, by, c) > 0.1 for c in others))
-    ctrl = AgentController(w.params(inverse=inverse))
+    ctrl = PaperLaw(w.params(inverse=inverse))
     prev = -1.0
     for eps in EPS_LADDER:
         x, y = _polar(nx, ny, d + eps, ang)
@@ -508,7 +508,7 @@ def test_speed_is_nonnegative_and_zero_only_at_the_goal(
 ) -> None:
     """u = k tanh(|r - r_d|) (eqs. 10a, 11a): u >= 0, u < k, and u == 0 iff at the goal."""
     x, y = w.goal[0] + off[0], w.goal[1] + off[1]
-    cmd = AgentController(w.params(k=k, inverse=inverse)).step(0.0, x, y, 0.1, w.neighbours)
+    cmd = PaperLaw(w.params(k=k, inverse=inverse)).step(0.0, x, y, 0.1, w.neighbours)
     assert finite_command(cmd)
     assert 0.0 <= cmd.u <= k
     at_goal = (x, y) == w.goal
@@ -534,7 +534,7 @@ def test_command_follows_eqs_10_11_inside_the_set(
     assert p is not None
     x, y = p
     params = w.params(delta=delta, inverse=inverse, lam=3.0)
-    cmd = AgentController(params).step(0.0, x, y, theta, w.neighbours)
+    cmd = PaperLaw(params).step(0.0, x, y, theta, w.neighbours)
     big_v, dvx, dvy = lyapunov(x, y, w.goal[0], w.goal[1], w.circles(), delta, inverse)
     assume(math.hypot(dvx, dvy) > 1e-9)
     assert cmd.status == Status.OK
@@ -574,7 +574,7 @@ def test_blocked_goal_neighbour_on_the_goal(inverse: bool, phi_dot: str) -> None
     defined, BLOCKED_GOAL is flagged, and near the neighbour the agent is pushed away."""
     goal = (1.0, 2.0)
     region = (0.0, 0.0, 6.0, -1.0)
-    p = ControllerParams(
+    p = PaperParams(
         goal=goal,
         k=1.0,
         lam=5.0,
@@ -586,7 +586,7 @@ def test_blocked_goal_neighbour_on_the_goal(inverse: bool, phi_dot: str) -> None
         static=(region,),
         neighbour_radius={7: 0.2},
     )
-    ctrl = AgentController(p)
+    ctrl = PaperLaw(p)
     for n, ang in enumerate((0.3, 1.9, -2.5, 3.0)):
         for gap in (0.6, 0.41, 0.4 + 1e-9):  # c = gap^2 - 0.16 < 1: the fallback term is active
             x, y = _polar(goal[0], goal[1], gap, ang)
@@ -599,14 +599,14 @@ def test_blocked_goal_neighbour_on_the_goal(inverse: bool, phi_dot: str) -> None
             assert math.cos(cmd.phi - ang) > 0.5
     # the neighbour alone, far enough for the fallback term to vanish: still defined
     p2 = replace(p, static=())
-    cmd = AgentController(p2).step(0.0, goal[0] + 3.0, goal[1], 0.5, {7: goal})
+    cmd = PaperLaw(p2).step(0.0, goal[0] + 3.0, goal[1], 0.5, {7: goal})
     assert finite_command(cmd)
     assert cmd.status & Status.BLOCKED_GOAL
 
 
 def test_blocked_goal_obstacle_over_the_goal() -> None:
     goal = (0.0, 0.0)
-    params = ControllerParams(
+    params = PaperParams(
         goal=goal,
         k=1.0,
         lam=5.0,
@@ -618,7 +618,7 @@ def test_blocked_goal_obstacle_over_the_goal() -> None:
         static=((0.0, 0.0, 6.0, -1.0), (0.1, 0.0, 0.5, 1.0)),
     )
     for phi_dot in ("zero", "finite_difference", "analytic"):
-        ctrl = AgentController(replace(params, phi_dot=phi_dot))
+        ctrl = PaperLaw(replace(params, phi_dot=phi_dot))
         for n in range(5):
             cmd = ctrl.step(0.01 * n, 0.7 + 0.01 * n, 0.2, 1.0, {})
             assert finite_command(cmd)
@@ -628,8 +628,8 @@ def test_blocked_goal_obstacle_over_the_goal() -> None:
 # --- traps: overshoot --------------------------------------------------------------------------
 
 
-def _params(**kw: object) -> ControllerParams:
-    base = ControllerParams(
+def _params(**kw: object) -> PaperParams:
+    base = PaperParams(
         goal=(0.0, 0.0),
         k=1.0,
         lam=5.0,
@@ -665,7 +665,7 @@ def test_overshoot_escapes_along_grad_c(
     phi_dot: str,
 ) -> None:
     assert circle_c(pos[0], pos[1], violated) <= 0.0
-    ctrl = AgentController(_params(inverse=inverse, phi_dot=phi_dot))
+    ctrl = PaperLaw(_params(inverse=inverse, phi_dot=phi_dot))
     for n in range(3):  # repeated updates stay defined too
         cmd = ctrl.step(0.01 * n, pos[0], pos[1], 2.0, nbrs)
         assert finite_command(cmd)
@@ -682,14 +682,14 @@ def test_overshoot_of_two_constraints_escapes_along_the_sum_of_unit_normals() ->
     x, y = 6.2, 0.0
     n1 = inward_normal(x, y, (0.0, 0.0, 5.8, -1.0))
     n2 = inward_normal(x, y, (6.0, 0.5, 1.0, 1.0))
-    cmd = AgentController(params).step(0.0, x, y, 0.0, {})
+    cmd = PaperLaw(params).step(0.0, x, y, 0.0, {})
     assert cmd.status & Status.OVERSHOOT
     assert angle_diff(cmd.phi, math.atan2(n1[1] + n2[1], n1[0] + n2[0])) < 1e-9
 
 
 def test_overshoot_at_the_centre_of_a_neighbour_holds_heading() -> None:
     """On a neighbour's centre grad c = 0: no escape direction; hold the heading."""
-    cmd = AgentController(_params()).step(0.0, -2.0, 0.0, 1.25, {2: (-2.0, 0.0)})
+    cmd = PaperLaw(_params()).step(0.0, -2.0, 0.0, 1.25, {2: (-2.0, 0.0)})
     assert finite_command(cmd)
     assert cmd.status & Status.OVERSHOOT
     assert cmd.status & Status.HOLD_HEADING
@@ -708,7 +708,7 @@ def test_inverse_barrier_at_the_closest_representable_distance(delta: float, phi
     nx, ny, d = -2.0, 1.0, 0.4
     x = nx + d
     params = _params(inverse=True, delta=delta, phi_dot=phi_dot, goal=(0.0, 0.0))
-    ctrl = AgentController(params)
+    ctrl = PaperLaw(params)
     steps = 0
     for _ in range(6):
         x = math.nextafter(x, 10.0)
@@ -727,7 +727,7 @@ def test_saturated_combination_is_finite_and_flagged() -> None:
     """A world at length scale 1e-60 with the inverse barrier near a neighbour: grad V_k
     overflows the float range, which is SATURATED; the command is still finite."""
     S = 1e-60
-    params = ControllerParams(
+    params = PaperParams(
         goal=(0.0, 0.0),
         k=1.0,
         lam=5.0,
@@ -741,7 +741,7 @@ def test_saturated_combination_is_finite_and_flagged() -> None:
     )
     nx, ny = 3.0 * S, 1.0 * S
     x, y = nx + 0.4 * S * (1.0 + 1e-6), ny
-    cmd = AgentController(params).step(0.0, x, y, 1.0, {0: (nx, ny)})
+    cmd = PaperLaw(params).step(0.0, x, y, 1.0, {0: (nx, ny)})
     assert finite_command(cmd)
     assert cmd.status & Status.SATURATED
     assert cmd.V == 1.0
@@ -760,7 +760,7 @@ def test_saturated_heading_follows_the_dominant_gradient() -> None:
     phi = pi/4 instead of ~0."""
 
     def phi_at(S: float) -> Command:
-        params = ControllerParams(
+        params = PaperParams(
             goal=(0.0, 0.0),
             k=1.0,
             lam=5.0,
@@ -773,9 +773,7 @@ def test_saturated_heading_follows_the_dominant_gradient() -> None:
             neighbour_radius={},
         )
         nx, ny = 3.0 * S, 1.0 * S
-        return AgentController(params).step(
-            0.0, nx + 0.4 * S * (1.0 + 1e-6), ny, 1.0, {0: (nx, ny)}
-        )
+        return PaperLaw(params).step(0.0, nx + 0.4 * S * (1.0 + 1e-6), ny, 1.0, {0: (nx, ny)})
 
     unit, tiny = phi_at(1.0), phi_at(1e-60)
     assert unit.status == Status.OK
@@ -792,7 +790,7 @@ def test_saturated_heading_follows_the_dominant_gradient() -> None:
 def test_at_the_goal_the_heading_is_held(
     phi_dot: str, w: World, theta: float, inverse: bool
 ) -> None:
-    ctrl = AgentController(w.params(phi_dot=phi_dot, inverse=inverse))
+    ctrl = PaperLaw(w.params(phi_dot=phi_dot, inverse=inverse))
     ctrl.step(0.0, w.goal[0] + 0.5, w.goal[1], theta, w.neighbours)  # a history for phi_dot
     cmd = ctrl.step(0.01, w.goal[0], w.goal[1], theta, w.neighbours)
     assert finite_command(cmd)
@@ -822,7 +820,7 @@ def test_at_a_saddle_the_heading_is_held() -> None:
     xs = lo if abs(dvx(lo)) < abs(dvx(hi)) else hi
     gmag = abs(dvx(xs))
     assert gmag < 1e-6
-    params = ControllerParams(
+    params = PaperParams(
         goal=(0.0, 0.0),
         k=1.0,
         lam=5.0,
@@ -833,7 +831,7 @@ def test_at_a_saddle_the_heading_is_held() -> None:
         hold_gradient=10.0 * gmag + 1e-300,
         static=tuple(circles),
     )
-    cmd = AgentController(params).step(0.0, xs, 0.0, -2.0, {})
+    cmd = PaperLaw(params).step(0.0, xs, 0.0, -2.0, {})
     assert cmd.status & Status.HOLD_HEADING
     assert cmd.omega == 0.0
     assert cmd.phi == -2.0
@@ -843,7 +841,7 @@ def test_at_a_saddle_the_heading_is_held() -> None:
 # --- traps: angles ------------------------------------------------------------------------------
 
 
-RADIAL = ControllerParams(
+RADIAL = PaperParams(
     goal=(0.0, 0.0),
     k=1.0,
     lam=4.0,
@@ -873,8 +871,8 @@ def test_omega_uses_the_wrapped_heading_error(
     # an error of exactly +-pi is the one ambiguous heading: stay clear of it
     assume(abs(wrap_angle(theta - math.atan2(-y, -x))) < math.pi - 1e-6)
     params = replace(RADIAL, phi_dot=phi_dot)
-    base = AgentController(params).step(0.0, x, y, theta, {})
-    turned = AgentController(params).step(0.0, x, y, theta + 2.0 * math.pi * n, {})
+    base = PaperLaw(params).step(0.0, x, y, theta, {})
+    turned = PaperLaw(params).step(0.0, x, y, theta + 2.0 * math.pi * n, {})
     assert base.status == turned.status == Status.OK
     assert angle_diff(base.phi, math.atan2(-y, -x)) < 1e-12
     assert turned.omega == pytest.approx(base.omega, abs=1e-9)
@@ -884,8 +882,8 @@ def test_omega_uses_the_wrapped_heading_error(
         assert base.omega == pytest.approx(-4.0 * wrap_angle(theta - math.atan2(-y, -x)))
     # theta = phi + 2 pi n steers exactly like theta = phi: no turn at all
     phi = base.phi
-    aligned = AgentController(params).step(0.0, x, y, phi, {})
-    spun = AgentController(params).step(0.0, x, y, phi + 2.0 * math.pi * n, {})
+    aligned = PaperLaw(params).step(0.0, x, y, phi, {})
+    spun = PaperLaw(params).step(0.0, x, y, phi + 2.0 * math.pi * n, {})
     if phi_dot == "zero":
         assert aligned.omega == 0.0
     assert spun.omega == pytest.approx(aligned.omega, abs=1e-9)
@@ -893,7 +891,7 @@ def test_omega_uses_the_wrapped_heading_error(
 
 def test_heading_error_across_pi_turns_the_short_way() -> None:
     # phi = atan2(-0.01, -1) ~ -pi + 0.01; theta = pi - 0.01: the error is 0.02, not 2 pi - 0.02
-    cmd = AgentController(RADIAL).step(0.0, 1.0, 0.01, math.pi - 0.01, {})
+    cmd = PaperLaw(RADIAL).step(0.0, 1.0, 0.01, math.pi - 0.01, {})
     err = (math.pi - 0.01) - math.atan2(-0.01, -1.0) - 2.0 * math.pi
     assert abs(err) < 0.05
     assert cmd.omega == pytest.approx(-4.0 * err, rel=1e-9)
@@ -923,7 +921,7 @@ def test_non_finite_neighbour_is_dropped_and_flagged(
     bad_pos = (bad if which != "y" else 1.0, bad if which != "x" else 1.0)
     with_bad: dict[int, tuple[float, float]] = {**w.neighbours, 99: bad_pos}
     params = w.params(phi_dot=phi_dot)
-    ctrl_a, ctrl_b = AgentController(params), AgentController(params)
+    ctrl_a, ctrl_b = PaperLaw(params), PaperLaw(params)
     for n in range(3):  # three updates: the phi_dot history must not pick up the NaN either
         t = 0.02 * n
         xa, ya = x + 0.001 * n, y - 0.0005 * n
@@ -938,7 +936,7 @@ def test_non_finite_neighbour_is_dropped_and_flagged(
 
 def test_non_finite_neighbour_becoming_finite_keeps_analytic_phi_dot_finite() -> None:
     params = _params(phi_dot="analytic")
-    ctrl = AgentController(params)
+    ctrl = PaperLaw(params)
     seq: list[Mapping[int, tuple[float, float]]] = [
         {2: (math.nan, math.nan)},
         {2: (-2.0, 1.0)},
@@ -1010,7 +1008,7 @@ def test_fuzz_step_outputs_are_always_finite(data: st.DataObject, w: World) -> N
         k=data.draw(st.floats(0.01, 10.0)),
         lam=data.draw(st.floats(0.01, 50.0)),
     )
-    ctrl = AgentController(params)
+    ctrl = PaperLaw(params)
     t = 0.0
     for _ in range(data.draw(st.integers(1, 4))):
         nbrs = data.draw(neighbour_sets(w))
@@ -1028,7 +1026,7 @@ def test_fuzz_step_outputs_are_always_finite(data: st.DataObject, w: World) -> N
 
 def test_control_is_a_memoryless_first_update() -> None:
     p = _params(phi_dot="finite_difference")
-    ctrl = AgentController(p)
+    ctrl = PaperLaw(p)
     ctrl.step(0.0, 1.0, 1.0, 0.0, {2: (-2.0, 0.0)})  # a history
     a = ctrl.step(0.01, 1.0, 1.2, 0.0, {2: (-2.0, 0.0)})
     b = control(p, 1.0, 1.2, 0.0, {2: (-2.0, 0.0)})
@@ -1045,7 +1043,7 @@ def test_control_is_a_memoryless_first_update() -> None:
 @SETTINGS
 @given(w=worlds, rnd=st.randoms(use_true_random=False), theta=st.floats(-4.0, 4.0))
 def test_phi_dot_zero(w: World, rnd: random.Random, theta: float) -> None:
-    ctrl = AgentController(w.params(phi_dot="zero", lam=2.5))
+    ctrl = PaperLaw(w.params(phi_dot="zero", lam=2.5))
     for n in range(3):
         p = random_inside(rnd, w.circles(), margin=0.01)
         assume(p is not None)
@@ -1063,7 +1061,7 @@ def test_phi_dot_zero(w: World, rnd: random.Random, theta: float) -> None:
     dt=st.floats(1e-3, 0.5),
 )
 def test_phi_dot_finite_difference(w: World, rnd: random.Random, theta: float, dt: float) -> None:
-    ctrl = AgentController(w.params(phi_dot="finite_difference", lam=2.0))
+    ctrl = PaperLaw(w.params(phi_dot="finite_difference", lam=2.0))
     p1 = random_inside(rnd, w.circles(), margin=0.01)
     assume(p1 is not None)
     assert p1 is not None
@@ -1081,7 +1079,7 @@ def test_phi_dot_finite_difference(w: World, rnd: random.Random, theta: float, d
 def test_phi_dot_finite_difference_unwraps_across_pi() -> None:
     """phi goes from pi - a to -pi + a (radial world): the rate is 2a/dt, not (2a - 2 pi)/dt."""
     p = replace(RADIAL, phi_dot="finite_difference")
-    ctrl = AgentController(p)
+    ctrl = PaperLaw(p)
     dt = 0.01
     first = ctrl.step(0.0, 1.0, -0.05, 0.0, {})
     second = ctrl.step(dt, 1.0, 0.05, 0.0, {})
@@ -1093,7 +1091,7 @@ def test_phi_dot_finite_difference_unwraps_across_pi() -> None:
 
 def test_phi_dot_finite_difference_restarts_after_hold_and_on_zero_dt() -> None:
     p = replace(RADIAL, phi_dot="finite_difference")
-    ctrl = AgentController(p)
+    ctrl = PaperLaw(p)
     ctrl.step(0.0, 1.0, 1.0, 0.0, {})
     ctrl.step(0.01, 0.0, 0.0, 0.0, {})  # at the goal: held
     cmd = ctrl.step(0.02, -1.0, 1.0, 0.0, {})
@@ -1150,7 +1148,7 @@ def test_phi_dot_analytic_matches_numerical_rate_of_phi(
     nvel = {j: (rnd.uniform(-1, 1), rnd.uniform(-1, 1)) for j in w.neighbours}
     before = {j: (q[0] - h * nvel[j][0], q[1] - h * nvel[j][1]) for j, q in w.neighbours.items()}
     params = w.params(phi_dot="analytic", delta=delta, inverse=inverse, k=0.8, lam=3.0)
-    ctrl = AgentController(params)
+    ctrl = PaperLaw(params)
     ctrl.step(10.0, x - 0.01, y + 0.01, theta, before)
     cmd = ctrl.step(10.0 + h, x, y, theta, w.neighbours)
     assume(cmd.status == Status.OK)
@@ -1176,7 +1174,7 @@ def test_phi_dot_analytic_first_update_takes_neighbours_as_still() -> None:
         if p is None or math.hypot(p[0] - w.goal[0], p[1] - w.goal[1]) < 0.2:
             continue
         theta = rnd.uniform(-3, 3)
-        cmd = AgentController(w.params(phi_dot="analytic", lam=1.0)).step(
+        cmd = PaperLaw(w.params(phi_dot="analytic", lam=1.0)).step(
             0.0, p[0], p[1], theta, w.neighbours
         )
         if cmd.status != Status.OK:
@@ -1252,16 +1250,16 @@ def test_lbf_eval_on_duals_gives_the_time_derivative_of_the_gradient() -> None:
         checked += 1
 
 
-# --- agent.params: the controller built from the paper's scenario ----------------------------
+# --- agent.params: the paper's law built from the paper's scenario ---------------------------
 
 
-def test_controller_params_from_the_paper_scenario() -> None:
-    from agent.params import controller_for, controller_params
+def test_paper_params_from_the_paper_scenario() -> None:
+    from agent.params import paper_params
     from fleet.core.config import load_scenario
 
     sc = load_scenario(PAPER_TOML)
     for a in sc.agents:
-        p = controller_params(sc, a.id)
+        p = paper_params(sc, a.id)
         assert p.goal == (a.goal[0], a.goal[1])
         assert (p.k, p.lam, p.radius) == (a.k, a.lam, a.radius)
         assert p.delta == sc.controller.delta
@@ -1273,15 +1271,17 @@ def test_controller_params_from_the_paper_scenario() -> None:
         assert set(p.neighbour_radius) == set(sc.hears(a.id))
         # at its start, every agent gets a plain, defined command toward its goal
         others = {j: tuple(sc.agent(j).start) for j in sc.hears(a.id)}
-        cmd = controller_for(sc, a.id).step(0.0, a.start[0], a.start[1], a.start_heading(), others)
+        cmd = PaperLaw(paper_params(sc, a.id)).step(
+            0.0, a.start[0], a.start[1], a.start_heading(), others
+        )
         assert cmd.status == Status.OK
         assert finite_command(cmd) and cmd.u > 0.0 and 0.0 < cmd.V < 1.0
         # at its goal (others at their starts, away from it): V = 0, heading held
-        at_goal = controller_for(sc, a.id).step(0.0, a.goal[0], a.goal[1], 0.0, others)
+        at_goal = PaperLaw(paper_params(sc, a.id)).step(0.0, a.goal[0], a.goal[1], 0.0, others)
         assert abs(at_goal.V) <= 1e-15
         assert at_goal.u == 0.0 and at_goal.omega == 0.0
     leader = next(a for a in sc.agents if a.role == "leader")
-    assert controller_params(sc, leader.id).neighbour_radius == {}
+    assert paper_params(sc, leader.id).neighbour_radius == {}
 
 
 @pytest.mark.parametrize("scale", [1e-80, 1e153])
@@ -1291,7 +1291,7 @@ def test_absurd_coordinate_scales_give_a_defined_command(
     scale: float, barrier: str, phi_dot: str
 ) -> None:
     """Far outside any sane range the float math under/overflows; the command stays defined."""
-    params = ControllerParams(
+    params = PaperParams(
         goal=(0.0, 0.0),
         k=1.0,
         lam=5.0,
@@ -1303,7 +1303,7 @@ def test_absurd_coordinate_scales_give_a_defined_command(
         static=((0.0, 0.0, 6.0 * scale, -1.0),),
         neighbour_radius={2: 0.2 * scale},
     )
-    ctl = AgentController(params)
+    ctl = PaperLaw(params)
     for n in range(3):
         c = ctl.step(
             0.01 * n, 3.0 * scale, scale, 0.3, {2: (3.0 * scale + 0.4 * scale * (1 + 1e-12), scale)}

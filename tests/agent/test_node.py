@@ -18,9 +18,10 @@ from typing import Any
 import msgspec
 import pytest
 
-from agent.controller import CONTROLLER_ERROR, FAILED
+from agent.law import CONTROLLER_ERROR, FAILED
+from agent.lbf import PaperLaw
 from agent.node import AgentNode
-from agent.params import controller_for
+from agent.params import paper_params
 from agent.plan import AgentPlan, plan_for
 from fleet.core import role
 from fleet.core.config import Scenario, loads_scenario
@@ -174,7 +175,7 @@ def test_lockstep_answers_each_observation_with_its_laws_command(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
     sc = scenario()
-    law = controller_for(sc, ID)  # the paper's law, computed here on the same inputs
+    law = PaperLaw(paper_params(sc, ID))  # the paper's law, computed here on the same inputs
     p1_1, p2_1 = (-4.99, -1.0), (-2.0, 3.99)
     steps = [
         # (observation, the positions the law must get, their ages in steps)
@@ -261,7 +262,7 @@ def test_realtime_answers_the_newest_step_and_keeps_late_positions_for_the_next(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
     sc = scenario()
-    law = controller_for(sc, ID)
+    law = PaperLaw(paper_params(sc, ID))
     # no rate limit to speak of (0.1 ms): whatever comes after an answer could be answered
     p = plan(sc, control_rate=10000.0)
     max_gap = math.ceil((p.stale_after + p.command_timeout) / p.dt) + 1

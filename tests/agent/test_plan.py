@@ -10,9 +10,9 @@ from pathlib import Path
 import msgspec
 import pytest
 
-from agent.lbf import AgentController
+from agent.lbf import PaperLaw
 from agent.node import main_plan
-from agent.params import controller_params
+from agent.params import paper_params
 from agent.plan import PLAN_VERSION, AgentPlan, load_plan, plan_for, write_plan
 from fleet.core.config import load_scenario
 from fleet.core.errors import BadInputError
@@ -28,7 +28,7 @@ def test_a_plan_holds_what_the_scenario_says_of_its_agent(agent_id: int) -> None
     net = sc.network
     assert plan.id == agent_id and plan.run_name == sc.run.name and plan.dt == sc.run.dt
     assert plan.hears == list(sc.hears(agent_id))
-    assert plan.controller == controller_params(sc, agent_id)
+    assert plan.controller == paper_params(sc, agent_id)
     assert (plan.clock, plan.control_rate, plan.command_timeout) == (
         net.clock,
         net.control_rate,
@@ -48,7 +48,7 @@ def test_a_plan_round_trips_and_drives_the_same_controller(tmp_path: Path) -> No
     write_plan(plan, tmp_path / "p.json")
     back = load_plan(tmp_path / "p.json")
     assert back == plan
-    a, b = AgentController(plan.controller), AgentController(back.controller)
+    a, b = PaperLaw(plan.controller), PaperLaw(back.controller)
     nbrs = {1: (-1.0, 0.5), 2: (-2.0, -2.5), 3: (-2.5, 2.0)}
     for k in range(50):
         assert a.step(k * 0.01, 0.1, 0.2, 0.3, nbrs) == b.step(k * 0.01, 0.1, 0.2, 0.3, nbrs)

@@ -8,13 +8,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.controller import ControllerSpec, Neighbour, make_controller
-from agent.lbf import ControllerParams
+from agent.law import LawSpec, Neighbour, load_law
+from agent.lbf import PaperParams
 from agent.safe import (
     CIRCULATING,
     CLAMPED,
     ESCAPING,
-    Safe,
+    SafeLaw,
     SafeOptions,
     chord,
     first_root,
@@ -37,7 +37,7 @@ def c_out(x: float, y: float, px: float, py: float, d: float) -> float:
 
 
 def params(goal: tuple[float, float] = (0.0, 0.0), static: tuple = (), nbr: dict | None = None):
-    return ControllerParams(
+    return PaperParams(
         goal=goal,
         k=1.0,
         lam=5.0,
@@ -166,9 +166,9 @@ def test_the_whole_law_keeps_every_constraint_its_proof_covers(
     static = (region, obstacle)
     dt, gamma = 0.01, SafeOptions().gamma
 
-    def law(i: int, j: int, goal: tuple[float, float]) -> Safe:
-        spec = ControllerSpec(i, (j,), dt, params(goal, static, {j: 0.2}), heard_by=(j,))
-        return Safe(spec)
+    def law(i: int, j: int, goal: tuple[float, float]) -> SafeLaw:
+        spec = LawSpec(i, (j,), dt, params(goal, static, {j: 0.2}), heard_by=(j,))
+        return SafeLaw(spec)
 
     a, b = law(1, 2, (gx1, gy1)), law(2, 1, (gx2, gy2))
     ca = a.step(0.0, x1, y1, t1, [Neighbour(2, x2, y2, 0.0)])
@@ -190,19 +190,19 @@ def test_the_whole_law_keeps_every_constraint_its_proof_covers(
 
 
 def test_head_on_the_clamp_slows_and_says_so() -> None:
-    spec = ControllerSpec(2, (3,), 0.01, params((2.0, 0.0), (), {3: 0.2}), heard_by=(3,))
-    law = make_controller("safe", spec)
+    spec = LawSpec(2, (3,), 0.01, params((2.0, 0.0), (), {3: 0.2}), heard_by=(3,))
+    law = load_law("safe", spec)
     far = law.step(0.0, -1.0, 0.0, 0.0, [Neighbour(3, 1.5, 0.0, 0.0)])
     assert not far.status & CLAMPED
-    law = make_controller("safe", spec)
+    law = load_law("safe", spec)
     near = law.step(0.0, 0.0, 0.0, 0.0, [Neighbour(3, 0.45, 0.0, 0.0)])
     assert near.status & CLAMPED and 0.0 <= near.u < 0.5
 
 
-def one_way_leader(x: float, y: float) -> tuple[Safe, list[float]]:
+def one_way_leader(x: float, y: float) -> tuple[SafeLaw, list[float]]:
     """A follower at the origin (its goal) that hears agent 1, which does not hear it."""
-    spec = ControllerSpec(2, (1,), 0.01, params((0.0, 0.0), (), {1: 0.2}), heard_by=())
-    return Safe(spec), [x, y]
+    spec = LawSpec(2, (1,), 0.01, params((0.0, 0.0), (), {1: 0.2}), heard_by=())
+    return SafeLaw(spec), [x, y]
 
 
 def test_a_closing_leader_is_fled_at_full_speed() -> None:
@@ -238,13 +238,13 @@ def test_a_parked_leader_is_not_fled() -> None:
 def test_a_stalled_agent_circulates_around_the_nearest_disc() -> None:
     # an obstacle between the agent and its goal, the agent held in place (no progress)
     static = ((1.0, 0.0, 0.4, 1.0),)
-    spec = ControllerSpec(2, (), 0.01, params((3.0, 0.0), static), heard_by=())
-    law = Safe(spec)
+    spec = LawSpec(2, (), 0.01, params((3.0, 0.0), static), heard_by=())
+    law = SafeLaw(spec)
     statuses = [law.step(k * 0.01, 0.45, 0.0, 0.0, []).status for k in range(260)]
     assert not any(s & CIRCULATING for s in statuses[:199])
     assert all(s & CIRCULATING for s in statuses[201:])
     off = SafeOptions(stall=False)
-    law = Safe(ControllerSpec(2, (), 0.01, params((3.0, 0.0), static), options=vars(off)))
+    law = SafeLaw(LawSpec(2, (), 0.01, params((3.0, 0.0), static), options=vars(off)))
     assert not any(law.step(k * 0.01, 0.45, 0.0, 0.0, []).status & CIRCULATING for k in range(260))
 
 
@@ -262,10 +262,8 @@ def test_escaping_forwards_or_backwards_keeps_the_static_constraints(
     obstacle and the disc O still keep c_{k+1} >= (1 - gamma) c_k."""
     obstacle = (0.5, 0.5, 0.4, 1.0)
     region = (0.0, 0.0, 7.8, -1.0)
-    spec = ControllerSpec(
-        2, (1,), 0.01, params((4.0, 4.0), (region, obstacle), {1: 0.2}), heard_by=()
-    )
-    law = Safe(spec)
+    spec = LawSpec(2, (1,), 0.01, params((4.0, 4.0), (region, obstacle), {1: 0.2}), heard_by=())
+    law = SafeLaw(spec)
     law.step(0.0, x, y, th, [Neighbour(1, lx - vx * 0.01, ly - vy * 0.01, 0.0)])
     cmd = law.step(0.01, x, y, th, [Neighbour(1, lx, ly, 0.0)])
     nx, ny, _ = step_pose(x, y, th, cmd.u, cmd.omega, 0.01)
@@ -281,7 +279,7 @@ def test_a_reversing_escape_is_clamped_on_the_reversed_chord() -> None:
     """Backing towards an obstacle just behind: the clamp limits |u| of a u < 0, and not a
     u > 0; and the limited reverse step keeps the constraint."""
     obstacle = (-0.45, 0.0, 0.4, 1.0)  # 0.05 behind the agent, which faces +x
-    law = Safe(ControllerSpec(2, (), 0.01, params((3.0, 0.0), (obstacle,)), heard_by=()))
+    law = SafeLaw(LawSpec(2, (), 0.01, params((3.0, 0.0), (obstacle,)), heard_by=()))
     assert law.limit(0.0, 0.0, 0.0, 0.0, []) == math.inf
     back = law.limit(0.0, 0.0, 0.0, 0.0, [], reverse=True)
     assert 0.0 < back < 1.0

@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from agent.controller import FAILED
+from agent.law import FAILED
 from fleet.core.config import dumps_toml, parse_scenario
 from fleet.core.errors import ConfigError
 from fleet.core.record import read_record

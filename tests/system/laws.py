@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from agent.controller import ControllerSpec, Neighbour
+from agent.law import LawSpec, Neighbour
 
 #: RaisesLate raises from this sim time on
 RAISE_AT = 1.0
@@ -13,7 +13,7 @@ RAISE_AT = 1.0
 class RaisesLate:
     """Drives straight at k (no avoidance) and raises at RAISE_AT: a user law's bug."""
 
-    def __init__(self, spec: ControllerSpec) -> None:
+    def __init__(self, spec: LawSpec) -> None:
         self.k = spec.params.k
 
     def step(
@@ -27,12 +27,12 @@ class RaisesLate:
 class NotALaw:
     """No step method."""
 
-    def __init__(self, spec: ControllerSpec) -> None:
+    def __init__(self, spec: LawSpec) -> None:
         pass
 
 
 class RaisesAtBuild:
-    def __init__(self, spec: ControllerSpec) -> None:
+    def __init__(self, spec: LawSpec) -> None:
         raise RuntimeError("no config for me")
 
     def step(self) -> None:
