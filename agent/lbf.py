@@ -428,8 +428,8 @@ class PaperParams:
     neighbour_radius: Mapping[int, float] = field(default_factory=dict)
 
 
-#: phi-dot methods as small ints, for the per-step branch
-_PHI_DOT_MODES = {"zero": 0, "finite_difference": 1, "analytic": 2}
+#: phi-dot methods as small ints, for the per-step branch (and the fast engine's arrays)
+PHI_DOT_MODES = {"zero": 0, "finite_difference": 1, "analytic": 2}
 
 # What the float path needs from PaperParams, computed once per params object:
 # (params, gx, gy, k, -lambda, hold_gradient, phi-dot mode, inverse, precomputed static
@@ -469,7 +469,7 @@ def _fast_params(p: PaperParams) -> _Fast:
         p.k,
         -p.lam,
         p.hold_gradient,
-        _PHI_DOT_MODES.get(p.phi_dot, -1),
+        PHI_DOT_MODES.get(p.phi_dot, -1),
         p.inverse,
         pre,
         ndd,

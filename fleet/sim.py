@@ -139,7 +139,7 @@ AUTO_AGENTS_NUMPY = 24
 
 def fast_unsupported(sc: Scenario) -> str | None:
     """The option of ``sc`` the fast engine does not implement, or None."""
-    from fleet.fast.plan import unsupported
+    from fleet.fast.arrays import unsupported
 
     return unsupported(sc, numba=importlib.util.find_spec("numba") is not None)
 

@@ -18,7 +18,6 @@ counts at every step, the kernels count instead, and the driver hands them to th
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Callable
 from typing import Any, cast
@@ -31,7 +30,17 @@ from fleet.core.errors import BadInputError
 from fleet.core.record import Recorder
 from fleet.core.wire import LinkCount, Step
 from fleet.fast import kernel
-from fleet.fast.plan import Plan, make_plan, unsupported
+from fleet.fast.arrays import (
+    Rows,
+    ScenarioArrays,
+    State,
+    n_links,
+    new_rows,
+    new_state,
+    row_values,
+    scenario_arrays,
+    unsupported,
+)
 from fleet.result import SimResult, WatchesMonitor
 from fleet.supervisor.monitor import GOAL_REACHED, Monitor, StepCheck
 
@@ -47,100 +56,20 @@ CALL_WORK = 1 << 22
 PARALLEL_AGENTS = int(os.environ.get("FLEET_FAST_PARALLEL_AGENTS", "0")) or 1 << 62
 
 
-def _row_values(plan: Plan) -> int:
-    return int(8 * plan.n + 3 * plan.ln_j.shape[0] + plan.pr_a.shape[0] + plan.ob_a.shape[0])
-
-
-class _Buffers:
-    """The kernels' state and row buffers, all numpy arrays."""
-
-    def __init__(self, plan: Plan, rows: int, parallel: bool, rec: bool) -> None:
-        n = plan.n
-        nl = plan.ln_j.shape[0]
-        f = np.float64
-        self.px = plan.x0.copy()
-        self.py = plan.y0.copy()
-        self.pth = plan.th0.copy()
-        self.up = np.ones(nl, dtype=np.bool_)
-        self.hx = np.zeros(nl, dtype=f)
-        self.hy = np.zeros(nl, dtype=f)
-        self.noise = plan.noise
-        self.nbuf = np.zeros(max(1 << 16, 8 * nl) if plan.noise > 0.0 else 0, dtype=f)
-        self.npos = np.full(1, self.nbuf.shape[0], dtype=np.int64)  # empty: refill first
-        # the neighbour memory: links used, time of the last delivery (NaN: none yet), and
-        # the run's per-link counts (the monitor's age statistics, the radio's messages)
-        self.use = np.zeros(nl, dtype=np.bool_)
-        self.mem_t = np.full(nl, math.nan, dtype=f)
-        self.age_sum = np.zeros(nl, dtype=np.int64)  # in steps
-        self.age_n = np.zeros(nl, dtype=np.int64)
-        self.age_max = np.zeros(nl, dtype=np.int64)
-        self.sent = np.zeros(nl, dtype=np.int64)
-        self.prev_up = np.ones(nl, dtype=np.bool_)
-        self.reached = np.zeros(n, dtype=np.bool_)
-        self.mins = np.full(3, math.inf, dtype=f)
-        # the constraints violated at the last step computed: the monitor's violated set
-        self.viol = (
-            np.zeros(plan.pr_a.shape[0], dtype=np.bool_),
-            np.zeros(plan.ob_a.shape[0], dtype=np.bool_),
-            np.zeros(n, dtype=np.bool_),
-        )
-        self.phi_prev = np.full(n, math.nan, dtype=f)
-        self.t_prev = np.full(n, math.nan, dtype=f)
-        st_n = np.diff(plan.st_off)
-        ln_n = np.diff(plan.ln_off)
-        width = int((st_n + ln_n).max()) if n else 1
-        depth = n if parallel else 1
-        self.scr = np.zeros((depth, 6, max(width, 1)), dtype=f)
-        self.prev_hx = np.zeros(nl, dtype=f)
-        self.prev_hy = np.zeros(nl, dtype=f)
-        self.prev_has = np.zeros(nl, dtype=np.bool_)
-        self.cu = np.zeros(n, dtype=f)
-        self.com = np.zeros(n, dtype=f)
-        self.rx = np.zeros((rows, n), dtype=f)
-        self.ry = np.zeros_like(self.rx)
-        self.rth = np.zeros_like(self.rx)
-        self.ru = np.zeros_like(self.rx)
-        self.rom = np.zeros_like(self.rx)
-        self.rv = np.zeros_like(self.rx)
-        self.rphi = np.zeros_like(self.rx)
-        self.rst = np.zeros((rows, n), dtype=np.int64)
-        self.rup = np.zeros((rows, nl), dtype=np.bool_)
-        self.ruse = np.zeros((rows, nl), dtype=np.bool_)
-        self.rage = np.zeros((rows, nl), dtype=np.int64)  # ages in steps
-        crow = rows if rec else 1
-        self.rca = np.zeros((crow, plan.pr_a.shape[0]), dtype=f)
-        self.rco = np.zeros((crow, plan.ob_a.shape[0]), dtype=f)
-        self.rcr = np.zeros((crow, n), dtype=f)
-
-
-def _args(plan: Plan, b: _Buffers, stop_when_done: bool, rec: bool) -> tuple[Any, ...]:
-    """Everything after ``(k0, last, resume, chunk)`` in kernel.run's order."""
-    p = plan
-    return (
-        stop_when_done, rec, p.dt, b.px, b.py, b.pth, b.up, b.hx, b.hy, b.noise, b.nbuf,
-        b.npos, b.use, b.mem_t, p.timeout, b.age_sum, b.age_n, b.age_max, b.sent, b.prev_up,
-        b.reached, b.mins,
-        b.viol, b.phi_prev, b.t_prev, p.gx, p.gy, p.k, p.neg_lam, p.st_off, p.st_px, p.st_py,
-        p.st_dd, p.st_s, p.st_cg, p.st_a, p.st_b, p.st_icg, p.st_err, p.ln_off, p.ln_i,
-        p.ln_j, p.ln_dd, p.r2, p.inverse, p.mode, p.hold, p.dm1, p.e_scale, p.e_v, p.pr_a,
-        p.pr_b, p.pr_dd, p.ob_a, p.ob_px, p.ob_py, p.ob_dd, p.rg_px, p.rg_py, p.rg_dd,
-        p.proximity, p.tol, b.scr, b.prev_hx, b.prev_hy, b.prev_has, b.cu, b.com, b.rx, b.ry,
-        b.rth, b.ru, b.rom, b.rv, b.rphi, b.rst, b.rup, b.ruse, b.rage, b.rca, b.rco, b.rcr,
-    )  # fmt: skip
-
-
 class _Heard:
     """Each agent's neighbours used at a step and their ages (run_sim's ``heard`` and
     ``ages``) from the kernels' per-link flags, cheaply: the lists rebuilt only when the
     links used change, and the ages of the positions held (used out of range) only; a
     position of a link in range is delivered now, so its age is 0 steps."""
 
-    def __init__(self, plan: Plan, ids: list[int]) -> None:
-        off = plan.ln_off.tolist()
-        jj = plan.ln_j.tolist()
+    def __init__(self, arrays: ScenarioArrays, ids: list[int]) -> None:
+        off = arrays.law.ln_off.tolist()
+        jj = arrays.radio.ln_j.tolist()
         self._off = off
-        self._links = [[(m, ids[jj[m]]) for m in range(off[a], off[a + 1])] for a in range(plan.n)]
-        self._ln_i = plan.ln_i
+        self._links = [
+            [(m, ids[jj[m]]) for m in range(off[a], off[a + 1])] for a in range(arrays.n)
+        ]
+        self._ln_i = arrays.radio.ln_i
         self._key: list[bool] | None = None
         self._heard: list[list[int]] = []
         self._fresh: list[list[int]] = []
@@ -165,14 +94,20 @@ class _Heard:
             out[a] = [v for v, u in zip(age[lo:hi].tolist(), used, strict=True) if u]
         return out
 
-    def row(self, b: _Buffers, row: int) -> tuple[list[list[int]], list[list[int]]]:
+    def row(self, r: Rows, row: int) -> tuple[list[list[int]], list[list[int]]]:
         """The heard lists and ages of row ``row`` of the buffers."""
-        held = np.logical_and(b.ruse[row], ~b.rup[row])
+        held = np.logical_and(r.use[row], ~r.up[row])
         if not held.any():
-            up = b.rup[row].tolist()
-            return self.heard(up), self.ages(up, None, b.rage[row])
-        use = b.ruse[row].tolist()
-        return self.heard(use), self.ages(use, held, b.rage[row])
+            up = r.up[row].tolist()
+            return self.heard(up), self.ages(up, None, r.age[row])
+        use = r.use[row].tolist()
+        return self.heard(use), self.ages(use, held, r.age[row])
+
+
+def _commands(r: Rows, row: int) -> list[Command]:
+    """The commands of row ``row``: (u, omega, V, phi, status) per agent."""
+    cols = (r.u[row], r.omega[row], r.V[row], r.phi[row], r.status[row])
+    return cast(list[Command], list(zip(*(c.tolist() for c in cols), strict=True)))
 
 
 class _StepWriter:
@@ -185,25 +120,25 @@ class _StepWriter:
         self.ids = list(sc.ids)
         self._h = heard
 
-    def write(self, b: _Buffers, k0: int, rows: int) -> None:
+    def write(self, b: Rows, k0: int, rows: int) -> None:
         """Rows ``0:rows`` as the quiet steps ``k0, k0 + 1, ...`` (no events)."""
         if rows <= 0:
             return
-        xs = b.rx[:rows].tolist()
-        ys = b.ry[:rows].tolist()
-        ths = b.rth[:rows].tolist()
-        us = b.ru[:rows].tolist()
-        oms = b.rom[:rows].tolist()
-        vs = b.rv[:rows].tolist()
-        phis = b.rphi[:rows].tolist()
-        sts = b.rst[:rows].tolist()
-        ups = b.rup[:rows].tolist()
+        xs = b.x[:rows].tolist()
+        ys = b.y[:rows].tolist()
+        ths = b.theta[:rows].tolist()
+        us = b.u[:rows].tolist()
+        oms = b.omega[:rows].tolist()
+        vs = b.V[:rows].tolist()
+        phis = b.phi[:rows].tolist()
+        sts = b.status[:rows].tolist()
+        ups = b.up[:rows].tolist()
         # the links used are the links up but on a row with a position held (out of range)
-        held = np.logical_and(b.ruse[:rows], ~b.rup[:rows])
+        held = np.logical_and(b.use[:rows], ~b.up[:rows])
         held_rows = set(np.flatnonzero(held.any(axis=1)).tolist())
-        cas = b.rca[:rows].tolist()
-        cos = b.rco[:rows].tolist()
-        crs = b.rcr[:rows].tolist()
+        cas = b.c_agents[:rows].tolist()
+        cos = b.c_obstacles[:rows].tolist()
+        crs = b.c_region[:rows].tolist()
         write = self.recorder.write_step
         dt = self.dt
         h = self._h
@@ -211,12 +146,12 @@ class _StepWriter:
             k = k0 + r
             up = ups[r]
             if r in held_rows:
-                use = b.ruse[r].tolist()
+                use = b.use[r].tolist()
                 heard = h.heard(use)
-                ages = h.ages(use, held[r], b.rage[r])
+                ages = h.ages(use, held[r], b.age[r])
             else:
                 heard = h.heard(up)
-                ages = h.ages(up, None, b.rage[r])
+                ages = h.ages(up, None, b.age[r])
             cmd = list(zip(us[r], oms[r], vs[r], phis[r], sts[r], strict=True))
             write(
                 Step(
@@ -238,7 +173,7 @@ class _StepWriter:
 
     def write_checked(
         self,
-        b: _Buffers,
+        b: Rows,
         k: int,
         row: int,
         up: list[bool],
@@ -247,26 +182,13 @@ class _StepWriter:
         check: StepCheck,
     ) -> None:
         """The step the monitor observed, with its constraint values and events."""
-        cmd = cast(
-            list[Command],
-            list(
-                zip(
-                    b.ru[row].tolist(),
-                    b.rom[row].tolist(),
-                    b.rv[row].tolist(),
-                    b.rphi[row].tolist(),
-                    b.rst[row].tolist(),
-                    strict=True,
-                )
-            ),
-        )
         step = Step(
             k=k,
             t=k * self.dt,
-            x=b.rx[row].tolist(),
-            y=b.ry[row].tolist(),
-            theta=b.rth[row].tolist(),
-            cmd=cmd,
+            x=b.x[row].tolist(),
+            y=b.y[row].tolist(),
+            theta=b.theta[row].tolist(),
+            cmd=_commands(b, row),
             heard=heard,
             links=up,
             age_steps=ages,
@@ -281,6 +203,147 @@ class _StepWriter:
 RunFn = Callable[..., tuple[int, int, int]]
 
 
+def _kernel_run(sc: Scenario, arrays: ScenarioArrays, backend: str) -> tuple[RunFn, str, bool]:
+    """The loop for ``backend`` ("auto": numba when it is installed), the backend, and
+    whether it runs the commands across threads. Bad input for a scenario the backend cannot
+    run."""
+    from fleet.fast import vector
+
+    if backend == "auto":
+        backend = "numba" if kernel.HAVE_NUMBA else "numpy"
+    if backend == "numba" and not kernel.HAVE_NUMBA:
+        raise RuntimeError("the numba backend needs numba: pip install -e '.[fast]'")
+    missing = unsupported(sc, numba=backend == "numba")
+    if missing is not None:
+        raise BadInputError(f"the fast engine's {backend} backend does not support {missing}")
+    if backend == "numba":
+        parallel = arrays.n >= PARALLEL_AGENTS
+        return (kernel.run_par if parallel else kernel.run), backend, parallel
+    if backend == "numpy":
+        return vector.make_run(arrays), backend, False
+    raise ValueError(f"unknown fast backend {backend!r}")
+
+
+class _FastRun:
+    """One run of the fast engine: the kernels' loop over the quiet steps, the monitor at the
+    others, the record written from the row buffers."""
+
+    def __init__(
+        self,
+        sc: Scenario,
+        recorder: Recorder | None,
+        progress: Callable[[int, int], None] | None,
+        backend: str,
+    ) -> None:
+        self.sc = sc
+        self.arrays = arrays = scenario_arrays(sc)
+        self.run, backend, parallel = _kernel_run(sc, arrays, backend)
+        self.rec = rec = recorder is not None
+        values = row_values(arrays)
+        self.state: State = new_state(arrays, parallel)
+        self.rows: Rows = new_rows(
+            arrays, max(1, min(256, ROW_BUDGET // max(values, 1))) if rec else 1, rec
+        )
+        self.chunk = max(1, CALL_WORK // max(values + n_links(arrays), 1))
+        if not rec and backend == "numpy":
+            self.chunk = 1 << 30
+        self.monitor = Monitor(sc)
+        if isinstance(progress, WatchesMonitor):
+            progress.watch(self.monitor)
+        self.progress = progress
+        self.next_progress = 0
+        self.ids = list(sc.ids)
+        self.heard = _Heard(arrays, self.ids)
+        self.writer = _StepWriter(sc, recorder, self.heard) if recorder is not None else None
+        self.index = {a: n for n, a in enumerate(self.ids)}
+        self.rng = np.random.default_rng(sc.run.seed)  # WorldModel's: the same noise, in order
+
+    def loop(self) -> tuple[int, str]:
+        """Runs to the end: the last step and the reason."""
+        last = self.sc.steps
+        stop_when_done = self.sc.run.stop_when_done
+        k = 0
+        resume = False
+        while True:
+            self._refill_noise()
+            code, k_at, rows_used = self.run(
+                k, last, resume, self.chunk, stop_when_done, self.rec, self.arrays, self.state,
+                self.rows,
+            )  # fmt: skip
+            k_first = k + 1 if resume else k
+            if code == kernel.EVENT:
+                if self.writer is not None:
+                    self.writer.write(self.rows, k_first, rows_used - 1)
+                k = k_at
+                self._observe(k, rows_used - 1)
+                self._progress(k, last)
+                if stop_when_done and self.monitor.all_reached():
+                    return k, "all_reached"
+                if k >= last:
+                    return k, "horizon"
+                resume = True
+            else:
+                if self.writer is not None:
+                    self.writer.write(self.rows, k_first, rows_used)
+                k = k_at
+                resume = False
+                self._progress(k, last)
+
+    def _refill_noise(self) -> None:
+        s = self.state
+        pos = int(s.npos[0])
+        if self.arrays.radio.noise > 0.0 and pos + 2 * n_links(self.arrays) > s.nbuf.shape[0]:
+            rest = s.nbuf.shape[0] - pos
+            s.nbuf[:rest] = s.nbuf[pos:]
+            s.nbuf[rest:] = self.rng.normal(0.0, self.arrays.radio.noise, s.nbuf.shape[0] - rest)
+            s.npos[0] = 0
+
+    def _observe(self, k: int, row: int) -> None:
+        """Step ``k`` (row ``row`` of the buffers) to the monitor, and to the record."""
+        s = self.state
+        poses = list(zip(s.px.tolist(), s.py.tolist(), s.pth.tolist(), strict=True))
+        up = s.up.tolist()
+        heard, ages = self.heard.row(self.rows, row)
+        ids = self.ids
+        check = self.monitor.observe(
+            k,
+            k * self.sc.run.dt,
+            poses,
+            dict(zip(ids, heard, strict=True)),
+            up,
+            age_steps=dict(zip(ids, ages, strict=True)),
+            stopped=[],
+            dead=[],
+        )
+        for ev in check.events:
+            if ev.kind == GOAL_REACHED:
+                s.reached[self.index[ev.agents[0]]] = True
+        if self.writer is not None:
+            self.writer.write_checked(self.rows, k, row, up, heard, ages, check)
+
+    def _progress(self, k: int, last: int) -> None:
+        if self.progress is not None and k >= self.next_progress:
+            self.progress(k, last)
+            self.next_progress = (k // 200 + 1) * 200
+
+    def result(self, k: int, reason: str) -> SimResult:
+        """The outcome, the monitor told what the kernels counted."""
+        s = self.state
+        monitor = self.monitor
+        # the quiet steps' minima (the monitor saw only the others)
+        mins = s.mins.tolist()
+        monitor.min_c_agents = min(monitor.min_c_agents, mins[0])
+        monitor.min_c_obstacles = min(monitor.min_c_obstacles, mins[1])
+        monitor.min_c_region = min(monitor.min_c_region, mins[2])
+        # the age statistics of every step, counted by the kernels in step order as the
+        # monitor counts them (the monitor's own, of the steps it saw, are a part of them)
+        monitor.set_link_ages(s.age_sum.tolist(), s.age_n.tolist(), s.age_max.tolist())
+        # the perfect radio: a message a step on each link in range, every one delivered
+        stats = monitor.link_stats([LinkCount(c, c, 0, 0) for c in s.sent.tolist()])
+        positions = list(zip(s.px.tolist(), s.py.tolist(), strict=True))
+        return SimResult(k + 1, reason, monitor, monitor.errors(positions), stats)
+
+
 def run_fast(
     sc: Scenario,
     recorder: Recorder | None = None,
@@ -292,105 +355,6 @@ def run_fast(
 
     ``backend``: "numba" (the compiled kernels; needs the ``fast`` extra), "numpy" (numpy
     across agents and links), or "auto" (numba when it is installed)."""
-    from fleet.fast import vector
-
-    if backend == "auto":
-        backend = "numba" if kernel.HAVE_NUMBA else "numpy"
-    if backend == "numba" and not kernel.HAVE_NUMBA:
-        raise RuntimeError("the numba backend needs numba: pip install -e '.[fast]'")
-    missing = unsupported(sc, numba=backend == "numba")
-    if missing is not None:
-        raise BadInputError(f"the fast engine's {backend} backend does not support {missing}")
-    plan = make_plan(sc)
-    rec = recorder is not None
-    parallel = backend == "numba" and plan.n >= PARALLEL_AGENTS
-    run: RunFn
-    if backend == "numba":
-        run = kernel.run_par if parallel else kernel.run
-    elif backend == "numpy":
-        run = vector.make_run(plan)
-    else:
-        raise ValueError(f"unknown fast backend {backend!r}")
-    row_values = _row_values(plan)
-    rows = max(1, min(256, ROW_BUDGET // max(row_values, 1))) if rec else 1
-    b = _Buffers(plan, rows, parallel, rec)
-    args = _args(plan, b, sc.run.stop_when_done, rec)
-    chunk = max(1, CALL_WORK // max(row_values + int(plan.ln_j.shape[0]), 1))
-    if not rec and backend == "numpy":
-        chunk = 1 << 30
-    monitor = Monitor(sc)
-    if isinstance(progress, WatchesMonitor):
-        progress.watch(monitor)
-    ids = list(sc.ids)
-    heard_of = _Heard(plan, ids)
-    writer = _StepWriter(sc, recorder, heard_of) if recorder is not None else None
-    index = {a: n for n, a in enumerate(ids)}
-    last = sc.steps
-    dt = sc.run.dt
-    stop_when_done = sc.run.stop_when_done
-    reason = "horizon"
-    k = 0
-    resume = False
-    next_progress = 0
-    rng = np.random.default_rng(sc.run.seed)  # WorldModel's: the same noise, in order
-    need = 2 * int(plan.ln_j.shape[0])
-    while True:
-        if b.noise > 0.0 and int(b.npos[0]) + need > b.nbuf.shape[0]:
-            rest = b.nbuf.shape[0] - int(b.npos[0])
-            b.nbuf[:rest] = b.nbuf[int(b.npos[0]) :]
-            b.nbuf[rest:] = rng.normal(0.0, b.noise, b.nbuf.shape[0] - rest)
-            b.npos[0] = 0
-        code, k_at, rows_used = run(k, last, resume, chunk, *args)
-        k_first = k + 1 if resume else k
-        if code == kernel.EVENT:
-            if writer is not None:
-                writer.write(b, k_first, rows_used - 1)
-            k = k_at
-            row = rows_used - 1
-            poses = list(zip(b.px.tolist(), b.py.tolist(), b.pth.tolist(), strict=True))
-            up = b.up.tolist()
-            heard, ages = heard_of.row(b, row)
-            check = monitor.observe(
-                k,
-                k * dt,
-                poses,
-                dict(zip(ids, heard, strict=True)),
-                up,
-                age_steps=dict(zip(ids, ages, strict=True)),
-                stopped=[],
-                dead=[],
-            )
-            for ev in check.events:
-                if ev.kind == GOAL_REACHED:
-                    b.reached[index[ev.agents[0]]] = True
-            if writer is not None:
-                writer.write_checked(b, k, row, up, heard, ages, check)
-            if progress is not None and k >= next_progress:
-                progress(k, last)
-                next_progress = (k // 200 + 1) * 200
-            if stop_when_done and monitor.all_reached():
-                reason = "all_reached"
-                break
-            if k >= last:
-                break
-            resume = True
-        else:
-            if writer is not None:
-                writer.write(b, k_first, rows_used)
-            k = k_at
-            resume = False
-            if progress is not None and k >= next_progress:
-                progress(k, last)
-                next_progress = (k // 200 + 1) * 200
-    # the quiet steps' minima (the monitor saw only the others)
-    mins = b.mins.tolist()
-    monitor.min_c_agents = min(monitor.min_c_agents, mins[0])
-    monitor.min_c_obstacles = min(monitor.min_c_obstacles, mins[1])
-    monitor.min_c_region = min(monitor.min_c_region, mins[2])
-    # the age statistics of every step, counted by the kernels in step order as the monitor
-    # counts them (the monitor's own, of the steps it saw, are a part of them)
-    monitor.set_link_ages(b.age_sum.tolist(), b.age_n.tolist(), b.age_max.tolist())
-    # the perfect radio: a message a step on each link in range, every one delivered
-    stats = monitor.link_stats([LinkCount(c, c, 0, 0) for c in b.sent.tolist()])
-    positions = list(zip(b.px.tolist(), b.py.tolist(), strict=True))
-    return SimResult(k + 1, reason, monitor, monitor.errors(positions), stats)
+    run = _FastRun(sc, recorder, progress, backend)
+    k, reason = run.loop()
+    return run.result(k, reason)

@@ -1,8 +1,12 @@
 """The fast engine's loop kernel: whole steps of a run (sense, control, monitor, move) in loops
-over flat arrays, compiled by numba when it is installed (``pip install -e '.[fast]'``).
+over arrays, compiled by numba when it is installed (``pip install -e '.[fast]'``).
 
-Each function repeats, operation for operation, the scalar code it stands for, so that both
-make the same floats from the same inputs:
+The kernels read the structures of :mod:`fleet.fast.arrays`: the run's constants
+(:class:`~fleet.fast.arrays.ScenarioArrays`, the law's part a
+:class:`~fleet.fast.arrays.LawArrays`), its :class:`~fleet.fast.arrays.State` and the record's
+:class:`~fleet.fast.arrays.Rows`, each a named tuple of arrays. Each function repeats,
+operation for operation, the scalar code it stands for, so that both make the same floats from
+the same inputs:
 
   :func:`lbf`         agent.lbf.lbf_eval (every case: blocked goal, overshoot, saturation,
                       a float error turned into SATURATED as PaperLaw.step does)
@@ -16,12 +20,17 @@ make the same floats from the same inputs:
   :func:`hypot`       CPython's math.hypot (libm's differs in the last bit now and then)
   :func:`advance`     world.kinematics.step_all (its scalar loop)
 
+The paper's law's part (:func:`commands`, and :func:`command`, :func:`lbf` and
+:func:`phi_dot_analytic` under it) is one of the law's mirrors, listed with the others in
+:data:`fleet.fast.mirrors.MIRRORS` and held to them by one test.
+
 :func:`run` steps until a step that is not quiet (the driver then gives that step to the real
 Monitor), a full record batch, or the last step; :data:`run_par` is the same loop with the
-commands across threads. Compiled without fast-math, on the C library's log, pow, tanh,
-atan2, sin and cos, as CPython's math: the records of both engines are the same bit for bit.
-Without numba these are plain Python functions (correct, slow); the driver then uses the
-numpy steps of :mod:`fleet.fast.vector` inside the same loop.
+commands across threads (:data:`commands_par`: the same body as :func:`commands`). Compiled
+without fast-math, on the C library's log, pow, tanh, atan2, sin and cos, as CPython's math:
+the records of both engines are the same bit for bit. Without numba these are plain Python
+functions (correct, slow); the driver then uses the numpy steps of :mod:`fleet.fast.vector`
+inside the same loop.
 """
 
 from __future__ import annotations
@@ -34,16 +43,26 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from fleet.fast.arrays import LawArrays, MonitorArrays, RadioArrays, Rows, ScenarioArrays, State
+
 # status flags, as agent.lbf
 HOLD = 1
 BLOCKED = 2
 OVERSHOOT = 4
 SATURATED = 8
 BAD = 16
+#: beside SATURATED: a float error in lbf_eval (PaperLaw.step's defined answer to it)
+FLOAT_ERROR = 1024
 
 # what run() stopped at
 EVENT = 1  # a step that is not quiet, or the last one: computed, not yet moved on from
 BATCH = 2  # the record buffer is full or the chunk of steps is done: the next step is k
+
+# what one constraint came to, in lbf and phi_dot_analytic
+TERM = 0  # a term of eq. (8)
+SKIP = 1  # no term: a blocked goal's barrier, which vanishes where c >= 1
+OVER = 2  # violated (c <= 0): OVERSHOOT, escape along grad c
+ERR = 3  # lbf_eval raised here (a division by zero, a log of 0): a float error
 
 #: a goal distance this close to the tolerance counts as "maybe reached": the driver asks
 #: the monitor (whose hypot may round differently from the kernel's)
@@ -74,7 +93,8 @@ def _jit(fn: Fn) -> Fn:
 
 def _jit_inline(fn: Fn) -> Fn:
     """Compiled into its callers (numba IR inlining): no call, and no reference counting of
-    the dozens of arrays a per-agent function takes, which costs more than its arithmetic."""
+    the arrays of the structures a per-agent function takes, which costs more than its
+    arithmetic. A split into such pieces costs nothing at run time."""
     if numba is None:
         return fn
     out: Fn = numba.njit(cache=True, error_model="numpy", nogil=True, inline="always")(fn)
@@ -154,188 +174,166 @@ def hypot(x: float, y: float) -> float:
     return h / scale
 
 
+# --- the paper's law: lbf_eval ----------------------------------------------------------------
+
+
 @_jit_inline
-def lbf(
-    i: int,
+def _blocked_term(
+    cc: float, gcx: float, gcy: float, inverse: bool
+) -> tuple[int, float, float, float]:
+    """A constraint that covers the goal: lbf_eval's bare barrier, shifted to vanish where
+    c >= 1; ``(code, rho, grad rho)``, code TERM, SKIP or ERR."""
+    if inverse:
+        b = 1.0 / cc
+        if b <= 1.0:
+            return SKIP, 0.0, 0.0, 0.0
+        rho = b - 1.0
+        c2 = cc * cc
+        if c2 == 0.0:
+            return ERR, 0.0, 0.0, 0.0
+        k = -1.0 / c2
+    else:
+        if cc >= 1.0:
+            return SKIP, 0.0, 0.0, 0.0
+        if cc == 0.0:
+            return ERR, 0.0, 0.0, 0.0
+        rho = -math.log(cc)
+        k = -1.0 / cc
+    return TERM, rho, k * gcx, k * gcy
+
+
+@_jit_inline
+def _recentred_term(
+    cc: float,
+    cg: float,
+    icg: float,
+    a: float,
+    b: float,
+    gcx: float,
+    gcy: float,
+    ex: float,
+    ey: float,
+    inverse: bool,
+) -> tuple[int, float, float, float]:
+    """A constraint with its goal side (cg, icg = 1/cg, (a, b) = kg grad c at the goal):
+    lbf_eval's recentred barrier (eqs. 3, 6); ``(code, rho, grad rho)``, code TERM or ERR."""
+    if inverse:
+        c2 = cc * cc
+        if c2 == 0.0:
+            return ERR, 0.0, 0.0, 0.0
+        rho = 1.0 / cc - icg
+        k = -1.0 / c2
+    else:
+        q = cc / cg
+        if q == 0.0:
+            return ERR, 0.0, 0.0, 0.0
+        rho = -math.log(q)
+        k = -1.0 / cc
+    rho = rho - (a * ex + b * ey)
+    return TERM, rho, k * gcx - a, k * gcy - b
+
+
+@_jit_inline
+def _static_term(
+    law: LawArrays, c: int, x: float, y: float, ex: float, ey: float
+) -> tuple[int, bool, float, float, float]:
+    """Static circle ``c`` at (x, y): ``(code, blocked, rho, gx, gy)``, (gx, gy) grad rho of
+    a TERM, grad c of an OVER; its goal side precomputed (fleet.fast.arrays)."""
+    s = law.st_s[c]
+    dx = x - law.st_px[c]
+    dy = y - law.st_py[c]
+    cc = s * (dx * dx + dy * dy - law.st_dd[c])
+    gcx = 2.0 * s * dx
+    gcy = 2.0 * s * dy
+    if cc <= 0.0:
+        return OVER, False, 0.0, gcx, gcy
+    if law.st_cg[c] <= 0.0:
+        code, rho, grx, gry = _blocked_term(cc, gcx, gcy, law.inverse)
+        return code, True, rho, grx, gry
+    if law.st_err[c]:
+        return ERR, False, 0.0, 0.0, 0.0
+    code, rho, grx, gry = _recentred_term(
+        cc, law.st_cg[c], law.st_icg[c], law.st_a[c], law.st_b[c], gcx, gcy, ex, ey, law.inverse
+    )
+    return code, False, rho, grx, gry
+
+
+@_jit_inline
+def _link_term(
+    law: LawArrays,
+    n_: int,
     x: float,
     y: float,
     gx: float,
     gy: float,
-    hx: Any,
-    hy: Any,
-    use: Any,
-    st_off: Any,
-    st_px: Any,
-    st_py: Any,
-    st_dd: Any,
-    st_s: Any,
-    st_cg: Any,
-    st_a: Any,
-    st_b: Any,
-    st_icg: Any,
-    st_err: Any,
-    ln_off: Any,
-    ln_dd: Any,
-    inverse: bool,
-    dm1: float,
-    e_scale: float,
-    e_v: float,
-    scr: Any,
-) -> tuple[float, float, float, int, float, float]:
-    """``(v, dv/dx, dv/dy, status, escx, escy)`` of agent ``i``, as lbf_eval makes them from
-    its static circles and the neighbours it uses (``use``: per link, the memory's positions
-    no older than the timeout, see :func:`remember`), at the positions last heard over each
-    link (hx, hy: per link); scr: scratch rows 0-2."""
-    status = 0
-    escx = 0.0
-    escy = 0.0
-    err = False
-    nt = 0
-    ex = x - gx
-    ey = y - gy
-    for c in range(st_off[i], st_off[i + 1]):
-        s = st_s[c]
-        dx = x - st_px[c]
-        dy = y - st_py[c]
-        cc = s * (dx * dx + dy * dy - st_dd[c])
-        gcx = 2.0 * s * dx
-        gcy = 2.0 * s * dy
-        if cc <= 0.0:
-            status |= OVERSHOOT
-            n = hypot(gcx, gcy)
-            if n > 0.0:
-                escx += gcx / n
-                escy += gcy / n
-            continue
-        if st_cg[c] <= 0.0:
-            status |= BLOCKED
-            if inverse:
-                b = 1.0 / cc
-                if b <= 1.0:
-                    continue
-                rho = b - 1.0
-                c2 = cc * cc
-                if c2 == 0.0:
-                    err = True
-                    continue
-                k = -1.0 / c2
-            else:
-                if cc >= 1.0:
-                    continue
-                if cc == 0.0:
-                    err = True
-                    continue
-                rho = -math.log(cc)
-                k = -1.0 / cc
-            grx = k * gcx
-            gry = k * gcy
-        else:
-            if st_err[c]:
-                err = True
-                continue
-            a = st_a[c]
-            b = st_b[c]
-            if inverse:
-                c2 = cc * cc
-                if c2 == 0.0:
-                    err = True
-                    continue
-                rho = 1.0 / cc - st_icg[c]
-                k = -1.0 / c2
-            else:
-                q = cc / st_cg[c]
-                if q == 0.0:
-                    err = True
-                    continue
-                rho = -math.log(q)
-                k = -1.0 / cc
-            rho = rho - (a * ex + b * ey)
-            grx = k * gcx - a
-            gry = k * gcy - b
-        scr[0, nt] = rho * rho
-        scr[1, nt] = 2.0 * rho * grx
-        scr[2, nt] = 2.0 * rho * gry
-        nt += 1
-    for n_ in range(ln_off[i], ln_off[i + 1]):
-        if not use[n_]:
-            continue
-        nx = hx[n_]
-        ny = hy[n_]
-        if not (math.isfinite(nx) and math.isfinite(ny)):
-            status |= BAD
-            continue
-        dd = ln_dd[n_]
-        dx = x - nx
-        dy = y - ny
-        cc = dx * dx + dy * dy - dd
-        gcx = 2.0 * dx
-        gcy = 2.0 * dy
-        if cc <= 0.0:
-            status |= OVERSHOOT
-            n = hypot(gcx, gcy)
-            if n > 0.0:
-                escx += gcx / n
-                escy += gcy / n
-            continue
-        qx = gx - nx
-        qy = gy - ny
-        cg = qx * qx + qy * qy - dd
-        if cg <= 0.0:
-            status |= BLOCKED
-            if inverse:
-                b = 1.0 / cc
-                if b <= 1.0:
-                    continue
-                rho = b - 1.0
-                c2 = cc * cc
-                if c2 == 0.0:
-                    err = True
-                    continue
-                k = -1.0 / c2
-            else:
-                if cc >= 1.0:
-                    continue
-                if cc == 0.0:
-                    err = True
-                    continue
-                rho = -math.log(cc)
-                k = -1.0 / cc
-            grx = k * gcx
-            gry = k * gcy
-        else:
-            gcgx = 2.0 * qx
-            gcgy = 2.0 * qy
-            if inverse:
-                c2 = cc * cc
-                g2 = cg * cg
-                if c2 == 0.0 or g2 == 0.0:
-                    err = True
-                    continue
-                rho = 1.0 / cc - 1.0 / cg
-                k = -1.0 / c2
-                kg = -1.0 / g2
-            else:
-                q = cc / cg
-                if q == 0.0:
-                    err = True
-                    continue
-                rho = -math.log(q)
-                k = -1.0 / cc
-                kg = -1.0 / cg
-            a = kg * gcgx
-            b = kg * gcgy
-            rho = rho - (a * ex + b * ey)
-            grx = k * gcx - a
-            gry = k * gcy - b
-        scr[0, nt] = rho * rho
-        scr[1, nt] = 2.0 * rho * grx
-        scr[2, nt] = 2.0 * rho * gry
-        nt += 1
+    nx: float,
+    ny: float,
+) -> tuple[int, bool, float, float, float]:
+    """The neighbour heard over link ``n_``, at (nx, ny): as :func:`_static_term` (s = +1),
+    its goal side computed here, as fleet.fast.arrays computes a static circle's."""
+    dd = law.ln_dd[n_]
+    dx = x - nx
+    dy = y - ny
+    cc = dx * dx + dy * dy - dd
+    gcx = 2.0 * dx
+    gcy = 2.0 * dy
+    if cc <= 0.0:
+        return OVER, False, 0.0, gcx, gcy
+    qx = gx - nx
+    qy = gy - ny
+    cg = qx * qx + qy * qy - dd
+    if cg <= 0.0:
+        code, rho, grx, gry = _blocked_term(cc, gcx, gcy, law.inverse)
+        return code, True, rho, grx, gry
+    if law.inverse:
+        g2 = cg * cg
+        if g2 == 0.0:
+            return ERR, False, 0.0, 0.0, 0.0
+        kg = -1.0 / g2
+    else:
+        kg = -1.0 / cg
+    a = kg * (2.0 * qx)
+    b = kg * (2.0 * qy)
+    code, rho, grx, gry = _recentred_term(
+        cc, cg, 1.0 / cg, a, b, gcx, gcy, x - gx, y - gy, law.inverse
+    )
+    return code, False, rho, grx, gry
 
-    if err:  # lbf_eval raised: PaperLaw.step's defined answer
-        return INF, 0.0, 0.0, SATURATED | 1024, 0.0, 0.0
-    if status & OVERSHOOT:
-        return INF, 0.0, 0.0, status, escx, escy
+
+@_jit_inline
+def _add_term(
+    code: int,
+    rho: float,
+    gx: float,
+    gy: float,
+    scr: Any,
+    nt: int,
+    escx: float,
+    escy: float,
+) -> tuple[int, int, float, float]:
+    """A constraint's outcome into the terms (scr rows 0-2) or the escape direction:
+    ``(status flags, terms, escx, escy)``."""
+    if code == TERM:
+        scr[0, nt] = rho * rho
+        scr[1, nt] = 2.0 * rho * gx
+        scr[2, nt] = 2.0 * rho * gy
+        return 0, nt + 1, escx, escy
+    if code == OVER:
+        n = hypot(gx, gy)
+        if n > 0.0:
+            escx += gx / n
+            escy += gy / n
+        return OVERSHOOT, nt, escx, escy
+    if code == ERR:
+        return FLOAT_ERROR, nt, escx, escy
+    return 0, nt, escx, escy
+
+
+@_jit_inline
+def _combine(
+    scr: Any, nt: int, status: int, dm1: float, e_scale: float, e_v: float
+) -> tuple[float, float, float, int, float, float]:
+    """v of eq. (8) and its gradient from the ``nt`` terms in scr, scaled (lbf_eval's)."""
     if nt == 0:
         return 0.0, 0.0, 0.0, status, 0.0, 0.0
     m = scr[0, 0]
@@ -364,6 +362,45 @@ def lbf(
     scale = ssum**e_scale
     v = m * ssum**e_v
     return v, scale * sx, scale * sy, status, 0.0, 0.0
+
+
+@_jit_inline
+def lbf(
+    i: int, x: float, y: float, law: LawArrays, hx: Any, hy: Any, use: Any, scr: Any
+) -> tuple[float, float, float, int, float, float]:
+    """``(v, dv/dx, dv/dy, status, escx, escy)`` of agent ``i`` at (x, y), as lbf_eval makes
+    them from its static circles and the neighbours it uses (``use``: per link, the memory's
+    positions no older than the timeout, see :func:`remember`), at the positions last heard
+    over each link (hx, hy: per link); scr: scratch rows 0-2. A float error (lbf_eval
+    raised) is SATURATED | FLOAT_ERROR."""
+    gx = law.gx[i]
+    gy = law.gy[i]
+    status = 0
+    escx = 0.0
+    escy = 0.0
+    nt = 0
+    ex = x - gx
+    ey = y - gy
+    for c in range(law.st_off[i], law.st_off[i + 1]):
+        code, blocked, rho, tx, ty = _static_term(law, c, x, y, ex, ey)
+        flags, nt, escx, escy = _add_term(code, rho, tx, ty, scr, nt, escx, escy)
+        status |= flags | (BLOCKED if blocked else 0)
+    for n_ in range(law.ln_off[i], law.ln_off[i + 1]):
+        if not use[n_]:
+            continue
+        nx = hx[n_]
+        ny = hy[n_]
+        if not (math.isfinite(nx) and math.isfinite(ny)):
+            status |= BAD
+            continue
+        code, blocked, rho, tx, ty = _link_term(law, n_, x, y, gx, gy, nx, ny)
+        flags, nt, escx, escy = _add_term(code, rho, tx, ty, scr, nt, escx, escy)
+        status |= flags | (BLOCKED if blocked else 0)
+    if status & FLOAT_ERROR:  # lbf_eval raised: PaperLaw.step's defined answer
+        return INF, 0.0, 0.0, SATURATED | FLOAT_ERROR, 0.0, 0.0
+    if status & OVERSHOOT:
+        return INF, 0.0, 0.0, status, escx, escy
+    return _combine(scr, nt, status, law.dm1, law.e_scale, law.e_v)
 
 
 @_jit
@@ -422,251 +459,231 @@ def _rdiv(o: float, a: float, ae: float) -> tuple[float, float, bool]:
     return o / a, -o * ae / a2, True
 
 
-@_jit
-def phi_dot_analytic(
-    i: int,
+# --- the paper's law: the analytic phi-dot (lbf_eval on dual numbers) ------------------------
+#
+# A dual number is a pair (re, e) here; each operation is agent.dual.Dual's, in its order, with
+# float and dual operands told apart as Python tells them. A constraint comes to TERM (rho and
+# grad rho, each with its derivative), SKIP (no term), or STOP: where the scalar code returns
+# 0 or raises, so does phi_dot_analytic.
+
+STOP = -1
+
+
+@_jit_inline
+def _dual_blocked(
+    cc: float, cce: float, gcx: float, gcxe: float, gcy: float, gcye: float, inverse: bool
+) -> tuple[int, float, float, float, float, float, float]:
+    """:func:`_blocked_term` on duals: ``(code, rho, rho', gx, gx', gy, gy')``."""
+    if inverse:
+        b, be, ok = _rdiv(1.0, cc, cce)
+        if not ok:
+            return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        if b <= 1.0:
+            return SKIP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        rho = b - 1.0
+        rhoe = be
+        k, ke, ok = _rdiv(-1.0, cc * cc, cc * cce + cce * cc)
+    else:
+        if cc >= 1.0:
+            return SKIP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        rho = -math.log(cc)
+        rhoe = -(cce / cc)
+        k, ke, ok = _rdiv(-1.0, cc, cce)
+    if not ok:
+        return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    return TERM, rho, rhoe, k * gcx, k * gcxe + ke * gcx, k * gcy, k * gcye + ke * gcy
+
+
+@_jit_inline
+def _dual_static_term(
+    law: LawArrays, c: int, x: float, y: float, ux: float, uy: float, ex: float, ey: float
+) -> tuple[int, float, float, float, float, float, float]:
+    """:func:`_static_term` on duals (the agent moving at (ux, uy), the circle still)."""
+    s = law.st_s[c]
+    dx = x - law.st_px[c]
+    dy = y - law.st_py[c]
+    sm = dx * dx + dy * dy
+    sme = (dx * ux + ux * dx) + (dy * uy + uy * dy)
+    sm = sm - law.st_dd[c]
+    cc = sm * s
+    cce = sme * s
+    s2 = 2.0 * s
+    gcx = dx * s2
+    gcxe = ux * s2
+    gcy = dy * s2
+    gcye = uy * s2
+    if cc <= 0.0:
+        return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0  # overshoot: no derivative
+    cg = law.st_cg[c]
+    if cg <= 0.0:
+        return _dual_blocked(cc, cce, gcx, gcxe, gcy, gcye, law.inverse)
+    if law.st_err[c]:
+        return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    if law.inverse:
+        r1, r1e, ok = _rdiv(1.0, cc, cce)
+        if not ok:
+            return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        rho = r1 - law.st_icg[c]
+        rhoe = r1e
+        k, ke, ok = _rdiv(-1.0, cc * cc, cc * cce + cce * cc)
+    else:
+        q = cc / cg
+        qe = cce / cg
+        if q == 0.0:
+            return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0  # log(0): ValueError
+        rho = -math.log(q)
+        rhoe = -(qe / q)
+        k, ke, ok = _rdiv(-1.0, cc, cce)
+    if not ok:
+        return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    a = law.st_a[c]
+    b = law.st_b[c]
+    rho = rho - (ex * a + ey * b)
+    rhoe = rhoe - (ux * a + uy * b)
+    return TERM, rho, rhoe, k * gcx - a, k * gcxe + ke * gcx, k * gcy - b, k * gcye + ke * gcy
+
+
+@_jit_inline
+def _dual_recentred(
+    cc: float, cce: float, cg: float, cge: float, inverse: bool
+) -> tuple[bool, float, float, float, float, float, float]:
+    """rho's barrier part and the gains k, kg of a link's constraint on duals (the goal side
+    moving with the neighbour): ``(ok, rho, rho', k, k', kg, kg')``."""
+    if inverse:
+        r1, r1e, ok = _rdiv(1.0, cc, cce)
+        if not ok:
+            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        r2_, r2e_, ok = _rdiv(1.0, cg, cge)
+        if not ok:
+            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        rho = r1 - r2_
+        rhoe = r1e - r2e_
+        k, ke, ok = _rdiv(-1.0, cc * cc, cc * cce + cce * cc)
+        if not ok:
+            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        kg, kge, ok = _rdiv(-1.0, cg * cg, cg * cge + cge * cg)
+    else:
+        g2 = cg * cg
+        if cg == 0.0 or g2 == 0.0:
+            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        q = cc / cg
+        qe = (cce * cg - cc * cge) / g2
+        if q == 0.0:
+            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        rho = -math.log(q)
+        rhoe = -(qe / q)
+        k, ke, ok = _rdiv(-1.0, cc, cce)
+        if not ok:
+            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        kg, kge, ok = _rdiv(-1.0, cg, cge)
+    return ok, rho, rhoe, k, ke, kg, kge
+
+
+@_jit_inline
+def _dual_link_term(
+    law: LawArrays,
+    n_: int,
     x: float,
     y: float,
     ux: float,
     uy: float,
     gx: float,
     gy: float,
-    hx: Any,
-    hy: Any,
-    use: Any,
-    nprev: tuple[Any, Any, Any],
-    dt_prev: float,
-    static: tuple[Any, Any, Any, Any, Any, Any, Any, Any, Any, Any],
-    links: tuple[Any, Any],
-    inverse: bool,
-    dm1: float,
-    e_scale: float,
+    nx: float,
+    ny: float,
+    vx: float,
+    vy: float,
+) -> tuple[int, float, float, float, float, float, float]:
+    """:func:`_link_term` on duals: the agent moving at (ux, uy), the neighbour at (vx, vy)."""
+    dd = law.ln_dd[n_]
+    dx = x - nx
+    dxe = ux - vx
+    dy = y - ny
+    dye = uy - vy
+    sm = dx * dx + dy * dy
+    sme = (dx * dxe + dxe * dx) + (dy * dye + dye * dy)
+    sm = sm - dd
+    cc = sm * 1.0
+    cce = sme * 1.0
+    gcx = dx * 2.0
+    gcxe = dxe * 2.0
+    gcy = dy * 2.0
+    gcye = dye * 2.0
+    if cc <= 0.0:
+        return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    qx = gx - nx
+    qxe = -vx
+    qy = gy - ny
+    qye = -vy
+    cg = qx * qx + qy * qy
+    cge = (qx * qxe + qxe * qx) + (qy * qye + qye * qy)
+    cg = cg - dd
+    cg = cg * 1.0
+    cge = cge * 1.0
+    if cg <= 0.0:
+        return _dual_blocked(cc, cce, gcx, gcxe, gcy, gcye, law.inverse)
+    ok, rho, rhoe, k, ke, kg, kge = _dual_recentred(cc, cce, cg, cge, law.inverse)
+    if not ok:
+        return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    gcgx = qx * 2.0
+    gcgxe = qxe * 2.0
+    gcgy = qy * 2.0
+    gcgye = qye * 2.0
+    a = kg * gcgx
+    ae = kg * gcgxe + kge * gcgx
+    b = kg * gcgy
+    be = kg * gcgye + kge * gcgy
+    ex = x - gx
+    ey = y - gy
+    t1 = a * ex
+    t1e = a * ux + ae * ex
+    t2 = b * ey
+    t2e = b * uy + be * ey
+    rho = rho - (t1 + t2)
+    rhoe = rhoe - (t1e + t2e)
+    grx = k * gcx - a
+    grxe = (k * gcxe + ke * gcx) - ae
+    gry = k * gcy - b
+    grye = (k * gcye + ke * gcy) - be
+    return TERM, rho, rhoe, grx, grxe, gry, grye
+
+
+@_jit_inline
+def _dual_add_term(
     scr: Any,
-) -> float:
-    """PaperLaw._analytic_phi_dot: lbf_eval on dual numbers (own velocity ux, uy;
-    each neighbour's from its successive positions used), the operations and their order
-    those of agent.dual.Dual, float and dual operands told apart as Python tells them; 0
-    where the scalar one returns 0 or raises."""
-    st_off, st_px, st_py, st_dd, st_s, st_cg, st_a, st_b, st_icg, st_err = static
-    ln_off, ln_dd = links
-    prev_hx, prev_hy, prev_has = nprev
+    nt: int,
+    rho: float,
+    rhoe: float,
+    grx: float,
+    grxe: float,
+    gry: float,
+    grye: float,
+) -> None:
+    """Term ``nt`` (V_k, grad V_k, with their derivatives) into scr rows 0-5."""
+    scr[0, nt] = rho * rho
+    scr[1, nt] = rho * rhoe + rhoe * rho
+    r2 = rho * 2.0
+    r2e = rhoe * 2.0
+    scr[2, nt] = r2 * grx
+    scr[3, nt] = r2 * grxe + r2e * grx
+    scr[4, nt] = r2 * gry
+    scr[5, nt] = r2 * grye + r2e * gry
+
+
+@_jit_inline
+def _dual_sums(
+    scr: Any, nt: int, mr: float, me: float, dm1: float
+) -> tuple[bool, float, float, float, float, float, float]:
+    """The scaled sums of eq. (8) on duals, M = (mr, me): ``(ok, S, S', Sx, Sx', Sy, Sy')``."""
     vr = scr[0]
     ve = scr[1]
     xr = scr[2]
     xe = scr[3]
     yr = scr[4]
     ye = scr[5]
-    ex = x - gx
-    ey = y - gy
-    nt = 0
-    for c in range(st_off[i], st_off[i + 1]):
-        s = st_s[c]
-        dx = x - st_px[c]
-        dy = y - st_py[c]
-        sm = dx * dx + dy * dy
-        sme = (dx * ux + ux * dx) + (dy * uy + uy * dy)
-        sm = sm - st_dd[c]
-        cc = sm * s
-        cce = sme * s
-        s2 = 2.0 * s
-        gcx = dx * s2
-        gcxe = ux * s2
-        gcy = dy * s2
-        gcye = uy * s2
-        if cc <= 0.0:
-            return 0.0  # overshoot: lbf_eval's answer has no derivative
-        cg = st_cg[c]
-        if cg <= 0.0:
-            if inverse:
-                b, be, ok = _rdiv(1.0, cc, cce)
-                if not ok:
-                    return 0.0
-                if b <= 1.0:
-                    continue
-                rho = b - 1.0
-                rhoe = be
-                k, ke, ok = _rdiv(-1.0, cc * cc, cc * cce + cce * cc)
-            else:
-                if cc >= 1.0:
-                    continue
-                rho = -math.log(cc)
-                rhoe = -(cce / cc)
-                k, ke, ok = _rdiv(-1.0, cc, cce)
-            if not ok:
-                return 0.0
-            grx = k * gcx
-            grxe = k * gcxe + ke * gcx
-            gry = k * gcy
-            grye = k * gcye + ke * gcy
-        else:
-            if st_err[c]:
-                return 0.0
-            if inverse:
-                r1, r1e, ok = _rdiv(1.0, cc, cce)
-                if not ok:
-                    return 0.0
-                rho = r1 - st_icg[c]
-                rhoe = r1e
-                k, ke, ok = _rdiv(-1.0, cc * cc, cc * cce + cce * cc)
-            else:
-                q = cc / cg
-                qe = cce / cg
-                if q == 0.0:
-                    return 0.0  # log(0): ValueError
-                rho = -math.log(q)
-                rhoe = -(qe / q)
-                k, ke, ok = _rdiv(-1.0, cc, cce)
-            if not ok:
-                return 0.0
-            a = st_a[c]
-            b = st_b[c]
-            rho = rho - (ex * a + ey * b)
-            rhoe = rhoe - (ux * a + uy * b)
-            grx = k * gcx - a
-            grxe = k * gcxe + ke * gcx
-            gry = k * gcy - b
-            grye = k * gcye + ke * gcy
-        vr[nt] = rho * rho
-        ve[nt] = rho * rhoe + rhoe * rho
-        r2 = rho * 2.0
-        r2e = rhoe * 2.0
-        xr[nt] = r2 * grx
-        xe[nt] = r2 * grxe + r2e * grx
-        yr[nt] = r2 * gry
-        ye[nt] = r2 * grye + r2e * gry
-        nt += 1
-    for n_ in range(ln_off[i], ln_off[i + 1]):
-        if not use[n_]:
-            continue
-        nx = hx[n_]
-        ny = hy[n_]
-        if not (math.isfinite(nx) and math.isfinite(ny)):
-            continue
-        vx = 0.0
-        vy = 0.0
-        if prev_has[n_] and dt_prev > 0.0:
-            vx = (nx - prev_hx[n_]) / dt_prev
-            vy = (ny - prev_hy[n_]) / dt_prev
-        dd = ln_dd[n_]
-        dx = x - nx
-        dxe = ux - vx
-        dy = y - ny
-        dye = uy - vy
-        sm = dx * dx + dy * dy
-        sme = (dx * dxe + dxe * dx) + (dy * dye + dye * dy)
-        sm = sm - dd
-        cc = sm * 1.0
-        cce = sme * 1.0
-        gcx = dx * 2.0
-        gcxe = dxe * 2.0
-        gcy = dy * 2.0
-        gcye = dye * 2.0
-        if cc <= 0.0:
-            return 0.0
-        qx = gx - nx
-        qxe = -vx
-        qy = gy - ny
-        qye = -vy
-        cg = qx * qx + qy * qy
-        cge = (qx * qxe + qxe * qx) + (qy * qye + qye * qy)
-        cg = cg - dd
-        cg = cg * 1.0
-        cge = cge * 1.0
-        if cg <= 0.0:
-            if inverse:
-                b, be, ok = _rdiv(1.0, cc, cce)
-                if not ok:
-                    return 0.0
-                if b <= 1.0:
-                    continue
-                rho = b - 1.0
-                rhoe = be
-                k, ke, ok = _rdiv(-1.0, cc * cc, cc * cce + cce * cc)
-            else:
-                if cc >= 1.0:
-                    continue
-                rho = -math.log(cc)
-                rhoe = -(cce / cc)
-                k, ke, ok = _rdiv(-1.0, cc, cce)
-            if not ok:
-                return 0.0
-            grx = k * gcx
-            grxe = k * gcxe + ke * gcx
-            gry = k * gcy
-            grye = k * gcye + ke * gcy
-        else:
-            gcgx = qx * 2.0
-            gcgxe = qxe * 2.0
-            gcgy = qy * 2.0
-            gcgye = qye * 2.0
-            if inverse:
-                r1, r1e, ok = _rdiv(1.0, cc, cce)
-                if not ok:
-                    return 0.0
-                r2_, r2e_, ok = _rdiv(1.0, cg, cge)
-                if not ok:
-                    return 0.0
-                rho = r1 - r2_
-                rhoe = r1e - r2e_
-                k, ke, ok = _rdiv(-1.0, cc * cc, cc * cce + cce * cc)
-                if not ok:
-                    return 0.0
-                kg, kge, ok = _rdiv(-1.0, cg * cg, cg * cge + cge * cg)
-            else:
-                g2 = cg * cg
-                if cg == 0.0 or g2 == 0.0:
-                    return 0.0
-                q = cc / cg
-                qe = (cce * cg - cc * cge) / g2
-                if q == 0.0:
-                    return 0.0
-                rho = -math.log(q)
-                rhoe = -(qe / q)
-                k, ke, ok = _rdiv(-1.0, cc, cce)
-                if not ok:
-                    return 0.0
-                kg, kge, ok = _rdiv(-1.0, cg, cge)
-            if not ok:
-                return 0.0
-            a = kg * gcgx
-            ae = kg * gcgxe + kge * gcgx
-            b = kg * gcgy
-            be = kg * gcgye + kge * gcgy
-            t1 = a * ex
-            t1e = a * ux + ae * ex
-            t2 = b * ey
-            t2e = b * uy + be * ey
-            rho = rho - (t1 + t2)
-            rhoe = rhoe - (t1e + t2e)
-            grx = k * gcx - a
-            grxe = (k * gcxe + ke * gcx) - ae
-            gry = k * gcy - b
-            grye = (k * gcye + ke * gcy) - be
-        vr[nt] = rho * rho
-        ve[nt] = rho * rhoe + rhoe * rho
-        r2 = rho * 2.0
-        r2e = rhoe * 2.0
-        xr[nt] = r2 * grx
-        xe[nt] = r2 * grxe + r2e * grx
-        yr[nt] = r2 * gry
-        ye[nt] = r2 * grye + r2e * gry
-        nt += 1
-    if nt == 0:
-        return 0.0
-    mi = 0
-    for t in range(nt):
-        if vr[t] > vr[mi]:
-            mi = t
-    mr = vr[mi]
-    me = ve[mi]
-    if mr == 0.0 or not math.isfinite(mr):
-        return 0.0
-    for t in range(nt):
-        if not (math.isfinite(xr[t]) and math.isfinite(yr[t])):
-            return 0.0  # saturated: floats, no derivative
     m2 = mr * mr
     if m2 == 0.0:
-        return 0.0
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     ssum = 0.0
     ssume = 0.0
     sx = 0.0
@@ -678,7 +695,7 @@ def phi_dot_analytic(
         we = (ve[t] * mr - vr[t] * me) / m2
         wd, wde, ok = _dpow(w, we, dm1)
         if not ok:
-            return 0.0
+            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         p1 = wd * w
         p1e = wd * we + wde * w
         p2 = wd * xr[t]
@@ -699,6 +716,29 @@ def phi_dot_analytic(
             sxe = sxe + p2e
             sy = sy + p3
             sye = sye + p3e
+    return True, ssum, ssume, sx, sxe, sy, sye
+
+
+@_jit_inline
+def _dual_rate(scr: Any, nt: int, dm1: float, e_scale: float) -> float:
+    """d phi / dt from the ``nt`` dual terms in scr: the rate of atan2(-dv/dy, -dv/dx)."""
+    if nt == 0:
+        return 0.0
+    vr = scr[0]
+    mi = 0
+    for t in range(nt):
+        if vr[t] > vr[mi]:
+            mi = t
+    mr = vr[mi]
+    me = scr[1, mi]
+    if mr == 0.0 or not math.isfinite(mr):
+        return 0.0
+    for t in range(nt):
+        if not (math.isfinite(scr[2, t]) and math.isfinite(scr[4, t])):
+            return 0.0  # saturated: floats, no derivative
+    ok, ssum, ssume, sx, sxe, sy, sye = _dual_sums(scr, nt, mr, me, dm1)
+    if not ok:
+        return 0.0
     sc, sce, ok = _dpow(ssum, ssume, e_scale)
     if not ok:
         return 0.0
@@ -718,6 +758,57 @@ def phi_dot_analytic(
 
 
 @_jit
+def phi_dot_analytic(
+    i: int,
+    x: float,
+    y: float,
+    ux: float,
+    uy: float,
+    law: LawArrays,
+    s: State,
+    dt_prev: float,
+    scr: Any,
+) -> float:
+    """PaperLaw._analytic_phi_dot: lbf_eval on dual numbers (own velocity ux, uy; each
+    neighbour's from its successive positions used), the operations and their order those of
+    agent.dual.Dual, float and dual operands told apart as Python tells them; 0 where the
+    scalar one returns 0 or raises."""
+    gx = law.gx[i]
+    gy = law.gy[i]
+    ex = x - gx
+    ey = y - gy
+    nt = 0
+    for c in range(law.st_off[i], law.st_off[i + 1]):
+        code, rho, rhoe, grx, grxe, gry, grye = _dual_static_term(law, c, x, y, ux, uy, ex, ey)
+        if code == STOP:
+            return 0.0
+        if code == TERM:
+            _dual_add_term(scr, nt, rho, rhoe, grx, grxe, gry, grye)
+            nt += 1
+    for n_ in range(law.ln_off[i], law.ln_off[i + 1]):
+        if not s.use[n_]:
+            continue
+        nx = s.hx[n_]
+        ny = s.hy[n_]
+        if not (math.isfinite(nx) and math.isfinite(ny)):
+            continue
+        vx = 0.0
+        vy = 0.0
+        if s.prev_has[n_] and dt_prev > 0.0:
+            vx = (nx - s.prev_hx[n_]) / dt_prev
+            vy = (ny - s.prev_hy[n_]) / dt_prev
+        code, rho, rhoe, grx, grxe, gry, grye = _dual_link_term(
+            law, n_, x, y, ux, uy, gx, gy, nx, ny, vx, vy
+        )
+        if code == STOP:
+            return 0.0
+        if code == TERM:
+            _dual_add_term(scr, nt, rho, rhoe, grx, grxe, gry, grye)
+            nt += 1
+    return _dual_rate(scr, nt, law.dm1, law.e_scale)
+
+
+@_jit
 def _wrap(a: float) -> float:
     """fleet.core.geometry.wrap_angle, as PaperLaw.step inlines it."""
     w: float = np.fmod(a + PI, TWO_PI)
@@ -730,60 +821,24 @@ def _wrap(a: float) -> float:
 
 
 @_jit_inline
-def command(
+def _heading(
     i: int,
     t: float,
-    px: Any,
-    py: Any,
-    pth: Any,
-    use: Any,
-    hx: Any,
-    hy: Any,
-    agents: tuple[Any, Any, Any, Any],
-    static: tuple[Any, Any, Any, Any, Any, Any, Any, Any, Any, Any],
-    links: tuple[Any, Any],
-    inverse: bool,
-    mode: int,
-    hold: float,
-    dm1: float,
-    e_scale: float,
-    e_v: float,
-    phi_prev: Any,
-    t_prev: Any,
+    x: float,
+    y: float,
+    theta: float,
+    u: float,
+    law: LawArrays,
+    s: State,
+    r: tuple[float, float, int, float, float],
     scr: Any,
-    nprev: tuple[Any, Any, Any],
-    cu: Any,
-    com: Any,
-    cv: Any,
-    cphi: Any,
-    cst: Any,
-) -> None:
-    """PaperLaw.step for agent ``i`` at time ``t``; its state is phi_prev[i] and
-    t_prev[i] (NaN for None); the command goes to cu, com, cv, cphi, cst at ``i``.
-
-    ``agents`` is (gx, gy, k, -lambda), ``static`` the plan's st_* arrays, ``links`` (ln_off,
-    ln_dd); hx, hy are the positions last heard over each link, ``use`` the links whose
-    position the agent uses now (in range, or held: :func:`remember`). Fewer than 31
-    arguments, so that
-    CPython passes them one by one and numba can inline the call (a call with more is a
-    ``*args`` call, which numba cannot inline)."""
-    gxs, gys, ks, neg_lams = agents
-    st_off, st_px, st_py, st_dd, st_s, st_cg, st_a, st_b, st_icg, st_err = static
-    ln_off, ln_dd = links
-    x = px[i]
-    y = py[i]
-    theta = pth[i]
-    gx = gxs[i]
-    gy = gys[i]
-    v, dvx, dvy, status, escx, escy = lbf(
-        i, x, y, gx, gy, hx, hy, use, st_off, st_px, st_py, st_dd, st_s, st_cg, st_a, st_b,
-        st_icg, st_err, ln_off, ln_dd, inverse, dm1, e_scale, e_v, scr,
-    )  # fmt: skip
-    if status & 1024:
-        status = SATURATED
-    u = ks[i] * math.tanh(hypot(x - gx, y - gy))
+) -> tuple[float, float, int]:
+    """phi, phi-dot and the status of agent ``i`` from its lbf value ``r = (dvx, dvy,
+    status, escx, escy)``: PaperLaw.step's escape, hold and phi-dot."""
+    dvx, dvy, status, escx, escy = r
+    hold = law.hold
     hold2 = (hold * HOLD_MARGIN) * (hold * HOLD_MARGIN) if hold > 1e-150 else INF
-    tp = t_prev[i]
+    tp = s.t_prev[i]
     dt_prev = (t - tp) if not math.isnan(tp) else 0.0
     phi_dot = 0.0
     if status & OVERSHOOT:
@@ -798,368 +853,289 @@ def command(
         status |= HOLD
     else:
         phi = math.atan2(-dvy, -dvx)
-        if mode == 1:
-            pp = phi_prev[i]
+        if law.mode == 1:
+            pp = s.phi_prev[i]
             if not math.isnan(pp) and dt_prev > 0.0:
                 phi_dot = _wrap(phi - pp) / dt_prev
-        elif mode == 2 and not status & SATURATED:
-            phi_dot = phi_dot_analytic(
-                i, x, y, u * math.cos(theta), u * math.sin(theta), gx, gy, hx, hy, use, nprev,
-                dt_prev, static, links, inverse, dm1, e_scale, scr,
-            )  # fmt: skip
-    omega = neg_lams[i] * _wrap(theta - phi) + phi_dot
-    phi_prev[i] = math.nan if status & (HOLD | OVERSHOOT) else phi
-    t_prev[i] = t
-    if mode == 2:  # the neighbours used now, for the next update's velocities
-        prev_hx, prev_hy, prev_has = nprev
-        for n_ in range(ln_off[i], ln_off[i + 1]):
-            prev_has[n_] = use[n_]
-            if use[n_]:
-                prev_hx[n_] = hx[n_]
-                prev_hy[n_] = hy[n_]
-    cu[i] = u
-    com[i] = omega
+        elif law.mode == 2 and not status & SATURATED:
+            ux = u * math.cos(theta)
+            uy = u * math.sin(theta)
+            phi_dot = phi_dot_analytic(i, x, y, ux, uy, law, s, dt_prev, scr)
+    return phi, phi_dot, status
+
+
+@_jit_inline
+def command(i: int, t: float, law: LawArrays, s: State, cv: Any, cphi: Any, cst: Any) -> None:
+    """PaperLaw.step for agent ``i`` at time ``t``, from its pose in ``s`` and the links'
+    positions it uses now (``s.use``: in range, or held, :func:`remember`; ``s.hx``, ``s.hy``:
+    the positions last heard over each link). Its own state is ``s.phi_prev[i]`` and
+    ``s.t_prev[i]`` (NaN for None); the command goes to ``s.cu``, ``s.com`` (u, omega) and
+    cv, cphi, cst (V, phi, status) at ``i``. Scratch: ``s.scr[i]``, or ``s.scr[0]`` when
+    there is one block."""
+    scr = s.scr[i % s.scr.shape[0]]
+    x = s.px[i]
+    y = s.py[i]
+    theta = s.pth[i]
+    gx = law.gx[i]
+    gy = law.gy[i]
+    v, dvx, dvy, status, escx, escy = lbf(i, x, y, law, s.hx, s.hy, s.use, scr)
+    if status & FLOAT_ERROR:
+        status = SATURATED
+    u = law.k[i] * math.tanh(hypot(x - gx, y - gy))
+    phi, phi_dot, status = _heading(
+        i, t, x, y, theta, u, law, s, (dvx, dvy, status, escx, escy), scr
+    )
+    omega = law.neg_lam[i] * _wrap(theta - phi) + phi_dot
+    s.phi_prev[i] = math.nan if status & (HOLD | OVERSHOOT) else phi
+    s.t_prev[i] = t
+    if law.mode == 2:  # the neighbours used now, for the next update's velocities
+        for n_ in range(law.ln_off[i], law.ln_off[i + 1]):
+            s.prev_has[n_] = s.use[n_]
+            if s.use[n_]:
+                s.prev_hx[n_] = s.hx[n_]
+                s.prev_hy[n_] = s.hy[n_]
+    s.cu[i] = u
+    s.com[i] = omega
     cv[i] = v / (1.0 + v) if math.isfinite(v) else 1.0
     cphi[i] = phi
     cst[i] = status
 
 
+def commands(t: float, law: LawArrays, s: State, cv: Any, cphi: Any, cst: Any) -> None:
+    """Every agent's command (into ``s.cu``, ``s.com`` and cv, cphi, cst): one after the
+    other (:data:`commands`), or across threads (:data:`commands_par`, with a scratch block
+    per agent: each agent's own arithmetic is the serial one, so the floats do not depend on
+    the threads). One body, two compiled entry points."""
+    for i in prange(s.px.shape[0]):
+        command(i, t, law, s, cv, cphi, cst)
+
+
+# --- the world, the radio, the memory and the monitor -----------------------------------------
+
+
 @_jit
-def sense(
-    px: Any,
-    py: Any,
-    ln_i: Any,
-    ln_j: Any,
-    r2: float,
-    up: Any,
-    hx: Any,
-    hy: Any,
-    noise: float,
-    nbuf: Any,
-    npos: Any,
-) -> None:
+def sense(radio: RadioArrays, s: State) -> None:
     """RangeFilter.up (is each allowed link's distance below 2 R0?) and WorldModel.sense:
     the position each link that is up carries, with the noise drawn in link order (the
-    world's normal(0, noise, 2) per heard neighbour, from nbuf: the same stream)."""
-    pos = npos[0]
-    for n in range(ln_i.shape[0]):
-        a = ln_i[n]
-        b = ln_j[n]
+    world's normal(0, noise, 2) per heard neighbour, from s.nbuf: the same stream)."""
+    px = s.px
+    py = s.py
+    noise = radio.noise
+    pos = s.npos[0]
+    for n in range(radio.ln_i.shape[0]):
+        a = radio.ln_i[n]
+        b = radio.ln_j[n]
         dx = px[a] - px[b]
         dy = py[a] - py[b]
-        ok = dx * dx + dy * dy < r2
-        up[n] = ok
+        ok = dx * dx + dy * dy < radio.r2
+        s.up[n] = ok
         if ok:
             if noise > 0.0:
-                hx[n] = px[b] + nbuf[pos]
-                hy[n] = py[b] + nbuf[pos + 1]
+                s.hx[n] = px[b] + s.nbuf[pos]
+                s.hy[n] = py[b] + s.nbuf[pos + 1]
                 pos += 2
             else:
-                hx[n] = px[b]
-                hy[n] = py[b]
-    npos[0] = pos
+                s.hx[n] = px[b]
+                s.hy[n] = py[b]
+    s.npos[0] = pos
 
 
 @_jit
-def remember(
-    t: float,
-    dt: float,
-    up: Any,
-    use: Any,
-    mem_t: Any,
-    timeout: float,
-    age_sum: Any,
-    age_n: Any,
-    age_max: Any,
-    sent: Any,
-    age: Any,
-) -> None:
+def remember(t: float, dt: float, radio: RadioArrays, s: State, age: Any) -> None:
     """agent.memory.NeighbourMemory of every agent, per link, behind the perfect radio
     (WorldModel._perfect): a link in range delivers its position now, with age 0, so sent at
-    ``t`` (``mem_t``; NaN: never delivered), and :func:`sense` has written it to hx, hy; the
-    hearer uses the newest position of each neighbour while ``t - mem_t <= timeout``: ``use``,
-    and ``age`` the age of each in steps, floor(age / dt + 0.5) (0 where not used). A held
-    link (out of range, used) keeps its last position in hx, hy, as they are written only when
-    a link is up.
+    ``t`` (``s.mem_t``; NaN: never delivered), and :func:`sense` has written it to hx, hy; the
+    hearer uses the newest position of each neighbour while ``t - mem_t <= timeout``:
+    ``s.use``, and ``age`` the age of each in steps, floor(age / dt + 0.5) (0 where not used).
+    A held link (out of range, used) keeps its last position in hx, hy, as they are written
+    only when a link is up.
 
-    Also the run's per-link counts: ``sent`` (= delivered) as the radio counts them, and the
-    age statistics of the positions used as Monitor._count_ages makes them (a sum in step
+    Also the run's per-link counts: ``s.sent`` (= delivered) as the radio counts them, and
+    the age statistics of the positions used as Monitor._count_ages makes them (a sum in step
     order, a count, the largest from 0)."""
-    for n in range(up.shape[0]):
-        if up[n]:
-            mem_t[n] = t  # t - age, with age 0.0
-            sent[n] += 1
-        a = t - mem_t[n]
+    timeout = radio.timeout
+    for n in range(s.up.shape[0]):
+        if s.up[n]:
+            s.mem_t[n] = t  # t - age, with age 0.0
+            s.sent[n] += 1
+        a = t - s.mem_t[n]
         ok = a <= timeout  # False for NaN
-        use[n] = ok
+        s.use[n] = ok
         if ok:
-            s = math.floor(a / dt + 0.5)
-            age[n] = s
-            age_sum[n] += s
-            age_n[n] += 1
-            if s > age_max[n]:
-                age_max[n] = s
+            st = math.floor(a / dt + 0.5)
+            age[n] = st
+            s.age_sum[n] += st
+            s.age_n[n] += 1
+            if st > s.age_max[n]:
+                s.age_max[n] = st
         else:
             age[n] = 0
 
 
 @_jit
-def advance(px: Any, py: Any, pth: Any, cu: Any, com: Any, dt: float) -> None:
+def advance(s: State, dt: float) -> None:
     """world.kinematics.step_all's scalar loop: one exact arc step of every agent."""
+    px = s.px
+    py = s.py
+    pth = s.pth
     for i in range(px.shape[0]):
         theta = pth[i]
-        a = com[i] * dt
+        a = s.com[i] * dt
         if abs(a) < SMALL:
             a2 = a * a
-            s = 1.0 - a2 / 6.0
+            sn = 1.0 - a2 / 6.0
             c = a * (0.5 - a2 / 24.0)
         else:
             h = math.sin(0.5 * a)
-            s = math.sin(a) / a
+            sn = math.sin(a) / a
             c = 2.0 * h * h / a
         ct = math.cos(theta)
         st = math.sin(theta)
-        d = cu[i] * dt
+        d = s.cu[i] * dt
         w = np.fmod(theta + a + PI, TWO_PI)
         if w < 0.0:
             w += TWO_PI
         w -= PI
         if w == -PI:
             w = PI
-        px[i] = px[i] + d * (ct * s - st * c)
-        py[i] = py[i] + d * (st * s + ct * c)
+        px[i] = px[i] + d * (ct * sn - st * c)
+        py[i] = py[i] + d * (st * sn + ct * c)
         pth[i] = w
+
+
+@_jit_inline
+def _scan_pairs(m: MonitorArrays, s: State, rec: bool, ca: Any) -> tuple[bool, float]:
+    """Agent pairs: (no change to the violated set, no NaN; the least c)."""
+    quiet = True
+    lo = INF
+    for p in range(m.pr_a.shape[0]):
+        a = m.pr_a[p]
+        b = m.pr_b[p]
+        dx = s.px[a] - s.px[b]
+        dy = s.py[a] - s.py[b]
+        c = dx * dx + dy * dy - m.pr_dd[p]
+        if rec:
+            ca[p] = c
+        neg = not c >= 0.0
+        if c != c:
+            quiet = False
+        elif c < lo:
+            lo = c
+        if neg != s.viol_agents[p]:
+            quiet = False
+            s.viol_agents[p] = neg
+    return quiet, lo
+
+
+@_jit_inline
+def _scan_obstacles(m: MonitorArrays, s: State, rec: bool, co: Any) -> tuple[bool, float]:
+    """(Agent, obstacle) pairs, as :func:`_scan_pairs`."""
+    quiet = True
+    lo = INF
+    for p in range(m.ob_a.shape[0]):
+        a = m.ob_a[p]
+        dx = s.px[a] - m.ob_px[p]
+        dy = s.py[a] - m.ob_py[p]
+        c = 1.0 * (dx * dx + dy * dy - m.ob_dd[p])
+        if rec:
+            co[p] = c
+        neg = not c >= 0.0
+        if c != c:
+            quiet = False
+        elif c < lo:
+            lo = c
+        if neg != s.viol_obstacles[p]:
+            quiet = False
+            s.viol_obstacles[p] = neg
+    return quiet, lo
+
+
+@_jit_inline
+def _scan_region(m: MonitorArrays, s: State, rec: bool, cr: Any) -> tuple[bool, float]:
+    """Each agent's disc O (checked where it encodes proximity), as :func:`_scan_pairs`."""
+    quiet = True
+    lo = INF
+    for a in range(s.px.shape[0]):
+        dx = s.px[a] - m.rg_px
+        dy = s.py[a] - m.rg_py
+        c = -1.0 * (dx * dx + dy * dy - m.rg_dd[a])
+        if rec:
+            cr[a] = c
+        if c != c:
+            quiet = False
+        if m.proximity[a]:
+            neg = not c >= 0.0
+            if c < lo:
+                lo = c
+            if neg != s.viol_region[a]:
+                quiet = False
+                s.viol_region[a] = neg
+    return quiet, lo
+
+
+@_jit_inline
+def _scan_goals(law: LawArrays, m: MonitorArrays, s: State, stop_when_done: bool) -> bool:
+    """No agent newly near its goal (nor, with stop_when_done, every agent near it)."""
+    quiet = True
+    near = 0
+    lim = m.tol * NEAR
+    lim2 = (lim * HOLD_MARGIN) * (lim * HOLD_MARGIN) if lim > 1e-150 else INF
+    for a in range(s.px.shape[0]):
+        ex = s.px[a] - law.gx[a]
+        ey = s.py[a] - law.gy[a]
+        if ex * ex + ey * ey > lim2:  # far from the goal (or inf): no hypot needed
+            continue
+        err = hypot(ex, ey)
+        if err <= lim:
+            near += 1
+            if not s.reached[a]:
+                quiet = False
+        elif err != err:
+            quiet = False
+    if stop_when_done and near == s.px.shape[0]:
+        quiet = False
+    return quiet
 
 
 @_jit
 def scan(
-    px: Any,
-    py: Any,
-    up: Any,
-    prev_up: Any,
-    reached: Any,
-    pr_a: Any,
-    pr_b: Any,
-    pr_dd: Any,
-    ob_a: Any,
-    ob_px: Any,
-    ob_py: Any,
-    ob_dd: Any,
-    rg_px: float,
-    rg_py: float,
-    rg_dd: Any,
-    proximity: Any,
-    gxs: Any,
-    gys: Any,
-    tol: float,
+    arrays: ScenarioArrays,
+    s: State,
     stop_when_done: bool,
-    mins: Any,
-    viol: tuple[Any, Any, Any],
     rec: bool,
     ca: Any,
     co: Any,
     cr: Any,
 ) -> bool:
     """The monitor's numbers for this step (into ca, co, cr when ``rec``); True when the step
-    is quiet, and then its minima go into ``mins``.
+    is quiet, and then its minima go into ``s.mins``.
 
-    ``prev_up`` becomes ``up``; ``viol`` (flags per agent pair, per (agent, obstacle), per
-    agent's disc O) becomes which constraints are violated now: the monitor's violated set.
-    A step that changes that set (a new violation: an event; a recovery: the set forgets it)
-    is not quiet; one that keeps the same constraints violated is."""
-    quiet = True
-    neg_a, neg_o, neg_r = viol
-    lo_a = INF
-    for p in range(pr_a.shape[0]):
-        a = pr_a[p]
-        b = pr_b[p]
-        dx = px[a] - px[b]
-        dy = py[a] - py[b]
-        c = dx * dx + dy * dy - pr_dd[p]
-        if rec:
-            ca[p] = c
-        neg = not c >= 0.0
-        if c != c:
-            quiet = False
-        elif c < lo_a:
-            lo_a = c
-        if neg != neg_a[p]:
-            quiet = False
-            neg_a[p] = neg
-    lo_o = INF
-    for p in range(ob_a.shape[0]):
-        a = ob_a[p]
-        dx = px[a] - ob_px[p]
-        dy = py[a] - ob_py[p]
-        c = 1.0 * (dx * dx + dy * dy - ob_dd[p])
-        if rec:
-            co[p] = c
-        neg = not c >= 0.0
-        if c != c:
-            quiet = False
-        elif c < lo_o:
-            lo_o = c
-        if neg != neg_o[p]:
-            quiet = False
-            neg_o[p] = neg
-    lo_r = INF
-    for a in range(px.shape[0]):
-        dx = px[a] - rg_px
-        dy = py[a] - rg_py
-        c = -1.0 * (dx * dx + dy * dy - rg_dd[a])
-        if rec:
-            cr[a] = c
-        if c != c:
-            quiet = False
-        if proximity[a]:
-            neg = not c >= 0.0
-            if c < lo_r:
-                lo_r = c
-            if neg != neg_r[a]:
-                quiet = False
-                neg_r[a] = neg
-    for n in range(up.shape[0]):
-        if up[n] != prev_up[n]:
-            quiet = False
-        prev_up[n] = up[n]
-    near = 0
-    lim = tol * NEAR
-    lim2 = (lim * HOLD_MARGIN) * (lim * HOLD_MARGIN) if lim > 1e-150 else INF
-    for a in range(px.shape[0]):
-        ex = px[a] - gxs[a]
-        ey = py[a] - gys[a]
-        if ex * ex + ey * ey > lim2:  # far from the goal (or inf): no hypot needed
-            continue
-        err = hypot(ex, ey)
-        if err <= lim:
-            near += 1
-            if not reached[a]:
-                quiet = False
-        elif err != err:
-            quiet = False
-    if stop_when_done and near == px.shape[0]:
-        quiet = False
+    ``s.prev_up`` becomes ``s.up``; the ``s.viol_*`` flags (per agent pair, per (agent,
+    obstacle), per agent's disc O) become which constraints are violated now: the monitor's
+    violated set. A step that changes that set (a new violation: an event; a recovery: the
+    set forgets it) is not quiet; one that keeps the same constraints violated is."""
+    m = arrays.monitor
+    q_a, lo_a = _scan_pairs(m, s, rec, ca)
+    q_o, lo_o = _scan_obstacles(m, s, rec, co)
+    q_r, lo_r = _scan_region(m, s, rec, cr)
+    q_l = True
+    for n in range(s.up.shape[0]):
+        if s.up[n] != s.prev_up[n]:
+            q_l = False
+        s.prev_up[n] = s.up[n]
+    q_g = _scan_goals(arrays.law, m, s, stop_when_done)
+    quiet = q_a and q_o and q_r and q_l and q_g
     if quiet:
-        if lo_a < mins[0]:
-            mins[0] = lo_a
-        if lo_o < mins[1]:
-            mins[1] = lo_o
-        if lo_r < mins[2]:
-            mins[2] = lo_r
+        if lo_a < s.mins[0]:
+            s.mins[0] = lo_a
+        if lo_o < s.mins[1]:
+            s.mins[1] = lo_o
+        if lo_r < s.mins[2]:
+            s.mins[2] = lo_r
     return quiet
 
 
-@_jit
-def commands(
-    t: float,
-    px: Any,
-    py: Any,
-    pth: Any,
-    use: Any,
-    hx: Any,
-    hy: Any,
-    gxs: Any,
-    gys: Any,
-    ks: Any,
-    neg_lams: Any,
-    st_off: Any,
-    st_px: Any,
-    st_py: Any,
-    st_dd: Any,
-    st_s: Any,
-    st_cg: Any,
-    st_a: Any,
-    st_b: Any,
-    st_icg: Any,
-    st_err: Any,
-    ln_off: Any,
-    ln_j: Any,
-    ln_dd: Any,
-    inverse: bool,
-    mode: int,
-    hold: float,
-    dm1: float,
-    e_scale: float,
-    e_v: float,
-    phi_prev: Any,
-    t_prev: Any,
-    scr: Any,
-    prev_hx: Any,
-    prev_hy: Any,
-    prev_has: Any,
-    cu: Any,
-    com: Any,
-    cv: Any,
-    cphi: Any,
-    cst: Any,
-) -> None:
-    """Every agent's command, one after the other (scratch scr[0])."""
-    agents = (gxs, gys, ks, neg_lams)
-    static = (st_off, st_px, st_py, st_dd, st_s, st_cg, st_a, st_b, st_icg, st_err)
-    links = (ln_off, ln_dd)
-    nprev = (prev_hx, prev_hy, prev_has)
-    for i in range(px.shape[0]):
-        command(
-            i, t, px, py, pth, use, hx, hy, agents, static, links, inverse, mode, hold, dm1,
-            e_scale, e_v, phi_prev, t_prev, scr[0], nprev, cu, com, cv, cphi, cst,
-        )  # fmt: skip
-
-
-@_jit_par
-def commands_par(
-    t: float,
-    px: Any,
-    py: Any,
-    pth: Any,
-    use: Any,
-    hx: Any,
-    hy: Any,
-    gxs: Any,
-    gys: Any,
-    ks: Any,
-    neg_lams: Any,
-    st_off: Any,
-    st_px: Any,
-    st_py: Any,
-    st_dd: Any,
-    st_s: Any,
-    st_cg: Any,
-    st_a: Any,
-    st_b: Any,
-    st_icg: Any,
-    st_err: Any,
-    ln_off: Any,
-    ln_j: Any,
-    ln_dd: Any,
-    inverse: bool,
-    mode: int,
-    hold: float,
-    dm1: float,
-    e_scale: float,
-    e_v: float,
-    phi_prev: Any,
-    t_prev: Any,
-    scr: Any,
-    prev_hx: Any,
-    prev_hy: Any,
-    prev_has: Any,
-    cu: Any,
-    com: Any,
-    cv: Any,
-    cphi: Any,
-    cst: Any,
-) -> None:
-    """Every agent's command, across threads (scratch scr[i] per agent: each agent's own
-    arithmetic is the serial one, so the floats do not depend on the threads)."""
-    agents = (gxs, gys, ks, neg_lams)
-    static = (st_off, st_px, st_py, st_dd, st_s, st_cg, st_a, st_b, st_icg, st_err)
-    links = (ln_off, ln_dd)
-    nprev = (prev_hx, prev_hy, prev_has)
-    for i in prange(px.shape[0]):
-        command(
-            i, t, px, py, pth, use, hx, hy, agents, static, links, inverse, mode, hold, dm1,
-            e_scale, e_v, phi_prev, t_prev, scr[i], nprev, cu, com, cv, cphi, cst,
-        )  # fmt: skip
+# --- the loop ---------------------------------------------------------------------------------
 
 
 def _run(
@@ -1169,130 +1145,49 @@ def _run(
     chunk: int,
     stop_when_done: bool,
     rec: bool,
-    dt: float,
-    px: Any,
-    py: Any,
-    pth: Any,
-    up: Any,
-    hx: Any,
-    hy: Any,
-    noise: float,
-    nbuf: Any,
-    npos: Any,
-    use: Any,
-    mem_t: Any,
-    timeout: float,
-    age_sum: Any,
-    age_n: Any,
-    age_max: Any,
-    sent: Any,
-    prev_up: Any,
-    reached: Any,
-    mins: Any,
-    viol: tuple[Any, Any, Any],
-    phi_prev: Any,
-    t_prev: Any,
-    gxs: Any,
-    gys: Any,
-    ks: Any,
-    neg_lams: Any,
-    st_off: Any,
-    st_px: Any,
-    st_py: Any,
-    st_dd: Any,
-    st_s: Any,
-    st_cg: Any,
-    st_a: Any,
-    st_b: Any,
-    st_icg: Any,
-    st_err: Any,
-    ln_off: Any,
-    ln_i: Any,
-    ln_j: Any,
-    ln_dd: Any,
-    r2: float,
-    inverse: bool,
-    mode: int,
-    hold: float,
-    dm1: float,
-    e_scale: float,
-    e_v: float,
-    pr_a: Any,
-    pr_b: Any,
-    pr_dd: Any,
-    ob_a: Any,
-    ob_px: Any,
-    ob_py: Any,
-    ob_dd: Any,
-    rg_px: float,
-    rg_py: float,
-    rg_dd: Any,
-    proximity: Any,
-    tol: float,
-    scr: Any,
-    prev_hx: Any,
-    prev_hy: Any,
-    prev_has: Any,
-    cu: Any,
-    com: Any,
-    rx: Any,
-    ry: Any,
-    rth: Any,
-    ru: Any,
-    rom: Any,
-    rv: Any,
-    rphi: Any,
-    rst: Any,
-    rup: Any,
-    ruse: Any,
-    rage: Any,
-    rca: Any,
-    rco: Any,
-    rcr: Any,
+    arrays: ScenarioArrays,
+    s: State,
+    rows: Rows,
 ) -> tuple[int, int, int]:
     """Steps from ``k0`` (``resume``: step k0 was computed and handled, move on first).
 
     Returns ``(code, k, rows)``: rows of the buffers filled (when ``rec``; else row 0
     holds the last step computed), and EVENT with ``k`` the step not quiet (or the last
     step), or BATCH with ``k`` the next step to compute."""
+    dt = arrays.dt
+    radio = arrays.radio
     k = k0
     if resume:
-        advance(px, py, pth, cu, com, dt)
+        advance(s, dt)
         k += 1
     row = 0
     done = 0
     while True:
-        if noise > 0.0 and npos[0] + 2 * up.shape[0] > nbuf.shape[0]:
+        if radio.noise > 0.0 and s.npos[0] + 2 * s.up.shape[0] > s.nbuf.shape[0]:
             return BATCH, k, row  # the driver refills the noise buffer
         t = k * dt
-        sense(px, py, ln_i, ln_j, r2, up, hx, hy, noise, nbuf, npos)
-        remember(t, dt, up, use, mem_t, timeout, age_sum, age_n, age_max, sent, rage[row])
-        commands(
-            t, px, py, pth, use, hx, hy, gxs, gys, ks, neg_lams, st_off, st_px, st_py,
-            st_dd, st_s, st_cg, st_a, st_b, st_icg, st_err, ln_off, ln_j, ln_dd, inverse, mode,
-            hold, dm1, e_scale, e_v, phi_prev, t_prev, scr, prev_hx, prev_hy, prev_has,
-            cu, com, rv[row], rphi[row], rst[row],
-        )  # fmt: skip
-        ru[row, :] = cu
-        rom[row, :] = com
-        rx[row, :] = px
-        ry[row, :] = py
-        rth[row, :] = pth
-        rup[row, :] = up
-        ruse[row, :] = use
+        sense(radio, s)
+        remember(t, dt, radio, s, rows.age[row])
+        commands(t, arrays.law, s, rows.V[row], rows.phi[row], rows.status[row])
+        rows.u[row, :] = s.cu
+        rows.omega[row, :] = s.com
+        rows.x[row, :] = s.px
+        rows.y[row, :] = s.py
+        rows.theta[row, :] = s.pth
+        rows.up[row, :] = s.up
+        rows.use[row, :] = s.use
         quiet = scan(
-            px, py, up, prev_up, reached, pr_a, pr_b, pr_dd, ob_a, ob_px, ob_py, ob_dd,
-            rg_px, rg_py, rg_dd, proximity, gxs, gys, tol, stop_when_done, mins, viol, rec,
-            rca[row], rco[row], rcr[row],
+            arrays, s, stop_when_done, rec, rows.c_agents[row], rows.c_obstacles[row],
+            rows.c_region[row],
         )  # fmt: skip
         if not quiet or k >= last:
             return EVENT, k, row + 1
-        advance(px, py, pth, cu, com, dt)
+        advance(s, dt)
         k += 1
         done += 1
         if rec:
             row += 1
-            if row == rx.shape[0]:
+            if row == rows.x.shape[0]:
                 return BATCH, k, row
         if done >= chunk:
             return BATCH, k, row
@@ -1301,7 +1196,8 @@ def _run(
 def rebind(fn: Any, name: str | None = None, **names: Any) -> Any:
     """The plain-Python ``fn`` with some of the globals it calls replaced (and, given
     ``name``, named so): the same loop around other steps (see :data:`run_par`, and
-    :mod:`fleet.fast.vector`)."""
+    :mod:`fleet.fast.vector`). A compiled copy must have its own name: numba's cache tells
+    functions apart by name and line, not by how they were compiled."""
     py = getattr(fn, "py_func", fn)
     code = py.__code__
     if name is not None:
@@ -1311,6 +1207,15 @@ def rebind(fn: Any, name: str | None = None, **names: Any) -> Any:
     return out
 
 
+#: :func:`command` as a call of its own, for the threaded loop: numba (0.68) loses the writes
+#: an inlined body makes through a named tuple's arrays inside a prange loop (``s.cu[i] = u``
+#: stays unwritten); in a function it calls, they are kept
+_command_call = _jit(rebind(command, "command_call"))
+#: the commands across threads: :func:`commands`' body, compiled in parallel (its own name),
+#: calling :func:`command` (not inlining it)
+commands_par = _jit_par(rebind(commands, "commands_par", command=_command_call))
+#: the commands one agent after the other
+commands = _jit(commands)
 #: the loop with every step compiled, no Python between steps
 run = _jit(_run)
 #: the same loop with the commands across threads (compiled, and cached, on first use)

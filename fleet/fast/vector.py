@@ -1,5 +1,6 @@
 """The fast engine without numba: the kernel's loop (:func:`fleet.fast.kernel.run`) around
-steps computed with numpy across agents and links.
+steps computed with numpy across agents and links, on the same structures
+(:mod:`fleet.fast.arrays`).
 
 The arithmetic is the kernel's, element by element: +, -, *, / and comparisons with numpy
 (IEEE, so the same floats), and every transcendental function (log, pow, tanh, atan2, hypot,
@@ -8,7 +9,8 @@ AVX-512 where the CPU has it) round differently in the last bit now and then, an
 amplifies a last bit to 1e-7 within a few hundred steps near a saddle of V (phi-dot is a
 difference quotient over dt). An agent in a rare case (a constraint violated, a non-finite
 neighbour, a float error, no terms, an overflowed sum) is computed by the kernel's own
-per-agent code.
+per-agent code. :class:`Commands` is one of the paper's law's mirrors
+(:data:`fleet.fast.mirrors.MIRRORS`).
 """
 
 from __future__ import annotations
@@ -16,13 +18,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from itertools import repeat
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 from fleet.fast import kernel
-from fleet.fast.plan import Plan
+from fleet.fast.arrays import LawArrays, RadioArrays, ScenarioArrays, State
 
 F64 = npt.NDArray[np.float64]
 BoolA = npt.NDArray[np.bool_]
@@ -63,17 +65,17 @@ def _wrap(a: F64) -> F64:
 
 
 class Prepared:
-    """The index arrays of one plan: every term slot (static circles, then links), and the
-    order that groups them by agent, static ones first, each in the kernel's order."""
+    """The index arrays of one law's arrays: every term slot (static circles, then links),
+    and the order that groups them by agent, static ones first, each in the kernel's order."""
 
-    def __init__(self, plan: Plan) -> None:
-        n = plan.n
-        st_n = np.diff(plan.st_off)
-        self.st_agent = np.repeat(np.arange(n, dtype=np.int64), st_n)
-        self.st_blocked: BoolA = plan.st_cg <= 0.0
+    def __init__(self, law: LawArrays) -> None:
+        n = law.gx.shape[0]
+        self.st_agent = np.repeat(np.arange(n, dtype=np.int64), np.diff(law.st_off))
+        self.ln_i = np.repeat(np.arange(n, dtype=np.int64), np.diff(law.ln_off))
+        self.st_blocked: BoolA = law.st_cg <= 0.0
         ns = self.st_agent.shape[0]
-        nl = plan.ln_i.shape[0]
-        agent = np.concatenate([self.st_agent, plan.ln_i])
+        nl = self.ln_i.shape[0]
+        agent = np.concatenate([self.st_agent, self.ln_i])
         kind = np.concatenate([np.zeros(ns, np.int64), np.ones(nl, np.int64)])
         pos = np.arange(ns + nl, dtype=np.int64)
         self.order = np.lexsort((pos, kind, agent))
@@ -85,363 +87,325 @@ class Prepared:
         self.n = n
 
 
+class Slots(NamedTuple):
+    """Every term slot's value (static circles or links, in their own order): the term (V_k
+    and its gradient) where ``live``, whether the agent goes the kernel's way (``special``)
+    and whether the slot's constraint covers the goal (``blocked``)."""
+
+    live: BoolA
+    v: F64
+    gx: F64
+    gy: F64
+    special: BoolA
+    blocked: BoolA
+
+
+def _static_slots(law: LawArrays, p: Prepared, s: State) -> Slots:
+    """kernel._static_term of every static circle."""
+    sa = p.st_agent
+    xs = s.px[sa]
+    ys = s.py[sa]
+    dx = xs - law.st_px
+    dy = ys - law.st_py
+    cc = law.st_s * (dx * dx + dy * dy - law.st_dd)
+    s2 = 2.0 * law.st_s
+    gcx = s2 * dx
+    gcy = s2 * dy
+    over = cc <= 0.0
+    blk = p.st_blocked
+    ex = xs - law.gx[sa]
+    ey = ys - law.gy[sa]
+    if law.inverse:
+        c2 = cc * cc
+        k = -1.0 / c2
+        b_ = 1.0 / cc
+        keep_b = ~(b_ <= 1.0)
+        rho_b = b_ - 1.0
+        rho_n = 1.0 / cc - law.st_icg
+        err = c2 == 0.0
+    else:
+        q = cc / law.st_cg
+        k = -1.0 / cc
+        keep_b = ~(cc >= 1.0)
+        lg = -_log(np.where(blk, cc, q))
+        rho_b = lg
+        rho_n = lg
+        err = np.where(blk, cc == 0.0, q == 0.0)
+    rho = np.where(blk, rho_b, rho_n - (law.st_a * ex + law.st_b * ey))
+    grx = k * gcx - law.st_a
+    gry = k * gcy - law.st_b
+    live = ~over & (~blk | keep_b)
+    special = over | (live & (err | (~blk & law.st_err)))
+    r2 = 2.0 * rho
+    return Slots(live, rho * rho, r2 * grx, r2 * gry, special, ~over & blk)
+
+
+def _link_slots(law: LawArrays, p: Prepared, s: State) -> Slots:
+    """kernel._link_term of every link (of the links used, whose positions are finite)."""
+    li = p.ln_i
+    nx = s.hx
+    ny = s.hy
+    x = s.px[li]
+    y = s.py[li]
+    finite = np.isfinite(nx) & np.isfinite(ny)
+    dx = x - nx
+    dy = y - ny
+    cc = dx * dx + dy * dy - law.ln_dd
+    gcx = 2.0 * dx
+    gcy = 2.0 * dy
+    over = cc <= 0.0
+    gx = law.gx[li]
+    gy = law.gy[li]
+    qx = gx - nx
+    qy = gy - ny
+    cg = qx * qx + qy * qy - law.ln_dd
+    blk = cg <= 0.0
+    ex = x - gx
+    ey = y - gy
+    if law.inverse:
+        c2 = cc * cc
+        g2 = cg * cg
+        k = -1.0 / c2
+        kg = -1.0 / g2
+        b_ = 1.0 / cc
+        keep_b = ~(b_ <= 1.0)
+        rho_b = b_ - 1.0
+        rho_n = 1.0 / cc - 1.0 / cg
+        err = np.where(blk, c2 == 0.0, (c2 == 0.0) | (g2 == 0.0))
+    else:
+        q = cc / cg
+        k = -1.0 / cc
+        kg = -1.0 / cg
+        keep_b = ~(cc >= 1.0)
+        lg = -_log(np.where(blk, cc, q))
+        rho_b = lg
+        rho_n = lg
+        err = np.where(blk, cc == 0.0, q == 0.0)
+    a = kg * (2.0 * qx)
+    b = kg * (2.0 * qy)
+    rho = np.where(blk, rho_b, rho_n - (a * ex + b * ey))
+    grx = np.where(blk, k * gcx, k * gcx - a)
+    gry = np.where(blk, k * gcy, k * gcy - b)
+    use = s.use
+    rel = use & finite
+    live = rel & ~over & (~blk | keep_b)
+    special = use & (~finite | over | (live & err))
+    r2 = 2.0 * rho
+    return Slots(live, rho * rho, r2 * grx, r2 * gry, special, rel & ~over & blk)
+
+
+class Lbf(NamedTuple):
+    """kernel.lbf's value of every agent (of the ordinary ones: not ``special``)."""
+
+    v: F64
+    dvx: F64
+    dvy: F64
+    special: BoolA
+    blocked: BoolA
+
+
+def _combine(law: LawArrays, p: Prepared, st: Slots, ln: Slots) -> Lbf:
+    """kernel._combine across agents: the slots grouped by agent, in the kernel's order."""
+    n = p.n
+    o = p.order
+    seg = p.seg
+    val = np.concatenate([st.live, ln.live])[o]
+    vv = np.concatenate([st.v, ln.v])[o]
+    gxv = np.concatenate([st.gx, ln.gx])[o]
+    gyv = np.concatenate([st.gy, ln.gy])[o]
+    sp = np.concatenate([st.special, ln.special])[o]
+    special = np.bincount(seg, weights=sp, minlength=n) > 0
+    bl = np.concatenate([st.blocked, ln.blocked])[o]
+    blocked = np.bincount(seg, weights=bl, minlength=n) > 0
+    m = np.full(n, -math.inf)
+    if p.starts_has.shape[0]:
+        m[p.has] = np.maximum.reduceat(np.where(val, vv, -math.inf), p.starts_has)
+    nonfinite = val & ~(np.isfinite(vv) & np.isfinite(gxv) & np.isfinite(gyv))
+    special |= np.bincount(seg, weights=nonfinite, minlength=n) > 0
+    special |= ~(m > 0.0) | ~np.isfinite(m)
+    w = np.where(val, vv / m[seg], 1.0)
+    wd1 = _pow(w, law.dm1)
+    ssum = np.bincount(seg, weights=np.where(val, wd1 * w, 0.0), minlength=n)
+    sx = np.bincount(seg, weights=np.where(val, wd1 * gxv, 0.0), minlength=n)
+    sy = np.bincount(seg, weights=np.where(val, wd1 * gyv, 0.0), minlength=n)
+    ss = np.where(special, 1.0, ssum)
+    scale = _pow(ss, law.e_scale)
+    v = m * _pow(ss, law.e_v)
+    return Lbf(v, scale * sx, scale * sy, special, blocked)
+
+
+class Control(NamedTuple):
+    """kernel.command's outputs of every agent (of the ordinary ones)."""
+
+    u: F64
+    omega: F64
+    big_v: F64
+    phi: F64
+    status: Any
+    held: BoolA
+
+
+def _control(t: float, law: LawArrays, s: State, r: Lbf) -> Control:
+    """The control law (PaperLaw.step) of the ordinary agents: no overshoot, no float error;
+    phi-dot zero or the finite difference."""
+    n = s.px.shape[0]
+    theta = s.pth
+    u = law.k * _map(math.tanh, _map(math.hypot, s.px - law.gx, s.py - law.gy))
+    dt_prev = np.where(np.isnan(s.t_prev), 0.0, t - s.t_prev)
+    held = _map(math.hypot, r.dvx, r.dvy) < law.hold
+    phi = np.where(held, theta, _map(math.atan2, -r.dvy, -r.dvx))
+    if law.mode == 1:
+        ok = ~held & ~np.isnan(s.phi_prev) & (dt_prev > 0.0)
+        phi_dot = np.where(ok, _wrap(phi - s.phi_prev) / dt_prev, 0.0)
+    else:
+        phi_dot = np.zeros(n)
+    omega = law.neg_lam * _wrap(theta - phi) + phi_dot
+    status = np.where(r.blocked, kernel.BLOCKED, 0) | np.where(held, kernel.HOLD, 0)
+    big_v = np.where(np.isfinite(r.v), r.v / (1.0 + r.v), 1.0)
+    return Control(u, omega, big_v, phi, status, held)
+
+
 class Commands:
-    """kernel.commands, across agents with numpy (same arguments)."""
+    """kernel.commands, across agents with numpy (the same arguments)."""
 
-    def __init__(self, prep: Prepared, ln_i: Any) -> None:
-        self.p = prep
-        self.ln_i = ln_i
+    def __init__(self, law: LawArrays) -> None:
+        self.p = Prepared(law)
 
-    def __call__(
-        self,
-        t: float,
-        px: F64,
-        py: F64,
-        pth: F64,
-        use: BoolA,
-        hx: F64,
-        hy: F64,
-        gxs: F64,
-        gys: F64,
-        ks: F64,
-        neg_lams: F64,
-        st_off: Any,
-        st_px: F64,
-        st_py: F64,
-        st_dd: F64,
-        st_s: F64,
-        st_cg: F64,
-        st_a: F64,
-        st_b: F64,
-        st_icg: F64,
-        st_err: BoolA,
-        ln_off: Any,
-        ln_j: Any,
-        ln_dd: F64,
-        inverse: bool,
-        mode: int,
-        hold: float,
-        dm1: float,
-        e_scale: float,
-        e_v: float,
-        phi_prev: F64,
-        t_prev: F64,
-        scr: F64,
-        prev_hx: F64,
-        prev_hy: F64,
-        prev_has: BoolA,
-        cu: F64,
-        com: F64,
-        cv: F64,
-        cphi: F64,
-        cst: Any,
-    ) -> None:
+    def __call__(self, t: float, law: LawArrays, s: State, cv: F64, cphi: F64, cst: Any) -> None:
         p = self.p
-        n = p.n
         with np.errstate(all="ignore"):
-            # -- static circles
-            sa = p.st_agent
-            xs = px[sa]
-            ys = py[sa]
-            dx = xs - st_px
-            dy = ys - st_py
-            cc = st_s * (dx * dx + dy * dy - st_dd)
-            s2 = 2.0 * st_s
-            gcx = s2 * dx
-            gcy = s2 * dy
-            over_s = cc <= 0.0
-            blk = p.st_blocked
-            ex = xs - gxs[sa]
-            ey = ys - gys[sa]
-            if inverse:
-                c2 = cc * cc
-                k = -1.0 / c2
-                b_ = 1.0 / cc
-                keep_b = ~(b_ <= 1.0)
-                rho_b = b_ - 1.0
-                rho_n = 1.0 / cc - st_icg
-                err = c2 == 0.0
-            else:
-                q = cc / st_cg
-                k = -1.0 / cc
-                keep_b = ~(cc >= 1.0)
-                lg = -_log(np.where(blk, cc, q))
-                rho_b = lg
-                rho_n = lg
-                err = np.where(blk, cc == 0.0, q == 0.0)
-            rho = np.where(blk, rho_b, rho_n - (st_a * ex + st_b * ey))
-            grx = k * gcx - st_a
-            gry = k * gcy - st_b
-            live = ~over_s & (~blk | keep_b)
-            special_s = over_s | (live & (err | (~blk & st_err)))
-            blocked_s = ~over_s & blk
-            r2 = 2.0 * rho
-            v_s = rho * rho
-            x_s = r2 * grx
-            y_s = r2 * gry
-            valid_s = live
-            # -- links
-            li = self.ln_i
-            nx = hx
-            ny = hy
-            x = px[li]
-            y = py[li]
-            finite = np.isfinite(nx) & np.isfinite(ny)
-            dx = x - nx
-            dy = y - ny
-            cc = dx * dx + dy * dy - ln_dd
-            gcx = 2.0 * dx
-            gcy = 2.0 * dy
-            over = cc <= 0.0
-            gx = gxs[li]
-            gy = gys[li]
-            qx = gx - nx
-            qy = gy - ny
-            cg = qx * qx + qy * qy - ln_dd
-            blk = cg <= 0.0
-            ex = x - gx
-            ey = y - gy
-            if inverse:
-                c2 = cc * cc
-                g2 = cg * cg
-                k = -1.0 / c2
-                kg = -1.0 / g2
-                b_ = 1.0 / cc
-                keep_b = ~(b_ <= 1.0)
-                rho_b = b_ - 1.0
-                rho_n = 1.0 / cc - 1.0 / cg
-                err = np.where(blk, c2 == 0.0, (c2 == 0.0) | (g2 == 0.0))
-            else:
-                q = cc / cg
-                k = -1.0 / cc
-                kg = -1.0 / cg
-                keep_b = ~(cc >= 1.0)
-                lg = -_log(np.where(blk, cc, q))
-                rho_b = lg
-                rho_n = lg
-                err = np.where(blk, cc == 0.0, q == 0.0)
-            a = kg * (2.0 * qx)
-            b = kg * (2.0 * qy)
-            rho = np.where(blk, rho_b, rho_n - (a * ex + b * ey))
-            grx = np.where(blk, k * gcx, k * gcx - a)
-            gry = np.where(blk, k * gcy, k * gcy - b)
-            rel = use & finite
-            live = rel & ~over & (~blk | keep_b)
-            special_l = use & (~finite | over | (live & err))
-            blocked_l = rel & ~over & blk
-            r2 = 2.0 * rho
-            # -- every slot, grouped by agent
-            o = p.order
-            seg = p.seg
-            val = np.concatenate([valid_s, live])[o]
-            vv = np.concatenate([v_s, rho * rho])[o]
-            gxv = np.concatenate([x_s, r2 * grx])[o]
-            gyv = np.concatenate([y_s, r2 * gry])[o]
-            special = (
-                np.bincount(seg, weights=np.concatenate([special_s, special_l])[o], minlength=n) > 0
-            )
-            blocked = (
-                np.bincount(seg, weights=np.concatenate([blocked_s, blocked_l])[o], minlength=n) > 0
-            )
-            m = np.full(n, -math.inf)
-            if p.starts_has.shape[0]:
-                m[p.has] = np.maximum.reduceat(np.where(val, vv, -math.inf), p.starts_has)
-            nonfinite = val & ~(np.isfinite(vv) & np.isfinite(gxv) & np.isfinite(gyv))
-            special |= np.bincount(seg, weights=nonfinite, minlength=n) > 0
-            special |= ~(m > 0.0) | ~np.isfinite(m)
-            w = np.where(val, vv / m[seg], 1.0)
-            wd1 = _pow(w, dm1)
-            ssum = np.bincount(seg, weights=np.where(val, wd1 * w, 0.0), minlength=n)
-            sx = np.bincount(seg, weights=np.where(val, wd1 * gxv, 0.0), minlength=n)
-            sy = np.bincount(seg, weights=np.where(val, wd1 * gyv, 0.0), minlength=n)
-            ss = np.where(special, 1.0, ssum)
-            scale = _pow(ss, e_scale)
-            v = m * _pow(ss, e_v)
-            dvx = scale * sx
-            dvy = scale * sy
-            # -- the control law (PaperLaw.step) for the ordinary agents
-            theta = pth
-            u = ks * _map(math.tanh, _map(math.hypot, px - gxs, py - gys))
-            dt_prev = np.where(np.isnan(t_prev), 0.0, t - t_prev)
-            held = _map(math.hypot, dvx, dvy) < hold
-            phi = np.where(held, theta, _map(math.atan2, -dvy, -dvx))
-            if mode == 1:
-                ok = ~held & ~np.isnan(phi_prev) & (dt_prev > 0.0)
-                phi_dot = np.where(ok, _wrap(phi - phi_prev) / dt_prev, 0.0)
-            else:
-                phi_dot = np.zeros(n)
-            omega = neg_lams * _wrap(theta - phi) + phi_dot
-            status = np.where(blocked, kernel.BLOCKED, 0) | np.where(held, kernel.HOLD, 0)
-            big_v = np.where(np.isfinite(v), v / (1.0 + v), 1.0)
-        normal = ~special
-        cu[normal] = u[normal]
-        com[normal] = omega[normal]
-        cv[normal] = big_v[normal]
-        cphi[normal] = phi[normal]
-        cst[normal] = status[normal]
-        phi_prev[normal] = np.where(held, math.nan, phi)[normal]
-        t_prev[normal] = t
+            r = _combine(law, p, _static_slots(law, p, s), _link_slots(law, p, s))
+            c = _control(t, law, s, r)
+        normal = ~r.special
+        s.cu[normal] = c.u[normal]
+        s.com[normal] = c.omega[normal]
+        cv[normal] = c.big_v[normal]
+        cphi[normal] = c.phi[normal]
+        cst[normal] = c.status[normal]
+        s.phi_prev[normal] = np.where(c.held, math.nan, c.phi)[normal]
+        s.t_prev[normal] = t
         one = getattr(kernel.command, "py_func", kernel.command)  # no compile for a rare agent
-        agents = (gxs, gys, ks, neg_lams)
-        static = (st_off, st_px, st_py, st_dd, st_s, st_cg, st_a, st_b, st_icg, st_err)
-        links = (ln_off, ln_dd)
-        for i in np.flatnonzero(special).tolist():
-            one(
-                i, t, px, py, pth, use, hx, hy, agents, static, links, inverse, mode, hold, dm1,
-                e_scale, e_v, phi_prev, t_prev, scr[0], (prev_hx, prev_hy, prev_has), cu, com,
-                cv, cphi, cst,
-            )  # fmt: skip
+        for i in np.flatnonzero(r.special).tolist():
+            one(i, t, law, s, cv, cphi, cst)
 
 
-def sense(
-    px: F64,
-    py: F64,
-    ln_i: Any,
-    ln_j: Any,
-    r2: float,
-    up: BoolA,
-    hx: F64,
-    hy: F64,
-    noise: float,
-    nbuf: F64,
-    npos: Any,
-) -> None:
+def sense(radio: RadioArrays, s: State) -> None:
     """kernel.sense across links with numpy: hx, hy written where a link is up alone (the
     others keep the position last heard)."""
-    dx = px[ln_i] - px[ln_j]
-    dy = py[ln_i] - py[ln_j]
-    up[:] = dx * dx + dy * dy < r2
-    if bool(up.all()):
+    px = s.px
+    py = s.py
+    ln_j = radio.ln_j
+    dx = px[radio.ln_i] - px[ln_j]
+    dy = py[radio.ln_i] - py[ln_j]
+    s.up[:] = dx * dx + dy * dy < radio.r2
+    noise = radio.noise
+    npos = s.npos
+    if bool(s.up.all()):
         src = ln_j
         if noise > 0.0:
             pos = int(npos[0])
-            draws = nbuf[pos : pos + 2 * src.shape[0]]
-            hx[:] = px[src] + draws[0::2]
-            hy[:] = py[src] + draws[1::2]
+            draws = s.nbuf[pos : pos + 2 * src.shape[0]]
+            s.hx[:] = px[src] + draws[0::2]
+            s.hy[:] = py[src] + draws[1::2]
             npos[0] = pos + 2 * src.shape[0]
         else:
-            hx[:] = px[src]
-            hy[:] = py[src]
+            s.hx[:] = px[src]
+            s.hy[:] = py[src]
         return
-    idx = np.flatnonzero(up)
+    idx = np.flatnonzero(s.up)
     src = ln_j[idx]
     if noise > 0.0:
         pos = int(npos[0])
-        draws = nbuf[pos : pos + 2 * idx.shape[0]]
-        hx[idx] = px[src] + draws[0::2]
-        hy[idx] = py[src] + draws[1::2]
+        draws = s.nbuf[pos : pos + 2 * idx.shape[0]]
+        s.hx[idx] = px[src] + draws[0::2]
+        s.hy[idx] = py[src] + draws[1::2]
         npos[0] = pos + 2 * idx.shape[0]
     else:
-        hx[idx] = px[src]
-        hy[idx] = py[src]
+        s.hx[idx] = px[src]
+        s.hy[idx] = py[src]
 
 
-def remember(
-    t: float,
-    dt: float,
-    up: BoolA,
-    use: BoolA,
-    mem_t: F64,
-    timeout: float,
-    age_sum: Any,
-    age_n: Any,
-    age_max: Any,
-    sent: Any,
-    age: Any,
-) -> None:
+def remember(t: float, dt: float, radio: RadioArrays, s: State, age: Any) -> None:
     """kernel.remember across links with numpy."""
-    mem_t[up] = t
-    sent += up
+    up = s.up
+    s.mem_t[up] = t
+    s.sent[:] += up
     with np.errstate(invalid="ignore"):
-        a = t - mem_t
-        ok = a <= timeout
+        a = t - s.mem_t
+        ok = a <= radio.timeout
         steps = np.where(ok, np.floor(a / dt + 0.5), 0.0).astype(np.int64)
-    use[:] = ok
+    s.use[:] = ok
     age[:] = steps
-    age_sum += steps
-    age_n += ok
-    np.maximum(age_max, steps, out=age_max)
+    s.age_sum[:] += steps
+    s.age_n[:] += ok
+    np.maximum(s.age_max, steps, out=s.age_max)
 
 
-def advance(px: F64, py: F64, pth: F64, cu: F64, com: F64, dt: float) -> None:
+def advance(s: State, dt: float) -> None:
+    """kernel.advance across agents with numpy."""
     with np.errstate(all="ignore"):
-        theta = pth.copy()
-        a = com * dt
+        theta = s.pth.copy()
+        a = s.com * dt
         small = np.abs(a) < kernel.SMALL
         a2 = a * a
         h = _map(math.sin, 0.5 * a)
-        s = np.where(small, 1.0 - a2 / 6.0, _map(math.sin, a) / a)
+        sn = np.where(small, 1.0 - a2 / 6.0, _map(math.sin, a) / a)
         c = np.where(small, a * (0.5 - a2 / 24.0), 2.0 * h * h / a)
         ct = _map(math.cos, theta)
         st = _map(math.sin, theta)
-        d = cu * dt
-        px += d * (ct * s - st * c)
-        py += d * (st * s + ct * c)
-        pth[:] = _wrap(theta + a)
+        d = s.cu * dt
+        s.px[:] += d * (ct * sn - st * c)
+        s.py[:] += d * (st * sn + ct * c)
+        s.pth[:] = _wrap(theta + a)
 
 
 def scan(
-    px: F64,
-    py: F64,
-    up: BoolA,
-    prev_up: BoolA,
-    reached: BoolA,
-    pr_a: Any,
-    pr_b: Any,
-    pr_dd: F64,
-    ob_a: Any,
-    ob_px: F64,
-    ob_py: F64,
-    ob_dd: F64,
-    rg_px: float,
-    rg_py: float,
-    rg_dd: F64,
-    proximity: BoolA,
-    gxs: F64,
-    gys: F64,
-    tol: float,
+    arrays: ScenarioArrays,
+    s: State,
     stop_when_done: bool,
-    mins: F64,
-    viol: tuple[BoolA, BoolA, BoolA],
     rec: bool,
     ca: F64,
     co: F64,
     cr: F64,
 ) -> bool:
     """kernel.scan across pairs with numpy."""
+    m = arrays.monitor
+    px = s.px
+    py = s.py
     with np.errstate(all="ignore"):
-        dx = px[pr_a] - px[pr_b]
-        dy = py[pr_a] - py[pr_b]
-        c_a = dx * dx + dy * dy - pr_dd
-        dx = px[ob_a] - ob_px
-        dy = py[ob_a] - ob_py
-        c_o = 1.0 * (dx * dx + dy * dy - ob_dd)
-        dx = px - rg_px
-        dy = py - rg_py
-        c_r = -1.0 * (dx * dx + dy * dy - rg_dd)
-        err = np.hypot(px - gxs, py - gys)
+        dx = px[m.pr_a] - px[m.pr_b]
+        dy = py[m.pr_a] - py[m.pr_b]
+        c_a = dx * dx + dy * dy - m.pr_dd
+        dx = px[m.ob_a] - m.ob_px
+        dy = py[m.ob_a] - m.ob_py
+        c_o = 1.0 * (dx * dx + dy * dy - m.ob_dd)
+        dx = px - m.rg_px
+        dy = py - m.rg_py
+        c_r = -1.0 * (dx * dx + dy * dy - m.rg_dd)
+        err = np.hypot(px - arrays.law.gx, py - arrays.law.gy)
     if rec:
         ca[:] = c_a
         co[:] = c_o
         cr[:] = c_r
-    neg_a, neg_o, neg_r = viol
-    c_rp = c_r[proximity]
+    c_rp = c_r[m.proximity]
     na = ~(c_a >= 0.0)
     no = ~(c_o >= 0.0)
-    nr = proximity & ~(c_r >= 0.0)
+    nr = m.proximity & ~(c_r >= 0.0)
     quiet = not (np.isnan(c_a).any() or np.isnan(c_o).any() or np.isnan(c_r).any())
-    quiet = quiet and bool(np.array_equal(na, neg_a) and np.array_equal(no, neg_o))
-    quiet = quiet and bool(np.array_equal(nr, neg_r))
-    neg_a[:] = na
-    neg_o[:] = no
-    neg_r[:] = nr
-    quiet = quiet and bool(np.array_equal(up, prev_up))
-    prev_up[:] = up
-    near = err <= tol * kernel.NEAR
-    quiet = quiet and not bool((near & ~reached).any()) and not bool(np.isnan(err).any())
+    quiet = quiet and bool(np.array_equal(na, s.viol_agents))
+    quiet = quiet and bool(np.array_equal(no, s.viol_obstacles))
+    quiet = quiet and bool(np.array_equal(nr, s.viol_region))
+    s.viol_agents[:] = na
+    s.viol_obstacles[:] = no
+    s.viol_region[:] = nr
+    quiet = quiet and bool(np.array_equal(s.up, s.prev_up))
+    s.prev_up[:] = s.up
+    near = err <= m.tol * kernel.NEAR
+    quiet = quiet and not bool((near & ~s.reached).any()) and not bool(np.isnan(err).any())
     if stop_when_done and bool(near.all()):
         quiet = False
     if quiet:
+        mins = s.mins
         if c_a.shape[0]:
             mins[0] = min(mins[0], float(c_a.min()))
         if c_o.shape[0]:
@@ -451,9 +415,9 @@ def scan(
     return quiet
 
 
-def make_run(plan: Plan) -> Any:
-    """kernel.run around these numpy steps, for ``plan``."""
-    cmds = Commands(Prepared(plan), plan.ln_i)
+def make_run(arrays: ScenarioArrays) -> Any:
+    """kernel.run around these numpy steps, for ``arrays``."""
+    cmds = Commands(arrays.law)
     return kernel.rebind(
         kernel.run, sense=sense, remember=remember, commands=cmds, scan=scan, advance=advance
     )

@@ -1,0 +1,438 @@
+"""A scenario as the arrays the fast engine's kernels read, and the arrays they keep and write.
+
+The kernels take three structures, each a named tuple of arrays (numba compiles named tuples
+of arrays and numbers in nopython mode):
+
+* :class:`ScenarioArrays`: the run's constants, in three parts: :class:`LawArrays` (what the
+  paper's law reads, for every agent at once), :class:`RadioArrays` (the links and the range
+  filter) and :class:`MonitorArrays` (the constraints the monitor checks);
+* :class:`State`: what changes from step to step (poses, the links' positions, the neighbour
+  memory, the law's own memory, the monitor's);
+* :class:`Rows`: the record's row buffers, a step a row.
+
+Every constant is computed here with the same float operations, in the same order, as
+:mod:`agent.params`, :mod:`agent.lbf`, :class:`~fleet.core.geometry.RangeFilter` and
+:class:`~fleet.supervisor.monitor.Monitor` compute it, so that the kernels make the same floats;
+the law's constants are made from the very :class:`~agent.lbf.PaperParams` each agent's
+:class:`~agent.lbf.PaperLaw` is built from (:func:`law_arrays`).
+
+(Named for what it holds: the arrays. :mod:`agent.plan` is an agent process's start-up plan.)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from agent.lbf import PHI_DOT_MODES, PaperParams
+from agent.params import paper_params
+from fleet.core.config import Scenario
+from fleet.core.record import layout_for
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+Bools = npt.NDArray[np.bool_]
+
+
+def unsupported(sc: Scenario, numba: bool) -> str | None:
+    """The first option of ``sc`` the fast engine does not implement (with numba, or with
+    numpy alone), named as in the TOML file, or None when it runs the whole scenario.
+
+    The fast engine's radio is the perfect one (world/radio.py with nothing between the range
+    filter and the receiver: every link in range delivers its position now); the agents'
+    neighbour memory (agent/memory.py) it does implement."""
+    if sc.links.active:
+        return "[links] (the link model)"
+    if sc.faults:
+        return "[[faults]]"
+    laws = {sc.controller.law} | {a.law for a in sc.agents if a.law is not None}
+    if laws != {"paper"}:
+        return 'controller.law (a law other than "paper")'
+    if sc.controller.phi_dot == "analytic" and not numba:
+        return "controller.phi_dot = \"analytic\" without numba (pip install -e '.[fast]')"
+    return None
+
+
+class LawArrays(NamedTuple):
+    """The paper's law's constants for every agent at once (agent n, config order).
+
+    Agent n's static circles (region if encoded, then obstacles) are ``st_off[n]:st_off[n+1]``,
+    with their goal side as lbf_eval computes it: cg, a = kg*gcg_x, b = kg*gcg_y, 1/cg (a, b,
+    icg are 0 where the circle blocks the goal, cg <= 0). Its links (the agents it hears, in
+    hearing order) are ``ln_off[n]:ln_off[n+1]``, with ``ln_dd = (r_i + r_j)^2``."""
+
+    gx: F64
+    gy: F64
+    k: F64
+    neg_lam: F64
+    st_off: I64
+    st_px: F64
+    st_py: F64
+    st_dd: F64
+    st_s: F64
+    st_cg: F64
+    st_a: F64
+    st_b: F64
+    st_icg: F64
+    st_err: Bools  # computing kg raised in lbf_eval (inverse, cg*cg == 0)
+    ln_off: I64
+    ln_dd: F64
+    inverse: bool
+    mode: int  # the phi-dot method (agent.lbf.PHI_DOT_MODES)
+    hold: float
+    dm1: float  # delta - 1
+    e_scale: float  # 1/delta - 1
+    e_v: float  # 1/delta
+
+
+class RadioArrays(NamedTuple):
+    """The allowed links i <- j in RangeFilter order (grouped by hearer, as LawArrays' links),
+    the range filter's (2 R0)^2, the sensing noise and the neighbour memory's timeout."""
+
+    ln_i: I64
+    ln_j: I64
+    r2: float
+    noise: float  # [sensing] position_noise
+    timeout: float  # [network] neighbour_timeout
+
+
+class MonitorArrays(NamedTuple):
+    """The monitor's constraints: agent pairs (layout order), (agent, obstacle) pairs, the
+    region per agent, and the goal tolerance."""
+
+    pr_a: I64
+    pr_b: I64
+    pr_dd: F64
+    ob_a: I64
+    ob_px: F64
+    ob_py: F64
+    ob_dd: F64
+    rg_px: float
+    rg_py: float
+    rg_dd: F64
+    proximity: Bools
+    tol: float
+
+
+class ScenarioArrays(NamedTuple):
+    """A scenario's constants, config order throughout (agent n is ``sc.ids[n]``)."""
+
+    n: int
+    dt: float
+    law: LawArrays
+    radio: RadioArrays
+    monitor: MonitorArrays
+    x0: F64
+    y0: F64
+    th0: F64
+
+
+class State(NamedTuple):
+    """What the kernels change from step to step."""
+
+    # the world: poses, and the commands (u, omega) being applied
+    px: F64
+    py: F64
+    pth: F64
+    cu: F64
+    com: F64
+    # the radio, per link: in range, the position last heard, and the noise draws (from
+    # nbuf[npos[0]] on)
+    up: Bools
+    hx: F64
+    hy: F64
+    nbuf: F64
+    npos: I64
+    # the neighbour memory, per link: used now, the time of the last delivery (NaN: none
+    # yet), and the run's counts (the monitor's age statistics, the radio's messages)
+    use: Bools
+    mem_t: F64
+    age_sum: I64  # in steps
+    age_n: I64
+    age_max: I64
+    sent: I64
+    # the monitor: the links up and the goals reached at the last step observed, the quiet
+    # steps' minima, the constraints violated at the last step computed (its violated set)
+    prev_up: Bools
+    reached: Bools
+    mins: F64
+    viol_agents: Bools
+    viol_obstacles: Bools
+    viol_region: Bools
+    # the law's memory: phi and t of the last update per agent (NaN: none), the positions
+    # used over each link at the last update (the analytic phi-dot's velocities), and
+    # scratch rows (one block per agent when the commands run across threads)
+    phi_prev: F64
+    t_prev: F64
+    prev_hx: F64
+    prev_hy: F64
+    prev_has: Bools
+    scr: F64
+
+
+class Rows(NamedTuple):
+    """The record's row buffers: a step a row (the constraint values only when recording)."""
+
+    x: F64
+    y: F64
+    theta: F64
+    u: F64
+    omega: F64
+    V: F64
+    phi: F64
+    status: I64
+    up: Bools
+    use: Bools
+    age: I64  # in steps
+    c_agents: F64
+    c_obstacles: F64
+    c_region: F64
+
+
+def _f(values: Sequence[float]) -> F64:
+    return np.array(values, dtype=np.float64)
+
+
+def _i(values: Sequence[int]) -> I64:
+    return np.array(values, dtype=np.int64)
+
+
+_Static = tuple[float, float, float, float, float, float, float, float, bool]
+
+
+def _goal_side(
+    circle: tuple[float, float, float, float], gx: float, gy: float, inverse: bool
+) -> _Static:
+    """One static circle with its goal side: (px, py, d*d, s, cg, a, b, icg, err)."""
+    px, py, d, s = circle
+    dd = d * d
+    qx = gx - px
+    qy = gy - py
+    cg = s * (qx * qx + qy * qy - dd)
+    ca = cb = icg = 0.0
+    err = False
+    if cg > 0.0:
+        gcgx = 2.0 * s * qx
+        gcgy = 2.0 * s * qy
+        if inverse:
+            if cg * cg == 0.0:
+                err = True
+                kg = 0.0
+            else:
+                kg = -1.0 / (cg * cg)
+        else:
+            kg = -1.0 / cg
+        ca = kg * gcgx
+        cb = kg * gcgy
+        icg = 1.0 / cg
+    return (px, py, dd, s, cg, ca, cb, icg, err)
+
+
+def law_arrays(params: Sequence[PaperParams]) -> LawArrays:
+    """The law's constants of the agents whose laws ``params`` build (agent n's links are its
+    ``neighbour_radius``, in that order). The options every agent's law shares (delta, the
+    barrier, phi-dot, hold_gradient) must be the same; ValueError otherwise."""
+    first = params[0] if params else None
+    if first is not None and any(
+        (p.delta, p.inverse, p.phi_dot, p.hold_gradient)
+        != (first.delta, first.inverse, first.phi_dot, first.hold_gradient)
+        for p in params
+    ):
+        raise ValueError("the fast engine runs one set of law options for every agent")
+    inverse = first.inverse if first is not None else False
+    delta = first.delta if first is not None else 1.0
+    st: list[_Static] = []
+    st_off = [0]
+    ln_dd: list[float] = []
+    ln_off = [0]
+    for p in params:
+        gx, gy = p.goal[0], p.goal[1]
+        st.extend(_goal_side(c, gx, gy, inverse) for c in p.static)
+        st_off.append(len(st))
+        for rj in p.neighbour_radius.values():
+            d = p.radius + rj
+            ln_dd.append(d * d)
+        ln_off.append(len(ln_dd))
+    return LawArrays(
+        gx=_f([p.goal[0] for p in params]),
+        gy=_f([p.goal[1] for p in params]),
+        k=_f([p.k for p in params]),
+        neg_lam=_f([-p.lam for p in params]),
+        st_off=_i(st_off),
+        st_px=_f([c[0] for c in st]),
+        st_py=_f([c[1] for c in st]),
+        st_dd=_f([c[2] for c in st]),
+        st_s=_f([c[3] for c in st]),
+        st_cg=_f([c[4] for c in st]),
+        st_a=_f([c[5] for c in st]),
+        st_b=_f([c[6] for c in st]),
+        st_icg=_f([c[7] for c in st]),
+        st_err=np.array([c[8] for c in st], dtype=np.bool_),
+        ln_off=_i(ln_off),
+        ln_dd=_f(ln_dd),
+        inverse=inverse,
+        mode=PHI_DOT_MODES[first.phi_dot] if first is not None else 0,
+        hold=first.hold_gradient if first is not None else 0.0,
+        dm1=delta - 1.0,
+        e_scale=1.0 / delta - 1.0,
+        e_v=1.0 / delta,
+    )
+
+
+def radio_arrays(sc: Scenario) -> RadioArrays:
+    """The allowed links in RangeFilter order, grouped by hearer in config order
+    (Scenario.hearing_pairs), as the law's links are."""
+    index = {a: n for n, a in enumerate(sc.ids)}
+    ln_i: list[int] = []
+    ln_j: list[int] = []
+    for i, j in sc.hearing_pairs():
+        if ln_i and index[i] < ln_i[-1]:
+            raise ValueError("hearing pairs not grouped by hearer in config order")
+        ln_i.append(index[i])
+        ln_j.append(index[j])
+    wr = 2.0 * sc.region.R0
+    return RadioArrays(
+        ln_i=_i(ln_i),
+        ln_j=_i(ln_j),
+        r2=wr * wr,
+        noise=sc.sensing.position_noise,
+        timeout=sc.network.neighbour_timeout,
+    )
+
+
+def monitor_arrays(sc: Scenario) -> MonitorArrays:
+    """The constraints of the record's layout, as the monitor computes them."""
+    index = {a: n for n, a in enumerate(sc.ids)}
+    rad = [a.radius for a in sc.agents]
+    layout = layout_for(sc)
+    pr_a = [index[i] for i, _ in layout.agent_pairs]
+    pr_b = [index[j] for _, j in layout.agent_pairs]
+    pr_dd = []
+    for a_, b_ in zip(pr_a, pr_b, strict=True):
+        d = rad[a_] + rad[b_]
+        pr_dd.append(d * d)
+    ob_a: list[int] = []
+    ob_dd: list[float] = []
+    obstacles = [sc.obstacles[m] for _, m in layout.obstacle_pairs]
+    for (i, _), ob in zip(layout.obstacle_pairs, obstacles, strict=True):
+        a_ = index[i]
+        d = rad[a_] + ob.radius
+        ob_a.append(a_)
+        ob_dd.append(d * d)
+    rg_dd = []
+    for r in rad:
+        d = sc.region.R0 - r
+        rg_dd.append(d * d)
+    return MonitorArrays(
+        pr_a=_i(pr_a),
+        pr_b=_i(pr_b),
+        pr_dd=_f(pr_dd),
+        ob_a=_i(ob_a),
+        ob_px=_f([ob.center[0] for ob in obstacles]),
+        ob_py=_f([ob.center[1] for ob in obstacles]),
+        ob_dd=_f(ob_dd),
+        rg_px=sc.region.center[0],
+        rg_py=sc.region.center[1],
+        rg_dd=_f(rg_dd),
+        proximity=np.array([a.proximity for a in sc.agents], dtype=np.bool_),
+        tol=sc.run.goal_tolerance,
+    )
+
+
+def scenario_arrays(sc: Scenario) -> ScenarioArrays:
+    """``sc`` as the kernels read it."""
+    law = law_arrays([paper_params(sc, i) for i in sc.ids])
+    radio = radio_arrays(sc)
+    if not np.array_equal(np.diff(law.ln_off), np.bincount(radio.ln_i, minlength=len(sc.ids))):
+        raise ValueError("the law's links are not the radio's")
+    agents = sc.agents
+    return ScenarioArrays(
+        n=len(agents),
+        dt=sc.run.dt,
+        law=law,
+        radio=radio,
+        monitor=monitor_arrays(sc),
+        x0=_f([a.start[0] for a in agents]),
+        y0=_f([a.start[1] for a in agents]),
+        th0=_f([a.start_heading() for a in agents]),
+    )
+
+
+def n_links(arrays: ScenarioArrays) -> int:
+    """How many links the scenario allows (hearer <- heard)."""
+    return int(arrays.law.ln_dd.shape[0])
+
+
+def row_values(arrays: ScenarioArrays) -> int:
+    """The values one row of the record's buffers holds."""
+    m = arrays.monitor
+    return int(8 * arrays.n + 3 * n_links(arrays) + m.pr_a.shape[0] + m.ob_a.shape[0])
+
+
+def new_state(arrays: ScenarioArrays, parallel: bool) -> State:
+    """The state at the run's start (``parallel``: a scratch block per agent)."""
+    n = arrays.n
+    nl = n_links(arrays)
+    f = np.float64
+    law = arrays.law
+    width = int((np.diff(law.st_off) + np.diff(law.ln_off)).max()) if n else 1
+    nbuf = np.zeros(max(1 << 16, 8 * nl) if arrays.radio.noise > 0.0 else 0, dtype=f)
+    return State(
+        px=arrays.x0.copy(),
+        py=arrays.y0.copy(),
+        pth=arrays.th0.copy(),
+        cu=np.zeros(n, dtype=f),
+        com=np.zeros(n, dtype=f),
+        up=np.ones(nl, dtype=np.bool_),
+        hx=np.zeros(nl, dtype=f),
+        hy=np.zeros(nl, dtype=f),
+        nbuf=nbuf,
+        npos=np.full(1, nbuf.shape[0], dtype=np.int64),  # empty: refill first
+        use=np.zeros(nl, dtype=np.bool_),
+        mem_t=np.full(nl, math.nan, dtype=f),
+        age_sum=np.zeros(nl, dtype=np.int64),
+        age_n=np.zeros(nl, dtype=np.int64),
+        age_max=np.zeros(nl, dtype=np.int64),
+        sent=np.zeros(nl, dtype=np.int64),
+        prev_up=np.ones(nl, dtype=np.bool_),
+        reached=np.zeros(n, dtype=np.bool_),
+        mins=np.full(3, math.inf, dtype=f),
+        viol_agents=np.zeros(arrays.monitor.pr_a.shape[0], dtype=np.bool_),
+        viol_obstacles=np.zeros(arrays.monitor.ob_a.shape[0], dtype=np.bool_),
+        viol_region=np.zeros(n, dtype=np.bool_),
+        phi_prev=np.full(n, math.nan, dtype=f),
+        t_prev=np.full(n, math.nan, dtype=f),
+        prev_hx=np.zeros(nl, dtype=f),
+        prev_hy=np.zeros(nl, dtype=f),
+        prev_has=np.zeros(nl, dtype=np.bool_),
+        scr=np.zeros((n if parallel else 1, 6, max(width, 1)), dtype=f),
+    )
+
+
+def new_rows(arrays: ScenarioArrays, rows: int, rec: bool) -> Rows:
+    """Row buffers of ``rows`` steps (the constraint values: one row unless ``rec``)."""
+    n = arrays.n
+    nl = n_links(arrays)
+    m = arrays.monitor
+    crow = rows if rec else 1
+    f = np.float64
+    return Rows(
+        x=np.zeros((rows, n), dtype=f),
+        y=np.zeros((rows, n), dtype=f),
+        theta=np.zeros((rows, n), dtype=f),
+        u=np.zeros((rows, n), dtype=f),
+        omega=np.zeros((rows, n), dtype=f),
+        V=np.zeros((rows, n), dtype=f),
+        phi=np.zeros((rows, n), dtype=f),
+        status=np.zeros((rows, n), dtype=np.int64),
+        up=np.zeros((rows, nl), dtype=np.bool_),
+        use=np.zeros((rows, nl), dtype=np.bool_),
+        age=np.zeros((rows, nl), dtype=np.int64),
+        c_agents=np.zeros((crow, m.pr_a.shape[0]), dtype=f),
+        c_obstacles=np.zeros((crow, m.ob_a.shape[0]), dtype=f),
+        c_region=np.zeros((crow, n), dtype=f),
+    )
