@@ -89,6 +89,10 @@ class LbfValue(NamedTuple):
     escy: float
 
 
+#: one term of eq. (8): (V_k, dV_k/dx, dV_k/dy), floats or duals
+_Term = tuple[Any, Any, Any]
+
+
 def lbf_eval(
     x: Any,
     y: Any,
@@ -107,63 +111,90 @@ def lbf_eval(
     status = 0
     escx = 0.0
     escy = 0.0
-    terms: list[tuple[Any, Any, Any]] = []  # (V_k, dV_k/dx, dV_k/dy)
+    terms: list[_Term] = []
     ex = x - gx
     ey = y - gy
-    for px, py, d, s in circles:
-        dx = x - px
-        dy = y - py
-        dd = d * d
-        c = s * (dx * dx + dy * dy - dd)
-        gcx = 2.0 * s * dx
-        gcy = 2.0 * s * dy
-        if c <= 0.0:
-            # overshoot: past the boundary, ln c is undefined; escape along grad c
-            status |= _OVERSHOOT
-            n = math.hypot(float(gcx), float(gcy))
-            if n > 0.0:
-                escx += float(gcx) / n
-                escy += float(gcy) / n
-            continue
-        qx = gx - px
-        qy = gy - py
-        cg = s * (qx * qx + qy * qy - dd)
-        if cg <= 0.0:
-            # blocked goal: the recentring point is outside the set; use the bare barrier,
-            # shifted to vanish where c >= 1, so the term only pushes away
-            status |= _BLOCKED
-            if inverse:
-                b = 1.0 / c
-                if b <= 1.0:
-                    continue
-                rho = b - 1.0
-                k = -1.0 / (c * c)
-            else:
-                if c >= 1.0:
-                    continue
-                rho = -log(c)
-                k = -1.0 / c
-            grx = k * gcx
-            gry = k * gcy
-        else:
-            gcgx = 2.0 * s * qx
-            gcgy = 2.0 * s * qy
-            if inverse:
-                rho = 1.0 / c - 1.0 / cg
-                k = -1.0 / (c * c)
-                kg = -1.0 / (cg * cg)
-            else:
-                rho = -log(c / cg)
-                k = -1.0 / c
-                kg = -1.0 / cg
-            # rho = b - b_d - grad b_d . (r - r_d)
-            rho = rho - (kg * gcgx * ex + kg * gcgy * ey)
-            grx = k * gcx - kg * gcgx
-            gry = k * gcy - kg * gcgy
-        terms.append((rho * rho, 2.0 * rho * grx, 2.0 * rho * gry))
-
+    for circle in circles:
+        flags, term, esc = _circle_term(x, y, gx, gy, ex, ey, circle, inverse, log)
+        status |= flags
+        if esc is not None:
+            escx += esc[0]
+            escy += esc[1]
+        if term is not None:
+            terms.append(term)
     if status & _OVERSHOOT:
         return LbfValue(INF, 0.0, 0.0, _as_status(status), escx, escy)
+    return _combine(terms, status, delta)
+
+
+def _circle_term(
+    x: Any,
+    y: Any,
+    gx: float,
+    gy: float,
+    ex: Any,
+    ey: Any,
+    circle: Circle,
+    inverse: bool,
+    log: Callable[[Any], Any],
+) -> tuple[int, _Term | None, tuple[float, float] | None]:
+    """One constraint of :func:`lbf_eval`: its status flags, its term (None: none), and, when
+    it is violated, its share of the escape direction (the unit grad c)."""
+    px, py, d, s = circle
+    dx = x - px
+    dy = y - py
+    dd = d * d
+    c = s * (dx * dx + dy * dy - dd)
+    gcx = 2.0 * s * dx
+    gcy = 2.0 * s * dy
+    if c <= 0.0:
+        # overshoot: past the boundary, ln c is undefined; escape along grad c
+        n = math.hypot(float(gcx), float(gcy))
+        return _OVERSHOOT, None, ((float(gcx) / n, float(gcy) / n) if n > 0.0 else None)
+    qx = gx - px
+    qy = gy - py
+    cg = s * (qx * qx + qy * qy - dd)
+    if cg <= 0.0:
+        return _BLOCKED, _blocked_term(c, gcx, gcy, inverse, log), None
+    gcgx = 2.0 * s * qx
+    gcgy = 2.0 * s * qy
+    if inverse:
+        rho = 1.0 / c - 1.0 / cg
+        k = -1.0 / (c * c)
+        kg = -1.0 / (cg * cg)
+    else:
+        rho = -log(c / cg)
+        k = -1.0 / c
+        kg = -1.0 / cg
+    # rho = b - b_d - grad b_d . (r - r_d)
+    rho = rho - (kg * gcgx * ex + kg * gcgy * ey)
+    grx = k * gcx - kg * gcgx
+    gry = k * gcy - kg * gcgy
+    return 0, (rho * rho, 2.0 * rho * grx, 2.0 * rho * gry), None
+
+
+def _blocked_term(c: Any, gcx: Any, gcy: Any, inverse: bool, log: Callable[[Any], Any]) -> Any:
+    """A constraint that covers the goal (blocked goal: the recentring point is outside the
+    set): the bare barrier, shifted to vanish where c >= 1, so the term only pushes away.
+    Its term, or None where it vanishes (lbf_eval's, and the float path's)."""
+    if inverse:
+        b = 1.0 / c
+        if b <= 1.0:
+            return None
+        rho = b - 1.0
+        k = -1.0 / (c * c)
+    else:
+        if c >= 1.0:
+            return None
+        rho = -log(c)
+        k = -1.0 / c
+    r2 = 2.0 * rho
+    return rho * rho, r2 * (k * gcx), r2 * (k * gcy)
+
+
+def _combine(terms: list[_Term], status: int, delta: float) -> LbfValue:
+    """v (eq. 8) and its gradient from the terms, in the scaled form of the module's
+    docstring; an overflowed combination goes to :func:`_saturated`."""
     if not terms:
         return LbfValue(0.0, 0.0, 0.0, _as_status(status), 0.0, 0.0)
     m = terms[0][0]
@@ -177,22 +208,28 @@ def lbf_eval(
         math.isfinite(float(t[1])) and math.isfinite(float(t[2])) for t in terms
     ):
         return _saturated(terms, status)
+    ssum, sx, sy = _sums(terms, m, delta - 1.0)
+    scale = ssum ** (1.0 / delta - 1.0)
+    v = m * ssum ** (1.0 / delta)
+    return LbfValue(v, scale * sx, scale * sy, _as_status(status), 0.0, 0.0)
+
+
+def _sums(terms: Sequence[_Term], m: Any, dm1: float) -> tuple[Any, Any, Any]:
+    """The scaled sums of eq. (8), w_k = V_k / M: sum w_k^delta and sum w_k^(delta - 1)
+    grad V_k (``dm1 = delta - 1``)."""
     ssum: Any = 0.0
     sx: Any = 0.0
     sy: Any = 0.0
-    dm1 = delta - 1.0
     for vk, vx, vy in terms:
         w = vk / m
         wd1 = w**dm1
         ssum = ssum + wd1 * w
         sx = sx + wd1 * vx
         sy = sy + wd1 * vy
-    scale = ssum ** (1.0 / delta - 1.0)
-    v = m * ssum ** (1.0 / delta)
-    return LbfValue(v, scale * sx, scale * sy, _as_status(status), 0.0, 0.0)
+    return ssum, sx, sy
 
 
-def _saturated(terms: list[tuple[Any, Any, Any]], status: int) -> LbfValue:
+def _saturated(terms: list[_Term], status: int) -> LbfValue:
     """An overflowed combination: the direction of the largest terms' gradients alone."""
     big = max(float(t[0]) for t in terms)
     gx = 0.0
@@ -327,38 +364,18 @@ def _fast_eval(
                 m = vk
             terms.append((vk, r2 * (k * (2.0 * dx) - a), r2 * (k * (2.0 * dy) - b)))
         elif cg <= 0.0:
-            # blocked goal: the bare barrier, shifted to vanish where c >= 1 (as lbf_eval)
-            status = _BLOCKED
-            if inverse:
-                rho = 1.0 / c
-                if rho <= 1.0:
-                    continue
-                rho = rho - 1.0
-                k = -1.0 / (c * c)
-            else:
-                if c >= 1.0:
-                    continue
-                rho = -log(c)
-                k = -1.0 / c
-            r2 = 2.0 * rho
-            vk = rho * rho
-            if vk > m:
-                m = vk
-            terms.append((vk, r2 * (k * (2.0 * dx)), r2 * (k * (2.0 * dy))))
+            status = _BLOCKED  # a neighbour on the goal: the bare barrier (as lbf_eval)
+            term = _blocked_term(c, 2.0 * dx, 2.0 * dy, inverse, log)
+            if term is not None:
+                if term[0] > m:
+                    m = term[0]
+                terms.append(term)
         else:
             return None  # cg is NaN
     # m == 0 (at the goal), no terms (m < 0), m infinite: lbf_eval's special cases
     if not 0.0 < m < INF:
         return None
-    ssum = 0.0
-    sx = 0.0
-    sy = 0.0
-    for vk, vx, vy in terms:
-        w = vk / m
-        wd1 = w**dm1
-        ssum = ssum + wd1 * w
-        sx = sx + wd1 * vx
-        sy = sy + wd1 * vy
+    ssum, sx, sy = _sums(terms, m, dm1)
     # a NaN term, or any non-finite gradient component, makes one of these non-finite
     z = ssum + sx + sy
     if z - z != 0.0:
