@@ -28,6 +28,10 @@ the analytic phi-dot); on floats it is plain scalar math, which beats numpy on 2
 :meth:`PaperLaw.step` takes a float-only shortcut to the same values (the same
 operations in the same order, static constraints' goal side precomputed, plain-int flags);
 :func:`lbf_eval_float` exposes it.
+
+The law has mirrors (this module's float path, the fast engine's numba kernel and its numpy
+steps) that must make the same commands: :data:`fleet.fast.mirrors.MIRRORS` lists them all,
+and one test (tests/fleet/test_mirrors.py) holds each to the reference, :func:`lbf_eval`.
 """
 
 from __future__ import annotations
@@ -469,10 +473,10 @@ _Fast = tuple[
 ]
 
 
-def _fast_params(p: PaperParams) -> _Fast:
+def _fast_params(p: PaperParams, float_path: bool = True) -> _Fast:
     gx, gy = p.goal
     pre = None
-    if all(isinstance(v, float | int) for c in p.static for v in c):
+    if float_path and all(isinstance(v, float | int) for c in p.static for v in c):
         pre = _precompute(p.static, gx, gy, p.inverse)
     ndd: dict[int, float] = {}
     for j, rj in p.neighbour_radius.items():
@@ -521,6 +525,9 @@ class PaperLaw:
     _phi_prev: float | None = None
     _t_prev: float | None = None
     _nbr_prev: dict[int, tuple[float, float]] = field(default_factory=dict)
+    #: False: every update by :func:`lbf_eval`, never the float path (the reference the float
+    #: path mirrors, as fleet.fast.mirrors runs it); the same floats either way
+    float_path: bool = field(default=True, kw_only=True)
     # derived from params alone (rebuilt if params is replaced): see _fast_params
     _fast: _Fast | None = field(default=None, init=False, repr=False, compare=False)
 
@@ -555,7 +562,7 @@ class PaperLaw:
             neighbours = {n.id: (n.x, n.y) for n in neighbours}
         f = self._fast
         if f is None or f[0] is not self.params:
-            f = self._fast = _fast_params(self.params)
+            f = self._fast = _fast_params(self.params, self.float_path)
         p, gx, gy, k, neg_lam, hold, mode, inverse, pre, ndd, dd0, dm1, e_scale, e_v = f
         fast = None
         try:
