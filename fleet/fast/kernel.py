@@ -94,10 +94,25 @@ def _jit(fn: Fn) -> Fn:
 def _jit_inline(fn: Fn) -> Fn:
     """Compiled into its callers (numba IR inlining): no call, and no reference counting of
     the arrays of the structures a per-agent function takes, which costs more than its
-    arithmetic. A split into such pieces costs nothing at run time."""
+    arithmetic."""
     if numba is None:
         return fn
     out: Fn = numba.njit(cache=True, error_model="numpy", nogil=True, inline="always")(fn)
+    return out
+
+
+def _jit_kernel(fn: Fn) -> Fn:
+    """:func:`_jit` without numba's reference counting (``_nrt=False``), for a step that
+    reads and writes the arrays it is given and makes none (numba refuses to compile one
+    that would need it). Compiled with it, each array a per-agent or per-term loop reads from
+    a structure is reference-counted at every turn, and the decrements, which may free,
+    keep the compiler from holding anything across them: the paper's commands took 2.5x
+    the time (6.4 against 2.5 us for 4 agents, 141 against 111 us for 50), and the loop
+    reads them through its named tuples. The arrays live as long as the caller's
+    structures do, which hold them for the whole call."""
+    if numba is None:
+        return fn
+    out: Fn = numba.njit(cache=True, error_model="numpy", nogil=True, _nrt=False)(fn)
     return out
 
 
@@ -175,6 +190,10 @@ def hypot(x: float, y: float) -> float:
 
 
 # --- the paper's law: lbf_eval ----------------------------------------------------------------
+#
+# A structure's arrays are read into locals before a loop: numba reloads (and reference-counts)
+# an array read from a named tuple inside the loop, at every turn, which costs a third of the
+# law's time (measured: 50 agents hearing all, 112 against 155 us a step).
 
 
 @_jit_inline
@@ -234,99 +253,125 @@ def _recentred_term(
 
 
 @_jit_inline
-def _static_term(
-    law: LawArrays, c: int, x: float, y: float, ex: float, ey: float
-) -> tuple[int, bool, float, float, float]:
-    """Static circle ``c`` at (x, y): ``(code, blocked, rho, gx, gy)``, (gx, gy) grad rho of
-    a TERM, grad c of an OVER; its goal side precomputed (fleet.fast.arrays)."""
-    s = law.st_s[c]
-    dx = x - law.st_px[c]
-    dy = y - law.st_py[c]
-    cc = s * (dx * dx + dy * dy - law.st_dd[c])
-    gcx = 2.0 * s * dx
-    gcy = 2.0 * s * dy
-    if cc <= 0.0:
-        return OVER, False, 0.0, gcx, gcy
-    if law.st_cg[c] <= 0.0:
-        code, rho, grx, gry = _blocked_term(cc, gcx, gcy, law.inverse)
-        return code, True, rho, grx, gry
-    if law.st_err[c]:
-        return ERR, False, 0.0, 0.0, 0.0
-    code, rho, grx, gry = _recentred_term(
-        cc, law.st_cg[c], law.st_icg[c], law.st_a[c], law.st_b[c], gcx, gcy, ex, ey, law.inverse
-    )
-    return code, False, rho, grx, gry
+def _static_terms(
+    i: int, x: float, y: float, law: LawArrays, scr: Any
+) -> tuple[int, int, float, float]:
+    """Agent ``i``'s static circles at (x, y) as lbf_eval makes their terms (into scr rows
+    0-2), their goal side precomputed (fleet.fast.arrays): ``(terms, status, escx, escy)``,
+    FLOAT_ERROR in the status where lbf_eval raised."""
+    st_s = law.st_s
+    st_px = law.st_px
+    st_py = law.st_py
+    st_dd = law.st_dd
+    st_cg = law.st_cg
+    st_a = law.st_a
+    st_b = law.st_b
+    st_icg = law.st_icg
+    st_err = law.st_err
+    inverse = law.inverse
+    ex = x - law.gx[i]
+    ey = y - law.gy[i]
+    status = 0
+    escx = 0.0
+    escy = 0.0
+    nt = 0
+    for c in range(law.st_off[i], law.st_off[i + 1]):
+        s = st_s[c]
+        dx = x - st_px[c]
+        dy = y - st_py[c]
+        cc = s * (dx * dx + dy * dy - st_dd[c])
+        gcx = 2.0 * s * dx
+        gcy = 2.0 * s * dy
+        if cc <= 0.0:
+            status |= OVERSHOOT
+            n = hypot(gcx, gcy)
+            if n > 0.0:
+                escx += gcx / n
+                escy += gcy / n
+            continue
+        code, rho, grx, gry = ERR, 0.0, 0.0, 0.0
+        if st_cg[c] <= 0.0:
+            status |= BLOCKED
+            code, rho, grx, gry = _blocked_term(cc, gcx, gcy, inverse)
+        elif not st_err[c]:
+            code, rho, grx, gry = _recentred_term(
+                cc, st_cg[c], st_icg[c], st_a[c], st_b[c], gcx, gcy, ex, ey, inverse
+            )
+        if code == TERM:
+            scr[0, nt] = rho * rho
+            scr[1, nt] = 2.0 * rho * grx
+            scr[2, nt] = 2.0 * rho * gry
+            nt += 1
+        elif code == ERR:
+            status |= FLOAT_ERROR
+    return nt, status, escx, escy
 
 
 @_jit_inline
-def _link_term(
-    law: LawArrays,
-    n_: int,
+def _link_terms(
+    i: int,
     x: float,
     y: float,
-    gx: float,
-    gy: float,
-    nx: float,
-    ny: float,
-) -> tuple[int, bool, float, float, float]:
-    """The neighbour heard over link ``n_``, at (nx, ny): as :func:`_static_term` (s = +1),
-    its goal side computed here, as fleet.fast.arrays computes a static circle's."""
-    dd = law.ln_dd[n_]
-    dx = x - nx
-    dy = y - ny
-    cc = dx * dx + dy * dy - dd
-    gcx = 2.0 * dx
-    gcy = 2.0 * dy
-    if cc <= 0.0:
-        return OVER, False, 0.0, gcx, gcy
-    qx = gx - nx
-    qy = gy - ny
-    cg = qx * qx + qy * qy - dd
-    if cg <= 0.0:
-        code, rho, grx, gry = _blocked_term(cc, gcx, gcy, law.inverse)
-        return code, True, rho, grx, gry
-    if law.inverse:
-        g2 = cg * cg
-        if g2 == 0.0:
-            return ERR, False, 0.0, 0.0, 0.0
-        kg = -1.0 / g2
-    else:
-        kg = -1.0 / cg
-    a = kg * (2.0 * qx)
-    b = kg * (2.0 * qy)
-    code, rho, grx, gry = _recentred_term(
-        cc, cg, 1.0 / cg, a, b, gcx, gcy, x - gx, y - gy, law.inverse
-    )
-    return code, False, rho, grx, gry
-
-
-@_jit_inline
-def _add_term(
-    code: int,
-    rho: float,
-    gx: float,
-    gy: float,
+    law: LawArrays,
+    hx: Any,
+    hy: Any,
+    use: Any,
     scr: Any,
-    nt: int,
-    escx: float,
-    escy: float,
+    acc: tuple[int, int, float, float],
 ) -> tuple[int, int, float, float]:
-    """A constraint's outcome into the terms (scr rows 0-2) or the escape direction:
-    ``(status flags, terms, escx, escy)``."""
-    if code == TERM:
-        scr[0, nt] = rho * rho
-        scr[1, nt] = 2.0 * rho * gx
-        scr[2, nt] = 2.0 * rho * gy
-        return 0, nt + 1, escx, escy
-    if code == OVER:
-        n = hypot(gx, gy)
-        if n > 0.0:
-            escx += gx / n
-            escy += gy / n
-        return OVERSHOOT, nt, escx, escy
-    if code == ERR:
-        return FLOAT_ERROR, nt, escx, escy
-    return 0, nt, escx, escy
+    """The neighbours agent ``i`` uses now (``use``, per link), at the positions last heard
+    over each link (hx, hy), as :func:`_static_terms` (s = +1), their goal side computed here
+    as fleet.fast.arrays computes a static circle's. ``acc``: the terms, status and escape
+    direction so far (:func:`_static_terms`'), which they add to."""
+    nt, status, escx, escy = acc
+    ln_dd = law.ln_dd
+    inverse = law.inverse
+    gx = law.gx[i]
+    gy = law.gy[i]
+    ex = x - gx
+    ey = y - gy
+    for n_ in range(law.ln_off[i], law.ln_off[i + 1]):
+        if not use[n_]:
+            continue
+        nx = hx[n_]
+        ny = hy[n_]
+        if not (math.isfinite(nx) and math.isfinite(ny)):
+            status |= BAD
+            continue
+        dd = ln_dd[n_]
+        dx = x - nx
+        dy = y - ny
+        cc = dx * dx + dy * dy - dd
+        gcx = 2.0 * dx
+        gcy = 2.0 * dy
+        if cc <= 0.0:
+            status |= OVERSHOOT
+            n = hypot(gcx, gcy)
+            if n > 0.0:
+                escx += gcx / n
+                escy += gcy / n
+            continue
+        qx = gx - nx
+        qy = gy - ny
+        cg = qx * qx + qy * qy - dd
+        g2 = cg * cg
+        code, rho, grx, gry = ERR, 0.0, 0.0, 0.0
+        if cg <= 0.0:
+            status |= BLOCKED
+            code, rho, grx, gry = _blocked_term(cc, gcx, gcy, inverse)
+        elif not (inverse and g2 == 0.0):
+            kg = -1.0 / g2 if inverse else -1.0 / cg
+            code, rho, grx, gry = _recentred_term(
+                cc, cg, 1.0 / cg, kg * (2.0 * qx), kg * (2.0 * qy), gcx, gcy, ex, ey, inverse
+            )
+        if code == TERM:
+            scr[0, nt] = rho * rho
+            scr[1, nt] = 2.0 * rho * grx
+            scr[2, nt] = 2.0 * rho * gry
+            nt += 1
+        elif code == ERR:
+            status |= FLOAT_ERROR
+    return nt, status, escx, escy
 
 
 @_jit_inline
@@ -373,29 +418,8 @@ def lbf(
     positions no older than the timeout, see :func:`remember`), at the positions last heard
     over each link (hx, hy: per link); scr: scratch rows 0-2. A float error (lbf_eval
     raised) is SATURATED | FLOAT_ERROR."""
-    gx = law.gx[i]
-    gy = law.gy[i]
-    status = 0
-    escx = 0.0
-    escy = 0.0
-    nt = 0
-    ex = x - gx
-    ey = y - gy
-    for c in range(law.st_off[i], law.st_off[i + 1]):
-        code, blocked, rho, tx, ty = _static_term(law, c, x, y, ex, ey)
-        flags, nt, escx, escy = _add_term(code, rho, tx, ty, scr, nt, escx, escy)
-        status |= flags | (BLOCKED if blocked else 0)
-    for n_ in range(law.ln_off[i], law.ln_off[i + 1]):
-        if not use[n_]:
-            continue
-        nx = hx[n_]
-        ny = hy[n_]
-        if not (math.isfinite(nx) and math.isfinite(ny)):
-            status |= BAD
-            continue
-        code, blocked, rho, tx, ty = _link_term(law, n_, x, y, gx, gy, nx, ny)
-        flags, nt, escx, escy = _add_term(code, rho, tx, ty, scr, nt, escx, escy)
-        status |= flags | (BLOCKED if blocked else 0)
+    acc = _static_terms(i, x, y, law, scr)
+    nt, status, escx, escy = _link_terms(i, x, y, law, hx, hy, use, scr, acc)
     if status & FLOAT_ERROR:  # lbf_eval raised: PaperLaw.step's defined answer
         return INF, 0.0, 0.0, SATURATED | FLOAT_ERROR, 0.0, 0.0
     if status & OVERSHOOT:
@@ -495,52 +519,77 @@ def _dual_blocked(
 
 
 @_jit_inline
-def _dual_static_term(
-    law: LawArrays, c: int, x: float, y: float, ux: float, uy: float, ex: float, ey: float
-) -> tuple[int, float, float, float, float, float, float]:
-    """:func:`_static_term` on duals (the agent moving at (ux, uy), the circle still)."""
-    s = law.st_s[c]
-    dx = x - law.st_px[c]
-    dy = y - law.st_py[c]
-    sm = dx * dx + dy * dy
-    sme = (dx * ux + ux * dx) + (dy * uy + uy * dy)
-    sm = sm - law.st_dd[c]
-    cc = sm * s
-    cce = sme * s
-    s2 = 2.0 * s
-    gcx = dx * s2
-    gcxe = ux * s2
-    gcy = dy * s2
-    gcye = uy * s2
-    if cc <= 0.0:
-        return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0  # overshoot: no derivative
-    cg = law.st_cg[c]
-    if cg <= 0.0:
-        return _dual_blocked(cc, cce, gcx, gcxe, gcy, gcye, law.inverse)
-    if law.st_err[c]:
-        return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    if law.inverse:
-        r1, r1e, ok = _rdiv(1.0, cc, cce)
-        if not ok:
-            return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-        rho = r1 - law.st_icg[c]
-        rhoe = r1e
-        k, ke, ok = _rdiv(-1.0, cc * cc, cc * cce + cce * cc)
-    else:
-        q = cc / cg
-        qe = cce / cg
-        if q == 0.0:
-            return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0  # log(0): ValueError
-        rho = -math.log(q)
-        rhoe = -(qe / q)
-        k, ke, ok = _rdiv(-1.0, cc, cce)
-    if not ok:
-        return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    a = law.st_a[c]
-    b = law.st_b[c]
-    rho = rho - (ex * a + ey * b)
-    rhoe = rhoe - (ux * a + uy * b)
-    return TERM, rho, rhoe, k * gcx - a, k * gcxe + ke * gcx, k * gcy - b, k * gcye + ke * gcy
+def _dual_static_terms(
+    i: int, x: float, y: float, ux: float, uy: float, law: LawArrays, scr: Any
+) -> tuple[bool, int]:
+    """Agent ``i``'s static circles as :func:`_static_terms`, on duals (the agent moving at
+    (ux, uy), the circles still), into scr rows 0-5: ``(stop, terms)``."""
+    st_s = law.st_s
+    st_px = law.st_px
+    st_py = law.st_py
+    st_dd = law.st_dd
+    st_cg = law.st_cg
+    st_a = law.st_a
+    st_b = law.st_b
+    st_icg = law.st_icg
+    st_err = law.st_err
+    inverse = law.inverse
+    ex = x - law.gx[i]
+    ey = y - law.gy[i]
+    nt = 0
+    for c in range(law.st_off[i], law.st_off[i + 1]):
+        s = st_s[c]
+        dx = x - st_px[c]
+        dy = y - st_py[c]
+        sm = dx * dx + dy * dy
+        sme = (dx * ux + ux * dx) + (dy * uy + uy * dy)
+        sm = sm - st_dd[c]
+        cc = sm * s
+        cce = sme * s
+        s2 = 2.0 * s
+        gcx = dx * s2
+        gcxe = ux * s2
+        gcy = dy * s2
+        gcye = uy * s2
+        if cc <= 0.0 or (st_cg[c] > 0.0 and st_err[c]):
+            return True, nt  # overshoot: lbf_eval's answer has no derivative; or it raised
+        if st_cg[c] <= 0.0:
+            code, rho, rhoe, grx, grxe, gry, grye = _dual_blocked(
+                cc, cce, gcx, gcxe, gcy, gcye, inverse
+            )
+            if code == STOP:
+                return True, nt
+            if code == SKIP:
+                continue
+        else:
+            if inverse:
+                r1, r1e, ok = _rdiv(1.0, cc, cce)
+                if not ok:
+                    return True, nt
+                rho = r1 - st_icg[c]
+                rhoe = r1e
+                k, ke, ok = _rdiv(-1.0, cc * cc, cc * cce + cce * cc)
+            else:
+                q = cc / st_cg[c]
+                qe = cce / st_cg[c]
+                if q == 0.0:
+                    return True, nt  # log(0): ValueError
+                rho = -math.log(q)
+                rhoe = -(qe / q)
+                k, ke, ok = _rdiv(-1.0, cc, cce)
+            if not ok:
+                return True, nt
+            a = st_a[c]
+            b = st_b[c]
+            rho = rho - (ex * a + ey * b)
+            rhoe = rhoe - (ux * a + uy * b)
+            grx = k * gcx - a
+            grxe = k * gcxe + ke * gcx
+            gry = k * gcy - b
+            grye = k * gcye + ke * gcy
+        _dual_add_term(scr, nt, rho, rhoe, grx, grxe, gry, grye)
+        nt += 1
+    return False, nt
 
 
 @_jit_inline
@@ -581,8 +630,8 @@ def _dual_recentred(
 
 @_jit_inline
 def _dual_link_term(
-    law: LawArrays,
-    n_: int,
+    dd: float,
+    inverse: bool,
     x: float,
     y: float,
     ux: float,
@@ -594,8 +643,8 @@ def _dual_link_term(
     vx: float,
     vy: float,
 ) -> tuple[int, float, float, float, float, float, float]:
-    """:func:`_link_term` on duals: the agent moving at (ux, uy), the neighbour at (vx, vy)."""
-    dd = law.ln_dd[n_]
+    """A link's term of :func:`_link_terms` on duals: the agent moving at (ux, uy), the
+    neighbour (touching at ``dd = d*d``) at (vx, vy); ``(code, rho, rho', gx, gx', gy, gy')``."""
     dx = x - nx
     dxe = ux - vx
     dy = y - ny
@@ -621,8 +670,8 @@ def _dual_link_term(
     cg = cg * 1.0
     cge = cge * 1.0
     if cg <= 0.0:
-        return _dual_blocked(cc, cce, gcx, gcxe, gcy, gcye, law.inverse)
-    ok, rho, rhoe, k, ke, kg, kge = _dual_recentred(cc, cce, cg, cge, law.inverse)
+        return _dual_blocked(cc, cce, gcx, gcxe, gcy, gcye, inverse)
+    ok, rho, rhoe, k, ke, kg, kge = _dual_recentred(cc, cce, cg, cge, inverse)
     if not ok:
         return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     gcgx = qx * 2.0
@@ -757,7 +806,55 @@ def _dual_rate(scr: Any, nt: int, dm1: float, e_scale: float) -> float:
     return rate if math.isfinite(rate) else 0.0
 
 
-@_jit
+@_jit_inline
+def _dual_link_terms(
+    i: int,
+    x: float,
+    y: float,
+    ux: float,
+    uy: float,
+    law: LawArrays,
+    s: State,
+    dt_prev: float,
+    scr: Any,
+    nt: int,
+) -> tuple[bool, int]:
+    """The neighbours agent ``i`` uses, on duals (each moving at the velocity of its
+    successive positions used), after the ``nt`` terms there: ``(stop, terms)``."""
+    ln_dd = law.ln_dd
+    inverse = law.inverse
+    gx = law.gx[i]
+    gy = law.gy[i]
+    use = s.use
+    hx = s.hx
+    hy = s.hy
+    prev_has = s.prev_has
+    prev_hx = s.prev_hx
+    prev_hy = s.prev_hy
+    for n_ in range(law.ln_off[i], law.ln_off[i + 1]):
+        if not use[n_]:
+            continue
+        nx = hx[n_]
+        ny = hy[n_]
+        if not (math.isfinite(nx) and math.isfinite(ny)):
+            continue
+        vx = 0.0
+        vy = 0.0
+        if prev_has[n_] and dt_prev > 0.0:
+            vx = (nx - prev_hx[n_]) / dt_prev
+            vy = (ny - prev_hy[n_]) / dt_prev
+        code, rho, rhoe, grx, grxe, gry, grye = _dual_link_term(
+            ln_dd[n_], inverse, x, y, ux, uy, gx, gy, nx, ny, vx, vy
+        )
+        if code == STOP:
+            return True, nt
+        if code == TERM:
+            _dual_add_term(scr, nt, rho, rhoe, grx, grxe, gry, grye)
+            nt += 1
+    return False, nt
+
+
+@_jit_kernel
 def phi_dot_analytic(
     i: int,
     x: float,
@@ -773,38 +870,12 @@ def phi_dot_analytic(
     neighbour's from its successive positions used), the operations and their order those of
     agent.dual.Dual, float and dual operands told apart as Python tells them; 0 where the
     scalar one returns 0 or raises."""
-    gx = law.gx[i]
-    gy = law.gy[i]
-    ex = x - gx
-    ey = y - gy
-    nt = 0
-    for c in range(law.st_off[i], law.st_off[i + 1]):
-        code, rho, rhoe, grx, grxe, gry, grye = _dual_static_term(law, c, x, y, ux, uy, ex, ey)
-        if code == STOP:
-            return 0.0
-        if code == TERM:
-            _dual_add_term(scr, nt, rho, rhoe, grx, grxe, gry, grye)
-            nt += 1
-    for n_ in range(law.ln_off[i], law.ln_off[i + 1]):
-        if not s.use[n_]:
-            continue
-        nx = s.hx[n_]
-        ny = s.hy[n_]
-        if not (math.isfinite(nx) and math.isfinite(ny)):
-            continue
-        vx = 0.0
-        vy = 0.0
-        if s.prev_has[n_] and dt_prev > 0.0:
-            vx = (nx - s.prev_hx[n_]) / dt_prev
-            vy = (ny - s.prev_hy[n_]) / dt_prev
-        code, rho, rhoe, grx, grxe, gry, grye = _dual_link_term(
-            law, n_, x, y, ux, uy, gx, gy, nx, ny, vx, vy
-        )
-        if code == STOP:
-            return 0.0
-        if code == TERM:
-            _dual_add_term(scr, nt, rho, rhoe, grx, grxe, gry, grye)
-            nt += 1
+    stop, nt = _dual_static_terms(i, x, y, ux, uy, law, scr)
+    if stop:
+        return 0.0
+    stop, nt = _dual_link_terms(i, x, y, ux, uy, law, s, dt_prev, scr, nt)
+    if stop:
+        return 0.0
     return _dual_rate(scr, nt, law.dm1, law.e_scale)
 
 
@@ -865,6 +936,22 @@ def _heading(
 
 
 @_jit_inline
+def _keep_heard(lo: int, hi: int, s: State) -> None:
+    """Links lo:hi's positions used now, for the analytic phi-dot's next velocities."""
+    use = s.use
+    hx = s.hx
+    hy = s.hy
+    prev_has = s.prev_has
+    prev_hx = s.prev_hx
+    prev_hy = s.prev_hy
+    for n_ in range(lo, hi):
+        prev_has[n_] = use[n_]
+        if use[n_]:
+            prev_hx[n_] = hx[n_]
+            prev_hy[n_] = hy[n_]
+
+
+@_jit_inline
 def command(i: int, t: float, law: LawArrays, s: State, cv: Any, cphi: Any, cst: Any) -> None:
     """PaperLaw.step for agent ``i`` at time ``t``, from its pose in ``s`` and the links'
     positions it uses now (``s.use``: in range, or held, :func:`remember`; ``s.hx``, ``s.hy``:
@@ -889,11 +976,7 @@ def command(i: int, t: float, law: LawArrays, s: State, cv: Any, cphi: Any, cst:
     s.phi_prev[i] = math.nan if status & (HOLD | OVERSHOOT) else phi
     s.t_prev[i] = t
     if law.mode == 2:  # the neighbours used now, for the next update's velocities
-        for n_ in range(law.ln_off[i], law.ln_off[i + 1]):
-            s.prev_has[n_] = s.use[n_]
-            if s.use[n_]:
-                s.prev_hx[n_] = s.hx[n_]
-                s.prev_hy[n_] = s.hy[n_]
+        _keep_heard(law.ln_off[i], law.ln_off[i + 1], s)
     s.cu[i] = u
     s.com[i] = omega
     cv[i] = v / (1.0 + v) if math.isfinite(v) else 1.0
@@ -913,34 +996,41 @@ def commands(t: float, law: LawArrays, s: State, cv: Any, cphi: Any, cst: Any) -
 # --- the world, the radio, the memory and the monitor -----------------------------------------
 
 
-@_jit
+@_jit_kernel
 def sense(radio: RadioArrays, s: State) -> None:
     """RangeFilter.up (is each allowed link's distance below 2 R0?) and WorldModel.sense:
     the position each link that is up carries, with the noise drawn in link order (the
     world's normal(0, noise, 2) per heard neighbour, from s.nbuf: the same stream)."""
     px = s.px
     py = s.py
+    up = s.up
+    hx = s.hx
+    hy = s.hy
+    nbuf = s.nbuf
+    ln_i = radio.ln_i
+    ln_j = radio.ln_j
+    r2 = radio.r2
     noise = radio.noise
     pos = s.npos[0]
-    for n in range(radio.ln_i.shape[0]):
-        a = radio.ln_i[n]
-        b = radio.ln_j[n]
+    for n in range(ln_i.shape[0]):
+        a = ln_i[n]
+        b = ln_j[n]
         dx = px[a] - px[b]
         dy = py[a] - py[b]
-        ok = dx * dx + dy * dy < radio.r2
-        s.up[n] = ok
+        ok = dx * dx + dy * dy < r2
+        up[n] = ok
         if ok:
             if noise > 0.0:
-                s.hx[n] = px[b] + s.nbuf[pos]
-                s.hy[n] = py[b] + s.nbuf[pos + 1]
+                hx[n] = px[b] + nbuf[pos]
+                hy[n] = py[b] + nbuf[pos + 1]
                 pos += 2
             else:
-                s.hx[n] = px[b]
-                s.hy[n] = py[b]
+                hx[n] = px[b]
+                hy[n] = py[b]
     s.npos[0] = pos
 
 
-@_jit
+@_jit_kernel
 def remember(t: float, dt: float, radio: RadioArrays, s: State, age: Any) -> None:
     """agent.memory.NeighbourMemory of every agent, per link, behind the perfect radio
     (WorldModel._perfect): a link in range delivers its position now, with age 0, so sent at
@@ -954,33 +1044,42 @@ def remember(t: float, dt: float, radio: RadioArrays, s: State, age: Any) -> Non
     the age statistics of the positions used as Monitor._count_ages makes them (a sum in step
     order, a count, the largest from 0)."""
     timeout = radio.timeout
-    for n in range(s.up.shape[0]):
-        if s.up[n]:
-            s.mem_t[n] = t  # t - age, with age 0.0
-            s.sent[n] += 1
-        a = t - s.mem_t[n]
+    up = s.up
+    use = s.use
+    mem_t = s.mem_t
+    sent = s.sent
+    age_sum = s.age_sum
+    age_n = s.age_n
+    age_max = s.age_max
+    for n in range(up.shape[0]):
+        if up[n]:
+            mem_t[n] = t  # t - age, with age 0.0
+            sent[n] += 1
+        a = t - mem_t[n]
         ok = a <= timeout  # False for NaN
-        s.use[n] = ok
+        use[n] = ok
         if ok:
             st = math.floor(a / dt + 0.5)
             age[n] = st
-            s.age_sum[n] += st
-            s.age_n[n] += 1
-            if st > s.age_max[n]:
-                s.age_max[n] = st
+            age_sum[n] += st
+            age_n[n] += 1
+            if st > age_max[n]:
+                age_max[n] = st
         else:
             age[n] = 0
 
 
-@_jit
+@_jit_kernel
 def advance(s: State, dt: float) -> None:
     """world.kinematics.step_all's scalar loop: one exact arc step of every agent."""
     px = s.px
     py = s.py
     pth = s.pth
+    cu = s.cu
+    com = s.com
     for i in range(px.shape[0]):
         theta = pth[i]
-        a = s.com[i] * dt
+        a = com[i] * dt
         if abs(a) < SMALL:
             a2 = a * a
             sn = 1.0 - a2 / 6.0
@@ -991,7 +1090,7 @@ def advance(s: State, dt: float) -> None:
             c = 2.0 * h * h / a
         ct = math.cos(theta)
         st = math.sin(theta)
-        d = s.cu[i] * dt
+        d = cu[i] * dt
         w = np.fmod(theta + a + PI, TWO_PI)
         if w < 0.0:
             w += TWO_PI
@@ -1006,14 +1105,20 @@ def advance(s: State, dt: float) -> None:
 @_jit_inline
 def _scan_pairs(m: MonitorArrays, s: State, rec: bool, ca: Any) -> tuple[bool, float]:
     """Agent pairs: (no change to the violated set, no NaN; the least c)."""
+    px = s.px
+    py = s.py
+    viol = s.viol_agents
+    pr_a = m.pr_a
+    pr_b = m.pr_b
+    pr_dd = m.pr_dd
     quiet = True
     lo = INF
-    for p in range(m.pr_a.shape[0]):
-        a = m.pr_a[p]
-        b = m.pr_b[p]
-        dx = s.px[a] - s.px[b]
-        dy = s.py[a] - s.py[b]
-        c = dx * dx + dy * dy - m.pr_dd[p]
+    for p in range(pr_a.shape[0]):
+        a = pr_a[p]
+        b = pr_b[p]
+        dx = px[a] - px[b]
+        dy = py[a] - py[b]
+        c = dx * dx + dy * dy - pr_dd[p]
         if rec:
             ca[p] = c
         neg = not c >= 0.0
@@ -1021,22 +1126,29 @@ def _scan_pairs(m: MonitorArrays, s: State, rec: bool, ca: Any) -> tuple[bool, f
             quiet = False
         elif c < lo:
             lo = c
-        if neg != s.viol_agents[p]:
+        if neg != viol[p]:
             quiet = False
-            s.viol_agents[p] = neg
+            viol[p] = neg
     return quiet, lo
 
 
 @_jit_inline
 def _scan_obstacles(m: MonitorArrays, s: State, rec: bool, co: Any) -> tuple[bool, float]:
     """(Agent, obstacle) pairs, as :func:`_scan_pairs`."""
+    px = s.px
+    py = s.py
+    viol = s.viol_obstacles
+    ob_a = m.ob_a
+    ob_px = m.ob_px
+    ob_py = m.ob_py
+    ob_dd = m.ob_dd
     quiet = True
     lo = INF
-    for p in range(m.ob_a.shape[0]):
-        a = m.ob_a[p]
-        dx = s.px[a] - m.ob_px[p]
-        dy = s.py[a] - m.ob_py[p]
-        c = 1.0 * (dx * dx + dy * dy - m.ob_dd[p])
+    for p in range(ob_a.shape[0]):
+        a = ob_a[p]
+        dx = px[a] - ob_px[p]
+        dy = py[a] - ob_py[p]
+        c = 1.0 * (dx * dx + dy * dy - ob_dd[p])
         if rec:
             co[p] = c
         neg = not c >= 0.0
@@ -1044,60 +1156,72 @@ def _scan_obstacles(m: MonitorArrays, s: State, rec: bool, co: Any) -> tuple[boo
             quiet = False
         elif c < lo:
             lo = c
-        if neg != s.viol_obstacles[p]:
+        if neg != viol[p]:
             quiet = False
-            s.viol_obstacles[p] = neg
+            viol[p] = neg
     return quiet, lo
 
 
 @_jit_inline
 def _scan_region(m: MonitorArrays, s: State, rec: bool, cr: Any) -> tuple[bool, float]:
     """Each agent's disc O (checked where it encodes proximity), as :func:`_scan_pairs`."""
+    px = s.px
+    py = s.py
+    viol = s.viol_region
+    rg_px = m.rg_px
+    rg_py = m.rg_py
+    rg_dd = m.rg_dd
+    proximity = m.proximity
     quiet = True
     lo = INF
-    for a in range(s.px.shape[0]):
-        dx = s.px[a] - m.rg_px
-        dy = s.py[a] - m.rg_py
-        c = -1.0 * (dx * dx + dy * dy - m.rg_dd[a])
+    for a in range(px.shape[0]):
+        dx = px[a] - rg_px
+        dy = py[a] - rg_py
+        c = -1.0 * (dx * dx + dy * dy - rg_dd[a])
         if rec:
             cr[a] = c
         if c != c:
             quiet = False
-        if m.proximity[a]:
+        if proximity[a]:
             neg = not c >= 0.0
             if c < lo:
                 lo = c
-            if neg != s.viol_region[a]:
+            if neg != viol[a]:
                 quiet = False
-                s.viol_region[a] = neg
+                viol[a] = neg
     return quiet, lo
 
 
 @_jit_inline
 def _scan_goals(law: LawArrays, m: MonitorArrays, s: State, stop_when_done: bool) -> bool:
     """No agent newly near its goal (nor, with stop_when_done, every agent near it)."""
+    px = s.px
+    py = s.py
+    reached = s.reached
+    gxs = law.gx
+    gys = law.gy
     quiet = True
     near = 0
     lim = m.tol * NEAR
     lim2 = (lim * HOLD_MARGIN) * (lim * HOLD_MARGIN) if lim > 1e-150 else INF
-    for a in range(s.px.shape[0]):
-        ex = s.px[a] - law.gx[a]
-        ey = s.py[a] - law.gy[a]
+    for a in range(px.shape[0]):
+        ex = px[a] - gxs[a]
+        ey = py[a] - gys[a]
         if ex * ex + ey * ey > lim2:  # far from the goal (or inf): no hypot needed
             continue
         err = hypot(ex, ey)
         if err <= lim:
             near += 1
-            if not s.reached[a]:
+            if not reached[a]:
                 quiet = False
         elif err != err:
             quiet = False
-    if stop_when_done and near == s.px.shape[0]:
+    if stop_when_done and near == px.shape[0]:
         quiet = False
     return quiet
 
 
-@_jit
+@_jit_kernel
 def scan(
     arrays: ScenarioArrays,
     s: State,
@@ -1118,20 +1242,23 @@ def scan(
     q_a, lo_a = _scan_pairs(m, s, rec, ca)
     q_o, lo_o = _scan_obstacles(m, s, rec, co)
     q_r, lo_r = _scan_region(m, s, rec, cr)
+    up = s.up
+    prev_up = s.prev_up
     q_l = True
-    for n in range(s.up.shape[0]):
-        if s.up[n] != s.prev_up[n]:
+    for n in range(up.shape[0]):
+        if up[n] != prev_up[n]:
             q_l = False
-        s.prev_up[n] = s.up[n]
+        prev_up[n] = up[n]
     q_g = _scan_goals(arrays.law, m, s, stop_when_done)
     quiet = q_a and q_o and q_r and q_l and q_g
+    mins = s.mins
     if quiet:
-        if lo_a < s.mins[0]:
-            s.mins[0] = lo_a
-        if lo_o < s.mins[1]:
-            s.mins[1] = lo_o
-        if lo_r < s.mins[2]:
-            s.mins[2] = lo_r
+        if lo_a < mins[0]:
+            mins[0] = lo_a
+        if lo_o < mins[1]:
+            mins[1] = lo_o
+        if lo_r < mins[2]:
+            mins[2] = lo_r
     return quiet
 
 
@@ -1210,12 +1337,12 @@ def rebind(fn: Any, name: str | None = None, **names: Any) -> Any:
 #: :func:`command` as a call of its own, for the threaded loop: numba (0.68) loses the writes
 #: an inlined body makes through a named tuple's arrays inside a prange loop (``s.cu[i] = u``
 #: stays unwritten); in a function it calls, they are kept
-_command_call = _jit(rebind(command, "command_call"))
+_command_call = _jit_kernel(rebind(command, "command_call"))
 #: the commands across threads: :func:`commands`' body, compiled in parallel (its own name),
 #: calling :func:`command` (not inlining it)
 commands_par = _jit_par(rebind(commands, "commands_par", command=_command_call))
 #: the commands one agent after the other
-commands = _jit(commands)
+commands = _jit_kernel(commands)
 #: the loop with every step compiled, no Python between steps
 run = _jit(_run)
 #: the same loop with the commands across threads (compiled, and cached, on first use)

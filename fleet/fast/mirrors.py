@@ -174,12 +174,13 @@ MIRRORS: tuple[Mirror, ...] = (
     ),
     Mirror(
         "numba kernel",
-        (kernel.commands, kernel.command, kernel._heading, kernel.lbf, kernel._static_term,
-         kernel._link_term, kernel._blocked_term, kernel._recentred_term, kernel._add_term,
-         kernel._combine, kernel._saturated, kernel.phi_dot_analytic, kernel._dual_blocked,
-         kernel._dual_static_term, kernel._dual_recentred, kernel._dual_link_term,
-         kernel._dual_add_term, kernel._dual_sums, kernel._dual_rate, kernel._dpow,
-         kernel._rdiv, kernel._wrap, kernel.hypot, kernel._two_product),
+        (kernel.commands, kernel.command, kernel._heading, kernel._keep_heard, kernel.lbf,
+         kernel._static_terms, kernel._link_terms, kernel._blocked_term,
+         kernel._recentred_term, kernel._combine, kernel._saturated, kernel.phi_dot_analytic,
+         kernel._dual_static_terms, kernel._dual_link_terms, kernel._dual_blocked,
+         kernel._dual_recentred, kernel._dual_link_term, kernel._dual_add_term,
+         kernel._dual_sums, kernel._dual_rate, kernel._dpow, kernel._rdiv, kernel._wrap,
+         kernel.hypot, kernel._two_product),
         _arrays(lambda law: kernel.commands),
         ALL,
         exact=True,
@@ -209,8 +210,8 @@ NOT_MIRRORS: tuple[Any, ...] = (
     # uses of the reference, not other ways to compute it
     lbf.lyapunov, lbf.control,
     # how the kernels are compiled, and the loop around the steps
-    kernel._jit, kernel._jit_inline, kernel._jit_par, kernel.rebind, kernel._run, kernel.run,
-    kernel.run_par,
+    kernel._jit, kernel._jit_inline, kernel._jit_kernel, kernel._jit_par, kernel.rebind,
+    kernel._run, kernel.run, kernel.run_par,
     # the fast engine's other steps: the radio, the memory, the monitor and the world
     kernel.sense, kernel.remember, kernel.advance, kernel.scan, kernel._scan_pairs,
     kernel._scan_obstacles, kernel._scan_region, kernel._scan_goals,
