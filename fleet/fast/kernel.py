@@ -92,9 +92,8 @@ def _jit(fn: Fn) -> Fn:
 
 
 def _jit_inline(fn: Fn) -> Fn:
-    """Compiled into its callers (numba IR inlining): no call, and no reference counting of
-    the arrays of the structures a per-agent function takes, which costs more than its
-    arithmetic."""
+    """Compiled into its callers (numba IR inlining): no call, so that splitting a step into
+    named pieces costs nothing at run time."""
     if numba is None:
         return fn
     out: Fn = numba.njit(cache=True, error_model="numpy", nogil=True, inline="always")(fn)
@@ -104,12 +103,11 @@ def _jit_inline(fn: Fn) -> Fn:
 def _jit_kernel(fn: Fn) -> Fn:
     """:func:`_jit` without numba's reference counting (``_nrt=False``), for a step that
     reads and writes the arrays it is given and makes none (numba refuses to compile one
-    that would need it). Compiled with it, each array a per-agent or per-term loop reads from
-    a structure is reference-counted at every turn, and the decrements, which may free,
-    keep the compiler from holding anything across them: the paper's commands took 2.5x
-    the time (6.4 against 2.5 us for 4 agents, 141 against 111 us for 50), and the loop
-    reads them through its named tuples. The arrays live as long as the caller's
-    structures do, which hold them for the whole call."""
+    that would need it; the caller's structures hold the arrays for the whole call). With
+    it, every array a per-agent or per-term loop reads from a named tuple is counted up and
+    down at each turn, and a decrement, which may free, keeps the compiler from holding
+    anything across it: the paper's commands took 6.4 us a call with it, 1.3 without (and
+    2.5-3.5 in the positional kernel before; best of 5, in a numba loop)."""
     if numba is None:
         return fn
     out: Fn = numba.njit(cache=True, error_model="numpy", nogil=True, _nrt=False)(fn)
@@ -191,9 +189,8 @@ def hypot(x: float, y: float) -> float:
 
 # --- the paper's law: lbf_eval ----------------------------------------------------------------
 #
-# A structure's arrays are read into locals before a loop: numba reloads (and reference-counts)
-# an array read from a named tuple inside the loop, at every turn, which costs a third of the
-# law's time (measured: 50 agents hearing all, 112 against 155 us a step).
+# Each loop reads the arrays it needs from its structures before it starts, so that its body
+# is the arithmetic alone (and see _jit_kernel).
 
 
 @_jit_inline
