@@ -1,4 +1,5 @@
-"""The Lyapunov-like barrier function (LBF) controller, eqs. (2)-(11). Pure math, no I/O.
+"""The paper's law (:class:`PaperLaw`): the Lyapunov-like barrier function (LBF) control of
+eqs. (2)-(11). Pure math, no I/O.
 
 Every constraint an agent knows is a circle constraint written once:
 
@@ -24,9 +25,13 @@ with phi = atan2(-dV/dy, -dV/dx). The traps of the paper's notes each get a defi
 
 The gradient code is written once for any number type (floats, or :class:`agent.dual.Dual` for
 the analytic phi-dot); on floats it is plain scalar math, which beats numpy on 2-vectors.
-:meth:`AgentController.step` takes a float-only shortcut to the same values (the same
+:meth:`PaperLaw.step` takes a float-only shortcut to the same values (the same
 operations in the same order, static constraints' goal side precomputed, plain-int flags);
 :func:`lbf_eval_float` exposes it.
+
+The law has mirrors (this module's float path, the fast engine's numba kernel and its numpy
+steps) that must make the same commands: :data:`fleet.fast.mirrors.MIRRORS` lists them all,
+and one test (tests/fleet/test_mirrors.py) holds each to the reference, :func:`lbf_eval`.
 """
 
 from __future__ import annotations
@@ -35,18 +40,21 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import IntFlag
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from agent.dual import Dual, dlog
 from fleet.core.control import Command
 from fleet.core.geometry import Circle
+
+if TYPE_CHECKING:
+    from agent.law import Neighbour
 
 TWO_PI = 2.0 * math.pi
 INF = math.inf
 
 
 class Status(IntFlag):
-    """What the controller did this step, beyond the plain law. Recorded every step."""
+    """What the law did this step, beyond its plain equations. Recorded every step."""
 
     OK = 0
     HOLD_HEADING = 1  # |grad v| below the threshold (the goal, or a saddle): heading held
@@ -85,6 +93,10 @@ class LbfValue(NamedTuple):
     escy: float
 
 
+#: one term of eq. (8): (V_k, dV_k/dx, dV_k/dy), floats or duals
+_Term = tuple[Any, Any, Any]
+
+
 def lbf_eval(
     x: Any,
     y: Any,
@@ -103,63 +115,90 @@ def lbf_eval(
     status = 0
     escx = 0.0
     escy = 0.0
-    terms: list[tuple[Any, Any, Any]] = []  # (V_k, dV_k/dx, dV_k/dy)
+    terms: list[_Term] = []
     ex = x - gx
     ey = y - gy
-    for px, py, d, s in circles:
-        dx = x - px
-        dy = y - py
-        dd = d * d
-        c = s * (dx * dx + dy * dy - dd)
-        gcx = 2.0 * s * dx
-        gcy = 2.0 * s * dy
-        if c <= 0.0:
-            # overshoot: past the boundary, ln c is undefined; escape along grad c
-            status |= _OVERSHOOT
-            n = math.hypot(float(gcx), float(gcy))
-            if n > 0.0:
-                escx += float(gcx) / n
-                escy += float(gcy) / n
-            continue
-        qx = gx - px
-        qy = gy - py
-        cg = s * (qx * qx + qy * qy - dd)
-        if cg <= 0.0:
-            # blocked goal: the recentring point is outside the set; use the bare barrier,
-            # shifted to vanish where c >= 1, so the term only pushes away
-            status |= _BLOCKED
-            if inverse:
-                b = 1.0 / c
-                if b <= 1.0:
-                    continue
-                rho = b - 1.0
-                k = -1.0 / (c * c)
-            else:
-                if c >= 1.0:
-                    continue
-                rho = -log(c)
-                k = -1.0 / c
-            grx = k * gcx
-            gry = k * gcy
-        else:
-            gcgx = 2.0 * s * qx
-            gcgy = 2.0 * s * qy
-            if inverse:
-                rho = 1.0 / c - 1.0 / cg
-                k = -1.0 / (c * c)
-                kg = -1.0 / (cg * cg)
-            else:
-                rho = -log(c / cg)
-                k = -1.0 / c
-                kg = -1.0 / cg
-            # rho = b - b_d - grad b_d . (r - r_d)
-            rho = rho - (kg * gcgx * ex + kg * gcgy * ey)
-            grx = k * gcx - kg * gcgx
-            gry = k * gcy - kg * gcgy
-        terms.append((rho * rho, 2.0 * rho * grx, 2.0 * rho * gry))
-
+    for circle in circles:
+        flags, term, esc = _circle_term(x, y, gx, gy, ex, ey, circle, inverse, log)
+        status |= flags
+        if esc is not None:
+            escx += esc[0]
+            escy += esc[1]
+        if term is not None:
+            terms.append(term)
     if status & _OVERSHOOT:
         return LbfValue(INF, 0.0, 0.0, _as_status(status), escx, escy)
+    return _combine(terms, status, delta)
+
+
+def _circle_term(
+    x: Any,
+    y: Any,
+    gx: float,
+    gy: float,
+    ex: Any,
+    ey: Any,
+    circle: Circle,
+    inverse: bool,
+    log: Callable[[Any], Any],
+) -> tuple[int, _Term | None, tuple[float, float] | None]:
+    """One constraint of :func:`lbf_eval`: its status flags, its term (None: none), and, when
+    it is violated, its share of the escape direction (the unit grad c)."""
+    px, py, d, s = circle
+    dx = x - px
+    dy = y - py
+    dd = d * d
+    c = s * (dx * dx + dy * dy - dd)
+    gcx = 2.0 * s * dx
+    gcy = 2.0 * s * dy
+    if c <= 0.0:
+        # overshoot: past the boundary, ln c is undefined; escape along grad c
+        n = math.hypot(float(gcx), float(gcy))
+        return _OVERSHOOT, None, ((float(gcx) / n, float(gcy) / n) if n > 0.0 else None)
+    qx = gx - px
+    qy = gy - py
+    cg = s * (qx * qx + qy * qy - dd)
+    if cg <= 0.0:
+        return _BLOCKED, _blocked_term(c, gcx, gcy, inverse, log), None
+    gcgx = 2.0 * s * qx
+    gcgy = 2.0 * s * qy
+    if inverse:
+        rho = 1.0 / c - 1.0 / cg
+        k = -1.0 / (c * c)
+        kg = -1.0 / (cg * cg)
+    else:
+        rho = -log(c / cg)
+        k = -1.0 / c
+        kg = -1.0 / cg
+    # rho = b - b_d - grad b_d . (r - r_d)
+    rho = rho - (kg * gcgx * ex + kg * gcgy * ey)
+    grx = k * gcx - kg * gcgx
+    gry = k * gcy - kg * gcgy
+    return 0, (rho * rho, 2.0 * rho * grx, 2.0 * rho * gry), None
+
+
+def _blocked_term(c: Any, gcx: Any, gcy: Any, inverse: bool, log: Callable[[Any], Any]) -> Any:
+    """A constraint that covers the goal (blocked goal: the recentring point is outside the
+    set): the bare barrier, shifted to vanish where c >= 1, so the term only pushes away.
+    Its term, or None where it vanishes (lbf_eval's, and the float path's)."""
+    if inverse:
+        b = 1.0 / c
+        if b <= 1.0:
+            return None
+        rho = b - 1.0
+        k = -1.0 / (c * c)
+    else:
+        if c >= 1.0:
+            return None
+        rho = -log(c)
+        k = -1.0 / c
+    r2 = 2.0 * rho
+    return rho * rho, r2 * (k * gcx), r2 * (k * gcy)
+
+
+def _combine(terms: list[_Term], status: int, delta: float) -> LbfValue:
+    """v (eq. 8) and its gradient from the terms, in the scaled form of the module's
+    docstring; an overflowed combination goes to :func:`_saturated`."""
     if not terms:
         return LbfValue(0.0, 0.0, 0.0, _as_status(status), 0.0, 0.0)
     m = terms[0][0]
@@ -173,22 +212,28 @@ def lbf_eval(
         math.isfinite(float(t[1])) and math.isfinite(float(t[2])) for t in terms
     ):
         return _saturated(terms, status)
+    ssum, sx, sy = _sums(terms, m, delta - 1.0)
+    scale = ssum ** (1.0 / delta - 1.0)
+    v = m * ssum ** (1.0 / delta)
+    return LbfValue(v, scale * sx, scale * sy, _as_status(status), 0.0, 0.0)
+
+
+def _sums(terms: Sequence[_Term], m: Any, dm1: float) -> tuple[Any, Any, Any]:
+    """The scaled sums of eq. (8), w_k = V_k / M: sum w_k^delta and sum w_k^(delta - 1)
+    grad V_k (``dm1 = delta - 1``)."""
     ssum: Any = 0.0
     sx: Any = 0.0
     sy: Any = 0.0
-    dm1 = delta - 1.0
     for vk, vx, vy in terms:
         w = vk / m
         wd1 = w**dm1
         ssum = ssum + wd1 * w
         sx = sx + wd1 * vx
         sy = sy + wd1 * vy
-    scale = ssum ** (1.0 / delta - 1.0)
-    v = m * ssum ** (1.0 / delta)
-    return LbfValue(v, scale * sx, scale * sy, _as_status(status), 0.0, 0.0)
+    return ssum, sx, sy
 
 
-def _saturated(terms: list[tuple[Any, Any, Any]], status: int) -> LbfValue:
+def _saturated(terms: list[_Term], status: int) -> LbfValue:
     """An overflowed combination: the direction of the largest terms' gradients alone."""
     big = max(float(t[0]) for t in terms)
     gx = 0.0
@@ -221,7 +266,7 @@ def _saturated(terms: list[tuple[Any, Any, Any]], status: int) -> LbfValue:
 # the goal, finite inputs and a finite combination (no SATURATED); a neighbour on the goal
 # (BLOCKED_GOAL) is handled. Whatever else happens it returns None, and the caller uses
 # :func:`lbf_eval`, whose answer is then the answer. The goal-side constants of a constraint
-# that does not move (the region, the obstacles) are computed once per controller:
+# that does not move (the region, the obstacles) are computed once per law object:
 # ``(px, py, d*d, s, 2 s, cg, kg gcg_x, kg gcg_y, 1/cg)``. Tests hold the two to equality.
 
 _Pre = tuple[float, float, float, float, float, float, float, float, float]
@@ -323,38 +368,18 @@ def _fast_eval(
                 m = vk
             terms.append((vk, r2 * (k * (2.0 * dx) - a), r2 * (k * (2.0 * dy) - b)))
         elif cg <= 0.0:
-            # blocked goal: the bare barrier, shifted to vanish where c >= 1 (as lbf_eval)
-            status = _BLOCKED
-            if inverse:
-                rho = 1.0 / c
-                if rho <= 1.0:
-                    continue
-                rho = rho - 1.0
-                k = -1.0 / (c * c)
-            else:
-                if c >= 1.0:
-                    continue
-                rho = -log(c)
-                k = -1.0 / c
-            r2 = 2.0 * rho
-            vk = rho * rho
-            if vk > m:
-                m = vk
-            terms.append((vk, r2 * (k * (2.0 * dx)), r2 * (k * (2.0 * dy))))
+            status = _BLOCKED  # a neighbour on the goal: the bare barrier (as lbf_eval)
+            term = _blocked_term(c, 2.0 * dx, 2.0 * dy, inverse, log)
+            if term is not None:
+                if term[0] > m:
+                    m = term[0]
+                terms.append(term)
         else:
             return None  # cg is NaN
     # m == 0 (at the goal), no terms (m < 0), m infinite: lbf_eval's special cases
     if not 0.0 < m < INF:
         return None
-    ssum = 0.0
-    sx = 0.0
-    sy = 0.0
-    for vk, vx, vy in terms:
-        w = vk / m
-        wd1 = w**dm1
-        ssum = ssum + wd1 * w
-        sx = sx + wd1 * vx
-        sy = sy + wd1 * vy
+    ssum, sx, sy = _sums(terms, m, dm1)
     # a NaN term, or any non-finite gradient component, makes one of these non-finite
     z = ssum + sx + sy
     if z - z != 0.0:
@@ -374,8 +399,8 @@ def lbf_eval_float(
 ) -> LbfValue:
     """:func:`lbf_eval` on plain floats: the same values, by a shorter road when it can.
 
-    The trailing collision circles (s = +1) go the way a controller's neighbours go, the rest
-    the way its static constraints go (see :meth:`AgentController.step`)."""
+    The trailing collision circles (s = +1) go the way a law's neighbours go, the rest
+    the way its static constraints go (see :meth:`PaperLaw.step`)."""
     k = len(circles)
     while k > 0 and circles[k - 1][3] == 1.0:
         k -= 1
@@ -408,8 +433,9 @@ def lyapunov(
 
 
 @dataclass(frozen=True)
-class ControllerParams:
-    """Everything an agent's controller knows that does not change during a run."""
+class PaperParams:
+    """The paper's law's parameters: everything it knows of its agent that does not change
+    during a run. Every law gets them (:attr:`agent.law.LawSpec.params`)."""
 
     goal: tuple[float, float]
     k: float
@@ -423,14 +449,14 @@ class ControllerParams:
     neighbour_radius: Mapping[int, float] = field(default_factory=dict)
 
 
-#: phi-dot methods as small ints, for the per-step branch
-_PHI_DOT_MODES = {"zero": 0, "finite_difference": 1, "analytic": 2}
+#: phi-dot methods as small ints, for the per-step branch (and the fast engine's arrays)
+PHI_DOT_MODES = {"zero": 0, "finite_difference": 1, "analytic": 2}
 
-# What the float path needs from ControllerParams, computed once per params object:
+# What the float path needs from PaperParams, computed once per params object:
 # (params, gx, gy, k, -lambda, hold_gradient, phi-dot mode, inverse, precomputed static
 #  circles or None, {neighbour id: d*d}, default d*d, delta - 1, 1/delta - 1, 1/delta)
 _Fast = tuple[
-    "ControllerParams",
+    "PaperParams",
     float,
     float,
     float,
@@ -447,10 +473,10 @@ _Fast = tuple[
 ]
 
 
-def _fast_params(p: ControllerParams) -> _Fast:
+def _fast_params(p: PaperParams, float_path: bool = True) -> _Fast:
     gx, gy = p.goal
     pre = None
-    if all(isinstance(v, float | int) for c in p.static for v in c):
+    if float_path and all(isinstance(v, float | int) for c in p.static for v in c):
         pre = _precompute(p.static, gx, gy, p.inverse)
     ndd: dict[int, float] = {}
     for j, rj in p.neighbour_radius.items():
@@ -464,7 +490,7 @@ def _fast_params(p: ControllerParams) -> _Fast:
         p.k,
         -p.lam,
         p.hold_gradient,
-        _PHI_DOT_MODES.get(p.phi_dot, -1),
+        PHI_DOT_MODES.get(p.phi_dot, -1),
         p.inverse,
         pre,
         ndd,
@@ -487,17 +513,21 @@ _tanh = math.tanh
 
 
 @dataclass
-class AgentController:
-    """The per-agent LBF controller with the little state phi-dot needs.
+class PaperLaw:
+    """The paper's law for one agent, with the little state phi-dot needs.
 
     The same object runs inside ``fleet sim`` and inside an agent process, so that both make
-    the same floats from the same inputs.
+    the same floats from the same inputs. A law (:class:`agent.law.Law`), built from the
+    spec's ``params`` (:func:`agent.law.load_law`).
     """
 
-    params: ControllerParams
+    params: PaperParams
     _phi_prev: float | None = None
     _t_prev: float | None = None
     _nbr_prev: dict[int, tuple[float, float]] = field(default_factory=dict)
+    #: False: every update by :func:`lbf_eval`, never the float path (the reference the float
+    #: path mirrors, as fleet.fast.mirrors runs it); the same floats either way
+    float_path: bool = field(default=True, kw_only=True)
     # derived from params alone (rebuilt if params is replaced): see _fast_params
     _fast: _Fast | None = field(default=None, init=False, repr=False, compare=False)
 
@@ -524,12 +554,15 @@ class AgentController:
         x: float,
         y: float,
         theta: float,
-        neighbours: Mapping[int, tuple[float, float]],
+        neighbours: Mapping[int, tuple[float, float]] | Sequence[Neighbour],
     ) -> Command:
-        """One update at sim time ``t`` from the own pose and the neighbours heard now."""
+        """One update at sim time ``t`` from the own pose and the neighbours heard now: their
+        positions by id (the fast path's input), or the law interface's Neighbour list."""
+        if type(neighbours) is not dict and not isinstance(neighbours, Mapping):
+            neighbours = {n.id: (n.x, n.y) for n in neighbours}
         f = self._fast
         if f is None or f[0] is not self.params:
-            f = self._fast = _fast_params(self.params)
+            f = self._fast = _fast_params(self.params, self.float_path)
         p, gx, gy, k, neg_lam, hold, mode, inverse, pre, ndd, dd0, dm1, e_scale, e_v = f
         fast = None
         try:
@@ -642,11 +675,11 @@ class AgentController:
 
 
 def control(
-    params: ControllerParams,
+    params: PaperParams,
     x: float,
     y: float,
     theta: float,
     neighbours: Mapping[int, tuple[float, float]],
 ) -> Command:
     """A single, memoryless update (phi-dot taken as zero on a first update)."""
-    return AgentController(params).step(0.0, x, y, theta, neighbours)
+    return PaperLaw(params).step(0.0, x, y, theta, neighbours)
