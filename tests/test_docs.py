@@ -410,9 +410,7 @@ def test_a_python_block_parses_and_its_imports_resolve(block: Block) -> None:
         for alias in node.names
     ]
     assert wanted, f"{block.where}: no import to check"
-    missing = [
-        f"{m}:{n}" for m, n in wanted if not _resolves(m, n)
-    ]
+    missing = [f"{m}:{n}" for m, n in wanted if not _resolves(m, n)]
     assert not missing, f"{block.where}: these do not import: {missing}"
 
 

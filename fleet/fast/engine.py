@@ -27,7 +27,6 @@ import numpy as np
 from fleet.core.config import Scenario
 from fleet.core.control import Command
 from fleet.core.errors import BadInputError
-from fleet.record.writer import Recorder
 from fleet.core.wire import LinkCount, Step
 from fleet.fast import kernel
 from fleet.fast.arrays import (
@@ -41,6 +40,7 @@ from fleet.fast.arrays import (
     scenario_arrays,
     unsupported,
 )
+from fleet.record.writer import Recorder
 from fleet.result import SimResult, WatchesMonitor
 from fleet.supervisor.monitor import GOAL_REACHED, Monitor, StepCheck
 
