@@ -207,7 +207,8 @@ def test_the_paper_scenario_reaches_every_goal_without_a_violation(tmp_path: Pat
     statuses = {int(cmd[4]) for s in data.steps for cmd in s.cmd}
     assert CBF_ACTIVE in statuses and not any(st & CBF_INFEASIBLE for st in statuses)
     # the monitor's closest approach between agents stayed clear of touching
-    assert all(c >= 0.0 for s in data.steps for c in s.c_agents if c is not None)
+    lows = data.steps.min_c_agents  # each agent's least c_ij over the others, each step
+    assert lows.size and not (lows < 0.0).any(), lows.min()
 
 
 coord = st.floats(-5.0, 5.0, allow_nan=False)

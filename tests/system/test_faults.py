@@ -27,7 +27,8 @@ from syshelp import (
 )
 
 from fleet.core.config import dumps_toml, load_scenario
-from fleet.record.reader import RecordData
+from fleet.core.wire import Cmd, decode
+from fleet.record.reader import RecordData, iter_messages
 
 RUN_DEADLINE_S = 150.0
 
@@ -103,7 +104,7 @@ def test_a_fault_falls_on_its_step_and_up_equals_sim(
         n2 = rec.ids.index(2)
         frozen = [s.k for s in rec.steps if 2 in s.stopped]
         assert frozen == list(range(start, end))
-        assert all(rec.steps[k].heard[n2] == [] for k in frozen)
+        assert all(rec.steps[k].heard[n2] == 0 for k in frozen)  # it used no position
         (missing,) = events(rec, "command_missing")
         assert (missing.step, missing.agents) == (start, [2])
         (over,) = events(rec, "fault_end")
@@ -196,15 +197,19 @@ def test_realtime_delays_are_exact_wall_clock_delays(
     rec = try_read(out)
     assert rec is not None and rec.complete
     n4 = rec.ids.index(4)
-    ages = [a for s in rec.steps[20:] for a in s.age_steps[n4]]
+    # every age agent 4 used, as its commands on the wire say (the record keeps the oldest)
+    cmd4 = raw_topic(run_id, "agent/4/cmd")
+    cmds = [c for t, m in iter_messages(out) if t == cmd4 for c in [decode(m.data)]]
+    ages = [a for c in cmds if isinstance(c, Cmd) and c.k >= 20 for a in c.age_steps]
     assert ages, "agent 4 used no position"
+    assert max(ages) == max(s.oldest[n4] for s in rec.steps[20:])
     assert min(ages) >= 5, sorted(set(ages))
     # the delayed positions came between the steps: agent 4 got more observations than steps
     # (each step's own, the End, and the top-ups)
     obs4 = rec.raw_counts[raw_topic(run_id, "agent/4/obs")]
     assert obs4 > len(rec.steps) + 1, (obs4, len(rec.steps))
     sim = sim_run(config)
-    assert {a for s in sim.steps[20:] for a in s.age_steps[n4]} == {5}
+    assert {s.oldest[n4] for s in sim.steps[20:]} == {5}
 
 
 def sim_run(config: Path) -> RecordData:

@@ -10,9 +10,11 @@ the violation (pair and step) in the record and on its console, and exit 1.
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 from syshelp import (
@@ -66,18 +68,17 @@ def test_out_of_range_neighbour_stops_reaching_the_agent(
     drop = _first_out_of_range(rec, 2, 1, 2 * sc.region.R0)
     assert 0 < drop < len(rec.steps) - 1, drop
     n2 = rec.ids.index(2)
-    link = rec.layout.links.index((2, 1))
 
     # what agent 2 reports it used, step by step: 1 up to the drop; then 1's last position,
     # for neighbour_timeout; never from then on
     hold = round(sc.network.neighbour_timeout / sc.run.dt)
-    heard = [(s.k, s.heard[n2], s.age_steps[n2]) for s in rec.steps]
-    assert all(h == [1] and a == [0] for k, h, a in heard if k < drop), heard[:drop]
-    held = [(k, a) for k, h, a in heard if drop <= k <= drop + hold - 1]
-    assert [a for _, a in held] == [[n] for n in range(1, hold + 1)], held
+    # (the step's count of positions used, and the oldest one's age in steps)
+    heard = [(s.k, s.heard[n2], s.oldest[n2]) for s in rec.steps]
+    assert all(h == 1 and a == 0 for k, h, a in heard if k < drop), heard[:drop]
+    held = [(k, h, a) for k, h, a in heard if drop <= k <= drop + hold - 1]
+    assert [(h, a) for _, h, a in held] == [(1, n) for n in range(1, hold + 1)], held
     gone = [x for x in heard if x[0] > drop + hold]
-    assert gone and all(h == [] for _, h, _ in gone), gone[:5]
-    assert [s.links[link] for s in rec.steps] == [s.k < drop for s in rec.steps]
+    assert gone and all(h == 0 and a == -1 for _, h, a in gone), gone[:5]
 
     # the link_drop event, for (2, 1), at the step the distance first reaches 2 R0
     drops = events(rec, "link_drop")
@@ -113,8 +114,12 @@ def test_collision_is_flagged_with_pair_and_step(
     rc = up.wait(RUN_DEADLINE_S)
     assert rc == 1, f"fleet up exited {rc}, expected 1\n{up.output()}\n{log_tails(logs)}"
     rec = read_record(out)
-    pair = rec.layout.agent_pairs.index((1, 2))
-    first = next((s.k for s in rec.steps if s.c_agents[pair] < 0), None)
+    pair = (rec.ids.index(1), rec.ids.index(2))
+
+    def c12(s: Any) -> float:  # the pair's c where the step has it (a near pair), else inf
+        return next((c for a, b, c in s.near if (a, b) == pair), math.inf)
+
+    first = next((s.k for s in rec.steps if c12(s) < 0), None)
     assert first is not None, "the agents never collided"
 
     collisions = [e for e in events(rec, "violation") if e.agents == [1, 2]]
@@ -122,7 +127,7 @@ def test_collision_is_flagged_with_pair_and_step(
     ev = collisions[0]
     assert ev.step == first
     assert "collision" in ev.detail
-    assert ev.value == rec.steps[first].c_agents[pair]
+    assert ev.value == c12(rec.steps[first])
 
     # the event line on the console of `fleet up`, as it happened
     line = re.compile(rf"^step {first} t=\S+s violation: agents 1-2: collision", re.M)

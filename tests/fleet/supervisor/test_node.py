@@ -344,7 +344,8 @@ def test_a_whole_run_is_recorded_step_by_step_acked_and_finished(
     assert rec.config.toml == w.toml and rec.config.clock == "lockstep"
     assert [s.k for s in rec.steps] == list(range(n + 1))
     assert all((s.x, s.y) == ([-1.0, 1.0], [0.0, 0.0]) for s in rec.steps)
-    assert all(s.c_agents[0] == pytest.approx(2.0**2 - 0.4**2) for s in rec.steps)
+    c = pytest.approx(2.0**2 - 0.4**2)  # the one pair's c: each agent's least
+    assert all(s.min_c_agents == [c, c] for s in rec.steps)
     assert [e.kind for e in rec.events if e.kind != "goal_reached"] == []
     sm = rec.summary
     assert sm is not None
@@ -387,7 +388,8 @@ def test_two_agents_overlapping_is_one_violation_sent_and_recorded(
     rec = w.record()
     recorded = [e for e in rec.events if e.kind == "violation"]
     assert recorded == [ev], "the event on the wire is the event in the record"
-    assert [s.k for s in rec.steps if s.c_agents[0] < 0] == [3, 4]
+    assert [s.k for s in rec.steps if s.min_c_agents[0] < 0] == [3, 4]
+    assert [s.k for s in rec.steps if s.near and s.near[0][2] < 0] == [3, 4]
     assert rec.summary is not None and rec.summary.reason == "horizon"
 
 
@@ -419,9 +421,6 @@ def test_a_link_out_of_range_is_a_link_drop_and_its_return_a_restore(
         ("link_restored", 4, [1, 2]),
         ("link_restored", 4, [2, 1]),
     ]
-    assert [s.links for s in rec.steps] == [[True, True]] * 2 + [[False, False]] * 2 + [
-        [True, True]
-    ] * 2
 
 
 def test_an_agent_the_world_reports_dead_is_lost_and_not_waited_for(
@@ -498,8 +497,8 @@ def test_malformed_messages_are_counted_and_dropped_and_the_run_goes_on(
     assert rec.complete and rec.skipped == 0
     assert [s.k for s in rec.steps] == [0, 1, 2, 3]
     # no malformed state got in, in place of a good one
-    got = [(s.k, s.t, s.x, s.heard, s.links) for s in rec.steps]
-    assert got == [(k, k * DT, [-1.0, 1.0], [[2], [1]], [True, True]) for k in range(4)]
+    got = [(s.k, s.t, s.x, s.heard, s.oldest) for s in rec.steps]
+    assert got == [(k, k * DT, [-1.0, 1.0], [1, 1], [0, 0]) for k in range(4)]
     assert [e for e in rec.events if e.kind != "goal_reached"] == []
     assert rec.summary is not None and rec.summary.agents_lost == []
     assert rec.summary is not None and rec.summary.malformed is not None
@@ -603,6 +602,6 @@ def test_a_run_that_never_shows_up_is_a_launch_error_and_still_a_readable_record
     # a failure, said as one (not "interrupted", which is a stop someone asked for)
     assert (fin.steps, fin.last_k, fin.world_k, fin.reason) == (0, -1, None, "failed")
     rec = read_record(w.out)
-    assert rec.complete and rec.steps == [] and rec.summary is not None
+    assert rec.complete and len(rec.steps) == 0 and rec.summary is not None
     assert rec.summary.steps == 0 and rec.summary.world_k is None
     assert rec.summary.reason == "failed"
