@@ -23,10 +23,9 @@ show it):
 * ``<!-- synopsis -->`` before a ``text`` block: each ``fleet COMMAND`` entry names a command of
   the parser, and its ``--options`` are exactly that command's (``ZENOH`` standing for the
   connection flags); the command line's synopsis names every command.
-* ``python`` blocks parse, and each ``from M import a, b`` resolves (or is in
-  :data:`PENDING_IMPORTS`).
+* ``python`` blocks parse, and each ``from M import a, b`` resolves.
 * Every relative link (and ``#anchor``) resolves, and every path of the repository named in
-  backquotes exists (or is in :data:`PENDING_PATHS`).
+  backquotes exists.
 """
 
 from __future__ import annotations
@@ -57,24 +56,6 @@ from fleet.sweep import load_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-
-#: Names the docs give in the target layout of the reorganisation under way ("The house, next
-#: floor"), which the code does not have yet. Each entry is checked to be still missing (see
-#: test_pending_names_are_still_missing): once the reorganisation lands, that test says which
-#: entries to delete, and from then on the docs are held to the code itself.
-PENDING_PATHS = frozenset(
-    {
-        "agent/law.py",
-    }
-)
-PENDING_IMPORTS = frozenset(
-    {
-        ("agent.law", "LawSpec"),
-        ("agent.law", "Neighbour"),
-        ("agent.lbf", "PaperLaw"),
-        ("agent.params", "paper_law_for"),
-    }
-)
 
 # ---- reading the pages ----------------------------------------------------------------------
 
@@ -429,9 +410,7 @@ def test_a_python_block_parses_and_its_imports_resolve(block: Block) -> None:
         for alias in node.names
     ]
     assert wanted, f"{block.where}: no import to check"
-    missing = [
-        f"{m}:{n}" for m, n in wanted if (m, n) not in PENDING_IMPORTS and not _resolves(m, n)
-    ]
+    missing = [f"{m}:{n}" for m, n in wanted if not _resolves(m, n)]
     assert not missing, f"{block.where}: these do not import: {missing}"
 
 
@@ -472,19 +451,8 @@ def test_every_relative_link_resolves(page: Path) -> None:
 @pytest.mark.parametrize("page", PAGES, ids=[p.name for p in PAGES])
 def test_every_path_named_exists(page: Path) -> None:
     named = set(PATH.findall(page.read_text(encoding="utf-8")))
-    missing = {p for p in named if p not in PENDING_PATHS and not (ROOT / p).exists()}
+    missing = {p for p in named if not (ROOT / p).exists()}
     assert not missing, f"{page.name}: no such file: {sorted(missing)}"
-
-
-def test_pending_names_are_still_missing() -> None:
-    """Delete an entry of PENDING_PATHS or PENDING_IMPORTS as soon as the code has it."""
-    here = {p for p in PENDING_PATHS if (ROOT / p).exists()}
-    here |= {f"{m}:{n}" for m, n in PENDING_IMPORTS if _resolves(m, n)}
-    assert not here, f"the code has these now; delete them from PENDING: {sorted(here)}"
-    named = "\n".join(p.read_text(encoding="utf-8") for p in PAGES)
-    unused = {p for p in PENDING_PATHS if f"`{p}" not in named}
-    unused |= {f"{m}:{n}" for m, n in PENDING_IMPORTS if n not in named}
-    assert not unused, f"no page names these any more: {sorted(unused)}"
 
 
 def test_every_config_is_in_the_layout() -> None:

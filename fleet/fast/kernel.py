@@ -1,12 +1,16 @@
 """The fast engine's loop kernel: whole steps of a run (sense, control, monitor, move) in loops
-over flat arrays, compiled by numba when it is installed (``pip install -e '.[fast]'``).
+over arrays, compiled by numba when it is installed (``pip install -e '.[fast]'``).
 
-Each function repeats, operation for operation, the scalar code it stands for, so that both
-make the same floats from the same inputs:
+The kernels read the structures of :mod:`fleet.fast.arrays`: the run's constants
+(:class:`~fleet.fast.arrays.ScenarioArrays`, the law's part a
+:class:`~fleet.fast.arrays.LawArrays`), its :class:`~fleet.fast.arrays.State` and the record's
+:class:`~fleet.fast.arrays.Rows`, each a named tuple of arrays. Each function repeats,
+operation for operation, the scalar code it stands for, so that both make the same floats from
+the same inputs:
 
   :func:`lbf`         agent.lbf.lbf_eval (every case: blocked goal, overshoot, saturation,
-                      a float error turned into SATURATED as AgentController.step does)
-  :func:`command`     agent.lbf.AgentController.step, every phi-dot method
+                      a float error turned into SATURATED as PaperLaw.step does)
+  :func:`command`     agent.lbf.PaperLaw.step, every phi-dot method
   :func:`phi_dot_analytic`  its _analytic_phi_dot (lbf_eval on agent.dual numbers)
   :func:`sense`       fleet.core.geometry.RangeFilter.up, and WorldModel.sense's noise
   :func:`remember`    agent.memory.NeighbourMemory (with the perfect radio), and the
@@ -16,12 +20,17 @@ make the same floats from the same inputs:
   :func:`hypot`       CPython's math.hypot (libm's differs in the last bit now and then)
   :func:`advance`     world.kinematics.step_all (its scalar loop)
 
+The paper's law's part (:func:`commands`, and :func:`command`, :func:`lbf` and
+:func:`phi_dot_analytic` under it) is one of the law's mirrors, listed with the others in
+:data:`fleet.fast.mirrors.MIRRORS` and held to them by one test.
+
 :func:`run` steps until a step that is not quiet (the driver then gives that step to the real
 Monitor), a full record batch, or the last step; :data:`run_par` is the same loop with the
-commands across threads. Compiled without fast-math, on the C library's log, pow, tanh,
-atan2, sin and cos, as CPython's math: the records of both engines are the same bit for bit.
-Without numba these are plain Python functions (correct, slow); the driver then uses the
-numpy steps of :mod:`fleet.fast.vector` inside the same loop.
+commands across threads (:data:`commands_par`: the same body as :func:`commands`). Compiled
+without fast-math, on the C library's log, pow, tanh, atan2, sin and cos, as CPython's math:
+the records of both engines are the same bit for bit. Without numba these are plain Python
+functions (correct, slow); the driver then uses the numpy steps of :mod:`fleet.fast.vector`
+inside the same loop.
 """
 
 from __future__ import annotations
@@ -34,16 +43,26 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from fleet.fast.arrays import LawArrays, MonitorArrays, RadioArrays, Rows, ScenarioArrays, State
+
 # status flags, as agent.lbf
 HOLD = 1
 BLOCKED = 2
 OVERSHOOT = 4
 SATURATED = 8
 BAD = 16
+#: beside SATURATED: a float error in lbf_eval (PaperLaw.step's defined answer to it)
+FLOAT_ERROR = 1024
 
 # what run() stopped at
 EVENT = 1  # a step that is not quiet, or the last one: computed, not yet moved on from
 BATCH = 2  # the record buffer is full or the chunk of steps is done: the next step is k
+
+# what one constraint came to, in lbf and phi_dot_analytic
+TERM = 0  # a term of eq. (8)
+SKIP = 1  # no term: a blocked goal's barrier, which vanishes where c >= 1
+OVER = 2  # violated (c <= 0): OVERSHOOT, escape along grad c
+ERR = 3  # lbf_eval raised here (a division by zero, a log of 0): a float error
 
 #: a goal distance this close to the tolerance counts as "maybe reached": the driver asks
 #: the monitor (whose hypot may round differently from the kernel's)
@@ -73,11 +92,25 @@ def _jit(fn: Fn) -> Fn:
 
 
 def _jit_inline(fn: Fn) -> Fn:
-    """Compiled into its callers (numba IR inlining): no call, and no reference counting of
-    the dozens of arrays a per-agent function takes, which costs more than its arithmetic."""
+    """Compiled into its callers (numba IR inlining): no call, so that splitting a step into
+    named pieces costs nothing at run time."""
     if numba is None:
         return fn
     out: Fn = numba.njit(cache=True, error_model="numpy", nogil=True, inline="always")(fn)
+    return out
+
+
+def _jit_kernel(fn: Fn) -> Fn:
+    """:func:`_jit` without numba's reference counting (``_nrt=False``), for a step that
+    reads and writes the arrays it is given and makes none (numba refuses to compile one
+    that would need it; the caller's structures hold the arrays for the whole call). With
+    it, every array a per-agent or per-term loop reads from a named tuple is counted up and
+    down at each turn, and a decrement, which may free, keeps the compiler from holding
+    anything across it: the paper's commands took 6.4 us a call with it, 1.3 without (and
+    2.5-3.5 in the positional kernel before; best of 5, in a numba loop)."""
+    if numba is None:
+        return fn
+    out: Fn = numba.njit(cache=True, error_model="numpy", nogil=True, _nrt=False)(fn)
     return out
 
 
@@ -154,46 +187,92 @@ def hypot(x: float, y: float) -> float:
     return h / scale
 
 
+# --- the paper's law: lbf_eval ----------------------------------------------------------------
+#
+# Each loop reads the arrays it needs from its structures before it starts, so that its body
+# is the arithmetic alone (and see _jit_kernel).
+
+
 @_jit_inline
-def lbf(
-    i: int,
-    x: float,
-    y: float,
-    gx: float,
-    gy: float,
-    hx: Any,
-    hy: Any,
-    use: Any,
-    st_off: Any,
-    st_px: Any,
-    st_py: Any,
-    st_dd: Any,
-    st_s: Any,
-    st_cg: Any,
-    st_a: Any,
-    st_b: Any,
-    st_icg: Any,
-    st_err: Any,
-    ln_off: Any,
-    ln_dd: Any,
+def _blocked_term(
+    cc: float, gcx: float, gcy: float, inverse: bool
+) -> tuple[int, float, float, float]:
+    """A constraint that covers the goal: lbf_eval's bare barrier, shifted to vanish where
+    c >= 1; ``(code, rho, grad rho)``, code TERM, SKIP or ERR."""
+    if inverse:
+        b = 1.0 / cc
+        if b <= 1.0:
+            return SKIP, 0.0, 0.0, 0.0
+        rho = b - 1.0
+        c2 = cc * cc
+        if c2 == 0.0:
+            return ERR, 0.0, 0.0, 0.0
+        k = -1.0 / c2
+    else:
+        if cc >= 1.0:
+            return SKIP, 0.0, 0.0, 0.0
+        if cc == 0.0:
+            return ERR, 0.0, 0.0, 0.0
+        rho = -math.log(cc)
+        k = -1.0 / cc
+    return TERM, rho, k * gcx, k * gcy
+
+
+@_jit_inline
+def _recentred_term(
+    cc: float,
+    cg: float,
+    icg: float,
+    a: float,
+    b: float,
+    gcx: float,
+    gcy: float,
+    ex: float,
+    ey: float,
     inverse: bool,
-    dm1: float,
-    e_scale: float,
-    e_v: float,
-    scr: Any,
-) -> tuple[float, float, float, int, float, float]:
-    """``(v, dv/dx, dv/dy, status, escx, escy)`` of agent ``i``, as lbf_eval makes them from
-    its static circles and the neighbours it uses (``use``: per link, the memory's positions
-    no older than the timeout, see :func:`remember`), at the positions last heard over each
-    link (hx, hy: per link); scr: scratch rows 0-2."""
+) -> tuple[int, float, float, float]:
+    """A constraint with its goal side (cg, icg = 1/cg, (a, b) = kg grad c at the goal):
+    lbf_eval's recentred barrier (eqs. 3, 6); ``(code, rho, grad rho)``, code TERM or ERR."""
+    if inverse:
+        c2 = cc * cc
+        if c2 == 0.0:
+            return ERR, 0.0, 0.0, 0.0
+        rho = 1.0 / cc - icg
+        k = -1.0 / c2
+    else:
+        q = cc / cg
+        if q == 0.0:
+            return ERR, 0.0, 0.0, 0.0
+        rho = -math.log(q)
+        k = -1.0 / cc
+    rho = rho - (a * ex + b * ey)
+    return TERM, rho, k * gcx - a, k * gcy - b
+
+
+@_jit_inline
+def _static_terms(
+    i: int, x: float, y: float, law: LawArrays, scr: Any
+) -> tuple[int, int, float, float]:
+    """Agent ``i``'s static circles at (x, y) as lbf_eval makes their terms (into scr rows
+    0-2), their goal side precomputed (fleet.fast.arrays): ``(terms, status, escx, escy)``,
+    FLOAT_ERROR in the status where lbf_eval raised."""
+    st_s = law.st_s
+    st_px = law.st_px
+    st_py = law.st_py
+    st_dd = law.st_dd
+    st_cg = law.st_cg
+    st_a = law.st_a
+    st_b = law.st_b
+    st_icg = law.st_icg
+    st_err = law.st_err
+    inverse = law.inverse
+    ex = x - law.gx[i]
+    ey = y - law.gy[i]
     status = 0
     escx = 0.0
     escy = 0.0
-    err = False
     nt = 0
-    ex = x - gx
-    ey = y - gy
-    for c in range(st_off[i], st_off[i + 1]):
+    for c in range(law.st_off[i], law.st_off[i + 1]):
         s = st_s[c]
         dx = x - st_px[c]
         dy = y - st_py[c]
@@ -207,56 +286,48 @@ def lbf(
                 escx += gcx / n
                 escy += gcy / n
             continue
+        code, rho, grx, gry = ERR, 0.0, 0.0, 0.0
         if st_cg[c] <= 0.0:
             status |= BLOCKED
-            if inverse:
-                b = 1.0 / cc
-                if b <= 1.0:
-                    continue
-                rho = b - 1.0
-                c2 = cc * cc
-                if c2 == 0.0:
-                    err = True
-                    continue
-                k = -1.0 / c2
-            else:
-                if cc >= 1.0:
-                    continue
-                if cc == 0.0:
-                    err = True
-                    continue
-                rho = -math.log(cc)
-                k = -1.0 / cc
-            grx = k * gcx
-            gry = k * gcy
-        else:
-            if st_err[c]:
-                err = True
-                continue
-            a = st_a[c]
-            b = st_b[c]
-            if inverse:
-                c2 = cc * cc
-                if c2 == 0.0:
-                    err = True
-                    continue
-                rho = 1.0 / cc - st_icg[c]
-                k = -1.0 / c2
-            else:
-                q = cc / st_cg[c]
-                if q == 0.0:
-                    err = True
-                    continue
-                rho = -math.log(q)
-                k = -1.0 / cc
-            rho = rho - (a * ex + b * ey)
-            grx = k * gcx - a
-            gry = k * gcy - b
-        scr[0, nt] = rho * rho
-        scr[1, nt] = 2.0 * rho * grx
-        scr[2, nt] = 2.0 * rho * gry
-        nt += 1
-    for n_ in range(ln_off[i], ln_off[i + 1]):
+            code, rho, grx, gry = _blocked_term(cc, gcx, gcy, inverse)
+        elif not st_err[c]:
+            code, rho, grx, gry = _recentred_term(
+                cc, st_cg[c], st_icg[c], st_a[c], st_b[c], gcx, gcy, ex, ey, inverse
+            )
+        if code == TERM:
+            scr[0, nt] = rho * rho
+            scr[1, nt] = 2.0 * rho * grx
+            scr[2, nt] = 2.0 * rho * gry
+            nt += 1
+        elif code == ERR:
+            status |= FLOAT_ERROR
+    return nt, status, escx, escy
+
+
+@_jit_inline
+def _link_terms(
+    i: int,
+    x: float,
+    y: float,
+    law: LawArrays,
+    hx: Any,
+    hy: Any,
+    use: Any,
+    scr: Any,
+    acc: tuple[int, int, float, float],
+) -> tuple[int, int, float, float]:
+    """The neighbours agent ``i`` uses now (``use``, per link), at the positions last heard
+    over each link (hx, hy), as :func:`_static_terms` (s = +1), their goal side computed here
+    as fleet.fast.arrays computes a static circle's. ``acc``: the terms, status and escape
+    direction so far (:func:`_static_terms`'), which they add to."""
+    nt, status, escx, escy = acc
+    ln_dd = law.ln_dd
+    inverse = law.inverse
+    gx = law.gx[i]
+    gy = law.gy[i]
+    ex = x - gx
+    ey = y - gy
+    for n_ in range(law.ln_off[i], law.ln_off[i + 1]):
         if not use[n_]:
             continue
         nx = hx[n_]
@@ -280,62 +351,31 @@ def lbf(
         qx = gx - nx
         qy = gy - ny
         cg = qx * qx + qy * qy - dd
+        g2 = cg * cg
+        code, rho, grx, gry = ERR, 0.0, 0.0, 0.0
         if cg <= 0.0:
             status |= BLOCKED
-            if inverse:
-                b = 1.0 / cc
-                if b <= 1.0:
-                    continue
-                rho = b - 1.0
-                c2 = cc * cc
-                if c2 == 0.0:
-                    err = True
-                    continue
-                k = -1.0 / c2
-            else:
-                if cc >= 1.0:
-                    continue
-                if cc == 0.0:
-                    err = True
-                    continue
-                rho = -math.log(cc)
-                k = -1.0 / cc
-            grx = k * gcx
-            gry = k * gcy
-        else:
-            gcgx = 2.0 * qx
-            gcgy = 2.0 * qy
-            if inverse:
-                c2 = cc * cc
-                g2 = cg * cg
-                if c2 == 0.0 or g2 == 0.0:
-                    err = True
-                    continue
-                rho = 1.0 / cc - 1.0 / cg
-                k = -1.0 / c2
-                kg = -1.0 / g2
-            else:
-                q = cc / cg
-                if q == 0.0:
-                    err = True
-                    continue
-                rho = -math.log(q)
-                k = -1.0 / cc
-                kg = -1.0 / cg
-            a = kg * gcgx
-            b = kg * gcgy
-            rho = rho - (a * ex + b * ey)
-            grx = k * gcx - a
-            gry = k * gcy - b
-        scr[0, nt] = rho * rho
-        scr[1, nt] = 2.0 * rho * grx
-        scr[2, nt] = 2.0 * rho * gry
-        nt += 1
+            code, rho, grx, gry = _blocked_term(cc, gcx, gcy, inverse)
+        elif not (inverse and g2 == 0.0):
+            kg = -1.0 / g2 if inverse else -1.0 / cg
+            code, rho, grx, gry = _recentred_term(
+                cc, cg, 1.0 / cg, kg * (2.0 * qx), kg * (2.0 * qy), gcx, gcy, ex, ey, inverse
+            )
+        if code == TERM:
+            scr[0, nt] = rho * rho
+            scr[1, nt] = 2.0 * rho * grx
+            scr[2, nt] = 2.0 * rho * gry
+            nt += 1
+        elif code == ERR:
+            status |= FLOAT_ERROR
+    return nt, status, escx, escy
 
-    if err:  # lbf_eval raised: AgentController.step's defined answer
-        return INF, 0.0, 0.0, SATURATED | 1024, 0.0, 0.0
-    if status & OVERSHOOT:
-        return INF, 0.0, 0.0, status, escx, escy
+
+@_jit_inline
+def _combine(
+    scr: Any, nt: int, status: int, dm1: float, e_scale: float, e_v: float
+) -> tuple[float, float, float, int, float, float]:
+    """v of eq. (8) and its gradient from the ``nt`` terms in scr, scaled (lbf_eval's)."""
     if nt == 0:
         return 0.0, 0.0, 0.0, status, 0.0, 0.0
     m = scr[0, 0]
@@ -364,6 +404,24 @@ def lbf(
     scale = ssum**e_scale
     v = m * ssum**e_v
     return v, scale * sx, scale * sy, status, 0.0, 0.0
+
+
+@_jit_inline
+def lbf(
+    i: int, x: float, y: float, law: LawArrays, hx: Any, hy: Any, use: Any, scr: Any
+) -> tuple[float, float, float, int, float, float]:
+    """``(v, dv/dx, dv/dy, status, escx, escy)`` of agent ``i`` at (x, y), as lbf_eval makes
+    them from its static circles and the neighbours it uses (``use``: per link, the memory's
+    positions no older than the timeout, see :func:`remember`), at the positions last heard
+    over each link (hx, hy: per link); scr: scratch rows 0-2. A float error (lbf_eval
+    raised) is SATURATED | FLOAT_ERROR."""
+    acc = _static_terms(i, x, y, law, scr)
+    nt, status, escx, escy = _link_terms(i, x, y, law, hx, hy, use, scr, acc)
+    if status & FLOAT_ERROR:  # lbf_eval raised: PaperLaw.step's defined answer
+        return INF, 0.0, 0.0, SATURATED | FLOAT_ERROR, 0.0, 0.0
+    if status & OVERSHOOT:
+        return INF, 0.0, 0.0, status, escx, escy
+    return _combine(scr, nt, status, law.dm1, law.e_scale, law.e_v)
 
 
 @_jit
@@ -422,44 +480,61 @@ def _rdiv(o: float, a: float, ae: float) -> tuple[float, float, bool]:
     return o / a, -o * ae / a2, True
 
 
-@_jit
-def phi_dot_analytic(
-    i: int,
-    x: float,
-    y: float,
-    ux: float,
-    uy: float,
-    gx: float,
-    gy: float,
-    hx: Any,
-    hy: Any,
-    use: Any,
-    nprev: tuple[Any, Any, Any],
-    dt_prev: float,
-    static: tuple[Any, Any, Any, Any, Any, Any, Any, Any, Any, Any],
-    links: tuple[Any, Any],
-    inverse: bool,
-    dm1: float,
-    e_scale: float,
-    scr: Any,
-) -> float:
-    """AgentController._analytic_phi_dot: lbf_eval on dual numbers (own velocity ux, uy;
-    each neighbour's from its successive positions used), the operations and their order
-    those of agent.dual.Dual, float and dual operands told apart as Python tells them; 0
-    where the scalar one returns 0 or raises."""
-    st_off, st_px, st_py, st_dd, st_s, st_cg, st_a, st_b, st_icg, st_err = static
-    ln_off, ln_dd = links
-    prev_hx, prev_hy, prev_has = nprev
-    vr = scr[0]
-    ve = scr[1]
-    xr = scr[2]
-    xe = scr[3]
-    yr = scr[4]
-    ye = scr[5]
-    ex = x - gx
-    ey = y - gy
+# --- the paper's law: the analytic phi-dot (lbf_eval on dual numbers) ------------------------
+#
+# A dual number is a pair (re, e) here; each operation is agent.dual.Dual's, in its order, with
+# float and dual operands told apart as Python tells them. A constraint comes to TERM (rho and
+# grad rho, each with its derivative), SKIP (no term), or STOP: where the scalar code returns
+# 0 or raises, so does phi_dot_analytic.
+
+STOP = -1
+
+
+@_jit_inline
+def _dual_blocked(
+    cc: float, cce: float, gcx: float, gcxe: float, gcy: float, gcye: float, inverse: bool
+) -> tuple[int, float, float, float, float, float, float]:
+    """:func:`_blocked_term` on duals: ``(code, rho, rho', gx, gx', gy, gy')``."""
+    if inverse:
+        b, be, ok = _rdiv(1.0, cc, cce)
+        if not ok:
+            return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        if b <= 1.0:
+            return SKIP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        rho = b - 1.0
+        rhoe = be
+        k, ke, ok = _rdiv(-1.0, cc * cc, cc * cce + cce * cc)
+    else:
+        if cc >= 1.0:
+            return SKIP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        rho = -math.log(cc)
+        rhoe = -(cce / cc)
+        k, ke, ok = _rdiv(-1.0, cc, cce)
+    if not ok:
+        return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    return TERM, rho, rhoe, k * gcx, k * gcxe + ke * gcx, k * gcy, k * gcye + ke * gcy
+
+
+@_jit_inline
+def _dual_static_terms(
+    i: int, x: float, y: float, ux: float, uy: float, law: LawArrays, scr: Any
+) -> tuple[bool, int]:
+    """Agent ``i``'s static circles as :func:`_static_terms`, on duals (the agent moving at
+    (ux, uy), the circles still), into scr rows 0-5: ``(stop, terms)``."""
+    st_s = law.st_s
+    st_px = law.st_px
+    st_py = law.st_py
+    st_dd = law.st_dd
+    st_cg = law.st_cg
+    st_a = law.st_a
+    st_b = law.st_b
+    st_icg = law.st_icg
+    st_err = law.st_err
+    inverse = law.inverse
+    ex = x - law.gx[i]
+    ey = y - law.gy[i]
     nt = 0
-    for c in range(st_off[i], st_off[i + 1]):
+    for c in range(law.st_off[i], law.st_off[i + 1]):
         s = st_s[c]
         dx = x - st_px[c]
         dy = y - st_py[c]
@@ -473,51 +548,34 @@ def phi_dot_analytic(
         gcxe = ux * s2
         gcy = dy * s2
         gcye = uy * s2
-        if cc <= 0.0:
-            return 0.0  # overshoot: lbf_eval's answer has no derivative
-        cg = st_cg[c]
-        if cg <= 0.0:
-            if inverse:
-                b, be, ok = _rdiv(1.0, cc, cce)
-                if not ok:
-                    return 0.0
-                if b <= 1.0:
-                    continue
-                rho = b - 1.0
-                rhoe = be
-                k, ke, ok = _rdiv(-1.0, cc * cc, cc * cce + cce * cc)
-            else:
-                if cc >= 1.0:
-                    continue
-                rho = -math.log(cc)
-                rhoe = -(cce / cc)
-                k, ke, ok = _rdiv(-1.0, cc, cce)
-            if not ok:
-                return 0.0
-            grx = k * gcx
-            grxe = k * gcxe + ke * gcx
-            gry = k * gcy
-            grye = k * gcye + ke * gcy
+        if cc <= 0.0 or (st_cg[c] > 0.0 and st_err[c]):
+            return True, nt  # overshoot: lbf_eval's answer has no derivative; or it raised
+        if st_cg[c] <= 0.0:
+            code, rho, rhoe, grx, grxe, gry, grye = _dual_blocked(
+                cc, cce, gcx, gcxe, gcy, gcye, inverse
+            )
+            if code == STOP:
+                return True, nt
+            if code == SKIP:
+                continue
         else:
-            if st_err[c]:
-                return 0.0
             if inverse:
                 r1, r1e, ok = _rdiv(1.0, cc, cce)
                 if not ok:
-                    return 0.0
+                    return True, nt
                 rho = r1 - st_icg[c]
                 rhoe = r1e
                 k, ke, ok = _rdiv(-1.0, cc * cc, cc * cce + cce * cc)
             else:
-                q = cc / cg
-                qe = cce / cg
+                q = cc / st_cg[c]
+                qe = cce / st_cg[c]
                 if q == 0.0:
-                    return 0.0  # log(0): ValueError
+                    return True, nt  # log(0): ValueError
                 rho = -math.log(q)
                 rhoe = -(qe / q)
                 k, ke, ok = _rdiv(-1.0, cc, cce)
             if not ok:
-                return 0.0
+                return True, nt
             a = st_a[c]
             b = st_b[c]
             rho = rho - (ex * a + ey * b)
@@ -526,147 +584,152 @@ def phi_dot_analytic(
             grxe = k * gcxe + ke * gcx
             gry = k * gcy - b
             grye = k * gcye + ke * gcy
-        vr[nt] = rho * rho
-        ve[nt] = rho * rhoe + rhoe * rho
-        r2 = rho * 2.0
-        r2e = rhoe * 2.0
-        xr[nt] = r2 * grx
-        xe[nt] = r2 * grxe + r2e * grx
-        yr[nt] = r2 * gry
-        ye[nt] = r2 * grye + r2e * gry
+        _dual_add_term(scr, nt, rho, rhoe, grx, grxe, gry, grye)
         nt += 1
-    for n_ in range(ln_off[i], ln_off[i + 1]):
-        if not use[n_]:
-            continue
-        nx = hx[n_]
-        ny = hy[n_]
-        if not (math.isfinite(nx) and math.isfinite(ny)):
-            continue
-        vx = 0.0
-        vy = 0.0
-        if prev_has[n_] and dt_prev > 0.0:
-            vx = (nx - prev_hx[n_]) / dt_prev
-            vy = (ny - prev_hy[n_]) / dt_prev
-        dd = ln_dd[n_]
-        dx = x - nx
-        dxe = ux - vx
-        dy = y - ny
-        dye = uy - vy
-        sm = dx * dx + dy * dy
-        sme = (dx * dxe + dxe * dx) + (dy * dye + dye * dy)
-        sm = sm - dd
-        cc = sm * 1.0
-        cce = sme * 1.0
-        gcx = dx * 2.0
-        gcxe = dxe * 2.0
-        gcy = dy * 2.0
-        gcye = dye * 2.0
-        if cc <= 0.0:
-            return 0.0
-        qx = gx - nx
-        qxe = -vx
-        qy = gy - ny
-        qye = -vy
-        cg = qx * qx + qy * qy
-        cge = (qx * qxe + qxe * qx) + (qy * qye + qye * qy)
-        cg = cg - dd
-        cg = cg * 1.0
-        cge = cge * 1.0
-        if cg <= 0.0:
-            if inverse:
-                b, be, ok = _rdiv(1.0, cc, cce)
-                if not ok:
-                    return 0.0
-                if b <= 1.0:
-                    continue
-                rho = b - 1.0
-                rhoe = be
-                k, ke, ok = _rdiv(-1.0, cc * cc, cc * cce + cce * cc)
-            else:
-                if cc >= 1.0:
-                    continue
-                rho = -math.log(cc)
-                rhoe = -(cce / cc)
-                k, ke, ok = _rdiv(-1.0, cc, cce)
-            if not ok:
-                return 0.0
-            grx = k * gcx
-            grxe = k * gcxe + ke * gcx
-            gry = k * gcy
-            grye = k * gcye + ke * gcy
-        else:
-            gcgx = qx * 2.0
-            gcgxe = qxe * 2.0
-            gcgy = qy * 2.0
-            gcgye = qye * 2.0
-            if inverse:
-                r1, r1e, ok = _rdiv(1.0, cc, cce)
-                if not ok:
-                    return 0.0
-                r2_, r2e_, ok = _rdiv(1.0, cg, cge)
-                if not ok:
-                    return 0.0
-                rho = r1 - r2_
-                rhoe = r1e - r2e_
-                k, ke, ok = _rdiv(-1.0, cc * cc, cc * cce + cce * cc)
-                if not ok:
-                    return 0.0
-                kg, kge, ok = _rdiv(-1.0, cg * cg, cg * cge + cge * cg)
-            else:
-                g2 = cg * cg
-                if cg == 0.0 or g2 == 0.0:
-                    return 0.0
-                q = cc / cg
-                qe = (cce * cg - cc * cge) / g2
-                if q == 0.0:
-                    return 0.0
-                rho = -math.log(q)
-                rhoe = -(qe / q)
-                k, ke, ok = _rdiv(-1.0, cc, cce)
-                if not ok:
-                    return 0.0
-                kg, kge, ok = _rdiv(-1.0, cg, cge)
-            if not ok:
-                return 0.0
-            a = kg * gcgx
-            ae = kg * gcgxe + kge * gcgx
-            b = kg * gcgy
-            be = kg * gcgye + kge * gcgy
-            t1 = a * ex
-            t1e = a * ux + ae * ex
-            t2 = b * ey
-            t2e = b * uy + be * ey
-            rho = rho - (t1 + t2)
-            rhoe = rhoe - (t1e + t2e)
-            grx = k * gcx - a
-            grxe = (k * gcxe + ke * gcx) - ae
-            gry = k * gcy - b
-            grye = (k * gcye + ke * gcy) - be
-        vr[nt] = rho * rho
-        ve[nt] = rho * rhoe + rhoe * rho
-        r2 = rho * 2.0
-        r2e = rhoe * 2.0
-        xr[nt] = r2 * grx
-        xe[nt] = r2 * grxe + r2e * grx
-        yr[nt] = r2 * gry
-        ye[nt] = r2 * grye + r2e * gry
-        nt += 1
-    if nt == 0:
-        return 0.0
-    mi = 0
-    for t in range(nt):
-        if vr[t] > vr[mi]:
-            mi = t
-    mr = vr[mi]
-    me = ve[mi]
-    if mr == 0.0 or not math.isfinite(mr):
-        return 0.0
-    for t in range(nt):
-        if not (math.isfinite(xr[t]) and math.isfinite(yr[t])):
-            return 0.0  # saturated: floats, no derivative
+    return False, nt
+
+
+@_jit_inline
+def _dual_recentred(
+    cc: float, cce: float, cg: float, cge: float, inverse: bool
+) -> tuple[bool, float, float, float, float, float, float]:
+    """rho's barrier part and the gains k, kg of a link's constraint on duals (the goal side
+    moving with the neighbour): ``(ok, rho, rho', k, k', kg, kg')``."""
+    if inverse:
+        r1, r1e, ok = _rdiv(1.0, cc, cce)
+        if not ok:
+            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        r2_, r2e_, ok = _rdiv(1.0, cg, cge)
+        if not ok:
+            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        rho = r1 - r2_
+        rhoe = r1e - r2e_
+        k, ke, ok = _rdiv(-1.0, cc * cc, cc * cce + cce * cc)
+        if not ok:
+            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        kg, kge, ok = _rdiv(-1.0, cg * cg, cg * cge + cge * cg)
+    else:
+        g2 = cg * cg
+        if cg == 0.0 or g2 == 0.0:
+            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        q = cc / cg
+        qe = (cce * cg - cc * cge) / g2
+        if q == 0.0:
+            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        rho = -math.log(q)
+        rhoe = -(qe / q)
+        k, ke, ok = _rdiv(-1.0, cc, cce)
+        if not ok:
+            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        kg, kge, ok = _rdiv(-1.0, cg, cge)
+    return ok, rho, rhoe, k, ke, kg, kge
+
+
+@_jit_inline
+def _dual_link_term(
+    dd: float,
+    inverse: bool,
+    x: float,
+    y: float,
+    ux: float,
+    uy: float,
+    gx: float,
+    gy: float,
+    nx: float,
+    ny: float,
+    vx: float,
+    vy: float,
+) -> tuple[int, float, float, float, float, float, float]:
+    """A link's term of :func:`_link_terms` on duals: the agent moving at (ux, uy), the
+    neighbour (touching at ``dd = d*d``) at (vx, vy); ``(code, rho, rho', gx, gx', gy, gy')``."""
+    dx = x - nx
+    dxe = ux - vx
+    dy = y - ny
+    dye = uy - vy
+    sm = dx * dx + dy * dy
+    sme = (dx * dxe + dxe * dx) + (dy * dye + dye * dy)
+    sm = sm - dd
+    cc = sm * 1.0
+    cce = sme * 1.0
+    gcx = dx * 2.0
+    gcxe = dxe * 2.0
+    gcy = dy * 2.0
+    gcye = dye * 2.0
+    if cc <= 0.0:
+        return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    qx = gx - nx
+    qxe = -vx
+    qy = gy - ny
+    qye = -vy
+    cg = qx * qx + qy * qy
+    cge = (qx * qxe + qxe * qx) + (qy * qye + qye * qy)
+    cg = cg - dd
+    cg = cg * 1.0
+    cge = cge * 1.0
+    if cg <= 0.0:
+        return _dual_blocked(cc, cce, gcx, gcxe, gcy, gcye, inverse)
+    ok, rho, rhoe, k, ke, kg, kge = _dual_recentred(cc, cce, cg, cge, inverse)
+    if not ok:
+        return STOP, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    gcgx = qx * 2.0
+    gcgxe = qxe * 2.0
+    gcgy = qy * 2.0
+    gcgye = qye * 2.0
+    a = kg * gcgx
+    ae = kg * gcgxe + kge * gcgx
+    b = kg * gcgy
+    be = kg * gcgye + kge * gcgy
+    ex = x - gx
+    ey = y - gy
+    t1 = a * ex
+    t1e = a * ux + ae * ex
+    t2 = b * ey
+    t2e = b * uy + be * ey
+    rho = rho - (t1 + t2)
+    rhoe = rhoe - (t1e + t2e)
+    grx = k * gcx - a
+    grxe = (k * gcxe + ke * gcx) - ae
+    gry = k * gcy - b
+    grye = (k * gcye + ke * gcy) - be
+    return TERM, rho, rhoe, grx, grxe, gry, grye
+
+
+@_jit_inline
+def _dual_add_term(
+    scr: Any,
+    nt: int,
+    rho: float,
+    rhoe: float,
+    grx: float,
+    grxe: float,
+    gry: float,
+    grye: float,
+) -> None:
+    """Term ``nt`` (V_k, grad V_k, with their derivatives) into scr rows 0-5."""
+    scr[0, nt] = rho * rho
+    scr[1, nt] = rho * rhoe + rhoe * rho
+    r2 = rho * 2.0
+    r2e = rhoe * 2.0
+    scr[2, nt] = r2 * grx
+    scr[3, nt] = r2 * grxe + r2e * grx
+    scr[4, nt] = r2 * gry
+    scr[5, nt] = r2 * grye + r2e * gry
+
+
+@_jit_inline
+def _dual_sums(
+    scr: Any, nt: int, mr: float, me: float, dm1: float
+) -> tuple[bool, float, float, float, float, float, float]:
+    """The scaled sums of eq. (8) on duals, M = (mr, me): ``(ok, S, S', Sx, Sx', Sy, Sy')``."""
+    vr = scr[0]
+    ve = scr[1]
+    xr = scr[2]
+    xe = scr[3]
+    yr = scr[4]
+    ye = scr[5]
     m2 = mr * mr
     if m2 == 0.0:
-        return 0.0
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     ssum = 0.0
     ssume = 0.0
     sx = 0.0
@@ -678,7 +741,7 @@ def phi_dot_analytic(
         we = (ve[t] * mr - vr[t] * me) / m2
         wd, wde, ok = _dpow(w, we, dm1)
         if not ok:
-            return 0.0
+            return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         p1 = wd * w
         p1e = wd * we + wde * w
         p2 = wd * xr[t]
@@ -699,6 +762,29 @@ def phi_dot_analytic(
             sxe = sxe + p2e
             sy = sy + p3
             sye = sye + p3e
+    return True, ssum, ssume, sx, sxe, sy, sye
+
+
+@_jit_inline
+def _dual_rate(scr: Any, nt: int, dm1: float, e_scale: float) -> float:
+    """d phi / dt from the ``nt`` dual terms in scr: the rate of atan2(-dv/dy, -dv/dx)."""
+    if nt == 0:
+        return 0.0
+    vr = scr[0]
+    mi = 0
+    for t in range(nt):
+        if vr[t] > vr[mi]:
+            mi = t
+    mr = vr[mi]
+    me = scr[1, mi]
+    if mr == 0.0 or not math.isfinite(mr):
+        return 0.0
+    for t in range(nt):
+        if not (math.isfinite(scr[2, t]) and math.isfinite(scr[4, t])):
+            return 0.0  # saturated: floats, no derivative
+    ok, ssum, ssume, sx, sxe, sy, sye = _dual_sums(scr, nt, mr, me, dm1)
+    if not ok:
+        return 0.0
     sc, sce, ok = _dpow(ssum, ssume, e_scale)
     if not ok:
         return 0.0
@@ -717,9 +803,82 @@ def phi_dot_analytic(
     return rate if math.isfinite(rate) else 0.0
 
 
+@_jit_inline
+def _dual_link_terms(
+    i: int,
+    x: float,
+    y: float,
+    ux: float,
+    uy: float,
+    law: LawArrays,
+    s: State,
+    dt_prev: float,
+    scr: Any,
+    nt: int,
+) -> tuple[bool, int]:
+    """The neighbours agent ``i`` uses, on duals (each moving at the velocity of its
+    successive positions used), after the ``nt`` terms there: ``(stop, terms)``."""
+    ln_dd = law.ln_dd
+    inverse = law.inverse
+    gx = law.gx[i]
+    gy = law.gy[i]
+    use = s.use
+    hx = s.hx
+    hy = s.hy
+    prev_has = s.prev_has
+    prev_hx = s.prev_hx
+    prev_hy = s.prev_hy
+    for n_ in range(law.ln_off[i], law.ln_off[i + 1]):
+        if not use[n_]:
+            continue
+        nx = hx[n_]
+        ny = hy[n_]
+        if not (math.isfinite(nx) and math.isfinite(ny)):
+            continue
+        vx = 0.0
+        vy = 0.0
+        if prev_has[n_] and dt_prev > 0.0:
+            vx = (nx - prev_hx[n_]) / dt_prev
+            vy = (ny - prev_hy[n_]) / dt_prev
+        code, rho, rhoe, grx, grxe, gry, grye = _dual_link_term(
+            ln_dd[n_], inverse, x, y, ux, uy, gx, gy, nx, ny, vx, vy
+        )
+        if code == STOP:
+            return True, nt
+        if code == TERM:
+            _dual_add_term(scr, nt, rho, rhoe, grx, grxe, gry, grye)
+            nt += 1
+    return False, nt
+
+
+@_jit_kernel
+def phi_dot_analytic(
+    i: int,
+    x: float,
+    y: float,
+    ux: float,
+    uy: float,
+    law: LawArrays,
+    s: State,
+    dt_prev: float,
+    scr: Any,
+) -> float:
+    """PaperLaw._analytic_phi_dot: lbf_eval on dual numbers (own velocity ux, uy; each
+    neighbour's from its successive positions used), the operations and their order those of
+    agent.dual.Dual, float and dual operands told apart as Python tells them; 0 where the
+    scalar one returns 0 or raises."""
+    stop, nt = _dual_static_terms(i, x, y, ux, uy, law, scr)
+    if stop:
+        return 0.0
+    stop, nt = _dual_link_terms(i, x, y, ux, uy, law, s, dt_prev, scr, nt)
+    if stop:
+        return 0.0
+    return _dual_rate(scr, nt, law.dm1, law.e_scale)
+
+
 @_jit
 def _wrap(a: float) -> float:
-    """fleet.core.geometry.wrap_angle, as AgentController.step inlines it."""
+    """fleet.core.geometry.wrap_angle, as PaperLaw.step inlines it."""
     w: float = np.fmod(a + PI, TWO_PI)
     if w < 0.0:
         w += TWO_PI
@@ -730,60 +889,24 @@ def _wrap(a: float) -> float:
 
 
 @_jit_inline
-def command(
+def _heading(
     i: int,
     t: float,
-    px: Any,
-    py: Any,
-    pth: Any,
-    use: Any,
-    hx: Any,
-    hy: Any,
-    agents: tuple[Any, Any, Any, Any],
-    static: tuple[Any, Any, Any, Any, Any, Any, Any, Any, Any, Any],
-    links: tuple[Any, Any],
-    inverse: bool,
-    mode: int,
-    hold: float,
-    dm1: float,
-    e_scale: float,
-    e_v: float,
-    phi_prev: Any,
-    t_prev: Any,
+    x: float,
+    y: float,
+    theta: float,
+    u: float,
+    law: LawArrays,
+    s: State,
+    r: tuple[float, float, int, float, float],
     scr: Any,
-    nprev: tuple[Any, Any, Any],
-    cu: Any,
-    com: Any,
-    cv: Any,
-    cphi: Any,
-    cst: Any,
-) -> None:
-    """AgentController.step for agent ``i`` at time ``t``; its state is phi_prev[i] and
-    t_prev[i] (NaN for None); the command goes to cu, com, cv, cphi, cst at ``i``.
-
-    ``agents`` is (gx, gy, k, -lambda), ``static`` the plan's st_* arrays, ``links`` (ln_off,
-    ln_dd); hx, hy are the positions last heard over each link, ``use`` the links whose
-    position the agent uses now (in range, or held: :func:`remember`). Fewer than 31
-    arguments, so that
-    CPython passes them one by one and numba can inline the call (a call with more is a
-    ``*args`` call, which numba cannot inline)."""
-    gxs, gys, ks, neg_lams = agents
-    st_off, st_px, st_py, st_dd, st_s, st_cg, st_a, st_b, st_icg, st_err = static
-    ln_off, ln_dd = links
-    x = px[i]
-    y = py[i]
-    theta = pth[i]
-    gx = gxs[i]
-    gy = gys[i]
-    v, dvx, dvy, status, escx, escy = lbf(
-        i, x, y, gx, gy, hx, hy, use, st_off, st_px, st_py, st_dd, st_s, st_cg, st_a, st_b,
-        st_icg, st_err, ln_off, ln_dd, inverse, dm1, e_scale, e_v, scr,
-    )  # fmt: skip
-    if status & 1024:
-        status = SATURATED
-    u = ks[i] * math.tanh(hypot(x - gx, y - gy))
+) -> tuple[float, float, int]:
+    """phi, phi-dot and the status of agent ``i`` from its lbf value ``r = (dvx, dvy,
+    status, escx, escy)``: PaperLaw.step's escape, hold and phi-dot."""
+    dvx, dvy, status, escx, escy = r
+    hold = law.hold
     hold2 = (hold * HOLD_MARGIN) * (hold * HOLD_MARGIN) if hold > 1e-150 else INF
-    tp = t_prev[i]
+    tp = s.t_prev[i]
     dt_prev = (t - tp) if not math.isnan(tp) else 0.0
     phi_dot = 0.0
     if status & OVERSHOOT:
@@ -798,50 +921,94 @@ def command(
         status |= HOLD
     else:
         phi = math.atan2(-dvy, -dvx)
-        if mode == 1:
-            pp = phi_prev[i]
+        if law.mode == 1:
+            pp = s.phi_prev[i]
             if not math.isnan(pp) and dt_prev > 0.0:
                 phi_dot = _wrap(phi - pp) / dt_prev
-        elif mode == 2 and not status & SATURATED:
-            phi_dot = phi_dot_analytic(
-                i, x, y, u * math.cos(theta), u * math.sin(theta), gx, gy, hx, hy, use, nprev,
-                dt_prev, static, links, inverse, dm1, e_scale, scr,
-            )  # fmt: skip
-    omega = neg_lams[i] * _wrap(theta - phi) + phi_dot
-    phi_prev[i] = math.nan if status & (HOLD | OVERSHOOT) else phi
-    t_prev[i] = t
-    if mode == 2:  # the neighbours used now, for the next update's velocities
-        prev_hx, prev_hy, prev_has = nprev
-        for n_ in range(ln_off[i], ln_off[i + 1]):
-            prev_has[n_] = use[n_]
-            if use[n_]:
-                prev_hx[n_] = hx[n_]
-                prev_hy[n_] = hy[n_]
-    cu[i] = u
-    com[i] = omega
+        elif law.mode == 2 and not status & SATURATED:
+            ux = u * math.cos(theta)
+            uy = u * math.sin(theta)
+            phi_dot = phi_dot_analytic(i, x, y, ux, uy, law, s, dt_prev, scr)
+    return phi, phi_dot, status
+
+
+@_jit_inline
+def _keep_heard(lo: int, hi: int, s: State) -> None:
+    """Links lo:hi's positions used now, for the analytic phi-dot's next velocities."""
+    use = s.use
+    hx = s.hx
+    hy = s.hy
+    prev_has = s.prev_has
+    prev_hx = s.prev_hx
+    prev_hy = s.prev_hy
+    for n_ in range(lo, hi):
+        prev_has[n_] = use[n_]
+        if use[n_]:
+            prev_hx[n_] = hx[n_]
+            prev_hy[n_] = hy[n_]
+
+
+@_jit_inline
+def command(i: int, t: float, law: LawArrays, s: State, cv: Any, cphi: Any, cst: Any) -> None:
+    """PaperLaw.step for agent ``i`` at time ``t``, from its pose in ``s`` and the links'
+    positions it uses now (``s.use``: in range, or held, :func:`remember`; ``s.hx``, ``s.hy``:
+    the positions last heard over each link). Its own state is ``s.phi_prev[i]`` and
+    ``s.t_prev[i]`` (NaN for None); the command goes to ``s.cu``, ``s.com`` (u, omega) and
+    cv, cphi, cst (V, phi, status) at ``i``. Scratch: ``s.scr[i]``, or ``s.scr[0]`` when
+    there is one block."""
+    scr = s.scr[i % s.scr.shape[0]]
+    x = s.px[i]
+    y = s.py[i]
+    theta = s.pth[i]
+    gx = law.gx[i]
+    gy = law.gy[i]
+    v, dvx, dvy, status, escx, escy = lbf(i, x, y, law, s.hx, s.hy, s.use, scr)
+    if status & FLOAT_ERROR:
+        status = SATURATED
+    u = law.k[i] * math.tanh(hypot(x - gx, y - gy))
+    phi, phi_dot, status = _heading(
+        i, t, x, y, theta, u, law, s, (dvx, dvy, status, escx, escy), scr
+    )
+    omega = law.neg_lam[i] * _wrap(theta - phi) + phi_dot
+    s.phi_prev[i] = math.nan if status & (HOLD | OVERSHOOT) else phi
+    s.t_prev[i] = t
+    if law.mode == 2:  # the neighbours used now, for the next update's velocities
+        _keep_heard(law.ln_off[i], law.ln_off[i + 1], s)
+    s.cu[i] = u
+    s.com[i] = omega
     cv[i] = v / (1.0 + v) if math.isfinite(v) else 1.0
     cphi[i] = phi
     cst[i] = status
 
 
-@_jit
-def sense(
-    px: Any,
-    py: Any,
-    ln_i: Any,
-    ln_j: Any,
-    r2: float,
-    up: Any,
-    hx: Any,
-    hy: Any,
-    noise: float,
-    nbuf: Any,
-    npos: Any,
-) -> None:
+def commands(t: float, law: LawArrays, s: State, cv: Any, cphi: Any, cst: Any) -> None:
+    """Every agent's command (into ``s.cu``, ``s.com`` and cv, cphi, cst): one after the
+    other (:data:`commands`), or across threads (:data:`commands_par`, with a scratch block
+    per agent: each agent's own arithmetic is the serial one, so the floats do not depend on
+    the threads). One body, two compiled entry points."""
+    for i in prange(s.px.shape[0]):
+        command(i, t, law, s, cv, cphi, cst)
+
+
+# --- the world, the radio, the memory and the monitor -----------------------------------------
+
+
+@_jit_kernel
+def sense(radio: RadioArrays, s: State) -> None:
     """RangeFilter.up (is each allowed link's distance below 2 R0?) and WorldModel.sense:
     the position each link that is up carries, with the noise drawn in link order (the
-    world's normal(0, noise, 2) per heard neighbour, from nbuf: the same stream)."""
-    pos = npos[0]
+    world's normal(0, noise, 2) per heard neighbour, from s.nbuf: the same stream)."""
+    px = s.px
+    py = s.py
+    up = s.up
+    hx = s.hx
+    hy = s.hy
+    nbuf = s.nbuf
+    ln_i = radio.ln_i
+    ln_j = radio.ln_j
+    r2 = radio.r2
+    noise = radio.noise
+    pos = s.npos[0]
     for n in range(ln_i.shape[0]):
         a = ln_i[n]
         b = ln_j[n]
@@ -857,34 +1024,30 @@ def sense(
             else:
                 hx[n] = px[b]
                 hy[n] = py[b]
-    npos[0] = pos
+    s.npos[0] = pos
 
 
-@_jit
-def remember(
-    t: float,
-    dt: float,
-    up: Any,
-    use: Any,
-    mem_t: Any,
-    timeout: float,
-    age_sum: Any,
-    age_n: Any,
-    age_max: Any,
-    sent: Any,
-    age: Any,
-) -> None:
+@_jit_kernel
+def remember(t: float, dt: float, radio: RadioArrays, s: State, age: Any) -> None:
     """agent.memory.NeighbourMemory of every agent, per link, behind the perfect radio
     (WorldModel._perfect): a link in range delivers its position now, with age 0, so sent at
-    ``t`` (``mem_t``; NaN: never delivered), and :func:`sense` has written it to hx, hy; the
-    hearer uses the newest position of each neighbour while ``t - mem_t <= timeout``: ``use``,
-    and ``age`` the age of each in steps, floor(age / dt + 0.5) (0 where not used). A held
-    link (out of range, used) keeps its last position in hx, hy, as they are written only when
-    a link is up.
+    ``t`` (``s.mem_t``; NaN: never delivered), and :func:`sense` has written it to hx, hy; the
+    hearer uses the newest position of each neighbour while ``t - mem_t <= timeout``:
+    ``s.use``, and ``age`` the age of each in steps, floor(age / dt + 0.5) (0 where not used).
+    A held link (out of range, used) keeps its last position in hx, hy, as they are written
+    only when a link is up.
 
-    Also the run's per-link counts: ``sent`` (= delivered) as the radio counts them, and the
-    age statistics of the positions used as Monitor._count_ages makes them (a sum in step
+    Also the run's per-link counts: ``s.sent`` (= delivered) as the radio counts them, and
+    the age statistics of the positions used as Monitor._count_ages makes them (a sum in step
     order, a count, the largest from 0)."""
+    timeout = radio.timeout
+    up = s.up
+    use = s.use
+    mem_t = s.mem_t
+    sent = s.sent
+    age_sum = s.age_sum
+    age_n = s.age_n
+    age_max = s.age_max
     for n in range(up.shape[0]):
         if up[n]:
             mem_t[n] = t  # t - age, with age 0.0
@@ -893,29 +1056,34 @@ def remember(
         ok = a <= timeout  # False for NaN
         use[n] = ok
         if ok:
-            s = math.floor(a / dt + 0.5)
-            age[n] = s
-            age_sum[n] += s
+            st = math.floor(a / dt + 0.5)
+            age[n] = st
+            age_sum[n] += st
             age_n[n] += 1
-            if s > age_max[n]:
-                age_max[n] = s
+            if st > age_max[n]:
+                age_max[n] = st
         else:
             age[n] = 0
 
 
-@_jit
-def advance(px: Any, py: Any, pth: Any, cu: Any, com: Any, dt: float) -> None:
+@_jit_kernel
+def advance(s: State, dt: float) -> None:
     """world.kinematics.step_all's scalar loop: one exact arc step of every agent."""
+    px = s.px
+    py = s.py
+    pth = s.pth
+    cu = s.cu
+    com = s.com
     for i in range(px.shape[0]):
         theta = pth[i]
         a = com[i] * dt
         if abs(a) < SMALL:
             a2 = a * a
-            s = 1.0 - a2 / 6.0
+            sn = 1.0 - a2 / 6.0
             c = a * (0.5 - a2 / 24.0)
         else:
             h = math.sin(0.5 * a)
-            s = math.sin(a) / a
+            sn = math.sin(a) / a
             c = 2.0 * h * h / a
         ct = math.cos(theta)
         st = math.sin(theta)
@@ -926,50 +1094,22 @@ def advance(px: Any, py: Any, pth: Any, cu: Any, com: Any, dt: float) -> None:
         w -= PI
         if w == -PI:
             w = PI
-        px[i] = px[i] + d * (ct * s - st * c)
-        py[i] = py[i] + d * (st * s + ct * c)
+        px[i] = px[i] + d * (ct * sn - st * c)
+        py[i] = py[i] + d * (st * sn + ct * c)
         pth[i] = w
 
 
-@_jit
-def scan(
-    px: Any,
-    py: Any,
-    up: Any,
-    prev_up: Any,
-    reached: Any,
-    pr_a: Any,
-    pr_b: Any,
-    pr_dd: Any,
-    ob_a: Any,
-    ob_px: Any,
-    ob_py: Any,
-    ob_dd: Any,
-    rg_px: float,
-    rg_py: float,
-    rg_dd: Any,
-    proximity: Any,
-    gxs: Any,
-    gys: Any,
-    tol: float,
-    stop_when_done: bool,
-    mins: Any,
-    viol: tuple[Any, Any, Any],
-    rec: bool,
-    ca: Any,
-    co: Any,
-    cr: Any,
-) -> bool:
-    """The monitor's numbers for this step (into ca, co, cr when ``rec``); True when the step
-    is quiet, and then its minima go into ``mins``.
-
-    ``prev_up`` becomes ``up``; ``viol`` (flags per agent pair, per (agent, obstacle), per
-    agent's disc O) becomes which constraints are violated now: the monitor's violated set.
-    A step that changes that set (a new violation: an event; a recovery: the set forgets it)
-    is not quiet; one that keeps the same constraints violated is."""
+@_jit_inline
+def _scan_pairs(m: MonitorArrays, s: State, rec: bool, ca: Any) -> tuple[bool, float]:
+    """Agent pairs: (no change to the violated set, no NaN; the least c)."""
+    px = s.px
+    py = s.py
+    viol = s.viol_agents
+    pr_a = m.pr_a
+    pr_b = m.pr_b
+    pr_dd = m.pr_dd
     quiet = True
-    neg_a, neg_o, neg_r = viol
-    lo_a = INF
+    lo = INF
     for p in range(pr_a.shape[0]):
         a = pr_a[p]
         b = pr_b[p]
@@ -981,12 +1121,26 @@ def scan(
         neg = not c >= 0.0
         if c != c:
             quiet = False
-        elif c < lo_a:
-            lo_a = c
-        if neg != neg_a[p]:
+        elif c < lo:
+            lo = c
+        if neg != viol[p]:
             quiet = False
-            neg_a[p] = neg
-    lo_o = INF
+            viol[p] = neg
+    return quiet, lo
+
+
+@_jit_inline
+def _scan_obstacles(m: MonitorArrays, s: State, rec: bool, co: Any) -> tuple[bool, float]:
+    """(Agent, obstacle) pairs, as :func:`_scan_pairs`."""
+    px = s.px
+    py = s.py
+    viol = s.viol_obstacles
+    ob_a = m.ob_a
+    ob_px = m.ob_px
+    ob_py = m.ob_py
+    ob_dd = m.ob_dd
+    quiet = True
+    lo = INF
     for p in range(ob_a.shape[0]):
         a = ob_a[p]
         dx = px[a] - ob_px[p]
@@ -997,12 +1151,26 @@ def scan(
         neg = not c >= 0.0
         if c != c:
             quiet = False
-        elif c < lo_o:
-            lo_o = c
-        if neg != neg_o[p]:
+        elif c < lo:
+            lo = c
+        if neg != viol[p]:
             quiet = False
-            neg_o[p] = neg
-    lo_r = INF
+            viol[p] = neg
+    return quiet, lo
+
+
+@_jit_inline
+def _scan_region(m: MonitorArrays, s: State, rec: bool, cr: Any) -> tuple[bool, float]:
+    """Each agent's disc O (checked where it encodes proximity), as :func:`_scan_pairs`."""
+    px = s.px
+    py = s.py
+    viol = s.viol_region
+    rg_px = m.rg_px
+    rg_py = m.rg_py
+    rg_dd = m.rg_dd
+    proximity = m.proximity
+    quiet = True
+    lo = INF
     for a in range(px.shape[0]):
         dx = px[a] - rg_px
         dy = py[a] - rg_py
@@ -1013,17 +1181,25 @@ def scan(
             quiet = False
         if proximity[a]:
             neg = not c >= 0.0
-            if c < lo_r:
-                lo_r = c
-            if neg != neg_r[a]:
+            if c < lo:
+                lo = c
+            if neg != viol[a]:
                 quiet = False
-                neg_r[a] = neg
-    for n in range(up.shape[0]):
-        if up[n] != prev_up[n]:
-            quiet = False
-        prev_up[n] = up[n]
+                viol[a] = neg
+    return quiet, lo
+
+
+@_jit_inline
+def _scan_goals(law: LawArrays, m: MonitorArrays, s: State, stop_when_done: bool) -> bool:
+    """No agent newly near its goal (nor, with stop_when_done, every agent near it)."""
+    px = s.px
+    py = s.py
+    reached = s.reached
+    gxs = law.gx
+    gys = law.gy
+    quiet = True
     near = 0
-    lim = tol * NEAR
+    lim = m.tol * NEAR
     lim2 = (lim * HOLD_MARGIN) * (lim * HOLD_MARGIN) if lim > 1e-150 else INF
     for a in range(px.shape[0]):
         ex = px[a] - gxs[a]
@@ -1039,6 +1215,40 @@ def scan(
             quiet = False
     if stop_when_done and near == px.shape[0]:
         quiet = False
+    return quiet
+
+
+@_jit_kernel
+def scan(
+    arrays: ScenarioArrays,
+    s: State,
+    stop_when_done: bool,
+    rec: bool,
+    ca: Any,
+    co: Any,
+    cr: Any,
+) -> bool:
+    """The monitor's numbers for this step (into ca, co, cr when ``rec``); True when the step
+    is quiet, and then its minima go into ``s.mins``.
+
+    ``s.prev_up`` becomes ``s.up``; the ``s.viol_*`` flags (per agent pair, per (agent,
+    obstacle), per agent's disc O) become which constraints are violated now: the monitor's
+    violated set. A step that changes that set (a new violation: an event; a recovery: the
+    set forgets it) is not quiet; one that keeps the same constraints violated is."""
+    m = arrays.monitor
+    q_a, lo_a = _scan_pairs(m, s, rec, ca)
+    q_o, lo_o = _scan_obstacles(m, s, rec, co)
+    q_r, lo_r = _scan_region(m, s, rec, cr)
+    up = s.up
+    prev_up = s.prev_up
+    q_l = True
+    for n in range(up.shape[0]):
+        if up[n] != prev_up[n]:
+            q_l = False
+        prev_up[n] = up[n]
+    q_g = _scan_goals(arrays.law, m, s, stop_when_done)
+    quiet = q_a and q_o and q_r and q_l and q_g
+    mins = s.mins
     if quiet:
         if lo_a < mins[0]:
             mins[0] = lo_a
@@ -1049,117 +1259,7 @@ def scan(
     return quiet
 
 
-@_jit
-def commands(
-    t: float,
-    px: Any,
-    py: Any,
-    pth: Any,
-    use: Any,
-    hx: Any,
-    hy: Any,
-    gxs: Any,
-    gys: Any,
-    ks: Any,
-    neg_lams: Any,
-    st_off: Any,
-    st_px: Any,
-    st_py: Any,
-    st_dd: Any,
-    st_s: Any,
-    st_cg: Any,
-    st_a: Any,
-    st_b: Any,
-    st_icg: Any,
-    st_err: Any,
-    ln_off: Any,
-    ln_j: Any,
-    ln_dd: Any,
-    inverse: bool,
-    mode: int,
-    hold: float,
-    dm1: float,
-    e_scale: float,
-    e_v: float,
-    phi_prev: Any,
-    t_prev: Any,
-    scr: Any,
-    prev_hx: Any,
-    prev_hy: Any,
-    prev_has: Any,
-    cu: Any,
-    com: Any,
-    cv: Any,
-    cphi: Any,
-    cst: Any,
-) -> None:
-    """Every agent's command, one after the other (scratch scr[0])."""
-    agents = (gxs, gys, ks, neg_lams)
-    static = (st_off, st_px, st_py, st_dd, st_s, st_cg, st_a, st_b, st_icg, st_err)
-    links = (ln_off, ln_dd)
-    nprev = (prev_hx, prev_hy, prev_has)
-    for i in range(px.shape[0]):
-        command(
-            i, t, px, py, pth, use, hx, hy, agents, static, links, inverse, mode, hold, dm1,
-            e_scale, e_v, phi_prev, t_prev, scr[0], nprev, cu, com, cv, cphi, cst,
-        )  # fmt: skip
-
-
-@_jit_par
-def commands_par(
-    t: float,
-    px: Any,
-    py: Any,
-    pth: Any,
-    use: Any,
-    hx: Any,
-    hy: Any,
-    gxs: Any,
-    gys: Any,
-    ks: Any,
-    neg_lams: Any,
-    st_off: Any,
-    st_px: Any,
-    st_py: Any,
-    st_dd: Any,
-    st_s: Any,
-    st_cg: Any,
-    st_a: Any,
-    st_b: Any,
-    st_icg: Any,
-    st_err: Any,
-    ln_off: Any,
-    ln_j: Any,
-    ln_dd: Any,
-    inverse: bool,
-    mode: int,
-    hold: float,
-    dm1: float,
-    e_scale: float,
-    e_v: float,
-    phi_prev: Any,
-    t_prev: Any,
-    scr: Any,
-    prev_hx: Any,
-    prev_hy: Any,
-    prev_has: Any,
-    cu: Any,
-    com: Any,
-    cv: Any,
-    cphi: Any,
-    cst: Any,
-) -> None:
-    """Every agent's command, across threads (scratch scr[i] per agent: each agent's own
-    arithmetic is the serial one, so the floats do not depend on the threads)."""
-    agents = (gxs, gys, ks, neg_lams)
-    static = (st_off, st_px, st_py, st_dd, st_s, st_cg, st_a, st_b, st_icg, st_err)
-    links = (ln_off, ln_dd)
-    nprev = (prev_hx, prev_hy, prev_has)
-    for i in prange(px.shape[0]):
-        command(
-            i, t, px, py, pth, use, hx, hy, agents, static, links, inverse, mode, hold, dm1,
-            e_scale, e_v, phi_prev, t_prev, scr[i], nprev, cu, com, cv, cphi, cst,
-        )  # fmt: skip
+# --- the loop ---------------------------------------------------------------------------------
 
 
 def _run(
@@ -1169,130 +1269,49 @@ def _run(
     chunk: int,
     stop_when_done: bool,
     rec: bool,
-    dt: float,
-    px: Any,
-    py: Any,
-    pth: Any,
-    up: Any,
-    hx: Any,
-    hy: Any,
-    noise: float,
-    nbuf: Any,
-    npos: Any,
-    use: Any,
-    mem_t: Any,
-    timeout: float,
-    age_sum: Any,
-    age_n: Any,
-    age_max: Any,
-    sent: Any,
-    prev_up: Any,
-    reached: Any,
-    mins: Any,
-    viol: tuple[Any, Any, Any],
-    phi_prev: Any,
-    t_prev: Any,
-    gxs: Any,
-    gys: Any,
-    ks: Any,
-    neg_lams: Any,
-    st_off: Any,
-    st_px: Any,
-    st_py: Any,
-    st_dd: Any,
-    st_s: Any,
-    st_cg: Any,
-    st_a: Any,
-    st_b: Any,
-    st_icg: Any,
-    st_err: Any,
-    ln_off: Any,
-    ln_i: Any,
-    ln_j: Any,
-    ln_dd: Any,
-    r2: float,
-    inverse: bool,
-    mode: int,
-    hold: float,
-    dm1: float,
-    e_scale: float,
-    e_v: float,
-    pr_a: Any,
-    pr_b: Any,
-    pr_dd: Any,
-    ob_a: Any,
-    ob_px: Any,
-    ob_py: Any,
-    ob_dd: Any,
-    rg_px: float,
-    rg_py: float,
-    rg_dd: Any,
-    proximity: Any,
-    tol: float,
-    scr: Any,
-    prev_hx: Any,
-    prev_hy: Any,
-    prev_has: Any,
-    cu: Any,
-    com: Any,
-    rx: Any,
-    ry: Any,
-    rth: Any,
-    ru: Any,
-    rom: Any,
-    rv: Any,
-    rphi: Any,
-    rst: Any,
-    rup: Any,
-    ruse: Any,
-    rage: Any,
-    rca: Any,
-    rco: Any,
-    rcr: Any,
+    arrays: ScenarioArrays,
+    s: State,
+    rows: Rows,
 ) -> tuple[int, int, int]:
     """Steps from ``k0`` (``resume``: step k0 was computed and handled, move on first).
 
     Returns ``(code, k, rows)``: rows of the buffers filled (when ``rec``; else row 0
     holds the last step computed), and EVENT with ``k`` the step not quiet (or the last
     step), or BATCH with ``k`` the next step to compute."""
+    dt = arrays.dt
+    radio = arrays.radio
     k = k0
     if resume:
-        advance(px, py, pth, cu, com, dt)
+        advance(s, dt)
         k += 1
     row = 0
     done = 0
     while True:
-        if noise > 0.0 and npos[0] + 2 * up.shape[0] > nbuf.shape[0]:
+        if radio.noise > 0.0 and s.npos[0] + 2 * s.up.shape[0] > s.nbuf.shape[0]:
             return BATCH, k, row  # the driver refills the noise buffer
         t = k * dt
-        sense(px, py, ln_i, ln_j, r2, up, hx, hy, noise, nbuf, npos)
-        remember(t, dt, up, use, mem_t, timeout, age_sum, age_n, age_max, sent, rage[row])
-        commands(
-            t, px, py, pth, use, hx, hy, gxs, gys, ks, neg_lams, st_off, st_px, st_py,
-            st_dd, st_s, st_cg, st_a, st_b, st_icg, st_err, ln_off, ln_j, ln_dd, inverse, mode,
-            hold, dm1, e_scale, e_v, phi_prev, t_prev, scr, prev_hx, prev_hy, prev_has,
-            cu, com, rv[row], rphi[row], rst[row],
-        )  # fmt: skip
-        ru[row, :] = cu
-        rom[row, :] = com
-        rx[row, :] = px
-        ry[row, :] = py
-        rth[row, :] = pth
-        rup[row, :] = up
-        ruse[row, :] = use
+        sense(radio, s)
+        remember(t, dt, radio, s, rows.age[row])
+        commands(t, arrays.law, s, rows.V[row], rows.phi[row], rows.status[row])
+        rows.u[row, :] = s.cu
+        rows.omega[row, :] = s.com
+        rows.x[row, :] = s.px
+        rows.y[row, :] = s.py
+        rows.theta[row, :] = s.pth
+        rows.up[row, :] = s.up
+        rows.use[row, :] = s.use
         quiet = scan(
-            px, py, up, prev_up, reached, pr_a, pr_b, pr_dd, ob_a, ob_px, ob_py, ob_dd,
-            rg_px, rg_py, rg_dd, proximity, gxs, gys, tol, stop_when_done, mins, viol, rec,
-            rca[row], rco[row], rcr[row],
+            arrays, s, stop_when_done, rec, rows.c_agents[row], rows.c_obstacles[row],
+            rows.c_region[row],
         )  # fmt: skip
         if not quiet or k >= last:
             return EVENT, k, row + 1
-        advance(px, py, pth, cu, com, dt)
+        advance(s, dt)
         k += 1
         done += 1
         if rec:
             row += 1
-            if row == rx.shape[0]:
+            if row == rows.x.shape[0]:
                 return BATCH, k, row
         if done >= chunk:
             return BATCH, k, row
@@ -1301,7 +1320,8 @@ def _run(
 def rebind(fn: Any, name: str | None = None, **names: Any) -> Any:
     """The plain-Python ``fn`` with some of the globals it calls replaced (and, given
     ``name``, named so): the same loop around other steps (see :data:`run_par`, and
-    :mod:`fleet.fast.vector`)."""
+    :mod:`fleet.fast.vector`). A compiled copy must have its own name: numba's cache tells
+    functions apart by name and line, not by how they were compiled."""
     py = getattr(fn, "py_func", fn)
     code = py.__code__
     if name is not None:
@@ -1311,6 +1331,15 @@ def rebind(fn: Any, name: str | None = None, **names: Any) -> Any:
     return out
 
 
+#: :func:`command` as a call of its own, for the threaded loop: numba (0.68) loses the writes
+#: an inlined body makes through a named tuple's arrays inside a prange loop (``s.cu[i] = u``
+#: stays unwritten); in a function it calls, they are kept
+_command_call = _jit_kernel(rebind(command, "command_call"))
+#: the commands across threads: :func:`commands`' body, compiled in parallel (its own name),
+#: calling :func:`command` (not inlining it)
+commands_par = _jit_par(rebind(commands, "commands_par", command=_command_call))
+#: the commands one agent after the other
+commands = _jit_kernel(commands)
 #: the loop with every step compiled, no Python between steps
 run = _jit(_run)
 #: the same loop with the commands across threads (compiled, and cached, on first use)

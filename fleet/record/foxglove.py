@@ -7,16 +7,19 @@ schema names, so that Foxglove draws them with no plug-in:
   /fleet/scene  protobuf  foxglove.SceneUpdate    at ``[record] scene_rate`` (10 Hz): in the
                                                   fixed frame ``world``, z = 0, every entity
                                                   every time, under stable ids (below)
-  /tf           protobuf  foxglove.FrameTransform  with each scene: ``robot_<i>`` under ``world``
+  /tf           protobuf  foxglove.FrameTransforms with each scene, one message: ``robot_<i>``
+                                                  under ``world`` for every robot
   /fleet/log    protobuf  foxglove.Log            every event: ERROR for a violation, WARNING for
                                                   a link drop, a lost agent, a missing command,
                                                   a law that raised or steps missing from the
                                                   record, INFO for the rest (a rejoin, ...)
   /fleet/plot   json      fleet.Plot              at ``[record] plot_rate`` (10 Hz): flat numbers,
-                                                  ``t`` and per agent i ``x_i``, ``y_i``,
-                                                  ``theta_i``, ``u_i``, ``omega_i``, ``V_i`` and
-                                                  ``min_c_i`` (the smallest c it is part of:
-                                                  c_ij, c_im, c_i0); a NaN is null
+                                                  ``t``, ``min_c`` (the fleet's least c) and,
+                                                  for the first :data:`PLOT_AGENTS` agents i,
+                                                  ``x_i``, ``y_i``, ``theta_i``, ``u_i``,
+                                                  ``omega_i``, ``V_i`` and ``min_c_i`` (the
+                                                  smallest c it is part of: c_ij, c_im, c_i0);
+                                                  a NaN is null
 
 Entity ids: ``region`` (the disc O), ``obstacle/<m>``, ``goal/<i>``, ``robot/<i>`` (a disc of
 its radius, a heading arrow and a label; grey while stopped, faint grey and labelled
@@ -24,7 +27,10 @@ its radius, a heading arrow and a label; grey while stopped, faint grey and labe
 ``trail/<i>`` (its last ``[record] trail`` seconds, in at most 50 segments) and ``links`` (a line
 for each pair of agents with a link in range: green when each agent of the pair that may hear
 the other used a position of it at most one step old, orange when one used an older one or
-none).
+none). A fleet of more than :data:`BIG_FLEET` agents is drawn as one entity ``goals`` and one
+``robots`` (a disc and an arrow per robot, no labels, no trails: thousands of entities would
+cost more than the run), and ``links`` holds the links of its near pairs only (c below
+``[record] near_c``, the ones that matter for safety): what a viewer can show of it.
 
 The messages are built with ``foxglove-sdk``'s message types and encoders; a
 :class:`SceneBuilder` is one of the record's channel sinks (:class:`fleet.record.writer.Sink`),
@@ -40,15 +46,28 @@ from __future__ import annotations
 import json
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import msgspec
+import numpy as np
+import numpy.typing as npt
 from foxglove import messages as fm
 
 from fleet.core.config import Scenario
 from fleet.core.wire import Event, Layout, Step, sim_ns
+from fleet.record.proto import (
+    Template,
+    entity_head,
+    field,
+    indices,
+    points,
+    sentinel,
+    timestamp,
+)
+
+F64 = npt.NDArray[np.float64]
 
 TOPIC_SCENE = "/fleet/scene"
 TOPIC_TF = "/tf"
@@ -61,6 +80,13 @@ FRAME = "world"
 PLOT_SCHEMA = "fleet.Plot"
 #: the per-agent fields of /fleet/plot, each as <field>_<id>
 PLOT_FIELDS = ("x", "y", "theta", "u", "omega", "V", "min_c")
+#: /fleet/plot has the fields of this many agents (the first in config order): a Plot panel
+#: shows no more lines than that legibly
+PLOT_AGENTS = 16
+#: above this many agents the robots and goals are one entity each, without labels or trails
+BIG_FLEET = 64
+#: up to this many allowed links every link in range is drawn; above, those of near pairs
+ALL_LINKS = 2000
 
 #: events at WARNING in /fleet/log (a violation is an ERROR, anything else INFO)
 WARNING_KINDS = frozenset(
@@ -131,10 +157,16 @@ def every_steps(rate: float, dt: float) -> int:
     return max(1, round(1.0 / (rate * dt)))
 
 
+def plot_ids(ids: Sequence[int]) -> list[int]:
+    """The agents whose fields /fleet/plot holds: the first :data:`PLOT_AGENTS`."""
+    return list(ids[:PLOT_AGENTS])
+
+
 def plot_schema(ids: Sequence[int]) -> bytes:
-    """The JSON schema of /fleet/plot for these agents: every property a number (or null)."""
-    props: dict[str, Any] = {"t": {"type": "number"}}
-    for i in ids:
+    """The JSON schema of /fleet/plot for these agents (:func:`plot_ids` of them): every
+    property a number (or null)."""
+    props: dict[str, Any] = {"t": {"type": "number"}, "min_c": {"type": ["number", "null"]}}
+    for i in plot_ids(ids):
         for f in PLOT_FIELDS:
             props[f"{f}_{i}"] = {"type": ["number", "null"]}
     doc = {
@@ -147,6 +179,7 @@ def plot_schema(ids: Sequence[int]) -> bytes:
     return json.dumps(doc).encode()
 
 
+from fleet.record.columns import StepRow  # noqa: E402
 from fleet.record.writer import Msg  # noqa: E402 - beside the sink it types
 
 
@@ -156,7 +189,7 @@ def channels_for(sc: Scenario) -> list[ChannelSpec]:
     ``plot_rate = 0``."""
     kinds: list[tuple[str, Any]] = []
     if every_steps(sc.record.scene_rate, sc.run.dt):
-        kinds += [(TOPIC_SCENE, fm.SceneUpdate), (TOPIC_TF, fm.FrameTransform)]
+        kinds += [(TOPIC_SCENE, fm.SceneUpdate), (TOPIC_TF, fm.FrameTransforms)]
     kinds.append((TOPIC_LOG, fm.Log))
     out: list[ChannelSpec] = []
     for topic, kind in kinds:
@@ -177,46 +210,45 @@ class SceneBuilder:
 
     def __init__(self, sc: Scenario, layout: Layout) -> None:
         self.ids = list(layout.ids)
+        n = len(self.ids)
         dt = sc.run.dt
+        self.big = n > BIG_FLEET
         self.scene_every = every_steps(sc.record.scene_rate, dt)
         self.plot_every = every_steps(sc.record.plot_rate, dt)
         # a trail point every ``_trail_every`` scenes, ``_trail_len`` of them: the last
         # ``trail`` seconds in at most _TRAIL_POINTS points, and the current position
         scenes = math.ceil(sc.record.trail / (self.scene_every * dt)) if self.scene_every else 0
         self._trail_every = max(1, math.ceil(scenes / _TRAIL_POINTS))
-        self._trail_len = math.ceil(scenes / self._trail_every) if sc.record.trail > 0 else 0
+        trail = sc.record.trail > 0 and not self.big
+        self._trail_len = math.ceil(scenes / self._trail_every) if trail else 0
         self._scenes = 0
-        index = {i: a for a, i in enumerate(self.ids)}
-        self._radius = [sc.agent(i).radius for i in self.ids]
-        self._pairs = [(index[i], index[j]) for i, j in layout.agent_pairs]
-        self._obstacle_of = [index[i] for i, _ in layout.obstacle_pairs]
-        # the links as pairs of agents: for each pair, its links (layout index, hearer, heard)
-        by_pair: dict[tuple[int, int], list[tuple[int, int, int]]] = {}
-        for n, (i, j) in enumerate(layout.links):
-            a, b = index[i], index[j]
-            by_pair.setdefault((min(a, b), max(a, b)), []).append((n, a, j))
-        self._link_pairs = sorted(by_pair.items())
-        self._trails: list[deque[Any]] = [deque(maxlen=self._trail_len) for _ in self.ids]
+        self._radius = [a.radius for a in sc.agents]
+        self._links = _Links(sc)
+        self._trails: list[deque[bytes]] = [deque(maxlen=self._trail_len) for _ in self.ids]
+        self._trail_kept = [b""] * len(self.ids)
         self._last: tuple[Step, int] | None = None
         self._scene_k = -1  # the last step drawn in a scene, and in the plot
         self._plot_k = -1
-        self._plot_keys = [[f"{f}_{i}" for f in PLOT_FIELDS] for i in self.ids]
+        self._plot_keys = [[f"{f}_{i}" for f in PLOT_FIELDS] for i in plot_ids(self.ids)]
         self._plot_enc = msgspec.json.Encoder()
-        self._colors = [_color(_hue(a), 0.9) for a in range(len(self.ids))]
+        self._colors = [_color(_hue(a), 0.9) for a in range(n)]
         self._grey = _color(_GREY, 0.9)
         self._faint = _color(_GREY, 0.35)
         self._red = _color(_RED, 0.95)
         self._white = _color((1.0, 1.0, 1.0), 1.0)
         self._fresh = _color(_FRESH, 0.8)
         self._stale = _color(_STALE, 0.9)
-        self._trail_colors = [_color(_hue(a), 0.6) for a in range(len(self.ids))]
+        self._trail_colors = [_color(_hue(a), 0.6) for a in range(n)]
         self._sizes = [fm.Vector3(x=2 * r, y=2 * r, z=_DISC_HEIGHT) for r in self._radius]
         self._static = self._static_parts(sc)
+        self._frames = [robot_frame(i) for i in self.ids]
+        self._index = {i: a for a, i in enumerate(self.ids)}
+        self._build_templates(sc)
         self.channels = channels_for(sc)
 
     def _static_parts(self, sc: Scenario) -> list[tuple[str, dict[str, Any]]]:
         """The entities that never move, as (id, primitives) built once: the disc O, the
-        obstacles and the goals."""
+        obstacles and the goals (one entity of them all in a big fleet)."""
         cx, cy = sc.region.center
         R0 = sc.region.R0
         ring = [
@@ -260,49 +292,41 @@ class SceneBuilder:
                     },
                 )
             )
-        for a, i in enumerate(self.ids):
-            g = sc.agent(i).goal
-            parts.append(
-                (
-                    f"goal/{i}",
-                    {
-                        "cylinders": [
-                            fm.CylinderPrimitive(
-                                pose=_pose(g[0], g[1]),
-                                size=self._sizes[a],
-                                bottom_scale=1.0,
-                                top_scale=1.0,
-                                color=_color(_hue(a), 0.3),
-                            )
-                        ],
-                        "texts": [
-                            fm.TextPrimitive(
-                                pose=_pose(g[0], g[1] - self._radius[a] - 0.15),
-                                billboard=True,
-                                font_size=12.0,
-                                scale_invariant=True,
-                                color=_color(_hue(a), 0.8),
-                                text=f"goal {i}",
-                            )
-                        ],
-                    },
-                )
+        goals: list[tuple[str, dict[str, Any]]] = []
+        for a, ag in enumerate(sc.agents):
+            g = ag.goal
+            disc = fm.CylinderPrimitive(
+                pose=_pose(g[0], g[1]),
+                size=self._sizes[a],
+                bottom_scale=1.0,
+                top_scale=1.0,
+                color=_color(_hue(a), 0.3),
             )
-        return parts
+            label = fm.TextPrimitive(
+                pose=_pose(g[0], g[1] - self._radius[a] - 0.15),
+                billboard=True,
+                font_size=12.0,
+                scale_invariant=True,
+                color=_color(_hue(a), 0.8),
+                text=f"goal {ag.id}",
+            )
+            goals.append((f"goal/{ag.id}", {"cylinders": [disc], "texts": [label]}))
+        if self.big:
+            discs = [c for _, prims in goals for c in prims["cylinders"]]
+            return [*parts, ("goals", {"cylinders": discs})]
+        return parts + goals
 
     def min_c(self, step: Step) -> list[float]:
         """For each agent, the smallest c it is part of (c_ij, c_im, c_i0), NaN if one is."""
-        m = list(step.c_region)
-        for (a, b), c in zip(self._pairs, step.c_agents, strict=True):
-            if c < m[a] or c != c:
-                m[a] = c
-            if c < m[b] or c != c:
-                m[b] = c
-        for a, c in zip(self._obstacle_of, step.c_obstacles, strict=True):
-            if c < m[a] or c != c:
-                m[a] = c
-        # a NaN met before a smaller c is kept: c < NaN is false
-        return m
+        out = []
+        for a, o, r in zip(step.min_c_agents, step.min_c_obstacles, step.c_region, strict=True):
+            m = r
+            if a < m or a != a:
+                m = a
+            if (o < m or o != o) and m == m:
+                m = o
+            out.append(m)
+        return out
 
     # ---- messages ----
     def step(self, step: Step, t_ns: int) -> list[Msg]:
@@ -313,6 +337,12 @@ class SceneBuilder:
         scene = bool(self.scene_every) and k % self.scene_every == 0
         plot = bool(self.plot_every) and k % self.plot_every == 0
         return self._due(step, t_ns, scene, plot) if scene or plot else []
+
+    def wants(self, k: int) -> bool:
+        """Is a scene or a plot due at step k?"""
+        return bool(self.scene_every and k % self.scene_every == 0) or bool(
+            self.plot_every and k % self.plot_every == 0
+        )
 
     def last(self) -> list[Msg]:
         """The scene and the plot of the last step seen, each unless it was drawn already."""
@@ -352,9 +382,15 @@ class SceneBuilder:
         return [(TOPIC_LOG, t_ns, log.encode())]
 
     def _plot(self, step: Step, t_ns: int, min_c: list[float]) -> Msg:
-        doc: dict[str, float] = {"t": step.t}
+        lo = math.inf
+        for c in min_c:
+            if c < lo or c != c:
+                lo = c
+                if c != c:
+                    break
+        doc: dict[str, float] = {"t": step.t, "min_c": lo}
         for keys, x, y, th, cmd, c in zip(
-            self._plot_keys, step.x, step.y, step.theta, step.cmd, min_c, strict=True
+            self._plot_keys, step.x, step.y, step.theta, step.cmd, min_c, strict=False
         ):
             doc[keys[0]] = x
             doc[keys[1]] = y
@@ -365,41 +401,106 @@ class SceneBuilder:
             doc[keys[6]] = c
         return (TOPIC_PLOT, t_ns, self._plot_enc.encode(doc))
 
-    def _scene(self, step: Step, t_ns: int, min_c: list[float]) -> list[Msg]:
-        sec, nsec = divmod(t_ns, 1_000_000_000)
-        ts = fm.Timestamp(sec, nsec)
-        stopped = set(step.stopped)
-        away = set(step.away)
-        keep = self._scenes % self._trail_every == 0  # this position stays in the trail
-        self._scenes += 1
-        entities = [
-            fm.SceneEntity(timestamp=ts, frame_id=FRAME, id=eid, **prims)
-            for eid, prims in self._static
+    # ---- the scene, as bytes ----
+    def _build_templates(self, sc: Scenario) -> None:
+        """The scene's and /tf's bytes, built once: static entities whole, the robots and
+        their transforms as :class:`~fleet.record.proto.Template` s (slots: x, y, the
+        heading's quaternion z and w, and for a robot's disc its colour r, g, b, a)."""
+        n = len(self.ids)
+        self._static_bytes = [
+            fm.SceneEntity(frame_id=FRAME, id=eid, **prims).encode() for eid, prims in self._static
         ]
-        points = [fm.Point3(x=x, y=y, z=0.0) for x, y in zip(step.x, step.y, strict=True)]
-        tfs: list[Msg] = []
-        for a, i in enumerate(self.ids):
-            x, y, th = step.x[a], step.y[a], step.theta[a]
-            r = self._radius[a]
-            pose = _pose(x, y, th)
-            c = min_c[a]
-            color = (
-                self._faint
-                if i in away
-                else self._grey
-                if i in stopped
-                else self._red
-                if not c >= 0.0  # below 0, or NaN
-                else self._colors[a]
+
+        def pose(i: int) -> fm.Pose:
+            return fm.Pose(
+                position=fm.Vector3(x=sentinel(0, i), y=sentinel(1, i), z=0.0),
+                orientation=fm.Quaternion(x=0.0, y=0.0, z=sentinel(2, i), w=sentinel(3, i)),
             )
-            entities.append(
+
+        def disc(i: int) -> fm.CylinderPrimitive:
+            col = fm.Color(r=sentinel(4, i), g=sentinel(5, i), b=sentinel(6, i), a=sentinel(7, i))
+            return fm.CylinderPrimitive(
+                pose=pose(i), size=self._sizes[i], bottom_scale=1.0, top_scale=1.0, color=col
+            )
+
+        def arrow(i: int) -> fm.ArrowPrimitive:
+            r = self._radius[i]
+            return fm.ArrowPrimitive(
+                pose=pose(i),
+                shaft_length=1.2 * r,
+                shaft_diameter=0.25 * r,
+                head_length=0.6 * r,
+                head_diameter=0.6 * r,
+                color=self._white,
+            )
+
+        if self.big:
+            robots = fm.SceneEntity(
+                frame_id=FRAME,
+                id="robots",
+                cylinders=[disc(i) for i in range(n)],
+                arrows=[arrow(i) for i in range(n)],
+            ).encode()
+            self._robots_t = Template(robots, 8, n)
+        else:
+            # each robot in its own frame (its /tf transform), frame-locked: its entity's
+            # bytes never change but for the colour, one of three
+            self._robot_bytes = [self._robot_variants(sc, a) for a in range(n)]
+        tfs = [
+            fm.FrameTransform(
+                parent_frame_id=FRAME,
+                child_frame_id=frame,
+                translation=fm.Vector3(x=sentinel(0, i), y=sentinel(1, i), z=0.0),
+                rotation=fm.Quaternion(x=0.0, y=0.0, z=sentinel(2, i), w=sentinel(3, i)),
+            ).encode()
+            for i, frame in enumerate(self._frames)
+        ]
+        self._tf_t = Template(b"".join(tfs), 4, n)
+        self._tf_ends = np.cumsum([len(t) for t in tfs]).tolist()
+        self._trail_heads = [
+            fm.SceneEntity(frame_id=FRAME, id=f"trail/{i}").encode() for i in self.ids
+        ]
+        self._trail_lines = [
+            fm.LinePrimitive(
+                type=fm.LinePrimitiveLineType.LineStrip,
+                thickness=0.02,
+                color=self._trail_colors[a],
+            ).encode()
+            for a in range(n)
+        ]
+        self._links_head = fm.SceneEntity(frame_id=FRAME, id="links").encode()
+        self._link_lines = [
+            fm.LinePrimitive(type=_LINE_LIST, thickness=0.02, color=c).encode()
+            for c in (self._fresh, self._stale)
+        ]
+        rgba = np.array([(*_hue(a), 0.9) for a in range(n)], dtype=np.float64).reshape(n, 4)
+        self._rgba = rgba
+        self._rgba4 = [tuple(row) for row in rgba.tolist()]
+        self._rgba_grey = np.array((*_GREY, 0.9))
+        self._rgba_faint = np.array((*_GREY, 0.35))
+        self._rgba_red = np.array((*_RED, 0.95))
+
+    def _robot_variants(self, sc: Scenario, a: int) -> tuple[bytes, bytes, bytes, bytes]:
+        """Robot ``a``'s entity in its own frame: own colour, grey (stopped), red (c < 0),
+        faint and labelled ``(away)`` (out of touch)."""
+        r = self._radius[a]
+        origin = _pose(0.0, 0.0)
+        out = []
+        me = str(self.ids[a])
+        for color, label in (
+            (self._colors[a], me),
+            (self._grey, me),
+            (self._red, me),
+            (self._faint, f"{me} (away)"),
+        ):
+            out.append(
                 fm.SceneEntity(
-                    timestamp=ts,
-                    frame_id=FRAME,
-                    id=f"robot/{i}",
+                    frame_id=self._frames[a],
+                    id=f"robot/{self.ids[a]}",
+                    frame_locked=True,
                     cylinders=[
                         fm.CylinderPrimitive(
-                            pose=pose,
+                            pose=origin,
                             size=self._sizes[a],
                             bottom_scale=1.0,
                             top_scale=1.0,
@@ -408,7 +509,7 @@ class SceneBuilder:
                     ],
                     arrows=[
                         fm.ArrowPrimitive(
-                            pose=pose,
+                            pose=origin,
                             shaft_length=1.2 * r,
                             shaft_diameter=0.25 * r,
                             head_length=0.6 * r,
@@ -418,108 +519,217 @@ class SceneBuilder:
                     ],
                     texts=[
                         fm.TextPrimitive(
-                            pose=pose,
+                            pose=origin,
                             billboard=True,
                             font_size=14.0,
                             scale_invariant=True,
                             color=self._white,
-                            text=f"{i} (away)" if i in away else str(i),
+                            text=label,
                         )
                     ],
-                )
+                ).encode()
             )
-            if self._trail_len:
-                trail = self._trails[a]
-                if keep:
-                    trail.append(points[a])
-                entities.append(
-                    fm.SceneEntity(
-                        timestamp=ts,
-                        frame_id=FRAME,
-                        id=f"trail/{i}",
-                        lines=[
-                            fm.LinePrimitive(
-                                type=fm.LinePrimitiveLineType.LineStrip,
-                                thickness=0.02,
-                                points=[*trail, points[a]] if not keep else list(trail),
-                                color=self._trail_colors[a],
-                            )
-                        ],
-                    )
-                )
-            tfs.append(
-                (
-                    TOPIC_TF,
-                    t_ns,
-                    fm.FrameTransform(
-                        timestamp=ts,
-                        parent_frame_id=FRAME,
-                        child_frame_id=robot_frame(i),
-                        translation=fm.Vector3(x=x, y=y, z=0.0),
-                        rotation=_rotation(th),
-                    ).encode(),
-                )
-            )
-        entities.append(self._links(step, points, ts))
-        scene = fm.SceneUpdate(entities=entities).encode()
-        return [(TOPIC_SCENE, t_ns, scene), *tfs]
+        return out[0], out[1], out[2], out[3]
 
-    def _links(self, step: Step, points: list[Any], ts: Any) -> Any:
-        """The ``links`` entity: a line per pair with a link in range, fresh or stale, each
-        a LineList over the robots' positions by index (a pair is two small integers)."""
+    def _colours(self, step: Step, min_c: list[float]) -> F64:
+        """Each robot's disc colour: faint while away, grey while stopped, red while one of
+        its c < 0 (or NaN), else its own."""
+        rgba = self._rgba.copy()
+        bad = ~(np.asarray(min_c, dtype=np.float64) >= 0.0)
+        rgba[bad] = self._rgba_red
+        if step.stopped:
+            index = self._index
+            rgba[[index[i] for i in step.stopped if i in index]] = self._rgba_grey
+        if step.away:
+            rgba[[self._index[i] for i in step.away if i in self._index]] = self._rgba_faint
+        return rgba
+
+    def _fill(self, step: Step, min_c: list[float]) -> None:
+        """The transforms' template (and a big fleet's robots') filled with this step's
+        poses (and colours): numpy across a big fleet, plain Python for a few robots."""
+        tf = self._tf_t
+        if self.big:
+            rob = self._robots_t
+            x = np.asarray(step.x, dtype=np.float64)
+            y = np.asarray(step.y, dtype=np.float64)
+            th = np.asarray(step.theta, dtype=np.float64)
+            half = np.where(np.isfinite(th), 0.5 * np.nan_to_num(th), 0.0)
+            pose = (x, y, np.sin(half), np.cos(half))
+            for slot, values in enumerate(pose):
+                rob.fill(slot, values)
+                tf.fill(slot, values)
+            rgba = self._colours(step, min_c)
+            for c in range(4):
+                rob.fill(4 + c, rgba[:, c])
+            return
+        qz: list[float] = []
+        qw: list[float] = []
+        for t in step.theta:
+            h = 0.5 * t if math.isfinite(t) else 0.0
+            qz.append(math.sin(h))
+            qw.append(math.cos(h))
+        for slot, vals in enumerate((step.x, step.y, qz, qw)):
+            tf.put(slot, vals)
+
+    def _scene(self, step: Step, t_ns: int, min_c: list[float]) -> list[Msg]:
+        sec, nsec = divmod(t_ns, 1_000_000_000)
+        ts = timestamp(1, sec, nsec)
+        self._fill(step, min_c)
+        lt = len(ts)
+        out = [entity_head(lt + len(body)) + ts + body for body in self._static_bytes]
+        if self.big:
+            out.append(field(2, ts + self._robots_t.bytes))
+        else:
+            stopped = step.stopped
+            away = step.away
+            trails = self._trail_bytes(step) if self._trail_len else None
+            for a, (i, c) in enumerate(zip(self.ids, min_c, strict=True)):
+                look = (
+                    3
+                    if away and i in away
+                    else 1
+                    if stopped and i in stopped
+                    else 0
+                    if c >= 0.0
+                    else 2
+                )
+                body = self._robot_bytes[a][look]
+                out.append(entity_head(lt + len(body)) + ts + body)
+                if trails is not None:
+                    out.append(entity_head(lt + len(trails[a])) + ts + trails[a])
+        out.append(field(2, ts + self._links_bytes(step)))
+        scene = b"".join(out)
+        view = self._tf_t.bytes
+        start = 0
+        tfs = []
+        for end in self._tf_ends:
+            tfs.append(field(1, ts + view[start:end]))
+            start = end
+        return [(TOPIC_SCENE, t_ns, scene), (TOPIC_TF, t_ns, b"".join(tfs))]
+
+    def _trail_bytes(self, step: Step) -> list[bytes]:
+        """Each robot's trail entity (without its timestamp): its last positions, kept every
+        ``_trail_every`` scenes, and its current one."""
+        keep = self._scenes % self._trail_every == 0  # this position stays in the trail
+        self._scenes += 1
+        out = []
+        kept = self._trail_kept
+        for a, (x, y) in enumerate(zip(step.x, step.y, strict=True)):
+            if keep:
+                self._trails[a].append(points([x], [y]))
+                kept[a] = b"".join(self._trails[a])
+                pts = kept[a]
+            else:
+                pts = kept[a] + points([x], [y])
+            out.append(self._trail_heads[a] + field(11, self._trail_lines[a] + pts))
+        return out
+
+    def _links_bytes(self, step: Step) -> bytes:
+        """The ``links`` entity (without its timestamp): a LineList of the fresh pairs and one
+        of the stale, over the points of the robots they join."""
+        fresh, stale = self._links.pairs(step)
+        used = sorted(set(fresh) | set(stale))
+        where = {a: n for n, a in enumerate(used)}
+        pts = points([step.x[a] for a in used], [step.y[a] for a in used]) if used else b""
+        body = self._links_head
+        for idx, line in zip((fresh, stale), self._link_lines, strict=True):
+            extra = pts + indices([where[a] for a in idx]) if idx else b""
+            body += field(11, line + extra)
+        return body
+
+
+class _Links:
+    """Which pairs of agents the scene links, fresh or stale, from a step's in-memory link
+    flags and heard lists (none of which the record stores).
+
+    Up to :data:`ALL_LINKS` allowed links: every pair with a link in range. Above: the near
+    pairs of the step (c < near_c) with a link allowed and in range (distance < 2 R0), so
+    that a scene costs O(near pairs x neighbours), never O(links)."""
+
+    def __init__(self, sc: Scenario) -> None:
+        ids = list(sc.ids)
+        self._ids = ids
+        index = {i: a for a, i in enumerate(ids)}
+        links = sc.hearing_pairs()
+        self.all = len(links) <= ALL_LINKS
+        self._r2 = (2.0 * sc.region.R0) ** 2
+        self._hears_all = {a.id for a in sc.agents if a.hears == "all"}
+        self._hears = {a.id: frozenset(a.hears) for a in sc.agents if a.hears != "all"}
+        # the links as pairs of agents: for each pair, its links (layout index, hearer, heard)
+        by_pair: dict[tuple[int, int], list[tuple[int, int, int]]] = {}
+        if self.all:
+            for n, (i, j) in enumerate(links):
+                a, b = index[i], index[j]
+                by_pair.setdefault((min(a, b), max(a, b)), []).append((n, a, j))
+        self._link_pairs = sorted(by_pair.items())
+
+    def _may_hear(self, i: int, j: int) -> bool:
+        if i in self._hears_all:
+            return i != j
+        return j in self._hears.get(i, ())
+
+    def pairs(self, step: Step) -> tuple[list[int], list[int]]:
+        """The fresh pairs and the stale, each as a flat list of agent indices."""
         fresh: list[int] = []
         stale: list[int] = []
-        links = step.links
         heard = step.heard
         ages = step.age_steps
         # for each hearer, the ids it used a position of at most one step old
-        used: list[set[int] | None] = [None] * len(self.ids)
-        for (a, b), members in self._link_pairs:
-            up = False
-            ok = True
-            for n, hearer, j in members:
-                if links[n]:
-                    up = True
-                    if ok:
-                        got = used[hearer]
-                        if got is None:
-                            got = used[hearer] = (
-                                {
-                                    x
-                                    for x, g in zip(heard[hearer], ages[hearer], strict=False)
-                                    if g <= 1
-                                }
-                                if ages
-                                else set(heard[hearer])
-                            )
-                        ok = j in got
-            if up:
-                (fresh if ok else stale).extend((a, b))
-        # (no indices would mean "the points in order": a line without pairs has no points)
-        lines = [
-            fm.LinePrimitive(
-                type=_LINE_LIST,
-                thickness=0.02,
-                points=points if idx else [],
-                color=color,
-                indices=idx,
-            )
-            for idx, color in ((fresh, self._fresh), (stale, self._stale))
-        ]
-        return fm.SceneEntity(timestamp=ts, frame_id=FRAME, id="links", lines=lines)
+        used: list[set[int] | None] = [None] * len(self._ids)
+
+        def fresh_of(hearer: int) -> set[int]:
+            got = used[hearer]
+            if got is None:
+                mine = heard[hearer] if hearer < len(heard) else []
+                got = used[hearer] = (
+                    {x for x, g in zip(mine, ages[hearer], strict=False) if g <= 1}
+                    if ages
+                    else set(mine)
+                )
+            return got
+
+        if self.all:
+            links = step.links
+            for (a, b), members in self._link_pairs:
+                up = False
+                ok = True
+                for n, hearer, j in members:
+                    if n < len(links) and links[n]:
+                        up = True
+                        if ok:
+                            ok = j in fresh_of(hearer)
+                if up:
+                    (fresh if ok else stale).extend((a, b))
+            return fresh, stale
+        ids = self._ids
+        xs, ys = step.x, step.y
+        for a, b, _c in step.near:
+            dx = xs[a] - xs[b]
+            dy = ys[a] - ys[b]
+            if not dx * dx + dy * dy < self._r2:
+                continue
+            i, j = ids[a], ids[b]
+            ab, ba = self._may_hear(i, j), self._may_hear(j, i)
+            if not (ab or ba):
+                continue
+            ok = (not ab or j in fresh_of(a)) and (not ba or i in fresh_of(b))
+            (fresh if ok else stale).extend((a, b))
+        return fresh, stale
 
 
 def rebuild(
-    sc: Scenario, layout: Layout, steps: Sequence[Step], events: Sequence[Event]
+    sc: Scenario, layout: Layout, steps: Iterable[Step | StepRow], events: Sequence[Event]
 ) -> list[Msg]:
-    """The Foxglove messages of a run from its steps and events, in the order the Recorder
-    writes them (a step's events, then its scene), and the last step's scene."""
+    """The Foxglove messages of a run from its steps (or a record's rows, whose links are not
+    kept) and events, in the order the Recorder writes them (a step's events, then its
+    scene), and the last step's scene."""
     builder = SceneBuilder(sc, layout)
     by_step: dict[int, list[Event]] = {}
     for ev in events:
         by_step.setdefault(ev.step, []).append(ev)
     out: list[Msg] = []
-    for step in steps:
+    for item in steps:
+        step = item.to_step() if isinstance(item, StepRow) else item
         for ev in by_step.get(step.k, []):
             out += builder.event(ev, sim_ns(ev.t))
         out += builder.step(step, sim_ns(step.t))

@@ -17,7 +17,6 @@ import contextlib
 import dataclasses
 import queue
 import secrets
-import shutil
 import signal
 import socket
 import sys
@@ -116,24 +115,6 @@ def scenario(tmp_path: Path, agent2: dict[str, Any] | None = None, **network: fl
     path = tmp_path / "la.toml"
     path.write_text(dumps_toml(doc), encoding="utf-8")
     return path
-
-
-@pytest.fixture
-def launches() -> Iterator[list[Launch]]:
-    """Whatever a test's launches leave running is SIGKILLed by process group at the end."""
-    made: list[Launch] = []
-    yield made
-    for la in made:
-        for w in la.workers:
-            if w.running():
-                w.signal(signal.SIGCONT)  # a frozen one, too
-                w.signal(signal.SIGKILL)
-            if w.proc is not None:
-                w.proc.wait(timeout=WAIT_S)
-            if w.log_file is not None:
-                w.log_file.close()
-        if la._hub_dir is not None:  # planned, never run: its socket's directory is ours
-            shutil.rmtree(la._hub_dir, ignore_errors=True)
 
 
 @pytest.fixture
