@@ -11,7 +11,8 @@
 #           and --platform for the base, and list the dependencies instead of "."; the Docker
 #           test does so: tests/system/dockerhelp.py, target_tags)
 # fleet goes into a venv, /opt/venv: a Debian python3's own pip is "externally managed".
-# `pip install .` without extras: no matplotlib, no numba (no role process needs them).
+# `pip install .` without extras: no matplotlib (no role process needs it); numba comes as a
+# dependency (fleet sim's fast engine), though no role process imports it.
 # Two stages, so that neither the sources nor the wheels stay in a layer of the image.
 ARG BASE=python:3.11-slim
 

@@ -6,10 +6,15 @@ Two engines make the same run. :func:`run_sim` is the reference: one
 in plain Python. :mod:`fleet.fast` is the same arithmetic across agents (compiled loops with
 the ``fast`` extra's numba, numpy without it) for large fleets and many runs; it makes the same
 floats, records and events. :func:`simulate` picks one (:func:`choose_engine`).
+
+numba is a dependency of fleet; the fast engine falls back to numpy only where numba cannot be
+imported (:func:`numba_problem` says why, and ``fleet sim`` says so, :func:`fast_backend`).
 """
 
 from __future__ import annotations
 
+import functools
+import importlib
 import importlib.util
 from collections.abc import Callable
 
@@ -123,8 +128,8 @@ ENGINES = ("auto", "scalar", "fast")
 #: ``auto`` with numba: the fast engine from this many agents on, or from this much work
 #: (agents x steps) on. Below both, the scalar engine's whole run is shorter than the fast
 #: engine's fixed cost (importing numba and loading the cached kernels, ~0.5 s; compiling
-#: them, once, ~10 s); above, the kernels' ~1 us an agent-step (4 agents) to ~2 us (50)
-#: beats the scalar engine's 7 to 40 us (bench/sim_speed.py).
+#: them, once, 20-60 s: docs/benchmarks.md); above, the kernels' ~1 us an agent-step
+#: (4 agents) to ~2 us (50) beats the scalar engine's 7 to 40 us (bench/sim_speed.py).
 AUTO_AGENTS = 8
 AUTO_WORK = 50_000
 #: ``auto`` without numba: the numpy engine from this many agents on. Its fixed cost of
@@ -134,21 +139,63 @@ AUTO_WORK = 50_000
 AUTO_AGENTS_NUMPY = 24
 
 
-def fast_unsupported(sc: Scenario) -> str | None:
-    """The option of ``sc`` the fast engine does not implement, or None."""
+def numba_found() -> bool:
+    """Is there a numba to import? Cheap: it looks for the package without importing it
+    (importing numba costs ~0.6 s of CPU, which a scalar run should not pay)."""
+    try:
+        return importlib.util.find_spec("numba") is not None
+    except (ImportError, ValueError):  # a broken or hidden module
+        return False
+
+
+@functools.cache
+def numba_problem() -> str | None:
+    """Why numba cannot be imported (the import's own message), or None when it can. Imports
+    numba: call it only where the fast engine runs (its kernels import numba anyway)."""
+    try:
+        importlib.import_module("numba")
+    except ImportError as err:
+        return str(err) or type(err).__name__
+    return None
+
+
+def fast_backend() -> str:
+    """What the fast engine runs on here: ``"numba"``, or ``"numpy: numba cannot be
+    imported: <why>"``, the fallback (imports numba)."""
+    why = numba_problem()
+    return "numba" if why is None else f"numpy: numba cannot be imported: {why}"
+
+
+def engine_label(engine: str) -> str:
+    """``engine`` as ``fleet sim`` names it: ``scalar``, ``fast (numba)`` or ``fast (numpy:
+    numba cannot be imported: <why>)``."""
+    return engine if engine == "scalar" else f"{engine} ({fast_backend()})"
+
+
+def fast_unsupported(sc: Scenario, numba: bool | None = None) -> str | None:
+    """The option of ``sc`` the fast engine does not implement (with numba, or on numpy
+    alone; by default, whichever is here), or None."""
     from fleet.fast.plan import unsupported
 
-    return unsupported(sc, numba=importlib.util.find_spec("numba") is not None)
+    if numba is None:
+        numba = numba_found() and numba_problem() is None
+    return unsupported(sc, numba=numba)
 
 
 def choose_engine(sc: Scenario, engine: str = "auto") -> str:
     """``"scalar"`` or ``"fast"`` for ``sc``. ``engine="fast"`` on a scenario the fast engine
-    cannot run is bad input naming the option."""
+    cannot run is bad input naming the option.
+
+    numba is looked for, not imported, until the fast engine is picked: then it is imported
+    (the run needs it), and a numba that is there but cannot be imported counts as none."""
     if engine not in ENGINES:
         raise BadInputError(f"--engine: expected one of {', '.join(ENGINES)}, got {engine!r}")
     if engine == "scalar":
         return "scalar"
-    missing = fast_unsupported(sc)
+    found = numba_found()
+    missing = fast_unsupported(sc, numba=found)
+    if missing is None and found and sc.controller.phi_dot == "analytic":
+        missing = fast_unsupported(sc)  # the analytic phi-dot needs numba to import
     if engine == "fast":
         if missing is not None:
             raise BadInputError(
@@ -159,8 +206,12 @@ def choose_engine(sc: Scenario, engine: str = "auto") -> str:
     if missing is not None:
         return "scalar"
     n = len(sc.agents)
-    if importlib.util.find_spec("numba") is not None:
-        return "fast" if n >= AUTO_AGENTS or n * (sc.steps + 1) >= AUTO_WORK else "scalar"
+    if found and (n >= AUTO_AGENTS or n * (sc.steps + 1) >= AUTO_WORK):
+        if numba_problem() is None:
+            return "fast"
+        found = False  # there, but it cannot be imported: the numpy rule
+    if found:
+        return "scalar"
     return "fast" if n >= AUTO_AGENTS_NUMPY else "scalar"
 
 

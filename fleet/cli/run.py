@@ -25,8 +25,9 @@ def add_parsers(sub: Subparsers) -> None:
         choices=["auto", "scalar", "fast"],
         default="auto",
         help="scalar: one controller object per agent (the reference); fast: across agents "
-        "(numba if installed, else numpy), the same floats; auto (default): fast from 8 "
-        "agents or 50,000 agent-steps on with numba, from 24 agents without",
+        "(numba; numpy where numba cannot be imported, which fleet sim then says), the same "
+        "floats; auto (default): fast from 8 agents or 50,000 agent-steps on with numba, "
+        "from 24 agents without",
     )
     p.add_argument(
         "--no-record", action="store_true", help="write no record; print the outcome only"
@@ -95,12 +96,15 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from fleet.record.keeping import KeepingRecorder
     from fleet.record.writer import default_record_path, make_parent
     from fleet.report import render, summarize
-    from fleet.sim import choose_engine, simulate
+    from fleet.sim import choose_engine, engine_label, simulate
 
     stop_on_signals()
     sc = load_scenario(args.config)
     warn(scenario_warnings(sc))
     engine = choose_engine(sc, args.engine)  # --engine fast on what it cannot run: exit 2
+    label = engine_label(engine)  # "fast (numba)", or the numpy fallback and why
+    if engine == "fast" and not label.endswith("(numba)"):
+        warn([f"engine {label}; the compiled kernels need it (pip install numba)"])
     from agent.params import check_laws
 
     check_laws(sc)  # a law that cannot be loaded: exit 2, before a record is opened
@@ -118,7 +122,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         print(
             f"{sc.run.name}: {res.steps} steps ({res.reason}), {reached}/{len(sc.agents)} "
             f"agents at their goals, {res.monitor.counts['violation']} violation(s), "
-            f"engine {engine}; no record"
+            f"engine {label}; no record"
         )
         return 0 if res.ok else 1
     out = Path(args.out) if args.out else default_record_path(sc.run.name)

@@ -201,7 +201,8 @@ print(json.dumps({
     "uid": os.getuid(),
     "prefix": sys.prefix,
     "fleet": importlib.util.find_spec("fleet") is not None,
-    "extras": [m for m in ("matplotlib", "numba") if importlib.util.find_spec(m)],
+    "extras": [m for m in ("matplotlib",) if importlib.util.find_spec(m)],
+    "numba": importlib.util.find_spec("numba") is not None,
     "left": [p for p in ("/wheels", "/src") if os.path.exists(p)],
 }))
 """
@@ -217,6 +218,7 @@ def test_the_image_is_lean_and_runs_every_role_as_a_non_root_user(image: Image) 
     assert info["prefix"] == "/opt/venv", info
     assert info["fleet"], info
     assert info["extras"] == [], f"installed with extras: {info['extras']}"
+    assert info["numba"], "numba is a dependency (fleet sim's fast engine), not an extra"
     assert info["left"] == [], f"the build stage's files are in the image: {info['left']}"
     # the entrypoint is fleet, with the configs beside it
     out = eng.docker(*run_here, image.name, "check", "configs/paper.toml")
