@@ -39,7 +39,7 @@ def controller_for(sc: Scenario, agent_id: int) -> AgentController:
 
 def law_of(sc: Scenario, agent_id: int) -> tuple[str, str]:
     """The law agent ``agent_id`` runs, and the field that says so."""
-    n = sc.ids.index(agent_id)
+    n = sc.index_of(agent_id)
     own = sc.agents[n].law
     return (own, f"agents[{n}].law") if own is not None else (sc.controller.law, "controller.law")
 
@@ -51,11 +51,7 @@ def controller_spec(sc: Scenario, agent_id: int) -> ControllerSpec:
         hears=tuple(sc.hears(agent_id)),
         dt=sc.run.dt,
         params=controller_params(sc, agent_id),
-        heard_by=tuple(
-            a.id
-            for a in sc.agents
-            if a.id != agent_id and (a.hears == "all" or agent_id in a.hears)
-        ),
+        heard_by=sc.heard_by(agent_id),
         options=sc.controller.safe.model_dump() if law == "safe" else {},
     )
 

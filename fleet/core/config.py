@@ -280,11 +280,47 @@ class Scenario(_Section):
     def _by_id(self) -> dict[int, AgentConfig]:
         return {a.id: a for a in self.agents}
 
+    @functools.cached_property
+    def _index(self) -> dict[int, int]:
+        index: dict[int, int] = {}
+        for n, a in enumerate(self.agents):
+            index.setdefault(a.id, n)
+        return index
+
     def agent(self, agent_id: int) -> AgentConfig:
         a = self._by_id.get(agent_id)
         if a is None:
             raise BadInputError(f"--id: no agent with id {agent_id} (ids are {list(self.ids)})")
         return a
+
+    def index_of(self, agent_id: int) -> int:
+        """The position of agent ``agent_id`` in ``agents`` (its ``agents[n]``), in O(1)."""
+        n = self._index.get(agent_id)
+        if n is None:
+            raise BadInputError(f"--id: no agent with id {agent_id} (ids are {list(self.ids)})")
+        return n
+
+    @functools.cached_property
+    def _hearers(self) -> tuple[dict[int, list[int]], list[int]]:
+        """Who hears whom, reversed once: for each id, the ``agents[n]`` indices whose
+        ``hears`` list names it; and the indices of the agents that hear ``"all"``."""
+        named: dict[int, list[int]] = {}
+        every: list[int] = []
+        for n, a in enumerate(self.agents):
+            if a.hears == "all":
+                every.append(n)
+            else:
+                for j in a.hears:
+                    named.setdefault(j, []).append(n)
+        return named, every
+
+    def heard_by(self, agent_id: int) -> tuple[int, ...]:
+        """The ids of the agents that may hear agent ``agent_id``, in config order: O(K + the
+        agents that hear "all"), not a scan of every agent's list."""
+        named, every = self._hearers
+        idx = sorted(set(named.get(agent_id, ())).union(every))
+        agents = self.agents
+        return tuple(agents[n].id for n in idx if agents[n].id != agent_id)
 
     def hears(self, agent_id: int) -> tuple[int, ...]:
         """The ids agent ``agent_id`` may hear, in config order."""
@@ -612,6 +648,43 @@ def _dist(a: list[float], b: list[float]) -> float:
     return math.hypot(a[0] - b[0], a[1] - b[1])
 
 
+#: a grid cell is a little wider than the reach it serves, so that rounding in ``x / cell``
+#: cannot put two points within reach more than one cell apart
+_CELL_SLACK = 1.0 + 1e-9
+#: ... and at least this share of the largest coordinate: cell indices stay small integers
+_CELL_SPAN = 1e-6
+
+
+def _cell_size(reach: float, points: list[list[float]]) -> float:
+    """The side of a grid cell for points within ``reach`` of each other (any larger side
+    finds them too, only with more candidates)."""
+    span = max((abs(c) for p in points for c in p), default=0.0)
+    return max(reach * _CELL_SLACK, span * _CELL_SPAN, 1e-300)
+
+
+def _cell(p: list[float], size: float) -> tuple[int, int]:
+    return (math.floor(p[0] / size), math.floor(p[1] / size))
+
+
+def _grid(points: list[list[float]], size: float) -> dict[tuple[int, int], list[int]]:
+    """The indices of ``points`` by grid cell, ascending within each cell."""
+    cells: dict[tuple[int, int], list[int]] = {}
+    for n, p in enumerate(points):
+        cells.setdefault(_cell(p, size), []).append(n)
+    return cells
+
+
+def _around(cells: dict[tuple[int, int], list[int]], p: list[float], size: float) -> list[int]:
+    """The indices in the 3 x 3 cells around ``p``'s: every point within ``size`` of it
+    (and some farther)."""
+    cx, cy = _cell(p, size)
+    out: list[int] = []
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            out += cells.get((cx + dx, cy + dy), ())
+    return out
+
+
 def feasibility_problems(sc: Scenario) -> list[tuple[str, str]]:
     """Reasons the scenario cannot run, each with the field it concerns.
 
@@ -621,10 +694,26 @@ def feasibility_problems(sc: Scenario) -> list[tuple[str, str]]:
     encode the proximity term (``proximity = false``) may have its goal outside
     O: nothing in its controller holds it inside, which is how a scenario makes
     links drop.
+
+    The problems come in the order of the checks written as plain loops (each agent's
+    region and obstacles, then each pair of agents, start then goal), but the pairs are found
+    on a grid of cells as wide as the largest radius sum: O(N + M + pairs that touch), not
+    O(N^2) or O(N M), so that a fleet of 10,000 checks in well under a second.
     """
     problems: list[tuple[str, str]] = []
     c0, R0 = sc.region.center, sc.region.R0
-    for n, a in enumerate(sc.agents):
+    agents = sc.agents
+    obstacles = sc.obstacles
+    keys = ("start", "goal")
+    points = {key: [getattr(a, key) for a in agents] for key in keys}
+    r_max = max(a.radius for a in agents)
+    ob_size = ob_cells = None
+    if obstacles:
+        centres = [ob.center for ob in obstacles]
+        reach = r_max + max(ob.radius for ob in obstacles)
+        ob_size = _cell_size(reach, centres + points["start"] + points["goal"])
+        ob_cells = _grid(centres, ob_size)
+    for n, a in enumerate(agents):
         for key, p in (("start", a.start), ("goal", a.goal)):
             if key == "goal" and not a.proximity:
                 continue
@@ -637,7 +726,11 @@ def feasibility_problems(sc: Scenario) -> list[tuple[str, str]]:
                         f"{_toml(c0)}, must be < R0 - radius = {R0 - a.radius:.6g}",
                     )
                 )
-        for m, ob in enumerate(sc.obstacles):
+        if ob_cells is None or ob_size is None:
+            continue
+        near = sorted(set(_around(ob_cells, a.start, ob_size) + _around(ob_cells, a.goal, ob_size)))
+        for m in near:
+            ob = obstacles[m]
             for key, p in (("start", a.start), ("goal", a.goal)):
                 d = _dist(p, ob.center)
                 if d <= a.radius + ob.radius:
@@ -649,22 +742,36 @@ def feasibility_problems(sc: Scenario) -> list[tuple[str, str]]:
                             f"distance {d:.6g} <= radius sum {a.radius + ob.radius:.6g}",
                         )
                     )
-    for n, a in enumerate(sc.agents):
-        for m in range(n + 1, len(sc.agents)):
-            b = sc.agents[m]
-            dmin = a.radius + b.radius
-            for key in ("start", "goal"):
-                pa, pb = getattr(a, key), getattr(b, key)
+    overlaps: list[tuple[int, int, int, tuple[str, str]]] = []
+    for k, key in enumerate(keys):
+        pts = points[key]
+        size = _cell_size(2.0 * r_max, pts)
+        cells = _grid(pts, size)
+        for m, pb in enumerate(pts):
+            b = agents[m]
+            for n in _around(cells, pb, size):
+                if n >= m:
+                    continue
+                a = agents[n]
+                dmin = a.radius + b.radius
+                pa = pts[n]
                 d = _dist(pa, pb)
                 if d <= dmin:
-                    problems.append(
+                    overlaps.append(
                         (
-                            f"agents[{m}].{key}",
-                            f"{_toml(pb)} (agent {b.id}) overlaps the {key} {_toml(pa)} of "
-                            f"agents[{n}] (agent {a.id}): distance {d:.6g} "
-                            f"<= radius sum {dmin:.6g}",
+                            n,
+                            m,
+                            k,
+                            (
+                                f"agents[{m}].{key}",
+                                f"{_toml(pb)} (agent {b.id}) overlaps the {key} {_toml(pa)} of "
+                                f"agents[{n}] (agent {a.id}): distance {d:.6g} "
+                                f"<= radius sum {dmin:.6g}",
+                            ),
                         )
                     )
+    overlaps.sort(key=lambda o: o[:3])
+    problems += [o[3] for o in overlaps]
     return problems
 
 
@@ -675,6 +782,12 @@ def check_feasible(sc: Scenario, source: str = "") -> None:
         raise InfeasibleScenarioError(problems, source)
 
 
+def _may_hear(a: AgentConfig, j: int) -> bool:
+    """Does agent ``a`` hear agent id ``j`` (another agent)? O(1) for ``"all"`` (no list of
+    every id built), O(K) for a list."""
+    return j != a.id if a.hears == "all" else j in a.hears
+
+
 def warning_problems(sc: Scenario) -> list[tuple[str, str]]:
     """Legal but risky choices as ``(field_path, message)``: Remark 3 and the sampling trap."""
     out: list[tuple[str, str]] = []
@@ -682,7 +795,7 @@ def warning_problems(sc: Scenario) -> list[tuple[str, str]]:
     leaders = [(m, b) for m, b in enumerate(sc.agents) if b.role == "leader"]
     for n, a in enumerate(sc.agents):
         for m, b in leaders:
-            if b.id == a.id or b.id not in sc.hears(a.id) or a.id in sc.hears(b.id):
+            if b.id == a.id or not _may_hear(a, b.id) or _may_hear(b, a.id):
                 continue
             if a.k <= b.k:
                 out.append(

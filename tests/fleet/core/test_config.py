@@ -15,9 +15,12 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fleet.core.config import (
     Scenario,
+    _toml,
     dumps_toml,
     feasibility_problems,
     load_scenario,
@@ -435,6 +438,125 @@ def test_distinct_overlaps_are_all_listed() -> None:
 
     err = config_error(mutated(change))
     assert [p for p, _ in err.problems] == ["agents[1].start", "agents[3].goal"]
+
+
+def plain_feasibility_problems(sc: Scenario) -> list[tuple[str, str]]:
+    """feasibility_problems as it was written before its grid: every pair, in plain loops (the
+    reference the grid must match, problem for problem and in order)."""
+    problems: list[tuple[str, str]] = []
+    c0, R0 = sc.region.center, sc.region.R0
+    for n, a in enumerate(sc.agents):
+        for key, p in (("start", a.start), ("goal", a.goal)):
+            if key == "goal" and not a.proximity:
+                continue
+            d = math.dist(p, c0)
+            if d >= R0 - a.radius:
+                problems.append(
+                    (
+                        f"agents[{n}].{key}",
+                        f"{_toml(p)} is outside the disc O: distance {d:.6g} from the centre "
+                        f"{_toml(c0)}, must be < R0 - radius = {R0 - a.radius:.6g}",
+                    )
+                )
+        for m, ob in enumerate(sc.obstacles):
+            for key, p in (("start", a.start), ("goal", a.goal)):
+                d = math.dist(p, ob.center)
+                if d <= a.radius + ob.radius:
+                    where = "inside" if d < ob.radius else "overlapping"
+                    problems.append(
+                        (
+                            f"agents[{n}].{key}",
+                            f"{_toml(p)} is {where} obstacles[{m}] at {_toml(ob.center)}: "
+                            f"distance {d:.6g} <= radius sum {a.radius + ob.radius:.6g}",
+                        )
+                    )
+    for n, a in enumerate(sc.agents):
+        for m in range(n + 1, len(sc.agents)):
+            b = sc.agents[m]
+            dmin = a.radius + b.radius
+            for key in ("start", "goal"):
+                pa, pb = getattr(a, key), getattr(b, key)
+                d = math.dist(pa, pb)
+                if d <= dmin:
+                    problems.append(
+                        (
+                            f"agents[{m}].{key}",
+                            f"{_toml(pb)} (agent {b.id}) overlaps the {key} {_toml(pa)} of "
+                            f"agents[{n}] (agent {a.id}): distance {d:.6g} "
+                            f"<= radius sum {dmin:.6g}",
+                        )
+                    )
+    return problems
+
+
+#: a coordinate on a coarse lattice (exact touches, d == r_i + r_j, are common) or anywhere
+COORD = st.one_of(
+    st.integers(-12, 12).map(lambda i: i * 0.1),
+    st.floats(-3.0, 3.0, allow_nan=False),
+    st.sampled_from([0.0, 1e-300, -1e-300, 2.5e6]),
+)
+POINT = st.lists(COORD, min_size=2, max_size=2)
+RADIUS = st.sampled_from([0.05, 0.1, 0.2, 0.25, 0.5, 1e-9])
+
+
+@st.composite
+def crowded(draw: st.DrawFn) -> Scenario:
+    """A scenario of up to 40 agents and 6 obstacles packed into a few metres (many overlaps,
+    some exactly touching, some points far off or outside O)."""
+    n = draw(st.integers(1, 40))
+    agents = [
+        {
+            "id": i + 1,
+            "role": "leader" if i == 0 else "follower",
+            "start": draw(POINT),
+            "goal": draw(POINT),
+            "radius": draw(RADIUS),
+            "k": 1.0,
+            "lambda": 5.0,
+            "proximity": draw(st.booleans()),
+        }
+        for i in range(n)
+    ]
+    obstacles = [
+        {"center": draw(POINT), "radius": draw(RADIUS)} for _ in range(draw(st.integers(0, 6)))
+    ]
+    doc: Doc = {"region": {"center": [0.0, 0.0], "R0": draw(st.sampled_from([1.0, 3.0, 6.0]))}}
+    if obstacles:
+        doc["obstacles"] = obstacles
+    doc["agents"] = agents
+    return loads_scenario(dumps_toml(doc), feasible=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(crowded())
+def test_the_grid_finds_exactly_the_problems_of_the_plain_loops(sc: Scenario) -> None:
+    assert feasibility_problems(sc) == plain_feasibility_problems(sc)
+
+
+def test_a_large_fleet_lists_its_few_overlaps_in_file_order() -> None:
+    """2,500 agents on a lattice: the pairs that overlap, and only those, in the plain loops'
+    order (by the lower index of the pair first)."""
+    side = 50
+    agents = [
+        {
+            "id": i + 1,
+            "role": "leader" if i == 0 else "follower",
+            "start": [float(i % side), float(i // side)],
+            "goal": [float(i % side) + 0.5, float(i // side)],
+            "k": 1.0,
+            "lambda": 5.0,
+        }
+        for i in range(side * side)
+    ]
+    agents[2400]["start"] = [3.1, 0.0]  # onto agent 4's start
+    agents[7]["goal"] = [0.5, 0.3]  # onto agent 1's goal
+    agents[1300]["start"] = [10.0, 25.75]  # 0.25 from agent 1311's start, [10, 26]
+    doc: Doc = {"region": {"center": [25.0, 25.0], "R0": 60.0}, "agents": agents}
+    sc = loads_scenario(dumps_toml(doc), feasible=False)
+    got = feasibility_problems(sc)
+    assert [p for p, _ in got] == ["agents[7].goal", "agents[2400].start", "agents[1310].start"]
+    assert "(agent 2401) overlaps the start [3.0, 0.0] of agents[3] (agent 4)" in got[1][1]
+    assert "of agents[1300] (agent 1301): distance 0.25 <= radius sum 0.4" in got[2][1]
 
 
 # --- warnings: printed, never fatal ------------------------------------------------------
