@@ -1,6 +1,7 @@
-"""``fleet gen``: random scenarios that are feasible by construction.
+"""``fleet gen``: random scenarios that are feasible by construction, from a few agents to tens
+of thousands.
 
-:func:`generate` turns a :class:`GenSpec` (agents, obstacles, hears, leader, seed) into a
+:func:`generate` turns a :class:`GenSpec` (agents, obstacles, hears, pick, leader, seed) into a
 TOML-shaped document that :func:`fleet.core.config.parse_scenario` and
 :func:`~fleet.core.config.check_feasible` accept; :func:`render` writes it as text, headed by
 the command that makes it. The same spec gives byte-identical text: every random draw comes
@@ -22,8 +23,12 @@ The rules (constants below):
   sqrt(3)/2 PITCH^2, the area of one lattice cell), plus the circumradius of a cell (then
   any rotation and shift holds enough sites), plus jitter, radius and edge:
   ``R0 = max(6, ceil_0.5(sqrt(n A_site / (FILL pi)) + PITCH/sqrt(3) + jitter + r + EDGE))``;
-  6 is the paper's R0. So R0 grows like sqrt(N): 6 up to N = 17, 9.5 for 50, 12.5 for 100,
-  26 for 500. A request needing R0 > ``MAX_R0`` = 50 is refused (from 1976 agents).
+  6 is the paper's R0. So R0 grows like sqrt(N) and the density stays the same: 6 up to
+  N = 17, 9.5 for 50, 12.5 for 100, 26 for 500, 110 for 10,000. At most ``MAX_AGENTS`` =
+  65,535 agents (an agent id is at most that), and R0 at most ``MAX_R0`` = 300 (obstacles).
+* **Hearing.** ``hears = "all"`` (everyone), ``"ring"`` (the two ring neighbours by id), or K
+  others (``"half"``: K = (N - 1) // 2), picked (``pick``) at random (the default) or as the K
+  nearest starts (a KD-tree, scipy's): O(N K) either way, never O(N^2).
 * **Horizon.** Straight at its goal, an agent with u = k tanh(e) closes the distance e0 down
   to the tolerance in ``T = ln(sinh e0 / sinh tol) / k`` seconds; the horizon is
   ``max(60, ceil_10(HORIZON_FACTOR * max_i T_i))`` with ``HORIZON_FACTOR`` = 3, slack for the
@@ -82,7 +87,9 @@ FILL = 2.0 / 3.0
 CELL_AREA = math.sqrt(3.0) / 2.0 * PITCH**2
 #: the paper's R0, the smallest disc generated; and the largest
 MIN_R0 = 6.0
-MAX_R0 = 50.0
+MAX_R0 = 300.0
+#: the most agents: ids 1..N, and an agent id is at most 65535 (AgentConfig.id)
+MAX_AGENTS = 65535
 #: the paper's horizon, the shortest generated; and the slack on the straight-line time
 MIN_HORIZON = 60.0
 HORIZON_FACTOR = 3.0
@@ -111,9 +118,11 @@ class GenSpec(BaseModel):
     agents: int
     #: how many static obstacles
     obstacles: int = 0
-    #: whom a follower hears: ``"all"``, ``K`` random others, a random ``"half"`` of the others
+    #: whom a follower hears: ``"all"``, ``K`` others, ``"half"`` of the others
     #: (K = (N - 1) // 2), or its two ``"ring"`` neighbours
     hears: Annotated[int | Literal["all", "half", "ring"], BeforeValidator(_hears_value)] = "all"
+    #: how K (or half) are picked: ``"random"`` others, or the ``"nearest"`` starts
+    pick: Literal["random", "nearest"] = "random"
     #: agent 1 is the paper's leader (k = 0.5, hears nobody); off: every agent is a follower
     leader: bool = True
     #: the seed of every random draw
@@ -124,6 +133,11 @@ class GenSpec(BaseModel):
     def _agents_fit(cls, n: int) -> int:
         if n < 1:
             raise _err(f"expected at least 1 agent (got {n})")
+        if n > MAX_AGENTS:
+            raise _err(
+                f"{n} agents do not fit: ids run 1..N and an agent id is at most {MAX_AGENTS} "
+                f"(at most {max_agents()} agents)"
+            )
         need = region_radius(n, 0)
         if need > MAX_R0:
             raise _err(
@@ -159,6 +173,17 @@ class GenSpec(BaseModel):
                     f"K = {h} others, but with {n} agents each has only {n - 1} others (K < N)"
                 )
         return h
+
+    @field_validator("pick")
+    @classmethod
+    def _pick_picks(cls, pick: str, info: ValidationInfo) -> str:
+        h = info.data.get("hears")
+        if pick != "random" and h in ("all", "ring"):
+            raise _err(
+                f"{pick} picks K others (--hears K or half); --hears {h} picks no one "
+                f"(got {pick!r})"
+            )
+        return pick
 
     @field_validator("seed")
     @classmethod
@@ -199,7 +224,9 @@ def region_radius(agents: int, obstacles: int) -> float:
 
 
 def max_agents() -> int:
-    """The most agents (without obstacles) for which R0 <= MAX_R0."""
+    """The most agents (without obstacles): at most MAX_AGENTS, and R0 <= MAX_R0."""
+    if region_radius(MAX_AGENTS, 0) <= MAX_R0:
+        return MAX_AGENTS
     lo, hi = 1, 1
     while region_radius(hi, 0) <= MAX_R0:
         lo, hi = hi, hi * 2
@@ -239,8 +266,8 @@ def network_for(agents: int) -> dict[str, Any]:
 
 
 def run_name(spec: GenSpec) -> str:
-    """``gen-n<N>[-m<M>][-ring|-k<K>][-noleader]-s<seed>``: the options that differ from the
-    defaults, then the seed."""
+    """``gen-n<N>[-m<M>][-ring|-half|-k<K>][-nearest][-noleader]-s<seed>``: the options that
+    differ from the defaults, then the seed."""
     parts = [f"gen-n{spec.agents}"]
     if spec.obstacles:
         parts.append(f"m{spec.obstacles}")
@@ -248,6 +275,8 @@ def run_name(spec: GenSpec) -> str:
         parts.append(str(spec.hears))
     elif isinstance(spec.hears, int):
         parts.append(f"k{spec.hears}")
+    if spec.pick != "random":
+        parts.append(spec.pick)
     if not spec.leader:
         parts.append("noleader")
     parts.append(f"s{spec.seed}")
@@ -256,9 +285,10 @@ def run_name(spec: GenSpec) -> str:
 
 def command_for(spec: GenSpec) -> str:
     """The ``fleet gen`` command line (without ``--out``) that makes ``spec``."""
+    pick = f"--pick {spec.pick} " if spec.pick != "random" else ""
     return (
         f"fleet gen --agents {spec.agents} --obstacles {spec.obstacles} --hears {spec.hears} "
-        f"{'--leader' if spec.leader else '--no-leader'} --seed {spec.seed}"
+        f"{pick}{'--leader' if spec.leader else '--no-leader'} --seed {spec.seed}"
     )
 
 
@@ -293,23 +323,47 @@ def _points(rng: np.random.Generator, count: int, R0: float) -> list[list[float]
     return [[round(float(x), ROUND) + 0.0, round(float(y), ROUND) + 0.0] for x, y in chosen]
 
 
-def _hearing(spec: GenSpec, rng: np.random.Generator) -> list[list[int] | str]:
-    """Each agent's ``hears``, by index (agent id = index + 1)."""
+def _hearing(
+    spec: GenSpec, rng: np.random.Generator, starts: list[list[float]]
+) -> list[list[int] | str]:
+    """Each agent's ``hears``, by index (agent id = index + 1): O(N K), whatever N."""
     n = spec.agents
-    ids = list(range(1, n + 1))
+    size = (n - 1) // 2 if spec.hears == "half" else spec.hears
+    near: list[list[int]] = []
+    if isinstance(size, int) and spec.pick == "nearest" and size > 0:
+        near = _nearest(starts, size)
     out: list[list[int] | str] = []
-    for i in ids:
+    for i in range(1, n + 1):
         if spec.leader and i == 1:
             out.append([])
         elif spec.hears == "all":
             out.append("all")
         elif spec.hears == "ring":
-            out.append(sorted({ids[(i - 2) % n], ids[i % n]} - {i}))
+            out.append(sorted({(i - 2) % n + 1, i % n + 1} - {i}))
+        elif near:
+            out.append(near[i - 1])
+        elif isinstance(size, int) and spec.pick == "random":
+            # K of the n - 1 others, ids 1..n without i (the t-th other is t + 1, or t + 2
+            # from i on): Floyd's draw of K, not a shuffle of all N
+            pick: list[int] = rng.choice(n - 1, size=size, replace=False).tolist()
+            out.append(sorted(t + (1 if t + 1 < i else 2) for t in pick))
         else:
-            others = np.array([j for j in ids if j != i])
-            size = (n - 1) // 2 if spec.hears == "half" else spec.hears
-            pick = rng.choice(others, size=size, replace=False)
-            out.append(sorted(int(j) for j in pick))
+            out.append([])  # K = 0 nearest
+    return out
+
+
+def _nearest(starts: list[list[float]], k: int) -> list[list[int]]:
+    """The ids of the ``k`` nearest other starts of each agent, sorted (a KD-tree: O(N log N)
+    to build, O(k log N) an agent; the points are >= SPACING apart, so each agent's own start is
+    the only one at distance 0)."""
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(starts, dtype=np.float64)
+    _, idx = cKDTree(pts).query(pts, k=k + 1)
+    out: list[list[int]] = []
+    for a, row in enumerate(np.asarray(idx).reshape(len(pts), k + 1).tolist()):
+        others = [j for j in row if j != a][:k]  # nearest first
+        out.append(sorted(j + 1 for j in others))
     return out
 
 
@@ -320,7 +374,7 @@ def generate(spec: GenSpec) -> dict[str, Any]:
     R0 = region_radius(n, m)
     pts = _points(rng, 2 * n + m, R0)
     starts, goals, centres = pts[:n], pts[n : 2 * n], pts[2 * n :]
-    hears = _hearing(spec, rng)
+    hears = _hearing(spec, rng, starts)
     agents: list[dict[str, Any]] = []
     times: list[float] = []
     for idx in range(n):

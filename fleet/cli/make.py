@@ -22,7 +22,14 @@ def add_parsers(sub: Subparsers) -> None:
         "--hears",
         default="all",
         metavar="all|half|K|ring",
-        help="whom a follower hears (default all; half: a random (N-1)//2 of the others)",
+        help="whom a follower hears (default all; K: K others; half: K = (N-1)//2 of them; "
+        "ring: its two neighbours by id)",
+    )
+    p.add_argument(
+        "--pick",
+        choices=["random", "nearest"],
+        default="random",
+        help="how --hears K (or half) picks the others: random (default), or the K nearest starts",
     )
     p.add_argument(
         "--leader",
@@ -69,6 +76,7 @@ def cmd_gen(args: argparse.Namespace) -> int:
             "agents": args.agents,
             "obstacles": args.obstacles,
             "hears": hears,
+            "pick": args.pick,
             "leader": args.leader,
             "seed": args.seed,
         }

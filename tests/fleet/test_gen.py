@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
-import itertools
 import math
 import shlex
 import tomllib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial import cKDTree
 
 from fleet import gen
 from fleet.cli import main
@@ -47,8 +48,10 @@ def points(sc: Scenario) -> list[list[float]]:
 def assert_spaced(sc: Scenario) -> None:
     """Every start, goal and obstacle centre apart by SPACING, and inside O with the edge."""
     pts = points(sc)
-    for p, q in itertools.combinations(pts, 2):
-        assert math.dist(p, q) >= gen.SPACING, (p, q)
+    if len(pts) > 1:  # each point's nearest other, by a KD-tree (every pair, at N = 10,000)
+        _, idx = cKDTree(np.array(pts)).query(pts, k=2)
+        for n, j in enumerate(idx[:, 1].tolist()):
+            assert math.dist(pts[n], pts[j]) >= gen.SPACING, (pts[n], pts[j])
     for p in pts:
         assert math.hypot(*p) <= sc.region.R0 - gen.RADIUS - gen.EDGE, p
 
@@ -61,15 +64,19 @@ hears_options = st.one_of(st.sampled_from(["all", "half", "ring"]), st.integers(
     agents=st.integers(1, 60),
     obstacles=st.integers(0, 12),
     hears=hears_options,
+    nearest=st.booleans(),
     leader=st.booleans(),
     seed=st.integers(0, 2**63 - 1),
 )
 def test_any_request_that_validates_gives_a_feasible_spaced_scenario(
-    agents: int, obstacles: int, hears: int | str, leader: bool, seed: int
+    agents: int, obstacles: int, hears: int | str, nearest: bool, leader: bool, seed: int
 ) -> None:
     if isinstance(hears, int) and hears >= agents:
         hears = agents - 1
-    sc = scenario(agents=agents, obstacles=obstacles, hears=hears, leader=leader, seed=seed)
+    pick = "nearest" if nearest and hears not in ("all", "ring") else "random"
+    sc = scenario(
+        agents=agents, obstacles=obstacles, hears=hears, pick=pick, leader=leader, seed=seed
+    )
     assert len(sc.agents) == agents and len(sc.obstacles) == obstacles
     assert sc.ids == tuple(range(1, agents + 1))
     assert_spaced(sc)
@@ -125,6 +132,50 @@ def test_hears_k_random_others(k: int) -> None:
         assert a.id not in heard and set(heard) <= set(sc.ids)
     if k not in (0, 9):  # random: not every follower hears the same ones
         assert len({sc.hears(a.id) for a in sc.agents[1:]}) > 1
+
+
+def old_random_hearing(spec: GenSpec) -> list[list[int] | str]:
+    """The random pick as it was first written (a choice from the array of every other id, a
+    list of N a follower): the O(N K) pick must make these same draws, so old files stay."""
+    rng = np.random.default_rng(spec.seed)
+    n = spec.agents
+    gen._points(rng, 2 * n + spec.obstacles, region_radius(n, spec.obstacles))
+    out: list[list[int] | str] = []
+    for i in range(1, n + 1):
+        if spec.leader and i == 1:
+            out.append([])
+            continue
+        others = np.array([j for j in range(1, n + 1) if j != i])
+        size = (n - 1) // 2 if spec.hears == "half" else spec.hears
+        assert isinstance(size, int)
+        out.append(sorted(int(j) for j in rng.choice(others, size=size, replace=False)))
+    return out
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        GenSpec(agents=10, hears=3, seed=2),
+        GenSpec(agents=30, obstacles=4, hears="half", seed=4),
+        GenSpec(agents=200, hears=8, leader=False, seed=11),
+    ],
+    ids=str,
+)
+def test_the_random_pick_makes_the_draws_it_always_made(spec: GenSpec) -> None:
+    assert [a["hears"] for a in generate(spec)["agents"]] == old_random_hearing(spec)
+
+
+@pytest.mark.parametrize(("n", "k"), [(2, 1), (12, 3), (60, 8), (60, "half")])
+def test_pick_nearest_hears_the_k_nearest_starts(n: int, k: int | str) -> None:
+    sc = scenario(agents=n, obstacles=2, hears=k, pick="nearest", seed=3)
+    size = (n - 1) // 2 if k == "half" else k
+    assert isinstance(size, int)
+    for a in sc.agents[1:]:
+        by_distance = sorted((math.dist(a.start, b.start), b.id) for b in sc.agents if b is not a)
+        assert sorted(sc.hears(a.id)) == sorted(j for _, j in by_distance[:size])
+        if size < n - 1:  # no tie at the K-th: the pick is well defined
+            assert by_distance[size - 1][0] < by_distance[size][0]
+    assert sc.agents[0].hears == []  # the leader still hears nobody
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 8])
@@ -212,6 +263,7 @@ def test_the_convergence_time_is_the_closed_form_of_u_equals_k_tanh_e() -> None:
         ({"agents": 50}, "gen-n50-s0"),
         ({"agents": 6, "obstacles": 2, "hears": "ring", "seed": 3}, "gen-n6-m2-ring-s3"),
         ({"agents": 6, "hears": 2, "leader": False, "seed": 1}, "gen-n6-k2-noleader-s1"),
+        ({"agents": 9, "hears": 2, "pick": "nearest", "seed": 1}, "gen-n9-k2-nearest-s1"),
     ],
 )
 def test_the_run_name_follows_the_options(options: dict[str, Any], name: str) -> None:
@@ -221,11 +273,18 @@ def test_the_run_name_follows_the_options(options: dict[str, Any], name: str) ->
 @pytest.mark.parametrize(
     ("args", "fragment"),
     [
-        (["--agents", "5000"], "--agents: 5000 agents do not fit"),
+        (["--agents", "70000"], "--agents: 70000 agents do not fit: ids run 1..N"),
         (["--agents", "-3"], "--agents: expected at least 1 agent (got -3)"),
         (["--agents", "0"], "--agents: expected at least 1"),
         (["--agents", "5", "--obstacles", "-1"], "--obstacles: expected a count of 0 or more"),
-        (["--agents", "1000", "--obstacles", "3000"], "--obstacles: 3000 obstacles do not fit"),
+        (
+            ["--agents", "1000", "--obstacles", "300000"],
+            "--obstacles: 300000 obstacles do not fit",
+        ),
+        (
+            ["--agents", "5", "--hears", "ring", "--pick", "nearest"],
+            "--pick: nearest picks K others (--hears K or half); --hears ring picks no one",
+        ),
         (["--agents", "5", "--hears", "5"], "--hears: K = 5 others, but with 5 agents"),
         (["--agents", "5", "--hears", "-1"], "--hears: expected a count K of 0 or more"),
         (
@@ -256,21 +315,32 @@ def test_the_spec_forbids_unknown_options_and_names_fields_for_other_callers() -
     assert parse_spec({"agents": 5, "hears": 2}) == GenSpec(agents=5, hears=2)
 
 
-@pytest.mark.parametrize(("name", "agents"), [("fleet50.toml", 50), ("fleet100.toml", 100)])
+@pytest.mark.parametrize(
+    ("name", "agents", "hears", "run"),
+    [
+        ("fleet50.toml", 50, "all", "gen-n50-s0"),
+        ("fleet100.toml", 100, "all", "gen-n100-s0"),
+        ("fleet10k.toml", 10_000, "8", "gen-n10000-m3-k8-nearest-s0"),
+    ],
+)
 def test_the_big_configs_are_a_regeneration_of_their_header(
-    tmp_path: Path, name: str, agents: int
+    tmp_path: Path, name: str, agents: int, hears: str, run: str
 ) -> None:
     path = CONFIGS / name
     text = path.read_text(encoding="utf-8")
     command = shlex.split(text.splitlines()[0].removeprefix("#"))
     assert command[:2] == ["fleet", "gen"] and "--out" not in command
     assert command[command.index("--agents") + 1] == str(agents)
-    assert command[command.index("--hears") + 1] == "all"
+    assert command[command.index("--hears") + 1] == hears
     out = tmp_path / name
     assert main([*command[1:], "--out", str(out)]) == 0
     assert out.read_bytes() == path.read_bytes()
-    sc = load_scenario(path)
-    assert len(sc.agents) == agents and sc.run.name == f"gen-n{agents}-s0"
+    sc = load_scenario(path)  # valid and feasible, by the checks on a grid
+    assert len(sc.agents) == agents and sc.run.name == run
+    assert_spaced(sc)
+    if hears != "all":  # each follower hears its K nearest starts
+        followers = sc.agents[1:]
+        assert {len(a.hears) for a in followers} == {int(hears)}
     net = tomllib.loads(text)["network"]
     assert net["clock"] == "lockstep"
     assert net["ready_timeout"] >= 60.0 and net["command_timeout"] >= 5.0
