@@ -559,6 +559,22 @@ def test_a_large_fleet_lists_its_few_overlaps_in_file_order() -> None:
     assert "of agents[1300] (agent 1301): distance 0.25 <= radius sum 0.4" in got[2][1]
 
 
+def test_heard_by_is_every_agent_whose_hears_names_it_in_config_order() -> None:
+    def change(doc: Doc) -> None:
+        doc["agents"][0]["hears"] = [3]
+        doc["agents"][1]["hears"] = "all"
+        doc["agents"][3]["hears"] = [2, 1]
+
+    sc = loads_scenario(mutated(change))  # ids 1-4; 1 hears 3, 2 hears all, 3 hears 1 and 2
+    for i in sc.ids:
+        want = tuple(a.id for a in sc.agents if a.id != i and i in sc.hears(a.id))
+        assert sc.heard_by(i) == want
+    assert sc.heard_by(1) == (2, 3, 4) and sc.heard_by(3) == (1, 2)
+    assert [sc.index_of(i) for i in sc.ids] == [0, 1, 2, 3]
+    with pytest.raises(BadInputError, match="no agent with id 9"):
+        sc.index_of(9)
+
+
 # --- warnings: printed, never fatal ------------------------------------------------------
 
 
