@@ -65,6 +65,7 @@ from typing import Any
 from bench.common import (
     PAPER,
     ROOT,
+    children_cpu,
     end_by_pid,
     fleet_cli,
     load_average,
@@ -87,12 +88,14 @@ GB = 1024.0
 
 @dataclass
 class Run:
-    """A finished (or ended) command: exit code, wall time, peak RSS (MB, the largest VmHWM
-    polled), when its first status line came (s after its start, or None), that line, and why
-    it was ended (None: it ended by itself)."""
+    """A finished (or ended) command: exit code, wall time, CPU time (its and its reaped
+    children's, from this process's RUSAGE_CHILDREN), peak RSS (MB, the largest VmHWM polled),
+    when its first status line came (s after its start, or None), that line, and why it was
+    ended (None: it ended by itself)."""
 
     code: int | None
     wall_s: float
+    cpu_s: float
     peak_mb: float
     first_status_s: float | None = None
     first_status: str = ""
@@ -121,6 +124,7 @@ def run_command(
     """Run ``argv`` from the repository's root, its stdout and stderr read in threads (each
     stderr line timestamped), its VmHWM polled every ``poll_s``; ended by pid past ``cap_s``
     or ``mem_cap_mb``."""
+    c0 = children_cpu()  # one command at a time: the difference is this one's
     t0 = time.perf_counter()
     p = subprocess.Popen(
         argv,
@@ -166,10 +170,11 @@ def run_command(
             p.wait(timeout=poll_s)  # the poll period: waiting for the exit, or the next sample
     code = p.wait()
     wall = time.perf_counter() - t0
+    cpu = children_cpu() - c0
     for r in readers:
         r.join(timeout=10)
     f = first[0] if first else (None, "")
-    return Run(code, wall, peak, f[0], f[1], ended, "".join(out), "".join(err))
+    return Run(code, wall, cpu, peak, f[0], f[1], ended, "".join(out), "".join(err))
 
 
 # ---- the figures -----------------------------------------------------------------------------
@@ -249,11 +254,16 @@ class Bench:
         return runs, None
 
 
-def rate(runs: dict[float, list[Run]], short: float, long: float, work: float) -> float:
-    """``work`` (the long horizon's extra work) over the difference of the median walls."""
-    dw = statistics.median(r.wall_s for r in runs[long]) - statistics.median(
-        r.wall_s for r in runs[short]
-    )
+def rate(
+    runs: dict[float, list[Run]], short: float, long: float, work: float, clock: str = "wall"
+) -> float:
+    """``work`` (the long horizon's extra work) over the difference of the median wall (or
+    CPU) times."""
+
+    def med(h: float) -> float:
+        return statistics.median(r.wall_s if clock == "wall" else r.cpu_s for r in runs[h])
+
+    dw = med(long) - med(short)
     return work / dw if dw > 0 else math.inf
 
 
@@ -300,9 +310,9 @@ def fleet_rate_case(
     extra = steps_of(make(long)) - steps_of(make(short))
     short_s = statistics.median(r.wall_s for r in runs[short])
     note = (
-        f"{extra} steps more at {long:g} s than at {short:g} s; the {short:g} s command "
-        f"takes {short_s:.1f} s; peak RSS {max(r.peak_mb for rs in runs.values() for r in rs):,.0f}"
-        " MB"
+        f"per CPU second {_num(rate(runs, short, long, extra, 'cpu'))}; {extra} steps more at "
+        f"{long:g} s than at {short:g} s; the {short:g} s command takes {short_s:.1f} s; peak "
+        f"RSS {max(r.peak_mb for rs in runs.values() for r in rs):,.0f} MB"
     )
     b.add(Figure(case, label, rate(runs, short, long, extra), "steps/s", goal, True, note))
 
@@ -311,16 +321,23 @@ def fleet_rate_case(
 
 
 def case_paper(b: Bench) -> None:
+    """The default (engine auto: fast at these horizons), and the scalar engine beside it."""
     short, long = (5.0, 20.0) if b.args.quick else (150.0, 600.0)
     make = at_horizon(PAPER, b.tmp, "paper")
-    runs, why = b.horizons(make, short, long, ["--out", str(b.tmp / "paper.mcap")])
-    label = f"paper, recorded with the default channels ({long:g} s - {short:g} s horizon)"
-    if why is not None:
-        b.add(Figure("paper", label, None, "agent-steps/s", 300_000, True, why))
-        return
-    work = 4 * (steps_of(make(long)) - steps_of(make(short)))
-    value = rate(runs, short, long, work)
-    b.add(Figure("paper", label, value, "agent-steps/s", 300_000, True, "engine auto"))
+    out = ["--out", str(b.tmp / "paper.mcap")]
+    for engine in ("auto", "scalar"):
+        runs, why = b.horizons(make, short, long, [*out, "--engine", engine])
+        label = (
+            f"paper, recorded with the default channels ({long:g} s - {short:g} s horizon), "
+            f"--engine {engine}"
+        )
+        if why is not None:
+            b.add(Figure("paper", label, None, "agent-steps/s", 300_000, True, why))
+            continue
+        work = 4 * (steps_of(make(long)) - steps_of(make(short)))
+        note = f"per CPU second {_num(rate(runs, short, long, work, 'cpu'))}"
+        value = rate(runs, short, long, work)
+        b.add(Figure("paper", label, value, "agent-steps/s", 300_000, True, note))
 
 
 def case_n1000(b: Bench) -> None:
@@ -396,6 +413,7 @@ def case_sweep(b: Bench) -> None:
     runs = 4 * scenarios
     label = f"{runs} runs of {horizon:g} s, fleet sweep --jobs 2"
     walls: dict[float, list[float]] = {horizon: [], 0.01: []}
+    cpus: list[float] = []
     for _, order in rounds([horizon, 0.01], b.args.reps):
         for h in order:
             sw = sweep_files(b, scenarios, h)
@@ -406,12 +424,15 @@ def case_sweep(b: Bench) -> None:
                 b.add(Figure("sweep", label, None, "runs/s", 20, True, r.why()))
                 return
             walls[h].append(r.wall_s)
+            if h == horizon:
+                cpus.append(r.cpu_s)
     whole = statistics.median(walls[horizon])
     dw = whole - statistics.median(walls[0.01])
     marginal = runs / dw if dw > 0 else math.inf
+    cpu = statistics.median(cpus)
     note = (
-        f"the whole command, {whole:.1f} s; marginal (against a 0.01 s horizon) "
-        f"{marginal:.3g} runs/s"
+        f"the whole command, {whole:.1f} s wall, {cpu:.1f} s CPU (all its processes); marginal "
+        f"(against a 0.01 s horizon) {marginal:.3g} runs/s"
     )
     b.add(Figure("sweep", label, runs / whole, "runs/s", 20, True, note))
 
@@ -446,7 +467,7 @@ def case_install(b: Bench) -> None:
             if not r.ok:
                 b.add(Figure("install", fig, None, "s", goal, False, r.why()))
             else:
-                note = f"peak RSS {r.peak_mb:,.0f} MB"
+                note = f"{r.cpu_s:.2f} s CPU; peak RSS {r.peak_mb:,.0f} MB"
                 b.add(Figure("install", fig, r.wall_s, "s", goal, False, note))
     # where a cold compile goes, and a second run loads it all (quick: numba's own cache
     # locator, beside the kernels' source or the user's cache directory, cold or not)
