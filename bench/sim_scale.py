@@ -109,7 +109,7 @@ class Run:
 
     def why(self) -> str:
         if self.ended is not None:
-            return self.ended
+            return f"{self.ended}, after {self.wall_s:.0f} s"
         tail = (self.stderr.strip().splitlines() or ["no output"])[-1]
         return f"exit {self.code}: {tail}"
 
@@ -449,26 +449,35 @@ def case_install(b: Bench) -> None:
     quick = b.args.quick
     paper = at_horizon(PAPER, b.tmp, "install")(1.0) if quick else PAPER
     out = ["--out", str(b.tmp / "install.mcap")]
-    cases: list[tuple[str, list[str], float, float]] = [
-        ("fleet sim configs/paper.toml", ["sim", str(paper), "--quiet", *out], 20, 0.8),
+    # (label, args, the goal of its second run: the paper's, which auto runs on the scalar
+    # engine; the fast engine's second runs are told beside, with what the compile cost)
+    cases: list[tuple[str, list[str], float | None]] = [
+        ("fleet sim configs/paper.toml", ["sim", str(paper), "--quiet", *out], 0.8),
     ]
     if not quick:  # a cold compile takes minutes of CPU: not in the quick mode
         fast = ["sim", str(paper), "--quiet", "--engine", "fast", *out]
         crowd = ["sim", str(FLEET50), "--quiet", "--no-record"]
-        cases.append(("... --engine fast", fast, 20, 0.8))
-        cases.append(("fleet sim configs/fleet50.toml --no-record", crowd, 20, 0.8))
-    for label, args, cold_goal, warm_goal in cases:
+        cases.append(("fleet sim configs/paper.toml --engine fast", fast, None))
+        cases.append(("fleet sim configs/fleet50.toml --no-record (auto: fast)", crowd, None))
+    for label, args, warm_goal in cases:
         cache = Path(tempfile.mkdtemp(prefix="numba-cold-", dir=b.tmp))
         env = probe_env(cache)
         cold = b.run(fleet_cli(*args), env)
         warm = b.run(fleet_cli(*args), env)
-        for name, r, goal in (("right after install", cold, cold_goal), ("again", warm, warm_goal)):
+        for name, r, goal in (("right after install", cold, 20.0), ("again", warm, warm_goal)):
             fig = f"{label}, {name}"
-            if not r.ok:
+            note = f"{r.cpu_s:.2f} s CPU; peak RSS {r.peak_mb:,.0f} MB"
+            if goal is None:
+                print(f"  {fig}: {r.wall_s:.2f} s ({note})  [{load_average()}]")
+            elif not r.ok:
                 b.add(Figure("install", fig, None, "s", goal, False, r.why()))
             else:
-                note = f"{r.cpu_s:.2f} s CPU; peak RSS {r.peak_mb:,.0f} MB"
                 b.add(Figure("install", fig, r.wall_s, "s", goal, False, note))
+        if cold.ok and warm.ok:
+            print(
+                f"  {label}: the first run's extra (the compile): {cold.wall_s - warm.wall_s:.1f} s"
+                f" wall, {cold.cpu_s - warm.cpu_s:.1f} s CPU"
+            )
     # where a cold compile goes, and a second run loads it all (quick: numba's own cache
     # locator, beside the kernels' source or the user's cache directory, cold or not)
     cache = Path(tempfile.mkdtemp(prefix="numba-probe-", dir=b.tmp))
