@@ -12,10 +12,11 @@ first at step k + 6; lockstep and ``fleet sim`` round the delay to 5 steps.
 
 It runs ``fleet sim`` once and ``fleet up --clock realtime`` ``--reps`` times, reads each
 record, and prints the distribution of agent 4's ``age_steps`` after step 20 (the positions it
-used, by their age in steps) and the share at 6 steps. That share is the figure the test
-asserted (at least 0.8) before it moved here: it depends on how fast the agents answer on this
-machine, under its load, not only on fleet. It asserts nothing (a run that fails, or a record
-that is incomplete, makes it exit 1).
+used, by their age in steps, from its commands as the record holds them raw; for ``fleet sim``,
+which has no wire, each step's oldest age) and the share at 6 steps. That share is the figure
+the test asserted (at least 0.8) before it moved here: it depends on how fast the agents
+answer on this machine, under its load, not only on fleet. It asserts nothing (a run that
+fails, or a record that is incomplete, makes it exit 1).
 """
 
 from __future__ import annotations
@@ -50,8 +51,24 @@ def ages(record: Path) -> Ages:
     rec = read_record(record)
     if not rec.complete:
         raise SystemExit(f"{record}: the record is incomplete")
-    n = rec.ids.index(AGENT)
-    return collections.Counter(a for s in rec.steps[AFTER_STEP:] for a in s.age_steps[n])
+    from fleet.core.wire import Cmd, decode
+    from fleet.record.reader import iter_messages
+
+    # every age the agent used, from its commands as the record holds them raw (its steps
+    # keep only the oldest age of each step)
+    suffix = f"/agent/{AGENT}/cmd"
+    out: Ages = collections.Counter()
+    for topic, msg in iter_messages(record):
+        if topic.startswith("/raw/") and topic.endswith(suffix):
+            cmd = decode(msg.data)
+            if isinstance(cmd, Cmd) and cmd.k >= AFTER_STEP:
+                out.update(cmd.age_steps)
+    if rec.config.mode == "sim":  # no wire: each step's oldest age used, step by step
+        n = rec.ids.index(AGENT)
+        out.update(int(a) for a in rec.steps.oldest[AFTER_STEP:, n] if a >= 0)
+    if not out:
+        raise SystemExit(f"{record}: no position agent {AGENT} used after step {AFTER_STEP}")
+    return out
 
 
 def run(argv: list[str], record: Path) -> Ages:

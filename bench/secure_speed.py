@@ -69,7 +69,7 @@ def same_trajectories(a: Path, b: Path) -> bool:
     from fleet.record.reader import read_record
 
     ra, rb = read_record(a), read_record(b)
-    keys = ("k", "t", "x", "y", "theta", "cmd", "heard", "age_steps", "stopped")
+    keys = ("k", "t", "x", "y", "theta", "cmd", "heard", "oldest", "stopped")
     return len(ra.steps) == len(rb.steps) and all(
         getattr(x, f) == getattr(y, f)
         for x, y in zip(ra.steps, rb.steps, strict=True)

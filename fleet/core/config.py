@@ -250,7 +250,7 @@ class RecordConfig(_Section):
     steps k with k % round(1 / (rate * dt)) == 0 (every step when the rate is 1/dt or more),
     and at the last step; 0 writes none."""
 
-    #: Hz: /fleet/scene (foxglove.SceneUpdate) and /tf (foxglove.FrameTransform)
+    #: Hz: /fleet/scene (foxglove.SceneUpdate) and /tf (foxglove.FrameTransforms)
     scene_rate: Annotated[FiniteFloat, Field(ge=0.0, le=1e6)] = 10.0
     #: Hz: /fleet/plot (x, y, theta, u, omega, V and min c of every agent, flat JSON)
     plot_rate: Annotated[FiniteFloat, Field(ge=0.0, le=1e6)] = 10.0

@@ -26,6 +26,7 @@ from mcap.stream_reader import StreamReader
 from fleet.core.config import dumps_toml
 from fleet.core.errors import RecordError
 from fleet.core.wire import Event
+from fleet.record.format import TOPIC_STEPS
 from fleet.record.reader import RecordData, read_record
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -283,15 +284,23 @@ def config_copy(src: Path, dst: Path, **sections: Mapping[str, Any]) -> Path:
 # ---- records -------------------------------------------------------------------------------
 
 
-def has_a_step(path: Path) -> bool:
-    """Does the record on disk already hold a /fleet/step message? Reads only that far."""
-    step_channel = None
+def has_a_step(path: Path, raw: bool = False) -> bool:
+    """Does the record on disk already hold a batch of steps (flushed: what a SIGKILL of the
+    supervisor leaves)? With ``raw``, a world's state as the supervisor received it counts
+    too: raw messages are written as they come, where the steps are batched (a short run's
+    first batch is written only at its end). Reads only that far."""
+    wanted: set[int] = set()
     try:
         with open(path, "rb") as f:
             for rec in StreamReader(f).records:
-                if isinstance(rec, Channel) and rec.topic == "/fleet/step":
-                    step_channel = rec.id
-                elif isinstance(rec, Message) and rec.channel_id == step_channel:
+                if isinstance(rec, Channel) and (
+                    rec.topic == TOPIC_STEPS
+                    or (
+                        raw and rec.topic.startswith("/raw/") and rec.topic.endswith("/world/state")
+                    )
+                ):
+                    wanted.add(rec.id)
+                elif isinstance(rec, Message) and rec.channel_id in wanted:
                     return True
     except Exception:
         return False

@@ -171,4 +171,4 @@ def test_agent_crashing_before_ready_fails_the_launch_naming_it(
     assert_all_ended(la)
     # no step was run
     rec = read_record(la.out) if la.out.is_file() else None
-    assert rec is None or rec.steps == []
+    assert rec is None or len(rec.steps) == 0

@@ -36,7 +36,7 @@ SUBPROTOCOL = "foxglove.sdk.v1"
 URL_RE = re.compile(r"live: (ws://127\.0\.0\.1:(\d+))")
 WANT = {
     "/fleet/scene": "foxglove.SceneUpdate",
-    "/tf": "foxglove.FrameTransform",
+    "/tf": "foxglove.FrameTransforms",
     "/fleet/log": "foxglove.Log",
     "/fleet/plot": "fleet.Plot",
 }
@@ -107,7 +107,11 @@ async def _watch(url: str, enough: Callable[[Seen], bool], timeout: float) -> Se
 
 
 def _scenes(n: int) -> Callable[[Seen], bool]:
-    return lambda s: len(s.frames.get("/fleet/scene", [])) >= n and "/fleet/plot" in s.frames
+    return lambda s: (
+        len(s.frames.get("/fleet/scene", [])) >= n
+        and len(s.frames.get("/tf", [])) >= 2
+        and "/fleet/plot" in s.frames
+    )
 
 
 def _url(proc: Proc) -> str:
@@ -129,17 +133,17 @@ def _check(seen: Seen, ids: list[int]) -> None:
     times = [t for t, _ in scenes]
     assert times == sorted(times) and len(set(times)) == len(times)
     first, last = scenes[0][1], scenes[-1][1]
+    # each robot is drawn in its own frame, robot_<i>, which /tf moves
+    frames = {e.id: e.frame_id for e in first.entities if e.id.startswith("robot/")}
+    assert frames == {f"robot/{i}": f"robot_{i}" for i in ids}
 
-    def robots(scene: Any) -> dict[str, tuple[float, float]]:
-        return {
-            e.id: (e.cylinders[0].pose.position.x, e.cylinders[0].pose.position.y)
-            for e in scene.entities
-            if e.id.startswith("robot/")
-        }
+    def poses(tf: Any) -> dict[str, tuple[float, float]]:
+        return {t.child_frame_id: (t.translation.x, t.translation.y) for t in tf.transforms}
 
-    assert set(robots(first)) == {f"robot/{i}" for i in ids}
-    moved = [rid for rid, p in robots(first).items() if robots(last)[rid] != p]
-    assert moved, "no robot moved between the first and the last scene seen"
+    tfs = seen.frames["/tf"]
+    assert set(poses(tfs[0][1])) == set(frames.values())
+    moved = [f for f, p in poses(tfs[0][1]).items() if poses(tfs[-1][1])[f] != p]
+    assert moved, "no robot moved between the first and the last transforms seen"
     assert [e.id for e in first.entities] == [e.id for e in last.entities]
     for _, doc in seen.frames["/fleet/plot"]:
         assert {f"V_{i}" for i in ids} <= set(doc) and all(
@@ -189,8 +193,8 @@ def test_play_serves_a_finished_record(
     # what is served is what the record holds, from its start (play waits for the viewer)
     assert seen.frames["/fleet/scene"][0][0] == 0
     steps = {round(s.t * 1e9): s for s in rec.steps}
-    for t, scene in seen.frames["/fleet/scene"]:
-        robot1 = next(e for e in scene.entities if e.id == "robot/1").cylinders[0].pose.position
+    for t, tf in seen.frames["/tf"]:
+        robot1 = next(x for x in tf.transforms if x.child_frame_id == "robot_1").translation
         assert (robot1.x, robot1.y) == (steps[t].x[0], steps[t].y[0])
     rc = play.wait(120)  # 16 s of sim time at 4x
     assert rc == 0, play.output()

@@ -155,7 +155,9 @@ def test_a_frozen_supervisor_makes_the_record_incomplete_and_fleet_up_says_so(
     out = tmp_path / "run.mcap"
     up = procs.fleet("fleet up", "up", cfg, "--out", out, "--run-id", run_id)
     sup = wait_for("the supervisor", lambda: role_pid(up, "supervisor"), 60.0)
-    wait_for("steps in the record", lambda: has_a_step(out), 90.0, interval=0.02)
+    # the supervisor is recording the world's states (its first batch of steps would be
+    # written only at the end of so short a run)
+    wait_for("states in the record", lambda: has_a_step(out, raw=True), 90.0, interval=0.02)
     started = dict(up.seen)
     os.kill(sup, signal.SIGSTOP)  # frozen: silent, its token goes when its lease runs out
     rc = up.wait(RUN_DEADLINE_S)
