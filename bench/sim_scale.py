@@ -213,7 +213,9 @@ class Figure:
         )
 
 
-def _num(x: float) -> str:
+def _num(x: float | None) -> str:
+    if x is None:
+        return "not measured"
     return f"{x:,.0f}" if abs(x) >= 100 else f"{x:.3g}"
 
 
@@ -256,15 +258,16 @@ class Bench:
 
 def rate(
     runs: dict[float, list[Run]], short: float, long: float, work: float, clock: str = "wall"
-) -> float:
+) -> float | None:
     """``work`` (the long horizon's extra work) over the difference of the median wall (or
-    CPU) times."""
+    CPU) times; None when the long run took no longer than the short (the difference is
+    below the noise: no figure, rather than an infinite one)."""
 
     def med(h: float) -> float:
         return statistics.median(r.wall_s if clock == "wall" else r.cpu_s for r in runs[h])
 
     dw = med(long) - med(short)
-    return work / dw if dw > 0 else math.inf
+    return work / dw if dw > 0 else None
 
 
 def steps_of(path: Path) -> int:
@@ -314,7 +317,10 @@ def fleet_rate_case(
         f"{long:g} s than at {short:g} s; the {short:g} s command takes {short_s:.1f} s; peak "
         f"RSS {max(r.peak_mb for rs in runs.values() for r in rs):,.0f} MB"
     )
-    b.add(Figure(case, label, rate(runs, short, long, extra), "steps/s", goal, True, note))
+    value = rate(runs, short, long, extra)
+    if value is None:
+        note = f"the long horizon took no longer than the short: below the noise; {note}"
+    b.add(Figure(case, label, value, "steps/s", goal, True, note))
 
 
 # ---- the cases -------------------------------------------------------------------------------
@@ -337,13 +343,15 @@ def case_paper(b: Bench) -> None:
         work = 4 * (steps_of(make(long)) - steps_of(make(short)))
         note = f"per CPU second {_num(rate(runs, short, long, work, 'cpu'))}"
         value = rate(runs, short, long, work)
+        if value is None:
+            note = f"the long horizon took no longer than the short: below the noise; {note}"
         b.add(Figure("paper", label, value, "agent-steps/s", 300_000, True, note))
 
 
 def case_n1000(b: Bench) -> None:
     n = 60 if b.args.quick else 1000
     src = gen_file(b.tmp / f"all{n}.toml", "--agents", str(n), "--hears", "all", "--seed", "0")
-    short, long = (0.02, 0.05) if b.args.quick else (0.05, 0.15)
+    short, long = (0.02, 5.0) if b.args.quick else (0.05, 0.5)
     label = f"N = {n:,}, every follower hears all, recorded"
     fleet_rate_case(b, "n1000", label, src, n, short, long, 25)
 
@@ -358,7 +366,7 @@ def sparse_fleet(b: Bench) -> tuple[Path, int]:
 
 def case_n10k(b: Bench) -> None:
     src, n = sparse_fleet(b)
-    short, long = (0.01, 0.05) if b.args.quick else (0.01, 0.1)
+    short, long = (0.01, 2.0) if b.args.quick else (0.05, 0.5)
     label = f"N = {n:,}, each follower hears 8, 3 obstacles, recorded"
     fleet_rate_case(b, "n10k", label, src, n, short, long, 100)
 

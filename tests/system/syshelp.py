@@ -307,6 +307,28 @@ def has_a_step(path: Path, raw: bool = False) -> bool:
     return False
 
 
+def world_k(path: Path) -> int | None:
+    """The last step the world had stepped, as the world states the record on disk holds raw
+    say (raw messages are written as they come; the steps are batched), or None (none yet)."""
+    from fleet.core.wire import State, decode
+
+    wanted: set[int] = set()
+    k: int | None = None
+    try:
+        with open(path, "rb") as f:
+            for rec in StreamReader(f).records:
+                if isinstance(rec, Channel) and rec.topic.startswith("/raw/"):
+                    if rec.topic.endswith("/world/state"):
+                        wanted.add(rec.id)
+                elif isinstance(rec, Message) and rec.channel_id in wanted:
+                    msg = decode(rec.data)
+                    if isinstance(msg, State):
+                        k = msg.k if k is None else max(k, msg.k)
+    except Exception:  # a record being written: what it holds so far
+        pass
+    return k
+
+
 def try_read(path: Path) -> RecordData | None:
     """The record as it is now (finished or not), or None while it has no config message."""
     try:

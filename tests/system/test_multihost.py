@@ -49,8 +49,8 @@ from syshelp import (
     config_copy,
     events,
     raw_topic,
-    try_read,
     wait_for,
+    world_k,
 )
 
 from bench import netns
@@ -67,7 +67,7 @@ CUT_HOST, KEPT_HOST = "agents-b", "agents-a"
 PORT = 7447
 #: a whole paper run, lockstep, on a busy 2-core machine (about 3 s idle)
 RUN_DEADLINE_S = 120.0
-#: the realtime run: horizon (s of sim = wall time) and the record's length before the cut
+#: the realtime run: horizon (s of sim = wall time) and the world's step before the cut
 RT_HORIZON_S = 8.0
 CUT_AFTER_STEPS = 50
 #: the cut-for-good run's rejoin_timeout (s): short, so that the loss comes well before the end
@@ -255,18 +255,18 @@ def test_an_agent_host_cut_off_mid_run_loses_exactly_its_agents(
     started = start_roles(net, procs, cfg, run_id, out, "--clock", "realtime")
     assert_on_their_hosts(net, started)
 
-    def under_way() -> RecordData | None:
-        rec = try_read(out)
-        return rec if rec is not None and len(rec.steps) >= CUT_AFTER_STEPS else None
+    def under_way() -> int | None:
+        k = world_k(out)  # the world's states as the record holds them raw, as they come
+        return k if k is not None and k >= CUT_AFTER_STEPS else None
 
-    before = wait_for(
+    k_cut = wait_for(
         f"{CUT_AFTER_STEPS} steps in the record",
         under_way,
         90.0,
         interval=0.1,
         alive=early_exit(started),
     )
-    k_cut = before.steps[-1].k  # the world had run at least this far when the link went down
+    # (k_cut: the world had run at least this far when the link went down)
     t_cut = time.monotonic()
     net.link_down(CUT_HOST)
     exits = wait_exits(started, 90.0)
@@ -360,18 +360,17 @@ def test_an_agent_host_cut_off_and_restored_has_its_agents_rejoin(
     started = start_roles(net, procs, cfg, run_id, out, "--clock", "realtime")
     assert_on_their_hosts(net, started)
 
-    def under_way() -> RecordData | None:
-        rec = try_read(out)
-        return rec if rec is not None and len(rec.steps) >= CUT_AFTER_STEPS else None
+    def under_way() -> int | None:
+        k = world_k(out)  # the world's states as the record holds them raw, as they come
+        return k if k is not None and k >= CUT_AFTER_STEPS else None
 
-    before = wait_for(
+    k_cut = wait_for(
         f"{CUT_AFTER_STEPS} steps in the record",
         under_way,
         90.0,
         interval=0.1,
         alive=early_exit(started),
     )
-    k_cut = before.steps[-1].k
     t_cut = time.monotonic()
     net.link_down(CUT_HOST)
     world = started["world"]
