@@ -35,6 +35,9 @@ from fleet.core.config import Scenario
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
 Bools = npt.NDArray[np.bool_]
+#: the row buffers' room for near agent pairs, per agent and row, to start with (the driver
+#: makes it larger when a row needs more)
+NEAR_PER_AGENT = 2
 
 
 def unsupported(sc: Scenario, numba: bool) -> str | None:
@@ -100,12 +103,13 @@ class RadioArrays(NamedTuple):
 
 
 class MonitorArrays(NamedTuple):
-    """The monitor's constraints: agent pairs (a < b, config order), (agent, obstacle) pairs, the
-    region per agent, and the goal tolerance."""
+    """The monitor's constraints: the agents' radii (each agent pair's d = r_a + r_b, the
+    pairs found with a cell list, :func:`fleet.fast.kernel.pairs`), (agent, obstacle) pairs,
+    the region per agent, the goal tolerance, and the record's ``near_c``."""
 
-    pr_a: I64
-    pr_b: I64
-    pr_dd: F64
+    rad: F64
+    rmax: float
+    near_c: float
     ob_a: I64
     ob_px: F64
     ob_py: F64
@@ -159,7 +163,11 @@ class State(NamedTuple):
     prev_up: Bools
     reached: Bools
     mins: F64
-    viol_agents: Bools
+    # the agent pairs violated (c < 0 or NaN) as sorted keys a * n + b (a < b): viol_n[0] of
+    # them (-1: more than the buffer holds, not known), and the step's new ones (scratch)
+    viol_n: I64
+    viol_key: I64
+    viol_new: I64
     viol_obstacles: Bools
     viol_region: Bools
     # the law's memory: phi and t of the last update per agent (NaN: none), the positions
@@ -171,10 +179,27 @@ class State(NamedTuple):
     prev_hy: F64
     prev_has: Bools
     scr: F64
+    # the cell list of the agents' positions (kernel.build_cells), rebuilt at every step: each
+    # agent's cell and hash bucket (-1: not finite), the agents bucket by bucket
+    # (cell_start: len buckets + 1) and a cursor per bucket; each agent's least c over the
+    # others, and one agent's partners (scratch)
+    cell_x: I64
+    cell_y: I64
+    cell_b: I64
+    cell_start: I64
+    cell_cur: I64
+    cell_order: I64
+    least: F64
+    tmp_b: I64
+    tmp_c: F64
 
 
 class Rows(NamedTuple):
-    """The record's row buffers: a step a row (the constraint values only when recording)."""
+    """The record's row buffers: a step a row (the constraint values only when recording).
+
+    ``least``: each agent's least c over the other agents; the near agent pairs of row r
+    (c < near_c or NaN, sorted by (a, b)) are ``near_off[r]:near_off[r + 1]`` of near_a,
+    near_b, near_v (an offset past the buffers' end: they were too short for that row)."""
 
     x: F64
     y: F64
@@ -187,7 +212,11 @@ class Rows(NamedTuple):
     up: Bools
     use: Bools
     age: I64  # in steps
-    c_agents: F64
+    least: F64
+    near_off: I64
+    near_a: I64
+    near_b: I64
+    near_v: F64
     c_obstacles: F64
     c_region: F64
 
@@ -304,16 +333,9 @@ def radio_arrays(sc: Scenario) -> RadioArrays:
 
 
 def monitor_arrays(sc: Scenario) -> MonitorArrays:
-    """Each agent pair's and (agent, obstacle) pair's constraint, as the monitor has them."""
+    """The agents' radii and each (agent, obstacle) pair's constraint, as the monitor has them."""
     rad = [a.radius for a in sc.agents]
-    # every agent pair (a < b, config order) and (agent, obstacle) pair, for the kernels' scans
     na = len(rad)
-    pr_a = [a_ for a_ in range(na) for _ in range(a_ + 1, na)]
-    pr_b = [b_ for a_ in range(na) for b_ in range(a_ + 1, na)]
-    pr_dd = []
-    for a_, b_ in zip(pr_a, pr_b, strict=True):
-        d = rad[a_] + rad[b_]
-        pr_dd.append(d * d)
     ob_a: list[int] = []
     ob_dd: list[float] = []
     obstacles = [ob for _ in range(na) for ob in sc.obstacles]
@@ -327,9 +349,9 @@ def monitor_arrays(sc: Scenario) -> MonitorArrays:
         d = sc.region.R0 - r
         rg_dd.append(d * d)
     return MonitorArrays(
-        pr_a=_i(pr_a),
-        pr_b=_i(pr_b),
-        pr_dd=_f(pr_dd),
+        rad=_f(rad),
+        rmax=max(rad, default=0.0),
+        near_c=sc.record.near_c,
         ob_a=_i(ob_a),
         ob_px=_f([ob.center[0] for ob in obstacles]),
         ob_py=_f([ob.center[1] for ob in obstacles]),
@@ -369,7 +391,7 @@ def n_links(arrays: ScenarioArrays) -> int:
 def row_values(arrays: ScenarioArrays) -> int:
     """The values one row of the record's buffers holds."""
     m = arrays.monitor
-    return int(8 * arrays.n + 3 * n_links(arrays) + m.pr_a.shape[0] + m.ob_a.shape[0])
+    return int(9 * arrays.n + 3 * n_links(arrays) + NEAR_PER_AGENT * arrays.n + m.ob_a.shape[0])
 
 
 def new_state(arrays: ScenarioArrays, parallel: bool) -> State:
@@ -380,6 +402,7 @@ def new_state(arrays: ScenarioArrays, parallel: bool) -> State:
     law = arrays.law
     width = int((np.diff(law.st_off) + np.diff(law.ln_off)).max()) if n else 1
     nbuf = np.zeros(max(1 << 16, 8 * nl) if arrays.radio.noise > 0.0 else 0, dtype=f)
+    buckets = 1 << max(4, (2 * n).bit_length())  # a power of two, >= 2 n
     return State(
         px=arrays.x0.copy(),
         py=arrays.y0.copy(),
@@ -400,7 +423,9 @@ def new_state(arrays: ScenarioArrays, parallel: bool) -> State:
         prev_up=np.ones(nl, dtype=np.bool_),
         reached=np.zeros(n, dtype=np.bool_),
         mins=np.full(3, math.inf, dtype=f),
-        viol_agents=np.zeros(arrays.monitor.pr_a.shape[0], dtype=np.bool_),
+        viol_n=np.zeros(1, dtype=np.int64),
+        viol_key=np.zeros(8 * n + 64, dtype=np.int64),
+        viol_new=np.zeros(8 * n + 64, dtype=np.int64),
         viol_obstacles=np.zeros(arrays.monitor.ob_a.shape[0], dtype=np.bool_),
         viol_region=np.zeros(n, dtype=np.bool_),
         phi_prev=np.full(n, math.nan, dtype=f),
@@ -409,15 +434,26 @@ def new_state(arrays: ScenarioArrays, parallel: bool) -> State:
         prev_hy=np.zeros(nl, dtype=f),
         prev_has=np.zeros(nl, dtype=np.bool_),
         scr=np.zeros((n if parallel else 1, 6, max(width, 1)), dtype=f),
+        cell_x=np.zeros(n, dtype=np.int64),
+        cell_y=np.zeros(n, dtype=np.int64),
+        cell_b=np.zeros(n, dtype=np.int64),
+        cell_start=np.zeros(buckets + 1, dtype=np.int64),
+        cell_cur=np.zeros(buckets, dtype=np.int64),
+        cell_order=np.zeros(n, dtype=np.int64),
+        least=np.zeros(n, dtype=f),
+        tmp_b=np.zeros(n, dtype=np.int64),
+        tmp_c=np.zeros(n, dtype=f),
     )
 
 
-def new_rows(arrays: ScenarioArrays, rows: int, rec: bool) -> Rows:
-    """Row buffers of ``rows`` steps (the constraint values: one row unless ``rec``)."""
+def new_rows(arrays: ScenarioArrays, rows: int, rec: bool, near: int | None = None) -> Rows:
+    """Row buffers of ``rows`` steps (the constraint values: one row unless ``rec``), with
+    room for ``near`` near pairs (default: :data:`NEAR_PER_AGENT` per agent and row)."""
     n = arrays.n
     nl = n_links(arrays)
     m = arrays.monitor
     crow = rows if rec else 1
+    cap = near if near is not None else NEAR_PER_AGENT * n * crow + 64
     f = np.float64
     return Rows(
         x=np.zeros((rows, n), dtype=f),
@@ -431,7 +467,11 @@ def new_rows(arrays: ScenarioArrays, rows: int, rec: bool) -> Rows:
         up=np.zeros((rows, nl), dtype=np.bool_),
         use=np.zeros((rows, nl), dtype=np.bool_),
         age=np.zeros((rows, nl), dtype=np.int64),
-        c_agents=np.zeros((crow, m.pr_a.shape[0]), dtype=f),
+        least=np.zeros((crow, n), dtype=f),
+        near_off=np.zeros(crow + 1, dtype=np.int64),
+        near_a=np.zeros(cap, dtype=np.int64),
+        near_b=np.zeros(cap, dtype=np.int64),
+        near_v=np.zeros(cap, dtype=f),
         c_obstacles=np.zeros((crow, m.ob_a.shape[0]), dtype=f),
         c_region=np.zeros((crow, n), dtype=f),
     )

@@ -31,7 +31,6 @@ from fleet.core.errors import BadInputError
 from fleet.core.wire import LinkCount, Step
 from fleet.fast import kernel
 from fleet.fast.arrays import (
-    MonitorArrays,
     Rows,
     ScenarioArrays,
     State,
@@ -112,37 +111,40 @@ def _commands(r: Rows, row: int) -> list[Command]:
     return cast(list[Command], list(zip(*(c.tolist() for c in cols), strict=True)))
 
 
-def _least_and_near(
-    m: MonitorArrays, n: int, near_c: float, ca: Any, co: Any
-) -> tuple[list[float], list[float], list[tuple[int, int, float]], list[tuple[int, int, float]]]:
-    """From a row of every pair's c (agents, then (agent, obstacle)): per agent its least c
-    over the agents and over the obstacles, and the near pairs, as the monitor gives them."""
-    m_a = np.full(n, math.inf)
-    with np.errstate(invalid="ignore"):
-        np.minimum.at(m_a, m.pr_a, ca)
-        np.minimum.at(m_a, m.pr_b, ca)
-    hit = np.flatnonzero(~(ca >= near_c))
-    near = list(zip(m.pr_a[hit].tolist(), m.pr_b[hit].tolist(), ca[hit].tolist(), strict=True))
+def _near_agents(b: Rows, r: int) -> list[tuple[int, int, float]]:
+    """Row ``r``'s near agent pairs, as the monitor gives them (sorted by (a, b))."""
+    lo = int(b.near_off[r])
+    hi = int(b.near_off[r + 1])
+    return list(
+        zip(
+            b.near_a[lo:hi].tolist(),
+            b.near_b[lo:hi].tolist(),
+            b.near_v[lo:hi].tolist(),
+            strict=True,
+        )
+    )
+
+
+def _obstacles(n: int, near_c: float, co: Any) -> tuple[list[float], list[tuple[int, int, float]]]:
+    """From a row of every (agent, obstacle) pair's c: per agent its least c over the
+    obstacles, and the near pairs, as the monitor gives them."""
     k = co.shape[0] // n if n else 0
     grid = co.reshape(n, k)
     m_o = grid.min(axis=1) if k else np.full(n, math.inf)
     ha, hm = np.nonzero(~(grid >= near_c))
     near_o = list(zip(ha.tolist(), hm.tolist(), grid[ha, hm].tolist(), strict=True))
-    return m_a.tolist(), m_o.tolist(), near, near_o
+    return m_o.tolist(), near_o
 
 
 class _StepWriter:
     """Builds the record's Step messages from row buffers, cheaply: one ``tolist`` per
     buffer and batch, and the heard lists rebuilt only when the links used change."""
 
-    def __init__(
-        self, sc: Scenario, recorder: Recorder, heard: _Heard, monitor: MonitorArrays
-    ) -> None:
+    def __init__(self, sc: Scenario, recorder: Recorder, heard: _Heard) -> None:
         self.recorder = recorder
         self.dt = sc.run.dt
         self.ids = list(sc.ids)
         self._h = heard
-        self._m = monitor
         self._near_c = sc.record.near_c
 
     def write(self, b: Rows, k0: int, rows: int) -> None:
@@ -162,6 +164,7 @@ class _StepWriter:
         held = np.logical_and(b.use[:rows], ~b.up[:rows])
         held_rows = set(np.flatnonzero(held.any(axis=1)).tolist())
         crs = b.c_region[:rows].tolist()
+        least = b.least[:rows].tolist()
         write = self.recorder.write_step
         dt = self.dt
         h = self._h
@@ -175,9 +178,7 @@ class _StepWriter:
             else:
                 heard = h.heard(up)
                 ages = h.ages(up, None, b.age[r])
-            m_a, m_o, near, near_o = _least_and_near(
-                self._m, len(self.ids), self._near_c, b.c_agents[r], b.c_obstacles[r]
-            )
+            m_o, near_o = _obstacles(len(self.ids), self._near_c, b.c_obstacles[r])
             cmd = list(zip(us[r], oms[r], vs[r], phis[r], sts[r], strict=True))
             write(
                 Step(
@@ -191,10 +192,10 @@ class _StepWriter:
                     links=up,
                     age_steps=ages,
                     stopped=[],
-                    min_c_agents=m_a,
+                    min_c_agents=least[r],
                     min_c_obstacles=m_o,
                     c_region=crs[r],
-                    near=near,
+                    near=_near_agents(b, r),
                     near_obstacles=near_o,
                 )
             )
@@ -284,9 +285,7 @@ class _FastRun:
         self.next_progress = 0
         self.ids = list(sc.ids)
         self.heard = _Heard(arrays, self.ids)
-        self.writer = (
-            _StepWriter(sc, recorder, self.heard, arrays.monitor) if recorder is not None else None
-        )
+        self.writer = _StepWriter(sc, recorder, self.heard) if recorder is not None else None
         self.index = {a: n for n, a in enumerate(self.ids)}
         self.rng = np.random.default_rng(sc.run.seed)  # WorldModel's: the same noise, in order
 
@@ -308,6 +307,7 @@ class _FastRun:
                     self.writer.write(self.rows, k_first, rows_used - 1)
                 k = k_at
                 self._observe(k, rows_used - 1)
+                self._room(rows_used - 1)
                 self._progress(k, last)
                 if stop_when_done and self.monitor.all_reached():
                     return k, "all_reached"
@@ -320,6 +320,19 @@ class _FastRun:
                 k = k_at
                 resume = False
                 self._progress(k, last)
+
+    def _room(self, row: int) -> None:
+        """Longer near pairs' buffers when row ``row`` needed more than they hold (the kernel
+        gave that step to the monitor): twice what it needed per row."""
+        b = self.rows
+        need = int(b.near_off[row + 1] - b.near_off[row])
+        if self.rec and int(b.near_off[row + 1]) > b.near_a.shape[0]:
+            cap = max(2 * b.near_a.shape[0], 2 * need * b.x.shape[0] + 64)
+            self.rows = b._replace(
+                near_a=np.zeros(cap, dtype=np.int64),
+                near_b=np.zeros(cap, dtype=np.int64),
+                near_v=np.zeros(cap, dtype=np.float64),
+            )
 
     def _refill_noise(self) -> None:
         s = self.state

@@ -1099,39 +1099,319 @@ def advance(s: State, dt: float) -> None:
         pth[i] = w
 
 
+# --- the monitor's agent pairs: a cell list ---------------------------------------------------
+#
+# The agents are put in square cells of side h (a counting sort by a hash of the cell, rebuilt
+# at every step: no table as large as the fleet's extent); two agents closer than h are in the
+# same cell or in two that touch, so the pairs of each agent with the agents of its 3 x 3
+# cells hold every pair with c below h^2 - (2 r_max)^2. Every c is computed with the monitor's
+# floats (dx * dx + dy * dy - d * d, d = r_a + r_b): the cells change which pairs are looked
+# at, never a value. A step with an agent whose position is not finite looks at every pair.
+
+#: cell coordinates are clipped to this (cells that far out are merged: more candidates only)
+CELL_CLIP = float(2**40)
+#: the cell side is inflated by this much (and by the coordinates' rounding), so that a pair
+#: in no two touching cells is farther apart than the side's bound whatever the rounding
+CELL_SLACK = 1e-9
+
+
 @_jit_inline
-def _scan_pairs(m: MonitorArrays, s: State, rec: bool, ca: Any) -> tuple[bool, float]:
-    """Agent pairs: (no change to the violated set, no NaN; the least c)."""
+def _cell(v: float, h: float) -> int:
+    """The cell coordinate of ``v``: floor(v / h), clipped to +-CELL_CLIP."""
+    q = v / h
+    if q > CELL_CLIP:
+        q = CELL_CLIP
+    elif q < -CELL_CLIP:
+        q = -CELL_CLIP
+    return int(math.floor(q))
+
+
+@_jit_inline
+def _bucket(cx: int, cy: int, mask: int) -> int:
+    return ((cx * 73856093) ^ (cy * 19349663)) & mask
+
+
+@_jit_kernel
+def build_cells(s: State, h: float) -> tuple[int, int, int, int, int]:
+    """The finite agents in cells of side ``h``, bucket by bucket (each bucket's agents in
+    index order): ``(finite agents, least and largest cell x, least and largest cell y)``."""
     px = s.px
     py = s.py
-    viol = s.viol_agents
-    pr_a = m.pr_a
-    pr_b = m.pr_b
-    pr_dd = m.pr_dd
+    cell_x = s.cell_x
+    cell_y = s.cell_y
+    cell_b = s.cell_b
+    start = s.cell_start
+    cur = s.cell_cur
+    order = s.cell_order
+    nb = cur.shape[0]
+    mask = nb - 1
+    for t in range(nb + 1):
+        start[t] = 0
+    nf = 0
+    x0 = y0 = 1 << 62
+    x1 = y1 = -(1 << 62)
+    for i in range(px.shape[0]):
+        x = px[i]
+        y = py[i]
+        if not (math.isfinite(x) and math.isfinite(y)):
+            cell_b[i] = -1
+            continue
+        cx = _cell(x, h)
+        cy = _cell(y, h)
+        cell_x[i] = cx
+        cell_y[i] = cy
+        b = _bucket(cx, cy, mask)
+        cell_b[i] = b
+        start[b + 1] += 1
+        nf += 1
+        x0 = min(x0, cx)
+        x1 = max(x1, cx)
+        y0 = min(y0, cy)
+        y1 = max(y1, cy)
+    for t in range(nb):
+        start[t + 1] += start[t]
+        cur[t] = start[t]
+    for i in range(px.shape[0]):
+        b = cell_b[i]
+        if b >= 0:
+            order[cur[b]] = i
+            cur[b] += 1
+    return nf, x0, x1, y0, y1
+
+
+@_jit_inline
+def _pair_c(m: MonitorArrays, s: State, a: int, b: int) -> float:
+    """c_ab of eq. (2), d = r_a + r_b: the monitor's floats."""
+    dx = s.px[a] - s.px[b]
+    dy = s.py[a] - s.py[b]
+    d = m.rad[a] + m.rad[b]
+    c: float = dx * dx + dy * dy - d * d
+    return c
+
+
+@_jit_inline
+def _take(s: State, a: int, b: int, c: float, thr: float, k: int) -> int:
+    """Pair (a, b)'s c into both agents' least c (a NaN stays), and b into agent a's partners
+    (s.tmp_b, s.tmp_c: ``k`` of them so far) when c < thr or NaN; the partners' count."""
+    least = s.least
+    if c < least[a] or c != c:
+        least[a] = c
+    if c < least[b] or c != c:
+        least[b] = c
+    if not c >= thr:
+        s.tmp_b[k] = b
+        s.tmp_c[k] = c
+        k += 1
+    return k
+
+
+@_jit_inline
+def _partners(m: MonitorArrays, s: State, a: int, thr: float, every: bool) -> int:
+    """Agent ``a``'s pairs with the agents b > a of its 3 x 3 cells (``every``: with every
+    agent b > a) into the least c, and its partners (c < thr or NaN) into s.tmp_b, s.tmp_c,
+    sorted by b: how many."""
+    k = 0
+    if every:
+        for b in range(a + 1, s.px.shape[0]):
+            k = _take(s, a, b, _pair_c(m, s, a, b), thr, k)
+        return k
+    if s.cell_b[a] < 0:
+        return 0
+    cell_x = s.cell_x
+    cell_y = s.cell_y
+    start = s.cell_start
+    order = s.cell_order
+    mask = s.cell_cur.shape[0] - 1
+    for dx in range(-1, 2):
+        qx = cell_x[a] + dx
+        for dy in range(-1, 2):
+            qy = cell_y[a] + dy
+            bk = _bucket(qx, qy, mask)
+            for t in range(start[bk], start[bk + 1]):
+                b = order[t]
+                if b > a and cell_x[b] == qx and cell_y[b] == qy:
+                    k = _take(s, a, b, _pair_c(m, s, a, b), thr, k)
+    tb = s.tmp_b
+    tc = s.tmp_c
+    for p in range(1, k):  # insertion sort by b (a handful)
+        vb = tb[p]
+        vc = tc[p]
+        q = p - 1
+        while q >= 0 and tb[q] > vb:
+            tb[q + 1] = tb[q]
+            tc[q + 1] = tc[q]
+            q -= 1
+        tb[q + 1] = vb
+        tc[q + 1] = vc
+    return k
+
+
+@_jit_inline
+def _ring(m: MonitorArrays, s: State, i: int, k: int, best: float) -> float:
+    """``best`` lowered by agent i's pairs with the agents of the cells k cells from its own
+    (the ring of side 2 k + 1 around it)."""
+    cell_x = s.cell_x
+    cell_y = s.cell_y
+    start = s.cell_start
+    order = s.cell_order
+    mask = s.cell_cur.shape[0] - 1
+    cx = cell_x[i]
+    cy = cell_y[i]
+    for side in range(4):
+        e0 = -k if side < 2 else 1 - k
+        e1 = k + 1 if side < 2 else k
+        for e in range(e0, e1):
+            if side < 2:
+                qx = cx + e
+                qy = cy + (k if side == 0 else -k)
+            else:
+                qx = cx + (k if side == 2 else -k)
+                qy = cy + e
+            bk = _bucket(qx, qy, mask)
+            for t in range(start[bk], start[bk + 1]):
+                j = order[t]
+                if cell_x[j] == qx and cell_y[j] == qy:
+                    c = _pair_c(m, s, min(i, j), max(i, j))
+                    if c < best:
+                        best = c
+    return best
+
+
+@_jit_kernel
+def least_rings(m: MonitorArrays, s: State, h: float, bound: float, box: Any) -> None:
+    """Each finite agent's least c (s.least, from its 3 x 3 cells) made exact where it is
+    above ``bound`` (no pair below it there: every pair outside the 3 x 3 cells has c >=
+    bound), by the rings of cells around it, until no agent farther out can be nearer."""
+    least = s.least
+    rad = m.rad
+    rmax = m.rmax
+    x0, x1, y0, y1 = box
+    for i in range(s.px.shape[0]):
+        best = least[i]
+        if s.cell_b[i] < 0 or best <= bound or best != best:
+            continue
+        cx = s.cell_x[i]
+        cy = s.cell_y[i]
+        kmax = max(cx - x0, x1 - cx, cy - y0, y1 - cy)
+        reach = rad[i] + rmax
+        k = 1
+        while k < kmax:
+            # rings 0..k seen: every other agent is at least k h away
+            far = k * h * (1.0 - CELL_SLACK)
+            if far > reach and best <= far * far - reach * reach:
+                break
+            k += 1
+            best = _ring(m, s, i, k, best)
+        least[i] = best
+
+
+@_jit_inline
+def _viol_step(s: State, a: int, k: int, nv: int, pos: int, same: bool) -> tuple[int, int, bool]:
+    """Agent a's violated pairs (its partners with c < 0 or NaN) into s.viol_new (``nv`` so
+    far), matched against the violated set of the last step (``pos``: its next key)."""
+    n = s.px.shape[0]
+    old_n = s.viol_n[0]
+    cap = s.viol_new.shape[0]
+    for p in range(k):
+        if s.tmp_c[p] >= 0.0:
+            continue
+        key = a * n + s.tmp_b[p]
+        if pos < old_n and s.viol_key[pos] == key:
+            pos += 1
+        else:
+            same = False
+        if nv < cap:
+            s.viol_new[nv] = key
+        nv += 1
+    return nv, pos, same
+
+
+@_jit_inline
+def _near_rows(s: State, a: int, k: int, near_c: float, rows: Rows, at: int) -> int:
+    """Agent a's near pairs (partners with c < near_c or NaN) into the row buffers from
+    ``at`` (as far as they hold them): the next offset."""
+    cap = rows.near_a.shape[0]
+    for p in range(k):
+        c = s.tmp_c[p]
+        if c >= near_c:
+            continue
+        if at < cap:
+            rows.near_a[at] = a
+            rows.near_b[at] = s.tmp_b[p]
+            rows.near_v[at] = c
+        at += 1
+    return at
+
+
+@_jit_kernel
+def pairs(m: MonitorArrays, s: State, rec: bool, rows: Rows, row: int) -> tuple[bool, float]:
+    """The agent pairs' part of :func:`scan`: ``(quiet, the least c)``, quiet when no c is
+    NaN and the violated pairs are the last step's (s.viol_*, updated); with ``rec``, each
+    agent's least c and the near pairs into row ``row`` of the buffers.
+
+    The least c is exact where it can lower s.mins[0] (the quiet steps' least so far), the
+    cells' side being set by it; each agent's, when ``rec``, by :func:`least_rings`."""
+    n = s.px.shape[0]
+    mins0 = s.mins[0]
+    thr = m.near_c if rec else 0.0
+    bound = mins0 if thr < mins0 < INF else thr
+    h = math.sqrt(4.0 * m.rmax * m.rmax + bound)
+    span = 0.0
+    for i in range(n):
+        v = max(abs(s.px[i]), abs(s.py[i]))
+        if v > span and v < INF:
+            span = v
+    h = h * (1.0 + CELL_SLACK) + span * 1e-15
+    if not h > 0.0:
+        h = 1.0
+    nf, x0, x1, y0, y1 = build_cells(s, h)
+    every = nf < n
+    least = s.least
+    for i in range(n):
+        least[i] = INF
     quiet = True
     lo = INF
-    for p in range(pr_a.shape[0]):
-        a = pr_a[p]
-        b = pr_b[p]
-        dx = px[a] - px[b]
-        dy = py[a] - py[b]
-        c = dx * dx + dy * dy - pr_dd[p]
+    nv = 0
+    pos = 0
+    same = s.viol_n[0] >= 0
+    at = rows.near_off[row] if rec else 0
+    for a in range(n):
+        k = _partners(m, s, a, thr, every)
+        nv, pos, same = _viol_step(s, a, k, nv, pos, same)
         if rec:
-            ca[p] = c
-        neg = not c >= 0.0
+            at = _near_rows(s, a, k, m.near_c, rows, at)
+    if rec:
+        rows.near_off[row + 1] = at
+    for i in range(n):
+        c = least[i]
         if c != c:
             quiet = False
         elif c < lo:
             lo = c
-        if neg != viol[p]:
-            quiet = False
-            viol[p] = neg
-    return quiet, lo
+    if not every and (rec or not (mins0 < INF or lo <= bound)):
+        least_rings(m, s, h, bound, (x0, x1, y0, y1))
+        lo = INF
+        for i in range(n):
+            if least[i] < lo:
+                lo = least[i]
+    if rec:
+        for i in range(n):
+            rows.least[row, i] = least[i]
+    if pos != s.viol_n[0]:
+        same = False
+    if nv <= s.viol_new.shape[0]:
+        for p in range(nv):
+            s.viol_key[p] = s.viol_new[p]
+        s.viol_n[0] = nv
+    else:
+        s.viol_n[0] = -1
+        same = False
+    return quiet and same, lo
 
 
 @_jit_inline
 def _scan_obstacles(m: MonitorArrays, s: State, rec: bool, co: Any) -> tuple[bool, float]:
-    """(Agent, obstacle) pairs, as :func:`_scan_pairs`."""
+    """(Agent, obstacle) pairs: (no change to the violated set, no NaN; the least c)."""
     px = s.px
     py = s.py
     viol = s.viol_obstacles
@@ -1161,7 +1441,7 @@ def _scan_obstacles(m: MonitorArrays, s: State, rec: bool, co: Any) -> tuple[boo
 
 @_jit_inline
 def _scan_region(m: MonitorArrays, s: State, rec: bool, cr: Any) -> tuple[bool, float]:
-    """Each agent's disc O (checked where it encodes proximity), as :func:`_scan_pairs`."""
+    """Each agent's disc O (checked where it encodes proximity), as :func:`_scan_obstacles`."""
     px = s.px
     py = s.py
     viol = s.viol_region
@@ -1224,21 +1504,23 @@ def scan(
     s: State,
     stop_when_done: bool,
     rec: bool,
-    ca: Any,
-    co: Any,
-    cr: Any,
+    rows: Rows,
+    row: int,
 ) -> bool:
-    """The monitor's numbers for this step (into ca, co, cr when ``rec``); True when the step
-    is quiet, and then its minima go into ``s.mins``.
+    """The monitor's numbers for this step (into row ``row`` of the buffers when ``rec``:
+    each agent's least c over the others, the near agent pairs, and every (agent, obstacle)
+    pair's and disc O's c); True when the step is quiet, and then its minima go into
+    ``s.mins``.
 
-    ``s.prev_up`` becomes ``s.up``; the ``s.viol_*`` flags (per agent pair, per (agent,
-    obstacle), per agent's disc O) become which constraints are violated now: the monitor's
-    violated set. A step that changes that set (a new violation: an event; a recovery: the
-    set forgets it) is not quiet; one that keeps the same constraints violated is."""
+    ``s.prev_up`` becomes ``s.up``; the violated constraints (``s.viol_n``, ``s.viol_key``:
+    the agent pairs; ``s.viol_obstacles``, ``s.viol_region``: per (agent, obstacle), per
+    agent's disc O) become those violated now: the monitor's violated set. A step that
+    changes that set (a new violation: an event; a recovery: the set forgets it) is not
+    quiet; one that keeps the same constraints violated is."""
     m = arrays.monitor
-    q_a, lo_a = _scan_pairs(m, s, rec, ca)
-    q_o, lo_o = _scan_obstacles(m, s, rec, co)
-    q_r, lo_r = _scan_region(m, s, rec, cr)
+    q_a, lo_a = pairs(m, s, rec, rows, row)
+    q_o, lo_o = _scan_obstacles(m, s, rec, rows.c_obstacles[row if rec else 0])
+    q_r, lo_r = _scan_region(m, s, rec, rows.c_region[row if rec else 0])
     up = s.up
     prev_up = s.prev_up
     q_l = True
@@ -1300,10 +1582,9 @@ def _run(
         rows.theta[row, :] = s.pth
         rows.up[row, :] = s.up
         rows.use[row, :] = s.use
-        quiet = scan(
-            arrays, s, stop_when_done, rec, rows.c_agents[row], rows.c_obstacles[row],
-            rows.c_region[row],
-        )  # fmt: skip
+        quiet = scan(arrays, s, stop_when_done, rec, rows, row)
+        if rec and rows.near_off[row + 1] > rows.near_a.shape[0]:
+            quiet = False  # the near pairs' buffers are too short: the driver makes them longer
         if not quiet or k >= last:
             return EVENT, k, row + 1
         advance(s, dt)

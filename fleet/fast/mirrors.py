@@ -103,7 +103,7 @@ def _one_agent(law: LawArrays) -> ScenarioArrays:
         dt=0.0,
         law=law,
         radio=RadioArrays(ln_i=links, ln_j=links, r2=math.inf, noise=0.0, timeout=math.inf),
-        monitor=MonitorArrays(ni, ni, nf, ni, nf, nf, nf, 0.0, 0.0, one, no, 0.0),
+        monitor=MonitorArrays(one, 0.0, 1.0, ni, nf, nf, nf, 0.0, 0.0, one, no, 0.0),
         x0=one.copy(),
         y0=one.copy(),
         th0=one.copy(),
@@ -213,8 +213,11 @@ NOT_MIRRORS: tuple[Any, ...] = (
     kernel._jit, kernel._jit_inline, kernel._jit_kernel, kernel._jit_par, kernel.rebind,
     kernel._run, kernel.run, kernel.run_par,
     # the fast engine's other steps: the radio, the memory, the monitor and the world
-    kernel.sense, kernel.remember, kernel.advance, kernel.scan, kernel._scan_pairs,
+    kernel.sense, kernel.remember, kernel.advance, kernel.scan, kernel.pairs,
     kernel._scan_obstacles, kernel._scan_region, kernel._scan_goals,
-    vector.sense, vector.remember, vector.advance, vector.scan, vector.make_run,
+    vector.sense, vector.remember, vector.advance, vector.scan, vector.pairs, vector.make_run,
+    # the monitor's cell list of the agents (kernel.pairs)
+    kernel._cell, kernel._bucket, kernel.build_cells, kernel._pair_c, kernel._take,
+    kernel._partners, kernel._ring, kernel.least_rings, kernel._viol_step, kernel._near_rows,
 )
 # fmt: on

@@ -23,8 +23,9 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from fleet.core.grid import close_pairs, least_c
 from fleet.fast import kernel
-from fleet.fast.arrays import LawArrays, RadioArrays, ScenarioArrays, State
+from fleet.fast.arrays import LawArrays, MonitorArrays, RadioArrays, Rows, ScenarioArrays, State
 
 F64 = npt.NDArray[np.float64]
 BoolA = npt.NDArray[np.bool_]
@@ -359,23 +360,62 @@ def advance(s: State, dt: float) -> None:
         s.pth[:] = _wrap(theta + a)
 
 
+def pairs(m: MonitorArrays, s: State, rec: bool, rows: Rows, row: int) -> tuple[bool, float]:
+    """kernel.pairs with numpy: the agent pairs from :mod:`fleet.core.grid`."""
+    x = s.px
+    y = s.py
+    n = x.shape[0]
+    mins0 = float(s.mins[0])
+    thr = m.near_c if rec else 0.0
+    bound = mins0 if thr < mins0 < math.inf else thr
+    a, b, c = close_pairs(x, y, m.rad, bound)
+    with np.errstate(invalid="ignore"):
+        nan = bool(np.isnan(c).any())
+        bad = ~(c >= 0.0)
+        hit = ~(c >= thr)
+    keys = a[bad] * n + b[bad]
+    nv = keys.shape[0]
+    old = int(s.viol_n[0])
+    same = old >= 0 and bool(np.array_equal(keys, s.viol_key[: max(old, 0)]))
+    if nv <= s.viol_key.shape[0]:
+        s.viol_key[:nv] = keys
+        s.viol_n[0] = nv
+    else:
+        s.viol_n[0] = -1
+        same = False
+    close = (a[hit], b[hit], c[hit])
+    finite_c = c[~np.isnan(c)]
+    lo = float(finite_c.min(initial=math.inf))
+    if rec or not (mins0 < math.inf or lo <= bound):
+        least = least_c(x, y, m.rad, thr, close)
+        lo = float(least[~np.isnan(least)].min(initial=math.inf))
+        if rec:
+            rows.least[row] = least
+    if rec:
+        at = int(rows.near_off[row])
+        cnt = close[0].shape[0]
+        if at + cnt <= rows.near_a.shape[0]:
+            rows.near_a[at : at + cnt] = close[0]
+            rows.near_b[at : at + cnt] = close[1]
+            rows.near_v[at : at + cnt] = close[2]
+        rows.near_off[row + 1] = at + cnt
+    return same and not nan, lo
+
+
 def scan(
     arrays: ScenarioArrays,
     s: State,
     stop_when_done: bool,
     rec: bool,
-    ca: F64,
-    co: F64,
-    cr: F64,
+    rows: Rows,
+    row: int,
 ) -> bool:
-    """kernel.scan across pairs with numpy."""
+    """kernel.scan with numpy."""
     m = arrays.monitor
     px = s.px
     py = s.py
+    q_a, lo_a = pairs(m, s, rec, rows, row)
     with np.errstate(all="ignore"):
-        dx = px[m.pr_a] - px[m.pr_b]
-        dy = py[m.pr_a] - py[m.pr_b]
-        c_a = dx * dx + dy * dy - m.pr_dd
         dx = px[m.ob_a] - m.ob_px
         dy = py[m.ob_a] - m.ob_py
         c_o = 1.0 * (dx * dx + dy * dy - m.ob_dd)
@@ -384,18 +424,14 @@ def scan(
         c_r = -1.0 * (dx * dx + dy * dy - m.rg_dd)
         err = np.hypot(px - arrays.law.gx, py - arrays.law.gy)
     if rec:
-        ca[:] = c_a
-        co[:] = c_o
-        cr[:] = c_r
+        rows.c_obstacles[row] = c_o
+        rows.c_region[row] = c_r
     c_rp = c_r[m.proximity]
-    na = ~(c_a >= 0.0)
     no = ~(c_o >= 0.0)
     nr = m.proximity & ~(c_r >= 0.0)
-    quiet = not (np.isnan(c_a).any() or np.isnan(c_o).any() or np.isnan(c_r).any())
-    quiet = quiet and bool(np.array_equal(na, s.viol_agents))
+    quiet = q_a and not (np.isnan(c_o).any() or np.isnan(c_r).any())
     quiet = quiet and bool(np.array_equal(no, s.viol_obstacles))
     quiet = quiet and bool(np.array_equal(nr, s.viol_region))
-    s.viol_agents[:] = na
     s.viol_obstacles[:] = no
     s.viol_region[:] = nr
     quiet = quiet and bool(np.array_equal(s.up, s.prev_up))
@@ -406,8 +442,7 @@ def scan(
         quiet = False
     if quiet:
         mins = s.mins
-        if c_a.shape[0]:
-            mins[0] = min(mins[0], float(c_a.min()))
+        mins[0] = min(mins[0], lo_a)
         if c_o.shape[0]:
             mins[1] = min(mins[1], float(c_o.min()))
         if c_rp.shape[0]:
