@@ -55,6 +55,7 @@ def crowd(
     controller: dict[str, Any] | None = None,
     stop_when_done: bool = True,
     sensing: dict[str, Any] | None = None,
+    near_c: float | None = None,
 ) -> Scenario:
     """``n`` agents on a circle, each bound for a point across it (turned a little, so that
     they do not all meet at the centre), an obstacle in the middle; agent 1 leads and hears
@@ -90,6 +91,8 @@ def crowd(
     }
     if sensing:
         doc["sensing"] = sensing
+    if near_c is not None:
+        doc["record"] = {"near_c": near_c}
     return parse_scenario(doc)
 
 
@@ -486,3 +489,234 @@ def test_simulate_without_a_recorder_gives_the_same_outcome() -> None:
         assert res.monitor.all_reached() == ref.monitor.all_reached()
         assert res.link_stats == ref.link_stats
     assert simulate(sc, engine="fast").steps == ref.steps
+
+
+def crossing(pairs: int, near_c: float, horizon: float = 5.0) -> Scenario:
+    """``pairs`` pairs of agents that hear nobody (so they do not turn away): in one of each
+    two, the agents come head-on along x, ``dy`` apart across y (0 to 1.3: they overlap, touch,
+    pass within near_c or well clear), in the other they cross at right angles, ``dy`` off the
+    meeting point; the pairs' meeting points spread over every fraction of a cell side, and
+    their radii from 0.1 to 0.35. One more agent (the leader), far from all, sits at its
+    goal."""
+    agents: list[dict[str, Any]] = []
+    for p in range(pairs):
+        cx = 9.0 * p + 0.618 * p * p % 1.7
+        cy = 0.37 * p
+        dy = 1.3 * p / max(pairs - 1, 1)
+        ra = 0.1 + 0.25 * (p % 3) / 2.0
+        if p % 2 == 0:
+            legs = [((cx - 2.5, cy), (cx + 2.5, cy)), ((cx + 2.5, cy + dy), (cx - 2.5, cy + dy))]
+        else:
+            legs = [((cx - 2.5, cy), (cx + 2.5, cy)), ((cx + dy, cy - 2.5), (cx + dy, cy + 2.5))]
+        for start, goal in legs:
+            agents.append(
+                {
+                    "id": len(agents) + 1,
+                    "start": list(start),
+                    "goal": list(goal),
+                    "radius": ra,
+                    "k": 1.0,
+                    "lambda": 5.0,
+                    "proximity": False,
+                    "hears": [],
+                }
+            )
+    agents.append(
+        {
+            "id": len(agents) + 1,
+            "start": [-40.0, 30.0],
+            "goal": [-40.0, 30.0],
+            "radius": 0.2,
+            "role": "leader",
+            "k": 1.0,
+            "lambda": 5.0,
+            "hears": [],
+        }
+    )
+    doc: dict[str, Any] = {
+        "run": {"name": "crossing", "horizon": horizon, "dt": 0.01, "stop_when_done": False},
+        "region": {"center": [0.0, 0.0], "R0": 200.0},
+        "record": {"near_c": near_c},
+        "agents": agents,
+    }
+    return parse_scenario(doc)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("near_c", [0.0, 1.0, 6.0])
+def test_violations_and_near_pairs_across_cells_agree(
+    near_c: float, backend: str, tmp_path: Path
+) -> None:
+    """Agents meeting across the cells' edges and corners, at every place in a cell: every
+    violation (its step, its agents) and every near pair of every step, and each agent's
+    least c (the far one's too) as the scalar engine's (whose monitor looks at every pair
+    of a fleet this small)."""
+    sc = crossing(14, near_c)
+    res = assert_agree(sc, tmp_path, backend)
+    a = read_record(tmp_path / "scalar.mcap")
+    hit = {tuple(e.agents) for e in a.events if e.kind == "violation"}
+    assert len(hit) >= 4 and res.monitor.counts["violation"] == len(a.events) - 1
+    pairs = set(zip(a.steps.near_a.tolist(), a.steps.near_b.tolist(), strict=True))
+    assert len(pairs) >= (4 if near_c == 0.0 else 8)
+
+
+def _brute_pairs(
+    x: list[float], y: list[float], r: list[float], near_c: float
+) -> tuple[list[float], list[tuple[int, int, float]]]:
+    """Every pair, as the monitor's plain loop: each agent's least c (a NaN stays) and the
+    near pairs (c < near_c or NaN), sorted."""
+    n = len(x)
+    least = [math.inf] * n
+    near = []
+    for a in range(n):
+        for b in range(a + 1, n):
+            dx = x[a] - x[b]
+            dy = y[a] - y[b]
+            d = r[a] + r[b]
+            c = dx * dx + dy * dy - d * d
+            for i in (a, b):
+                if c < least[i] or c != c:
+                    least[i] = c
+            if not c >= near_c:
+                near.append((a, b, c))
+    return least, near
+
+
+def _edge_positions(h: float, rng: np.random.Generator) -> tuple[list[float], list[float]]:
+    """Pairs astride the edges and corners of cells of side ``h`` (on a multiple of h, or a
+    rounding off it), just within and just beyond distances that matter (h, 2 r, ...), two
+    agents on one point, a dense cluster, and agents far from every other."""
+    xs: list[float] = []
+    ys: list[float] = []
+    for k, dist in enumerate([h, h * (1 - 1e-15), h * (1 + 1e-15), 0.4, 0.39999999, 1.0, 0.0]):
+        e = k * h
+        for ax, ay, ux, uy in ((e, 0.3, 1.0, 0.0), (e, e, 0.7071067811865476, 0.7071067811865476)):
+            xs += [ax - 1e-13, ax - 1e-13 + dist * ux]
+            ys += [ay + 20.0, ay + 20.0 + dist * uy]
+    xs += rng.uniform(-2.0, 2.0, 30).tolist()
+    ys += rng.uniform(-2.0, 2.0, 30).tolist()
+    xs += [150.0, -75.0, 3.0 * h, 3.0 * h]
+    ys += [-150.0, 40.0, -60.0, -60.0 - 3.5 * h]
+    return xs, ys
+
+
+@pytest.mark.parametrize("backend", RUNNABLE)
+@pytest.mark.parametrize("near_c", [0.0, 1.0, 6.0])
+def test_the_pairs_at_cells_edges_are_every_pairs(near_c: float, backend: str) -> None:
+    """The fast engine's agent pairs (kernel.pairs, vector.pairs) at positions astride the
+    cells' edges: each agent's least c, the near pairs, the violated set and the least c
+    that could lower the run's least, as looking at every pair; agents whose position is not
+    finite too."""
+    from fleet.fast import kernel, vector
+    from fleet.fast.arrays import new_rows, new_state, scenario_arrays
+
+    rng = np.random.default_rng(3)
+    h = math.sqrt(4.0 * 0.3 * 0.3 + near_c)
+    x, y = _edge_positions(h, rng)
+    n = len(x)
+    r = [0.1 + 0.2 * (i % 3) / 2.0 for i in range(n)]
+    agents = [
+        {
+            "id": i + 1,
+            "role": "leader" if i == 0 else "follower",
+            "start": [10.0 * i, 0.0],
+            "goal": [10.0 * i, 5.0],
+            "radius": r[i],
+            "k": 1.0,
+            "lambda": 5.0,
+            "hears": [],
+        }
+        for i in range(n)
+    ]
+    doc = {"run": {"name": "edges", "horizon": 1.0, "dt": 0.01}, "record": {"near_c": near_c}}
+    doc |= {"region": {"center": [0.0, 0.0], "R0": 2000.0}, "agents": agents}
+    arrays = scenario_arrays(parse_scenario(doc))
+    pairs = kernel.pairs if backend == "numba" else vector.pairs
+    for bad in ([], [(3, math.nan)], [(3, math.inf), (40, -math.inf)]):
+        xb = list(x)
+        for i, v in bad:
+            xb[i] = v
+        least, near = _brute_pairs(xb, y, r, near_c)
+        bmin = min((c for c in least if c == c), default=math.inf)
+        violated = [a * n + b for a, b, c in near if not c >= 0.0]
+        for m0 in (math.inf, 0.5 * near_c, near_c + 2.0, -1.0):
+            for rec in (True, False):
+                s = new_state(arrays, parallel=False)
+                rows = new_rows(arrays, 1, rec=True, near=n * n)
+                s.px[:] = xb
+                s.py[:] = y
+                s.mins[0] = m0
+                quiet, lo = pairs(arrays.monitor, s, rec, rows, 0)
+                assert quiet == (not violated and all(c == c for c in least))
+                assert s.viol_key[: s.viol_n[0]].tolist() == violated
+                if any(c != c for c in least):
+                    pass  # (a NaN: not quiet, no least kept)
+                elif bmin < m0:
+                    assert lo == bmin
+                else:
+                    assert lo >= m0
+                if rec:
+                    got = rows.least[0].tolist()
+                    assert [str(v) for v in got] == [str(v) for v in least]
+                    hi = int(rows.near_off[1])
+                    assert hi == len(near)
+                    cols = (rows.near_a[:hi], rows.near_b[:hi], rows.near_v[:hi])
+                    assert [str(t) for t in zip(*(c.tolist() for c in cols), strict=True)] == [
+                        str(t) for t in near
+                    ]
+    assert len(violated) > 5 and len(near) > (len(violated) if near_c > 0.0 else 5)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_more_near_pairs_than_the_buffers_hold_agree(backend: str, tmp_path: Path) -> None:
+    """Every pair of a crowd near (near_c = 400): the row buffers' room for near pairs (2 per
+    agent and row to start with) is too small; the step that finds it so goes to the monitor
+    and the buffers grow."""
+    sc = crowd(12, horizon=2.0, near_c=400.0)
+    assert_agree(sc, tmp_path, backend)
+    a = read_record(tmp_path / "scalar.mcap")
+    assert a.steps.near_a.shape[0] == len(a.steps) * 66
+
+
+def test_the_plan_is_linear_in_the_agents_and_links() -> None:
+    """2,000 agents, each follower hearing 8: no array of the fast engine's plan, state or
+    record row is larger than a few times N x 8 (the agent pairs are N^2 = 4,000,000)."""
+    from fleet.fast.arrays import new_rows, new_state, scenario_arrays
+
+    n, k = 2000, 8
+    rng = np.random.default_rng(1)
+    side = math.ceil(math.sqrt(n))
+    agents = []
+    for i in range(n):
+        heard = rng.choice(n - 1, k, replace=False)
+        heard = [int(j) + 2 if j >= i else int(j) + 1 for j in heard]
+        p = [1.6 * (i % side), 1.6 * (i // side)]
+        agents.append(
+            {
+                "id": i + 1,
+                "role": "leader" if i == 0 else "follower",
+                "start": p,
+                "goal": [p[0] + 0.7, p[1] + 0.5],
+                "radius": 0.2,
+                "k": 1.0,
+                "lambda": 5.0,
+                "hears": [] if i == 0 else sorted(heard),
+            }
+        )
+    doc = {"run": {"name": "sparse", "horizon": 1.0, "dt": 0.01}, "agents": agents}
+    doc |= {"region": {"center": [30.0, 30.0], "R0": 60.0}}
+    doc |= {"obstacles": [{"center": [0.8, 0.8], "radius": 0.05}]}
+    arrays = scenario_arrays(parse_scenario(doc))
+
+    def sizes(t: Any) -> list[int]:
+        out = []
+        for v in t:
+            if isinstance(v, np.ndarray):
+                out.append(v.size)
+            elif isinstance(v, tuple):
+                out += sizes(v)
+        return out
+
+    parts = [arrays, new_state(arrays, parallel=False), new_rows(arrays, 1, rec=True)]
+    largest = max(size for part in parts for size in sizes(part))
+    assert k * (n - 1) <= largest <= 4 * n * k
