@@ -180,15 +180,16 @@ class State(NamedTuple):
     prev_has: Bools
     scr: F64
     # the cell list of the agents' positions (kernel.build_cells), rebuilt at every step: each
-    # agent's cell and hash bucket (-1: not finite), the agents bucket by bucket
-    # (cell_start: len buckets + 1) and a cursor per bucket; each agent's least c over the
-    # others, and one agent's partners (scratch)
+    # agent's cell and bucket (-1: not finite), the agents bucket by bucket (cell_start:
+    # len buckets + 2, the last bucket always empty), a cursor per bucket and how cells map to
+    # buckets; each agent's least c over the others, and one agent's partners (scratch)
     cell_x: I64
     cell_y: I64
     cell_b: I64
     cell_start: I64
     cell_cur: I64
     cell_order: I64
+    cell_par: I64
     least: F64
     tmp_b: I64
     tmp_c: F64
@@ -437,9 +438,10 @@ def new_state(arrays: ScenarioArrays, parallel: bool) -> State:
         cell_x=np.zeros(n, dtype=np.int64),
         cell_y=np.zeros(n, dtype=np.int64),
         cell_b=np.zeros(n, dtype=np.int64),
-        cell_start=np.zeros(buckets + 1, dtype=np.int64),
+        cell_start=np.zeros(buckets + 2, dtype=np.int64),
         cell_cur=np.zeros(buckets, dtype=np.int64),
         cell_order=np.zeros(n, dtype=np.int64),
+        cell_par=np.zeros(7, dtype=np.int64),
         least=np.zeros(n, dtype=f),
         tmp_b=np.zeros(n, dtype=np.int64),
         tmp_c=np.zeros(n, dtype=f),

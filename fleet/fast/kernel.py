@@ -17,6 +17,9 @@ the same inputs:
                       monitor's and the radio's per-link counts
   :func:`scan`        the numbers fleet.supervisor.monitor.Monitor.observe computes, and
                       whether the step is *quiet*: one where observe would emit no event
+  :func:`pairs`       its agent pairs, as fleet.core.grid finds them: a cell list rebuilt
+                      at every step (O(N x neighbours), no table of every pair), each
+                      agent's least c made exact by rings of cells (:func:`least_rings`)
   :func:`hypot`       CPython's math.hypot (libm's differs in the last bit now and then)
   :func:`advance`     world.kinematics.step_all (its scalar loop)
 
@@ -1123,18 +1126,31 @@ def _cell(v: float, h: float) -> int:
         q = CELL_CLIP
     elif q < -CELL_CLIP:
         q = -CELL_CLIP
-    return int(math.floor(q))
+    return math.floor(q)
 
 
 @_jit_inline
-def _bucket(cx: int, cy: int, mask: int) -> int:
-    return ((cx * 73856093) ^ (cy * 19349663)) & mask
+def _bucket(par: Any, cx: int, cy: int) -> int:
+    """Cell (cx, cy)'s bucket (``par``: s.cell_par, see :func:`build_cells`): its place in
+    the box of the cells in use when they are few (``par[0]``; the empty bucket ``par[5]``
+    outside it), else a hash of it."""
+    b: int = ((cx * 73856093) ^ (cy * 19349663)) & par[6]
+    if par[0]:
+        rx = cx - par[1]
+        ry = cy - par[2]
+        b = par[5] if rx < 0 or ry < 0 or rx >= par[3] or ry >= par[4] else rx * par[4] + ry
+    return b
 
 
 @_jit_kernel
 def build_cells(s: State, h: float) -> tuple[int, int, int, int, int]:
     """The finite agents in cells of side ``h``, bucket by bucket (each bucket's agents in
-    index order): ``(finite agents, least and largest cell x, least and largest cell y)``."""
+    index order): ``(finite agents, least and largest cell x, least and largest cell y)``.
+
+    The buckets are the cells of the agents' box, row by row, when it has no more cells than
+    there are buckets (a fleet in its disc: neighbouring cells are neighbours in memory), else
+    a hash of the cell. ``s.cell_par``: (box?, cell x and y of its corner, its width and
+    height in cells, the empty bucket, the hash's mask)."""
     px = s.px
     py = s.py
     cell_x = s.cell_x
@@ -1143,33 +1159,45 @@ def build_cells(s: State, h: float) -> tuple[int, int, int, int, int]:
     start = s.cell_start
     cur = s.cell_cur
     order = s.cell_order
+    par = s.cell_par
     nb = cur.shape[0]
-    mask = nb - 1
-    for t in range(nb + 1):
-        start[t] = 0
     nf = 0
     x0 = y0 = 1 << 62
     x1 = y1 = -(1 << 62)
     for i in range(px.shape[0]):
         x = px[i]
         y = py[i]
-        if not (math.isfinite(x) and math.isfinite(y)):
-            cell_b[i] = -1
-            continue
-        cx = _cell(x, h)
-        cy = _cell(y, h)
-        cell_x[i] = cx
-        cell_y[i] = cy
-        b = _bucket(cx, cy, mask)
-        cell_b[i] = b
-        start[b + 1] += 1
-        nf += 1
-        x0 = min(x0, cx)
-        x1 = max(x1, cx)
-        y0 = min(y0, cy)
-        y1 = max(y1, cy)
-    for t in range(nb):
+        cell_b[i] = -1
+        if math.isfinite(x) and math.isfinite(y):
+            cx = _cell(x, h)
+            cy = _cell(y, h)
+            cell_x[i] = cx
+            cell_y[i] = cy
+            cell_b[i] = 0
+            nf += 1
+            x0 = min(x0, cx)
+            x1 = max(x1, cx)
+            y0 = min(y0, cy)
+            y1 = max(y1, cy)
+    wx = x1 - x0 + 1
+    wy = y1 - y0 + 1
+    par[0] = 1 if nf > 0 and wx <= nb and wy <= nb and wx * wy <= nb else 0
+    par[1] = x0
+    par[2] = y0
+    par[3] = wx
+    par[4] = wy
+    par[5] = nb
+    par[6] = nb - 1
+    for t in range(nb + 2):
+        start[t] = 0
+    for i in range(px.shape[0]):
+        if cell_b[i] >= 0:
+            b = _bucket(par, cell_x[i], cell_y[i])
+            cell_b[i] = b
+            start[b + 1] += 1
+    for t in range(nb + 1):
         start[t + 1] += start[t]
+    for t in range(nb):
         cur[t] = start[t]
     for i in range(px.shape[0]):
         b = cell_b[i]
@@ -1221,12 +1249,12 @@ def _partners(m: MonitorArrays, s: State, a: int, thr: float, every: bool) -> in
     cell_y = s.cell_y
     start = s.cell_start
     order = s.cell_order
-    mask = s.cell_cur.shape[0] - 1
+    par = s.cell_par
     for dx in range(-1, 2):
         qx = cell_x[a] + dx
         for dy in range(-1, 2):
             qy = cell_y[a] + dy
-            bk = _bucket(qx, qy, mask)
+            bk = _bucket(par, qx, qy)
             for t in range(start[bk], start[bk + 1]):
                 b = order[t]
                 if b > a and cell_x[b] == qx and cell_y[b] == qy:
@@ -1254,7 +1282,7 @@ def _ring(m: MonitorArrays, s: State, i: int, k: int, best: float) -> float:
     cell_y = s.cell_y
     start = s.cell_start
     order = s.cell_order
-    mask = s.cell_cur.shape[0] - 1
+    par = s.cell_par
     cx = cell_x[i]
     cy = cell_y[i]
     for side in range(4):
@@ -1267,7 +1295,7 @@ def _ring(m: MonitorArrays, s: State, i: int, k: int, best: float) -> float:
             else:
                 qx = cx + (k if side == 2 else -k)
                 qy = cy + e
-            bk = _bucket(qx, qy, mask)
+            bk = _bucket(par, qx, qy)
             for t in range(start[bk], start[bk + 1]):
                 j = order[t]
                 if cell_x[j] == qx and cell_y[j] == qy:
