@@ -67,6 +67,9 @@ class _Heard:
         off = arrays.law.ln_off.tolist()
         jj = arrays.radio.ln_j.tolist()
         self._off = off
+        #: link m's hearing agent's slice is offsets[a]:offsets[a + 1]; link_agent[m] = a
+        self.offsets = off
+        self.link_agent = np.asarray(arrays.radio.ln_i, dtype=np.int64)
         self._links = [
             [(m, ids[jj[m]]) for m in range(off[a], off[a + 1])] for a in range(arrays.n)
         ]
@@ -103,6 +106,23 @@ class _Heard:
             return self.heard(up), self.ages(up, None, r.age[row])
         use = r.use[row].tolist()
         return self.heard(use), self.ages(use, held, r.age[row])
+
+
+def _per_agent_sum(flags: Any, off: Any) -> Any:
+    """Per row, each agent's count of the true ``flags`` of its links (``off[a]:off[a + 1]``,
+    possibly empty)."""
+    cs = np.zeros((flags.shape[0], flags.shape[1] + 1), dtype=np.int64)
+    np.cumsum(flags, axis=1, out=cs[:, 1:])
+    return cs[:, off[1:]] - cs[:, off[:-1]]
+
+
+def _per_agent_max(values: Any, off: Any) -> Any:
+    """Per row, the greatest of each agent's links' ``values`` (-1: an agent with none)."""
+    out = np.full((values.shape[0], off.shape[0] - 1), -1, dtype=np.int64)
+    some = np.flatnonzero(off[1:] > off[:-1])
+    if some.shape[0] and values.shape[1]:
+        out[:, some] = np.maximum.reduceat(values, off[some], axis=1)
+    return out
 
 
 def _commands(r: Rows, row: int) -> list[Command]:
@@ -146,59 +166,95 @@ class _StepWriter:
         self.ids = list(sc.ids)
         self._h = heard
         self._near_c = sc.record.near_c
+        self._off = np.asarray(heard.offsets, dtype=np.int64)
+        self._ln_i = heard.link_agent
 
     def write(self, b: Rows, k0: int, rows: int) -> None:
-        """Rows ``0:rows`` as the quiet steps ``k0, k0 + 1, ...`` (no events)."""
+        """Rows ``0:rows`` as the quiet steps ``k0, k0 + 1, ...`` (no events): as columns
+        straight from the buffers (:meth:`Recorder.write_rows`), a whole Step built only for
+        the rows a sink draws."""
         if rows <= 0:
             return
-        xs = b.x[:rows].tolist()
-        ys = b.y[:rows].tolist()
-        ths = b.theta[:rows].tolist()
-        us = b.u[:rows].tolist()
-        oms = b.omega[:rows].tolist()
-        vs = b.V[:rows].tolist()
-        phis = b.phi[:rows].tolist()
-        sts = b.status[:rows].tolist()
-        ups = b.up[:rows].tolist()
-        # the links used are the links up but on a row with a position held (out of range)
-        held = np.logical_and(b.use[:rows], ~b.up[:rows])
-        held_rows = set(np.flatnonzero(held.any(axis=1)).tolist())
-        crs = b.c_region[:rows].tolist()
-        least = b.least[:rows].tolist()
-        write = self.recorder.write_step
-        dt = self.dt
+        self.recorder.write_rows(self._columns(b, k0, rows), lambda r: self._step(b, k0, r, rows))
+
+    def _columns(self, b: Rows, k0: int, rows: int) -> dict[str, Any]:
+        """The record's columns of rows ``0:rows`` (see :mod:`fleet.record.columns`), copied:
+        the batch keeps them while the buffers are written over."""
+        n = len(self.ids)
+        k = np.arange(k0, k0 + rows, dtype=np.int64)
+        up, use = b.up[:rows], b.use[:rows]
+        held = np.logical_and(use, ~up)  # a position used out of range (held)
+        held_row: Any = held.any(axis=1)
+        used = np.where(held_row[:, None], use, up)
+        heard = _per_agent_sum(used, self._off)
+        # a position delivered now is 0 steps old; an agent's held ones have their ages
+        held_agent: Any = np.greater(_per_agent_sum(held, self._off), 0)
+        age = np.where(held_agent[:, self._ln_i], b.age[:rows], 0)
+        oldest = _per_agent_max(np.where(used, age, -1), self._off)
+        cols: dict[str, Any] = {
+            "k": k,
+            "t": k * self.dt,
+            "rtf": np.full(rows, math.nan),
+            "late": np.full(rows, -1, dtype=np.int64),
+            "x": b.x[:rows].copy(),
+            "y": b.y[:rows].copy(),
+            "theta": b.theta[:rows].copy(),
+            "u": b.u[:rows].copy(),
+            "omega": b.omega[:rows].copy(),
+            "V": b.V[:rows].copy(),
+            "phi": b.phi[:rows].copy(),
+            "status": b.status[:rows].copy(),
+            "stopped": np.zeros((rows, n), dtype=np.uint8),
+            "away": np.zeros((rows, n), dtype=np.uint8),
+            "heard": heard,
+            "oldest": oldest,
+            "min_c_agents": b.least[:rows].copy(),
+            "c_region": b.c_region[:rows].copy(),
+            "errors": [],
+        }
+        lo, hi = int(b.near_off[0]), int(b.near_off[rows])
+        cols["near_n"] = np.diff(b.near_off[: rows + 1])
+        cols["near_a"], cols["near_b"] = b.near_a[lo:hi].copy(), b.near_b[lo:hi].copy()
+        cols["near_c"] = b.near_v[lo:hi].copy()
+        m = b.c_obstacles.shape[1] // n if n else 0
+        co = b.c_obstacles[:rows].reshape(rows, n, m)
+        cols["min_c_obstacles"] = co.min(axis=2) if m else np.full((rows, n), math.inf)
+        rr, aa, mm = np.nonzero(~(co >= self._near_c))
+        cols["near_obstacles_n"] = np.bincount(rr, minlength=rows)
+        cols["near_obstacles_a"], cols["near_obstacles_m"] = aa, mm
+        cols["near_obstacles_c"] = co[rr, aa, mm]
+        return cols
+
+    def _step(self, b: Rows, k0: int, r: int, rows: int) -> Step:
+        """Row ``r`` as a whole Step (with what each agent heard, and the links), for the
+        sinks that draw it."""
+        k = k0 + r
+        held = np.logical_and(b.use[r], ~b.up[r])
         h = self._h
-        for r in range(rows):
-            k = k0 + r
-            up = ups[r]
-            if r in held_rows:
-                use = b.use[r].tolist()
-                heard = h.heard(use)
-                ages = h.ages(use, held[r], b.age[r])
-            else:
-                heard = h.heard(up)
-                ages = h.ages(up, None, b.age[r])
-            m_o, near_o = _obstacles(len(self.ids), self._near_c, b.c_obstacles[r])
-            cmd = list(zip(us[r], oms[r], vs[r], phis[r], sts[r], strict=True))
-            write(
-                Step(
-                    k=k,
-                    t=k * dt,
-                    x=xs[r],
-                    y=ys[r],
-                    theta=ths[r],
-                    cmd=cast(list[Command], cmd),
-                    heard=heard,
-                    links=up,
-                    age_steps=ages,
-                    stopped=[],
-                    min_c_agents=least[r],
-                    min_c_obstacles=m_o,
-                    c_region=crs[r],
-                    near=_near_agents(b, r),
-                    near_obstacles=near_o,
-                )
-            )
+        if held.any():
+            use = b.use[r].tolist()
+            heard, ages = h.heard(use), h.ages(use, held, b.age[r])
+        else:
+            up = b.up[r].tolist()
+            heard, ages = h.heard(up), h.ages(up, None, b.age[r])
+        m_o, near_o = _obstacles(len(self.ids), self._near_c, b.c_obstacles[r])
+        return Step(
+            k=k,
+            t=k * self.dt,
+            x=b.x[r].tolist(),
+            y=b.y[r].tolist(),
+            theta=b.theta[r].tolist(),
+            cmd=_commands(b, r),
+            heard=heard,
+            links=b.up[r].tolist(),
+            age_steps=ages,
+            stopped=[],
+            min_c_agents=b.least[r].tolist(),
+            min_c_obstacles=m_o,
+            c_region=b.c_region[r].tolist(),
+            near=_near_agents(b, r),
+            near_obstacles=near_o,
+        )
 
     def write_checked(
         self,

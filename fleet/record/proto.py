@@ -89,18 +89,25 @@ class Template:
         self.bytes = bytearray(encoded)
         self._buf = np.frombuffer(self.bytes, dtype=np.uint8)
         self.offsets: list[npt.NDArray[np.int64]] = []
+        # one pass over the bytes, not one search a mark: a mark's high byte (its last, little
+        # endian) is one of few, so only the places where such a byte ends 8 are looked up
+        marks = {
+            struct.pack("<d", sentinel(s, i)): (s, i) for s in range(slots) for i in range(items)
+        }
+        found: list[list[list[int]]] = [[[] for _ in range(items)] for _ in range(slots)]
+        high = np.array(sorted({m[7] for m in marks}), dtype=np.uint8)
+        ends: list[int] = (
+            np.flatnonzero(np.isin(self._buf[7:], high)).tolist() if len(encoded) >= 8 else []
+        )
+        for at in ends:
+            hit = marks.get(encoded[at : at + 8])
+            if hit is not None:
+                found[hit[0]][hit[1]].append(at)
         for s in range(slots):
-            per: list[list[int]] = []
+            per = found[s]
             for i in range(items):
-                mark = struct.pack("<d", sentinel(s, i))
-                found: list[int] = []
-                at = encoded.find(mark)
-                while at >= 0:
-                    found.append(at)
-                    at = encoded.find(mark, at + 1)
-                if not found:
+                if not per[i]:
                     raise ValueError(f"slot {s} of item {i}: no sentinel in the template")
-                per.append(found)
             width = len(per[0]) if per else 0
             if any(len(p) != width for p in per):
                 raise ValueError(f"slot {s}: items hold it in different numbers of places")
