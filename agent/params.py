@@ -36,7 +36,7 @@ def paper_params(sc: Scenario, agent_id: int) -> PaperParams:
 
 def law_name(sc: Scenario, agent_id: int) -> tuple[str, str]:
     """The name of the law agent ``agent_id`` runs, and the field that says so."""
-    n = sc.ids.index(agent_id)
+    n = sc.index_of(agent_id)
     own = sc.agents[n].law
     return (own, f"agents[{n}].law") if own is not None else (sc.controller.law, "controller.law")
 
@@ -48,11 +48,7 @@ def law_spec(sc: Scenario, agent_id: int) -> LawSpec:
         hears=tuple(sc.hears(agent_id)),
         dt=sc.run.dt,
         params=paper_params(sc, agent_id),
-        heard_by=tuple(
-            a.id
-            for a in sc.agents
-            if a.id != agent_id and (a.hears == "all" or agent_id in a.hears)
-        ),
+        heard_by=sc.heard_by(agent_id),
         options=sc.controller.safe.model_dump() if law == "safe" else {},
     )
 

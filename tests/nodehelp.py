@@ -5,6 +5,7 @@ fixture that ends whatever a test's launches left running."""
 from __future__ import annotations
 
 import queue
+import shutil
 import signal
 import threading
 from collections.abc import Iterator
@@ -70,3 +71,5 @@ def launches() -> Iterator[list[Launch]]:
                 w.proc.wait(timeout=WAIT_S)
             if w.log_file is not None:
                 w.log_file.close()
+        if la._hub_dir is not None:  # planned, never run: its socket's directory is ours
+            shutil.rmtree(la._hub_dir, ignore_errors=True)

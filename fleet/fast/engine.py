@@ -18,6 +18,7 @@ counts at every step, the kernels count instead, and the driver hands them to th
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable
 from typing import Any, cast
@@ -66,6 +67,9 @@ class _Heard:
         off = arrays.law.ln_off.tolist()
         jj = arrays.radio.ln_j.tolist()
         self._off = off
+        #: link m's hearing agent's slice is offsets[a]:offsets[a + 1]; link_agent[m] = a
+        self.offsets = off
+        self.link_agent = np.asarray(arrays.radio.ln_i, dtype=np.int64)
         self._links = [
             [(m, ids[jj[m]]) for m in range(off[a], off[a + 1])] for a in range(arrays.n)
         ]
@@ -104,10 +108,52 @@ class _Heard:
         return self.heard(use), self.ages(use, held, r.age[row])
 
 
+def _per_agent_sum(flags: Any, off: Any) -> Any:
+    """Per row, each agent's count of the true ``flags`` of its links (``off[a]:off[a + 1]``,
+    possibly empty)."""
+    cs = np.zeros((flags.shape[0], flags.shape[1] + 1), dtype=np.int64)
+    np.cumsum(flags, axis=1, out=cs[:, 1:])
+    return cs[:, off[1:]] - cs[:, off[:-1]]
+
+
+def _per_agent_max(values: Any, off: Any) -> Any:
+    """Per row, the greatest of each agent's links' ``values`` (-1: an agent with none)."""
+    out = np.full((values.shape[0], off.shape[0] - 1), -1, dtype=np.int64)
+    some = np.flatnonzero(off[1:] > off[:-1])
+    if some.shape[0] and values.shape[1]:
+        out[:, some] = np.maximum.reduceat(values, off[some], axis=1)
+    return out
+
+
 def _commands(r: Rows, row: int) -> list[Command]:
     """The commands of row ``row``: (u, omega, V, phi, status) per agent."""
     cols = (r.u[row], r.omega[row], r.V[row], r.phi[row], r.status[row])
     return cast(list[Command], list(zip(*(c.tolist() for c in cols), strict=True)))
+
+
+def _near_agents(b: Rows, r: int) -> list[tuple[int, int, float]]:
+    """Row ``r``'s near agent pairs, as the monitor gives them (sorted by (a, b))."""
+    lo = int(b.near_off[r])
+    hi = int(b.near_off[r + 1])
+    return list(
+        zip(
+            b.near_a[lo:hi].tolist(),
+            b.near_b[lo:hi].tolist(),
+            b.near_v[lo:hi].tolist(),
+            strict=True,
+        )
+    )
+
+
+def _obstacles(n: int, near_c: float, co: Any) -> tuple[list[float], list[tuple[int, int, float]]]:
+    """From a row of every (agent, obstacle) pair's c: per agent its least c over the
+    obstacles, and the near pairs, as the monitor gives them."""
+    k = co.shape[0] // n if n else 0
+    grid = co.reshape(n, k)
+    m_o = grid.min(axis=1) if k else np.full(n, math.inf)
+    ha, hm = np.nonzero(~(grid >= near_c))
+    near_o = list(zip(ha.tolist(), hm.tolist(), grid[ha, hm].tolist(), strict=True))
+    return m_o.tolist(), near_o
 
 
 class _StepWriter:
@@ -119,57 +165,96 @@ class _StepWriter:
         self.dt = sc.run.dt
         self.ids = list(sc.ids)
         self._h = heard
+        self._near_c = sc.record.near_c
+        self._off = np.asarray(heard.offsets, dtype=np.int64)
+        self._ln_i = heard.link_agent
 
     def write(self, b: Rows, k0: int, rows: int) -> None:
-        """Rows ``0:rows`` as the quiet steps ``k0, k0 + 1, ...`` (no events)."""
+        """Rows ``0:rows`` as the quiet steps ``k0, k0 + 1, ...`` (no events): as columns
+        straight from the buffers (:meth:`Recorder.write_rows`), a whole Step built only for
+        the rows a sink draws."""
         if rows <= 0:
             return
-        xs = b.x[:rows].tolist()
-        ys = b.y[:rows].tolist()
-        ths = b.theta[:rows].tolist()
-        us = b.u[:rows].tolist()
-        oms = b.omega[:rows].tolist()
-        vs = b.V[:rows].tolist()
-        phis = b.phi[:rows].tolist()
-        sts = b.status[:rows].tolist()
-        ups = b.up[:rows].tolist()
-        # the links used are the links up but on a row with a position held (out of range)
-        held = np.logical_and(b.use[:rows], ~b.up[:rows])
-        held_rows = set(np.flatnonzero(held.any(axis=1)).tolist())
-        cas = b.c_agents[:rows].tolist()
-        cos = b.c_obstacles[:rows].tolist()
-        crs = b.c_region[:rows].tolist()
-        write = self.recorder.write_step
-        dt = self.dt
+        self.recorder.write_rows(self._columns(b, k0, rows), lambda r: self._step(b, k0, r, rows))
+
+    def _columns(self, b: Rows, k0: int, rows: int) -> dict[str, Any]:
+        """The record's columns of rows ``0:rows`` (see :mod:`fleet.record.columns`), copied:
+        the batch keeps them while the buffers are written over."""
+        n = len(self.ids)
+        k = np.arange(k0, k0 + rows, dtype=np.int64)
+        up, use = b.up[:rows], b.use[:rows]
+        held = np.logical_and(use, ~up)  # a position used out of range (held)
+        held_row: Any = held.any(axis=1)
+        used = np.where(held_row[:, None], use, up)
+        heard = _per_agent_sum(used, self._off)
+        # a position delivered now is 0 steps old; an agent's held ones have their ages
+        held_agent: Any = np.greater(_per_agent_sum(held, self._off), 0)
+        age = np.where(held_agent[:, self._ln_i], b.age[:rows], 0)
+        oldest = _per_agent_max(np.where(used, age, -1), self._off)
+        cols: dict[str, Any] = {
+            "k": k,
+            "t": k * self.dt,
+            "rtf": np.full(rows, math.nan),
+            "late": np.full(rows, -1, dtype=np.int64),
+            "x": b.x[:rows].copy(),
+            "y": b.y[:rows].copy(),
+            "theta": b.theta[:rows].copy(),
+            "u": b.u[:rows].copy(),
+            "omega": b.omega[:rows].copy(),
+            "V": b.V[:rows].copy(),
+            "phi": b.phi[:rows].copy(),
+            "status": b.status[:rows].copy(),
+            "stopped": np.zeros((rows, n), dtype=np.uint8),
+            "away": np.zeros((rows, n), dtype=np.uint8),
+            "heard": heard,
+            "oldest": oldest,
+            "min_c_agents": b.least[:rows].copy(),
+            "c_region": b.c_region[:rows].copy(),
+            "errors": [],
+        }
+        lo, hi = int(b.near_off[0]), int(b.near_off[rows])
+        cols["near_n"] = np.diff(b.near_off[: rows + 1])
+        cols["near_a"], cols["near_b"] = b.near_a[lo:hi].copy(), b.near_b[lo:hi].copy()
+        cols["near_c"] = b.near_v[lo:hi].copy()
+        m = b.c_obstacles.shape[1] // n if n else 0
+        co = b.c_obstacles[:rows].reshape(rows, n, m)
+        cols["min_c_obstacles"] = co.min(axis=2) if m else np.full((rows, n), math.inf)
+        rr, aa, mm = np.nonzero(~(co >= self._near_c))
+        cols["near_obstacles_n"] = np.bincount(rr, minlength=rows)
+        cols["near_obstacles_a"], cols["near_obstacles_m"] = aa, mm
+        cols["near_obstacles_c"] = co[rr, aa, mm]
+        return cols
+
+    def _step(self, b: Rows, k0: int, r: int, rows: int) -> Step:
+        """Row ``r`` as a whole Step (with what each agent heard, and the links), for the
+        sinks that draw it."""
+        k = k0 + r
+        held = np.logical_and(b.use[r], ~b.up[r])
         h = self._h
-        for r in range(rows):
-            k = k0 + r
-            up = ups[r]
-            if r in held_rows:
-                use = b.use[r].tolist()
-                heard = h.heard(use)
-                ages = h.ages(use, held[r], b.age[r])
-            else:
-                heard = h.heard(up)
-                ages = h.ages(up, None, b.age[r])
-            cmd = list(zip(us[r], oms[r], vs[r], phis[r], sts[r], strict=True))
-            write(
-                Step(
-                    k=k,
-                    t=k * dt,
-                    x=xs[r],
-                    y=ys[r],
-                    theta=ths[r],
-                    cmd=cast(list[Command], cmd),
-                    heard=heard,
-                    links=up,
-                    age_steps=ages,
-                    stopped=[],
-                    c_agents=cas[r],
-                    c_obstacles=cos[r],
-                    c_region=crs[r],
-                )
-            )
+        if held.any():
+            use = b.use[r].tolist()
+            heard, ages = h.heard(use), h.ages(use, held, b.age[r])
+        else:
+            up = b.up[r].tolist()
+            heard, ages = h.heard(up), h.ages(up, None, b.age[r])
+        m_o, near_o = _obstacles(len(self.ids), self._near_c, b.c_obstacles[r])
+        return Step(
+            k=k,
+            t=k * self.dt,
+            x=b.x[r].tolist(),
+            y=b.y[r].tolist(),
+            theta=b.theta[r].tolist(),
+            cmd=_commands(b, r),
+            heard=heard,
+            links=b.up[r].tolist(),
+            age_steps=ages,
+            stopped=[],
+            min_c_agents=b.least[r].tolist(),
+            min_c_obstacles=m_o,
+            c_region=b.c_region[r].tolist(),
+            near=_near_agents(b, r),
+            near_obstacles=near_o,
+        )
 
     def write_checked(
         self,
@@ -193,9 +278,11 @@ class _StepWriter:
             links=up,
             age_steps=ages,
             stopped=[],
-            c_agents=check.c_agents,
-            c_obstacles=check.c_obstacles,
+            min_c_agents=check.min_c_agents,
+            min_c_obstacles=check.min_c_obstacles,
             c_region=check.c_region,
+            near=check.near,
+            near_obstacles=check.near_obstacles,
         )
         self.recorder.write_step(step, check.events)
 
@@ -276,6 +363,7 @@ class _FastRun:
                     self.writer.write(self.rows, k_first, rows_used - 1)
                 k = k_at
                 self._observe(k, rows_used - 1)
+                self._room(rows_used - 1)
                 self._progress(k, last)
                 if stop_when_done and self.monitor.all_reached():
                     return k, "all_reached"
@@ -288,6 +376,19 @@ class _FastRun:
                 k = k_at
                 resume = False
                 self._progress(k, last)
+
+    def _room(self, row: int) -> None:
+        """Longer near pairs' buffers when row ``row`` needed more than they hold (the kernel
+        gave that step to the monitor): twice what it needed per row."""
+        b = self.rows
+        need = int(b.near_off[row + 1] - b.near_off[row])
+        if self.rec and int(b.near_off[row + 1]) > b.near_a.shape[0]:
+            cap = max(2 * b.near_a.shape[0], 2 * need * b.x.shape[0] + 64)
+            self.rows = b._replace(
+                near_a=np.zeros(cap, dtype=np.int64),
+                near_b=np.zeros(cap, dtype=np.int64),
+                near_v=np.zeros(cap, dtype=np.float64),
+            )
 
     def _refill_noise(self) -> None:
         s = self.state

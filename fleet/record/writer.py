@@ -8,19 +8,21 @@ written: the live server (:class:`fleet.record.live.LiveServer`) is one. The rec
 neither; :func:`fleet.record.open_recorder` makes the record a run writes, with the sinks its
 scenario asks for.
 
-The writer uses small chunks and flushes periodically, so a killed writer loses at most what
-it wrote since its last flush (``flush_every`` steps, 500 by default); see
-:mod:`fleet.record.reader` for how such a file is read.
+Steps are written in columnar batches (:mod:`fleet.record.columns`), a batch at the latest
+when the file is flushed; the writer uses small chunks and flushes periodically, so a killed
+writer loses at most what it wrote since its last flush (``flush_every`` steps, 500 by
+default); see :mod:`fleet.record.reader` for how such a file is read.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Protocol
+from typing import IO, Any, Protocol
 
+import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from fleet.core.config import Scenario, scenario_to_jsonable
@@ -29,6 +31,7 @@ from fleet.core.wire import (
     Config,
     Event,
     Step,
+    StepBatch,
     Summary,
     encode,
     json_schema,
@@ -36,6 +39,7 @@ from fleet.core.wire import (
     sim_ns,
     to_json,
 )
+from fleet.record.columns import NEAR_COLUMNS, BatchBuilder, batch_steps
 from fleet.record.format import (
     CHANNELS,
     PROFILE,
@@ -43,12 +47,33 @@ from fleet.record.format import (
     RECORD_VERSION,
     TOPIC_CONFIG,
     TOPIC_EVENTS,
-    TOPIC_STEP,
+    TOPIC_STEPS,
     TOPIC_SUMMARY,
 )
 
 #: a message of a sink: its topic, its log time (ns) and its bytes
 Msg = tuple[str, int, bytes]
+
+
+def _split(cols: dict[str, Any], at: int) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A block of rows' columns cut into rows ``[:at]`` and ``[at:]``."""
+    head: dict[str, Any] = {}
+    tail: dict[str, Any] = {}
+    for name, arr in cols.items():
+        if name in NEAR_COLUMNS or name.endswith(("_a", "_b", "_m", "_c")) or name == "errors":
+            continue
+        head[name], tail[name] = arr[:at], arr[at:]
+    for name, (first, second) in NEAR_COLUMNS.items():
+        counts = np.asarray(cols[f"{name}_n"])
+        cut = int(counts[:at].sum())
+        for col in (first, second, "c"):
+            arr = np.asarray(cols[f"{name}_{col}"])
+            head[f"{name}_{col}"], tail[f"{name}_{col}"] = arr[:cut], arr[cut:]
+    k_cut = int(np.asarray(cols["k"])[at]) if at < len(cols["k"]) else None
+    errors = list(cols.get("errors", ()))
+    head["errors"] = [e for e in errors if k_cut is None or e[0] < k_cut]
+    tail["errors"] = [e for e in errors if k_cut is not None and e[0] >= k_cut]
+    return head, tail
 
 
 class SinkChannel(Protocol):
@@ -74,6 +99,10 @@ class Sink(Protocol):
 
     def step(self, step: Step, t_ns: int) -> Sequence[Msg]:
         """The messages due at this step (often none)."""
+        ...
+
+    def wants(self, k: int) -> bool:
+        """Does step k make a message (is :meth:`step` worth a whole step for it)?"""
         ...
 
     def event(self, ev: Event, t_ns: int) -> Sequence[Msg]:
@@ -167,8 +196,10 @@ class Recorder:
                 self._channels[spec.topic] = self._writer.register_channel(
                     spec.topic, spec.message_encoding, sid
                 )
-        self._flush_every = flush_every
+        self._flush_every = max(1, flush_every)
         self._since_flush = 0
+        self._batch_steps = batch_steps(len(self.layout.ids), self._flush_every)
+        self._batch = BatchBuilder(self.layout.ids, [a.proximity for a in sc.agents])
         self._finished = False
         self.steps = 0
         self.last_k = -1
@@ -198,14 +229,15 @@ class Recorder:
         self.finish(reason=reason)
 
     def write_step(self, step: Step, events: Sequence[Event] = ()) -> None:
-        """One step: the poses at ``t`` and the commands applied from ``t`` on."""
+        """One step: the poses at ``t`` and the commands applied from ``t`` on, into the
+        current batch; its events at once."""
         if self._finished:
             return
         if self._tap is not None:
             self._tap.at(step.t)
         t_ns = sim_ns(step.t)
         self._last_t_ns = t_ns
-        self._writer.add_message(self._channels[TOPIC_STEP], t_ns, encode(step), t_ns)
+        self._batch.add(step)
         for ev in events:
             self.write_event(ev)
         for sink in self._sinks:
@@ -213,8 +245,69 @@ class Recorder:
         self.steps += 1
         self.last_k = step.k
         self._since_flush += 1
+        if self._batch.rows >= self._batch_steps or self._since_flush >= self._flush_every:
+            self._write_batch()
         if self._since_flush >= self._flush_every:
             self.flush()
+
+    def write_rows(
+        self,
+        cols: dict[str, Any],
+        step_at: Callable[[int], Step],
+        events: Sequence[Event] = (),
+    ) -> None:
+        """Consecutive steps as arrays (:meth:`BatchBuilder.add_rows` says which), for an
+        engine that computes many steps at once. ``step_at(r)`` is row r as a
+        :class:`~fleet.core.wire.Step` (with what each agent heard and the links): it is asked
+        for only the rows a sink draws (:meth:`Sink.wants`) and the last; ``events`` are
+        written before the rows' sinks' messages (the events of the rows' steps)."""
+        if self._finished:
+            return
+        ks = np.asarray(cols["k"]).tolist()
+        ts = np.asarray(cols["t"]).tolist()
+        n = len(ks)
+        if n == 0:
+            return
+        room = self._flush_every - self._since_flush
+        if n > room:  # a flush falls inside the block: write it in two
+            head, tail = _split(cols, room)
+            self.write_rows(head, step_at, events)
+            self.write_rows(tail, lambda r: step_at(r + room))
+            return
+        self._batch.add_rows(cols)
+        for ev in events:
+            self.write_event(ev)
+        tap = self._tap
+        for r, (k, t) in enumerate(zip(ks, ts, strict=True)):
+            if tap is not None:
+                tap.at(t)
+            t_ns = sim_ns(t)
+            wanted = r == n - 1 or any(sink.wants(k) for sink in self._sinks)
+            if wanted and self._sinks:
+                step = step_at(r)
+                for sink in self._sinks:
+                    self._write_sunk(sink.step(step, t_ns))
+        self._last_t_ns = sim_ns(ts[-1])
+        self.steps += n
+        self.last_k = ks[-1]
+        self._since_flush += n
+        if self._batch.rows >= self._batch_steps or self._since_flush >= self._flush_every:
+            self._write_batch()
+        if self._since_flush >= self._flush_every:
+            self.flush()
+
+    def _write_batch(self) -> None:
+        """The steps batched so far, as one message. Its log time is its last step's: it is
+        written after that step's events and scene, so the file's log times never go back."""
+        if self._batch.rows == 0:
+            return
+        t_ns = self._last_t_ns
+        batch, cols = self._batch.pack()
+        self._writer.add_message(self._channels[TOPIC_STEPS], t_ns, encode(batch), t_ns)
+        self._batch_written(batch, cols)
+
+    def _batch_written(self, batch: StepBatch, cols: dict[str, object]) -> None:
+        """A batch is in the file (a subclass may keep it)."""
 
     def write_event(self, ev: Event) -> None:
         if not self._finished:
@@ -247,16 +340,36 @@ class Recorder:
         )
 
     def flush(self) -> None:
+        """Write the batch so far and flush the file: what a kill can lose ends here."""
         if not self._finished:
+            self._write_batch()
             self._writer.flush()  # type: ignore[no-untyped-call]
             self._since_flush = 0
+
+    def _complete(self, body: Summary) -> None:
+        """The summary's numbers of every step written (those its writer did not set)."""
+        b = self._batch
+        if body.min_c_agents is None:
+            body.min_c_agents = b.lows[0] if b.lows[0] < float("inf") else None
+        if body.min_c_obstacles is None:
+            body.min_c_obstacles = b.lows[1] if b.lows[1] < float("inf") else None
+        if body.min_c_region is None:
+            body.min_c_region = b.lows[2] if b.lows[2] < float("inf") else None
+        if body.nonfinite_c is None and b.nonfinite:
+            body.nonfinite_c = b.nonfinite
+        if b.last is not None and body.t_end is None:
+            body.t_end, fx, fy = b.last
+            body.final_x = [v if v == v and abs(v) != float("inf") else None for v in fx]
+            body.final_y = [v if v == v and abs(v) != float("inf") else None for v in fy]
 
     def finish(self, summary: Summary | None = None, *, reason: str = "completed") -> None:
         """Write the summary and the MCAP index, and close the file. Safe to call twice."""
         if self._finished:
             return
+        self._write_batch()
         body = summary or Summary(steps=self.steps, reason=reason)
         body.steps = self.steps
+        self._complete(body)
         for sink in self._sinks:
             self._write_sunk(sink.last())  # e.g. the last step, drawn
         t_ns = self._last_t_ns

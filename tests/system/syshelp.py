@@ -26,6 +26,7 @@ from mcap.stream_reader import StreamReader
 from fleet.core.config import dumps_toml
 from fleet.core.errors import RecordError
 from fleet.core.wire import Event
+from fleet.record.format import TOPIC_STEPS
 from fleet.record.reader import RecordData, read_record
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -41,22 +42,12 @@ _script = shutil.which("fleet", path=str(Path(sys.executable).parent))
 #: the installed console script (or the module when the script is missing)
 FLEET = [_script] if _script else [sys.executable, "-m", "fleet.cli"]
 
-#: the per-step fields a networked lockstep run must reproduce exactly
-TRAJECTORY_KEYS = (
-    "k",
-    "t",
-    "x",
-    "y",
-    "theta",
-    "cmd",
-    "heard",
-    "age_steps",
-    "stopped",
-    "c_agents",
-    "c_obstacles",
-    "c_region",
-    "links",
-)
+#: the per-step columns a networked lockstep run need not reproduce: its real-time factor
+#: and late commands (and the laws' errors, whose words may differ); every other column of
+#: the record's steps (fleet.record.columns) it must, exactly
+NOT_REPRODUCED = ("rtf", "late", "errors")
+#: the events a lockstep run must reproduce exactly (step, kind, agents, detail, value, ...)
+SAME_EVENTS = ("goal_reached", "violation", "link_drop", "link_restored")
 
 T = TypeVar("T")
 
@@ -293,19 +284,49 @@ def config_copy(src: Path, dst: Path, **sections: Mapping[str, Any]) -> Path:
 # ---- records -------------------------------------------------------------------------------
 
 
-def has_a_step(path: Path) -> bool:
-    """Does the record on disk already hold a /fleet/step message? Reads only that far."""
-    step_channel = None
+def has_a_step(path: Path, raw: bool = False) -> bool:
+    """Does the record on disk already hold a batch of steps (flushed: what a SIGKILL of the
+    supervisor leaves)? With ``raw``, a world's state as the supervisor received it counts
+    too: raw messages are written as they come, where the steps are batched (a short run's
+    first batch is written only at its end). Reads only that far."""
+    wanted: set[int] = set()
     try:
         with open(path, "rb") as f:
             for rec in StreamReader(f).records:
-                if isinstance(rec, Channel) and rec.topic == "/fleet/step":
-                    step_channel = rec.id
-                elif isinstance(rec, Message) and rec.channel_id == step_channel:
+                if isinstance(rec, Channel) and (
+                    rec.topic == TOPIC_STEPS
+                    or (
+                        raw and rec.topic.startswith("/raw/") and rec.topic.endswith("/world/state")
+                    )
+                ):
+                    wanted.add(rec.id)
+                elif isinstance(rec, Message) and rec.channel_id in wanted:
                     return True
     except Exception:
         return False
     return False
+
+
+def world_k(path: Path) -> int | None:
+    """The last step the world had stepped, as the world states the record on disk holds raw
+    say (raw messages are written as they come; the steps are batched), or None (none yet)."""
+    from fleet.core.wire import State, decode
+
+    wanted: set[int] = set()
+    k: int | None = None
+    try:
+        with open(path, "rb") as f:
+            for rec in StreamReader(f).records:
+                if isinstance(rec, Channel) and rec.topic.startswith("/raw/"):
+                    if rec.topic.endswith("/world/state"):
+                        wanted.add(rec.id)
+                elif isinstance(rec, Message) and rec.channel_id in wanted:
+                    msg = decode(rec.data)
+                    if isinstance(msg, State):
+                        k = msg.k if k is None else max(k, msg.k)
+    except Exception:  # a record being written: what it holds so far
+        pass
+    return k
 
 
 def try_read(path: Path) -> RecordData | None:
@@ -321,18 +342,23 @@ def events(rec: RecordData, kind: str) -> list[Event]:
 
 
 def assert_same_run(up: RecordData, sim: RecordData) -> None:
-    """Per-step trajectories identical (==, the same floats), same step count, same
-    goal_reached events."""
+    """Every step column identical (the same floats: poses, commands, how many positions
+    each agent used and the oldest one's age, stopped, each agent's least c over agents,
+    obstacles and c_i0, the near pairs and their c), the same step count, and the same goal,
+    violation and link events (which carry every link's drops and restorations, and what
+    each agent of a violating pair heard)."""
     assert len(up.steps) == len(sim.steps), (
         f"fleet up recorded {len(up.steps)} steps, fleet sim {len(sim.steps)}"
     )
-    for a, b in zip(up.steps, sim.steps, strict=True):
-        for key in TRAJECTORY_KEYS:
-            va, vb = getattr(a, key), getattr(b, key)
-            assert va == vb, f"step {b.k}: {key} differs\n  up : {va!r}\n  sim: {vb!r}"
-    goals_up = [(e.step, e.t, e.agents, e.value) for e in events(up, "goal_reached")]
-    goals_sim = [(e.step, e.t, e.agents, e.value) for e in events(sim, "goal_reached")]
-    assert goals_up == goals_sim
+    diff = up.steps.differences(sim.steps, skip=NOT_REPRODUCED)
+    if diff:
+        name = diff[0]
+        a, b = getattr(up.steps, name, None), getattr(sim.steps, name, None)
+        raise AssertionError(f"{diff} differ; {name}:\n  up : {a!r}\n  sim: {b!r}")
+    for kind in SAME_EVENTS:
+        key_up = [(e.step, e.t, e.agents, e.value, e.detail, e.cause) for e in events(up, kind)]
+        key_sim = [(e.step, e.t, e.agents, e.value, e.detail, e.cause) for e in events(sim, kind)]
+        assert key_up == key_sim, f"{kind} events differ"
 
 
 def raw_topic(run_id: str, key: str) -> str:
