@@ -101,7 +101,12 @@ def test_up_record_holds_every_wire_message(paper_up: UpRun) -> None:
         want[raw_topic(rid, f"agent/{i}/obs")] = steps + 1
         want[raw_topic(rid, f"agent/{i}/cmd")] = steps
         want[raw_topic(rid, f"agent/{i}/stats")] = 1
-    assert rec.raw_counts == want
+    assert {t: n for t, n in rec.raw_counts.items() if t in want} == want
+    # and, at the end, the launcher's word of each process that ended (launcher/exit), as many
+    # as the supervisor was still recording to hear: one an agent at most
+    extra = {t: n for t, n in rec.raw_counts.items() if t not in want}
+    assert set(extra) <= {raw_topic(rid, "launcher/exit")}, extra
+    assert all(n <= len(sc.ids) for n in extra.values()), extra
     assert rec.summary is not None
     assert rec.summary.received == {str(i): {str(j): steps for j in sc.hears(i)} for i in sc.ids}
     assert rec.summary.malformed == {

@@ -54,7 +54,8 @@ def test_bad_flags_are_bad_input_naming_the_flag(argv: list[str], flag: str) -> 
 
 def test_a_client_whose_router_is_down_fails_to_open() -> None:
     port = free_tcp_port()
-    opts = ZenohOptions(connect=(f"tcp/127.0.0.1:{port}",), mode="client")
+    # a short connect timeout: the same failure as after the default 30 s, sooner
+    opts = ZenohOptions(connect=(f"tcp/127.0.0.1:{port}",), mode="client", connect_timeout_ms=2000)
     with pytest.raises(TransportError, match="cannot open"):
         open_session(opts).close()
 
