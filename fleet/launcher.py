@@ -594,16 +594,30 @@ class Launch:
         self._live_status().stop()
         return self._finish()
 
-    def _incomplete(self, steps: int) -> str | None:
-        """Why the record does not hold the whole run, or None when it does."""
+    def _incomplete(self, steps: int, finished: bool = True) -> str | None:
+        """Why the record does not hold the whole run, or None when it does. ``finished``:
+        the record has its summary (the supervisor finished it)."""
         world_k = self.done.k if self.done is not None else None
         if world_k is None and self.finished is not None:
             world_k = self.finished.world_k
         if world_k is None:  # a failed launch says why in its own words
-            return "the world's end never came" if self.phase == Phase.DONE else None
+            if self.phase == Phase.DONE:
+                return "the world's end never came"
+            if not finished and self._world_rc() == 3:
+                # the world ended saying its last step was not confirmed, and its Done was
+                # lost on the way here (this launcher's own link to the hub went for a while)
+                return (
+                    f"it holds {steps} steps and was never finished, and the world exited 3 "
+                    "(the supervisor did not confirm its last step)"
+                )
+            return None
         if steps != world_k + 1:
             return f"it holds {steps} steps, but the world ran {world_k + 1} (0 to {world_k})"
         return None
+
+    def _world_rc(self) -> int | None:
+        """The world's exit code, None while it runs (or was never started)."""
+        return next((w.returncode() for w in self.workers if w.name == "world"), None)
 
     def _finish(self) -> int:
         from fleet.record.reader import read_record
@@ -621,7 +635,7 @@ class Launch:
                 print(f"record: {self.out}")
                 print(render(rep, rec.events))
                 if self.phase in (Phase.DONE, Phase.FAILED):
-                    incomplete = self._incomplete(len(rec.steps))
+                    incomplete = self._incomplete(len(rec.steps), rec.complete)
             except FleetError as err:
                 print(f"fleet up: record {self.out} unreadable: {err}", file=sys.stderr)
                 self.fire(Trigger.FAILED, Failure(f"the record {self.out} is unreadable"))

@@ -331,6 +331,26 @@ def test_check_exits_on_a_worker_that_ended(
     assert la.failure is None, "a worker's exit is reported once"
 
 
+def test_a_world_that_exited_3_with_its_done_lost_leaves_an_unfinished_record_incomplete(
+    launch: Callable[..., Launch],
+) -> None:
+    """The world's Done never reached the launcher (its link to the hub went for a while) and
+    the world exited 3: an unfinished record is incomplete, a finished one is not judged."""
+    la = at(launch(), Phase.RUNNING)
+    w = fake(la, "world", CRASH, code=3)
+    assert exited(w) == 3 and la.done is None and la.finished is None
+    la._check_exits()
+    assert la.phase == Phase.FAILED
+    why = la._incomplete(120, finished=False)
+    assert why is not None and "120 steps and was never finished" in why, why
+    assert "exited 3" in why
+    assert la._incomplete(120, finished=True) is None
+    w2 = at(launch(), Phase.RUNNING)
+    exited(fake(w2, "world", CRASH, code=7))
+    w2._check_exits()
+    assert w2._incomplete(120, finished=False) is None, "only the world's own exit 3 says so"
+
+
 def test_an_agent_crashing_during_the_run_is_reported_and_the_run_goes_on(
     launch: Callable[..., Launch], capsys: pytest.CaptureFixture[str]
 ) -> None:
