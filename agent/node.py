@@ -251,11 +251,13 @@ class AgentNode(RoleNode):
         cmd = Cmd(k=obs.k, id=self.id, cmd=c, heard=list(nbrs), age_steps=ages, error=err)
         data = encode(cmd)
         tag = self.tag(self._role, self._cmd_key, data)
+        # counted before it goes: once the world has it, a stop may end this agent (and report
+        # its steps) before this thread would have come back from the put
+        self.steps += 1
         if tag is None:
             pub.put(data)
         else:
             pub.put(data, attachment=tag)
-        self.steps += 1
 
     def _on_obs_lockstep(self, sample: Any) -> None:
         """Lockstep, in Zenoh's callback thread: decode, control and publish the answer here,

@@ -7,6 +7,9 @@
 * **No loose expected failures.** An ``xfail`` mark without ``strict=True``, or a call to
   ``pytest.xfail`` at run time, is an error at collection: an expected failure that may pass,
   or that a test decides on by itself, can hide any regression that looks like it.
+* **The system tests one at a time.** Under pytest-xdist they form one ``xdist_group``, so
+  that two multi-process runs never compete with each other for the machine (the Docker test,
+  its own group, runs beside them).
 * **No silent skips on CI.** With ``CI`` set (``.ci/run`` sets it), a skipped test is a
   failure that gives the skip's reason: CI's machine has every package of the ``[test]`` extra
   and every tool ``.ci/run`` installs, so a skip there means something is broken. Outside CI a
@@ -178,11 +181,26 @@ def problems_of(item: pytest.Item) -> list[str]:
     return out
 
 
+#: the multi-process system tests: with pytest-xdist (``-n 2 --dist loadgroup``, the README's
+#: test command) they run one after another on one worker, never two at once, while the other
+#: workers take the rest; each runs beside at most one busy worker (their second pass in
+#: .ci/run, beside two CPU hogs, asks more of them). The Docker test (minutes of image build,
+#: its roles in containers) is a group of its own, so that it runs beside them, not after.
+SYSTEM = os.path.join(TESTS, "system")
+SYSTEM_GROUP = "system"
+DOCKER = os.path.join(SYSTEM, "test_docker.py")
+DOCKER_GROUP = "docker"
+
+
 def pytest_collection_modifyitems(
     session: pytest.Session, config: pytest.Config, items: list[pytest.Item]
 ) -> None:
     bad = []
     for item in items:
+        if str(item.path) == DOCKER:
+            item.add_marker(pytest.mark.xdist_group(DOCKER_GROUP))
+        elif str(item.path).startswith(SYSTEM + os.sep):
+            item.add_marker(pytest.mark.xdist_group(SYSTEM_GROUP))
         for why in problems_of(item):
             bad.append(f"{item.nodeid}: {why}")
     if bad:

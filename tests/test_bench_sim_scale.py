@@ -18,6 +18,26 @@ FIGURE = re.compile(
     r"(?P<goal>[\d,.]+); ratio (?P<ratio>[\d.e+-]+) \((?P<met>met|not met)\)"
 )
 
+#: a rate the bench could not tell from the noise (the long horizon no longer than the short)
+NOISE = re.compile(
+    r"^  (?P<label>.+?): not run \(the long horizon took no longer than the short: below the "
+    r"noise; "
+)
+#: every case's label, in the order printed
+WANT = [
+    "paper, recorded with the default channels (20 s - 5 s horizon), --engine auto",
+    "paper, recorded with the default channels (20 s - 5 s horizon), --engine scalar",
+    "N = 60, every follower hears all, recorded",
+    "N = 300, each follower hears 8, 3 obstacles, recorded",
+    "N = 300: peak RSS",
+    "N = 300: start-up to step 0",
+    "8 runs of 0.5 s, fleet sweep --jobs 2",
+    "fleet sim configs/paper.toml, right after install",
+    "fleet sim configs/paper.toml, again",
+]
+#: the cases that are rates (long minus short horizon)
+RATES = set(WANT[:4])
+
 
 @pytest.mark.timeout(600)
 def test_every_case_runs_quick_and_prints_its_figure_goal_and_ratio(
@@ -27,19 +47,13 @@ def test_every_case_runs_quick_and_prints_its_figure_goal_and_ratio(
     out = capsys.readouterr().out
     assert out.startswith("machine: ") and "load average" in out and "scipy" in out
     figures = {m["label"]: m for line in out.splitlines() if (m := FIGURE.match(line))}
-    assert "not run" not in out, out
-    want = [
-        "paper, recorded with the default channels (20 s - 5 s horizon), --engine auto",
-        "paper, recorded with the default channels (20 s - 5 s horizon), --engine scalar",
-        "N = 60, every follower hears all, recorded",
-        "N = 300, each follower hears 8, 3 obstacles, recorded",
-        "N = 300: peak RSS",
-        "N = 300: start-up to step 0",
-        "8 runs of 0.5 s, fleet sweep --jobs 2",
-        "fleet sim configs/paper.toml, right after install",
-        "fleet sim configs/paper.toml, again",
-    ]
-    assert list(figures) == want, out
+    # a rate is long minus short horizon: on a busy machine (the suite's other worker) the
+    # difference can drown in the noise, and the bench says so instead of printing a figure;
+    # that is the only "not run" allowed (a command that failed or was capped is another)
+    noise = [m["label"] for line in out.splitlines() if (m := NOISE.match(line))]
+    assert out.count("not run") == len(noise) and set(noise) <= RATES, out
+    printed = [m["label"] for ln in out.splitlines() if (m := FIGURE.match(ln) or NOISE.match(ln))]
+    assert printed == WANT, out
     for m in figures.values():
         value, goal = float(m["value"].replace(",", "")), float(m["goal"].replace(",", ""))
         ratio = value / goal if m["sign"] == ">=" else goal / value

@@ -391,7 +391,9 @@ def test_stop_all_tells_the_world_first_then_terms_then_kills_a_worker_ignoring_
     monkeypatch.setattr(fleet.launcher, "GRACE_S", 1.0)
     monkeypatch.setattr(fleet.launcher, "KILL_AFTER_S", 1.0)
     mark = tmp_path / "world-ended"
-    la = at(launch(), Phase.INTERRUPTED)  # Ctrl-C during the run
+    # the launcher's grace is the longer of GRACE_S and rejoin_timeout + 5 s (what the others
+    # take to see a world gone for good): both short here
+    la = at(launch(rejoin_timeout=1.5), Phase.INTERRUPTED)  # Ctrl-C during the run
     world = fake(la, "world", WORLD_ENDS_ON_TERM, mark=str(mark))
     follower = fake(la, "agent 1", AGENT_FOLLOWS_WORLD, mark=str(mark))
     stubborn = fake(la, "agent 2", IGNORE_TERM)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -365,11 +366,21 @@ def raw_topic(run_id: str, key: str) -> str:
     return f"/raw/fleet/{run_id}/{key}"
 
 
+#: the first line of a hang report (faulthandler's dump of every thread, fleet.net.role.HangReport)
+HANG_REPORT = re.compile(r"^Timeout \(\d+:\d\d:\d\d\)!")
+
+
 def log_tails(log_dir: Path, lines: int = 12) -> str:
+    """The last ``lines`` of each log of a run; a log with a hang report in it gives the
+    report's Python stacks too, whole, however far up they are (they say where a stall was)."""
     out = []
     for p in sorted(log_dir.glob("*.log")) if log_dir.is_dir() else []:
-        text = p.read_text(encoding="utf-8", errors="replace").splitlines()[-lines:]
-        out.append(f"--- {p.name} ---\n" + "\n".join(text))
+        text = p.read_text(encoding="utf-8", errors="replace").splitlines()
+        hang = [n for n, ln in enumerate(text) if HANG_REPORT.match(ln)]
+        if hang and hang[0] < len(text) - lines:
+            stacks = text[hang[0] : min(hang[0] + 80, len(text) - lines)]
+            out.append(f"--- {p.name}: its hang report ---\n" + "\n".join(stacks))
+        out.append(f"--- {p.name} ---\n" + "\n".join(text[-lines:]))
     return "\n".join(out)
 
 

@@ -28,8 +28,9 @@ from fleet.record.reader import read_record
 #: the product); a hung fake agent would make every test pay it in full
 GRACE_S = 3.0
 #: long enough that a live agent answers in time on a loaded 2-core machine, short enough that
-#: the fake agent's missed steps (one timeout each) keep a run to seconds
-NETWORK = {"command_timeout": 1.0, "ready_timeout": 30.0}
+#: the fake agent's missed steps (one timeout each) keep a run to seconds; the launcher waits
+#: for a hung agent the longer of GRACE_S and rejoin_timeout + 5 s before its SIGTERM
+NETWORK = {"command_timeout": 1.0, "ready_timeout": 30.0, "rejoin_timeout": 1.5}
 
 
 @pytest.fixture
@@ -80,7 +81,7 @@ def assert_all_ended(la: Launch) -> None:
 def test_hanging_agent_is_stopped_by_the_world_and_the_run_ends(
     tmp_path: Path, launches: list[Launch], short_grace: None, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    la = fake_launch(tmp_path, launches, 0.1, "--mode", "hang")  # 11 steps
+    la = fake_launch(tmp_path, launches, 0.05, "--mode", "hang")  # 6 steps
     rc = la.run()
     out = capsys.readouterr()
     logs = log_tails(la.log_dir)

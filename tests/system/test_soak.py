@@ -20,8 +20,9 @@ from syshelp import is_gone
 from bench import netns, soak
 from fleet.record.reader import read_record
 
-#: the seed draws a freeze (a fleet up run) and a host cut (a hosts run) sure to drop a session
-RUNS, HORIZON, SEED = 4, 5.0, 17
+#: the seed draws a fleet up run with a partition, a kill, a blackout and a freeze past the
+#: lease, and a hosts run with a host cut sure to drop a session (bench/soak.py runs hundreds)
+RUNS, HORIZON, SEED = 2, 5.0, 2
 #: a cut or a freeze this long always outlasts the lease (1 s): the session drops; and over
 #: this long before the end, the process has time to come back
 SURE_DROP_S, BACK_S = 2.0, 1.5
