@@ -60,6 +60,7 @@ from fleet.core.wire import (
     check_run_id,
     encode,
 )
+from fleet.net.role import new_inbox
 from fleet.net.session import ZenohOptions, free_tcp_port, open_session
 from fleet.record.writer import check_writable, default_record_path, make_parent
 from fleet.status import RunStatus
@@ -168,7 +169,8 @@ class Launch:
     done: Done | None = None
     finished: Finished | None = None
     _reported: set[str] = field(default_factory=set)
-    _inbox: queue.SimpleQueue[tuple[str, bytes]] = field(default_factory=queue.SimpleQueue)
+    #: never a SimpleQueue: see fleet.net.role.new_inbox
+    _inbox: queue.Queue[tuple[str, bytes]] = field(default_factory=new_inbox)
     _seen: set[str] = field(default_factory=set)
     _last_activity: float = 0.0
     #: workers killed or frozen on purpose ([[faults]]), and those that died otherwise

@@ -361,11 +361,12 @@ class WorldNode(RoleNode):
                 self._handle(ev)  # a command this early is stale: dropped
         self._roll_call(k)
 
-    def _send(self, pub: Any, role: str, key: str, data: bytes) -> None:
-        """Publish ``data`` for ``role`` on ``key``; with --secure, with its origin tag. A put
-        that Zenoh held for more than :data:`SLOW_PUT_S` is logged, with the key and the time."""
+    def _send(self, pub: Any, role: str, key: str, data: bytes, tagged: bool = True) -> None:
+        """Publish ``data`` for ``role`` on ``key``; with --secure, with its origin tag (unless
+        not ``tagged``). A put that Zenoh held for more than :data:`SLOW_PUT_S` is logged, with
+        the key and the time."""
         t0 = time.monotonic()
-        if self.origin is None:
+        if self.origin is None or not tagged:
             pub.put(data)
         else:
             pub.put(data, attachment=self.origin.tag(role, key, data))
@@ -577,7 +578,7 @@ class WorldNode(RoleNode):
         on (killed: for good; frozen: until its thaw)."""
         for act in self.faults.actions(k):
             req = FaultReq(k=k, fault=act.fault, action=act.action, agent=act.agent)
-            self._pub_fault.put(encode(req))
+            self._send(self._pub_fault, "fleet up", self.keys.fault_req, encode(req), tagged=False)
             self.log.warning(
                 "step %d: faults[%d]: %s agent %d", k, act.fault, act.action, act.agent
             )

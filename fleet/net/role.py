@@ -197,6 +197,21 @@ def native_threads(idle: float, pid: int | str = "self", frames: int = 6) -> str
     return "\n".join(out) + "\n"
 
 
+def new_inbox() -> queue.Queue[Any]:
+    """A process's inbox: ``queue.Queue``, never ``queue.SimpleQueue``. On CPython 3.11,
+    ``SimpleQueue.get(timeout=...)`` re-computes its timeout after a wake-up that found the
+    queue empty (its lock left free by an earlier get, or a signal handler run in the middle
+    of the wait) and waits again; if the deadline has passed by then, the timeout is negative,
+    and a negative timeout means for ever: until the next put. A realtime world waits with
+    timeouts of microseconds, hundreds of times a second, so a preemption of a millisecond at
+    the wrong point was enough: gdb on a world stalled for 42 s showed
+    ``PyThread_acquire_lock_timed(..., microseconds=-1472)`` under ``SimpleQueue.get``, while
+    the agents, waiting for its next observation, put nothing. ``Queue.get`` waits on a
+    condition whose lock checks its deadline (tests/fleet/net/test_role.py shows the signal
+    case)."""
+    return queue.Queue()
+
+
 class RoleNode:
     """The shared frame of a role process; see the module docstring."""
 
@@ -207,7 +222,7 @@ class RoleNode:
         self.keys = keys
         self.opts = opts
         self.log = logging.getLogger(name)
-        self.inbox: queue.SimpleQueue[InboxEvent] = queue.SimpleQueue()
+        self.inbox: queue.Queue[InboxEvent] = new_inbox()
         self.malformed = 0
         self.stop_signal: int | None = None
         #: ``--secure``: the origin keys this role tags with and checks by (None: no tags)

@@ -7,6 +7,7 @@ report is on its stderr, and a cancelled report is shown gone by its watchdog th
 from __future__ import annotations
 
 import queue
+import signal
 import subprocess
 import sys
 import textwrap
@@ -154,3 +155,38 @@ def test_native_threads_names_each_thread_its_state_and_where_it_sleeps() -> Non
 def test_a_limit_that_is_not_positive_is_refused() -> None:
     with pytest.raises(ValueError, match="limit"):
         HangReport(0.0)
+
+
+# ---- the inbox: a wait that ends at its deadline, whatever interrupts it ----------------------
+
+
+def test_an_inbox_wait_interrupted_by_a_slow_signal_handler_still_ends_at_its_deadline() -> None:
+    """A signal whose handler outlasts the wait's deadline lands in the middle of the wait.
+    CPython 3.11's ``SimpleQueue.get(timeout=...)`` then waits again with a negative timeout,
+    which means for ever (here: until the put 10 s later; in a world, 42 s until the agents
+    gave up). The role's inbox (``new_inbox``) ends the wait: Empty, and the late put is left
+    for the next get."""
+    from fleet.net.role import new_inbox
+
+    inbox = new_inbox()
+    main = threading.main_thread().ident
+    assert main is not None and threading.current_thread().ident == main
+    handled = threading.Event()
+
+    def slow_handler(signum: int, frame: object) -> None:
+        handled.wait(0.5)  # a handler that takes longer than the wait had left
+        handled.set()
+
+    previous = signal.signal(signal.SIGUSR1, slow_handler)
+    interrupt = threading.Timer(0.01, signal.pthread_kill, (main, signal.SIGUSR1))
+    late = threading.Timer(10.0, inbox.put, ("late",))
+    try:
+        interrupt.start()
+        late.start()
+        with pytest.raises(queue.Empty):
+            inbox.get(timeout=0.2)
+        assert handled.is_set(), "the signal never came: the wait was not interrupted"
+    finally:
+        interrupt.cancel()
+        late.cancel()
+        signal.signal(signal.SIGUSR1, previous)
