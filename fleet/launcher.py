@@ -596,12 +596,19 @@ class Launch:
         self._live_status().stop()
         return self._finish()
 
-    def _incomplete(self, steps: int, finished: bool = True) -> str | None:
+    def _incomplete(
+        self, steps: int, finished: bool = True, summary_k: int | None = None
+    ) -> str | None:
         """Why the record does not hold the whole run, or None when it does. ``finished``:
-        the record has its summary (the supervisor finished it)."""
+        the record has its summary (the supervisor finished it); ``summary_k``: the world's
+        last step as that summary has it (the supervisor heard the world's end), which stands
+        in for the world's Done and the supervisor's Finished when both were lost on the way
+        here (this launcher's own link to the hub went for a while, on a loaded machine)."""
         world_k = self.done.k if self.done is not None else None
         if world_k is None and self.finished is not None:
             world_k = self.finished.world_k
+        if world_k is None and finished:
+            world_k = summary_k
         if world_k is None:  # a failed launch says why in its own words
             if self.phase == Phase.DONE:
                 return "the world's end never came"
@@ -637,7 +644,8 @@ class Launch:
                 print(f"record: {self.out}")
                 print(render(rep, rec.events))
                 if self.phase in (Phase.DONE, Phase.FAILED):
-                    incomplete = self._incomplete(len(rec.steps), rec.complete)
+                    summary_k = rec.summary.world_k if rec.summary is not None else None
+                    incomplete = self._incomplete(len(rec.steps), rec.complete, summary_k)
             except FleetError as err:
                 print(f"fleet up: record {self.out} unreadable: {err}", file=sys.stderr)
                 self.fire(Trigger.FAILED, Failure(f"the record {self.out} is unreadable"))

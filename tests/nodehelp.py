@@ -23,7 +23,7 @@ WAIT_S = 10.0
 
 
 @contextmanager
-def node_thread(node: RoleNode, out: queue.SimpleQueue[Any], name: str) -> Iterator[None]:
+def node_thread(node: RoleNode, out: queue.Queue[Any], name: str) -> Iterator[None]:
     """``node.run()`` in a thread; its return (``("rc", code)``) or exception
     (``("error", err)``) goes to ``out``. On the way out an unfinished node is stopped (as by
     SIGTERM) and joined."""

@@ -66,7 +66,7 @@ class FakeWorld:
         import zenoh
 
         self.s = s
-        self.q: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self.q: queue.Queue[tuple[str, Any]] = queue.Queue()
         self._held: list[tuple[str, Any]] = []
         s.declare_subscriber(KEYS.cmd(ID), lambda x: self.q.put(("cmd", x.payload.to_bytes())))
         s.declare_subscriber(KEYS.stats(ID), lambda x: self.q.put(("stats", x.payload.to_bytes())))

@@ -172,6 +172,7 @@ def at(la: Launch, phase: Phase) -> Launch:
         Phase.STARTING: [],
         Phase.RUNNING: [Trigger.READY],
         Phase.STOPPING: [Trigger.READY, Trigger.WORLD_ENDED],
+        Phase.DONE: [Trigger.READY, Trigger.WORLD_ENDED, Trigger.STOPPED],
         Phase.INTERRUPTED: [Trigger.READY, Trigger.INTERRUPT],
         Phase.FAILED: [Trigger.READY, Trigger.FAILED],
     }[phase]
@@ -351,6 +352,22 @@ def test_a_world_that_exited_3_with_its_done_lost_leaves_an_unfinished_record_in
     assert w2._incomplete(120, finished=False) is None, "only the world's own exit 3 says so"
 
 
+def test_a_finished_record_says_where_the_world_ended_when_done_and_finished_were_lost(
+    launch: Callable[..., Launch],
+) -> None:
+    """Neither the world's Done nor the supervisor's Finished reached the launcher (its own
+    link to the hub went): the finished record's summary says where the world ended, and the
+    record is judged by it."""
+    la = at(launch(), Phase.DONE)
+    assert la.done is None and la.finished is None
+    assert la._incomplete(2501, finished=True) == "the world's end never came"
+    assert la._incomplete(2501, finished=True, summary_k=2500) is None
+    why = la._incomplete(2400, finished=True, summary_k=2500)
+    assert why == "it holds 2400 steps, but the world ran 2501 (0 to 2500)", why
+    # an unfinished record has no summary to go by
+    assert la._incomplete(2501, finished=False, summary_k=2500) == "the world's end never came"
+
+
 def test_an_agent_crashing_during_the_run_is_reported_and_the_run_goes_on(
     launch: Callable[..., Launch], capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -468,7 +485,7 @@ class Hub:
     def __init__(self, la: Launch, world: Any, client: Any) -> None:
         self.la, self.world, self.client = la, world, client
         self.keys = Keys(la.run_id)
-        self.acks: queue.SimpleQueue[FaultAck] = queue.SimpleQueue()
+        self.acks: queue.Queue[FaultAck] = queue.Queue()
         self.tokens: list[Any] = []
         la._session = client
 

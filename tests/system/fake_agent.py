@@ -47,7 +47,7 @@ def main() -> int:
     p.add_argument("--code", type=int, default=7, help="exit code of a crash")
     a = p.parse_args()
     keys = Keys(a.run_id)
-    poses: queue.SimpleQueue[int] = queue.SimpleQueue()
+    poses: queue.Queue[int] = queue.Queue()
 
     def on_pose(sample: Any) -> None:
         poses.put(1)  # enqueue only: no zenoh calls, no blocking in a callback

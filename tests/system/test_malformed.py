@@ -317,7 +317,7 @@ class Tap:
         self.keys = keys
         self.procs = procs
         opts = ZenohOptions(connect=(endpoint,), mode="client")
-        self.q: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self.q: queue.Queue[tuple[str, Any]] = queue.Queue()
         self.tokens: set[str] = set()
         self.last: State | None = None  # the world's latest state
         self.stopped: dict[int, list[int]] = {}  # step -> agents the world stopped in it

@@ -115,7 +115,7 @@ class Peer:
         from fleet.net.session import open_session
 
         self.s = open_session(opts)
-        self.q: queue.SimpleQueue[tuple[str, str, bytes]] = queue.SimpleQueue()
+        self.q: queue.Queue[tuple[str, str, bytes]] = queue.Queue()
         self._keep: list[Any] = []
 
     def listen(self, key: str) -> None:

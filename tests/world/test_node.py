@@ -132,7 +132,7 @@ def fill(node: WorldNode, *events: Any) -> None:
 
 def capture(puts: list[tuple[str, bytes]]) -> list[Any]:
     """Real Zenoh samples of these puts (in order), as a subscriber's callback gets them."""
-    got: queue.SimpleQueue[Any] = queue.SimpleQueue()
+    got: queue.Queue[Any] = queue.Queue()
     with open_session(ZenohOptions()) as s:
         s.declare_subscriber(KEYS.cmd_all, got.put)
         for key, data in puts:
@@ -234,7 +234,7 @@ def test_a_stop_request_interrupts_the_world() -> None:
 
 
 def test_the_collector_sorts_commands_and_wakes_the_world_once_all_have_answered() -> None:
-    inbox: queue.SimpleQueue[Any] = queue.SimpleQueue()
+    inbox: queue.Queue[Any] = queue.Queue()
     col = _Collector({KEYS.cmd(i): i for i in IDS}, inbox)
     samples = capture(
         [
@@ -266,7 +266,7 @@ def test_the_collector_sorts_commands_and_wakes_the_world_once_all_have_answered
 
 
 def test_the_collector_retargets_and_a_taken_step_wakes_no_one() -> None:
-    inbox: queue.SimpleQueue[Any] = queue.SimpleQueue()
+    inbox: queue.Queue[Any] = queue.Queue()
     col = _Collector({KEYS.cmd(i): i for i in IDS}, inbox)
     s1, s2, s1_next = capture(
         [
@@ -425,7 +425,7 @@ SENTINEL = b"sentinel"
 def publishing(w: WorldNode) -> Iterator[Callable[[int], list[tuple[str, Any]]]]:
     """A session for the world node's publishers (as run() declares them), and a reader of
     what it sends on the fault and observation keys: ``read(n)`` waits for the next ``n``."""
-    got: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+    got: queue.Queue[tuple[str, bytes]] = queue.Queue()
 
     def read(n: int) -> list[tuple[str, Any]]:
         out = []
@@ -526,7 +526,7 @@ def play(
     ``leave`` may name an agent whose liveliness token goes instead of its answer (and then,
     with ``exited``, the launcher says its process ended with that code), and ``back``, at a
     state, one whose token comes back."""
-    q: queue.SimpleQueue[Any] = queue.SimpleQueue()
+    q: queue.Queue[Any] = queue.Queue()
     seen = Seen()
     with node_thread(node, q, "world"), open_session(client(port)) as s:
 
@@ -748,8 +748,8 @@ def test_realtime_stops_an_agent_whose_command_is_stale() -> None:
 def test_run_raises_a_launch_error_when_an_agent_never_comes() -> None:
     port = free_tcp_port()
     node = world(scenario(ready_timeout=0.5), expect_supervisor=False, opts=hub(port))
-    q: queue.SimpleQueue[Any] = queue.SimpleQueue()
-    done: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+    q: queue.Queue[Any] = queue.Queue()
+    done: queue.Queue[bytes] = queue.Queue()
     with node_thread(node, q, "world"), open_session(client(port)) as s:
         s.declare_subscriber(KEYS.done, lambda x: done.put(x.payload.to_bytes()))
         _tokens = [s.liveliness().declare_token(KEYS.alive_agent(i)) for i in (1, 2)]

@@ -137,7 +137,7 @@ def wait_until(what: str, cond: Callable[[], bool]) -> None:
 class Said:
     """Everything the supervisor said over Zenoh, in the order it came."""
 
-    inbox: queue.SimpleQueue[tuple[str, WireMessage]] = field(default_factory=queue.SimpleQueue)
+    inbox: queue.Queue[tuple[str, WireMessage]] = field(default_factory=queue.Queue)
     seen: list[tuple[str, WireMessage]] = field(default_factory=list)
 
     def wait(self, kind: type[M], pred: Callable[[M], bool] = lambda m: True) -> M:
