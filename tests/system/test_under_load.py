@@ -6,11 +6,10 @@ import re
 import signal
 import subprocess
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from syshelp import wait_for
 
 from bench.common import ROOT, alive
 
@@ -22,14 +21,6 @@ def test_waits():
     time.sleep(120)
     assert False, "never stopped"
 """
-
-
-def wait_for(what: str, cond: Callable[[], bool], deadline_s: float) -> None:
-    end = time.monotonic() + deadline_s
-    while not cond():
-        if time.monotonic() > end:
-            raise AssertionError(f"{what}: not within {deadline_s} s")
-        time.sleep(0.05)  # polling a condition with a deadline
 
 
 @pytest.mark.timeout(120)
