@@ -21,6 +21,7 @@ the law's constants are made from the very :class:`~agent.lbf.PaperParams` each 
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -31,6 +32,7 @@ import numpy.typing as npt
 from agent.lbf import PHI_DOT_MODES, PaperParams
 from agent.params import paper_params
 from fleet.core.config import Scenario
+from world.radio import LinkParams, default_params, link_params, link_stream
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -44,11 +46,12 @@ def unsupported(sc: Scenario, numba: bool) -> str | None:
     """The first option of ``sc`` the fast engine does not implement (with numba, or with
     numpy alone), named as in the TOML file, or None when it runs the whole scenario.
 
-    The fast engine's radio is the perfect one (world/radio.py with nothing between the range
-    filter and the receiver: every link in range delivers its position now); the agents'
-    neighbour memory (agent/memory.py) it does implement."""
-    if sc.links.active:
-        return "[links] (the link model)"
+    The fast engine's radio is world/radio.py's with numba: the perfect one, or the link model
+    (loss, bursts, distance loss, delay and jitter, per-link overrides, on each link's own
+    MT19937 stream); numpy alone runs the perfect radio only. The agents' neighbour memory
+    (agent/memory.py) both implement."""
+    if sc.links.active and not numba:
+        return "[links] (the link model) without numba"
     if sc.faults:
         return "[[faults]]"
     laws = {sc.controller.law} | {a.law for a in sc.agents if a.law is not None}
@@ -91,15 +94,30 @@ class LawArrays(NamedTuple):
     e_v: float  # 1/delta
 
 
+#: no values (the link model's arrays of a radio without it; never written)
+_NONE: F64 = np.zeros(0, dtype=np.float64)
+
+
 class RadioArrays(NamedTuple):
     """The allowed links i <- j in RangeFilter order (grouped by hearer, as LawArrays' links),
-    the range filter's (2 R0)^2, the sensing noise and the neighbour memory's timeout."""
+    the range filter's (2 R0)^2, the sensing noise and the neighbour memory's timeout; with
+    the link model (``model``), each link's parameters as world.radio.LinkParams has them
+    (``lp_*``, empty without it) and the range 2 R0 the distance loss is taken over."""
 
     ln_i: I64
     ln_j: I64
     r2: float
     noise: float  # [sensing] position_noise
     timeout: float  # [network] neighbour_timeout
+    model: bool = False  # [links] is active: world.radio.Radio's _fate for every message
+    wr: float = 0.0  # 2 R0
+    lp_latency: F64 = _NONE
+    lp_jitter: F64 = _NONE
+    lp_loss: F64 = _NONE
+    lp_bad: F64 = _NONE  # LinkParams.p_bad
+    lp_good: F64 = _NONE  # LinkParams.p_good
+    lp_edge: F64 = _NONE  # edge_loss
+    lp_start: F64 = _NONE  # edge_start
 
 
 class MonitorArrays(NamedTuple):
@@ -150,14 +168,32 @@ class State(NamedTuple):
     hy: F64
     nbuf: F64
     npos: I64
-    # the neighbour memory, per link: used now, the time of the last delivery (NaN: none
-    # yet), and the run's counts (the monitor's age statistics, the radio's messages)
+    # the neighbour memory, per link: used now, the send time of the newest position
+    # delivered (NaN: none yet), and the run's counts (the monitor's age statistics, the
+    # radio's messages: sent, delivered and lost, as world.radio.LinkCounts)
     use: Bools
     mem_t: F64
     age_sum: I64  # in steps
     age_n: I64
     age_max: I64
     sent: I64
+    delivered: I64
+    lost: I64
+    # the link model (empty without it): each link's MT19937 stream (world.radio.link_stream's
+    # state: 624 words and the index of the next), its Gilbert-Elliott state, and the messages
+    # in flight, in the order they were sent (pd_len[0] of them): arrival step, link, the
+    # position and the step it was sent
+    mt: I64
+    mti: I64
+    bad: Bools
+    pd_k: I64
+    pd_n: I64
+    pd_x: F64
+    pd_y: F64
+    pd_ks: I64
+    pd_len: I64
+    # the link model: each link's state as the monitor keeps it (kernel.links_quiet)
+    lstate: I64
     # the monitor: the links up and the goals reached at the last step observed, the quiet
     # steps' minima, the constraints violated at the last step computed (its violated set)
     prev_up: Bools
@@ -324,13 +360,41 @@ def radio_arrays(sc: Scenario) -> RadioArrays:
         ln_i.append(index[i])
         ln_j.append(index[j])
     wr = 2.0 * sc.region.R0
+    model = sc.links.active
+    lp: list[LinkParams] = []
+    if model:
+        base = default_params(sc.links)
+        special = link_params(sc.links)
+        lp = [special.get(pair, base) for pair in sc.hearing_pairs()]
     return RadioArrays(
         ln_i=_i(ln_i),
         ln_j=_i(ln_j),
         r2=wr * wr,
         noise=sc.sensing.position_noise,
         timeout=sc.network.neighbour_timeout,
+        model=model,
+        wr=wr,
+        lp_latency=_f([p.latency for p in lp]),
+        lp_jitter=_f([p.jitter for p in lp]),
+        lp_loss=_f([p.loss for p in lp]),
+        lp_bad=_f([p.p_bad for p in lp]),
+        lp_good=_f([p.p_good for p in lp]),
+        lp_edge=_f([p.edge_loss for p in lp]),
+        lp_start=_f([p.edge_start for p in lp]),
     )
+
+
+def link_streams(sc: Scenario) -> I64:
+    """Every allowed link's world.radio.link_stream, as its state: one row of 625 (the 624
+    words of MT19937 and the index of the next), in link order."""
+    pairs = list(sc.hearing_pairs())
+    seed = sc.run.seed
+    words = itertools.chain.from_iterable(link_stream(seed, i, j).getstate()[1] for i, j in pairs)
+    return np.fromiter(words, dtype=np.int64, count=625 * len(pairs)).reshape(len(pairs), 625)
+
+
+#: the link model's messages in flight to start with, per link (the driver makes room for more)
+IN_FLIGHT_PER_LINK = 4
 
 
 def monitor_arrays(sc: Scenario) -> MonitorArrays:
@@ -395,10 +459,16 @@ def row_values(arrays: ScenarioArrays) -> int:
     return int(9 * arrays.n + 3 * n_links(arrays) + NEAR_PER_AGENT * arrays.n + m.ob_a.shape[0])
 
 
-def new_state(arrays: ScenarioArrays, parallel: bool) -> State:
-    """The state at the run's start (``parallel``: a scratch block per agent)."""
+def new_state(arrays: ScenarioArrays, parallel: bool, streams: I64 | None = None) -> State:
+    """The state at the run's start (``parallel``: a scratch block per agent; ``streams``:
+    the link model's :func:`link_streams`)."""
     n = arrays.n
     nl = n_links(arrays)
+    if streams is None:
+        streams = np.zeros((0, 625), dtype=np.int64)
+    if arrays.radio.model and streams.shape[0] != nl:
+        raise ValueError("the link model needs a stream per link")
+    flight = IN_FLIGHT_PER_LINK * nl + 64 if arrays.radio.model else 0
     f = np.float64
     law = arrays.law
     width = int((np.diff(law.st_off) + np.diff(law.ln_off)).max()) if n else 1
@@ -421,6 +491,18 @@ def new_state(arrays: ScenarioArrays, parallel: bool) -> State:
         age_n=np.zeros(nl, dtype=np.int64),
         age_max=np.zeros(nl, dtype=np.int64),
         sent=np.zeros(nl, dtype=np.int64),
+        delivered=np.zeros(nl, dtype=np.int64),
+        lost=np.zeros(nl, dtype=np.int64),
+        mt=np.ascontiguousarray(streams[:, :624]),
+        mti=streams[:, 624].copy(),
+        bad=np.zeros(streams.shape[0], dtype=np.bool_),
+        pd_k=np.zeros(flight, dtype=np.int64),
+        pd_n=np.zeros(flight, dtype=np.int64),
+        pd_x=np.zeros(flight, dtype=f),
+        pd_y=np.zeros(flight, dtype=f),
+        pd_ks=np.zeros(flight, dtype=np.int64),
+        pd_len=np.zeros(1, dtype=np.int64),
+        lstate=np.zeros(nl if arrays.radio.model else 0, dtype=np.int64),
         prev_up=np.ones(nl, dtype=np.bool_),
         reached=np.zeros(n, dtype=np.bool_),
         mins=np.full(3, math.inf, dtype=f),

@@ -34,6 +34,7 @@ from fleet.fast.arrays import (
     Rows,
     ScenarioArrays,
     State,
+    link_streams,
     n_links,
     new_rows,
     new_state,
@@ -100,12 +101,15 @@ class _Heard:
 
     def row(self, r: Rows, row: int) -> tuple[list[list[int]], list[list[int]]]:
         """The heard lists and ages of row ``row`` of the buffers."""
-        held = np.logical_and(r.use[row], ~r.up[row])
-        if not held.any():
-            up = r.up[row].tolist()
-            return self.heard(up), self.ages(up, None, r.age[row])
+        held = _held(r.use[row], r.age[row])
         use = r.use[row].tolist()
-        return self.heard(use), self.ages(use, held, r.age[row])
+        return self.heard(use), self.ages(use, held if held.any() else None, r.age[row])
+
+
+def _held(use: Any, age: Any) -> Any:
+    """The links whose position used is not of now (older than 0 steps): held out of range,
+    or, with the link model, the newest that came through."""
+    return np.logical_and(use, age > 0)
 
 
 def _per_agent_sum(flags: Any, off: Any) -> Any:
@@ -182,15 +186,10 @@ class _StepWriter:
         the batch keeps them while the buffers are written over."""
         n = len(self.ids)
         k = np.arange(k0, k0 + rows, dtype=np.int64)
-        up, use = b.up[:rows], b.use[:rows]
-        held = np.logical_and(use, ~up)  # a position used out of range (held)
-        held_row: Any = held.any(axis=1)
-        used = np.where(held_row[:, None], use, up)
-        heard = _per_agent_sum(used, self._off)
-        # a position delivered now is 0 steps old; an agent's held ones have their ages
-        held_agent: Any = np.greater(_per_agent_sum(held, self._off), 0)
-        age = np.where(held_agent[:, self._ln_i], b.age[:rows], 0)
-        oldest = _per_agent_max(np.where(used, age, -1), self._off)
+        use = b.use[:rows]
+        heard = _per_agent_sum(use, self._off)
+        # the kernels' ages are 0 steps where a link is not used
+        oldest = _per_agent_max(np.where(use, b.age[:rows], -1), self._off)
         cols: dict[str, Any] = {
             "k": k,
             "t": k * self.dt,
@@ -229,14 +228,7 @@ class _StepWriter:
         """Row ``r`` as a whole Step (with what each agent heard, and the links), for the
         sinks that draw it."""
         k = k0 + r
-        held = np.logical_and(b.use[r], ~b.up[r])
-        h = self._h
-        if held.any():
-            use = b.use[r].tolist()
-            heard, ages = h.heard(use), h.ages(use, held, b.age[r])
-        else:
-            up = b.up[r].tolist()
-            heard, ages = h.heard(up), h.ages(up, None, b.age[r])
+        heard, ages = self._h.row(b, r)
         m_o, near_o = _obstacles(len(self.ids), self._near_c, b.c_obstacles[r])
         return Step(
             k=k,
@@ -327,7 +319,8 @@ class _FastRun:
         self.run, backend, parallel = _kernel_run(sc, arrays, backend)
         self.rec = rec = recorder is not None
         values = row_values(arrays)
-        self.state: State = new_state(arrays, parallel)
+        streams = link_streams(sc) if arrays.radio.model else None
+        self.state: State = new_state(arrays, parallel, streams)
         self.rows: Rows = new_rows(
             arrays, max(1, min(256, ROW_BUDGET // max(values, 1))) if rec else 1, rec
         )
@@ -353,6 +346,7 @@ class _FastRun:
         resume = False
         while True:
             self._refill_noise()
+            self._room_in_flight()
             code, k_at, rows_used = self.run(
                 k, last, resume, self.chunk, stop_when_done, self.rec, self.arrays, self.state,
                 self.rows,
@@ -389,6 +383,20 @@ class _FastRun:
                 near_b=np.zeros(cap, dtype=np.int64),
                 near_v=np.zeros(cap, dtype=np.float64),
             )
+
+    def _room_in_flight(self) -> None:
+        """Room for one more message per link in flight (the link model), or twice as much."""
+        s = self.state
+        held = int(s.pd_len[0])
+        if self.arrays.radio.model and held + s.up.shape[0] > s.pd_k.shape[0]:
+            cap = 2 * s.pd_k.shape[0] + s.up.shape[0]
+            grown = {}
+            for name in ("pd_k", "pd_n", "pd_x", "pd_y", "pd_ks"):
+                old = getattr(s, name)
+                new = np.zeros(cap, dtype=old.dtype)
+                new[:held] = old[:held]
+                grown[name] = new
+            self.state = s._replace(**grown)
 
     def _refill_noise(self) -> None:
         s = self.state
@@ -439,8 +447,16 @@ class _FastRun:
         # the age statistics of every step, counted by the kernels in step order as the
         # monitor counts them (the monitor's own, of the steps it saw, are a part of them)
         monitor.set_link_ages(s.age_sum.tolist(), s.age_n.tolist(), s.age_max.tolist())
-        # the perfect radio: a message a step on each link in range, every one delivered
-        stats = monitor.link_stats([LinkCount(c, c, 0, 0) for c in s.sent.tolist()])
+        if self.arrays.radio.model:
+            counts = [
+                LinkCount(a, b, c, 0)
+                for a, b, c in zip(
+                    s.sent.tolist(), s.delivered.tolist(), s.lost.tolist(), strict=True
+                )
+            ]
+        else:  # the perfect radio: a message a step on each link in range, all delivered
+            counts = [LinkCount(c, c, 0, 0) for c in s.sent.tolist()]
+        stats = monitor.link_stats(counts)
         positions = list(zip(s.px.tolist(), s.py.tolist(), strict=True))
         return SimResult(k + 1, reason, monitor, monitor.errors(positions), stats)
 

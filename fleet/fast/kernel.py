@@ -13,8 +13,10 @@ the same inputs:
   :func:`command`     agent.lbf.PaperLaw.step, every phi-dot method
   :func:`phi_dot_analytic`  its _analytic_phi_dot (lbf_eval on agent.dual numbers)
   :func:`sense`       fleet.core.geometry.RangeFilter.up, and WorldModel.sense's noise
-  :func:`remember`    agent.memory.NeighbourMemory (with the perfect radio), and the
-                      monitor's and the radio's per-link counts
+  :func:`transmit`    world.radio.Radio.transmit with the link model (each link's MT19937
+                      stream, :func:`mt_random`; the messages in flight), in place of sense
+  :func:`remember`    agent.memory.NeighbourMemory, and the monitor's and the radio's
+                      per-link counts
   :func:`scan`        the numbers fleet.supervisor.monitor.Monitor.observe computes, and
                       whether the step is *quiet*: one where observe would emit no event
   :func:`pairs`       its agent pairs, as fleet.core.grid finds them: a cell list rebuilt
@@ -1030,6 +1032,192 @@ def sense(radio: RadioArrays, s: State) -> None:
     s.npos[0] = pos
 
 
+# --- the link model: world.radio.Radio, message by message --------------------------------
+
+MT_N = 624
+MT_M = 397
+
+
+@_jit_inline
+def _mt_word(mt: Any, mti: Any, n: int) -> int:
+    """The next 32-bit word of link n's MT19937 stream (row n of ``mt``, the index of the next
+    word in ``mti[n]``), as CPython's random module makes it (genrand_uint32)."""
+    i = mti[n]
+    if i >= MT_N:
+        for kk in range(MT_N):
+            w = (mt[n, kk] & 0x80000000) | (mt[n, (kk + 1) % MT_N] & 0x7FFFFFFF)
+            v = mt[n, (kk + MT_M) % MT_N] ^ (w >> 1)
+            if w & 1:
+                v ^= 0x9908B0DF
+            mt[n, kk] = v
+        i = 0
+    y: int = mt[n, i]
+    mti[n] = i + 1
+    y ^= y >> 11
+    y ^= (y << 7) & 0x9D2C5680
+    y ^= (y << 15) & 0xEFC60000
+    y ^= y >> 18
+    return y
+
+
+@_jit_inline
+def mt_random(mt: Any, mti: Any, n: int) -> float:
+    """random.Random.random() of link n's stream: 53 bits from two words (genrand_res53)."""
+    a = _mt_word(mt, mti, n) >> 5
+    b = _mt_word(mt, mti, n) >> 6
+    return (a * 67108864.0 + b) * (1.0 / 9007199254740992.0)
+
+
+@_jit
+def mt_draws(mt: Any, mti: Any, n: int, out: Any) -> None:
+    """``out``'s length of link n's draws (for tests: the stream against random.Random)."""
+    for q in range(out.shape[0]):
+        out[q] = mt_random(mt, mti, n)
+
+
+@_jit_inline
+def _fate(radio: RadioArrays, s: State, n: int, a: int, b: int) -> float:
+    """world.radio.Radio._fate of link n's next message (hearer a, source b): -1.0 if it is
+    lost, else its delay in s. Four draws, always, in its order."""
+    mt = s.mt
+    mti = s.mti
+    u_loss = mt_random(mt, mti, n)
+    u_state = mt_random(mt, mti, n)
+    u_edge = mt_random(mt, mti, n)
+    u_jit = mt_random(mt, mti, n)
+    if s.bad[n]:
+        s.bad[n] = u_state >= radio.lp_good[n]
+    else:
+        s.bad[n] = u_state < radio.lp_bad[n]
+    lost = s.bad[n] or u_loss < radio.lp_loss[n]
+    edge = radio.lp_edge[n]
+    if edge > 0.0:
+        start = radio.lp_start[n]
+        d = hypot(s.px[a] - s.px[b], s.py[a] - s.py[b]) / radio.wr
+        f = (d - start) / (1.0 - start)
+        f = 0.0 if f < 0.0 else 1.0 if f > 1.0 else f
+        lost = lost or u_edge < edge * f * f
+    if lost:
+        return -1.0
+    delay: float = radio.lp_latency[n]
+    jitter = radio.lp_jitter[n]
+    if jitter > 0.0:
+        delay += -jitter * math.log(1.0 - u_jit)
+    return delay
+
+
+@_jit_inline
+def _receive(s: State, n: int, x: float, y: float, ts: float) -> None:
+    """NeighbourMemory.receive of one position over link n, sent at ``ts``: kept if it is the
+    newest by send time."""
+    old = s.mem_t[n]
+    if math.isnan(old) or ts > old:
+        s.mem_t[n] = ts
+        s.hx[n] = x
+        s.hy[n] = y
+
+
+@_jit_kernel
+def transmit(k: int, dt: float, radio: RadioArrays, s: State) -> None:
+    """:func:`sense` and world.radio.Radio.transmit with the link model, for step k: each link
+    in range sends its source's position (with the noise drawn in link order), which is lost,
+    delivered now, or put in flight to arrive ``floor(delay / dt + 0.5)`` steps later; then
+    the messages due at step k arrive, in the order they were sent (after those of now, as
+    the radio hands them out). Each delivery goes into the neighbour memory (hx, hy and
+    mem_t), and is counted with the messages sent and lost. The driver has made room for a
+    message per link in flight (``pd_*``)."""
+    px = s.px
+    py = s.py
+    up = s.up
+    nbuf = s.nbuf
+    ln_i = radio.ln_i
+    ln_j = radio.ln_j
+    r2 = radio.r2
+    noise = radio.noise
+    pos = s.npos[0]
+    t = k * dt
+    fl = s.pd_len[0]
+    for n in range(ln_i.shape[0]):
+        a = ln_i[n]
+        b = ln_j[n]
+        dx = px[a] - px[b]
+        dy = py[a] - py[b]
+        ok = dx * dx + dy * dy < r2
+        up[n] = ok
+        if not ok:
+            continue
+        x = px[b]
+        y = py[b]
+        if noise > 0.0:
+            x = x + nbuf[pos]
+            y = y + nbuf[pos + 1]
+            pos += 2
+        s.sent[n] += 1
+        delay = _fate(radio, s, n, a, b)
+        if delay < 0.0:
+            s.lost[n] += 1
+            continue
+        steps = math.floor(delay / dt + 0.5)
+        if steps == 0:
+            s.delivered[n] += 1
+            _receive(s, n, x, y, t - 0.0)
+        else:
+            s.pd_k[fl] = k + steps
+            s.pd_n[fl] = n
+            s.pd_x[fl] = x
+            s.pd_y[fl] = y
+            s.pd_ks[fl] = k
+            fl += 1
+    s.npos[0] = pos
+    kept = 0
+    for e in range(fl):
+        if s.pd_k[e] == k:
+            n = s.pd_n[e]
+            s.delivered[n] += 1
+            age = t - s.pd_ks[e] * dt
+            _receive(s, n, s.pd_x[e], s.pd_y[e], t - age)
+        else:
+            s.pd_k[kept] = s.pd_k[e]
+            s.pd_n[kept] = s.pd_n[e]
+            s.pd_x[kept] = s.pd_x[e]
+            s.pd_y[kept] = s.pd_y[e]
+            s.pd_ks[kept] = s.pd_ks[e]
+            kept += 1
+    s.pd_len[0] = kept
+
+
+#: Monitor._links' link states, as numbers
+LINK_UP = 0
+OUT_OF_RANGE = 1
+SILENT = 2
+
+
+@_jit_kernel
+def links_quiet(t: float, radio: RadioArrays, s: State) -> bool:
+    """The link model's part of :func:`scan`: Monitor._links' state of each link at time t
+    (up and used; out of range; in range but silent, from the grace of neighbour_timeout
+    on) into ``s.lstate``, and False if one changed to or from up (a drop or a
+    restoration: an event)."""
+    up = s.up
+    use = s.use
+    lstate = s.lstate
+    late = t >= radio.timeout
+    quiet = True
+    for n in range(up.shape[0]):
+        prev = lstate[n]
+        if not up[n]:
+            st = OUT_OF_RANGE
+        elif not use[n]:
+            st = SILENT if late else prev
+        else:
+            st = LINK_UP
+        if st != prev:
+            lstate[n] = st
+            if prev == LINK_UP or st == LINK_UP:
+                quiet = False
+    return quiet
+
+
 @_jit_kernel
 def remember(t: float, dt: float, radio: RadioArrays, s: State, age: Any) -> None:
     """agent.memory.NeighbourMemory of every agent, per link, behind the perfect radio
@@ -1044,6 +1232,7 @@ def remember(t: float, dt: float, radio: RadioArrays, s: State, age: Any) -> Non
     the age statistics of the positions used as Monitor._count_ages makes them (a sum in step
     order, a count, the largest from 0)."""
     timeout = radio.timeout
+    perfect = not radio.model  # else transmit has filled the memory
     up = s.up
     use = s.use
     mem_t = s.mem_t
@@ -1052,7 +1241,7 @@ def remember(t: float, dt: float, radio: RadioArrays, s: State, age: Any) -> Non
     age_n = s.age_n
     age_max = s.age_max
     for n in range(up.shape[0]):
-        if up[n]:
+        if perfect and up[n]:
             mem_t[n] = t  # t - age, with age 0.0
             sent[n] += 1
         a = t - mem_t[n]
@@ -1599,8 +1788,13 @@ def _run(
     while True:
         if radio.noise > 0.0 and s.npos[0] + 2 * s.up.shape[0] > s.nbuf.shape[0]:
             return BATCH, k, row  # the driver refills the noise buffer
+        if radio.model and s.pd_len[0] + s.up.shape[0] > s.pd_k.shape[0]:
+            return BATCH, k, row  # the driver makes room for more messages in flight
         t = k * dt
-        sense(radio, s)
+        if radio.model:
+            transmit(k, dt, radio, s)
+        else:
+            sense(radio, s)
         remember(t, dt, radio, s, rows.age[row])
         commands(t, arrays.law, s, rows.V[row], rows.phi[row], rows.status[row])
         rows.u[row, :] = s.cu
@@ -1611,6 +1805,8 @@ def _run(
         rows.up[row, :] = s.up
         rows.use[row, :] = s.use
         quiet = scan(arrays, s, stop_when_done, rec, rows, row)
+        if radio.model and not links_quiet(t, radio, s):
+            quiet = False
         if rec and rows.near_off[row + 1] > rows.near_a.shape[0]:
             quiet = False  # the near pairs' buffers are too short: the driver makes them longer
         if not quiet or k >= last:

@@ -216,6 +216,9 @@ NOT_MIRRORS: tuple[Any, ...] = (
     kernel.sense, kernel.remember, kernel.advance, kernel.scan, kernel.pairs,
     kernel._scan_obstacles, kernel._scan_region, kernel._scan_goals,
     vector.sense, vector.remember, vector.advance, vector.scan, vector.pairs, vector.make_run,
+    # the link model (world.radio.Radio's mirror, held to it by tests/fleet/test_fastsim.py)
+    kernel._mt_word, kernel.mt_random, kernel.mt_draws, kernel._fate, kernel._receive,
+    kernel.transmit, kernel.links_quiet,
     # the monitor's cell list of the agents (kernel.pairs)
     kernel._cell, kernel._bucket, kernel.build_cells, kernel._pair_c, kernel._take,
     kernel._partners, kernel._ring, kernel.least_rings, kernel._viol_step, kernel._near_rows,

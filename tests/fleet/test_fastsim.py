@@ -425,21 +425,34 @@ LOSSY = "\n[links]\nloss = 0.1\n"
 FAULTY = '\n[[faults]]\nkind = "freeze"\nat = 1.0\nagent = 2\nduration = 0.5\n'
 
 
-@pytest.mark.parametrize(("extra", "option"), [(LOSSY, "[links]"), (FAULTY, "[[faults]]")])
-def test_the_link_model_and_faults_are_the_scalar_engines(
-    extra: str, option: str, tmp_path: Path
+@pytest.mark.parametrize(
+    ("extra", "option", "backends"),
+    [(LOSSY, "[links]", ["numpy"]), (FAULTY, "[[faults]]", RUNNABLE)],
+    ids=["links", "faults"],
+)
+def test_what_the_fast_engine_cannot_run_is_the_scalar_engines(
+    extra: str, option: str, backends: list[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """``[links]`` and ``[[faults]]``: auto runs the scalar engine, ``--engine fast`` is bad
-    input naming the option (exit 2, no record)."""
+    """``[[faults]]`` (and ``[links]`` without numba): auto runs the scalar engine,
+    ``--engine fast`` is bad input naming the option (exit 2, no record)."""
     text = (CONFIGS / "paper.toml").read_text(encoding="utf-8") + extra
     sc = loads_scenario(text)
     big = crowd(30)
     big = big.model_copy(update={"links": sc.links, "faults": sc.faults})
+    if option == "[links]":
+        if HAVE_NUMBA:
+            assert choose_engine(big, "auto") == "fast"
+        real_find_spec = importlib.util.find_spec
+
+        def no_numba(name: str, *args: Any) -> Any:
+            return None if name == "numba" else real_find_spec(name, *args)
+
+        monkeypatch.setattr(importlib.util, "find_spec", no_numba)
     assert choose_engine(big, "auto") == "scalar"
     assert choose_engine(big, "scalar") == "scalar"
     with pytest.raises(BadInputError, match=re.escape(option)):
         choose_engine(sc, "fast")
-    for backend in RUNNABLE:
+    for backend in backends:
         with pytest.raises(BadInputError, match=re.escape(option)):
             run_fast(sc, backend=backend)
     cfg = tmp_path / "paper.toml"
@@ -447,6 +460,69 @@ def test_the_link_model_and_faults_are_the_scalar_engines(
     out = tmp_path / "a.mcap"
     assert main(["sim", str(cfg), "--engine", "fast", "--out", str(out), "--quiet"]) == 2
     assert not out.exists()
+
+
+@needs_numba
+@pytest.mark.parametrize(("seed", "i", "j"), [(0, 1, 2), (7, 12, 3), (2**40 + 3, 5, 1)])
+def test_a_link_stream_in_the_kernel_is_pythons_random(seed: int, i: int, j: int) -> None:
+    """kernel.mt_random from a link's state draws what random.Random.random draws, across
+    several of MT19937's twists, from the start and from the middle of the stream."""
+    from fleet.fast import kernel
+    from world.radio import link_stream
+
+    py = link_stream(seed, i, j)
+    for _ in range(2):
+        state = np.array([py.getstate()[1]], dtype=np.int64)
+        mt, mti = np.ascontiguousarray(state[:, :624]), state[:, 624].copy()
+        out = np.zeros(1500)
+        kernel.mt_draws(mt, mti, 0, out)
+        assert out.tolist() == [py.random() for _ in range(1500)]
+        py.random()  # the next start is mid-twist
+
+
+#: every option of the link model, alone and together ([links] in TOML; a link override)
+LINK_OPTIONS: list[dict[str, Any]] = [
+    {"loss": 0.3},
+    {"burst_loss": 0.2, "burst_length": 4.0},
+    {"edge_loss": 0.8, "edge_start": 0.3},
+    {"latency": 0.03},
+    {"latency": 0.01, "jitter": 0.04},
+    {"loss": 0.1, "latency": 0.02, "jitter": 0.01, "burst_loss": 0.05, "edge_loss": 0.5},
+    {"overrides": [{"link": [3, 1], "loss": 0.9}, {"link": [2, 5], "latency": 0.05}]},
+]
+
+
+def with_links(sc: Scenario, links: dict[str, Any]) -> Scenario:
+    doc = sc.model_dump(mode="json", by_alias=True, exclude_unset=True)
+    doc["links"] = links
+    return parse_scenario(doc)
+
+
+@needs_numba
+@pytest.mark.parametrize("links", LINK_OPTIONS, ids=lambda d: ",".join(d))
+def test_the_link_model_agrees(links: dict[str, Any], tmp_path: Path) -> None:
+    """The fast engine's radio loses, delays and reorders the same messages as
+    world/radio.py: every step's commands and heard lists, the events, the per-link counts."""
+    res = assert_agree(with_links(crowd(8, horizon=6.0), links), tmp_path, "numba")
+    lost = sum(st.lost for st in res.link_stats)
+    assert lost > 0 or "latency" in links
+    _a, frames = assert_same(with_links(flicker(8, horizon=5.0), links), tmp_path, "numba")
+    assert held_ages(frames) > 0
+
+
+@needs_numba
+def test_the_link_model_with_noise_and_many_messages_in_flight_agrees(tmp_path: Path) -> None:
+    """Noise drawn per message sent, and more messages in flight than the engine makes room
+    for at first (it makes more): still the scalar engine's run."""
+    from fleet.fast.arrays import IN_FLIGHT_PER_LINK
+
+    sc = with_links(
+        crowd(6, horizon=3.0, sensing={"position_noise": 0.01}),
+        {"latency": 0.2, "jitter": 0.05, "loss": 0.1},
+    )
+    res = assert_agree(sc, tmp_path, "numba")
+    flying = sum(st.sent - st.delivered - st.lost for st in res.link_stats)
+    assert flying > IN_FLIGHT_PER_LINK * len(res.link_stats) + 64
 
 
 def test_the_cli_engines_write_the_same_record(tmp_path: Path) -> None:
