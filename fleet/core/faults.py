@@ -105,6 +105,10 @@ class FaultSchedule:
     def __bool__(self) -> bool:
         return bool(self.faults)
 
+    def change_steps(self) -> list[int]:
+        """The steps at which a fault starts or ends, in order."""
+        return self._changes
+
     def changes_at(self, k: int) -> bool:
         """Does any fault start or end at step k?"""
         return k in self._changes

@@ -48,12 +48,12 @@ def unsupported(sc: Scenario, numba: bool) -> str | None:
 
     The fast engine's radio is world/radio.py's with numba: the perfect one, or the link model
     (loss, bursts, distance loss, delay and jitter, per-link overrides, on each link's own
-    MT19937 stream); numpy alone runs the perfect radio only. The agents' neighbour memory
-    (agent/memory.py) both implement."""
+    MT19937 stream), with every fault kind (fleet.core.faults); numpy alone runs the perfect
+    radio with no faults. The agents' neighbour memory (agent/memory.py) both implement."""
     if sc.links.active and not numba:
         return "[links] (the link model) without numba"
-    if sc.faults:
-        return "[[faults]]"
+    if sc.faults and not numba:
+        return "[[faults]] without numba"
     laws = {sc.controller.law} | {a.law for a in sc.agents if a.law is not None}
     if laws != {"paper"}:
         return 'controller.law (a law other than "paper")'
@@ -110,6 +110,7 @@ class RadioArrays(NamedTuple):
     noise: float  # [sensing] position_noise
     timeout: float  # [network] neighbour_timeout
     model: bool = False  # [links] is active: world.radio.Radio's _fate for every message
+    faults: bool = False  # [[faults]]: links cut and agents off (State.cut, State.off)
     wr: float = 0.0  # 2 R0
     lp_latency: F64 = _NONE
     lp_jitter: F64 = _NONE
@@ -179,6 +180,7 @@ class State(NamedTuple):
     sent: I64
     delivered: I64
     lost: I64
+    blocked: I64
     # the link model (empty without it): each link's MT19937 stream (world.radio.link_stream's
     # state: 624 words and the index of the next), its Gilbert-Elliott state, and the messages
     # in flight, in the order they were sent (pd_len[0] of them): arrival step, link, the
@@ -192,8 +194,15 @@ class State(NamedTuple):
     pd_y: F64
     pd_ks: I64
     pd_len: I64
-    # the link model: each link's state as the monitor keeps it (kernel.links_quiet)
+    # the link model and faults: each link's state as the monitor keeps it
+    # (kernel.links_quiet)
     lstate: I64
+    # the faults on (the driver sets them at every step one starts or ends, from
+    # fleet.core.faults.FaultSchedule): the steps [epoch[0], epoch[1]) they hold for, the
+    # agents killed or frozen (no command, radio off) and the links cut
+    epoch: I64
+    off: Bools
+    cut: Bools
     # the monitor: the links up and the goals reached at the last step observed, the quiet
     # steps' minima, the constraints violated at the last step computed (its violated set)
     prev_up: Bools
@@ -373,6 +382,7 @@ def radio_arrays(sc: Scenario) -> RadioArrays:
         noise=sc.sensing.position_noise,
         timeout=sc.network.neighbour_timeout,
         model=model,
+        faults=bool(sc.faults),
         wr=wr,
         lp_latency=_f([p.latency for p in lp]),
         lp_jitter=_f([p.jitter for p in lp]),
@@ -393,6 +403,8 @@ def link_streams(sc: Scenario) -> I64:
     return np.fromiter(words, dtype=np.int64, count=625 * len(pairs)).reshape(len(pairs), 625)
 
 
+#: a step past any run (State.epoch's end without faults)
+NEVER = 1 << 62
 #: the link model's messages in flight to start with, per link (the driver makes room for more)
 IN_FLIGHT_PER_LINK = 4
 
@@ -493,6 +505,7 @@ def new_state(arrays: ScenarioArrays, parallel: bool, streams: I64 | None = None
         sent=np.zeros(nl, dtype=np.int64),
         delivered=np.zeros(nl, dtype=np.int64),
         lost=np.zeros(nl, dtype=np.int64),
+        blocked=np.zeros(nl, dtype=np.int64),
         mt=np.ascontiguousarray(streams[:, :624]),
         mti=streams[:, 624].copy(),
         bad=np.zeros(streams.shape[0], dtype=np.bool_),
@@ -502,7 +515,10 @@ def new_state(arrays: ScenarioArrays, parallel: bool, streams: I64 | None = None
         pd_y=np.zeros(flight, dtype=f),
         pd_ks=np.zeros(flight, dtype=np.int64),
         pd_len=np.zeros(1, dtype=np.int64),
-        lstate=np.zeros(nl if arrays.radio.model else 0, dtype=np.int64),
+        lstate=np.zeros(nl if arrays.radio.model or arrays.radio.faults else 0, dtype=np.int64),
+        epoch=np.array([-1, NEVER], dtype=np.int64),
+        off=np.zeros(n, dtype=np.bool_),
+        cut=np.zeros(nl, dtype=np.bool_),
         prev_up=np.ones(nl, dtype=np.bool_),
         reached=np.zeros(n, dtype=np.bool_),
         mins=np.full(3, math.inf, dtype=f),

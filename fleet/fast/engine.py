@@ -28,9 +28,11 @@ import numpy as np
 from fleet.core.config import Scenario
 from fleet.core.control import Command
 from fleet.core.errors import BadInputError
+from fleet.core.faults import FaultSchedule
 from fleet.core.wire import LinkCount, Step
 from fleet.fast import kernel
 from fleet.fast.arrays import (
+    NEVER,
     Rows,
     ScenarioArrays,
     State,
@@ -172,6 +174,9 @@ class _StepWriter:
         self._near_c = sc.record.near_c
         self._off = np.asarray(heard.offsets, dtype=np.int64)
         self._ln_i = heard.link_agent
+        #: the agents stopped (killed or frozen) now: ids, and a flag per agent
+        self.stopped: list[int] = []
+        self.stopped_row = np.zeros(len(self.ids), dtype=np.uint8)
 
     def write(self, b: Rows, k0: int, rows: int) -> None:
         """Rows ``0:rows`` as the quiet steps ``k0, k0 + 1, ...`` (no events): as columns
@@ -203,7 +208,7 @@ class _StepWriter:
             "V": b.V[:rows].copy(),
             "phi": b.phi[:rows].copy(),
             "status": b.status[:rows].copy(),
-            "stopped": np.zeros((rows, n), dtype=np.uint8),
+            "stopped": np.tile(self.stopped_row, (rows, 1)),
             "away": np.zeros((rows, n), dtype=np.uint8),
             "heard": heard,
             "oldest": oldest,
@@ -240,7 +245,7 @@ class _StepWriter:
             heard=heard,
             links=b.up[r].tolist(),
             age_steps=ages,
-            stopped=[],
+            stopped=list(self.stopped),
             min_c_agents=b.least[r].tolist(),
             min_c_obstacles=m_o,
             c_region=b.c_region[r].tolist(),
@@ -269,7 +274,7 @@ class _StepWriter:
             heard=heard,
             links=up,
             age_steps=ages,
-            stopped=[],
+            stopped=list(self.stopped),
             min_c_agents=check.min_c_agents,
             min_c_obstacles=check.min_c_obstacles,
             c_region=check.c_region,
@@ -337,6 +342,32 @@ class _FastRun:
         self.writer = _StepWriter(sc, recorder, self.heard) if recorder is not None else None
         self.index = {a: n for n, a in enumerate(self.ids)}
         self.rng = np.random.default_rng(sc.run.seed)  # WorldModel's: the same noise, in order
+        self.faults = FaultSchedule.for_scenario(sc)
+        self.stopped: list[int] = []
+        self.dead: list[int] = []
+        self.pairs = list(sc.hearing_pairs())
+        if self.faults:
+            self.state.epoch[1] = 0  # set the faults of step 0 first
+
+    def _faults_for(self, k: int) -> None:
+        """Before the kernel computes step k: if a fault starts or ends at k, the agents it
+        stops and the links cut (as run_sim and world/radio.py take them from the schedule),
+        until the next such step."""
+        s = self.state
+        if k < s.epoch[1]:
+            return
+        f = self.faults
+        dead = f.dead(k)
+        off = dead | f.frozen(k)
+        s.epoch[0] = k
+        s.epoch[1] = next((c for c in f.change_steps() if c > k), NEVER)
+        s.off[:] = [i in off for i in self.ids]
+        s.cut[:] = [i in off or j in off or f.cut(k, i, j) is not None for i, j in self.pairs]
+        self.stopped = [i for i in self.ids if i in off]
+        self.dead = sorted(dead)
+        if self.writer is not None:
+            self.writer.stopped = self.stopped
+            self.writer.stopped_row = s.off.astype(np.uint8)
 
     def loop(self) -> tuple[int, str]:
         """Runs to the end: the last step and the reason."""
@@ -345,6 +376,7 @@ class _FastRun:
         k = 0
         resume = False
         while True:
+            self._faults_for(k + 1 if resume else k)
             self._refill_noise()
             self._room_in_flight()
             code, k_at, rows_used = self.run(
@@ -421,8 +453,8 @@ class _FastRun:
             dict(zip(ids, heard, strict=True)),
             up,
             age_steps=dict(zip(ids, ages, strict=True)),
-            stopped=[],
-            dead=[],
+            stopped=self.stopped,
+            dead=self.dead,
         )
         for ev in check.events:
             if ev.kind == GOAL_REACHED:
@@ -447,13 +479,10 @@ class _FastRun:
         # the age statistics of every step, counted by the kernels in step order as the
         # monitor counts them (the monitor's own, of the steps it saw, are a part of them)
         monitor.set_link_ages(s.age_sum.tolist(), s.age_n.tolist(), s.age_max.tolist())
-        if self.arrays.radio.model:
-            counts = [
-                LinkCount(a, b, c, 0)
-                for a, b, c in zip(
-                    s.sent.tolist(), s.delivered.tolist(), s.lost.tolist(), strict=True
-                )
-            ]
+        radio = self.arrays.radio
+        if radio.model or radio.faults:
+            cols = (s.sent, s.delivered, s.lost, s.blocked)
+            counts = [LinkCount(*c) for c in zip(*(a.tolist() for a in cols), strict=True)]
         else:  # the perfect radio: a message a step on each link in range, all delivered
             counts = [LinkCount(c, c, 0, 0) for c in s.sent.tolist()]
         stats = monitor.link_stats(counts)

@@ -961,6 +961,13 @@ def command(i: int, t: float, law: LawArrays, s: State, cv: Any, cphi: Any, cst:
     ``s.t_prev[i]`` (NaN for None); the command goes to ``s.cu``, ``s.com`` (u, omega) and
     cv, cphi, cst (V, phi, status) at ``i``. Scratch: ``s.scr[i]``, or ``s.scr[0]`` when
     there is one block."""
+    if s.off[i]:  # killed or frozen: no command (STOP), and its law's state stays as it is
+        s.cu[i] = 0.0
+        s.com[i] = 0.0
+        cv[i] = 0.0
+        cphi[i] = 0.0
+        cst[i] = 0
+        return
     scr = s.scr[i % s.scr.shape[0]]
     x = s.px[i]
     y = s.py[i]
@@ -1119,11 +1126,14 @@ def _receive(s: State, n: int, x: float, y: float, ts: float) -> None:
 
 @_jit_kernel
 def transmit(k: int, dt: float, radio: RadioArrays, s: State) -> None:
-    """:func:`sense` and world.radio.Radio.transmit with the link model, for step k: each link
-    in range sends its source's position (with the noise drawn in link order), which is lost,
-    delivered now, or put in flight to arrive ``floor(delay / dt + 0.5)`` steps later; then
-    the messages due at step k arrive, in the order they were sent (after those of now, as
-    the radio hands them out). Each delivery goes into the neighbour memory (hx, hy and
+    """:func:`sense` and world.radio.Radio.transmit with the link model or faults, for step
+    k: each link in range whose two agents are on the air and which no fault cuts
+    (``s.cut``, set by the driver for the faults on at k; else it is counted blocked) sends
+    its source's position (with the noise drawn in link order), which with the link model is
+    lost, delivered now, or put in flight to arrive ``floor(delay / dt + 0.5)`` steps later
+    (without it: delivered now); then the messages due at step k arrive, in the order they
+    were sent (after those of now, as the radio hands them out), or are blocked if their
+    hearer is off (``s.off``). Each delivery goes into the neighbour memory (hx, hy and
     mem_t), and is counted with the messages sent and lost. The driver has made room for a
     message per link in flight (``pd_*``)."""
     px = s.px
@@ -1146,6 +1156,9 @@ def transmit(k: int, dt: float, radio: RadioArrays, s: State) -> None:
         up[n] = ok
         if not ok:
             continue
+        if s.cut[n]:
+            s.blocked[n] += 1
+            continue
         x = px[b]
         y = py[b]
         if noise > 0.0:
@@ -1153,11 +1166,13 @@ def transmit(k: int, dt: float, radio: RadioArrays, s: State) -> None:
             y = y + nbuf[pos + 1]
             pos += 2
         s.sent[n] += 1
-        delay = _fate(radio, s, n, a, b)
-        if delay < 0.0:
-            s.lost[n] += 1
-            continue
-        steps = math.floor(delay / dt + 0.5)
+        steps = 0
+        if radio.model:
+            delay = _fate(radio, s, n, a, b)
+            if delay < 0.0:
+                s.lost[n] += 1
+                continue
+            steps = math.floor(delay / dt + 0.5)
         if steps == 0:
             s.delivered[n] += 1
             _receive(s, n, x, y, t - 0.0)
@@ -1173,6 +1188,9 @@ def transmit(k: int, dt: float, radio: RadioArrays, s: State) -> None:
     for e in range(fl):
         if s.pd_k[e] == k:
             n = s.pd_n[e]
+            if s.off[ln_i[n]]:
+                s.blocked[n] += 1
+                continue
             s.delivered[n] += 1
             age = t - s.pd_ks[e] * dt
             _receive(s, n, s.pd_x[e], s.pd_y[e], t - age)
@@ -1201,13 +1219,15 @@ def links_quiet(t: float, radio: RadioArrays, s: State) -> bool:
     up = s.up
     use = s.use
     lstate = s.lstate
+    off = s.off
+    ln_i = radio.ln_i
     late = t >= radio.timeout
     quiet = True
     for n in range(up.shape[0]):
         prev = lstate[n]
         if not up[n]:
             st = OUT_OF_RANGE
-        elif not use[n]:
+        elif not use[n] and not off[ln_i[n]]:  # a stopped hearer's links: by range alone
             st = SILENT if late else prev
         else:
             st = LINK_UP
@@ -1232,7 +1252,9 @@ def remember(t: float, dt: float, radio: RadioArrays, s: State, age: Any) -> Non
     the age statistics of the positions used as Monitor._count_ages makes them (a sum in step
     order, a count, the largest from 0)."""
     timeout = radio.timeout
-    perfect = not radio.model  # else transmit has filled the memory
+    perfect = not (radio.model or radio.faults)  # else transmit has filled the memory
+    off = s.off
+    ln_i = radio.ln_i
     up = s.up
     use = s.use
     mem_t = s.mem_t
@@ -1245,7 +1267,7 @@ def remember(t: float, dt: float, radio: RadioArrays, s: State, age: Any) -> Non
             mem_t[n] = t  # t - age, with age 0.0
             sent[n] += 1
         a = t - mem_t[n]
-        ok = a <= timeout  # False for NaN
+        ok = a <= timeout and not off[ln_i[n]]  # False for NaN; a stopped hearer uses none
         use[n] = ok
         if ok:
             st = math.floor(a / dt + 0.5)
@@ -1790,8 +1812,10 @@ def _run(
             return BATCH, k, row  # the driver refills the noise buffer
         if radio.model and s.pd_len[0] + s.up.shape[0] > s.pd_k.shape[0]:
             return BATCH, k, row  # the driver makes room for more messages in flight
+        if k >= s.epoch[1]:
+            return BATCH, k, row  # a fault starts or ends at k: the driver sets s.off, s.cut
         t = k * dt
-        if radio.model:
+        if radio.model or radio.faults:
             transmit(k, dt, radio, s)
         else:
             sense(radio, s)
@@ -1805,8 +1829,10 @@ def _run(
         rows.up[row, :] = s.up
         rows.use[row, :] = s.use
         quiet = scan(arrays, s, stop_when_done, rec, rows, row)
-        if radio.model and not links_quiet(t, radio, s):
+        if (radio.model or radio.faults) and not links_quiet(t, radio, s):
             quiet = False
+        if k == s.epoch[0]:
+            quiet = False  # a fault starts or ends: the monitor's events
         if rec and rows.near_off[row + 1] > rows.near_a.shape[0]:
             quiet = False  # the near pairs' buffers are too short: the driver makes them longer
         if not quiet or k >= last:

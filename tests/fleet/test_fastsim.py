@@ -198,7 +198,7 @@ def assert_agree(sc: Scenario, tmp_path: Path, backend: str) -> SimResult:
     for n, k in enumerate(fa.k):
         assert fa.heard[n] == fb.heard[n] and fa.links[n] == fb.links[n], f"links at step {k}"
         assert fa.age_steps[n] == fb.age_steps[n], f"ages at step {k}"
-        assert fa.stopped[n] == fb.stopped[n] == [], f"stopped at step {k}"
+        assert fa.stopped[n] == fb.stopped[n], f"stopped at step {k}"
     # every column but the floats exactly (status, heard, oldest, stopped, the near pairs);
     # the floats (poses, commands, least c and the near pairs' c) within TOL
     assert a.steps.differences(b.steps, tol=TOL) == []
@@ -425,36 +425,31 @@ LOSSY = "\n[links]\nloss = 0.1\n"
 FAULTY = '\n[[faults]]\nkind = "freeze"\nat = 1.0\nagent = 2\nduration = 0.5\n'
 
 
-@pytest.mark.parametrize(
-    ("extra", "option", "backends"),
-    [(LOSSY, "[links]", ["numpy"]), (FAULTY, "[[faults]]", RUNNABLE)],
-    ids=["links", "faults"],
-)
-def test_what_the_fast_engine_cannot_run_is_the_scalar_engines(
-    extra: str, option: str, backends: list[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+@pytest.mark.parametrize(("extra", "option"), [(LOSSY, "[links]"), (FAULTY, "[[faults]]")])
+def test_the_link_model_and_faults_need_numba(
+    extra: str, option: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """``[[faults]]`` (and ``[links]`` without numba): auto runs the scalar engine,
-    ``--engine fast`` is bad input naming the option (exit 2, no record)."""
+    """``[links]`` and ``[[faults]]`` run on the fast engine with numba; without it auto runs
+    the scalar engine, and ``--engine fast`` is bad input naming the option (exit 2, no
+    record)."""
     text = (CONFIGS / "paper.toml").read_text(encoding="utf-8") + extra
     sc = loads_scenario(text)
     big = crowd(30)
     big = big.model_copy(update={"links": sc.links, "faults": sc.faults})
-    if option == "[links]":
-        if HAVE_NUMBA:
-            assert choose_engine(big, "auto") == "fast"
-        real_find_spec = importlib.util.find_spec
+    if HAVE_NUMBA:
+        assert choose_engine(big, "auto") == "fast"
+    with pytest.raises(BadInputError, match=re.escape(option)):
+        run_fast(sc, backend="numpy")
+    real_find_spec = importlib.util.find_spec
 
-        def no_numba(name: str, *args: Any) -> Any:
-            return None if name == "numba" else real_find_spec(name, *args)
+    def no_numba(name: str, *args: Any) -> Any:
+        return None if name == "numba" else real_find_spec(name, *args)
 
-        monkeypatch.setattr(importlib.util, "find_spec", no_numba)
+    monkeypatch.setattr(importlib.util, "find_spec", no_numba)
     assert choose_engine(big, "auto") == "scalar"
     assert choose_engine(big, "scalar") == "scalar"
     with pytest.raises(BadInputError, match=re.escape(option)):
         choose_engine(sc, "fast")
-    for backend in backends:
-        with pytest.raises(BadInputError, match=re.escape(option)):
-            run_fast(sc, backend=backend)
     cfg = tmp_path / "paper.toml"
     cfg.write_text(text, encoding="utf-8")
     out = tmp_path / "a.mcap"
@@ -523,6 +518,51 @@ def test_the_link_model_with_noise_and_many_messages_in_flight_agrees(tmp_path: 
     res = assert_agree(sc, tmp_path, "numba")
     flying = sum(st.sent - st.delivered - st.lost for st in res.link_stats)
     assert flying > IN_FLIGHT_PER_LINK * len(res.link_stats) + 64
+
+
+#: every fault kind, as [[faults]] tables for crowd(8) (agent 1 leads)
+FAULTS: dict[str, list[dict[str, Any]]] = {
+    "kill": [{"kind": "kill", "at": 1.5, "agent": 3}],
+    "freeze": [{"kind": "freeze", "at": 1.0, "agent": 2, "duration": 1.2}],
+    "blackout": [{"kind": "blackout", "at": 0.5, "agent": 1, "duration": 1.0}],
+    "partition": [{"kind": "partition", "at": 0.8, "duration": 1.5, "groups": [[1, 2, 3], [4, 5]]}],
+    "all": [
+        {"kind": "freeze", "at": 0.0, "agent": 6, "duration": 0.3},
+        {"kind": "partition", "at": 0.5, "duration": 1.0, "groups": [[1, 2], [3, 4, 5, 6]]},
+        {"kind": "blackout", "at": 1.0, "agent": 4, "duration": 0.7},
+        {"kind": "freeze", "at": 1.2, "agent": 2, "duration": 2.0},
+        {"kind": "kill", "at": 2.5, "agent": 5},
+    ],
+}
+
+
+def with_faults(sc: Scenario, faults: list[dict[str, Any]], links: dict[str, Any]) -> Scenario:
+    doc = sc.model_dump(mode="json", by_alias=True, exclude_unset=True)
+    doc["faults"] = faults
+    doc["links"] = links
+    return parse_scenario(doc)
+
+
+@needs_numba
+@pytest.mark.parametrize("links", [{}, {"loss": 0.2, "latency": 0.02, "jitter": 0.02}])
+@pytest.mark.parametrize("kind", list(FAULTS))
+def test_every_fault_kind_agrees(kind: str, links: dict[str, Any], tmp_path: Path) -> None:
+    """The fast engine stops, blocks and cuts what run_sim and world/radio.py do, at the same
+    steps: the same commands, heard lists, stopped agents, events and per-link counts (the
+    messages blocked among them), over the perfect radio and the link model."""
+    sc = with_faults(crowd(8, horizon=4.0), FAULTS[kind], links)
+    _ref, a, fa = _run(sc, tmp_path / "ref.mcap", None)
+    res = assert_agree(sc, tmp_path, "numba")
+    assert sum(st.blocked for st in res.link_stats) > 0
+    assert res.monitor.counts["fault"] == len(FAULTS[kind])
+    if kind in ("kill", "freeze", "all"):
+        counts = res.monitor.counts
+        assert any(fa.stopped) and counts["command_missing"] + counts["agent_lost"] >= 1
+        assert bool(a.steps.stopped.any())  # the record's column says so
+    _b, frames = assert_same(
+        with_faults(flicker(8, horizon=4.0), FAULTS[kind], links), tmp_path, "numba"
+    )
+    assert held_ages(frames) > 0
 
 
 def test_the_cli_engines_write_the_same_record(tmp_path: Path) -> None:
