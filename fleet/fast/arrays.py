@@ -24,13 +24,14 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 from agent.lbf import PHI_DOT_MODES, PaperParams
-from agent.params import paper_params
+from agent.params import law_name, paper_params
+from agent.safe import SafeOptions
 from fleet.core.config import Scenario
 from world.radio import LinkParams, default_params, link_params, link_stream
 
@@ -55,8 +56,10 @@ def unsupported(sc: Scenario, numba: bool) -> str | None:
     if sc.faults and not numba:
         return "[[faults]] without numba"
     laws = {sc.controller.law} | {a.law for a in sc.agents if a.law is not None}
-    if laws != {"paper"}:
-        return 'controller.law (a law other than "paper")'
+    if not laws <= {"paper", "safe"}:
+        return 'controller.law (a law other than "paper" and "safe")'
+    if "safe" in laws and not numba:
+        return 'controller.law = "safe" without numba'
     if sc.controller.phi_dot == "analytic" and not numba:
         return "controller.phi_dot = \"analytic\" without numba (pip install -e '.[fast]')"
     return None
@@ -140,12 +143,43 @@ class MonitorArrays(NamedTuple):
     tol: float
 
 
+class SafeArrays(NamedTuple):
+    """``law = "safe"`` (agent.safe.SafeLaw) as the kernel reads it: which agents run it
+    (``on``; ``some``: any), their gains, the static circles' d (LawArrays' order), each
+    link's touching distance and whether its source hears the hearer back (``mutual``), and
+    ``[controller.safe]``, which every agent that runs it shares."""
+
+    some: bool
+    on: Bools
+    k: F64
+    lam: F64
+    dt: float
+    st_d: F64
+    ln_d: F64
+    ln_mutual: Bools
+    clamp: bool
+    gamma: float
+    margin: float
+    escape: bool
+    escape_zone: float
+    escape_time: float
+    escape_hold: float
+    one_way_margin: float
+    closing_speed: float
+    escape_miss: float
+    stall: bool
+    stall_time: float
+    stall_progress: float
+    circulate_time: float
+
+
 class ScenarioArrays(NamedTuple):
     """A scenario's constants, config order throughout (agent n is ``sc.ids[n]``)."""
 
     n: int
     dt: float
     law: LawArrays
+    safe: SafeArrays
     radio: RadioArrays
     monitor: MonitorArrays
     x0: F64
@@ -203,6 +237,30 @@ class State(NamedTuple):
     epoch: I64
     off: Bools
     cut: Bools
+    # the safe law's own state (SafeArrays.on's agents; empty without them), agent.safe's
+    # SafeLaw's: per agent the last progress (p_t NaN: none), the circulation, backing out
+    # (-1 none, 0 no, 1 yes) and the last escape; per link the neighbour's track (the time,
+    # position and velocity of its last sample, NaN velocity until two), the side of its
+    # course to leave to (0: none) and whether it is fled this step
+    sf_p_t: F64
+    sf_p_e: F64
+    sf_c_until: F64
+    sf_c_side: F64
+    sf_c_has: Bools
+    sf_c_x: F64
+    sf_c_y: F64
+    sf_reverse: I64
+    sf_e_until: F64
+    sf_e_x: F64
+    sf_e_y: F64
+    sf_tr_has: Bools
+    sf_tr_t: F64
+    sf_tr_x: F64
+    sf_tr_y: F64
+    sf_tr_vx: F64
+    sf_tr_vy: F64
+    sf_side: F64
+    sf_threat: Bools
     # the monitor: the links up and the goals reached at the last step observed, the quiet
     # steps' minima, the constraints violated at the last step computed (its violated set)
     prev_up: Bools
@@ -441,9 +499,95 @@ def monitor_arrays(sc: Scenario) -> MonitorArrays:
     )
 
 
+def safe_arrays(sc: Scenario, params: Sequence[PaperParams]) -> SafeArrays:
+    """The safe law's constants, as each agent's SafeLaw makes them from its LawSpec."""
+    on = [law_name(sc, i)[0] == "safe" for i in sc.ids]
+    st_d = [c[2] for p in params for c in p.static]
+    ln_d: list[float] = []
+    ln_mutual: list[bool] = []
+    heard_by = {i: set(sc.heard_by(i)) for i in sc.ids}
+    by_id = dict(zip(sc.ids, params, strict=True))
+    for i, j in sc.hearing_pairs():
+        p = by_id[i]
+        ln_d.append(p.radius + p.neighbour_radius.get(j, p.radius))
+        ln_mutual.append(j in heard_by[i])
+    o = SafeOptions.of(sc.controller.safe.model_dump())
+    k = [p.k for p in params]
+    lam = [p.lam for p in params]
+    return safe_arrays_of(on, k, lam, st_d, ln_d, ln_mutual, sc.run.dt, o)
+
+
+def no_safe(n: int) -> SafeArrays:
+    """The safe law's constants of ``n`` agents none of which runs it."""
+    return safe_arrays_of([False] * n, [], [], [], [], [], 0.0, SafeOptions())
+
+
+def safe_arrays_of(
+    on: list[bool],
+    k: list[float],
+    lam: list[float],
+    st_d: list[float],
+    ln_d: list[float],
+    ln_mutual: list[bool],
+    dt: float,
+    o: SafeOptions,
+) -> SafeArrays:
+    return SafeArrays(
+        some=any(on),
+        on=np.array(on, dtype=np.bool_),
+        k=_f(k),
+        lam=_f(lam),
+        dt=dt,
+        st_d=_f(st_d),
+        ln_d=_f(ln_d),
+        ln_mutual=np.array(ln_mutual, dtype=np.bool_),
+        clamp=o.clamp,
+        gamma=o.gamma,
+        margin=o.margin,
+        escape=o.escape,
+        escape_zone=o.escape_zone,
+        escape_time=o.escape_time,
+        escape_hold=o.escape_hold,
+        one_way_margin=o.one_way_margin,
+        closing_speed=o.closing_speed,
+        escape_miss=o.escape_miss,
+        stall=o.stall,
+        stall_time=o.stall_time,
+        stall_progress=o.stall_progress,
+        circulate_time=o.circulate_time,
+    )
+
+
+def new_safe_state(n: int, nl: int) -> dict[str, Any]:
+    """State's sf_ fields for ``n`` agents and ``nl`` links."""
+    f = np.float64
+    return dict(
+        sf_p_t=np.full(n, math.nan, dtype=f),
+        sf_p_e=np.zeros(n, dtype=f),
+        sf_c_until=np.full(n, -math.inf, dtype=f),
+        sf_c_side=np.ones(n, dtype=f),
+        sf_c_has=np.zeros(n, dtype=np.bool_),
+        sf_c_x=np.zeros(n, dtype=f),
+        sf_c_y=np.zeros(n, dtype=f),
+        sf_reverse=np.full(n, -1, dtype=np.int64),
+        sf_e_until=np.full(n, -math.inf, dtype=f),
+        sf_e_x=np.zeros(n, dtype=f),
+        sf_e_y=np.zeros(n, dtype=f),
+        sf_tr_has=np.zeros(nl, dtype=np.bool_),
+        sf_tr_t=np.zeros(nl, dtype=f),
+        sf_tr_x=np.zeros(nl, dtype=f),
+        sf_tr_y=np.zeros(nl, dtype=f),
+        sf_tr_vx=np.full(nl, math.nan, dtype=f),
+        sf_tr_vy=np.full(nl, math.nan, dtype=f),
+        sf_side=np.zeros(nl, dtype=f),
+        sf_threat=np.zeros(nl, dtype=np.bool_),
+    )
+
+
 def scenario_arrays(sc: Scenario) -> ScenarioArrays:
     """``sc`` as the kernels read it."""
-    law = law_arrays([paper_params(sc, i) for i in sc.ids])
+    params = [paper_params(sc, i) for i in sc.ids]
+    law = law_arrays(params)
     radio = radio_arrays(sc)
     if not np.array_equal(np.diff(law.ln_off), np.bincount(radio.ln_i, minlength=len(sc.ids))):
         raise ValueError("the law's links are not the radio's")
@@ -452,6 +596,7 @@ def scenario_arrays(sc: Scenario) -> ScenarioArrays:
         n=len(agents),
         dt=sc.run.dt,
         law=law,
+        safe=safe_arrays(sc, params),
         radio=radio,
         monitor=monitor_arrays(sc),
         x0=_f([a.start[0] for a in agents]),
@@ -519,6 +664,7 @@ def new_state(arrays: ScenarioArrays, parallel: bool, streams: I64 | None = None
         epoch=np.array([-1, NEVER], dtype=np.int64),
         off=np.zeros(n, dtype=np.bool_),
         cut=np.zeros(nl, dtype=np.bool_),
+        **new_safe_state(n if arrays.safe.some else 0, nl if arrays.safe.some else 0),
         prev_up=np.ones(nl, dtype=np.bool_),
         reached=np.zeros(n, dtype=np.bool_),
         mins=np.full(3, math.inf, dtype=f),

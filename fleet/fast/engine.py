@@ -422,13 +422,19 @@ class _FastRun:
         held = int(s.pd_len[0])
         if self.arrays.radio.model and held + s.up.shape[0] > s.pd_k.shape[0]:
             cap = 2 * s.pd_k.shape[0] + s.up.shape[0]
-            grown = {}
-            for name in ("pd_k", "pd_n", "pd_x", "pd_y", "pd_ks"):
-                old = getattr(s, name)
+
+            def grow(old: Any) -> Any:
                 new = np.zeros(cap, dtype=old.dtype)
                 new[:held] = old[:held]
-                grown[name] = new
-            self.state = s._replace(**grown)
+                return new
+
+            self.state = s._replace(
+                pd_k=grow(s.pd_k),
+                pd_n=grow(s.pd_n),
+                pd_x=grow(s.pd_x),
+                pd_y=grow(s.pd_y),
+                pd_ks=grow(s.pd_ks),
+            )
 
     def _refill_noise(self) -> None:
         s = self.state

@@ -48,7 +48,15 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from fleet.fast.arrays import LawArrays, MonitorArrays, RadioArrays, Rows, ScenarioArrays, State
+from fleet.fast.arrays import (
+    LawArrays,
+    MonitorArrays,
+    RadioArrays,
+    Rows,
+    SafeArrays,
+    ScenarioArrays,
+    State,
+)
 
 # status flags, as agent.lbf
 HOLD = 1
@@ -1780,6 +1788,453 @@ def scan(
     return quiet
 
 
+# --- the safe law: agent.safe.SafeLaw after the paper's command ---------------------------------
+
+#: agent.safe's status bits and constants
+CLAMPED = 512
+ESCAPING = 1024
+CIRCULATING = 2048
+SF_SMALL = 1e-4
+ROOT_SHRINK = 1.0 - 1e-9
+LOOKAHEAD = 0.25
+SIDE_HYSTERESIS = 0.05
+FLIP = 0.75 * math.pi
+#: agent.safe._TURNS (the same expression): the escape's tries off its ideal direction
+TURNS = tuple(
+    sgn * k * math.pi / 8 for k in range(3) for sgn in ((1.0,) if k == 0 else (1.0, -1.0))
+)
+
+
+@_jit_inline
+def _sf_wrap(a: float) -> float:
+    """agent.safe._wrap (no -pi to pi turn, unlike :func:`_wrap`)."""
+    w: float = np.fmod(a + math.pi, 2.0 * math.pi)
+    if w < 0.0:
+        w += 2.0 * math.pi
+    return w - math.pi
+
+
+@_jit_inline
+def _chord(theta: float, omega: float, dt: float) -> tuple[float, float]:
+    """agent.safe.chord."""
+    a = omega * dt
+    if abs(a) < SF_SMALL:
+        a2 = a * a
+        sv = 1.0 - a2 / 6.0
+        cv = a * (0.5 - a2 / 24.0)
+    else:
+        h = math.sin(0.5 * a)
+        sv = math.sin(a) / a
+        cv = 2.0 * h * h / a
+    ct = math.cos(theta)
+    st = math.sin(theta)
+    return dt * (ct * sv - st * cv), dt * (st * sv + ct * cv)
+
+
+@_jit_inline
+def _first_root(a: float, b: float, c: float) -> float:
+    """agent.safe.first_root."""
+    disc = b * b - 4.0 * a * c
+    if disc < 0.0:
+        return INF
+    den = -b + math.sqrt(disc)
+    if den <= 0.0:
+        return INF
+    return 2.0 * c / den
+
+
+@_jit_inline
+def _static_limit(
+    x: float, y: float, gx: float, gy: float, px: float, py: float, d: float, sg: float,
+    gamma: float, margin: float,
+) -> float:  # fmt: skip
+    """agent.safe.static_limit."""
+    rx = x - px
+    ry = y - py
+    aa = gx * gx + gy * gy
+    b = 2.0 * (rx * gx + ry * gy)
+    if sg > 0:
+        dm = d + margin
+        ct = rx * rx + ry * ry - dm * dm
+        if ct > 0.0:
+            return _first_root(aa, b, gamma * ct)
+        return INF if b >= 0.0 else 0.0
+    dm = d - margin
+    if dm < 0.0:
+        dm = 0.0
+    ct = dm * dm - (rx * rx + ry * ry)
+    if ct > 0.0:
+        return _first_root(-aa, -b, gamma * ct)
+    if b < 0.0:
+        return (-b / aa) * ROOT_SHRINK if aa > 0.0 else INF
+    return 0.0
+
+
+@_jit_inline
+def _pair_limit(
+    x: float, y: float, gx: float, gy: float, nx: float, ny: float, d: float, gamma: float,
+    margin: float,
+) -> float:  # fmt: skip
+    """agent.safe.pair_limit."""
+    rx = x - nx
+    ry = y - ny
+    e = rx * gx + ry * gy
+    if e >= 0.0:
+        return INF
+    dm = d + margin
+    ct = rx * rx + ry * ry - dm * dm
+    if ct <= 0.0:
+        return 0.0
+    return gamma * ct / (-4.0 * e)
+
+
+@_jit_inline
+def _slide(
+    x: float, y: float, ex: float, ey: float, px: float, py: float, d: float, sg: float
+) -> tuple[float, float]:
+    """agent.safe._slide."""
+    rx = x - px
+    ry = y - py
+    dist = hypot(rx, ry)
+    if dist <= 0.0 or abs(dist - d) > LOOKAHEAD:
+        return ex, ey
+    nx = sg * rx / dist
+    ny = sg * ry / dist
+    into = ex * nx + ey * ny
+    if into >= 0.0:
+        return ex, ey
+    sx = ex - into * nx
+    sy = ey - into * ny
+    if sx != 0.0 or sy != 0.0:
+        return sx, sy
+    return ex, ey
+
+
+@_jit_inline
+def _sf_limit(
+    i: int, x: float, y: float, theta: float, omega: float, rev: bool, law: LawArrays,
+    sa: SafeArrays, s: State,
+) -> float:  # fmt: skip
+    """SafeLaw.limit: the clamp's largest speed (with ``rev``, of a u < 0)."""
+    gx, gy = _chord(theta, omega, sa.dt)
+    if rev:
+        gx = -gx
+        gy = -gy
+    lim = INF
+    for c in range(law.st_off[i], law.st_off[i + 1]):
+        v = _static_limit(
+            x, y, gx, gy, law.st_px[c], law.st_py[c], sa.st_d[c], law.st_s[c], sa.gamma,
+            sa.margin,
+        )  # fmt: skip
+        if v < lim:
+            lim = v
+    far = sa.margin + sa.one_way_margin
+    for n in range(law.ln_off[i], law.ln_off[i + 1]):
+        if not s.use[n]:
+            continue
+        nx = s.hx[n]
+        ny = s.hy[n]
+        if not (math.isfinite(nx) and math.isfinite(ny)):
+            continue
+        d = sa.ln_d[n]
+        if sa.ln_mutual[n]:
+            v = _pair_limit(x, y, gx, gy, nx, ny, d, sa.gamma, sa.margin)
+        elif not s.sf_threat[n]:
+            v = _static_limit(x, y, gx, gy, nx, ny, d, 1.0, sa.gamma, far)
+        else:
+            continue
+        if v < lim:
+            lim = v
+    return lim
+
+
+@_jit_inline
+def _sf_velocity(t: float, dt: float, n: int, s: State) -> tuple[bool, float, float]:
+    """SafeLaw._velocity of the neighbour over link n (used now): its velocity from its
+    successive positions, if it has one yet."""
+    age = math.floor((t - s.mem_t[n]) / dt + 0.5) * dt
+    ts = t - age
+    nx = s.hx[n]
+    ny = s.hy[n]
+    if not s.sf_tr_has[n]:
+        s.sf_tr_has[n] = True
+        s.sf_tr_t[n] = ts
+        s.sf_tr_x[n] = nx
+        s.sf_tr_y[n] = ny
+        s.sf_tr_vx[n] = math.nan
+        s.sf_tr_vy[n] = math.nan
+        return False, 0.0, 0.0
+    vx = s.sf_tr_vx[n]
+    vy = s.sf_tr_vy[n]
+    pt = s.sf_tr_t[n]
+    if ts > pt:
+        vx = (nx - s.sf_tr_x[n]) / (ts - pt)
+        vy = (ny - s.sf_tr_y[n]) / (ts - pt)
+        s.sf_tr_t[n] = ts
+        s.sf_tr_x[n] = nx
+        s.sf_tr_y[n] = ny
+        s.sf_tr_vx[n] = vx
+        s.sf_tr_vy[n] = vy
+    if math.isnan(vx):
+        return False, 0.0, 0.0
+    return True, vx, vy
+
+
+@_jit_inline
+def _sf_threat(
+    i: int, t: float, x: float, y: float, law: LawArrays, sa: SafeArrays, s: State
+) -> tuple[bool, float, float]:
+    """SafeLaw._threat: the escape direction from the closing one-way neighbours."""
+    lo = law.ln_off[i]
+    hi = law.ln_off[i + 1]
+    ex = 0.0
+    ey = 0.0
+    found = False
+    for n in range(lo, hi):
+        s.sf_threat[n] = False
+    for n in range(lo, hi):
+        if not s.use[n] or sa.ln_mutual[n]:
+            continue
+        ok, vx, vy = _sf_velocity(t, sa.dt, n, s)
+        if not ok:
+            continue
+        rx = x - s.hx[n]
+        ry = y - s.hy[n]
+        dist = hypot(rx, ry)
+        if dist <= 0.0:
+            continue
+        ux = rx / dist
+        uy = ry / dist
+        closing = vx * ux + vy * uy
+        touch = sa.ln_d[n]
+        gap = dist - touch
+        if closing <= sa.closing_speed or gap > sa.escape_zone or gap > closing * sa.escape_time:
+            continue
+        sp = hypot(vx, vy)
+        wx = vx / sp
+        wy = vy / sp
+        cross = wx * ry - wy * rx
+        if abs(cross) > touch + sa.escape_miss:
+            continue
+        side = s.sf_side[n]
+        if side * cross < -SIDE_HYSTERESIS or side == 0.0:
+            side = 1.0 if cross >= 0.0 else -1.0
+        s.sf_side[n] = side
+        s.sf_threat[n] = True
+        ex += ux - side * wy
+        ey += uy + side * wx
+        found = True
+    if not found or (ex == 0.0 and ey == 0.0):
+        return False, 0.0, 0.0
+    hx, hy = _sf_free_way(i, x, y, ex, ey, law, sa, s)
+    return True, hx, hy
+
+
+@_jit_inline
+def _sf_free_way(
+    i: int, x: float, y: float, ex: float, ey: float, law: LawArrays, sa: SafeArrays, s: State
+) -> tuple[float, float]:
+    """SafeLaw._free_way."""
+    m = sa.margin
+    s0 = law.st_off[i]
+    s1 = law.st_off[i + 1]
+    lo = law.ln_off[i]
+    hi = law.ln_off[i + 1]
+    for c in range(s0, s1):
+        ex, ey = _slide(x, y, ex, ey, law.st_px[c], law.st_py[c], sa.st_d[c], law.st_s[c])
+    for n in range(lo, hi):
+        if s.use[n] and not s.sf_threat[n]:
+            ex, ey = _slide(x, y, ex, ey, s.hx[n], s.hy[n], sa.ln_d[n], 1.0)
+    base = math.atan2(ey, ex)
+    for q in range(len(TURNS)):
+        a = base + TURNS[q]
+        qx = x + LOOKAHEAD * math.cos(a)
+        qy = y + LOOKAHEAD * math.sin(a)
+        clear = True
+        for c in range(s0, s1):
+            ddx = qx - law.st_px[c]
+            ddy = qy - law.st_py[c]
+            r2 = ddx * ddx + ddy * ddy
+            d = sa.st_d[c]
+            sg = law.st_s[c]
+            if sg > 0:
+                lim = d + m
+                if r2 < lim * lim:
+                    clear = False
+                    break
+            elif sg < 0:
+                lim = d - m
+                if r2 > lim * lim:
+                    clear = False
+                    break
+        if clear:
+            for n in range(lo, hi):
+                if not s.use[n]:
+                    continue
+                ddx = qx - s.hx[n]
+                ddy = qy - s.hy[n]
+                lim = sa.ln_d[n] + m
+                if ddx * ddx + ddy * ddy < lim * lim:
+                    clear = False
+                    break
+        if clear:
+            return math.cos(a), math.sin(a)
+    return ex, ey
+
+
+@_jit_inline
+def _sf_circulate(
+    i: int, x: float, y: float, law: LawArrays, sa: SafeArrays, s: State
+) -> tuple[bool, float, float]:
+    """SafeLaw._circulate around the nearest obstacle or neighbour used."""
+    if not s.sf_c_has[i]:
+        found = False
+        bg = 0.0
+        bx = 0.0
+        by = 0.0
+        for c in range(law.st_off[i], law.st_off[i + 1]):
+            if law.st_s[c] > 0:
+                gap = hypot(x - law.st_px[c], y - law.st_py[c]) - sa.st_d[c]
+                if not found or gap < bg:
+                    found = True
+                    bg = gap
+                    bx = law.st_px[c]
+                    by = law.st_py[c]
+        for n in range(law.ln_off[i], law.ln_off[i + 1]):
+            if s.use[n]:
+                gap = hypot(x - s.hx[n], y - s.hy[n]) - sa.ln_d[n]
+                if not found or gap < bg:
+                    found = True
+                    bg = gap
+                    bx = s.hx[n]
+                    by = s.hy[n]
+        if not found:
+            return False, 0.0, 0.0
+        s.sf_c_has[i] = True
+        s.sf_c_x[i] = bx
+        s.sf_c_y[i] = by
+        nx = x - bx
+        ny = y - by
+        s.sf_c_side[i] = 1.0 if (-ny) * (law.gx[i] - x) + nx * (law.gy[i] - y) >= 0.0 else -1.0
+    nx = x - s.sf_c_x[i]
+    ny = y - s.sf_c_y[i]
+    nn = hypot(nx, ny)
+    if nn <= 0.0:
+        return False, 0.0, 0.0
+    nx = nx / nn
+    ny = ny / nn
+    sd = s.sf_c_side[i]
+    return True, -sd * ny + 0.2 * nx, sd * nx + 0.2 * ny
+
+
+@_jit_inline
+def _sf_heading(
+    i: int, t: float, x: float, y: float, law: LawArrays, sa: SafeArrays, s: State, st: int
+) -> tuple[bool, float, float, int]:
+    """SafeLaw.step's escape and stall recovery: a heading to take (if any), and the status."""
+    lo = law.ln_off[i]
+    hi = law.ln_off[i + 1]
+    e = hypot(x - law.gx[i], y - law.gy[i])
+    has = False
+    hx = 0.0
+    hy = 0.0
+    one_way = False
+    for n in range(lo, hi):
+        if s.use[n] and not sa.ln_mutual[n]:
+            one_way = True
+    if sa.escape and one_way:
+        has, hx, hy = _sf_threat(i, t, x, y, law, sa, s)
+        if has:
+            s.sf_e_until[i] = t + sa.escape_hold
+            s.sf_e_x[i] = hx
+            s.sf_e_y[i] = hy
+        elif t < s.sf_e_until[i]:
+            has = True
+            hx = s.sf_e_x[i]
+            hy = s.sf_e_y[i]
+        if has:
+            st |= ESCAPING
+    if not has:
+        s.sf_reverse[i] = -1
+        for n in range(lo, hi):
+            s.sf_side[n] = 0.0
+            s.sf_threat[n] = False
+    if sa.stall:
+        if has:
+            s.sf_p_t[i] = t
+            s.sf_p_e[i] = e
+        elif t < s.sf_c_until[i]:
+            has, hx, hy = _sf_circulate(i, x, y, law, sa, s)
+            if has:
+                st |= CIRCULATING
+        elif _sf_stalled(i, t, e, sa, s):
+            s.sf_c_until[i] = t + sa.circulate_time
+            s.sf_c_has[i] = False
+            s.sf_p_t[i] = s.sf_c_until[i]
+            s.sf_p_e[i] = e
+            has, hx, hy = _sf_circulate(i, x, y, law, sa, s)
+            if has:
+                st |= CIRCULATING
+    return has, hx, hy, st
+
+
+@_jit_inline
+def _sf_stalled(i: int, t: float, e: float, sa: SafeArrays, s: State) -> bool:
+    """SafeLaw._stalled (no progress yet: p_t is NaN)."""
+    pt = s.sf_p_t[i]
+    if math.isnan(pt) or e < s.sf_p_e[i] - sa.stall_progress:
+        s.sf_p_t[i] = t
+        s.sf_p_e[i] = e
+        return False
+    return t - pt >= sa.stall_time and e > sa.stall_progress
+
+
+@_jit_kernel
+def safe_commands(t: float, law: LawArrays, sa: SafeArrays, s: State, cphi: Any, cst: Any) -> None:
+    """SafeLaw.step of every agent that runs it (``sa.on``), after :func:`commands` has
+    written its paper command: the escape, stall recovery and clamp, in its order, on its
+    state (``s.sf_*``)."""
+    for i in range(s.px.shape[0]):
+        if not sa.on[i] or s.off[i]:
+            continue
+        x = s.px[i]
+        y = s.py[i]
+        theta = s.pth[i]
+        u = s.cu[i]
+        omega = s.com[i]
+        st = cst[i]
+        has, hx, hy, st = _sf_heading(i, t, x, y, law, sa, s, st)
+        if has:
+            phi = math.atan2(hy, hx)
+            cphi[i] = phi
+            err = _sf_wrap(theta - phi)
+            if st & ESCAPING:
+                rv = s.sf_reverse[i]
+                if rv < 0 or abs(_sf_wrap(err - math.pi) if rv == 1 else err) > FLIP:
+                    rv = 1 if abs(err) > 0.5 * math.pi else 0
+                    s.sf_reverse[i] = rv
+                if rv == 1:
+                    err = _sf_wrap(err - math.pi)
+                    u = -sa.k[i] * math.cos(err)
+                else:
+                    u = sa.k[i] * math.cos(err)
+            omega = -sa.lam[i] * err
+        if sa.clamp:
+            if u >= 0.0:
+                lim = _sf_limit(i, x, y, theta, omega, False, law, sa, s)
+                if lim < u:
+                    u = 0.0 if lim < 0.0 else lim
+                    st |= CLAMPED
+            else:
+                lim = _sf_limit(i, x, y, theta, omega, True, law, sa, s)
+                if lim < -u:
+                    u = -(0.0 if lim < 0.0 else lim)
+                    st |= CLAMPED
+        s.cu[i] = u
+        s.com[i] = omega
+        cst[i] = st
+
+
 # --- the loop ---------------------------------------------------------------------------------
 
 
@@ -1821,6 +2276,8 @@ def _run(
             sense(radio, s)
         remember(t, dt, radio, s, rows.age[row])
         commands(t, arrays.law, s, rows.V[row], rows.phi[row], rows.status[row])
+        if arrays.safe.some:
+            safe_commands(t, arrays.law, arrays.safe, s, rows.phi[row], rows.status[row])
         rows.u[row, :] = s.cu
         rows.omega[row, :] = s.com
         rows.x[row, :] = s.px

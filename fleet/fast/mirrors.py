@@ -45,6 +45,7 @@ from fleet.fast.arrays import (
     State,
     law_arrays,
     new_state,
+    no_safe,
 )
 
 #: the modules that hold the paper's law (and their neighbours: the fast engine's other steps)
@@ -102,6 +103,7 @@ def _one_agent(law: LawArrays) -> ScenarioArrays:
         n=1,
         dt=0.0,
         law=law,
+        safe=no_safe(1),
         radio=RadioArrays(ln_i=links, ln_j=links, r2=math.inf, noise=0.0, timeout=math.inf),
         monitor=MonitorArrays(one, 0.0, 1.0, ni, nf, nf, nf, 0.0, 0.0, one, no, 0.0),
         x0=one.copy(),
@@ -219,6 +221,11 @@ NOT_MIRRORS: tuple[Any, ...] = (
     # the link model (world.radio.Radio's mirror, held to it by tests/fleet/test_fastsim.py)
     kernel._mt_word, kernel.mt_random, kernel.mt_draws, kernel._fate, kernel._receive,
     kernel.transmit, kernel.links_quiet,
+    # the safe law after the paper's (agent.safe.SafeLaw's mirror, held to it by the same tests)
+    kernel._sf_wrap, kernel._chord, kernel._first_root, kernel._static_limit,
+    kernel._pair_limit, kernel._slide, kernel._sf_limit, kernel._sf_velocity, kernel._sf_threat,
+    kernel._sf_free_way, kernel._sf_circulate, kernel._sf_heading, kernel._sf_stalled,
+    kernel.safe_commands,
     # the monitor's cell list of the agents (kernel.pairs)
     kernel._cell, kernel._bucket, kernel.build_cells, kernel._pair_c, kernel._take,
     kernel._partners, kernel._ring, kernel.least_rings, kernel._viol_step, kernel._near_rows,

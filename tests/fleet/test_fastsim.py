@@ -520,6 +520,66 @@ def test_the_link_model_with_noise_and_many_messages_in_flight_agrees(tmp_path: 
     assert flying > IN_FLIGHT_PER_LINK * len(res.link_stats) + 64
 
 
+def with_law(sc: Scenario, law: str, safe: dict[str, Any] | None = None, **doc: Any) -> Scenario:
+    d = sc.model_dump(mode="json", by_alias=True, exclude_unset=True)
+    d.setdefault("controller", {})["law"] = law
+    if safe is not None:
+        d["controller"]["safe"] = safe
+    d.update(doc)
+    return parse_scenario(d)
+
+
+SAFE_OPTIONS: list[dict[str, Any]] = [
+    {},
+    {"clamp": False},
+    {"escape": False, "gamma": 0.3, "margin": 0.05},
+    {"stall": False, "escape_hold": 0.0, "closing_speed": 0.0},
+    {"stall_time": 0.5, "stall_progress": 0.2, "circulate_time": 0.7, "one_way_margin": 0.3},
+]
+
+
+@needs_numba
+@pytest.mark.parametrize("safe", SAFE_OPTIONS, ids=lambda d: ",".join(d) or "defaults")
+def test_the_safe_law_agrees(safe: dict[str, Any], tmp_path: Path) -> None:
+    """``law = "safe"`` on the fast engine: the escape (followers flee the leader, which does
+    not hear them), the stall recovery, the clamp and backing out make the commands
+    agent.safe.SafeLaw makes, step by step, with every part switched off in turn."""
+    seen = 0
+    backing = False
+    for n, sc in enumerate([crowd(12, horizon=8.0), flicker(8, horizon=5.0, R0=2.2)]):
+        d = tmp_path / str(n)
+        d.mkdir()
+        ref = assert_agree(with_law(sc, "safe", safe), d, "numba")
+        steps = read_record(d / "scalar.mcap").steps
+        for bit in (512, 1024, 2048):  # CLAMPED, ESCAPING, CIRCULATING
+            seen |= bit if bool((steps.status & bit).any()) else 0
+        backing = backing or bool((((steps.status & 1024) > 0) & (steps.u < 0.0)).any())
+        assert ref.steps > 100
+    want = (512 if safe.get("clamp", True) else 0) | (1024 if safe.get("escape", True) else 0)
+    want |= 2048 if "stall_time" in safe else 0  # a stall soon enough to circulate
+    assert seen & want == want
+    assert backing == bool(safe.get("escape", True))
+
+
+@needs_numba
+def test_mixed_laws_with_the_link_model_and_faults_agree(tmp_path: Path) -> None:
+    """Some agents on the paper's law, some on the safe law, over a lossy, late radio with a
+    freeze and a partition: still the scalar engine's run."""
+    sc = with_faults(
+        crowd(10, horizon=5.0),
+        [
+            {"kind": "freeze", "at": 1.0, "agent": 3, "duration": 0.8},
+            {"kind": "partition", "at": 2.0, "duration": 1.0, "groups": [[1, 2, 3], [4, 5, 6]]},
+        ],
+        {"loss": 0.2, "latency": 0.02, "jitter": 0.01},
+    )
+    doc = sc.model_dump(mode="json", by_alias=True, exclude_unset=True)
+    for a in doc["agents"][::2]:
+        a["law"] = "safe"
+    res = assert_agree(parse_scenario(doc), tmp_path, "numba")
+    assert res.monitor.counts["fault"] == 2
+
+
 #: every fault kind, as [[faults]] tables for crowd(8) (agent 1 leads)
 FAULTS: dict[str, list[dict[str, Any]]] = {
     "kill": [{"kind": "kill", "at": 1.5, "agent": 3}],
