@@ -37,13 +37,19 @@ function, :data:`GAIN`):
 And the speed: ``|vx|, |vy| <= k`` (the box) and ``|u| <= k``.
 
 **The QP.** ``min |v - v_nom|^2`` over those: when ``v_nom`` meets every constraint it is the
-optimum and is returned as it is, without the solver (status 0; ``|v_nom| <= k`` meets the
-speed rows); otherwise the Clarabel interior-point solver solves it (status
-:data:`CBF_ACTIVE`), on the rows the box does not already imply.
+optimum and is returned as it is (status 0; ``|v_nom| <= k`` meets the speed rows); otherwise
+the QP is solved in closed form (status :data:`CBF_ACTIVE`), on the rows the box does not
+already imply: with two variables its optimum is ``v_nom``'s projection onto the polygon of
+the rows, which lies on one edge or at one vertex. :func:`project` tries each row ``v_nom``
+breaks (the projection onto its line: if that meets every row it is the optimum, as it is
+nearest among the points of a half-plane holding the polygon), then each pair of rows (their
+intersection, if ``v_nom`` minus it is a non-negative mix of the two rows' normals, the KKT
+conditions, and it meets every row), in row order: the first found is the optimum, exact to
+rounding, and the same floats every time (the fast engine's kernel computes it the same way).
 
-**Failures.** An infeasible or failed solve (``v = 0`` is feasible unless some ``h < 0`` or a
-deaf neighbour approaches) stops the agent for the step, ``u = omega = 0``, status
-:data:`CBF_INFEASIBLE`. A non-finite neighbour position is ignored (status
+**Failures.** An infeasible QP (``v = 0`` is feasible unless some ``h < 0`` or a deaf
+neighbour approaches: no candidate meets every row) stops the agent for the step,
+``u = omega = 0``, status :data:`CBF_INFEASIBLE`. A non-finite neighbour position is ignored (status
 :data:`BAD_INPUT`); a non-finite own pose gives the stop with both bits. Never an exception,
 never a NaN. ``V`` of the command is the distance to the goal, ``phi`` the heading of ``v``
 (``theta`` when ``v = 0``). Neighbour ages only time the velocity estimates: a position is
@@ -56,9 +62,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-import clarabel
 import numpy as np
-import scipy.sparse as sparse
 
 from agent.law import LawSpec, Neighbour
 from fleet.core.control import Command
@@ -83,7 +87,62 @@ CBF_ACTIVE = 128
 #: status bit: the QP was infeasible or the solver failed: the agent stops for this step
 CBF_INFEASIBLE = 256
 
-_SOLVED = (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved)
+#: a row counts as met within this share of its scale (|b| + |ax vx| + |ay vy| + 1), and a
+#: vertex's two KKT multipliers as non-negative down to minus this share of their sum
+FEAS_TOL = 1e-9
+
+
+def _meets(
+    ax: Sequence[float], ay: Sequence[float], b: Sequence[float], x: float, y: float
+) -> bool:
+    """Is (x, y) finite and does it meet every row ``ax x + ay y <= b`` (within
+    :data:`FEAS_TOL`)?"""
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return False
+    for m in range(len(b)):
+        px = ax[m] * x
+        py = ay[m] * y
+        if px + py - b[m] > FEAS_TOL * (1.0 + abs(b[m]) + abs(px) + abs(py)):
+            return False
+    return True
+
+
+def project(
+    ax: Sequence[float], ay: Sequence[float], b: Sequence[float], nx: float, ny: float
+) -> tuple[float, float] | None:
+    """argmin |v - (nx, ny)|^2 subject to ``ax vx + ay vy <= b`` (every row), in closed form
+    (the module's docstring); None when no point meets every row."""
+    if _meets(ax, ay, b, nx, ny):
+        return nx, ny
+    rows = len(b)
+    for i in range(rows):
+        a2 = ax[i] * ax[i] + ay[i] * ay[i]
+        px = ax[i] * nx
+        py = ay[i] * ny
+        over = px + py - b[i]
+        if a2 > 0.0 and over > FEAS_TOL * (1.0 + abs(b[i]) + abs(px) + abs(py)):  # broken
+            f = over / a2
+            x = nx - f * ax[i]
+            y = ny - f * ay[i]
+            if _meets(ax, ay, b, x, y):
+                return x, y
+    for i in range(rows):
+        for j in range(i + 1, rows):
+            det = ax[i] * ay[j] - ay[i] * ax[j]
+            if det == 0.0:
+                continue
+            x = (b[i] * ay[j] - b[j] * ay[i]) / det
+            y = (ax[i] * b[j] - ax[j] * b[i]) / det
+            rx = nx - x
+            ry = ny - y
+            li = (rx * ay[j] - ry * ax[j]) / det
+            lj = (ax[i] * ry - ay[i] * rx) / det
+            least = -FEAS_TOL * (abs(li) + abs(lj))
+            if li < least or lj < least:
+                continue
+            if _meets(ax, ay, b, x, y):
+                return x, y
+    return None
 
 
 class CbfQpLaw:
@@ -128,16 +187,6 @@ class CbfQpLaw:
         # their velocity estimates: id -> [x, y, t of the reference sample, vx, vy]
         self._track: dict[int, list[float]] = {}
         self._neighbour_rows(())
-        # the QP's fixed parts: P = 2 I (|v - v_nom|^2 = v.v - 2 v_nom.v + const), the box
-        self._P = sparse.csc_matrix(
-            (np.array([2.0, 2.0]), np.array([0, 1]), np.array([0, 1, 2])), shape=(2, 2)
-        )
-        self._box_b = np.full(6, self.k)
-        self._amats: dict[int, Any] = {}
-        settings = clarabel.DefaultSettings()
-        settings.verbose = False
-        settings.max_threads = 1  # one thread: the same floats every run
-        self._settings = settings
 
     def _neighbour_rows(self, ids: tuple[int, ...]) -> None:
         if ids == self._ids:
@@ -286,42 +335,27 @@ class CbfQpLaw:
     def _solve(
         self, ax: Any, ay: Any, b: Any, vx: float, vy: float, c: float, s: float
     ) -> tuple[float, float] | None:
-        """argmin |v - v_nom|^2 s.t. ax vx + ay vy <= b, the box and |u| <= k; None if none is
-        found."""
+        """argmin |v - v_nom|^2 s.t. ax vx + ay vy <= b, the box and |u| <= k (:func:`project`);
+        None if no point meets them."""
         k = self.k
         # rows the box already implies (|ax| k + |ay| k <= b) cannot bind: leave them out
-        keep = (np.abs(ax) + np.abs(ay)) * k > b
-        ax = ax[keep]
-        ay = ay[keep]
-        m = len(ax) + 6
+        rax: list[float] = []
+        ray: list[float] = []
+        rb: list[float] = []
+        for xa, ya, bb in zip(ax.tolist(), ay.tolist(), b.tolist(), strict=True):
+            if (abs(xa) + abs(ya)) * k > bb:
+                rax.append(xa)
+                ray.append(ya)
+                rb.append(bb)
         # the box |vx|, |vy| <= k, and |u| = |c vx + s vy| <= k
-        a_data = np.concatenate(
-            (ax, (1.0, 0.0, -1.0, 0.0, c, -c), ay, (0.0, 1.0, 0.0, -1.0, s, -s))
-        )
-        a = self._amats.get(m)
-        if a is None:  # a dense m x 2 matrix in CSC form, kept for the next solve of this size
-            rows = np.arange(m)
-            a = sparse.csc_matrix(
-                (a_data, np.concatenate((rows, rows)), np.array([0, m, 2 * m])), shape=(m, 2)
-            )
-            self._amats[m] = a
-        else:
-            a.data[:] = a_data
-        rhs = np.concatenate((b[keep], self._box_b))
-        if not (np.isfinite(a_data).all() and np.isfinite(rhs).all()):
+        rax += [1.0, 0.0, -1.0, 0.0, c, -c]
+        ray += [0.0, 1.0, 0.0, -1.0, s, -s]
+        rb += [k] * 6
+        if not all(math.isfinite(v) for v in (*rax, *ray, *rb)):
             return None  # positions so far out that the squares overflowed
-        q = np.array([-2.0 * vx, -2.0 * vy])
-        try:
-            solver = clarabel.DefaultSolver(
-                self._P, q, a, rhs, [clarabel.NonnegativeConeT(m)], self._settings
-            )
-            res = solver.solve()
-        except Exception:  # the solver's own failure is this law's defined fallback
+        sol = project(rax, ray, rb, vx, vy)
+        if sol is None:
             return None
-        if res.status not in _SOLVED:
-            return None
-        sx, sy = (float(v) for v in res.x)
-        if not (math.isfinite(sx) and math.isfinite(sy)):
-            return None
-        # the solver's tolerance may leave it a hair outside the box
+        sx, sy = sol
+        # rounding may leave it a hair outside the box
         return min(max(sx, -k), k), min(max(sy, -k), k)

@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     if any(n < 1 for n in args.sizes):
         ap.error("--sizes: expected sizes >= 1")
     t0 = time.perf_counter()
-    print(machine("clarabel"))
+    print(machine())
     print(
         "(a call: one agent's step(t, x, y, theta, neighbours) through the controller "
         "interface; 'x paper': its cost over the paper law's)"

@@ -27,7 +27,7 @@ def tables(out: str) -> dict[str, dict[str, tuple[float, int]]]:
 def test_it_runs_tiny_and_its_tables_parse(capsys: pytest.CaptureFixture[str]) -> None:
     assert law_cost.main([*TINY, "--laws", "paper", "cbf_qp"]) == 0
     out = capsys.readouterr().out
-    assert "machine: " in out and "load average" in out and "clarabel" in out
+    assert "machine: " in out and "load average" in out
     got = tables(out)
     want = [f"N={n} ({n - 1} neighbours in view), {c}" for n in (1, 4) for c in law_cost.CASES]
     assert list(got) == want

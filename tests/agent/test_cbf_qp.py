@@ -287,3 +287,75 @@ def test_the_scalar_and_the_numpy_check_make_the_same_commands(
         finally:
             cbf_qp.SCALAR_ROWS = SCALAR_ROWS
     assert out[0] == out[1]
+
+
+def _clarabel(
+    ax: list[float], ay: list[float], b: list[float], nx: float, ny: float
+) -> tuple[float, float] | None:
+    """The same QP by Clarabel, the interior-point solver this law used before: the
+    reference."""
+    import clarabel
+    import numpy as np
+    import scipy.sparse as sparse
+
+    m = len(b)
+    p = sparse.csc_matrix(np.diag([2.0, 2.0]))
+    a = sparse.csc_matrix(np.column_stack((ax, ay)))
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    res = clarabel.DefaultSolver(
+        p, np.array([-2.0 * nx, -2.0 * ny]), a, np.array(b), [clarabel.NonnegativeConeT(m)],
+        settings,
+    ).solve()  # fmt: skip
+    if res.status not in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved):
+        return None
+    return float(res.x[0]), float(res.x[1])
+
+
+#: a row's coefficient: 0, or of a size the law's rows have (a coefficient of 1e-28 is one
+#: Clarabel's tolerance treats as 0 and the closed form does not)
+coef = st.one_of(st.just(0.0), st.floats(-3.0, -1e-3), st.floats(1e-3, 3.0))
+row = st.tuples(coef, coef, st.floats(-2.0, 4.0))
+
+
+@settings(max_examples=300, derandomize=True, deadline=None, database=None)
+@given(
+    rows_=st.lists(row, min_size=1, max_size=10),
+    nx=st.floats(-4.0, 4.0),
+    ny=st.floats(-4.0, 4.0),
+    # a heading whose speed rows are within 1e-9 rad of the box's makes near-parallel rows,
+    # whose exact optimum Clarabel's tolerance does not see (they are tested with the law)
+    theta=st.floats(-4.0, 4.0).filter(lambda t: abs(math.sin(4.0 * t)) > 1e-9 or t == 0.0),
+)
+def test_the_closed_form_qp_is_clarabels_optimum(
+    rows_: list[tuple[float, float, float]], nx: float, ny: float, theta: float
+) -> None:
+    """project() against Clarabel on random problems with the law's box and speed rows: both
+    feasible or both not (Clarabel's own tolerance is looser: where it finds a point that
+    breaks a row by more than project's, project finds none); project's meets every row and is
+    no farther from the nominal than Clarabel's, so it is the optimum (Clarabel's is up to
+    1.2e-4 off on degenerate rows, within 1e-3 always)."""
+    c, s = math.cos(theta), math.sin(theta)
+    ax = [r[0] for r in rows_] + [1.0, 0.0, -1.0, 0.0, c, -c]
+    ay = [r[1] for r in rows_] + [0.0, 1.0, 0.0, -1.0, s, -s]
+    b = [r[2] for r in rows_] + [1.0] * 6
+    got = cbf_qp.project(ax, ay, b, nx, ny)
+    ref = _clarabel(ax, ay, b, nx, ny)
+
+    def meets(v: tuple[float, float]) -> bool:
+        return all(
+            xa * v[0] + ya * v[1] <= bb + 1e-9 * (1.0 + abs(bb) + abs(xa * v[0]) + abs(ya * v[1]))
+            for xa, ya, bb in zip(ax, ay, b, strict=True)
+        )
+
+    if ref is None:
+        # Clarabel says infeasible: no point meets every row, so project finds none
+        assert got is None
+        return
+    if got is None:
+        # infeasible beyond project's tolerance: Clarabel's answer breaks a row by more
+        assert not meets(ref), ref
+        return
+    assert meets(got)
+    assert math.hypot(got[0] - nx, got[1] - ny) <= math.hypot(ref[0] - nx, ref[1] - ny) + 1e-7
+    assert math.hypot(got[0] - ref[0], got[1] - ref[1]) <= 1e-3, (got, ref)
