@@ -29,6 +29,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from agent.cbf_qp import VELOCITY_WINDOW, CbfQpLaw
 from agent.lbf import PHI_DOT_MODES, PaperParams
 from agent.params import law_name, paper_params
 from agent.safe import SafeOptions
@@ -56,10 +57,10 @@ def unsupported(sc: Scenario, numba: bool) -> str | None:
     if sc.faults and not numba:
         return "[[faults]] without numba"
     laws = {sc.controller.law} | {a.law for a in sc.agents if a.law is not None}
-    if not laws <= {"paper", "safe"}:
-        return 'controller.law (a law other than "paper" and "safe")'
-    if "safe" in laws and not numba:
-        return 'controller.law = "safe" without numba'
+    if not laws <= {"paper", "safe", "cbf_qp"}:
+        return 'controller.law (a law other than "paper", "safe" and "cbf_qp")'
+    if laws - {"paper"} and not numba:
+        return f"controller.law = {sorted(laws - {'paper'})[0]!r} without numba"
     if sc.controller.phi_dot == "analytic" and not numba:
         return "controller.phi_dot = \"analytic\" without numba (pip install -e '.[fast]')"
     return None
@@ -173,6 +174,25 @@ class SafeArrays(NamedTuple):
     circulate_time: float
 
 
+class CbfArrays(NamedTuple):
+    """``law = "cbf_qp"`` (agent.cbf_qp.CbfQpLaw) as the kernel reads it: which agents run it
+    (``on``; ``some``: any), the projection l, the barrier gain, the velocity window, each
+    static circle's inflated D^2 and side (LawArrays' order), and each link's D^2, share (1/2
+    for a neighbour that hears back) and whether it is deaf (does not)."""
+
+    some: bool
+    on: Bools
+    dt: float
+    ell: float
+    gain: float
+    window: float
+    st_dd: F64
+    st_sg: F64
+    ln_dd: F64
+    ln_share: F64
+    ln_deaf: Bools
+
+
 class ScenarioArrays(NamedTuple):
     """A scenario's constants, config order throughout (agent n is ``sc.ids[n]``)."""
 
@@ -180,6 +200,7 @@ class ScenarioArrays(NamedTuple):
     dt: float
     law: LawArrays
     safe: SafeArrays
+    cbf: CbfArrays
     radio: RadioArrays
     monitor: MonitorArrays
     x0: F64
@@ -261,6 +282,16 @@ class State(NamedTuple):
     sf_tr_vy: F64
     sf_side: F64
     sf_threat: Bools
+    # the CBF-QP law's own state (CbfArrays.on's agents; empty without them): per link the
+    # neighbour's velocity estimate (CbfQpLaw._velocity: its reference sample and velocity),
+    # and the rows of one agent's QP (scratch: ax, ay, b, then those kept, 6 x room)
+    cq_has: Bools
+    cq_x: F64
+    cq_y: F64
+    cq_t: F64
+    cq_vx: F64
+    cq_vy: F64
+    cq_scr: F64
     # the monitor: the links up and the goals reached at the last step observed, the quiet
     # steps' minima, the constraints violated at the last step computed (its violated set)
     prev_up: Bools
@@ -517,6 +548,50 @@ def safe_arrays(sc: Scenario, params: Sequence[PaperParams]) -> SafeArrays:
     return safe_arrays_of(on, k, lam, st_d, ln_d, ln_mutual, sc.run.dt, o)
 
 
+def cbf_arrays(sc: Scenario, params: Sequence[PaperParams]) -> CbfArrays:
+    """The CBF-QP law's constants, as each agent's CbfQpLaw makes them from its LawSpec."""
+    ell = float(CbfQpLaw.projection)
+    on = [law_name(sc, i)[0] == "cbf_qp" for i in sc.ids]
+    st_dd: list[float] = []
+    st_sg: list[float] = []
+    for p in params:
+        for _px, _py, d, sg in p.static:
+            big = float(d) + ell if sg > 0 else max(float(d) - ell, 0.0)
+            st_dd.append(big * big)
+            st_sg.append(1.0 if sg > 0 else -1.0)
+    heard_by = {i: set(sc.heard_by(i)) for i in sc.ids}
+    by_id = dict(zip(sc.ids, params, strict=True))
+    ln_dd: list[float] = []
+    ln_share: list[float] = []
+    ln_deaf: list[bool] = []
+    for i, j in sc.hearing_pairs():
+        p = by_id[i]
+        radius = float(p.radius)
+        ln_dd.append((radius + float(p.neighbour_radius.get(j, radius)) + ell) ** 2)
+        ln_share.append(0.5 if j in heard_by[i] else 1.0)
+        ln_deaf.append(j not in heard_by[i])
+    return CbfArrays(
+        some=any(on),
+        on=np.array(on, dtype=np.bool_),
+        dt=sc.run.dt,
+        ell=ell,
+        gain=float(CbfQpLaw.gain),
+        window=VELOCITY_WINDOW,
+        st_dd=_f(st_dd),
+        st_sg=_f(st_sg),
+        ln_dd=_f(ln_dd),
+        ln_share=_f(ln_share),
+        ln_deaf=np.array(ln_deaf, dtype=np.bool_),
+    )
+
+
+def no_cbf(n: int) -> CbfArrays:
+    """The CBF-QP law's constants of ``n`` agents none of which runs it."""
+    e = _f([])
+    off = np.zeros(n, dtype=np.bool_)
+    return CbfArrays(False, off, 0.0, 1.0, 0.0, 0.0, e, e, e, e, np.zeros(0, dtype=np.bool_))
+
+
 def no_safe(n: int) -> SafeArrays:
     """The safe law's constants of ``n`` agents none of which runs it."""
     return safe_arrays_of([False] * n, [], [], [], [], [], 0.0, SafeOptions())
@@ -555,6 +630,20 @@ def safe_arrays_of(
         stall_time=o.stall_time,
         stall_progress=o.stall_progress,
         circulate_time=o.circulate_time,
+    )
+
+
+def new_cbf_state(nl: int, room: int) -> dict[str, Any]:
+    """State's cq_ fields for ``nl`` links and QPs of up to ``room`` rows."""
+    f = np.float64
+    return dict(
+        cq_has=np.zeros(nl, dtype=np.bool_),
+        cq_x=np.zeros(nl, dtype=f),
+        cq_y=np.zeros(nl, dtype=f),
+        cq_t=np.zeros(nl, dtype=f),
+        cq_vx=np.zeros(nl, dtype=f),
+        cq_vy=np.zeros(nl, dtype=f),
+        cq_scr=np.zeros((6, room), dtype=f),
     )
 
 
@@ -597,6 +686,7 @@ def scenario_arrays(sc: Scenario) -> ScenarioArrays:
         dt=sc.run.dt,
         law=law,
         safe=safe_arrays(sc, params),
+        cbf=cbf_arrays(sc, params),
         radio=radio,
         monitor=monitor_arrays(sc),
         x0=_f([a.start[0] for a in agents]),
@@ -665,6 +755,7 @@ def new_state(arrays: ScenarioArrays, parallel: bool, streams: I64 | None = None
         off=np.zeros(n, dtype=np.bool_),
         cut=np.zeros(nl, dtype=np.bool_),
         **new_safe_state(n if arrays.safe.some else 0, nl if arrays.safe.some else 0),
+        **new_cbf_state(nl if arrays.cbf.some else 0, width + 6 if arrays.cbf.some else 0),
         prev_up=np.ones(nl, dtype=np.bool_),
         reached=np.zeros(n, dtype=np.bool_),
         mins=np.full(3, math.inf, dtype=f),

@@ -49,6 +49,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from fleet.fast.arrays import (
+    CbfArrays,
     LawArrays,
     MonitorArrays,
     RadioArrays,
@@ -2235,6 +2236,251 @@ def safe_commands(t: float, law: LawArrays, sa: SafeArrays, s: State, cphi: Any,
         cst[i] = st
 
 
+# --- the CBF-QP law: agent.cbf_qp.CbfQpLaw in place of the paper's command ---------------------
+
+#: agent.cbf_qp's status bits and constants
+CBF_BAD_INPUT = 16
+CBF_ACTIVE = 128
+CBF_INFEASIBLE = 256
+CBF_SCALAR_ROWS = 64
+FEAS_TOL = 1e-9
+
+
+@_jit_inline
+def _cq_meets(ax: Any, ay: Any, b: Any, m: int, x: float, y: float) -> bool:
+    """agent.cbf_qp._meets over the first m rows."""
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return False
+    for r in range(m):
+        px = ax[r] * x
+        py = ay[r] * y
+        if px + py - b[r] > FEAS_TOL * (1.0 + abs(b[r]) + abs(px) + abs(py)):
+            return False
+    return True
+
+
+@_jit_inline
+def cq_project(ax: Any, ay: Any, b: Any, m: int, nx: float, ny: float) -> tuple[bool, float, float]:
+    """agent.cbf_qp.project over the first m rows: (found, x, y)."""
+    if _cq_meets(ax, ay, b, m, nx, ny):
+        return True, nx, ny
+    for i in range(m):
+        a2 = ax[i] * ax[i] + ay[i] * ay[i]
+        px = ax[i] * nx
+        py = ay[i] * ny
+        over = px + py - b[i]
+        if a2 > 0.0 and over > FEAS_TOL * (1.0 + abs(b[i]) + abs(px) + abs(py)):
+            f = over / a2
+            x = nx - f * ax[i]
+            y = ny - f * ay[i]
+            if _cq_meets(ax, ay, b, m, x, y):
+                return True, x, y
+    for i in range(m):
+        for j in range(i + 1, m):
+            det = ax[i] * ay[j] - ay[i] * ax[j]
+            if det == 0.0:
+                continue
+            x = (b[i] * ay[j] - b[j] * ay[i]) / det
+            y = (ax[i] * b[j] - ax[j] * b[i]) / det
+            rx = nx - x
+            ry = ny - y
+            li = (rx * ay[j] - ry * ax[j]) / det
+            lj = (ax[i] * ry - ay[i] * rx) / det
+            least = -FEAS_TOL * (abs(li) + abs(lj))
+            if li < least or lj < least:
+                continue
+            if _cq_meets(ax, ay, b, m, x, y):
+                return True, x, y
+    return False, 0.0, 0.0
+
+
+@_jit
+def cq_project_call(ax: Any, ay: Any, b: Any, nx: float, ny: float) -> tuple[bool, float, float]:
+    """:func:`cq_project` of whole arrays (for tests: the kernel's against the scalar's)."""
+    return cq_project(ax, ay, b, b.shape[0], nx, ny)
+
+
+@_jit_inline
+def _cq_velocity(
+    n: int, x: float, y: float, ts: float, cq: CbfArrays, s: State
+) -> tuple[float, float]:
+    """CbfQpLaw._velocity of the neighbour over link n."""
+    if not s.cq_has[n]:
+        s.cq_has[n] = True
+        s.cq_x[n] = x
+        s.cq_y[n] = y
+        s.cq_t[n] = ts
+        s.cq_vx[n] = 0.0
+        s.cq_vy[n] = 0.0
+        return 0.0, 0.0
+    gap = ts - s.cq_t[n]
+    if gap >= cq.window:
+        s.cq_vx[n] = (x - s.cq_x[n]) / gap
+        s.cq_vy[n] = (y - s.cq_y[n]) / gap
+        s.cq_x[n] = x
+        s.cq_y[n] = y
+        s.cq_t[n] = ts
+    return s.cq_vx[n], s.cq_vy[n]
+
+
+@_jit_inline
+def _cq_rows(
+    i: int, t: float, px: float, py: float, law: LawArrays, cq: CbfArrays, s: State
+) -> tuple[int, int, bool]:
+    """Agent i's rows ``ax vx + ay vy <= b`` into ``s.cq_scr`` (0: ax, 1: ay, 2: b; the static
+    circles first, then the neighbours used whose positions are finite, in hearing order), as
+    CbfQpLaw._rows makes them: the number of rows, the status (BAD_INPUT for a neighbour
+    left out) and whether a deaf neighbour is among them (its velocity term in b)."""
+    scr = s.cq_scr
+    gain = cq.gain
+    m = 0
+    for c in range(law.st_off[i], law.st_off[i + 1]):
+        sg = cq.st_sg[c]
+        dx = px - law.st_px[c]
+        dy = py - law.st_py[c]
+        h = sg * (dx * dx + dy * dy - cq.st_dd[c])
+        m2sg = -2.0 * sg
+        scr[0, m] = m2sg * dx
+        scr[1, m] = m2sg * dy
+        scr[2, m] = (1.0 * gain) * (h * h * h)
+        m += 1
+    status = 0
+    deaf = False
+    for n in range(law.ln_off[i], law.ln_off[i + 1]):
+        if not s.use[n]:
+            continue
+        if not (math.isfinite(s.hx[n]) and math.isfinite(s.hy[n])):
+            status = CBF_BAD_INPUT
+            continue
+        if cq.ln_deaf[n]:
+            deaf = True
+    for n in range(law.ln_off[i], law.ln_off[i + 1]):
+        if not s.use[n] or not (math.isfinite(s.hx[n]) and math.isfinite(s.hy[n])):
+            continue
+        cx = s.hx[n]
+        cy = s.hy[n]
+        dx = px - cx
+        dy = py - cy
+        h = 1.0 * (dx * dx + dy * dy - cq.ln_dd[n])
+        scr[0, m] = -2.0 * dx
+        scr[1, m] = -2.0 * dy
+        b = (cq.ln_share[n] * gain) * (h * h * h)
+        if deaf:
+            w = 0.0
+            if cq.ln_deaf[n]:
+                age = math.floor((t - s.mem_t[n]) / cq.dt + 0.5) * cq.dt
+                wx, wy = _cq_velocity(n, cx, cy, t - age, cq, s)
+                if wx != 0.0 or wy != 0.0:
+                    w = -2.0 * ((px - cx) * wx + (py - cy) * wy)
+            b += w
+        scr[2, m] = b
+        m += 1
+    return m, status, deaf
+
+
+@_jit_inline
+def _cq_solve(
+    m: int, k: float, vx: float, vy: float, c: float, sn: float, s: State
+) -> tuple[bool, float, float]:
+    """CbfQpLaw._solve of the m rows in ``s.cq_scr``: the rows the box cannot imply, the box
+    and |u| <= k (rows 3-5 of the scratch), then :func:`cq_project`."""
+    scr = s.cq_scr
+    q = 0
+    for r in range(m):
+        xa = scr[0, r]
+        ya = scr[1, r]
+        bb = scr[2, r]
+        if (abs(xa) + abs(ya)) * k > bb:
+            scr[3, q] = xa
+            scr[4, q] = ya
+            scr[5, q] = bb
+            q += 1
+    bx = (1.0, 0.0, -1.0, 0.0, c, -c)
+    by = (0.0, 1.0, 0.0, -1.0, sn, -sn)
+    for r in range(6):
+        scr[3, q] = bx[r]
+        scr[4, q] = by[r]
+        scr[5, q] = k
+        q += 1
+    for r in range(q):
+        if not (math.isfinite(scr[3, r]) and math.isfinite(scr[4, r]) and math.isfinite(scr[5, r])):
+            return False, 0.0, 0.0
+    ok, sx, sy = cq_project(scr[3], scr[4], scr[5], q, vx, vy)
+    if not ok:
+        return False, 0.0, 0.0
+    sx = -k if -k > sx else sx  # min(max(sx, -k), k), in that order
+    sx = k if k < sx else sx
+    sy = -k if -k > sy else sy
+    sy = k if k < sy else sy
+    return True, sx, sy
+
+
+@_jit_kernel
+def cbf_commands(
+    t: float, law: LawArrays, cq: CbfArrays, s: State, cv: Any, cphi: Any, cst: Any
+) -> None:
+    """CbfQpLaw.step of every agent that runs it (``cq.on``), in place of the paper command
+    :func:`commands` wrote for it."""
+    for i in range(s.px.shape[0]):
+        if not cq.on[i] or s.off[i]:
+            continue
+        x = s.px[i]
+        y = s.py[i]
+        theta = s.pth[i]
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)):
+            s.cu[i] = 0.0
+            s.com[i] = 0.0
+            cv[i] = 0.0
+            cphi[i] = 0.0
+            cst[i] = CBF_BAD_INPUT | CBF_INFEASIBLE
+            continue
+        k = law.k[i]
+        ell = cq.ell
+        c = math.cos(theta)
+        sn = math.sin(theta)
+        px = x + ell * c
+        py = y + ell * sn
+        ex = law.gx[i] - x
+        ey = law.gy[i] - y
+        dist = hypot(ex, ey)
+        vx = 0.0
+        vy = 0.0
+        if dist > 0.0:
+            speed = k * math.tanh(dist) / dist
+            vx = speed * ex
+            vy = speed * ey
+        m, status, _deaf = _cq_rows(i, t, px, py, law, cq, s)
+        scr = s.cq_scr
+        met = True
+        for r in range(m):
+            lhs = scr[0, r] * vx + scr[1, r] * vy
+            if m <= CBF_SCALAR_ROWS:
+                if lhs > scr[2, r]:
+                    met = False
+                    break
+            elif not (lhs <= scr[2, r]):
+                met = False
+                break
+        if not met:
+            ok, vx, vy = _cq_solve(m, k, vx, vy, c, sn, s)
+            if not ok:
+                s.cu[i] = 0.0
+                s.com[i] = 0.0
+                cv[i] = dist
+                cphi[i] = theta
+                cst[i] = status | CBF_INFEASIBLE
+                continue
+            status |= CBF_ACTIVE
+        u = c * vx + sn * vy
+        u = -k if -k > u else u
+        u = k if k < u else u
+        s.cu[i] = u
+        s.com[i] = (c * vy - sn * vx) / ell
+        cv[i] = dist
+        cphi[i] = math.atan2(vy, vx) if (vx != 0.0 or vy != 0.0) else theta
+        cst[i] = status
+
+
 # --- the loop ---------------------------------------------------------------------------------
 
 
@@ -2278,6 +2524,8 @@ def _run(
         commands(t, arrays.law, s, rows.V[row], rows.phi[row], rows.status[row])
         if arrays.safe.some:
             safe_commands(t, arrays.law, arrays.safe, s, rows.phi[row], rows.status[row])
+        if arrays.cbf.some:
+            cbf_commands(t, arrays.law, arrays.cbf, s, rows.V[row], rows.phi[row], rows.status[row])
         rows.u[row, :] = s.cu
         rows.omega[row, :] = s.com
         rows.x[row, :] = s.px

@@ -45,6 +45,7 @@ from fleet.fast.arrays import (
     State,
     law_arrays,
     new_state,
+    no_cbf,
     no_safe,
 )
 
@@ -104,6 +105,7 @@ def _one_agent(law: LawArrays) -> ScenarioArrays:
         dt=0.0,
         law=law,
         safe=no_safe(1),
+        cbf=no_cbf(1),
         radio=RadioArrays(ln_i=links, ln_j=links, r2=math.inf, noise=0.0, timeout=math.inf),
         monitor=MonitorArrays(one, 0.0, 1.0, ni, nf, nf, nf, 0.0, 0.0, one, no, 0.0),
         x0=one.copy(),
@@ -226,6 +228,9 @@ NOT_MIRRORS: tuple[Any, ...] = (
     kernel._pair_limit, kernel._slide, kernel._sf_limit, kernel._sf_velocity, kernel._sf_threat,
     kernel._sf_free_way, kernel._sf_circulate, kernel._sf_heading, kernel._sf_stalled,
     kernel.safe_commands,
+    # the CBF-QP law in place of the paper's (agent.cbf_qp.CbfQpLaw's mirror, the same tests)
+    kernel._cq_meets, kernel.cq_project, kernel.cq_project_call, kernel._cq_velocity,
+    kernel._cq_rows, kernel._cq_solve, kernel.cbf_commands,
     # the monitor's cell list of the agents (kernel.pairs)
     kernel._cell, kernel._bucket, kernel.build_cells, kernel._pair_c, kernel._take,
     kernel._partners, kernel._ring, kernel.least_rings, kernel._viol_step, kernel._near_rows,

@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from fleet.cli import main
@@ -562,9 +564,50 @@ def test_the_safe_law_agrees(safe: dict[str, Any], tmp_path: Path) -> None:
 
 
 @needs_numba
+def test_the_cbf_qp_law_agrees(tmp_path: Path) -> None:
+    """``law = "cbf_qp"`` on the fast engine: the nominal, the closed-form QP (constraints
+    active), its infeasible stop and the deaf leader's estimated velocity make the commands
+    agent.cbf_qp.CbfQpLaw makes, step by step."""
+    seen = 0
+    for n, sc in enumerate([crowd(12, horizon=6.0), flicker(8, horizon=4.0, R0=2.2)]):
+        d = tmp_path / str(n)
+        d.mkdir()
+        assert_agree(with_law(sc, "cbf_qp"), d, "numba")
+        status = read_record(d / "scalar.mcap").steps.status
+        for bit in (128, 256):  # CBF_ACTIVE, CBF_INFEASIBLE
+            seen |= bit if bool((status & bit).any()) else 0
+    assert seen & 128
+
+
+@needs_numba
+@settings(max_examples=200, derandomize=True, deadline=None, database=None)
+@given(
+    rows=st.lists(
+        st.tuples(st.floats(-3.0, 3.0), st.floats(-3.0, 3.0), st.floats(-2.0, 4.0)),
+        min_size=1,
+        max_size=12,
+    ),
+    nx=st.floats(-4.0, 4.0),
+    ny=st.floats(-4.0, 4.0),
+)
+def test_the_kernels_qp_is_the_laws_bit_for_bit(
+    rows: list[tuple[float, float, float]], nx: float, ny: float
+) -> None:
+    from agent.cbf_qp import project
+    from fleet.fast import kernel
+
+    ax, ay, b = (np.array([r[q] for r in rows]) for q in range(3))
+    ok, x, y = kernel.cq_project_call(ax, ay, b, nx, ny)
+    got = project(ax.tolist(), ay.tolist(), b.tolist(), nx, ny)
+    assert (got is not None) == ok
+    if got is not None:
+        assert (x, y) == got
+
+
+@needs_numba
 def test_mixed_laws_with_the_link_model_and_faults_agree(tmp_path: Path) -> None:
-    """Some agents on the paper's law, some on the safe law, over a lossy, late radio with a
-    freeze and a partition: still the scalar engine's run."""
+    """A third of the agents on each built-in law, over a lossy, late radio with a freeze and
+    a partition: still the scalar engine's run."""
     sc = with_faults(
         crowd(10, horizon=5.0),
         [
@@ -574,8 +617,10 @@ def test_mixed_laws_with_the_link_model_and_faults_agree(tmp_path: Path) -> None
         {"loss": 0.2, "latency": 0.02, "jitter": 0.01},
     )
     doc = sc.model_dump(mode="json", by_alias=True, exclude_unset=True)
-    for a in doc["agents"][::2]:
+    for a in doc["agents"][::3]:
         a["law"] = "safe"
+    for a in doc["agents"][1::3]:
+        a["law"] = "cbf_qp"
     res = assert_agree(parse_scenario(doc), tmp_path, "numba")
     assert res.monitor.counts["fault"] == 2
 

@@ -35,7 +35,7 @@ def test_the_example_law_reaches_every_goal_in_the_paper_scenario(
     doc = paper_doc()
     doc["controller"]["law"] = EXAMPLE
     sc = parse_scenario(doc)
-    assert choose_engine(sc) == "scalar"  # the fast engine runs the paper's law only
+    assert choose_engine(sc) == "scalar"  # the fast engine runs the built-in laws only
     res = run_sim(sc)
     assert res.ok, res.final_errors
     paper = run_sim(parse_scenario(paper_doc()))
