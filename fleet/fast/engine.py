@@ -302,7 +302,7 @@ def _kernel_run(sc: Scenario, arrays: ScenarioArrays, backend: str) -> tuple[Run
         raise BadInputError(f"the fast engine's {backend} backend does not support {missing}")
     if backend == "numba":
         parallel = arrays.n >= PARALLEL_AGENTS
-        return (kernel.run_par if parallel else kernel.run), backend, parallel
+        return kernel.loop_for(arrays, parallel), backend, parallel
     if backend == "numpy":
         return vector.make_run(arrays), backend, False
     raise ValueError(f"unknown fast backend {backend!r}")

@@ -2576,9 +2576,60 @@ _command_call = _jit_kernel(rebind(command, "command_call"))
 commands_par = _jit_par(rebind(commands, "commands_par", command=_command_call))
 #: the commands one agent after the other
 commands = _jit_kernel(commands)
-#: the loop with every step compiled, no Python between steps
-run = _jit(_run)
-#: the same loop with the commands across threads (compiled, and cached, on first use)
-run_par = _jit(rebind(_run, "run_par", commands=commands_par))
 
-__all__ = ["BATCH", "EVENT", "HAVE_NUMBA", "rebind", "run", "run_par"]
+
+@_jit_kernel
+def _no_transmit(k: int, dt: float, radio: RadioArrays, s: State) -> None:
+    """:func:`transmit` in the loop of a scenario with neither the link model nor faults
+    (never called there)."""
+
+
+@_jit_kernel
+def _no_links_quiet(t: float, radio: RadioArrays, s: State) -> bool:
+    """:func:`links_quiet` in the same loop (never called there)."""
+    return True
+
+
+@_jit_kernel
+def _no_safe(t: float, law: LawArrays, sa: SafeArrays, s: State, cphi: Any, cst: Any) -> None:
+    """:func:`safe_commands` in the loop of a scenario where no agent runs it."""
+
+
+@_jit_kernel
+def _no_cbf(
+    t: float, law: LawArrays, cq: CbfArrays, s: State, cv: Any, cphi: Any, cst: Any
+) -> None:
+    """:func:`cbf_commands` in the loop of a scenario where no agent runs it."""
+
+
+#: the paper's law over the perfect radio: the loop without the link model, faults and the
+#: other laws (stubs in their place), so that it compiles without them (the kernels compile
+#: on first use, each loop whole: a loop with less in it compiles sooner)
+_PAPER_ONLY = dict(
+    transmit=_no_transmit, links_quiet=_no_links_quiet, safe_commands=_no_safe,
+    cbf_commands=_no_cbf,
+)  # fmt: skip
+#: the loop with every step compiled, no Python between steps (the paper's law, perfect radio)
+run = _jit(rebind(_run, "run", **_PAPER_ONLY))
+#: the same loop with the commands across threads (compiled, and cached, on first use)
+run_par = _jit(rebind(_run, "run_par", commands=commands_par, **_PAPER_ONLY))
+#: the loop with everything: the link model, faults, every built-in law
+run_all = _jit(rebind(_run, "run_all"))
+#: the same with the commands across threads
+run_all_par = _jit(rebind(_run, "run_all_par", commands=commands_par))
+
+
+def loop_for(arrays: ScenarioArrays, parallel: bool) -> Any:
+    """The compiled loop a scenario needs: :data:`run` or :data:`run_all` (threaded or
+    not)."""
+    radio = arrays.radio
+    everything = radio.model or radio.faults or arrays.safe.some or arrays.cbf.some
+    if everything:
+        return run_all_par if parallel else run_all
+    return run_par if parallel else run
+
+
+__all__ = [
+    "BATCH", "EVENT", "HAVE_NUMBA", "loop_for", "rebind", "run", "run_all", "run_all_par",
+    "run_par",
+]  # fmt: skip

@@ -215,7 +215,9 @@ NOT_MIRRORS: tuple[Any, ...] = (
     lbf.lyapunov, lbf.control,
     # how the kernels are compiled, and the loop around the steps
     kernel._jit, kernel._jit_inline, kernel._jit_kernel, kernel._jit_par, kernel.rebind,
-    kernel._run, kernel.run, kernel.run_par,
+    kernel._run, kernel.run, kernel.run_par, kernel.run_all, kernel.run_all_par,
+    kernel.loop_for, kernel._no_transmit, kernel._no_links_quiet, kernel._no_safe,
+    kernel._no_cbf,
     # the fast engine's other steps: the radio, the memory, the monitor and the world
     kernel.sense, kernel.remember, kernel.advance, kernel.scan, kernel.pairs,
     kernel._scan_obstacles, kernel._scan_region, kernel._scan_goals,

@@ -358,6 +358,13 @@ def test_the_threaded_commands_agree(tmp_path: Path, monkeypatch: pytest.MonkeyP
     monkeypatch.setattr(engine, "PARALLEL_AGENTS", 2)
     assert_agree(crowd(12, horizon=3.0), tmp_path, "numba")
     assert held_ages(assert_same(flicker(10, horizon=4.0), tmp_path, "numba")[1]) > 0
+    # the loop with everything in it (kernel.run_all_par): the link model, a fault, safe
+    sc = with_faults(
+        with_law(crowd(9, horizon=3.0), "safe"),
+        [{"kind": "freeze", "at": 1.0, "agent": 4, "duration": 0.5}],
+        {"loss": 0.1, "latency": 0.02},
+    )
+    assert_agree(sc, tmp_path, "numba")
 
 
 def test_fleet_sim_reports_what_it_wrote(tmp_path: Path) -> None:
