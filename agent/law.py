@@ -13,6 +13,21 @@ time, its own pose and the neighbour positions it has, each with its age::
 and a status) or just ``(u, omega)`` (the :class:`Law` protocol). The same class runs
 unchanged in ``fleet sim``, in an agent process of ``fleet up`` and in sweeps.
 
+A law may also offer a *batched* step over all the agents that run it (:data:`BATCH_METHOD`),
+a classmethod (or staticmethod) called once a step by ``fleet sim``'s scalar engine in place
+of every such agent's ``step``::
+
+    @classmethod
+    def step_many(cls, laws, t, x, y, theta, neighbours):
+        # laws: the agents' built laws (config order); x, y, theta: numpy arrays, one entry
+        # each; neighbours: one Sequence[Neighbour] each
+        return commands  # one per agent: a Command or (u, omega) each, or an (n, 2) array
+
+It must make the commands ``step`` would (an agent process of ``fleet up`` still calls
+``step``, and a lockstep record equals ``fleet sim``'s only then). If it raises, every agent
+of that call stops for good, as one whose ``step`` raised; a command that is not finite stops
+its own agent.
+
 ``[controller] law`` (or one agent's ``law``) names it: ``"paper"`` (the default: the paper's
 law, :class:`agent.lbf.PaperLaw`), ``"safe"`` and ``"cbf_qp"`` (:data:`BUILTIN_LAWS`),
 ``"package.module:Name"`` (installed, or a module of the current directory), or the name of
@@ -37,6 +52,8 @@ import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
+
+import numpy as np
 
 from agent.lbf import PaperLaw, PaperParams
 from fleet.core.control import Command
@@ -175,6 +192,51 @@ def neighbours_of(
     ]
 
 
+#: the name of a law's batched step (the module's docstring)
+BATCH_METHOD = "step_many"
+
+
+def batched(law: Any) -> bool:
+    """Does this built law's class offer a batched step?"""
+    return callable(getattr(type(law), BATCH_METHOD, None))
+
+
+def step_batch(
+    runners: Sequence[LawRunner],
+    t: float,
+    poses: Sequence[Sequence[float]],
+    nbrs: Sequence[dict[int, tuple[float, float]]],
+    ages: Sequence[Sequence[int]],
+) -> list[tuple[Command, str | None]]:
+    """One batched step of ``runners`` (all of one law class, none failed): each agent's
+    command and the error message at the step its law first failed (else None), as
+    :meth:`LawRunner.step` gives them."""
+    laws = [r._law for r in runners]
+    cls = runners[0].law_class
+    dt = runners[0].dt
+    x = np.array([p[0] for p in poses], dtype=np.float64)
+    y = np.array([p[1] for p in poses], dtype=np.float64)
+    theta = np.array([p[2] for p in poses], dtype=np.float64)
+    near = [neighbours_of(n, a, dt) for n, a in zip(nbrs, ages, strict=True)]
+    try:
+        out = list(getattr(cls, BATCH_METHOD)(laws, t, x, y, theta, near))
+        if len(out) != len(laws):
+            raise ValueError(f"{BATCH_METHOD} returned {len(out)} commands for {len(laws)} agents")
+    except Exception as err:  # the law's own failure: these agents stop, the run goes on
+        why = f"{type(err).__name__}: {err}"[:500]
+        for r in runners:
+            r.failed = why
+        return [(FAILED, why)] * len(runners)
+    res: list[tuple[Command, str | None]] = []
+    for r, o in zip(runners, out, strict=True):
+        try:
+            res.append((as_command(o), None))
+        except ValueError as err:
+            r.failed = f"ValueError: {err}"[:500]
+            res.append((FAILED, r.failed))
+    return res
+
+
 class LawRunner:
     """An agent's law as the sim and the agent process call it, every step: the paper's law
     given the positions by id (its own fast path, the same floats as ever), any other through
@@ -186,6 +248,10 @@ class LawRunner:
         self.dt = spec.dt
         self._law: Any = load_law(law, spec)
         self.failed: str | None = None
+        #: the law offers a batched step (the scalar engine calls :func:`step_batch`)
+        self.batched = not self.paper and batched(self._law)
+        #: the built law's class (the agents of one class step in one batch)
+        self.law_class: type = type(self._law)
 
     def step(
         self,

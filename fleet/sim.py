@@ -16,14 +16,15 @@ from __future__ import annotations
 import functools
 import importlib
 import importlib.util
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
+from agent.law import LawRunner, step_batch
 from agent.memory import NeighbourMemory
 from agent.params import law_runner
 from fleet.core.config import Scenario
 from fleet.core.control import STOP, Command
 from fleet.core.errors import BadInputError
-from fleet.core.wire import LinkCount, Step
+from fleet.core.wire import LinkCount, Nbr, Step
 from fleet.record.writer import Recorder
 from fleet.result import SimResult, WatchesMonitor
 from fleet.supervisor.monitor import Monitor
@@ -60,24 +61,7 @@ def run_sim(
         off = (dead | faults.frozen(k)) if faults else none
         up, got = world.sense(off)
         poses = world.poses
-        cmds: list[Command] = []
-        heard: list[list[int]] = []
-        ages: list[list[int]] = []
-        errors: list[tuple[int, str]] = []
-        for (i, law, mem), p in zip(agents, poses, strict=True):
-            if i in off:
-                cmds.append(STOP)
-                heard.append([])
-                ages.append([])
-                continue
-            mem.receive(t, got[i])
-            nbrs, age = mem.usable(t)
-            c, err = law.step(t, p[0], p[1], p[2], nbrs, age)
-            cmds.append(c)
-            if err is not None:
-                errors.append((i, err))
-            heard.append(list(nbrs))
-            ages.append(age)
+        cmds, heard, ages, errors = _commands(sc, agents, poses, got, off, t)
         stopped = [i for i in ids if i in off] if off else []
         # the monitor reads x and y only: the poses will do for positions
         check = monitor.observe(
@@ -229,3 +213,56 @@ def simulate(
     from fleet.fast.engine import run_fast
 
     return run_fast(sc, recorder, progress)
+
+
+_Agent = tuple[int, LawRunner, NeighbourMemory]
+
+
+def _commands(
+    sc: Scenario,
+    agents: list[_Agent],
+    poses: Sequence[Sequence[float]],
+    got: dict[int, list[Nbr]],
+    off: frozenset[int] | set[int],
+    t: float,
+) -> tuple[list[Command], list[list[int]], list[list[int]], list[tuple[int, str]]]:
+    """Every agent's command at time t (STOP for one that is off), the neighbours each used
+    and their ages, and the laws' errors: each law's step, or one batched step per law class
+    that offers it (agent.law.step_batch)."""
+    cmds: list[Command] = []
+    heard: list[list[int]] = []
+    ages: list[list[int]] = []
+    errors: list[tuple[int, str]] = []
+    # the agents whose law steps in batches, by class: their places, and their inputs
+    batches: dict[type, list[tuple[int, dict[int, tuple[float, float]], list[int]]]] = {}
+    for n, ((i, law, mem), p) in enumerate(zip(agents, poses, strict=True)):
+        if i in off:
+            cmds.append(STOP)
+            heard.append([])
+            ages.append([])
+            continue
+        mem.receive(t, got[i])
+        nbrs, age = mem.usable(t)
+        heard.append(list(nbrs))
+        ages.append(age)
+        if law.batched and law.failed is None:
+            batches.setdefault(law.law_class, []).append((n, nbrs, age))
+            cmds.append(STOP)  # its command comes from the batch, below
+            continue
+        c, err = law.step(t, p[0], p[1], p[2], nbrs, age)
+        cmds.append(c)
+        if err is not None:
+            errors.append((i, err))
+    for batch in batches.values():
+        places = [b[0] for b in batch]
+        out = step_batch(
+            [agents[n][1] for n in places], t, [poses[n] for n in places],
+            [b[1] for b in batch], [b[2] for b in batch],
+        )  # fmt: skip
+        for n, (c, err) in zip(places, out, strict=True):
+            cmds[n] = c
+            if err is not None:
+                errors.append((agents[n][0], err))
+    if len(errors) > 1:
+        errors.sort(key=lambda e: sc.index_of(e[0]))
+    return cmds, heard, ages, errors

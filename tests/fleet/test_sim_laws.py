@@ -137,3 +137,72 @@ def test_an_unknown_option_of_the_safe_law_names_its_field() -> None:
     with pytest.raises(ConfigError) as err:
         parse_scenario(doc)
     assert [p for p, _ in err.value.problems] == ["controller.safe.gama"]
+
+
+def test_a_batched_law_is_called_once_a_step_and_makes_steps_commands(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A law with a batched step (agent.law.BATCH_METHOD): the scalar engine calls it once a
+    step for all its agents, not step per agent, and it makes the commands step makes for the
+    same inputs; the run reaches the goals as the per-agent law does."""
+    from examples.controllers import gotogoal
+
+    monkeypatch.chdir(ROOT)
+    doc = paper_doc()
+    doc["controller"]["law"] = EXAMPLE
+    doc["run"]["horizon"] = 20.0
+    sc = parse_scenario(doc)
+    calls: list[int] = []
+    steps: list[int] = []
+    many = gotogoal.GoToGoal.step_many.__func__  # type: ignore[attr-defined]
+    one = gotogoal.GoToGoal.step
+
+    def counted_many(cls: Any, laws: Any, t: float, *rest: Any) -> Any:
+        calls.append(len(laws))
+        out = many(cls, laws, t, *rest)
+        x, y, theta, near = rest
+        for m, w in enumerate(laws):
+            c = one(w, t, float(x[m]), float(y[m]), float(theta[m]), near[m])
+            assert out[m] == pytest.approx(c, abs=1e-12)
+        return out
+
+    def counted_one(self: Any, *args: Any) -> Any:
+        steps.append(1)
+        return one(self, *args)
+
+    monkeypatch.setattr(gotogoal.GoToGoal, "step_many", classmethod(counted_many))
+    monkeypatch.setattr(gotogoal.GoToGoal, "step", counted_one)
+    batched = run_sim(sc)
+    assert len(calls) == batched.steps and set(calls) == {len(sc.agents)}
+    assert steps == []  # the engine never called step (the check above calls the original)
+    monkeypatch.delattr(gotogoal.GoToGoal, "step_many")
+    steps.clear()
+    alone = run_sim(sc)
+    assert len(steps) == alone.steps * len(sc.agents)
+    assert (batched.steps, batched.reason, batched.ok) == (alone.steps, alone.reason, alone.ok)
+    assert batched.final_errors == pytest.approx(alone.final_errors, abs=1e-6)
+
+
+def test_a_batched_law_that_raises_stops_its_agents_for_good(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from examples.controllers import gotogoal
+
+    monkeypatch.chdir(ROOT)
+    doc = paper_doc()
+    doc["controller"]["law"] = EXAMPLE
+    doc["agents"][0]["law"] = "paper"
+    doc["run"]["horizon"] = 2.0
+    sc = parse_scenario(doc)
+    many = gotogoal.GoToGoal.__dict__["step_many"].__func__
+
+    def broken(cls: Any, laws: Any, t: float, *rest: Any) -> Any:
+        if t >= 1.0:
+            raise RuntimeError("the batch broke")
+        return many(cls, laws, t, *rest)
+
+    monkeypatch.setattr(gotogoal.GoToGoal, "step_many", classmethod(broken))
+    res = run_sim(sc)
+    # the three agents of the batch stop at t = 1 s, each with the batch's error; agent 1
+    # (the paper's law) goes on
+    assert res.monitor.counts["controller_error"] == 3
