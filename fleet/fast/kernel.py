@@ -2506,7 +2506,9 @@ def _run(
     if resume:
         advance(s, dt)
         k += 1
-    row = 0
+    # 0, typed int64: a literal 0 would have numba compile scan and pairs twice, for
+    # Literal[int](0) and for int64 (13 s more of a cold compile)
+    row = k0 - k0
     done = 0
     while True:
         if radio.noise > 0.0 and s.npos[0] + 2 * s.up.shape[0] > s.nbuf.shape[0]:
