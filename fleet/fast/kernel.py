@@ -1289,6 +1289,18 @@ def remember(t: float, dt: float, radio: RadioArrays, s: State, age: Any) -> Non
             age[n] = 0
 
 
+@_jit_inline
+def _arc(a: float) -> tuple[float, float]:
+    """The exact arc step's coefficients for a turn of ``a`` rad: sin(a)/a and
+    (1 - cos a)/a (their series below world.kinematics._SMALL), as world.kinematics and
+    agent.safe.chord compute them (the same constant)."""
+    if abs(a) < SMALL:
+        a2 = a * a
+        return 1.0 - a2 / 6.0, a * (0.5 - a2 / 24.0)
+    h = math.sin(0.5 * a)
+    return math.sin(a) / a, 2.0 * h * h / a
+
+
 @_jit_kernel
 def advance(s: State, dt: float) -> None:
     """world.kinematics.step_all's scalar loop: one exact arc step of every agent."""
@@ -1300,14 +1312,7 @@ def advance(s: State, dt: float) -> None:
     for i in range(px.shape[0]):
         theta = pth[i]
         a = com[i] * dt
-        if abs(a) < SMALL:
-            a2 = a * a
-            sn = 1.0 - a2 / 6.0
-            c = a * (0.5 - a2 / 24.0)
-        else:
-            h = math.sin(0.5 * a)
-            sn = math.sin(a) / a
-            c = 2.0 * h * h / a
+        sn, c = _arc(a)
         ct = math.cos(theta)
         st = math.sin(theta)
         d = cu[i] * dt
@@ -1795,7 +1800,6 @@ def scan(
 CLAMPED = 512
 ESCAPING = 1024
 CIRCULATING = 2048
-SF_SMALL = 1e-4
 ROOT_SHRINK = 1.0 - 1e-9
 LOOKAHEAD = 0.25
 SIDE_HYSTERESIS = 0.05
@@ -1818,15 +1822,7 @@ def _sf_wrap(a: float) -> float:
 @_jit_inline
 def _chord(theta: float, omega: float, dt: float) -> tuple[float, float]:
     """agent.safe.chord."""
-    a = omega * dt
-    if abs(a) < SF_SMALL:
-        a2 = a * a
-        sv = 1.0 - a2 / 6.0
-        cv = a * (0.5 - a2 / 24.0)
-    else:
-        h = math.sin(0.5 * a)
-        sv = math.sin(a) / a
-        cv = 2.0 * h * h / a
+    sv, cv = _arc(omega * dt)
     ct = math.cos(theta)
     st = math.sin(theta)
     return dt * (ct * sv - st * cv), dt * (st * sv + ct * cv)

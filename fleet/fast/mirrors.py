@@ -226,7 +226,7 @@ NOT_MIRRORS: tuple[Any, ...] = (
     kernel._mt_word, kernel.mt_random, kernel.mt_draws, kernel._fate, kernel._receive,
     kernel.transmit, kernel.links_quiet,
     # the safe law after the paper's (agent.safe.SafeLaw's mirror, held to it by the same tests)
-    kernel._sf_wrap, kernel._chord, kernel._first_root, kernel._static_limit,
+    kernel._sf_wrap, kernel._arc, kernel._chord, kernel._first_root, kernel._static_limit,
     kernel._pair_limit, kernel._slide, kernel._sf_limit, kernel._sf_velocity, kernel._sf_threat,
     kernel._sf_free_way, kernel._sf_circulate, kernel._sf_heading, kernel._sf_stalled,
     kernel.safe_commands,
