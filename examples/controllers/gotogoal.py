@@ -10,9 +10,11 @@ k·tanh(distance to the goal) scaled down as the closest of them comes within to
 plus ``MARGIN``.
 
 ``step_many`` is the same law for every agent that runs it at once (agent/law.py's batched
-step, which ``fleet sim`` calls once a step): the goal terms across agents with numpy, the
-neighbours and obstacles, ragged, per agent. It makes ``step``'s commands (to the last bit or
-two: numpy's hypot, atan2, sin and cos are not CPython's math).
+step, which ``fleet sim`` calls once a step): the goal errors and distances across agents with
+numpy, the rest per agent. It makes ``step``'s commands bit for bit, as a batched step must
+(an agent process of ``fleet up`` calls ``step``, and its lockstep record equals ``fleet
+sim``'s): numpy does only what it rounds as CPython does (+, -, *, / and sqrt, each correctly
+rounded), and the per-agent rest (atan2, sin, cos, tanh) is ``step``'s own code.
 """
 
 from __future__ import annotations
@@ -48,21 +50,20 @@ class GoToGoal:
         self, t: float, x: float, y: float, theta: float, neighbours: Sequence[Neighbour]
     ) -> Command:
         ex, ey = self.gx - x, self.gy - y
-        dist = math.hypot(ex, ey)
-        vx, vy = (ex / dist, ey / dist) if dist > 1e-9 else (0.0, 0.0)
-        px, py, scale = self._scale_and_push(x, y, neighbours)
-        vx += px
-        vy += py
-        phi = math.atan2(vy, vx) if (vx or vy) else theta
-        err = math.atan2(math.sin(phi - theta), math.cos(phi - theta))
-        u = self.k * math.tanh(dist) * min(1.0, scale)
-        return Command(u, self.lam * err, dist, phi, 0)
+        return self._command(x, y, theta, ex, ey, math.sqrt(ex * ex + ey * ey), neighbours)
 
-    def _scale_and_push(
-        self, x: float, y: float, neighbours: Sequence[Neighbour]
-    ) -> tuple[float, float, float]:
-        """The repulsion (dvx, dvy) of the neighbours and obstacles near, and the speed scale."""
-        vx = vy = 0.0
+    def _command(
+        self,
+        x: float,
+        y: float,
+        theta: float,
+        ex: float,
+        ey: float,
+        dist: float,
+        neighbours: Sequence[Neighbour],
+    ) -> Command:
+        """The command from the goal error (ex, ey) and its length ``dist``."""
+        vx, vy = (ex / dist, ey / dist) if dist > 1e-9 else (0.0, 0.0)
         scale = 1.0
         others = [(n.x, n.y, self.radius + self.radii.get(n.id, self.radius)) for n in neighbours]
         for ox, oy, touch in others + self.obstacles:
@@ -75,7 +76,10 @@ class GoToGoal:
                 vx += 2.0 * w * dx / d
                 vy += 2.0 * w * dy / d
             scale = min(scale, max(0.0, (d - touch) / MARGIN))
-        return vx, vy, scale
+        phi = math.atan2(vy, vx) if (vx or vy) else theta
+        err = math.atan2(math.sin(phi - theta), math.cos(phi - theta))
+        u = self.k * math.tanh(dist) * min(1.0, scale)
+        return Command(u, self.lam * err, dist, phi, 0)
 
     @classmethod
     def step_many(
@@ -88,28 +92,13 @@ class GoToGoal:
         neighbours: Sequence[Sequence[Neighbour]],
     ) -> list[Command]:
         """:meth:`step` of every agent in ``laws`` at once (arrays in, commands out)."""
-        gx = np.array([w.gx for w in laws])
-        gy = np.array([w.gy for w in laws])
-        k = np.array([w.k for w in laws])
-        lam = np.array([w.lam for w in laws])
-        ex, ey = gx - x, gy - y
-        dist = np.hypot(ex, ey)
-        far = dist > 1e-9
-        safe = np.where(far, dist, 1.0)
-        vx = np.where(far, ex / safe, 0.0)
-        vy = np.where(far, ey / safe, 0.0)
-        scale = np.ones(len(laws))
-        for m, (w, near) in enumerate(zip(laws, neighbours, strict=True)):
-            px, py, sc = w._scale_and_push(float(x[m]), float(y[m]), near)
-            vx[m] += px
-            vy[m] += py
-            scale[m] = sc
-        moving = (vx != 0.0) | (vy != 0.0)
-        phi = np.where(moving, np.arctan2(vy, vx), theta)
-        err = np.arctan2(np.sin(phi - theta), np.cos(phi - theta))
-        u = k * np.tanh(dist) * np.minimum(1.0, scale)
-        omega = lam * err
+        ex = np.array([w.gx for w in laws]) - x
+        ey = np.array([w.gy for w in laws]) - y
+        dist = np.sqrt(ex * ex + ey * ey)
         return [
-            Command(float(u[m]), float(omega[m]), float(dist[m]), float(phi[m]), 0)
-            for m in range(len(laws))
-        ]
+            w._command(xm, ym, tm, exm, eym, dm, near)
+            for w, xm, ym, tm, exm, eym, dm, near in zip(
+                laws, x.tolist(), y.tolist(), theta.tolist(), ex.tolist(), ey.tolist(),
+                dist.tolist(), neighbours, strict=True,
+            )
+        ]  # fmt: skip

@@ -63,8 +63,8 @@ PARALLEL_AGENTS = int(os.environ.get("FLEET_FAST_PARALLEL_AGENTS", "0")) or 1 <<
 class _Heard:
     """Each agent's neighbours used at a step and their ages (run_sim's ``heard`` and
     ``ages``) from the kernels' per-link flags, cheaply: the lists rebuilt only when the
-    links used change, and the ages of the positions held (used out of range) only; a
-    position of a link in range is delivered now, so its age is 0 steps."""
+    links used change, and the ages only of the agents with a position used that is not of
+    now (held out of range, or, with the link model, late); the others' are 0 steps."""
 
     def __init__(self, arrays: ScenarioArrays, ids: list[int]) -> None:
         off = arrays.law.ln_off.tolist()
@@ -89,8 +89,9 @@ class _Heard:
         return self._heard
 
     def ages(self, use: list[bool], held: Any, age: Any) -> list[list[int]]:
-        """After :meth:`heard` of ``use``: the ages, ``held`` the links used out of range
-        (a bool array, or None: none), ``age`` the ages per link (an array)."""
+        """After :meth:`heard` of ``use``: the ages, ``held`` the links whose position used
+        is older than 0 steps (a bool array, or None: none), ``age`` the ages per link (an
+        array)."""
         if held is None:
             return self._fresh
         out = list(self._fresh)

@@ -144,7 +144,7 @@ def test_a_batched_law_is_called_once_a_step_and_makes_steps_commands(
 ) -> None:
     """A law with a batched step (agent.law.BATCH_METHOD): the scalar engine calls it once a
     step for all its agents, not step per agent, and it makes the commands step makes for the
-    same inputs; the run reaches the goals as the per-agent law does."""
+    same inputs, bit for bit; the run is the per-agent law's."""
     from examples.controllers import gotogoal
 
     monkeypatch.chdir(ROOT)
@@ -163,7 +163,7 @@ def test_a_batched_law_is_called_once_a_step_and_makes_steps_commands(
         x, y, theta, near = rest
         for m, w in enumerate(laws):
             c = one(w, t, float(x[m]), float(y[m]), float(theta[m]), near[m])
-            assert out[m] == pytest.approx(c, abs=1e-12)
+            assert out[m] == c  # bit for bit: fleet up's agents call step
         return out
 
     def counted_one(self: Any, *args: Any) -> Any:
@@ -180,7 +180,7 @@ def test_a_batched_law_is_called_once_a_step_and_makes_steps_commands(
     alone = run_sim(sc)
     assert len(steps) == alone.steps * len(sc.agents)
     assert (batched.steps, batched.reason, batched.ok) == (alone.steps, alone.reason, alone.ok)
-    assert batched.final_errors == pytest.approx(alone.final_errors, abs=1e-6)
+    assert batched.final_errors == alone.final_errors
 
 
 def test_a_batched_law_that_raises_stops_its_agents_for_good(
