@@ -208,6 +208,7 @@ class AgentNode(RoleNode):
                         f"{self.name}: no supervisor after {self.plan.ready_timeout:g} s "
                         "(start one, or pass --no-supervisor)"
                     )
+            self.settle_heap()
             token = s.liveliness().declare_token(keys.alive_agent(self.id))
             reason = "interrupted"
             try:

@@ -428,6 +428,7 @@ class WorldNode(RoleNode):
             self._pub_fault = s.declare_publisher(keys.fault_req, congestion_control=block)
             self._pub_obs = pub_obs
             s.liveliness().declare_subscriber(keys.alive_all, self.on_alive, history=True)
+            self.settle_heap()
             token = s.liveliness().declare_token(keys.alive_world)
             try:
                 self.log.info(

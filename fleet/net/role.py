@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import faulthandler
+import gc
 import logging
 import math
 import os
@@ -288,6 +289,16 @@ class RoleNode:
         who = self.keys.parse_alive(str(sample.key_expr))
         if who is not None:
             self.inbox.put(Liveliness(who[0], who[1], "PUT" in str(sample.kind)))
+
+    @staticmethod
+    def settle_heap() -> None:
+        """Called once start-up is done: what it made (modules, the scenario or plan, the law)
+        lives for the whole run, so it goes out of the collector's way (``gc.freeze``), and a
+        full collection during the run scans the run's own objects only. Unfrozen, one took
+        ~13 ms over an agent's ~38,000 start-up objects: at N = 100 in real time such pauses
+        made 864 of 50,100 commands late in 25 s; frozen, none (docs/benchmarks.md)."""
+        gc.collect()
+        gc.freeze()
 
     def get(self, timeout: float) -> InboxEvent | None:
         """The next inbox event, or None when ``timeout`` (s) passes first."""

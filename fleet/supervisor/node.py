@@ -332,6 +332,7 @@ class Supervisor(RoleNode):
                 self._pub[key] = s.declare_publisher(key, congestion_control=block)
             s.declare_subscriber(keys.all, self.on_sample)
             s.liveliness().declare_subscriber(keys.alive_all, self.on_alive, history=True)
+            self.settle_heap()
             token = s.liveliness().declare_token(keys.alive_supervisor)
             t0 = time.monotonic()
             try:

@@ -190,3 +190,26 @@ def test_an_inbox_wait_interrupted_by_a_slow_signal_handler_still_ends_at_its_de
         interrupt.cancel()
         late.cancel()
         signal.signal(signal.SIGUSR1, previous)
+
+
+def test_settling_the_heap_takes_start_up_out_of_the_collectors_way() -> None:
+    """RoleNode.settle_heap (every role calls it when its start-up is done): the objects alive
+    then are frozen, so a full collection afterwards scans only what the run makes."""
+    import gc
+
+    from fleet.net.role import RoleNode
+
+    gc.unfreeze()
+    try:
+        kept = [[n] for n in range(1000)]  # start-up's objects, alive for the run
+        assert gc.get_freeze_count() == 0
+        assert all(gc.is_tracked(o) for o in kept)
+        RoleNode.settle_heap()
+        assert gc.get_freeze_count() >= len(kept)
+        # no generation holds them any more: a collection does not scan them
+        ids = {id(o) for o in kept}
+        assert not any(id(o) in ids for o in gc.get_objects())
+        made = [[n] for n in range(10)]  # what the run makes is collected as ever
+        assert any(o is made[0] for o in gc.get_objects())
+    finally:
+        gc.unfreeze()
