@@ -1014,6 +1014,18 @@ def commands(t: float, law: LawArrays, s: State, cv: Any, cphi: Any, cst: Any) -
 # --- the world, the radio, the memory and the monitor -----------------------------------------
 
 
+@_jit_inline
+def _in_range(n: int, radio: RadioArrays, s: State) -> bool:
+    """RangeFilter.up of link n (is its distance below 2 R0?), into ``s.up[n]``."""
+    a = radio.ln_i[n]
+    b = radio.ln_j[n]
+    dx = s.px[a] - s.px[b]
+    dy = s.py[a] - s.py[b]
+    ok: bool = dx * dx + dy * dy < radio.r2
+    s.up[n] = ok
+    return ok
+
+
 @_jit_kernel
 def sense(radio: RadioArrays, s: State) -> None:
     """RangeFilter.up (is each allowed link's distance below 2 R0?) and WorldModel.sense:
@@ -1021,23 +1033,15 @@ def sense(radio: RadioArrays, s: State) -> None:
     world's normal(0, noise, 2) per heard neighbour, from s.nbuf: the same stream)."""
     px = s.px
     py = s.py
-    up = s.up
     hx = s.hx
     hy = s.hy
     nbuf = s.nbuf
-    ln_i = radio.ln_i
     ln_j = radio.ln_j
-    r2 = radio.r2
     noise = radio.noise
     pos = s.npos[0]
-    for n in range(ln_i.shape[0]):
-        a = ln_i[n]
+    for n in range(ln_j.shape[0]):
         b = ln_j[n]
-        dx = px[a] - px[b]
-        dy = py[a] - py[b]
-        ok = dx * dx + dy * dy < r2
-        up[n] = ok
-        if ok:
+        if _in_range(n, radio, s):
             if noise > 0.0:
                 hx[n] = px[b] + nbuf[pos]
                 hy[n] = py[b] + nbuf[pos + 1]
@@ -1147,11 +1151,9 @@ def transmit(k: int, dt: float, radio: RadioArrays, s: State) -> None:
     message per link in flight (``pd_*``)."""
     px = s.px
     py = s.py
-    up = s.up
     nbuf = s.nbuf
     ln_i = radio.ln_i
     ln_j = radio.ln_j
-    r2 = radio.r2
     noise = radio.noise
     pos = s.npos[0]
     t = k * dt
@@ -1159,11 +1161,7 @@ def transmit(k: int, dt: float, radio: RadioArrays, s: State) -> None:
     for n in range(ln_i.shape[0]):
         a = ln_i[n]
         b = ln_j[n]
-        dx = px[a] - px[b]
-        dy = py[a] - py[b]
-        ok = dx * dx + dy * dy < r2
-        up[n] = ok
-        if not ok:
+        if not _in_range(n, radio, s):
             continue
         if s.cut[n]:
             s.blocked[n] += 1

@@ -219,7 +219,7 @@ NOT_MIRRORS: tuple[Any, ...] = (
     kernel.loop_for, kernel._no_transmit, kernel._no_links_quiet, kernel._no_safe,
     kernel._no_cbf,
     # the fast engine's other steps: the radio, the memory, the monitor and the world
-    kernel.sense, kernel.remember, kernel.advance, kernel.scan, kernel.pairs,
+    kernel.sense, kernel._in_range, kernel.remember, kernel.advance, kernel.scan, kernel.pairs,
     kernel._scan_obstacles, kernel._scan_region, kernel._scan_goals,
     vector.sense, vector.remember, vector.advance, vector.scan, vector.pairs, vector.make_run,
     # the link model (world.radio.Radio's mirror, held to it by tests/fleet/test_fastsim.py)
