@@ -53,8 +53,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
-import numpy as np
-
 from agent.lbf import PaperLaw, PaperParams
 from fleet.core.control import Command
 from fleet.core.errors import BadInputError
@@ -211,6 +209,8 @@ def step_batch(
     """One batched step of ``runners`` (all of one law class, none failed): each agent's
     command and the error message at the step its law first failed (else None), as
     :meth:`LawRunner.step` gives them."""
+    import numpy as np  # here, not at the top: an agent process never loads numpy (~12 MB)
+
     laws = [r._law for r in runners]
     cls = runners[0].law_class
     dt = runners[0].dt

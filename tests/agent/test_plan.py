@@ -91,10 +91,11 @@ def test_a_plan_of_another_version_is_refused(tmp_path: Path) -> None:
 
 def test_an_agent_from_a_plan_never_loads_the_scenario_models() -> None:
     """What makes the plan worth having: the agent process skips pydantic and the config's
-    models (about 16 MB of memory and a tenth of a second of CPU per process)."""
+    models (about 16 MB of memory and a tenth of a second of CPU per process), and numpy
+    (about 12 MB: only fleet sim's batched laws use it)."""
     code = (
         "import sys, agent.node, agent.plan\n"
-        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'pydantic'"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('pydantic', 'numpy')"
         " or m == 'fleet.core.config'))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
