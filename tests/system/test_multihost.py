@@ -2,7 +2,8 @@
 
 Five namespaces per test, named with the test process's pid and random hex so that parallel
 runs never clash (see ``netns.py``): ``world`` (10.77.0.1), ``supervisor`` (.2), ``agents-a``
-(.3: agents 1 and 2), ``agents-b`` (.4: agents 3 and 4), and one holding only the bridge. No
+(.3: agents 1 and 2 of the paper, or 1-50 of ``configs/fleet100.toml``), ``agents-b`` (.4:
+agents 3 and 4, or 51-100), and one holding only the bridge. No
 address outside them is ever used (the hosts have no default route). Each role is started with
 ``ip netns exec <ns> fleet <role> ...``, the multi-host commands of docs/command-line.md: the
 world a router listening on ``tcp/10.77.0.1:7447``, everyone else a client connecting to it,
@@ -11,7 +12,8 @@ happened; a machine that cannot make them (not root, no ``ip``, ``ip netns add``
 skips these tests, saying why.
 
 * Lockstep: the paper scenario across the four hosts records every step, every process exits
-  0, and the trajectories are ``fleet sim``'s, float for float.
+  0, and the trajectories are ``fleet sim``'s, float for float; so do 100 agent processes,
+  fifty a host, for 100 steps.
 * Realtime, one agent host cut off for good (its only interface taken down): once their
   lease runs out the world holds that host's agents out of touch, and once
   ``[network] rejoin_timeout`` (2 s here) has passed without them it loses exactly them
@@ -21,9 +23,9 @@ skips these tests, saying why.
   (code 0, "world lost"); the healthy host's agents keep being driven and their stats reach
   the record.
 * Realtime, the same host cut off for 3 s, then back (its interface up again): Zenoh's
-  clients reconnect by themselves, the world takes both agents back (``agent_rejoined``, no
+  clients reconnect by themselves, the world takes its agents back (``agent_rejoined``, no
   ``agent_lost``), drives them again to the end, and every process ends in order with a
-  complete record.
+  complete record: the paper's two agents at 100 Hz, and fifty of 100 agents at 20 Hz.
 
 If the healthy host's agents stop being driven after the cut (the hub stalled, whatever the
 cause: Zenoh's TCP linger on closing links, eclipse-zenoh/zenoh#1101, is one that the world's
@@ -36,10 +38,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
 from syshelp import (
+    CONFIGS,
     FLEET,
     PAPER,
     Proc,
@@ -60,13 +64,17 @@ from fleet.record.reader import RecordData, read_record
 
 #: the emulated hosts, in address order (10.77.0.1, .2, ...)
 HOSTS = ("world", "supervisor", "agents-a", "agents-b")
+AgentHosts = Mapping[str, tuple[int, ...]]
 #: which agents run on which host (configs/paper.toml has agents 1-4)
-AGENT_HOSTS = {"agents-a": (1, 2), "agents-b": (3, 4)}
+AGENT_HOSTS: AgentHosts = {"agents-a": (1, 2), "agents-b": (3, 4)}
 #: the host the realtime test cuts off, and the one that stays
 CUT_HOST, KEPT_HOST = "agents-b", "agents-a"
 PORT = 7447
-#: a whole paper run, lockstep, on a busy 2-core machine (about 3 s idle)
-RUN_DEADLINE_S = 120.0
+FLEET100 = CONFIGS / "fleet100.toml"
+#: a whole paper run, lockstep, on a busy 2-core machine (about 3 s idle), or 100 agents
+#: starting and running HUNDRED_LOCKSTEP_S of sim time
+RUN_DEADLINE_S = 300.0
+HUNDRED_LOCKSTEP_S = 1.0
 #: the realtime run: horizon (s of sim = wall time) and the world's step before the cut
 RT_HORIZON_S = 8.0
 CUT_AFTER_STEPS = 50
@@ -101,9 +109,15 @@ def net(procs: Procs) -> Iterator[Network]:
 
 
 def start_roles(
-    net: Network, procs: Procs, cfg: Path, run_id: str, out: Path, *extra: str
+    net: Network,
+    procs: Procs,
+    cfg: Path,
+    run_id: str,
+    out: Path,
+    *extra: str,
+    agent_hosts: AgentHosts = AGENT_HOSTS,
 ) -> dict[str, Proc]:
-    """The world, the supervisor and the four agents, each on its host, by the role commands."""
+    """The world, the supervisor and the agents, each on its host, by the role commands."""
     endpoint = f"tcp/{net['world'].addr}:{PORT}"
     common = ["--run-id", run_id, *extra]
     client = ["--mode", "client", "--connect", endpoint]
@@ -128,7 +142,7 @@ def start_roles(
             "supervisor", "supervisor", "supervisor", str(cfg), "--out", str(out), *common, *client
         ),
     }
-    for host, ids in AGENT_HOSTS.items():
+    for host, ids in agent_hosts.items():
         for i in ids:
             started[f"agent {i}"] = role(
                 host, f"agent {i}", "agent", str(cfg), "--id", str(i), *common, *client
@@ -136,11 +150,11 @@ def start_roles(
     return started
 
 
-def host_of(name: str) -> str:
+def host_of(name: str, agent_hosts: AgentHosts = AGENT_HOSTS) -> str:
     if not name.startswith("agent "):
         return name
     i = int(name.split()[1])
-    return next(h for h, ids in AGENT_HOSTS.items() if i in ids)
+    return next(h for h, ids in agent_hosts.items() if i in ids)
 
 
 def outputs(started: Mapping[str, Proc]) -> str:
@@ -158,10 +172,12 @@ def early_exit(started: Mapping[str, Proc]) -> Callable[[], str | None]:
     return why
 
 
-def assert_on_their_hosts(net: Network, started: Mapping[str, Proc]) -> None:
+def assert_on_their_hosts(
+    net: Network, started: Mapping[str, Proc], agent_hosts: AgentHosts = AGENT_HOSTS
+) -> None:
     """Every role runs in its own host's namespace (``ip netns exec`` execs: same pid)."""
     for name, p in started.items():
-        want = host_of(name)
+        want = host_of(name, agent_hosts)
 
         def there(pid: int = p.pid, want: str = want) -> bool:
             return net.host_of(pid) == want
@@ -199,28 +215,65 @@ def assert_nothing_left(net: Network, started: Mapping[str, Proc]) -> None:
     assert net.pids() == {}, f"processes left in the hosts: {net.pids()}"
 
 
-@pytest.mark.timeout(180)
-def test_the_paper_run_across_four_hosts_is_the_run_fleet_sim_makes(
+@dataclass(frozen=True)
+class Fleet:
+    """A scenario spread over the two agent hosts, cut to ``run`` (and ``network``) for the
+    test: the paper's 4 agents, two a host, or 100 agent processes, fifty a host."""
+
+    config: Path
+    agent_hosts: AgentHosts
+    network: Mapping[str, float] = field(default_factory=dict)
+    #: the realtime run's own [run] values (beside its horizon)
+    realtime_run: Mapping[str, float] = field(default_factory=dict)
+
+
+PAPER_FLEET = Fleet(PAPER, AGENT_HOSTS)
+#: 100 agent processes starting on two busy cores (each validates the scenario itself, as
+#: ``fleet agent CONFIG`` does) may take longer than the default ready_timeout (30 s)
+HUNDRED = Fleet(
+    FLEET100,
+    {"agents-a": tuple(range(1, 51)), "agents-b": tuple(range(51, 101))},
+    {"ready_timeout": 180.0},
+    {"dt": 0.05},  # 20 Hz, the rate issue 19 holds 100 agents to in real time
+)
+FLEETS = [pytest.param(PAPER_FLEET, id="paper"), pytest.param(HUNDRED, id="hundred")]
+
+
+@pytest.mark.timeout(400)
+@pytest.mark.parametrize("fleet", FLEETS)
+def test_a_lockstep_run_across_four_hosts_is_the_run_fleet_sim_makes(
     tmp_path: Path,
     net: Network,
     procs: Procs,
     run_id: str,
     sim_record: Callable[[Path], RecordData],
+    fleet: Fleet,
 ) -> None:
-    sc = load_scenario(PAPER)
+    if fleet is PAPER_FLEET:  # the whole paper run, to its goals
+        cfg, reason = PAPER, "all_reached"
+    else:  # 100 steps of 100 agents: a run cut at its horizon
+        cfg = config_copy(
+            fleet.config,
+            tmp_path / "hundred.toml",
+            run={"horizon": HUNDRED_LOCKSTEP_S, "stop_when_done": False},
+            network=fleet.network,
+        )
+        reason = "horizon"
+    sc = load_scenario(cfg)
     out = tmp_path / "multihost.mcap"
-    started = start_roles(net, procs, PAPER, run_id, out)
-    assert_on_their_hosts(net, started)
+    started = start_roles(net, procs, cfg, run_id, out, agent_hosts=fleet.agent_hosts)
+    assert set(started) == {"world", "supervisor", *(f"agent {i}" for i in sc.ids)}
+    assert_on_their_hosts(net, started, fleet.agent_hosts)
     exits = wait_exits(started, RUN_DEADLINE_S)
     codes = {n: rc for n, (rc, _) in exits.items()}
     assert codes == dict.fromkeys(started, 0), f"{codes}\n{outputs(started)}"
     rec = read_record(out)
     assert rec.complete and rec.summary is not None
     assert rec.config.run_id == run_id and rec.config.clock == "lockstep"
-    assert rec.summary.reason == "all_reached", rec.summary
+    assert rec.summary.reason == reason, rec.summary
     assert rec.summary.world_k is not None
     assert [s.k for s in rec.steps] == list(range(rec.summary.world_k + 1)), "a step is missing"
-    assert_same_run(rec, sim_record(PAPER))
+    assert_same_run(rec, sim_record(cfg))
     # every message crossed the bridge: per agent one observation a step (and the End), one
     # command a step and its final stats; one state a step and the world's Done
     steps = len(rec.steps)
@@ -345,20 +398,24 @@ def test_an_agent_host_cut_off_mid_run_loses_exactly_its_agents(
     assert not problems, "; ".join(problems) + f"\n{report}"
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(400)
+@pytest.mark.parametrize("fleet", FLEETS)
 def test_an_agent_host_cut_off_and_restored_has_its_agents_rejoin(
-    tmp_path: Path, net: Network, procs: Procs, run_id: str
+    tmp_path: Path, net: Network, procs: Procs, run_id: str, fleet: Fleet
 ) -> None:
     cfg = config_copy(
-        PAPER,
+        fleet.config,
         tmp_path / "restore.toml",
-        run={"horizon": RESTORE_HORIZON_S, "stop_when_done": False},
+        run={"horizon": RESTORE_HORIZON_S, "stop_when_done": False, **fleet.realtime_run},
+        network=fleet.network,
     )
     sc = load_scenario(cfg)
-    cut = AGENT_HOSTS[CUT_HOST]
+    cut = fleet.agent_hosts[CUT_HOST]
     out = tmp_path / "restore.mcap"
-    started = start_roles(net, procs, cfg, run_id, out, "--clock", "realtime")
-    assert_on_their_hosts(net, started)
+    started = start_roles(
+        net, procs, cfg, run_id, out, "--clock", "realtime", agent_hosts=fleet.agent_hosts
+    )
+    assert_on_their_hosts(net, started, fleet.agent_hosts)
 
     def under_way() -> int | None:
         k = world_k(out)  # the world's states as the record holds them raw, as they come
@@ -413,9 +470,10 @@ def test_an_agent_host_cut_off_and_restored_has_its_agents_rejoin(
         assert any(s.k >= sc.steps - LAST_STEPS for s in rec.steps if s.k in set(driven)), (
             f"agent {i} was not driven near the end after it rejoined\n{report}"
         )
-    # the gap shows in the links' counts: positions from and to the cut agents were blocked
-    stats = {tuple(st.link): st for st in rec.summary.link_stats or []}
-    assert stats[(4, 1)].blocked > 0 and stats[(3, 1)].blocked > 0, stats
+    # the gap shows in the links' counts: positions to or from each cut agent were blocked
+    stats = rec.summary.link_stats or []
+    for i in cut:
+        assert any(st.blocked > 0 for st in stats if i in st.link), (i, stats)
     received = rec.summary.received or {}
     assert {str(i) for i in sc.ids} == set(received), f"stats missing: {received}"
     assert_nothing_left(net, started)
