@@ -183,12 +183,19 @@ def tree(pids: Sequence[int]) -> set[int]:
 
 
 def role_of(pid: int) -> str:
-    """world / supervisor / agent i, from a fleet child's command line (else ``pid N``)."""
+    """world / supervisor / agent i / zygote, from a fleet child's command line (else
+    ``pid N``), or for an agent forked by the zygote (agent/zygote.py), its name."""
     try:
         argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
     except OSError:
         return f"pid {pid}"
     args = [a.decode(errors="replace") for a in argv]
+    if "agent.zygote" in args:  # the zygote, or an agent forked from it (named "agent i")
+        try:
+            comm = Path(f"/proc/{pid}/comm").read_text().strip()
+        except OSError:
+            return f"pid {pid}"
+        return comm if comm.startswith("agent ") else "zygote"
     for role in ("world", "supervisor", "agent"):
         if role in args:
             if role == "agent" and "--id" in args:
@@ -315,12 +322,15 @@ class ProcSampler:
     def _name_children(self) -> None:
         if self.parent is None:
             return
-        for c in children(self.parent):
+        kids = [(c, False) for c in children(self.parent)]
+        kids += [(g, True) for c, _ in kids if self.named.get(c) == "zygote" for g in children(c)]
+        for c, forked in kids:
             old = self.named.get(c)
             if old is None or old.startswith("pid"):
-                # "pid N" until the child has exec'd its role's command line; what was
-                # sampled before that was the launcher's fork, not the role
-                self.named[c] = new = role_of(c)
+                # "pid N" until the child has exec'd its role's command line (or, forked by
+                # the zygote, taken its name); what was sampled before that was not the role
+                new = role_of(c)
+                self.named[c] = new = f"pid {c}" if forked and new == "zygote" else new
                 if old is not None and new != old:
                     for d in (self.rss_mb, self.peak_mb, self.cpu_s):
                         d.pop(old, None)

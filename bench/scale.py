@@ -75,11 +75,12 @@ NS = (4, 12, 24, 50, 100)
 STEPS = {4: 3000, 12: 1500, 24: 800, 50: 400, 100: 200}
 #: default repetitions by N (the median is reported)
 REPS = {4: 3, 12: 2, 24: 2, 50: 2, 100: 1}
-#: the goals: (N, steps/s); the paper's ratio; realtime late share; ready; RSS per agent
-GOAL_RATE = {4: 1200.0, 50: 100.0, 100: 35.0}
-GOAL_RATIO = 1.5
+#: issue 19's goals: (N, steps/s); N = 4's rate as a share of the bare star's; realtime late
+#: share; start-up to step 0 at N = 100; RSS per agent
+GOAL_RATE = {4: 1500.0, 50: 100.0, 100: 35.0}
+GOAL_SHARE = 0.7
 GOAL_LATE = 0.01
-GOAL_READY_S = 10.0
+GOAL_READY_S = 4.0
 GOAL_RSS_MB = 40.0
 RT_N, RT_DT, RT_HORIZON = 100, 0.05, 60.0
 PROFILED_AGENTS = ("agent 7", "agent 23", "agent 41")
@@ -122,10 +123,11 @@ def make_config(n: int, steps: int, tmp: Path, dt: float | None = None, tag: str
 
 
 def by_role(cpu: dict[str, float]) -> dict[str, float]:
-    """Per process to per role: the agents' figures summed under "agent"."""
+    """Per process to per role: the agents' figures summed under "agent" (the zygote's with
+    them: its imports are every agent's start-up, paid once)."""
     out: dict[str, float] = collections.defaultdict(float)
     for k, v in cpu.items():
-        out[k.split()[0] if k.startswith("agent") else k] += v
+        out[k.split()[0] if k.startswith("agent") or k == "zygote" else k] += v
     return dict(out)
 
 
@@ -561,8 +563,8 @@ def print_goals(med: dict[tuple[str, int], Run], rt: Run | None) -> None:
     f, b = med.get(("fleet up", 4)), med.get(("bare", 4))
     if f is not None and b is not None:
         print(
-            f"  {verdict(b.rate / f.rate <= GOAL_RATIO)} N=4 within {GOAL_RATIO}x of bare: "
-            f"{b.rate / f.rate:.2f}x"
+            f"  {verdict(f.rate / b.rate >= GOAL_SHARE)} N=4 >= {GOAL_SHARE:g} x the bare "
+            f"star's steps/s: {f.rate / b.rate:.2f} x"
         )
     f = med.get(("fleet up", 100))
     if f is not None:

@@ -46,7 +46,7 @@ from types import FrameType
 from typing import IO, Any
 
 from fleet.core.config import Scenario, load_scenario, scenario_warnings
-from fleet.core.errors import BadInputError, FleetError
+from fleet.core.errors import BadInputError, FleetError, LaunchError
 from fleet.core.wire import (
     Codec,
     Done,
@@ -62,6 +62,7 @@ from fleet.core.wire import (
 )
 from fleet.net.role import new_inbox
 from fleet.net.session import ZenohOptions, free_tcp_port, open_session
+from fleet.pool import AgentPool, PoolChild
 from fleet.record.writer import check_writable, default_record_path, make_parent
 from fleet.status import RunStatus
 
@@ -118,7 +119,7 @@ class Worker:
     name: str
     argv: list[str]
     log_path: Path
-    proc: subprocess.Popen[bytes] | None = None
+    proc: subprocess.Popen[bytes] | PoolChild | None = None
     log_file: IO[bytes] | None = None
 
     @property
@@ -188,6 +189,9 @@ class Launch:
     _keys_tmp: Path | None = None
     #: the private directory of the hub's Unix socket, removed at the end
     _hub_dir: Path | None = None
+    #: fork the agents from one template process (agent/zygote.py), not each from nothing
+    zygote: bool = True
+    _pool: AgentPool | None = None
 
     @property
     def endpoint(self) -> str:
@@ -258,10 +262,32 @@ class Launch:
             if w.name in self.overrides:
                 w.argv = list(self.overrides[w.name])
 
-    def _spawn(self, w: Worker) -> None:
-        w.log_file = open(w.log_path, "wb")  # noqa: SIM115 - closed in run()
+    def _env(self) -> dict[str, str]:
         env = dict(os.environ)
         env["PYTHONUNBUFFERED"] = "1"
+        return env
+
+    def _from_zygote(self, w: Worker) -> bool:
+        """An agent with the launcher's own command line (not a test's override)."""
+        return self.zygote and w.name.startswith("agent ") and w.name not in self.overrides
+
+    def _start_pool(self) -> None:
+        """The agent zygote, if any agent is to come from it; without it (it failed to
+        start), every agent is started from nothing, as before, and the launcher says why."""
+        if not any(self._from_zygote(w) for w in self.workers):
+            return
+        try:
+            self._pool = AgentPool(self.python, self._env(), self.log_dir / "zygote.log")
+        except LaunchError as err:
+            print(f"fleet up: {err}; starting each agent on its own", file=sys.stderr)
+            self.zygote = False
+
+    def _spawn(self, w: Worker) -> None:
+        if self._pool is not None and self._from_zygote(w):
+            w.proc = self._pool.spawn(w.argv[3:], w.log_path, w.name)  # after "python -m agent"
+            return
+        w.log_file = open(w.log_path, "wb")  # noqa: SIM115 - closed in run()
+        env = self._env()
         w.proc = subprocess.Popen(
             w.argv,
             stdin=subprocess.DEVNULL,
@@ -558,6 +584,7 @@ class Launch:
             signal.signal(s, on_signal)
         try:
             # spawn first: no fork after zenoh.open()
+            self._start_pool()
             for w in self.workers:
                 self._spawn(w)
             keys = Keys(self.run_id)
@@ -587,6 +614,8 @@ class Launch:
                     w.signal(signal.SIGKILL)
                 if w.log_file:
                     w.log_file.close()
+            if self._pool is not None:
+                self._pool.close()
             for s, h in prev.items():
                 signal.signal(s, h)
             if self._keys_tmp is not None:  # the run's own credentials die with it
