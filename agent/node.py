@@ -9,7 +9,7 @@ the supervisor is known to be listening.
 lockstep: it answers each observation of step k with the command for step k, in the
 subscriber's callback thread (no hand-off to the main thread, which waits for the end).
 realtime: it answers each new observation as it arrives, at most ``control_rate`` times a
-second.
+second, in the callback thread too (the main thread sends only an answer the rate held back).
 
 A world whose liveliness token goes (this agent's session dropped: a freeze past its lease, its
 host cut off, or the world's) is waited for, up to ``[network] rejoin_timeout``: Zenoh's client
@@ -42,7 +42,6 @@ from fleet.net.role import (
     Liveliness,
     Note,
     RoleNode,
-    Sample,
     StopRequested,
     add_role_arguments,
     non_negative_int,
@@ -60,6 +59,11 @@ class _Ended(Note):
     """The world's End came (lockstep: read in the callback thread)."""
 
     reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class _Pending(Note):
+    """Realtime: an observation came that the rate does not let the callback answer yet."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,6 +108,18 @@ class AgentNode(RoleNode):
         #: the world's token went since the last observation taken: the next may jump ahead
         self._lost_touch = False
         self._world_was_away = False  # main thread: the world's token went (for the log)
+        # realtime: the newest observation taken, the last step answered and when (monotonic),
+        # shared by the observation callback and the main thread under this lock
+        self._rt_lock = threading.Lock()
+        self._rt_obs: Obs | None = None
+        self._rt_answered = -1
+        self._rt_last = -math.inf
+        self._period = 1.0 / plan.control_rate
+        # the most steps the world's clock can move between two observations this agent reads
+        # while in touch: a freeze shorter than its lease (longer, the world's token goes, and
+        # the next observation is a rejoin)
+        lease_s = plan.lease_ms / 1000
+        self._max_gap = math.ceil((plan.stale_after + plan.command_timeout + lease_s) / plan.dt) + 1
 
     def _on_world(self, sample: Any) -> None:
         """The world's token (a Zenoh callback): noted here at once, so that the observation
@@ -153,20 +169,6 @@ class AgentNode(RoleNode):
         if "PUT" in str(sample.kind):
             self._supervisor_seen.set()
 
-    def _next(self, deadline: float) -> Obs | End | str | None:
-        """The next observation or end; a reason string when the run is over for this agent;
-        None when ``deadline`` passes (or when the world's rejoin time runs out first)."""
-        ev = self.get(self._until_world_lost(deadline) - time.monotonic())
-        if ev is None:
-            return "world lost" if self._world_lost() else None
-        if isinstance(ev, StopRequested):
-            return "interrupted"
-        if isinstance(ev, Liveliness):
-            return self._world_event(ev)
-        if not isinstance(ev, Sample):
-            return None
-        return self._accept(ev.payload, ev.attachment)
-
     def _accept(self, payload: bytes, attachment: bytes | None = None) -> Obs | End | None:
         if not self.genuine(self._role, self._obs_key, payload, attachment):
             self.malformed += 1  # --secure: not from the world (its tag is not right)
@@ -193,7 +195,7 @@ class AgentNode(RoleNode):
             self._pub = pub
             lockstep = self.clock == "lockstep"
             sub = s.declare_subscriber(
-                keys.obs(self.id), self._on_obs_lockstep if lockstep else self.on_sample
+                keys.obs(self.id), self._on_obs_lockstep if lockstep else self._on_obs_realtime
             )
             # with history: told of the token that is there already, so also of its going
             s.liveliness().declare_subscriber(keys.alive_world, self._on_world, history=True)
@@ -212,7 +214,7 @@ class AgentNode(RoleNode):
             token = s.liveliness().declare_token(keys.alive_agent(self.id))
             reason = "interrupted"
             try:
-                reason = self._lockstep() if lockstep else self._realtime(pub)
+                reason = self._lockstep() if lockstep else self._realtime()
             finally:
                 sub.undeclare()  # no observation is taken after this: the counts are final
                 stats = Stats(
@@ -312,51 +314,86 @@ class AgentNode(RoleNode):
             if ev is None and time.monotonic() - self._last_obs >= idle_s:
                 raise LaunchError(f"{self.name}: no observation from the world for too long")
 
-    def _realtime(self, pub: Any) -> str:
-        """Answer each new observation as it arrives, but at most ``control_rate`` times a
-        second; between observations the agent sleeps (no polling tick)."""
-        net = self.plan
-        period = 1.0 / net.control_rate
-        # the most steps the world's clock can move between two observations this agent reads
-        # while in touch: a freeze shorter than its lease (longer, the world's token goes, and
-        # the next observation is a rejoin)
-        lease_s = net.lease_ms / 1000
-        max_gap = math.ceil((net.stale_after + net.command_timeout + lease_s) / net.dt) + 1
-        obs: Obs | None = None
-        answered = -1
-        last_answer = -math.inf
-        idle = self._idle_deadline()
-        while True:
-            now = time.monotonic()
-            pending = obs is not None and obs.k != answered
-            if obs is not None and pending and now >= last_answer + period:
-                self._answer(pub, obs)
-                answered = obs.k
-                last_answer = now
-                continue
-            if now > idle:
-                raise LaunchError(f"{self.name}: no observation from the world for too long")
-            msg = self._next(last_answer + period if pending else idle)
-            if isinstance(msg, str):
-                return msg
+    def _on_obs_realtime(self, sample: Any) -> None:
+        """Realtime, in Zenoh's callback thread: take the observation and, if this agent may
+        answer now (at most ``control_rate`` times a second), answer it here, with no hand-off
+        to the main thread (a hand-off a message cost each agent ~3x the CPU of its answer
+        with 100 agents on two cores). An answer the rate holds back is the main thread's,
+        which it sends once the period is over."""
+        try:
+            att = sample.attachment
+            msg = self._accept(sample.payload.to_bytes(), None if att is None else att.to_bytes())
             if isinstance(msg, End):
-                return msg.reason
-            if isinstance(msg, Obs) and obs is not None and msg.k == obs.k:
-                # positions the radio delayed past the step's own observation: kept for the
-                # next answer
-                self._count(msg)
-                self.memory.receive(msg.t, msg.nbrs)
-            elif isinstance(msg, Obs) and msg.k > (-1 if obs is None else obs.k):
-                if msg.k > self.plan.last_step or (
-                    msg.k > (0 if obs is None else obs.k) + max_gap and not self._jump_ok(msg)
-                ):
-                    self.malformed += 1  # from the far future: not the world's clock
-                    continue
-                self._lost_touch = False
-                obs = msg
-                self._count(msg)
-                idle = self._idle_deadline()
-                self.memory.receive(msg.t, msg.nbrs)
+                self.inbox.put(_Ended(msg.reason))
+            elif isinstance(msg, Obs):
+                with self._rt_lock:
+                    if self._rt_take(msg) and not self._rt_answer_if_due():
+                        self.inbox.put(_Pending())
+        except Exception as err:  # handed to the main thread, which raises it
+            self.inbox.put(_Failed(err))
+
+    def _rt_take(self, msg: Obs) -> bool:
+        """(The lock held.) Take an observation: True when it is a new step's, to answer."""
+        obs = self._rt_obs
+        if obs is not None and msg.k == obs.k:
+            # positions the radio delayed past the step's own observation: kept for the next
+            # answer
+            self._count(msg)
+            self.memory.receive(msg.t, msg.nbrs)
+            return False
+        if msg.k <= (-1 if obs is None else obs.k):
+            return False  # older than the one taken: the newest wins
+        if msg.k > self.plan.last_step or (
+            msg.k > (0 if obs is None else obs.k) + self._max_gap and not self._jump_ok(msg)
+        ):
+            self.malformed += 1  # from the far future: not the world's clock
+            return False
+        self._lost_touch = False
+        self._rt_obs = msg
+        self._count(msg)
+        self._last_obs = time.monotonic()
+        self.memory.receive(msg.t, msg.nbrs)
+        return True
+
+    def _rt_answer_if_due(self) -> bool:
+        """(The lock held.) Answer the newest observation if it is not answered yet and the
+        rate allows it now; False when an answer is still pending."""
+        obs = self._rt_obs
+        if obs is None or obs.k == self._rt_answered:
+            return True
+        now = time.monotonic()
+        if now < self._rt_last + self._period:
+            return False
+        self._answer(self._pub, obs)
+        self._rt_answered = obs.k
+        self._rt_last = now
+        return True
+
+    def _realtime(self) -> str:
+        """Realtime, main thread: the answers go from the observation callback; this thread
+        sends those the rate held back when their time comes, and waits for the end, the
+        world's going, a stop, or too long without an observation."""
+        idle_s = self._idle_s()
+        self._last_obs = time.monotonic()
+        while True:
+            with self._rt_lock:
+                done = self._rt_answer_if_due()
+                due = self._rt_last + self._period
+            now = time.monotonic()
+            if now > self._last_obs + idle_s:
+                raise LaunchError(f"{self.name}: no observation from the world for too long")
+            wake = due if not done else self._last_obs + idle_s
+            ev = self.get(self._until_world_lost(wake) - now)
+            if isinstance(ev, StopRequested):
+                return "interrupted"
+            if isinstance(ev, Liveliness):
+                self._world_event(ev)
+            if isinstance(ev, _Ended):
+                return ev.reason
+            if isinstance(ev, _Failed):
+                raise ev.error
+            if self._world_lost():
+                return "world lost"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

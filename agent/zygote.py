@@ -63,7 +63,8 @@ def _child(argv: list[str], log: str, name: str, keep: tuple[int, ...]) -> int:
     signal.set_wakeup_fd(-1)
     for s in (signal.SIGCHLD, signal.SIGINT, signal.SIGTERM):
         signal.signal(s, signal.SIG_DFL)
-    gc.unfreeze()  # the agent freezes its own start-up heap once it is ready
+    # the zygote's heap stays frozen: a collection in the child never walks it, so never writes
+    # its pages (each write would copy a page the child shares with the zygote)
     from agent.node import main_plan
 
     return main_plan(argv)

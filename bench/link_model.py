@@ -10,7 +10,10 @@ messages sent, for:
 
 * the perfect radio: no ``[links]`` and no faults, ``WorldModel._perfect``'s fast path;
 * the link model (``Radio.transmit``) with loss only, with latency + jitter (the values of
-  configs/lossy.toml), with Gilbert-Elliott bursts, with distance loss, and all together.
+  configs/lossy.toml), with Gilbert-Elliott bursts, with distance loss, and all together;
+* the medium (world/medium.py: line of sight past the generated fleets' 3 obstacles, the
+  paper's one; log-distance path loss with shadowing; duplicates), alone and with every
+  link model above ("every model").
 
 The agents stand still (the model's work per message does not depend on where they are), and
 the step counter moves on, so delayed messages arrive and the bursts' states run on. And, as a
@@ -68,9 +71,18 @@ NS = 1e9
 BURSTS = {"burst_loss": 0.1, "burst_length": 5.0}
 DISTANCE = {"edge_loss": 0.3, "edge_start": 0.25}
 SUBSCRIBER_TIMEOUT_S = 15.0
+#: the medium (world/medium.py), all of it: line of sight past the fleet's 3 obstacles,
+#: log-distance path loss with shadowing, duplicates
+MEDIUM: dict[str, Any] = {
+    "line_of_sight": "block",
+    "pathloss": "log_distance",
+    "shadowing_db": 4.0,
+    "duplicate": 0.1,
+}
+OBSTACLES = 3
 
 
-def variants() -> dict[str, dict[str, float]]:
+def variants() -> dict[str, dict[str, Any]]:
     """Each variant's ``[links]`` table; loss, latency and jitter are configs/lossy.toml's."""
     lossy = tomllib.loads(LOSSY.read_text(encoding="utf-8"))["links"]
     loss = {"loss": float(lossy["loss"])}
@@ -82,6 +94,8 @@ def variants() -> dict[str, dict[str, float]]:
         "bursts": dict(BURSTS),
         "distance": dict(DISTANCE),
         "all together": {**loss, **delay, **BURSTS, **DISTANCE},
+        "medium": dict(MEDIUM),
+        "every model": {**loss, **delay, **BURSTS, **DISTANCE, **MEDIUM},
     }
 
 
@@ -89,18 +103,21 @@ def fleet_doc(n: int | None) -> dict[str, Any]:
     """The paper's scenario (``n`` None) or a generated ``hears = "all"`` fleet of ``n``."""
     if n is None:
         return tomllib.loads(PAPER.read_text(encoding="utf-8"))
-    return generate(parse_spec({"agents": n, "hears": "all"}))
+    return generate(parse_spec({"agents": n, "hears": "all", "obstacles": OBSTACLES}))
 
 
-def scenario(doc: dict[str, Any], links: dict[str, float]) -> Scenario:
+def scenario(doc: dict[str, Any], links: dict[str, Any]) -> Scenario:
     data = {k: v for k, v in doc.items() if k != "links"}
     if links:
         data["links"] = links
     return parse_scenario(data, source="<bench>")
 
 
-def describe(links: dict[str, float]) -> str:
-    return ", ".join(f"{k} {v:g}" for k, v in links.items()) or "no [links]"
+def describe(links: dict[str, Any]) -> str:
+    return (
+        ", ".join(f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in links.items())
+        or "no [links]"
+    )
 
 
 class SenseCase:

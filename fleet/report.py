@@ -124,8 +124,10 @@ def link_stats(rec: RecordData) -> list[dict[str, Any]]:
     """Per link: the radio's counts (from the summary) and the ages of the positions used.
 
     ``[{"link": [i, j], "sent", "delivered", "lost", "blocked", "loss_rate", "mean_age",
-    "max_age"}]``, for the links that were allowed and in range at some step; none in a record
-    that was never finished (the summary holds them, the steps hold no per-link data)."""
+    "max_age", "blocked_los", "duplicated", "mean_snr_db"}]`` (the last three: the medium,
+    docs/radio-and-faults.md#the-medium), for the links that were allowed and in range at
+    some step; none in a record that was never finished (the summary holds them, the steps
+    hold no per-link data)."""
     summary = rec.summary
     if summary is not None and summary.link_stats is not None:
         out = []
@@ -141,6 +143,9 @@ def link_stats(rec: RecordData) -> list[dict[str, Any]]:
                     "loss_rate": st.lost / tried if tried else None,
                     "mean_age": st.mean_age,
                     "max_age": st.max_age,
+                    "blocked_los": st.blocked_los,
+                    "duplicated": st.duplicated,
+                    "mean_snr_db": st.mean_snr_db,
                 }
             )
         return out
@@ -174,16 +179,36 @@ def render(rep: dict[str, Any], events: Sequence[Event] = ()) -> str:
             "violations by data: "
             + ", ".join(f"{k} {v}" for k, v in sorted(rep["violations_by_data"].items()))
         )
-    stats = [st for st in rep.get("link_stats", []) if st["lost"] or st["blocked"] or st["max_age"]]
+    every = rep.get("link_stats", [])
+    medium = any(
+        st.get("blocked_los") or st.get("duplicated") or st.get("mean_snr_db") is not None
+        for st in every
+    )
+    stats = [
+        st
+        for st in every
+        if st["lost"]
+        or st["blocked"]
+        or st["max_age"]
+        or st.get("blocked_los")
+        or st.get("duplicated")
+    ]
     if stats:
-        lines.append("link     sent  delivered   lost  blocked  mean_age  max_age")
+        head = "link     sent  delivered   lost  blocked  mean_age  max_age"
+        lines.append(head + ("  los_blocked  duplicated  mean_snr_dB" if medium else ""))
         for st in stats[:12]:
-            lines.append(
+            row = (
                 f"{st['link'][0]:>3}<-{st['link'][1]:<3}{st['sent'] or 0:>6}"
                 f" {st['delivered'] or 0:>10} {st['lost'] or 0:>6} {st['blocked'] or 0:>8}"
                 f"  {_fmt(st['mean_age']):>8}"
                 f"  {_fmt(st['max_age']):>7}"
             )
+            if medium:
+                row += (
+                    f"  {st.get('blocked_los') or 0:>11}  {st.get('duplicated') or 0:>10}"
+                    f"  {_fmt(st.get('mean_snr_db')):>11}"
+                )
+            lines.append(row)
         if len(stats) > 12:
             lines.append(f"  ... {len(stats) - 12} more links")
     other = {k: v for k, v in rep["events"].items() if k not in ("violation", "link_drop")}

@@ -24,11 +24,12 @@ from agent.params import law_runner
 from fleet.core.config import Scenario
 from fleet.core.control import STOP, Command
 from fleet.core.errors import BadInputError
-from fleet.core.wire import LinkCount, Nbr, Step
+from fleet.core.wire import Nbr, Step
 from fleet.record.writer import Recorder
 from fleet.result import SimResult, WatchesMonitor
 from fleet.supervisor.monitor import Monitor
 from world.model import WorldModel
+from world.radio import link_count
 
 
 def run_sim(
@@ -103,9 +104,7 @@ def run_sim(
         if k == last:
             break
         world.advance(cmds)  # each command starts with (u, omega)
-    stats = monitor.link_stats(
-        [LinkCount(c.sent, c.delivered, c.lost, c.blocked) for c in world.radio.counts()]
-    )
+    stats = monitor.link_stats([link_count(c) for c in world.radio.counts()])
     return SimResult(k + 1, reason, monitor, monitor.errors(world.positions), stats)
 
 

@@ -50,7 +50,6 @@ from fleet.core.wire import (
     FaultAck,
     FaultReq,
     Keys,
-    LinkCount,
     Obs,
     State,
     encode,
@@ -70,6 +69,7 @@ from fleet.net.role import (
 )
 from fleet.net.session import ZenohOptions
 from world.model import WorldModel
+from world.radio import link_count
 
 ROLE = "world"
 #: the world's exit code when the supervisor never confirmed the end of the run
@@ -473,10 +473,7 @@ class WorldNode(RoleNode):
                         malformed=self.malformed,
                         late=self.late,
                         wall_s=wall,
-                        links=[
-                            LinkCount(c.sent, c.delivered, c.lost, c.blocked)
-                            for c in self.model.radio.counts()
-                        ],
+                        links=[link_count(c) for c in self.model.radio.counts()],
                     )
                     self._done = encode(done)
                     self._send(pub_done, SUPERVISOR, keys.done, self._done)

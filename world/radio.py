@@ -40,7 +40,8 @@ from dataclasses import dataclass, field
 
 from fleet.core.config import LinksConfig, Scenario
 from fleet.core.faults import FaultSchedule
-from fleet.core.wire import Nbr
+from fleet.core.wire import LinkCount, Nbr
+from world.medium import Medium
 
 #: one delivery: (id heard, x, y, age at delivery in s)
 Delivery = Nbr
@@ -111,6 +112,24 @@ class LinkCounts:
     delivered: int = 0
     lost: int = 0
     blocked: int = 0  # not sent: a fault (blackout, partition, a killed or frozen agent)
+    #: the medium (world/medium.py): sent, but an obstacle stood in the line of sight
+    blocked_los: int = 0
+    #: second copies delivered ([links] duplicate)
+    duplicated: int = 0
+    #: the SNRs of the messages sent (path loss on): their sum (dB) and number
+    snr_sum: float = 0.0
+    snr_n: int = 0
+
+    @property
+    def mean_snr_db(self) -> float | None:
+        return self.snr_sum / self.snr_n if self.snr_n else None
+
+
+def link_count(c: LinkCounts) -> LinkCount:
+    """A link's counts as the wire and the record carry them."""
+    return LinkCount(
+        c.sent, c.delivered, c.lost, c.blocked, c.blocked_los, c.duplicated, c.mean_snr_db
+    )
 
 
 @dataclass
@@ -150,15 +169,21 @@ class Radio:
             _Link(n, i, j, index[i], index[j], special.get((i, j), base), link_stream(seed, i, j))
             for n, (i, j) in enumerate(pairs)
         ]
+        links = sc.links
+        discs = [(o.center[0], o.center[1], o.radius) for o in sc.obstacles]
+        medium = Medium(links, discs, seed) if links.medium else None
+        #: line of sight and path loss (None: neither is on)
+        self.medium = medium if medium is not None and medium.on else None
+        self.duplicate = links.duplicate
         self.by_hearer: dict[int, list[_Link]] = {i: [] for i in sc.ids}
         for lk in self.links:
             self.by_hearer[lk.i].append(lk)
-        #: in flight: arrival step -> [(link, x, y, step sent)]
-        self._pending: dict[int, list[tuple[_Link, float, float, int]]] = {}
+        #: in flight: arrival step -> [(link, x, y, step sent, a duplicate's copy)]
+        self._pending: dict[int, list[tuple[_Link, float, float, int, bool]]] = {}
         #: exact (realtime) delays: a message arrives at its own sim time, not a step's; in
-        #: flight: heap of (due time, sequence, link, x, y, step sent)
+        #: flight: heap of (due time, sequence, link, x, y, step sent, a copy)
         self.exact = exact
-        self._timed: list[tuple[float, int, _Link, float, float, int]] = []
+        self._timed: list[tuple[float, int, _Link, float, float, int, bool]] = []
         self._seq = 0
 
     def counts(self) -> list[LinkCounts]:
@@ -204,7 +229,6 @@ class Radio:
         dt = self.dt
         out: dict[int, list[Nbr]] = {i: [] for i in self.by_hearer}
         faults = self.faults
-        pending = self._pending
         for lk in self.links:
             if not up[lk.n]:
                 continue
@@ -218,35 +242,91 @@ class Radio:
                 x, y = x + nx, y + ny
             lk.counts.sent += 1
             if not self.model:
-                steps = 0
-            else:
-                p = positions[lk.hearer]
-                delay = self._fate(lk, p[0], p[1], q[0], q[1])
-                if delay < 0.0:
-                    lk.counts.lost += 1
-                    continue
-                if self.exact:
-                    self._seq += 1
-                    heapq.heappush(self._timed, (k * dt + delay, self._seq, lk, x, y, k))
-                    continue
-                steps = math.floor(delay / dt + 0.5)
-            if steps == 0:
-                if lk.i in off:
-                    lk.counts.blocked += 1
-                else:
-                    lk.counts.delivered += 1
-                    out[lk.i].append(_nbr(Nbr, (lk.j, x, y, 0.0)))
-            else:
-                pending.setdefault(k + steps, []).append((lk, x, y, k))
-        for lk, x, y, ks in pending.pop(k, ()):
-            if lk.i in off:
-                lk.counts.blocked += 1
+                self._arrive(lk, x, y, k, 0.0, off, out, False)
                 continue
-            lk.counts.delivered += 1
-            out[lk.i].append(_nbr(Nbr, (lk.j, x, y, k * dt - ks * dt)))
+            p = positions[lk.hearer]
+            delay = self._fate(lk, p[0], p[1], q[0], q[1])
+            copy = self._copy_delay(lk) if self.duplicate > 0.0 else -1.0
+            if self.medium is not None and not self._through(lk, p, q, k):
+                continue
+            if delay < 0.0:
+                lk.counts.lost += 1
+                continue
+            self._arrive(lk, x, y, k, delay, off, out, False)
+            if copy >= 0.0:
+                self._arrive(lk, x, y, k, copy, off, out, True)
+        for lk, x, y, ks, dup in self._pending.pop(k, ()):
+            self._land(lk, x, y, k * dt - ks * dt, off, out, dup)
         if self.exact:
             self._deliver(k * dt, k, off, out)
         return out
+
+    def _copy_delay(self, lk: _Link) -> float:
+        """A duplicate's two draws, whatever becomes of the message: the delay of its copy
+        (latency + its own jitter), or -1 when there is none."""
+        u_dup, u_jit = lk.rng.random(), lk.rng.random()
+        if u_dup >= self.duplicate:
+            return -1.0
+        prm = lk.params
+        return prm.latency - prm.jitter * math.log(1.0 - u_jit) if prm.jitter > 0.0 else prm.latency
+
+    def _through(self, lk: _Link, p: Sequence[float], q: Sequence[float], k: int) -> bool:
+        """Does the medium let j's message to i through (line of sight, SNR)? Counts it."""
+        assert self.medium is not None
+        v = self.medium.judge(lk.i, p, lk.j, q, k)
+        if v.snr_db is not None:
+            lk.counts.snr_sum += v.snr_db
+            lk.counts.snr_n += 1
+        if v.ok:
+            return True
+        if v.cause == "los":
+            lk.counts.blocked_los += 1
+        else:
+            lk.counts.lost += 1
+        return False
+
+    def _arrive(
+        self,
+        lk: _Link,
+        x: float,
+        y: float,
+        k: int,
+        delay: float,
+        off: set[int] | frozenset[int],
+        out: dict[int, list[Nbr]],
+        dup: bool,
+    ) -> None:
+        """A message (or a duplicate's copy) sent at step k that arrives ``delay`` s later."""
+        if self.exact and self.model:
+            self._seq += 1
+            heapq.heappush(self._timed, (k * self.dt + delay, self._seq, lk, x, y, k, dup))
+            return
+        steps = math.floor(delay / self.dt + 0.5) if delay > 0.0 else 0
+        if steps == 0:
+            self._land(lk, x, y, 0.0, off, out, dup)
+        else:
+            self._pending.setdefault(k + steps, []).append((lk, x, y, k, dup))
+
+    @staticmethod
+    def _land(
+        lk: _Link,
+        x: float,
+        y: float,
+        age: float,
+        off: set[int] | frozenset[int],
+        out: dict[int, list[Nbr]],
+        dup: bool,
+    ) -> None:
+        """A message reaches its hearer now: delivered, unless the hearer's radio is off."""
+        if lk.i in off:
+            if not dup:
+                lk.counts.blocked += 1
+            return
+        if dup:
+            lk.counts.duplicated += 1
+        else:
+            lk.counts.delivered += 1
+        out.setdefault(lk.i, []).append(_nbr(Nbr, (lk.j, x, y, age)))
 
     def next_due(self) -> float | None:
         """Exact delays: the sim time the next message in flight arrives (None: none)."""
@@ -267,9 +347,5 @@ class Radio:
         timed = self._timed
         t = k * self.dt
         while timed and timed[0][0] <= now:
-            _due, _seq, lk, x, y, ks = heapq.heappop(timed)
-            if lk.i in off:
-                lk.counts.blocked += 1
-                continue
-            lk.counts.delivered += 1
-            out.setdefault(lk.i, []).append(_nbr(Nbr, (lk.j, x, y, t - ks * self.dt)))
+            _due, _seq, lk, x, y, ks, dup = heapq.heappop(timed)
+            self._land(lk, x, y, t - ks * self.dt, off, out, dup)

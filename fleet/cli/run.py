@@ -77,6 +77,24 @@ def cmd_check(args: argparse.Namespace) -> int:
         )
     else:
         print("  radio: perfect within range (no [links] model)")
+    if lk.medium:
+        from world.medium import snr_range
+
+        parts = []
+        if lk.duplicate > 0.0:
+            parts.append(f"duplicates {lk.duplicate:g}")
+        if lk.line_of_sight != "off":
+            how = "blocks" if lk.line_of_sight == "block" else f"costs {lk.obstacle_loss_db:g} dB"
+            parts.append(f"line of sight: each of {len(sc.obstacles)} obstacle(s) {how}")
+        if lk.pathloss != "none":
+            parts.append(
+                f"log-distance path loss: {lk.tx_power_dbm:g} dBm out, exponent "
+                f"{lk.exponent:g}, {lk.ref_loss_db:g} dB at {lk.ref_distance:g} m, noise "
+                f"{lk.noise_floor_dbm:g} dBm, SNR >= {lk.snr_min_db:g} dB (reach "
+                f"{snr_range(lk):.4g} m without shadowing, 2 R0 = {2 * sc.region.R0:g}), "
+                f"shadowing {lk.shadowing_db:g} dB over {lk.shadowing_distance:g} m"
+            )
+        print(f"  medium: {'; '.join(parts)}")
     from fleet.core.faults import FaultSchedule
 
     for f in FaultSchedule.for_scenario(sc).faults:

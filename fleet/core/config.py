@@ -168,6 +168,9 @@ NonNegFloat = Annotated[FiniteFloat, Field(ge=0.0, le=1e6)]
 BurstLoss = Annotated[FiniteFloat, Field(ge=0.0, lt=1.0)]
 BurstLength = Annotated[FiniteFloat, Field(ge=1.0, le=1e9)]
 EdgeStart = Annotated[FiniteFloat, Field(ge=0.0, lt=1.0)]
+#: a loss or a gain in dB, and a power in dBm (or an SNR in dB)
+Db = Annotated[FiniteFloat, Field(ge=0.0, le=1000.0)]
+Dbm = Annotated[FiniteFloat, Field(ge=-1000.0, le=1000.0)]
 
 
 class LinkOverride(_Section):
@@ -202,12 +205,41 @@ class LinksConfig(_Section):
     #: ... rising from 0 at this fraction of 2 R0 (quadratically: see world/radio.py)
     edge_start: EdgeStart = 0.5
     overrides: list[LinkOverride] = Field(default_factory=list)
+    # ---- the medium (world/medium.py); each off by default ----
+    #: a delivered position arrives a second time with this probability, the copy with its
+    #: own delay (latency + its own jitter), as netem's duplicate does
+    duplicate: Prob = 0.0
+    #: line of sight past the obstacles (not "los": one letter from "loss"): "off"; "block" (a
+    #: link whose straight segment crosses an obstacle disc carries nothing); "attenuate" (it
+    #: loses obstacle_loss_db per obstacle crossed: needs pathloss)
+    line_of_sight: Literal["off", "block", "attenuate"] = "off"
+    obstacle_loss_db: Db = 20.0
+    #: received power: "none", or "log_distance": P = tx_power_dbm - ref_loss_db
+    #: - 10 exponent log10(max(d, ref_distance) / ref_distance) - X - (obstacles crossed)
+    #: obstacle_loss_db, X the shadowing (dB); a message is received when its SNR,
+    #: P - noise_floor_dbm, is at least snr_min_db. 2 R0 stays the hard limit.
+    pathloss: Literal["none", "log_distance"] = "none"
+    tx_power_dbm: Dbm = 27.0
+    noise_floor_dbm: Dbm = -90.0
+    exponent: Annotated[FiniteFloat, Field(gt=0.0, le=10.0)] = 2.5
+    ref_loss_db: Db = 40.0
+    ref_distance: Annotated[FiniteFloat, Field(gt=0.0, le=1e6)] = 1.0
+    #: log-normal shadowing: X ~ N(0, shadowing_db^2) per pair of agents (both directions),
+    #: correlated over the distance the two move (Gudmundson: exp(-moved / shadowing_distance))
+    shadowing_db: Db = 0.0
+    shadowing_distance: Annotated[FiniteFloat, Field(gt=0.0, le=1e6)] = 5.0
+    snr_min_db: Dbm = 10.0
+
+    @property
+    def medium(self) -> bool:
+        """Is any of the medium's options on (duplicates, line of sight, path loss)?"""
+        return self.duplicate > 0.0 or self.line_of_sight != "off" or self.pathloss != "none"
 
     @property
     def active(self) -> bool:
         """Does the radio do anything beyond the range filter?"""
         keys = ("latency", "jitter", "loss", "burst_loss", "edge_loss")
-        return any(getattr(self, k) > 0.0 for k in keys) or bool(self.overrides)
+        return any(getattr(self, k) > 0.0 for k in keys) or bool(self.overrides) or self.medium
 
 
 FAULT_KINDS = ("kill", "freeze", "blackout", "partition")
@@ -547,6 +579,15 @@ def _check_links(sc: Scenario, seen: dict[int, int]) -> list[tuple[str, str]]:
             problems.append((where, f"link [{i}, {j}] again (also links.overrides[{pairs[i, j]}])"))
         else:
             pairs[i, j] = n
+    if sc.links.line_of_sight == "attenuate" and sc.links.pathloss == "none":
+        problems.append(
+            (
+                "links.line_of_sight",
+                '"attenuate" takes obstacle_loss_db off the received power, which only '
+                'links.pathloss = "log_distance" models (got links.pathloss = "none"); '
+                'use line_of_sight = "block", or set pathloss',
+            )
+        )
     return problems
 
 

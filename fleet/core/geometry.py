@@ -94,3 +94,30 @@ class RangeFilter:
             if ok:
                 out[i].append(j)
         return out
+
+
+#: a disc that may stand between two agents: (centre x, centre y, radius)
+Disc = tuple[float, float, float]
+
+
+def segment_blockers(
+    ax: float, ay: float, bx: float, by: float, discs: Sequence[Disc]
+) -> list[int]:
+    """The indices of the discs the straight segment from (ax, ay) to (bx, by) crosses: those
+    whose centre is nearer to the segment than their radius (a segment that only touches a
+    disc is not blocked). Used by the radio's line of sight (``[links] los``) and by the
+    supervisor, which names the obstacle that cut a link."""
+    out: list[int] = []
+    ux = bx - ax
+    uy = by - ay
+    uu = ux * ux + uy * uy
+    for n, (cx, cy, r) in enumerate(discs):
+        wx = cx - ax
+        wy = cy - ay
+        t = 0.0 if uu == 0.0 else (wx * ux + wy * uy) / uu
+        t = 0.0 if t < 0.0 else 1.0 if t > 1.0 else t
+        dx = wx - t * ux
+        dy = wy - t * uy
+        if dx * dx + dy * dy < r * r:
+            out.append(n)
+    return out

@@ -260,6 +260,12 @@ class LinkCount(NamedTuple):
     delivered: NonNeg
     lost: NonNeg
     blocked: NonNeg  # not sent: a fault (blackout, partition, a killed or frozen agent)
+    #: the medium ([links] line_of_sight, duplicate, pathloss): sent but the line of sight was
+    #: blocked; second copies delivered; the mean SNR of the messages sent (dB; None: no path
+    #: loss)
+    blocked_los: NonNeg = 0
+    duplicated: NonNeg = 0
+    mean_snr_db: float | None = None
 
 
 class Done(Wire, tag="done", kw_only=True):
@@ -338,6 +344,8 @@ class Hearing(NamedTuple):
     in_range: bool
     used: bool
     age: float | None
+    #: in range but unused, with [links] line_of_sight on: the obstacle in the way, in words
+    los: str | None = None
 
 
 class Event(Wire, tag="event", kw_only=True):
@@ -519,6 +527,11 @@ class LinkStat(msgspec.Struct, kw_only=True):
     blocked: int
     mean_age: float | None  # s of sim time, over the steps i used a position of j
     max_age: float | None
+    #: the medium (docs/radio-and-faults.md#the-medium): sent but blocked by an obstacle in
+    #: the line of sight; second copies delivered; the mean SNR of the messages sent (dB)
+    blocked_los: int = 0
+    duplicated: int = 0
+    mean_snr_db: float | None = None
 
 
 class Summary(msgspec.Struct, kw_only=True, omit_defaults=True):

@@ -52,6 +52,11 @@ def unsupported(sc: Scenario, numba: bool) -> str | None:
     (loss, bursts, distance loss, delay and jitter, per-link overrides, on each link's own
     MT19937 stream), with every fault kind (fleet.core.faults); numpy alone runs the perfect
     radio with no faults. The agents' neighbour memory (agent/memory.py) both implement."""
+    if sc.links.medium:
+        return (
+            "[links] duplicate, los and pathloss (the medium, world/medium.py): "
+            "not in the fast engine yet"
+        )
     if sc.links.active and not numba:
         return "[links] (the link model) without numba"
     if sc.faults and not numba:

@@ -24,7 +24,7 @@ import numpy as np
 
 from fleet.core.config import Scenario
 from fleet.core.faults import FaultSchedule
-from fleet.core.geometry import RangeFilter
+from fleet.core.geometry import RangeFilter, segment_blockers
 from fleet.core.grid import close_pairs, least_c
 from fleet.core.wire import Event, Hearing, Layout, LinkCount, LinkStat, layout_for
 
@@ -81,6 +81,8 @@ def pair_hearing(sc: Scenario, i: int, j: int) -> str:
 def _knew(h: Hearing) -> str:
     if not h.used:
         why = "in range, messages lost" if h.in_range else "out of range"
+        if h.in_range and h.los is not None:
+            why = f"in range, {h.los}"
         return f"{h.hearer} had no position of {h.heard} ({why})"
     age = "" if h.age is None else f" {h.age:.3g} s old"
     return f"{h.hearer} used a position of {h.heard}{age}"
@@ -210,6 +212,22 @@ class Monitor:
         self._ages: Mapping[int, Sequence[int]] | None = None
         self._up: list[bool] = []
         self._positions: Sequence[Sequence[float]] = []
+        #: [links] line_of_sight: the obstacles that can stand in a link's line of sight (none: off)
+        self._los = sc.links.line_of_sight
+        self._los_discs = (
+            [(o.center[0], o.center[1], o.radius) for o in obs]
+            if sc.links.line_of_sight != "off"
+            else []
+        )
+
+    def los_blocker(self, i: int, j: int, positions: Sequence[Sequence[float]]) -> int | None:
+        """The first obstacle (its index in ``obstacles``) in the line of sight from j to i
+        at these positions, when ``[links] line_of_sight`` is on; else None."""
+        if not self._los_discs:
+            return None
+        pi, pj = positions[self._index[i]], positions[self._index[j]]
+        hit = segment_blockers(pj[0], pj[1], pi[0], pi[1], self._los_discs)
+        return hit[0] if hit else None
 
     def may_hear(self, i: int, j: int) -> bool:
         """May agent i hear agent j (its ``hears``)?"""
@@ -523,10 +541,13 @@ class Monitor:
                 elif state == "silent":
                     fault = self.faults.cut(step, i, j) if self.faults else None
                     out = [a for a in (i, j) if a in self._away]
+                    blocker = None if fault or out else self.los_blocker(i, j, positions)
                     if fault is not None:
                         cause, why = fault.kind, f"cut by faults[{fault.index}] ({fault.kind})"
                     elif out:
                         cause, why = "away", f"agent {out[0]} is out of touch"
+                    elif blocker is not None:
+                        cause, why = "los", self._los_words(blocker)
                     else:
                         cause, why = "loss", "lost"
                     detail = (
@@ -552,6 +573,11 @@ class Monitor:
                     )
         # with nothing "silent", the states are a function of up alone
         self._link_up = None if "silent" in self._link_state else list(up)
+
+    def _los_words(self, m: int) -> str:
+        if self._los == "block":
+            return f"line of sight blocked by obstacles[{m}]"
+        return f"line of sight through obstacles[{m}], attenuated"
 
     def _hearing(
         self, a: int, b: int, positions: Sequence[Sequence[float]]
@@ -581,7 +607,11 @@ class Monitor:
                     got = ages.get(i, ())
                     pos = heard.index(j)
                     age = got[pos] * self._dt if pos < len(got) else None
-            out.append(Hearing(i, j, allowed, in_range, used, age))
+            los = None
+            if in_range and not used and allowed:
+                blocker = self.los_blocker(i, j, positions)
+                los = None if blocker is None else self._los_words(blocker)
+            out.append(Hearing(i, j, allowed, in_range, used, age, los))
             if allowed:
                 any_allowed = True
                 if not used:
@@ -723,6 +753,9 @@ class Monitor:
                     blocked=c.blocked,
                     mean_age=self._age_sum[n] * self._dt / used if used else None,
                     max_age=self._age_max[n] * self._dt if used else None,
+                    blocked_los=c.blocked_los,
+                    duplicated=c.duplicated,
+                    mean_snr_db=c.mean_snr_db,
                 )
             )
         return out

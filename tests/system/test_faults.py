@@ -17,9 +17,11 @@ from typing import Any
 import pytest
 from syshelp import (
     LOSSY,
+    MEDIUM,
     PAPER,
     Procs,
     assert_same_run,
+    config_copy,
     events,
     log_tails,
     raw_topic,
@@ -150,6 +152,50 @@ def test_the_lossy_scenario_through_up_equals_sim_and_its_loss_is_measured(
         # delayed by latency + jitter, so never younger than the latency
         assert st.mean_age is not None and st.mean_age >= sc.links.latency - 1e-12
         assert st.max_age is not None and st.max_age <= sc.network.neighbour_timeout
+
+
+@pytest.mark.timeout(240)
+def test_the_medium_through_up_equals_sim_and_names_the_obstacle_in_the_way(
+    tmp_path: Path, procs: Procs, run_id: str, sim_record: Callable[[Path], RecordData]
+) -> None:
+    """configs/medium.toml: line of sight, path loss with shadowing, duplicates (the medium,
+    world/medium.py): a lockstep ``fleet up`` is ``fleet sim``'s run, counts included, and the
+    record says which obstacle cut which link."""
+    out = tmp_path / "medium.mcap"
+    rc, output = up(procs, MEDIUM, out, run_id)
+    assert rc == 0, output
+    rec = try_read(out)
+    assert rec is not None and rec.complete and rec.summary is not None
+    sim = sim_record(MEDIUM)
+    assert_same_run(rec, sim)
+    assert sim.summary is not None and rec.summary.link_stats == sim.summary.link_stats
+    stats = {tuple(st.link): st for st in rec.summary.link_stats or []}
+    # the obstacle stands between agent 2 and agents 3 and 4 for a while; copies and SNRs
+    assert stats[3, 2].blocked_los > 0 and stats[4, 2].blocked_los > 0, stats
+    assert all(st.duplicated > 0 and st.mean_snr_db is not None for st in stats.values())
+    for st in stats.values():
+        assert st.delivered + st.lost + st.blocked_los == st.sent, st
+    drops = [e for e in events(rec, "link_drop") if e.cause == "los"]
+    assert {tuple(e.agents) for e in drops} == {(3, 2), (4, 2)}, events(rec, "link_drop")
+    assert all("line of sight blocked by obstacles[0]" in e.detail for e in drops)
+    assert "line of sight blocked by obstacles[0]" in output  # fleet up's report says so too
+
+
+@pytest.mark.timeout(240)
+def test_the_medium_works_in_real_time(tmp_path: Path, procs: Procs, run_id: str) -> None:
+    cfg = config_copy(
+        MEDIUM, tmp_path / "medium-rt.toml", run={"horizon": 6.0, "stop_when_done": False}
+    )
+    out = tmp_path / "medium-rt.mcap"
+    rc, output = up(procs, cfg, out, run_id, "--clock", "realtime")
+    assert rc in (0, 1), output  # 6 s may be short of the goals
+    rec = try_read(out)
+    assert rec is not None and rec.complete and rec.summary is not None, output
+    assert rec.config.clock == "realtime"
+    stats = {tuple(st.link): st for st in rec.summary.link_stats or []}
+    assert stats[4, 2].blocked_los > 0, stats
+    assert sum(st.duplicated for st in stats.values()) > 0, stats
+    assert any(e.cause == "los" for e in events(rec, "link_drop")), rec.events
 
 
 @pytest.mark.timeout(240)

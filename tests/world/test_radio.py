@@ -211,3 +211,70 @@ def test_exact_delays_arrive_at_their_own_time_between_steps() -> None:
     assert all(nb.age == pytest.approx(5 * dt) for v in got.values() for nb in v)
     assert r.next_due() == pytest.approx(0.063)
     assert sum(c.delivered for c in r.counts()) == n
+
+
+# ---- the medium (world/medium.py) ------------------------------------------------------
+
+
+def test_duplicates_come_at_the_configured_rate_and_leave_the_links_own_draws() -> None:
+    p = 0.3
+    sc = scenario({"duplicate": p, "loss": 0.1})
+    r = radio(sc)
+    got = run(r, sc, 4000)
+    for c in r.counts():
+        assert c.delivered + c.lost == c.sent
+        # copies of delivered messages, within 5 standard deviations of p
+        sd = math.sqrt(p * (1 - p) / c.delivered)
+        assert abs(c.duplicated / c.delivered - p) < 5 * sd, c
+    # no delay: each copy arrives with its original, the same position of the same step
+    seen = [[(nb.id, nb.x, nb.y, nb.age) for nb in step[4]] for step in got]
+    doubled = [s for s in seen if len(s) > len(set(s))]
+    assert doubled and all(s.count(x) <= 2 for s in doubled for x in s)
+    # a link's own loss draws are the same with and without duplicates (the copy's two draws
+    # come after them): the message fates agree wherever the duplicate's draws do not move
+    # the stream, i.e. the first message of each link
+    plain = radio(scenario({"loss": 0.1}))
+    run(plain, sc, 1)
+    r2 = radio(sc)
+    run(r2, sc, 1)
+    assert [c.lost for c in plain.counts()] == [c.lost for c in r2.counts()]
+
+
+def test_duplicates_off_change_nothing() -> None:
+    base = scenario({"loss": 0.2, "jitter": 0.02})
+    off = scenario({"loss": 0.2, "jitter": 0.02, "duplicate": 0.0, "line_of_sight": "off"})
+    a, b = radio(base), radio(off)
+    assert run(a, base, 300) == run(b, off, 300)
+    assert a.counts() == b.counts()
+
+
+def test_line_of_sight_blocks_the_links_the_obstacle_stands_in() -> None:
+    # agent 1 at (-5, -1) and agent 4 at (-2, -4); an obstacle on the segment between them
+    sc = scenario({"line_of_sight": "block"}, obstacles=[{"center": [-3.5, -2.5], "radius": 0.3}])
+    r = radio(sc)
+    got = run(r, sc, 20)
+    by_link = {(lk.i, lk.j): lk.counts for lk in r.links}
+    assert by_link[4, 1].blocked_los == by_link[4, 1].sent == 20
+    assert by_link[4, 1].delivered == 0 and by_link[4, 1].lost == 0
+    assert all(1 not in [nb.id for nb in step[4]] for step in got)
+    # every other link has a clear line: nothing blocked, everything delivered
+    for pair, c in by_link.items():
+        if pair != (4, 1):
+            assert c.blocked_los == 0 and c.delivered == c.sent == 20, (pair, c)
+
+
+def test_path_loss_counts_the_snr_and_loses_what_is_below_the_threshold() -> None:
+    sc = scenario({"pathloss": "log_distance", "exponent": 3.0, "ref_loss_db": 60.0})
+    far = scenario(
+        {"pathloss": "log_distance", "exponent": 3.0, "ref_loss_db": 60.0, "snr_min_db": 60.0}
+    )
+    r, rf = radio(sc), radio(far)
+    run(r, sc, 10)
+    run(rf, far, 10)
+    pos = dict(zip(sc.ids, starts(sc), strict=True))
+    for lk, c, cf in zip(r.links, r.counts(), rf.counts(), strict=True):
+        d = math.dist(pos[lk.i], pos[lk.j])
+        # no shadowing: the closed form, 27 dBm - 60 dB - 30 log10(d) over a -90 dBm floor
+        assert c.mean_snr_db == pytest.approx(27.0 - 60.0 - 30.0 * math.log10(d) + 90.0)
+        assert c.delivered == c.sent == 10  # all above the 10 dB threshold
+        assert cf.lost == cf.sent == 10 and cf.mean_snr_db == c.mean_snr_db  # all below 60

@@ -580,7 +580,7 @@ def test_a_violation_says_what_each_agent_knew_of_the_other() -> None:
     ev = clash(Monitor(scenario()), [7, 3], [0, 1])  # a step old is still fresh
     assert tuple(ev.agents) == (3, 5) and ev.data == "fresh"
     by = {(h.hearer, h.heard): h for h in ev.hearing}
-    assert tuple(by[5, 3]) == (5, 3, True, True, True, 0.01)
+    assert tuple(by[5, 3]) == (5, 3, True, True, True, 0.01, None)
     # 3 may not hear 5 (hears = [7]): it does not count for the data kind
     assert by[3, 5].allowed is False and by[3, 5].in_range is True and by[3, 5].used is False
 
