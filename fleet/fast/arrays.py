@@ -54,7 +54,7 @@ def unsupported(sc: Scenario, numba: bool) -> str | None:
     radio with no faults. The agents' neighbour memory (agent/memory.py) both implement."""
     if sc.links.medium:
         return (
-            "[links] duplicate, los and pathloss (the medium, world/medium.py): "
+            "[links] duplicate, line_of_sight and pathloss (the medium, world/medium.py): "
             "not in the fast engine yet"
         )
     if sc.links.active and not numba:

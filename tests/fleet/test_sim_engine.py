@@ -138,3 +138,14 @@ def test_a_second_run_loads_the_kernels_from_numbas_cache_and_compiles_nothing()
     assert {name: k["misses"] for name, k in kernels.items() if k["misses"]} == {}
     assert kernels["run"] == {"signatures": 1, "hits": 1, "misses": 0}
     assert got["compile"] == {}  # no compile event at all
+
+
+def test_the_medium_is_the_scalar_engines_and_fast_refuses_it_naming_it(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    medium = ROOT / "configs" / "medium.toml"
+    assert main(["sim", str(medium), "--engine", "fast", "--no-record", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--engine fast" in err and "line_of_sight and pathloss (the medium" in err, err
+    assert main(["sim", str(medium), "--engine", "auto", "--no-record", "--quiet"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1].endswith("engine scalar; no record")
