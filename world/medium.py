@@ -116,17 +116,11 @@ def snr_range(links: LinksConfig) -> float:
     return float(links.ref_distance * 10.0 ** (budget / (10.0 * links.exponent)))
 
 
-#: what the medium did to one message: received (with its SNR, or None without path loss),
-#: or why not: "los" (line of sight blocked by the obstacle given) or "snr" (below snr_min_db)
-@dataclass(frozen=True, slots=True)
-class Verdict:
-    ok: bool
-    cause: str = ""
-    snr_db: float | None = None
-    obstacle: int | None = None
-
-
-RECEIVED = Verdict(True)
+#: what the medium did to one message: ``(cause, snr_db, obstacle)``; cause "" (received),
+#: "los" (line of sight blocked by ``obstacle``, its index) or "snr" (below snr_min_db); the
+#: SNR None without path loss
+Verdict = tuple[str, float | None, int | None]
+RECEIVED: Verdict = ("", None, None)
 
 
 class Medium:
@@ -139,19 +133,29 @@ class Medium:
         self.pathloss = links.pathloss == "log_distance"
         self.shadowing = Shadowing(seed, links.shadowing_db, links.shadowing_distance)
         self.on = self.los != "off" or self.pathloss
+        # the SNR's constant part, its slope in log10(d / ref_distance), and the rest
+        self._budget = float(links.tx_power_dbm - links.ref_loss_db - links.noise_floor_dbm)
+        self._slope = 10.0 * float(links.exponent)
+        self._d0 = float(links.ref_distance)
+        self._snr_min = float(links.snr_min_db)
+        self._ob_loss = float(links.obstacle_loss_db)
 
     def judge(self, i: int, pi: Sequence[float], j: int, pj: Sequence[float], k: int) -> Verdict:
-        """The fate of j's message to i at step k, i at ``pi`` and j at ``pj``."""
+        """The fate of j's message to i at step k, i at ``pi`` and j at ``pj``: the SNR is
+        :func:`received_dbm`'s over the noise floor (the same terms, summed in one place)."""
         crossed: list[int] = []
         if self.los != "off":
             crossed = segment_blockers(pj[0], pj[1], pi[0], pi[1], self.obstacles)
             if crossed and self.los == "block":
-                return Verdict(False, "los", None, crossed[0])
+                return ("los", None, crossed[0])
         if not self.pathloss:
             return RECEIVED
         d = math.hypot(pi[0] - pj[0], pi[1] - pj[1])
-        x_db = self.shadowing.value(i, pi, j, pj, k)
-        snr = received_dbm(d, self.links, x_db, len(crossed)) - self.links.noise_floor_dbm
-        if snr < self.links.snr_min_db:
-            return Verdict(False, "snr", snr, crossed[0] if crossed else None)
-        return Verdict(True, "", snr)
+        d0 = self._d0
+        snr = self._budget - (self._slope * math.log10(d / d0) if d > d0 else 0.0)
+        snr -= self.shadowing.value(i, pi, j, pj, k)
+        if crossed:
+            snr -= len(crossed) * self._ob_loss
+        if snr < self._snr_min:
+            return ("snr", snr, crossed[0] if crossed else None)
+        return ("", snr, None)

@@ -273,16 +273,17 @@ class Radio:
     def _through(self, lk: _Link, p: Sequence[float], q: Sequence[float], k: int) -> bool:
         """Does the medium let j's message to i through (line of sight, SNR)? Counts it."""
         assert self.medium is not None
-        v = self.medium.judge(lk.i, p, lk.j, q, k)
-        if v.snr_db is not None:
-            lk.counts.snr_sum += v.snr_db
-            lk.counts.snr_n += 1
-        if v.ok:
+        cause, snr, _obstacle = self.medium.judge(lk.i, p, lk.j, q, k)
+        c = lk.counts
+        if snr is not None:
+            c.snr_sum += snr
+            c.snr_n += 1
+        if not cause:
             return True
-        if v.cause == "los":
-            lk.counts.blocked_los += 1
+        if cause == "los":
+            c.blocked_los += 1
         else:
-            lk.counts.lost += 1
+            c.lost += 1
         return False
 
     def _arrive(

@@ -111,7 +111,12 @@ def segment_blockers(
     ux = bx - ax
     uy = by - ay
     uu = ux * ux + uy * uy
+    lo_x, hi_x = (ax, bx) if ax < bx else (bx, ax)
+    lo_y, hi_y = (ay, by) if ay < by else (by, ay)
     for n, (cx, cy, r) in enumerate(discs):
+        # a disc wholly beside the segment's bounding box is at least r from it: not crossed
+        if cx + r <= lo_x or cx - r >= hi_x or cy + r <= lo_y or cy - r >= hi_y:
+            continue
         wx = cx - ax
         wy = cy - ay
         t = 0.0 if uu == 0.0 else (wx * ux + wy * uy) / uu

@@ -43,10 +43,9 @@ def test_the_path_loss_reaches_exactly_its_closed_form_distance() -> None:
     assert received_dbm(reach, lk, 0.0, 0) - lk.noise_floor_dbm == pytest.approx(15.0, abs=1e-9)
     med = Medium(lk, [], seed=0)
     for d, ok in ((0.5, True), (reach * 0.999, True), (reach * 1.001, False), (80.0, False)):
-        v = med.judge(1, (0.0, 0.0), 2, (d, 0.0), 0)
-        assert v.ok is ok, (d, v)
-        assert v.snr_db == pytest.approx(received_dbm(d, lk, 0.0, 0) - lk.noise_floor_dbm, abs=1e-9)
-        assert v.cause == ("" if ok else "snr")
+        cause, snr, _ = med.judge(1, (0.0, 0.0), 2, (d, 0.0), 0)
+        assert cause == ("" if ok else "snr"), (d, cause)
+        assert snr == pytest.approx(received_dbm(d, lk, 0.0, 0) - lk.noise_floor_dbm, abs=1e-9)
     # nearer than the reference distance: the reference loss, no gain
     assert received_dbm(0.1, lk, 0.0, 0) == received_dbm(1.0, lk, 0.0, 0) == 20.0 - 50.0
 
@@ -56,13 +55,12 @@ def test_each_obstacle_crossed_costs_its_loss_or_blocks() -> None:
     att = Medium(links(line_of_sight="attenuate", obstacle_loss_db=7.5), discs, seed=0)
     free = Medium(links(), discs, seed=0)
     a, b = (0.0, 0.0), (15.0, 0.0)
-    v_att, v_free = att.judge(1, a, 2, b, 0), free.judge(1, a, 2, b, 0)
-    assert v_free.snr_db is not None and v_att.snr_db is not None
-    assert v_free.snr_db - v_att.snr_db == pytest.approx(2 * 7.5, abs=1e-9)
+    (_, snr_att, _), (_, snr_free, _) = att.judge(1, a, 2, b, 0), free.judge(1, a, 2, b, 0)
+    assert snr_free is not None and snr_att is not None
+    assert snr_free - snr_att == pytest.approx(2 * 7.5, abs=1e-9)
     block = Medium(LinksConfig.model_validate({"line_of_sight": "block"}), discs, seed=0)
-    v = block.judge(1, a, 2, b, 0)
-    assert not v.ok and v.cause == "los" and v.obstacle == 0  # the first crossed, in file order
-    assert block.judge(1, (0.0, 3.0), 2, (15.0, 3.0), 0).ok  # passes above both
+    assert block.judge(1, a, 2, b, 0) == ("los", None, 0)  # the first crossed, in file order
+    assert block.judge(1, (0.0, 3.0), 2, (15.0, 3.0), 0) == ("", None, None)  # above both
     # with no obstacle in the scenario, line of sight is off
     assert not Medium(LinksConfig.model_validate({"line_of_sight": "block"}), [], seed=0).on
 
