@@ -262,17 +262,24 @@ class AgentNode(RoleNode):
         else:
             pub.put(data, attachment=tag)
 
+    def _observation(self, sample: Any) -> Obs | None:
+        """In a callback: the observation a sample holds, or None (the world's End is handed to
+        the main thread; anything malformed is counted and dropped)."""
+        att = sample.attachment
+        msg = self._accept(sample.payload.to_bytes(), None if att is None else att.to_bytes())
+        if isinstance(msg, End):
+            self.inbox.put(_Ended(msg.reason))
+            return None
+        return msg
+
     def _on_obs_lockstep(self, sample: Any) -> None:
         """Lockstep, in Zenoh's callback thread: decode, control and publish the answer here,
         with no hand-off to the main thread (the fastest receive path measured). A put to the
         world from a data callback is safe (no lock of this session is held there); anything
         that goes wrong travels to the main thread, which only waits for the run's end."""
         try:
-            att = sample.attachment
-            msg = self._accept(sample.payload.to_bytes(), None if att is None else att.to_bytes())
-            if isinstance(msg, End):
-                self.inbox.put(_Ended(msg.reason))
-            elif isinstance(msg, Obs):
+            msg = self._observation(sample)
+            if msg is not None:
                 nxt = self._answered + 1
                 if not (
                     msg.k == nxt
@@ -317,15 +324,12 @@ class AgentNode(RoleNode):
     def _on_obs_realtime(self, sample: Any) -> None:
         """Realtime, in Zenoh's callback thread: take the observation and, if this agent may
         answer now (at most ``control_rate`` times a second), answer it here, with no hand-off
-        to the main thread (a hand-off a message cost each agent ~3x the CPU of its answer
-        with 100 agents on two cores). An answer the rate holds back is the main thread's,
-        which it sends once the period is over."""
+        to the main thread (with 100 agents on two cores at 20 Hz, the hand-off cost the
+        agents ~8 % of their CPU). An answer the rate holds back is the main thread's, which
+        it sends once the period is over."""
         try:
-            att = sample.attachment
-            msg = self._accept(sample.payload.to_bytes(), None if att is None else att.to_bytes())
-            if isinstance(msg, End):
-                self.inbox.put(_Ended(msg.reason))
-            elif isinstance(msg, Obs):
+            msg = self._observation(sample)
+            if msg is not None:
                 with self._rt_lock:
                     if self._rt_take(msg) and not self._rt_answer_if_due():
                         self.inbox.put(_Pending())
