@@ -7,7 +7,8 @@ addresses in one private /24 and no default route, so nothing a test sends can r
 address outside the namespaces it made. Every interface is created directly inside its
 namespace, and every name carries a tag unique to the test run (the pid and random hex), so
 parallel runs never clash. :meth:`Network.delete` removes every namespace it made (the veth
-pairs and the bridge go with them); :func:`build` itself deletes what it made if it fails.
+pairs and the bridge go with them); :func:`build` itself deletes what it made if it fails,
+and first deletes what a run killed before its teardown left behind (:func:`sweep_stale`).
 Only a machine where no namespace can be made at all is a reason to skip
 (:class:`NetnsUnavailable`); any later step that fails is an error naming its command
 (:class:`NetnsError`), so a bug here fails the multi-host tests instead of skipping them.
@@ -18,7 +19,9 @@ execs the command, so the pid a test starts is the pid of the command itself.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import re
 import secrets
 import shutil
 import subprocess
@@ -146,6 +149,40 @@ def existing() -> set[str]:
     return {line.split()[0] for line in out.splitlines() if line.strip()}
 
 
+#: the namespaces a run makes: ``fleet-t<pid of the process that made them>-<hex>-<host>``
+_OWNED = re.compile(r"^fleet-t(\d+)-[0-9a-f]+-")
+
+
+def sweep_stale() -> list[str]:
+    """Delete the namespaces an earlier run left behind: named by :func:`build`, made by a
+    process that no longer exists (a test killed before its teardown), with no process in
+    them. Those of a live process (a parallel run) are never touched. Returns the names
+    deleted."""
+    gone: list[str] = []
+    for ns in sorted(existing()):
+        m = _OWNED.match(ns)
+        if m is None or _alive(int(m.group(1))):
+            continue
+        try:
+            if ip("netns", "pids", ns).stdout.split():
+                continue
+            ip("netns", "delete", ns)
+        except (subprocess.CalledProcessError, subprocess.TimeoutExpired):
+            continue
+        gone.append(ns)
+    return gone
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def build(names: Sequence[str], tag: str | None = None) -> Network:
     """Namespaces for ``names`` (hosts get ``SUBNET.1``, ``.2``, ... in that order) and the
     bridge between them. Raises :class:`NetnsUnavailable` when no namespace can be made
@@ -154,6 +191,8 @@ def build(names: Sequence[str], tag: str | None = None) -> Network:
     why = unavailable_reason()
     if why:
         raise NetnsUnavailable(why)
+    with contextlib.suppress(subprocess.CalledProcessError, subprocess.TimeoutExpired, OSError):
+        sweep_stale()
     tag = tag or f"t{os.getpid()}-{secrets.token_hex(2)}"
     net = Network(tag=tag, bridge_ns=f"fleet-{tag}-bridge")
 

@@ -8,6 +8,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import subprocess
 import sys
 
@@ -72,8 +74,33 @@ def test_a_failed_bridge_step_is_an_error_naming_it_and_leaves_nothing(
 ) -> None:
     if (why := netns.unavailable_reason()) is not None:
         pytest.skip(f"no network namespaces here: {why}")
+    netns.sweep_stale()  # build() would, and change what exists before it
     before = netns.existing()
     monkeypatch.setattr(netns, "BRIDGE", "a-bridge-name-too-long-for-linux")
     with pytest.raises(NetnsError, match=r"`ip -n fleet-\S+-bridge link add a-bridge-name"):
         netns.build(("a",))
     assert netns.existing() == before
+
+
+def test_namespaces_a_dead_run_left_are_swept_and_a_live_runs_are_kept() -> None:
+    """A test killed before its teardown (a timeout's SIGKILL) leaves its namespaces: the next
+    build() deletes them, and never those of a run still going (named by a live pid)."""
+    if (why := netns.unavailable_reason()) is not None:
+        pytest.skip(f"no network namespaces here: {why}")
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait(30)
+    stale, live = f"fleet-t{dead.pid}-abcd-world", f"fleet-t{os.getpid()}-abcd-world"
+    other = "fleet-not-ours"  # not a name build() makes: never touched
+    made = []
+    try:
+        for ns in (stale, live, other):
+            netns.ip("netns", "add", ns)
+            made.append(ns)
+        gone = netns.sweep_stale()
+        assert stale in gone and live not in gone and other not in gone
+        now = netns.existing()
+        assert stale not in now and live in now and other in now
+    finally:
+        for ns in made:
+            with contextlib.suppress(subprocess.CalledProcessError):
+                netns.ip("netns", "delete", ns)
