@@ -125,6 +125,14 @@ class LinkCounts:
         return self.snr_sum / self.snr_n if self.snr_n else None
 
 
+def _delay(prm: LinkParams, u_jit: float) -> float:
+    """A message's delay: latency + J, J exponential with mean jitter (from the draw u_jit)."""
+    delay = prm.latency
+    if prm.jitter > 0.0:
+        delay += -prm.jitter * math.log(1.0 - u_jit)
+    return delay
+
+
 def link_count(c: LinkCounts) -> LinkCount:
     """A link's counts as the wire and the record carry them."""
     return LinkCount(
@@ -209,10 +217,7 @@ class Radio:
             lost = lost or u_edge < prm.edge_loss * s * s
         if lost:
             return -1.0
-        delay = prm.latency
-        if prm.jitter > 0.0:
-            delay += -prm.jitter * math.log(1.0 - u_jit)  # exponential, mean jitter
-        return delay
+        return _delay(prm, u_jit)
 
     def transmit(
         self,
@@ -241,8 +246,8 @@ class Radio:
                 nx, ny = noise()
                 x, y = x + nx, y + ny
             lk.counts.sent += 1
-            if not self.model:
-                self._arrive(lk, x, y, k, 0.0, off, out, False)
+            if not self.model:  # faults only: every message sent arrives now
+                self._land(lk, x, y, 0.0, off, out, False)
                 continue
             p = positions[lk.hearer]
             delay = self._fate(lk, p[0], p[1], q[0], q[1])
@@ -267,8 +272,7 @@ class Radio:
         u_dup, u_jit = lk.rng.random(), lk.rng.random()
         if u_dup >= self.duplicate:
             return -1.0
-        prm = lk.params
-        return prm.latency - prm.jitter * math.log(1.0 - u_jit) if prm.jitter > 0.0 else prm.latency
+        return _delay(lk.params, u_jit)
 
     def _through(self, lk: _Link, p: Sequence[float], q: Sequence[float], k: int) -> bool:
         """Does the medium let j's message to i through (line of sight, SNR)? Counts it."""
