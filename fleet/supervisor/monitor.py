@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from itertools import chain
 
 import numpy as np
 
@@ -41,6 +42,10 @@ FAULT_END = "fault_end"
 CONTROLLER_ERROR = "controller_error"
 #: from this many agents on, the pair checks use the spatial grid and numpy (the same floats)
 GRID_AGENTS = 32
+#: a link's state, as :class:`Monitor` keeps it per link in an int8 array
+LINK_UP, LINK_OUT_OF_RANGE, LINK_SILENT = 0, 1, 2
+#: up to this many agents, a heard (i, j) finds its link in an N x N table (16 MB at most)
+DENSE_LINKS = 2048
 
 EVENT_KINDS = (
     VIOLATION,
@@ -128,7 +133,8 @@ class Monitor:
     layout: Layout = field(init=False)
     rf: RangeFilter = field(init=False)
     _violated: set[tuple[str, int, int]] = field(default_factory=set)
-    _link_state: list[str] = field(default_factory=list)  # "up" | "out_of_range" | "silent"
+    #: per link, LINK_UP, LINK_OUT_OF_RANGE or LINK_SILENT
+    _link_state: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int8))
     min_c_agents: float = math.inf
     min_c_obstacles: float = math.inf
     min_c_region: float = math.inf
@@ -178,7 +184,7 @@ class Monitor:
         self._goals = [(a.goal[0], a.goal[1]) for a in sc.agents]
         self._tol = sc.run.goal_tolerance
         nl = len(self.links)
-        self._link_state = ["up"] * nl
+        self._link_state = np.zeros(nl, dtype=np.int8)
         self.counts = dict.fromkeys(EVENT_KINDS, 0)
         #: violations by what was violated: between agents, with an obstacle, of the disc O
         self.violation_kinds = {"agents": 0, "obstacles": 0, "region": 0}
@@ -190,18 +196,31 @@ class Monitor:
         # the links' up flags when every state is "up" or "out_of_range" (None otherwise,
         # and before the first step, whose links are always looked at)
         self._link_up: list[bool] | None = None
-        self._ever_up = [False] * nl  # was the link in range at some step observed?
+        self._ever_up = np.zeros(nl, dtype=np.bool_)  # was the link in range at some step?
         self._reached_at = [False] * n
         self.faults = FaultSchedule.for_scenario(sc)
         self._link_index = {pair: k for k, pair in enumerate(self.links)}
+        # a heard (i, j) to its link number, vectorised: ids by value (with their layout
+        # index), and the links' keys i_index * n + j_index in order (with their numbers)
+        id_arr = np.array(ids, dtype=np.int64).reshape(-1)
+        self._id_order = np.argsort(id_arr, kind="stable")
+        self._id_sorted = id_arr[self._id_order]
+        # (up to DENSE_LINKS agents: a table of every (i, j); beyond, a sorted search)
+        keys = np.array([index[i] * n + index[j] for i, j in self.links], dtype=np.int64)
+        self._key_order = np.argsort(keys, kind="stable")
+        self._key_sorted = keys[self._key_order]
+        self._link_of: np.ndarray | None = None
+        if n <= DENSE_LINKS:
+            self._link_of = np.full(n * n, -1, dtype=np.int32)
+            self._link_of[keys] = np.arange(nl, dtype=np.int32)
         # who may hear whom, without expanding hears = "all" into sets
         self._hears_all = {a.id for a in sc.agents if a.hears == "all"}
         self._hears = {a.id: frozenset(a.hears) for a in sc.agents if a.hears != "all"}
         self._dt = sc.run.dt
         self._grace = sc.network.neighbour_timeout
-        self._age_sum = [0] * nl  # in steps
-        self._age_n = [0] * nl
-        self._age_max = [0] * nl
+        self._age_sum = np.zeros(nl, dtype=np.int64)  # in steps
+        self._age_n = np.zeros(nl, dtype=np.int64)
+        self._age_max = np.zeros(nl, dtype=np.int64)
         self._stopped_prev: set[int] = set()
         self._gone: set[int] = set()
         #: agents out of touch now, with the step and time their token went
@@ -371,8 +390,13 @@ class Monitor:
             received = {i: (audible[i] if i in stopped else v) for i, v in received.items()}
         self._received = received
         self._ages = age_steps
-        if age_steps is not None and received is not None:
-            self._count_ages(received, age_steps)
+        heard: np.ndarray | None = None
+        if received is not None:
+            nums, lens = self._heard_numbers(received)
+            heard = np.zeros(len(self.links), dtype=np.bool_)
+            heard[nums[nums >= 0]] = True
+            if age_steps is not None:
+                self._count_ages(received, age_steps, nums, lens)
         m_a, m_o, region, near, near_o = self.constraints(positions)
         # the running minima (NaN skipped), and whether any constraint is negative or NaN:
         # look closer then
@@ -389,7 +413,7 @@ class Monitor:
             self._violations(step, t, near, near_o, region, events)
 
         if received is not None or up != self._link_up:
-            self._links(step, t, positions, received, up, events)
+            self._links(step, t, positions, heard, up, events)
 
         within = 0
         tol = self._tol
@@ -494,85 +518,88 @@ class Monitor:
         step: int,
         t: float,
         positions: Sequence[Sequence[float]],
-        received: Mapping[int, Sequence[int]] | None,
+        heard: np.ndarray | None,
         up: list[bool],
         events: list[Event],
     ) -> None:
-        """Link state changes: drops (out of range, or silent) and restorations."""
+        """Link state changes: drops (out of range, or silent) and restorations. ``heard``:
+        per link, did its hearer use a position of the other this step (None: as sent).
+
+        The states of every link are one array operation; only the links that change state
+        (few, at most steps none) are looked at one by one, in link order."""
         index = self._index
-        # sets, once a step: a membership test per link is then O(1), not O(N)
-        heard = None if received is None else {i: set(v) for i, v in received.items()}
-        nobody: set[int] = set()
-        for n, ((i, j), ok) in enumerate(zip(self.links, up, strict=True)):
-            if ok:
-                self._ever_up[n] = True
-            if not ok:
-                state = "out_of_range"
-            elif heard is not None and j not in heard.get(i, nobody):
-                # in range but not used: its messages stopped for neighbour_timeout (or none
-                # has come yet: not a drop while the first could still be on its way)
-                state = "silent" if t >= self._grace else self._link_state[n]
-            else:
-                state = "up"
-            prev = self._link_state[n]
-            if state != prev:
-                self._link_state[n] = state
-                if prev != "up" and state != "up":
-                    continue  # down either way (silent <-> out of range): still one drop
-                if state == "out_of_range":
-                    pi, pj = positions[index[i]], positions[index[j]]
-                    dist = math.hypot(pi[0] - pj[0], pi[1] - pj[1])
-                    detail = (
-                        f"agent {i} no longer hears {j}: out of range "
-                        f"(distance {dist:.4g} >= 2 R0 = {self.rf.range:g})"
-                    )
-                    self.emit(
-                        Event(
-                            step=step,
-                            t=t,
-                            kind=LINK_DROP,
-                            agents=[i, j],
-                            detail=detail,
-                            value=dist,
-                            cause="range",
-                        ),
-                        events,
-                    )
-                elif state == "silent":
-                    fault = self.faults.cut(step, i, j) if self.faults else None
-                    out = [a for a in (i, j) if a in self._away]
-                    blocker = None if fault or out else self.los_blocker(i, j, positions)
-                    if fault is not None:
-                        cause, why = fault.kind, f"cut by faults[{fault.index}] ({fault.kind})"
-                    elif out:
-                        cause, why = "away", f"agent {out[0]} is out of touch"
-                    elif blocker is not None:
-                        cause, why = "los", self._los_words(blocker)
-                    else:
-                        cause, why = "loss", "lost"
-                    detail = (
-                        f"agent {i} no longer hears {j}: in range, but its messages stopped "
-                        f"arriving ({why})"
-                    )
-                    self.emit(
-                        Event(
-                            step=step,
-                            t=t,
-                            kind=LINK_DROP,
-                            agents=[i, j],
-                            detail=detail,
-                            cause=cause,
-                        ),
-                        events,
-                    )
+        up_a = np.fromiter(up, dtype=np.bool_, count=len(up))
+        self._ever_up |= up_a
+        prev = self._link_state
+        if heard is None:
+            state = np.where(up_a, LINK_UP, LINK_OUT_OF_RANGE)
+        else:
+            # in range but not used: its messages stopped for neighbour_timeout (or none has
+            # come yet: not a drop while the first could still be on its way)
+            quiet = LINK_SILENT if t >= self._grace else prev
+            state = np.where(up_a, np.where(heard, LINK_UP, quiet), LINK_OUT_OF_RANGE)
+        state = state.astype(np.int8, copy=False)
+        self._link_state = state
+        changed = np.flatnonzero(state != prev).tolist()
+        for n in changed:
+            i, j = self.links[n]
+            was, now = int(prev[n]), int(state[n])
+            if was != LINK_UP and now != LINK_UP:
+                continue  # down either way (silent <-> out of range): still one drop
+            if now == LINK_OUT_OF_RANGE:
+                pi, pj = positions[index[i]], positions[index[j]]
+                dist = math.hypot(pi[0] - pj[0], pi[1] - pj[1])
+                detail = (
+                    f"agent {i} no longer hears {j}: out of range "
+                    f"(distance {dist:.4g} >= 2 R0 = {self.rf.range:g})"
+                )
+                self.emit(
+                    Event(
+                        step=step,
+                        t=t,
+                        kind=LINK_DROP,
+                        agents=[i, j],
+                        detail=detail,
+                        value=dist,
+                        cause="range",
+                    ),
+                    events,
+                )
+            elif now == LINK_SILENT:
+                fault = self.faults.cut(step, i, j) if self.faults else None
+                out = [a for a in (i, j) if a in self._away]
+                blocker = None if fault or out else self.los_blocker(i, j, positions)
+                if fault is not None:
+                    cause, why = fault.kind, f"cut by faults[{fault.index}] ({fault.kind})"
+                elif out:
+                    cause, why = "away", f"agent {out[0]} is out of touch"
+                elif blocker is not None:
+                    cause, why = "los", self._los_words(blocker)
                 else:
-                    detail = f"agent {i} hears {j} again"
-                    self.emit(
-                        Event(step=step, t=t, kind=LINK_RESTORED, agents=[i, j], detail=detail),
-                        events,
-                    )
+                    cause, why = "loss", "lost"
+                detail = (
+                    f"agent {i} no longer hears {j}: in range, but its messages stopped "
+                    f"arriving ({why})"
+                )
+                self.emit(
+                    Event(
+                        step=step,
+                        t=t,
+                        kind=LINK_DROP,
+                        agents=[i, j],
+                        detail=detail,
+                        cause=cause,
+                    ),
+                    events,
+                )
+            else:
+                detail = f"agent {i} hears {j} again"
+                self.emit(
+                    Event(step=step, t=t, kind=LINK_RESTORED, agents=[i, j], detail=detail),
+                    events,
+                )
         # with nothing "silent", the states are a function of up alone
-        self._link_up = None if "silent" in self._link_state else list(up)
+        self._link_up = None if bool((state == LINK_SILENT).any()) else list(up)
 
     def _los_words(self, m: int) -> str:
         if self._los == "block":
@@ -620,23 +647,59 @@ class Monitor:
                     data = "stale"
         return (data if any_allowed else "unheard"), out
 
+    def _heard_numbers(self, received: Mapping[int, Sequence[int]]) -> tuple[np.ndarray, list[int]]:
+        """Every (hearer, heard) of ``received``, flattened in its order, as link numbers (-1:
+        not a link of the layout), and the length of each hearer's list."""
+        lens = [len(v) for v in received.values()]
+        total = sum(lens)
+        nums = np.full(total, -1, dtype=np.int64)
+        if not total or not len(self._key_sorted):
+            return nums, lens
+        heard = np.fromiter(chain.from_iterable(received.values()), dtype=np.int64, count=total)
+        hearers = np.fromiter(received.keys(), dtype=np.int64, count=len(lens))
+        ri = np.repeat(self._ix(hearers), lens)
+        ci = self._ix(heard)
+        key = ri * len(self._index) + ci
+        hit = (ri >= 0) & (ci >= 0)
+        if self._link_of is not None:
+            nums[hit] = self._link_of[key[hit]]
+            return nums, lens
+        at = np.minimum(np.searchsorted(self._key_sorted, key), len(self._key_sorted) - 1)
+        hit &= self._key_sorted[at] == key
+        nums[hit] = self._key_order[at[hit]]
+        return nums, lens
+
+    def _ix(self, agent_ids: np.ndarray) -> np.ndarray:
+        """The layout index of each agent id (-1: not an agent of the scenario)."""
+        at = np.minimum(np.searchsorted(self._id_sorted, agent_ids), len(self._id_sorted) - 1)
+        return np.where(self._id_sorted[at] == agent_ids, self._id_order[at], -1)
+
     def _count_ages(
-        self, received: Mapping[int, Sequence[int]], ages: Mapping[int, Sequence[int]]
+        self,
+        received: Mapping[int, Sequence[int]],
+        ages: Mapping[int, Sequence[int]],
+        nums: np.ndarray,
+        lens: list[int],
     ) -> None:
-        index = self._link_index
-        s, c, m = self._age_sum, self._age_n, self._age_max
-        for i, heard in received.items():
-            got = ages.get(i)
-            if not got:
-                continue
-            for j, age in zip(heard, got, strict=False):
-                n = index.get((i, j))
-                if n is None:
-                    continue
-                s[n] += age
-                c[n] += 1
-                if age > m[n]:
-                    m[n] = age
+        """Add this step's ages (in steps) to each link's sum, count and maximum: the age of
+        each heard position pairs with it in order, up to the shorter of the two lists."""
+        keep = np.zeros(len(nums), dtype=np.bool_)
+        parts: list[Sequence[int]] = []
+        off = 0
+        for i, n in zip(received, lens, strict=True):
+            got = ages.get(i) or ()
+            k = min(n, len(got))
+            keep[off : off + k] = True
+            parts.append(got if k == len(got) else got[:k])
+            off += n
+        vals = np.fromiter(chain.from_iterable(parts), dtype=np.int64, count=int(keep.sum()))
+        links = nums[keep]
+        ok = links >= 0
+        links, vals = links[ok], vals[ok]
+        nl = len(self.links)
+        self._age_sum += np.bincount(links, weights=vals, minlength=nl).astype(np.int64)
+        self._age_n += np.bincount(links, minlength=nl)
+        np.maximum.at(self._age_max, links, vals)
 
     def _fault_events(self, step: int, t: float, events: list[Event]) -> None:
         for f in self.faults.starting(step):
@@ -722,7 +785,9 @@ class Monitor:
         n = len(self.links)
         if not len(sums) == len(counts) == len(maxima) == n:
             raise ValueError(f"link ages for {len(sums)} links; the layout has {n}")
-        self._age_sum, self._age_n, self._age_max = list(sums), list(counts), list(maxima)
+        self._age_sum = np.array(sums, dtype=np.int64)
+        self._age_n = np.array(counts, dtype=np.int64)
+        self._age_max = np.array(maxima, dtype=np.int64)
 
     @property
     def lost(self) -> list[int]:
@@ -739,11 +804,13 @@ class Monitor:
         the positions its hearer used. A link never in range has none: at N = 1,000 all
         hearing all, most of the 999,000 links of a spread-out fleet."""
         out: list[LinkStat] = []
+        ever, age_n = self._ever_up.tolist(), self._age_n.tolist()
+        age_sum, age_max = self._age_sum.tolist(), self._age_max.tolist()
         for n, pair in enumerate(self.links):
             c = counts[n] if counts is not None and n < len(counts) else LinkCount(0, 0, 0, 0)
-            if not (self._ever_up[n] or c.sent or self._age_n[n]):
+            used = age_n[n]
+            if not (ever[n] or c.sent or used):
                 continue
-            used = self._age_n[n]
             out.append(
                 LinkStat(
                     link=pair,
@@ -751,8 +818,8 @@ class Monitor:
                     delivered=c.delivered,
                     lost=c.lost,
                     blocked=c.blocked,
-                    mean_age=self._age_sum[n] * self._dt / used if used else None,
-                    max_age=self._age_max[n] * self._dt if used else None,
+                    mean_age=age_sum[n] * self._dt / used if used else None,
+                    max_age=age_max[n] * self._dt if used else None,
                     blocked_los=c.blocked_los,
                     duplicated=c.duplicated,
                     mean_snr_db=c.mean_snr_db,

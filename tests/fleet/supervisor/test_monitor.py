@@ -711,3 +711,96 @@ def test_link_stats_combine_the_radios_counts_and_the_ages_used() -> None:
     assert (by[5, 7].mean_age, by[5, 7].max_age) == (0.0, 0.0)
     assert (by[5, 3].mean_age, by[5, 3].max_age) == pytest.approx((0.375, 0.5))
     assert (by[3, 7].sent, by[3, 7].lost, by[5, 3].blocked) == (2, 1, 1)
+
+
+# --- the links' bookkeeping, vectorised, against a plain account of it ----------------
+
+GAINS = {"k": 1.0, "lambda": 5.0}
+# ids not sorted, hears mixed: "all", a list with a non-link, none
+FIVE: dict[str, Any] = {
+    "run": {"name": "links", "dt": 0.1},
+    "region": {"center": [0.0, 0.0], "R0": 50.0},
+    "network": {"neighbour_timeout": 0.25},
+    "agents": [
+        {"id": 9, "role": "leader", "start": [0, 0], "goal": [1, 0], "hears": [], **GAINS},
+        {"id": 2, "start": [3, 0], "goal": [4, 0], "hears": "all", **GAINS},
+        {"id": 6, "start": [0, 3], "goal": [0, 4], "hears": [9, 2], **GAINS},
+        {"id": 4, "start": [3, 3], "goal": [4, 4], "hears": "all", **GAINS},
+        {"id": 1, "start": [6, 0], "goal": [7, 0], "hears": [4], **GAINS},
+    ],
+}
+
+
+def plain_links(
+    m: Monitor,
+    steps: Sequence[tuple[float, list[bool], dict[int, list[int]], dict[int, list[int]]]],
+) -> tuple[list[tuple[int, str, tuple[int, ...]]], list[tuple[int, int, int]]]:
+    """The link events (step, kind, agents) and per link (sum, count, max) of the ages, one
+    link and one heard position at a time: what the monitor's arrays must give."""
+    links = list(m.links)
+    state = ["up"] * len(links)
+    acc = {pair: [0, 0, 0] for pair in links}
+    events = []
+    for k, (t, up, received, ages) in enumerate(steps):
+        for i, heard in received.items():
+            for j, age in zip(heard, ages.get(i, []), strict=False):
+                if (i, j) in acc:
+                    a = acc[(i, j)]
+                    a[0], a[1], a[2] = a[0] + age, a[1] + 1, max(a[2], age)
+        for n, (i, j) in enumerate(links):
+            if not up[n]:
+                now = "out"
+            elif j not in received.get(i, []):
+                now = "silent" if t >= 0.25 else state[n]
+            else:
+                now = "up"
+            if now != state[n] and "up" in (now, state[n]):
+                events.append((k, LINK_RESTORED if now == "up" else LINK_DROP, (i, j)))
+            state[n] = now
+    return events, [tuple(acc[p]) for p in links]  # type: ignore[misc]
+
+
+def random_steps(seed: int, m: Monitor, n_steps: int) -> list[Any]:
+    import random
+
+    rng = random.Random(seed)
+    ids = [9, 2, 6, 4, 1]
+    out = []
+    for k in range(n_steps):
+        up = [rng.random() < 0.8 for _ in m.links]
+        received = {}
+        ages = {}
+        for i in ids:
+            heard = [j for j in [*ids, 77] if j != i and rng.random() < 0.7]
+            rng.shuffle(heard)
+            received[i] = heard
+            ages[i] = [rng.randrange(0, 5) for _ in heard[: rng.randrange(0, len(heard) + 1)]]
+        out.append((k * 0.1, up, received, ages))
+    return out
+
+
+@pytest.mark.parametrize("table", [True, False], ids=["table", "search"])
+@pytest.mark.parametrize("seed", range(6))
+def test_link_events_and_ages_equal_a_plain_account(seed: int, table: bool) -> None:
+    """Link drops and restorations, and each link's age statistics, from the array
+    bookkeeping (the N x N table, or the sorted search beyond DENSE_LINKS agents) are those of
+    a link-by-link account, with unsorted ids, heard lists out of order, non-links, unknown
+    ids and age lists shorter than the heard ones."""
+    sc = parse_scenario(copy.deepcopy(FIVE))
+    m = Monitor(sc)
+    if not table:
+        m._link_of = None
+    steps = random_steps(seed, m, 30)
+    want_events, want_ages = plain_links(m, steps)
+    got = []
+    pos = [a.start for a in sc.agents]
+    for k, (t, up, received, ages) in enumerate(steps):
+        chk = m.observe(k, t, pos, received, up, age_steps=ages)
+        got += [(k, ev.kind, tuple(ev.agents)) for ev in link_events(chk.events)]
+    assert got == want_events
+    assert len(want_events) > 10
+    stats = {tuple(s.link): s for s in m.link_stats(None)}
+    for pair, (total, count, most) in zip(m.links, want_ages, strict=True):
+        s = stats[tuple(pair)]
+        assert s.mean_age == (total * 0.1 / count if count else None)
+        assert s.max_age == (most * 0.1 if count else None)
