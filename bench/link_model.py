@@ -12,8 +12,9 @@ messages sent, for:
 * the link model (``Radio.transmit``) with loss only, with latency + jitter (the values of
   configs/lossy.toml), with Gilbert-Elliott bursts, with distance loss, and all together;
 * the medium (world/medium.py: line of sight past the generated fleets' 3 obstacles, the
-  paper's one; log-distance path loss with shadowing; duplicates), alone and with every
-  link model above ("every model").
+  paper's one; log-distance path loss with shadowing; duplicates) alone, the air
+  (world/air.py: 54 Mbit/s radios with CSMA, and bit errors) alone, and both with every link
+  model above ("every model").
 
 The agents stand still (the model's work per message does not depend on where they are), and
 the step counter moves on, so delayed messages arrive and the bursts' states run on. And, as a
@@ -82,6 +83,10 @@ MEDIUM: dict[str, Any] = {
 OBSTACLES = 3
 
 
+#: the air (world/air.py): SubT's 54 Mbit/s radios, listening first, and bit errors
+AIR: dict[str, Any] = {"bitrate": 54e6, "mac": "csma", "ber": 1e-5}
+
+
 def variants() -> dict[str, dict[str, Any]]:
     """Each variant's ``[links]`` table; loss, latency and jitter are configs/lossy.toml's."""
     lossy = tomllib.loads(LOSSY.read_text(encoding="utf-8"))["links"]
@@ -95,7 +100,8 @@ def variants() -> dict[str, dict[str, Any]]:
         "distance": dict(DISTANCE),
         "all together": {**loss, **delay, **BURSTS, **DISTANCE},
         "medium": dict(MEDIUM),
-        "every model": {**loss, **delay, **BURSTS, **DISTANCE, **MEDIUM},
+        "air": dict(AIR),
+        "every model": {**loss, **delay, **BURSTS, **DISTANCE, **MEDIUM, **AIR},
     }
 
 

@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 from fleet.core.config import LinksConfig, Scenario
 from fleet.core.faults import FaultSchedule
 from fleet.core.wire import LinkCount, Nbr
+from world.air import Air, broadcast_bits, packet_error_rate
 from world.medium import Medium
 
 #: one delivery: (id heard, x, y, age at delivery in s)
@@ -119,10 +120,22 @@ class LinkCounts:
     #: the SNRs of the messages sent (path loss on): their sum (dB) and number
     snr_sum: float = 0.0
     snr_n: int = 0
+    #: the air (world/air.py): lost in a collision; corrupted by bit errors; dropped from
+    #: the sender's full queue
+    collided: int = 0
+    corrupted: int = 0
+    queued_drop: int = 0
+    #: the medium on: the delays of the messages delivered (s), their sum and number
+    delay_sum: float = 0.0
+    delay_n: int = 0
 
     @property
     def mean_snr_db(self) -> float | None:
         return self.snr_sum / self.snr_n if self.snr_n else None
+
+    @property
+    def mean_delay(self) -> float | None:
+        return self.delay_sum / self.delay_n if self.delay_n else None
 
 
 def _delay(prm: LinkParams, u_jit: float) -> float:
@@ -136,7 +149,17 @@ def _delay(prm: LinkParams, u_jit: float) -> float:
 def link_count(c: LinkCounts) -> LinkCount:
     """A link's counts as the wire and the record carry them."""
     return LinkCount(
-        c.sent, c.delivered, c.lost, c.blocked, c.blocked_los, c.duplicated, c.mean_snr_db
+        c.sent,
+        c.delivered,
+        c.lost,
+        c.blocked,
+        c.blocked_los,
+        c.duplicated,
+        c.mean_snr_db,
+        c.collided,
+        c.corrupted,
+        c.queued_drop,
+        c.mean_delay,
     )
 
 
@@ -184,8 +207,19 @@ class Radio:
         self.medium = medium if medium is not None and medium.on else None
         self.duplicate = links.duplicate
         self.by_hearer: dict[int, list[_Link]] = {i: [] for i in sc.ids}
+        #: by the sender's layout index
+        self.by_source: list[list[_Link]] = [[] for _ in sc.ids]
         for lk in self.links:
             self.by_hearer[lk.i].append(lk)
+            self.by_source[lk.source].append(lk)
+        self._ids = list(sc.ids)
+        #: the air (None: bitrate 0, broadcasts take no time), and bit errors: each sender's
+        #: PER (world/air.py)
+        self.air = Air(links, sc.ids, seed, self.dt, self.range) if links.air else None
+        self.ber = links.ber
+        self._per = [packet_error_rate(links.ber, broadcast_bits(links, i)) for i in sc.ids]
+        #: the medium on: delivered messages' delays are kept (LinkCounts.mean_delay)
+        self._timing = links.medium
         #: in flight: arrival step -> [(link, x, y, step sent, a duplicate's copy)]
         self._pending: dict[int, list[tuple[_Link, float, float, int, bool]]] = {}
         #: exact (realtime) delays: a message arrives at its own sim time, not a step's; in
@@ -233,6 +267,26 @@ class Radio:
         process is frozen or dead): they send nothing, and what arrives for them is dropped."""
         dt = self.dt
         out: dict[int, list[Nbr]] = {i: [] for i in self.by_hearer}
+        if self.air is not None:
+            self._transmit_air(k, positions, up, noise, off, out)
+        else:
+            self._transmit_links(k, positions, up, noise, off, out)
+        for lk, x, y, ks, dup in self._pending.pop(k, ()):
+            self._land(lk, x, y, k * dt - ks * dt, off, out, dup)
+        if self.exact:
+            self._deliver(k * dt, k, off, out)
+        return out
+
+    def _transmit_links(
+        self,
+        k: int,
+        positions: Sequence[Sequence[float]],
+        up: Sequence[bool],
+        noise: Callable[[], tuple[float, float]] | None,
+        off: set[int] | frozenset[int],
+        out: dict[int, list[Nbr]],
+    ) -> None:
+        """Every link in range carries the sender's position of step k now."""
         faults = self.faults
         for lk in self.links:
             if not up[lk.n]:
@@ -245,26 +299,90 @@ class Radio:
             if noise is not None:
                 nx, ny = noise()
                 x, y = x + nx, y + ny
-            lk.counts.sent += 1
             if not self.model:  # faults only: every message sent arrives now
+                lk.counts.sent += 1
                 self._land(lk, x, y, 0.0, off, out, False)
                 continue
-            p = positions[lk.hearer]
-            delay = self._fate(lk, p[0], p[1], q[0], q[1])
-            copy = self._copy_delay(lk) if self.duplicate > 0.0 else -1.0
-            if self.medium is not None and not self._through(lk, p, q, k):
+            self._send(lk, k, x, y, positions[lk.hearer], q, 0.0, False, off, out)
+
+    def _transmit_air(
+        self,
+        k: int,
+        positions: Sequence[Sequence[float]],
+        up: Sequence[bool],
+        noise: Callable[[], tuple[float, float]] | None,
+        off: set[int] | frozenset[int],
+        out: dict[int, list[Nbr]],
+    ) -> None:
+        """The air (world/air.py): each link in range carries the sender's broadcasts that
+        end within step k, each with the position of its own step."""
+        assert self.air is not None
+        faults = self.faults
+        live = [i not in off for i in self._ids]
+        settled, hit, dropped = self.air.step(k, positions, live)
+        carries = [False] * len(self.links)
+        for lk in self.links:
+            if not up[lk.n]:
                 continue
-            if delay < 0.0:
-                lk.counts.lost += 1
-                continue
-            self._arrive(lk, x, y, k, delay, off, out, False)
-            if copy >= 0.0:
-                self._arrive(lk, x, y, k, copy, off, out, True)
-        for lk, x, y, ks, dup in self._pending.pop(k, ()):
-            self._land(lk, x, y, k * dt - ks * dt, off, out, dup)
-        if self.exact:
-            self._deliver(k * dt, k, off, out)
-        return out
+            if lk.i in off or lk.j in off or (faults and faults.cut(k, lk.i, lk.j) is not None):
+                lk.counts.blocked += 1
+            else:
+                carries[lk.n] = True
+        for a in dropped:
+            for lk in self.by_source[a]:
+                if carries[lk.n]:
+                    lk.counts.queued_drop += 1
+        dt = self.dt
+        for m, tx in enumerate(settled):
+            lost_to = None if hit is None else hit[m]
+            waited = tx.end - tx.step * dt
+            for lk in self.by_source[tx.sender]:
+                if not carries[lk.n]:
+                    continue
+                x, y = tx.x, tx.y
+                if noise is not None:
+                    nx, ny = noise()
+                    x, y = x + nx, y + ny
+                collided = lost_to is not None and bool(lost_to[lk.hearer])
+                q = positions[lk.source]
+                self._send(lk, tx.step, x, y, positions[lk.hearer], q, waited, collided, off, out)
+
+    def _send(
+        self,
+        lk: _Link,
+        k: int,
+        x: float,
+        y: float,
+        p: Sequence[float],
+        q: Sequence[float],
+        waited: float,
+        collided: bool,
+        off: set[int] | frozenset[int],
+        out: dict[int, list[Nbr]],
+    ) -> None:
+        """One message on link lk, of the sender's position (x, y) of step k, with the hearer
+        at p and the sender at q now; ``waited``: s it spent in the queue and on the air;
+        ``collided``: it was lost in a collision at the hearer. Every draw is made whatever
+        becomes of it: the link model's four, a duplicate's two, bit errors' one."""
+        lk.counts.sent += 1
+        delay = self._fate(lk, p[0], p[1], q[0], q[1])
+        copy = self._copy_delay(lk) if self.duplicate > 0.0 else -1.0
+        u_ber = lk.rng.random() if self.ber > 0.0 else 1.0
+        if self.medium is not None and not self._through(lk, p, q, k):
+            return
+        c = lk.counts
+        if collided:
+            c.collided += 1
+            return
+        if u_ber < self._per[lk.source]:
+            c.corrupted += 1
+            return
+        if delay < 0.0:
+            c.lost += 1
+            return
+        self._arrive(lk, x, y, k, delay + waited, off, out, False)
+        if copy >= 0.0:
+            self._arrive(lk, x, y, k, copy + waited, off, out, True)
 
     def _copy_delay(self, lk: _Link) -> float:
         """A duplicate's two draws, whatever becomes of the message: the delay of its copy
@@ -312,8 +430,8 @@ class Radio:
         else:
             self._pending.setdefault(k + steps, []).append((lk, x, y, k, dup))
 
-    @staticmethod
     def _land(
+        self,
         lk: _Link,
         x: float,
         y: float,
@@ -331,6 +449,9 @@ class Radio:
             lk.counts.duplicated += 1
         else:
             lk.counts.delivered += 1
+            if self._timing:
+                lk.counts.delay_sum += age
+                lk.counts.delay_n += 1
         out.setdefault(lk.i, []).append(_nbr(Nbr, (lk.j, x, y, age)))
 
     def next_due(self) -> float | None:

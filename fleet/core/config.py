@@ -229,11 +229,35 @@ class LinksConfig(_Section):
     shadowing_db: Db = 0.0
     shadowing_distance: Annotated[FiniteFloat, Field(gt=0.0, le=1e6)] = 5.0
     snr_min_db: Dbm = 10.0
+    # ---- the air (world/air.py): capacity, message size, contention; off by default ----
+    #: bit/s per radio (0: unlimited, no air time): a broadcast takes 8 bytes / bitrate s
+    bitrate: Annotated[FiniteFloat, Field(ge=0.0, le=1e12)] = 0.0
+    #: bytes each broadcast carries beside the position as the wire encodes it
+    header_bytes: Annotated[int, Field(ge=0, le=65536)] = 28
+    #: bit error rate: a message is corrupted with PER = 1 - (1 - ber)^(8 bytes)
+    ber: Annotated[FiniteFloat, Field(ge=0.0, lt=1.0)] = 0.0
+    #: messages a radio holds waiting for the air; past it, the oldest is dropped
+    queue: Annotated[int, Field(ge=1, le=100000)] = 10
+    #: medium access: "none" (each radio its own air), "aloha" (send when ready; broadcasts
+    #: that overlap at a receiver in range of both collide), "csma" (listen first, back off)
+    mac: Literal["none", "aloha", "csma"] = "none"
+
+    @property
+    def air(self) -> bool:
+        """Do broadcasts take air time (``bitrate`` > 0: queues, and ``mac``)?"""
+        return self.bitrate > 0.0
 
     @property
     def medium(self) -> bool:
-        """Is any of the medium's options on (duplicates, line of sight, path loss)?"""
-        return self.duplicate > 0.0 or self.line_of_sight != "off" or self.pathloss != "none"
+        """Is any of the medium's options on (duplicates, line of sight, path loss, the air,
+        bit errors)?"""
+        return (
+            self.duplicate > 0.0
+            or self.line_of_sight != "off"
+            or self.pathloss != "none"
+            or self.air
+            or self.ber > 0.0
+        )
 
     @property
     def active(self) -> bool:
@@ -586,6 +610,15 @@ def _check_links(sc: Scenario, seen: dict[int, int]) -> list[tuple[str, str]]:
                 '"attenuate" takes obstacle_loss_db off the received power, which only '
                 'links.pathloss = "log_distance" models (got links.pathloss = "none"); '
                 'use line_of_sight = "block", or set pathloss',
+            )
+        )
+    if sc.links.mac != "none" and not sc.links.air:
+        problems.append(
+            (
+                "links.mac",
+                f'"{sc.links.mac}" shares the air, which takes time only at a bit rate '
+                "(got links.bitrate = 0, unlimited: no broadcast would ever overlap another); "
+                'set links.bitrate, or mac = "none"',
             )
         )
     return problems

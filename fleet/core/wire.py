@@ -266,6 +266,14 @@ class LinkCount(NamedTuple):
     blocked_los: NonNeg = 0
     duplicated: NonNeg = 0
     mean_snr_db: float | None = None
+    #: the air ([links] bitrate, mac, ber; world/air.py): sent but lost in a collision at the
+    #: hearer; corrupted by bit errors; dropped from the sender's full queue (never sent); the
+    #: mean delay of the messages delivered (s: queue, air time, latency and jitter; None:
+    #: the medium is off)
+    collided: NonNeg = 0
+    corrupted: NonNeg = 0
+    queued_drop: NonNeg = 0
+    mean_delay: float | None = None
 
 
 class Done(Wire, tag="done", kw_only=True):
@@ -532,6 +540,12 @@ class LinkStat(msgspec.Struct, kw_only=True):
     blocked_los: int = 0
     duplicated: int = 0
     mean_snr_db: float | None = None
+    #: the air (docs/radio-and-faults.md#the-air): lost in a collision; corrupted; dropped
+    #: from the sender's full queue; the mean delay of the messages delivered (s)
+    collided: int = 0
+    corrupted: int = 0
+    queued_drop: int = 0
+    mean_delay: float | None = None
 
 
 class Summary(msgspec.Struct, kw_only=True, omit_defaults=True):
@@ -573,6 +587,12 @@ T = TypeVar("T")
 def encode(msg: msgspec.Struct) -> bytes:
     """One message as msgpack bytes."""
     return _encoder.encode(msg)
+
+
+def position_bytes(agent_id: int) -> int:
+    """The size of one position of this agent as the wire carries it (a :class:`Nbr`: id,
+    x, y and age), in bytes: what a radio broadcasts of it, before any header."""
+    return len(_encoder.encode(Nbr(agent_id, 0.0, 0.0, 0.0)))
 
 
 class _Never(Wire, tag="never", kw_only=True):

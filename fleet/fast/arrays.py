@@ -54,8 +54,8 @@ def unsupported(sc: Scenario, numba: bool) -> str | None:
     radio with no faults. The agents' neighbour memory (agent/memory.py) both implement."""
     if sc.links.medium:
         return (
-            "[links] duplicate, line_of_sight and pathloss (the medium, world/medium.py): "
-            "not in the fast engine yet"
+            "[links] duplicate, line_of_sight, pathloss, bitrate and ber (the medium, "
+            "world/medium.py and world/air.py): not in the fast engine yet"
         )
     if sc.links.active and not numba:
         return "[links] (the link model) without numba"

@@ -146,6 +146,6 @@ def test_the_medium_is_the_scalar_engines_and_fast_refuses_it_naming_it(
     medium = ROOT / "configs" / "medium.toml"
     assert main(["sim", str(medium), "--engine", "fast", "--no-record", "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert "--engine fast" in err and "line_of_sight and pathloss (the medium" in err, err
+    assert "--engine fast" in err and "pathloss, bitrate and ber (the medium" in err, err
     assert main(["sim", str(medium), "--engine", "auto", "--no-record", "--quiet"]) == 0
     assert capsys.readouterr().out.splitlines()[-1].endswith("engine scalar; no record")
