@@ -124,7 +124,8 @@ def link_stats(rec: RecordData) -> list[dict[str, Any]]:
     """Per link: the radio's counts (from the summary) and the ages of the positions used.
 
     ``[{"link": [i, j], "sent", "delivered", "lost", "blocked", "loss_rate", "mean_age",
-    "max_age", "blocked_los", "duplicated", "mean_snr_db"}]`` (the last three: the medium,
+    "max_age", "blocked_los", "duplicated", "mean_snr_db", "collided", "corrupted",
+    "queued_drop", "mean_delay"}]`` (the last seven: the medium and the air,
     docs/radio-and-faults.md#the-medium), for the links that were allowed and in range at
     some step; none in a record that was never finished (the summary holds them, the steps
     hold no per-link data)."""
@@ -146,6 +147,10 @@ def link_stats(rec: RecordData) -> list[dict[str, Any]]:
                     "blocked_los": st.blocked_los,
                     "duplicated": st.duplicated,
                     "mean_snr_db": st.mean_snr_db,
+                    "collided": st.collided,
+                    "corrupted": st.corrupted,
+                    "queued_drop": st.queued_drop,
+                    "mean_delay": st.mean_delay,
                 }
             )
         return out
@@ -184,6 +189,7 @@ def render(rep: dict[str, Any], events: Sequence[Event] = ()) -> str:
         st.get("blocked_los") or st.get("duplicated") or st.get("mean_snr_db") is not None
         for st in every
     )
+    air = any(st.get("mean_delay") is not None for st in every)
     stats = [
         st
         for st in every
@@ -192,10 +198,15 @@ def render(rep: dict[str, Any], events: Sequence[Event] = ()) -> str:
         or st["max_age"]
         or st.get("blocked_los")
         or st.get("duplicated")
+        or st.get("collided")
+        or st.get("corrupted")
+        or st.get("queued_drop")
     ]
     if stats:
         head = "link     sent  delivered   lost  blocked  mean_age  max_age"
-        lines.append(head + ("  los_blocked  duplicated  mean_snr_dB" if medium else ""))
+        head += "  los_blocked  duplicated  mean_snr_dB" if medium else ""
+        head += "  collided  corrupted  queue_drop  mean_delay" if air else ""
+        lines.append(head)
         for st in stats[:12]:
             row = (
                 f"{st['link'][0]:>3}<-{st['link'][1]:<3}{st['sent'] or 0:>6}"
@@ -207,6 +218,11 @@ def render(rep: dict[str, Any], events: Sequence[Event] = ()) -> str:
                 row += (
                     f"  {st.get('blocked_los') or 0:>11}  {st.get('duplicated') or 0:>10}"
                     f"  {_fmt(st.get('mean_snr_db')):>11}"
+                )
+            if air:
+                row += (
+                    f"  {st.get('collided') or 0:>8}  {st.get('corrupted') or 0:>9}"
+                    f"  {st.get('queued_drop') or 0:>10}  {_fmt(st.get('mean_delay')):>10}"
                 )
             lines.append(row)
         if len(stats) > 12:

@@ -75,6 +75,7 @@ def run_sim(
             stopped=stopped,
             dead=sorted(dead),
             errors=errors,
+            air=world.air_fates() or None,
         )
         if recorder is not None:
             step = Step(

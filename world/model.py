@@ -76,6 +76,13 @@ class WorldModel:
 
         return up, self.radio.transmit(self.step, poses, up, noise, off)
 
+    def air_fates(self) -> bytes:
+        """What the air did to each link's last message (fleet.core.wire.AIR_FATES, one byte a
+        link; empty: the air and bit errors are off): the supervisor's words for a link that
+        went silent."""
+        fates = self.radio.air_fates
+        return b"" if fates is None else bytes(fates)
+
     def _perfect(self, up: list[bool]) -> dict[int, list[Nbr]]:
         """The radio with no model and no faults: every position in range, now, with age 0.
         One Nbr per agent heard, shared by every receiver (N objects a step, not N^2)."""

@@ -696,6 +696,7 @@ class WorldNode(RoleNode):
                 away=sorted(self.away),
                 dead=sorted(self.dead),
                 lost=sorted(self._lost_why.items()),
+                air=self.model.air_fates(),
                 rtf=t / wall if wall > 0 else 0.0,
                 late=self.late + self.collector.late,
             )

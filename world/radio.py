@@ -40,10 +40,14 @@ from dataclasses import dataclass, field
 
 from fleet.core.config import LinksConfig, Scenario
 from fleet.core.faults import FaultSchedule
-from fleet.core.wire import LinkCount, Nbr
+from fleet.core.wire import AIR_FATES, LinkCount, Nbr
 from world.air import Air, broadcast_bits, packet_error_rate
 from world.medium import Medium
 
+#: a link's last message, the air's part in it (fleet.core.wire.AIR_FATES)
+COLLIDED, CORRUPTED, QUEUED_DROP = (
+    AIR_FATES.index(f) for f in ("collided", "corrupted", "queued_drop")
+)
 #: one delivery: (id heard, x, y, age at delivery in s)
 Delivery = Nbr
 _nbr = tuple.__new__
@@ -220,6 +224,11 @@ class Radio:
         self._per = [packet_error_rate(links.ber, broadcast_bits(links, i)) for i in sc.ids]
         #: the medium on: delivered messages' delays are kept (LinkCounts.mean_delay)
         self._timing = links.medium
+        #: the air or bit errors on: per link, what became of its last message (an index in
+        #: fleet.core.wire.AIR_FATES); None: neither is on
+        self.air_fates: bytearray | None = (
+            bytearray(len(self.links)) if links.air or links.ber > 0.0 else None
+        )
         #: in flight: arrival step -> [(link, x, y, step sent, a duplicate's copy)]
         self._pending: dict[int, list[tuple[_Link, float, float, int, bool]]] = {}
         #: exact (realtime) delays: a message arrives at its own sim time, not a step's; in
@@ -328,10 +337,13 @@ class Radio:
                 lk.counts.blocked += 1
             else:
                 carries[lk.n] = True
+        fates = self.air_fates
+        assert fates is not None
         for a in dropped:
             for lk in self.by_source[a]:
                 if carries[lk.n]:
                     lk.counts.queued_drop += 1
+                    fates[lk.n] = QUEUED_DROP
         dt = self.dt
         for m, tx in enumerate(settled):
             lost_to = None if hit is None else hit[m]
@@ -368,14 +380,21 @@ class Radio:
         delay = self._fate(lk, p[0], p[1], q[0], q[1])
         copy = self._copy_delay(lk) if self.duplicate > 0.0 else -1.0
         u_ber = lk.rng.random() if self.ber > 0.0 else 1.0
+        fates = self.air_fates
+        if fates is not None:
+            fates[lk.n] = 0
         if self.medium is not None and not self._through(lk, p, q, k):
             return
         c = lk.counts
         if collided:
             c.collided += 1
+            if fates is not None:
+                fates[lk.n] = COLLIDED
             return
         if u_ber < self._per[lk.source]:
             c.corrupted += 1
+            if fates is not None:
+                fates[lk.n] = CORRUPTED
             return
         if delay < 0.0:
             c.lost += 1

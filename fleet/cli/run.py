@@ -94,6 +94,22 @@ def cmd_check(args: argparse.Namespace) -> int:
                 f"{snr_range(lk):.4g} m without shadowing, 2 R0 = {2 * sc.region.R0:g}), "
                 f"shadowing {lk.shadowing_db:g} dB over {lk.shadowing_distance:g} m"
             )
+        if lk.air:
+            from world.air import broadcast_bits
+
+            bits = broadcast_bits(lk, max(sc.ids))
+            load = len(sc.agents) * bits / (lk.bitrate * sc.run.dt)
+            parts.append(
+                f"air: {lk.bitrate:g} bit/s per radio, mac {lk.mac}, a broadcast "
+                f"{bits // 8} bytes ({lk.header_bytes} of header) takes "
+                f"{bits / lk.bitrate * 1e3:.3g} ms; every radio at once offers "
+                f"{load:.3g} x the air of a step; queue {lk.queue}"
+            )
+        if lk.ber > 0.0:
+            from world.air import broadcast_bits, packet_error_rate
+
+            per = packet_error_rate(lk.ber, broadcast_bits(lk, max(sc.ids)))
+            parts.append(f"bit errors {lk.ber:g} (a broadcast lost with PER {per:.3g})")
         print(f"  medium: {'; '.join(parts)}")
     from fleet.core.faults import FaultSchedule
 

@@ -246,11 +246,20 @@ class Frame(Wire, kw_only=True):
     late: int | None = None  # late commands so far, networked
 
 
+#: what the air did to a link's last message (:attr:`State.air`, one byte per link): nothing
+#: (delivered, or lost otherwise), or it was lost in a collision, corrupted by bit errors, or
+#: dropped from the sender's full queue
+AIR_FATES = ("", "collided", "corrupted", "queued_drop")
+
+
 class State(Frame, tag="state", kw_only=True):
     """World -> supervisor: the ground truth of step k."""
 
     dead: list[NonNeg] = []  # agents lost for good (killed, ended, or not back in time)
     lost: list[tuple[NonNeg, str]] = []  # (agent, why): lost for good at this step
+    #: the air on ([links] bitrate or ber): per link, in layout order, the index in
+    #: AIR_FATES of what became of its last message; empty: the air is off
+    air: bytes = b""
 
 
 class LinkCount(NamedTuple):
@@ -354,6 +363,8 @@ class Hearing(NamedTuple):
     age: float | None
     #: in range but unused, with [links] line_of_sight on: the obstacle in the way, in words
     los: str | None = None
+    #: in range but unused, with the air on: what became of its last message, in words
+    air: str | None = None
 
 
 class Event(Wire, tag="event", kw_only=True):

@@ -27,7 +27,7 @@ from fleet.core.config import Scenario
 from fleet.core.faults import FaultSchedule
 from fleet.core.geometry import RangeFilter, segment_blockers
 from fleet.core.grid import close_pairs, least_c
-from fleet.core.wire import Event, Hearing, Layout, LinkCount, LinkStat, layout_for
+from fleet.core.wire import AIR_FATES, Event, Hearing, Layout, LinkCount, LinkStat, layout_for
 
 VIOLATION = "violation"
 LINK_DROP = "link_drop"
@@ -86,7 +86,9 @@ def pair_hearing(sc: Scenario, i: int, j: int) -> str:
 def _knew(h: Hearing) -> str:
     if not h.used:
         why = "in range, messages lost" if h.in_range else "out of range"
-        if h.in_range and h.los is not None:
+        if h.in_range and h.air is not None:
+            why = f"in range, {h.air}"
+        elif h.in_range and h.los is not None:
             why = f"in range, {h.los}"
         return f"{h.hearer} had no position of {h.heard} ({why})"
     age = "" if h.age is None else f" {h.age:.3g} s old"
@@ -229,6 +231,7 @@ class Monitor:
         #: this step's heard lists and ages, by agent id (None: as sent)
         self._received: Mapping[int, Sequence[int]] | None = None
         self._ages: Mapping[int, Sequence[int]] | None = None
+        self._air: bytes | None = None
         self._up: list[bool] = []
         self._positions: Sequence[Sequence[float]] = []
         #: [links] line_of_sight: the obstacles that can stand in a link's line of sight (none: off)
@@ -361,12 +364,14 @@ class Monitor:
         errors: Sequence[tuple[int, str]] = (),
         away: Sequence[int] = (),
         lost: Mapping[int, str] | None = None,
+        air: bytes | None = None,
     ) -> StepCheck:
         """Check one step. ``received``: what each agent reports it heard (None: as sent), and
         ``age_steps`` the age of each of those positions, in steps; ``stopped``: agents with
         no command this step; ``dead``: agents whose process is gone for good (``lost``: why,
         in the world's words, for those lost at this step); ``away``: agents out of touch
-        (their liveliness token went), which may come back.
+        (their liveliness token went), which may come back; ``air``: per link, what the air
+        did to its last message (``State.air``), for the words of a silent link.
 
         ``positions[n]`` starts with the x and y of agent ``ids[n]`` (a pose will do)."""
         events: list[Event] = []
@@ -390,6 +395,7 @@ class Monitor:
             received = {i: (audible[i] if i in stopped else v) for i, v in received.items()}
         self._received = received
         self._ages = age_steps
+        self._air = air
         heard: np.ndarray | None = None
         if received is not None:
             nums, lens = self._heard_numbers(received)
@@ -569,10 +575,13 @@ class Monitor:
                 fault = self.faults.cut(step, i, j) if self.faults else None
                 out = [a for a in (i, j) if a in self._away]
                 blocker = None if fault or out else self.los_blocker(i, j, positions)
+                fate = self._air_fate(n)
                 if fault is not None:
                     cause, why = fault.kind, f"cut by faults[{fault.index}] ({fault.kind})"
                 elif out:
                     cause, why = "away", f"agent {out[0]} is out of touch"
+                elif fate:
+                    cause, why = fate, self._air_words(fate, j)
                 elif blocker is not None:
                     cause, why = "los", self._los_words(blocker)
                 else:
@@ -600,6 +609,21 @@ class Monitor:
                 )
         # with nothing "silent", the states are a function of up alone
         self._link_up = None if bool((state == LINK_SILENT).any()) else list(up)
+
+    def _air_fate(self, n: int) -> str:
+        """What the air did to link n's last message (an AIR_FATES name; "": nothing)."""
+        air = self._air
+        if not air or n >= len(air) or air[n] >= len(AIR_FATES):
+            return ""
+        return AIR_FATES[air[n]]
+
+    @staticmethod
+    def _air_words(fate: str, sender: int) -> str:
+        if fate == "collided":
+            return "its last message collided on the air"
+        if fate == "corrupted":
+            return "its last message was corrupted by bit errors"
+        return f"its last message was dropped from {sender}'s full queue"
 
     def _los_words(self, m: int) -> str:
         if self._los == "block":
@@ -634,11 +658,13 @@ class Monitor:
                     got = ages.get(i, ())
                     pos = heard.index(j)
                     age = got[pos] * self._dt if pos < len(got) else None
-            los = None
+            los = air = None
             if in_range and not used and allowed:
                 blocker = self.los_blocker(i, j, positions)
                 los = None if blocker is None else self._los_words(blocker)
-            out.append(Hearing(i, j, allowed, in_range, used, age, los))
+                fate = "" if n is None else self._air_fate(n)
+                air = self._air_words(fate, j) if fate else None
+            out.append(Hearing(i, j, allowed, in_range, used, age, los, air))
             if allowed:
                 any_allowed = True
                 if not used:
@@ -823,6 +849,10 @@ class Monitor:
                     blocked_los=c.blocked_los,
                     duplicated=c.duplicated,
                     mean_snr_db=c.mean_snr_db,
+                    collided=c.collided,
+                    corrupted=c.corrupted,
+                    queued_drop=c.queued_drop,
+                    mean_delay=c.mean_delay,
                 )
             )
         return out

@@ -36,6 +36,7 @@ from fleet.core.config import Scenario
 from fleet.core.errors import LaunchError
 from fleet.core.geometry import RangeFilter
 from fleet.core.wire import (
+    AIR_FATES,
     Ack,
     Codec,
     Done,
@@ -218,6 +219,8 @@ class Supervisor(RoleNode):
             and set(m.stopped) <= ids
             and all(set(h) <= ids for h in m.heard)
             and (not m.age_steps or len(m.age_steps) == n)
+            and (not m.air or len(m.air) == len(self.rf.pairs))
+            and all(f < len(AIR_FATES) for f in m.air)
             and all(i in ids for i, _ in m.errors)
         )
 
@@ -269,6 +272,7 @@ class Supervisor(RoleNode):
             errors=m.errors,
             away=m.away,
             lost=dict(m.lost),
+            air=m.air or None,
         )
         events = check.events if gap is None else [gap, *check.events]
         realtime = self.clock == "realtime" or bool(m.stopped)

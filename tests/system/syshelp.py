@@ -37,6 +37,7 @@ COLLISION = CONFIGS / "collision.toml"
 OUT_OF_RANGE = CONFIGS / "out_of_range.toml"
 LOSSY = CONFIGS / "lossy.toml"
 MEDIUM = CONFIGS / "medium.toml"
+WAREHOUSE = CONFIGS / "warehouse.toml"
 LOSSY_COLLISION = CONFIGS / "lossy_collision.toml"
 FAKE_AGENT = Path(__file__).resolve().with_name("fake_agent.py")
 

@@ -19,6 +19,7 @@ from syshelp import (
     LOSSY,
     MEDIUM,
     PAPER,
+    WAREHOUSE,
     Procs,
     assert_same_run,
     config_copy,
@@ -196,6 +197,55 @@ def test_the_medium_works_in_real_time(tmp_path: Path, procs: Procs, run_id: str
     assert stats[4, 2].blocked_los > 0, stats
     assert sum(st.duplicated for st in stats.values()) > 0, stats
     assert any(e.cause == "los" for e in events(rec, "link_drop")), rec.events
+
+
+def test_the_air_through_up_equals_sim_and_names_collisions(
+    tmp_path: Path, procs: Procs, run_id: str, sim_record: Callable[[Path], RecordData]
+) -> None:
+    """configs/warehouse.toml, 8 s: 30 radios on a 250 kbit/s ALOHA air among shelves (the
+    air, world/air.py; the medium, world/medium.py). A lockstep ``fleet up`` is ``fleet sim``'s
+    run, counts included; each message sent is delivered or lost for one named cause; and the
+    record says which links went silent for collisions, and which for a shelf."""
+    cfg = config_copy(WAREHOUSE, tmp_path / "warehouse.toml", run={"horizon": 8.0})
+    out = tmp_path / "warehouse.mcap"
+    rc, output = up(procs, cfg, out, run_id)
+    assert rc in (0, 1), output  # 8 s is short of the goals
+    rec = try_read(out)
+    assert rec is not None and rec.complete and rec.summary is not None
+    sim = sim_record(cfg)
+    assert_same_run(rec, sim)
+    assert sim.summary is not None and rec.summary.link_stats == sim.summary.link_stats
+    stats = rec.summary.link_stats or []
+    for st in stats:
+        parts = st.delivered + st.lost + st.blocked_los + st.collided + st.corrupted
+        assert st.sent - 2 <= parts <= st.sent, st  # the last step's may still be in flight
+        assert (st.mean_delay is not None and st.mean_delay >= 0.0) == (st.delivered > 0)
+    assert sum(st.collided for st in stats) > sum(st.delivered for st in stats)  # 1.09 x
+    assert sum(st.blocked_los for st in stats) > 0
+    drops = events(rec, "link_drop")
+    collided = [e for e in drops if e.cause == "collided"]
+    assert collided and all("collided on the air" in e.detail for e in collided)
+    assert any(e.cause == "los" for e in drops)
+    assert "collided on the air" in output
+
+
+@pytest.mark.timeout(240)
+def test_the_air_works_in_real_time(tmp_path: Path, procs: Procs, run_id: str) -> None:
+    """The warehouse's 30 radios in real time, 4 s: broadcasts wait, collide and arrive at
+    their own wall-clock time."""
+    cfg = config_copy(
+        WAREHOUSE, tmp_path / "warehouse-rt.toml", run={"horizon": 4.0, "stop_when_done": False}
+    )
+    out = tmp_path / "warehouse-rt.mcap"
+    rc, output = up(procs, cfg, out, run_id, "--clock", "realtime")
+    assert rc in (0, 1), output
+    rec = try_read(out)
+    assert rec is not None and rec.complete and rec.summary is not None, output
+    assert rec.config.clock == "realtime"
+    stats = rec.summary.link_stats or []
+    assert sum(st.collided for st in stats) > 0 and sum(st.delivered for st in stats) > 0
+    assert all(st.mean_delay is not None for st in stats if st.delivered)
+    assert any(e.cause == "collided" for e in events(rec, "link_drop")), output
 
 
 @pytest.mark.timeout(240)

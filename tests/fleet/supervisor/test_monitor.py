@@ -580,7 +580,7 @@ def test_a_violation_says_what_each_agent_knew_of_the_other() -> None:
     ev = clash(Monitor(scenario()), [7, 3], [0, 1])  # a step old is still fresh
     assert tuple(ev.agents) == (3, 5) and ev.data == "fresh"
     by = {(h.hearer, h.heard): h for h in ev.hearing}
-    assert tuple(by[5, 3]) == (5, 3, True, True, True, 0.01, None)
+    assert tuple(by[5, 3]) == (5, 3, True, True, True, 0.01, None, None)
     # 3 may not hear 5 (hears = [7]): it does not count for the data kind
     assert by[3, 5].allowed is False and by[3, 5].in_range is True and by[3, 5].used is False
 
@@ -804,3 +804,34 @@ def test_link_events_and_ages_equal_a_plain_account(seed: int, table: bool) -> N
         s = stats[tuple(pair)]
         assert s.mean_age == (total * 0.1 / count if count else None)
         assert s.max_age == (most * 0.1 if count else None)
+
+
+@pytest.mark.parametrize(
+    ("fate", "words"),
+    [
+        (1, "its last message collided on the air"),
+        (2, "its last message was corrupted by bit errors"),
+        (3, "its last message was dropped from 9's full queue"),
+        (0, "lost"),
+    ],
+)
+def test_a_link_silent_for_the_air_is_a_drop_that_says_what_the_air_did(
+    fate: int, words: str
+) -> None:
+    """State.air (one byte per link, AIR_FATES) names the cause of a link that went silent."""
+    from fleet.core.wire import AIR_FATES
+
+    sc = parse_scenario(copy.deepcopy(FIVE))
+    m = Monitor(sc)
+    pos = [a.start for a in sc.agents]
+    n = m.links.index((2, 9))
+    everyone = {i: [j for j in sc.hears(i)] for i in sc.ids}
+    quiet = {**everyone, 2: [j for j in everyone[2] if j != 9]}
+    air = bytearray(len(m.links))
+    air[n] = fate
+    m.observe(0, 0.0, pos, everyone, age_steps=None, air=bytes(air))
+    chk = m.observe(3, 0.3, pos, quiet, age_steps=None, air=bytes(air))
+    (drop,) = link_events(chk.events)
+    assert drop.kind == LINK_DROP and tuple(drop.agents) == (2, 9)
+    assert drop.cause == (AIR_FATES[fate] or "loss")
+    assert drop.detail.endswith(f"({words})"), drop.detail
