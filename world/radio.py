@@ -32,13 +32,14 @@ sent, in link order.
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import math
 import random
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from fleet.core.config import LinksConfig, Scenario
+from fleet.core.config import TRACE_COLUMNS, LinksConfig, Scenario
 from fleet.core.faults import FaultSchedule
 from fleet.core.wire import AIR_FATES, LinkCount, Nbr
 from world.air import Air, broadcast_bits, packet_error_rate
@@ -101,6 +102,21 @@ def default_params(links: LinksConfig) -> LinkParams:
         links.edge_loss,
         links.edge_start,
     )
+
+
+def trace_points(
+    links: LinksConfig, by_pair: dict[tuple[int, int], _Link]
+) -> dict[int, list[tuple[float, LinkParams]]]:
+    """[links] trace as each traced link's change points, in time order (rows at one time:
+    the last wins): from each row's t on, the link's model values with the row's own."""
+    out: dict[int, list[tuple[float, LinkParams]]] = {}
+    rows = sorted(enumerate(links.trace), key=lambda r: (r[1].t, r[0]))
+    for _, row in rows:
+        lk = by_pair[(row.link[0], row.link[1])]
+        model = lk.params  # not yet replayed: the link model's
+        given = {c: getattr(row, c) for c in TRACE_COLUMNS if getattr(row, c) is not None}
+        out.setdefault(lk.n, []).append((row.t, dataclasses.replace(model, **given)))
+    return out
 
 
 def link_stream(seed: int, i: int, j: int) -> random.Random:
@@ -205,6 +221,10 @@ class Radio:
             for n, (i, j) in enumerate(pairs)
         ]
         links = sc.links
+        #: [links] trace: per traced link, its change points (t, params) in time order, and
+        #: how many have been applied
+        self._trace = trace_points(links, {(lk.i, lk.j): lk for lk in self.links})
+        self._traced = {n: 0 for n in self._trace}
         discs = [(o.center[0], o.center[1], o.radius) for o in sc.obstacles]
         medium = Medium(links, discs, seed) if links.medium else None
         #: line of sight and path loss (None: neither is on)
@@ -276,6 +296,8 @@ class Radio:
         process is frozen or dead): they send nothing, and what arrives for them is dropped."""
         dt = self.dt
         out: dict[int, list[Nbr]] = {i: [] for i in self.by_hearer}
+        if self._trace:
+            self._replay(k * dt)
         if self.air is not None:
             self._transmit_air(k, positions, up, noise, off, out)
         else:
@@ -285,6 +307,15 @@ class Radio:
         if self.exact:
             self._deliver(k * dt, k, off, out)
         return out
+
+    def _replay(self, t: float) -> None:
+        """[links] trace: each traced link takes the values of its last row at or before t."""
+        for n, points in self._trace.items():
+            done = self._traced[n]
+            while done < len(points) and points[done][0] <= t + 1e-9:
+                self.links[n].params = points[done][1]
+                done += 1
+            self._traced[n] = done
 
     def _transmit_links(
         self,

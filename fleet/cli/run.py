@@ -77,6 +77,13 @@ def cmd_check(args: argparse.Namespace) -> int:
         )
     else:
         print("  radio: perfect within range (no [links] model)")
+    if lk.trace:
+        traced = sorted({tuple(r.link) for r in lk.trace})
+        ts = [r.t for r in lk.trace]
+        print(
+            f"  trace: {len(lk.trace)} row(s) on {len(traced)} link(s), "
+            f"from t = {min(ts):g} to {max(ts):g} s (each row holds until the link's next)"
+        )
     if lk.medium:
         from world.medium import snr_range
 

@@ -186,6 +186,21 @@ class LinkOverride(_Section):
     edge_start: EdgeStart | None = None
 
 
+class TraceRow(_Section):
+    """One row of ``[links] trace``: from sim time ``t`` on, link ``[i, j]`` (i hears j) has
+    these values; a value left out (an empty cell) is the link model's."""
+
+    t: Annotated[FiniteFloat, Field(ge=0.0)]
+    link: Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=2, max_length=2)]
+    latency: NonNegFloat | None = None
+    jitter: NonNegFloat | None = None
+    loss: Prob | None = None
+
+
+#: the columns of a trace file beside t, i and j
+TRACE_COLUMNS = ("latency", "jitter", "loss")
+
+
 class LinksConfig(_Section):
     """``[links]``: the emulated radio's delay and loss, per message (one position of agent j
     sent to agent i, each step j is in i's range). See world/radio.py for the model."""
@@ -229,6 +244,10 @@ class LinksConfig(_Section):
     shadowing_db: Db = 0.0
     shadowing_distance: Annotated[FiniteFloat, Field(gt=0.0, le=1e6)] = 5.0
     snr_min_db: Dbm = 10.0
+    #: replayed link conditions: rows (t, link, latency, jitter, loss), or in a TOML file the
+    #: name of a CSV file (columns t, i, j and any of latency, jitter, loss; relative to the
+    #: scenario file), read into rows when the scenario is loaded (world/radio.py)
+    trace: list[TraceRow] = Field(default_factory=list)
     # ---- the air (world/air.py): capacity, message size, contention; off by default ----
     #: bit/s per radio (0: unlimited, no air time): a broadcast takes 8 bytes / bitrate s
     bitrate: Annotated[FiniteFloat, Field(ge=0.0, le=1e12)] = 0.0
@@ -263,7 +282,12 @@ class LinksConfig(_Section):
     def active(self) -> bool:
         """Does the radio do anything beyond the range filter?"""
         keys = ("latency", "jitter", "loss", "burst_loss", "edge_loss")
-        return any(getattr(self, k) > 0.0 for k in keys) or bool(self.overrides) or self.medium
+        return (
+            any(getattr(self, k) > 0.0 for k in keys)
+            or bool(self.overrides)
+            or bool(self.trace)
+            or self.medium
+        )
 
 
 FAULT_KINDS = ("kill", "freeze", "blackout", "partition")
@@ -612,6 +636,16 @@ def _check_links(sc: Scenario, seen: dict[int, int]) -> list[tuple[str, str]]:
                 'use line_of_sight = "block", or set pathloss',
             )
         )
+    for n, row in enumerate(sc.links.trace):
+        i, j = row.link
+        if i not in seen or j not in seen or j not in sc.hears(i):
+            problems.append(
+                (
+                    f"links.trace[{n}].link",
+                    f"[{i}, {j}] (t = {row.t:g}) is not a link: a trace row names a link "
+                    "[i, j] where i hears j",
+                )
+            )
     if sc.links.mac != "none" and not sc.links.air:
         problems.append(
             (
@@ -704,8 +738,60 @@ def _check_faults(sc: Scenario, seen: dict[int, int]) -> list[tuple[str, str]]:
     return problems
 
 
+def read_trace(path: Path) -> list[dict[str, Any]]:
+    """The rows of a trace CSV file (``t, i, j`` and any of :data:`TRACE_COLUMNS`; an empty
+    cell: the link model's value), as ``[links] trace`` rows. Raises ValueError saying what
+    is wrong, by line."""
+    import csv
+
+    try:
+        with open(path, encoding="utf-8", newline="") as f:
+            reader = csv.DictReader(f)
+            head = [h.strip() for h in reader.fieldnames or []]
+            missing = [c for c in ("t", "i", "j") if c not in head]
+            if missing:
+                raise ValueError(f"{path}: no column {', '.join(missing)} (got {', '.join(head)})")
+            unknown = [c for c in head if c not in ("t", "i", "j", *TRACE_COLUMNS)]
+            if unknown:
+                known = ", ".join(("t", "i", "j", *TRACE_COLUMNS))
+                raise ValueError(f"{path}: unknown column {unknown[0]!r} (known: {known})")
+            rows = []
+            for line, raw in enumerate(reader, start=2):
+                cells = {k.strip(): (v or "").strip() for k, v in raw.items() if k is not None}
+                try:
+                    row: dict[str, Any] = {
+                        "t": float(cells["t"]),
+                        "link": [int(cells["i"]), int(cells["j"])],
+                    }
+                    for c in TRACE_COLUMNS:
+                        if cells.get(c):
+                            row[c] = float(cells[c])
+                except ValueError as err:
+                    raise ValueError(f"{path} line {line}: {err}") from None
+                rows.append(row)
+    except OSError as err:
+        raise ValueError(f"cannot read the trace {str(path)!r}: {err.strerror or err}") from None
+    return rows
+
+
+def _with_trace_rows(data: dict[str, Any], source: str) -> dict[str, Any]:
+    """The document with ``[links] trace = "file.csv"`` read into rows (the file relative to
+    the scenario file ``source``, or the working directory)."""
+    links = data.get("links")
+    if not isinstance(links, dict) or not isinstance(links.get("trace"), str):
+        return data
+    name = links["trace"]
+    base = Path(source).parent if source and Path(source).is_file() else Path()
+    try:
+        rows = read_trace(base / name)
+    except ValueError as err:
+        raise ConfigError([("links.trace", str(err))], source) from None
+    return {**data, "links": {**links, "trace": rows}}
+
+
 def parse_scenario(data: dict[str, Any], source: str = "") -> Scenario:
     """Validate a decoded TOML document. Raises :class:`ConfigError`."""
+    data = _with_trace_rows(data, source)
     try:
         sc = Scenario.model_validate(data)
     except ValidationError as err:

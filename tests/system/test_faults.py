@@ -229,6 +229,31 @@ def test_the_air_through_up_equals_sim_and_names_collisions(
     assert "collided on the air" in output
 
 
+def test_a_replayed_trace_through_up_equals_sim(
+    tmp_path: Path, procs: Procs, run_id: str, sim_record: Callable[[Path], RecordData]
+) -> None:
+    """A link trace (a CSV next to the scenario: link 3 <- 2 lost from 1 s to 3 s, then 80 ms
+    late) replays the same in every process of a lockstep ``fleet up`` as in ``fleet sim``,
+    and the record holds its rows."""
+    (tmp_path / "trace.csv").write_text(
+        "t,i,j,latency,loss\n1.0,3,2,,1.0\n3.0,3,2,0.08,0.0\n", encoding="utf-8"
+    )
+    cfg = config_copy(PAPER, tmp_path / "traced.toml", links={"trace": "trace.csv"})
+    out = tmp_path / "traced.mcap"
+    rc, output = up(procs, cfg, out, run_id)
+    assert rc == 0, output
+    rec = try_read(out)
+    assert rec is not None and rec.complete and rec.summary is not None
+    sim = sim_record(cfg)
+    assert_same_run(rec, sim)
+    assert sim.summary is not None and rec.summary.link_stats == sim.summary.link_stats
+    assert [r.t for r in rec.scenario.links.trace] == [1.0, 3.0]
+    stats = {tuple(st.link): st for st in rec.summary.link_stats or []}
+    assert stats[3, 2].lost == 200  # 2 s at 100 Hz
+    assert stats[3, 2].max_age is not None and stats[3, 2].max_age >= 0.5  # stale by then
+    assert stats[4, 2].lost == 0
+
+
 @pytest.mark.timeout(240)
 def test_the_air_works_in_real_time(tmp_path: Path, procs: Procs, run_id: str) -> None:
     """The warehouse's 30 radios in real time, 4 s: broadcasts wait, collide and arrive at

@@ -278,3 +278,57 @@ def test_path_loss_counts_the_snr_and_loses_what_is_below_the_threshold() -> Non
         assert c.mean_snr_db == pytest.approx(27.0 - 60.0 - 30.0 * math.log10(d) + 90.0)
         assert c.delivered == c.sent == 10  # all above the 10 dB threshold
         assert cf.lost == cf.sent == 10 and cf.mean_snr_db == c.mean_snr_db  # all below 60
+
+
+# ---- replayed link traces ([links] trace) ----------------------------------------------
+
+
+def test_a_trace_is_replayed_exactly_and_leaves_other_links_alone(tmp_path: Path) -> None:
+    """Link (2, 1) loses everything from 0.5 s, then from 1 s has 50 ms of latency (5 steps)
+    and no loss; before 0.5 s, and on every other link, the model's values (none) hold."""
+    csv = tmp_path / "trace.csv"
+    csv.write_text("t,i,j,latency,loss\n0.5,2,1,,1.0\n1.0,2,1,0.05,0\n", encoding="utf-8")
+    doc = tomllib.loads(PAPER.read_text(encoding="utf-8"))
+    doc["links"] = {"trace": csv.name}
+    toml = tmp_path / "traced.toml"
+    from fleet.core.config import dumps_toml, load_scenario
+
+    toml.write_text(dumps_toml(doc), encoding="utf-8")
+    sc = load_scenario(toml)
+    assert [(r.t, r.link, r.latency, r.loss) for r in sc.links.trace] == [
+        (0.5, [2, 1], None, 1.0),
+        (1.0, [2, 1], 0.05, 0.0),
+    ]
+    r = radio(sc)
+    got = fates(r, sc, 160, (2, 1))
+    assert got[:50] == list(range(50))  # on time
+    assert got[50:100] == [-1] * 50  # lost
+    assert got[100:155] == [k + 5 for k in range(100, 155)]  # 5 steps late
+    other = fates(radio(sc), sc, 160, (3, 1))
+    assert other == list(range(160))
+
+
+def test_a_bad_trace_is_a_config_error_naming_the_field(tmp_path: Path) -> None:
+    from fleet.core.config import ConfigError, dumps_toml, load_scenario
+
+    doc = tomllib.loads(PAPER.read_text(encoding="utf-8"))
+    cases = {
+        "t,i,j,loss\n0.5,2,1,lots\n": ("links.trace", "line 2"),
+        "t,i,j,speed\n0.5,2,1,3\n": ("links.trace", "unknown column 'speed'"),
+        "t,i,j,loss\n0.5,1,2,0.5\n": ("links.trace[0].link", "[1, 2] (t = 0.5) is not a link"),
+        "t,i,j,loss\n0.5,2,1,1.5\n": ("links.trace[0].loss", "1.5"),
+    }
+    for n, (text, (field, words)) in enumerate(cases.items()):
+        (tmp_path / f"t{n}.csv").write_text(text, encoding="utf-8")
+        doc["links"] = {"trace": f"t{n}.csv"}
+        toml = tmp_path / f"s{n}.toml"
+        toml.write_text(dumps_toml(doc), encoding="utf-8")
+        with pytest.raises(ConfigError) as err:
+            load_scenario(toml)
+        assert any(p == field and words in m for p, m in err.value.problems), err.value.problems
+    doc["links"] = {"trace": "nowhere.csv"}
+    toml = tmp_path / "missing.toml"
+    toml.write_text(dumps_toml(doc), encoding="utf-8")
+    with pytest.raises(ConfigError) as err:
+        load_scenario(toml)
+    assert err.value.problems[0][0] == "links.trace" and "nowhere.csv" in str(err.value)
