@@ -93,7 +93,9 @@ class AgentNode(RoleNode):
             plan.id, tuple(plan.hears), plan.dt, plan.controller, tuple(plan.heard_by), plan.options
         )
         self.law = LawRunner(plan.law, spec)
-        self.memory = NeighbourMemory(plan.hears, plan.neighbour_timeout, plan.dt)
+        self.memory = NeighbourMemory(
+            plan.hears, plan.neighbour_timeout, plan.dt, plan.clocks, plan.id
+        )
         self._resume = {(a, b) for a, b in plan.freezes}
         self.received = dict.fromkeys(sorted(self.hears), 0)
         self.steps = 0

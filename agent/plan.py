@@ -56,6 +56,8 @@ class AgentPlan(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     freezes: list[tuple[int, int]] = []
     #: the name of the agent's law (agent/law.py)
     law: str = "paper"
+    #: skewed clocks (Scenario.clocks): this agent's and its neighbours' (offset, drift_ppm)
+    clocks: dict[int, tuple[float, float]] = {}
 
 
 def plan_for(sc: Scenario, agent_id: int) -> AgentPlan:
@@ -92,6 +94,7 @@ def plan_for(sc: Scenario, agent_id: int) -> AgentPlan:
         rejoin_timeout=net.rejoin_timeout,
         freezes=freezes,
         law=law_name(sc, agent_id)[0],
+        clocks=sc.clocks(agent_id),
     )
 
 

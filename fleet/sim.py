@@ -42,7 +42,7 @@ def run_sim(
     ids = sc.ids
     laws = [law_runner(sc, i) for i in ids]
     timeout = sc.network.neighbour_timeout
-    memories = [NeighbourMemory(sc.hears(i), timeout, sc.run.dt) for i in ids]
+    memories = [NeighbourMemory(sc.hears(i), timeout, sc.run.dt, sc.clocks(i), i) for i in ids]
     monitor = Monitor(sc)
     if isinstance(progress, WatchesMonitor):
         progress.watch(monitor)

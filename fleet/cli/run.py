@@ -77,6 +77,13 @@ def cmd_check(args: argparse.Namespace) -> int:
         )
     else:
         print("  radio: perfect within range (no [links] model)")
+    if sc.skewed:
+        skews = [
+            f"agent {a.id} {a.clock_offset:+g} s, {a.clock_drift_ppm:+g} ppm"
+            for a in sc.agents
+            if a.clock_offset or a.clock_drift_ppm
+        ]
+        print(f"  clocks: {'; '.join(skews)} (the others keep sim time)")
     if lk.trace:
         traced = sorted({tuple(r.link) for r in lk.trace})
         ts = [r.t for r in lk.trace]

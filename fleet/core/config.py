@@ -149,6 +149,10 @@ class AgentConfig(_Section):
     hears: Hears = Field(default_factory=list)
     #: this agent's own law (default: [controller] law)
     law: Annotated[str, Field(min_length=1, max_length=200)] | None = None
+    #: its computer's clock against sim time: ``offset + drift_ppm 1e-6 t`` s ahead (behind,
+    #: negative). It stamps its positions and ages its neighbours' by it (agent/memory.py)
+    clock_offset: Annotated[FiniteFloat, Field(ge=-1e4, le=1e4)] = 0.0
+    clock_drift_ppm: Annotated[FiniteFloat, Field(ge=-1e5, le=1e5)] = 0.0
 
     def start_heading(self) -> float:
         """The configured heading, or the bearing of the goal when none is given."""
@@ -358,6 +362,22 @@ class Scenario(_Section):
     links: LinksConfig = Field(default_factory=LinksConfig)
     faults: list[FaultConfig] = Field(default_factory=list)
     record: RecordConfig = Field(default_factory=RecordConfig)
+
+    @functools.cached_property
+    def skewed(self) -> bool:
+        """Does any agent's clock disagree with sim time (clock_offset, clock_drift_ppm)?"""
+        return any(a.clock_offset != 0.0 or a.clock_drift_ppm != 0.0 for a in self.agents)
+
+    def clocks(self, agent_id: int) -> dict[int, tuple[float, float]]:
+        """The (offset, drift_ppm) of this agent's clock and of each it hears; empty when no
+        clock is skewed."""
+        if not self.skewed:
+            return {}
+        by = self._by_id
+        return {
+            j: (by[j].clock_offset, by[j].clock_drift_ppm)
+            for j in (agent_id, *self.hears(agent_id))
+        }
 
     @functools.cached_property
     def ids(self) -> tuple[int, ...]:

@@ -57,6 +57,10 @@ def unsupported(sc: Scenario, numba: bool) -> str | None:
             "[links] duplicate, line_of_sight, pathloss, bitrate and ber (the medium, "
             "world/medium.py and world/air.py): not in the fast engine yet"
         )
+    if sc.skewed:
+        return (
+            "agents' clock_offset and clock_drift_ppm (skewed clocks): not in the fast engine yet"
+        )
     if sc.links.trace:
         return "[links] trace (replayed link conditions): not in the fast engine yet"
     if sc.links.active and not numba:

@@ -254,6 +254,32 @@ def test_a_replayed_trace_through_up_equals_sim(
     assert stats[4, 2].lost == 0
 
 
+def test_skewed_clocks_through_up_equal_sim_and_blind_an_agent_whose_clock_is_ahead(
+    tmp_path: Path, procs: Procs, run_id: str, sim_record: Callable[[Path], RecordData]
+) -> None:
+    """Agent 3's clock is 0.6 s ahead (every position it gets looks older than the 0.5 s
+    neighbour_timeout: it uses none), agent 4's drifts 3000 ppm and starts 50 ms behind. A
+    lockstep ``fleet up`` is ``fleet sim``'s run; 3 reports no neighbour at any step."""
+    doc = tomllib.loads(PAPER.read_text(encoding="utf-8"))
+    by = {a["id"]: a for a in doc["agents"]}
+    by[3]["clock_offset"] = 0.6
+    by[4]["clock_offset"] = -0.05
+    by[4]["clock_drift_ppm"] = 3000.0
+    doc["run"]["horizon"] = 5.0
+    cfg = tmp_path / "skewed.toml"
+    cfg.write_text(dumps_toml(doc), encoding="utf-8")
+    out = tmp_path / "skewed.mcap"
+    rc, output = up(procs, cfg, out, run_id)
+    assert rc in (0, 1), output
+    rec = try_read(out)
+    assert rec is not None and rec.complete
+    assert_same_run(rec, sim_record(cfg))
+    ids = list(rec.config.layout.ids)
+    three, four = ids.index(3), ids.index(4)
+    assert all(not st.heard[three] for st in rec.steps)
+    assert any(st.heard[four] for st in rec.steps)
+
+
 @pytest.mark.timeout(240)
 def test_the_air_works_in_real_time(tmp_path: Path, procs: Procs, run_id: str) -> None:
     """The warehouse's 30 radios in real time, 4 s: broadcasts wait, collide and arrive at

@@ -223,6 +223,12 @@ BAD_INPUT: list[tuple[str, Callable[[Doc], object], str, tuple[str, ...]]] = [
         "links.bitrate",
         ("-250000.0", "greater than or equal to 0"),
     ),
+    (
+        "clock drift out of range",
+        setting("agents", "clock_drift_ppm", 2e6, 2),
+        "agents[2].clock_drift_ppm",
+        ("2000000.0", "less than or equal to 100000"),
+    ),
     ("id too large", setting("agents", "id", 70000, 3), "agents[3].id", ("(got 70000)",)),
     ("negative seed", setting("run", "seed", -1), "run.seed", ("(got -1)",)),
     ("bad run name", setting("run", "name", "a b"), "run.name", ('"a b"',)),
