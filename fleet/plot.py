@@ -569,14 +569,25 @@ LINKS_MAX = 40
 LINK_CELLS_MAX = 2_000_000
 #: a link's state at a step in the links figure
 LINK_OUT, LINK_UNHEARD, LINK_HEARD = 0, 1, 2
+#: in range but unheard for the medium: the line of sight blocked (cause "los"); the air
+#: (causes "collided", "corrupted", "queued_drop": docs/radio-and-faults.md#the-air)
+LINK_BLOCKED, LINK_CONGESTED = 3, 4
+_AIR_CAUSES = ("collided", "corrupted", "queued_drop")
 #: the colour of each state drawn (out of range is not drawn)
-LINK_COLOURS = {LINK_HEARD: "#2a9d2a", LINK_UNHEARD: "#e08000"}
+LINK_COLOURS = {
+    LINK_HEARD: "#2a9d2a",
+    LINK_UNHEARD: "#e08000",
+    LINK_BLOCKED: "#7b3fa0",
+    LINK_CONGESTED: "#d62728",
+}
 
 GID_V = "V:{}"  # agent i's V over time
 GID_U = "u:{}"  # agent i's u over time
 GID_OMEGA = "omega:{}"  # agent i's omega over time
 GID_LINK_HEARD = "link-heard:{},{}"  # the spans in which i heard j (in range, position used)
 GID_LINK_UNHEARD = "link-unheard:{},{}"  # in range, but i used no position of j
+GID_LINK_BLOCKED = "link-blocked:{},{}"  # ... as an obstacle blocked the line of sight
+GID_LINK_CONGESTED = "link-congested:{},{}"  # ... as its messages collided on the air (or so)
 GID_AGE = "age:{}"  # the age (s) of the oldest position agent i used, over time
 
 
@@ -693,7 +704,15 @@ def link_states(rec: RecordData) -> LinkStates:
         if e.kind == "link_restored":
             value = LINK_HEARD
         else:
-            value = LINK_OUT if e.cause == "range" else LINK_UNHEARD
+            value = (
+                LINK_OUT
+                if e.cause == "range"
+                else LINK_BLOCKED
+                if e.cause == "los"
+                else LINK_CONGESTED
+                if e.cause in _AIR_CAUSES
+                else LINK_UNHEARD
+            )
         state[int(np.searchsorted(ks, e.step)) :, n] = value
     stride = int(ks[1] - ks[0]) if ks.shape[0] > 1 else 1
     return LinkStates(rec.steps.t, stride, links, state)
@@ -714,14 +733,32 @@ def _spans(t: Floats, flags: npt.NDArray[np.bool_], width: float) -> list[tuple[
     return out
 
 
+def _quality(st: dict[str, Any] | None, rate: float | None) -> str:
+    """A link row's label after its ids: its loss rate, and with the medium the share of its
+    messages the air and the line of sight took, and its mean SNR."""
+    parts = [f"loss {100 * rate:.0f}%"] if rate else []
+    if st is not None and st.get("sent"):
+        air = (st.get("collided") or 0) + (st.get("corrupted") or 0)
+        if air:
+            parts.append(f"air {100 * air / st['sent']:.0f}%")
+        if st.get("blocked_los"):
+            parts.append(f"los {100 * st['blocked_los'] / st['sent']:.0f}%")
+        if st.get("mean_snr_db") is not None:
+            parts.append(f"SNR {st['mean_snr_db']:.0f} dB")
+    return f" ({', '.join(parts)})" if parts else ""
+
+
 def links_figure(rec: RecordData) -> Figure:
     """Which links were up over time, and how old the positions that travelled on them were.
 
     Top: one row a link (i hears j), green while up (in range, and i used positions of j),
     orange while in range but i used none for ``neighbour_timeout`` (its messages lost),
-    nothing while out of range, as the link events tell; each row's label gives the radio's
-    loss rate on it. Bottom: the age of the oldest position each agent of those links used,
-    in s. At most :data:`LINKS_MAX` links are shown: those that were least often heard.
+    purple while that was for an obstacle in the line of sight, red while for the air
+    (collisions, bit errors, a full queue), nothing while out of range, as the link events
+    tell; each row's label gives the radio's loss rate on it, and with the medium the share the
+    air and the line of sight took and the mean SNR. Bottom: the age of the oldest position
+    each agent of those links used, in s. At most :data:`LINKS_MAX` links are shown: those
+    that were least often heard.
 
     Raises :class:`RecordError` when the record holds no step.
     """
@@ -752,19 +789,27 @@ def links_figure(rec: RecordData) -> Figure:
             )
         top.set_title(title, fontsize=10)
         return fig
-    loss = {tuple(st["link"]): st["loss_rate"] for st in link_stats(rec)}
+    stats = {tuple(st["link"]): st for st in link_stats(rec)}
+    loss = {pair: st["loss_rate"] for pair, st in stats.items()}
+    drawn = [(LINK_HEARD, GID_LINK_HEARD), (LINK_UNHEARD, GID_LINK_UNHEARD)]
+    medium = {st: bool((ls.state == st).any()) for st in (LINK_BLOCKED, LINK_CONGESTED)}
+    drawn += [
+        (st, gid)
+        for st, gid in ((LINK_BLOCKED, GID_LINK_BLOCKED), (LINK_CONGESTED, GID_LINK_CONGESTED))
+        if medium[st]
+    ]
     labels = []
     for row, n in enumerate(shown):
         i, j = links[n]
         y = len(shown) - 1 - row
-        for st, gid in ((LINK_HEARD, GID_LINK_HEARD), (LINK_UNHEARD, GID_LINK_UNHEARD)):
+        for st, gid in drawn:
             spans = _spans(ls.t, ls.state[:, n] == st, width)
             if spans:
                 top.broken_barh(
                     spans, (y - 0.35, 0.7), facecolors=LINK_COLOURS[st], gid=gid.format(i, j)
                 )
         rate = loss.get((i, j))
-        labels.append(f"{i} ← {j}" + (f" (loss {100 * rate:.0f}%)" if rate else ""))
+        labels.append(f"{i} ← {j}" + _quality(stats.get((i, j)), rate))
     hearers = sorted({links[n][0] for n in shown})
     column = {i: n for n, i in enumerate(rec.scenario.ids)}
     dt = rec.scenario.run.dt
@@ -787,6 +832,12 @@ def links_figure(rec: RecordData) -> Figure:
         Patch(facecolor=LINK_COLOURS[LINK_UNHEARD], label="in range, none used (lost)"),
         Patch(facecolor="white", edgecolor="0.6", label="out of range"),
     ]
+    if medium[LINK_BLOCKED]:
+        handles.insert(
+            2, Patch(facecolor=LINK_COLOURS[LINK_BLOCKED], label="line of sight blocked")
+        )
+    if medium[LINK_CONGESTED]:
+        handles.insert(2, Patch(facecolor=LINK_COLOURS[LINK_CONGESTED], label="lost on the air"))
     if len(shown) < len(links):
         handles.append(Line2D([], [], linestyle="", label=f"(+{len(links) - len(shown)} more)"))
     top.legend(

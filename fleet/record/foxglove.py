@@ -26,8 +26,9 @@ its radius, a heading arrow and a label; grey while stopped, faint grey and labe
 ``<i> (away)`` while out of touch, red while one of its c < 0),
 ``trail/<i>`` (its last ``[record] trail`` seconds, in at most 50 segments) and ``links`` (a line
 for each pair of agents with a link in range: green when each agent of the pair that may hear
-the other used a position of it at most one step old, orange when one used an older one or
-none). A fleet of more than :data:`BIG_FLEET` agents is drawn as one entity ``goals`` and one
+the other used a position of it at most one step old, orange when one used an older one,
+magenta when one had none: the link's quality as the controller saw it). A fleet of more
+than :data:`BIG_FLEET` agents is drawn as one entity ``goals`` and one
 ``robots`` (a disc and an arrow per robot, no labels, no trails: thousands of entities would
 cost more than the run), and ``links`` holds the links of its near pairs only (c below
 ``[record] near_c``, the ones that matter for safety): what a viewer can show of it.
@@ -107,6 +108,7 @@ _GREY = (0.55, 0.55, 0.55)
 _RED = (0.90, 0.10, 0.10)
 _FRESH = (0.20, 0.80, 0.30)
 _STALE = (1.00, 0.55, 0.00)
+_MISSING = (0.85, 0.10, 0.45)
 #: the disc O is drawn as a polygon of this many sides
 _CIRCLE_SIDES = 64
 _LINE_LIST = fm.LinePrimitiveLineType.LineList
@@ -238,6 +240,7 @@ class SceneBuilder:
         self._white = _color((1.0, 1.0, 1.0), 1.0)
         self._fresh = _color(_FRESH, 0.8)
         self._stale = _color(_STALE, 0.9)
+        self._missing = _color(_MISSING, 0.9)
         self._trail_colors = [_color(_hue(a), 0.6) for a in range(n)]
         self._sizes = [fm.Vector3(x=2 * r, y=2 * r, z=_DISC_HEIGHT) for r in self._radius]
         self._static = self._static_parts(sc)
@@ -471,7 +474,7 @@ class SceneBuilder:
         self._links_head = fm.SceneEntity(frame_id=FRAME, id="links").encode()
         self._link_lines = [
             fm.LinePrimitive(type=_LINE_LIST, thickness=0.02, color=c).encode()
-            for c in (self._fresh, self._stale)
+            for c in (self._fresh, self._stale, self._missing)
         ]
         rgba = np.array([(*_hue(a), 0.9) for a in range(n)], dtype=np.float64).reshape(n, 4)
         self._rgba = rgba
@@ -625,14 +628,15 @@ class SceneBuilder:
         return out
 
     def _links_bytes(self, step: Step) -> bytes:
-        """The ``links`` entity (without its timestamp): a LineList of the fresh pairs and one
-        of the stale, over the points of the robots they join."""
-        fresh, stale = self._links.pairs(step)
-        used = sorted(set(fresh) | set(stale))
+        """The ``links`` entity (without its timestamp): a LineList of the fresh pairs, one
+        of the stale and one of those missing a position, over the points of the robots they
+        join."""
+        fresh, stale, missing = self._links.pairs(step)
+        used = sorted(set(fresh) | set(stale) | set(missing))
         where = {a: n for n, a in enumerate(used)}
         pts = points([step.x[a] for a in used], [step.y[a] for a in used]) if used else b""
         body = self._links_head
-        for idx, line in zip((fresh, stale), self._link_lines, strict=True):
+        for idx, line in zip((fresh, stale, missing), self._link_lines, strict=True):
             extra = pts + indices([where[a] for a in idx]) if idx else b""
             body += field(11, line + extra)
         return body
@@ -668,39 +672,42 @@ class _Links:
             return i != j
         return j in self._hears.get(i, ())
 
-    def pairs(self, step: Step) -> tuple[list[int], list[int]]:
-        """The fresh pairs and the stale, each as a flat list of agent indices."""
-        fresh: list[int] = []
-        stale: list[int] = []
+    def pairs(self, step: Step) -> tuple[list[int], list[int], list[int]]:
+        """The fresh pairs, the stale (an agent of the pair that may hear the other used an
+        older position of it) and the missing (one used none), each as a flat list of agent
+        indices. A pair is as bad as the worse of its two links."""
+        out: tuple[list[int], list[int], list[int]] = ([], [], [])
         heard = step.heard
         ages = step.age_steps
-        # for each hearer, the ids it used a position of at most one step old
-        used: list[set[int] | None] = [None] * len(self._ids)
+        # for each hearer, the ids it used a position of at most one step old, and any
+        used: list[tuple[set[int], set[int]] | None] = [None] * len(self._ids)
 
-        def fresh_of(hearer: int) -> set[int]:
+        def quality(hearer: int, j: int) -> int:
+            """0 fresh, 1 stale, 2 missing: what ``hearer`` had of j."""
             got = used[hearer]
             if got is None:
                 mine = heard[hearer] if hearer < len(heard) else []
-                got = used[hearer] = (
+                new = (
                     {x for x, g in zip(mine, ages[hearer], strict=False) if g <= 1}
                     if ages
                     else set(mine)
                 )
-            return got
+                got = used[hearer] = (new, set(mine))
+            return 0 if j in got[0] else 1 if j in got[1] else 2
 
         if self.all:
             links = step.links
             for (a, b), members in self._link_pairs:
                 up = False
-                ok = True
+                worst = 0
                 for n, hearer, j in members:
                     if n < len(links) and links[n]:
                         up = True
-                        if ok:
-                            ok = j in fresh_of(hearer)
+                        if worst < 2:
+                            worst = max(worst, quality(hearer, j))
                 if up:
-                    (fresh if ok else stale).extend((a, b))
-            return fresh, stale
+                    out[worst].extend((a, b))
+            return out
         ids = self._ids
         xs, ys = step.x, step.y
         for a, b, _c in step.near:
@@ -712,9 +719,9 @@ class _Links:
             ab, ba = self._may_hear(i, j), self._may_hear(j, i)
             if not (ab or ba):
                 continue
-            ok = (not ab or j in fresh_of(a)) and (not ba or i in fresh_of(b))
-            (fresh if ok else stale).extend((a, b))
-        return fresh, stale
+            worst = max(quality(a, j) if ab else 0, quality(b, i) if ba else 0)
+            out[worst].extend((a, b))
+        return out
 
 
 def rebuild(

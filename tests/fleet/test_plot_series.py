@@ -222,3 +222,37 @@ def test_a_record_without_steps_is_refused(tmp_path: Path) -> None:
     for draw in (lyapunov_figure, commands_figure, links_figure):
         with pytest.raises(RecordError, match="no step"):
             draw(rec)
+
+
+def test_the_links_timeline_shows_what_the_medium_did(tmp_path: Path) -> None:
+    """configs/warehouse.toml, 3 s: links silent for a shelf in the line of sight are purple
+    (cause "los"), links silent for collisions on the air red; each drawn where its events
+    say, and the row labels give the air's and the line of sight's shares and the SNR."""
+    from fleet.plot import GID_LINK_BLOCKED, LINK_BLOCKED, LINK_CONGESTED
+
+    text = (CONFIGS / "warehouse.toml").read_text(encoding="utf-8")
+    text = text.replace("horizon = 90.0", "horizon = 3.0")
+    rec = read_record(record_run(tmp_path / "warehouse.mcap", text))
+    ls = link_states(rec)
+    assert (ls.state == LINK_BLOCKED).any() and (ls.state == LINK_CONGESTED).any()
+    last = ls.state[-1]
+    for n, pair in enumerate(ls.links):
+        drops = [e for e in rec.events if e.kind == "link_drop" and tuple(e.agents) == pair]
+        restores = [e for e in rec.events if e.kind == "link_restored" and tuple(e.agents) == pair]
+        if drops and (not restores or drops[-1].step > restores[-1].step):
+            want = {"los": LINK_BLOCKED, "range": LINK_OUT}.get(drops[-1].cause, LINK_CONGESTED)
+            if drops[-1].cause in ("los", "collided", "corrupted", "queued_drop", "range"):
+                assert last[n] == want, (pair, drops[-1].cause)
+    fig = links_figure(rec)
+    top = fig.axes[0]
+    drawn = {c.get_gid().split(":")[0] for c in top.collections if c.get_gid()}
+    assert GID_LINK_BLOCKED.split(":")[0] in drawn  # the least heard links are shown: shelves'
+    legend = [t.get_text() for t in top.get_legend().get_texts()]
+    assert "line of sight blocked" in legend and "lost on the air" in legend
+    labels = [t.get_text() for t in top.get_yticklabels()]
+    assert any("los 100%" in x for x in labels), labels  # the least heard: behind shelves
+    from fleet.plot import _quality
+
+    st = {"sent": 200, "collided": 50, "corrupted": 10, "blocked_los": 20, "mean_snr_db": 41.2}
+    assert _quality(st, 0.05) == " (loss 5%, air 30%, los 10%, SNR 41 dB)"
+    assert _quality({"sent": 0}, None) == ""

@@ -286,7 +286,7 @@ def _pairs_drawn(line: Any) -> set[tuple[float, float, float, float]]:
 
 def test_links_are_drawn_up_fresh_or_stale(paper: Viewed, lossy: Viewed) -> None:
     """Over the perfect radio every link in range is fresh; over the lossy one some are
-    stale (the hearer had no position, or an old one), drawn in the other colour."""
+    stale (the hearer had an old position) or missing (none), each in a colour of its own."""
     for viewed, stale_seen in ((paper, False), (lossy, True)):
         rec = viewed.rec
         steps = {round(s.t * 1e9): s for s in rec.steps}
@@ -295,9 +295,10 @@ def test_links_are_drawn_up_fresh_or_stale(paper: Viewed, lossy: Viewed) -> None
         for t, scene in viewed.decoded[TOPIC_SCENE]:
             step = steps[t]
             (links,) = [e for e in scene.entities if e.id == "links"]
-            fresh, stale = links.lines
-            assert fresh.color != stale.color
-            n_stale += len(_pairs_drawn(stale))
+            fresh, stale, missing = links.lines
+            assert len({str(x.color) for x in (fresh, stale, missing)}) == 3
+            n_stale += len(_pairs_drawn(stale)) + len(_pairs_drawn(missing))
+            assert not (_pairs_drawn(stale) & _pairs_drawn(missing))
             # a pair with a link allowed and in range (distance < 2 R0)
             up_pairs = {
                 tuple(sorted((rec.ids.index(i), rec.ids.index(j))))
@@ -306,7 +307,7 @@ def test_links_are_drawn_up_fresh_or_stale(paper: Viewed, lossy: Viewed) -> None
                 + (step.y[rec.ids.index(i)] - step.y[rec.ids.index(j)]) ** 2
                 < r2
             }
-            drawn = _pairs_drawn(fresh) | _pairs_drawn(stale)
+            drawn = _pairs_drawn(fresh) | _pairs_drawn(stale) | _pairs_drawn(missing)
             want = {(step.x[a], step.y[a], step.x[b], step.y[b]) for a, b in up_pairs}
             assert drawn == want, t
         assert (n_stale > 0) == stale_seen
@@ -526,3 +527,28 @@ def test_fleet_layout_writes_the_layout_of_a_record_or_a_config(
         check=False,
     )
     assert res.returncode == 2 and "missing.toml" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_a_link_pair_is_fresh_stale_or_missing_as_the_worse_of_its_two_links() -> None:
+    """configs/paper.toml's layout (1 hears none; 2 hears 1; 3 hears 1, 2; 4 hears 1, 2, 3),
+    every link in range: 3 used a fresh position of 1 and a 4-step-old one of 2, 4 none of 3."""
+    from types import SimpleNamespace
+
+    from fleet.core.config import load_scenario
+    from fleet.record.foxglove import _Links
+
+    sc = load_scenario(Path(__file__).resolve().parents[3] / "configs" / "paper.toml")
+    links = _Links(sc)
+    step = SimpleNamespace(
+        heard=[[], [1], [1, 2], [1, 2]],
+        age_steps=[[], [0], [1, 4], [0, 1]],
+        links=[True] * len(sc.hearing_pairs()),
+    )
+    fresh, stale, missing = links.pairs(step)  # type: ignore[arg-type]
+
+    def as_set(flat: list[int]) -> set[tuple[int, ...]]:
+        return {tuple(flat[n : n + 2]) for n in range(0, len(flat), 2)}
+
+    assert as_set(fresh) == {(0, 1), (0, 2), (0, 3), (1, 3)}
+    assert as_set(stale) == {(1, 2)}
+    assert as_set(missing) == {(2, 3)}
