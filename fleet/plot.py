@@ -733,6 +733,41 @@ def _spans(t: Floats, flags: npt.NDArray[np.bool_], width: float) -> list[tuple[
     return out
 
 
+#: the states a link row draws, their gids and their legend's words
+_LINK_GIDS = (
+    (LINK_HEARD, GID_LINK_HEARD),
+    (LINK_UNHEARD, GID_LINK_UNHEARD),
+    (LINK_BLOCKED, GID_LINK_BLOCKED),
+    (LINK_CONGESTED, GID_LINK_CONGESTED),
+)
+_LINK_WORDS = (
+    (LINK_HEARD, "in range, positions used"),
+    (LINK_UNHEARD, "in range, none used (lost)"),
+    (LINK_BLOCKED, "line of sight blocked"),
+    (LINK_CONGESTED, "lost on the air"),
+)
+
+
+def _link_rows(
+    top: Axes, rec: RecordData, ls: LinkStates, shown: list[int], width: float
+) -> list[str]:
+    """Draw each shown link's row of spans (by state) on ``top``; return the rows' labels."""
+    stats = {tuple(st["link"]): st for st in link_stats(rec)}
+    labels = []
+    for row, n in enumerate(shown):
+        i, j = ls.links[n]
+        y = len(shown) - 1 - row
+        for st, gid in _LINK_GIDS:
+            spans = _spans(ls.t, ls.state[:, n] == st, width)
+            if spans:
+                top.broken_barh(
+                    spans, (y - 0.35, 0.7), facecolors=LINK_COLOURS[st], gid=gid.format(i, j)
+                )
+        st_ij = stats.get((i, j))
+        labels.append(f"{i} ← {j}" + _quality(st_ij, None if st_ij is None else st_ij["loss_rate"]))
+    return labels
+
+
 def _quality(st: dict[str, Any] | None, rate: float | None) -> str:
     """A link row's label after its ids: its loss rate, and with the medium the share of its
     messages the air and the line of sight took, and its mean SNR."""
@@ -789,27 +824,7 @@ def links_figure(rec: RecordData) -> Figure:
             )
         top.set_title(title, fontsize=10)
         return fig
-    stats = {tuple(st["link"]): st for st in link_stats(rec)}
-    loss = {pair: st["loss_rate"] for pair, st in stats.items()}
-    drawn = [(LINK_HEARD, GID_LINK_HEARD), (LINK_UNHEARD, GID_LINK_UNHEARD)]
-    medium = {st: bool((ls.state == st).any()) for st in (LINK_BLOCKED, LINK_CONGESTED)}
-    drawn += [
-        (st, gid)
-        for st, gid in ((LINK_BLOCKED, GID_LINK_BLOCKED), (LINK_CONGESTED, GID_LINK_CONGESTED))
-        if medium[st]
-    ]
-    labels = []
-    for row, n in enumerate(shown):
-        i, j = links[n]
-        y = len(shown) - 1 - row
-        for st, gid in drawn:
-            spans = _spans(ls.t, ls.state[:, n] == st, width)
-            if spans:
-                top.broken_barh(
-                    spans, (y - 0.35, 0.7), facecolors=LINK_COLOURS[st], gid=gid.format(i, j)
-                )
-        rate = loss.get((i, j))
-        labels.append(f"{i} ← {j}" + _quality(stats.get((i, j)), rate))
+    labels = _link_rows(top, rec, ls, shown, width)
     hearers = sorted({links[n][0] for n in shown})
     column = {i: n for n, i in enumerate(rec.scenario.ids)}
     dt = rec.scenario.run.dt
@@ -828,16 +843,11 @@ def links_figure(rec: RecordData) -> Figure:
         for ax in (top, low):
             ax.axvline(e.t, color="red", linestyle=":", linewidth=1.0, gid=GID_VIOLATION_TIME)
     handles: list[Any] = [
-        Patch(facecolor=LINK_COLOURS[LINK_HEARD], label="in range, positions used"),
-        Patch(facecolor=LINK_COLOURS[LINK_UNHEARD], label="in range, none used (lost)"),
-        Patch(facecolor="white", edgecolor="0.6", label="out of range"),
+        Patch(facecolor=LINK_COLOURS[st], label=words)
+        for st, words in _LINK_WORDS
+        if st in (LINK_HEARD, LINK_UNHEARD) or (ls.state == st).any()
     ]
-    if medium[LINK_BLOCKED]:
-        handles.insert(
-            2, Patch(facecolor=LINK_COLOURS[LINK_BLOCKED], label="line of sight blocked")
-        )
-    if medium[LINK_CONGESTED]:
-        handles.insert(2, Patch(facecolor=LINK_COLOURS[LINK_CONGESTED], label="lost on the air"))
+    handles.append(Patch(facecolor="white", edgecolor="0.6", label="out of range"))
     if len(shown) < len(links):
         handles.append(Line2D([], [], linestyle="", label=f"(+{len(links) - len(shown)} more)"))
     top.legend(

@@ -28,6 +28,13 @@ draws the same four numbers per message sent whatever the parameters: a run is r
 and adding a link or changing another link's values does not change this link's fate.
 Position noise (``[sensing] position_noise``) is drawn from the world's own stream, per message
 sent, in link order.
+
+Beyond the link model: the medium (:mod:`world.medium`: line of sight, path loss with
+shadowing, duplicates), the air (:mod:`world.air`: with ``bitrate`` > 0 a link carries the
+sender's broadcasts that end within the step, each of its own step's position, late by its
+queue and air time, and lost where it collided; ``ber``: corrupted with the packet error
+rate), and ``trace`` (each traced link takes, from each of its rows' time on, that row's
+latency, jitter and loss).
 """
 
 from __future__ import annotations
