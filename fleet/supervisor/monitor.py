@@ -552,63 +552,59 @@ class Monitor:
             was, now = int(prev[n]), int(state[n])
             if was != LINK_UP and now != LINK_UP:
                 continue  # down either way (silent <-> out of range): still one drop
-            if now == LINK_OUT_OF_RANGE:
-                pi, pj = positions[index[i]], positions[index[j]]
-                dist = math.hypot(pi[0] - pj[0], pi[1] - pj[1])
-                detail = (
-                    f"agent {i} no longer hears {j}: out of range "
-                    f"(distance {dist:.4g} >= 2 R0 = {self.rf.range:g})"
-                )
-                self.emit(
-                    Event(
-                        step=step,
-                        t=t,
-                        kind=LINK_DROP,
-                        agents=[i, j],
-                        detail=detail,
-                        value=dist,
-                        cause="range",
-                    ),
-                    events,
-                )
-            elif now == LINK_SILENT:
-                fault = self.faults.cut(step, i, j) if self.faults else None
-                out = [a for a in (i, j) if a in self._away]
-                blocker = None if fault or out else self.los_blocker(i, j, positions)
-                fate = self._air_fate(n)
-                if fault is not None:
-                    cause, why = fault.kind, f"cut by faults[{fault.index}] ({fault.kind})"
-                elif out:
-                    cause, why = "away", f"agent {out[0]} is out of touch"
-                elif fate:
-                    cause, why = fate, self._air_words(fate, j)
-                elif blocker is not None:
-                    cause, why = "los", self._los_words(blocker)
-                else:
-                    cause, why = "loss", "lost"
-                detail = (
-                    f"agent {i} no longer hears {j}: in range, but its messages stopped "
-                    f"arriving ({why})"
-                )
-                self.emit(
-                    Event(
-                        step=step,
-                        t=t,
-                        kind=LINK_DROP,
-                        agents=[i, j],
-                        detail=detail,
-                        cause=cause,
-                    ),
-                    events,
-                )
-            else:
+            if now == LINK_UP:
                 detail = f"agent {i} hears {j} again"
                 self.emit(
                     Event(step=step, t=t, kind=LINK_RESTORED, agents=[i, j], detail=detail),
                     events,
                 )
+                continue
+            value: float | None = None
+            if now == LINK_OUT_OF_RANGE:
+                pi, pj = positions[index[i]], positions[index[j]]
+                value = math.hypot(pi[0] - pj[0], pi[1] - pj[1])
+                cause = "range"
+                detail = (
+                    f"agent {i} no longer hears {j}: out of range "
+                    f"(distance {value:.4g} >= 2 R0 = {self.rf.range:g})"
+                )
+            else:
+                cause, why = self._silence(step, n, i, j, positions)
+                detail = (
+                    f"agent {i} no longer hears {j}: in range, but its messages stopped "
+                    f"arriving ({why})"
+                )
+            ev = Event(
+                step=step,
+                t=t,
+                kind=LINK_DROP,
+                agents=[i, j],
+                detail=detail,
+                value=value,
+                cause=cause,
+            )
+            self.emit(ev, events)
         # with nothing "silent", the states are a function of up alone
         self._link_up = None if bool((state == LINK_SILENT).any()) else list(up)
+
+    def _silence(
+        self, step: int, n: int, i: int, j: int, positions: Sequence[Sequence[float]]
+    ) -> tuple[str, str]:
+        """Why link n (i hears j) went silent, as a cause and in words: a fault, an agent out
+        of touch, the air, an obstacle in the line of sight, or plain loss."""
+        fault = self.faults.cut(step, i, j) if self.faults else None
+        if fault is not None:
+            return fault.kind, f"cut by faults[{fault.index}] ({fault.kind})"
+        out = [a for a in (i, j) if a in self._away]
+        if out:
+            return "away", f"agent {out[0]} is out of touch"
+        fate = self._air_fate(n)
+        if fate:
+            return fate, self._air_words(fate, j)
+        blocker = self.los_blocker(i, j, positions)
+        if blocker is not None:
+            return "los", self._los_words(blocker)
+        return "loss", "lost"
 
     def _air_fate(self, n: int) -> str:
         """What the air did to link n's last message (an AIR_FATES name; "": nothing)."""
