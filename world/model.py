@@ -18,6 +18,7 @@ from fleet.core.geometry import RangeFilter
 from fleet.core.wire import Nbr
 from world.kinematics import Pose, step_all
 from world.radio import Radio
+from world.robots import Actuators
 
 _nbr = tuple.__new__  # Nbr(...) without NamedTuple.__new__'s keyword handling
 
@@ -36,6 +37,8 @@ class WorldModel:
         self.step = 0
         self.faults = FaultSchedule.for_scenario(sc)
         self.radio = Radio(sc, self.rf.pairs, self.faults, exact=exact_delays)
+        #: each agent's robot (world/robots.py): what it does with its command
+        self.actuators = Actuators(sc)
         self._counts = self.radio.counts()
         index = {a: n for n, a in enumerate(self.ids)}
         # for each agent (config order): its links as (link number, id heard, its index), in
@@ -107,5 +110,7 @@ class WorldModel:
 
     def advance(self, commands: Sequence[Sequence[float]]) -> None:
         """Apply one command per agent (in config order) for one step: ``(u, omega, ...)``."""
+        if not self.actuators.identity:
+            commands = self.actuators.apply(commands)
         self.poses = step_all(self.poses, commands, self.dt)
         self.step += 1

@@ -5,10 +5,14 @@ from __future__ import annotations
 import argparse
 import contextlib
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from fleet.cli.args import Subparsers, add_live_arguments
 from fleet.cli.common import live_server, print_report, stop_on_signals, warn
 from fleet.core.errors import BadInputError
+
+if TYPE_CHECKING:
+    from fleet.core.config import Scenario
 
 
 def add_parsers(sub: Subparsers) -> None:
@@ -61,7 +65,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         print(
             f"  agent {a.id} ({a.role}): start {a.start} -> goal {a.goal}, r = {a.radius:g}, "
             f"k = {a.k:g}, lambda = {a.lam:g}, proximity {'on' if a.proximity else 'off'}, "
-            f"hears {list(hears) if hears else 'nobody'}"
+            f"hears {list(hears) if hears else 'nobody'}" + _robot_words(sc, a.id)
         )
     from agent.params import law_name
 
@@ -207,3 +211,14 @@ def cmd_sim(args: argparse.Namespace) -> int:
         rep = summarize(data)
         print(render(rep, data.events))
     return 0 if rep["ok"] else 1
+
+
+def _robot_words(sc: Scenario, agent_id: int) -> str:
+    """ ", a diff_drive robot (...)" for an agent that is not the paper's unicycle."""
+    r = sc.robot_of(agent_id)
+    if r.model == "unicycle":
+        return ""
+    return (
+        f", a {r.model} robot (wheels r = {r.wheel_radius:g} m, {r.axle_length:g} m apart, "
+        f"at most {r.wheel_speed_max:g} rad/s: {r.wheel_radius * r.wheel_speed_max:.3g} m/s)"
+    )

@@ -153,12 +153,34 @@ class AgentConfig(_Section):
     #: negative). It stamps its positions and ages its neighbours' by it (agent/memory.py)
     clock_offset: Annotated[FiniteFloat, Field(ge=-1e4, le=1e4)] = 0.0
     clock_drift_ppm: Annotated[FiniteFloat, Field(ge=-1e5, le=1e5)] = 0.0
+    #: the robot (world/robots.py; each key left out is [robot]'s): "unicycle" (the paper's,
+    #: any speed and turn rate) or "diff_drive" (two wheels, each at most wheel_speed_max)
+    model: RobotModel | None = None
+    wheel_radius: PosFloat | None = None
+    axle_length: PosFloat | None = None
+    wheel_speed_max: PosFloat | None = None
 
     def start_heading(self) -> float:
         """The configured heading, or the bearing of the goal when none is given."""
         if self.heading is not None:
             return self.heading
         return math.atan2(self.goal[1] - self.start[1], self.goal[0] - self.start[0])
+
+
+RobotModel = Literal["unicycle", "diff_drive"]
+
+
+class RobotConfig(_Section):
+    """``[robot]``: every agent's robot unless its own table says otherwise (world/robots.py).
+    The wheel values are the Robotarium GRITSbot's (0.2 m/s at most)."""
+
+    model: RobotModel = "unicycle"
+    #: m
+    wheel_radius: PosFloat = 0.016
+    #: m, between the wheels
+    axle_length: PosFloat = 0.105
+    #: rad/s each wheel turns at most
+    wheel_speed_max: PosFloat = 12.5
 
 
 class SensingConfig(_Section):
@@ -357,11 +379,30 @@ class Scenario(_Section):
     region: RegionConfig
     obstacles: list[ObstacleConfig] = Field(default_factory=list)
     agents: Annotated[list[AgentConfig], Field(min_length=1)]
+    robot: RobotConfig = Field(default_factory=RobotConfig)
     sensing: SensingConfig = Field(default_factory=SensingConfig)
     network: NetworkConfig = Field(default_factory=NetworkConfig)
     links: LinksConfig = Field(default_factory=LinksConfig)
     faults: list[FaultConfig] = Field(default_factory=list)
     record: RecordConfig = Field(default_factory=RecordConfig)
+
+    def robot_of(self, agent_id: int) -> RobotConfig:
+        """Agent ``agent_id``'s robot: its own keys over ``[robot]``'s."""
+        a = self.agent(agent_id)
+        base = self.robot
+        return RobotConfig(
+            model=a.model if a.model is not None else base.model,
+            wheel_radius=a.wheel_radius if a.wheel_radius is not None else base.wheel_radius,
+            axle_length=a.axle_length if a.axle_length is not None else base.axle_length,
+            wheel_speed_max=(
+                a.wheel_speed_max if a.wheel_speed_max is not None else base.wheel_speed_max
+            ),
+        )
+
+    @functools.cached_property
+    def unicycles(self) -> bool:
+        """Is every agent the paper's unicycle?"""
+        return all(self.robot_of(a.id).model == "unicycle" for a in self.agents)
 
     @functools.cached_property
     def skewed(self) -> bool:

@@ -57,6 +57,8 @@ def unsupported(sc: Scenario, numba: bool) -> str | None:
             "[links] duplicate, line_of_sight, pathloss, bitrate and ber (the medium, "
             "world/medium.py and world/air.py): not in the fast engine yet"
         )
+    if not sc.unicycles:
+        return 'robots other than the unicycle (model = "diff_drive"): not in the fast engine yet'
     if sc.skewed:
         return (
             "agents' clock_offset and clock_drift_ppm (skewed clocks): not in the fast engine yet"

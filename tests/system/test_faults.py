@@ -280,6 +280,37 @@ def test_skewed_clocks_through_up_equal_sim_and_blind_an_agent_whose_clock_is_ah
     assert any(st.heard[four] for st in rec.steps)
 
 
+def test_a_mixed_fleet_through_up_equals_sim(
+    tmp_path: Path, procs: Procs, run_id: str, sim_record: Callable[[Path], RecordData]
+) -> None:
+    """configs/paper.toml with agents 2 and 4 differential-drive GRITSbots (0.2 m/s at most,
+    world/robots.py): a lockstep ``fleet up`` is ``fleet sim``'s run, and those two are
+    slowed to their wheels' limit while 1 and 3 move as the paper's unicycles."""
+    doc = tomllib.loads(PAPER.read_text(encoding="utf-8"))
+    for a in doc["agents"]:
+        if a["id"] in (2, 4):
+            a["model"] = "diff_drive"
+    doc["run"]["horizon"] = 4.0
+    cfg = tmp_path / "mixed.toml"
+    cfg.write_text(dumps_toml(doc), encoding="utf-8")
+    out = tmp_path / "mixed.mcap"
+    rc, output = up(procs, cfg, out, run_id)
+    assert rc in (0, 1), output  # the GRITSbots are too slow for 4 s
+    rec = try_read(out)
+    assert rec is not None and rec.complete
+    assert_same_run(rec, sim_record(cfg))
+    ids = list(rec.config.layout.ids)
+    dt = rec.scenario.run.dt
+    for i in ids:
+        a = ids.index(i)
+        xs, ys = rec.steps.x[:, a], rec.steps.y[:, a]
+        fastest = float(max(((xs[1:] - xs[:-1]) ** 2 + (ys[1:] - ys[:-1]) ** 2) ** 0.5)) / dt
+        if i in (2, 4):
+            assert fastest <= 0.2 * (1 + 1e-9), (i, fastest)
+        else:
+            assert fastest > 0.3, (i, fastest)  # the paper's law asks for more
+
+
 @pytest.mark.timeout(240)
 def test_the_air_works_in_real_time(tmp_path: Path, procs: Procs, run_id: str) -> None:
     """The warehouse's 30 radios in real time, 4 s: broadcasts wait, collide and arrive at

@@ -1,0 +1,106 @@
+"""The robots beyond the unicycle (world/robots.py): the differential drive's wheel
+saturation against its closed form, and the world stepping each agent's robot."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fleet.core.config import ConfigError, parse_scenario
+from world.kinematics import step_pose
+from world.model import WorldModel
+from world.robots import Actuators, diff_drive
+
+PAPER = Path(__file__).resolve().parents[2] / "configs" / "paper.toml"
+R, L, WMAX = 0.016, 0.105, 12.5  # the GRITSbot's
+
+
+def wheels(u: float, omega: float) -> tuple[float, float]:
+    return (u + 0.5 * L * omega) / R, (u - 0.5 * L * omega) / R
+
+
+def test_a_command_the_wheels_can_follow_is_followed() -> None:
+    u, omega = 0.1, 1.0
+    assert max(map(abs, wheels(u, omega))) < WMAX
+    got = diff_drive(u, omega, R, L, WMAX)
+    assert got == pytest.approx((u, omega), rel=1e-12)
+
+
+def test_at_the_edge_the_faster_wheel_is_at_its_limit() -> None:
+    u = WMAX * R  # straight ahead, both wheels exactly at the limit: unchanged
+    assert diff_drive(u, 0.0, R, L, WMAX) == pytest.approx((u, 0.0))
+    u2, w2 = diff_drive(2.0 * u, 0.0, R, L, WMAX)  # twice as fast: halved
+    assert (u2, w2) == pytest.approx((u, 0.0))
+    spin = diff_drive(0.0, 100.0, R, L, WMAX)  # on the spot: the most it can turn
+    assert spin == pytest.approx((0.0, 2 * R * WMAX / L))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.floats(-2.0, 2.0, allow_nan=False),
+    st.floats(-20.0, 20.0, allow_nan=False),
+)
+def test_saturation_keeps_the_commanded_curvature_and_the_wheel_limit(
+    u: float, omega: float
+) -> None:
+    """Robotarium-style: both wheels scaled together, so omega'/u' = omega/u (the path kept),
+    no wheel above the limit, the faster at it when the command asked for more, and the
+    robot never faster than asked."""
+    u2, w2 = diff_drive(u, omega, R, L, WMAX)
+    right, left = wheels(u2, w2)
+    assert max(abs(right), abs(left)) <= WMAX * (1 + 1e-9)
+    asked = max(map(abs, wheels(u, omega)))
+    if asked > WMAX:
+        assert max(abs(right), abs(left)) == pytest.approx(WMAX)
+        scale = WMAX / asked
+        assert u2 == pytest.approx(u * scale, abs=1e-12)
+        assert w2 == pytest.approx(omega * scale, abs=1e-9)
+    else:
+        assert (u2, w2) == pytest.approx((u, omega), abs=1e-12)
+    assert abs(u2) <= abs(u) + 1e-15 and abs(w2) <= abs(omega) + 1e-12
+
+
+def scenario(**robot: Any) -> Any:
+    doc = tomllib.loads(PAPER.read_text(encoding="utf-8"))
+    doc["robot"] = robot
+    doc["agents"][2]["model"] = "unicycle"  # agent 3 stays the paper's
+    return parse_scenario(doc)
+
+
+def test_the_world_steps_each_robot_as_its_model_says() -> None:
+    """[robot] model = "diff_drive" for the fleet, agent 3 a unicycle by its own key: one
+    step of a fast command moves each diff-drive agent along the saturated arc (exactly
+    world.kinematics' arc of the saturated command), and agent 3 along the commanded one."""
+    sc = scenario(model="diff_drive")
+    assert [sc.robot_of(i).model for i in sc.ids] == ["diff_drive"] * 2 + ["unicycle", "diff_drive"]
+    w = WorldModel(sc)
+    before = list(w.poses)
+    cmds = [(1.0, 2.0)] * len(sc.ids)
+    w.advance(cmds)
+    dt = sc.run.dt
+    for n, (p0, p1) in enumerate(zip(before, w.poses, strict=True)):
+        u, omega = (1.0, 2.0) if n == 2 else diff_drive(1.0, 2.0, R, L, WMAX)
+        assert p1 == pytest.approx(step_pose(*p0, u, omega, dt), abs=1e-15)
+    moved = [
+        math.hypot(p1[0] - p0[0], p1[1] - p0[1]) for p0, p1 in zip(before, w.poses, strict=True)
+    ]
+    assert moved[2] == pytest.approx(1.0 * dt, rel=1e-3)
+    assert all(m < 0.21 * dt for k, m in enumerate(moved) if k != 2)  # 0.2 m/s at most
+
+
+def test_unicycles_change_nothing_and_an_unknown_model_is_refused() -> None:
+    assert Actuators(scenario()).identity
+    with pytest.raises(ConfigError) as err:
+        scenario(model="tank")
+    assert err.value.problems[0][0] == "robot.model" and "'diff_drive'" in err.value.problems[0][1]
+    doc = tomllib.loads(PAPER.read_text(encoding="utf-8"))
+    doc["agents"][1]["model"] = "hovercraft"
+    with pytest.raises(ConfigError) as err:
+        parse_scenario(doc)
+    assert err.value.problems[0][0] == "agents[1].model"
