@@ -56,6 +56,7 @@ from typing import Any, NamedTuple, Protocol
 from agent.lbf import PaperLaw, PaperParams
 from fleet.core.control import Command
 from fleet.core.errors import BadInputError
+from fleet.core.robots import Robot
 
 #: the paper's law (:class:`agent.lbf.PaperLaw`), the default
 PAPER = "paper"
@@ -94,6 +95,9 @@ class LawSpec:
     heard_by: tuple[int, ...] = ()
     #: the law's own options (``[controller.safe]`` for ``law = "safe"``; else empty)
     options: Mapping[str, bool | float] = field(default_factory=dict)
+    #: the robot that carries out the law's commands (fleet/core/robots.py: its model and
+    #: limits): the world applies them to whatever the law says
+    robot: Robot = field(default_factory=Robot)
 
 
 class Law(Protocol):

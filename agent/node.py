@@ -90,7 +90,13 @@ class AgentNode(RoleNode):
         self._supervisor_seen = threading.Event()
         self.hears = frozenset(plan.hears)
         spec = LawSpec(
-            plan.id, tuple(plan.hears), plan.dt, plan.controller, tuple(plan.heard_by), plan.options
+            plan.id,
+            tuple(plan.hears),
+            plan.dt,
+            plan.controller,
+            tuple(plan.heard_by),
+            plan.options,
+            plan.robot,
         )
         self.law = LawRunner(plan.law, spec)
         self.memory = NeighbourMemory(

@@ -50,6 +50,7 @@ def law_spec(sc: Scenario, agent_id: int) -> LawSpec:
         params=paper_params(sc, agent_id),
         heard_by=sc.heard_by(agent_id),
         options=sc.controller.safe.model_dump() if law == "safe" else {},
+        robot=sc.robot_of(agent_id),
     )
 
 

@@ -17,6 +17,7 @@ import msgspec
 from agent.lbf import PaperParams
 from agent.params import paper_params
 from fleet.core.errors import BadInputError
+from fleet.core.robots import Robot
 
 if TYPE_CHECKING:
     from fleet.core.config import Scenario
@@ -58,6 +59,8 @@ class AgentPlan(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     law: str = "paper"
     #: skewed clocks (Scenario.clocks): this agent's and its neighbours' (offset, drift_ppm)
     clocks: dict[int, tuple[float, float]] = {}
+    #: the robot that carries out the commands (fleet/core/robots.py)
+    robot: Robot = msgspec.field(default_factory=Robot)
 
 
 def plan_for(sc: Scenario, agent_id: int) -> AgentPlan:
@@ -95,6 +98,7 @@ def plan_for(sc: Scenario, agent_id: int) -> AgentPlan:
         freezes=freezes,
         law=law_name(sc, agent_id)[0],
         clocks=sc.clocks(agent_id),
+        robot=sc.robot_of(agent_id),
     )
 
 

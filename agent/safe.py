@@ -227,6 +227,7 @@ class SafeLaw:
 
     def __init__(self, spec: LawSpec) -> None:
         self.opt = SafeOptions.of(spec.options)
+        self.robot = spec.robot
         p = spec.params
         self.paper = PaperLaw(p)
         self.dt = spec.dt
@@ -451,6 +452,10 @@ class SafeLaw:
                 else:
                     u = self.k * math.cos(err)
             omega = -self.lam * err
+        # what the robot can do (fleet/core/robots.py), before the clamp: the clamp then
+        # checks the step the robot will take (a lower speed at the same omega keeps every
+        # wheel within a limit it was within), and the world's saturation changes nothing
+        u, omega = self.robot.actuate(u, omega)
         if o.clamp:
             if u >= 0.0:
                 limit = self.limit(x, y, theta, omega, neighbours)

@@ -18,44 +18,20 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from fleet.core.config import RobotConfig, Scenario
+from fleet.core.config import Scenario
+from fleet.core.robots import Robot, diff_drive
 
-
-def diff_drive(
-    u: float, omega: float, wheel_radius: float, axle_length: float, wheel_speed_max: float
-) -> tuple[float, float]:
-    """What a differential-drive robot does with (u, omega): its (u', omega'), wheel speeds
-    saturated together at ``wheel_speed_max`` (the curvature kept)."""
-    half = 0.5 * axle_length * omega
-    right = (u + half) / wheel_radius
-    left = (u - half) / wheel_radius
-    top = max(abs(right), abs(left))
-    if top > wheel_speed_max:
-        scale = wheel_speed_max / top
-        right *= scale
-        left *= scale
-    return (
-        0.5 * wheel_radius * (right + left),
-        wheel_radius * (right - left) / axle_length,
-    )
+__all__ = ["Actuators", "diff_drive"]
 
 
 class Actuators:
     """Each agent's robot, in layout order; :meth:`apply` maps the commands of a step."""
 
     def __init__(self, sc: Scenario) -> None:
-        self.robots: list[RobotConfig] = [sc.robot_of(i) for i in sc.ids]
+        self.robots: list[Robot] = [sc.robot_of(i) for i in sc.ids]
         #: every agent a unicycle: the commands go through as they are
         self.identity = all(r.model == "unicycle" for r in self.robots)
 
     def apply(self, commands: Sequence[Sequence[float]]) -> list[tuple[float, float]]:
         """Each agent's (u, omega) as its robot carries it out."""
-        out: list[tuple[float, float]] = []
-        for cmd, r in zip(commands, self.robots, strict=True):
-            if r.model == "diff_drive":
-                out.append(
-                    diff_drive(cmd[0], cmd[1], r.wheel_radius, r.axle_length, r.wheel_speed_max)
-                )
-            else:
-                out.append((cmd[0], cmd[1]))
-        return out
+        return [r.actuate(c[0], c[1]) for c, r in zip(commands, self.robots, strict=True)]

@@ -29,6 +29,7 @@ from pydantic import (
 )
 
 from fleet.core.errors import BadInputError, ConfigError, InfeasibleScenarioError
+from fleet.core.robots import Robot
 
 Point = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]
 PosFloat = Annotated[FiniteFloat, Field(gt=0)]
@@ -386,11 +387,11 @@ class Scenario(_Section):
     faults: list[FaultConfig] = Field(default_factory=list)
     record: RecordConfig = Field(default_factory=RecordConfig)
 
-    def robot_of(self, agent_id: int) -> RobotConfig:
+    def robot_of(self, agent_id: int) -> Robot:
         """Agent ``agent_id``'s robot: its own keys over ``[robot]``'s."""
         a = self.agent(agent_id)
         base = self.robot
-        return RobotConfig(
+        return Robot(
             model=a.model if a.model is not None else base.model,
             wheel_radius=a.wheel_radius if a.wheel_radius is not None else base.wheel_radius,
             axle_length=a.axle_length if a.axle_length is not None else base.axle_length,

@@ -21,6 +21,7 @@ from agent.safe import (
     pair_limit,
     static_limit,
 )
+from fleet.core.robots import Robot
 from world.kinematics import step_pose
 
 coord = st.floats(-5.0, 5.0, allow_nan=False)
@@ -161,20 +162,61 @@ def test_the_whole_law_keeps_every_constraint_its_proof_covers(
     """Two safe agents that hear each other, an obstacle and the disc O: after one step of
     each agent's whole law (escape and stall included), every constraint with c_k > 0 keeps
     c_{k+1} >= (1 - gamma) c_k."""
+    _whole_law_step(Robot(), x1, y1, t1, x2, y2, t2, gx1, gy1, gx2, gy2)
+
+
+@settings(max_examples=300, deadline=None)
+@given(coord, coord, angle, coord, coord, angle, coord, coord, coord, coord)
+def test_on_saturated_wheels_the_whole_law_keeps_every_constraint_too(
+    x1: float,
+    y1: float,
+    t1: float,
+    x2: float,
+    y2: float,
+    t2: float,
+    gx1: float,
+    gy1: float,
+    gx2: float,
+    gy2: float,
+) -> None:
+    """The same two agents as differential-drive GRITSbots (0.2 m/s at most, with a wheel
+    limit that the paper's command exceeds): the law saturates its command before it clamps,
+    so its command is one the wheels carry out as it is, and the world's step (the robot's
+    own saturation, then the arc) keeps every constraint the proof covers."""
+    _whole_law_step(Robot("diff_drive"), x1, y1, t1, x2, y2, t2, gx1, gy1, gx2, gy2)
+
+
+def _whole_law_step(
+    robot: Robot,
+    x1: float,
+    y1: float,
+    t1: float,
+    x2: float,
+    y2: float,
+    t2: float,
+    gx1: float,
+    gy1: float,
+    gx2: float,
+    gy2: float,
+) -> None:
     region = (0.0, 0.0, 8.0 - 0.2, -1.0)
     obstacle = (1.0, -1.0, 0.4, 1.0)
     static = (region, obstacle)
     dt, gamma = 0.01, SafeOptions().gamma
 
     def law(i: int, j: int, goal: tuple[float, float]) -> SafeLaw:
-        spec = LawSpec(i, (j,), dt, params(goal, static, {j: 0.2}), heard_by=(j,))
+        spec = LawSpec(i, (j,), dt, params(goal, static, {j: 0.2}), heard_by=(j,), robot=robot)
         return SafeLaw(spec)
 
     a, b = law(1, 2, (gx1, gy1)), law(2, 1, (gx2, gy2))
     ca = a.step(0.0, x1, y1, t1, [Neighbour(2, x2, y2, 0.0)])
     cb = b.step(0.0, x2, y2, t2, [Neighbour(1, x1, y1, 0.0)])
-    n1 = step_pose(x1, y1, t1, ca.u, ca.omega, dt)
-    n2 = step_pose(x2, y2, t2, cb.u, cb.omega, dt)
+    done = [robot.actuate(c.u, c.omega) for c in (ca, cb)]  # what the world carries out
+    for c, (u, omega) in zip((ca, cb), done, strict=True):
+        assert u == pytest.approx(c.u, rel=1e-12, abs=1e-15)
+        assert omega == pytest.approx(c.omega, rel=1e-12, abs=1e-15)
+    n1 = step_pose(x1, y1, t1, done[0][0], done[0][1], dt)
+    n2 = step_pose(x2, y2, t2, done[1][0], done[1][1], dt)
     pairs = [((x1, y1), n1, (x2, y2), n2, 0.4)]
     for (px, py), new in (((x1, y1), n1), ((x2, y2), n2)):
         c0 = c_out(px, py, 1.0, -1.0, 0.4)
