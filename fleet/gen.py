@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
 from pydantic import (
@@ -61,7 +61,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
-from fleet.core.config import dumps_toml
+from fleet.core.config import RobotModel, dumps_toml
 from fleet.core.errors import BadInputError
 
 #: the paper's values (configs/paper.toml): body radius of agents and obstacles, gains
@@ -110,6 +110,18 @@ def _hears_value(value: Any) -> Any:
     return value
 
 
+def _models_value(value: Any) -> Any:
+    if isinstance(value, str):
+        value = [m.strip() for m in value.split(",")]
+    if not isinstance(value, list | tuple) or not value:
+        raise _err(f"expected robot models, e.g. unicycle,diff_drive (got {value!r})")
+    known = get_args(RobotModel)
+    for m in value:
+        if m not in known:
+            raise _err(f"unknown robot model {m!r} (known: {', '.join(known)})")
+    return tuple(value)
+
+
 class GenSpec(BaseModel):
     """What ``fleet gen`` is asked for; the field names are the CLI's option names."""
 
@@ -128,6 +140,8 @@ class GenSpec(BaseModel):
     leader: bool = True
     #: the seed of every random draw
     seed: int = 0
+    #: each agent's robot, drawn uniformly from these (world/robots.py); one: every agent's
+    models: Annotated[tuple[str, ...], BeforeValidator(_models_value)] = ("unicycle",)
 
     @field_validator("agents")
     @classmethod
@@ -282,6 +296,8 @@ def run_name(spec: GenSpec) -> str:
         parts.append(spec.pick)
     if not spec.leader:
         parts.append("noleader")
+    if spec.models != ("unicycle",):
+        parts.append("+".join(spec.models))
     parts.append(f"s{spec.seed}")
     return "-".join(parts)
 
@@ -289,9 +305,10 @@ def run_name(spec: GenSpec) -> str:
 def command_for(spec: GenSpec) -> str:
     """The ``fleet gen`` command line (without ``--out``) that makes ``spec``."""
     pick = f"--pick {spec.pick} " if spec.pick != "random" else ""
+    models = f" --models {','.join(spec.models)}" if spec.models != ("unicycle",) else ""
     return (
         f"fleet gen --agents {spec.agents} --obstacles {spec.obstacles} --hears {spec.hears} "
-        f"{pick}{'--leader' if spec.leader else '--no-leader'} --seed {spec.seed}"
+        f"{pick}{'--leader' if spec.leader else '--no-leader'} --seed {spec.seed}{models}"
     )
 
 
@@ -413,6 +430,13 @@ def generate(spec: GenSpec) -> dict[str, Any]:
     }
     if centres:
         doc["obstacles"] = [{"center": c, "radius": OBSTACLE_RADIUS} for c in centres]
+    if len(set(spec.models)) > 1:
+        # a stream of its own: the rest of the scenario is the one-model scenario's
+        pick = np.random.default_rng([spec.seed, 1]).integers(0, len(spec.models), size=n)
+        for a, m in zip(agents, pick.tolist(), strict=True):
+            a["model"] = spec.models[m]
+    elif spec.models[0] != "unicycle":
+        doc["robot"] = {"model": spec.models[0]}
     doc["agents"] = agents
     doc["network"] = network_for(n)
     return doc

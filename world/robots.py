@@ -10,6 +10,12 @@ before :func:`world.kinematics.step_all` integrates the step exactly (the same a
   limit, as the Robotarium does: the robot keeps the commanded curvature ``omega / u`` (its
   path) and goes slower along it. It then moves as a unicycle with
   ``u' = r (w_r + w_l) / 2`` and ``omega' = r (w_r - w_l) / L``.
+* ``"bicycle"``: a car (the kinematic bicycle about its rear axle, ``wheelbase`` W). Its speed
+  is u within ``speed_max``; it steers its front wheel to the commanded curvature,
+  ``delta = atan(W omega / u)``, within ``steer_max`` (a turning radius of at least
+  ``W / tan(steer_max)``); and it turns at ``v tan(delta) / W``. It cannot turn on the spot.
+  For a constant (v, delta) over a step the exact solution is the same arc as the
+  unicycle's, so the same integrator steps it.
 
 The world and ``fleet sim`` both call :func:`actuate`, so both make the same floats.
 """

@@ -38,6 +38,13 @@ def add_parsers(sub: Subparsers) -> None:
         help="agent 1 is the leader and hears nobody (default: on)",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument(
+        "--models",
+        default="unicycle",
+        metavar="M1,M2,...",
+        help="each agent's robot, drawn from these: unicycle, diff_drive, bicycle "
+        "(default unicycle)",
+    )
     p.add_argument("--out", metavar="FILE.toml", required=True, help="scenario path to write")
     p.set_defaults(func=cmd_gen)
 
@@ -79,6 +86,7 @@ def cmd_gen(args: argparse.Namespace) -> int:
             "pick": args.pick,
             "leader": args.leader,
             "seed": args.seed,
+            "models": args.models,
         }
     )
     doc = generate(spec)

@@ -218,6 +218,11 @@ def _robot_words(sc: Scenario, agent_id: int) -> str:
     r = sc.robot_of(agent_id)
     if r.model == "unicycle":
         return ""
+    if r.model == "bicycle":
+        return (
+            f", a bicycle robot (wheelbase {r.wheelbase:g} m, steering at most {r.steer_max:g} "
+            f"rad, at most {r.speed_max:g} m/s)"
+        )
     return (
         f", a {r.model} robot (wheels r = {r.wheel_radius:g} m, {r.axle_length:g} m apart, "
         f"at most {r.wheel_speed_max:g} rad/s: {r.wheel_radius * r.wheel_speed_max:.3g} m/s)"

@@ -155,11 +155,15 @@ class AgentConfig(_Section):
     clock_offset: Annotated[FiniteFloat, Field(ge=-1e4, le=1e4)] = 0.0
     clock_drift_ppm: Annotated[FiniteFloat, Field(ge=-1e5, le=1e5)] = 0.0
     #: the robot (world/robots.py; each key left out is [robot]'s): "unicycle" (the paper's,
-    #: any speed and turn rate) or "diff_drive" (two wheels, each at most wheel_speed_max)
+    #: any speed and turn rate), "diff_drive" (two wheels, each at most wheel_speed_max) or
+    #: "bicycle" (a car: speed_max, steer_max over a wheelbase)
     model: RobotModel | None = None
     wheel_radius: PosFloat | None = None
     axle_length: PosFloat | None = None
     wheel_speed_max: PosFloat | None = None
+    wheelbase: PosFloat | None = None
+    steer_max: Annotated[FiniteFloat, Field(gt=0.0, lt=1.5707963267948966)] | None = None
+    speed_max: PosFloat | None = None
 
     def start_heading(self) -> float:
         """The configured heading, or the bearing of the goal when none is given."""
@@ -168,7 +172,18 @@ class AgentConfig(_Section):
         return math.atan2(self.goal[1] - self.start[1], self.goal[0] - self.start[0])
 
 
-RobotModel = Literal["unicycle", "diff_drive"]
+RobotModel = Literal["unicycle", "diff_drive", "bicycle"]
+
+
+#: a robot's parameters, in [robot] and each agent's table
+ROBOT_KEYS = (
+    "wheel_radius",
+    "axle_length",
+    "wheel_speed_max",
+    "wheelbase",
+    "steer_max",
+    "speed_max",
+)
 
 
 class RobotConfig(_Section):
@@ -182,6 +197,11 @@ class RobotConfig(_Section):
     axle_length: PosFloat = 0.105
     #: rad/s each wheel turns at most
     wheel_speed_max: PosFloat = 12.5
+    #: bicycle: m from the rear axle to the front (F1TENTH's), the most the front wheel
+    #: steers (rad, F1TENTH's 24 degrees), and the most speed (m/s)
+    wheelbase: PosFloat = 0.33
+    steer_max: Annotated[FiniteFloat, Field(gt=0.0, lt=1.5707963267948966)] = 0.42
+    speed_max: PosFloat = 1.0
 
 
 class SensingConfig(_Section):
@@ -391,13 +411,9 @@ class Scenario(_Section):
         """Agent ``agent_id``'s robot: its own keys over ``[robot]``'s."""
         a = self.agent(agent_id)
         base = self.robot
+        keys = ("model", *ROBOT_KEYS)
         return Robot(
-            model=a.model if a.model is not None else base.model,
-            wheel_radius=a.wheel_radius if a.wheel_radius is not None else base.wheel_radius,
-            axle_length=a.axle_length if a.axle_length is not None else base.axle_length,
-            wheel_speed_max=(
-                a.wheel_speed_max if a.wheel_speed_max is not None else base.wheel_speed_max
-            ),
+            **{k: getattr(a, k) if getattr(a, k) is not None else getattr(base, k) for k in keys}
         )
 
     @functools.cached_property

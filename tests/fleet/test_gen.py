@@ -353,3 +353,22 @@ def test_hears_half_picks_a_random_half_of_the_others(n: int) -> None:
     assert all(len(a.hears) == (n - 1) // 2 and a.id not in a.hears for a in followers)
     if n > 7:  # random picks, not the same half for everyone
         assert len({tuple(a.hears) for a in followers}) > 1
+
+
+def test_models_are_drawn_per_agent_on_a_stream_of_their_own() -> None:
+    """--models: each agent's robot from the list (all of them turn up in 30 agents); the
+    rest of the scenario is the one-model scenario's; one model goes in [robot]; the default
+    writes no model at all, as before."""
+    from fleet.core.config import parse_scenario
+    from fleet.gen import generate, parse_spec
+
+    base = generate(parse_spec({"agents": 30, "seed": 4}))
+    mixed = generate(parse_spec({"agents": 30, "seed": 4, "models": "unicycle,diff_drive,bicycle"}))
+    assert "robot" not in base and all("model" not in a for a in base["agents"])
+    models = [a.pop("model") for a in mixed["agents"]]
+    assert set(models) == {"unicycle", "diff_drive", "bicycle"}
+    assert mixed["agents"] == base["agents"]
+    sc = parse_scenario(generate(parse_spec({"agents": 30, "seed": 4, "models": "bicycle"})))
+    assert {sc.robot_of(i).model for i in sc.ids} == {"bicycle"}
+    with pytest.raises(BadInputError, match="--models: unknown robot model 'tank'"):
+        parse_spec({"agents": 3, "models": "unicycle,tank"})

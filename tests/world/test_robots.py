@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fleet.core.config import ConfigError, parse_scenario
+from fleet.core.robots import bicycle
 from world.kinematics import step_pose
 from world.model import WorldModel
 from world.robots import Actuators, diff_drive
@@ -104,3 +105,33 @@ def test_unicycles_change_nothing_and_an_unknown_model_is_refused() -> None:
     with pytest.raises(ConfigError) as err:
         parse_scenario(doc)
     assert err.value.problems[0][0] == "agents[1].model"
+
+
+W, STEER, VMAX = 0.33, 0.42, 1.0
+
+
+def test_a_car_keeps_the_commanded_curvature_within_its_steering_and_speed() -> None:
+    """Within its limits a car turns exactly as commanded; beyond them its speed is capped
+    and its steering angle stops at steer_max (a turning radius of W / tan(steer_max)); it
+    cannot turn on the spot."""
+    u, omega = 0.5, 0.4  # curvature 0.8: delta = atan(0.264), within 0.42
+    assert bicycle(u, omega, W, STEER, VMAX) == pytest.approx((u, omega), rel=1e-12)
+    v, w = bicycle(3.0, 2.4, W, STEER, VMAX)  # too fast, same curvature 0.8
+    assert (v, w) == pytest.approx((1.0, 0.8), rel=1e-12)
+    v, w = bicycle(0.5, 5.0, W, STEER, VMAX)  # curvature 10: steering saturates
+    assert v == 0.5 and w == pytest.approx(0.5 * math.tan(STEER) / W, rel=1e-12)
+    assert abs(v / w) == pytest.approx(W / math.tan(STEER))  # the tightest turn it has
+    assert bicycle(0.0, 3.0, W, STEER, VMAX) == (0.0, 0.0)
+    v, w = bicycle(-0.5, 0.4, W, STEER, VMAX)  # reversing, same curvature sign rule
+    assert (v, w) == pytest.approx((-0.5, 0.4), rel=1e-12)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(-3.0, 3.0, allow_nan=False), st.floats(-30.0, 30.0, allow_nan=False))
+def test_a_car_never_exceeds_its_limits(u: float, omega: float) -> None:
+    v, w = bicycle(u, omega, W, STEER, VMAX)
+    assert abs(v) <= VMAX
+    if abs(v) > 1e-12:  # (a subnormal speed loses the curvature's digits)
+        assert abs(math.atan(W * w / v)) <= STEER + 1e-12
+        if abs(math.atan(W * omega / u)) <= STEER and abs(u) <= VMAX:
+            assert (v, w) == pytest.approx((u, omega), rel=1e-9, abs=1e-12)
