@@ -66,6 +66,7 @@ import numpy as np
 
 from agent.law import LawSpec, Neighbour
 from fleet.core.control import Command
+from fleet.core.robots import ROBOT_MODELS
 
 #: l, the distance (m) of the steered point ahead of the agent's centre (Robotarium's
 #: default projection distance); every barrier distance is inflated by it
@@ -148,6 +149,9 @@ def project(
 class CbfQpLaw:
     """The CBF-QP baseline (see the module's docstring); ``projection`` and ``gain`` may be
     overridden by a subclass."""
+
+    #: the robots it drives (its commands saturated by each robot's own limits)
+    MODELS = ROBOT_MODELS
 
     projection: float = PROJECTION
     gain: float = GAIN

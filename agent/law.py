@@ -156,6 +156,12 @@ def law_class(law: str) -> type[Any]:
     return cls
 
 
+def law_models(law: str) -> tuple[str, ...]:
+    """The robot models the law ``law`` drives: its class's ``MODELS`` (a law that declares
+    none drives the paper's unicycle only). Raises :class:`LawError` as :func:`law_class`."""
+    return tuple(getattr(law_class(law), "MODELS", ("unicycle",)))
+
+
 def load_law(law: str, spec: LawSpec) -> Law:
     """The law ``law`` names, built for the agent ``spec`` describes: the one loader.
     Raises :class:`LawError` saying why it cannot be used."""

@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 from agent.dual import Dual, dlog
 from fleet.core.control import Command
 from fleet.core.geometry import Circle
+from fleet.core.robots import ROBOT_MODELS
 
 if TYPE_CHECKING:
     from agent.law import Neighbour
@@ -520,6 +521,9 @@ class PaperLaw:
     the same floats from the same inputs. A law (:class:`agent.law.Law`), built from the
     spec's ``params`` (:func:`agent.law.load_law`).
     """
+
+    #: the robots it drives (fleet/core/robots.py): any, as a unicycle (a car it cannot park)
+    MODELS = ROBOT_MODELS
 
     params: PaperParams
     _phi_prev: float | None = None

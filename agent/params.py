@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from agent.law import LawError, LawRunner, LawSpec
+from agent.law import LawError, LawRunner, LawSpec, law_models
 from agent.lbf import PaperParams
 from fleet.core.geometry import Circle
 
@@ -61,6 +61,18 @@ def law_runner(sc: Scenario, agent_id: int) -> LawRunner:
 
     law, where = law_name(sc, agent_id)
     try:
+        models = law_models(law)
+        model = sc.robot_of(agent_id).model
+        if model not in models:
+            n = sc.ids.index(agent_id)
+            raise ConfigError(
+                [
+                    (
+                        f"agents[{n}].model",
+                        f"{model!r}: law {law!r} ({where}) drives {', '.join(models)}, not {model}",
+                    )
+                ]
+            )
         return LawRunner(law, law_spec(sc, agent_id))
     except LawError as err:
         raise ConfigError([(where, f"{law!r}: {err}")]) from None

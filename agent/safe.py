@@ -225,6 +225,9 @@ def _wrap(a: float) -> float:
 class SafeLaw:
     """The paper's law, then escape, stall recovery and the clamp (module docstring)."""
 
+    #: the robots its clamp's proof covers: those that can slow at the same turn rate
+    MODELS = ("unicycle", "diff_drive")
+
     def __init__(self, spec: LawSpec) -> None:
         self.opt = SafeOptions.of(spec.options)
         self.robot = spec.robot

@@ -7,6 +7,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+#: every robot model there is (fleet.core.config.RobotModel)
+ROBOT_MODELS = ("unicycle", "diff_drive", "bicycle")
+
 
 @dataclass(frozen=True)
 class Robot:

@@ -135,3 +135,24 @@ def test_a_car_never_exceeds_its_limits(u: float, omega: float) -> None:
         assert abs(math.atan(W * w / v)) <= STEER + 1e-12
         if abs(math.atan(W * omega / u)) <= STEER and abs(u) <= VMAX:
             assert (v, w) == pytest.approx((u, omega), rel=1e-9, abs=1e-12)
+
+
+def test_each_law_declares_the_robots_it_drives_and_refuses_the_others() -> None:
+    """The paper's law and cbf_qp drive every model; safe only those its clamp's proof covers;
+    a law given a robot it does not drive is a config error naming agents[n].model."""
+    from agent.law import law_models
+    from agent.params import check_laws
+    from fleet.core.robots import ROBOT_MODELS
+
+    assert law_models("paper") == law_models("cbf_qp") == ROBOT_MODELS
+    assert law_models("safe") == ("unicycle", "diff_drive")
+    doc = tomllib.loads(PAPER.read_text(encoding="utf-8"))
+    doc["agents"][2]["model"] = "bicycle"
+    check_laws(parse_scenario(doc))  # the paper's law: fine
+    doc["controller"]["law"] = "safe"
+    with pytest.raises(ConfigError) as err:
+        check_laws(parse_scenario(doc))
+    (field, words), *_ = err.value.problems
+    assert field == "agents[2].model" and "law 'safe' (controller.law) drives" in words
+    doc["agents"][2]["model"] = "diff_drive"
+    check_laws(parse_scenario(doc))
