@@ -22,8 +22,9 @@ schema names, so that Foxglove draws them with no plug-in:
                                                   a NaN is null
 
 Entity ids: ``region`` (the disc O), ``obstacle/<m>``, ``goal/<i>``, ``robot/<i>`` (a disc of
-its radius, a heading arrow and a label; grey while stopped, faint grey and labelled
-``<i> (away)`` while out of touch, red while one of its c < 0),
+its radius, a heading arrow, a label and its body to scale (:func:`_body`); grey while
+stopped, faint grey and labelled ``<i> (away)`` while out of touch, red while one of its
+c < 0),
 ``trail/<i>`` (its last ``[record] trail`` seconds, in at most 50 segments) and ``links`` (a line
 for each pair of agents with a link in range: green when each agent of the pair that may hear
 the other used a position of it at most one step old, orange when one used an older one,
@@ -57,6 +58,7 @@ import numpy.typing as npt
 from foxglove import messages as fm
 
 from fleet.core.config import Scenario
+from fleet.core.robots import Robot
 from fleet.core.wire import Event, Layout, Step, sim_ns
 from fleet.record.proto import (
     Template,
@@ -135,6 +137,32 @@ def _rotation(theta: float) -> fm.Quaternion:
     """The quaternion of a heading ``theta`` about z (none for a non-finite one)."""
     half = 0.5 * theta if math.isfinite(theta) else 0.0
     return fm.Quaternion(x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
+
+
+def _body(robot: Robot, color: fm.Color) -> list[fm.CubePrimitive]:
+    """A robot's body beside its disc, to scale, in its own frame (x ahead): a diff-drive's two
+    wheels (each ``2 wheel_radius`` long, at ``axle_length / 2`` to each side), a car's chassis
+    (``wheelbase`` long from its rear axle, half as wide); none for the paper's unicycle."""
+    if robot.model == "diff_drive":
+        d, w = 2.0 * robot.wheel_radius, 0.25 * robot.wheel_radius
+        return [
+            fm.CubePrimitive(
+                pose=_pose(0.0, side * 0.5 * robot.axle_length),
+                size=fm.Vector3(x=d, y=w, z=d),
+                color=color,
+            )
+            for side in (1.0, -1.0)
+        ]
+    if robot.model == "bicycle":
+        length = robot.wheelbase
+        return [
+            fm.CubePrimitive(
+                pose=_pose(0.5 * length, 0.0),
+                size=fm.Vector3(x=length, y=0.5 * length, z=0.05 * length),
+                color=color,
+            )
+        ]
+    return []
 
 
 def _pose(x: float, y: float, theta: float = 0.0) -> fm.Pose:
@@ -490,6 +518,7 @@ class SceneBuilder:
         origin = _pose(0.0, 0.0)
         out = []
         me = str(self.ids[a])
+        body = _body(sc.robot_of(self.ids[a]), self._white)
         for color, label in (
             (self._colors[a], me),
             (self._grey, me),
@@ -510,6 +539,7 @@ class SceneBuilder:
                             color=color,
                         )
                     ],
+                    cubes=body,
                     arrows=[
                         fm.ArrowPrimitive(
                             pose=origin,

@@ -552,3 +552,22 @@ def test_a_link_pair_is_fresh_stale_or_missing_as_the_worse_of_its_two_links() -
     assert as_set(fresh) == {(0, 1), (0, 2), (0, 3), (1, 3)}
     assert as_set(stale) == {(1, 2)}
     assert as_set(missing) == {(2, 3)}
+
+
+def test_each_robot_model_is_drawn_to_scale(tmp_path: Path) -> None:
+    """configs/mixed.toml: the GRITSbots carry two wheels 0.032 m long, 0.105 m apart; the car
+    a 0.33 m chassis ahead of its rear axle; the unicycle its disc alone (decoded from the
+    record with its stored schema)."""
+    cfg = tmp_path / "mixed.toml"
+    text = (Path(__file__).resolve().parents[3] / "configs" / "mixed.toml").read_text()
+    cfg.write_text(text.replace("horizon = 60.0", "horizon = 0.5"), encoding="utf-8")
+    v = _view(_sim(cfg, tmp_path / "mixed.mcap"))
+    _, scene = v.decoded[TOPIC_SCENE][0]
+    robots = {e.id: e for e in scene.entities if e.id.startswith("robot/")}
+    assert not robots["robot/1"].cubes
+    for i in (2, 4):
+        cubes = robots[f"robot/{i}"].cubes
+        assert sorted(c.pose.position.y for c in cubes) == pytest.approx([-0.0525, 0.0525])
+        assert all(c.size.x == pytest.approx(0.032) for c in cubes)
+    (chassis,) = robots["robot/3"].cubes
+    assert chassis.size.x == pytest.approx(0.33) and chassis.pose.position.x == pytest.approx(0.165)
