@@ -191,17 +191,17 @@ class RobotConfig(_Section):
     The wheel values are the Robotarium GRITSbot's (0.2 m/s at most)."""
 
     model: RobotModel = "unicycle"
-    #: m
-    wheel_radius: PosFloat = 0.016
+    #: m (the defaults are fleet.core.robots.Robot's)
+    wheel_radius: PosFloat = Robot.wheel_radius
     #: m, between the wheels
-    axle_length: PosFloat = 0.105
+    axle_length: PosFloat = Robot.axle_length
     #: rad/s each wheel turns at most
-    wheel_speed_max: PosFloat = 12.5
+    wheel_speed_max: PosFloat = Robot.wheel_speed_max
     #: bicycle: m from the rear axle to the front (F1TENTH's), the most the front wheel
     #: steers (rad, F1TENTH's 24 degrees), and the most speed (m/s)
-    wheelbase: PosFloat = 0.33
-    steer_max: Annotated[FiniteFloat, Field(gt=0.0, lt=1.5707963267948966)] = 0.42
-    speed_max: PosFloat = 1.0
+    wheelbase: PosFloat = Robot.wheelbase
+    steer_max: Annotated[FiniteFloat, Field(gt=0.0, lt=1.5707963267948966)] = Robot.steer_max
+    speed_max: PosFloat = Robot.speed_max
 
 
 class SensingConfig(_Section):
