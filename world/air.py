@@ -141,24 +141,31 @@ class Air:
                 dropped.append(a)
             p = positions[a]
             q.append((ready, k, p[0], p[1]))
-        xy = np.array([(p[0], p[1]) for p in positions], dtype=np.float64).reshape(-1, 2)
-        dx = xy[:, 0][:, None] - xy[:, 0][None, :]
-        dy = xy[:, 1][:, None] - xy[:, 1][None, :]
-        near = dx * dx + dy * dy < self._range2
-        np.fill_diagonal(near, True)  # half duplex: a radio sending hears nothing else
-        if self.mac == "csma":
+        # who is in range of whom: only a shared air ("aloha", "csma") asks
+        near = self._near(positions) if contended else None
+        if near is not None and self.mac == "csma":
             self._listen(t1, live, near)
         else:
             self._send_when_ready(t1, live)
         settled = sorted(
             (tx for tx in self._air if not tx.settled and tx.end <= t1), key=lambda tx: tx.end
         )
-        hit = self._collisions(settled, near) if contended else None
+        hit = None if near is None else self._collisions(settled, near)
         for tx in settled:
             tx.settled = True
         horizon = t1 - self._tau_max
         self._air = [tx for tx in self._air if not (tx.settled and tx.end <= horizon)]
         return settled, hit, dropped
+
+    def _near(self, positions: Sequence[Sequence[float]]) -> np.ndarray:
+        """Who is in range of whom at these positions (only the contended macs need it), each
+        radio of itself too: half duplex, a radio sending hears nothing else."""
+        xy = np.array([(p[0], p[1]) for p in positions], dtype=np.float64).reshape(-1, 2)
+        dx = xy[:, 0][:, None] - xy[:, 0][None, :]
+        dy = xy[:, 1][:, None] - xy[:, 1][None, :]
+        near = dx * dx + dy * dy < self._range2
+        np.fill_diagonal(near, True)
+        return near
 
     def _put(self, a: int, start: float) -> None:
         _ready, k, x, y = self._queue[a].popleft()
