@@ -743,6 +743,8 @@ def make_launch(
     sc = load_scenario(config)
     for wmsg in scenario_warnings(sc):
         print(f"fleet: warning: {wmsg}", file=sys.stderr)
+    clock = clock or sc.network.clock
+    sc.require_realtime(clock, f"a {clock} fleet up")  # a real robot in the loop
     rid = check_run_id(run_id) if run_id else f"{sc.run.name}-{secrets.token_hex(4)}"
     out_path = Path(out) if out else default_record_path(sc.run.name)
     make_parent(out_path)
@@ -766,7 +768,7 @@ def make_launch(
         config_path=Path(config),
         out=out_path,
         run_id=rid,
-        clock=clock or sc.network.clock,
+        clock=clock,
         port=port or free_tcp_port(),
         log_dir=log_dir,
         keep_logs=bool(logs),

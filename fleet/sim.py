@@ -38,6 +38,7 @@ def run_sim(
     progress: Callable[[int, int], None] | None = None,
 ) -> SimResult:
     """Run ``sc`` to its horizon (or until every agent is within tolerance of its goal)."""
+    sc.require_realtime("sim", "fleet sim")
     world = WorldModel(sc)
     ids = sc.ids
     laws = [law_runner(sc, i) for i in ids]
@@ -176,6 +177,7 @@ def choose_engine(sc: Scenario, engine: str = "auto") -> str:
     (the run needs it), and a numba that is there but cannot be imported counts as none."""
     if engine not in ENGINES:
         raise BadInputError(f"--engine: expected one of {', '.join(ENGINES)}, got {engine!r}")
+    sc.require_realtime("sim", "fleet sim")  # a real robot in the loop: exit 2
     if engine == "scalar":
         return "scalar"
     found = numba_found()

@@ -41,6 +41,9 @@ class WorldModel:
         self.actuators = Actuators(sc)
         self._counts = self.radio.counts()
         index = {a: n for n, a in enumerate(self.ids)}
+        #: the places of the external robots (``external = true``): their poses are placed
+        #: from outside (:meth:`place`), never integrated
+        self.external = [index[i] for i in sc.external]
         # for each agent (config order): its links as (link number, id heard, its index), in
         # link order (the order RangeFilter.audible lists them)
         self._hearing: list[tuple[int, list[tuple[int, int, int]]]] = [
@@ -112,5 +115,12 @@ class WorldModel:
         """Apply one command per agent (in config order) for one step: ``(u, omega, ...)``."""
         if not self.actuators.identity:
             commands = self.actuators.apply(commands)
-        self.poses = step_all(self.poses, commands, self.dt)
+        poses = step_all(self.poses, commands, self.dt)
+        for n in self.external:  # a real robot moves by itself
+            poses[n] = self.poses[n]
+        self.poses = poses
         self.step += 1
+
+    def place(self, agent_id: int, pose: Pose) -> None:
+        """Put an external robot where its own pose says it is."""
+        self.poses[self.ids.index(agent_id)] = pose

@@ -19,6 +19,11 @@ there, so that the run goes on as if nothing had happened. One that is not back 
 ``fleet up`` saw end (:class:`~fleet.core.wire.Exited`), or that is killed on purpose, is lost
 for good.
 
+An external robot (``external = true``, real time only) is not integrated: each step it is
+where its newest :class:`~fleet.core.wire.Pose` on ``agent/<i>/pose`` says. One whose pose is
+older than ``[network] pose_timeout`` is *held* (stopped, its radio off) until its poses come
+again; one held for ``rejoin_timeout`` is lost for good.
+
 The end of a run is a handshake: the world publishes :class:`~fleet.core.wire.Done` and keeps
 its session open until the supervisor confirms, with :class:`~fleet.core.wire.Ack`, that every
 step up to the last is in the record, or until ``[network] end_timeout``. A missing
@@ -51,6 +56,7 @@ from fleet.core.wire import (
     FaultReq,
     Keys,
     Obs,
+    Pose,
     State,
     encode,
 )
@@ -92,6 +98,7 @@ CMD: Codec[Cmd] = Codec(Cmd)
 ACK: Codec[Ack] = Codec(Ack)
 FAULT_ACK: Codec[FaultAck] = Codec(FaultAck)
 EXITED: Codec[Exited] = Codec(Exited)
+POSE: Codec[Pose] = Codec(Pose)
 
 
 @dataclass(frozen=True, slots=True)
@@ -223,6 +230,11 @@ class WorldNode(RoleNode):
         self.collector = _Collector(
             self._cmd_keys, self.inbox, None if self.origin is None else self.genuine
         )
+        #: external robots (``external = true``): their pose keys, their newest pose (with
+        #: when it came, time.monotonic) and those held since (their pose stopped coming)
+        self._pose_keys = {keys.pose(i): i for i in sc.external}
+        self._poses: dict[int, tuple[float, Pose]] = {}
+        self.held: dict[int, float] = {}
         self.k = -1  # the last step whose ground truth (world/state) was published
         self.slow_puts = 0  # puts held longer than SLOW_PUT_S
         self.ended = False  # the run is over (agents leaving now is no news)
@@ -259,6 +271,9 @@ class WorldNode(RoleNode):
                 self.acked = ack.k
                 self.ack_missing = list(ack.missing)
             return None
+        if ev.key in self._pose_keys:
+            self._pose_in(self._pose_keys[ev.key], ev)
+            return None
         if ev.key == self.keys.fault_ack:
             fa = self.decode(ev.payload, FAULT_ACK)
             if fa is not None:
@@ -272,6 +287,58 @@ class WorldNode(RoleNode):
             self.malformed += 1
             return None
         return c
+
+    def _pose_in(self, i: int, ev: Sample) -> None:
+        """External robot i's pose came: kept if it is the newest (by the robot's stamp)."""
+        p = self.decode(ev.payload, POSE)
+        if p is None:
+            return
+        if p.id != i or not self.genuine(agent_role(i), ev.key, ev.payload, ev.attachment):
+            self.malformed += 1  # the key, not the payload, says who sent it
+            return
+        prev = self._poses.get(i)
+        if prev is None or p.stamp >= prev[1].stamp:
+            self._poses[i] = (time.monotonic(), p)
+
+    def _place_external(self, k: int) -> None:
+        """At the start of step k: put each external robot where its newest pose says; hold
+        one whose pose is older than ``[network] pose_timeout`` (stopped, its radio off), take
+        it back once its poses come again, and lose it after ``rejoin_timeout`` without."""
+        if not self._pose_keys:
+            return
+        net = self.sc.network
+        now = time.monotonic()
+        for i in self.sc.external:
+            if i in self.dead:
+                continue
+            got = self._poses.get(i)
+            if got is not None and now - got[0] <= net.pose_timeout:
+                p = got[1]
+                self.model.place(i, (p.x, p.y, p.theta))
+                since = self.held.pop(i, None)
+                if since is not None:
+                    self._rejoined.add(i)
+                    self.log.warning(
+                        "step %d: external robot %d's poses are back after %.2f s: driven again",
+                        k,
+                        i,
+                        now - since,
+                    )
+                continue
+            if i not in self.held:
+                self.held[i] = now
+                self.log.warning(
+                    "step %d: external robot %d sent no pose for %g s (network.pose_timeout): held",
+                    k,
+                    i,
+                    net.pose_timeout,
+                )
+            elif now - self.held[i] >= net.rejoin_timeout:
+                del self.held[i]
+                why = f"sent no pose within network.rejoin_timeout = {net.rejoin_timeout:g} s"
+                self._lose(i, why)
+                # its law's process is still there, waiting: it ends now, in order
+                self._send_obs(i, encode(End(k=k, reason=f"external robot {why}")))
 
     def _agent_token(self, i: int, up: bool) -> None:
         """Agent i's liveliness token came (``up``) or went."""
@@ -391,11 +458,13 @@ class WorldNode(RoleNode):
         while True:
             missing = want - self.alive
             sup_ok = self.supervisor_up or not self.expect_supervisor
-            if not missing and sup_ok:
+            no_pose = [i for i in self.sc.external if i not in self._poses]
+            if not missing and sup_ok and not no_pose:
                 return
             left = deadline - time.monotonic()
             if left <= 0:
                 what = [f"agent {i}" for i in sorted(missing)]
+                what += [f"external robot {i}'s pose on {self.keys.pose(i)}" for i in no_pose]
                 if not sup_ok:
                     what.append("the supervisor")
                 raise LaunchError(
@@ -425,6 +494,8 @@ class WorldNode(RoleNode):
             s.declare_subscriber(keys.ack, self.on_sample)
             s.declare_subscriber(keys.fault_ack, self.on_sample)
             s.declare_subscriber(keys.exited, self.on_sample)
+            for key in self._pose_keys:
+                s.declare_subscriber(key, self.on_sample)
             self._pub_fault = s.declare_publisher(keys.fault_req, congestion_control=block)
             self._pub_obs = pub_obs
             s.liveliness().declare_subscriber(keys.alive_all, self.on_alive, history=True)
@@ -553,7 +624,7 @@ class WorldNode(RoleNode):
 
     def _off(self) -> set[int]:
         """The agents whose radio is off: dead, frozen or out of touch."""
-        return self.dead | self.frozen | self.away.keys()
+        return self.dead | self.frozen | self.away.keys() | self.held.keys()
 
     def _publish_obs(self, k: int, t: float, pub_obs: dict[int, Any]) -> list[bool]:
         off = self._off()
@@ -669,6 +740,7 @@ class WorldNode(RoleNode):
                 self.collector.begin(k, self.alive - self.frozen)
             else:
                 self._roll_call(k)
+            self._place_external(k)
             up = self._publish_obs(k, t, pub_obs)
             if lockstep:
                 got = self._collect(k)
@@ -677,7 +749,10 @@ class WorldNode(RoleNode):
                 got = {
                     i: c
                     for i, c in latest.items()
-                    if i in self.alive and i not in self.frozen and k - c.k <= stale_steps
+                    if i in self.alive
+                    and i not in self.frozen
+                    and i not in self.held
+                    and k - c.k <= stale_steps
                 }
             cmds = [got[i].cmd if i in got else STOP for i in self.ids]
             wall = time.monotonic() - t_wall0
@@ -696,6 +771,7 @@ class WorldNode(RoleNode):
                 away=sorted(self.away),
                 dead=sorted(self.dead),
                 lost=sorted(self._lost_why.items()),
+                held=sorted(self.held),
                 air=self.model.air_fates(),
                 rtf=t / wall if wall > 0 else 0.0,
                 late=self.late + self.collector.late,
@@ -806,13 +882,15 @@ def world_runtime(agents: int) -> str:
 
 def main(args: argparse.Namespace) -> int:
     r = role_args(args, ROLE)
+    r.sc.require_realtime(r.clock, f"a {r.clock} world")  # a real robot in the loop
     # read when Zenoh starts its runtime, at the session's opening below; a ZENOH_RUNTIME of
     # the user's own is left as it is
     os.environ.setdefault("ZENOH_RUNTIME", world_runtime(len(r.sc.ids)))
     opts = r.opts
     if opts.secure is not None and opts.mode == "router":
         # the hub: it enforces the run's access control, generated from the scenario
-        opts = dataclasses.replace(opts, access_control=access_control(r.sc.ids, r.keys.run_id))
+        acl = access_control(r.sc.ids, r.keys.run_id, r.sc.external)
+        opts = dataclasses.replace(opts, access_control=acl)
     node = WorldNode(r.sc, r.keys, opts, r.clock, expect_supervisor=not args.no_supervisor)
     if opts.access_control is not None:
         node.log.info(

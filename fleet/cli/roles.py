@@ -1,5 +1,6 @@
 """The role commands, ``fleet world``, ``fleet agent`` and ``fleet supervisor``: each one
-process of a networked run (what ``fleet up`` starts, or one host of a multi-host run).
+process of a networked run (what ``fleet up`` starts, or one host of a multi-host run); and
+``fleet robot``, a stand-in for a real robot in the loop (world/standin.py).
 
 Each role's flags and body live with the role, in its node module, reached by a plain import
 when it is needed: a role process imports its own module only, so that an agent does not carry
@@ -35,6 +36,12 @@ def _agent() -> RoleModule:
     return agent.node
 
 
+def _robot() -> RoleModule:
+    import world.standin
+
+    return world.standin
+
+
 def _supervisor() -> RoleModule:
     import fleet.supervisor.node
 
@@ -52,6 +59,7 @@ ROLES = {
     "world": Role("run the world process alone (multi-host use)", _world),
     "agent": Role("run one agent process alone (multi-host use)", _agent),
     "supervisor": Role("run the recording supervisor alone (multi-host use)", _supervisor),
+    "robot": Role("a stand-in for a real robot in the loop (external = true)", _robot),
 }
 
 

@@ -214,7 +214,19 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _robot_words(sc: Scenario, agent_id: int) -> str:
-    """ ", a diff_drive robot (...)" for an agent that is not the paper's unicycle."""
+    """ ", a diff_drive robot (...)" for an agent that is not the paper's unicycle; and for
+    a real robot in the loop, where its pose comes from and when it can run."""
+    words = _model_words(sc, agent_id)
+    if sc.agent(agent_id).external:
+        words += (
+            f"; EXTERNAL: a real robot, its pose from agent/{agent_id}/pose (within "
+            f"network.pose_timeout = {sc.network.pose_timeout:g} s), its commands on "
+            f"agent/{agent_id}/cmd; real time only (fleet up --clock realtime)"
+        )
+    return words
+
+
+def _model_words(sc: Scenario, agent_id: int) -> str:
     r = sc.robot_of(agent_id)
     if r.model == "unicycle":
         return ""

@@ -164,6 +164,9 @@ class AgentConfig(_Section):
     wheelbase: PosFloat | None = None
     steer_max: Annotated[FiniteFloat, Field(gt=0.0, lt=1.5707963267948966)] | None = None
     speed_max: PosFloat | None = None
+    #: a real robot (or another simulator) in the loop: the world does not integrate it; its
+    #: pose comes from ``agent/<id>/pose`` (docs/hardware.md). Real time only
+    external: bool = False
 
     def start_heading(self) -> float:
         """The configured heading, or the bearing of the goal when none is given."""
@@ -371,6 +374,9 @@ class NetworkConfig(_Section):
     #: freeze past its lease, its host cut off) has to come back before it is lost for good;
     #: also how long an agent or the supervisor waits for a world that went
     rejoin_timeout: Annotated[FiniteFloat, Field(gt=0, le=86400)] = 10.0
+    #: s (wall): an external robot whose last pose is older than this is held (stopped, its
+    #: radio off) until its poses come again (``pose_lost``, ``pose_back``)
+    pose_timeout: Annotated[FiniteFloat, Field(gt=0, le=3600)] = 0.25
 
 
 class RecordConfig(_Section):
@@ -420,6 +426,28 @@ class Scenario(_Section):
     def unicycles(self) -> bool:
         """Is every agent the paper's unicycle?"""
         return all(self.robot_of(a.id).model == "unicycle" for a in self.agents)
+
+    @functools.cached_property
+    def external(self) -> tuple[int, ...]:
+        """The ids of the agents that are real robots in the loop (``external = true``)."""
+        return tuple(a.id for a in self.agents if a.external)
+
+    def require_realtime(self, clock: str, what: str) -> None:
+        """An external robot moves on the wall clock, so a run with one is a realtime
+        ``fleet up``: anything else (``fleet sim``, a sweep, lockstep) is refused, naming the
+        agent's field. ``what``: the command, for the message."""
+        if clock == "realtime" or not self.external:
+            return
+        n = self.index_of(self.external[0])
+        raise ConfigError(
+            [
+                (
+                    f"agents[{n}].external",
+                    f"agent {self.external[0]} is a real robot in the loop: it runs only in "
+                    f"real time (fleet up --clock realtime), not in {what}",
+                )
+            ]
+        )
 
     @functools.cached_property
     def skewed(self) -> bool:

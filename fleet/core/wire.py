@@ -16,6 +16,7 @@ Key expressions, all under ``fleet/<run-id>/`` (see :class:`Keys`):
                                             through this step, one message; or :class:`End`
   agent/<i>/cmd        agent i -> world     :class:`Cmd`: the command for step k
   agent/<i>/stats      agent i -> supervisor  :class:`Stats`, at its exit
+  agent/<i>/pose       robot i -> world     :class:`Pose`: an external robot's own pose
   world/state          world -> supervisor  :class:`State`: ground truth of step k
   world/done           world -> all         :class:`Done`: the run is over after step k
   world/fault          world -> launcher    :class:`FaultReq`: signal an agent's process now
@@ -82,6 +83,10 @@ class Keys:
 
     def cmd(self, i: int) -> str:
         return f"fleet/{self.run_id}/agent/{i}/cmd"
+
+    def pose(self, i: int) -> str:
+        """An external robot's pose (``external = true``): robot -> world."""
+        return f"fleet/{self.run_id}/agent/{i}/pose"
 
     @property
     def cmd_all(self) -> str:
@@ -223,6 +228,18 @@ class Cmd(Wire, tag="cmd", kw_only=True):
             raise ValueError(f"cmd: not finite ({self.cmd})")
 
 
+class Pose(Wire, tag="pose", kw_only=True):
+    """An external robot -> world, on ``agent/<id>/pose``: where the robot is, from its own
+    localisation (a motion-capture bridge, another simulator); ``stamp`` is its clock's time
+    (s) at the fix, so that the world keeps the newest of poses that arrive out of order."""
+
+    id: NonNeg
+    stamp: Finite
+    x: Finite
+    y: Finite
+    theta: Finite
+
+
 class Frame(Wire, kw_only=True):
     """Ground truth of one step: the poses at ``t`` and the commands applied from ``t`` on.
 
@@ -257,6 +274,9 @@ class State(Frame, tag="state", kw_only=True):
 
     dead: list[NonNeg] = []  # agents lost for good (killed, ended, or not back in time)
     lost: list[tuple[NonNeg, str]] = []  # (agent, why): lost for good at this step
+    #: external robots whose pose stopped coming ([network] pose_timeout): held (stopped,
+    #: their radio off) until their poses come again
+    held: list[NonNeg] = []
     #: the air on ([links] bitrate or ber): per link, in layout order, the index in
     #: AIR_FATES of what became of its last message; empty: the air is off
     air: bytes = b""
@@ -417,6 +437,7 @@ WireMessage = (
     | FaultReq
     | FaultAck
     | Exited
+    | Pose
 )
 
 # ---- record messages ------------------------------------------------------------------------

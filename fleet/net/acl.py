@@ -4,7 +4,9 @@ deny by default.
 
 * agent i may subscribe only to ``agent/<i>/obs`` (its pose and the positions its radio sends
   it), publish only ``agent/<i>/cmd`` and ``agent/<i>/stats``, declare only the liveliness
-  token ``alive/agent/<i>``, and watch only the world's and the supervisor's tokens;
+  token ``alive/agent/<i>``, and watch only the world's and the supervisor's tokens; an
+  external robot i (``external = true``), with agent i's credentials, may also publish
+  ``agent/<i>/pose`` and subscribe to its own ``agent/<i>/cmd``;
 * only the world may publish poses and positions (``agent/<i>/obs``), ``world/state``,
   ``world/done`` and ``world/fault``, and declare ``alive/world``;
 * only the supervisor may subscribe to everything (``fleet/<run>/**``); it publishes
@@ -43,9 +45,11 @@ def run_keys(run_id: str) -> Keys:
     return Keys(run_id if run_id == "*" else check_run_id(run_id))
 
 
-def role_permissions(ids: Sequence[int], run_id: str) -> Permissions:
+def role_permissions(ids: Sequence[int], run_id: str, external: Sequence[int] = ()) -> Permissions:
     """Each role's permissions (see :data:`Permissions`), every key expression taken from
-    :class:`~fleet.core.wire.Keys`. ``run_id`` ``"*"``: any run."""
+    :class:`~fleet.core.wire.Keys`. ``run_id`` ``"*"``: any run. ``external``: the agents
+    that are real robots: each may also publish its pose and hear its own commands (the
+    robot executes them), with its agent's credentials."""
     k = run_keys(run_id)
     everything = [k.all]
     alive_hub = [k.alive_world, k.alive_supervisor]
@@ -53,12 +57,24 @@ def role_permissions(ids: Sequence[int], run_id: str) -> Permissions:
         WORLD: {
             "ingress": {
                 "put": [*(k.obs(i) for i in ids), k.state, k.done, k.fault_req],
-                "declare_subscriber": [k.cmd_all, k.ack, k.fault_ack, k.exited],
+                "declare_subscriber": [
+                    k.cmd_all,
+                    k.ack,
+                    k.fault_ack,
+                    k.exited,
+                    *(k.pose(i) for i in external),
+                ],
                 "liveliness_token": [k.alive_world],
                 "declare_liveliness_subscriber": [k.alive_all],
             },
             "egress": {
-                "put": [*(k.cmd(i) for i in ids), k.ack, k.fault_ack, k.exited],
+                "put": [
+                    *(k.cmd(i) for i in ids),
+                    *(k.pose(i) for i in external),
+                    k.ack,
+                    k.fault_ack,
+                    k.exited,
+                ],
                 "declare_subscriber": everything,
                 "liveliness_token": [k.alive_all],
             },
@@ -90,15 +106,16 @@ def role_permissions(ids: Sequence[int], run_id: str) -> Permissions:
         },
     }
     for i in ids:
+        robot = i in external
         perms[agent_role(i)] = {
             "ingress": {
-                "put": [k.cmd(i), k.stats(i)],
-                "declare_subscriber": [k.obs(i)],
+                "put": [k.cmd(i), k.stats(i), *([k.pose(i)] if robot else [])],
+                "declare_subscriber": [k.obs(i), *([k.cmd(i)] if robot else [])],
                 "liveliness_token": [k.alive_agent(i)],
                 "declare_liveliness_subscriber": alive_hub,
             },
             "egress": {
-                "put": [k.obs(i)],
+                "put": [k.obs(i), *([k.cmd(i)] if robot else [])],
                 "declare_subscriber": everything,
                 "liveliness_token": alive_hub,
             },
@@ -106,14 +123,14 @@ def role_permissions(ids: Sequence[int], run_id: str) -> Permissions:
     return perms
 
 
-def access_control(ids: Sequence[int], run_id: str) -> dict[str, Any]:
+def access_control(ids: Sequence[int], run_id: str, external: Sequence[int] = ()) -> dict[str, Any]:
     """Zenoh's ``access_control`` section for a fleet with these agent ids and this run id:
     deny by default, and one subject (common name and user name both the role) and one policy
     per role, with the rules of :func:`role_permissions`."""
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
-    for role, flows in role_permissions(ids, run_id).items():
+    for role, flows in role_permissions(ids, run_id, external).items():
         subjects.append({"id": role, "cert_common_names": [role], "usernames": [role]})
         ids_of_role = []
         for flow, messages in flows.items():
@@ -148,7 +165,7 @@ def acl_text(sc: Scenario, run_id: str, source: str = "") -> str:
         f"{', '.join(map(str, sc.ids))}); deny by default",
         "// a role is named by its certificate's common name and its user name, both the role",
     ]
-    return "\n".join(head) + "\n" + render_acl(access_control(sc.ids, run_id))
+    return "\n".join(head) + "\n" + render_acl(access_control(sc.ids, run_id, sc.external))
 
 
 def render_acl(acl: Mapping[str, Any]) -> str:

@@ -513,11 +513,14 @@ class SceneBuilder:
 
     def _robot_variants(self, sc: Scenario, a: int) -> tuple[bytes, bytes, bytes, bytes]:
         """Robot ``a``'s entity in its own frame: own colour, grey (stopped), red (c < 0),
-        faint and labelled ``(away)`` (out of touch)."""
+        faint and labelled ``(away)`` (out of touch); a real robot's label says
+        ``(external)``."""
         r = self._radius[a]
         origin = _pose(0.0, 0.0)
         out = []
         me = str(self.ids[a])
+        if sc.agent(self.ids[a]).external:
+            me += " (external)"  # a real robot in the loop
         body = _body(sc.robot_of(self.ids[a]), self._white)
         for color, label in (
             (self._colors[a], me),

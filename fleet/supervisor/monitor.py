@@ -40,6 +40,8 @@ STEPS_MISSED = "steps_missed"
 FAULT = "fault"
 FAULT_END = "fault_end"
 CONTROLLER_ERROR = "controller_error"
+POSE_LOST = "pose_lost"
+POSE_BACK = "pose_back"
 #: from this many agents on, the pair checks use the spatial grid and numpy (the same floats)
 GRID_AGENTS = 32
 #: a link's state, as :class:`Monitor` keeps it per link in an int8 array
@@ -59,6 +61,8 @@ EVENT_KINDS = (
     FAULT_END,
     CONTROLLER_ERROR,
     STEPS_MISSED,
+    POSE_LOST,
+    POSE_BACK,
 )
 #: what a violation between agents was seen with (Event.data): each agent that may hear the
 #: other used a position of it at most one step old / one older / none at all; "unheard":
@@ -228,6 +232,7 @@ class Monitor:
         #: agents out of touch now, with the step and time their token went
         self._away: dict[int, tuple[int, float]] = {}
         self._rejoin_timeout = sc.network.rejoin_timeout
+        self._held: dict[int, tuple[int, float]] = {}  # external robots held: step, time
         #: this step's heard lists and ages, by agent id (None: as sent)
         self._received: Mapping[int, Sequence[int]] | None = None
         self._ages: Mapping[int, Sequence[int]] | None = None
@@ -365,13 +370,15 @@ class Monitor:
         away: Sequence[int] = (),
         lost: Mapping[int, str] | None = None,
         air: bytes | None = None,
+        held: Sequence[int] = (),
     ) -> StepCheck:
         """Check one step. ``received``: what each agent reports it heard (None: as sent), and
         ``age_steps`` the age of each of those positions, in steps; ``stopped``: agents with
         no command this step; ``dead``: agents whose process is gone for good (``lost``: why,
         in the world's words, for those lost at this step); ``away``: agents out of touch
         (their liveliness token went), which may come back; ``air``: per link, what the air
-        did to its last message (``State.air``), for the words of a silent link.
+        did to its last message (``State.air``), for the words of a silent link; ``held``:
+        external robots whose pose stopped coming (``State.held``).
 
         ``positions[n]`` starts with the x and y of agent ``ids[n]`` (a pose will do)."""
         events: list[Event] = []
@@ -384,6 +391,8 @@ class Monitor:
             self._fault_events(step, t, events)
         if stopped or dead or away or self._stopped_prev or self._away:
             self._processes(step, t, stopped, dead, events, away, lost or {})
+        if held or self._held:
+            self._poses(step, t, held, dead, events)
         for i, why in errors:
             detail = f"agent {i}'s control law raised: {why}; it is stopped for good"
             self.emit(
@@ -598,6 +607,9 @@ class Monitor:
         out = [a for a in (i, j) if a in self._away]
         if out:
             return "away", f"agent {out[0]} is out of touch"
+        out = [a for a in (i, j) if a in self._held]
+        if out:
+            return "held", f"external robot {out[0]} sent no pose (held)"
         fate = self._air_fate(n)
         if fate:
             return fate, self._air_words(fate, j)
@@ -787,6 +799,33 @@ class Monitor:
                     f"agent {i}'s process disappeared (liveliness token gone): stopped for good"
                 )
             self.emit(Event(step=step, t=t, kind=AGENT_LOST, agents=[i], detail=detail), events)
+
+    def _poses(
+        self, step: int, t: float, held: Sequence[int], dead: Sequence[int], events: list[Event]
+    ) -> None:
+        """pose_lost for an external robot newly held, pose_back for one no longer held (and
+        not lost for good: that is its agent_lost)."""
+        now = set(held)
+        for i in sorted(now - self._held.keys()):
+            self._held[i] = (step, t)
+            detail = (
+                f"external robot {i} sent no pose for network.pose_timeout = "
+                f"{self.sc.network.pose_timeout:g} s: held (stopped, its radio off)"
+            )
+            self.emit(Event(step=step, t=t, kind=POSE_LOST, agents=[i], detail=detail), events)
+        for i in sorted(self._held.keys() - now):
+            k0, t0 = self._held.pop(i)
+            if i in dead:
+                continue
+            n = step - k0
+            detail = (
+                f"external robot {i}'s poses are back: held from step {k0} (t = {t0:.3f} s), "
+                f"{n} step{'s' if n != 1 else ''}; driven again"
+            )
+            self.emit(
+                Event(step=step, t=t, kind=POSE_BACK, agents=[i], detail=detail, value=t - t0),
+                events,
+            )
 
     def steps_missed(self, first: int, last: int, at: int) -> Event:
         """The event of a gap in a networked record: steps ``first`` to ``last`` never came

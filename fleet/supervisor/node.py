@@ -273,6 +273,7 @@ class Supervisor(RoleNode):
             away=m.away,
             lost=dict(m.lost),
             air=m.air or None,
+            held=m.held,
         )
         events = check.events if gap is None else [gap, *check.events]
         realtime = self.clock == "realtime" or bool(m.stopped)

@@ -289,6 +289,25 @@ def test_up_refuses_a_port_already_in_use(tmp_path: Path) -> None:
     assert_bad_input(res, "--port", str(port))
 
 
+def test_a_real_robot_in_the_loop_runs_in_real_time_only(tmp_path: Path) -> None:
+    hil = ROOT / "configs" / "hil.toml"
+    field = "agents[3].external: agent 4 is a real robot in the loop"
+    assert_bad_input(fleet("sim", hil, cwd=tmp_path), field, "not in fleet sim")
+    res = fleet("up", hil, "--clock", "lockstep", cwd=tmp_path)
+    assert_bad_input(res, field, "not in a lockstep fleet up")
+    res = fleet("world", hil, "--clock", "lockstep", cwd=tmp_path)
+    assert_bad_input(res, field, "not in a lockstep world")
+    res = fleet("check", hil, cwd=tmp_path)
+    assert res.returncode == 0 and "EXTERNAL: a real robot" in res.stdout
+    assert "real time only (fleet up --clock realtime)" in res.stdout
+    assert_bad_input(
+        fleet("robot", PAPER, "--id", "4", cwd=tmp_path), "agents[3].external is false"
+    )
+    res = fleet("robot", hil, "--id", "4", "--rate", "0", cwd=tmp_path)
+    assert_bad_input(res, "--rate", "got 0")
+    assert not (tmp_path / "runs").exists()
+
+
 # --- the role commands: one shared set of flags --------------------------------------
 
 #: each role command, with the flags it needs besides the shared ones
@@ -296,6 +315,7 @@ ROLES = {
     "world": ("world",),
     "agent": ("agent", "--id", "1"),
     "supervisor": ("supervisor", "--out", "sup.mcap"),
+    "robot": ("robot", "--id", "4"),
 }
 
 

@@ -21,7 +21,7 @@ from nodehelp import WAIT_S, client, hub, node_thread
 import world.node as world_node
 from fleet.core.config import Scenario, load_scenario, loads_scenario
 from fleet.core.control import STOP, Command
-from fleet.core.errors import LaunchError
+from fleet.core.errors import ConfigError, LaunchError
 from fleet.core.wire import (
     Ack,
     Cmd,
@@ -34,6 +34,7 @@ from fleet.core.wire import (
     LinkCount,
     Nbr,
     Obs,
+    Pose,
     State,
     decode,
     encode,
@@ -783,3 +784,82 @@ def test_a_put_held_past_the_limit_is_reported_with_its_key(
     assert w.slow_puts == 1
     (rec,) = [r for r in caplog.records if "held" in r.getMessage()]
     assert key in rec.getMessage() and "agent-2" in rec.getMessage()
+
+
+# ---- external robots (external = true) -----------------------------------------------------
+
+
+def external_world(**network: Any) -> WorldNode:
+    """BASE with agent 3 a real robot in the loop, in real time."""
+    base = BASE.format(dt=0.1, horizon=0.5).replace(
+        "hears = [1]\n", "hears = [1]\nexternal = true\n"
+    )
+    net = "\n".join(f"{k} = {json.dumps(v)}" for k, v in network.items())
+    sc = loads_scenario(f"{base}\n[network]\n{net}\n", feasible=False)
+    return world(sc, clock="realtime")
+
+
+def pose_sample(i: int, stamp: float, x: float, key_of: int | None = None) -> Sample:
+    data = encode(Pose(id=i, stamp=stamp, x=x, y=1.0, theta=0.5))
+    return sample(KEYS.pose(i if key_of is None else key_of), data)
+
+
+def test_an_external_robots_newest_pose_is_kept_and_a_wrong_one_is_malformed() -> None:
+    w = external_world()
+    assert w._handle(pose_sample(3, 10.0, 4.0)) is None
+    w._handle(pose_sample(3, 9.0, 5.0))  # older (by the robot's stamp): out of order, dropped
+    assert w._poses[3][1].x == 4.0 and w.malformed == 0
+    w._handle(pose_sample(3, 11.0, 6.0, key_of=1))  # agent 1 is no robot: not a pose key
+    w._handle(pose_sample(2, 12.0, 6.0, key_of=3))  # agent 2's pose on agent 3's key
+    w._handle(sample(KEYS.pose(3), b"junk"))
+    assert w._poses[3][1].x == 4.0 and w.malformed == 3
+    w._handle(pose_sample(3, 12.0, 7.0))
+    assert w._poses[3][1].x == 7.0
+
+
+def test_an_external_robot_is_placed_held_taken_back_and_lost_by_its_poses(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    w = external_world(pose_timeout=0.2, rejoin_timeout=5.0)
+    w.alive, w.running = {1, 2, 3}, True
+    n = w.index[3]
+    w._handle(pose_sample(3, 1.0, 4.0))
+    w._place_external(0)
+    assert w.model.poses[n] == (4.0, 1.0, 0.5) and w.held == {}
+    w.model.advance([command(1.0, 0.0)] * 3)  # the world never integrates it
+    assert w.model.poses[n] == (4.0, 1.0, 0.5) and w.model.poses[0] != (0.0, 0.0, 0.0)
+    w._poses[3] = (w._poses[3][0] - 0.3, w._poses[3][1])  # its pose is older than 0.2 s
+    with caplog.at_level(logging.WARNING, logger="world"):
+        w._place_external(1)
+    assert set(w.held) == {3} and 3 in w._off() and "external robot 3 sent no pose" in caplog.text
+    w._handle(pose_sample(3, 2.0, 5.0))
+    w._place_external(2)
+    assert w.held == {} and w._rejoined == {3} and w.model.poses[n] == (5.0, 1.0, 0.5)
+    w._poses[3] = (w._poses[3][0] - 0.3, w._poses[3][1])
+    w._place_external(3)
+    w.held[3] -= 5.0  # held for its rejoin_timeout
+    with publishing(w) as read:
+        w._place_external(4)
+        ((key, end),) = read(1)
+    assert w.dead == {3} and w.held == {} and 3 not in w.alive
+    assert key == KEYS.obs(3) and isinstance(end, End) and "sent no pose" in end.reason
+    assert w._lost_why == {3: "sent no pose within network.rejoin_timeout = 5 s"}
+
+
+def test_the_world_waits_for_an_external_robots_first_pose(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    w = external_world(ready_timeout=0.3)
+    w.alive, w.supervisor_up = {1, 2, 3}, True
+    with pytest.raises(LaunchError, match=r"external robot 3's pose on fleet/t-world/agent/3/pose"):
+        w._wait_ready()
+    w._handle(pose_sample(3, 1.0, 4.0))
+    w._wait_ready()  # returns at once
+
+
+def test_an_external_robot_runs_in_real_time_only() -> None:
+    w = external_world()
+    with pytest.raises(ConfigError) as err:
+        w.sc.require_realtime("lockstep", "a lockstep world")
+    assert err.value.problems[0][0] == "agents[2].external"
+    w.sc.require_realtime("realtime", "a realtime world")

@@ -46,6 +46,7 @@ from fleet.core.wire import (
     LinkCount,
     Nbr,
     Obs,
+    Pose,
     Progress,
     State,
     Stats,
@@ -76,6 +77,7 @@ WIRE_TYPES: tuple[type[msgspec.Struct], ...] = (
     FaultReq,
     FaultAck,
     Exited,
+    Pose,
 )
 SETTINGS = settings(derandomize=True, database=None, deadline=None, max_examples=200)
 
@@ -187,6 +189,8 @@ SAMPLES: list[msgspec.Struct] = [
     Ack(k=9, missing=[(0, 0), (3, U64)]),
     Exited(agent=0, code=-9),
     Exited(agent=U64, code=2**63 - 1),
+    Pose(id=4, stamp=1.7e9, x=-2.0, y=-4.0, theta=math.pi),
+    Pose(id=U64, stamp=-0.0, x=0.0, y=0.0, theta=0.0),
     Progress(k=0, steps=0, t=0.0, rtf=0.0, events={}),
     Progress(k=100, steps=1619, t=-0.0, rtf=math.inf, events={"goal_reached": 4, "": 0}),
     Event(step=0, t=0.0, kind="goal_reached", agents=[]),

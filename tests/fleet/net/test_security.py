@@ -217,6 +217,21 @@ def test_any_run_and_a_bad_run_id() -> None:
         access_control((1,), "bad/run")
 
 
+def test_an_external_robot_may_publish_its_pose_and_hear_its_commands() -> None:
+    perms = role_permissions((1, 2), RUN, external=(2,))
+    k = Keys(RUN)
+    robot, other = perms[agent_role(2)], perms[agent_role(1)]
+    assert robot["ingress"]["put"] == [k.cmd(2), k.stats(2), k.pose(2)]
+    assert robot["ingress"]["declare_subscriber"] == [k.obs(2), k.cmd(2)]
+    assert robot["egress"]["put"] == [k.obs(2), k.cmd(2)]
+    assert k.pose(1) not in other["ingress"]["put"] and k.pose(2) not in other["ingress"]["put"]
+    assert other["egress"]["put"] == [k.obs(1)]
+    world = perms[WORLD]
+    assert k.pose(2) in world["ingress"]["declare_subscriber"]
+    assert k.pose(2) in world["egress"]["put"] and k.pose(1) not in world["egress"]["put"]
+    assert role_permissions((1, 2), RUN) == role_permissions((1, 2), RUN, external=())
+
+
 def spelt_by_keys(keys: Keys, ids: Sequence[int]) -> set[str]:
     """Every key expression :class:`Keys` spells for a run with these agents: each of its
     string properties, and each per-agent method for every agent."""

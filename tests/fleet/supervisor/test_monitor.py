@@ -26,6 +26,8 @@ from fleet.supervisor.monitor import (
     GOAL_REACHED,
     LINK_DROP,
     LINK_RESTORED,
+    POSE_BACK,
+    POSE_LOST,
     VIOLATION,
     Monitor,
 )
@@ -835,3 +837,29 @@ def test_a_link_silent_for_the_air_is_a_drop_that_says_what_the_air_did(
     assert drop.kind == LINK_DROP and tuple(drop.agents) == (2, 9)
     assert drop.cause == (AIR_FATES[fate] or "loss")
     assert drop.detail.endswith(f"({words})"), drop.detail
+
+
+def test_an_external_robot_held_and_back_is_told_once_and_its_silence_is_caused_by_it() -> None:
+    m = Monitor(scenario())
+    heard = {7: [], 3: [7], 5: [7, 3]}
+    m.observe(0, 0.0, P0, heard)
+    # robot 3's poses stopped at step 10: held (stopped, off the air); 5 stops hearing it
+    chk = m.observe(10, 0.1, P0, {7: [], 3: [], 5: [7]}, stopped=[3], held=[3])
+    assert [(e.kind, tuple(e.agents)) for e in chk.events] == [
+        (COMMAND_MISSING, (3,)),
+        (POSE_LOST, (3,)),
+    ]
+    assert "network.pose_timeout = 0.25 s: held" in chk.events[1].detail
+    assert m.observe(11, 0.11, P0, {7: [], 3: [], 5: [7]}, stopped=[3], held=[3]).events == []
+    drops = kinds(m.observe(60, 0.6, P0, {7: [], 3: [], 5: [7]}, stopped=[3], held=[3]).events,
+                  LINK_DROP)  # fmt: skip
+    assert [(tuple(e.agents), e.cause) for e in drops] == [((5, 3), "held")]
+    assert "external robot 3 sent no pose" in drops[0].detail
+    (back,) = kinds(m.observe(70, 0.7, P0, heard).events, POSE_BACK)
+    assert back.agents == [3] and back.value == pytest.approx(0.6)
+    assert "held from step 10 (t = 0.100 s), 60 steps" in back.detail
+    assert kinds(m.observe(71, 0.71, P0, heard).events, POSE_BACK) == []
+    # held, then lost for good: its agent_lost says so, and no pose_back
+    m.observe(80, 0.8, P0, heard, stopped=[3], held=[3])
+    chk = m.observe(90, 0.9, P0, heard, stopped=[3], dead=[3], lost={3: "sent no pose"})
+    assert [e.kind for e in chk.events] == [AGENT_LOST]
