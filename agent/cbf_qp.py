@@ -66,7 +66,7 @@ import numpy as np
 
 from agent.law import LawSpec, Neighbour
 from fleet.core.control import Command
-from fleet.core.robots import ROBOT_MODELS
+from fleet.core.robots import DOUBLE_INTEGRATOR, ROBOT_MODELS, double_integrator
 
 #: l, the distance (m) of the steered point ahead of the agent's centre (Robotarium's
 #: default projection distance); every barrier distance is inflated by it
@@ -163,6 +163,18 @@ class CbfQpLaw:
         self.l = float(self.projection)
         if not (self.l > 0.0 and math.isfinite(self.l)):
             raise ValueError(f"projection must be > 0 (got {self.l!r})")
+        #: a point mass (double_integrator): no heading to steer, so its centre is the point
+        #: (l = 0), and the filtered velocity becomes an acceleration (see _accelerate)
+        self.robot = spec.robot
+        self.point = spec.robot.model == DOUBLE_INTEGRATOR
+        if self.point:
+            self.l = 0.0
+        self.dt = float(spec.dt)
+        #: the point mass's own state as it tracks it: (t, x, y) last seen, its velocity, and
+        #: the acceleration it last commanded
+        self._seen: tuple[float, float, float] | None = None
+        self._v = (0.0, 0.0)
+        self._a = (0.0, 0.0)
         self.radius = float(p.radius)
         self.radii = {int(j): float(r) for j, r in p.neighbour_radius.items()}
         self.reciprocal = frozenset(spec.heard_by)
@@ -212,6 +224,8 @@ class CbfQpLaw:
     ) -> Command:
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)):
             return Command(0.0, 0.0, 0.0, 0.0, BAD_INPUT | CBF_INFEASIBLE)
+        if self.point:
+            self._observe(t, x, y)
         status = 0
         k = self.k
         l = self.l
@@ -260,14 +274,49 @@ class CbfQpLaw:
                 ax, ay, b = self._rows(px, py, xs, ys, w)
             sol = self._solve(ax, ay, b, vx, vy, c, s)
             if sol is None:
+                if self.point:  # a point mass stops by braking
+                    return self._accelerate(0.0, 0.0, dist, theta, status | CBF_INFEASIBLE)
                 return Command(0.0, 0.0, dist, theta, status | CBF_INFEASIBLE)
             vx, vy = sol
             status |= CBF_ACTIVE
+        if self.point:
+            phi = math.atan2(vy, vx) if (vx != 0.0 or vy != 0.0) else theta
+            return self._accelerate(vx, vy, dist, phi, status)
 
         u = min(max(c * vx + s * vy, -k), k)  # only the solver's tolerance can pass k
         omega = (c * vy - s * vx) / l
         phi = math.atan2(vy, vx) if (vx != 0.0 or vy != 0.0) else theta
         return Command(u, omega, dist, phi, status)
+
+    def _observe(self, t: float, x: float, y: float) -> None:
+        """A point mass's velocity, from its last two positions and the acceleration it
+        carried out between (its last command through its robot's limits, as the world
+        applies them: exact over a step of constant acceleration, ``v' = dp / h + a h / 2``).
+        It starts at rest."""
+        seen = self._seen
+        self._seen = (t, x, y)
+        if seen is None:
+            return
+        h = t - seen[0]
+        if h <= 0.0:
+            return
+        r = self.robot
+        vx, vy = self._v
+        ax, ay = double_integrator(*self._a, vx, vy, r.accel_max, r.speed_max, h)
+        self._v = ((x - seen[1]) / h + 0.5 * ax * h, (y - seen[2]) / h + 0.5 * ay * h)
+
+    def _accelerate(self, vx: float, vy: float, dist: float, phi: float, status: int) -> Command:
+        """The point mass's command: the acceleration that reaches the filtered velocity
+        within one step (``(v - v_now) / dt``), at most ``accel_max`` (its direction kept)."""
+        wx, wy = self._v
+        dt = self.dt
+        ax, ay = (vx - wx) / dt, (vy - wy) / dt
+        n = math.hypot(ax, ay)
+        top = self.robot.accel_max
+        if n > top:
+            ax, ay = ax * top / n, ay * top / n
+        self._a = (ax, ay)
+        return Command(ax, ay, dist, phi, status)
 
     def _nominal_met(
         self,

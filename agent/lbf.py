@@ -45,7 +45,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 from agent.dual import Dual, dlog
 from fleet.core.control import Command
 from fleet.core.geometry import Circle
-from fleet.core.robots import ROBOT_MODELS
+from fleet.core.robots import STEERED
 
 if TYPE_CHECKING:
     from agent.law import Neighbour
@@ -522,8 +522,9 @@ class PaperLaw:
     spec's ``params`` (:func:`agent.law.load_law`).
     """
 
-    #: the robots it drives (fleet/core/robots.py): any, as a unicycle (a car it cannot park)
-    MODELS = ROBOT_MODELS
+    #: the robots it drives (fleet/core/robots.py): every steered one, as a unicycle (a car it
+    #: cannot park); not a point mass, which its (u, omega) does not command
+    MODELS = STEERED
 
     params: PaperParams
     _phi_prev: float | None = None

@@ -43,7 +43,9 @@ def _int(v: str) -> int:
     return int(v) if v not in ("", None) else 0
 
 
-def load(path: Path) -> list[dict[str, Any]]:
+def load(path: Path, by: str = "generate.hears") -> list[dict[str, Any]]:
+    """The table's rows; ``by``: the column each law's rows are grouped by (the hearing set,
+    or another axis: ``generate.models`` for the robots' sweep)."""
     with path.open(newline="", encoding="utf-8") as f:
         rows = list(csv.DictReader(f))
     if not rows or LAW not in rows[0]:
@@ -56,7 +58,7 @@ def load(path: Path) -> list[dict[str, Any]]:
                 "law": r[LAW],
                 "scenario": tuple(r.get(k, "") for k in SCENARIO),
                 "agents": _int(r.get("generate.agents", "0")),
-                "hears": r.get("generate.hears", "") or "-",
+                "hears": r.get(by, "") or "-",
                 "ok": ok,
                 "reached": ok and r["reached"] == "true",
                 "t": float(r["t_converge"]) if ok and r["t_converge"] else None,
@@ -109,11 +111,14 @@ def paired_ratio(rows: Sequence[dict[str, Any]], law: str, base: str = "paper") 
     return statistics.median(ratios) if ratios else None
 
 
-def table(rows: Sequence[dict[str, Any]]) -> tuple[str, dict[str, dict[str, Any]]]:
+def table(
+    rows: Sequence[dict[str, Any]], by: str = "hears"
+) -> tuple[str, dict[str, dict[str, Any]]]:
     laws = sorted({r["law"] for r in rows}, key=lambda s: (s != "paper", s))
     sets = sorted({r["hears"] for r in rows})
+    w = max(6, *(len(s) for s in sets))
     head = (
-        f"{'law':<8} {'hears':<6} {'runs':>5} {'failed':>6}  {'safe (heard) 95% CI':<24} "
+        f"{'law':<8} {by:<{w}} {'runs':>5} {'failed':>6}  {'safe (heard) 95% CI':<24} "
         f"{'covered':>7} {'one-way':>7}  {'reached 95% CI':<24} {'t median':>8} {'vs paper':>8}"
     )
     lines = [head]
@@ -130,7 +135,7 @@ def table(rows: Sequence[dict[str, Any]]) -> tuple[str, dict[str, dict[str, Any]
             tm = "n/a" if s["t_median"] is None else f"{s['t_median']:.2f} s"
             rt = "n/a" if ratio is None else f"{ratio:.3f}x"
             lines.append(
-                f"{law:<8} {hs:<6} {s['runs']:>5} {s['failed']:>6}  "
+                f"{law:<8} {hs:<{w}} {s['runs']:>5} {s['failed']:>6}  "
                 f"{_rate(s['safe_heard'], s['runs']):<24} {s['covered']:>7} {s['one_way']:>7}  "
                 f"{_rate(s['reached'], s['runs']):<24} {tm:>8} {rt:>8}"
             )
@@ -200,11 +205,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("table", type=Path, help="the sweep's table (CSV)")
     ap.add_argument("--plot", type=Path, metavar="PNG", help="draw the rates against N here")
+    ap.add_argument(
+        "--by",
+        default="generate.hears",
+        metavar="COLUMN",
+        help="group each law's runs by this column (default generate.hears; the robots' "
+        "sweep: generate.models); failed runs are those refused or that could not run",
+    )
     args = ap.parse_args(argv)
-    rows = load(args.table)
-    text, overall = table(rows)
+    rows = load(args.table, args.by)
+    text, overall = table(rows, args.by.rsplit(".", 1)[-1])
     print(text)
-    checks = goals(overall)
+    checks = goals(overall) if args.by == "generate.hears" else []
     if checks:
         print("\ngoals of law = 'safe':")
         for what, ok in checks:

@@ -22,11 +22,12 @@ from typing import Any
 from matplotlib import animation
 from matplotlib.artist import Artist
 from matplotlib.axes import Axes
-from matplotlib.collections import LineCollection
+from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
 from fleet.core.errors import BadInputError, MissingExtraError, RecordError
+from fleet.core.robots import body_boxes
 from fleet.html import few_links, frame_rows, link_states, read_sampled
 from fleet.plot import (
     GID_END_DISC,
@@ -52,6 +53,7 @@ GID_TRAIL = "trail:{}"
 GID_ROBOT = "robot:{}"
 GID_HEADING = "heading:{}"
 GID_LINKS = "links"
+GID_BODIES = "bodies"
 GID_CLOCK = "clock"
 GID_VIOLATIONS_SO_FAR = "violations-so-far"
 
@@ -119,6 +121,14 @@ class _Scene:
             self.trails.append(trail)
             self.robots.append(robot)
             self.headings.append(heading)
+        #: each robot's body (fleet.core.robots.body_boxes): (its column, a box) for each box
+        self.boxes = [
+            (n, box)
+            for n, ag in enumerate(sc.agents)
+            for box in body_boxes(sc.robot_of(ag.id), ag.radius)
+        ]
+        self.bodies = PolyCollection([], facecolors="0.15", zorder=8, gid=GID_BODIES)
+        ax.add_collection(self.bodies)
         #: the heading stroke: a little longer than the disc, and visible on a wide arena
         self.stroke = [max(1.6 * ag.radius, 0.03 * span) for ag in sc.agents]
         (self.viol,) = ax.plot(
@@ -175,8 +185,20 @@ class _Scene:
             *self.trails,
             *self.robots,
             *self.headings,
+            self.bodies,
             self.viol,
             self.clock,
+        ]
+
+    @staticmethod
+    def _box(s: Any, n: int, box: tuple[float, float, float, float]) -> list[tuple[float, float]]:
+        """The corners of one box of robot ``n``'s body at step ``s``."""
+        x, y, th = s.x[n], s.y[n], s.theta[n]
+        c, sn = math.cos(th), math.sin(th)
+        cx, cy, hx, hy = box[0], box[1], 0.5 * box[2], 0.5 * box[3]
+        return [
+            (x + c * (cx + px) - sn * (cy + py), y + sn * (cx + px) + c * (cy + py))
+            for px, py in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))
         ]
 
     def show(self, frame: int) -> list[Artist]:
@@ -190,6 +212,7 @@ class _Scene:
             self.robots[n].set_visible(math.isfinite(x) and math.isfinite(y))
             r = self.stroke[n]
             self.headings[n].set_data([x, x + r * math.cos(th)], [y, y + r * math.sin(th)])
+        self.bodies.set_verts([self._box(s, n, box) for n, box in self.boxes])
         segments = []
         ups = self.link_up[self.frame_of[row]] if self.link_pairs else []
         for (i, j), up in zip(self.link_pairs, ups, strict=True):

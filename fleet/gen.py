@@ -63,6 +63,7 @@ from pydantic_core import PydanticCustomError
 
 from fleet.core.config import RobotModel, dumps_toml
 from fleet.core.errors import BadInputError
+from fleet.core.robots import Robot
 
 #: the paper's values (configs/paper.toml): body radius of agents and obstacles, gains
 RADIUS = 0.2
@@ -264,6 +265,15 @@ def convergence_time(distance: float, k: float, tol: float = GOAL_TOLERANCE) -> 
     return (_log_sinh(distance) - _log_sinh(tol)) / k
 
 
+def top_speed(robot: Robot) -> float:
+    """The most speed a robot of these limits has (m/s; a unicycle's is unbounded)."""
+    if robot.model == "diff_drive":
+        return robot.wheel_radius * robot.wheel_speed_max
+    if robot.model in ("bicycle", "double_integrator"):
+        return robot.speed_max
+    return math.inf
+
+
 def horizon_for(times: list[float]) -> float:
     """The horizon rule: ``max(60, ceil_10(3 * max T_i))``."""
     return max(MIN_HORIZON, _ceil_to(HORIZON_FACTOR * max(times, default=0.0), 10.0))
@@ -296,10 +306,14 @@ def run_name(spec: GenSpec) -> str:
         parts.append(spec.pick)
     if not spec.leader:
         parts.append("noleader")
-    if spec.models != ("unicycle",):
-        parts.append("+".join(spec.models))
+    if spec.models != ("unicycle",):  # a run name takes letters, digits, "_" and "-" only
+        parts.append("_".join(_MODEL_SHORT[m] for m in spec.models))
     parts.append(f"s{spec.seed}")
     return "-".join(parts)
+
+
+#: each robot model's part of a generated scenario's name
+_MODEL_SHORT = {"unicycle": "uni", "diff_drive": "dd", "bicycle": "car", "double_integrator": "di"}
 
 
 def command_for(spec: GenSpec) -> str:
@@ -430,13 +444,23 @@ def generate(spec: GenSpec) -> dict[str, Any]:
     }
     if centres:
         doc["obstacles"] = [{"center": c, "radius": OBSTACLE_RADIUS} for c in centres]
+    models = [spec.models[0]] * n
     if len(set(spec.models)) > 1:
         # a stream of its own: the rest of the scenario is the one-model scenario's
         pick = np.random.default_rng([spec.seed, 1]).integers(0, len(spec.models), size=n)
-        for a, m in zip(agents, pick.tolist(), strict=True):
-            a["model"] = spec.models[m]
+        models = [spec.models[m] for m in pick.tolist()]
+        for a, model in zip(agents, models, strict=True):
+            a["model"] = model
     elif spec.models[0] != "unicycle":
         doc["robot"] = {"model": spec.models[0]}
+    if spec.models != ("unicycle",):
+        # a robot slower than its gain asks takes longer: its straight-line time at its top
+        # speed counts too (the unicycles' horizon is unchanged)
+        slow = [
+            math.dist(a["start"], a["goal"]) / top_speed(Robot(model=model))
+            for a, model in zip(agents, models, strict=True)
+        ]
+        doc["run"]["horizon"] = horizon_for([*times, *slow])
     doc["agents"] = agents
     doc["network"] = network_for(n)
     return doc

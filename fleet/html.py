@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from fleet.core.errors import BadInputError, RecordError
+from fleet.core.robots import body_boxes
 from fleet.core.wire import Event
 from fleet.record.reader import RecordData, count_steps, read_record, stride
 
@@ -251,6 +252,10 @@ def page_data(rec: RecordData, max_frames: int | None = None) -> dict[str, Any]:
                 "radius": a.radius,
                 "start": list(a.start),
                 "goal": list(a.goal),
+                # its body beside its disc, in its own frame: [cx, cy, length, width] boxes
+                "body": [
+                    [_num(v, 4) for v in box] for box in body_boxes(sc.robot_of(a.id), a.radius)
+                ],
             }
             for a in sc.agents
         ],
@@ -481,6 +486,21 @@ function niceStep(span) {
   var raw = span / 8, p = Math.pow(10, Math.floor(Math.log10(raw))), m = raw / p;
   return (m < 1.5 ? 1 : m < 3.5 ? 2 : m < 7.5 ? 5 : 10) * p;
 }
+// a robot's body: boxes [cx, cy, length, width] in its own frame, turned by its heading
+function drawBody(g, T, boxes, x, y, th) {
+  var c = Math.cos(th), sn = Math.sin(th);
+  g.fillStyle = "#333";
+  boxes.forEach(function (b) {
+    var hx = b[2] / 2, hy = b[3] / 2;
+    g.beginPath();
+    [[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]].forEach(function (p, m) {
+      var bx = b[0] + p[0], by = b[1] + p[1];
+      var wx = T.X(x + c * bx - sn * by), wy = T.Y(y + sn * bx + c * by);
+      if (m === 0) { g.moveTo(wx, wy); } else { g.lineTo(wx, wy); }
+    });
+    g.closePath(); g.fill();
+  });
+}
 function circle(g, x, y, r) { g.beginPath(); g.arc(x, y, Math.max(r, 0.5), 0, 2 * Math.PI); }
 function path(g, T, n, upto) {
   var xs = FR.x[n], ys = FR.y[n], pen = false;
@@ -551,6 +571,7 @@ function drawArena() {
       var len = Math.max(1.7 * r, 10);
       g.strokeStyle = "#000"; g.lineWidth = 2; g.beginPath(); g.moveTo(px, py);
       g.lineTo(px + len * Math.cos(th), py - len * Math.sin(th)); g.stroke();
+      drawBody(g, T, a.body, x, y, th);
     }
     g.fillStyle = "#000"; g.font = "bold 12px sans-serif";
     g.fillText(String(a.id), px + r + 2, py - r - 2);

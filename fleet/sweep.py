@@ -81,6 +81,8 @@ class GenerateBase(_Table):
     leader: bool = True
     seed: Annotated[int, Field(ge=0)] = 0
     count: Annotated[int, Field(ge=1, le=1_000_000)] = 1
+    #: each agent's robot, drawn from these ("unicycle,diff_drive"; fleet gen --models)
+    models: str = "unicycle"
 
 
 class SweepTable(_Table):
@@ -114,7 +116,7 @@ class SweepFile(_Table):
 #: an axis path: dotted keys, an agent by index (agents[2].k) or every agent (agents.k)
 _AXIS = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+\])?(\.[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+\])?)*$")
 GENERATE = "generate"
-GENERATOR_KEYS = ("agents", "obstacles", "hears", "leader")
+GENERATOR_KEYS = ("agents", "obstacles", "hears", "leader", "models")
 
 
 @dataclass(frozen=True)

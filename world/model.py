@@ -113,9 +113,10 @@ class WorldModel:
 
     def advance(self, commands: Sequence[Sequence[float]]) -> None:
         """Apply one command per agent (in config order) for one step: ``(u, omega, ...)``."""
-        if not self.actuators.identity:
-            commands = self.actuators.apply(commands)
-        poses = step_all(self.poses, commands, self.dt)
+        if self.actuators.identity:
+            poses = step_all(self.poses, commands, self.dt)
+        else:
+            poses = self.actuators.step(self.poses, commands, self.dt)
         for n in self.external:  # a real robot moves by itself
             poses[n] = self.poses[n]
         self.poses = poses

@@ -235,7 +235,16 @@ def _model_words(sc: Scenario, agent_id: int) -> str:
             f", a bicycle robot (wheelbase {r.wheelbase:g} m, steering at most {r.steer_max:g} "
             f"rad, at most {r.speed_max:g} m/s)"
         )
+    if r.model == "double_integrator":
+        return (
+            f", a double_integrator robot (a point mass commanded by its acceleration: at most "
+            f"{r.accel_max:g} m/s^2 and {r.speed_max:g} m/s)"
+        )
+    ramp = (
+        f", wheel speeds change at most {r.wheel_accel_max:g} rad/s^2" if r.wheel_accel_max else ""
+    )
     return (
         f", a {r.model} robot (wheels r = {r.wheel_radius:g} m, {r.axle_length:g} m apart, "
-        f"at most {r.wheel_speed_max:g} rad/s: {r.wheel_radius * r.wheel_speed_max:.3g} m/s)"
+        f"at most {r.wheel_speed_max:g} rad/s: {r.wheel_radius * r.wheel_speed_max:.3g} m/s"
+        f"{ramp})"
     )

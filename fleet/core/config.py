@@ -155,8 +155,9 @@ class AgentConfig(_Section):
     clock_offset: Annotated[FiniteFloat, Field(ge=-1e4, le=1e4)] = 0.0
     clock_drift_ppm: Annotated[FiniteFloat, Field(ge=-1e5, le=1e5)] = 0.0
     #: the robot (world/robots.py; each key left out is [robot]'s): "unicycle" (the paper's,
-    #: any speed and turn rate), "diff_drive" (two wheels, each at most wheel_speed_max) or
-    #: "bicycle" (a car: speed_max, steer_max over a wheelbase)
+    #: any speed and turn rate), "diff_drive" (two wheels, each at most wheel_speed_max),
+    #: "bicycle" (a car: speed_max, steer_max over a wheelbase) or "double_integrator" (a
+    #: point mass commanded by its acceleration: accel_max, speed_max)
     model: RobotModel | None = None
     wheel_radius: PosFloat | None = None
     axle_length: PosFloat | None = None
@@ -164,6 +165,8 @@ class AgentConfig(_Section):
     wheelbase: PosFloat | None = None
     steer_max: Annotated[FiniteFloat, Field(gt=0.0, lt=1.5707963267948966)] | None = None
     speed_max: PosFloat | None = None
+    wheel_accel_max: Annotated[FiniteFloat, Field(ge=0.0)] | None = None
+    accel_max: PosFloat | None = None
     #: a real robot (or another simulator) in the loop: the world does not integrate it; its
     #: pose comes from ``agent/<id>/pose`` (docs/hardware.md). Real time only
     external: bool = False
@@ -175,7 +178,7 @@ class AgentConfig(_Section):
         return math.atan2(self.goal[1] - self.start[1], self.goal[0] - self.start[0])
 
 
-RobotModel = Literal["unicycle", "diff_drive", "bicycle"]
+RobotModel = Literal["unicycle", "diff_drive", "bicycle", "double_integrator"]
 
 
 #: a robot's parameters, in [robot] and each agent's table
@@ -186,6 +189,8 @@ ROBOT_KEYS = (
     "wheelbase",
     "steer_max",
     "speed_max",
+    "wheel_accel_max",
+    "accel_max",
 )
 
 
@@ -204,7 +209,12 @@ class RobotConfig(_Section):
     #: steers (rad, F1TENTH's 24 degrees), and the most speed (m/s)
     wheelbase: PosFloat = Robot.wheelbase
     steer_max: Annotated[FiniteFloat, Field(gt=0.0, lt=1.5707963267948966)] = Robot.steer_max
+    #: bicycle and double_integrator: m/s at most
     speed_max: PosFloat = Robot.speed_max
+    #: diff_drive: rad/s^2 a wheel's speed changes at most (0: at once)
+    wheel_accel_max: Annotated[FiniteFloat, Field(ge=0.0)] = Robot.wheel_accel_max
+    #: double_integrator: m/s^2 at most
+    accel_max: PosFloat = Robot.accel_max
 
 
 class SensingConfig(_Section):

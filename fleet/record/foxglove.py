@@ -58,7 +58,7 @@ import numpy.typing as npt
 from foxglove import messages as fm
 
 from fleet.core.config import Scenario
-from fleet.core.robots import Robot
+from fleet.core.robots import Robot, body_boxes
 from fleet.core.wire import Event, Layout, Step, sim_ns
 from fleet.record.proto import (
     Template,
@@ -139,30 +139,19 @@ def _rotation(theta: float) -> fm.Quaternion:
     return fm.Quaternion(x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
 
 
-def _body(robot: Robot, color: fm.Color) -> list[fm.CubePrimitive]:
-    """A robot's body beside its disc, to scale, in its own frame (x ahead): a diff-drive's two
-    wheels (each ``2 wheel_radius`` long, at ``axle_length / 2`` to each side), a car's chassis
-    (``wheelbase`` long from its rear axle, half as wide); none for the paper's unicycle."""
-    if robot.model == "diff_drive":
-        d, w = 2.0 * robot.wheel_radius, 0.25 * robot.wheel_radius
-        return [
-            fm.CubePrimitive(
-                pose=_pose(0.0, side * 0.5 * robot.axle_length),
-                size=fm.Vector3(x=d, y=w, z=d),
-                color=color,
-            )
-            for side in (1.0, -1.0)
-        ]
-    if robot.model == "bicycle":
-        length = robot.wheelbase
-        return [
-            fm.CubePrimitive(
-                pose=_pose(0.5 * length, 0.0),
-                size=fm.Vector3(x=length, y=0.5 * length, z=0.05 * length),
-                color=color,
-            )
-        ]
-    return []
+def _body(robot: Robot, color: fm.Color, radius: float = 0.2) -> list[fm.CubePrimitive]:
+    """A robot's body beside its disc, to scale, in its own frame (x ahead): its boxes
+    (fleet.core.robots.body_boxes), a wheel as tall as it is long, a chassis or a rotor
+    flat."""
+    tall = {"diff_drive": 1.0, "bicycle": 0.05, "double_integrator": 0.2}.get(robot.model, 0.0)
+    return [
+        fm.CubePrimitive(
+            pose=_pose(cx, cy),
+            size=fm.Vector3(x=length, y=width, z=tall * length),
+            color=color,
+        )
+        for cx, cy, length, width in body_boxes(robot, radius)
+    ]
 
 
 def _pose(x: float, y: float, theta: float = 0.0) -> fm.Pose:
@@ -521,7 +510,7 @@ class SceneBuilder:
         me = str(self.ids[a])
         if sc.agent(self.ids[a]).external:
             me += " (external)"  # a real robot in the loop
-        body = _body(sc.robot_of(self.ids[a]), self._white)
+        body = _body(sc.robot_of(self.ids[a]), self._white, r)
         for color, label in (
             (self._colors[a], me),
             (self._grey, me),

@@ -4,6 +4,7 @@ artists are where the record says at each frame's step), and clear errors."""
 from __future__ import annotations
 
 import hashlib
+import math
 import shutil
 import subprocess
 import sys
@@ -182,3 +183,43 @@ def test_fleet_animate_without_matplotlib_says_which_extra_to_install(tmp_path: 
     assert res.returncode == 3, res.stderr
     assert "pip install" in res.stderr and "[plot]" in res.stderr, res.stderr
     assert "Traceback" not in res.stderr, res.stderr
+
+
+def test_each_robot_is_drawn_with_its_body_turned_by_its_heading(tmp_path: Path) -> None:
+    """configs/mixed.toml with agent 2 a point mass (under cbf_qp): every box of every body
+    (fleet.core.robots.body_boxes) is drawn, to scale, in the robot's frame at each step."""
+    from fleet.core.robots import body_boxes
+
+    text = (CONFIGS / "mixed.toml").read_text(encoding="utf-8")
+    text = text.replace("horizon = 60.0", "horizon = 3.0").replace(
+        'phi_dot = "finite_difference"', 'phi_dot = "finite_difference"\nlaw = "cbf_qp"'
+    )
+    text = text.replace(
+        'hears = [1]\nmodel = "diff_drive"', 'hears = [1]\nmodel = "double_integrator"'
+    )
+    rec = read_record(record_run(tmp_path / "mixed.mcap", text))
+    sc = rec.scenario
+    boxes = [
+        (n, b) for n, a in enumerate(sc.agents) for b in body_boxes(sc.robot_of(a.id), a.radius)
+    ]
+    models = [sc.robot_of(a.id).model for a in sc.agents]
+    assert models == ["unicycle", "double_integrator", "bicycle", "diff_drive"]
+    assert len(boxes) == 0 + 4 + 1 + 2
+    rows = frame_rows(len(rec.steps), 10)
+    scene = _Scene(rec, rows)
+    for f in (0, len(rows) - 1):
+        scene.show(f)
+        s = rec.steps[rows[f]]
+        polys = scene.bodies.get_paths()
+        assert len(polys) == len(boxes)
+        for path, (n, (cx, cy, length, width)) in zip(polys, boxes, strict=True):
+            corners = path.vertices[:4]
+            x, y, th = s.x[n], s.y[n], s.theta[n]
+            centre = corners.mean(axis=0)
+            want = (
+                x + math.cos(th) * cx - math.sin(th) * cy,
+                y + math.sin(th) * cx + math.cos(th) * cy,
+            )
+            assert centre == pytest.approx(want, abs=1e-9)
+            sides = np.linalg.norm(np.diff(np.vstack([corners, corners[:1]]), axis=0), axis=1)
+            assert sorted(sides) == pytest.approx(sorted([length, width] * 2), abs=1e-9)

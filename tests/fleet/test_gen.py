@@ -24,6 +24,7 @@ from fleet.core.config import (
     scenario_warnings,
 )
 from fleet.core.errors import BadInputError
+from fleet.core.robots import ROBOT_MODELS
 from fleet.gen import GenSpec, generate, parse_spec, region_radius, render
 from fleet.sim import run_sim
 
@@ -365,6 +366,9 @@ def test_models_are_drawn_per_agent_on_a_stream_of_their_own() -> None:
     base = generate(parse_spec({"agents": 30, "seed": 4}))
     mixed = generate(parse_spec({"agents": 30, "seed": 4, "models": "unicycle,diff_drive,bicycle"}))
     assert "robot" not in base and all("model" not in a for a in base["agents"])
+    assert parse_scenario(mixed).run.name == "gen-n30-uni_dd_car-s4"  # a valid run name
+    every = parse_spec({"agents": 4, "models": ",".join(ROBOT_MODELS)})
+    assert parse_scenario(generate(every)).run.name == "gen-n4-uni_dd_car_di-s0"
     models = [a.pop("model") for a in mixed["agents"]]
     assert set(models) == {"unicycle", "diff_drive", "bicycle"}
     assert mixed["agents"] == base["agents"]

@@ -365,3 +365,29 @@ def test_the_page_renders_in_headless_chromium(tmp_path: Path, records: dict[str
     assert diff is not None, "the page looks the same at the start and at the end"
     # the violation's red mark is there at the end (after the violation), not at the start
     assert _near(end, (0xD0, 0, 0), tol=30) > _near(start, (0xD0, 0, 0), tol=30)
+
+
+def test_the_page_holds_each_robots_body(tmp_path: Path) -> None:
+    """Each agent's body boxes (fleet.core.robots.body_boxes) are in the page's data, in the
+    robot's own frame, for the page to turn by its heading: none for a unicycle."""
+    from fleet.core.robots import body_boxes
+
+    text = (
+        (CONFIGS / "mixed.toml")
+        .read_text(encoding="utf-8")
+        .replace("horizon = 60.0", "horizon = 1.0")
+    )
+    path = record_run(tmp_path / "mixed.mcap", text)
+    page = write_html(path, tmp_path / "page.html")
+    data = extract_data(page.read_text(encoding="utf-8"))
+    sc = read_record(path).scenario
+    want = [
+        [round(v, 4) for b in body_boxes(sc.robot_of(a.id), a.radius) for v in b] for a in sc.agents
+    ]
+    assert [[v for b in a["body"] for v in b] for a in data["agents"]] == want
+    assert [len(a["body"]) for a in data["agents"]] == [0, 2, 1, 2]
+    # and the page draws them: it renders with no error
+    dom = _chromium(tmp_path, "--dump-dom", page.as_uri()).stdout
+    body = re.search(r"<body[^>]*>", dom)
+    assert body is not None and 'data-ready="1"' in body.group(0), dom[:2000]
+    assert "data-error" not in body.group(0), body.group(0)

@@ -16,6 +16,7 @@ from typing import Any
 
 import pytest
 from syshelp import (
+    CONFIGS,
     LOSSY,
     MEDIUM,
     PAPER,
@@ -309,6 +310,37 @@ def test_a_mixed_fleet_through_up_equals_sim(
             assert fastest <= 0.2 * (1 + 1e-9), (i, fastest)
         else:
             assert fastest > 0.3, (i, fastest)  # the paper's law asks for more
+
+
+def test_every_robot_model_under_cbf_qp_through_up_equals_sim(
+    tmp_path: Path, procs: Procs, run_id: str, sim_record: Callable[[Path], RecordData]
+) -> None:
+    """configs/mixed.toml under law = "cbf_qp" with agent 2 a point mass (double_integrator,
+    commanded by its acceleration) and agent 4's wheels ramped (wheel_accel_max): a lockstep
+    ``fleet up`` is ``fleet sim``'s run, float for float, and the point mass never goes past
+    its accel_max or its speed_max."""
+    doc = tomllib.loads((CONFIGS / "mixed.toml").read_text(encoding="utf-8"))
+    doc["controller"]["law"] = "cbf_qp"
+    doc["agents"][1].update(model="double_integrator", accel_max=1.5, speed_max=0.8)
+    doc["agents"][3]["wheel_accel_max"] = 40.0
+    doc["run"]["horizon"] = 6.0
+    cfg = tmp_path / "models.toml"
+    cfg.write_text(dumps_toml(doc), encoding="utf-8")
+    out = tmp_path / "models.mcap"
+    rc, output = up(procs, cfg, out, run_id)
+    assert rc in (0, 1), output
+    rec = try_read(out)
+    assert rec is not None and rec.complete
+    assert_same_run(rec, sim_record(cfg))
+    a = list(rec.config.layout.ids).index(2)
+    dt = rec.scenario.run.dt
+    vx = (rec.steps.x[1:, a] - rec.steps.x[:-1, a]) / dt
+    vy = (rec.steps.y[1:, a] - rec.steps.y[:-1, a]) / dt
+    speed = (vx**2 + vy**2) ** 0.5
+    assert 0.7 < float(speed.max()) <= 0.8 * (1 + 1e-9)  # it gets up to its top speed
+    # the mean velocity of a step moves by at most accel_max dt from one step to the next
+    dv = ((vx[1:] - vx[:-1]) ** 2 + (vy[1:] - vy[:-1]) ** 2) ** 0.5
+    assert float(dv.max()) <= 1.5 * dt * (1 + 1e-9)
 
 
 @pytest.mark.timeout(240)

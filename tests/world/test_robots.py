@@ -138,13 +138,15 @@ def test_a_car_never_exceeds_its_limits(u: float, omega: float) -> None:
 
 
 def test_each_law_declares_the_robots_it_drives_and_refuses_the_others() -> None:
-    """The paper's law and cbf_qp drive every model; safe only those its clamp's proof covers;
+    """cbf_qp drives every model, the paper's law every steered one (not the point mass its
+    (u, omega) does not command), safe only those its clamp's proof covers;
     a law given a robot it does not drive is a config error naming agents[n].model."""
     from agent.law import law_models
     from agent.params import check_laws
-    from fleet.core.robots import ROBOT_MODELS
+    from fleet.core.robots import ROBOT_MODELS, STEERED
 
-    assert law_models("paper") == law_models("cbf_qp") == ROBOT_MODELS
+    assert law_models("cbf_qp") == ROBOT_MODELS
+    assert law_models("paper") == STEERED == ("unicycle", "diff_drive", "bicycle")
     assert law_models("safe") == ("unicycle", "diff_drive")
     doc = tomllib.loads(PAPER.read_text(encoding="utf-8"))
     doc["agents"][2]["model"] = "bicycle"
@@ -156,3 +158,122 @@ def test_each_law_declares_the_robots_it_drives_and_refuses_the_others() -> None
     assert field == "agents[2].model" and "law 'safe' (controller.law) drives" in words
     doc["agents"][2]["model"] = "diff_drive"
     check_laws(parse_scenario(doc))
+    doc["controller"]["law"] = "paper"
+    doc["agents"][1]["model"] = "double_integrator"
+    with pytest.raises(ConfigError) as err:
+        check_laws(parse_scenario(doc))
+    assert err.value.problems[0][0] == "agents[1].model"
+    doc["controller"]["law"] = "cbf_qp"
+    check_laws(parse_scenario(doc))
+
+
+# ---- the point mass (double_integrator) and ramped wheels (wheel_accel_max) ----------------
+
+
+def point_world(**agent: Any) -> tuple[Any, WorldModel]:
+    doc = tomllib.loads(PAPER.read_text(encoding="utf-8"))
+    doc["agents"][1].update(model="double_integrator", **agent)
+    sc = parse_scenario(doc)
+    return sc, WorldModel(sc)
+
+
+def test_a_point_mass_under_a_constant_acceleration_is_the_closed_form() -> None:
+    """From rest, a constant (a_x, a_y) within the limits for n steps: p = p0 + a t^2 / 2,
+    v = a t, its heading that of its velocity; the others move as they would."""
+    sc, w = point_world(accel_max=2.0, speed_max=5.0)
+    a = (0.6, -0.8)  # |a| = 1
+    x0, y0, _ = w.poses[1]
+    dt, n = sc.run.dt, 150
+    for _ in range(n):
+        w.advance([(0.0, 0.0)] + [a] + [(0.0, 0.0)] * 2)
+    t = n * dt
+    x, y, theta = w.poses[1]
+    assert (x, y) == pytest.approx((x0 + 0.5 * a[0] * t * t, y0 + 0.5 * a[1] * t * t), abs=1e-12)
+    assert w.actuators.velocity[1] == pytest.approx((a[0] * t, a[1] * t), abs=1e-12)
+    assert theta == pytest.approx(math.atan2(a[1], a[0]), abs=1e-12)
+
+
+def test_a_point_mass_keeps_within_its_acceleration_and_its_speed() -> None:
+    sc, w = point_world(accel_max=1.0, speed_max=0.5)
+    dt = sc.run.dt
+    speeds = []
+    for _ in range(200):  # 4 m/s^2 asked for: 1 m/s^2 done, up to 0.5 m/s, then held there
+        before = w.actuators.velocity[1]
+        w.advance([(0.0, 0.0), (0.0, 4.0), (0.0, 0.0), (0.0, 0.0)])
+        after = w.actuators.velocity[1]
+        dv = math.hypot(after[0] - before[0], after[1] - before[1])
+        assert dv <= 1.0 * dt * (1 + 1e-12)
+        speeds.append(math.hypot(*after))
+    assert speeds[9] == pytest.approx(10 * dt)  # at accel_max, along the command
+    assert max(speeds) == pytest.approx(0.5) and speeds[-1] == pytest.approx(0.5)
+    assert all(v <= 0.5 * (1 + 1e-12) for v in speeds)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.floats(-10, 10), st.floats(-10, 10), st.floats(-1, 1), st.floats(-1, 1),
+)  # fmt: skip
+def test_the_point_mass_limits_never_pass_their_bounds(
+    ax: float, ay: float, vx: float, vy: float
+) -> None:
+    from fleet.core.robots import double_integrator
+
+    if math.hypot(vx, vy) > 1.0:
+        return  # it never is: it starts at rest and every step keeps it within speed_max
+    dt = 0.05
+    bx, by = double_integrator(ax, ay, vx, vy, 2.0, 1.0, dt)
+    assert math.hypot(bx, by) <= 2.0 * (1 + 1e-9)
+    assert math.hypot(vx + bx * dt, vy + by * dt) <= 1.0 * (1 + 1e-9)
+    if math.hypot(ax, ay) <= 2.0 and math.hypot(vx + ax * dt, vy + ay * dt) <= 1.0:
+        assert (bx, by) == (ax, ay)  # within both: carried out as it is
+
+
+def test_ramped_wheels_move_at_most_wheel_accel_max_a_step_and_reach_the_command() -> None:
+    """wheel_accel_max: from rest, a command within the wheels' limits is reached after
+    ceil(target / (accel dt)) steps, each wheel's speed changing by at most accel dt a step
+    (both by the same factor); the distance of each step is the mean wheel speed's."""
+    from fleet.core.robots import Robot, diff_drive_accel, wheel_rates
+
+    robot = Robot(model="diff_drive", wheel_accel_max=50.0)
+    dt = 0.01
+    u, omega = 0.15, 0.5
+    target = wheel_rates(u, omega, R, L)
+    wheels = (0.0, 0.0)
+    steps = 0
+    while wheels != pytest.approx(target, abs=1e-12) and steps < 100:
+        steps += 1
+        new, (u2, w2) = diff_drive_accel(u, omega, wheels, robot, dt)
+        step = max(abs(new[0] - wheels[0]), abs(new[1] - wheels[1]))
+        assert step <= 50.0 * dt * (1 + 1e-12)
+        mean = (0.5 * (new[0] + wheels[0]), 0.5 * (new[1] + wheels[1]))
+        assert (u2, w2) == pytest.approx((0.5 * R * sum(mean), R * (mean[0] - mean[1]) / L))
+        wheels = new
+    assert steps == math.ceil(max(map(abs, target)) / (50.0 * dt))
+    # once there it stays, and the command is carried out as a plain diff drive would
+    again, uw = diff_drive_accel(u, omega, wheels, robot, dt)
+    assert again == pytest.approx(target) and uw == pytest.approx((u, omega))
+    # no limit (0): at once, as diff_drive
+    at_once, uw = diff_drive_accel(u, omega, (0.0, 0.0), Robot(model="diff_drive"), dt)
+    assert at_once == pytest.approx(target)
+    assert uw == pytest.approx((0.5 * u, 0.5 * omega))  # the ramp of one step from rest
+
+
+def test_cbf_qp_tracks_the_point_mass_velocity_exactly_and_brings_it_to_its_goal() -> None:
+    """cbf_qp on a point mass: its velocity from its positions and its own commands equals the
+    world's, step after step (fleet sim's floats), and it ends at its goal."""
+    from agent.params import law_runner
+
+    doc = tomllib.loads(PAPER.read_text(encoding="utf-8"))
+    doc["controller"]["law"] = "cbf_qp"
+    doc["agents"] = [doc["agents"][0] | {"model": "double_integrator", "hears": []}]
+    sc = parse_scenario(doc)
+    w = WorldModel(sc)
+    run = law_runner(sc, 1)
+    law = run._law
+    for k in range(3000):
+        x, y, theta = w.poses[0]
+        c = run.step(k * sc.run.dt, x, y, theta, {}, [])[0]
+        assert law._v == pytest.approx(w.actuators.velocity[0], abs=1e-9)
+        w.advance([c])
+    a = sc.agents[0]
+    assert math.hypot(w.poses[0][0] - a.goal[0], w.poses[0][1] - a.goal[1]) < sc.run.goal_tolerance
