@@ -43,3 +43,39 @@ def test_the_evidence_table_of_a_real_sweep(tmp_path: Path) -> None:
     assert safe[-1] == f"{ratio:.3f}x"
     assert "[met] no covered violation" in out and "[NOT met] reached" not in out
     assert png.stat().st_size > 10_000
+
+
+ROBOTS = """
+[sweep.generate]
+agents = 3
+seed = 0
+count = 1
+
+[axes]
+"generate.models" = ["unicycle", "bicycle"]
+"controller.law" = ["safe", "cbf_qp"]
+"""
+
+
+def test_the_evidence_by_robot_model_counts_a_refused_law_as_failed(tmp_path: Path) -> None:
+    sweep = tmp_path / "robots.toml"
+    sweep.write_text(ROBOTS)
+    table = tmp_path / "robots.csv"
+    run = [sys.executable, "-m", "fleet.cli", "sweep", str(sweep), "--out", str(table)]
+    subprocess.run([*run, "--jobs", "1", "--quiet"], check=False, capture_output=True, cwd=ROOT)
+    rows = list(csv.DictReader(table.open()))
+    refused = [r for r in rows if r["error"]]
+    assert [(r["controller.law"], r["generate.models"]) for r in refused] == [("safe", "bicycle")]
+    assert "agents[0].model" in refused[0]["error"]
+    out = subprocess.run(
+        [sys.executable, "-m", "bench.law_evidence", str(table), "--by", "generate.models"],
+        check=True,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    ).stdout
+    lines = {tuple(ln.split()[:2]): ln.split() for ln in out.splitlines()}
+    assert lines[("safe", "bicycle")][2:4] == ["0", "1"]  # no run, one refused
+    assert lines[("cbf_qp", "bicycle")][2:4] == ["1", "0"]
+    assert lines[("safe", "unicycle")][2:4] == ["1", "0"]
+    assert "models" in out.splitlines()[0] and "goals of law" not in out
