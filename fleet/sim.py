@@ -169,6 +169,15 @@ def fast_unsupported(sc: Scenario, numba: bool | None = None) -> str | None:
     return unsupported(sc, numba=numba)
 
 
+def scalar_because(sc: Scenario) -> str | None:
+    """Why ``auto`` runs a fleet this big on the scalar engine: what of it the fast engine
+    does not implement yet (None: nothing, or the fleet is small enough for scalar anyway)."""
+    n = len(sc.agents)
+    if n < AUTO_AGENTS and n * (sc.steps + 1) < AUTO_WORK:
+        return None
+    return fast_unsupported(sc, numba=True)
+
+
 def choose_engine(sc: Scenario, engine: str = "auto") -> str:
     """``"scalar"`` or ``"fast"`` for ``sc``. ``engine="fast"`` on a scenario the fast engine
     cannot run is bad input naming the option.

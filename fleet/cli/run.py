@@ -148,7 +148,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from fleet.record.keeping import KeepingRecorder
     from fleet.record.writer import default_record_path, make_parent
     from fleet.report import render, summarize
-    from fleet.sim import choose_engine, engine_label, simulate
+    from fleet.sim import choose_engine, engine_label, scalar_because, simulate
 
     stop_on_signals()
     sc = load_scenario(args.config)
@@ -157,6 +157,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     label = engine_label(engine)  # "fast (numba)", or the numpy fallback and why
     if engine == "fast" and not label.endswith("(numba)"):
         warn([f"engine {label}; the compiled kernels need it (pip install numba)"])
+    if engine == "scalar" and args.engine == "auto" and (why := scalar_because(sc)):
+        warn([f"engine scalar: the fast engine does not run {why}"])
     from agent.params import check_laws
 
     check_laws(sc)  # a law that cannot be loaded: exit 2, before a record is opened

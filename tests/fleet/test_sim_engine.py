@@ -12,7 +12,7 @@ import pytest
 
 import fleet.sim
 from fleet.cli import main
-from fleet.core.config import Scenario, parse_scenario
+from fleet.core.config import Scenario, dumps_toml, parse_scenario
 from fleet.gen import GenSpec, generate
 from fleet.sim import choose_engine, engine_label, fast_backend
 
@@ -149,3 +149,23 @@ def test_the_medium_is_the_scalar_engines_and_fast_refuses_it_naming_it(
     assert "--engine fast" in err and "pathloss, bitrate and ber (the medium" in err, err
     assert main(["sim", str(medium), "--engine", "auto", "--no-record", "--quiet"]) == 0
     assert capsys.readouterr().out.splitlines()[-1].endswith("engine scalar; no record")
+
+
+def test_auto_says_why_a_big_mixed_fleet_runs_on_the_scalar_engine(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from fleet.gen import generate, parse_spec
+    from fleet.sim import AUTO_AGENTS
+
+    doc = generate(parse_spec({"agents": AUTO_AGENTS, "models": "unicycle,diff_drive"}))
+    doc["run"]["horizon"] = 0.02
+    cfg = tmp_path / "mixed.toml"
+    cfg.write_text(dumps_toml(doc), encoding="utf-8")
+    assert main(["sim", str(cfg), "--no-record", "--quiet"]) == 1  # no goal in 2 steps
+    out = capsys.readouterr()
+    assert out.out.splitlines()[-1].endswith("engine scalar; no record")
+    assert "engine scalar: the fast engine does not run robots other than the unicycle" in out.err
+    doc["agents"] = doc["agents"][:4]  # a small fleet: scalar anyway, nothing to say
+    cfg.write_text(dumps_toml(doc), encoding="utf-8")
+    main(["sim", str(cfg), "--no-record", "--quiet"])
+    assert "engine scalar:" not in capsys.readouterr().err
