@@ -26,6 +26,7 @@ WebSocket server, started before its liveliness token, so the server is up once 
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
 import math
 import time
@@ -127,6 +128,12 @@ class Supervisor(RoleNode):
         self._own = keys.root + "/supervisor/"
         self._from_world = (keys.state, keys.done)
         self._pub: dict[str, Any] = {}
+        #: the data plane (every observation and command), recorded raw and nothing more:
+        #: Zenoh's callback appends them here (a deque's append is atomic) instead of waking
+        #: this thread through the inbox 2 N times a step; each event it does wake for (a
+        #: state, at the latest) writes them first, in the order they came
+        self._raw_keys = frozenset([*(keys.obs(i) for i in sc.ids), *(keys.cmd(i) for i in sc.ids)])
+        self._raw: collections.deque[tuple[str, bytes, int]] = collections.deque()
 
     def _say(self, key: str, msg: Any) -> None:
         pub = self._pub.get(key)
@@ -139,7 +146,24 @@ class Supervisor(RoleNode):
             else:
                 pub.put(data, attachment=tag)
 
+    def on_sample(self, sample: Any) -> None:
+        """A Zenoh callback: the data plane goes to :attr:`_raw`, the rest to the inbox."""
+        key = str(sample.key_expr)
+        if key in self._raw_keys:
+            self._raw.append((key, sample.payload.to_bytes(), time.time_ns()))
+        else:
+            super().on_sample(sample)
+
+    def _write_raw(self, rec: Recorder) -> None:
+        """Record the observations and commands that came so far."""
+        raw = self._raw
+        while raw:
+            key, data, wall_ns = raw.popleft()
+            rec.write_raw(key, data, wall_ns)
+
     def _handle(self, rec: Recorder, ev: Any) -> None:
+        if self._raw:
+            self._write_raw(rec)
         if isinstance(ev, Liveliness):
             if ev.role == "world":
                 self._world_token(rec, ev.up)
@@ -352,6 +376,7 @@ class Supervisor(RoleNode):
                 token.undeclare()
                 while (ev := self.get_nowait()) is not None:
                     self._handle(rec, ev)
+                self._write_raw(rec)
                 self.malformed += len(self._held)  # never explained: not the run's steps
                 self._held = []
                 done = self.done
@@ -451,6 +476,7 @@ class Supervisor(RoleNode):
                 return "world lost"
             ev = self.get(0.1)
             if ev is None:
+                self._write_raw(rec)
                 if time.monotonic() - last_activity > idle_limit:
                     raise LaunchError(
                         f"supervisor: nothing from run {self.keys.run_id} for {idle_limit:g} s"
