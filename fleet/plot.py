@@ -34,10 +34,11 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Circle, Patch
+from matplotlib.patches import Circle, Patch, Polygon
 
 from fleet.core.config import AgentConfig, Scenario
 from fleet.core.errors import BadInputError, RecordError
+from fleet.core.robots import Box, body_boxes
 from fleet.core.wire import Event
 from fleet.html import read_sampled
 from fleet.record.reader import RecordData
@@ -62,6 +63,7 @@ GID_START = "start:{}"  # agent i's start marker
 GID_GOAL = "goal:{}"  # agent i's goal marker
 GID_START_DISC = "start-disc:{}"  # agent i's disc at its start
 GID_END_DISC = "end-disc:{}"  # agent i's disc at its last recorded position
+GID_END_BODY = "end-body:{}"  # agent i's body there (fleet.core.robots.body_boxes)
 GID_VIOLATIONS = "violations"  # where the agents of each violation were, at its step
 GID_LEAST = "c-least:{}"  # agent i's least c_ij over the other agents
 GID_LEAST_OBSTACLE = "c-least-obs:{}"  # agent i's least c over the obstacles
@@ -83,6 +85,7 @@ class _Arrays:
     t: Floats
     x: Floats
     y: Floats
+    theta: Floats
     c_agents: Floats  # each agent's least c_ij over the other agents
     c_obstacles: Floats  # each agent's least c over the obstacles
 
@@ -96,6 +99,7 @@ def _arrays(rec: RecordData) -> _Arrays:
         t=steps.t,
         x=steps.x,
         y=steps.y,
+        theta=steps.theta,
         c_agents=steps.min_c_agents,
         c_obstacles=steps.min_c_obstacles,
     )
@@ -178,9 +182,12 @@ def _draw_region_and_obstacles(ax: Axes, sc: Scenario, handles: list[Any]) -> No
         )
 
 
-def _draw_agent(ax: Axes, ag: AgentConfig, xs: Any, ys: Any, col: Any) -> Any:
-    """One agent: its path, its disc at the start (dashed) and at the end, its start, its goal
-    and its id; returns the path's line (for the legend)."""
+def _draw_agent(
+    ax: Axes, ag: AgentConfig, xs: Any, ys: Any, col: Any, end: tuple[float, list[Box]] = (0, [])
+) -> Any:
+    """One agent: its path, its disc at the start (dashed) and at the end (with its body, at
+    its last heading: ``end``), its start, its goal and its id; returns the path's line (for
+    the legend)."""
     i, rad = ag.id, ag.radius
     role = " (leader)" if ag.role == "leader" else ""
     (line,) = ax.plot(
@@ -211,6 +218,16 @@ def _draw_agent(ax: Axes, ag: AgentConfig, xs: Any, ys: Any, col: Any) -> Any:
             gid=GID_END_DISC.format(i),
         )
     )
+    theta, boxes = end
+    c, sn = math.cos(theta), math.sin(theta)
+    x, y = float(xs[-1]), float(ys[-1])
+    for cx, cy, length, width in boxes if math.isfinite(x + y + theta) else []:
+        hx, hy = 0.5 * length, 0.5 * width
+        corners = [
+            (x + c * (cx + px) - sn * (cy + py), y + sn * (cx + px) + c * (cy + py))
+            for px, py in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))
+        ]
+        ax.add_patch(Polygon(corners, facecolor="0.15", zorder=4, gid=GID_END_BODY.format(i)))
     ax.plot([sx], [sy], marker="o", markersize=4, color=col, zorder=5, gid=GID_START.format(i))
     ax.plot(
         [gx],
@@ -288,7 +305,9 @@ def paths_figure(rec: RecordData) -> Figure:
     _draw_region_and_obstacles(ax, sc, handles)
     colours = _colours(len(sc.agents))
     for n, ag in enumerate(sc.agents):
-        handles.append(_draw_agent(ax, ag, a.x[:, n], a.y[:, n], colours[n]))
+        body = body_boxes(sc.robot_of(ag.id), ag.radius)
+        end = (float(a.theta[-1, n]), body)
+        handles.append(_draw_agent(ax, ag, a.x[:, n], a.y[:, n], colours[n], end))
     handles += _marker_handles()
     _mark_violations(ax, rec, a, handles)
     _limits(ax, sc, a)

@@ -391,3 +391,35 @@ def test_fleet_plot_without_matplotlib_says_which_extra_to_install(tmp_path: Pat
     assert res.returncode == 3, res.stderr
     assert "pip install" in res.stderr and "[plot]" in res.stderr, res.stderr
     assert "Traceback" not in res.stderr, res.stderr
+
+
+def test_the_paths_show_each_robots_body_at_its_last_pose(tmp_path: Path) -> None:
+    """configs/mixed.toml: the GRITSbots' wheels and the car's chassis are drawn where each
+    robot ended, turned by its last heading; the unicycle has none."""
+    import math
+
+    from matplotlib.patches import Polygon
+
+    from fleet.core.robots import body_boxes
+    from fleet.plot import GID_END_BODY
+    from fleet.record.reader import read_record
+
+    mixed = Path(__file__).resolve().parents[2] / "configs" / "mixed.toml"
+    text = mixed.read_text(encoding="utf-8").replace("horizon = 60.0", "horizon = 2.0")
+    rec = read_record(record_run(tmp_path / "mixed.mcap", text))
+    sc = rec.scenario
+    ax = paths_figure(rec).axes[0]
+    last = rec.steps[len(rec.steps) - 1]
+    for n, ag in enumerate(sc.agents):
+        drawn = [p for p in ax.patches if p.get_gid() == GID_END_BODY.format(ag.id)]
+        boxes = body_boxes(sc.robot_of(ag.id), ag.radius)
+        assert len(drawn) == len(boxes) == {1: 0, 2: 2, 3: 1, 4: 2}[ag.id]
+        for poly, (cx, cy, _, _) in zip(drawn, boxes, strict=True):
+            assert isinstance(poly, Polygon)
+            x, y, th = last.x[n], last.y[n], last.theta[n]
+            centre = poly.get_xy()[:4].mean(axis=0)
+            want = (
+                x + math.cos(th) * cx - math.sin(th) * cy,
+                y + math.sin(th) * cx + math.cos(th) * cy,
+            )
+            assert tuple(centre) == pytest.approx(want, abs=1e-9)
