@@ -113,3 +113,33 @@ def test_a_stand_in_robot_joins_a_realtime_fleet_and_is_held_while_its_poses_sto
     with open(out, "rb") as f:
         scene = b"".join(m.data for _, _, m in make_reader(f).iter_messages(["/fleet/scene"]))
     assert f"{ROBOT} (external)".encode() in scene
+
+
+@pytest.mark.timeout(300)
+def test_a_stand_in_robot_joins_a_secure_run_with_its_agents_credentials(
+    tmp_path: Path, procs: Procs, run_id: str
+) -> None:
+    """--secure: the robot uses agent 4's credentials (fleet keys), over TLS; the world's
+    access control lets it publish its pose and hear its commands, and the world takes its
+    poses by their origin tags: the run is whole and nothing is malformed."""
+    keys = tmp_path / "keys"
+    made = procs.fleet("fleet keys", "keys", HIL, "--out", keys, "--run-id", run_id)
+    assert made.wait(60) == 0, made.output()
+    port = free_tcp_port()
+    out = tmp_path / "secure.mcap"
+    up = procs.fleet(
+        "fleet up", "up", HIL, "--out", out, "--run-id", run_id, "--port", str(port),
+        "--secure", keys,
+    )  # fmt: skip
+    robot = procs.fleet(
+        "fleet robot", "robot", HIL, "--id", str(ROBOT), "--run-id", run_id,
+        "--mode", "client", "--connect", f"tls/127.0.0.1:{port}", "--secure", keys,
+    )  # fmt: skip
+    rc, rc_robot = up.wait(RUN_DEADLINE_S), robot.wait(60)
+    output = f"{up.output()}\n{robot.output()}"
+    assert (rc, rc_robot) == (0, 0), output
+    rec = try_read(out)
+    assert rec is not None and rec.complete and rec.summary is not None, output
+    assert {e.agents[0] for e in events(rec, "goal_reached")} == {1, 2, 3, 4}, output
+    assert rec.summary.malformed is not None and rec.summary.malformed["world"] == 0
+    assert events(rec, "pose_lost") == [], output
