@@ -770,15 +770,8 @@ class Monitor:
         for i in sorted(out - self._away.keys()):
             self._away[i] = (step, t)
         for i in sorted(self._away.keys() - out - gone):
-            k0, t0 = self._away.pop(i)
-            detail = (
-                f"agent {i} is back: out of touch from step {k0} (t = {t0:.3f} s), "
-                f"{step - k0} step{'s' if step - k0 != 1 else ''}; driven again"
-            )
-            self.emit(
-                Event(step=step, t=t, kind=AGENT_REJOINED, agents=[i], detail=detail, value=t - t0),
-                events,
-            )
+            went = self._away.pop(i)
+            self._back(AGENT_REJOINED, i, f"agent {i} is back: out of touch", went, step, t, events)
         killed = self.faults.dead(step) if self.faults else set()
         for i in sorted(gone - self._gone):
             self._gone.add(i)
@@ -814,18 +807,28 @@ class Monitor:
             )
             self.emit(Event(step=step, t=t, kind=POSE_LOST, agents=[i], detail=detail), events)
         for i in sorted(self._held.keys() - now):
-            k0, t0 = self._held.pop(i)
-            if i in dead:
-                continue
-            n = step - k0
-            detail = (
-                f"external robot {i}'s poses are back: held from step {k0} (t = {t0:.3f} s), "
-                f"{n} step{'s' if n != 1 else ''}; driven again"
-            )
-            self.emit(
-                Event(step=step, t=t, kind=POSE_BACK, agents=[i], detail=detail, value=t - t0),
-                events,
-            )
+            since = self._held.pop(i)
+            if i not in dead:
+                words = f"external robot {i}'s poses are back: held"
+                self._back(POSE_BACK, i, words, since, step, t, events)
+
+    def _back(
+        self,
+        kind: str,
+        i: int,
+        words: str,
+        since: tuple[int, float],
+        step: int,
+        t: float,
+        events: list[Event],
+    ) -> None:
+        """The event of agent i driven again at this step after a gap from ``since`` (its
+        step and time), ``value`` the gap's length (s)."""
+        k0, t0 = since
+        n = step - k0
+        detail = f"{words} from step {k0} (t = {t0:.3f} s), {n} step{'s' if n != 1 else ''}"
+        detail += "; driven again"
+        self.emit(Event(step=step, t=t, kind=kind, agents=[i], detail=detail, value=t - t0), events)
 
     def steps_missed(self, first: int, last: int, at: int) -> Event:
         """The event of a gap in a networked record: steps ``first`` to ``last`` never came
