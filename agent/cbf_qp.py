@@ -47,6 +47,14 @@ intersection, if ``v_nom`` minus it is a non-negative mix of the two rows' norma
 conditions, and it meets every row), in row order: the first found is the optimum, exact to
 rounding, and the same floats every time (the fast engine's kernel computes it the same way).
 
+**A point mass** (``model = "double_integrator"``, fleet/core/robots.py) has no heading to
+steer: its centre is the point (``l = 0``, no inflation), and the filtered velocity ``v`` of
+its centre becomes the acceleration that reaches it within a step, ``(v - v_now) / dt``,
+within ``accel_max``; an infeasible QP brakes it. ``v_now`` is its velocity as it tracks it
+from its last two positions and the acceleration it carried out between them (its last
+command through its limits, as the world applies them): exact in ``fleet sim`` and lockstep.
+Nothing proves the barrier through the acceleration limit (docs/laws.md).
+
 **Failures.** An infeasible QP (``v = 0`` is feasible unless some ``h < 0`` or a deaf
 neighbour approaches: no candidate meets every row) stops the agent for the step,
 ``u = omega = 0``, status :data:`CBF_INFEASIBLE`. A non-finite neighbour position is ignored (status

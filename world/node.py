@@ -623,7 +623,8 @@ class WorldNode(RoleNode):
             self._send_obs(ev.id, self._end)
 
     def _off(self) -> set[int]:
-        """The agents whose radio is off: dead, frozen or out of touch."""
+        """The agents whose radio is off: dead, frozen, out of touch, or held (an external
+        robot whose poses stopped)."""
         return self.dead | self.frozen | self.away.keys() | self.held.keys()
 
     def _publish_obs(self, k: int, t: float, pub_obs: dict[int, Any]) -> list[bool]:
