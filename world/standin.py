@@ -184,6 +184,9 @@ class StandIn(RoleNode):
             while self.ended is None:
                 n += 1
                 due = t0 + n * period
+                if time.monotonic() - due > period:  # behind (it was frozen): no catching up
+                    t0, n = time.monotonic(), 0
+                    continue
                 while (left := due - time.monotonic()) > 0 and self.ended is None:
                     ev = self.get(left)
                     if ev is not None:
