@@ -74,7 +74,7 @@ import numpy as np
 
 from agent.law import LawSpec, Neighbour
 from fleet.core.control import Command
-from fleet.core.robots import DOUBLE_INTEGRATOR, ROBOT_MODELS, double_integrator
+from fleet.core.robots import DOUBLE_INTEGRATOR, ROBOT_MODELS, clip_norm, double_integrator
 
 #: l, the distance (m) of the steered point ahead of the agent's centre (Robotarium's
 #: default projection distance); every barrier distance is inflated by it
@@ -318,11 +318,7 @@ class CbfQpLaw:
         within one step (``(v - v_now) / dt``), at most ``accel_max`` (its direction kept)."""
         wx, wy = self._v
         dt = self.dt
-        ax, ay = (vx - wx) / dt, (vy - wy) / dt
-        n = math.hypot(ax, ay)
-        top = self.robot.accel_max
-        if n > top:
-            ax, ay = ax * top / n, ay * top / n
+        ax, ay = clip_norm((vx - wx) / dt, (vy - wy) / dt, self.robot.accel_max)
         self._a = (ax, ay)
         return Command(ax, ay, dist, phi, status)
 

@@ -27,7 +27,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
 from fleet.core.errors import BadInputError, MissingExtraError, RecordError
-from fleet.core.robots import body_boxes
+from fleet.core.robots import body_boxes, box_corners
 from fleet.html import few_links, frame_rows, link_states, read_sampled
 from fleet.plot import (
     GID_END_DISC,
@@ -190,17 +190,6 @@ class _Scene:
             self.clock,
         ]
 
-    @staticmethod
-    def _box(s: Any, n: int, box: tuple[float, float, float, float]) -> list[tuple[float, float]]:
-        """The corners of one box of robot ``n``'s body at step ``s``."""
-        x, y, th = s.x[n], s.y[n], s.theta[n]
-        c, sn = math.cos(th), math.sin(th)
-        cx, cy, hx, hy = box[0], box[1], 0.5 * box[2], 0.5 * box[3]
-        return [
-            (x + c * (cx + px) - sn * (cy + py), y + sn * (cx + px) + c * (cy + py))
-            for px, py in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))
-        ]
-
     def show(self, frame: int) -> list[Artist]:
         """Move everything to the frame's step."""
         row = self.rows[min(frame, len(self.rows) - 1)]
@@ -212,7 +201,9 @@ class _Scene:
             self.robots[n].set_visible(math.isfinite(x) and math.isfinite(y))
             r = self.stroke[n]
             self.headings[n].set_data([x, x + r * math.cos(th)], [y, y + r * math.sin(th)])
-        self.bodies.set_verts([self._box(s, n, box) for n, box in self.boxes])
+        self.bodies.set_verts(
+            [box_corners(s.x[n], s.y[n], s.theta[n], box) for n, box in self.boxes]
+        )
         segments = []
         ups = self.link_up[self.frame_of[row]] if self.link_pairs else []
         for (i, j), up in zip(self.link_pairs, ups, strict=True):

@@ -265,15 +265,6 @@ def convergence_time(distance: float, k: float, tol: float = GOAL_TOLERANCE) -> 
     return (_log_sinh(distance) - _log_sinh(tol)) / k
 
 
-def top_speed(robot: Robot) -> float:
-    """The most speed a robot of these limits has (m/s; a unicycle's is unbounded)."""
-    if robot.model == "diff_drive":
-        return robot.wheel_radius * robot.wheel_speed_max
-    if robot.model in ("bicycle", "double_integrator"):
-        return robot.speed_max
-    return math.inf
-
-
 def horizon_for(times: list[float]) -> float:
     """The horizon rule: ``max(60, ceil_10(3 * max T_i))``."""
     return max(MIN_HORIZON, _ceil_to(HORIZON_FACTOR * max(times, default=0.0), 10.0))
@@ -457,7 +448,7 @@ def generate(spec: GenSpec) -> dict[str, Any]:
         # a robot slower than its gain asks takes longer: its straight-line time at its top
         # speed counts too (the unicycles' horizon is unchanged)
         slow = [
-            math.dist(a["start"], a["goal"]) / top_speed(Robot(model=model))
+            math.dist(a["start"], a["goal"]) / Robot(model=model).top_speed
             for a, model in zip(agents, models, strict=True)
         ]
         doc["run"]["horizon"] = horizon_for([*times, *slow])

@@ -38,7 +38,7 @@ from matplotlib.patches import Circle, Patch, Polygon
 
 from fleet.core.config import AgentConfig, Scenario
 from fleet.core.errors import BadInputError, RecordError
-from fleet.core.robots import Box, body_boxes
+from fleet.core.robots import Box, body_boxes, box_corners
 from fleet.core.wire import Event
 from fleet.html import read_sampled
 from fleet.record.reader import RecordData
@@ -219,14 +219,9 @@ def _draw_agent(
         )
     )
     theta, boxes = end
-    c, sn = math.cos(theta), math.sin(theta)
     x, y = float(xs[-1]), float(ys[-1])
-    for cx, cy, length, width in boxes if math.isfinite(x + y + theta) else []:
-        hx, hy = 0.5 * length, 0.5 * width
-        corners = [
-            (x + c * (cx + px) - sn * (cy + py), y + sn * (cx + px) + c * (cy + py))
-            for px, py in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))
-        ]
+    for box in boxes if math.isfinite(x + y + theta) else []:
+        corners = box_corners(x, y, theta, box)
         ax.add_patch(Polygon(corners, facecolor="0.15", zorder=4, gid=GID_END_BODY.format(i)))
     ax.plot([sx], [sy], marker="o", markersize=4, color=col, zorder=5, gid=GID_START.format(i))
     ax.plot(

@@ -247,6 +247,6 @@ def _model_words(sc: Scenario, agent_id: int) -> str:
     )
     return (
         f", a {r.model} robot (wheels r = {r.wheel_radius:g} m, {r.axle_length:g} m apart, "
-        f"at most {r.wheel_speed_max:g} rad/s: {r.wheel_radius * r.wheel_speed_max:.3g} m/s"
+        f"at most {r.wheel_speed_max:g} rad/s: {r.top_speed:.3g} m/s"
         f"{ramp})"
     )

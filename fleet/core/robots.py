@@ -31,6 +31,15 @@ class Robot:
     #: double_integrator: m/s^2 of acceleration at most (Crazyswarm-like)
     accel_max: float = 2.0
 
+    @property
+    def top_speed(self) -> float:
+        """The most speed this robot has (m/s; a unicycle's is unbounded)."""
+        if self.model == "diff_drive":
+            return self.wheel_radius * self.wheel_speed_max
+        if self.model in ("bicycle", DOUBLE_INTEGRATOR):
+            return self.speed_max
+        return math.inf
+
     def actuate(self, u: float, omega: float) -> tuple[float, float]:
         """What this robot does with a commanded (u, omega)."""
         if self.model == "diff_drive":
@@ -84,15 +93,21 @@ def double_integrator(
     velocity is scaled back onto that circle and the acceleration is the one that reaches
     it). Constant over the step, so the step is exact: ``v' = v + a dt``, ``p' = p + v dt +
     a dt^2 / 2``."""
-    n = math.hypot(ax, ay)
-    if n > accel_max:
-        ax, ay = ax * accel_max / n, ay * accel_max / n
+    ax, ay = clip_norm(ax, ay, accel_max)
     wx, wy = vx + ax * dt, vy + ay * dt
     speed = math.hypot(wx, wy)
     if speed > speed_max:
         wx, wy = wx * speed_max / speed, wy * speed_max / speed
         ax, ay = (wx - vx) / dt, (wy - vy) / dt
     return ax, ay
+
+
+def clip_norm(x: float, y: float, top: float) -> tuple[float, float]:
+    """(x, y) scaled down to norm ``top`` if it is longer (its direction kept)."""
+    n = math.hypot(x, y)
+    if n > top:
+        return x * top / n, y * top / n
+    return x, y
 
 
 def diff_drive(
@@ -149,3 +164,13 @@ def body_boxes(robot: Robot, radius: float) -> list[Box]:
         arm, d = 0.5 * radius, 0.3 * radius
         return [(sx * arm, sy * arm, d, d) for sx in (1.0, -1.0) for sy in (1.0, -1.0)]
     return []
+
+
+def box_corners(x: float, y: float, theta: float, box: Box) -> list[tuple[float, float]]:
+    """The four corners of one box of a body (:func:`body_boxes`) of a robot at (x, y, theta)."""
+    c, sn = math.cos(theta), math.sin(theta)
+    cx, cy, hx, hy = box[0], box[1], 0.5 * box[2], 0.5 * box[3]
+    return [
+        (x + c * (cx + px) - sn * (cy + py), y + sn * (cx + px) + c * (cy + py))
+        for px, py in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))
+    ]
