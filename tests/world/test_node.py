@@ -42,7 +42,14 @@ from fleet.core.wire import (
 from fleet.net.role import Liveliness, Sample, StopRequested
 from fleet.net.session import ZenohOptions, free_tcp_port, open_session
 from world.kinematics import step_all
-from world.node import EXIT_UNCONFIRMED, WorldNode, _Collector, _Interrupted, _StepAnswered
+from world.node import (
+    EXIT_UNCONFIRMED,
+    WorldNode,
+    _Collector,
+    _Interrupted,
+    _StepAnswered,
+    _Tap,
+)
 
 PAPER = Path(__file__).resolve().parents[2] / "configs" / "paper.toml"
 RUN = "t-world"
@@ -211,6 +218,13 @@ def test_a_command_counts_only_on_its_own_key_and_anything_else_is_malformed() -
     for n, ev in enumerate(bad, 1):
         assert w._handle(ev) is None
         assert w.malformed == n
+    # all five are in the tap for the record, on their keys, with the time each came
+    frames = w.tap.take()
+    assert [(key, data) for key, _, data in frames] == [
+        (ev.key.removeprefix(KEYS.root + "/"), ev.payload)
+        for ev in [sample(KEYS.cmd(2), cmd_bytes(4, 2, command(u=0.5))), *bad]
+    ]
+    assert [ns for _, ns, _ in frames[1:]] == [ev.wall_ns for ev in bad]
 
 
 def test_acks_raise_the_confirmed_step_and_fault_acks_are_kept() -> None:
@@ -236,7 +250,8 @@ def test_a_stop_request_interrupts_the_world() -> None:
 
 def test_the_collector_sorts_commands_and_wakes_the_world_once_all_have_answered() -> None:
     inbox: queue.Queue[Any] = queue.Queue()
-    col = _Collector({KEYS.cmd(i): i for i in IDS}, inbox)
+    tap = _Tap(KEYS.root)
+    col = _Collector({KEYS.cmd(i): i for i in IDS}, inbox, tap)
     samples = capture(
         [
             (KEYS.cmd(1), cmd_bytes(4, 1)),  # late: an answer to the step before
@@ -264,11 +279,19 @@ def test_the_collector_sorts_commands_and_wakes_the_world_once_all_have_answered
     assert (got[1].cmd.u, got[2].cmd.u) == (1.0, 3.0)  # the newest of a step's answers
     col.begin(6, {1})
     assert col.take() == {}  # a new step starts empty
+    # every command that came, good or not, is in the tap for the record, as it came
+    frames = tap.take()
+    assert [(key, data) for key, _, data in frames] == [
+        (str(x.key_expr).removeprefix(KEYS.root + "/"), x.payload.to_bytes()) for x in samples
+    ]
+    assert frames[0][0] == "agent/1/cmd" and all(ns > 0 for _, ns, _ in frames)
+    assert tap.take() == []
 
 
 def test_the_collector_retargets_and_a_taken_step_wakes_no_one() -> None:
     inbox: queue.Queue[Any] = queue.Queue()
-    col = _Collector({KEYS.cmd(i): i for i in IDS}, inbox)
+    tap = _Tap(KEYS.root)
+    col = _Collector({KEYS.cmd(i): i for i in IDS}, inbox, tap)
     s1, s2, s1_next = capture(
         [
             (KEYS.cmd(1), cmd_bytes(0, 1)),
