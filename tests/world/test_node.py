@@ -36,6 +36,7 @@ from fleet.core.wire import (
     Obs,
     Pose,
     State,
+    Tap,
     decode,
     encode,
 )
@@ -527,6 +528,8 @@ class Seen:
     obs: dict[int, list[Obs]] = field(default_factory=lambda: {i: [] for i in IDS})
     ends: dict[int, End] = field(default_factory=dict)
     states: list[State] = field(default_factory=list)
+    #: the world's taps to the supervisor, as they came
+    taps: list[Tap] = field(default_factory=list)
     done: Done | None = None
     rc: int | None = None
 
@@ -557,7 +560,7 @@ def play(
         def on_msg(x: Any) -> None:
             q.put(("msg", str(x.key_expr), x.payload.to_bytes()))
 
-        for key in (f"{KEYS.root}/agent/*/obs", KEYS.state, KEYS.done):
+        for key in (f"{KEYS.root}/agent/*/obs", KEYS.state, KEYS.tap, KEYS.done):
             s.declare_subscriber(key, on_msg)
         pubs: dict[str, Any] = {}
         tokens = {i: s.liveliness().declare_token(KEYS.alive_agent(i)) for i in IDS}
@@ -582,7 +585,9 @@ def play(
                 seen.rc, finished = item[1], True
                 continue
             key, msg = item[1], decode(item[2])
-            if isinstance(msg, Obs):
+            if isinstance(msg, Tap):
+                seen.taps.append(msg)
+            elif isinstance(msg, Obs):
                 i = int(key.split("/")[-2])
                 seen.obs[i].append(msg)
                 gone = leave(i, msg) if leave is not None else None
@@ -653,6 +658,18 @@ def test_a_lockstep_run_against_fake_agents() -> None:
     assert done is not None
     assert (done.k, done.reason, done.malformed, done.late) == (last, "horizon", 3, 1)
     assert done.links == [LinkCount(6, 6, 0, 0), LinkCount(0, 0, 0, 0), LinkCount(0, 0, 0, 0)]
+    # the supervisor's taps: one before each state, and the last (before the Done) with the
+    # Ends; between them, every observation sent and every command that came, each once
+    assert [t.k for t in seen.taps] == [*range(last + 1), last]
+    frames = [(key, data) for t in seen.taps for key, _, data in t.frames]
+    sent = {i: [*seen.obs[i], seen.ends[i]] for i in IDS}
+    assert {i: [decode(m) for key, m in frames if key == f"agent/{i}/obs"] for i in IDS} == sent
+    cmd_keys = [key for key, _ in frames if key.endswith("/cmd")]
+    # each agent's command a step, and agent 3's three malformed and agent 2's late one
+    assert sorted(cmd_keys) == sorted(
+        [f"agent/{i}/cmd" for i in IDS for _ in range(last + 1)]
+        + ["agent/3/cmd", "agent/3/cmd", "agent/9/cmd", "agent/2/cmd"]
+    )
 
 
 def leaves_at_step_2(i: int, o: Obs) -> int | None:
