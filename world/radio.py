@@ -256,12 +256,15 @@ class Radio:
         self.air_fates: bytearray | None = (
             bytearray(len(self.links)) if links.air or links.ber > 0.0 else None
         )
-        #: in flight: arrival step -> [(link, x, y, step sent, a duplicate's copy)]
-        self._pending: dict[int, list[tuple[_Link, float, float, int, bool]]] = {}
+        #: in flight: arrival step -> [(link index, x, y, step sent, a duplicate's copy)]; an
+        #: index, not the link: a tuple of plain numbers is one the garbage collector stops
+        #: tracking, and thousands in flight (N = 50 with latency) would otherwise make each
+        #: collection walk them all (half the link model's cost per message)
+        self._pending: dict[int, list[tuple[int, float, float, int, bool]]] = {}
         #: exact (realtime) delays: a message arrives at its own sim time, not a step's; in
-        #: flight: heap of (due time, sequence, link, x, y, step sent, a copy)
+        #: flight: heap of (due time, sequence, link index, x, y, step sent, a copy)
         self.exact = exact
-        self._timed: list[tuple[float, int, _Link, float, float, int, bool]] = []
+        self._timed: list[tuple[float, int, int, float, float, int, bool]] = []
         self._seq = 0
 
     def counts(self) -> list[LinkCounts]:
@@ -309,8 +312,9 @@ class Radio:
             self._transmit_air(k, positions, up, noise, off, out)
         else:
             self._transmit_links(k, positions, up, noise, off, out)
-        for lk, x, y, ks, dup in self._pending.pop(k, ()):
-            self._land(lk, x, y, k * dt - ks * dt, off, out, dup)
+        links = self.links
+        for n, x, y, ks, dup in self._pending.pop(k, ()):
+            self._land(links[n], x, y, k * dt - ks * dt, off, out, dup)
         if self.exact:
             self._deliver(k * dt, k, off, out)
         return out
@@ -479,13 +483,13 @@ class Radio:
         """A message (or a duplicate's copy) sent at step k that arrives ``delay`` s later."""
         if self.exact and self.model:
             self._seq += 1
-            heapq.heappush(self._timed, (k * self.dt + delay, self._seq, lk, x, y, k, dup))
+            heapq.heappush(self._timed, (k * self.dt + delay, self._seq, lk.n, x, y, k, dup))
             return
         steps = math.floor(delay / self.dt + 0.5) if delay > 0.0 else 0
         if steps == 0:
             self._land(lk, x, y, 0.0, off, out, dup)
         else:
-            self._pending.setdefault(k + steps, []).append((lk, x, y, k, dup))
+            self._pending.setdefault(k + steps, []).append((lk.n, x, y, k, dup))
 
     def _land(
         self,
@@ -529,6 +533,7 @@ class Radio:
     ) -> None:
         timed = self._timed
         t = k * self.dt
+        links = self.links
         while timed and timed[0][0] <= now:
-            _due, _seq, lk, x, y, ks, dup = heapq.heappop(timed)
-            self._land(lk, x, y, t - ks * self.dt, off, out, dup)
+            _due, _seq, n, x, y, ks, dup = heapq.heappop(timed)
+            self._land(links[n], x, y, t - ks * self.dt, off, out, dup)
