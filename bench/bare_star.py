@@ -1,10 +1,8 @@
 """A bare Zenoh lockstep star: the floor that ``fleet up`` (wire v2) is compared against.
 
-    python -m bench.bare_star hub   --n N --steps S --listen tcp/127.0.0.1:PORT
-                                    [--hears all|paper] [--tap]
+    python -m bench.bare_star hub   --n N --steps S --listen tcp/127.0.0.1:PORT [--hears all|paper]
     python -m bench.bare_star agent --id I --n N --connect tcp/127.0.0.1:PORT
-    python -m bench.bare_star sup   --n N --steps S --connect tcp/127.0.0.1:PORT
-                                    [--out FILE] [--tap]
+    python -m bench.bare_star sup   --n N --steps S --connect tcp/127.0.0.1:PORT [--out FILE]
 
 Started by ``bench.scale`` (each role its own OS process, never forked after
 ``zenoh.open``). The same process layout and message pattern as ``fleet up`` now, with none of
@@ -22,10 +20,6 @@ its work (no model, no controller, no monitor, no MCAP):
   appends every payload (4-byte length, key index, bytes) to a buffered file: a minimal record,
   no decoding except the state's step number. Once it has the last state it puts an ``ack``
   (the end handshake: the hub waits for it, with a deadline, before it closes).
-* ``--tap`` (hub and sup): the pattern ``fleet up`` has had since its world hands the supervisor
-  the data plane (fleet.core.wire.Tap): before each state the hub puts one ``world/tap`` map of
-  the step's observations and commands, each as [key, wall ns, bytes], and the supervisor
-  subscribes to ``bare/<rid>/world/*`` only, writing each frame as if it had come on its key.
 
 Readiness: every agent and the supervisor declare a liveliness token after their subscribers;
 the hub waits for all N + 1 (deadline). ``--hears all``: every agent hears every other one;
@@ -99,9 +93,6 @@ class Hub:
             lambda smp: self.events.put((str(smp.kind), str(smp.key_expr))),
             history=True,
         )
-        self.tap = (
-            s.declare_publisher(f"{root}/world/tap", congestion_control=BLOCK) if a.tap else None
-        )
         self.nb = {i: hears(i, a.n, a.hears) for i in ids}
         self.links = [True] * sum(len(v) for v in self.nb.values())
         self.heard = [self.nb[i] for i in ids]
@@ -112,34 +103,26 @@ class Hub:
         commands did not all come in time."""
         t = k * 0.01
         xs = self.xs
-        frames: list[list[Any]] | None = None if self.tap is None else []
         for i in self.ids:
-            data = packb(
-                {
-                    "ty": "obs",
-                    "v": 2,
-                    "k": k,
-                    "t": t,
-                    "x": xs[i - 1],
-                    "y": 1.2345678,
-                    "theta": 0.5123456,
-                    "nbrs": [[j, xs[j - 1], 1.2345678, 0.0] for j in self.nb[i]],
-                }
+            self.obs[i].put(
+                packb(
+                    {
+                        "ty": "obs",
+                        "v": 2,
+                        "k": k,
+                        "t": t,
+                        "x": xs[i - 1],
+                        "y": 1.2345678,
+                        "theta": 0.5123456,
+                        "nbrs": [[j, xs[j - 1], 1.2345678, 0.0] for j in self.nb[i]],
+                    }
+                )
             )
-            self.obs[i].put(data)
-            if frames is not None:
-                frames.append([f"agent/{i}/obs", time.time_ns(), data])
         n = len(self.ids)
-        cmds: list[bytes] | None = None if frames is None else []
-        got = await_answers(self.cmds, n, k, step_of, STEP_TIMEOUT_S, cmds)
+        got = await_answers(self.cmds, n, k, step_of, STEP_TIMEOUT_S)
         if got < n:
             print(f"hub: step {k}: {got}/{n} commands", file=sys.stderr)
             return False
-        if self.tap is not None and frames is not None and cmds is not None:
-            now = time.time_ns()
-            # a key of the same length as each command's own (the hub's queue keeps no keys)
-            frames += [["agent/0/cmd", now, c] for c in cmds]
-            self.tap.put(packb({"ty": "tap", "v": 2, "k": k, "frames": frames}))
         self.state.put(
             packb(
                 {
@@ -243,7 +226,6 @@ def run_sup(a: argparse.Namespace) -> int:
     root = f"bare/{a.rid}"
     q: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
     state_key = f"{root}/world/state"
-    tap_key = f"{root}/world/tap"
     last = a.steps - 1
     keys: dict[str, int] = {}
     out = open(a.out, "wb", buffering=1 << 20) if a.out else None  # noqa: SIM115
@@ -252,8 +234,7 @@ def run_sup(a: argparse.Namespace) -> int:
         with zenoh.open(client(a.connect)) as s:
             pub_ack = s.declare_publisher(f"{root}/sup/ack", congestion_control=BLOCK)
             s.declare_subscriber(
-                f"{root}/world/*" if a.tap else f"{root}/**",
-                lambda smp: q.put((str(smp.key_expr), smp.payload.to_bytes())),
+                f"{root}/**", lambda smp: q.put((str(smp.key_expr), smp.payload.to_bytes()))
             )
             token = s.liveliness().declare_token(f"{root}/alive/sup")
             try:
@@ -264,13 +245,6 @@ def run_sup(a: argparse.Namespace) -> int:
                         print("sup: nothing from the hub", file=sys.stderr)
                         return 2
                     n_msgs += 1
-                    if key == tap_key:
-                        for fkey, _ns, fdata in unpackb(data)["frames"]:
-                            if out is not None:
-                                kid = keys.setdefault(fkey, len(keys))
-                                out.write(struct.pack("<IH", len(fdata), kid))
-                                out.write(fdata)
-                        continue
                     if out is not None:
                         kid = keys.setdefault(key, len(keys))
                         out.write(struct.pack("<IH", len(data), kid))
@@ -297,11 +271,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--connect", default="tcp/127.0.0.1:7447")
     p.add_argument("--rid", default="bench")
     p.add_argument("--out", default="", help="sup: append every payload to this file")
-    p.add_argument(
-        "--tap",
-        action="store_true",
-        help="hub and sup: the data plane to the supervisor in one world/tap a step",
-    )
     a = p.parse_args(argv)
     exit_on_sigterm()
     role = {"hub": run_hub, "agent": run_agent, "sup": run_sup}[a.role]

@@ -680,10 +680,9 @@ def await_answers(
     k: int,
     step_of: Callable[[bytes], int],
     timeout: float,
-    keep: list[bytes] | None = None,
 ) -> int:
     """Take answers until ``n`` of step ``k`` are in, or ``timeout`` s; how many came (answers
-    of other steps are passed over). ``keep``: every answer taken is appended to it."""
+    of other steps are passed over)."""
     got = 0
     deadline = time.monotonic() + timeout
     while got < n:
@@ -694,8 +693,6 @@ def await_answers(
             data = answers.get(timeout=left)
         except queue.Empty:
             break
-        if keep is not None:
-            keep.append(data)
         if step_of(data) == k:
             got += 1
     return got

@@ -1,7 +1,7 @@
 """How ``fleet up`` scales with the number of agents, against a bare Zenoh star of the same shape.
 
     python -m bench.scale [--ns 4,12,24,50,100] [--reps R] [--no-realtime] [--profile]
-                          [--bare tap|sub] [--plot docs/scaling.png]
+                          [--plot docs/scaling.png]
 
 For each N, interleaved rep by rep (so that a busy machine hurts both alike):
 
@@ -14,10 +14,7 @@ For each N, interleaved rep by rep (so that a busy machine hurts both alike):
   bare       bench.bare_star: a router hub (the world), N client agents and a client
              supervisor that keeps a minimal record; one obs per agent per step with the same
              bytes, one cmd back, one state; same hearing lists (paper for N = 4, all else).
-             ready = spawn of the hub to its step 0. ``--bare tap`` (the default): the
-             supervisor takes the data plane in one ``world/tap`` a step, as fleet up's does;
-             ``--bare sub``: it subscribes to everything (fleet up's pattern before the tap,
-             and issue 19's yardstick).
+             ready = spawn of the hub to its step 0.
 
 RSS: VmRSS of every agent process (the launcher's direct children; the bare agents are ours)
 sampled from /proc every 0.25 s during the run; the peak of each, then max and median over
@@ -250,11 +247,11 @@ def run_fleet(
     return res
 
 
-def run_bare(n: int, steps: int, tmp: Path, tap: bool, timeout: float = 300.0) -> Run:
+def run_bare(n: int, steps: int, tmp: Path, timeout: float = 300.0) -> Run:
     rid = f"b{secrets.token_hex(4)}"
     ep = tcp_endpoint()
     hears = "paper" if n == 4 else "all"
-    common = ["--n", str(n), "--rid", rid, "--hears", hears, *(["--tap"] if tap else [])]
+    common = ["--n", str(n), "--rid", rid, "--hears", hears]
     res = Run("bare", n, load=os.getloadavg()[0])
     out_path, err_path = tmp / f"{rid}.out", tmp / f"{rid}.err"
     others_path = tmp / f"{rid}-others.err"
@@ -463,22 +460,15 @@ def plot(path: Path, ns: list[int], med: dict[tuple[str, int], Run]) -> None:
     fig.savefig(str(path))
 
 
-def lockstep_runs(
-    ns: list[int], reps: int, tmp: Path, tap: bool = True
-) -> dict[tuple[str, int], list[Run]]:
-    """fleet up and the bare star (``tap``: in the tap pattern) for each N, interleaved rep by
-    rep; each run printed."""
+def lockstep_runs(ns: list[int], reps: int, tmp: Path) -> dict[tuple[str, int], list[Run]]:
+    """fleet up and the bare star for each N, interleaved rep by rep; each run printed."""
     runs: dict[tuple[str, int], list[Run]] = collections.defaultdict(list)
     for n in ns:
         steps = STEPS.get(n, 200)
         cfg = make_config(n, steps, tmp)
         for rep, kinds in rounds(("fleet up", "bare"), reps or REPS.get(n, 1)):
             for kind in kinds:
-                r = (
-                    run_fleet(cfg, n, tmp)
-                    if kind == "fleet up"
-                    else run_bare(n, steps + 1, tmp, tap)
-                )
+                r = run_fleet(cfg, n, tmp) if kind == "fleet up" else run_bare(n, steps + 1, tmp)
                 runs[(kind, n)].append(r)
                 print(
                     f"  N={n:3d} rep {rep + 1} {kind:8s} {r.rate:7.1f} steps/s  "
@@ -609,13 +599,6 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--profile", action="store_true", help="py-spy the world and supervisor, N=50")
     p.add_argument("--plot", default=str(ROOT / "docs" / "scaling.png"))
-    p.add_argument(
-        "--bare",
-        choices=["tap", "sub"],
-        default="tap",
-        help="the bare star's supervisor: the data plane in one tap a step (fleet up's "
-        "pattern), or subscribed to everything (the pattern before it)",
-    )
     a = p.parse_args(argv)
     ns = [int(x) for x in a.ns.split(",") if x.strip()]
     up = subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip()
@@ -624,8 +607,7 @@ def main(argv: list[str] | None = None) -> int:
     t_start = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="scale-") as td:
         tmp = Path(td)
-        print(f"bare star pattern: {a.bare}")
-        runs = lockstep_runs(ns, a.reps, tmp, a.bare == "tap")
+        runs = lockstep_runs(ns, a.reps, tmp)
         rt = None if a.no_realtime else realtime_run(a.rt_rate, tmp)
         med = {key: median_run(v) for key, v in runs.items()}
         print(

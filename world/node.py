@@ -3,9 +3,7 @@
 Every step k it publishes, for each live agent i, one :class:`~fleet.core.wire.Obs` on
 ``agent/<i>/obs``: i's own pose and the positions of the neighbours its radio lets through. It
 then collects the commands, publishes the ground truth (``world/state``, with the radio's link
-flags) and integrates. Before each state it hands the supervisor the step's data plane, every
-observation it sent and every command that reached it, in one :class:`~fleet.core.wire.Tap`
-(``world/tap``): the supervisor records them without subscribing to them.
+flags) and integrates.
 
 Clock modes:
   lockstep  step k+1 waits for every live agent's command of step k (deadline
@@ -35,7 +33,6 @@ confirmation is reported and makes the world exit 3.
 from __future__ import annotations
 
 import argparse
-import collections
 import dataclasses
 import math
 import os
@@ -61,7 +58,6 @@ from fleet.core.wire import (
     Obs,
     Pose,
     State,
-    Tap,
     encode,
 )
 from fleet.net.acl import access_control
@@ -112,24 +108,6 @@ class _StepAnswered(Note):
     k: int
 
 
-class _Tap:
-    """The data plane as it crosses the world (each observation sent, each command heard),
-    kept until the next :class:`~fleet.core.wire.Tap` takes it. Zenoh's callback thread notes
-    commands and the main thread observations; a deque's append and popleft are atomic."""
-
-    def __init__(self, root: str) -> None:
-        self._cut = len(root) + 1
-        self._frames: collections.deque[tuple[str, int, bytes]] = collections.deque()
-
-    def note(self, key: str, data: bytes, wall_ns: int) -> None:
-        self._frames.append((key[self._cut :], wall_ns, data))
-
-    def take(self) -> list[tuple[str, int, bytes]]:
-        frames = self._frames
-        pop = frames.popleft
-        return [pop() for _ in range(len(frames))]
-
-
 class _Collector:
     """Lockstep: gathers the current step's commands in Zenoh's callback thread, and wakes the
     world's main thread once a step, when every live agent has answered, instead of once per
@@ -139,12 +117,10 @@ class _Collector:
         self,
         cmd_keys: dict[str, int],
         inbox: Any,
-        tap: _Tap,
         genuine: Callable[[str, str, bytes, bytes | None], bool] | None = None,
     ) -> None:
         self._lock = threading.Lock()
         self._cmd_keys = cmd_keys
-        self._tap = tap
         #: --secure: the origin check of a command (agent i's tag on agent i's key)
         self._genuine = genuine
         self._inbox = inbox
@@ -163,7 +139,6 @@ class _Collector:
     def on_sample(self, sample: Any) -> None:
         key = str(sample.key_expr)
         payload = sample.payload.to_bytes()
-        self._tap.note(key, payload, time.time_ns())
         try:
             c = CMD.decode(payload)
         except WireError:
@@ -252,11 +227,8 @@ class WorldNode(RoleNode):
         self._pub_obs: dict[int, Any] = {}
         self._obs_keys = {i: keys.obs(i) for i in self.ids}
         self._cmd_keys = {keys.cmd(i): i for i in self.ids}
-        #: the data plane since the last Tap, for the supervisor's record
-        self.tap = _Tap(keys.root)
-        self._pub_tap: Any = None
         self.collector = _Collector(
-            self._cmd_keys, self.inbox, self.tap, None if self.origin is None else self.genuine
+            self._cmd_keys, self.inbox, None if self.origin is None else self.genuine
         )
         #: external robots (``external = true``): their pose keys, their newest pose (with
         #: when it came, time.monotonic) and those held since (their pose stopped coming)
@@ -307,7 +279,6 @@ class WorldNode(RoleNode):
             if fa is not None:
                 self._fault_acks[fa.fault, fa.action] = fa
             return None
-        self.tap.note(ev.key, ev.payload, ev.wall_ns)  # a command (keys.cmd_all)
         c = self.decode(ev.payload, CMD)
         if c is not None and (
             self._cmd_keys.get(ev.key) != c.id
@@ -479,15 +450,7 @@ class WorldNode(RoleNode):
             )
 
     def _send_obs(self, i: int, data: bytes) -> None:
-        key = self._obs_keys[i]
-        self._send(self._pub_obs[i], agent_role(i), key, data)
-        self.tap.note(key, data, time.time_ns())
-
-    def _send_tap(self, k: int) -> None:
-        """Hand the supervisor the data plane since the last Tap (before step k's state)."""
-        frames = self.tap.take()
-        if frames and self._pub_tap is not None:
-            self._send(self._pub_tap, SUPERVISOR, self.keys.tap, encode(Tap(k=k, frames=frames)))
+        self._send(self._pub_obs[i], agent_role(i), self._obs_keys[i], data)
 
     def _wait_ready(self) -> None:
         deadline = time.monotonic() + self.sc.network.ready_timeout
@@ -522,7 +485,6 @@ class WorldNode(RoleNode):
                 i: s.declare_publisher(keys.obs(i), congestion_control=block) for i in self.ids
             }
             pub_state = s.declare_publisher(keys.state, congestion_control=block)
-            self._pub_tap = s.declare_publisher(keys.tap, congestion_control=block)
             pub_done = s.declare_publisher(keys.done, congestion_control=block)
             self._pub_done = pub_done
             lockstep = self.clock == "lockstep"
@@ -585,7 +547,6 @@ class WorldNode(RoleNode):
                         links=[link_count(c) for c in self.model.radio.counts()],
                     )
                     self._done = encode(done)
-                    self._send_tap(k)  # the Ends, and the last commands
                     self._send(pub_done, SUPERVISOR, keys.done, self._done)
                     self.log.info(
                         "done after step %d (%s), %.2f s wall, %d malformed, %d late%s",
@@ -816,7 +777,6 @@ class WorldNode(RoleNode):
                 rtf=t / wall if wall > 0 else 0.0,
                 late=self.late + self.collector.late,
             )
-            self._send_tap(k)
             self._send(pub_state, SUPERVISOR, self.keys.state, encode(state))
             self._lost_why.clear()
             self.k = k

@@ -18,8 +18,6 @@ Key expressions, all under ``fleet/<run-id>/`` (see :class:`Keys`):
   agent/<i>/stats      agent i -> supervisor  :class:`Stats`, at its exit
   agent/<i>/pose       robot i -> world     :class:`Pose`: an external robot's own pose
   world/state          world -> supervisor  :class:`State`: ground truth of step k
-  world/tap            world -> supervisor  :class:`Tap`: the observations and commands that
-                                            crossed the world since its last Tap, for the record
   world/done           world -> all         :class:`Done`: the run is over after step k
   world/fault          world -> launcher    :class:`FaultReq`: signal an agent's process now
   launcher/fault       launcher -> world    :class:`FaultAck`: done (or not)
@@ -31,10 +29,7 @@ Key expressions, all under ``fleet/<run-id>/`` (see :class:`Keys`):
   alive/world, alive/supervisor, alive/agent/<i>   liveliness tokens
 
 An agent subscribes to its own ``agent/<i>/obs`` key and to nothing else of the data plane, so
-one key prefix, ``agent/<i>/``, is all that access control must grant it. The supervisor does
-not subscribe to the data plane either: the world, which sends every observation and hears
-every command, hands them to it in one :class:`Tap` before each state (2 N + 1 messages a
-step to the supervisor would cost it, and the world that routes them, more than the run).
+one key prefix, ``agent/<i>/``, is all that access control must grant it.
 """
 
 from __future__ import annotations
@@ -107,33 +102,6 @@ class Keys:
     @property
     def done(self) -> str:
         return f"fleet/{self.run_id}/world/done"
-
-    @property
-    def tap(self) -> str:
-        return f"fleet/{self.run_id}/world/tap"
-
-    @property
-    def world_all(self) -> str:
-        return f"fleet/{self.run_id}/world/*"
-
-    @property
-    def launcher_all(self) -> str:
-        return f"fleet/{self.run_id}/launcher/*"
-
-    @property
-    def stats_all(self) -> str:
-        return f"fleet/{self.run_id}/agent/*/stats"
-
-    @property
-    def pose_all(self) -> str:
-        return f"fleet/{self.run_id}/agent/*/pose"
-
-    @property
-    def recorded(self) -> tuple[str, ...]:
-        """What the supervisor subscribes to: everything of the run but the data plane
-        (``agent/<i>/obs`` and ``agent/<i>/cmd``, which come in the world's :class:`Tap`) and
-        its own ``supervisor/*``."""
-        return (self.world_all, self.launcher_all, self.stats_all, self.pose_all)
 
     @property
     def fault_req(self) -> str:
@@ -314,17 +282,6 @@ class State(Frame, tag="state", kw_only=True):
     air: bytes = b""
 
 
-class Tap(Wire, tag="tap", kw_only=True):
-    """World -> supervisor, before each state (and before its Done): the data plane as it
-    crossed the world since its last Tap, for the record's raw channels. Each frame is (the
-    key under ``fleet/<run-id>/``, the wall time in ns it was sent or came, its bytes): every
-    observation or End the world sent, and every command that reached it (well formed or
-    not), in that order."""
-
-    k: int  # the step of the state that follows (-1: none)
-    frames: list[tuple[str, NonNeg, bytes]]
-
-
 class LinkCount(NamedTuple):
     """One link's messages over a run, as the world's radio counted them."""
 
@@ -481,7 +438,6 @@ WireMessage = (
     | FaultAck
     | Exited
     | Pose
-    | Tap
 )
 
 # ---- record messages ------------------------------------------------------------------------

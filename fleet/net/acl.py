@@ -8,7 +8,7 @@ deny by default.
   external robot i (``external = true``), with agent i's credentials, may also publish
   ``agent/<i>/pose`` and subscribe to its own ``agent/<i>/cmd``;
 * only the world may publish poses and positions (``agent/<i>/obs``), ``world/state``,
-  ``world/tap``, ``world/done`` and ``world/fault``, and declare ``alive/world``;
+  ``world/done`` and ``world/fault``, and declare ``alive/world``;
 * only the supervisor may subscribe to everything (``fleet/<run>/**``); it publishes
   ``supervisor/*``;
 * the launcher hears the supervisor's reports and the world's end and fault requests, answers
@@ -56,7 +56,7 @@ def role_permissions(ids: Sequence[int], run_id: str, external: Sequence[int] = 
     perms: Permissions = {
         WORLD: {
             "ingress": {
-                "put": [*(k.obs(i) for i in ids), k.state, k.tap, k.done, k.fault_req],
+                "put": [*(k.obs(i) for i in ids), k.state, k.done, k.fault_req],
                 "declare_subscriber": [
                     k.cmd_all,
                     k.ack,

@@ -1,12 +1,8 @@
 """The supervisor process: records a networked run to MCAP and flags trouble as it happens.
 
-It subscribes to everything under ``fleet/<run-id>/`` but the data plane and its own reports,
-and to the run's liveliness tokens. The data plane (every observation the world sent and every
-command that reached it) comes in the world's :class:`~fleet.core.wire.Tap`, one before each
-state, not as 2 N messages a step of its own. Zenoh callbacks only enqueue; one thread
-decodes, checks and writes, so a slow disk never pushes back on the world. Every wire message
-goes to a ``/raw/<key>`` channel as received (a Tap's frames each to its own key's, with the
-wall time the world sent or heard it);
+It subscribes to everything under ``fleet/<run-id>/`` and to the run's liveliness tokens.
+Zenoh callbacks only enqueue; one thread decodes, checks and writes, so a slow disk never
+pushes back on the world. Every wire message goes to a ``/raw/<key>`` channel as received;
 each ``world/state`` goes through the same :class:`~fleet.supervisor.monitor.Monitor` and
 :class:`~fleet.record.writer.Recorder` as ``fleet sim``, with the link flags the world's radio
 computed, so ``fleet report`` and ``fleet plot`` work unchanged.
@@ -53,7 +49,6 @@ from fleet.core.wire import (
     Stats,
     Step,
     Summary,
-    Tap,
     encode,
 )
 from fleet.net.role import (
@@ -81,7 +76,6 @@ HOLD_S = 1.0
 STATE: Codec[State] = Codec(State)
 DONE: Codec[Done] = Codec(Done)
 STATS: Codec[Stats] = Codec(Stats)
-TAP: Codec[Tap] = Codec(Tap)
 
 
 class Supervisor(RoleNode):
@@ -131,13 +125,15 @@ class Supervisor(RoleNode):
         self.missing: list[tuple[int, int]] = []
         self.rtf = 0.0
         self.late = 0
-        self._root = keys.root + "/"
-        self._from_world = (keys.state, keys.done, keys.tap)
+        self._own = keys.root + "/supervisor/"
+        self._from_world = (keys.state, keys.done)
         self._pub: dict[str, Any] = {}
-        #: the world's Taps as they came: Zenoh's callback appends them here (a deque's append
-        #: is atomic) rather than waking this thread for them; each event it does wake for
-        #: (the state that follows each Tap, at the latest) records them first
-        self._taps: collections.deque[Sample] = collections.deque()
+        #: the data plane (every observation and command), recorded raw and nothing more:
+        #: Zenoh's callback appends them here (a deque's append is atomic) instead of waking
+        #: this thread through the inbox 2 N times a step; each event it does wake for (a
+        #: state, at the latest) writes them first, in the order they came
+        self._raw_keys = frozenset([*(keys.obs(i) for i in sc.ids), *(keys.cmd(i) for i in sc.ids)])
+        self._raw: collections.deque[tuple[str, bytes, int]] = collections.deque()
 
     def _say(self, key: str, msg: Any) -> None:
         pub = self._pub.get(key)
@@ -151,42 +147,23 @@ class Supervisor(RoleNode):
                 pub.put(data, attachment=tag)
 
     def on_sample(self, sample: Any) -> None:
-        """A Zenoh callback: a Tap goes to :attr:`_taps`, the rest to the inbox."""
+        """A Zenoh callback: the data plane goes to :attr:`_raw`, the rest to the inbox."""
         key = str(sample.key_expr)
-        if key == self.keys.tap:
-            att = sample.attachment
-            self._taps.append(
-                Sample(
-                    key,
-                    sample.payload.to_bytes(),
-                    0,
-                    None if att is None else att.to_bytes(),
-                )
-            )
+        if key in self._raw_keys:
+            self._raw.append((key, sample.payload.to_bytes(), time.time_ns()))
         else:
             super().on_sample(sample)
 
-    def _write_taps(self, rec: Recorder) -> None:
-        """Record the data plane the Taps that came carry, each frame on its own key's raw
-        channel, with the wall time the world sent or heard it."""
-        taps, root = self._taps, self._root
-        while taps:
-            ev = taps.popleft()
-            if not self.genuine(ROLE, ev.key, ev.payload, ev.attachment):
-                self.malformed += 1  # --secure: not from the world: not recorded
-                continue
-            tap = self.decode(ev.payload, TAP)
-            if tap is None:
-                continue
-            for rel, wall_ns, data in tap.frames:
-                if rel.startswith("agent/") and rel.endswith(("/obs", "/cmd")):
-                    rec.write_raw(root + rel, data, wall_ns)
-                else:
-                    self.malformed += 1  # not the data plane: no key of the run's for it
+    def _write_raw(self, rec: Recorder) -> None:
+        """Record the observations and commands that came so far."""
+        raw = self._raw
+        while raw:
+            key, data, wall_ns = raw.popleft()
+            rec.write_raw(key, data, wall_ns)
 
     def _handle(self, rec: Recorder, ev: Any) -> None:
-        if self._taps:
-            self._write_taps(rec)
+        if self._raw:
+            self._write_raw(rec)
         if isinstance(ev, Liveliness):
             if ev.role == "world":
                 self._world_token(rec, ev.up)
@@ -196,7 +173,7 @@ class Supervisor(RoleNode):
                 # steps) says when an agent was lost
                 self.alive.add(ev.id)
             return
-        if not isinstance(ev, Sample):
+        if not isinstance(ev, Sample) or ev.key.startswith(self._own):
             return
         if ev.key in self._from_world and not self.genuine(ROLE, ev.key, ev.payload, ev.attachment):
             self.malformed += 1  # --secure: a state or an end not from the world: not recorded
@@ -382,8 +359,7 @@ class Supervisor(RoleNode):
             block = zenoh.CongestionControl.BLOCK
             for key in (keys.event, keys.progress, keys.ack, keys.finished):
                 self._pub[key] = s.declare_publisher(key, congestion_control=block)
-            for key in keys.recorded:
-                s.declare_subscriber(key, self.on_sample)
+            s.declare_subscriber(keys.all, self.on_sample)
             s.liveliness().declare_subscriber(keys.alive_all, self.on_alive, history=True)
             self.settle_heap()
             token = s.liveliness().declare_token(keys.alive_supervisor)
@@ -400,7 +376,7 @@ class Supervisor(RoleNode):
                 token.undeclare()
                 while (ev := self.get_nowait()) is not None:
                     self._handle(rec, ev)
-                self._write_taps(rec)
+                self._write_raw(rec)
                 self.malformed += len(self._held)  # never explained: not the run's steps
                 self._held = []
                 done = self.done
@@ -500,7 +476,7 @@ class Supervisor(RoleNode):
                 return "world lost"
             ev = self.get(0.1)
             if ev is None:
-                self._write_taps(rec)
+                self._write_raw(rec)
                 if time.monotonic() - last_activity > idle_limit:
                     raise LaunchError(
                         f"supervisor: nothing from run {self.keys.run_id} for {idle_limit:g} s"

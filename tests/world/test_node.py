@@ -36,21 +36,13 @@ from fleet.core.wire import (
     Obs,
     Pose,
     State,
-    Tap,
     decode,
     encode,
 )
 from fleet.net.role import Liveliness, Sample, StopRequested
 from fleet.net.session import ZenohOptions, free_tcp_port, open_session
 from world.kinematics import step_all
-from world.node import (
-    EXIT_UNCONFIRMED,
-    WorldNode,
-    _Collector,
-    _Interrupted,
-    _StepAnswered,
-    _Tap,
-)
+from world.node import EXIT_UNCONFIRMED, WorldNode, _Collector, _Interrupted, _StepAnswered
 
 PAPER = Path(__file__).resolve().parents[2] / "configs" / "paper.toml"
 RUN = "t-world"
@@ -219,13 +211,6 @@ def test_a_command_counts_only_on_its_own_key_and_anything_else_is_malformed() -
     for n, ev in enumerate(bad, 1):
         assert w._handle(ev) is None
         assert w.malformed == n
-    # all five are in the tap for the record, on their keys, with the time each came
-    frames = w.tap.take()
-    assert [(key, data) for key, _, data in frames] == [
-        (ev.key.removeprefix(KEYS.root + "/"), ev.payload)
-        for ev in [sample(KEYS.cmd(2), cmd_bytes(4, 2, command(u=0.5))), *bad]
-    ]
-    assert [ns for _, ns, _ in frames[1:]] == [ev.wall_ns for ev in bad]
 
 
 def test_acks_raise_the_confirmed_step_and_fault_acks_are_kept() -> None:
@@ -251,8 +236,7 @@ def test_a_stop_request_interrupts_the_world() -> None:
 
 def test_the_collector_sorts_commands_and_wakes_the_world_once_all_have_answered() -> None:
     inbox: queue.Queue[Any] = queue.Queue()
-    tap = _Tap(KEYS.root)
-    col = _Collector({KEYS.cmd(i): i for i in IDS}, inbox, tap)
+    col = _Collector({KEYS.cmd(i): i for i in IDS}, inbox)
     samples = capture(
         [
             (KEYS.cmd(1), cmd_bytes(4, 1)),  # late: an answer to the step before
@@ -280,19 +264,11 @@ def test_the_collector_sorts_commands_and_wakes_the_world_once_all_have_answered
     assert (got[1].cmd.u, got[2].cmd.u) == (1.0, 3.0)  # the newest of a step's answers
     col.begin(6, {1})
     assert col.take() == {}  # a new step starts empty
-    # every command that came, good or not, is in the tap for the record, as it came
-    frames = tap.take()
-    assert [(key, data) for key, _, data in frames] == [
-        (str(x.key_expr).removeprefix(KEYS.root + "/"), x.payload.to_bytes()) for x in samples
-    ]
-    assert frames[0][0] == "agent/1/cmd" and all(ns > 0 for _, ns, _ in frames)
-    assert tap.take() == []
 
 
 def test_the_collector_retargets_and_a_taken_step_wakes_no_one() -> None:
     inbox: queue.Queue[Any] = queue.Queue()
-    tap = _Tap(KEYS.root)
-    col = _Collector({KEYS.cmd(i): i for i in IDS}, inbox, tap)
+    col = _Collector({KEYS.cmd(i): i for i in IDS}, inbox)
     s1, s2, s1_next = capture(
         [
             (KEYS.cmd(1), cmd_bytes(0, 1)),
@@ -528,8 +504,6 @@ class Seen:
     obs: dict[int, list[Obs]] = field(default_factory=lambda: {i: [] for i in IDS})
     ends: dict[int, End] = field(default_factory=dict)
     states: list[State] = field(default_factory=list)
-    #: the world's taps to the supervisor, as they came
-    taps: list[Tap] = field(default_factory=list)
     done: Done | None = None
     rc: int | None = None
 
@@ -560,7 +534,7 @@ def play(
         def on_msg(x: Any) -> None:
             q.put(("msg", str(x.key_expr), x.payload.to_bytes()))
 
-        for key in (f"{KEYS.root}/agent/*/obs", KEYS.state, KEYS.tap, KEYS.done):
+        for key in (f"{KEYS.root}/agent/*/obs", KEYS.state, KEYS.done):
             s.declare_subscriber(key, on_msg)
         pubs: dict[str, Any] = {}
         tokens = {i: s.liveliness().declare_token(KEYS.alive_agent(i)) for i in IDS}
@@ -585,9 +559,7 @@ def play(
                 seen.rc, finished = item[1], True
                 continue
             key, msg = item[1], decode(item[2])
-            if isinstance(msg, Tap):
-                seen.taps.append(msg)
-            elif isinstance(msg, Obs):
+            if isinstance(msg, Obs):
                 i = int(key.split("/")[-2])
                 seen.obs[i].append(msg)
                 gone = leave(i, msg) if leave is not None else None
@@ -658,18 +630,6 @@ def test_a_lockstep_run_against_fake_agents() -> None:
     assert done is not None
     assert (done.k, done.reason, done.malformed, done.late) == (last, "horizon", 3, 1)
     assert done.links == [LinkCount(6, 6, 0, 0), LinkCount(0, 0, 0, 0), LinkCount(0, 0, 0, 0)]
-    # the supervisor's taps: one before each state, and the last (before the Done) with the
-    # Ends; between them, every observation sent and every command that came, each once
-    assert [t.k for t in seen.taps] == [*range(last + 1), last]
-    frames = [(key, data) for t in seen.taps for key, _, data in t.frames]
-    sent = {i: [*seen.obs[i], seen.ends[i]] for i in IDS}
-    assert {i: [decode(m) for key, m in frames if key == f"agent/{i}/obs"] for i in IDS} == sent
-    cmd_keys = [key for key, _ in frames if key.endswith("/cmd")]
-    # each agent's command a step, and agent 3's three malformed and agent 2's late one
-    assert sorted(cmd_keys) == sorted(
-        [f"agent/{i}/cmd" for i in IDS for _ in range(last + 1)]
-        + ["agent/3/cmd", "agent/3/cmd", "agent/9/cmd", "agent/2/cmd"]
-    )
 
 
 def leaves_at_step_2(i: int, o: Obs) -> int | None:

@@ -52,7 +52,6 @@ from fleet.core.wire import (
     Stats,
     Step,
     Summary,
-    Tap,
     WireMessage,
     check_run_id,
     decode,
@@ -79,7 +78,6 @@ WIRE_TYPES: tuple[type[msgspec.Struct], ...] = (
     FaultAck,
     Exited,
     Pose,
-    Tap,
 )
 SETTINGS = settings(derandomize=True, database=None, deadline=None, max_examples=200)
 
@@ -193,8 +191,6 @@ SAMPLES: list[msgspec.Struct] = [
     Exited(agent=U64, code=2**63 - 1),
     Pose(id=4, stamp=1.7e9, x=-2.0, y=-4.0, theta=math.pi),
     Pose(id=U64, stamp=-0.0, x=0.0, y=0.0, theta=0.0),
-    Tap(k=-1, frames=[]),
-    Tap(k=U64, frames=[("agent/1/obs", 0, b""), ("agent/12/cmd", U64, bytes(range(256)))]),
     Progress(k=0, steps=0, t=0.0, rtf=0.0, events={}),
     Progress(k=100, steps=1619, t=-0.0, rtf=math.inf, events={"goal_reached": 4, "": 0}),
     Event(step=0, t=0.0, kind="goal_reached", agents=[]),

@@ -40,14 +40,13 @@ from fleet.core.wire import (
     Progress,
     State,
     Stats,
-    Tap,
     WireMessage,
     decode,
     encode,
 )
 from fleet.net.session import ZenohOptions, free_tcp_port, open_session
 from fleet.record.format import RAW_PREFIX
-from fleet.record.reader import RecordData, iter_messages, read_record
+from fleet.record.reader import RecordData, read_record
 from fleet.supervisor.node import Supervisor
 
 M = TypeVar("M")
@@ -274,17 +273,6 @@ class FakeWorld:
         for k in ks:
             self.put(self.keys.state, state(k, **kw))
 
-    def tap(self, k: int) -> list[tuple[str, int, bytes]]:
-        """The world's Tap before step k's state: each agent's observation and command, stamped
-        with a wall time of the world's own (k, i); returns the frames."""
-        frames = [
-            (f"agent/{i}/{kind}", 1_000_000 * k + 10 * i + n, f"{kind} {i} {k}".encode())
-            for i in (1, 2)
-            for n, kind in enumerate(("obs", "cmd"))
-        ]
-        self.put(self.keys.tap, Tap(k=k, frames=frames))
-        return frames
-
     def record(self) -> RecordData:
         return read_record(self.out)
 
@@ -335,10 +323,7 @@ def test_a_whole_run_is_recorded_step_by_step_acked_and_finished(
     keys, sup = w.keys, w.sup
     assert sup is not None
     w.agents_up(1, 2)
-    frames = []
-    for k in range(n + 1):
-        frames += w.tap(k)
-        w.steps(range(k, k + 1))
+    w.steps(range(n + 1))
     w.put(keys.done, done(n, malformed=3, late=2))
     # the agents' last word comes after the world's Done: the Ack waits for both
     w.put(keys.stats(1), Stats(id=1, steps=n + 1, received={2: n + 1}, malformed=0))
@@ -373,22 +358,13 @@ def test_a_whole_run_is_recorded_step_by_step_acked_and_finished(
         ((1, 2), n + 1, n + 1),
         ((2, 1), n + 1, n + 1),
     ]
-    # every wire message from the run is on its raw channel; the supervisor's own are not,
-    # nor the taps: their frames are, each on its own key's, with the world's wall time
+    # every wire message from the run is on its raw channel; the supervisor's own are not
     assert rec.raw_counts == {
         RAW_PREFIX + keys.state: n + 1,
         RAW_PREFIX + keys.done: 1,
         RAW_PREFIX + keys.stats(1): 1,
         RAW_PREFIX + keys.stats(2): 1,
-        **{RAW_PREFIX + keys.obs(i): n + 1 for i in (1, 2)},
-        **{RAW_PREFIX + keys.cmd(i): n + 1 for i in (1, 2)},
     }
-    raw = [
-        (t.removeprefix(RAW_PREFIX + keys.root + "/"), m.publish_time, m.data)
-        for t, m in iter_messages(w.out)
-        if t.startswith(RAW_PREFIX) and t.endswith(("/obs", "/cmd"))
-    ]
-    assert raw == frames
 
 
 # ---- events ----------------------------------------------------------------------------------
@@ -512,10 +488,7 @@ def test_malformed_messages_are_counted_and_dropped_and_the_run_goes_on(
     w.put(keys.stats(1), Stats(id=2, steps=4, received={}, malformed=0))  # 2's, on 1's key
     w.put(keys.stats(2), b"\xc1")  # never valid msgpack
     w.put(keys.done, b"\x93\x01\x02")  # a msgpack array, not a Done
-    # in a tap, a command that is junk is not the supervisor's to judge: recorded raw, not
-    # counted; a frame that is not of the data plane, and a tap that is junk, are counted
-    w.put(keys.tap, Tap(k=3, frames=[("agent/1/cmd", 5, b"junk"), ("world/state", 6, b"")]))
-    w.put(keys.tap, b"\xc1")
+    w.put(keys.cmd(1), b"junk")  # not the supervisor's to judge: recorded raw, not counted
     w.put(keys.done, done(3))
     assert w.said.wait(Ack).k == 3
     fin = finished(w)
@@ -529,14 +502,13 @@ def test_malformed_messages_are_counted_and_dropped_and_the_run_goes_on(
     assert [e for e in rec.events if e.kind != "goal_reached"] == []
     assert rec.summary is not None and rec.summary.agents_lost == []
     assert rec.summary is not None and rec.summary.malformed is not None
-    assert rec.summary.malformed["supervisor"] == len(bad_states) + 5
+    assert rec.summary.malformed["supervisor"] == len(bad_states) + 3
     assert rec.summary.malformed["agents"] == {}
     # each was recorded as it came, on its raw channel
     assert rec.raw_counts[RAW_PREFIX + keys.state] == 4 + len(bad_states)
     assert rec.raw_counts[RAW_PREFIX + keys.done] == 2
     assert rec.raw_counts[RAW_PREFIX + keys.cmd(1)] == 1
-    assert rec.raw_counts.get(RAW_PREFIX + keys.state) == 4 + len(bad_states)  # not the frame
-    assert w.sup is not None and w.sup.malformed == len(bad_states) + 5
+    assert w.sup is not None and w.sup.malformed == len(bad_states) + 3
 
 
 def test_a_missing_step_makes_the_record_incomplete_and_is_never_acked(
