@@ -134,11 +134,11 @@ class Medium:
         self.shadowing = Shadowing(seed, links.shadowing_db, links.shadowing_distance)
         self.on = self.los != "off" or self.pathloss
         # the SNR's constant part, its slope in log10(d / ref_distance), and the rest
-        self._budget = float(links.tx_power_dbm - links.ref_loss_db - links.noise_floor_dbm)
-        self._slope = 10.0 * float(links.exponent)
-        self._d0 = float(links.ref_distance)
-        self._snr_min = float(links.snr_min_db)
-        self._ob_loss = float(links.obstacle_loss_db)
+        self.budget = float(links.tx_power_dbm - links.ref_loss_db - links.noise_floor_dbm)
+        self.slope = 10.0 * float(links.exponent)
+        self.d0 = float(links.ref_distance)
+        self.snr_min = float(links.snr_min_db)
+        self.ob_loss = float(links.obstacle_loss_db)
 
     def judge(self, i: int, pi: Sequence[float], j: int, pj: Sequence[float], k: int) -> Verdict:
         """The fate of j's message to i at step k, i at ``pi`` and j at ``pj``: the SNR is
@@ -151,11 +151,11 @@ class Medium:
         if not self.pathloss:
             return RECEIVED
         d = math.hypot(pi[0] - pj[0], pi[1] - pj[1])
-        d0 = self._d0
-        snr = self._budget - (self._slope * math.log10(d / d0) if d > d0 else 0.0)
+        d0 = self.d0
+        snr = self.budget - (self.slope * math.log10(d / d0) if d > d0 else 0.0)
         snr -= self.shadowing.value(i, pi, j, pj, k)
         if crossed:
-            snr -= len(crossed) * self._ob_loss
-        if snr < self._snr_min:
+            snr -= len(crossed) * self.ob_loss
+        if snr < self.snr_min:
             return ("snr", snr, crossed[0] if crossed else None)
         return ("", snr, None)

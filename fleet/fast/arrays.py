@@ -34,6 +34,7 @@ from agent.lbf import PHI_DOT_MODES, PaperParams
 from agent.params import law_name, paper_params
 from agent.safe import SafeOptions
 from fleet.core.config import Scenario
+from world.medium import Medium, pair_stream
 from world.radio import LinkParams, default_params, link_params, link_stream
 
 F64 = npt.NDArray[np.float64]
@@ -50,13 +51,12 @@ def unsupported(sc: Scenario, numba: bool) -> str | None:
 
     The fast engine's radio is world/radio.py's with numba: the perfect one, or the link model
     (loss, bursts, distance loss, delay and jitter, per-link overrides, on each link's own
-    MT19937 stream), with every fault kind (fleet.core.faults); numpy alone runs the perfect
-    radio with no faults. The agents' neighbour memory (agent/memory.py) both implement."""
-    if sc.links.medium:
-        return (
-            "[links] duplicate, line_of_sight, pathloss, bitrate and ber (the medium, "
-            "world/medium.py and world/air.py): not in the fast engine yet"
-        )
+    MT19937 stream) and the medium's duplicates, line of sight and path loss with shadowing
+    (world/medium.py, each pair's shadowing on its own stream), with every fault kind
+    (fleet.core.faults); numpy alone runs the perfect radio with no faults. The agents'
+    neighbour memory (agent/memory.py) both implement."""
+    if sc.links.air or sc.links.ber > 0.0:
+        return "[links] bitrate and ber (the air, world/air.py): not in the fast engine yet"
     if not sc.unicycles:
         return 'robots other than the unicycle (model = "diff_drive"): not in the fast engine yet'
     if sc.skewed:
@@ -113,6 +113,13 @@ class LawArrays(NamedTuple):
 
 #: no values (the link model's arrays of a radio without it; never written)
 _NONE: F64 = np.zeros(0, dtype=np.float64)
+_NONE_I: I64 = np.zeros(0, dtype=np.int64)
+_NONE_B: Bools = np.zeros(0, dtype=np.bool_)
+
+#: RadioArrays.los: world.medium.Medium.los as a number
+LOS_OFF = 0
+LOS_BLOCK = 1
+LOS_ATTENUATE = 2
 
 
 class RadioArrays(NamedTuple):
@@ -136,6 +143,28 @@ class RadioArrays(NamedTuple):
     lp_good: F64 = _NONE  # LinkParams.p_good
     lp_edge: F64 = _NONE  # edge_loss
     lp_start: F64 = _NONE  # edge_start
+    # the medium (world/medium.py; the air is not here): duplicates' probability; the
+    # delivered messages' delays kept (LinkCounts.mean_delay); line of sight (LOS_*) past
+    # the obstacle discs (x, y, r); path loss: the SNR's constant part, its slope in
+    # log10(d / d0), d0, the threshold, the loss per obstacle crossed; shadowing's sigma and
+    # distance, each link's pair of agents (a row of State.sh_*) and whether its hearer's
+    # id is the larger of the two (Shadowing.value's swap)
+    duplicate: float = 0.0
+    timing: bool = False
+    los: int = LOS_OFF
+    ob_x: F64 = _NONE
+    ob_y: F64 = _NONE
+    ob_r: F64 = _NONE
+    pathloss: bool = False
+    budget: float = 0.0
+    slope: float = 0.0
+    d0: float = 1.0
+    snr_min: float = 0.0
+    ob_loss: float = 0.0
+    sigma: float = 0.0
+    sh_dist: float = 1.0
+    ln_pair: I64 = _NONE_I
+    ln_swap: Bools = _NONE_B
 
 
 class MonitorArrays(NamedTuple):
@@ -261,7 +290,26 @@ class State(NamedTuple):
     pd_x: F64
     pd_y: F64
     pd_ks: I64
+    pd_dup: Bools
     pd_len: I64
+    # the medium (RadioArrays' part of it): per link, the messages the line of sight
+    # blocked, the copies delivered, the SNRs' sum and number, the delivered messages'
+    # delays' sum and number (world.radio.LinkCounts'); per pair of agents, its shadowing's
+    # MT19937 stream (world.medium.pair_stream) and world.medium._Shade (k -1: none yet)
+    blocked_los: I64
+    duplicated: I64
+    snr_sum: F64
+    snr_n: I64
+    delay_sum: F64
+    delay_n: I64
+    sh_mt: I64
+    sh_mti: I64
+    sh_x: F64
+    sh_k: I64
+    sh_ax: F64
+    sh_ay: F64
+    sh_bx: F64
+    sh_by: F64
     # the link model and faults: each link's state as the monitor keeps it
     # (kernel.links_quiet)
     lstate: I64
@@ -493,7 +541,37 @@ def radio_arrays(sc: Scenario) -> RadioArrays:
         lp_good=_f([p.p_good for p in lp]),
         lp_edge=_f([p.edge_loss for p in lp]),
         lp_start=_f([p.edge_start for p in lp]),
+        **medium_arrays(sc),
     )
+
+
+def medium_arrays(sc: Scenario) -> dict[str, Any]:
+    """RadioArrays' medium part, from the very world.medium.Medium the scalar radio uses."""
+    lk = sc.links
+    if not lk.medium:
+        return {}
+    discs = [(o.center[0], o.center[1], o.radius) for o in sc.obstacles]
+    med = Medium(lk, discs, sc.run.seed)
+    of_link, _ = agent_pairs(sc)
+    los = {"off": LOS_OFF, "block": LOS_BLOCK, "attenuate": LOS_ATTENUATE}[med.los]
+    return {
+        "duplicate": float(lk.duplicate),
+        "timing": True,
+        "los": los,
+        "ob_x": _f([d[0] for d in discs]),
+        "ob_y": _f([d[1] for d in discs]),
+        "ob_r": _f([d[2] for d in discs]),
+        "pathloss": med.pathloss,
+        "budget": med.budget,
+        "slope": med.slope,
+        "d0": med.d0,
+        "snr_min": med.snr_min,
+        "ob_loss": med.ob_loss,
+        "sigma": float(med.shadowing.sigma) if med.pathloss else 0.0,
+        "sh_dist": float(med.shadowing.distance),
+        "ln_pair": _i(of_link),
+        "ln_swap": np.array([i > j for i, j in sc.hearing_pairs()], dtype=np.bool_),
+    }
 
 
 def link_streams(sc: Scenario) -> I64:
@@ -502,6 +580,29 @@ def link_streams(sc: Scenario) -> I64:
     pairs = list(sc.hearing_pairs())
     seed = sc.run.seed
     words = itertools.chain.from_iterable(link_stream(seed, i, j).getstate()[1] for i, j in pairs)
+    return np.fromiter(words, dtype=np.int64, count=625 * len(pairs)).reshape(len(pairs), 625)
+
+
+def agent_pairs(sc: Scenario) -> tuple[list[int], list[tuple[int, int]]]:
+    """Each allowed link's pair of agents (an index into the second list: the pairs {i, j}
+    by their ids, lower first, as they first appear in link order)."""
+    rows: dict[tuple[int, int], int] = {}
+    of_link = []
+    for i, j in sc.hearing_pairs():
+        key = (i, j) if i <= j else (j, i)
+        of_link.append(rows.setdefault(key, len(rows)))
+    return of_link, list(rows)
+
+
+def shadow_streams(sc: Scenario) -> I64:
+    """Every pair's world.medium.pair_stream, as :func:`link_streams` has a link's, in
+    :func:`agent_pairs`' order (none without shadowing)."""
+    lk = sc.links
+    if lk.pathloss == "none" or lk.shadowing_db <= 0.0:
+        return np.zeros((0, 625), dtype=np.int64)
+    pairs = agent_pairs(sc)[1]
+    seed = sc.run.seed
+    words = itertools.chain.from_iterable(pair_stream(seed, a, b).getstate()[1] for a, b in pairs)
     return np.fromiter(words, dtype=np.int64, count=625 * len(pairs)).reshape(len(pairs), 625)
 
 
@@ -719,15 +820,48 @@ def row_values(arrays: ScenarioArrays) -> int:
     return int(9 * arrays.n + 3 * n_links(arrays) + NEAR_PER_AGENT * arrays.n + m.ob_a.shape[0])
 
 
-def new_state(arrays: ScenarioArrays, parallel: bool, streams: I64 | None = None) -> State:
+def new_medium_state(nl: int, shadows: I64) -> dict[str, Any]:
+    """State's medium part: ``nl`` links' counts, and the shadowing of ``shadows``' pairs (a
+    stream each, :func:`shadow_streams`)."""
+    f = np.float64
+    npairs = shadows.shape[0]
+    return {
+        "blocked_los": np.zeros(nl, dtype=np.int64),
+        "duplicated": np.zeros(nl, dtype=np.int64),
+        "snr_sum": np.zeros(nl, dtype=f),
+        "snr_n": np.zeros(nl, dtype=np.int64),
+        "delay_sum": np.zeros(nl, dtype=f),
+        "delay_n": np.zeros(nl, dtype=np.int64),
+        "sh_mt": np.ascontiguousarray(shadows[:, :624]),
+        "sh_mti": shadows[:, 624].copy(),
+        "sh_x": np.zeros(npairs, dtype=f),
+        "sh_k": np.full(npairs, -1, dtype=np.int64),
+        "sh_ax": np.zeros(npairs, dtype=f),
+        "sh_ay": np.zeros(npairs, dtype=f),
+        "sh_bx": np.zeros(npairs, dtype=f),
+        "sh_by": np.zeros(npairs, dtype=f),
+    }
+
+
+def new_state(
+    arrays: ScenarioArrays,
+    parallel: bool,
+    streams: I64 | None = None,
+    shadows: I64 | None = None,
+) -> State:
     """The state at the run's start (``parallel``: a scratch block per agent; ``streams``:
-    the link model's :func:`link_streams`)."""
+    the link model's :func:`link_streams`; ``shadows``: the shadowing's
+    :func:`shadow_streams`)."""
     n = arrays.n
     nl = n_links(arrays)
     if streams is None:
         streams = np.zeros((0, 625), dtype=np.int64)
+    if shadows is None:
+        shadows = np.zeros((0, 625), dtype=np.int64)
     if arrays.radio.model and streams.shape[0] != nl:
         raise ValueError("the link model needs a stream per link")
+    if arrays.radio.sigma > 0.0 and len(shadows) != int(arrays.radio.ln_pair.max(initial=-1)) + 1:
+        raise ValueError("shadowing needs a stream per pair of agents")
     flight = IN_FLIGHT_PER_LINK * nl + 64 if arrays.radio.model else 0
     f = np.float64
     law = arrays.law
@@ -762,7 +896,9 @@ def new_state(arrays: ScenarioArrays, parallel: bool, streams: I64 | None = None
         pd_x=np.zeros(flight, dtype=f),
         pd_y=np.zeros(flight, dtype=f),
         pd_ks=np.zeros(flight, dtype=np.int64),
+        pd_dup=np.zeros(flight, dtype=np.bool_),
         pd_len=np.zeros(1, dtype=np.int64),
+        **new_medium_state(nl, shadows),
         lstate=np.zeros(nl if arrays.radio.model or arrays.radio.faults else 0, dtype=np.int64),
         epoch=np.array([-1, NEVER], dtype=np.int64),
         off=np.zeros(n, dtype=np.bool_),

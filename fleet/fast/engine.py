@@ -42,6 +42,7 @@ from fleet.fast.arrays import (
     new_state,
     row_values,
     scenario_arrays,
+    shadow_streams,
     unsupported,
 )
 from fleet.record.writer import Recorder
@@ -326,7 +327,7 @@ class _FastRun:
         self.rec = rec = recorder is not None
         values = row_values(arrays)
         streams = link_streams(sc) if arrays.radio.model else None
-        self.state: State = new_state(arrays, parallel, streams)
+        self.state: State = new_state(arrays, parallel, streams, shadow_streams(sc))
         self.rows: Rows = new_rows(
             arrays, max(1, min(256, ROW_BUDGET // max(values, 1))) if rec else 1, rec
         )
@@ -418,11 +419,12 @@ class _FastRun:
             )
 
     def _room_in_flight(self) -> None:
-        """Room for one more message per link in flight (the link model), or twice as much."""
+        """Room for two more messages per link in flight (the link model: a message and its
+        copy), or twice as much."""
         s = self.state
         held = int(s.pd_len[0])
-        if self.arrays.radio.model and held + s.up.shape[0] > s.pd_k.shape[0]:
-            cap = 2 * s.pd_k.shape[0] + s.up.shape[0]
+        if self.arrays.radio.model and held + 2 * s.up.shape[0] > s.pd_k.shape[0]:
+            cap = 2 * s.pd_k.shape[0] + 2 * s.up.shape[0]
 
             def grow(old: Any) -> Any:
                 new = np.zeros(cap, dtype=old.dtype)
@@ -435,6 +437,7 @@ class _FastRun:
                 pd_x=grow(s.pd_x),
                 pd_y=grow(s.pd_y),
                 pd_ks=grow(s.pd_ks),
+                pd_dup=grow(s.pd_dup),
             )
 
     def _refill_noise(self) -> None:
@@ -488,13 +491,28 @@ class _FastRun:
         monitor.set_link_ages(s.age_sum.tolist(), s.age_n.tolist(), s.age_max.tolist())
         radio = self.arrays.radio
         if radio.model or radio.faults:
-            cols = (s.sent, s.delivered, s.lost, s.blocked)
-            counts = [LinkCount(*c) for c in zip(*(a.tolist() for a in cols), strict=True)]
+            cols = (s.sent, s.delivered, s.lost, s.blocked, s.blocked_los, s.duplicated)
+            means = (s.snr_sum, s.snr_n, s.delay_sum, s.delay_n)
+            counts = [
+                LinkCount(
+                    c[0], c[1], c[2], c[3], c[4], c[5], mean(m[0], m[1]), 0, 0, 0, mean(m[2], m[3])
+                )
+                for c, m in zip(
+                    zip(*(a.tolist() for a in cols), strict=True),
+                    zip(*(a.tolist() for a in means), strict=True),
+                    strict=True,
+                )
+            ]
         else:  # the perfect radio: a message a step on each link in range, all delivered
             counts = [LinkCount(c, c, 0, 0) for c in s.sent.tolist()]
         stats = monitor.link_stats(counts)
         positions = list(zip(s.px.tolist(), s.py.tolist(), strict=True))
         return SimResult(k + 1, reason, monitor, monitor.errors(positions), stats)
+
+
+def mean(total: float, n: int) -> float | None:
+    """world.radio.LinkCounts' means: ``total / n``, None when n is 0."""
+    return total / n if n else None
 
 
 def run_fast(

@@ -49,6 +49,8 @@ from typing import Any, TypeVar
 import numpy as np
 
 from fleet.fast.arrays import (
+    LOS_BLOCK,
+    LOS_OFF,
     CbfArrays,
     LawArrays,
     MonitorArrays,
@@ -1119,11 +1121,7 @@ def _fate(radio: RadioArrays, s: State, n: int, a: int, b: int) -> float:
         lost = lost or u_edge < edge * f * f
     if lost:
         return -1.0
-    delay: float = radio.lp_latency[n]
-    jitter = radio.lp_jitter[n]
-    if jitter > 0.0:
-        delay += -jitter * math.log(1.0 - u_jit)
-    return delay
+    return _delay(radio, n, u_jit)
 
 
 @_jit_inline
@@ -1137,6 +1135,164 @@ def _receive(s: State, n: int, x: float, y: float, ts: float) -> None:
         s.hy[n] = y
 
 
+# --- the medium: world.medium.Medium and the radio's duplicates --------------------------
+
+
+@_jit_inline
+def _std_normal(mt: Any, mti: Any, p: int) -> float:
+    """world.medium.std_normal from row p of a stream: Box-Muller from two uniforms."""
+    u1 = mt_random(mt, mti, p)
+    u2 = mt_random(mt, mti, p)
+    return math.sqrt(-2.0 * math.log(1.0 - u1)) * math.cos(2.0 * math.pi * u2)
+
+
+@_jit_inline
+def _shadow(radio: RadioArrays, s: State, n: int, a: int, b: int, k: int) -> float:
+    """world.medium.Shadowing.value of link n's pair at step k (hearer a, source b)."""
+    if radio.sigma <= 0.0:
+        return 0.0
+    if radio.ln_swap[n]:
+        a, b = b, a
+    p = radio.ln_pair[n]
+    if s.sh_k[p] < 0:
+        x = radio.sigma * _std_normal(s.sh_mt, s.sh_mti, p)
+    elif s.sh_k[p] != k:
+        moved = hypot(s.px[a] - s.sh_ax[p], s.py[a] - s.sh_ay[p]) + hypot(
+            s.px[b] - s.sh_bx[p], s.py[b] - s.sh_by[p]
+        )
+        rho = math.exp(-moved / radio.sh_dist)
+        x = rho * s.sh_x[p] + math.sqrt(1.0 - rho * rho) * radio.sigma * _std_normal(
+            s.sh_mt, s.sh_mti, p
+        )
+    else:
+        return s.sh_x[p]  # type: ignore[no-any-return]
+    s.sh_x[p] = x
+    s.sh_k[p] = k
+    s.sh_ax[p] = s.px[a]
+    s.sh_ay[p] = s.py[a]
+    s.sh_bx[p] = s.px[b]
+    s.sh_by[p] = s.py[b]
+    return x
+
+
+@_jit_inline
+def _crossed(radio: RadioArrays, ax: float, ay: float, bx: float, by: float) -> int:
+    """How many obstacle discs the segment from (ax, ay) to (bx, by) crosses, as
+    fleet.core.geometry.segment_blockers finds them."""
+    ux = bx - ax
+    uy = by - ay
+    uu = ux * ux + uy * uy
+    lo_x, hi_x = (ax, bx) if ax < bx else (bx, ax)
+    lo_y, hi_y = (ay, by) if ay < by else (by, ay)
+    out = 0
+    for q in range(radio.ob_x.shape[0]):
+        cx = radio.ob_x[q]
+        cy = radio.ob_y[q]
+        r = radio.ob_r[q]
+        if cx + r <= lo_x or cx - r >= hi_x or cy + r <= lo_y or cy - r >= hi_y:
+            continue
+        wx = cx - ax
+        wy = cy - ay
+        t = 0.0 if uu == 0.0 else (wx * ux + wy * uy) / uu
+        t = 0.0 if t < 0.0 else 1.0 if t > 1.0 else t
+        dx = wx - t * ux
+        dy = wy - t * uy
+        if dx * dx + dy * dy < r * r:
+            out += 1
+    return out
+
+
+@_jit_inline
+def _through(radio: RadioArrays, s: State, n: int, a: int, b: int, k: int) -> bool:
+    """world.radio.Radio._through (Medium.judge) of link n's message at step k (hearer a,
+    source b): line of sight, then the SNR; counted as the scalar radio counts it."""
+    crossed = 0
+    if radio.los != LOS_OFF:
+        crossed = _crossed(radio, s.px[b], s.py[b], s.px[a], s.py[a])
+        if crossed > 0 and radio.los == LOS_BLOCK:
+            s.blocked_los[n] += 1
+            return False
+    if not radio.pathloss:
+        return True
+    d = hypot(s.px[a] - s.px[b], s.py[a] - s.py[b])
+    d0 = radio.d0
+    snr = radio.budget - (radio.slope * math.log10(d / d0) if d > d0 else 0.0)
+    snr -= _shadow(radio, s, n, a, b, k)
+    if crossed > 0:
+        snr -= crossed * radio.ob_loss
+    s.snr_sum[n] += snr
+    s.snr_n[n] += 1
+    if snr < radio.snr_min:
+        s.lost[n] += 1
+        return False
+    return True
+
+
+@_jit_inline
+def _delay(radio: RadioArrays, n: int, u_jit: float) -> float:
+    """world.radio._delay of link n: latency plus the exponential jitter of the draw u_jit."""
+    delay: float = radio.lp_latency[n]
+    jitter = radio.lp_jitter[n]
+    if jitter > 0.0:
+        delay += -jitter * math.log(1.0 - u_jit)
+    return delay
+
+
+@_jit_inline
+def _copy_delay(radio: RadioArrays, s: State, n: int) -> float:
+    """world.radio.Radio._copy_delay: a duplicate's two draws, whatever becomes of the
+    message; its copy's delay, or -1.0 when there is none."""
+    u_dup = mt_random(s.mt, s.mti, n)
+    u_jit = mt_random(s.mt, s.mti, n)
+    if u_dup >= radio.duplicate:
+        return -1.0
+    return _delay(radio, n, u_jit)
+
+
+@_jit_inline
+def _land(
+    radio: RadioArrays, s: State, n: int, x: float, y: float, ts: float, age: float, dup: bool
+) -> None:
+    """world.radio.Radio._land for a hearer on the air: counted (a copy as duplicated; the
+    medium on, an original's delay kept) and received."""
+    if dup:
+        s.duplicated[n] += 1
+    else:
+        s.delivered[n] += 1
+        if radio.timing:
+            s.delay_sum[n] += age
+            s.delay_n[n] += 1
+    _receive(s, n, x, y, ts)
+
+
+@_jit_inline
+def _arrive(
+    radio: RadioArrays,
+    s: State,
+    n: int,
+    x: float,
+    y: float,
+    k: int,
+    dt: float,
+    delay: float,
+    dup: bool,
+    fl: int,
+) -> int:
+    """world.radio.Radio._arrive: a message (or a copy) sent at step k arrives ``delay`` s
+    later: now, or put in flight; the messages in flight after it."""
+    steps = math.floor(delay / dt + 0.5)
+    if steps == 0:
+        _land(radio, s, n, x, y, k * dt - 0.0, 0.0, dup)
+        return fl
+    s.pd_k[fl] = k + steps
+    s.pd_n[fl] = n
+    s.pd_x[fl] = x
+    s.pd_y[fl] = y
+    s.pd_ks[fl] = k
+    s.pd_dup[fl] = dup
+    return fl + 1
+
+
 @_jit_kernel
 def transmit(k: int, dt: float, radio: RadioArrays, s: State) -> None:
     """:func:`sense` and world.radio.Radio.transmit with the link model or faults, for step
@@ -1144,17 +1300,19 @@ def transmit(k: int, dt: float, radio: RadioArrays, s: State) -> None:
     (``s.cut``, set by the driver for the faults on at k; else it is counted blocked) sends
     its source's position (with the noise drawn in link order), which with the link model is
     lost, delivered now, or put in flight to arrive ``floor(delay / dt + 0.5)`` steps later
-    (without it: delivered now); then the messages due at step k arrive, in the order they
-    were sent (after those of now, as the radio hands them out), or are blocked if their
-    hearer is off (``s.off``). Each delivery goes into the neighbour memory (hx, hy and
-    mem_t), and is counted with the messages sent and lost. The driver has made room for a
-    message per link in flight (``pd_*``)."""
+    (without it: delivered now), and with duplicates may arrive a second time; the medium
+    (line of sight, path loss) may stop it first. Then the messages due at step k arrive, in
+    the order they were sent (after those of now, as the radio hands them out), or are
+    blocked if their hearer is off (``s.off``). Each delivery goes into the neighbour memory
+    (hx, hy and mem_t), and is counted with the messages sent and lost. The driver has made
+    room for two messages per link in flight (``pd_*``)."""
     px = s.px
     py = s.py
     nbuf = s.nbuf
     ln_i = radio.ln_i
     ln_j = radio.ln_j
     noise = radio.noise
+    medium = radio.los != LOS_OFF or radio.pathloss
     pos = s.npos[0]
     t = k * dt
     fl = s.pd_len[0]
@@ -1173,40 +1331,39 @@ def transmit(k: int, dt: float, radio: RadioArrays, s: State) -> None:
             y = y + nbuf[pos + 1]
             pos += 2
         s.sent[n] += 1
-        steps = 0
-        if radio.model:
-            delay = _fate(radio, s, n, a, b)
-            if delay < 0.0:
-                s.lost[n] += 1
-                continue
-            steps = math.floor(delay / dt + 0.5)
-        if steps == 0:
+        if not radio.model:
             s.delivered[n] += 1
             _receive(s, n, x, y, t - 0.0)
-        else:
-            s.pd_k[fl] = k + steps
-            s.pd_n[fl] = n
-            s.pd_x[fl] = x
-            s.pd_y[fl] = y
-            s.pd_ks[fl] = k
-            fl += 1
+            continue
+        delay = _fate(radio, s, n, a, b)
+        copy = _copy_delay(radio, s, n) if radio.duplicate > 0.0 else -1.0
+        if medium and not _through(radio, s, n, a, b, k):
+            continue
+        if delay < 0.0:
+            s.lost[n] += 1
+            continue
+        fl = _arrive(radio, s, n, x, y, k, dt, delay + 0.0, False, fl)
+        if copy >= 0.0:
+            fl = _arrive(radio, s, n, x, y, k, dt, copy + 0.0, True, fl)
     s.npos[0] = pos
     kept = 0
     for e in range(fl):
         if s.pd_k[e] == k:
             n = s.pd_n[e]
+            dup = s.pd_dup[e]
             if s.off[ln_i[n]]:
-                s.blocked[n] += 1
+                if not dup:
+                    s.blocked[n] += 1
                 continue
-            s.delivered[n] += 1
             age = t - s.pd_ks[e] * dt
-            _receive(s, n, s.pd_x[e], s.pd_y[e], t - age)
+            _land(radio, s, n, s.pd_x[e], s.pd_y[e], t - age, age, dup)
         else:
             s.pd_k[kept] = s.pd_k[e]
             s.pd_n[kept] = s.pd_n[e]
             s.pd_x[kept] = s.pd_x[e]
             s.pd_y[kept] = s.pd_y[e]
             s.pd_ks[kept] = s.pd_ks[e]
+            s.pd_dup[kept] = s.pd_dup[e]
             kept += 1
     s.pd_len[0] = kept
 
@@ -2507,7 +2664,7 @@ def _run(
     while True:
         if radio.noise > 0.0 and s.npos[0] + 2 * s.up.shape[0] > s.nbuf.shape[0]:
             return BATCH, k, row  # the driver refills the noise buffer
-        if radio.model and s.pd_len[0] + s.up.shape[0] > s.pd_k.shape[0]:
+        if radio.model and s.pd_len[0] + 2 * s.up.shape[0] > s.pd_k.shape[0]:
             return BATCH, k, row  # the driver makes room for more messages in flight
         if k >= s.epoch[1]:
             return BATCH, k, row  # a fault starts or ends at k: the driver sets s.off, s.cut

@@ -224,7 +224,10 @@ NOT_MIRRORS: tuple[Any, ...] = (
     vector.sense, vector.remember, vector.advance, vector.scan, vector.pairs, vector.make_run,
     # the link model (world.radio.Radio's mirror, held to it by tests/fleet/test_fastsim.py)
     kernel._mt_word, kernel.mt_random, kernel.mt_draws, kernel._fate, kernel._receive,
-    kernel.transmit, kernel.links_quiet,
+    kernel.transmit, kernel.links_quiet, kernel._delay, kernel._copy_delay, kernel._land,
+    kernel._arrive,
+    # the medium (world.medium.Medium's mirror, held to it by the same tests)
+    kernel._std_normal, kernel._shadow, kernel._crossed, kernel._through,
     # the safe law after the paper's (agent.safe.SafeLaw's mirror, held to it by the same tests)
     kernel._sf_wrap, kernel._arc, kernel._chord, kernel._first_root, kernel._static_limit,
     kernel._pair_limit, kernel._slide, kernel._sf_limit, kernel._sf_velocity, kernel._sf_threat,

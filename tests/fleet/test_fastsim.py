@@ -529,6 +529,67 @@ def test_the_link_model_with_noise_and_many_messages_in_flight_agrees(tmp_path: 
     assert flying > IN_FLIGHT_PER_LINK * len(res.link_stats) + 64
 
 
+#: the medium (world/medium.py), each option alone and with the link model: duplicates,
+#: line of sight past the crowd's obstacle (blocked, or costing dB off the SNR), path loss
+#: with and without shadowing; the SNR threshold puts the path loss's own range (4.8 m)
+#: inside the crowd's distances (up to 6 m)
+MEDIUM_OPTIONS: list[dict[str, Any]] = [
+    {"duplicate": 0.3},
+    {"duplicate": 0.2, "latency": 0.02, "jitter": 0.03},
+    {"line_of_sight": "block"},
+    {
+        "line_of_sight": "attenuate", "obstacle_loss_db": 15.0, "pathloss": "log_distance",
+        "snr_min_db": 60.0,
+    },
+    {
+        "pathloss": "log_distance", "shadowing_db": 8.0, "shadowing_distance": 2.0,
+        "snr_min_db": 60.0,
+    },
+    {
+        "loss": 0.1, "latency": 0.02, "jitter": 0.01, "burst_loss": 0.05, "duplicate": 0.2,
+        "line_of_sight": "attenuate", "pathloss": "log_distance", "shadowing_db": 6.0,
+        "snr_min_db": 60.0, "overrides": [{"link": [3, 1], "latency": 0.05}],
+    },
+]  # fmt: skip
+
+
+@needs_numba
+@pytest.mark.parametrize("links", MEDIUM_OPTIONS, ids=lambda d: ",".join(d))
+def test_the_medium_agrees(links: dict[str, Any], tmp_path: Path) -> None:
+    """The fast engine's medium blocks, weakens, shadows and copies the same messages as
+    world/medium.py and world/radio.py: every step's commands and heard lists, the events,
+    the per-link counts (blocked_los, duplicated, the mean SNR and delay among them)."""
+    res = assert_agree(with_links(crowd(8, horizon=6.0), links), tmp_path, "numba")
+    stats = res.link_stats
+    assert all(st.mean_delay is not None for st in stats if st.delivered)
+    if "duplicate" in links:
+        assert sum(st.duplicated for st in stats) > 0
+    if links.get("line_of_sight") == "block":
+        assert sum(st.blocked_los for st in stats) > 0
+    if "pathloss" in links:
+        assert all(st.mean_snr_db is not None for st in stats if st.sent)
+        assert sum(st.lost for st in stats) > 0
+    else:
+        assert all(st.mean_snr_db is None for st in stats)
+    _a, frames = assert_same(with_links(flicker(8, horizon=5.0), links), tmp_path, "numba")
+    assert held_ages(frames) > 0
+
+
+@needs_numba
+def test_duplicates_with_many_messages_in_flight_agree(tmp_path: Path) -> None:
+    """Copies in flight beside their originals, more than the engine makes room for at first:
+    still the scalar engine's run."""
+    from fleet.fast.arrays import IN_FLIGHT_PER_LINK
+
+    sc = with_links(
+        crowd(6, horizon=3.0), {"latency": 0.2, "jitter": 0.05, "duplicate": 0.8, "loss": 0.1}
+    )
+    res = assert_agree(sc, tmp_path, "numba")
+    flying = sum(st.sent - st.delivered - st.lost for st in res.link_stats)
+    assert flying > IN_FLIGHT_PER_LINK * len(res.link_stats) + 64
+    assert sum(st.duplicated for st in res.link_stats) > flying
+
+
 def with_law(sc: Scenario, law: str, safe: dict[str, Any] | None = None, **doc: Any) -> Scenario:
     d = sc.model_dump(mode="json", by_alias=True, exclude_unset=True)
     d.setdefault("controller", {})["law"] = law
@@ -655,8 +716,20 @@ def with_faults(sc: Scenario, faults: list[dict[str, Any]], links: dict[str, Any
     return parse_scenario(doc)
 
 
+#: the medium with the link model, as the faults' tests run it: copies in flight to a
+#: hearer that stops
+MEDIUM_AND_FAULTS = {
+    "loss": 0.1, "latency": 0.03, "jitter": 0.02, "duplicate": 0.4, "line_of_sight": "block",
+    "pathloss": "log_distance", "shadowing_db": 6.0, "snr_min_db": 60.0,
+}  # fmt: skip
+
+
 @needs_numba
-@pytest.mark.parametrize("links", [{}, {"loss": 0.2, "latency": 0.02, "jitter": 0.02}])
+@pytest.mark.parametrize(
+    "links",
+    [{}, {"loss": 0.2, "latency": 0.02, "jitter": 0.02}, MEDIUM_AND_FAULTS],
+    ids=["perfect", "link model", "medium"],
+)
 @pytest.mark.parametrize("kind", list(FAULTS))
 def test_every_fault_kind_agrees(kind: str, links: dict[str, Any], tmp_path: Path) -> None:
     """The fast engine stops, blocks and cuts what run_sim and world/radio.py do, at the same
