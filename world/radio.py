@@ -112,18 +112,23 @@ def default_params(links: LinksConfig) -> LinkParams:
 
 
 def trace_points(
-    links: LinksConfig, by_pair: dict[tuple[int, int], _Link]
+    links: LinksConfig, by_pair: dict[tuple[int, int], tuple[int, LinkParams]]
 ) -> dict[int, list[tuple[float, LinkParams]]]:
     """[links] trace as each traced link's change points, in time order (rows at one time:
-    the last wins): from each row's t on, the link's model values with the row's own."""
+    the last wins): from each row's t on, the link's model values with the row's own.
+    ``by_pair``: each link's index and its model's values, by (i, j)."""
     out: dict[int, list[tuple[float, LinkParams]]] = {}
     rows = sorted(enumerate(links.trace), key=lambda r: (r[1].t, r[0]))
     for _, row in rows:
-        lk = by_pair[(row.link[0], row.link[1])]
-        model = lk.params  # not yet replayed: the link model's
+        n, model = by_pair[(row.link[0], row.link[1])]
         given = {c: getattr(row, c) for c in TRACE_COLUMNS if getattr(row, c) is not None}
-        out.setdefault(lk.n, []).append((row.t, dataclasses.replace(model, **given)))
+        out.setdefault(n, []).append((row.t, dataclasses.replace(model, **given)))
     return out
+
+
+def trace_due(t: float, t_row: float) -> bool:
+    """Does a trace row of time ``t_row`` hold at sim time ``t`` (a step's time, to 1 ns)?"""
+    return t_row <= t + 1e-9
 
 
 def link_stream(seed: int, i: int, j: int) -> random.Random:
@@ -230,7 +235,7 @@ class Radio:
         links = sc.links
         #: [links] trace: per traced link, its change points (t, params) in time order, and
         #: how many have been applied
-        self._trace = trace_points(links, {(lk.i, lk.j): lk for lk in self.links})
+        self._trace = trace_points(links, {(lk.i, lk.j): (lk.n, lk.params) for lk in self.links})
         self._traced = {n: 0 for n in self._trace}
         discs = [(o.center[0], o.center[1], o.radius) for o in sc.obstacles]
         medium = Medium(links, discs, seed) if links.medium else None
@@ -323,7 +328,7 @@ class Radio:
         """[links] trace: each traced link takes the values of its last row at or before t."""
         for n, points in self._trace.items():
             done = self._traced[n]
-            while done < len(points) and points[done][0] <= t + 1e-9:
+            while done < len(points) and trace_due(t, points[done][0]):
                 self.links[n].params = points[done][1]
                 done += 1
             self._traced[n] = done

@@ -35,7 +35,14 @@ from agent.params import law_name, paper_params
 from agent.safe import SafeOptions
 from fleet.core.config import Scenario
 from world.medium import Medium, pair_stream
-from world.radio import LinkParams, default_params, link_params, link_stream
+from world.radio import (
+    LinkParams,
+    default_params,
+    link_params,
+    link_stream,
+    trace_due,
+    trace_points,
+)
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -59,12 +66,8 @@ def unsupported(sc: Scenario, numba: bool) -> str | None:
         return "[links] bitrate and ber (the air, world/air.py): not in the fast engine yet"
     if not sc.unicycles:
         return 'robots other than the unicycle (model = "diff_drive"): not in the fast engine yet'
-    if sc.skewed:
-        return (
-            "agents' clock_offset and clock_drift_ppm (skewed clocks): not in the fast engine yet"
-        )
-    if sc.links.trace:
-        return "[links] trace (replayed link conditions): not in the fast engine yet"
+    if sc.skewed and not numba:
+        return "agents' clock_offset and clock_drift_ppm (skewed clocks) without numba"
     if sc.links.active and not numba:
         return "[links] (the link model) without numba"
     if sc.faults and not numba:
@@ -165,6 +168,11 @@ class RadioArrays(NamedTuple):
     sh_dist: float = 1.0
     ln_pair: I64 = _NONE_I
     ln_swap: Bools = _NONE_B
+    # skewed clocks (agent.memory.clock_time): each agent's clock_offset (s) and
+    # clock_drift_ppm
+    skewed: bool = False
+    ck_off: F64 = _NONE
+    ck_drift: F64 = _NONE
 
 
 class MonitorArrays(NamedTuple):
@@ -271,6 +279,7 @@ class State(NamedTuple):
     # radio's messages: sent, delivered and lost, as world.radio.LinkCounts)
     use: Bools
     mem_t: F64
+    ln_age: I64  # the age of the position used, in steps (as NeighbourMemory.usable's)
     age_sum: I64  # in steps
     age_n: I64
     age_max: I64
@@ -319,6 +328,9 @@ class State(NamedTuple):
     epoch: I64
     off: Bools
     cut: Bools
+    # [links] trace: the next step a traced link's values change at (the driver sets them
+    # in RadioArrays' lp_* then, and this to the next; NEVER: none)
+    tr_next: I64
     # the safe law's own state (SafeArrays.on's agents; empty without them), agent.safe's
     # SafeLaw's: per agent the last progress (p_t NaN: none), the circulation, backing out
     # (-1 none, 0 no, 1 yes) and the last escape; per link the neighbour's track (the time,
@@ -542,6 +554,9 @@ def radio_arrays(sc: Scenario) -> RadioArrays:
         lp_edge=_f([p.edge_loss for p in lp]),
         lp_start=_f([p.edge_start for p in lp]),
         **medium_arrays(sc),
+        skewed=sc.skewed,
+        ck_off=_f([a.clock_offset for a in sc.agents]),
+        ck_drift=_f([a.clock_drift_ppm for a in sc.agents]),
     )
 
 
@@ -572,6 +587,38 @@ def medium_arrays(sc: Scenario) -> dict[str, Any]:
         "ln_pair": _i(of_link),
         "ln_swap": np.array([i > j for i, j in sc.hearing_pairs()], dtype=np.bool_),
     }
+
+
+def trace_steps(sc: Scenario) -> list[tuple[int, int, LinkParams]]:
+    """[links] trace as world.radio.Radio replays it: each change point as (the first step
+    it holds at, the link's index, its values), in step order (a link's in time order)."""
+    base = default_params(sc.links)
+    special = link_params(sc.links)
+    pairs = list(sc.hearing_pairs())
+    points = trace_points(sc.links, {p: (n, special.get(p, base)) for n, p in enumerate(pairs)})
+    dt = sc.run.dt
+    out: list[tuple[int, int, int, LinkParams]] = []
+    for n, rows in points.items():
+        for order, (t_row, prm) in enumerate(rows):
+            k = max(0, math.ceil(t_row / dt))
+            while k > 0 and trace_due((k - 1) * dt, t_row):
+                k -= 1
+            while not trace_due(k * dt, t_row):
+                k += 1
+            out.append((k, n, order, prm))
+    out.sort(key=lambda e: (e[0], e[1], e[2]))
+    return [(k, n, prm) for k, n, _order, prm in out]
+
+
+def set_link_params(radio: RadioArrays, n: int, prm: LinkParams) -> None:
+    """Link n's values in the kernels' arrays (a trace row replayed)."""
+    radio.lp_latency[n] = prm.latency
+    radio.lp_jitter[n] = prm.jitter
+    radio.lp_loss[n] = prm.loss
+    radio.lp_bad[n] = prm.p_bad
+    radio.lp_good[n] = prm.p_good
+    radio.lp_edge[n] = prm.edge_loss
+    radio.lp_start[n] = prm.edge_start
 
 
 def link_streams(sc: Scenario) -> I64:
@@ -863,6 +910,7 @@ def new_state(
     if arrays.radio.sigma > 0.0 and len(shadows) != int(arrays.radio.ln_pair.max(initial=-1)) + 1:
         raise ValueError("shadowing needs a stream per pair of agents")
     flight = IN_FLIGHT_PER_LINK * nl + 64 if arrays.radio.model else 0
+    r = arrays.radio
     f = np.float64
     law = arrays.law
     width = int((np.diff(law.st_off) + np.diff(law.ln_off)).max()) if n else 1
@@ -881,6 +929,7 @@ def new_state(
         npos=np.full(1, nbuf.shape[0], dtype=np.int64),  # empty: refill first
         use=np.zeros(nl, dtype=np.bool_),
         mem_t=np.full(nl, math.nan, dtype=f),
+        ln_age=np.zeros(nl, dtype=np.int64),
         age_sum=np.zeros(nl, dtype=np.int64),
         age_n=np.zeros(nl, dtype=np.int64),
         age_max=np.zeros(nl, dtype=np.int64),
@@ -899,8 +948,9 @@ def new_state(
         pd_dup=np.zeros(flight, dtype=np.bool_),
         pd_len=np.zeros(1, dtype=np.int64),
         **new_medium_state(nl, shadows),
-        lstate=np.zeros(nl if arrays.radio.model or arrays.radio.faults else 0, dtype=np.int64),
+        lstate=np.zeros(nl if r.model or r.faults or r.skewed else 0, dtype=np.int64),
         epoch=np.array([-1, NEVER], dtype=np.int64),
+        tr_next=np.array([NEVER], dtype=np.int64),
         off=np.zeros(n, dtype=np.bool_),
         cut=np.zeros(nl, dtype=np.bool_),
         **new_safe_state(n if arrays.safe.some else 0, nl if arrays.safe.some else 0),

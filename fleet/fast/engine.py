@@ -42,7 +42,9 @@ from fleet.fast.arrays import (
     new_state,
     row_values,
     scenario_arrays,
+    set_link_params,
     shadow_streams,
+    trace_steps,
     unsupported,
 )
 from fleet.record.writer import Recorder
@@ -350,6 +352,11 @@ class _FastRun:
         self.pairs = list(sc.hearing_pairs())
         if self.faults:
             self.state.epoch[1] = 0  # set the faults of step 0 first
+        #: [links] trace: the change points, and how many have been set
+        self.trace = trace_steps(sc) if sc.links.trace else []
+        self.traced = 0
+        if self.trace:
+            self.state.tr_next[0] = 0  # set the values of step 0 first
 
     def _faults_for(self, k: int) -> None:
         """Before the kernel computes step k: if a fault starts or ends at k, the agents it
@@ -371,6 +378,21 @@ class _FastRun:
             self.writer.stopped = self.stopped
             self.writer.stopped_row = s.off.astype(np.uint8)
 
+    def _trace_for(self, k: int) -> None:
+        """Before the kernel computes step k: the traced links' values of step k (every
+        change point due by then, in order), as world.radio.Radio._replay sets them."""
+        s = self.state
+        if k < s.tr_next[0]:
+            return
+        trace = self.trace
+        done = self.traced
+        while done < len(trace) and trace[done][0] <= k:
+            _k, n, prm = trace[done]
+            set_link_params(self.arrays.radio, n, prm)
+            done += 1
+        self.traced = done
+        s.tr_next[0] = trace[done][0] if done < len(trace) else NEVER
+
     def loop(self) -> tuple[int, str]:
         """Runs to the end: the last step and the reason."""
         last = self.sc.steps
@@ -379,6 +401,7 @@ class _FastRun:
         resume = False
         while True:
             self._faults_for(k + 1 if resume else k)
+            self._trace_for(k + 1 if resume else k)
             self._refill_noise()
             self._room_in_flight()
             code, k_at, rows_used = self.run(

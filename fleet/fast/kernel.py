@@ -1125,6 +1125,16 @@ def _fate(radio: RadioArrays, s: State, n: int, a: int, b: int) -> float:
 
 
 @_jit_inline
+def _stamp(radio: RadioArrays, n: int, ts: float) -> float:
+    """The stamp of a position sent at sim time ``ts`` over link n: ts, or with skewed
+    clocks what the sender's clock read then (agent.memory.clock_time)."""
+    if not radio.skewed:
+        return ts
+    b = radio.ln_j[n]
+    return ts + radio.ck_off[b] + radio.ck_drift[b] * 1e-6 * ts  # type: ignore[no-any-return]
+
+
+@_jit_inline
 def _receive(s: State, n: int, x: float, y: float, ts: float) -> None:
     """NeighbourMemory.receive of one position over link n, sent at ``ts``: kept if it is the
     newest by send time."""
@@ -1262,7 +1272,7 @@ def _land(
         if radio.timing:
             s.delay_sum[n] += age
             s.delay_n[n] += 1
-    _receive(s, n, x, y, ts)
+    _receive(s, n, x, y, _stamp(radio, n, ts))
 
 
 @_jit_inline
@@ -1333,7 +1343,7 @@ def transmit(k: int, dt: float, radio: RadioArrays, s: State) -> None:
         s.sent[n] += 1
         if not radio.model:
             s.delivered[n] += 1
-            _receive(s, n, x, y, t - 0.0)
+            _receive(s, n, x, y, _stamp(radio, n, t - 0.0))
             continue
         delay = _fate(radio, s, n, a, b)
         copy = _copy_delay(radio, s, n) if radio.duplicate > 0.0 else -1.0
@@ -1408,7 +1418,10 @@ def remember(t: float, dt: float, radio: RadioArrays, s: State, age: Any) -> Non
     (WorldModel._perfect): a link in range delivers its position now, with age 0, so sent at
     ``t`` (``s.mem_t``; NaN: never delivered), and :func:`sense` has written it to hx, hy; the
     hearer uses the newest position of each neighbour while ``t - mem_t <= timeout``:
-    ``s.use``, and ``age`` the age of each in steps, floor(age / dt + 0.5) (0 where not used).
+    ``s.use``, and ``age`` the age of each in steps, floor(age / dt + 0.5) (0 where not used;
+    also ``s.ln_age``, which the laws read). With skewed clocks (``radio.skewed``), a stamp
+    is its sender's clock and an age the hearer's clock less it, 0 if negative, as
+    NeighbourMemory.usable has it.
     A held link (out of range, used) keeps its last position in hx, hy, as they are written
     only when a link is up.
 
@@ -1426,16 +1439,24 @@ def remember(t: float, dt: float, radio: RadioArrays, s: State, age: Any) -> Non
     age_sum = s.age_sum
     age_n = s.age_n
     age_max = s.age_max
+    skewed = radio.skewed
     for n in range(up.shape[0]):
         if perfect and up[n]:
-            mem_t[n] = t  # t - age, with age 0.0
+            mem_t[n] = _stamp(radio, n, t)  # t - age, with age 0.0
             sent[n] += 1
-        a = t - mem_t[n]
+        if skewed:
+            i = ln_i[n]
+            a = t + radio.ck_off[i] + radio.ck_drift[i] * 1e-6 * t - mem_t[n]
+            if a < 0.0:
+                a = 0.0  # stamped in the hearer's future: new
+        else:
+            a = t - mem_t[n]
         ok = a <= timeout and not off[ln_i[n]]  # False for NaN; a stopped hearer uses none
         use[n] = ok
         if ok:
             st = math.floor(a / dt + 0.5)
             age[n] = st
+            s.ln_age[n] = st
             age_sum[n] += st
             age_n[n] += 1
             if st > age_max[n]:
@@ -2104,7 +2125,7 @@ def _sf_limit(
 def _sf_velocity(t: float, dt: float, n: int, s: State) -> tuple[bool, float, float]:
     """SafeLaw._velocity of the neighbour over link n (used now): its velocity from its
     successive positions, if it has one yet."""
-    age = math.floor((t - s.mem_t[n]) / dt + 0.5) * dt
+    age = s.ln_age[n] * dt
     ts = t - age
     nx = s.hx[n]
     ny = s.hy[n]
@@ -2519,7 +2540,7 @@ def _cq_rows(
         if deaf:
             w = 0.0
             if cq.ln_deaf[n]:
-                age = math.floor((t - s.mem_t[n]) / cq.dt + 0.5) * cq.dt
+                age = s.ln_age[n] * cq.dt
                 wx, wy = _cq_velocity(n, cx, cy, t - age, cq, s)
                 if wx != 0.0 or wy != 0.0:
                     w = -2.0 * ((px - cx) * wx + (py - cy) * wy)
@@ -2668,6 +2689,8 @@ def _run(
             return BATCH, k, row  # the driver makes room for more messages in flight
         if k >= s.epoch[1]:
             return BATCH, k, row  # a fault starts or ends at k: the driver sets s.off, s.cut
+        if k >= s.tr_next[0]:
+            return BATCH, k, row  # a traced link changes at k: the driver sets its values
         t = k * dt
         if radio.model or radio.faults:
             transmit(k, dt, radio, s)
@@ -2687,7 +2710,7 @@ def _run(
         rows.up[row, :] = s.up
         rows.use[row, :] = s.use
         quiet = scan(arrays, s, stop_when_done, rec, rows, row)
-        if (radio.model or radio.faults) and not links_quiet(t, radio, s):
+        if (radio.model or radio.faults or radio.skewed) and not links_quiet(t, radio, s):
             quiet = False
         if k == s.epoch[0]:
             quiet = False  # a fault starts or ends: the monitor's events
@@ -2776,7 +2799,7 @@ def loop_for(arrays: ScenarioArrays, parallel: bool) -> Any:
     """The compiled loop a scenario needs: :data:`run` or :data:`run_all` (threaded or
     not)."""
     radio = arrays.radio
-    everything = radio.model or radio.faults or arrays.safe.some or arrays.cbf.some
+    everything = radio.model or radio.faults or radio.skewed or arrays.safe.some or arrays.cbf.some
     if everything:
         return run_all_par if parallel else run_all
     return run_par if parallel else run

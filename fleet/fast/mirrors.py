@@ -227,7 +227,7 @@ NOT_MIRRORS: tuple[Any, ...] = (
     kernel.transmit, kernel.links_quiet, kernel._delay, kernel._copy_delay, kernel._land,
     kernel._arrive,
     # the medium (world.medium.Medium's mirror, held to it by the same tests)
-    kernel._std_normal, kernel._shadow, kernel._crossed, kernel._through,
+    kernel._std_normal, kernel._shadow, kernel._crossed, kernel._through, kernel._stamp,
     # the safe law after the paper's (agent.safe.SafeLaw's mirror, held to it by the same tests)
     kernel._sf_wrap, kernel._arc, kernel._chord, kernel._first_root, kernel._static_limit,
     kernel._pair_limit, kernel._slide, kernel._sf_limit, kernel._sf_velocity, kernel._sf_threat,

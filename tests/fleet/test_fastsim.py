@@ -590,6 +590,80 @@ def test_duplicates_with_many_messages_in_flight_agree(tmp_path: Path) -> None:
     assert sum(st.duplicated for st in res.link_stats) > flying
 
 
+#: [links] trace rows over the crowd's links (i hears j): a link that goes bad and comes
+#: back, one that gets slow, rows at one time (the last wins), a row at t = 0, a row
+#: between two steps (it holds from the next one), and one over a link with an override
+TRACE: list[dict[str, Any]] = [
+    {"t": 0.0, "link": [2, 1], "latency": 0.04},
+    {"t": 0.5, "link": [3, 1], "loss": 0.9},
+    {"t": 0.5, "link": [3, 1], "loss": 1.0},
+    {"t": 1.5, "link": [3, 1], "loss": 0.0},
+    {"t": 0.7, "link": [4, 2], "latency": 0.1, "jitter": 0.05},
+    {"t": 1.2345, "link": [5, 6], "loss": 0.5},
+    {"t": 2.0, "link": [2, 1], "latency": 0.0},
+    {"t": 1.0, "link": [6, 3], "jitter": 0.02},
+]
+
+
+@needs_numba
+@pytest.mark.parametrize("model", [{}, {"loss": 0.1, "burst_loss": 0.05, "duplicate": 0.2}])
+def test_a_replayed_trace_agrees(model: dict[str, Any], tmp_path: Path) -> None:
+    """[links] trace on the fast engine: each traced link takes its rows' values at the step
+    world/radio.py does (the same messages lost and delayed), over the perfect radio's
+    values and the link model's; the replay makes its mark on the counts."""
+    links = {**model, "trace": TRACE, "overrides": [{"link": [6, 3], "latency": 0.03}]}
+    sc = with_links(crowd(8, horizon=3.0), links)
+    res = assert_agree(sc, tmp_path, "numba")
+    by = {st.link: st for st in res.link_stats}
+    assert by[(3, 1)].lost > 0.3 * by[(3, 1)].sent  # all lost for 1 s of 3
+    assert by[(4, 2)].delivered < by[(4, 2)].sent  # still in flight at the end
+    assert_same(with_links(flicker(8, horizon=3.0), links), tmp_path, "numba")
+
+
+def with_clocks(sc: Scenario, clocks: dict[int, tuple[float, float]]) -> Scenario:
+    """``sc`` with these agents' clocks skewed: id -> (clock_offset s, clock_drift_ppm)."""
+    doc = sc.model_dump(mode="json", by_alias=True, exclude_unset=True)
+    for a in doc["agents"]:
+        if a["id"] in clocks:
+            a["clock_offset"], a["clock_drift_ppm"] = clocks[a["id"]]
+    return parse_scenario(doc)
+
+
+#: clocks ahead and behind by more than the neighbour timeout's share, and drifting: some
+#: positions look older than they are (dropped early), some newer (stamped in the hearer's
+#: future: age 0)
+CLOCKS = {2: (0.05, 0.0), 3: (-0.08, 200.0), 5: (0.0, -3000.0), 6: (0.3, 50.0)}
+
+
+@needs_numba
+@pytest.mark.parametrize(
+    ("links", "law"),
+    [
+        ({}, "paper"),
+        ({"loss": 0.1, "latency": 0.03, "jitter": 0.02}, "paper"),
+        ({}, "safe"),
+        ({"latency": 0.02}, "cbf_qp"),
+    ],
+    ids=["perfect", "link model", "safe", "cbf_qp"],
+)
+def test_skewed_clocks_agree(links: dict[str, Any], law: str, tmp_path: Path) -> None:
+    """Skewed clocks on the fast engine: each position stamped by its sender's clock and aged
+    by its hearer's, as agent/memory.py does: the same ages (the record's, the monitor's and
+    the safe law's), the same positions held and dropped."""
+    base = with_law(crowd(8, horizon=4.0), law) if law != "paper" else crowd(8, horizon=4.0)
+    sc = with_clocks(with_links(base, links), CLOCKS)
+    _ref, a, _fa = _run(sc, tmp_path / "ref.mcap", None)
+    assert_agree(sc, tmp_path, "numba")
+    plain = with_links(base, links)
+    _ref2, b, _fb = _run(plain, tmp_path / "plain.mcap", None)
+    assert a.steps.differences(b.steps) != []  # the clocks change the run
+    short = {"network": {"neighbour_timeout": 0.1}}
+    doc = flicker(8, horizon=4.0).model_dump(mode="json", by_alias=True, exclude_unset=True)
+    assert_same(
+        with_clocks(with_links(parse_scenario({**doc, **short}), links), CLOCKS), tmp_path, "numba"
+    )
+
+
 def with_law(sc: Scenario, law: str, safe: dict[str, Any] | None = None, **doc: Any) -> Scenario:
     d = sc.model_dump(mode="json", by_alias=True, exclude_unset=True)
     d.setdefault("controller", {})["law"] = law
