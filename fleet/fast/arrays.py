@@ -34,6 +34,7 @@ from agent.lbf import PHI_DOT_MODES, PaperParams
 from agent.params import law_name, paper_params
 from agent.safe import SafeOptions
 from fleet.core.config import Scenario
+from world.air import air_stream, broadcast_bits, packet_error_rate
 from world.medium import Medium, pair_stream
 from world.radio import (
     LinkParams,
@@ -58,12 +59,12 @@ def unsupported(sc: Scenario, numba: bool) -> str | None:
 
     The fast engine's radio is world/radio.py's with numba: the perfect one, or the link model
     (loss, bursts, distance loss, delay and jitter, per-link overrides, on each link's own
-    MT19937 stream) and the medium's duplicates, line of sight and path loss with shadowing
-    (world/medium.py, each pair's shadowing on its own stream), with every fault kind
-    (fleet.core.faults); numpy alone runs the perfect radio with no faults. The agents'
+    MT19937 stream), the medium's duplicates, line of sight and path loss with shadowing
+    (world/medium.py, each pair's shadowing on its own stream) and the air (world/air.py:
+    queues, air time, ALOHA and CSMA, bit errors; each radio on its own stream), replayed
+    traces and skewed clocks, with every fault kind (fleet.core.faults); numpy alone runs the
+    perfect radio with no faults. The agents'
     neighbour memory (agent/memory.py) both implement."""
-    if sc.links.air or sc.links.ber > 0.0:
-        return "[links] bitrate and ber (the air, world/air.py): not in the fast engine yet"
     if not sc.unicycles:
         return 'robots other than the unicycle (model = "diff_drive"): not in the fast engine yet'
     if sc.skewed and not numba:
@@ -119,6 +120,11 @@ _NONE: F64 = np.zeros(0, dtype=np.float64)
 _NONE_I: I64 = np.zeros(0, dtype=np.int64)
 _NONE_B: Bools = np.zeros(0, dtype=np.bool_)
 
+#: RadioArrays.mac: world.air.Air.mac as a number
+MAC_NONE = 0
+MAC_ALOHA = 1
+MAC_CSMA = 2
+
 #: RadioArrays.los: world.medium.Medium.los as a number
 LOS_OFF = 0
 LOS_BLOCK = 1
@@ -168,6 +174,19 @@ class RadioArrays(NamedTuple):
     sh_dist: float = 1.0
     ln_pair: I64 = _NONE_I
     ln_swap: Bools = _NONE_B
+    # the air (world/air.py; ber with it or alone): on (bitrate > 0), the mac (MAC_*),
+    # each radio's air time per broadcast and the longest, the queue's length, the bit error
+    # rate and each sender's PER; the links by source (world.radio.Radio.by_source: links
+    # src_links[src_off[a]:src_off[a + 1]] have source a, in link order)
+    air: bool = False
+    mac: int = 0
+    tau: F64 = _NONE
+    tau_max: float = 0.0
+    qcap: int = 1
+    ber: float = 0.0
+    per: F64 = _NONE
+    src_off: I64 = _NONE_I
+    src_links: I64 = _NONE_I
     # skewed clocks (agent.memory.clock_time): each agent's clock_offset (s) and
     # clock_drift_ppm
     skewed: bool = False
@@ -258,6 +277,72 @@ class ScenarioArrays(NamedTuple):
     th0: F64
 
 
+class RadioState(NamedTuple):
+    """What the radio's medium and air change from step to step: a structure of its own,
+    beside :class:`State` (numba's threaded loop, which takes State, takes a tuple of at most
+    100 fields: NUMBA_PARFOR_MAX_TUPLE_SIZE)."""
+
+    # the medium (RadioArrays' part of it): per link, the messages the line of sight
+    # blocked, the copies delivered, the SNRs' sum and number, the delivered messages'
+    # delays' sum and number (world.radio.LinkCounts'); per pair of agents, its shadowing's
+    # MT19937 stream (world.medium.pair_stream) and world.medium._Shade (k -1: none yet)
+    blocked_los: I64
+    duplicated: I64
+    snr_sum: F64
+    snr_n: I64
+    delay_sum: F64
+    delay_n: I64
+    sh_mt: I64
+    sh_mti: I64
+    sh_x: F64
+    sh_k: I64
+    sh_ax: F64
+    sh_ay: F64
+    sh_bx: F64
+    sh_by: F64
+
+    # the air (RadioArrays' part of it; empty without it): per link what became of its last
+    # message (fleet.core.wire.AIR_FATES' index) and the air's counts (collided, corrupted,
+    # dropped from the queue), whether it carries this step's broadcasts (scratch); per radio
+    # its MT19937 stream (world.air.air_stream), its queue (a ring: ready time, step,
+    # position; q_head, q_len), when its last broadcast ends, whether a try is pending, and
+    # whether its queue dropped one this step; the broadcasts on the air or recently
+    # (world.air.Tx, tx_len[0] of them), the settled ones of this step in the order they
+    # ended (scratch), csma's tries (a heap by time, then sequence: tr_len[0] of them, the
+    # sequence's count in tr_seq_n[0]) and who is in range of whom (N x N, scratch)
+    fates: npt.NDArray[np.uint8]
+    collided: I64
+    corrupted: I64
+    queued_drop: I64
+    carry: Bools
+    air_mt: I64
+    air_mti: I64
+    q_ready: F64
+    q_k: I64
+    q_x: F64
+    q_y: F64
+    q_head: I64
+    q_len: I64
+    busy: F64
+    trying: Bools
+    dropped: Bools
+    tx_sender: I64
+    tx_k: I64
+    tx_x: F64
+    tx_y: F64
+    tx_start: F64
+    tx_end: F64
+    tx_settled: Bools
+    tx_len: I64
+    st_idx: I64
+    tr_at: F64
+    tr_seq: I64
+    tr_a: I64
+    tr_len: I64
+    tr_seq_n: I64
+    near: Bools
+
+
 class State(NamedTuple):
     """What the kernels change from step to step."""
 
@@ -301,24 +386,6 @@ class State(NamedTuple):
     pd_ks: I64
     pd_dup: Bools
     pd_len: I64
-    # the medium (RadioArrays' part of it): per link, the messages the line of sight
-    # blocked, the copies delivered, the SNRs' sum and number, the delivered messages'
-    # delays' sum and number (world.radio.LinkCounts'); per pair of agents, its shadowing's
-    # MT19937 stream (world.medium.pair_stream) and world.medium._Shade (k -1: none yet)
-    blocked_los: I64
-    duplicated: I64
-    snr_sum: F64
-    snr_n: I64
-    delay_sum: F64
-    delay_n: I64
-    sh_mt: I64
-    sh_mti: I64
-    sh_x: F64
-    sh_k: I64
-    sh_ax: F64
-    sh_ay: F64
-    sh_bx: F64
-    sh_by: F64
     # the link model and faults: each link's state as the monitor keeps it
     # (kernel.links_quiet)
     lstate: I64
@@ -554,10 +621,35 @@ def radio_arrays(sc: Scenario) -> RadioArrays:
         lp_edge=_f([p.edge_loss for p in lp]),
         lp_start=_f([p.edge_start for p in lp]),
         **medium_arrays(sc),
+        **air_arrays(sc),
         skewed=sc.skewed,
         ck_off=_f([a.clock_offset for a in sc.agents]),
         ck_drift=_f([a.clock_drift_ppm for a in sc.agents]),
     )
+
+
+def air_arrays(sc: Scenario) -> dict[str, Any]:
+    """RadioArrays' air part, as world.air.Air and world.radio.Radio compute it."""
+    lk = sc.links
+    if not (lk.air or lk.ber > 0.0):
+        return {}
+    index = {a: n for n, a in enumerate(sc.ids)}
+    src = [index[j] for _i, j in sc.hearing_pairs()]
+    order = sorted(range(len(src)), key=lambda n: (src[n], n))
+    counts = np.bincount(np.array(src, dtype=np.int64), minlength=len(sc.ids))
+    bits = [broadcast_bits(lk, i) for i in sc.ids]
+    tau = [b / lk.bitrate for b in bits] if lk.air else [0.0 for _ in bits]
+    return {
+        "air": lk.air,
+        "mac": {"none": MAC_NONE, "aloha": MAC_ALOHA, "csma": MAC_CSMA}[lk.mac],
+        "tau": _f(tau),
+        "tau_max": max(tau, default=0.0),
+        "qcap": int(lk.queue),
+        "ber": float(lk.ber),
+        "per": _f([packet_error_rate(lk.ber, b) for b in bits]),
+        "src_off": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+        "src_links": _i(order),
+    }
 
 
 def medium_arrays(sc: Scenario) -> dict[str, Any]:
@@ -867,9 +959,26 @@ def row_values(arrays: ScenarioArrays) -> int:
     return int(9 * arrays.n + 3 * n_links(arrays) + NEAR_PER_AGENT * arrays.n + m.ob_a.shape[0])
 
 
-def new_medium_state(nl: int, shadows: I64) -> dict[str, Any]:
-    """State's medium part: ``nl`` links' counts, and the shadowing of ``shadows``' pairs (a
-    stream each, :func:`shadow_streams`)."""
+def new_radio_state(
+    arrays: ScenarioArrays,
+    shadows: I64 | None = None,
+    air_streams: I64 | None = None,
+    steps: int = 0,
+) -> RadioState:
+    """The radio's state at the run's start: ``shadows`` the shadowing's
+    :func:`shadow_streams`; ``air_streams`` the air's (:func:`air_streams`), and ``steps``
+    the run's last step."""
+    if shadows is None:
+        shadows = np.zeros((0, 625), dtype=np.int64)
+    if arrays.radio.sigma > 0.0 and len(shadows) != int(arrays.radio.ln_pair.max(initial=-1)) + 1:
+        raise ValueError("shadowing needs a stream per pair of agents")
+    nl = n_links(arrays)
+    return RadioState(**_medium_state(nl, shadows), **_air_state(arrays, air_streams, steps))
+
+
+def _medium_state(nl: int, shadows: I64) -> dict[str, Any]:
+    """RadioState's medium part: ``nl`` links' counts, and the shadowing of ``shadows``'
+    pairs (a stream each)."""
     f = np.float64
     npairs = shadows.shape[0]
     return {
@@ -890,25 +999,82 @@ def new_medium_state(nl: int, shadows: I64) -> dict[str, Any]:
     }
 
 
-def new_state(
-    arrays: ScenarioArrays,
-    parallel: bool,
-    streams: I64 | None = None,
-    shadows: I64 | None = None,
-) -> State:
+def _air_state(arrays: ScenarioArrays, streams: I64 | None, steps: int) -> dict[str, Any]:
+    """RadioState's air part: nothing without it; else the radios' ``streams``
+    (:func:`air_streams`), queues of up to ``queue`` (or ``steps`` + 2: no more can wait),
+    and room for :data:`TX_PER_RADIO` broadcasts a radio on the air (the driver makes more)."""
+    radio = arrays.radio
+    n = arrays.n
+    nl = n_links(arrays)
+    fates = radio.air or radio.ber > 0.0
+    on = radio.air
+    if on and (streams is None or streams.shape[0] != n):
+        raise ValueError("the air needs a stream per radio")
+    if streams is None or not on:
+        streams = np.zeros((0, 625), dtype=np.int64)
+    na = n if on else 0
+    ring = min(radio.qcap, steps + 2) if on else 0
+    tx = TX_PER_RADIO * n + 16 if on else 0
+    f = np.float64
+    nn = n if on and radio.mac != MAC_NONE else 0
+    return {
+        "fates": np.zeros(nl if fates else 0, dtype=np.uint8),
+        "collided": np.zeros(nl, dtype=np.int64),
+        "corrupted": np.zeros(nl, dtype=np.int64),
+        "queued_drop": np.zeros(nl, dtype=np.int64),
+        "carry": np.zeros(nl if on else 0, dtype=np.bool_),
+        "air_mt": np.ascontiguousarray(streams[:, :624]),
+        "air_mti": streams[:, 624].copy(),
+        "q_ready": np.zeros((na, ring), dtype=f),
+        "q_k": np.zeros((na, ring), dtype=np.int64),
+        "q_x": np.zeros((na, ring), dtype=f),
+        "q_y": np.zeros((na, ring), dtype=f),
+        "q_head": np.zeros(na, dtype=np.int64),
+        "q_len": np.zeros(na, dtype=np.int64),
+        "busy": np.zeros(na, dtype=f),
+        "trying": np.zeros(na, dtype=np.bool_),
+        "dropped": np.zeros(na, dtype=np.bool_),
+        "tx_sender": np.zeros(tx, dtype=np.int64),
+        "tx_k": np.zeros(tx, dtype=np.int64),
+        "tx_x": np.zeros(tx, dtype=f),
+        "tx_y": np.zeros(tx, dtype=f),
+        "tx_start": np.zeros(tx, dtype=f),
+        "tx_end": np.zeros(tx, dtype=f),
+        "tx_settled": np.zeros(tx, dtype=np.bool_),
+        "tx_len": np.zeros(1, dtype=np.int64),
+        "st_idx": np.zeros(tx, dtype=np.int64),
+        "tr_at": np.zeros(na + 1, dtype=f),
+        "tr_seq": np.zeros(na + 1, dtype=np.int64),
+        "tr_a": np.zeros(na + 1, dtype=np.int64),
+        "tr_len": np.zeros(1, dtype=np.int64),
+        "tr_seq_n": np.zeros(1, dtype=np.int64),
+        "near": np.zeros((nn, nn), dtype=np.bool_),
+    }
+
+
+def air_streams(sc: Scenario) -> I64:
+    """Every radio's world.air.air_stream, as :func:`link_streams` has a link's, in config
+    order (none without the air)."""
+    if not sc.links.air:
+        return np.zeros((0, 625), dtype=np.int64)
+    seed = sc.run.seed
+    words = itertools.chain.from_iterable(air_stream(seed, i).getstate()[1] for i in sc.ids)
+    return np.fromiter(words, dtype=np.int64, count=625 * len(sc.ids)).reshape(-1, 625)
+
+
+#: the broadcasts on the air to make room for at first, per radio
+TX_PER_RADIO = 8
+
+
+def new_state(arrays: ScenarioArrays, parallel: bool, streams: I64 | None = None) -> State:
     """The state at the run's start (``parallel``: a scratch block per agent; ``streams``:
-    the link model's :func:`link_streams`; ``shadows``: the shadowing's
-    :func:`shadow_streams`)."""
+    the link model's :func:`link_streams`)."""
     n = arrays.n
     nl = n_links(arrays)
     if streams is None:
         streams = np.zeros((0, 625), dtype=np.int64)
-    if shadows is None:
-        shadows = np.zeros((0, 625), dtype=np.int64)
     if arrays.radio.model and streams.shape[0] != nl:
         raise ValueError("the link model needs a stream per link")
-    if arrays.radio.sigma > 0.0 and len(shadows) != int(arrays.radio.ln_pair.max(initial=-1)) + 1:
-        raise ValueError("shadowing needs a stream per pair of agents")
     flight = IN_FLIGHT_PER_LINK * nl + 64 if arrays.radio.model else 0
     r = arrays.radio
     f = np.float64
@@ -947,7 +1113,6 @@ def new_state(
         pd_ks=np.zeros(flight, dtype=np.int64),
         pd_dup=np.zeros(flight, dtype=np.bool_),
         pd_len=np.zeros(1, dtype=np.int64),
-        **new_medium_state(nl, shadows),
         lstate=np.zeros(nl if r.model or r.faults or r.skewed else 0, dtype=np.int64),
         epoch=np.array([-1, NEVER], dtype=np.int64),
         tr_next=np.array([NEVER], dtype=np.int64),

@@ -33,11 +33,14 @@ from fleet.core.wire import LinkCount, Step
 from fleet.fast import kernel
 from fleet.fast.arrays import (
     NEVER,
+    RadioState,
     Rows,
     ScenarioArrays,
     State,
+    air_streams,
     link_streams,
     n_links,
+    new_radio_state,
     new_rows,
     new_state,
     row_values,
@@ -329,7 +332,10 @@ class _FastRun:
         self.rec = rec = recorder is not None
         values = row_values(arrays)
         streams = link_streams(sc) if arrays.radio.model else None
-        self.state: State = new_state(arrays, parallel, streams, shadow_streams(sc))
+        self.state: State = new_state(arrays, parallel, streams)
+        self.rstate: RadioState = new_radio_state(
+            arrays, shadow_streams(sc), air_streams(sc), sc.steps
+        )
         self.rows: Rows = new_rows(
             arrays, max(1, min(256, ROW_BUDGET // max(values, 1))) if rec else 1, rec
         )
@@ -406,7 +412,7 @@ class _FastRun:
             self._room_in_flight()
             code, k_at, rows_used = self.run(
                 k, last, resume, self.chunk, stop_when_done, self.rec, self.arrays, self.state,
-                self.rows,
+                self.rstate, self.rows,
             )  # fmt: skip
             k_first = k + 1 if resume else k
             if code == kernel.EVENT:
@@ -442,35 +448,51 @@ class _FastRun:
             )
 
     def _room_in_flight(self) -> None:
-        """Room for two more messages per link in flight (the link model: a message and its
-        copy), or twice as much."""
+        """Room for the next step's messages in flight (the link model: each message and its
+        copy) and broadcasts on the air (:func:`fleet.fast.kernel.room`), or twice as much."""
         s = self.state
+        rs = self.rstate
+        if not self.arrays.radio.model:
+            return
+        msgs, _draws, txs = kernel.room(self.arrays.radio, rs)
         held = int(s.pd_len[0])
-        if self.arrays.radio.model and held + 2 * s.up.shape[0] > s.pd_k.shape[0]:
-            cap = 2 * s.pd_k.shape[0] + 2 * s.up.shape[0]
-
-            def grow(old: Any) -> Any:
-                new = np.zeros(cap, dtype=old.dtype)
-                new[:held] = old[:held]
-                return new
-
-            self.state = s._replace(
-                pd_k=grow(s.pd_k),
-                pd_n=grow(s.pd_n),
-                pd_x=grow(s.pd_x),
-                pd_y=grow(s.pd_y),
-                pd_ks=grow(s.pd_ks),
-                pd_dup=grow(s.pd_dup),
+        if held + msgs > s.pd_k.shape[0]:
+            cap = 2 * s.pd_k.shape[0] + msgs
+            s = s._replace(
+                **{
+                    f: _grown(getattr(s, f), cap, held)
+                    for f in ("pd_k", "pd_n", "pd_x", "pd_y", "pd_ks", "pd_dup")
+                }
             )
+        on_air = int(rs.tx_len[0])
+        if txs > rs.tx_sender.shape[0]:
+            cap = 2 * rs.tx_sender.shape[0] + txs
+            names = ("tx_sender", "tx_k", "tx_x", "tx_y", "tx_start", "tx_end", "tx_settled")
+            self.rstate = rs._replace(
+                **{f: _grown(getattr(rs, f), cap, on_air) for f in names},
+                st_idx=np.zeros(cap, dtype=np.int64),
+            )
+        self.state = s
 
     def _refill_noise(self) -> None:
         s = self.state
+        radio = self.arrays.radio
+        if radio.noise <= 0.0:
+            return
         pos = int(s.npos[0])
-        if self.arrays.radio.noise > 0.0 and pos + 2 * n_links(self.arrays) > s.nbuf.shape[0]:
-            rest = s.nbuf.shape[0] - pos
-            s.nbuf[:rest] = s.nbuf[pos:]
-            s.nbuf[rest:] = self.rng.normal(0.0, self.arrays.radio.noise, s.nbuf.shape[0] - rest)
-            s.npos[0] = 0
+        draws = int(kernel.room(radio, self.rstate)[1])
+        if pos + draws <= s.nbuf.shape[0]:
+            return
+        rest = s.nbuf.shape[0] - pos
+        size = max(s.nbuf.shape[0], 2 * draws)
+        nbuf = np.empty(size, dtype=np.float64)
+        nbuf[:rest] = s.nbuf[pos:]
+        nbuf[rest:] = self.rng.normal(0.0, radio.noise, size - rest)
+        if size != s.nbuf.shape[0]:
+            self.state = s = s._replace(nbuf=nbuf)
+        else:
+            s.nbuf[:] = nbuf
+        s.npos[0] = 0
 
     def _observe(self, k: int, row: int) -> None:
         """Step ``k`` (row ``row`` of the buffers) to the monitor, and to the record."""
@@ -488,6 +510,7 @@ class _FastRun:
             age_steps=dict(zip(ids, ages, strict=True)),
             stopped=self.stopped,
             dead=self.dead,
+            air=self.rstate.fates.tobytes() or None,
         )
         for ev in check.events:
             if ev.kind == GOAL_REACHED:
@@ -503,6 +526,7 @@ class _FastRun:
     def result(self, k: int, reason: str) -> SimResult:
         """The outcome, the monitor told what the kernels counted."""
         s = self.state
+        rs = self.rstate
         monitor = self.monitor
         # the quiet steps' minima (the monitor saw only the others)
         mins = s.mins.tolist()
@@ -514,11 +538,24 @@ class _FastRun:
         monitor.set_link_ages(s.age_sum.tolist(), s.age_n.tolist(), s.age_max.tolist())
         radio = self.arrays.radio
         if radio.model or radio.faults:
-            cols = (s.sent, s.delivered, s.lost, s.blocked, s.blocked_los, s.duplicated)
-            means = (s.snr_sum, s.snr_n, s.delay_sum, s.delay_n)
+            cols = (
+                s.sent, s.delivered, s.lost, s.blocked, rs.blocked_los, rs.duplicated,
+                rs.collided, rs.corrupted, rs.queued_drop,
+            )  # fmt: skip
+            means = (rs.snr_sum, rs.snr_n, rs.delay_sum, rs.delay_n)
             counts = [
                 LinkCount(
-                    c[0], c[1], c[2], c[3], c[4], c[5], mean(m[0], m[1]), 0, 0, 0, mean(m[2], m[3])
+                    c[0],
+                    c[1],
+                    c[2],
+                    c[3],
+                    c[4],
+                    c[5],
+                    mean(m[0], m[1]),
+                    c[6],
+                    c[7],
+                    c[8],
+                    mean(m[2], m[3]),
                 )
                 for c, m in zip(
                     zip(*(a.tolist() for a in cols), strict=True),
@@ -531,6 +568,13 @@ class _FastRun:
         stats = monitor.link_stats(counts)
         positions = list(zip(s.px.tolist(), s.py.tolist(), strict=True))
         return SimResult(k + 1, reason, monitor, monitor.errors(positions), stats)
+
+
+def _grown(old: Any, cap: int, held: int) -> Any:
+    """``old`` in an array of ``cap``, its first ``held`` kept."""
+    new = np.zeros(cap, dtype=old.dtype)
+    new[:held] = old[:held]
+    return new
 
 
 def mean(total: float, n: int) -> float | None:

@@ -48,18 +48,23 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from fleet.core.wire import AIR_FATES
 from fleet.fast.arrays import (
     LOS_BLOCK,
     LOS_OFF,
+    MAC_CSMA,
+    MAC_NONE,
     CbfArrays,
     LawArrays,
     MonitorArrays,
     RadioArrays,
+    RadioState,
     Rows,
     SafeArrays,
     ScenarioArrays,
     State,
 )
+from world import air as air_consts
 
 # status flags, as agent.lbf
 HOLD = 1
@@ -1145,6 +1150,15 @@ def _receive(s: State, n: int, x: float, y: float, ts: float) -> None:
         s.hy[n] = y
 
 
+#: the air's constants (world.air), and its fates (fleet.core.wire.AIR_FATES' indices)
+SLOT = air_consts.SLOT
+DIFS = air_consts.DIFS
+CW = air_consts.CW
+CW_BITS = CW.bit_length()
+FATE_COLLIDED = AIR_FATES.index("collided")
+FATE_CORRUPTED = AIR_FATES.index("corrupted")
+FATE_QUEUED_DROP = AIR_FATES.index("queued_drop")
+
 # --- the medium: world.medium.Medium and the radio's duplicates --------------------------
 
 
@@ -1157,31 +1171,31 @@ def _std_normal(mt: Any, mti: Any, p: int) -> float:
 
 
 @_jit_inline
-def _shadow(radio: RadioArrays, s: State, n: int, a: int, b: int, k: int) -> float:
+def _shadow(radio: RadioArrays, s: State, rs: RadioState, n: int, a: int, b: int, k: int) -> float:
     """world.medium.Shadowing.value of link n's pair at step k (hearer a, source b)."""
     if radio.sigma <= 0.0:
         return 0.0
     if radio.ln_swap[n]:
         a, b = b, a
     p = radio.ln_pair[n]
-    if s.sh_k[p] < 0:
-        x = radio.sigma * _std_normal(s.sh_mt, s.sh_mti, p)
-    elif s.sh_k[p] != k:
-        moved = hypot(s.px[a] - s.sh_ax[p], s.py[a] - s.sh_ay[p]) + hypot(
-            s.px[b] - s.sh_bx[p], s.py[b] - s.sh_by[p]
+    if rs.sh_k[p] < 0:
+        x = radio.sigma * _std_normal(rs.sh_mt, rs.sh_mti, p)
+    elif rs.sh_k[p] != k:
+        moved = hypot(s.px[a] - rs.sh_ax[p], s.py[a] - rs.sh_ay[p]) + hypot(
+            s.px[b] - rs.sh_bx[p], s.py[b] - rs.sh_by[p]
         )
         rho = math.exp(-moved / radio.sh_dist)
-        x = rho * s.sh_x[p] + math.sqrt(1.0 - rho * rho) * radio.sigma * _std_normal(
-            s.sh_mt, s.sh_mti, p
+        x = rho * rs.sh_x[p] + math.sqrt(1.0 - rho * rho) * radio.sigma * _std_normal(
+            rs.sh_mt, rs.sh_mti, p
         )
     else:
-        return s.sh_x[p]  # type: ignore[no-any-return]
-    s.sh_x[p] = x
-    s.sh_k[p] = k
-    s.sh_ax[p] = s.px[a]
-    s.sh_ay[p] = s.py[a]
-    s.sh_bx[p] = s.px[b]
-    s.sh_by[p] = s.py[b]
+        return rs.sh_x[p]  # type: ignore[no-any-return]
+    rs.sh_x[p] = x
+    rs.sh_k[p] = k
+    rs.sh_ax[p] = s.px[a]
+    rs.sh_ay[p] = s.py[a]
+    rs.sh_bx[p] = s.px[b]
+    rs.sh_by[p] = s.py[b]
     return x
 
 
@@ -1212,26 +1226,26 @@ def _crossed(radio: RadioArrays, ax: float, ay: float, bx: float, by: float) -> 
     return out
 
 
-@_jit_inline
-def _through(radio: RadioArrays, s: State, n: int, a: int, b: int, k: int) -> bool:
+@_jit_kernel
+def _through(radio: RadioArrays, s: State, rs: RadioState, n: int, a: int, b: int, k: int) -> bool:
     """world.radio.Radio._through (Medium.judge) of link n's message at step k (hearer a,
     source b): line of sight, then the SNR; counted as the scalar radio counts it."""
     crossed = 0
     if radio.los != LOS_OFF:
         crossed = _crossed(radio, s.px[b], s.py[b], s.px[a], s.py[a])
         if crossed > 0 and radio.los == LOS_BLOCK:
-            s.blocked_los[n] += 1
+            rs.blocked_los[n] += 1
             return False
     if not radio.pathloss:
         return True
     d = hypot(s.px[a] - s.px[b], s.py[a] - s.py[b])
     d0 = radio.d0
     snr = radio.budget - (radio.slope * math.log10(d / d0) if d > d0 else 0.0)
-    snr -= _shadow(radio, s, n, a, b, k)
+    snr -= _shadow(radio, s, rs, n, a, b, k)
     if crossed > 0:
         snr -= crossed * radio.ob_loss
-    s.snr_sum[n] += snr
-    s.snr_n[n] += 1
+    rs.snr_sum[n] += snr
+    rs.snr_n[n] += 1
     if snr < radio.snr_min:
         s.lost[n] += 1
         return False
@@ -1261,17 +1275,25 @@ def _copy_delay(radio: RadioArrays, s: State, n: int) -> float:
 
 @_jit_inline
 def _land(
-    radio: RadioArrays, s: State, n: int, x: float, y: float, ts: float, age: float, dup: bool
+    radio: RadioArrays,
+    s: State,
+    rs: RadioState,
+    n: int,
+    x: float,
+    y: float,
+    ts: float,
+    age: float,
+    dup: bool,
 ) -> None:
     """world.radio.Radio._land for a hearer on the air: counted (a copy as duplicated; the
     medium on, an original's delay kept) and received."""
     if dup:
-        s.duplicated[n] += 1
+        rs.duplicated[n] += 1
     else:
         s.delivered[n] += 1
         if radio.timing:
-            s.delay_sum[n] += age
-            s.delay_n[n] += 1
+            rs.delay_sum[n] += age
+            rs.delay_n[n] += 1
     _receive(s, n, x, y, _stamp(radio, n, ts))
 
 
@@ -1279,20 +1301,24 @@ def _land(
 def _arrive(
     radio: RadioArrays,
     s: State,
+    rs: RadioState,
     n: int,
     x: float,
     y: float,
     k: int,
+    t: float,
     dt: float,
     delay: float,
     dup: bool,
     fl: int,
 ) -> int:
-    """world.radio.Radio._arrive: a message (or a copy) sent at step k arrives ``delay`` s
-    later: now, or put in flight; the messages in flight after it."""
+    """world.radio.Radio._arrive: a message (or a copy) of step k's position arrives
+    ``delay`` s after step k: now (at sim time ``t``, age 0, as the scalar radio hands it
+    out), or put in flight to step k + floor(delay / dt + 0.5); the messages in flight after
+    it."""
     steps = math.floor(delay / dt + 0.5)
     if steps == 0:
-        _land(radio, s, n, x, y, k * dt - 0.0, 0.0, dup)
+        _land(radio, s, rs, n, x, y, t - 0.0, 0.0, dup)
         return fl
     s.pd_k[fl] = k + steps
     s.pd_n[fl] = n
@@ -1303,59 +1329,103 @@ def _arrive(
     return fl + 1
 
 
+@_jit_inline
+def _send(
+    radio: RadioArrays,
+    s: State,
+    rs: RadioState,
+    n: int,
+    x: float,
+    y: float,
+    k: int,
+    t: float,
+    dt: float,
+    waited: float,
+    collided: bool,
+    fl: int,
+) -> int:
+    """world.radio.Radio._send: one message on link n of the source's position (x, y) of step
+    k, sent now (sim time t); ``waited``: s in the queue and on the air; ``collided``: lost in
+    a collision at the hearer. Every draw is made whatever becomes of it: the link model's
+    four, a duplicate's two, bit errors' one. The messages in flight after it."""
+    a = radio.ln_i[n]
+    b = radio.ln_j[n]
+    s.sent[n] += 1
+    delay = _fate(radio, s, n, a, b)
+    copy = _copy_delay(radio, s, n) if radio.duplicate > 0.0 else -1.0
+    u_ber = mt_random(s.mt, s.mti, n) if radio.ber > 0.0 else 1.0
+    fates = rs.fates.shape[0] > 0
+    if fates:
+        rs.fates[n] = 0
+    if (radio.los != LOS_OFF or radio.pathloss) and not _through(radio, s, rs, n, a, b, k):
+        return fl
+    if collided:
+        rs.collided[n] += 1
+        if fates:
+            rs.fates[n] = FATE_COLLIDED
+        return fl
+    if radio.ber > 0.0 and u_ber < radio.per[b]:
+        rs.corrupted[n] += 1
+        if fates:
+            rs.fates[n] = FATE_CORRUPTED
+        return fl
+    if delay < 0.0:
+        s.lost[n] += 1
+        return fl
+    fl = _arrive(radio, s, rs, n, x, y, k, t, dt, delay + waited, False, fl)
+    if copy >= 0.0:
+        fl = _arrive(radio, s, rs, n, x, y, k, t, dt, copy + waited, True, fl)
+    return fl
+
+
+@_jit_inline
+def _noisy(radio: RadioArrays, s: State, x: float, y: float) -> tuple[float, float]:
+    """A message's position with its noise drawn (the next two of s.nbuf), if any."""
+    if radio.noise > 0.0:
+        pos = s.npos[0]
+        x = x + s.nbuf[pos]
+        y = y + s.nbuf[pos + 1]
+        s.npos[0] = pos + 2
+    return x, y
+
+
 @_jit_kernel
-def transmit(k: int, dt: float, radio: RadioArrays, s: State) -> None:
+def transmit(k: int, dt: float, radio: RadioArrays, s: State, rs: RadioState) -> None:
     """:func:`sense` and world.radio.Radio.transmit with the link model or faults, for step
     k: each link in range whose two agents are on the air and which no fault cuts
     (``s.cut``, set by the driver for the faults on at k; else it is counted blocked) sends
     its source's position (with the noise drawn in link order), which with the link model is
     lost, delivered now, or put in flight to arrive ``floor(delay / dt + 0.5)`` steps later
     (without it: delivered now), and with duplicates may arrive a second time; the medium
-    (line of sight, path loss) may stop it first. Then the messages due at step k arrive, in
-    the order they were sent (after those of now, as the radio hands them out), or are
-    blocked if their hearer is off (``s.off``). Each delivery goes into the neighbour memory
-    (hx, hy and mem_t), and is counted with the messages sent and lost. The driver has made
-    room for two messages per link in flight (``pd_*``)."""
+    (line of sight, path loss) may stop it first. With the air (:func:`_air_step`), each
+    link carries instead the broadcasts of its source that end within step k. Then the
+    messages due at step k arrive, in the order they were sent (after those of now, as the
+    radio hands them out), or are blocked if their hearer is off (``s.off``). Each delivery
+    goes into the neighbour memory (hx, hy and mem_t), and is counted with the messages sent
+    and lost. The driver has made room for the step's messages in flight (:func:`room`)."""
     px = s.px
     py = s.py
-    nbuf = s.nbuf
     ln_i = radio.ln_i
     ln_j = radio.ln_j
-    noise = radio.noise
-    medium = radio.los != LOS_OFF or radio.pathloss
-    pos = s.npos[0]
     t = k * dt
     fl = s.pd_len[0]
-    for n in range(ln_i.shape[0]):
-        a = ln_i[n]
-        b = ln_j[n]
-        if not _in_range(n, radio, s):
-            continue
-        if s.cut[n]:
-            s.blocked[n] += 1
-            continue
-        x = px[b]
-        y = py[b]
-        if noise > 0.0:
-            x = x + nbuf[pos]
-            y = y + nbuf[pos + 1]
-            pos += 2
-        s.sent[n] += 1
-        if not radio.model:
-            s.delivered[n] += 1
-            _receive(s, n, x, y, _stamp(radio, n, t - 0.0))
-            continue
-        delay = _fate(radio, s, n, a, b)
-        copy = _copy_delay(radio, s, n) if radio.duplicate > 0.0 else -1.0
-        if medium and not _through(radio, s, n, a, b, k):
-            continue
-        if delay < 0.0:
-            s.lost[n] += 1
-            continue
-        fl = _arrive(radio, s, n, x, y, k, dt, delay + 0.0, False, fl)
-        if copy >= 0.0:
-            fl = _arrive(radio, s, n, x, y, k, dt, copy + 0.0, True, fl)
-    s.npos[0] = pos
+    if radio.air:
+        fl = _transmit_air(k, dt, radio, s, rs, fl)
+    else:
+        for n in range(ln_i.shape[0]):
+            if not _in_range(n, radio, s):
+                continue
+            if s.cut[n]:
+                s.blocked[n] += 1
+                continue
+            b = ln_j[n]
+            x, y = _noisy(radio, s, px[b], py[b])
+            if not radio.model:
+                s.sent[n] += 1
+                s.delivered[n] += 1
+                _receive(s, n, x, y, _stamp(radio, n, t - 0.0))
+                continue
+            fl = _send(radio, s, rs, n, x, y, k, t, dt, 0.0, False, fl)
     kept = 0
     for e in range(fl):
         if s.pd_k[e] == k:
@@ -1366,7 +1436,7 @@ def transmit(k: int, dt: float, radio: RadioArrays, s: State) -> None:
                     s.blocked[n] += 1
                 continue
             age = t - s.pd_ks[e] * dt
-            _land(radio, s, n, s.pd_x[e], s.pd_y[e], t - age, age, dup)
+            _land(radio, s, rs, n, s.pd_x[e], s.pd_y[e], t - age, age, dup)
         else:
             s.pd_k[kept] = s.pd_k[e]
             s.pd_n[kept] = s.pd_n[e]
@@ -1376,6 +1446,272 @@ def transmit(k: int, dt: float, radio: RadioArrays, s: State) -> None:
             s.pd_dup[kept] = s.pd_dup[e]
             kept += 1
     s.pd_len[0] = kept
+
+
+# --- the air: world.air.Air, broadcast by broadcast --------------------------------------
+
+
+@_jit_inline
+def _tries_before(rs: RadioState, p: int, q: int) -> bool:
+    """Is csma's try p before try q (by time, then sequence: heapq's tuple order)?"""
+    if rs.tr_at[p] != rs.tr_at[q]:
+        return rs.tr_at[p] < rs.tr_at[q]  # type: ignore[no-any-return]
+    return rs.tr_seq[p] < rs.tr_seq[q]  # type: ignore[no-any-return]
+
+
+@_jit_inline
+def _tries_swap(rs: RadioState, p: int, q: int) -> None:
+    rs.tr_at[p], rs.tr_at[q] = rs.tr_at[q], rs.tr_at[p]
+    rs.tr_seq[p], rs.tr_seq[q] = rs.tr_seq[q], rs.tr_seq[p]
+    rs.tr_a[p], rs.tr_a[q] = rs.tr_a[q], rs.tr_a[p]
+
+
+@_jit_kernel
+def _try_at(rs: RadioState, a: int, at: float) -> None:
+    """world.air.Air._try_at: radio a's next try at ``at``, on the heap."""
+    rs.tr_seq_n[0] += 1
+    m = rs.tr_len[0]
+    rs.tr_at[m] = at
+    rs.tr_seq[m] = rs.tr_seq_n[0]
+    rs.tr_a[m] = a
+    rs.tr_len[0] = m + 1
+    while m > 0:
+        up = (m - 1) // 2
+        if not _tries_before(rs, m, up):
+            break
+        _tries_swap(rs, m, up)
+        m = up
+    rs.trying[a] = True
+
+
+@_jit_kernel
+def _pop_try(rs: RadioState) -> tuple[float, int]:
+    """The first try off the heap: its time and radio."""
+    at = rs.tr_at[0]
+    a = rs.tr_a[0]
+    last = rs.tr_len[0] - 1
+    rs.tr_len[0] = last
+    if last > 0:
+        rs.tr_at[0] = rs.tr_at[last]
+        rs.tr_seq[0] = rs.tr_seq[last]
+        rs.tr_a[0] = rs.tr_a[last]
+        m = 0
+        while True:
+            c = 2 * m + 1
+            if c >= last:
+                break
+            if c + 1 < last and _tries_before(rs, c + 1, c):
+                c += 1
+            if not _tries_before(rs, c, m):
+                break
+            _tries_swap(rs, m, c)
+            m = c
+    return at, a
+
+
+@_jit_kernel
+def _backoff_slots(rs: RadioState, a: int) -> int:
+    """random.Random.randrange(CW) of radio a's stream: getrandbits(CW's bits) until below
+    CW (CPython's _randbelow_with_getrandbits)."""
+    shift = 32 - CW_BITS
+    r: int = _mt_word(rs.air_mt, rs.air_mti, a) >> shift
+    while r >= CW:
+        r = _mt_word(rs.air_mt, rs.air_mti, a) >> shift
+    return r
+
+
+@_jit_kernel
+def _put(radio: RadioArrays, rs: RadioState, a: int, start: float) -> None:
+    """world.air.Air._put: radio a's oldest broadcast goes on the air at ``start``."""
+    h = rs.q_head[a]
+    m = rs.tx_len[0]
+    rs.tx_sender[m] = a
+    rs.tx_k[m] = rs.q_k[a, h]
+    rs.tx_x[m] = rs.q_x[a, h]
+    rs.tx_y[m] = rs.q_y[a, h]
+    rs.tx_start[m] = start
+    end = start + radio.tau[a]
+    rs.tx_end[m] = end
+    rs.tx_settled[m] = False
+    rs.tx_len[0] = m + 1
+    rs.q_head[a] = (h + 1) % rs.q_ready.shape[1]
+    rs.q_len[a] -= 1
+    rs.busy[a] = end
+
+
+@_jit_inline
+def _head_ready(rs: RadioState, a: int) -> float:
+    return rs.q_ready[a, rs.q_head[a]]  # type: ignore[no-any-return]
+
+
+@_jit_kernel
+def _listen(radio: RadioArrays, s: State, rs: RadioState, t1: float) -> None:
+    """world.air.Air._listen (csma): every radio's tries, in time order, up to ``t1``."""
+    off = s.off
+    for a in range(rs.q_len.shape[0]):
+        if rs.q_len[a] > 0 and not off[a] and not rs.trying[a]:
+            _try_at(rs, a, max(rs.busy[a], _head_ready(rs, a)))
+    while rs.tr_len[0] > 0 and rs.tr_at[0] < t1:
+        at, a = _pop_try(rs)
+        rs.trying[a] = False
+        if off[a] or rs.q_len[a] == 0:
+            continue
+        busy_until = -1.0
+        for m in range(rs.tx_len[0]):
+            o = rs.tx_sender[m]
+            if o != a and rs.near[a, o] and rs.tx_start[m] + SLOT <= at < rs.tx_end[m]:
+                busy_until = max(busy_until, rs.tx_end[m])
+        if busy_until >= 0.0:
+            backoff = _backoff_slots(rs, a) * SLOT
+            _try_at(rs, a, busy_until + DIFS + backoff)
+            continue
+        _put(radio, rs, a, at)
+        if rs.q_len[a] > 0:
+            _try_at(rs, a, max(rs.busy[a], _head_ready(rs, a)))
+
+
+@_jit_kernel
+def _air_step(k: int, dt: float, radio: RadioArrays, s: State, rs: RadioState) -> int:
+    """world.air.Air.step for step k: queue every live radio's broadcast, put on the air what
+    starts before step k + 1 (and ``rs.dropped`` the radios whose queue dropped one), and the
+    broadcasts that end by then in the order they ended (``rs.st_idx``): their number."""
+    t0 = k * dt
+    t1 = (k + 1) * dt
+    contended = radio.mac != MAC_NONE
+    off = s.off
+    nr = rs.q_len.shape[0]
+    ring = rs.q_ready.shape[1]
+    for a in range(nr):
+        rs.dropped[a] = False
+        if off[a]:
+            continue
+        ready = t0 + mt_random(rs.air_mt, rs.air_mti, a) * dt if contended else t0
+        if rs.q_len[a] >= radio.qcap:
+            rs.q_head[a] = (rs.q_head[a] + 1) % ring
+            rs.q_len[a] -= 1
+            rs.dropped[a] = True
+        e = (rs.q_head[a] + rs.q_len[a]) % ring
+        rs.q_ready[a, e] = ready
+        rs.q_k[a, e] = k
+        rs.q_x[a, e] = s.px[a]
+        rs.q_y[a, e] = s.py[a]
+        rs.q_len[a] += 1
+    if contended:
+        r2 = radio.r2
+        for i in range(nr):
+            for j in range(nr):
+                dx = s.px[i] - s.px[j]
+                dy = s.py[i] - s.py[j]
+                rs.near[i, j] = i == j or dx * dx + dy * dy < r2
+    if radio.mac == MAC_CSMA:
+        _listen(radio, s, rs, t1)
+    else:
+        for a in range(nr):
+            if off[a]:
+                continue
+            while rs.q_len[a] > 0:
+                start = max(rs.busy[a], _head_ready(rs, a))
+                if start >= t1:
+                    break
+                _put(radio, rs, a, start)
+    # settled: those that end by t1, in the order they end (a stable insertion sort)
+    ns = 0
+    for m in range(rs.tx_len[0]):
+        if not rs.tx_settled[m] and rs.tx_end[m] <= t1:
+            q = ns
+            while q > 0 and rs.tx_end[rs.st_idx[q - 1]] > rs.tx_end[m]:
+                rs.st_idx[q] = rs.st_idx[q - 1]
+                q -= 1
+            rs.st_idx[q] = m
+            ns += 1
+    for q in range(ns):
+        rs.tx_settled[rs.st_idx[q]] = True
+    return ns
+
+
+@_jit_kernel
+def _collided(rs: RadioState, m: int, r: int) -> bool:
+    """Was broadcast m lost at receiver r: in range of (or being) the sender of another
+    broadcast that overlapped it in time (world.air.Air._collisions)?"""
+    me = rs.tx_sender[m]
+    lo = rs.tx_start[m]
+    hi = rs.tx_end[m]
+    for o in range(rs.tx_len[0]):
+        so = rs.tx_sender[o]
+        if so != me and rs.tx_start[o] < hi and lo < rs.tx_end[o] and rs.near[r, so]:
+            return True
+    return False
+
+
+@_jit_kernel
+def _transmit_air(k: int, dt: float, radio: RadioArrays, s: State, rs: RadioState, fl: int) -> int:
+    """world.radio.Radio._transmit_air: each link in range carries the broadcasts of its
+    source that end within step k, each with the position of its own step (the messages in
+    flight after them); then the air forgets what no later broadcast can overlap."""
+    ns = _air_step(k, dt, radio, s, rs)
+    ln_i = radio.ln_i
+    t = k * dt
+    for n in range(ln_i.shape[0]):
+        rs.carry[n] = False
+        if not _in_range(n, radio, s):
+            continue
+        if s.cut[n]:
+            s.blocked[n] += 1
+        else:
+            rs.carry[n] = True
+    for a in range(rs.q_len.shape[0]):
+        if rs.dropped[a]:
+            for e in range(radio.src_off[a], radio.src_off[a + 1]):
+                n = radio.src_links[e]
+                if rs.carry[n]:
+                    rs.queued_drop[n] += 1
+                    rs.fates[n] = FATE_QUEUED_DROP
+    contended = radio.mac != MAC_NONE
+    for q in range(ns):
+        m = rs.st_idx[q]
+        a = rs.tx_sender[m]
+        ks = rs.tx_k[m]
+        waited = rs.tx_end[m] - ks * dt
+        for e in range(radio.src_off[a], radio.src_off[a + 1]):
+            n = radio.src_links[e]
+            if not rs.carry[n]:
+                continue
+            x, y = _noisy(radio, s, rs.tx_x[m], rs.tx_y[m])
+            hit = contended and _collided(rs, m, ln_i[n])
+            fl = _send(radio, s, rs, n, x, y, ks, t, dt, waited, hit, fl)
+    horizon = (k + 1) * dt - radio.tau_max
+    kept = 0
+    for m in range(rs.tx_len[0]):
+        if rs.tx_settled[m] and rs.tx_end[m] <= horizon:
+            continue
+        rs.tx_sender[kept] = rs.tx_sender[m]
+        rs.tx_k[kept] = rs.tx_k[m]
+        rs.tx_x[kept] = rs.tx_x[m]
+        rs.tx_y[kept] = rs.tx_y[m]
+        rs.tx_start[kept] = rs.tx_start[m]
+        rs.tx_end[kept] = rs.tx_end[m]
+        rs.tx_settled[kept] = rs.tx_settled[m]
+        kept += 1
+    rs.tx_len[0] = kept
+    return fl
+
+
+@_jit
+def room(radio: RadioArrays, rs: RadioState) -> tuple[int, int, int]:
+    """The most step's next messages can need: (messages in flight, with copies; noise
+    draws; broadcasts on the air). A link carries one message a step, or with the air one per
+    broadcast of its source that can end (one on the air, those queued, the new one)."""
+    nl = radio.ln_i.shape[0]
+    sends = nl
+    txs = 0
+    if radio.air:
+        sends = 0
+        for a in range(rs.q_len.shape[0]):
+            sends += (rs.q_len[a] + 2) * (radio.src_off[a + 1] - radio.src_off[a])
+            txs += rs.q_len[a] + 2
+        txs += rs.tx_len[0]
+    msgs = 2 * sends if radio.duplicate > 0.0 else sends
+    return msgs, 2 * sends, txs
 
 
 #: Monitor._links' link states, as numbers
@@ -2665,6 +3001,7 @@ def _run(
     rec: bool,
     arrays: ScenarioArrays,
     s: State,
+    rs: RadioState,
     rows: Rows,
 ) -> tuple[int, int, int]:
     """Steps from ``k0`` (``resume``: step k0 was computed and handled, move on first).
@@ -2683,17 +3020,20 @@ def _run(
     row = k0 - k0
     done = 0
     while True:
-        if radio.noise > 0.0 and s.npos[0] + 2 * s.up.shape[0] > s.nbuf.shape[0]:
+        msgs, draws, txs = room(radio, rs)
+        if radio.noise > 0.0 and s.npos[0] + draws > s.nbuf.shape[0]:
             return BATCH, k, row  # the driver refills the noise buffer
-        if radio.model and s.pd_len[0] + 2 * s.up.shape[0] > s.pd_k.shape[0]:
+        if radio.model and s.pd_len[0] + msgs > s.pd_k.shape[0]:
             return BATCH, k, row  # the driver makes room for more messages in flight
+        if txs > rs.tx_sender.shape[0]:
+            return BATCH, k, row  # the driver makes room for more broadcasts on the air
         if k >= s.epoch[1]:
             return BATCH, k, row  # a fault starts or ends at k: the driver sets s.off, s.cut
         if k >= s.tr_next[0]:
             return BATCH, k, row  # a traced link changes at k: the driver sets its values
         t = k * dt
         if radio.model or radio.faults:
-            transmit(k, dt, radio, s)
+            transmit(k, dt, radio, s, rs)
         else:
             sense(radio, s)
         remember(t, dt, radio, s, rows.age[row])
@@ -2755,7 +3095,7 @@ commands = _jit_kernel(commands)
 
 
 @_jit_kernel
-def _no_transmit(k: int, dt: float, radio: RadioArrays, s: State) -> None:
+def _no_transmit(k: int, dt: float, radio: RadioArrays, s: State, rs: RadioState) -> None:
     """:func:`transmit` in the loop of a scenario with neither the link model nor faults
     (never called there)."""
 
@@ -2789,23 +3129,41 @@ _PAPER_ONLY = dict(
 run = _jit(rebind(_run, "run", **_PAPER_ONLY))
 #: the same loop with the commands across threads (compiled, and cached, on first use)
 run_par = _jit(rebind(_run, "run_par", commands=commands_par, **_PAPER_ONLY))
-#: the loop with everything: the link model, faults, every built-in law
-run_all = _jit(rebind(_run, "run_all"))
+
+
+@_jit_kernel
+def _no_air(k: int, dt: float, radio: RadioArrays, s: State, rs: RadioState, fl: int) -> int:
+    """:func:`_transmit_air` in the loop of a scenario without the air (never called there)."""
+    return fl
+
+
+#: :func:`transmit` without the air (a stub in its place): the air's steps add about as much
+#: compile time as the rest of the radio, so a loop has them only when a scenario needs them
+transmit_links = _jit_kernel(rebind(transmit, "transmit_links", _transmit_air=_no_air))
+#: the loop with everything but the air: the link model, the rest of the medium, faults,
+#: traces, skewed clocks, every built-in law
+run_all = _jit(rebind(_run, "run_all", transmit=transmit_links))
 #: the same with the commands across threads
-run_all_par = _jit(rebind(_run, "run_all_par", commands=commands_par))
+run_all_par = _jit(rebind(_run, "run_all_par", commands=commands_par, transmit=transmit_links))
+#: the loop with everything, the air too
+run_air = _jit(rebind(_run, "run_air"))
+#: the same with the commands across threads
+run_air_par = _jit(rebind(_run, "run_air_par", commands=commands_par))
 
 
 def loop_for(arrays: ScenarioArrays, parallel: bool) -> Any:
-    """The compiled loop a scenario needs: :data:`run` or :data:`run_all` (threaded or
-    not)."""
+    """The compiled loop a scenario needs: :data:`run`, :data:`run_all` or :data:`run_air`
+    (threaded or not)."""
     radio = arrays.radio
     everything = radio.model or radio.faults or radio.skewed or arrays.safe.some or arrays.cbf.some
+    if radio.air:
+        return run_air_par if parallel else run_air
     if everything:
         return run_all_par if parallel else run_all
     return run_par if parallel else run
 
 
 __all__ = [
-    "BATCH", "EVENT", "HAVE_NUMBA", "loop_for", "rebind", "run", "run_all", "run_all_par",
-    "run_par",
+    "BATCH", "EVENT", "HAVE_NUMBA", "loop_for", "rebind", "run", "run_air", "run_air_par",
+    "run_all", "run_all_par", "run_par",
 ]  # fmt: skip

@@ -216,6 +216,7 @@ NOT_MIRRORS: tuple[Any, ...] = (
     # how the kernels are compiled, and the loop around the steps
     kernel._jit, kernel._jit_inline, kernel._jit_kernel, kernel._jit_par, kernel.rebind,
     kernel._run, kernel.run, kernel.run_par, kernel.run_all, kernel.run_all_par,
+    kernel.run_air, kernel.run_air_par, kernel.transmit_links, kernel._no_air,
     kernel.loop_for, kernel._no_transmit, kernel._no_links_quiet, kernel._no_safe,
     kernel._no_cbf,
     # the fast engine's other steps: the radio, the memory, the monitor and the world
@@ -228,6 +229,11 @@ NOT_MIRRORS: tuple[Any, ...] = (
     kernel._arrive,
     # the medium (world.medium.Medium's mirror, held to it by the same tests)
     kernel._std_normal, kernel._shadow, kernel._crossed, kernel._through, kernel._stamp,
+    kernel._send, kernel._noisy, kernel.room,
+    # the air (world.air.Air's mirror, held to it by the same tests)
+    kernel._tries_before, kernel._tries_swap, kernel._try_at, kernel._pop_try,
+    kernel._backoff_slots, kernel._put, kernel._head_ready, kernel._listen, kernel._air_step,
+    kernel._collided, kernel._transmit_air,
     # the safe law after the paper's (agent.safe.SafeLaw's mirror, held to it by the same tests)
     kernel._sf_wrap, kernel._arc, kernel._chord, kernel._first_root, kernel._static_limit,
     kernel._pair_limit, kernel._slide, kernel._sf_limit, kernel._sf_velocity, kernel._sf_threat,

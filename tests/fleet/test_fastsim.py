@@ -358,13 +358,36 @@ def test_the_threaded_commands_agree(tmp_path: Path, monkeypatch: pytest.MonkeyP
     monkeypatch.setattr(engine, "PARALLEL_AGENTS", 2)
     assert_agree(crowd(12, horizon=3.0), tmp_path, "numba")
     assert held_ages(assert_same(flicker(10, horizon=4.0), tmp_path, "numba")[1]) > 0
-    # the loop with everything in it (kernel.run_all_par): the link model, a fault, safe
+
+
+@needs_numba
+def test_the_threaded_loop_with_everything_agrees(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The loop with everything but the air across threads (kernel.run_all_par: the link
+    model, a fault, safe; a test of its own: it compiles apart)."""
+    from fleet.fast import engine
+
+    monkeypatch.setattr(engine, "PARALLEL_AGENTS", 2)
     sc = with_faults(
         with_law(crowd(9, horizon=3.0), "safe"),
         [{"kind": "freeze", "at": 1.0, "agent": 4, "duration": 0.5}],
         {"loss": 0.1, "latency": 0.02},
     )
     assert_agree(sc, tmp_path, "numba")
+
+
+@needs_numba
+def test_the_threaded_loop_with_the_air_agrees(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The loop with the air across threads (kernel.run_air_par)."""
+    from fleet.fast import engine
+
+    monkeypatch.setattr(engine, "PARALLEL_AGENTS", 2)
+    links = {"bitrate": 60e3, "mac": "csma", "queue": 5, "latency": 0.02, "ber": 1e-4}
+    res = assert_agree(with_links(crowd(9, horizon=3.0), links), tmp_path, "numba")
+    assert sum(st.collided for st in res.link_stats) > 0
 
 
 def test_fleet_sim_reports_what_it_wrote(tmp_path: Path) -> None:
@@ -588,6 +611,58 @@ def test_duplicates_with_many_messages_in_flight_agree(tmp_path: Path) -> None:
     flying = sum(st.sent - st.delivered - st.lost for st in res.link_stats)
     assert flying > IN_FLIGHT_PER_LINK * len(res.link_stats) + 64
     assert sum(st.duplicated for st in res.link_stats) > flying
+
+
+#: the air (world/air.py) on the fast engine: bit errors alone; a radio too slow for a
+#: broadcast a step (30 kbit/s: ~16 ms of air a broadcast, dt = 10 ms), whose queue fills and
+#: drops, with more broadcasts waiting than the engine makes room for at first; unslotted
+#: ALOHA; CSMA with its back-offs; and everything together
+AIR_OPTIONS: list[dict[str, Any]] = [
+    {"ber": 1e-3},
+    {"bitrate": 30e3, "mac": "none", "queue": 3},
+    {"bitrate": 30e3, "mac": "none", "queue": 40, "latency": 0.01},
+    {"bitrate": 250e3, "mac": "aloha"},
+    {"bitrate": 250e3, "mac": "csma", "header_bytes": 100},
+    {
+        "bitrate": 100e3, "mac": "csma", "queue": 4, "ber": 1e-4, "latency": 0.01,
+        "jitter": 0.01, "duplicate": 0.2, "line_of_sight": "block", "pathloss": "log_distance",
+        "shadowing_db": 6.0, "snr_min_db": 60.0, "loss": 0.05,
+    },
+]  # fmt: skip
+
+
+@needs_numba
+@pytest.mark.parametrize(
+    "links", AIR_OPTIONS, ids=lambda d: ",".join(f"{k}={v}" for k, v in d.items())
+)
+def test_the_air_agrees(links: dict[str, Any], tmp_path: Path) -> None:
+    """The fast engine's air queues, times, collides and corrupts the same broadcasts as
+    world/air.py and world/radio.py, on the same streams: every step's commands and heard
+    lists, the events (the silent links' causes, from the air's fates, among them), the
+    per-link counts (collided, corrupted, queued_drop, the mean delay)."""
+    res = assert_agree(with_links(crowd(8, horizon=4.0), links), tmp_path, "numba")
+    stats = res.link_stats
+    if "ber" in links:
+        assert sum(st.corrupted for st in stats) > 0
+    if links.get("mac") in ("aloha", "csma"):
+        assert sum(st.collided for st in stats) > 0
+    if links.get("bitrate", 1e9) < 50e3:
+        assert sum(st.queued_drop for st in stats) > 0
+        # waiting in the queue: at least a step on average
+        assert min(st.mean_delay or 0.0 for st in stats if st.delivered) > 0.01
+    assert_same(with_links(flicker(8, horizon=4.0), links), tmp_path, "numba")
+
+
+@needs_numba
+def test_the_air_with_faults_agrees(tmp_path: Path) -> None:
+    """Radios that go off (frozen, killed, blacked out) with broadcasts queued and on the air,
+    csma's tries pending, and position noise drawn per message in the order the broadcasts
+    end: the same runs."""
+    links = {"bitrate": 60e3, "mac": "csma", "queue": 5, "latency": 0.02, "ber": 1e-4}
+    noisy = crowd(8, horizon=4.0, sensing={"position_noise": 0.01})
+    res = assert_agree(with_faults(noisy, FAULTS["all"], links), tmp_path, "numba")
+    assert sum(st.blocked for st in res.link_stats) > 0
+    assert sum(st.collided for st in res.link_stats) > 0
 
 
 #: [links] trace rows over the crowd's links (i hears j): a link that goes bad and comes
@@ -1056,7 +1131,7 @@ def test_more_near_pairs_than_the_buffers_hold_agree(backend: str, tmp_path: Pat
 def test_the_plan_is_linear_in_the_agents_and_links() -> None:
     """2,000 agents, each follower hearing 8: no array of the fast engine's plan, state or
     record row is larger than a few times N x 8 (the agent pairs are N^2 = 4,000,000)."""
-    from fleet.fast.arrays import new_rows, new_state, scenario_arrays
+    from fleet.fast.arrays import new_radio_state, new_rows, new_state, scenario_arrays
 
     n, k = 2000, 8
     rng = np.random.default_rng(1)
@@ -1092,6 +1167,11 @@ def test_the_plan_is_linear_in_the_agents_and_links() -> None:
                 out += sizes(v)
         return out
 
-    parts = [arrays, new_state(arrays, parallel=False), new_rows(arrays, 1, rec=True)]
+    parts = [
+        arrays,
+        new_state(arrays, parallel=False),
+        new_radio_state(arrays),
+        new_rows(arrays, 1, rec=True),
+    ]
     largest = max(size for part in parts for size in sizes(part))
     assert k * (n - 1) <= largest <= 4 * n * k

@@ -140,19 +140,19 @@ def test_a_second_run_loads_the_kernels_from_numbas_cache_and_compiles_nothing()
     assert got["compile"] == {}  # no compile event at all
 
 
-def test_the_medium_runs_on_the_fast_engine_and_the_air_is_refused_naming_it(
+def test_the_medium_and_the_air_run_on_the_fast_engine(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    """configs/medium.toml (duplicates, line of sight, path loss with shadowing) runs on the
-    fast engine; configs/warehouse.toml's air (bitrate, mac, ber) is the scalar engine's:
-    ``--engine fast`` refuses it, naming it (exit 2), and auto runs the scalar engine."""
+    """configs/medium.toml (duplicates, line of sight, path loss with shadowing) and
+    configs/warehouse.toml (the air: 250 kbit/s, ALOHA, bit errors) run on the fast engine,
+    which ``auto`` picks for the warehouse's 30 robots."""
     medium = ROOT / "configs" / "medium.toml"
     assert main(["sim", str(medium), "--engine", "fast", "--no-record", "--quiet"]) == 0
     assert capsys.readouterr().out.splitlines()[-1].endswith("engine fast (numba); no record")
     air = ROOT / "configs" / "warehouse.toml"
-    assert main(["sim", str(air), "--engine", "fast", "--no-record", "--quiet"]) == 2
-    err = capsys.readouterr().err
-    assert "--engine fast" in err and "bitrate and ber (the air" in err, err
+    main(["sim", str(air), "--no-record", "--quiet"])
+    out = capsys.readouterr()
+    assert out.out.splitlines()[-1].endswith("engine fast (numba); no record"), out
 
 
 def test_auto_says_why_a_big_mixed_fleet_runs_on_the_scalar_engine(
