@@ -308,7 +308,7 @@ def _kernel_run(sc: Scenario, arrays: ScenarioArrays, backend: str) -> tuple[Run
     if missing is not None:
         raise BadInputError(f"the fast engine's {backend} backend does not support {missing}")
     if backend == "numba":
-        parallel = arrays.n >= PARALLEL_AGENTS
+        parallel = arrays.n >= PARALLEL_AGENTS and not arrays.radio.air  # kernel.run_air
         return kernel.loop_for(arrays, parallel), backend, parallel
     if backend == "numpy":
         return vector.make_run(arrays), backend, False

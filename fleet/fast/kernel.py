@@ -3145,25 +3145,24 @@ transmit_links = _jit_kernel(rebind(transmit, "transmit_links", _transmit_air=_n
 run_all = _jit(rebind(_run, "run_all", transmit=transmit_links))
 #: the same with the commands across threads
 run_all_par = _jit(rebind(_run, "run_all_par", commands=commands_par, transmit=transmit_links))
-#: the loop with everything, the air too
+#: the loop with everything, the air too (its commands one agent after the other, threads
+#: asked for or not: one loop less to compile)
 run_air = _jit(rebind(_run, "run_air"))
-#: the same with the commands across threads
-run_air_par = _jit(rebind(_run, "run_air_par", commands=commands_par))
 
 
 def loop_for(arrays: ScenarioArrays, parallel: bool) -> Any:
-    """The compiled loop a scenario needs: :data:`run`, :data:`run_all` or :data:`run_air`
-    (threaded or not)."""
+    """The compiled loop a scenario needs: :data:`run` or :data:`run_all` (threaded or not),
+    or :data:`run_air`."""
     radio = arrays.radio
     everything = radio.model or radio.faults or radio.skewed or arrays.safe.some or arrays.cbf.some
     if radio.air:
-        return run_air_par if parallel else run_air
+        return run_air
     if everything:
         return run_all_par if parallel else run_all
     return run_par if parallel else run
 
 
 __all__ = [
-    "BATCH", "EVENT", "HAVE_NUMBA", "loop_for", "rebind", "run", "run_air", "run_air_par",
+    "BATCH", "EVENT", "HAVE_NUMBA", "loop_for", "rebind", "run", "run_air",
     "run_all", "run_all_par", "run_par",
 ]  # fmt: skip

@@ -216,7 +216,7 @@ NOT_MIRRORS: tuple[Any, ...] = (
     # how the kernels are compiled, and the loop around the steps
     kernel._jit, kernel._jit_inline, kernel._jit_kernel, kernel._jit_par, kernel.rebind,
     kernel._run, kernel.run, kernel.run_par, kernel.run_all, kernel.run_all_par,
-    kernel.run_air, kernel.run_air_par, kernel.transmit_links, kernel._no_air,
+    kernel.run_air, kernel.transmit_links, kernel._no_air,
     kernel.loop_for, kernel._no_transmit, kernel._no_links_quiet, kernel._no_safe,
     kernel._no_cbf,
     # the fast engine's other steps: the radio, the memory, the monitor and the world

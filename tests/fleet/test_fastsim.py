@@ -377,19 +377,6 @@ def test_the_threaded_loop_with_everything_agrees(
     assert_agree(sc, tmp_path, "numba")
 
 
-@needs_numba
-def test_the_threaded_loop_with_the_air_agrees(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """The loop with the air across threads (kernel.run_air_par)."""
-    from fleet.fast import engine
-
-    monkeypatch.setattr(engine, "PARALLEL_AGENTS", 2)
-    links = {"bitrate": 60e3, "mac": "csma", "queue": 5, "latency": 0.02, "ber": 1e-4}
-    res = assert_agree(with_links(crowd(9, horizon=3.0), links), tmp_path, "numba")
-    assert sum(st.collided for st in res.link_stats) > 0
-
-
 def test_fleet_sim_reports_what_it_wrote(tmp_path: Path) -> None:
     """``fleet sim`` prints the report of the messages it kept: the same as reading them."""
     from fleet.record.keeping import KeepingRecorder

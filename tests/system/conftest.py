@@ -45,19 +45,20 @@ def run_id(request: pytest.FixtureRequest) -> str:
 
 
 @pytest.fixture(scope="session")
-def sim_record(tmp_path_factory: pytest.TempPathFactory) -> Callable[[Path], RecordData]:
-    """``fleet sim`` (the console script, in a subprocess) on a config, cached by content."""
+def sim_record(tmp_path_factory: pytest.TempPathFactory) -> Callable[..., RecordData]:
+    """``fleet sim`` (the console script, in a subprocess) on a config, cached by content;
+    ``engine`` its ``--engine`` (auto by default)."""
     import subprocess
 
     cache: dict[str, RecordData] = {}
     base = tmp_path_factory.mktemp("sim")
 
-    def get(config: Path) -> RecordData:
-        digest = hashlib.sha256(Path(config).read_bytes()).hexdigest()[:16]
+    def get(config: Path, engine: str = "auto") -> RecordData:
+        digest = hashlib.sha256(Path(config).read_bytes()).hexdigest()[:16] + engine
         if digest not in cache:
             out = base / f"{Path(config).stem}-{digest}.mcap"
             res = subprocess.run(
-                [*FLEET, "sim", str(config), "--out", str(out), "--quiet"],
+                [*FLEET, "sim", str(config), "--out", str(out), "--quiet", "--engine", engine],
                 capture_output=True,
                 text=True,
                 timeout=120,

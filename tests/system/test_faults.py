@@ -201,7 +201,7 @@ def test_the_medium_works_in_real_time(tmp_path: Path, procs: Procs, run_id: str
 
 
 def test_the_air_through_up_equals_sim_and_names_collisions(
-    tmp_path: Path, procs: Procs, run_id: str, sim_record: Callable[[Path], RecordData]
+    tmp_path: Path, procs: Procs, run_id: str, sim_record: Callable[..., RecordData]
 ) -> None:
     """configs/warehouse.toml, 8 s: 30 radios on a 250 kbit/s ALOHA air among shelves (the
     air, world/air.py; the medium, world/medium.py). A lockstep ``fleet up`` is ``fleet sim``'s
@@ -213,7 +213,10 @@ def test_the_air_through_up_equals_sim_and_names_collisions(
     assert rc in (0, 1), output  # 8 s is short of the goals
     rec = try_read(out)
     assert rec is not None and rec.complete and rec.summary is not None
-    sim = sim_record(cfg)
+    # the scalar engine: the world's radio is its code (world/radio.py, world/air.py); the
+    # fast engine's air equals it in tests/fleet/test_fastsim.py, and compiling its loop
+    # cold is not this test's subject
+    sim = sim_record(cfg, "scalar")
     assert_same_run(rec, sim)
     assert sim.summary is not None and rec.summary.link_stats == sim.summary.link_stats
     stats = rec.summary.link_stats or []
