@@ -54,6 +54,15 @@ class SimProgress:
     def watch(self, monitor: Monitor) -> None:
         self.monitor = monitor
 
+    def compiling(self, loop: str) -> None:
+        """The fast engine's loop ``loop`` is compiling: said on stderr, quiet or not."""
+        print(
+            f"fleet: note: numba is compiling the fast engine's loop {loop}, once after an "
+            "install or an upgrade (1 to 3 minutes); `fleet compile` does it ahead",
+            file=self.status.stream,
+            flush=True,
+        )
+
     def __call__(self, k: int, last: int) -> None:
         counts = self.monitor.counts if self.monitor is not None else {}
         self.status.update(k, k * self.dt, counts)

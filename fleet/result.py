@@ -29,3 +29,12 @@ class WatchesMonitor(Protocol):
     ``fleet sim``)."""
 
     def watch(self, monitor: Monitor) -> None: ...
+
+
+@runtime_checkable
+class HearsCompiles(Protocol):
+    """A progress callback told when the fast engine's first call of its compiled loop has
+    run for :data:`fleet.fast.engine.COMPILE_NOTICE_S` without returning: numba is compiling
+    it (the first run after an install), which the user should hear about."""
+
+    def compiling(self, loop: str) -> None: ...

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -38,6 +39,16 @@ def add_parsers(sub: Subparsers) -> None:
     )
     add_live_arguments(p, paced=True)
     p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser(
+        "compile", help="compile the fast engine's loops into numba's cache (once, after install)"
+    )
+    p.add_argument(
+        "--threads",
+        action="store_true",
+        help="also the loops that compute the commands across threads (FLEET_FAST_PARALLEL_AGENTS)",
+    )
+    p.set_defaults(func=cmd_compile)
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -250,3 +261,28 @@ def _model_words(sc: Scenario, agent_id: int) -> str:
         f"at most {r.wheel_speed_max:g} rad/s: {r.top_speed:.3g} m/s"
         f"{ramp})"
     )
+
+
+def cmd_compile(args: argparse.Namespace) -> int:
+    """Each compiled loop of the fast engine run once, so that numba compiles and caches it
+    now rather than in a user's first ``fleet sim``; says which it compiled and which it
+    loaded. Without numba there is nothing to compile: it says why, exit 3."""
+    from fleet.core.errors import MissingExtraError
+    from fleet.sim import numba_problem
+
+    if (why := numba_problem()) is not None:
+        raise MissingExtraError(f"nothing to compile: numba cannot be imported: {why}")
+    stop_on_signals()
+    from fleet.fast.warm import compile_loops
+
+    tty = sys.stdout.isatty()
+    back = "\r\033[K" if tty else ""  # the start of the line, cleared
+
+    def started(name: str) -> None:
+        if tty:  # the line the result overwrites
+            print(f"{name}: compiling, or loading from the cache ...", end="", flush=True)
+
+    for built in compile_loops(args.threads, started):
+        how = "compiled" if built.compiled else "in the cache"
+        print(f"{back}{built.name}: {how} ({built.seconds:.1f} s)", flush=True)
+    return 0

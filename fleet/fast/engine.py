@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 from collections.abc import Callable
 from typing import Any, cast
 
@@ -51,7 +52,7 @@ from fleet.fast.arrays import (
     unsupported,
 )
 from fleet.record.writer import Recorder
-from fleet.result import SimResult, WatchesMonitor
+from fleet.result import HearsCompiles, SimResult, WatchesMonitor
 from fleet.supervisor.monitor import GOAL_REACHED, Monitor, StepCheck
 
 #: the row buffers hold about this many values (8 bytes each) between two record writes
@@ -292,12 +293,17 @@ class _StepWriter:
 
 
 RunFn = Callable[..., tuple[int, int, int]]
+#: a first call of the compiled loop that has run this long (s) is compiling it (a load from
+#: numba's cache takes ~0.5 s, and a call's chunk of steps well under a second)
+COMPILE_NOTICE_S = 3.0
 
 
-def _kernel_run(sc: Scenario, arrays: ScenarioArrays, backend: str) -> tuple[RunFn, str, bool]:
+def _kernel_run(
+    sc: Scenario, arrays: ScenarioArrays, backend: str, threads: bool | None = None
+) -> tuple[RunFn, str, bool]:
     """The loop for ``backend`` ("auto": numba when it is installed), the backend, and
-    whether it runs the commands across threads. Bad input for a scenario the backend cannot
-    run."""
+    whether it runs the commands across threads (``threads``; None: from
+    :data:`PARALLEL_AGENTS` agents on). Bad input for a scenario the backend cannot run."""
     from fleet.fast import vector
 
     if backend == "auto":
@@ -308,7 +314,8 @@ def _kernel_run(sc: Scenario, arrays: ScenarioArrays, backend: str) -> tuple[Run
     if missing is not None:
         raise BadInputError(f"the fast engine's {backend} backend does not support {missing}")
     if backend == "numba":
-        parallel = arrays.n >= PARALLEL_AGENTS and not arrays.radio.air  # kernel.run_air
+        parallel = arrays.n >= PARALLEL_AGENTS if threads is None else threads
+        parallel = parallel and not arrays.radio.air  # kernel.run_air has no threads
         return kernel.loop_for(arrays, parallel), backend, parallel
     if backend == "numpy":
         return vector.make_run(arrays), backend, False
@@ -325,10 +332,11 @@ class _FastRun:
         recorder: Recorder | None,
         progress: Callable[[int, int], None] | None,
         backend: str,
+        threads: bool | None = None,
     ) -> None:
         self.sc = sc
         self.arrays = arrays = scenario_arrays(sc)
-        self.run, backend, parallel = _kernel_run(sc, arrays, backend)
+        self.run, backend, parallel = _kernel_run(sc, arrays, backend, threads)
         self.rec = rec = recorder is not None
         values = row_values(arrays)
         streams = link_streams(sc) if arrays.radio.model else None
@@ -410,10 +418,7 @@ class _FastRun:
             self._trace_for(k + 1 if resume else k)
             self._refill_noise()
             self._room_in_flight()
-            code, k_at, rows_used = self.run(
-                k, last, resume, self.chunk, stop_when_done, self.rec, self.arrays, self.state,
-                self.rstate, self.rows,
-            )  # fmt: skip
+            code, k_at, rows_used = self._call(k, last, resume, stop_when_done)
             k_first = k + 1 if resume else k
             if code == kernel.EVENT:
                 if self.writer is not None:
@@ -433,6 +438,25 @@ class _FastRun:
                 k = k_at
                 resume = False
                 self._progress(k, last)
+
+    def _call(self, k: int, last: int, resume: bool, stop_when_done: bool) -> tuple[int, int, int]:
+        """The loop's call from step ``k``; the first time in this process, with the progress
+        callback told if it runs for :data:`COMPILE_NOTICE_S` without returning (numba is
+        compiling the loop: no cache yet, or a stale one)."""
+        args = (
+            k, last, resume, self.chunk, stop_when_done, self.rec, self.arrays, self.state,
+            self.rstate, self.rows,
+        )  # fmt: skip
+        told = self.progress
+        if not isinstance(told, HearsCompiles) or getattr(self.run, "signatures", True):
+            return self.run(*args)
+        notice = threading.Timer(COMPILE_NOTICE_S, told.compiling, (self.run.__name__,))
+        notice.daemon = True
+        notice.start()
+        try:
+            return self.run(*args)
+        finally:
+            notice.cancel()
 
     def _room(self, row: int) -> None:
         """Longer near pairs' buffers when row ``row`` needed more than they hold (the kernel
@@ -588,11 +612,13 @@ def run_fast(
     progress: Callable[[int, int], None] | None = None,
     *,
     backend: str = "auto",
+    threads: bool | None = None,
 ) -> SimResult:
     """Run ``sc`` as :func:`fleet.sim.run_sim` does, with the fast engine.
 
     ``backend``: "numba" (the compiled kernels; needs the ``fast`` extra), "numpy" (numpy
-    across agents and links), or "auto" (numba when it is installed)."""
-    run = _FastRun(sc, recorder, progress, backend)
+    across agents and links), or "auto" (numba when it is installed). ``threads``: numba's
+    commands across threads or not (None: from :data:`PARALLEL_AGENTS` agents on)."""
+    run = _FastRun(sc, recorder, progress, backend, threads)
     k, reason = run.loop()
     return run.result(k, reason)

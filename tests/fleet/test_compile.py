@@ -1,0 +1,113 @@
+"""``fleet compile``: the fast engine's loops built into numba's cache, so that a real run of
+each kind (the paper's loop, the loop with the link model and the other laws, the air's)
+then compiles nothing."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fleet.fast import kernel
+from fleet.fast.warm import LOOPS, scenario_for
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIGS = ROOT / "configs"
+LINE = r"(run|run_all|run_air|run_par|run_all_par): (compiled|in the cache) \(\d+\.\d s\)"
+
+
+def fleet(*args: str, prelude: str = "") -> subprocess.CompletedProcess[str]:
+    code = f"import sys\n{prelude}from fleet.cli import main\nsys.exit(main({list(args)!r}))\n"
+    return subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        check=False,
+        timeout=850,
+    )
+
+
+def test_each_loop_has_a_scenario_the_engine_runs_it_for() -> None:
+    from fleet.fast.arrays import scenario_arrays
+
+    for loop in LOOPS:
+        arrays = scenario_arrays(scenario_for(loop))
+        assert kernel.loop_for(arrays, loop.threads) is getattr(kernel, loop.name), loop
+
+
+@pytest.mark.timeout(900)  # a cold cache compiles every loop: minutes; a warm one: seconds
+def test_after_fleet_compile_a_run_of_each_kind_compiles_nothing() -> None:
+    import re
+
+    first = fleet("compile", "--threads")
+    assert first.returncode == 0, first.stderr
+    names = [line.split(":")[0] for line in first.stdout.splitlines()]
+    assert names == [loop.name for loop in LOOPS]
+    assert all(re.fullmatch(LINE, line) for line in first.stdout.splitlines()), first.stdout
+    again = fleet("compile")  # without --threads: the loops without threads only
+    assert again.returncode == 0, again.stderr
+    lines = again.stdout.splitlines()
+    assert [line.split(":")[0] for line in lines] == ["run", "run_all", "run_air"]
+    assert all(": in the cache (" in line for line in lines), again.stdout
+    # real scenarios, one a loop: numba loads each from the cache and compiles nothing
+    for config, loop in [("paper", "run"), ("crowd", "run_all"), ("warehouse", "run_air")]:
+        res = subprocess.run(
+            [sys.executable, "-m", "bench.sim_scale", "--probe", str(CONFIGS / f"{config}.toml"),
+             "--engine", "fast"],
+            capture_output=True, text=True, cwd=ROOT, check=False, timeout=300,
+        )  # fmt: skip
+        assert res.returncode == 0, res.stderr
+        got = json.loads(res.stdout.splitlines()[-1])
+        misses = {name: k["misses"] for name, k in got["kernels"].items() if k["misses"]}
+        assert (config, misses, got["compile"]) == (config, {}, {})
+        assert got["kernels"][loop]["hits"] == 1, (config, got["kernels"][loop])
+
+
+def test_without_numba_there_is_nothing_to_compile() -> None:
+    res = fleet("compile", prelude="sys.modules['numba'] = None\n")
+    assert res.returncode == 3
+    assert res.stdout == ""
+    assert "nothing to compile: numba cannot be imported" in res.stderr
+    assert "Traceback" not in res.stderr
+
+
+def test_fleet_sim_says_when_its_first_call_of_the_loop_is_compiling() -> None:
+    """A first call of the compiled loop that runs past the notice's threshold (here 0 s, so
+    that a load from the cache counts too) is told to the user on stderr, once, naming the
+    loop; the run is the same."""
+    args = ["sim", str(CONFIGS / "crowd.toml"), "--engine", "fast", "--no-record", "--quiet"]
+    plain = fleet(*args)
+    told = fleet(*args, prelude="import fleet.fast.engine as e\ne.COMPILE_NOTICE_S = 0.0\n")
+    assert told.returncode == plain.returncode and told.stdout == plain.stdout
+    notes = [line for line in told.stderr.splitlines() if "compiling" in line]
+    assert notes == [
+        "fleet: note: numba is compiling the fast engine's loop run_all, once after an install "
+        "or an upgrade (1 to 3 minutes); `fleet compile` does it ahead"
+    ]
+
+
+def test_a_loop_already_in_this_process_is_not_timed(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The notice's timer starts only for a loop with no signature in this process yet."""
+    import fleet.fast.engine as engine
+
+    class Told:
+        def __init__(self) -> None:
+            self.loops: list[str] = []
+
+        def __call__(self, k: int, last: int) -> None: ...
+
+        def compiling(self, loop: str) -> None:
+            self.loops.append(loop)
+
+    sc = scenario_for(LOOPS[1])
+    told = Told()
+    engine.run_fast(sc, None, told, backend="numba")  # the loop loaded (or compiled) here
+    assert kernel.run_all.signatures
+    before = list(told.loops)  # the first run's notice, if it took that long
+    monkeypatch.setattr(engine, "COMPILE_NOTICE_S", 0.0)
+    engine.run_fast(sc, None, told, backend="numba")
+    assert told.loops == before
