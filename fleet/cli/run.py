@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from fleet.cli.args import Subparsers, add_live_arguments
+from fleet.cli.args import Subparsers, add_live_arguments, positive_int
 from fleet.cli.common import live_server, print_report, stop_on_signals, warn
 from fleet.core.errors import BadInputError
 
@@ -47,6 +48,12 @@ def add_parsers(sub: Subparsers) -> None:
         "--threads",
         action="store_true",
         help="also the loops that compute the commands across threads (FLEET_FAST_PARALLEL_AGENTS)",
+    )
+    p.add_argument(
+        "--jobs",
+        type=positive_int,
+        default=min(2, os.cpu_count() or 1),
+        help="processes that compile side by side (default: 2, or 1 on one CPU)",
     )
     p.set_defaults(func=cmd_compile)
 
@@ -273,16 +280,19 @@ def cmd_compile(args: argparse.Namespace) -> int:
     if (why := numba_problem()) is not None:
         raise MissingExtraError(f"nothing to compile: numba cannot be imported: {why}")
     stop_on_signals()
-    from fleet.fast.warm import compile_loops
+    from fleet.fast.warm import compile_loops, compile_parallel, groups, wanted
 
+    loops = wanted(args.threads)
     tty = sys.stdout.isatty()
-    back = "\r\033[K" if tty else ""  # the start of the line, cleared
+    one = len(groups(loops, args.jobs)) == 1
+    back = "\r\033[K" if tty and one else ""  # the start of the line, cleared
 
     def started(name: str) -> None:
-        if tty:  # the line the result overwrites
+        if back:  # the line the result overwrites
             print(f"{name}: compiling, or loading from the cache ...", end="", flush=True)
 
-    for built in compile_loops(args.threads, started):
+    built_all = compile_loops(loops, started) if one else compile_parallel(loops, args.jobs)
+    for built in built_all:
         how = "compiled" if built.compiled else "in the cache"
         print(f"{back}{built.name}: {how} ({built.seconds:.1f} s)", flush=True)
     return 0

@@ -11,12 +11,18 @@ for one signature each), so a real run finds them in the cache.
 
 from __future__ import annotations
 
+import json
+import queue
+import subprocess
+import sys
+import threading
 import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import asdict, dataclass
+from typing import IO, Any
 
 from fleet.core.config import Scenario, parse_scenario
+from fleet.core.errors import LaunchError
 
 
 @dataclass(frozen=True)
@@ -39,6 +45,12 @@ LOOPS = (
     Loop("run_par", {}, threads=True),
     Loop("run_all_par", {"loss": 0.1}, threads=True, law="safe"),
 )
+#: the loops as processes of their own compile them (``--jobs`` 2 or more), in two groups of
+#: about the same compile time. A loop gains little from another compiled before it (what it
+#: inlines is typed again for it), but the threaded one much from its unthreaded twin: on
+#: 2026-12-25, cold, two processes side by side, run 50 s, then run_all 55 s and run_all_par
+#: 16 s; run_air 108 s, then run_par 48 s
+GROUPS = (("run", "run_all", "run_all_par"), ("run_air", "run_par"))
 
 
 def scenario_for(loop: Loop) -> Scenario:
@@ -83,15 +95,20 @@ class Built:
     seconds: float
 
 
-def compile_loops(threads: bool, started: Callable[[str], None] | None = None) -> Iterator[Built]:
-    """Each loop of :data:`LOOPS` (the threaded ones with ``threads``) run once, compiled
-    unless numba's cache has it; ``started(name)`` before each."""
+def wanted(threads: bool) -> list[Loop]:
+    """The loops to build: every one of :data:`LOOPS`, the threaded ones with ``threads``."""
+    return [loop for loop in LOOPS if threads or not loop.threads]
+
+
+def compile_loops(
+    loops: Sequence[Loop], started: Callable[[str], None] | None = None
+) -> Iterator[Built]:
+    """Each of ``loops`` run once in this process, compiled unless numba's cache has it;
+    ``started(name)`` before each."""
     from fleet.fast import kernel
     from fleet.fast.engine import run_fast
 
-    for loop in LOOPS:
-        if loop.threads and not threads:
-            continue
+    for loop in loops:
         if started is not None:
             started(loop.name)
         fn = getattr(kernel, loop.name)
@@ -100,3 +117,87 @@ def compile_loops(threads: bool, started: Callable[[str], None] | None = None) -
         run_fast(scenario_for(loop), None, None, backend="numba", threads=loop.threads)
         seconds = time.perf_counter() - t0
         yield Built(loop.name, sum(fn.stats.cache_misses.values()) > misses, seconds)
+
+
+def groups(loops: Sequence[Loop], jobs: int) -> list[list[Loop]]:
+    """``loops`` in at most ``jobs`` groups, each for a process of its own (:data:`GROUPS`)."""
+    if jobs <= 1:
+        return [list(loops)]
+    out = [[loop for loop in loops if loop.name in g] for g in GROUPS]
+    return [g for g in out if g]
+
+
+def compile_parallel(loops: Sequence[Loop], jobs: int) -> Iterator[Built]:
+    """``loops`` built by child processes (``python -m fleet.fast.warm NAME...``), one a
+    group of :func:`groups`, each as it is done. A child that fails is a
+    :class:`LaunchError` with its last words; the children still running are ended (by
+    pid: terminated, then killed) however this ends."""
+    parts = groups(loops, jobs)
+    if len(parts) == 1:
+        yield from compile_loops(parts[0])
+        return
+    lines: queue.Queue[tuple[int, str | None]] = queue.Queue()
+    children = [
+        subprocess.Popen(
+            [sys.executable, "-m", "fleet.fast.warm", *(loop.name for loop in part)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for part in parts
+    ]
+    for c, child in enumerate(children):
+        assert child.stdout is not None
+        threading.Thread(target=_read_lines, args=(c, child.stdout, lines), daemon=True).start()
+    try:
+        running = len(children)
+        while running:
+            c, line = lines.get()
+            if line is not None:
+                yield Built(**json.loads(line))
+                continue
+            running -= 1
+            child = children[c]
+            assert child.stderr is not None
+            if child.wait() != 0:
+                last = child.stderr.read().strip().splitlines()[-3:]
+                names = " ".join(loop.name for loop in parts[c])
+                raise LaunchError(f"compiling {names} failed: " + " / ".join(last))
+    finally:
+        _end(children)
+
+
+def _read_lines(c: int, stream: IO[str], into: queue.Queue[tuple[int, str | None]]) -> None:
+    """Child ``c``'s lines, then None at its end."""
+    for line in stream:
+        into.put((c, line))
+    into.put((c, None))
+
+
+def _end(children: Sequence[subprocess.Popen[str]], grace_s: float = 5.0) -> None:
+    """The children still running terminated, and killed past ``grace_s``."""
+    for child in children:
+        if child.poll() is None:
+            child.terminate()
+    deadline = time.monotonic() + grace_s
+    for child in children:
+        try:
+            child.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+        for stream in (child.stdout, child.stderr):
+            if stream is not None:
+                stream.close()
+
+
+def main(argv: Sequence[str]) -> int:
+    """A child of :func:`compile_parallel`: the loops named, one JSON line each as built."""
+    by_name = {loop.name: loop for loop in LOOPS}
+    for built in compile_loops([by_name[n] for n in argv]):
+        print(json.dumps(asdict(built)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

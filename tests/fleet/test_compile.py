@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from fleet.fast import kernel
-from fleet.fast.warm import LOOPS, scenario_for
+from fleet.fast.warm import LOOPS, Loop, compile_parallel, groups, scenario_for, wanted
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs"
@@ -43,12 +43,12 @@ def test_each_loop_has_a_scenario_the_engine_runs_it_for() -> None:
 def test_after_fleet_compile_a_run_of_each_kind_compiles_nothing() -> None:
     import re
 
-    first = fleet("compile", "--threads")
+    first = fleet("compile", "--threads")  # two processes side by side: as each is done
     assert first.returncode == 0, first.stderr
     names = [line.split(":")[0] for line in first.stdout.splitlines()]
-    assert names == [loop.name for loop in LOOPS]
+    assert sorted(names) == sorted(loop.name for loop in LOOPS)
     assert all(re.fullmatch(LINE, line) for line in first.stdout.splitlines()), first.stdout
-    again = fleet("compile")  # without --threads: the loops without threads only
+    again = fleet("compile", "--jobs", "1")  # no --threads: the loops without threads only
     assert again.returncode == 0, again.stderr
     lines = again.stdout.splitlines()
     assert [line.split(":")[0] for line in lines] == ["run", "run_all", "run_air"]
@@ -65,6 +65,35 @@ def test_after_fleet_compile_a_run_of_each_kind_compiles_nothing() -> None:
         misses = {name: k["misses"] for name, k in got["kernels"].items() if k["misses"]}
         assert (config, misses, got["compile"]) == (config, {}, {})
         assert got["kernels"][loop]["hits"] == 1, (config, got["kernels"][loop])
+
+
+def test_the_groups_hold_each_loop_once() -> None:
+    for threads in (False, True):
+        loops = wanted(threads)
+        assert groups(loops, 1) == [loops]
+        parts = groups(loops, 2)
+        assert len(parts) == 2
+        assert sorted(loop.name for part in parts for loop in part) == sorted(
+            loop.name for loop in loops
+        )
+
+
+def test_a_child_that_fails_is_an_error_naming_its_loops(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Loops the child does not know: it fails at once (a KeyError), and the parent says
+    which loops and why."""
+    from fleet.core.errors import LaunchError
+    from fleet.fast import warm
+
+    monkeypatch.setattr(warm, "GROUPS", (("nope",), ("also",)))
+    with pytest.raises(LaunchError, match=r"compiling (nope|also) failed: .*KeyError"):
+        list(compile_parallel([Loop("nope", {}), Loop("also", {})], 2))
+
+
+def test_jobs_must_be_positive() -> None:
+    res = fleet("compile", "--jobs", "0")
+    assert res.returncode == 2
+    assert "--jobs" in res.stderr and "0" in res.stderr
+    assert "Traceback" not in res.stderr
 
 
 def test_without_numba_there_is_nothing_to_compile() -> None:
