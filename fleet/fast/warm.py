@@ -46,10 +46,11 @@ LOOPS = (
     Loop("run_all_par", {"loss": 0.1}, threads=True, law="safe"),
 )
 #: the loops as processes of their own compile them (``--jobs`` 2 or more), in two groups of
-#: about the same compile time. A loop gains little from another compiled before it (what it
-#: inlines is typed again for it), but the threaded one much from its unthreaded twin: on
-#: 2026-12-25, cold, two processes side by side, run 50 s, then run_all 55 s and run_all_par
-#: 16 s; run_air 108 s, then run_par 48 s
+#: about the same compile time without ``--threads``. A loop gains little from another compiled
+#: before it (what it inlines is typed again for it), but the threaded loop with everything
+#: much from the paper's threaded one: cold, two processes side by side (CI, 2026-12-25), run
+#: 61 s then run_all 59 s and run_all_par 65 s; run_air 121 s then run_par 60 s (run_all_par
+#: took 16 s right after run_par)
 GROUPS = (("run", "run_all", "run_all_par"), ("run_air", "run_par"))
 
 
