@@ -11,10 +11,12 @@ for one signature each), so a real run finds them in the cache.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import queue
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -45,6 +47,8 @@ LOOPS = (
     Loop("run_par", {}, threads=True),
     Loop("run_all_par", {"loss": 0.1}, threads=True, law="safe"),
 )
+#: the most a parallel compile may take (s): about ten times what it takes here, cold
+DEADLINE_S = 1800.0
 #: the loops as processes of their own compile them (``--jobs`` 2 or more), in two groups of
 #: about the same compile time without ``--threads``. A loop gains little from another compiled
 #: before it (what it inlines is typed again for it), but the threaded loop with everything
@@ -137,35 +141,51 @@ def compile_parallel(loops: Sequence[Loop], jobs: int) -> Iterator[Built]:
     if len(parts) == 1:
         yield from compile_loops(parts[0])
         return
+    children: list[subprocess.Popen[str]] = []
+    # each child's stderr in a file of its own: a pipe nobody reads until the end could fill
+    # and stop the child
+    with contextlib.ExitStack() as files:
+        errs = [files.enter_context(tempfile.TemporaryFile("w+")) for _ in parts]
+        try:
+            yield from _watch(parts, errs, children)
+        finally:
+            _end(children)
+
+
+def _watch(
+    parts: Sequence[Sequence[Loop]],
+    errs: Sequence[IO[str]],
+    children: list[subprocess.Popen[str]],
+) -> Iterator[Built]:
+    """:func:`compile_parallel`'s children started (into ``children``), each group's built
+    loops as they come, and a failed child's error."""
     lines: queue.Queue[tuple[int, str | None]] = queue.Queue()
-    children = [
-        subprocess.Popen(
+    for c, part in enumerate(parts):
+        child = subprocess.Popen(
             [sys.executable, "-m", "fleet.fast.warm", *(loop.name for loop in part)],
             stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
+            stderr=errs[c],
             text=True,
         )
-        for part in parts
-    ]
-    for c, child in enumerate(children):
-        assert child.stdout is not None
+        children.append(child)
+        assert child.stdout is not None  # a pipe, asked for above
         threading.Thread(target=_read_lines, args=(c, child.stdout, lines), daemon=True).start()
-    try:
-        running = len(children)
-        while running:
-            c, line = lines.get()
-            if line is not None:
-                yield Built(**json.loads(line))
-                continue
-            running -= 1
-            child = children[c]
-            assert child.stderr is not None
-            if child.wait() != 0:
-                last = child.stderr.read().strip().splitlines()[-3:]
-                names = " ".join(loop.name for loop in parts[c])
-                raise LaunchError(f"compiling {names} failed: " + " / ".join(last))
-    finally:
-        _end(children)
+    running = len(children)
+    deadline = time.monotonic() + DEADLINE_S
+    while running:
+        try:
+            c, line = lines.get(timeout=max(0.0, deadline - time.monotonic()))
+        except queue.Empty:
+            raise LaunchError(f"compiling took more than {DEADLINE_S:g} s: given up") from None
+        if line is not None:
+            yield Built(**json.loads(line))
+            continue
+        running -= 1
+        if children[c].wait() != 0:
+            errs[c].seek(0)
+            last = errs[c].read().strip().splitlines()[-3:]
+            names = " ".join(loop.name for loop in parts[c])
+            raise LaunchError(f"compiling {names} failed: " + " / ".join(last))
 
 
 def _read_lines(c: int, stream: IO[str], into: queue.Queue[tuple[int, str | None]]) -> None:
@@ -187,9 +207,8 @@ def _end(children: Sequence[subprocess.Popen[str]], grace_s: float = 5.0) -> Non
         except subprocess.TimeoutExpired:
             child.kill()
             child.wait()
-        for stream in (child.stdout, child.stderr):
-            if stream is not None:
-                stream.close()
+        if child.stdout is not None:
+            child.stdout.close()
 
 
 def main(argv: Sequence[str]) -> int:

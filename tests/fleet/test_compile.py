@@ -8,6 +8,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -87,6 +88,29 @@ def test_a_child_that_fails_is_an_error_naming_its_loops(monkeypatch: pytest.Mon
     monkeypatch.setattr(warm, "GROUPS", (("nope",), ("also",)))
     with pytest.raises(LaunchError, match=r"compiling (nope|also) failed: .*KeyError"):
         list(compile_parallel([Loop("nope", {}), Loop("also", {})], 2))
+
+
+def test_a_compile_past_its_deadline_is_an_error_and_its_children_end(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import subprocess as sp
+
+    from fleet.core.errors import LaunchError
+    from fleet.fast import warm
+
+    started: list[sp.Popen[str]] = []
+
+    class Recorded(sp.Popen[str]):
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            started.append(self)
+
+    monkeypatch.setattr(warm.subprocess, "Popen", Recorded)
+    monkeypatch.setattr(warm, "DEADLINE_S", 0.0)  # nothing can be done by then
+    with pytest.raises(LaunchError, match="compiling took more than 0 s: given up"):
+        list(compile_parallel(wanted(False), 2))
+    assert len(started) == 2
+    assert all(child.poll() is not None for child in started)  # ended, not left running
 
 
 def test_jobs_must_be_positive() -> None:
